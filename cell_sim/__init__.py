@@ -1,0 +1,1 @@
+"""robocell cell_sim."""

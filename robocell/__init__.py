@@ -1,0 +1,1 @@
+"""robocell: command line and shipped data."""

@@ -1,0 +1,20 @@
+"""`robocell bench ...`: every benchmark prints its figures and can write them as JSON."""
+from __future__ import annotations
+
+import importlib
+
+# Modules under robocell.commands that add `bench` subcommands via register_bench(subparsers).
+BENCH_MODULES = ["bench_lfd", "bench_services", "bench_cell"]
+
+
+def register(sub) -> None:
+    parser = sub.add_parser("bench", help="run a benchmark and print its figures")
+    bench_sub = parser.add_subparsers(dest="bench", required=True)
+    for name in BENCH_MODULES:
+        try:
+            module = importlib.import_module(f"robocell.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"robocell.commands.{name}":
+                raise
+            continue
+        module.register_bench(bench_sub)
