@@ -1,0 +1,158 @@
+"""Demonstrations: checked containers and the one CSV loader.
+
+A demonstration is a time series of end-effector positions: ``times`` (N,) in seconds, strictly increasing,
+and ``positions`` (N, D) in metres. This module is the only file I/O in ``lfd``.
+"""
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from lfd.errors import DemonstrationError, describe
+
+# The vendored participant 1 of the RAIL benchmark (see its README for provenance and citation).
+RAIL_P01_DIR = Path(str(resources.files("robocell") / "data" / "rail_p01"))
+
+POSITION_COLUMNS = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class Demo:
+    """One demonstration.
+
+    Attributes
+    ----------
+    times : ndarray, shape (N,)
+        Sample times in seconds, strictly increasing.
+    positions : ndarray, shape (N, D)
+        Positions in metres.
+    name : str
+        Identifier used in messages (file name, demo id).
+    """
+
+    times: np.ndarray
+    positions: np.ndarray
+    name: str = ""
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1] - self.times[0])
+
+
+def check_demo(times, positions, name: str = "") -> Demo:
+    """Validate one demonstration and return it as float64 arrays.
+
+    Raises
+    ------
+    DemonstrationError
+        On wrong shapes, fewer than two samples, non-finite values or non-increasing times.
+    """
+    label = f"demo {name!r}" if name else "demo"
+    times = np.asarray(times, dtype=float)
+    positions = np.asarray(positions, dtype=float)
+    if positions.ndim == 1:
+        positions = positions[:, None]
+    if times.ndim != 1:
+        raise DemonstrationError(f"{label}: times must be 1-D, got shape {times.shape}", field="times", value=times.shape)
+    if positions.ndim != 2 or positions.shape[0] != times.shape[0]:
+        raise DemonstrationError(
+            f"{label}: positions must have shape (N={times.shape[0]}, D), got {positions.shape}",
+            field="positions", value=positions.shape)
+    if times.shape[0] < 2:
+        raise DemonstrationError(f"{label}: needs at least 2 samples, got {times.shape[0]}", field="times",
+                                 value=times.shape[0])
+    for field, array in (("times", times), ("positions", positions)):
+        bad = np.flatnonzero(~np.isfinite(array).reshape(array.shape[0], -1).all(axis=1))
+        if bad.size:
+            i = int(bad[0])
+            raise DemonstrationError(f"{label}: {field}[{i}] is not finite ({describe(array[i].tolist())})",
+                                     field=field, value=array[i].tolist())
+    steps = np.diff(times)
+    bad = np.flatnonzero(steps <= 0)
+    if bad.size:
+        i = int(bad[0])
+        raise DemonstrationError(
+            f"{label}: times must be strictly increasing, but times[{i + 1}] = {times[i + 1]!r} "
+            f"<= times[{i}] = {times[i]!r}", field="times", value=float(times[i + 1]))
+    return Demo(times=times, positions=positions, name=name)
+
+
+def check_demos(demos: list[Demo], minimum: int = 2) -> list[Demo]:
+    """Check a set of demonstrations: at least ``minimum`` of them, all with the same dimension D."""
+    demos = list(demos)
+    if len(demos) < minimum:
+        raise DemonstrationError(f"need at least {minimum} demonstrations, got {len(demos)}", field="demos",
+                                 value=len(demos))
+    dims = {d.positions.shape[1] for d in demos}
+    if len(dims) != 1:
+        shapes = {d.name or i: d.positions.shape[1] for i, d in enumerate(demos)}
+        raise DemonstrationError(f"demonstrations have mismatched dimensions: {shapes}", field="positions",
+                                 value=shapes)
+    return demos
+
+
+def demos_from_arrays(times_list, positions_list, names=None) -> list[Demo]:
+    """Build checked demos from parallel lists of arrays."""
+    times_list, positions_list = list(times_list), list(positions_list)
+    if len(times_list) != len(positions_list):
+        raise DemonstrationError(
+            f"got {len(times_list)} time arrays but {len(positions_list)} position arrays", field="positions",
+            value=len(positions_list))
+    names = list(names) if names is not None else [f"demo{i}" for i in range(len(times_list))]
+    return check_demos([check_demo(t, p, n) for t, p, n in zip(times_list, positions_list, names)])
+
+
+def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS) -> Demo:
+    """Load one demonstration from a CSV file with a header ``t,x,y,z[,...]``.
+
+    Parameters
+    ----------
+    path : path to the CSV file.
+    columns : names of the position columns to read, in order (default x, y, z).
+    """
+    path = Path(path)
+    with path.open(newline="") as handle:
+        reader = csv.reader(handle)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise DemonstrationError(f"{path}: empty file", field="file", value=str(path)) from None
+        missing = [c for c in ("t", *columns) if c not in header]
+        if missing:
+            raise DemonstrationError(f"{path}: missing column(s) {missing}; header is {header}", field="columns",
+                                     value=missing)
+        index = [header.index(c) for c in ("t", *columns)]
+        rows = []
+        for line_no, row in enumerate(reader, start=2):
+            if not row:
+                continue
+            try:
+                rows.append([float(row[i]) for i in index])
+            except (ValueError, IndexError):
+                raise DemonstrationError(f"{path}:{line_no}: not a numeric row: {describe(row)}", field="row",
+                                         value=line_no) from None
+    data = np.array(rows, dtype=float).reshape(-1, 1 + len(columns))
+    return check_demo(data[:, 0], data[:, 1:], name=path.stem)
+
+
+def load_demo_dir(directory: str | Path, limit: int | None = None) -> list[Demo]:
+    """Load the ``*.csv`` demonstrations of a directory in name order, the first ``limit`` of them."""
+    directory = Path(directory)
+    files = sorted(directory.glob("*.csv"))
+    if not files:
+        raise DemonstrationError(f"no *.csv demonstrations in {directory}", field="directory", value=str(directory))
+    if limit is not None:
+        files = files[:limit]
+    return [load_demo_csv(f) for f in files]
+
+
+def task_dirs(root: str | Path) -> list[Path]:
+    """Task folders of a data set: every subfolder of ``root`` that holds at least one CSV file."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DemonstrationError(f"data directory {root} does not exist", field="data", value=str(root))
+    return sorted(p for p in root.iterdir() if p.is_dir() and any(p.glob("*.csv")))

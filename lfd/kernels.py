@@ -1,0 +1,84 @@
+"""Unit-variance stationary kernels of time lag, with their derivative in the lengthscale.
+
+Names: "se" (squared exponential), "matern12", "matern32", "matern52" (closed forms) and "matern:<nu>" for any
+nu > 0 through the modified Bessel function of the second kind (e.g. the paper's "matern:2").
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from scipy.special import gammaln, kve
+
+from lfd.errors import InputError
+
+CLOSED_FORM_NU = {"matern12": 0.5, "matern32": 1.5, "matern52": 2.5}
+KERNEL_NAMES = ("se", *CLOSED_FORM_NU)
+
+
+@lru_cache(maxsize=64)
+def parse_kernel(name: str) -> tuple[str, float]:
+    """Split a kernel name into (family, nu); family is "se" or "matern" (nu = inf for "se")."""
+    if name == "se":
+        return "se", np.inf
+    if name in CLOSED_FORM_NU:
+        return "matern", CLOSED_FORM_NU[name]
+    if isinstance(name, str) and name.startswith("matern:"):
+        try:
+            nu = float(name.split(":", 1)[1])
+        except ValueError:
+            nu = float("nan")
+        if np.isfinite(nu) and nu > 0:
+            return "matern", nu
+    raise InputError(f"unknown kernel {name!r}; use one of {', '.join(KERNEL_NAMES)} or 'matern:<nu>' with nu > 0",
+                     field="kernels", value=name)
+
+
+def kernel_and_derivative(name: str, lag: np.ndarray, lengthscale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Kernel value kappa(r) and d kappa / d lengthscale at lags ``r = |t - t'|`` (any shape, seconds).
+
+    Returns
+    -------
+    value, derivative : arrays of the shape of ``lag``; value is 1 at r = 0; derivative in 1/seconds.
+    """
+    family, nu = parse_kernel(name)
+    r = np.abs(np.asarray(lag, dtype=float))
+    ell = float(lengthscale)
+    if family == "se":
+        value = np.exp(-0.5 * (r / ell) ** 2)
+        return value, value * r ** 2 / ell ** 3
+    x = np.sqrt(2.0 * nu) * r / ell
+    if nu == 0.5:
+        value = np.exp(-x)
+        return value, value * x / ell
+    if nu == 1.5:
+        e = np.exp(-x)
+        return (1.0 + x) * e, e * x ** 2 / ell
+    if nu == 2.5:
+        e = np.exp(-x)
+        return (1.0 + x + x ** 2 / 3.0) * e, e * x ** 2 * (1.0 + x) / (3.0 * ell)
+    return matern_bessel(nu, r, ell)
+
+
+def matern_bessel(nu: float, lag: np.ndarray, lengthscale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Matern kernel of any smoothness ``nu`` through the Bessel function, with d/d lengthscale.
+
+    k = c x^nu K_nu(x), x = sqrt(2 nu) r / l, c = 2^(1-nu) / Gamma(nu); evaluated in log space (exponentially
+    scaled K) so that large nu and large lags neither overflow nor produce 0 * inf.
+    d/dx [x^nu K_nu(x)] = -x^nu K_{nu-1}(x) gives dk/dl = c x^(nu+1) K_{nu-1}(x) / l.
+    """
+    r = np.abs(np.asarray(lag, dtype=float))
+    ell = float(lengthscale)
+    x = np.sqrt(2.0 * nu) * r / ell
+    safe = np.where(x > 0, x, 1.0)
+    log_c = (1.0 - nu) * np.log(2.0) - gammaln(nu)
+    log_xk = np.log(safe) * nu + np.log(kve(nu, safe)) - safe
+    value = np.where(x > 0, np.exp(log_c + log_xk), 1.0)
+    log_dk = np.log(safe) * (nu + 1.0) + np.log(kve(nu - 1.0, safe)) - safe
+    derivative = np.where(x > 0, np.exp(log_c + log_dk) / ell, 0.0)
+    return value, derivative
+
+
+def kernel(name: str, lag: np.ndarray, lengthscale: float) -> np.ndarray:
+    """Kernel value only; see :func:`kernel_and_derivative`."""
+    return kernel_and_derivative(name, lag, lengthscale)[0]

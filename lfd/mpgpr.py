@@ -1,0 +1,451 @@
+"""MP-GPR: a Gaussian process whose prior mean is the GMR mean and whose kernel is built from the GMM.
+
+Prior (reference.md, step 4), for outputs y in R^D over time t:
+
+    mu(t)     = sum_k h_k(t) m_k(t)                          (the GMR mean)
+    k(t, t')  = sum_k h_k(t) h_k(t') C_k kappa_k(|t - t'|)    (a D x D block per pair of times)
+
+with h_k the GMR responsibilities, C_k the conditional covariances and kappa_k unit-variance stationary
+kernels (lfd.kernels) of lengthscale l_k. Block matrices are ordered time-major: row ``i * D + d`` is output d
+at time i.
+
+Via-points (t_j, v_j, S_j) condition this prior alone (the demos are already in mean and kernel). Returned
+posterior covariances are those of the latent trajectory: they exclude the via-points' observation noise.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.linalg import cho_solve, solve_triangular
+from scipy.optimize import minimize
+
+from lfd.errors import InputError, ModelError, ViaPointError, describe
+from lfd.gmm import GMM, conditional_covariances, gmr, gmr_responsibilities
+from lfd.kernels import kernel_and_derivative, parse_kernel
+
+LOG_2PI = np.log(2.0 * np.pi)
+# Via-point variance used when a caller gives none: 1e-6 m^2, i.e. a 1 mm standard deviation.
+DEFAULT_VIA_VARIANCE = 1e-6
+# Via-points may lie this fraction of the model's duration outside [0, duration]; farther is an error.
+TIME_RANGE_TOLERANCE = 0.05
+
+
+@dataclass(frozen=True)
+class MPGPRPrior:
+    """The MP-GPR prior.
+
+    Attributes
+    ----------
+    gmm : the GMM over joint (t, y) whose GMR gives the mean and whose components give the kernel.
+    kernels : K kernel names, one per component (lfd.kernels).
+    lengthscales : ndarray, shape (K,), seconds.
+    noise : ndarray, shape (D,), m^2: per-output noise of the demonstrations (used by the likelihood only).
+    duration : float, seconds: the model's time range is [0, duration].
+    """
+
+    gmm: GMM
+    kernels: tuple[str, ...]
+    lengthscales: np.ndarray
+    noise: np.ndarray
+    duration: float
+    conditional: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "conditional", conditional_covariances(self.gmm))
+
+    @property
+    def n_outputs(self) -> int:
+        return self.gmm.n_outputs
+
+
+def make_prior(gmm: GMM, duration: float, kernels: str | list[str] | tuple[str, ...] = "matern52",
+               lengthscales=None, noise=None) -> MPGPRPrior:
+    """Build an MP-GPR prior with checked kernel choices; default lengthscale duration / (2 K), noise 1e-6 m^2."""
+    k = gmm.n_components
+    kernels = (kernels,) * k if isinstance(kernels, str) else tuple(kernels)
+    if len(kernels) != k:
+        raise InputError(f"need one kernel per GMM component ({k}), got {len(kernels)}: {list(kernels)}",
+                         field="kernels", value=list(kernels))
+    for name in kernels:
+        parse_kernel(name)
+    lengthscales = np.full(k, duration / (2.0 * k)) if lengthscales is None else np.asarray(lengthscales, float)
+    noise = np.full(gmm.n_outputs, 1e-6) if noise is None else np.asarray(noise, float)
+    if lengthscales.shape != (k,) or np.any(~np.isfinite(lengthscales)) or np.any(lengthscales <= 0):
+        raise InputError(f"lengthscales must be {k} positive numbers, got {describe(lengthscales.tolist())}",
+                         field="lengthscales", value=lengthscales.tolist())
+    if noise.shape != (gmm.n_outputs,) or np.any(~np.isfinite(noise)) or np.any(noise <= 0):
+        raise InputError(f"noise must be {gmm.n_outputs} positive variances, got {describe(noise.tolist())}",
+                         field="noise", value=noise.tolist())
+    return MPGPRPrior(gmm, kernels, lengthscales, noise, float(duration))
+
+
+def prior_mean(prior: MPGPRPrior, times: np.ndarray) -> np.ndarray:
+    """GMR mean at ``times`` (N,), shape (N, D), metres."""
+    return gmr(prior.gmm, times).mean
+
+
+def _component_scalars(prior: MPGPRPrior, h_a, t_a, h_b, t_b, with_derivative: bool = False):
+    """S_k[i, j] = h_k(t_i) h_k(t_j) kappa_k(|t_i - t_j|), shape (K, Na, Nb), and its d/d l_k if asked."""
+    lag = np.abs(t_a[:, None] - t_b[None, :])
+    values, derivatives = [], []
+    for k, (name, ell) in enumerate(zip(prior.kernels, prior.lengthscales)):
+        kap, dkap = kernel_and_derivative(name, lag, ell)
+        outer = np.outer(h_a[:, k], h_b[:, k])
+        values.append(outer * kap)
+        derivatives.append(outer * dkap)
+    return (np.array(values), np.array(derivatives)) if with_derivative else np.array(values)
+
+
+def _blocks(scalars: np.ndarray, conditional: np.ndarray) -> np.ndarray:
+    """sum_k S_k (x) C_k as a (Na * D, Nb * D) matrix, time-major."""
+    na, nb = scalars.shape[1:]
+    d = conditional.shape[1]
+    return np.einsum("kij,kab->iajb", scalars, conditional).reshape(na * d, nb * d)
+
+
+def prior_kernel(prior: MPGPRPrior, times_a: np.ndarray, times_b: np.ndarray | None = None) -> np.ndarray:
+    """Prior covariance between ``times_a`` (Na,) and ``times_b`` (Nb,), shape (Na * D, Nb * D), m^2."""
+    t_a = np.asarray(times_a, float).reshape(-1)
+    t_b = t_a if times_b is None else np.asarray(times_b, float).reshape(-1)
+    h_a = gmr_responsibilities(prior.gmm, t_a)
+    h_b = h_a if times_b is None else gmr_responsibilities(prior.gmm, t_b)
+    return _blocks(_component_scalars(prior, h_a, t_a, h_b, t_b), prior.conditional)
+
+
+def prior_marginal_covariances(prior: MPGPRPrior, times: np.ndarray) -> np.ndarray:
+    """k(t, t) = sum_k h_k(t)^2 C_k, shape (N, D, D), m^2 (kappa_k(0) = 1)."""
+    h = gmr_responsibilities(prior.gmm, np.asarray(times, float).reshape(-1))
+    return np.einsum("nk,kab->nab", h ** 2, prior.conditional)
+
+
+def _check_training(times, positions, n_outputs: int) -> tuple[np.ndarray, np.ndarray]:
+    times = np.asarray(times, float).reshape(-1)
+    positions = np.asarray(positions, float)
+    if positions.ndim != 3 or positions.shape[1:] != (times.size, n_outputs):
+        raise InputError(f"training positions must have shape (M, {times.size}, {n_outputs}), got "
+                         f"{positions.shape}", field="positions", value=positions.shape)
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(positions))):
+        raise InputError("training data contain non-finite values", field="positions", value="nan/inf")
+    return times, positions
+
+
+def log_marginal_likelihood(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray,
+                            with_gradient: bool = False):
+    """Exact log marginal likelihood of M aligned demos as independent draws of the prior plus noise.
+
+    Parameters
+    ----------
+    times : ndarray, shape (N,), seconds.
+    positions : ndarray, shape (M, N, D), metres.
+    with_gradient : also return the gradient in (log l_1..log l_K, log noise_1..log noise_D).
+
+    Returns
+    -------
+    value : float (nats), and gradient : ndarray, shape (K + D,) if asked.
+    """
+    times, positions = _check_training(times, positions, prior.n_outputs)
+    m, n, d = positions.shape
+    h = gmr_responsibilities(prior.gmm, times)
+    residuals = (positions - prior_mean(prior, times)[None]).reshape(m, n * d).T       # (N D, M)
+    scalars, dscalars = _component_scalars(prior, h, times, h, times, with_derivative=True)
+    cov = _blocks(scalars, prior.conditional) + np.kron(np.eye(n), np.diag(prior.noise))
+    try:
+        chol = np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        raise ModelError("MP-GPR training covariance is not positive definite", field="lengthscales",
+                         value=prior.lengthscales.tolist()) from None
+    alpha = cho_solve((chol, True), residuals)
+    value = (-0.5 * np.sum(residuals * alpha) - m * np.sum(np.log(np.diag(chol)))
+             - 0.5 * m * n * d * LOG_2PI)
+    if not with_gradient:
+        return value
+    # dL/dtheta = 1/2 tr(W dA/dtheta), W = alpha alpha^T - M A^-1.
+    weights = alpha @ alpha.T - m * cho_solve((chol, True), np.eye(n * d))
+    w4 = weights.reshape(n, d, n, d)
+    grad_ell = 0.5 * np.einsum("iajb,kij,kab->k", w4, dscalars, prior.conditional) * prior.lengthscales
+    grad_noise = 0.5 * np.einsum("iaia->a", w4) * prior.noise
+    return value, np.concatenate([grad_ell, grad_noise])
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Outcome of :func:`fit_hyperparameters`."""
+
+    prior: MPGPRPrior
+    log_likelihood: float
+    iterations: int
+    seconds: float
+    converged: bool
+    message: str
+
+
+def hyperparameter_bounds(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray):
+    """Bounds relative to the data: lengthscale in [grid step / 2, 2 duration] seconds, noise per output in
+    [1e-6, 1] times that output's residual variance about the GMR mean (so units do not matter)."""
+    step = float(np.min(np.diff(np.unique(times)))) if np.unique(times).size > 1 else prior.duration / 100
+    scale = np.var(positions - prior_mean(prior, times)[None], axis=(0, 1)) + 1e-12
+    ell_bounds = [(step / 2.0, 2.0 * prior.duration)] * prior.gmm.n_components
+    noise_bounds = [(1e-6 * s, s) for s in scale]
+    return ell_bounds, noise_bounds, scale
+
+
+def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray,
+                        max_iter: int = 200) -> FitResult:
+    """Maximise the log marginal likelihood over the K lengthscales and D noise variances (L-BFGS-B in log
+    space, analytic gradient). The GMM stays fixed. Starts from l_k = duration / (2K), noise = 1e-2 x scale."""
+    times, positions = _check_training(times, positions, prior.n_outputs)
+    ell_bounds, noise_bounds, scale = hyperparameter_bounds(prior, times, positions)
+    k = prior.gmm.n_components
+    start_ell = np.clip(np.full(k, prior.duration / (2.0 * k)), *ell_bounds[0])
+    x0 = np.log(np.concatenate([start_ell, 1e-2 * scale]))
+    log_bounds = [(np.log(lo), np.log(hi)) for lo, hi in (*ell_bounds, *noise_bounds)]
+    n_points = positions.shape[0] * positions.size // positions.shape[0]
+
+    def objective(x):
+        candidate = replace(prior, lengthscales=np.exp(x[:k]), noise=np.exp(x[k:]))
+        try:
+            value, grad = log_marginal_likelihood(candidate, times, positions, with_gradient=True)
+        except ModelError:
+            return 1e10, np.zeros_like(x)
+        return -value / n_points, -grad / n_points   # per-point scaling keeps L-BFGS-B's tolerances meaningful
+
+    started = time.perf_counter()
+    result = minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=log_bounds,
+                      options={"maxiter": max_iter})
+    fitted = replace(prior, lengthscales=np.exp(result.x[:k]), noise=np.exp(result.x[k:]))
+    return FitResult(fitted, float(-result.fun * n_points), int(result.nit), time.perf_counter() - started,
+                     bool(result.success), str(result.message))
+
+
+def check_via_points(prior: MPGPRPrior, times, positions, covariances=None, require: bool = True):
+    """Validate via-points against the model and return (times (n,), positions (n, D), covariances (n, D, D)).
+
+    ``covariances`` may be None (DEFAULT_VIA_VARIANCE on the diagonal), a scalar variance, (n,) variances,
+    (n, D) diagonal variances or (n, D, D) full covariances, all in m^2.
+    """
+    d = prior.n_outputs
+    times = np.asarray(times, float).reshape(-1)
+    positions = np.asarray(positions, float)
+    if positions.size == 0 and times.size == 0:
+        positions = positions.reshape(0, d)
+    if require and times.size == 0:
+        raise ViaPointError("at least one via-point is required, got an empty list", field="via_points", value=[])
+    if positions.shape != (times.size, d):
+        raise ViaPointError(f"via-point positions must have shape ({times.size}, {d}), got {positions.shape}",
+                            field="via_points.positions", value=positions.shape)
+    for name, array in (("times", times), ("positions", positions)):
+        bad = np.flatnonzero(~np.isfinite(array.reshape(times.size, -1)).all(axis=1))
+        if bad.size:
+            raise ViaPointError(f"via-point {bad[0]} has a non-finite {name[:-1]}: "
+                                f"{describe(array[bad[0]].tolist())}", field=f"via_points[{bad[0]}].{name[:-1]}",
+                                value=array[bad[0]].tolist())
+    margin = TIME_RANGE_TOLERANCE * prior.duration
+    outside = np.flatnonzero((times < -margin) | (times > prior.duration + margin))
+    if outside.size:
+        j = int(outside[0])
+        raise ViaPointError(f"via-point {j} at t = {times[j]!r} s is outside the model's time range "
+                            f"[0, {prior.duration:.6g}] s (tolerance {margin:.3g} s)", field=f"via_points[{j}].t",
+                            value=float(times[j]))
+    order = np.argsort(times, kind="stable")
+    same = np.flatnonzero(np.diff(times[order]) <= 1e-9 * max(1.0, prior.duration))
+    if same.size:
+        a, b = sorted((int(order[same[0]]), int(order[same[0] + 1])))
+        raise ViaPointError(f"via-points {a} and {b} are at the same time t = {times[a]!r} s", field=f"via_points[{b}].t",
+                            value=float(times[b]))
+    return times, positions, _via_covariances(covariances, times.size, d)
+
+
+def _via_covariances(covariances, n: int, d: int) -> np.ndarray:
+    if covariances is None:
+        return np.broadcast_to(DEFAULT_VIA_VARIANCE * np.eye(d), (n, d, d)).copy()
+    cov = np.asarray(covariances, float)
+    if cov.ndim == 0:
+        cov = np.broadcast_to(cov * np.eye(d), (n, d, d))
+    elif cov.shape == (n,):
+        cov = cov[:, None, None] * np.eye(d)
+    elif cov.shape == (n, d):
+        cov = np.einsum("na,ab->nab", cov, np.eye(d))
+    if cov.shape != (n, d, d):
+        raise ViaPointError(f"via-point covariances must have shape ({n}, {d}, {d}) (or (n, {d}), (n,), scalar), "
+                            f"got {np.shape(covariances)}", field="via_points.covariance", value=np.shape(covariances))
+    for j, c in enumerate(cov):
+        if not np.all(np.isfinite(c)) or not np.allclose(c, c.T, atol=1e-12 + 1e-9 * np.abs(c).max()) \
+                or np.linalg.eigvalsh(0.5 * (c + c.T)).min() <= 0:
+            raise ViaPointError(f"via-point {j} covariance must be finite, symmetric and positive definite, got "
+                                f"{describe(c.tolist())}", field=f"via_points[{j}].covariance", value=c.tolist())
+    return np.array(cov)
+
+
+def tracking_covariances(prior: MPGPRPrior, times: np.ndarray, precision: float) -> np.ndarray:
+    """Via-point covariances derived from the prior: k(t_j, t_j) / precision, shape (n, D, D).
+
+    A high ``precision`` asks the robot to track the via-point tightly; where the demonstrations vary a lot the
+    required tracking precision is lowered accordingly (the paper's section 3.4)."""
+    if not np.isfinite(precision) or precision <= 0:
+        raise ViaPointError(f"tracking precision must be positive, got {precision!r}", field="precision",
+                            value=precision)
+    cov = prior_marginal_covariances(prior, times) / precision
+    return cov + 1e-12 * np.eye(prior.n_outputs)
+
+
+class MPGPRPosterior:
+    """MP-GPR conditioned on via-points, on a fixed query grid, with O(n^2) incremental additions.
+
+    The factor L of A = K_vv + S_v (via-point covariance plus their noise) grows by one block row per
+    via-point (block Cholesky), and so do W = L^-1 K_vq and alpha = L^-1 (v - mu_v); the query mean and
+    covariance are then updated by a rank-D correction, never recomputed.
+
+    Parameters
+    ----------
+    prior : the MP-GPR prior.
+    query_times : ndarray, shape (N,), seconds: where mean and covariance are kept up to date.
+    """
+
+    def __init__(self, prior: MPGPRPrior, query_times: np.ndarray):
+        self.prior = prior
+        self.query_times = np.asarray(query_times, float).reshape(-1)
+        if self.query_times.size == 0 or not np.all(np.isfinite(self.query_times)):
+            raise InputError("query times must be a non-empty array of finite seconds", field="query_times",
+                             value=describe(self.query_times.tolist()))
+        d = prior.n_outputs
+        self._d = d
+        self._h_q = gmr_responsibilities(prior.gmm, self.query_times)
+        self._mean = prior_mean(prior, self.query_times).reshape(-1)
+        self._cov = _blocks(_component_scalars(prior, self._h_q, self.query_times, self._h_q, self.query_times),
+                            prior.conditional)
+        self.via_times = np.empty(0)
+        self.via_positions = np.empty((0, d))
+        self.via_covariances = np.empty((0, d, d))
+        self._h_v = np.empty((0, prior.gmm.n_components))
+        self._chol = np.empty((0, 0))
+        self._w = np.empty((0, self._mean.size))
+        self._alpha = np.empty(0)
+
+    @property
+    def n_via(self) -> int:
+        return self.via_times.size
+
+    @property
+    def mean(self) -> np.ndarray:
+        """Posterior mean at the query times, shape (N, D), metres."""
+        return self._mean.reshape(-1, self._d)
+
+    @property
+    def full_covariance(self) -> np.ndarray:
+        """Posterior covariance of the whole query trajectory, shape (N * D, N * D), m^2, time-major."""
+        return self._cov
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Per-time posterior covariance blocks, shape (N, D, D), m^2 (latent, without observation noise)."""
+        n, d = self.query_times.size, self._d
+        idx = np.arange(n)
+        return self._cov.reshape(n, d, n, d)[idx, :, idx, :]
+
+    def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
+        return _blocks(_component_scalars(self.prior, h_new, t_new, h_other, t_other), self.prior.conditional)
+
+    def add_via_point(self, t: float, position, covariance=None) -> "MPGPRPosterior":
+        """Condition on one more via-point at time ``t`` (s) with ``position`` (D,) m and ``covariance``
+        (D, D) m^2 (None: DEFAULT_VIA_VARIANCE). Costs O(n^2 D^2 + N n D^2 + N^2 D^2). Returns self."""
+        t_arr, y, cov = check_via_points(self.prior, [t], np.reshape(position, (1, -1)),
+                                         None if covariance is None else np.reshape(covariance, (1, self._d, self._d))
+                                         if np.ndim(covariance) >= 2 else covariance)
+        if self.n_via:
+            check_via_points(self.prior, np.append(self.via_times, t_arr),
+                             np.vstack([self.via_positions, y]))
+        h_new = gmr_responsibilities(self.prior.gmm, t_arr)
+        d = self._d
+        k_new_new = self._cross(h_new, t_arr, h_new, t_arr) + cov[0]
+        k_new_old = self._cross(h_new, t_arr, self._h_v, self.via_times)             # (D, n D)
+        l21 = solve_triangular(self._chol, k_new_old.T, lower=True).T if self.n_via else np.empty((d, 0))
+        schur = k_new_new - l21 @ l21.T
+        try:
+            l22 = np.linalg.cholesky(0.5 * (schur + schur.T))
+        except np.linalg.LinAlgError:
+            raise ModelError(f"via-point at t = {t_arr[0]!r} s makes the via-point covariance singular; give it a "
+                             "larger covariance", field="via_points.covariance", value=cov[0].tolist()) from None
+        k_new_q = self._cross(h_new, t_arr, self._h_q, self.query_times)             # (D, N D)
+        w2 = solve_triangular(l22, k_new_q - l21 @ self._w, lower=True)
+        residual = y[0] - prior_mean(self.prior, t_arr)[0]
+        alpha2 = solve_triangular(l22, residual - l21 @ self._alpha, lower=True)
+        n = self._chol.shape[0]
+        chol = np.zeros((n + d, n + d))
+        chol[:n, :n] = self._chol
+        chol[n:, :n] = l21
+        chol[n:, n:] = l22
+        self._chol = chol
+        self._w = np.vstack([self._w, w2])
+        self._alpha = np.concatenate([self._alpha, alpha2])
+        self._mean = self._mean + w2.T @ alpha2
+        self._cov = self._cov - w2.T @ w2
+        self.via_times = np.append(self.via_times, t_arr)
+        self.via_positions = np.vstack([self.via_positions, y])
+        self.via_covariances = np.concatenate([self.via_covariances, cov])
+        self._h_v = np.vstack([self._h_v, h_new])
+        return self
+
+    def add_via_points(self, times, positions, covariances=None) -> "MPGPRPosterior":
+        """Add several via-points one after the other (validated together first). Returns self."""
+        times, positions, covs = check_via_points(self.prior, times, positions, covariances, require=False)
+        for t, y, c in zip(times, positions, covs):
+            self.add_via_point(t, y, c)
+        return self
+
+    def predict(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean (N, D) and per-time covariance (N, D, D) at any ``times`` (N,), from the current factor."""
+        t = np.asarray(times, float).reshape(-1)
+        h = gmr_responsibilities(self.prior.gmm, t)
+        mean = prior_mean(self.prior, t)
+        cov = np.einsum("nk,kab->nab", h ** 2, self.prior.conditional)
+        if self.n_via:
+            k_vt = self._cross(self._h_v, self.via_times, h, t)                        # (n D, N D)
+            v = solve_triangular(self._chol, k_vt, lower=True)
+            mean = mean + (v.T @ self._alpha).reshape(-1, self._d)
+            vv = v.reshape(v.shape[0], t.size, self._d)
+            cov = cov - np.einsum("sna,snb->nab", vv, vv)
+        return mean, cov
+
+    def sample(self, n_samples: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw trajectories from the posterior at the query times, shape (n_samples, N, D)."""
+        return sample_gaussian(self._mean, self._cov, n_samples, rng).reshape(n_samples, -1, self._d)
+
+
+def sample_gaussian(mean: np.ndarray, cov: np.ndarray, n_samples: int, rng: np.random.Generator) -> np.ndarray:
+    """Samples of N(mean, cov), shape (n_samples, len(mean)); cov may be only positive semi-definite."""
+    values, vectors = np.linalg.eigh(0.5 * (cov + cov.T))
+    root = vectors * np.sqrt(np.clip(values, 0.0, None))
+    return mean[None] + rng.standard_normal((n_samples, mean.size)) @ root.T
+
+
+def sample_prior(prior: MPGPRPrior, times: np.ndarray, n_samples: int, rng: np.random.Generator) -> np.ndarray:
+    """Draw trajectories from the prior at ``times`` (N,), shape (n_samples, N, D)."""
+    mean = prior_mean(prior, times).reshape(-1)
+    return sample_gaussian(mean, prior_kernel(prior, times), n_samples, rng).reshape(n_samples, -1, prior.n_outputs)
+
+
+def condition_batch(prior: MPGPRPrior, query_times, via_times, via_positions, via_covariances=None):
+    """Posterior mean (N, D) and per-time covariance (N, D, D) by one dense solve from scratch.
+
+    The reference against which the incremental update is tested and timed ("refit")."""
+    t_v, y_v, s_v = check_via_points(prior, via_times, via_positions, via_covariances)
+    t_q = np.asarray(query_times, float).reshape(-1)
+    d = prior.n_outputs
+    a = prior_kernel(prior, t_v) + _block_diag(s_v)
+    k_vq = prior_kernel(prior, t_v, t_q)
+    chol = np.linalg.cholesky(a)
+    residual = (y_v - prior_mean(prior, t_v)).reshape(-1)
+    mean = prior_mean(prior, t_q) + (k_vq.T @ cho_solve((chol, True), residual)).reshape(-1, d)
+    full = prior_kernel(prior, t_q) - k_vq.T @ cho_solve((chol, True), k_vq)
+    n = t_q.size
+    return mean, full.reshape(n, d, n, d)[np.arange(n), :, np.arange(n), :]
+
+
+def _block_diag(blocks: np.ndarray) -> np.ndarray:
+    n, d, _ = blocks.shape
+    out = np.zeros((n * d, n * d))
+    for j in range(n):
+        out[j * d:(j + 1) * d, j * d:(j + 1) * d] = blocks[j]
+    return out
