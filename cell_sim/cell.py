@@ -1,0 +1,307 @@
+"""The PyBullet bin-picking cell: a Kinova Gen3 lite on a pedestal, a table, objects, a container and an
+optional box obstacle.
+
+The arm is driven by inverse kinematics (damped least squares on pybullet's Jacobian, tool pointing
+down, joints clamped to the URDF limits) and joint position control with the URDF effort limits. A grasp
+attaches the object to the tool with a fixed constraint. Units: metres, radians, seconds.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+
+from cell_sim.scenario import Obstacle, Scenario
+
+ASSET_DIR = Path(__file__).resolve().parent / "assets" / "kinova_gen3_lite"
+ROBOT_URDF = ASSET_DIR / "gen3_lite_gen3_lite_2f.urdf"
+
+PHYSICS_HZ = 240.0
+PEDESTAL_HEIGHT = 0.12          # the arm stands on a pedestal so the obstacle top is within reach
+TOOL_LINK = 7                   # tool_frame, between the fingertips
+ARM_JOINTS = (0, 1, 2, 3, 4, 5)
+FINGER_JOINTS = (9, 10, 11, 12)
+FINGER_OPEN = (0.0, 0.0, 0.0, 0.0)
+FINGER_CLOSED = (0.55, -0.3, 0.55, -0.3)
+ARM_EFFORT = (10.0, 14.0, 10.0, 7.0, 7.0, 7.0)        # N m, from the URDF
+ARM_VELOCITY = (1.6, 1.6, 1.6, 1.6, 1.6, 3.2)         # rad/s, from the URDF
+HOME_JOINTS = (-0.66, -1.0, 0.9, 1.5708, 1.25, -0.95)  # tool down above the picking area
+OBJECT_HALF = 0.02              # objects are 4 cm cubes
+OBJECT_MASS = 0.05
+GRASP_HANG = 0.025              # object centre below the tool when held
+GRASP_TOOL_Z = OBJECT_HALF + GRASP_HANG   # tool height when grasping an object on the table
+CONTAINER_INNER = 0.16          # inner side of the square container
+CONTAINER_WALL = (0.01, 0.08)   # thickness, height
+IK_POSITION_TOL = 2e-3          # a target counts as reached by IK within this distance
+IK_AXIS_WEIGHT = 0.3            # weight of the tool-down axis error against the position error (per metre)
+
+
+@dataclass(frozen=True)
+class ToolState:
+    position: np.ndarray   # (3,) tool position, m
+    joints: np.ndarray     # (6,) arm joint angles, rad
+
+
+class Cell:
+    """One PyBullet world (its own DIRECT or GUI connection) built from a Scenario."""
+
+    def __init__(self, scenario: Scenario, *, gui: bool = False, substeps: int = 1):
+        self.scenario = scenario
+        self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        self._pb = _Bound(self.client)
+        self._pb.setGravity(0, 0, -9.81)
+        self._pb.setTimeStep(1.0 / PHYSICS_HZ)
+        self._pb.setPhysicsEngineParameter(numSubSteps=substeps, numSolverIterations=30)
+        self.dt = 1.0 / PHYSICS_HZ
+        self.time = 0.0
+        self.table = self._box((0.6, 0.8, 0.05), (0.25, 0.0, -0.025), mass=0.0, color=(0.6, 0.45, 0.3, 1))
+        self.pedestal = self._box((0.16, 0.16, PEDESTAL_HEIGHT), (0.0, 0.0, PEDESTAL_HEIGHT / 2), mass=0.0,
+                                  color=(0.3, 0.3, 0.3, 1))
+        self.robot = self._pb.loadURDF(str(ROBOT_URDF), [0, 0, PEDESTAL_HEIGHT], useFixedBase=True,
+                                       flags=pb.URDF_USE_INERTIA_FROM_FILE)
+        self.lower = np.array([self._pb.getJointInfo(self.robot, j)[8] for j in ARM_JOINTS])
+        self.upper = np.array([self._pb.getJointInfo(self.robot, j)[9] for j in ARM_JOINTS])
+        self.objects = [self._box((2 * OBJECT_HALF,) * 3, (x, y, OBJECT_HALF), mass=OBJECT_MASS,
+                                  color=(0.85, 0.2, 0.15, 1)) for x, y in scenario.objects]
+        for body in self.objects:
+            for link in range(-1, self._pb.getNumJoints(self.robot)):
+                # The object is a payload: the fixed grasp constraint holds it, the fingers need not touch it.
+                self._pb.setCollisionFilterPair(self.robot, body, link, -1, 0)
+        self.container = self._container(scenario.container)
+        self.obstacle = self._obstacle(scenario.obstacle) if scenario.obstacle is not None else None
+        self.held: int | None = None
+        self._grasp_constraint: int | None = None
+        self.set_joints(HOME_JOINTS)
+        self.command_joints(HOME_JOINTS)
+        self.set_fingers(FINGER_OPEN)
+
+    # -- world building -------------------------------------------------------------------------------
+    def _box(self, size, position, *, mass: float, color, yaw: float = 0.0) -> int:
+        half = [s / 2 for s in size]
+        shape = self._pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half)
+        visual = self._pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=color)
+        return self._pb.createMultiBody(mass, shape, visual, list(position),
+                                        pb.getQuaternionFromEuler([0, 0, yaw]))
+
+    def _container(self, centre) -> int:
+        thick, height = CONTAINER_WALL
+        inner = CONTAINER_INNER
+        outer = inner + 2 * thick
+        parts = [((outer / 2, outer / 2, thick / 2), (0, 0, thick / 2))]  # floor
+        for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            half = (thick / 2, outer / 2, height / 2) if sx else (outer / 2, thick / 2, height / 2)
+            offset = ((inner + thick) / 2 * sx, (inner + thick) / 2 * sy, height / 2)
+            parts.append((half, offset))
+        shapes = [self._pb.createCollisionShape(pb.GEOM_BOX, halfExtents=h, collisionFramePosition=o)
+                  for h, o in parts]
+        visuals = [self._pb.createVisualShape(pb.GEOM_BOX, halfExtents=h, visualFramePosition=o,
+                                              rgbaColor=(0.2, 0.4, 0.8, 1)) for h, o in parts]
+        # One static body with five boxes: a base box plus four walls as fixed links.
+        return self._pb.createMultiBody(
+            0.0, shapes[0], visuals[0], [centre[0], centre[1], 0.0],
+            linkMasses=[0.0] * 4, linkCollisionShapeIndices=shapes[1:], linkVisualShapeIndices=visuals[1:],
+            linkPositions=[[0, 0, 0]] * 4, linkOrientations=[[0, 0, 0, 1]] * 4,
+            linkInertialFramePositions=[[0, 0, 0]] * 4, linkInertialFrameOrientations=[[0, 0, 0, 1]] * 4,
+            linkParentIndices=[0] * 4, linkJointTypes=[pb.JOINT_FIXED] * 4, linkJointAxis=[[0, 0, 1]] * 4)
+
+    def _obstacle(self, obstacle: Obstacle) -> int:
+        size = obstacle.size
+        return self._box(size, (obstacle.position[0], obstacle.position[1], size[2] / 2), mass=0.0,
+                         color=(0.95, 0.75, 0.1, 1), yaw=obstacle.yaw)
+
+    def close(self) -> None:
+        if self.client is not None and pb.isConnected(self.client):
+            pb.disconnect(self.client)
+        self.client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- kinematics -----------------------------------------------------------------------------------
+    def joints(self) -> np.ndarray:
+        """Measured arm joint angles, shape (6,), rad."""
+        return np.array([s[0] for s in self._pb.getJointStates(self.robot, ARM_JOINTS)])
+
+    def tool_position(self) -> np.ndarray:
+        """Measured tool position, shape (3,), m."""
+        return np.array(self._pb.getLinkState(self.robot, TOOL_LINK, computeForwardKinematics=True)[4])
+
+    def set_joints(self, joints) -> None:
+        """Teleport the arm (no dynamics); used to set up, and by IK to evaluate candidate joints."""
+        for j, q in zip(ARM_JOINTS, joints):
+            self._pb.resetJointState(self.robot, j, float(q))
+
+    def tool_pose_at(self, joints) -> tuple[np.ndarray, np.ndarray]:
+        """Forward kinematics: tool position (3,) and rotation matrix (3, 3) for ``joints`` (6,)."""
+        self.set_joints(joints)
+        state = self._pb.getLinkState(self.robot, TOOL_LINK, computeForwardKinematics=True)
+        return np.array(state[4]), np.array(self._pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+
+    def solve_ik(self, target, seed, *, iterations: int = 60) -> tuple[np.ndarray, float]:
+        """Joint angles (6,) putting the tool at ``target`` (3,) pointing down, and the residual distance (m).
+
+        Damped least squares on the 5 constrained directions (position and tool axis), started from ``seed``
+        and clamped to the joint limits at every step, so the answer never leaves the limits: a target the
+        arm cannot reach shows up as a residual above IK_POSITION_TOL. The arm's state is restored.
+        """
+        saved = self._saved_joint_states()
+        target = np.asarray(target, float)
+        q = np.clip(np.asarray(seed, float), self.lower, self.upper)
+        residual = np.inf
+        for _ in range(iterations):
+            position, rotation = self.tool_pose_at(q)
+            position_error = target - position
+            axis_error = np.cross(rotation[:, 2], (0.0, 0.0, -1.0))
+            residual = float(np.linalg.norm(position_error))
+            if residual < 1e-4 and np.linalg.norm(axis_error) < 1e-3:
+                break
+            all_joints = list(q) + [0.0] * len(FINGER_JOINTS)
+            linear, angular = self._pb.calculateJacobian(self.robot, TOOL_LINK, [0, 0, 0], all_joints,
+                                                         [0.0] * len(all_joints), [0.0] * len(all_joints))
+            jac = np.vstack([np.array(linear)[:, :6], IK_AXIS_WEIGHT * np.array(angular)[:, :6]])
+            error = np.concatenate([position_error, IK_AXIS_WEIGHT * axis_error])
+            step = jac.T @ np.linalg.solve(jac @ jac.T + 4e-4 * np.eye(6), error)
+            q = np.clip(q + step, self.lower, self.upper)
+        position, _ = self.tool_pose_at(q)
+        residual = float(np.linalg.norm(target - position))
+        self._restore_joint_states(saved)
+        return q, residual
+
+    def _saved_joint_states(self):
+        return [s[:2] for s in self._pb.getJointStates(self.robot, ARM_JOINTS)]
+
+    def _restore_joint_states(self, saved) -> None:
+        for j, (q, v) in zip(ARM_JOINTS, saved):
+            self._pb.resetJointState(self.robot, j, q, v)
+        self._pb.getLinkState(self.robot, TOOL_LINK, computeForwardKinematics=True)
+
+    # -- control --------------------------------------------------------------------------------------
+    def command_joints(self, joints) -> None:
+        """Joint position targets within the limits, at the URDF effort and velocity limits."""
+        joints = np.clip(np.asarray(joints, float), self.lower, self.upper)
+        for j, q, force, speed in zip(ARM_JOINTS, joints, ARM_EFFORT, ARM_VELOCITY):
+            self._pb.setJointMotorControl2(self.robot, j, pb.POSITION_CONTROL, targetPosition=float(q),
+                                           force=force, maxVelocity=speed, positionGain=0.3)
+
+    def hold(self) -> None:
+        """Stop: hold the measured joint angles (the safe state)."""
+        self.command_joints(self.joints())
+
+    def set_fingers(self, angles) -> None:
+        for j, q in zip(FINGER_JOINTS, angles):
+            self._pb.setJointMotorControl2(self.robot, j, pb.POSITION_CONTROL, targetPosition=q, force=2.0)
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self._pb.stepSimulation()
+            self.time += self.dt
+
+    def move_to(self, target, *, seconds: float = 1.5) -> float:
+        """Move the tool in a straight line to ``target`` over ``seconds`` (not recorded; set-up moves).
+
+        Returns the final distance to the target, m.
+        """
+        start = self.tool_position()
+        q = self.joints()
+        steps = max(1, int(round(seconds / self.dt)))
+        for i in range(1, steps + 1):
+            s = _smoothstep(i / steps)
+            if i % 4 == 1 or i == steps:
+                q, _ = self.solve_ik(start + s * (np.asarray(target) - start), q, iterations=20)
+                self.command_joints(q)
+            self.step()
+        self.step(int(0.3 / self.dt))
+        return float(np.linalg.norm(self.tool_position() - target))
+
+    # -- grasping -------------------------------------------------------------------------------------
+    def grasp_nearest(self, max_distance: float = 0.05) -> int | None:
+        """Attach the object nearest to the tool if its centre is within ``max_distance``; its index."""
+        tool = self.tool_position()
+        best, best_distance = None, max_distance
+        for index, body in enumerate(self.objects):
+            distance = float(np.linalg.norm(self.object_position(index) - (tool - (0, 0, GRASP_HANG))))
+            if distance <= best_distance:
+                best, best_distance = index, distance
+        if best is None:
+            return None
+        body = self.objects[best]
+        tool_state = self._pb.getLinkState(self.robot, TOOL_LINK, computeForwardKinematics=True)
+        object_position, object_orientation = self._pb.getBasePositionAndOrientation(body)
+        inverse_position, inverse_orientation = pb.invertTransform(tool_state[4], tool_state[5])
+        local_position, local_orientation = pb.multiplyTransforms(inverse_position, inverse_orientation,
+                                                                  object_position, object_orientation)
+        self._grasp_constraint = self._pb.createConstraint(
+            self.robot, TOOL_LINK, body, -1, pb.JOINT_FIXED, [0, 0, 0], local_position, [0, 0, 0],
+            local_orientation)
+        self._pb.changeConstraint(self._grasp_constraint, maxForce=50.0)
+        self.held = best
+        self.set_fingers(FINGER_CLOSED)
+        return best
+
+    def release(self) -> None:
+        if self._grasp_constraint is not None:
+            self._pb.removeConstraint(self._grasp_constraint)
+        self._grasp_constraint = None
+        self.held = None
+        self.set_fingers(FINGER_OPEN)
+
+    def object_position(self, index: int) -> np.ndarray:
+        return np.array(self._pb.getBasePositionAndOrientation(self.objects[index])[0])
+
+    def reset_object(self, index: int, xy) -> None:
+        self._pb.resetBasePositionAndOrientation(self.objects[index], [xy[0], xy[1], OBJECT_HALF], [0, 0, 0, 1])
+        self._pb.resetBaseVelocity(self.objects[index], [0, 0, 0], [0, 0, 0])
+
+    def in_container(self, index: int) -> bool:
+        """The object rests inside the container walls, below their rim."""
+        position = self.object_position(index)
+        inside = np.all(np.abs(position[:2] - np.asarray(self.scenario.container)) <= CONTAINER_INNER / 2)
+        return bool(inside and position[2] < CONTAINER_WALL[1])
+
+    # -- contact and clearance ------------------------------------------------------------------------
+    def obstacle_contacts(self) -> list[tuple[str, np.ndarray]]:
+        """Contacts of the arm or the held object with the obstacle: (what touched, world point (3,))."""
+        if self.obstacle is None:
+            return []
+        touching = [(f"robot link {c[3]}", np.array(c[6]))
+                    for c in self._pb.getContactPoints(self.robot, self.obstacle)]
+        if self.held is not None:
+            touching += [("held object", np.array(c[6]))
+                         for c in self._pb.getContactPoints(self.objects[self.held], self.obstacle)]
+        return touching
+
+    def obstacle_clearance(self, search: float = 0.5) -> float:
+        """Smallest distance between the obstacle and the arm or the held object, m (inf: none closer
+        than ``search`` or no obstacle; negative: penetration)."""
+        if self.obstacle is None:
+            return math.inf
+        bodies = [self.robot] + ([self.objects[self.held]] if self.held is not None else [])
+        distances = [c[8] for body in bodies for c in self._pb.getClosestPoints(body, self.obstacle, search)]
+        return float(min(distances)) if distances else math.inf
+
+
+class _Bound:
+    """pybullet functions bound to one physics client, so several cells can live in one process."""
+
+    def __init__(self, client: int):
+        self._client = client
+
+    def __getattr__(self, name):
+        function = getattr(pb, name)
+
+        def call(*args, **kwargs):
+            return function(*args, physicsClientId=self._client, **kwargs)
+
+        return call
+
+
+def _smoothstep(s: float) -> float:
+    """Minimum-jerk phase 0 -> 1."""
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10 - 15 * s + 6 * s * s)
