@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import dtw  # dtw-python
 import numpy as np
 
 from lfd.demos import Demo, check_demos
@@ -54,15 +55,19 @@ def resample_uniform(demo: Demo, n_points: int) -> np.ndarray:
                             for d in range(demo.positions.shape[1])])
 
 
-def warp_onto(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
+# Sakoe-Chiba symmetric step pattern with slope constraint P = 2. The unconstrained symmetric2 pattern lets one
+# sample match arbitrarily many (DTW "singularities"): on RAIL reaching, demos towards the other object
+# placement are held flat for most of the motion and jump at the end. Bounding the slope prevents that.
+DEFAULT_STEP_PATTERN = "symmetricP2"
+
+
+def warp_onto(query: np.ndarray, reference: np.ndarray, step_pattern: str = DEFAULT_STEP_PATTERN) -> np.ndarray:
     """Warp ``query`` (Nq, D) onto the samples of ``reference`` (Nr, D) by DTW, shape (Nr, D).
 
     Each reference sample receives the mean of the query samples the optimal warping path matches to it
-    (symmetric2 step pattern, Euclidean local distance).
+    (Euclidean local distance, ``step_pattern`` of dtw-python).
     """
-    import dtw  # dtw-python; imported here so that the rest of lfd does not need it
-
-    path = dtw.dtw(query, reference, step_pattern="symmetric2")
+    path = dtw.dtw(query, reference, step_pattern=step_pattern)
     warped = np.zeros_like(reference)
     counts = np.bincount(path.index2, minlength=reference.shape[0]).astype(float)
     for d in range(reference.shape[1]):
@@ -77,7 +82,8 @@ def median_duration_index(demos: list[Demo]) -> int:
 
 
 def align_demos(demos: list[Demo], n_points: int = 100, duration: float | None = None,
-                reference: int | None = None, dtw_samples: int = 300) -> AlignedDemos:
+                reference: int | None = None, dtw_samples: int = 300,
+                step_pattern: str = DEFAULT_STEP_PATTERN) -> AlignedDemos:
     """Align demonstrations by DTW onto a reference demo and resample them onto one grid.
 
     Parameters
@@ -87,6 +93,7 @@ def align_demos(demos: list[Demo], n_points: int = 100, duration: float | None =
     duration : length of the common grid in seconds; default the reference demo's duration.
     reference : index of the reference demo; default the demo of median duration.
     dtw_samples : every demo is first resampled to this many uniform samples, which bounds the DTW cost.
+    step_pattern : dtw-python step pattern; "symmetric2" is the unconstrained classic.
 
     Returns
     -------
@@ -103,7 +110,8 @@ def align_demos(demos: list[Demo], n_points: int = 100, duration: float | None =
     phase_ref = np.linspace(0.0, duration, dtw_samples)
     aligned = np.empty((len(demos), grid.size, ref_samples.shape[1]))
     for m, demo in enumerate(demos):
-        warped = ref_samples if m == ref else warp_onto(resample_uniform(demo, dtw_samples), ref_samples)
+        warped = ref_samples if m == ref else warp_onto(resample_uniform(demo, dtw_samples), ref_samples,
+                                                           step_pattern)
         for d in range(warped.shape[1]):
             aligned[m, :, d] = np.interp(grid, phase_ref, warped[:, d])
     return AlignedDemos(times=grid, positions=aligned, reference=ref)

@@ -226,7 +226,18 @@ def gmr_responsibilities(gmm: GMM, times: np.ndarray) -> np.ndarray:
     var_t = gmm.covariances[:, 0, 0]
     log_p = (np.log(gmm.weights) - 0.5 * (LOG_2PI + np.log(var_t))
              - 0.5 * (t - gmm.means[:, 0]) ** 2 / var_t)
-    return np.exp(log_p - logsumexp(log_p, axis=1, keepdims=True))
+    # Plain max-shift normalisation: scipy's logsumexp costs more than the rest on this hot path.
+    p = np.exp(log_p - log_p.max(axis=1, keepdims=True))
+    return p / p.sum(axis=1, keepdims=True)
+
+
+def gmr_mean(gmm: GMM, times: np.ndarray) -> np.ndarray:
+    """GMR mean only (no covariance) at ``times`` (N,), shape (N, D), metres."""
+    t = np.asarray(times, dtype=float).reshape(-1)
+    h = gmr_responsibilities(gmm, t)
+    gain = gmm.covariances[:, 1:, 0] / gmm.covariances[:, 0, 0, None]          # (K, D)
+    comp_means = gmm.means[None, :, 1:] + gain[None] * (t[:, None, None] - gmm.means[None, :, 0, None])
+    return np.einsum("nk,nkd->nd", h, comp_means)
 
 
 def conditional_covariances(gmm: GMM) -> np.ndarray:

@@ -80,5 +80,16 @@ def matern_bessel(nu: float, lag: np.ndarray, lengthscale: float) -> tuple[np.nd
 
 
 def kernel(name: str, lag: np.ndarray, lengthscale: float) -> np.ndarray:
-    """Kernel value only; see :func:`kernel_and_derivative`."""
-    return kernel_and_derivative(name, lag, lengthscale)[0]
+    """Kernel value only (the hot path of via-point updates); see :func:`kernel_and_derivative`."""
+    family, nu = parse_kernel(name)
+    r = np.abs(np.asarray(lag, dtype=float))
+    if family == "se":
+        return np.exp(-0.5 * (r / lengthscale) ** 2)
+    x = np.sqrt(2.0 * nu) * r / lengthscale
+    if nu == 0.5:
+        return np.exp(-x)
+    if nu == 1.5:
+        return (1.0 + x) * np.exp(-x)
+    if nu == 2.5:
+        return (1.0 + x + x * x / 3.0) * np.exp(-x)
+    return matern_bessel(nu, r, lengthscale)[0]

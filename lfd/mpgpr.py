@@ -19,11 +19,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
+from scipy.linalg.lapack import dtrtrs
 from scipy.optimize import minimize
 
 from lfd.errors import InputError, ModelError, ViaPointError, describe
-from lfd.gmm import GMM, conditional_covariances, gmr, gmr_responsibilities
-from lfd.kernels import kernel_and_derivative, parse_kernel
+from lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
+from lfd.kernels import kernel, kernel_and_derivative, parse_kernel
 
 LOG_2PI = np.log(2.0 * np.pi)
 # Via-point variance used when a caller gives none: 1e-6 m^2, i.e. a 1 mm standard deviation.
@@ -83,19 +84,17 @@ def make_prior(gmm: GMM, duration: float, kernels: str | list[str] | tuple[str, 
 
 def prior_mean(prior: MPGPRPrior, times: np.ndarray) -> np.ndarray:
     """GMR mean at ``times`` (N,), shape (N, D), metres."""
-    return gmr(prior.gmm, times).mean
+    return gmr_mean(prior.gmm, times)
 
 
 def _component_scalars(prior: MPGPRPrior, h_a, t_a, h_b, t_b, with_derivative: bool = False):
     """S_k[i, j] = h_k(t_i) h_k(t_j) kappa_k(|t_i - t_j|), shape (K, Na, Nb), and its d/d l_k if asked."""
     lag = np.abs(t_a[:, None] - t_b[None, :])
-    values, derivatives = [], []
-    for k, (name, ell) in enumerate(zip(prior.kernels, prior.lengthscales)):
-        kap, dkap = kernel_and_derivative(name, lag, ell)
-        outer = np.outer(h_a[:, k], h_b[:, k])
-        values.append(outer * kap)
-        derivatives.append(outer * dkap)
-    return (np.array(values), np.array(derivatives)) if with_derivative else np.array(values)
+    outer = h_a.T[:, :, None] * h_b.T[:, None, :]                                   # (K, Na, Nb)
+    if not with_derivative:
+        return outer * np.array([kernel(name, lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)])
+    pairs = [kernel_and_derivative(name, lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)]
+    return outer * np.array([v for v, _ in pairs]), outer * np.array([dv for _, dv in pairs])
 
 
 def _blocks(scalars: np.ndarray, conditional: np.ndarray) -> np.ndarray:
@@ -236,8 +235,8 @@ def check_via_points(prior: MPGPRPrior, times, positions, covariances=None, requ
         raise ViaPointError(f"via-point positions must have shape ({times.size}, {d}), got {positions.shape}",
                             field="via_points.positions", value=positions.shape)
     for name, array in (("times", times), ("positions", positions)):
-        bad = np.flatnonzero(~np.isfinite(array.reshape(times.size, -1)).all(axis=1))
-        if bad.size:
+        bad = np.flatnonzero(~np.isfinite(array.reshape(times.size, -1)).all(axis=1)) if times.size else []
+        if len(bad):
             raise ViaPointError(f"via-point {bad[0]} has a non-finite {name[:-1]}: "
                                 f"{describe(array[bad[0]].tolist())}", field=f"via_points[{bad[0]}].{name[:-1]}",
                                 value=array[bad[0]].tolist())
@@ -353,39 +352,56 @@ class MPGPRPosterior:
         t_arr, y, cov = check_via_points(self.prior, [t], np.reshape(position, (1, -1)),
                                          None if covariance is None else np.reshape(covariance, (1, self._d, self._d))
                                          if np.ndim(covariance) >= 2 else covariance)
-        if self.n_via:
-            check_via_points(self.prior, np.append(self.via_times, t_arr),
-                             np.vstack([self.via_positions, y]))
+        if self.n_via and np.min(np.abs(self.via_times - t_arr[0])) <= 1e-9 * max(1.0, self.prior.duration):
+            j = int(np.argmin(np.abs(self.via_times - t_arr[0])))
+            raise ViaPointError(f"via-points {j} and {self.n_via} are at the same time t = {t_arr[0]!r} s",
+                                field=f"via_points[{self.n_via}].t", value=float(t_arr[0]))
         h_new = gmr_responsibilities(self.prior.gmm, t_arr)
-        d = self._d
-        k_new_new = self._cross(h_new, t_arr, h_new, t_arr) + cov[0]
-        k_new_old = self._cross(h_new, t_arr, self._h_v, self.via_times)             # (D, n D)
-        l21 = solve_triangular(self._chol, k_new_old.T, lower=True).T if self.n_via else np.empty((d, 0))
+        d, n = self._d, self.n_via * self._d
+        k_new_new = np.einsum("k,kab->ab", h_new[0] ** 2, self.prior.conditional) + cov[0]   # kappa(0) = 1
+        chol, w, alpha = self._chol[:n, :n], self._w[:n], self._alpha[:n]
+        # One kernel evaluation against the earlier via-points and the query grid together.
+        k_new_all = self._cross(h_new, t_arr, np.vstack([self._h_v[:self.n_via], self._h_q]),
+                                np.concatenate([self.via_times, self.query_times]))
+        k_new_old, k_new_q = k_new_all[:, :n], k_new_all[:, n:]                               # (D, n D), (D, N D)
+        l21 = _lower_solve(chol, k_new_old.T).T if n else np.empty((d, 0))
         schur = k_new_new - l21 @ l21.T
         try:
             l22 = np.linalg.cholesky(0.5 * (schur + schur.T))
         except np.linalg.LinAlgError:
             raise ModelError(f"via-point at t = {t_arr[0]!r} s makes the via-point covariance singular; give it a "
                              "larger covariance", field="via_points.covariance", value=cov[0].tolist()) from None
-        k_new_q = self._cross(h_new, t_arr, self._h_q, self.query_times)             # (D, N D)
-        w2 = solve_triangular(l22, k_new_q - l21 @ self._w, lower=True)
+        w2 = _lower_solve(l22, k_new_q - l21 @ w)
         residual = y[0] - prior_mean(self.prior, t_arr)[0]
-        alpha2 = solve_triangular(l22, residual - l21 @ self._alpha, lower=True)
-        n = self._chol.shape[0]
-        chol = np.zeros((n + d, n + d))
-        chol[:n, :n] = self._chol
-        chol[n:, :n] = l21
-        chol[n:, n:] = l22
-        self._chol = chol
-        self._w = np.vstack([self._w, w2])
-        self._alpha = np.concatenate([self._alpha, alpha2])
-        self._mean = self._mean + w2.T @ alpha2
-        self._cov = self._cov - w2.T @ w2
+        alpha2 = _lower_solve(l22, residual - l21 @ alpha)
+        self._reserve(n + d)
+        self._chol[n:n + d, :n] = l21
+        self._chol[n:n + d, n:n + d] = l22
+        self._w[n:n + d] = w2
+        self._alpha[n:n + d] = alpha2
+        self._h_v[self.n_via] = h_new[0]
+        self._mean += w2.T @ alpha2
+        self._cov -= w2.T @ w2
         self.via_times = np.append(self.via_times, t_arr)
         self.via_positions = np.vstack([self.via_positions, y])
         self.via_covariances = np.concatenate([self.via_covariances, cov])
-        self._h_v = np.vstack([self._h_v, h_new])
         return self
+
+    def _reserve(self, rows: int) -> None:
+        """Grow the factor buffers geometrically, so that additions cost amortised O(n^2), not a copy each."""
+        capacity = self._alpha.size
+        if rows <= capacity:
+            return
+        new = max(rows, 2 * capacity, 8 * self._d)
+        chol = np.zeros((new, new))
+        chol[:capacity, :capacity] = self._chol
+        w = np.zeros((new, self._w.shape[1]))
+        w[:capacity] = self._w
+        alpha = np.zeros(new)
+        alpha[:capacity] = self._alpha
+        h_v = np.zeros((new // self._d + 1, self._h_v.shape[1]))
+        h_v[:self._h_v.shape[0]] = self._h_v
+        self._chol, self._w, self._alpha, self._h_v = chol, w, alpha, h_v
 
     def add_via_points(self, times, positions, covariances=None) -> "MPGPRPosterior":
         """Add several via-points one after the other (validated together first). Returns self."""
@@ -401,9 +417,10 @@ class MPGPRPosterior:
         mean = prior_mean(self.prior, t)
         cov = np.einsum("nk,kab->nab", h ** 2, self.prior.conditional)
         if self.n_via:
-            k_vt = self._cross(self._h_v, self.via_times, h, t)                        # (n D, N D)
-            v = solve_triangular(self._chol, k_vt, lower=True)
-            mean = mean + (v.T @ self._alpha).reshape(-1, self._d)
+            n = self.n_via * self._d
+            k_vt = self._cross(self._h_v[:self.n_via], self.via_times, h, t)            # (n D, N D)
+            v = solve_triangular(self._chol[:n, :n], k_vt, lower=True)
+            mean = mean + (v.T @ self._alpha[:n]).reshape(-1, self._d)
             vv = v.reshape(v.shape[0], t.size, self._d)
             cov = cov - np.einsum("sna,snb->nab", vv, vv)
         return mean, cov
@@ -411,6 +428,14 @@ class MPGPRPosterior:
     def sample(self, n_samples: int, rng: np.random.Generator) -> np.ndarray:
         """Draw trajectories from the posterior at the query times, shape (n_samples, N, D)."""
         return sample_gaussian(self._mean, self._cov, n_samples, rng).reshape(n_samples, -1, self._d)
+
+
+def _lower_solve(lower: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """L^-1 rhs for lower-triangular L, straight through LAPACK (the scipy wrapper costs more than the solve)."""
+    x, info = dtrtrs(lower, rhs, lower=1)
+    if info != 0:
+        raise ModelError("singular triangular factor in the via-point update", field="via_points", value=int(info))
+    return x
 
 
 def sample_gaussian(mean: np.ndarray, cov: np.ndarray, n_samples: int, rng: np.random.Generator) -> np.ndarray:

@@ -1,0 +1,130 @@
+"""The paper's benchmark protocols as functions returning plain dicts (printing lives in the CLI).
+
+- :func:`table1`: RMSE and variability of MP-GPR, ProMP, KMP and GMR on every task folder of a data set.
+- :func:`viapoint_timing`: milliseconds per added via-point, MP-GPR incremental vs refit vs faithful KMP.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lfd.align import align_demos
+from lfd.demos import load_demo_dir, task_dirs
+from lfd.kmp import kmp_fit, kmp_insert_via_point, kmp_predict
+from lfd.metrics import rmse, variability, via_point_error
+from lfd.mpgpr import MPGPRPosterior, condition_batch, prior_mean
+from lfd.skill import METHODS, learn_skill, plan
+
+# Wu et al. 2021, Table 1 (participant 1, first five demos; M = 5 in the paper for every task).
+PAPER_TABLE1 = {
+    "reaching": {"rmse": {"promp": 1.717, "kmp": 1.735, "mpgpr": 1.723},
+                 "variability": {"promp": 0.365, "kmp": 1.070, "mpgpr": 0.173}},
+    "pushing": {"rmse": {"promp": 0.986, "kmp": 0.992, "mpgpr": 0.995},
+                "variability": {"promp": 0.193, "kmp": 0.645, "mpgpr": 0.099}},
+    "writing": {"rmse": {"promp": 0.195, "kmp": 0.216, "mpgpr": 0.214},
+                "variability": {"promp": 0.041, "kmp": 0.196, "mpgpr": 0.020}},
+    "pressing": {"rmse": {"promp": 0.583, "kmp": 0.587, "mpgpr": 0.591},
+                 "variability": {"promp": 0.110, "kmp": 0.409, "mpgpr": 0.059}},
+}
+# Paper section 4.3.2: seconds per added via-point, 100-point trajectory, 42 via-points.
+PAPER_MS_PER_VIA = {"kmp": 373.0, "mpgpr": 97.0}
+
+
+def evaluate_task(demos, n_points: int = 100, n_components: int = 4, kernels="matern52") -> dict:
+    """Fit every method on aligned demos and score it (paper eq. 9 and 10) without via-points.
+
+    Returns
+    -------
+    dict with M, fit_s (alignment + GMM + hyperparameters + ProMP), rmse and variability per method, and the
+    arrays needed for the figure (times, aligned demos, mean and covariance per method).
+    """
+    started = time.perf_counter()
+    aligned = align_demos(demos, n_points=n_points)
+    skill, stats = learn_skill(demos, aligned=aligned, n_components=n_components, kernels=kernels)
+    fit_s = time.perf_counter() - started
+    result = {"M": int(aligned.positions.shape[0]), "fit_s": fit_s, "fit": stats, "rmse": {}, "variability": {},
+              "times": aligned.times, "demos": aligned.positions, "plans": {}}
+    for method in METHODS:
+        p = plan(skill, method, aligned.times)
+        result["rmse"][method] = rmse(aligned.positions, p.mean)
+        result["variability"][method] = variability(p.covariance)
+        result["plans"][method] = p
+    return result
+
+
+def table1(data_dir: str | Path, max_demos: int = 5, progress=None, **kwargs) -> dict:
+    """Evaluate every task folder of ``data_dir`` on its first min(max_demos, available) demos.
+
+    Returns
+    -------
+    {"tasks": {task: evaluate_task(...)}}; ``progress(task, index, total)`` is called before each task.
+    """
+    tasks = task_dirs(data_dir)
+    out = {}
+    for i, folder in enumerate(tasks):
+        if progress:
+            progress(folder.name, i, len(tasks))
+        out[folder.name] = evaluate_task(load_demo_dir(folder, limit=max_demos), **kwargs)
+    return {"tasks": out}
+
+
+def offset_via_points(skill, n_via: int, offset_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """``n_via`` via-points at evenly spaced interior times, each the GMR mean shifted by ``offset_m`` metres
+    along the diagonal (1, ..., 1) / sqrt(D): a consistent corrective shift, as a user would demand."""
+    times = np.linspace(0.0, skill.duration, n_via + 2)[1:-1]
+    direction = np.ones(skill.n_outputs) / np.sqrt(skill.n_outputs)
+    return times, prior_mean(skill.prior, times) + offset_m * direction
+
+
+def viapoint_timing(skill, n_points: int = 100, n_via: int = 42, offset_m: float = 0.035,
+                    via_variance: float = 1e-6, repeats: int = 5) -> dict:
+    """Time adding ``n_via`` via-points one at a time, each followed by the posterior mean and covariance at
+    ``n_points`` times, for MP-GPR incremental, MP-GPR refit from scratch and faithful KMP (rebuild and invert
+    after every insertion), interleaved in one run; the best of ``repeats`` runs of each.
+
+    Returns
+    -------
+    dict with ms_per_via per method, ratios, and the via-point errors (mm) of the final MP-GPR posterior.
+    """
+    grid = np.linspace(0.0, skill.duration, n_points)
+    via_t, via_y = offset_via_points(skill, n_via, offset_m)
+    via_cov = np.broadcast_to(via_variance * np.eye(skill.n_outputs), (n_via, skill.n_outputs, skill.n_outputs))
+    reference = plan(skill, "gmr", grid)
+
+    def mpgpr_incremental():
+        posterior = MPGPRPosterior(skill.prior, grid)
+        for j in range(n_via):
+            posterior.add_via_point(via_t[j], via_y[j], via_cov[j])
+            _ = posterior.mean, posterior.covariance
+        return posterior
+
+    def mpgpr_refit():
+        for j in range(n_via):
+            condition_batch(skill.prior, grid, via_t[:j + 1], via_y[:j + 1], via_cov[:j + 1])
+
+    def kmp_faithful():
+        model = kmp_fit(grid, reference.mean, reference.covariance)
+        for j in range(n_via):
+            model = kmp_insert_via_point(model, via_t[j], via_y[j], via_cov[j])
+            kmp_predict(model, grid)
+        return model
+
+    runs = {"mpgpr": mpgpr_incremental, "mpgpr_refit": mpgpr_refit, "kmp": kmp_faithful}
+    best = {name: np.inf for name in runs}
+    for _ in range(repeats):
+        for name, run in runs.items():
+            started = time.perf_counter()
+            run()
+            best[name] = min(best[name], time.perf_counter() - started)
+    ms = {name: 1e3 * seconds / n_via for name, seconds in best.items()}
+    posterior = mpgpr_incremental()
+    at_via, _ = posterior.predict(via_t)
+    misses = via_point_error(via_y, at_via)
+    kmp_at_via, _ = kmp_predict(kmp_faithful(), via_t)
+    return {"n_points": n_points, "n_via": n_via, "offset_m": offset_m, "via_variance_m2": via_variance,
+            "ms_per_via": ms,
+            "ratio": {"kmp_over_mpgpr": ms["kmp"] / ms["mpgpr"], "refit_over_mpgpr": ms["mpgpr_refit"] / ms["mpgpr"]},
+            "via_error_mm": {"mpgpr_max": 1e3 * misses.max, "mpgpr_mean": 1e3 * misses.mean,
+                             "kmp_max": 1e3 * via_point_error(via_y, kmp_at_via).max}}
