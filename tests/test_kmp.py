@@ -48,6 +48,12 @@ def dense_kmp(times, means, covariances, query, *, sigma, ell, lam, lam_c, scale
     return np.array(out_mean), np.array(out_cov)
 
 
+def assert_predicts(model, query, expected_mean, expected_cov):
+    mean, cov = kmp_predict(model, query)
+    np.testing.assert_allclose(mean, expected_mean, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(cov, expected_cov, rtol=1e-6, atol=1e-9)
+
+
 @pytest.mark.parametrize("time_scale", [1.0, None, 0.5])
 def test_mean_and_covariance_equal_a_dense_solve(time_scale):
     rng = np.random.default_rng(0)
@@ -58,9 +64,7 @@ def test_mean_and_covariance_equal_a_dense_solve(time_scale):
     expected_mean, expected_cov = dense_kmp(
         times, means, covariances, query, sigma=0.05, ell=0.1, lam=0.1, lam_c=0.1, scale=scale
     )
-    mean, cov = kmp_predict(model, query)
-    np.testing.assert_allclose(mean, expected_mean, rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(cov, expected_cov, rtol=1e-6, atol=1e-9)
+    assert_predicts(model, query, expected_mean, expected_cov)
 
 
 def test_dense_solve_after_via_points_uses_the_grown_database():
@@ -82,9 +86,7 @@ def test_dense_solve_after_via_points_uses_the_grown_database():
         lam_c=0.7,
         scale=1.0,
     )
-    mean, cov = kmp_predict(grown, query)
-    np.testing.assert_allclose(mean, expected_mean, rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(cov, expected_cov, rtol=1e-6, atol=1e-9)
+    assert_predicts(grown, query, expected_mean, expected_cov)
 
 
 def test_insertion_replaces_within_the_threshold_and_appends_beyond():
@@ -179,9 +181,15 @@ def test_covariance_is_symmetric_psd(n_points, n_dims, n_via, lengthscale, seed)
     times, means, covariances = reference_database(rng, n_points=n_points, n_dims=n_dims, duration=3.0)
     model = kmp_fit(times, means, covariances, lengthscale=lengthscale, kernel_sigma=0.1)
     via_times = rng.uniform(0.0, 3.0, size=n_via)
+    query = np.linspace(-0.5, 3.5, 21)
     if np.unique(via_times).size == n_via:
-        model = kmp_condition(model, via_times, rng.normal(scale=0.1, size=(n_via, n_dims)))
-    _, cov = kmp_predict(model, np.linspace(-0.5, 3.5, 21))
+        via_positions = rng.normal(scale=0.1, size=(n_via, n_dims))
+        batch = kmp_condition_batch(model, via_times, via_positions)
+        model = kmp_condition(model, via_times, via_positions)
+        # One rebuild at the end equals rebuilding after every insertion.
+        for a, b in zip(kmp_predict(model, query), kmp_predict(batch, query)):
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8 * model.size / model.lambda_cov)
+    _, cov = kmp_predict(model, query)
     np.testing.assert_allclose(cov, cov.transpose(0, 2, 1), atol=1e-14)
     scale = model.size / model.lambda_cov * model.kernel_sigma**2
     assert np.min(np.linalg.eigvalsh(cov)) > -1e-8 * scale
