@@ -1,0 +1,107 @@
+"""One pick-and-place run in a scenario: nominal execution of the learned skill, and recovery when the
+obstacle stops it. Transport-agnostic: the planner decides whether lfd runs in-process or over Zenoh."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cell_sim.cell import GRASP_HANG, Cell
+from cell_sim.executor import Execution, Fault, check_path, track_path
+from cell_sim.recovery import (QUERY_POINTS, Planner, PlannedPath, Recovery, RecoveryTimeout, ViaPoints,
+                               corrective_via_points, geometric_via_points, recover)
+from cell_sim.scenario import Scenario
+from lfd.errors import InputError, RobocellError
+
+
+@dataclass
+class Nominal:
+    """The learned path executed as taught. status: completed | anomaly | fault."""
+
+    path: PlannedPath | None
+    execution: Execution | None
+    placed: bool = False
+    fault: Fault | None = None
+
+    @property
+    def collided(self) -> bool:
+        return self.execution is not None and self.execution.collided
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    method: str
+    via_source: str
+    nominal: Nominal
+    recovery: Recovery | None
+    timings: dict = field(default_factory=dict)
+
+
+def pick(cell: Cell, index: int) -> np.ndarray:
+    """Move above object ``index``, down to it and grasp it; the grasp position (3,) of the tool."""
+    grasp = cell.object_position(index) + (0.0, 0.0, GRASP_HANG)
+    cell.move_to(grasp + (0.0, 0.0, 0.06), seconds=0.6)
+    cell.move_to(grasp, seconds=0.5)
+    if cell.grasp_nearest() is None:
+        raise InputError(f"could not grasp object {index} at {np.round(grasp, 3).tolist()}", field="pick_index",
+                         value=index)
+    return cell.tool_position()
+
+
+def nominal_run(cell: Cell, planner: Planner, method: str, duration: float, *, stop_on_anomaly: bool = True
+                ) -> Nominal:
+    """Pick the scenario's object, plan the skill from the grasp (one via-point at t = 0), execute it."""
+    start = pick(cell, cell.scenario.pick_index)
+    query = np.linspace(0.0, duration, QUERY_POINTS)
+    try:
+        path = planner(method, query, np.array([0.0]), start[None, :])
+    except RecoveryTimeout as exc:
+        cell.hold()
+        return Nominal(None, None, fault=Fault("recovery_timeout", str(exc)))
+    fault = check_path(cell, path.times, path.mean)
+    if fault is not None:
+        cell.hold()
+        return Nominal(path, None, fault=fault)
+    if np.linalg.norm(path.mean[0] - start) > 0.005:  # a method that ignores the start via-point (gmr)
+        cell.move_to(path.mean[0], seconds=0.5)
+    execution = track_path(cell, path.times, path.mean, stop_on_anomaly=stop_on_anomaly)
+    placed = False
+    if execution.status == "completed":
+        held = cell.held
+        cell.release()
+        cell.step(int(0.8 / cell.dt))
+        placed = held is not None and cell.in_container(held)
+    return Nominal(path, execution, placed)
+
+
+def via_factory(source: str, cell: Cell, nominal: Nominal, rng: np.random.Generator):
+    """The via-point source for ``recover``: 'corrective' (a) or 'geometry' (b)."""
+    obstacle = cell.scenario.obstacle
+    times, mean = nominal.path.times, nominal.path.mean
+    if source == "geometry":
+        return lambda window, contact_z: geometric_via_points(times, mean, obstacle, window, contact_z=contact_z)
+    if source == "corrective":
+        return lambda window, contact_z: corrective_via_points(cell.scenario, cell.scenario.pick_index, times, mean,
+                                                               obstacle, window, contact_z=contact_z, rng=rng)
+    raise InputError(f"via-point source must be one of corrective, geometry; got {source!r}", field="via_source",
+                     value=source)
+
+
+def run_scenario(scenario: Scenario, planner: Planner, method: str, duration: float, *,
+                 via_source: str = "geometry", seed: int = 0, gui: bool = False) -> RunResult:
+    """The learned skill in ``scenario``: nominal run; if it stops on the obstacle, recovery."""
+    timings = {}
+    with Cell(scenario, gui=gui) as cell:
+        started = time.perf_counter()
+        nominal = nominal_run(cell, planner, method, duration)
+        timings["nominal_s"] = time.perf_counter() - started
+        recovery = None
+        if nominal.execution is not None and nominal.execution.status == "anomaly":
+            started = time.perf_counter()
+            recovery = recover(cell, planner, method, nominal.path.times, nominal.path.mean, nominal.execution,
+                               via_factory(via_source, cell, nominal, np.random.default_rng(seed)), duration)
+            timings["recovery_s"] = time.perf_counter() - started
+    return RunResult(scenario, method, via_source, nominal, recovery, timings)
