@@ -87,21 +87,28 @@ def _serve(keys: tuple[str, ...]) -> list[Grant]:
 def grants() -> dict[str, list[Grant]]:
     """What each identity may do; anything not granted here is denied (``default_permission: deny``).
 
-    - cell: put demonstrations and anomalies, query recovery plans and training;
+    - cell: put demonstrations (plain, or acknowledged as a get with payload) and anomalies, ask for
+      training and recovery plans;
     - store: subscribe to and serve demonstrations and skill models (it stores what the learner puts);
-    - learner: serve training, query demonstrations, put models (the only identity that may);
-    - recovery: serve recovery plans, query and subscribe to models;
+    - learner: serve training, read demonstrations and models, put models (the only one that may);
+    - recovery: serve recovery plans, read and subscribe to models;
     - everyone: liveliness tokens under ``alive/**``.
+
+    Known gap: acknowledged writes travel as queries with a payload on the same keys as reads, and
+    access control matches key expressions and message kinds, never payloads, so whoever may read a
+    key through the store's queryable can also send the store a write there (the learner a demo, the
+    recovery service a model). Moving acknowledged writes to keys of their own closes it;
+    tests/test_security.py keeps it visible as a strict xfail.
     """
-    demos, models, skills = ("demos/**",), ("skills/*/model",), ("skills/**",)
+    demos, models = ("demos/**",), ("skills/*/model",)
     train, plan = ("learner/train",), ("recovery/plan",)
     alive = [Grant(INGRESS, LIVELINESS_MESSAGES, ("alive/**",)),
              Grant(EGRESS, ("liveliness_token", "reply"), ("alive/**",))]
     return {
-        "cell": _publish(demos + ("anomalies/**",)) + _ask(plan + train) + alive,
-        "store": _subscribe(demos + skills) + _serve(demos + skills) + alive,
-        "learner": _serve(train) + _ask(demos) + _publish(models) + alive,
-        "recovery": _serve(plan) + _ask(skills) + _subscribe(models) + alive,
+        "cell": _publish(demos + ("anomalies/**",)) + _ask(demos + plan + train) + alive,
+        "store": _subscribe(demos + models) + _serve(demos + models) + alive,
+        "learner": _serve(train) + _ask(demos + models) + _publish(models) + alive,
+        "recovery": _serve(plan) + _ask(models) + _subscribe(models) + alive,
     }
 
 

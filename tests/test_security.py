@@ -258,6 +258,39 @@ def test_the_cell_cannot_subscribe_to_models(layout, listeners):
         subscriber.undeclare()
 
 
+def test_liveliness_tokens_are_seen_through_the_router(layout, listeners):
+    token = layout["sessions"]["store"].liveliness().declare_token(f"{ROOT}/alive/skill_store")
+    try:
+        deadline, seen = time.monotonic() + ARRIVE_S, []
+        while not seen and time.monotonic() < deadline:
+            replies = layout["sessions"]["cell"].liveliness().get(f"{ROOT}/alive/*", timeout=1.0)
+            seen = [str(reply.ok.key_expr) for reply in replies if reply.ok is not None]
+        assert seen == [f"{ROOT}/alive/skill_store"]
+    finally:
+        token.undeclare()
+
+
+@pytest.mark.xfail(strict=True, reason="acknowledged writes share the read keys: access control cannot "
+                                       "tell a get with payload from a read (see services.security.grants)")
+@pytest.mark.parametrize("writer, key", [("recovery", f"{ROOT}/skills/pick/model"),
+                                         ("learner", f"{ROOT}/demos/pick/from-learner")])
+def test_only_the_allowed_writer_reaches_the_store_write_queryable(layout, writer, key):
+    writes = []
+
+    def store_queryable(query: zenoh.Query) -> None:
+        if query.payload is not None:
+            writes.append(str(query.key_expr))
+        query.reply(query.key_expr, b"ack")
+
+    queryable = layout["sessions"]["store"].declare_queryable(key, store_queryable)
+    try:
+        time.sleep(0.2)
+        list(layout["sessions"][writer].get(key, payload=b"write", timeout=QUIET_S))
+    finally:
+        queryable.undeclare()
+    assert writes == []
+
+
 # --- the access-control table itself ----------------------------------------------------------
 
 
