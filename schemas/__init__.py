@@ -1,1 +1,12 @@
-"""robocell schemas."""
+"""robocell schemas: pydantic v2 models of every message and stored record (see schemas.messages)."""
+from schemas.base import MalformedPayloadError, Message, PayloadTooLargeError, SchemaVersionError
+from schemas.limits import SCHEMA_VERSION
+from schemas.messages import (ALL_MESSAGES, METHOD_NAMES, AnomalyEvent, Demonstration, DemoSummary, ErrorReply,
+                              ModelIndex, RecoveryPath, RecoveryRequest, SkillModel, StoreAck, TrainReply,
+                              TrainRequest, ViaPoint)
+
+__all__ = [
+    "ALL_MESSAGES", "METHOD_NAMES", "SCHEMA_VERSION", "AnomalyEvent", "Demonstration", "DemoSummary", "ErrorReply",
+    "MalformedPayloadError", "Message", "ModelIndex", "PayloadTooLargeError", "RecoveryPath", "RecoveryRequest",
+    "SchemaVersionError", "SkillModel", "StoreAck", "TrainReply", "TrainRequest", "ViaPoint",
+]

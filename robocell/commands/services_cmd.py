@@ -1,0 +1,270 @@
+"""`robocell up | serve | import | record | train | recover`: run the services and talk to them."""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+DEFAULT_PORT = 7447
+DEFAULT_DATA_DIR = "robocell-data"
+
+
+def _default_endpoint() -> str:
+    return f"tcp/127.0.0.1:{DEFAULT_PORT}"
+
+
+def _zenoh_options(parser) -> None:
+    from services.zenoh_session import add_zenoh_arguments
+
+    add_zenoh_arguments(parser)
+
+
+@contextmanager
+def _session(args):
+    """A Zenoh session from the command's options (default: connect to `robocell up` on loopback)."""
+    import zenoh
+
+    from services.zenoh_session import config_from_args
+
+    session = zenoh.open(config_from_args(args, default_connect=_default_endpoint()))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+@contextmanager
+def _stop_on_signals():
+    """An Event set by SIGINT or SIGTERM while the context is open."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _progress(done: int, total: int, what: str) -> None:
+    end = "\n" if done == total else ""
+    print(f"\r{what}: {done}/{total}", end=end, file=sys.stderr, flush=True)
+
+
+# -- up / serve -------------------------------------------------------------------------------------
+def cmd_up(args) -> int:
+    from services.launcher import launch_stack
+
+    service_options = {"learner": ["--retrain-interval", str(args.retrain_interval)]} if args.retrain_interval else {}
+    print(f"robocell: starting router on port {args.port} and {', '.join(('skill_store', 'learner', 'recovery'))}...",
+          file=sys.stderr, flush=True)
+    stack = launch_stack(args.data_dir, cell=args.cell, port=args.port, secure=args.secure,
+                         service_options=service_options)
+    try:
+        print(f"robocell: cell {args.cell} up at {stack.endpoint} (data in {Path(args.data_dir).resolve()}, "
+              f"logs in {stack.log_dir}); Ctrl-C stops all", file=sys.stderr, flush=True)
+        with _stop_on_signals() as stop:
+            while not stop.wait(0.5):
+                for name, process in list(stack.processes.items()):
+                    if process.poll() is not None:  # a crashed service is restarted, a cell runs for months
+                        print(f"robocell: {name} exited with {process.returncode}; restarting", file=sys.stderr)
+                        stack.start_service(name)
+    finally:
+        stack.stop()
+        print("robocell: stopped", file=sys.stderr)
+    return 0
+
+
+def cmd_serve(args) -> int:
+    from services.launcher import make_service
+    from services.runtime import run_until_signalled
+    import logging
+
+    from services.zenoh_session import config_from_args
+
+    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {args.service} %(levelname)s %(message)s")
+    config = config_from_args(args, default_connect=_default_endpoint())
+    data_dir = Path(args.data_dir)
+    return run_until_signalled(lambda session: make_service(args.service, session, args.cell, data_dir,
+                                                            retrain_interval=args.retrain_interval), config)
+
+
+# -- import / record --------------------------------------------------------------------------------
+def cmd_import(args) -> int:
+    from services.client import RobocellClient
+    from services.importer import demonstrations_from_path
+
+    demos = demonstrations_from_path(args.path, args.skill)
+    duplicates = 0
+    with _session(args) as session:
+        client = RobocellClient(session, args.cell)
+        for i, demo in enumerate(demos, start=1):
+            ack = client.put_demo(demo, ack=not args.no_ack)
+            duplicates += bool(ack and ack.duplicate)
+            _progress(i, len(demos), f"importing into {args.skill}")
+    note = f" ({duplicates} already stored)" if duplicates else ""
+    print(f"imported {len(demos)} demonstrations of {args.skill}{note}")
+    return 0
+
+
+def cmd_record(args) -> int:
+    from services.recorder import Recorder
+    from services.zenoh_session import Keys
+
+    keys = Keys(args.cell)
+    key = args.key or keys.everything
+    with _session(args) as session, _stop_on_signals() as stop:
+        recorder = Recorder(session, args.out, key, keys)
+        print(f"recording {key} to {args.out} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while not stop.wait(0.1):
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+        count = recorder.close()
+    print(f"recorded {count} messages to {args.out}")
+    return 0
+
+
+# -- train / recover --------------------------------------------------------------------------------
+def cmd_train(args) -> int:
+    from schemas import TrainRequest
+    from services.client import RobocellClient
+
+    names = args.kernel or ["matern52"]
+    kernels = names[0] if len(names) == 1 else names
+    request = TrainRequest.from_data({"skill": args.skill, "n_components": args.components, "kernels": kernels,
+                                      "duration": args.duration, "n_points": args.n_points,
+                                      "fit_hyperparameters": not args.no_fit, "seed": args.seed})
+    with _session(args) as session:
+        print(f"training {args.skill}...", file=sys.stderr, flush=True)
+        reply = RobocellClient(session, args.cell).train(request, timeout=args.timeout)
+    print(f"{reply.skill} version {reply.version}: {len(reply.demo_ids)} demos, K={reply.n_components}, "
+          f"kernels {','.join(reply.kernels)}, time range {reply.time_range[0]:g}..{reply.time_range[1]:g} s, "
+          f"trained in {reply.train_time_s:.2f} s")
+    return 0
+
+
+def parse_via(text: str) -> dict:
+    """``T,X,Y,Z[,...]`` -> a ViaPoint mapping (time in s, position in m)."""
+    from lfd.errors import InputError
+
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(f"--via {text!r} must be T,X,Y,Z numbers", field="via", value=text) from None
+    if len(values) < 2:
+        raise InputError(f"--via {text!r} needs a time and at least one coordinate", field="via", value=text)
+    return {"t": values[0], "position": values[1:]}
+
+
+def cmd_recover(args) -> int:
+    from schemas import RecoveryRequest
+    from services.client import RobocellClient
+
+    request = RecoveryRequest.from_data({"skill": args.skill, "via_points": [parse_via(v) for v in args.via],
+                                         "n_points": args.n_points, "method": args.method,
+                                         "model_version": args.version})
+    with _session(args) as session:
+        path = RobocellClient(session, args.cell).recover(request)
+    mean = path.mean_array()
+    print(f"{path.skill} v{path.model_version} {path.method}: {len(path.times)} points over "
+          f"{path.times[0]:g}..{path.times[-1]:g} s, computed in {path.compute_time_ms:.2f} ms")
+    print(f"start {mean[0].round(4).tolist()}  end {mean[-1].round(4).tolist()}")
+    if args.json:
+        Path(args.json).write_text(path.model_dump_json(indent=1))
+        print(f"wrote {args.json}")
+    if args.plot:
+        plot_recovery(path, request, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def plot_recovery(path, request, out: str) -> None:
+    """One panel per coordinate: mean with a one-standard-deviation band, via-points as dots."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    times, mean = path.times_array(), path.mean_array()
+    std = np.sqrt(np.maximum(np.diagonal(path.covariance_array(), axis1=1, axis2=2), 0.0))
+    dims = mean.shape[1]
+    fig, axes = plt.subplots(dims, 1, figsize=(7, 2.2 * dims), sharex=True, squeeze=False)
+    for d, ax in enumerate(axes[:, 0]):
+        ax.fill_between(times, mean[:, d] - std[:, d], mean[:, d] + std[:, d], alpha=0.3, label="±1 std")
+        ax.plot(times, mean[:, d], label=f"{path.method} mean")
+        for via in request.via_points:
+            ax.plot(via.t, via.position[d], "ko", ms=4)
+        ax.set_ylabel("xyz"[d] + " (m)" if dims <= 3 else f"y{d} (m)")
+    axes[-1, 0].set_xlabel("t (s)")
+    axes[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle(f"{path.skill} v{path.model_version}: recovery path")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+# -- registration -----------------------------------------------------------------------------------
+def register(sub) -> None:
+    from services.zenoh_session import SERVICE_NAMES
+
+    methods = ("mpgpr", "promp", "kmp", "gmr")
+
+    up = sub.add_parser("up", help="embedded Zenoh router + the three services as processes (Ctrl-C stops all)")
+    up.add_argument("--data-dir", default=DEFAULT_DATA_DIR, help=f"store data and logs (default ./{DEFAULT_DATA_DIR})")
+    up.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"router port on 127.0.0.1 (default {DEFAULT_PORT})")
+    up.add_argument("--cell", default="cell1")
+    up.add_argument("--secure", action="store_true", help="TLS, user/password and access control (services.security)")
+    up.add_argument("--retrain-interval", type=float, default=None, metavar="S",
+                    help="learner retrains skills with new demonstrations every S seconds")
+    up.set_defaults(func=cmd_up)
+
+    serve = sub.add_parser("serve", help="run one service until SIGINT/SIGTERM")
+    serve.add_argument("service", choices=SERVICE_NAMES)
+    serve.add_argument("--data-dir", default=str(Path(DEFAULT_DATA_DIR) / "store"), help="skill store data directory")
+    serve.add_argument("--retrain-interval", type=float, default=None, metavar="S",
+                       help="learner: retrain skills with new demonstrations every S seconds")
+    _zenoh_options(serve)
+    serve.set_defaults(func=cmd_serve)
+
+    imp = sub.add_parser("import", help="send demonstrations (CSV directory or MCAP file) to the skill store")
+    imp.add_argument("path", help="directory of t,x,y,z CSV files, or an .mcap file")
+    imp.add_argument("--skill", required=True)
+    imp.add_argument("--no-ack", action="store_true", help="plain puts, no acknowledgement")
+    _zenoh_options(imp)
+    imp.set_defaults(func=cmd_import)
+
+    rec = sub.add_parser("record", help="record matching Zenoh traffic to MCAP until stopped")
+    rec.add_argument("--out", required=True, help="output .mcap file")
+    rec.add_argument("--key", default=None, help="key expression (default robocell/<cell>/**)")
+    rec.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    _zenoh_options(rec)
+    rec.set_defaults(func=cmd_record)
+
+    train = sub.add_parser("train", help="train a new model version of a skill from its stored demonstrations")
+    train.add_argument("skill")
+    train.add_argument("--components", type=int, default=4, help="GMM components K (default 4)")
+    train.add_argument("--kernel", action="append", default=None,
+                       help="kernel name (se, matern12/32/52, matern:<nu>); once, or once per component")
+    train.add_argument("--duration", type=float, default=None, help="aligned duration in s (default: reference demo)")
+    train.add_argument("--n-points", type=int, default=100, help="alignment grid length (default 100)")
+    train.add_argument("--no-fit", action="store_true", help="skip the hyperparameter fit")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the learner")
+    _zenoh_options(train)
+    train.set_defaults(func=cmd_train)
+
+    recover = sub.add_parser("recover", help="ask the recovery service for a path through via-points")
+    recover.add_argument("skill")
+    recover.add_argument("--via", action="append", default=[], metavar="T,X,Y,Z", help="a via-point (repeatable)")
+    recover.add_argument("--method", choices=methods, default="mpgpr")
+    recover.add_argument("--n-points", type=int, default=100)
+    recover.add_argument("--version", type=int, default=None, help="model version (default latest)")
+    recover.add_argument("--plot", default=None, metavar="OUT.png")
+    recover.add_argument("--json", default=None, metavar="OUT.json")
+    _zenoh_options(recover)
+    recover.set_defaults(func=cmd_recover)
+

@@ -1,0 +1,170 @@
+"""The base of every robocell message: strict pydantic v2, JSON on the wire, errors in lfd's hierarchy."""
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints, ValidationError, field_validator
+
+from lfd.errors import InputError, describe
+from schemas import limits
+
+
+class PayloadTooLargeError(InputError):
+    """A payload is larger than the bound for its kind (schemas.limits)."""
+
+    code = "too_large"
+
+
+class MalformedPayloadError(InputError):
+    """A payload is not UTF-8 JSON at all."""
+
+    code = "malformed_json"
+
+
+class SchemaVersionError(InputError):
+    """A message carries a schema version this build does not speak."""
+
+    code = "schema_version"
+
+
+def _plain(value: Any) -> Any:
+    """Accept numpy arrays and scalars wherever a list of floats is expected."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+Name = Annotated[str, StringConstraints(pattern=limits.NAME_PATTERN)]
+Text = Annotated[str, StringConstraints(max_length=limits.MAX_TEXT_CHARS)]
+Vector = Annotated[list[float], BeforeValidator(_plain), Field(min_length=1, max_length=limits.MAX_DIM)]
+Matrix = Annotated[list[Vector], BeforeValidator(_plain), Field(min_length=1, max_length=limits.MAX_DIM)]
+Times = Annotated[list[float], BeforeValidator(_plain)]
+MetadataValue = str | bool | int | float | None
+Metadata = Annotated[dict[Annotated[str, StringConstraints(max_length=128)], MetadataValue],
+                     Field(max_length=limits.MAX_METADATA_ENTRIES)]
+
+
+def error_field(loc: tuple) -> str:
+    """Dotted field path of a pydantic error location: ('via_points', 3, 't') -> 'via_points[3].t'."""
+    text = ""
+    for part in loc:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text
+
+
+def check_increasing(times: list[float], field: str) -> None:
+    """Raise InputError unless ``times`` is strictly increasing (seconds)."""
+    for i in range(1, len(times)):
+        if not times[i] > times[i - 1]:
+            raise InputError(
+                f"{field} must be strictly increasing: {field}[{i}] = {times[i]!r} <= {times[i - 1]!r}",
+                field=f"{field}[{i}]", value=times[i])
+
+
+def check_rows(rows: list[list[float]], n_rows: int, field: str, width: int | None = None) -> int:
+    """Check a (n_rows, D) nested list has n_rows rows of one width; return that width D."""
+    if len(rows) != n_rows:
+        raise InputError(f"{field} has {len(rows)} rows, expected {n_rows} (one per time)",
+                         field=field, value=len(rows))
+    width = len(rows[0]) if width is None and rows else width
+    for i, row in enumerate(rows):
+        if len(row) != width:
+            raise InputError(f"{field}[{i}] has {len(row)} values, expected {width}",
+                             field=f"{field}[{i}]", value=len(row))
+    return width or 0
+
+
+def check_finite_tree(value: Any, field: str, depth: int = 0) -> None:
+    """Reject NaN/inf anywhere in a JSON-like tree and bound its nesting depth."""
+    if depth > limits.MAX_NESTING_DEPTH:
+        raise InputError(f"{field} is nested deeper than {limits.MAX_NESTING_DEPTH} levels", field=field)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise InputError(f"{field} must be finite, got {value!r}", field=field, value=value)
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            check_finite_tree(item, f"{field}.{key}", depth + 1)
+    elif isinstance(value, list):
+        # Rows of numbers are the common case: check them without recursing per element.
+        for i, item in enumerate(value):
+            if isinstance(item, (dict, list)) or (isinstance(item, float) and not math.isfinite(item)):
+                check_finite_tree(item, f"{field}[{i}]", depth + 1)
+
+
+class Message(BaseModel):
+    """Base of every message and stored record: strict, frozen, finite floats, versioned."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True, validate_default=False)
+
+    #: Largest payload in bytes this message may arrive in.
+    max_payload_bytes: ClassVar[int] = limits.MAX_REQUEST_BYTES
+
+    schema_version: int = limits.SCHEMA_VERSION
+
+    @field_validator("schema_version")
+    @classmethod
+    def _known_version(cls, value: int) -> int:
+        if value != limits.SCHEMA_VERSION:
+            raise ValueError(f"schema_version {value} is not supported (this build speaks {limits.SCHEMA_VERSION})")
+        return value
+
+    @classmethod
+    def from_payload(cls, payload: bytes | bytearray | memoryview | str | None):
+        """Parse and validate a wire payload.
+
+        Raises
+        ------
+        PayloadTooLargeError, MalformedPayloadError, SchemaVersionError, InputError
+            With ``.field`` naming the offending field (dotted path) and ``.value`` its value.
+        """
+        if payload is None:
+            raise MalformedPayloadError(f"{cls.__name__} payload is missing", field="payload")
+        size = len(payload)
+        if size > cls.max_payload_bytes:
+            raise PayloadTooLargeError(
+                f"{cls.__name__} payload of {size} bytes exceeds the limit of {cls.max_payload_bytes} bytes",
+                field="payload", value=size)
+        try:
+            return cls.model_validate_json(payload)
+        except ValidationError as exc:
+            raise input_error_from_validation(cls.__name__, exc) from None
+
+    @classmethod
+    def from_data(cls, data: dict):
+        """Validate an already-decoded mapping, with errors in lfd's hierarchy."""
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise input_error_from_validation(cls.__name__, exc) from None
+
+    def to_payload(self) -> bytes:
+        """The message as UTF-8 JSON bytes."""
+        return self.model_dump_json(exclude_none=False).encode()
+
+
+def input_error_from_validation(model_name: str, exc: ValidationError) -> InputError:
+    """Turn the first pydantic error into an InputError naming the field and the value."""
+    first = exc.errors(include_url=False)[0]
+    kind = first["type"]
+    field = error_field(first["loc"]) or "payload"
+    if kind == "json_invalid" or kind == "json_type":
+        return MalformedPayloadError(f"{model_name}: malformed JSON: {first['msg']}", field="payload")
+    original = (first.get("ctx") or {}).get("error")
+    if isinstance(original, InputError):  # raised by one of our own checks: keep its class and field
+        if not original.field or field.endswith(original.field):
+            prefixed = field
+        else:
+            prefixed = original.field if field == "payload" else f"{field}.{original.field}"
+        return type(original)(f"{model_name}: {original.message}", field=prefixed, value=original.value)
+    if field == "schema_version":
+        message = first["msg"].removeprefix("Value error, ")
+        return SchemaVersionError(f"{model_name}: {message}", field=field, value=first.get("input"))
+    value = first.get("input")
+    shown = "" if isinstance(value, (dict, list)) else f" (got {describe(value)})"
+    extra = f"; {len(exc.errors())} problems in all" if exc.error_count() > 1 else ""
+    return InputError(f"{model_name}: {field}: {first['msg']}{shown}{extra}", field=field,
+                      value=None if isinstance(value, (dict, list)) else value)

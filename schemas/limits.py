@@ -1,0 +1,58 @@
+"""Every size bound robocell enforces, in one place.
+
+Each message and stored record is checked against these before anything acts on it; a payload that
+breaks one gets an ErrorReply naming the bound (code ``too_large`` or ``invalid_input``). The README's
+"Limits" table is generated from this module's docstrings, so change the numbers here only.
+"""
+from __future__ import annotations
+
+#: Message schema version carried by every message and stored record.
+SCHEMA_VERSION = 1
+
+#: Largest payload (bytes) any queryable or subscriber parses. Checked before JSON decoding.
+MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
+#: Largest request payload (bytes) for small requests (TrainRequest, RecoveryRequest, queries).
+MAX_REQUEST_BYTES = 1024 * 1024
+
+#: Samples (time steps) in one demonstration.
+MAX_SAMPLES_PER_DEMO = 20_000
+#: Demonstrations stored per skill; the store refuses further ones.
+MAX_DEMOS_PER_SKILL = 10_000
+#: Demonstrations one training uses (the most recent ones when the skill has more).
+MAX_TRAIN_DEMOS = 50
+#: Output dimension D of positions and via-points.
+MAX_DIM = 16
+#: Via-points in one RecoveryRequest.
+MAX_VIA_POINTS = 64
+#: Query times in one RecoveryRequest (and points in a RecoveryPath).
+MAX_QUERY_POINTS = 2_000
+#: GMM components of a skill.
+MAX_COMPONENTS = 32
+#: Contact points in one AnomalyEvent.
+MAX_CONTACT_POINTS = 256
+#: Entries in a free-form metadata mapping.
+MAX_METADATA_ENTRIES = 64
+#: Characters of a free-form text field (source, message, metadata value).
+MAX_TEXT_CHARS = 2_000
+#: Nesting depth of the lfd skill parameters embedded in a SkillModel.
+MAX_NESTING_DEPTH = 8
+
+#: Skill names, demo ids, robot names and service names: safe as a Zenoh key chunk and a file name.
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"
+
+
+def limits_table() -> list[tuple[str, object, str]]:
+    """The limits as (name, value, description) rows, for the README and `robocell --help`."""
+    import inspect
+    import sys
+
+    source = inspect.getsource(sys.modules[__name__])
+    rows, comment = [], ""
+    for line in source.splitlines():
+        if line.startswith("#: "):
+            comment = line[3:]
+        elif comment and " = " in line and line.split(" = ")[0].isupper():
+            name = line.split(" = ")[0]
+            rows.append((name, globals()[name], comment))
+            comment = ""
+    return rows

@@ -1,0 +1,324 @@
+"""Every message robocell sends over Zenoh and every record it stores.
+
+Arrays travel as nested JSON lists of floats (seconds, metres); shapes are checked here, so a service
+never sees a ragged or non-finite array. Each class accepts numpy arrays for its array fields.
+"""
+from __future__ import annotations
+
+from typing import Annotated, Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import Field, StringConstraints, field_validator, model_validator
+
+from lfd.errors import InputError, ViaPointError
+from schemas import limits
+from schemas.base import (Matrix, Message, Metadata, Name, Text, Times, Vector, check_finite_tree,
+                          check_increasing, check_rows)
+
+Method = Literal["mpgpr", "promp", "kmp", "gmr"]
+#: Methods in the order lfd.skill.METHODS lists them.
+METHOD_NAMES: tuple[str, ...] = ("mpgpr", "promp", "kmp", "gmr")
+KernelName = Annotated[str, StringConstraints(pattern=r"^(se|matern12|matern32|matern52|matern:[0-9.eE+\-]+)$")]
+ErrorCode = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]{0,63}$")]
+
+
+class Demonstration(Message):
+    """One demonstration of a skill: end-effector positions over time.
+
+    times : (N,) s, strictly increasing. positions : (N, D) m. orientations : (N, 4) quaternions
+    (x, y, z, w), optional.
+    """
+
+    max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
+
+    skill: Name
+    demo_id: Name
+    times: Annotated[Times, Field(min_length=2, max_length=limits.MAX_SAMPLES_PER_DEMO)]
+    positions: Annotated[list[Vector], Field(min_length=2, max_length=limits.MAX_SAMPLES_PER_DEMO)]
+    orientations: Annotated[list[Annotated[list[float], Field(min_length=4, max_length=4)]],
+                            Field(max_length=limits.MAX_SAMPLES_PER_DEMO)] | None = None
+    source: Text = "unknown"
+    metadata: Metadata = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _shapes(self) -> "Demonstration":
+        check_increasing(self.times, "times")
+        check_rows(self.positions, len(self.times), "positions")
+        if self.orientations is not None:
+            check_rows(self.orientations, len(self.times), "orientations", width=4)
+        return self
+
+    @property
+    def dim(self) -> int:
+        """Output dimension D."""
+        return len(self.positions[0])
+
+    def times_array(self) -> np.ndarray:
+        """(N,) float64 seconds."""
+        return np.asarray(self.times, dtype=float)
+
+    def positions_array(self) -> np.ndarray:
+        """(N, D) float64 metres."""
+        return np.asarray(self.positions, dtype=float)
+
+
+class DemoSummary(Message):
+    """What the store lists about one stored demonstration."""
+
+    skill: Name
+    demo_id: Name
+    n_samples: int
+    dim: int
+    duration: float
+    source: Text = "unknown"
+    stored_unix: float = 0.0
+
+
+class StoreAck(Message):
+    """The skill store's acknowledgement: the item is durable on disk (or already was: duplicate)."""
+
+    kind: Literal["demo", "model"]
+    skill: Name
+    demo_id: Name | None = None
+    version: int | None = None
+    duplicate: bool = False
+
+
+class TrainRequest(Message):
+    """Ask the learner to train (a new version of) a skill from the store's demonstrations."""
+
+    skill: Name
+    n_components: Annotated[int, Field(ge=1, le=limits.MAX_COMPONENTS)] = 4
+    kernels: KernelName | Annotated[list[KernelName], Field(min_length=1, max_length=limits.MAX_COMPONENTS)] = "matern52"
+    duration: Annotated[float, Field(gt=0.0, le=3600.0)] | None = None
+    n_points: Annotated[int, Field(ge=10, le=limits.MAX_QUERY_POINTS)] = 100
+    fit_hyperparameters: bool = True
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+    demo_ids: Annotated[list[Name], Field(min_length=2, max_length=limits.MAX_TRAIN_DEMOS)] | None = None
+
+    @model_validator(mode="after")
+    def _kernels_per_component(self) -> "TrainRequest":
+        if isinstance(self.kernels, list) and len(self.kernels) != self.n_components:
+            raise InputError(f"kernels lists {len(self.kernels)} names for {self.n_components} components",
+                             field="kernels", value=len(self.kernels))
+        return self
+
+
+class TrainReply(Message):
+    """Summary of a newly stored model version."""
+
+    skill: Name
+    version: Annotated[int, Field(ge=1)]
+    demo_ids: list[Name]
+    n_components: int
+    kernels: list[KernelName]
+    time_range: tuple[float, float]
+    fit_statistics: dict[str, float] = Field(default_factory=dict)
+    train_time_s: float
+
+
+class SkillModel(Message):
+    """One stored version of a learned skill.
+
+    ``parameters`` is exactly ``lfd.skill.Skill.to_dict()``; the other fields summarise it for readers
+    that do not run lfd (GMM sizes, kernels, hyperparameters, time range) and record its provenance.
+    """
+
+    max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
+
+    skill: Name
+    version: Annotated[int, Field(ge=1)]
+    created_unix: float
+    demo_ids: Annotated[list[Name], Field(min_length=1, max_length=limits.MAX_TRAIN_DEMOS)]
+    n_components: Annotated[int, Field(ge=1, le=limits.MAX_COMPONENTS)]
+    dim: Annotated[int, Field(ge=1, le=limits.MAX_DIM)]
+    kernels: Annotated[list[KernelName], Field(min_length=1, max_length=limits.MAX_COMPONENTS)]
+    lengthscales: Annotated[list[float], Field(min_length=1, max_length=limits.MAX_COMPONENTS)]
+    noise: Vector
+    time_range: tuple[float, float]
+    n_points: int
+    fit_statistics: dict[Annotated[str, StringConstraints(max_length=128)], float] = Field(default_factory=dict)
+    train_request: TrainRequest | None = None
+    parameters: dict[str, Any]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "SkillModel":
+        start, end = self.time_range
+        if not end > start:
+            raise InputError(f"time_range must have end > start, got {self.time_range!r}", field="time_range",
+                             value=self.time_range)
+        check_finite_tree(self.parameters, "parameters")
+        for name, values in (("kernels", self.kernels), ("lengthscales", self.lengthscales)):
+            if len(values) != self.n_components:
+                raise InputError(f"{name} has {len(values)} entries for {self.n_components} components",
+                                 field=name, value=len(values))
+        return self
+
+
+class ViaPoint(Message):
+    """A position the recovered path must pass at time t (s), optionally with a (D, D) covariance (m^2)."""
+
+    t: float
+    position: Vector
+    covariance: Matrix | None = None
+
+    @field_validator("covariance")
+    @classmethod
+    def _symmetric(cls, value: list[list[float]] | None) -> list[list[float]] | None:
+        if value is None:
+            return None
+        dim = len(value)
+        check_rows(value, dim, "covariance", width=dim)
+        matrix = np.asarray(value)
+        if not np.allclose(matrix, matrix.T, rtol=1e-9, atol=1e-12):
+            raise ViaPointError("covariance must be symmetric", field="covariance", value=value)
+        if np.linalg.eigvalsh(matrix).min() < -1e-12 * max(1.0, float(np.abs(matrix).max())):
+            raise ViaPointError("covariance must be positive semi-definite", field="covariance", value=value)
+        return value
+
+    @model_validator(mode="after")
+    def _covariance_matches(self) -> "ViaPoint":
+        if self.covariance is not None and len(self.covariance) != len(self.position):
+            raise ViaPointError(f"covariance is {len(self.covariance)}x{len(self.covariance)} for a "
+                                f"{len(self.position)}-dimensional position", field="covariance",
+                                value=len(self.covariance))
+        return self
+
+
+class RecoveryRequest(Message):
+    """Ask for a recovery path through via-points.
+
+    query_times : (N,) s, strictly increasing; when omitted, ``n_points`` evenly spaced times over the
+    model's time range. ``model_version`` None means the latest model of the skill.
+    """
+
+    skill: Name
+    via_points: Annotated[list[ViaPoint], Field(max_length=limits.MAX_VIA_POINTS)] = Field(default_factory=list)
+    query_times: Annotated[Times, Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)] | None = None
+    n_points: Annotated[int, Field(ge=2, le=limits.MAX_QUERY_POINTS)] = 100
+    method: Method = "mpgpr"
+    model_version: Annotated[int, Field(ge=1)] | None = None
+    request_id: Annotated[str, StringConstraints(max_length=128)] | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "RecoveryRequest":
+        if self.query_times is not None:
+            check_increasing(self.query_times, "query_times")
+        seen: dict[float, int] = {}
+        for i, via in enumerate(self.via_points):
+            if len(via.position) != len(self.via_points[0].position):
+                raise ViaPointError(f"via_points[{i}] has {len(via.position)} coordinates, via_points[0] has "
+                                    f"{len(self.via_points[0].position)}", field=f"via_points[{i}].position",
+                                    value=len(via.position))
+            if via.t in seen:
+                raise ViaPointError(f"via_points[{i}] and via_points[{seen[via.t]}] are both at t = {via.t!r}",
+                                    field=f"via_points[{i}].t", value=via.t)
+            seen[via.t] = i
+        return self
+
+    def via_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(n,) times, (n, D) positions and (n, D, D) covariances or None when none is given.
+
+        A via-point without covariance gets None only when all of them lack one; mixing is refused.
+        """
+        times = np.array([v.t for v in self.via_points], dtype=float)
+        positions = np.array([v.position for v in self.via_points], dtype=float).reshape(len(times), -1)
+        given = [v.covariance is not None for v in self.via_points]
+        if not any(given):
+            return times, positions, None
+        if not all(given):
+            first = given.index(False)
+            raise ViaPointError("either every via-point has a covariance or none has",
+                                field=f"via_points[{first}].covariance", value=None)
+        return times, positions, np.array([v.covariance for v in self.via_points], dtype=float)
+
+
+class RecoveryPath(Message):
+    """The answer to a RecoveryRequest.
+
+    times : (N,) s. mean : (N, D) m. covariance : (N, D, D) m^2.
+    """
+
+    max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
+
+    skill: Name
+    method: Method
+    model_version: int
+    times: Annotated[Times, Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
+    mean: Annotated[list[Vector], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
+    covariance: Annotated[list[Matrix], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
+    compute_time_ms: float
+    request_id: Annotated[str, StringConstraints(max_length=128)] | None = None
+
+    @model_validator(mode="after")
+    def _shapes(self) -> "RecoveryPath":
+        check_increasing(self.times, "times")
+        dim = check_rows(self.mean, len(self.times), "mean")
+        if len(self.covariance) != len(self.times):
+            raise InputError(f"covariance has {len(self.covariance)} matrices for {len(self.times)} times",
+                             field="covariance", value=len(self.covariance))
+        for i, matrix in enumerate(self.covariance):
+            check_rows(matrix, dim, f"covariance[{i}]", width=dim)
+        return self
+
+    def mean_array(self) -> np.ndarray:
+        """(N, D) metres."""
+        return np.asarray(self.mean, dtype=float)
+
+    def covariance_array(self) -> np.ndarray:
+        """(N, D, D) square metres."""
+        return np.asarray(self.covariance, dtype=float)
+
+    def times_array(self) -> np.ndarray:
+        """(N,) seconds."""
+        return np.asarray(self.times, dtype=float)
+
+
+class AnomalyEvent(Message):
+    """A robot met an anomaly (a collision) while executing a skill."""
+
+    robot: Name
+    kind: Literal["collision", "tracking_error", "other"] = "collision"
+    skill: Name | None = None
+    t: float = Field(ge=0.0, description="time into the skill's execution, s")
+    stamp_unix: float
+    position: Vector = Field(description="end-effector position at detection, m")
+    contact_points: Annotated[list[Vector], Field(max_length=limits.MAX_CONTACT_POINTS)] = Field(default_factory=list)
+    message: Text = ""
+    metadata: Metadata = Field(default_factory=dict)
+
+
+class ErrorReply(Message):
+    """What every queryable answers with ``reply_err``: the failed check, the field and its value."""
+
+    code: ErrorCode
+    message: Annotated[str, StringConstraints(max_length=4 * limits.MAX_TEXT_CHARS)]
+    field: Annotated[str, StringConstraints(max_length=256)] | None = None
+    value: Annotated[str, StringConstraints(max_length=256)] | None = None
+
+    @classmethod
+    def from_exception(cls, exc: BaseException) -> "ErrorReply":
+        """ErrorReply of any exception; RobocellErrors keep their code, field and value."""
+        from lfd.errors import RobocellError, describe
+
+        if isinstance(exc, RobocellError):
+            value = None if exc.value is None else describe(exc.value, limit=200)
+            return cls(code=exc.code, message=exc.message[: 4 * limits.MAX_TEXT_CHARS],
+                       field=None if exc.field is None else str(exc.field)[:256], value=value)
+        return cls(code="internal_error", message=f"{type(exc).__name__}: {exc}"[: limits.MAX_TEXT_CHARS])
+
+
+class ModelIndex(Message):
+    """The versions of a skill's model the store holds."""
+
+    skill: Name
+    versions: list[int]
+
+
+#: Every schema exported to schemas/json/, by file stem.
+ALL_MESSAGES: dict[str, type[Message]] = {
+    cls.__name__: cls
+    for cls in (Demonstration, DemoSummary, StoreAck, TrainRequest, TrainReply, SkillModel, ViaPoint,
+                RecoveryRequest, RecoveryPath, AnomalyEvent, ErrorReply, ModelIndex)
+}
+

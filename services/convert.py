@@ -1,0 +1,57 @@
+"""Conversions between wire messages (schemas) and lfd objects; the only place that knows both."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lfd.demos import Demo
+from lfd.skill import Plan, Skill
+from schemas import Demonstration, RecoveryPath, SkillModel, TrainRequest
+
+
+def demo_of(message: Demonstration) -> Demo:
+    """The lfd Demo of a Demonstration (name = demo id)."""
+    return Demo(message.times_array(), message.positions_array(), message.demo_id)
+
+
+def demonstration_of(demo: Demo, skill: str, demo_id: str | None = None, source: str = "unknown",
+                     metadata: dict | None = None) -> Demonstration:
+    """A Demonstration message of an lfd Demo; the demo id defaults to the demo's name (file stem)."""
+    demo_id = demo_id or Path(demo.name).stem or "demo"
+    return Demonstration(skill=skill, demo_id=demo_id, times=demo.times, positions=demo.positions,
+                         source=source, metadata=metadata or {})
+
+
+def _numbers(stats: dict) -> dict[str, float]:
+    """Fit statistics as floats (booleans as 0/1), dropping anything that is not a finite number."""
+    out = {}
+    for key, value in stats.items():
+        if isinstance(value, (bool, int, float, np.number)) and np.isfinite(float(value)):
+            out[str(key)] = float(value)
+    return out
+
+
+def skill_model_of(skill: Skill, stats: dict, *, name: str, version: int, demo_ids: list[str],
+                   request: TrainRequest | None = None) -> SkillModel:
+    """The SkillModel record of a learned skill: lfd's ``to_dict()`` plus a readable summary."""
+    parameters = skill.to_dict()
+    return SkillModel(skill=name, version=version, created_unix=time.time(), demo_ids=demo_ids,
+                      n_components=len(parameters["kernels"]), dim=skill.n_outputs,
+                      kernels=parameters["kernels"], lengthscales=parameters["lengthscales"],
+                      noise=parameters["noise"], time_range=skill.time_range, n_points=skill.n_points,
+                      fit_statistics=_numbers(stats), train_request=request, parameters=parameters)
+
+
+def skill_of(model: SkillModel) -> Skill:
+    """The lfd Skill a SkillModel embeds."""
+    return Skill.from_dict(model.parameters)
+
+
+def recovery_path_of(plan: Plan, *, skill: str, model_version: int, compute_time_ms: float,
+                     request_id: str | None = None) -> RecoveryPath:
+    """The RecoveryPath message of an lfd Plan."""
+    return RecoveryPath(skill=skill, method=plan.method, model_version=model_version, times=plan.times,
+                        mean=plan.mean, covariance=plan.covariance, compute_time_ms=compute_time_ms,
+                        request_id=request_id)

@@ -1,0 +1,35 @@
+"""Read demonstrations to import: a directory of CSV files (lfd.demos) or an MCAP file."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from lfd.demos import load_demo_dir
+from lfd.errors import InputError
+from schemas import Demonstration
+from services.convert import demonstration_of
+from services.mcap_files import iter_bag
+
+DEMO_SCHEMA = "robocell.Demonstration"
+
+
+def demonstrations_from_path(path: str | Path, skill: str) -> list[Demonstration]:
+    """Every demonstration in ``path`` as a message of ``skill``.
+
+    A directory: its ``*.csv`` files (columns t,x,y,z[,...]), demo id = file stem. An ``.mcap`` file:
+    every robocell.Demonstration message in it (a store file or a recording), renamed to ``skill``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        demos = load_demo_dir(path)
+        return [demonstration_of(demo, skill, source=f"csv:{Path(demo.name).name or path.name}") for demo in demos]
+    if path.suffix == ".mcap" and path.is_file():
+        found = []
+        for _topic, schema, data, _stamp in iter_bag(path):
+            if schema == DEMO_SCHEMA:
+                record = Demonstration.from_payload(data).model_dump()
+                found.append(Demonstration.from_data({**record, "skill": skill}))
+        if not found:
+            raise InputError(f"{path} holds no {DEMO_SCHEMA} message", field="path", value=str(path))
+        return found
+    raise InputError(f"{path} is neither a directory of CSV demonstrations nor an .mcap file", field="path",
+                     value=str(path))

@@ -1,0 +1,208 @@
+"""The embedded cell: a Zenoh router on loopback and the three services, for `robocell up`, tests and the demo.
+
+``start_stack`` opens the router in this process and starts each service as a subprocess
+(``robocell serve SERVICE --connect ...``), or in this process with ``processes=False``; it returns
+once every service has declared its liveliness token.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import zenoh
+
+from services.client import RobocellClient
+from services.errors import ServiceUnavailableError
+from services.zenoh_session import (DEFAULT_CELL, SERVICE_NAMES, free_tcp_port, loopback_endpoint, open_router,
+                                    zenoh_config)
+
+#: Identity (services.security) of each service in the secure layout.
+SECURE_IDENTITY = {"skill_store": "store", "learner": "learner", "recovery": "recovery"}
+STOP_TIMEOUT_S = 10.0
+START_TIMEOUT_S = 60.0
+
+
+@dataclass
+class Stack:
+    """A running embedded cell. ``endpoint`` is where clients connect (``tcp/127.0.0.1:PORT``)."""
+
+    data_dir: Path
+    cell: str
+    port: int
+    endpoint: str
+    router: zenoh.Session
+    secure_configs: dict[str, Path] | None = None
+    processes: dict[str, subprocess.Popen] = field(default_factory=dict)
+    in_process: dict[str, tuple[zenoh.Session, object]] = field(default_factory=dict)
+    log_dir: Path | None = None
+    service_options: dict[str, list[str]] = field(default_factory=dict)
+
+    def client_config(self) -> zenoh.Config:
+        """A zenoh.Config that connects a client to this stack's router (the cell's identity when secure)."""
+        if self.secure_configs is not None:
+            from services.security import load_zenoh_config
+
+            return load_zenoh_config(self.secure_configs["cell"])
+        return zenoh_config(connect=[self.endpoint])
+
+    def service_args(self, name: str) -> list[str]:
+        """Command-line of ``robocell serve NAME`` for this stack."""
+        if self.secure_configs is not None:
+            zenoh_args = ["--zenoh-config", str(self.secure_configs[SECURE_IDENTITY[name]])]
+        else:
+            zenoh_args = ["--connect", self.endpoint]
+        args = [sys.executable, "-m", "robocell.cli", "serve", name, *zenoh_args, "--cell", self.cell]
+        if name == "skill_store":
+            args += ["--data-dir", str(self.data_dir / "store")]
+        return args + self.service_options.get(name, [])
+
+    def start_service(self, name: str) -> subprocess.Popen:
+        """Start (or restart) one service as a subprocess; its stderr goes to ``log_dir/NAME.log``."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = (self.log_dir / f"{name}.log").open("ab")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        process = subprocess.Popen(self.service_args(name), stdout=log, stderr=subprocess.STDOUT, env=env)
+        log.close()
+        self.processes[name] = process
+        return process
+
+    def kill_service(self, name: str, sig: int = signal.SIGKILL) -> None:
+        """Send ``sig`` to a service process and wait for it to exit (for fault tests)."""
+        process = self.processes.pop(name)
+        process.send_signal(sig)
+        process.wait(timeout=STOP_TIMEOUT_S)
+
+    def wait_ready(self, services=SERVICE_NAMES, timeout: float = START_TIMEOUT_S) -> None:
+        """Wait for the liveliness tokens; raise with the service's log tail when one died or never came."""
+        client = RobocellClient(self.router, self.cell)
+        deadline = time.monotonic() + timeout
+        while True:
+            missing = set(services) - client.alive_services(timeout=1.0)
+            if not missing:
+                return
+            for name in missing:
+                process = self.processes.get(name)
+                if process is not None and process.poll() is not None:
+                    raise ServiceUnavailableError(f"service {name} exited with code {process.returncode}:\n"
+                                                  f"{self.log_tail(name)}", field="service", value=name)
+            if time.monotonic() > deadline:
+                tails = "\n".join(f"--- {n}:\n{self.log_tail(n)}" for n in sorted(missing))
+                raise ServiceUnavailableError(f"services not alive after {timeout} s: {sorted(missing)}\n{tails}",
+                                              field="service", value=sorted(missing))
+            time.sleep(0.05)
+
+    def log_tail(self, name: str, lines: int = 30) -> str:
+        path = self.log_dir / f"{name}.log" if self.log_dir else None
+        if path is None or not path.exists():
+            return "(no log)"
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+
+    def stop(self) -> None:
+        """SIGINT every service (they shut down cleanly), kill any that linger, close the router."""
+        for process in self.processes.values():
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        for process in self.processes.values():
+            try:
+                process.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        self.processes.clear()
+        for session, service in self.in_process.values():
+            service.close()
+            session.close()
+        self.in_process.clear()
+        if not self.router.is_closed():
+            self.router.close()
+
+
+def make_service(name: str, session: zenoh.Session, cell: str, data_dir: Path | None = None,
+                 retrain_interval: float | None = None):
+    """A service object by name (not started)."""
+    if name == "skill_store":
+        from services.skill_store import SkillStoreService
+
+        return SkillStoreService(session, data_dir, cell)
+    if name == "learner":
+        from services.learner import LearnerService
+
+        return LearnerService(session, cell, retrain_interval=retrain_interval)
+    if name == "recovery":
+        from services.recovery import RecoveryService
+
+        return RecoveryService(session, cell)
+    raise ValueError(f"unknown service {name!r}; use one of {', '.join(SERVICE_NAMES)}")
+
+
+@contextlib.contextmanager
+def start_stack(data_dir: str | Path, *, cell: str = DEFAULT_CELL, port: int | None = None, secure: bool = False,
+                processes: bool = True, services=SERVICE_NAMES,
+                service_options: dict[str, list[str]] | None = None) -> Iterator[Stack]:
+    """Run the embedded cell while the context is open; stops everything on exit (even on error).
+
+    Parameters
+    ----------
+    data_dir : the store's data lives in ``data_dir/store``, service logs in ``data_dir/logs``, the
+        secure layout's certificates in ``data_dir/certs``.
+    port : router port on 127.0.0.1 (default: a free one).
+    secure : TLS + user/password + access control (services.security), as `robocell up --secure`.
+    processes : services as subprocesses (default) or as sessions in this process.
+    services : which services to start.
+    service_options : extra `robocell serve` options per service (subprocesses only).
+    """
+    stack = launch_stack(data_dir, cell=cell, port=port, secure=secure, processes=processes, services=services,
+                         service_options=service_options)
+    try:
+        yield stack
+    finally:
+        stack.stop()
+
+
+def launch_stack(data_dir: str | Path, *, cell: str = DEFAULT_CELL, port: int | None = None, secure: bool = False,
+                 processes: bool = True, services=SERVICE_NAMES,
+                 service_options: dict[str, list[str]] | None = None) -> Stack:
+    """Start the embedded cell and return it; the caller must call ``stop()`` (prefer start_stack)."""
+    data_dir = Path(data_dir)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    port = port or free_tcp_port()
+    secure_paths = None
+    if secure:
+        from services.security import make_dev_credentials, open_secure_router
+
+        cert_dir = data_dir / "certs"
+        if not (cert_dir / "ca.pem").exists():
+            make_dev_credentials(cert_dir)
+        router, secure_paths = open_secure_router(cert_dir, port, cell=cell)
+        endpoint = f"tls/127.0.0.1:{port}"
+    else:
+        endpoint = loopback_endpoint(port)
+        router = open_router(endpoint)
+    stack = Stack(data_dir=data_dir, cell=cell, port=port, endpoint=endpoint, router=router,
+                  secure_configs=secure_paths, log_dir=data_dir / "logs", service_options=service_options or {})
+    try:
+        for name in services:
+            if processes:
+                stack.start_service(name)
+            else:
+                session = zenoh.open(stack.client_config() if not secure else _service_config(stack, name))
+                service = make_service(name, session, cell, data_dir / "store")
+                stack.in_process[name] = (session, service.start())
+        stack.wait_ready(services)
+    except BaseException:
+        stack.stop()
+        raise
+    return stack
+
+
+def _service_config(stack: Stack, name: str) -> zenoh.Config:
+    from services.security import load_zenoh_config
+
+    return load_zenoh_config(stack.secure_configs[SECURE_IDENTITY[name]])

@@ -1,0 +1,127 @@
+"""Learner service: TrainRequest -> demonstrations from the store -> lfd.skill.learn_skill -> new model version.
+
+The new SkillModel is stored through the store's acknowledged path, then also put on its key so that
+recovery services switch to it at once. With ``retrain_interval`` set, the learner polls the store and
+retrains a skill (with the settings of its latest model) when demonstrations it was not trained on
+have arrived.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import zenoh
+
+from lfd.errors import DemonstrationError
+from lfd.skill import learn_skill
+from schemas import SkillModel, TrainReply, TrainRequest
+from schemas.limits import MAX_TRAIN_DEMOS
+from services.client import RobocellClient
+from services.convert import demo_of, skill_model_of
+from services.errors import ConflictError, NotFoundError, ServiceError
+from services.runtime import JSON, Replies, Service, query_payload
+from services.zenoh_session import DEFAULT_CELL
+
+log = logging.getLogger("robocell.learner")
+
+#: How often a version conflict (another learner stored the same version first) is retried.
+VERSION_RETRIES = 5
+
+
+class LearnerService(Service):
+    name = "learner"
+
+    def __init__(self, session: zenoh.Session, cell: str = DEFAULT_CELL, retrain_interval: float | None = None):
+        super().__init__(session, cell)
+        self.client = RobocellClient(session, cell)
+        self.retrain_interval = retrain_interval
+        self._train_lock = threading.Lock()  # one training at a time, whichever path asked
+        self._stop = threading.Event()
+        self._poller: threading.Thread | None = None
+
+    def declare(self) -> None:
+        self.queryable(self.keys.train, self._on_train, offload=True)
+        if self.retrain_interval:
+            self._poller = threading.Thread(target=self._poll_for_new_demos, name="learner-retrain", daemon=True)
+            self._poller.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._poller is not None:
+            self._poller.join(timeout=10)
+        super().close()
+
+    def _on_train(self, query: zenoh.Query) -> Replies:
+        request = TrainRequest.from_payload(query_payload(query))
+        return [(str(query.key_expr), self.train(request))]
+
+    def train(self, request: TrainRequest) -> TrainReply:
+        """Fetch the demonstrations, learn, store the new version; returns its summary."""
+        with self._train_lock:
+            started = time.perf_counter()
+            demo_ids = self._select_demos(request)
+            demos = [demo_of(self.client.get_demo(request.skill, demo_id)) for demo_id in demo_ids]
+            skill, stats = learn_skill(demos, n_components=request.n_components, kernels=request.kernels,
+                                       duration=request.duration, n_points=request.n_points,
+                                       fit_hyperparameters_=request.fit_hyperparameters, seed=request.seed)
+            model = None
+            for _attempt in range(VERSION_RETRIES):
+                model = skill_model_of(skill, stats, name=request.skill, version=self._next_version(request.skill),
+                                       demo_ids=demo_ids, request=request)
+                try:
+                    self.client.put_model(model)
+                    break
+                except ServiceError as exc:
+                    if exc.code != ConflictError.code:
+                        raise
+            else:
+                raise ConflictError(f"could not store a new version of {request.skill!r} after {VERSION_RETRIES} "
+                                    "attempts: other learners keep taking the next version", field="version",
+                                    value=model.version)
+            self.session.put(self.keys.model(request.skill), model.to_payload(), encoding=JSON)
+            log.info("trained %s version %d on %d demos", request.skill, model.version, len(demo_ids))
+            return TrainReply(skill=request.skill, version=model.version, demo_ids=demo_ids,
+                              n_components=model.n_components, kernels=model.kernels, time_range=model.time_range,
+                              fit_statistics=model.fit_statistics, train_time_s=time.perf_counter() - started)
+
+    def _select_demos(self, request: TrainRequest) -> list[str]:
+        stored = [s.demo_id for s in self.client.list_demos(request.skill)]
+        if request.demo_ids is not None:
+            missing = sorted(set(request.demo_ids) - set(stored))
+            if missing:
+                raise NotFoundError(f"skill {request.skill!r} has no demonstration {missing[0]!r}",
+                                    field="demo_ids", value=missing[0])
+            return list(request.demo_ids)
+        if not stored:
+            raise NotFoundError(f"unknown skill {request.skill!r}: the store has no demonstrations for it",
+                                field="skill", value=request.skill)
+        if len(stored) < 2:
+            raise DemonstrationError(f"skill {request.skill!r} has {len(stored)} demonstration; training needs "
+                                     "at least 2", field="skill", value=len(stored))
+        return stored[-MAX_TRAIN_DEMOS:]
+
+    def _next_version(self, skill: str) -> int:
+        try:
+            return max(self.client.model_versions(skill)) + 1
+        except ServiceError as exc:
+            if exc.code != NotFoundError.code:
+                raise
+            return 1
+
+    def _poll_for_new_demos(self) -> None:
+        while not self._stop.wait(self.retrain_interval):
+            try:
+                self.retrain_stale_skills()
+            except Exception:
+                log.exception("retrain poll failed")
+
+    def retrain_stale_skills(self) -> list[TrainReply]:
+        """Retrain every skill whose latest model misses some stored demonstrations."""
+        replies = []
+        for model in self.client.query(self.keys.model("*"), SkillModel):
+            stored = {s.demo_id for s in self.client.list_demos(model.skill)}
+            if stored - set(model.demo_ids) and len(stored) >= 2:
+                settings = (model.train_request or TrainRequest(skill=model.skill)).model_copy(update={"demo_ids": None})
+                replies.append(self.train(settings))
+        return replies

@@ -1,0 +1,149 @@
+"""MCAP reading and writing: demonstration files of the skill store and bag logs of Zenoh traffic.
+
+Every channel carrying a robocell message has a ``jsonschema`` schema (the message's JSON Schema) and
+``json`` messages, so Foxglove and any MCAP reader open the files and plot the samples.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import IO, Iterator
+
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from lfd.errors import InputError
+from schemas import AnomalyEvent, Demonstration, Message, SkillModel
+from schemas.limits import SCHEMA_VERSION
+
+DEMO_TOPIC = "/robocell/demonstration"
+SAMPLE_TOPIC = "/robocell/demonstration/samples"
+PROFILE = "robocell"
+
+#: One sample of a demonstration, as its own message so that Foxglove plots positions over time.
+SAMPLE_SCHEMA = {
+    "title": "DemoSample",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number", "description": "time since the demonstration's start, s"},
+        "position": {"type": "array", "items": {"type": "number"}, "description": "m"},
+        "orientation": {"type": "array", "items": {"type": "number"}, "description": "quaternion x, y, z, w"},
+    },
+    "required": ["t", "position"],
+}
+
+
+def _schema_bytes(cls: type[Message]) -> bytes:
+    return json.dumps(cls.model_json_schema()).encode()
+
+
+class McapLog:
+    """An MCAP writer that registers one JSON-schema channel per topic on first use.
+
+    ``log(topic, message)`` accepts a robocell Message (typed channel) or raw bytes (schemaless channel,
+    message encoding given by ``encoding``).
+    """
+
+    def __init__(self, stream: IO[bytes]):
+        self._writer = Writer(stream)
+        self._writer.start(profile=PROFILE, library="robocell")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence = 0
+        self.count = 0
+
+    def _schema_id(self, name: str, data: bytes) -> int:
+        if name not in self._schemas:
+            self._schemas[name] = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
+        return self._schemas[name]
+
+    def _channel_id(self, topic: str, schema_name: str | None, schema_data: bytes | None, encoding: str) -> int:
+        if topic not in self._channels:
+            schema_id = 0 if schema_name is None else self._schema_id(schema_name, schema_data)
+            self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding=encoding,
+                                                                  schema_id=schema_id)
+        return self._channels[topic]
+
+    def log(self, topic: str, message: Message | bytes, log_time_ns: int | None = None, *,
+            encoding: str = "json") -> None:
+        if isinstance(message, Message):
+            name = f"robocell.{type(message).__name__}"
+            channel = self._channel_id(topic, name, _schema_bytes(type(message)), "json")
+            data = message.to_payload()
+        else:
+            channel = self._channel_id(topic, None, None, encoding)
+            data = bytes(message)
+        self.log_raw(channel, data, log_time_ns)
+
+    def log_json(self, topic: str, schema_name: str, schema: dict, record: dict, log_time_ns: int) -> None:
+        channel = self._channel_id(topic, schema_name, json.dumps(schema).encode(), "json")
+        self.log_raw(channel, json.dumps(record).encode(), log_time_ns)
+
+    def log_raw(self, channel: int, data: bytes, log_time_ns: int | None) -> None:
+        stamp = time.time_ns() if log_time_ns is None else log_time_ns
+        self._writer.add_message(channel_id=channel, log_time=stamp, data=data, publish_time=stamp,
+                                 sequence=self._sequence)
+        self._sequence += 1
+        self.count += 1
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name=name, data=data)
+
+    def finish(self) -> None:
+        self._writer.finish()
+
+
+def write_demo_mcap(stream: IO[bytes], demo: Demonstration, stored_ns: int | None = None) -> None:
+    """Write one demonstration: the whole message, then one message per sample (for plotting)."""
+    start = time.time_ns() if stored_ns is None else stored_ns
+    log = McapLog(stream)
+    log.metadata("robocell", {"skill": demo.skill, "demo_id": demo.demo_id, "schema_version": str(SCHEMA_VERSION),
+                              "kind": "demonstration"})
+    log.log(DEMO_TOPIC, demo, start)
+    for i, t in enumerate(demo.times):
+        sample = {"t": t, "position": demo.positions[i]}
+        if demo.orientations is not None:
+            sample["orientation"] = demo.orientations[i]
+        log.log_json(SAMPLE_TOPIC, "robocell.DemoSample", SAMPLE_SCHEMA, sample, start + int(round(t * 1e9)))
+    log.finish()
+
+
+def read_demo_mcap(path: str | Path) -> Demonstration:
+    """Read back a demonstration written by write_demo_mcap (CRCs checked).
+
+    Raises
+    ------
+    InputError
+        When the file is not a complete robocell demonstration MCAP (truncated, corrupt, other content).
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as stream:
+            reader = make_reader(stream, validate_crcs=True)
+            if reader.get_summary() is None:  # no summary: the writer never finished
+                raise InputError(f"{path.name} is incomplete (no MCAP summary)", field="file", value=str(path))
+            for _schema, _channel, message in reader.iter_messages(topics=[DEMO_TOPIC]):
+                return Demonstration.from_payload(message.data)
+    except InputError:
+        raise
+    except Exception as exc:  # the mcap reader's own errors: truncation, bad magic, CRC mismatch
+        raise InputError(f"{path.name} is not a readable MCAP file: {type(exc).__name__}: {exc}", field="file",
+                         value=str(path)) from None
+    raise InputError(f"{path.name} has no {DEMO_TOPIC} message", field="file", value=str(path))
+
+
+#: Message class of each kind of key (second chunk after robocell/<cell>/), for typed bag channels.
+MESSAGE_OF_KEY_KIND: dict[str, type[Message]] = {
+    "demos": Demonstration,
+    "skills": SkillModel,
+    "anomalies": AnomalyEvent,
+}
+
+
+def iter_bag(path: str | Path) -> Iterator[tuple[str, str | None, bytes, int]]:
+    """(topic, schema name or None, data, log_time_ns) of every message of an MCAP file, in log order."""
+    with Path(path).open("rb") as stream:
+        for schema, channel, message in make_reader(stream).iter_messages():
+            yield channel.topic, (schema.name if schema else None), message.data, message.log_time
+

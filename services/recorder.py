@@ -1,0 +1,66 @@
+"""Bag recorder: every sample on a key expression, written to MCAP as it arrives (`robocell record`).
+
+Samples of robocell messages (demonstrations, models, anomalies) go to a typed JSON-schema channel
+named by their key; anything else, or a payload that fails validation, to a raw channel ``<key>#raw``.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from lfd.errors import RobocellError
+from services.mcap_files import MESSAGE_OF_KEY_KIND, McapLog
+from services.zenoh_session import Keys
+
+
+class Recorder:
+    """Subscribe to ``key`` and log every sample to ``out`` until ``close()``."""
+
+    def __init__(self, session: zenoh.Session, out: str | Path, key: str, keys: Keys):
+        self.out = Path(out)
+        self.keys = keys
+        self._stream = self.out.open("wb")
+        self._log = McapLog(self._stream)
+        self._log.metadata("robocell", {"kind": "recording", "key": key, "started_unix": repr(time.time())})
+        self._lock = threading.Lock()
+        self._closed = False
+        self._subscriber = session.declare_subscriber(key, self._on_sample)
+
+    @property
+    def count(self) -> int:
+        return self._log.count
+
+    def _message_class(self, key: str):
+        try:
+            return MESSAGE_OF_KEY_KIND.get(self.keys.chunks(key)[0])
+        except RobocellError:
+            return None
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key, data, stamp = str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()
+        message_class = self._message_class(key)
+        message = None
+        if message_class is not None:
+            try:
+                message = message_class.from_payload(data)
+            except RobocellError:
+                message = None
+        with self._lock:
+            if self._closed:
+                return
+            if message is not None:
+                self._log.log(key, message, stamp)
+            else:
+                self._log.log(f"{key}#raw", data, stamp, encoding="application/octet-stream")
+
+    def close(self) -> int:
+        """Stop recording, finish the file; returns the number of messages written."""
+        self._subscriber.undeclare()
+        with self._lock:
+            self._closed = True
+            self._log.finish()
+            self._stream.close()
+        return self._log.count

@@ -1,0 +1,103 @@
+"""Recovery service: RecoveryRequest -> lfd.skill.plan on the skill's latest model -> RecoveryPath.
+
+Models come from the skill store on first use and are cached; every model put on
+``robocell/<cell>/skills/<skill>/model`` (the learner announces each new version there) replaces the
+cached one when its version is newer, so requests follow new versions without a restart.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict
+
+import numpy as np
+import zenoh
+
+from lfd.errors import ViaPointError
+from lfd.skill import Skill, plan
+from schemas import RecoveryPath, RecoveryRequest, SkillModel
+from services.client import RobocellClient
+from services.convert import recovery_path_of, skill_of
+from services.runtime import Replies, Service, query_payload
+from services.zenoh_session import DEFAULT_CELL
+
+log = logging.getLogger("robocell.recovery")
+
+#: Explicitly requested older versions kept in memory.
+PINNED_CACHE_SIZE = 16
+
+
+def query_times_of(request: RecoveryRequest, skill: Skill) -> np.ndarray:
+    """(N,) seconds: the request's query times, or ``n_points`` evenly spaced over the model's time range."""
+    if request.query_times is not None:
+        return np.asarray(request.query_times, dtype=float)
+    start, end = skill.time_range
+    return np.linspace(start, end, request.n_points)
+
+
+def plan_recovery(request: RecoveryRequest, model: SkillModel, skill: Skill) -> RecoveryPath:
+    """The RecoveryPath answering ``request`` with ``skill`` (the lfd Skill of ``model``)."""
+    started = time.perf_counter()
+    via_times, via_positions, via_covariances = request.via_arrays()
+    if via_positions.size and via_positions.shape[1] != model.dim:
+        raise ViaPointError(f"via-points have {via_positions.shape[1]} coordinates, skill {model.skill!r} has "
+                            f"{model.dim}", field="via_points[0].position", value=via_positions.shape[1])
+    result = plan(skill, request.method, query_times_of(request, skill), via_times, via_positions, via_covariances)
+    elapsed_ms = (time.perf_counter() - started) * 1e3
+    return recovery_path_of(result, skill=model.skill, model_version=model.version, compute_time_ms=elapsed_ms,
+                            request_id=request.request_id)
+
+
+class RecoveryService(Service):
+    name = "recovery"
+
+    def __init__(self, session: zenoh.Session, cell: str = DEFAULT_CELL):
+        super().__init__(session, cell)
+        self.client = RobocellClient(session, cell)
+        self._lock = threading.Lock()
+        self._latest: dict[str, tuple[SkillModel, Skill]] = {}
+        self._pinned: OrderedDict[tuple[str, int], tuple[SkillModel, Skill]] = OrderedDict()
+
+    def declare(self) -> None:
+        self.queryable(self.keys.recovery, self._on_plan)
+        self.subscriber(self.keys.model("*"), self._on_model_put)
+
+    def _on_model_put(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._remember(SkillModel.from_payload(sample.payload.to_bytes()))
+
+    def _remember(self, model: SkillModel) -> tuple[SkillModel, Skill]:
+        entry = (model, skill_of(model))
+        with self._lock:
+            current = self._latest.get(model.skill)
+            if current is None or model.version > current[0].version:
+                self._latest[model.skill] = entry
+                log.info("recovery now uses %s version %d", model.skill, model.version)
+        return entry
+
+    def model_for(self, skill: str, version: int | None = None) -> tuple[SkillModel, Skill]:
+        """The (record, lfd Skill) to plan with: cached, else fetched from the store (NotFound passes through)."""
+        with self._lock:
+            if version is None and skill in self._latest:
+                return self._latest[skill]
+            latest = self._latest.get(skill)
+            if latest is not None and latest[0].version == version:
+                return latest
+            if (skill, version) in self._pinned:
+                self._pinned.move_to_end((skill, version))
+                return self._pinned[(skill, version)]
+        model = self.client.get_model(skill, version)
+        if version is None:
+            return self._remember(model)
+        entry = (model, skill_of(model))
+        with self._lock:
+            self._pinned[(skill, version)] = entry
+            while len(self._pinned) > PINNED_CACHE_SIZE:
+                self._pinned.popitem(last=False)
+        return entry
+
+    def _on_plan(self, query: zenoh.Query) -> Replies:
+        request = RecoveryRequest.from_payload(query_payload(query))
+        model, skill = self.model_for(request.skill, request.model_version)
+        return [(str(query.key_expr), plan_recovery(request, model, skill))]

@@ -1,0 +1,152 @@
+"""What every service shares: answering queries with ErrorReply on failure, liveliness, clean shutdown."""
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, Iterable
+
+import zenoh
+
+from lfd.errors import RobocellError
+from schemas import ErrorReply, Message
+from services.zenoh_session import DEFAULT_CELL, Keys
+
+log = logging.getLogger("robocell.services")
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+#: A query handler returns the replies to send: (key expression, message) pairs.
+Replies = Iterable[tuple[str, Message]]
+QueryHandler = Callable[[zenoh.Query], Replies]
+SampleHandler = Callable[[zenoh.Sample], None]
+
+
+def query_payload(query: zenoh.Query) -> bytes | None:
+    """The query's payload bytes, or None for a plain get."""
+    payload = query.payload
+    return None if payload is None else payload.to_bytes()
+
+
+def answer(query: zenoh.Query, handler: QueryHandler) -> None:
+    """Run ``handler`` and send its replies; any failure becomes one ``reply_err`` with an ErrorReply.
+
+    Never raises: a service survives any input.
+    """
+    try:
+        for key, message in handler(query):
+            query.reply(key, message.to_payload(), encoding=JSON)
+    except RobocellError as exc:
+        log.info("%s: %s (field %s)", query.key_expr, exc.message, exc.field)
+        _reply_err(query, ErrorReply.from_exception(exc))
+    except Exception as exc:  # a bug, not bad input: log it loudly, answer, keep serving
+        log.exception("internal error answering %s", query.key_expr)
+        _reply_err(query, ErrorReply.from_exception(exc))
+    finally:
+        query.drop()
+
+
+def _reply_err(query: zenoh.Query, reply: ErrorReply) -> None:
+    try:
+        query.reply_err(reply.to_payload(), encoding=JSON)
+    except Exception:  # the querier may be gone; nothing else to tell
+        log.exception("could not send an error reply to %s", query.key_expr)
+
+
+def guarded(handler: SampleHandler, what: str) -> SampleHandler:
+    """Wrap a subscriber callback so that bad samples are logged, never raised into Zenoh."""
+
+    def callback(sample: zenoh.Sample) -> None:
+        try:
+            handler(sample)
+        except RobocellError as exc:
+            log.warning("%s: dropped sample on %s: %s (field %s)", what, sample.key_expr, exc.message, exc.field)
+        except Exception:
+            log.exception("%s: internal error on sample %s", what, sample.key_expr)
+
+    return callback
+
+
+class Service:
+    """Base of the three services: declares queryables and subscribers, then the liveliness token.
+
+    Subclasses implement ``declare()`` using ``self.queryable`` and ``self.subscriber``. Handlers that
+    take long (training) pass ``offload=True`` and run on the service's worker thread so that Zenoh's
+    threads stay free.
+    """
+
+    name = "service"
+
+    def __init__(self, session: zenoh.Session, cell: str = DEFAULT_CELL):
+        self.session = session
+        self.keys = Keys(cell)
+        self._declared: list = []
+        self._token = None
+        self._workers: ThreadPoolExecutor | None = None
+
+    def declare(self) -> None:  # pragma: no cover - every service overrides
+        raise NotImplementedError
+
+    def queryable(self, key: str, handler: QueryHandler, *, offload: bool = False) -> None:
+        if offload and self._workers is None:
+            self._workers = ThreadPoolExecutor(max_workers=1, thread_name_prefix=self.name)
+
+        def callback(query: zenoh.Query) -> None:
+            if offload:
+                self._workers.submit(answer, query, handler)
+            else:
+                answer(query, handler)
+
+        self._declared.append(self.session.declare_queryable(key, callback))
+
+    def subscriber(self, key: str, handler: SampleHandler) -> None:
+        self._declared.append(self.session.declare_subscriber(key, guarded(handler, self.name)))
+
+    def start(self) -> "Service":
+        """Declare everything, then the liveliness token that tells others this service is ready."""
+        self.declare()
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+        log.info("%s ready on %s", self.name, self.keys.root)
+        return self
+
+    def close(self) -> None:
+        """Undeclare the token first (others stop sending), finish queued work, then undeclare the rest."""
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        if self._workers is not None:
+            self._workers.shutdown(wait=True)
+            self._workers = None
+        for entity in reversed(self._declared):
+            try:
+                entity.undeclare()
+            except Exception:  # the session may already be closed
+                pass
+        self._declared.clear()
+
+    def __enter__(self) -> "Service":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def run_until_signalled(service_factory: Callable[[zenoh.Session], Service], config: zenoh.Config) -> int:
+    """Open a session, start the service, serve until SIGINT or SIGTERM, then shut down cleanly."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    session = zenoh.open(config)
+    try:
+        service = service_factory(session).start()
+        print(f"robocell: {service.name} serving {service.keys.root} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+        while not stop.wait(0.5):
+            pass
+        service.close()
+        print(f"robocell: {service.name} stopped", file=sys.stderr, flush=True)
+        return 0
+    finally:
+        session.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -1,0 +1,281 @@
+"""The skill store's files: demonstrations as MCAP, model versions as JSON, written durably.
+
+Layout under the data directory::
+
+    demos/<skill>/<demo_id>.mcap     one demonstration (services.mcap_files)
+    models/<skill>/v000001.json      one validated SkillModel version
+    quarantine/                      files found unreadable at start, with a .reason.txt beside each
+
+A write goes to a temporary file in the same directory, is fsynced, then hard-linked to its final name
+(which fails if that name exists, so nothing is ever overwritten) and the directory is fsynced. Only
+then is it acknowledged. At start the index is rebuilt from disk: a temporary file left by a crash is
+recovered when complete (it was never acknowledged, but it is kept) and quarantined otherwise.
+"""
+from __future__ import annotations
+
+import io
+import logging
+import os
+import re
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lfd.errors import InputError
+from schemas import Demonstration, DemoSummary, SkillModel, StoreAck
+from schemas.limits import MAX_DEMOS_PER_SKILL
+from services.errors import ConflictError, LimitExceededError, NotFoundError
+from services.mcap_files import read_demo_mcap, write_demo_mcap
+
+log = logging.getLogger("robocell.store")
+
+TEMP_SUFFIX = ".tmp"
+MODEL_FILE = re.compile(r"^v(\d{6,})\.json$")
+
+
+def model_file_name(version: int) -> str:
+    return f"v{version:06d}.json"
+
+
+def fsync_directory(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_durably(path: Path, data: bytes) -> bool:
+    """Write ``data`` to ``path`` atomically and durably, never replacing an existing file.
+
+    Returns False (and writes nothing) when ``path`` already exists.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}{TEMP_SUFFIX}")
+    with temp.open("wb") as stream:
+        stream.write(data)
+        stream.flush()
+        os.fsync(stream.fileno())
+    try:
+        os.link(temp, path)  # atomic, and fails instead of overwriting
+    except FileExistsError:
+        return False
+    finally:
+        temp.unlink(missing_ok=True)
+    fsync_directory(path.parent)
+    return True
+
+
+def demo_bytes(demo: Demonstration) -> bytes:
+    buffer = io.BytesIO()
+    write_demo_mcap(buffer, demo)
+    return buffer.getvalue()
+
+
+def summarize(demo: Demonstration, stored_unix: float) -> DemoSummary:
+    return DemoSummary(skill=demo.skill, demo_id=demo.demo_id, n_samples=len(demo.times), dim=demo.dim,
+                       duration=demo.times[-1] - demo.times[0], source=demo.source, stored_unix=stored_unix)
+
+
+@dataclass
+class RebuildReport:
+    """What the start-up scan found."""
+
+    demos: int = 0
+    models: int = 0
+    recovered: list[Path] = field(default_factory=list)
+    quarantined: list[Path] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+class SkillRepository:
+    """Demonstrations and model versions on disk, with an in-memory index. Thread-safe."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.demo_dir = self.root / "demos"
+        self.model_dir = self.root / "models"
+        self.quarantine_dir = self.root / "quarantine"
+        self._lock = threading.RLock()
+        self._demos: dict[str, dict[str, DemoSummary]] = {}
+        self._models: dict[str, dict[int, Path]] = {}
+        self._latest: dict[str, SkillModel] = {}
+        self.report = self.rebuild()
+
+    # -- start-up ---------------------------------------------------------------------------------
+    def rebuild(self) -> RebuildReport:
+        """Rebuild the index from disk, recovering or quarantining what a crash left behind."""
+        started = time.perf_counter()
+        report = RebuildReport()
+        with self._lock:
+            self._demos.clear()
+            self._models.clear()
+            self._latest.clear()
+            for directory in (self.demo_dir, self.model_dir):
+                directory.mkdir(parents=True, exist_ok=True)
+            for temp in sorted(self.root.glob(f"*/*/.*{TEMP_SUFFIX}")):
+                self._recover_temp(temp, report)
+            for path in sorted(self.demo_dir.glob("*/*.mcap")):
+                self._index_demo_file(path, report)
+            for path in sorted(self.model_dir.glob("*/*.json")):
+                self._index_model_file(path, report)
+        report.demos = sum(len(d) for d in self._demos.values())
+        report.models = sum(len(m) for m in self._models.values())
+        report.seconds = time.perf_counter() - started
+        if report.recovered or report.quarantined:
+            log.warning("store rebuild: recovered %d, quarantined %d file(s) in %s", len(report.recovered),
+                        len(report.quarantined), self.quarantine_dir)
+        return report
+
+    def _read_any(self, path: Path) -> Demonstration | SkillModel:
+        if path.parent.parent == self.demo_dir:
+            return read_demo_mcap(path)
+        return SkillModel.from_payload(path.read_bytes())
+
+    def _recover_temp(self, temp: Path, report: RebuildReport) -> None:
+        final = temp.with_name(temp.name[1:].rsplit(".", 2)[0])  # .NAME.<id>.tmp -> NAME
+        try:
+            record = self._read_any(temp)
+            self._check_name(final, record)
+        except InputError as exc:
+            self._quarantine(temp, f"incomplete write left by a crash: {exc.message}", report)
+            return
+        if not final.exists():
+            os.replace(temp, final)
+            fsync_directory(final.parent)
+            report.recovered.append(final)
+            log.warning("recovered %s from an unfinished write", final)
+        elif self._read_any(final) == record:
+            temp.unlink()  # crash between link and unlink: the data is in the final file
+        else:
+            self._quarantine(temp, f"differs from the stored {final.name}", report)
+
+    def _check_name(self, path: Path, record: Demonstration | SkillModel) -> None:
+        if isinstance(record, Demonstration):
+            expected = (path.parent.name, path.stem)
+            found = (record.skill, record.demo_id)
+        else:
+            expected = (path.parent.name, path.name)
+            found = (record.skill, model_file_name(record.version))
+        if expected != found:
+            raise InputError(f"{path.name} holds {found}, its path says {expected}", field="file", value=str(path))
+
+    def _index_demo_file(self, path: Path, report: RebuildReport) -> None:
+        try:
+            demo = read_demo_mcap(path)
+            self._check_name(path, demo)
+        except InputError as exc:
+            self._quarantine(path, exc.message, report)
+            return
+        self._demos.setdefault(demo.skill, {})[demo.demo_id] = summarize(demo, path.stat().st_mtime)
+
+    def _index_model_file(self, path: Path, report: RebuildReport) -> None:
+        try:
+            model = SkillModel.from_payload(path.read_bytes())
+            self._check_name(path, model)
+        except (InputError, OSError) as exc:
+            self._quarantine(path, getattr(exc, "message", str(exc)), report)
+            return
+        self._remember_model(model, path)
+
+    def _quarantine(self, path: Path, reason: str, report: RebuildReport) -> None:
+        self.quarantine_dir.mkdir(parents=True, exist_ok=True)
+        stamp = time.strftime("%Y%m%dT%H%M%S")
+        target = self.quarantine_dir / f"{stamp}-{path.parent.parent.name}-{path.parent.name}-{path.name.lstrip('.')}"
+        os.replace(path, target)
+        target.with_name(target.name + ".reason.txt").write_text(f"{path}\n{reason}\n")
+        fsync_directory(self.quarantine_dir)
+        report.quarantined.append(target)
+        log.warning("quarantined %s: %s", path, reason)
+
+    # -- demonstrations -----------------------------------------------------------------------------
+    def demo_path(self, skill: str, demo_id: str) -> Path:
+        return self.demo_dir / skill / f"{demo_id}.mcap"
+
+    def add_demo(self, demo: Demonstration) -> StoreAck:
+        """Store a demonstration durably. Re-sending identical content is acknowledged as a duplicate.
+
+        Raises
+        ------
+        ConflictError
+            A different demonstration is stored under the same skill and demo id.
+        LimitExceededError
+            The skill already holds MAX_DEMOS_PER_SKILL demonstrations.
+        """
+        with self._lock:
+            known = self._demos.get(demo.skill, {})
+            if demo.demo_id in known:
+                return self._duplicate_demo(demo)
+            if len(known) >= MAX_DEMOS_PER_SKILL:
+                raise LimitExceededError(f"skill {demo.skill!r} already holds {len(known)} demonstrations "
+                                         f"(limit {MAX_DEMOS_PER_SKILL})", field="skill", value=demo.skill)
+            path = self.demo_path(demo.skill, demo.demo_id)
+            if not write_durably(path, demo_bytes(demo)):
+                return self._duplicate_demo(demo)
+            self._demos.setdefault(demo.skill, {})[demo.demo_id] = summarize(demo, time.time())
+        return StoreAck(kind="demo", skill=demo.skill, demo_id=demo.demo_id)
+
+    def _duplicate_demo(self, demo: Demonstration) -> StoreAck:
+        if self.demo(demo.skill, demo.demo_id) != demo:
+            raise ConflictError(f"demonstration {demo.skill}/{demo.demo_id} is already stored with different "
+                                "content; stored demonstrations are never overwritten", field="demo_id",
+                                value=demo.demo_id)
+        return StoreAck(kind="demo", skill=demo.skill, demo_id=demo.demo_id, duplicate=True)
+
+    def demo(self, skill: str, demo_id: str) -> Demonstration:
+        """A stored demonstration; raises NotFoundError."""
+        if demo_id not in self._demos.get(skill, {}):
+            self._require_skill(skill, self._demos, "demonstrations")
+            raise NotFoundError(f"skill {skill!r} has no demonstration {demo_id!r}", field="demo_id", value=demo_id)
+        return read_demo_mcap(self.demo_path(skill, demo_id))
+
+    def demo_summaries(self, skill: str) -> list[DemoSummary]:
+        """Summaries of a skill's demonstrations in storage order (oldest first); [] for an unknown skill."""
+        with self._lock:
+            return sorted(self._demos.get(skill, {}).values(), key=lambda s: (s.stored_unix, s.demo_id))
+
+    def skills(self) -> list[str]:
+        """Skills with at least one demonstration or model."""
+        with self._lock:
+            return sorted(set(self._demos) | set(self._models))
+
+    def _require_skill(self, skill: str, table: dict, what: str) -> None:
+        if skill not in table:
+            raise NotFoundError(f"unknown skill {skill!r}: the store has no {what} for it", field="skill", value=skill)
+
+    # -- models -----------------------------------------------------------------------------------
+    def _remember_model(self, model: SkillModel, path: Path) -> None:
+        self._models.setdefault(model.skill, {})[model.version] = path
+        latest = self._latest.get(model.skill)
+        if latest is None or model.version > latest.version:
+            self._latest[model.skill] = model
+
+    def add_model(self, model: SkillModel) -> StoreAck:
+        """Store a model version durably; identical re-sends are duplicates, different ones conflicts."""
+        with self._lock:
+            path = self.model_dir / model.skill / model_file_name(model.version)
+            if model.version in self._models.get(model.skill, {}) or not write_durably(path, model.to_payload()):
+                if self.model(model.skill, model.version) != model:
+                    raise ConflictError(f"model {model.skill} version {model.version} is already stored with "
+                                        "different content", field="version", value=model.version)
+                return StoreAck(kind="model", skill=model.skill, version=model.version, duplicate=True)
+            self._remember_model(model, path)
+        return StoreAck(kind="model", skill=model.skill, version=model.version)
+
+    def model(self, skill: str, version: int | None = None) -> SkillModel:
+        """The latest (or the given) model version of a skill; raises NotFoundError."""
+        with self._lock:
+            self._require_skill(skill, self._models, "trained model")
+            if version is None:
+                return self._latest[skill]
+            path = self._models[skill].get(version)
+            if path is None:
+                raise NotFoundError(f"skill {skill!r} has no model version {version} (it has "
+                                    f"{sorted(self._models[skill])})", field="version", value=version)
+        return SkillModel.from_payload(path.read_bytes())
+
+    def model_versions(self, skill: str) -> list[int]:
+        with self._lock:
+            return sorted(self._models.get(skill, {}))

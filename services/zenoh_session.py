@@ -1,0 +1,160 @@
+"""Zenoh configuration, the embedded router, and every key expression of design.md in one place."""
+from __future__ import annotations
+
+import json
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+import zenoh
+
+from lfd.errors import InputError
+
+DEFAULT_CELL = "cell1"
+#: The services, by the name their liveliness token and `robocell serve` use.
+SERVICE_NAMES = ("skill_store", "learner", "recovery")
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def zenoh_config(config_file: str | Path | None = None, connect: Iterable[str] = (), listen: Iterable[str] = (),
+                 mode: str | None = None) -> zenoh.Config:
+    """A zenoh.Config from an optional JSON5 file, overridden by explicit endpoints and mode.
+
+    Without a file, multicast scouting is off so that sessions only meet the routers they are told
+    about (several cells or test runs on one machine must not discover each other); the mode defaults
+    to ``client`` when ``connect`` is given, else ``peer``.
+    """
+    connect, listen = list(connect), list(listen)
+    if config_file is not None:
+        from services.security import load_zenoh_config  # resolves password references
+
+        config = load_zenoh_config(config_file)
+    else:
+        config = zenoh.Config()
+        config.insert_json5("scouting/multicast/enabled", "false")
+        mode = mode or ("client" if connect else "peer")
+    if mode is not None:
+        config.insert_json5("mode", json.dumps(mode))
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(listen))
+    return config
+
+
+def router_config(listen_endpoint: str, config_file: str | Path | None = None) -> zenoh.Config:
+    """Config of an embedded router listening on ``listen_endpoint`` only."""
+    config = zenoh_config(config_file, listen=[listen_endpoint], mode="router")
+    if config_file is None:
+        config.insert_json5("scouting/gossip/enabled", "false")
+    return config
+
+
+def open_router(listen_endpoint: str, config_file: str | Path | None = None) -> zenoh.Session:
+    """Open a Zenoh session in router mode on ``listen_endpoint`` (e.g. ``tcp/127.0.0.1:7447``).
+
+    This is the embedded router of tests, `robocell up` and the cell demo.
+    """
+    return zenoh.open(router_config(listen_endpoint, config_file))
+
+
+def loopback_endpoint(port: int) -> str:
+    """``tcp/127.0.0.1:PORT``."""
+    return f"tcp/127.0.0.1:{port}"
+
+
+def add_zenoh_arguments(parser) -> None:
+    """The Zenoh options every robocell process takes: --zenoh-config, --connect, --listen, --cell."""
+    parser.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
+    parser.add_argument("--connect", metavar="ENDPOINT", action="append", default=[],
+                        help="endpoint of a Zenoh router to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    parser.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
+                        help="endpoint to listen on (repeatable)")
+    parser.add_argument("--cell", default=DEFAULT_CELL, help=f"cell id in every key expression (default {DEFAULT_CELL})")
+
+
+def config_from_args(args, default_connect: str | None = None) -> zenoh.Config:
+    """The zenoh.Config the parsed --zenoh-config/--connect/--listen options describe.
+
+    With none of them given, ``default_connect`` (e.g. the `robocell up` router) is used when set.
+    """
+    connect = list(args.connect)
+    if not (args.zenoh_config or connect or args.listen) and default_connect:
+        connect = [default_connect]
+    return zenoh_config(args.zenoh_config, connect=connect, listen=args.listen)
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Every key expression of one cell (design.md, "Key expressions")."""
+
+    cell: str = DEFAULT_CELL
+
+    @property
+    def root(self) -> str:
+        return f"robocell/{self.cell}"
+
+    def demo(self, skill: str, demo_id: str) -> str:
+        """One demonstration: put (stream), get with payload (acknowledged put), get (read)."""
+        return f"{self.root}/demos/{skill}/{demo_id}"
+
+    def demos(self, skill: str = "*") -> str:
+        """Every demonstration of a skill (list)."""
+        return f"{self.root}/demos/{skill}/*"
+
+    @property
+    def all_demos(self) -> str:
+        """What the skill store serves and subscribes to for demonstrations."""
+        return f"{self.root}/demos/**"
+
+    def model(self, skill: str = "*") -> str:
+        """A skill's model: get (latest, or ?version=N, or ?versions), put, get with payload (acknowledged)."""
+        return f"{self.root}/skills/{skill}/model"
+
+    @property
+    def train(self) -> str:
+        return f"{self.root}/learner/train"
+
+    @property
+    def recovery(self) -> str:
+        return f"{self.root}/recovery/plan"
+
+    def anomaly(self, robot: str = "*") -> str:
+        return f"{self.root}/anomalies/{robot}"
+
+    def alive(self, service: str = "*") -> str:
+        """Liveliness token of a service."""
+        return f"{self.root}/alive/{service}"
+
+    @property
+    def everything(self) -> str:
+        """All of this cell's traffic (what `robocell record` records by default)."""
+        return f"{self.root}/**"
+
+    def chunks(self, key: str) -> list[str]:
+        """The chunks of ``key`` after ``robocell/<cell>/``; raises InputError for another cell's key."""
+        prefix = self.root + "/"
+        if not key.startswith(prefix):
+            raise InputError(f"key {key!r} is not under {prefix!r}", field="key", value=key)
+        return key[len(prefix):].split("/")
+
+    def parse_demo(self, key: str) -> tuple[str, str]:
+        """(skill, demo_id) of a concrete demo key."""
+        chunks = self.chunks(str(key))
+        if len(chunks) != 3 or chunks[0] != "demos":
+            raise InputError(f"key {key!r} is not robocell/<cell>/demos/<skill>/<demo_id>", field="key", value=key)
+        return chunks[1], chunks[2]
+
+    def parse_model(self, key: str) -> str:
+        """Skill of a concrete model key."""
+        chunks = self.chunks(str(key))
+        if len(chunks) != 3 or chunks[0] != "skills" or chunks[2] != "model":
+            raise InputError(f"key {key!r} is not robocell/<cell>/skills/<skill>/model", field="key", value=key)
+        return chunks[1]
