@@ -35,7 +35,7 @@ services:
 
   store:
     <<: *robocell
-    command: ["robocell", "serve", "store", "--zenoh-config", "/etc/robocell/store.json5",
+    command: ["robocell", "serve", "skill_store", "--zenoh-config", "/etc/robocell/store.json5",
               "--data-dir", "/var/lib/robocell/store"]
     volumes:
       - {type: volume, source: store-data, target: /var/lib/robocell/store}
