@@ -15,6 +15,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from cell_sim import VIA_SOURCES  # noqa: F401  (re-exported)
 from cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, Cell
 from cell_sim.demonstrator import RecordedDemo, _resample_indices, corrective_path
 from cell_sim.executor import Execution, Fault, check_path, interpolate_path, track_path
@@ -29,7 +30,6 @@ RETREAT_LEAD = RAMP + 0.6    # s of skill time before the obstacle window the ar
 OVER_OBSTACLE_POINTS = 5     # via-points across the obstacle
 RAMP_POINTS = 2              # via-points on the climb, so the climb is spread over RAMP (joint speed)
 QUERY_POINTS = 100
-VIA_SOURCES = ("corrective", "geometry")
 
 
 class RecoveryTimeout(RobocellError):

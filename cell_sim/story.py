@@ -1,0 +1,324 @@
+"""The whole cell story, end to end: demonstrations -> skill store -> training -> obstacle-free run ->
+obstacle -> collision detected -> AnomalyEvent -> recovery request -> execution -> placed.
+
+The story talks to the services through a *link*: ``ZenohLink`` uses the real services over Zenoh (the
+skill store writes each demonstration to MCAP, the learner trains, the recovery service plans);
+``InProcessLink`` calls lfd directly (for benchmarks and quick checks). Both exchange the same schema
+messages, which the run log records.
+"""
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from cell_sim.cell import Cell
+from cell_sim.demonstrator import RecordedDemo, scripted_demonstrations
+from cell_sim.executor import Execution
+from cell_sim.recovery import PlannedPath, Planner, Recovery, RecoveryTimeout, obstacle_window
+from cell_sim.run import Nominal, nominal_run, via_factory, recover
+from cell_sim.scenario import Scenario
+from lfd.errors import RobocellError
+from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest, ViaPoint
+
+SKILL = "bin_picking"
+ROBOT = "gen3_lite"
+SKILL_DURATION = 10.0   # s: demos are aligned by DTW within 10 s, as in the paper
+RECOVERY_TIMEOUT_S = 5.0
+
+
+def demonstration_message(demo: RecordedDemo, skill: str = SKILL, source: str = "scripted_kinesthetic"
+                          ) -> Demonstration:
+    return Demonstration(skill=skill, demo_id=demo.name, times=demo.times, positions=demo.positions, source=source,
+                         metadata={"object_index": demo.object_index, "placed": demo.placed})
+
+
+def recovery_request(skill: str, method: str, query_times, via_times, via_positions, request_id: str
+                     ) -> RecoveryRequest:
+    vias = [ViaPoint(t=float(t), position=[float(v) for v in p]) for t, p in zip(via_times, via_positions)]
+    return RecoveryRequest(skill=skill, method=method, via_points=vias, query_times=[float(t) for t in query_times],
+                           request_id=request_id)
+
+
+def anomaly_event(execution: Execution, skill: str = SKILL, robot: str = ROBOT) -> AnomalyEvent:
+    points = [c["point"] for c in execution.contacts]
+    return AnomalyEvent(robot=robot, kind="collision" if points else "tracking_error", skill=skill,
+                        t=float(execution.stop_time), stamp_unix=time.time(),
+                        position=[float(v) for v in execution.stop_position], contact_points=points,
+                        message=execution.reason,
+                        metadata={"max_tracking_error_m": round(execution.max_tracking_error, 5)})
+
+
+class InProcessLink:
+    """lfd in this process: the same messages as the services, without Zenoh."""
+
+    name = "in-process"
+
+    def __init__(self):
+        self.demos: list[Demonstration] = []
+        self.anomalies: list[AnomalyEvent] = []
+        self.skill = None
+
+    def put_demo(self, demo: Demonstration) -> None:
+        self.demos.append(demo)
+
+    def train(self, request: TrainRequest) -> dict:
+        from lfd.demos import check_demo
+        from lfd.skill import learn_skill
+
+        demos = [check_demo(d.times_array(), d.positions_array(), d.demo_id) for d in self.demos]
+        self.skill, stats = learn_skill(demos, n_components=request.n_components, kernels=request.kernels,
+                                        duration=request.duration, n_points=request.n_points, seed=request.seed)
+        return {"version": 1, "fit_statistics": stats}
+
+    def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
+        from lfd.skill import plan
+
+        started = time.perf_counter()
+        times, positions, covariances = request.via_arrays()
+        result = plan(self.skill, request.method, np.asarray(request.query_times), times, positions, covariances)
+        return RecoveryPath(skill=request.skill, method=request.method, model_version=1, times=result.times,
+                            mean=result.mean, covariance=result.covariance,
+                            compute_time_ms=(time.perf_counter() - started) * 1e3, request_id=request.request_id)
+
+    def publish_anomaly(self, event: AnomalyEvent) -> None:
+        self.anomalies.append(event)
+
+
+class ZenohLink:
+    """The services over Zenoh through services.client.RobocellClient (the caller owns the session)."""
+
+    name = "zenoh"
+
+    def __init__(self, client):
+        self.client = client
+
+    def put_demo(self, demo: Demonstration) -> None:
+        self.client.put_demo(demo, ack=True)
+
+    def train(self, request: TrainRequest) -> dict:
+        reply = self.client.train(request)
+        return {"version": reply.version, "fit_statistics": reply.fit_statistics, "train_time_s": reply.train_time_s}
+
+    def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
+        from services.errors import ServiceUnavailableError
+
+        try:
+            return self.client.recover(request, timeout=timeout)
+        except ServiceUnavailableError as exc:
+            raise RecoveryTimeout(f"the recovery service did not answer within {timeout} s ({exc})",
+                                  field="timeout", value=timeout) from None
+
+    def publish_anomaly(self, event: AnomalyEvent) -> None:
+        self.client.publish_anomaly(event)
+
+
+def link_planner(link, skill: str = SKILL, *, timeout: float = RECOVERY_TIMEOUT_S,
+                 on_exchange: Callable[[RecoveryRequest, RecoveryPath | None], None] | None = None) -> Planner:
+    """A Planner that sends a RecoveryRequest through ``link`` and returns its RecoveryPath as arrays."""
+    counter = iter(range(1, 1_000_000))
+
+    def planner(method, query_times, via_times, via_positions):
+        request = recovery_request(skill, method, query_times, via_times, via_positions, f"req{next(counter)}")
+        started = time.perf_counter()
+        try:
+            answer = link.recover(request, timeout)
+        except RobocellError:
+            if on_exchange is not None:
+                on_exchange(request, None)
+            raise
+        if on_exchange is not None:
+            on_exchange(request, answer)
+        return PlannedPath(answer.times_array(), answer.mean_array(), answer.covariance_array(), method,
+                           time.perf_counter() - started, {"model_version": answer.model_version,
+                                                            "compute_time_ms": answer.compute_time_ms})
+
+    return planner
+
+
+@dataclass
+class Story:
+    """Everything the story produced, for the printout, the JSON, the log and the figure."""
+
+    scenario: Scenario
+    method: str
+    via_source: str
+    link: str
+    demos: list[RecordedDemo] = field(default_factory=list)
+    train: dict = field(default_factory=dict)
+    obstacle_free: Nominal | None = None
+    nominal: Nominal | None = None
+    anomaly: AnomalyEvent | None = None
+    recovery: Recovery | None = None
+    exchanges: list[tuple[str, RecoveryRequest, RecoveryPath | None]] = field(default_factory=list)
+    steps: dict[str, float] = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        """The JSON report: {"method", "nominal": {"collided", ...}, "recovered": {"collided", "placed",
+        "min_clearance_m", ...}, ...}."""
+        nominal = self.nominal.execution if self.nominal is not None else None
+        recovery = self.recovery
+        executed = recovery.execution if recovery is not None else None
+        return {
+            "method": self.method,
+            "via_source": self.via_source,
+            "link": self.link,
+            "scenario": self.scenario.to_dict(),
+            "demonstrations": [{"name": d.name, "duration_s": round(float(d.times[-1]), 3), "samples": len(d.times),
+                                "object_index": d.object_index, "placed": d.placed} for d in self.demos],
+            "training": self.train,
+            "obstacle_free": None if self.obstacle_free is None else {
+                "collided": self.obstacle_free.collided, "placed": self.obstacle_free.placed,
+                "max_tracking_error_m": _round(self.obstacle_free.execution.max_tracking_error)
+                if self.obstacle_free.execution else None},
+            "nominal": {
+                "collided": bool(nominal is not None and nominal.collided),
+                "status": None if nominal is None else nominal.status,
+                "stop_time_s": None if nominal is None else _round(nominal.stop_time),
+                "contact_points": [] if nominal is None else nominal.contacts,
+                "detection": None if nominal is None else nominal.reason,
+                "anomaly_published": self.anomaly is not None,
+                "fault": None if self.nominal is None or self.nominal.fault is None else self.nominal.fault.to_dict(),
+            },
+            "recovered": {
+                "status": None if recovery is None else recovery.status,
+                "reason": None if recovery is None else recovery.reason,
+                "collided": bool(executed is not None and executed.collided),
+                "contact_steps": 0 if executed is None else executed.contact_steps,
+                "placed": bool(recovery is not None and recovery.placed),
+                "min_clearance_m": None if executed is None else _round(executed.min_clearance),
+                "max_tracking_error_m": None if executed is None else _round(executed.max_tracking_error),
+                "retreat_time_s": None if recovery is None else _round(recovery.retreat_time),
+                "via_points": None if recovery is None or recovery.via is None else {
+                    "times": [_round(t) for t in recovery.via.times],
+                    "positions": np.round(recovery.via.positions, 4).tolist()},
+                "fault": None if recovery is None or recovery.fault is None else recovery.fault.to_dict(),
+            },
+            "steps_s": {k: round(v, 3) for k, v in self.steps.items()},
+        }
+
+
+def run_story(scenario: Scenario, link, *, method: str = "mpgpr", via_source: str = "corrective", seed: int = 0,
+              gui: bool = False, log=None, progress: Callable[[str], None] = lambda text: None,
+              recovery_timeout: float = RECOVERY_TIMEOUT_S) -> Story:
+    """Run the story through ``link``; ``log`` (a RunLog) records the messages and executed paths."""
+    story = Story(scenario, method, via_source, link.name)
+    if log is not None:
+        log.scenario(scenario.to_dict())
+
+    def step(name):
+        return _Step(story, name, progress)
+
+    def exchange(phase):
+        def record(request, answer):
+            story.exchanges.append((phase, request, answer))
+            if log is not None and phase == "recovery":
+                log.recovery_request(request)
+                if answer is not None:
+                    log.recovery_path(answer)
+        return record
+
+    with step("demonstrations"):
+        story.demos = scripted_demonstrations(scenario, seed=seed)
+    with step("store"):
+        for demo in story.demos:
+            message = demonstration_message(demo)
+            link.put_demo(message)
+            if log is not None:
+                log.demonstration(message)
+    with step("train"):
+        story.train = link.train(TrainRequest(skill=SKILL, duration=SKILL_DURATION, seed=seed))
+    nominal_planner = link_planner(link, timeout=recovery_timeout, on_exchange=exchange("nominal"))
+    with step("obstacle_free_run"):
+        with Cell(scenario.without_obstacle(), gui=gui) as cell:
+            story.obstacle_free = nominal_run(cell, nominal_planner, method, SKILL_DURATION)
+        if log is not None and story.obstacle_free.execution is not None:
+            e = story.obstacle_free.execution
+            log.executed("obstacle_free", e.times, e.commanded, e.actual)
+    if scenario.obstacle is None:
+        return story
+    with Cell(scenario, gui=gui) as cell:
+        with step("nominal_run"):
+            story.nominal = nominal_run(cell, nominal_planner, method, SKILL_DURATION)
+        execution = story.nominal.execution
+        if log is not None and execution is not None:
+            log.executed("nominal", execution.times, execution.commanded, execution.actual)
+        if execution is None or execution.status != "anomaly":
+            return story
+        with step("anomaly_published"):
+            story.anomaly = anomaly_event(execution)
+            link.publish_anomaly(story.anomaly)
+            if log is not None:
+                log.anomaly(story.anomaly)
+        with step("recovery"):
+            planner = link_planner(link, timeout=recovery_timeout, on_exchange=exchange("recovery"))
+            story.recovery = recover(cell, planner, method, story.nominal.path.times, story.nominal.path.mean,
+                                     execution, via_factory(via_source, cell, story.nominal,
+                                                            np.random.default_rng(seed + 1)), SKILL_DURATION)
+        recovered = story.recovery.execution
+        if log is not None and recovered is not None:
+            log.executed("recovery", recovered.times, recovered.commanded, recovered.actual)
+        for name, seconds in story.recovery.timings.items():
+            story.steps[f"recovery.{name}"] = seconds
+    return story
+
+
+class _Step:
+    """Times one step of the story and reports it."""
+
+    def __init__(self, story: Story, name: str, progress):
+        self.story, self.name, self.progress = story, name, progress
+
+    def __enter__(self):
+        self.progress(f"{self.name} ...")
+        self.started = time.perf_counter()
+
+    def __exit__(self, *exc):
+        self.story.steps[self.name] = time.perf_counter() - self.started
+
+
+def story_figure(story: Story, path: str | Path) -> Path:
+    """The Figure-7-like PNG of a story."""
+    from cell_sim.figure import plot_recovery
+
+    nominal = story.nominal
+    recovery = story.recovery
+    obstacle = story.scenario.obstacle
+    window = obstacle_window(nominal.path.times, nominal.path.mean, obstacle) if nominal and obstacle else None
+    executed = []
+    if nominal is not None and nominal.execution is not None:
+        executed.append(("executed (nominal, collided)" if nominal.collided else "executed (nominal)",
+                         nominal.execution.times, nominal.execution.actual))
+    if recovery is not None and recovery.execution is not None:
+        executed.append(("executed (recovery)", recovery.execution.times, recovery.execution.actual))
+    demos = [(d.times * SKILL_DURATION / d.times[-1], d.positions) for d in story.demos]
+    path_recovered = recovery.path if recovery is not None else None
+    return plot_recovery(
+        path, demos=demos, nominal_times=nominal.path.times, nominal_mean=nominal.path.mean,
+        obstacle_window=window, obstacle_height=obstacle.height if obstacle else None,
+        via_times=recovery.via.times if recovery and recovery.via else None,
+        via_positions=recovery.via.positions if recovery and recovery.via else None,
+        recovered_times=path_recovered.times if path_recovered else None,
+        recovered_mean=path_recovered.mean if path_recovered else None,
+        recovered_covariance=path_recovered.covariance if path_recovered else None, executed=executed,
+        stop_time=nominal.execution.stop_time if nominal.execution is not None else None,
+        title=f"{story.method}: recovery over the obstacle ({story.via_source} via-points)")
+
+
+def fresh_dir(path: str | Path) -> Path:
+    path = Path(path)
+    if path.exists():
+        shutil.rmtree(path)
+    path.mkdir(parents=True)
+    return path
+
+
+def _round(value, digits: int = 5):
+    if value is None:
+        return None
+    value = float(value)
+    return round(value, digits) if np.isfinite(value) else None
