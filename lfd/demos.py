@@ -76,8 +76,8 @@ def check_demo(times, positions, name: str = "") -> Demo:
     if bad.size:
         i = int(bad[0])
         raise DemonstrationError(
-            f"{label}: times must be strictly increasing, but times[{i + 1}] = {times[i + 1]!r} "
-            f"<= times[{i}] = {times[i]!r}", field="times", value=float(times[i + 1]))
+            f"{label}: times must be strictly increasing, but times[{i + 1}] = {float(times[i + 1])!r} "
+            f"<= times[{i}] = {float(times[i])!r}", field="times", value=float(times[i + 1]))
     return Demo(times=times, positions=positions, name=name)
 
 

@@ -1,7 +1,7 @@
 """Unit-variance stationary kernels of time lag, with their derivative in the lengthscale.
 
 Names: "se" (squared exponential), "matern12", "matern32", "matern52" (closed forms) and "matern:<nu>" for any
-nu > 0 through the modified Bessel function of the second kind (e.g. the paper's "matern:2").
+0 < nu <= 60 through the modified Bessel function of the second kind (e.g. the paper's "matern:2").
 """
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ from lfd.errors import InputError
 
 CLOSED_FORM_NU = {"matern12": 0.5, "matern32": 1.5, "matern52": 2.5}
 KERNEL_NAMES = ("se", *CLOSED_FORM_NU)
+# K_nu(x) overflows double precision near x = 0 beyond this order; such kernels are "se" to 1e-2 anyway.
+MAX_BESSEL_NU = 60.0
 
 
 @lru_cache(maxsize=64)
@@ -28,9 +30,10 @@ def parse_kernel(name: str) -> tuple[str, float]:
             nu = float(name.split(":", 1)[1])
         except ValueError:
             nu = float("nan")
-        if np.isfinite(nu) and nu > 0:
+        if np.isfinite(nu) and 0 < nu <= MAX_BESSEL_NU:
             return "matern", nu
-    raise InputError(f"unknown kernel {name!r}; use one of {', '.join(KERNEL_NAMES)} or 'matern:<nu>' with nu > 0",
+    raise InputError(f"unknown kernel {name!r}; use one of {', '.join(KERNEL_NAMES)} or 'matern:<nu>' with "
+                     f"0 < nu <= {MAX_BESSEL_NU:g} (larger nu: use 'se')",
                      field="kernels", value=name)
 
 

@@ -42,7 +42,8 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from lfd.errors import InputError, ModelError, describe
-from lfd.metrics import check_via_points, checked_array
+from lfd.checks import checked_array
+from lfd.viapoints import check_via_points
 
 __all__ = [
     "REPLACE_THRESHOLD",
@@ -255,7 +256,7 @@ def kmp_insert_via_point(
         np.atleast_1d(np.asarray(time, dtype=np.float64)),
         np.asarray(position, dtype=np.float64)[None],
         None if covariance is None else np.asarray(covariance, dtype=np.float64)[None],
-        model.n_dims,
+        n_dims=model.n_dims,
     )
     return _rebuild_inverted(_with_via_point(model, float(times[0]), positions[0], covariances[0]))
 
@@ -275,7 +276,7 @@ def kmp_condition(
     via_covariances : (n, D, D) array, m^2, optional (default ``DEFAULT_VIA_VARIANCE`` * I each)
     """
     via_times, via_positions, via_covariances = check_via_points(
-        via_times, via_positions, via_covariances, model.n_dims
+        via_times, via_positions, via_covariances, n_dims=model.n_dims
     )
     for time, position, covariance in zip(via_times, via_positions, via_covariances):
         model = kmp_insert_via_point(model, float(time), position, covariance)
@@ -294,7 +295,7 @@ def kmp_condition_batch(
     equal those of :func:`kmp_condition` up to round-off. NOT the timing baseline.
     """
     via_times, via_positions, via_covariances = check_via_points(
-        via_times, via_positions, via_covariances, model.n_dims
+        via_times, via_positions, via_covariances, n_dims=model.n_dims
     )
     if via_times.size == 0:
         return model

@@ -2,9 +2,6 @@
 
 Pure functions over numpy arrays. Positions are in metres, times in seconds; every function states the
 units of what it returns. Bad input raises :class:`lfd.errors.InputError` naming the field and the value.
-
-Also home of :func:`checked_array` and :func:`check_via_points`, the input checks the baselines
-(``lfd.promp``, ``lfd.kmp``) and the metrics share.
 """
 from __future__ import annotations
 
@@ -12,12 +9,10 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from lfd.errors import InputError, ViaPointError, describe
+from lfd.checks import checked_array
+from lfd.errors import InputError, describe
 
 __all__ = [
-    "DEFAULT_VIA_VARIANCE",
-    "checked_array",
-    "check_via_points",
     "rmse",
     "variability",
     "ViaPointMisses",
@@ -26,116 +21,6 @@ __all__ = [
     "mean_squared_jerk",
     "integrated_squared_jerk",
 ]
-
-
-def checked_array(
-    field: str,
-    value: object,
-    shape: Sequence[int | None],
-    *,
-    min_sizes: Sequence[int] | None = None,
-) -> np.ndarray:
-    """Convert ``value`` to a finite float64 array of the expected shape, or raise InputError.
-
-    Parameters
-    ----------
-    field : str
-        Name of the argument, used in the error message and in ``InputError.field``.
-    value : array_like
-        The input.
-    shape : sequence of int or None
-        Expected shape; ``None`` leaves an axis free. ``len(shape)`` fixes the number of axes.
-    min_sizes : sequence of int, optional
-        Smallest allowed length of each axis (default 1 on every axis).
-
-    Returns
-    -------
-    ndarray, float64, of the checked shape.
-    """
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{field} must be numeric, got {describe(value)}", field=field, value=describe(value)) from exc
-    if array.ndim != len(shape):
-        raise InputError(
-            f"{field} must have {len(shape)} axes (shape {_shape_text(shape)}), got shape {array.shape}",
-            field=field,
-            value=describe(value),
-        )
-    for axis, (expected, actual) in enumerate(zip(shape, array.shape)):
-        if expected is not None and actual != expected:
-            raise InputError(
-                f"{field} must have shape {_shape_text(shape)}, got {array.shape} (axis {axis})",
-                field=field,
-                value=describe(value),
-            )
-    sizes = min_sizes if min_sizes is not None else [1] * len(shape)
-    for axis, (smallest, actual) in enumerate(zip(sizes, array.shape)):
-        if actual < smallest:
-            raise InputError(
-                f"{field} needs at least {smallest} entries on axis {axis}, got shape {array.shape}",
-                field=field,
-                value=describe(value),
-            )
-    if not np.all(np.isfinite(array)):
-        bad = np.argwhere(~np.isfinite(array))[0]
-        raise InputError(
-            f"{field} must be finite, got {array[tuple(bad)]} at index {tuple(int(i) for i in bad)}",
-            field=field,
-            value=describe(value),
-        )
-    return array
-
-
-#: Default via-point observation variance of the baselines, m^2 (1 mm standard deviation).
-DEFAULT_VIA_VARIANCE = 1e-6
-
-
-def check_via_points(
-    via_times: np.ndarray,
-    via_positions: np.ndarray,
-    via_covariances: np.ndarray | None,
-    n_dims: int,
-    default_variance: float = DEFAULT_VIA_VARIANCE,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Validate via-points; return times (n,), positions (n, D), covariances (n, D, D).
-
-    Raises ViaPointError for bad shapes, non-finite values, duplicate times, or covariances that are not
-    symmetric positive semi-definite. ``None`` covariances become ``default_variance`` * I.
-    """
-    try:
-        via_times = checked_array("via_times", via_times, (None,), min_sizes=(0,))
-        via_positions = checked_array("via_positions", via_positions, (via_times.size, n_dims), min_sizes=(0, 1))
-        if via_covariances is None:
-            via_covariances = np.broadcast_to(default_variance * np.eye(n_dims), (via_times.size, n_dims, n_dims)).copy()
-        else:
-            via_covariances = checked_array(
-                "via_covariances", via_covariances, (via_times.size, n_dims, n_dims), min_sizes=(0, 1, 1)
-            )
-    except InputError as exc:
-        raise ViaPointError(exc.message, field=exc.field, value=exc.value) from exc
-    order = np.sort(via_times)
-    if via_times.size > 1 and np.any(np.diff(order) == 0.0):
-        duplicate = float(order[np.argmax(np.diff(order) == 0.0)])
-        raise ViaPointError(f"two via-points share the time {duplicate} s", field="via_times", value=duplicate)
-    for index, covariance in enumerate(via_covariances):
-        scale = max(1.0, float(np.max(np.abs(covariance))))
-        if not np.allclose(covariance, covariance.T, rtol=0.0, atol=1e-12 * scale):
-            raise ViaPointError(
-                f"via_covariances[{index}] is not symmetric", field="via_covariances", value=describe(covariance.tolist())
-            )
-        smallest = float(np.linalg.eigvalsh(covariance)[0])
-        if smallest < -1e-12 * scale:
-            raise ViaPointError(
-                f"via_covariances[{index}] is not positive semi-definite (eigenvalue {smallest})",
-                field="via_covariances",
-                value=smallest,
-            )
-    return via_times, via_positions, via_covariances
-
-
-def _shape_text(shape: Sequence[int | None]) -> str:
-    return "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
 
 
 def _checked_positive(field: str, value: float) -> float:

@@ -25,12 +25,9 @@ from scipy.optimize import minimize
 from lfd.errors import InputError, ModelError, ViaPointError, describe
 from lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
 from lfd.kernels import kernel, kernel_and_derivative, parse_kernel
+from lfd.viapoints import DEFAULT_VIA_VARIANCE, check_via_points
 
 LOG_2PI = np.log(2.0 * np.pi)
-# Via-point variance used when a caller gives none: 1e-6 m^2, i.e. a 1 mm standard deviation.
-DEFAULT_VIA_VARIANCE = 1e-6
-# Via-points may lie this fraction of the model's duration outside [0, duration]; farther is an error.
-TIME_RANGE_TOLERANCE = 0.05
 
 
 @dataclass(frozen=True)
@@ -218,63 +215,10 @@ def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndar
                      bool(result.success), str(result.message))
 
 
-def check_via_points(prior: MPGPRPrior, times, positions, covariances=None, require: bool = True):
-    """Validate via-points against the model and return (times (n,), positions (n, D), covariances (n, D, D)).
-
-    ``covariances`` may be None (DEFAULT_VIA_VARIANCE on the diagonal), a scalar variance, (n,) variances,
-    (n, D) diagonal variances or (n, D, D) full covariances, all in m^2.
-    """
-    d = prior.n_outputs
-    times = np.asarray(times, float).reshape(-1)
-    positions = np.asarray(positions, float)
-    if positions.size == 0 and times.size == 0:
-        positions = positions.reshape(0, d)
-    if require and times.size == 0:
-        raise ViaPointError("at least one via-point is required, got an empty list", field="via_points", value=[])
-    if positions.shape != (times.size, d):
-        raise ViaPointError(f"via-point positions must have shape ({times.size}, {d}), got {positions.shape}",
-                            field="via_points.positions", value=positions.shape)
-    for name, array in (("times", times), ("positions", positions)):
-        bad = np.flatnonzero(~np.isfinite(array.reshape(times.size, -1)).all(axis=1)) if times.size else []
-        if len(bad):
-            raise ViaPointError(f"via-point {bad[0]} has a non-finite {name[:-1]}: "
-                                f"{describe(array[bad[0]].tolist())}", field=f"via_points[{bad[0]}].{name[:-1]}",
-                                value=array[bad[0]].tolist())
-    margin = TIME_RANGE_TOLERANCE * prior.duration
-    outside = np.flatnonzero((times < -margin) | (times > prior.duration + margin))
-    if outside.size:
-        j = int(outside[0])
-        raise ViaPointError(f"via-point {j} at t = {times[j]!r} s is outside the model's time range "
-                            f"[0, {prior.duration:.6g}] s (tolerance {margin:.3g} s)", field=f"via_points[{j}].t",
-                            value=float(times[j]))
-    order = np.argsort(times, kind="stable")
-    same = np.flatnonzero(np.diff(times[order]) <= 1e-9 * max(1.0, prior.duration))
-    if same.size:
-        a, b = sorted((int(order[same[0]]), int(order[same[0] + 1])))
-        raise ViaPointError(f"via-points {a} and {b} are at the same time t = {times[a]!r} s", field=f"via_points[{b}].t",
-                            value=float(times[b]))
-    return times, positions, _via_covariances(covariances, times.size, d)
-
-
-def _via_covariances(covariances, n: int, d: int) -> np.ndarray:
-    if covariances is None:
-        return np.broadcast_to(DEFAULT_VIA_VARIANCE * np.eye(d), (n, d, d)).copy()
-    cov = np.asarray(covariances, float)
-    if cov.ndim == 0:
-        cov = np.broadcast_to(cov * np.eye(d), (n, d, d))
-    elif cov.shape == (n,):
-        cov = cov[:, None, None] * np.eye(d)
-    elif cov.shape == (n, d):
-        cov = np.einsum("na,ab->nab", cov, np.eye(d))
-    if cov.shape != (n, d, d):
-        raise ViaPointError(f"via-point covariances must have shape ({n}, {d}, {d}) (or (n, {d}), (n,), scalar), "
-                            f"got {np.shape(covariances)}", field="via_points.covariance", value=np.shape(covariances))
-    for j, c in enumerate(cov):
-        if not np.all(np.isfinite(c)) or not np.allclose(c, c.T, atol=1e-12 + 1e-9 * np.abs(c).max()) \
-                or np.linalg.eigvalsh(0.5 * (c + c.T)).min() <= 0:
-            raise ViaPointError(f"via-point {j} covariance must be finite, symmetric and positive definite, got "
-                                f"{describe(c.tolist())}", field=f"via_points[{j}].covariance", value=c.tolist())
-    return np.array(cov)
+def check_model_via_points(prior: MPGPRPrior, times, positions, covariances=None, require: bool = True):
+    """Validate via-points against the model's dimension and time range (lfd.viapoints.check_via_points)."""
+    return check_via_points(times, positions, covariances, n_dims=prior.n_outputs, time_range=(0.0, prior.duration),
+                            require=require)
 
 
 def tracking_covariances(prior: MPGPRPrior, times: np.ndarray, precision: float) -> np.ndarray:
@@ -349,12 +293,12 @@ class MPGPRPosterior:
     def add_via_point(self, t: float, position, covariance=None) -> "MPGPRPosterior":
         """Condition on one more via-point at time ``t`` (s) with ``position`` (D,) m and ``covariance``
         (D, D) m^2 (None: DEFAULT_VIA_VARIANCE). Costs O(n^2 D^2 + N n D^2 + N^2 D^2). Returns self."""
-        t_arr, y, cov = check_via_points(self.prior, [t], np.reshape(position, (1, -1)),
+        t_arr, y, cov = check_model_via_points(self.prior, [t], np.reshape(position, (1, -1)),
                                          None if covariance is None else np.reshape(covariance, (1, self._d, self._d))
                                          if np.ndim(covariance) >= 2 else covariance)
         if self.n_via and np.min(np.abs(self.via_times - t_arr[0])) <= 1e-9 * max(1.0, self.prior.duration):
             j = int(np.argmin(np.abs(self.via_times - t_arr[0])))
-            raise ViaPointError(f"via-points {j} and {self.n_via} are at the same time t = {t_arr[0]!r} s",
+            raise ViaPointError(f"via-points {j} and {self.n_via} are at the same time t = {float(t_arr[0])!r} s",
                                 field=f"via_points[{self.n_via}].t", value=float(t_arr[0]))
         h_new = gmr_responsibilities(self.prior.gmm, t_arr)
         d, n = self._d, self.n_via * self._d
@@ -405,7 +349,7 @@ class MPGPRPosterior:
 
     def add_via_points(self, times, positions, covariances=None) -> "MPGPRPosterior":
         """Add several via-points one after the other (validated together first). Returns self."""
-        times, positions, covs = check_via_points(self.prior, times, positions, covariances, require=False)
+        times, positions, covs = check_model_via_points(self.prior, times, positions, covariances, require=False)
         for t, y, c in zip(times, positions, covs):
             self.add_via_point(t, y, c)
         return self
@@ -455,7 +399,7 @@ def condition_batch(prior: MPGPRPrior, query_times, via_times, via_positions, vi
     """Posterior mean (N, D) and per-time covariance (N, D, D) by one dense solve from scratch.
 
     The reference against which the incremental update is tested and timed ("refit")."""
-    t_v, y_v, s_v = check_via_points(prior, via_times, via_positions, via_covariances)
+    t_v, y_v, s_v = check_model_via_points(prior, via_times, via_positions, via_covariances)
     t_q = np.asarray(query_times, float).reshape(-1)
     d = prior.n_outputs
     a = prior_kernel(prior, t_v) + _block_diag(s_v)

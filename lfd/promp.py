@@ -35,7 +35,8 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from lfd.errors import DemonstrationError, InputError, ModelError, describe
-from lfd.metrics import DEFAULT_VIA_VARIANCE, check_via_points, checked_array
+from lfd.checks import checked_array
+from lfd.viapoints import DEFAULT_VIA_VARIANCE, check_via_points
 
 __all__ = [
     "DEFAULT_VIA_VARIANCE",
@@ -307,7 +308,7 @@ def promp_condition(
     ViaPointError on malformed via-points; ModelError if the solve fails or gives non-finite values.
     """
     via_times, via_positions, via_covariances = check_via_points(
-        via_times, via_positions, via_covariances, model.n_dims
+        via_times, via_positions, via_covariances, n_dims=model.n_dims
     )
     if via_times.size == 0:
         return model

@@ -15,7 +15,7 @@ from lfd.demos import Demo, check_demos
 from lfd.errors import InputError
 from lfd.gmm import GMM, fit_gmm, gmr
 from lfd.kmp import kmp_condition_batch, kmp_fit, kmp_predict
-from lfd.mpgpr import MPGPRPosterior, MPGPRPrior, check_via_points, fit_hyperparameters, make_prior
+from lfd.mpgpr import MPGPRPosterior, MPGPRPrior, check_model_via_points, fit_hyperparameters, make_prior
 from lfd.promp import ProMPModel, fit_promp, promp_condition, promp_predict
 
 METHODS = ("mpgpr", "promp", "kmp", "gmr")
@@ -154,7 +154,7 @@ def plan(skill: Skill, method: str, query_times, via_times=(), via_positions=(),
     if query.size == 0 or not np.all(np.isfinite(query)):
         raise InputError("query times must be a non-empty array of finite seconds", field="query_times",
                          value=query.size)
-    t_v, y_v, s_v = check_via_points(skill.prior, via_times, via_positions, via_covariances, require=False)
+    t_v, y_v, s_v = check_model_via_points(skill.prior, via_times, via_positions, via_covariances, require=False)
     if method == "mpgpr":
         posterior = MPGPRPosterior(skill.prior, query)
         for t, y, s in zip(t_v, y_v, s_v):

@@ -156,10 +156,10 @@ def test_bad_inputs_raise_named_errors():
     model = kmp_fit(times, means, covariances)
     with pytest.raises(ViaPointError) as info:
         kmp_insert_via_point(model, 1.0, np.zeros(2))
-    assert info.value.field == "via_positions"
+    assert info.value.field == "via_points.position"
     with pytest.raises(ViaPointError) as info:
         kmp_condition(model, [1.0, 1.0], np.zeros((2, 3)))
-    assert info.value.field == "via_times"
+    assert info.value.field == "via_points[1].t"
     with pytest.raises(ViaPointError):
         kmp_insert_via_point(model, np.nan, np.zeros(3))
     with pytest.raises(InputError) as info:

@@ -9,10 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lfd.errors import InputError, ViaPointError
+from lfd.checks import checked_array
 from lfd.metrics import (
     band_deviation,
-    check_via_points,
-    checked_array,
     integrated_squared_jerk,
     mean_squared_jerk,
     rmse,
@@ -112,24 +111,6 @@ def test_bad_input_names_the_field(call, field):
         call()
     assert info.value.field == field
     assert field in info.value.message
-
-
-def test_check_via_points_defaults_and_errors():
-    times, positions, covariances = check_via_points([0.1, 0.2], np.zeros((2, 3)), None, 3, default_variance=1e-4)
-    np.testing.assert_array_equal(covariances, np.stack([1e-4 * np.eye(3)] * 2))
-    with pytest.raises(ViaPointError) as info:
-        check_via_points([0.1, 0.1], np.zeros((2, 3)), None, 3)
-    assert info.value.field == "via_times"
-    with pytest.raises(ViaPointError) as info:
-        check_via_points([0.1], np.zeros((1, 2)), None, 3)
-    assert info.value.field == "via_positions"
-    with pytest.raises(ViaPointError) as info:
-        check_via_points([0.1], np.zeros((1, 2)), -np.eye(2)[None], 2)
-    assert info.value.field == "via_covariances"
-    with pytest.raises(ViaPointError):
-        check_via_points([0.1], np.zeros((1, 2)), np.array([[[1.0, 0.5], [0.0, 1.0]]]), 2)
-    times, positions, covariances = check_via_points([], np.zeros((0, 3)), None, 3)
-    assert times.shape == (0,) and positions.shape == (0, 3) and covariances.shape == (0, 3, 3)
 
 
 @settings(max_examples=40, deadline=None)

@@ -1,0 +1,72 @@
+"""Shared input checks: arrays of a given shape with finite values, raising InputError that names the field."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from lfd.errors import InputError, describe
+
+
+def checked_array(
+    field: str,
+    value: object,
+    shape: Sequence[int | None],
+    *,
+    min_sizes: Sequence[int] | None = None,
+) -> np.ndarray:
+    """Convert ``value`` to a finite float64 array of the expected shape, or raise InputError.
+
+    Parameters
+    ----------
+    field : str
+        Name of the argument, used in the error message and in ``InputError.field``.
+    value : array_like
+        The input.
+    shape : sequence of int or None
+        Expected shape; ``None`` leaves an axis free. ``len(shape)`` fixes the number of axes.
+    min_sizes : sequence of int, optional
+        Smallest allowed length of each axis (default 1 on every axis).
+
+    Returns
+    -------
+    ndarray, float64, of the checked shape.
+    """
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{field} must be numeric, got {describe(value)}", field=field, value=describe(value)) from exc
+    if array.ndim != len(shape):
+        raise InputError(
+            f"{field} must have {len(shape)} axes (shape {_shape_text(shape)}), got shape {array.shape}",
+            field=field,
+            value=describe(value),
+        )
+    for axis, (expected, actual) in enumerate(zip(shape, array.shape)):
+        if expected is not None and actual != expected:
+            raise InputError(
+                f"{field} must have shape {_shape_text(shape)}, got {array.shape} (axis {axis})",
+                field=field,
+                value=describe(value),
+            )
+    sizes = min_sizes if min_sizes is not None else [1] * len(shape)
+    for axis, (smallest, actual) in enumerate(zip(sizes, array.shape)):
+        if actual < smallest:
+            raise InputError(
+                f"{field} needs at least {smallest} entries on axis {axis}, got shape {array.shape}",
+                field=field,
+                value=describe(value),
+            )
+    if not np.all(np.isfinite(array)):
+        bad = np.argwhere(~np.isfinite(array))[0]
+        raise InputError(
+            f"{field} must be finite, got {array[tuple(bad)]} at index {tuple(int(i) for i in bad)}",
+            field=field,
+            value=describe(value),
+        )
+    return array
+
+
+
+def _shape_text(shape: Sequence[int | None]) -> str:
+    return "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"

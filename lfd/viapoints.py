@@ -1,0 +1,94 @@
+"""Via-points: the one validation every method shares.
+
+A via-point is a time t (s), a position v (D,) in metres and a covariance S (D, D) in m^2 that says how
+tightly the trajectory must pass through v.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from lfd.checks import checked_array
+from lfd.errors import InputError, ViaPointError, describe
+
+# Via-point variance when a caller gives none: 1e-6 m^2, a 1 mm standard deviation.
+DEFAULT_VIA_VARIANCE = 1e-6
+# Via-points may lie this fraction of the model's duration outside its time range; farther is an error.
+TIME_RANGE_TOLERANCE = 0.05
+
+
+def check_via_points(via_times, via_positions, via_covariances=None, *, n_dims: int,
+                     time_range: tuple[float, float] | None = None, require: bool = False,
+                     default_variance: float = DEFAULT_VIA_VARIANCE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate via-points and return times (n,), positions (n, D) and covariances (n, D, D).
+
+    Parameters
+    ----------
+    via_covariances : None (``default_variance`` I each), a scalar variance, (n,) variances, (n, D) diagonal
+        variances or (n, D, D) full covariances, m^2; each must be symmetric positive semi-definite.
+    n_dims : D.
+    time_range : (start, end) seconds of the model; times farther than TIME_RANGE_TOLERANCE x its length
+        outside it are rejected.
+    require : reject an empty list.
+
+    Raises
+    ------
+    ViaPointError naming the offending via-point, its field and its value.
+    """
+    try:
+        times = checked_array("via_points.t", via_times, (None,), min_sizes=(0,))
+        positions = np.asarray(via_positions, dtype=float)
+        if positions.size == 0 and times.size == 0:
+            positions = positions.reshape(0, n_dims)
+        positions = checked_array("via_points.position", positions, (times.size, n_dims), min_sizes=(0, 1))
+    except InputError as exc:
+        raise ViaPointError(exc.message, field=exc.field, value=exc.value) from None
+    n = times.size
+    if require and n == 0:
+        raise ViaPointError("at least one via-point is required, got an empty list", field="via_points", value=[])
+    if time_range is not None:
+        start, end = time_range
+        margin = TIME_RANGE_TOLERANCE * (end - start)
+        outside = np.flatnonzero((times < start - margin) | (times > end + margin))
+        if outside.size:
+            j = int(outside[0])
+            raise ViaPointError(f"via-point {j} at t = {float(times[j])!r} s is outside the model's time range "
+                                f"[{start:.6g}, {end:.6g}] s (tolerance {margin:.3g} s)", field=f"via_points[{j}].t",
+                                value=float(times[j]))
+    if n > 1:
+        order = np.argsort(times, kind="stable")
+        scale = 1.0 if time_range is None else max(1.0, time_range[1] - time_range[0])
+        same = np.flatnonzero(np.diff(times[order]) <= 1e-9 * scale)
+        if same.size:
+            a, b = sorted((int(order[same[0]]), int(order[same[0] + 1])))
+            raise ViaPointError(f"via-points {a} and {b} are at the same time t = {float(times[a])!r} s",
+                                field=f"via_points[{b}].t", value=float(times[b]))
+    return times, positions, via_covariance_blocks(via_covariances, n, n_dims, default_variance)
+
+
+def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: float = DEFAULT_VIA_VARIANCE):
+    """Expand any accepted covariance form to (n, D, D) blocks and check each is symmetric PSD."""
+    eye = np.eye(n_dims)
+    if covariances is None:
+        return np.broadcast_to(default_variance * eye, (n, n_dims, n_dims)).copy()
+    try:
+        cov = np.asarray(covariances, dtype=float)
+    except (TypeError, ValueError):
+        raise ViaPointError(f"via-point covariances must be numeric, got {describe(covariances)}",
+                            field="via_points.covariance", value=describe(covariances)) from None
+    if cov.ndim == 0:
+        cov = np.broadcast_to(cov * eye, (n, n_dims, n_dims))
+    elif cov.shape == (n,):
+        cov = cov[:, None, None] * eye
+    elif cov.shape == (n, n_dims) and n_dims > 1:
+        cov = cov[:, :, None] * eye
+    if cov.shape != (n, n_dims, n_dims):
+        raise ViaPointError(f"via-point covariances must have shape ({n}, {n_dims}, {n_dims}) (or ({n}, {n_dims}), "
+                            f"({n},), a scalar), got {np.shape(covariances)}", field="via_points.covariance",
+                            value=list(np.shape(covariances)))
+    for j, c in enumerate(cov):
+        scale = max(1.0, float(np.max(np.abs(c)))) if np.all(np.isfinite(c)) else 1.0
+        if not np.all(np.isfinite(c)) or not np.allclose(c, c.T, rtol=0.0, atol=1e-12 * scale) \
+                or np.linalg.eigvalsh(0.5 * (c + c.T))[0] < -1e-12 * scale:
+            raise ViaPointError(f"via-point {j} covariance must be finite, symmetric and positive semi-definite, "
+                                f"got {describe(c.tolist())}", field=f"via_points[{j}].covariance", value=c.tolist())
+    return np.array(cov)

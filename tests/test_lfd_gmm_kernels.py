@@ -1,0 +1,145 @@
+"""GMM by EM, GMR against Gaussian conditioning, kernels against closed forms and finite differences."""
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lfd.errors import DegenerateGMMError, InputError
+from lfd.gmm import GMM, check_gmm, fit_gmm, gmm_log_likelihood, gmr, gmr_mean, sample_gmm
+from lfd.kernels import kernel, kernel_and_derivative, matern_bessel
+
+
+def random_spd(rng, n, scale=1.0):
+    a = rng.standard_normal((n, n))
+    return scale * (a @ a.T / n + 0.5 * np.eye(n))
+
+
+def test_gmr_of_one_gaussian_is_gaussian_conditioning():
+    rng = np.random.default_rng(1)
+    mean = rng.standard_normal(4)
+    cov = random_spd(rng, 4)
+    gmm = GMM(np.ones(1), mean[None], cov[None])
+    t = np.array([-1.0, 0.3, 2.0])
+    result = gmr(gmm, t)
+    for i, ti in enumerate(t):
+        # Independent reference: the Schur complement written with a full solve.
+        s_yy, s_yt, s_tt = cov[1:, 1:], cov[1:, :1], cov[:1, :1]
+        expected_mean = mean[1:] + (s_yt @ np.linalg.solve(s_tt, [[ti - mean[0]]])).ravel()
+        expected_cov = s_yy - s_yt @ np.linalg.solve(s_tt, s_yt.T)
+        np.testing.assert_allclose(result.mean[i], expected_mean, atol=1e-12)
+        np.testing.assert_allclose(result.covariance[i], expected_cov, atol=1e-12)
+    np.testing.assert_allclose(gmr_mean(gmm, t), result.mean)
+
+
+def test_gmr_total_covariance_matches_mixture_moments_by_sampling():
+    # For a mixture, the conditional covariance of y given t is the law of total covariance; check it against
+    # a Monte Carlo estimate from joint samples in a thin slab around t0.
+    rng = np.random.default_rng(2)
+    gmm = check_gmm([0.5, 0.5], [[0.0, 0.0, 1.0], [0.2, 1.0, -1.0]],
+                    [np.diag([0.1, 0.05, 0.02]), np.diag([0.1, 0.03, 0.04])])
+    samples = sample_gmm(gmm, 400_000, rng)
+    t0 = 0.1
+    slab = samples[np.abs(samples[:, 0] - t0) < 0.01, 1:]
+    result = gmr(gmm, [t0])
+    np.testing.assert_allclose(result.mean[0], slab.mean(0), atol=0.02)
+    np.testing.assert_allclose(result.covariance[0], np.cov(slab.T), atol=0.02)
+
+
+def test_em_recovers_known_parameters_from_samples():
+    rng = np.random.default_rng(3)
+    truth = check_gmm([0.3, 0.7], [[1.0, 0.0, 2.0], [4.0, 1.0, -1.0]],
+                      [[[0.2, 0.05, 0.0], [0.05, 0.1, 0.0], [0.0, 0.0, 0.3]],
+                       [[0.3, 0.0, 0.1], [0.0, 0.2, 0.0], [0.1, 0.0, 0.2]]])
+    data = sample_gmm(truth, 20_000, rng)
+    fitted = fit_gmm(data, 2, regularisation=1e-8)
+    order = np.argsort(fitted.means[:, 0])
+    np.testing.assert_allclose(fitted.weights[order], truth.weights, atol=0.02)
+    np.testing.assert_allclose(fitted.means[order], truth.means, atol=0.03)
+    np.testing.assert_allclose(fitted.covariances[order], truth.covariances, atol=0.03)
+    assert gmm_log_likelihood(fitted, data) >= gmm_log_likelihood(truth, data) - 1e-3
+
+
+def test_kmeans_initialisation_also_fits():
+    rng = np.random.default_rng(4)
+    truth = check_gmm([0.5, 0.5], [[0.0, 0.0], [5.0, 3.0]], [np.eye(2) * 0.1, np.eye(2) * 0.1])
+    fitted = fit_gmm(sample_gmm(truth, 4000, rng), 2, init="kmeans++", rng=rng)
+    np.testing.assert_allclose(np.sort(fitted.means[:, 0]), [0.0, 5.0], atol=0.05)
+
+
+def test_degenerate_gmm_inputs_raise_specific_errors():
+    data = np.column_stack([np.linspace(0, 1, 20), np.linspace(0, 1, 20)])
+    with pytest.raises(DegenerateGMMError, match="too few for 15 components"):
+        fit_gmm(data, 15)
+    # All points at two times: four time bins leave two of them empty.
+    lumpy = np.column_stack([np.repeat([0.0, 1.0], 50), np.random.default_rng(0).standard_normal(100)])
+    with pytest.raises(DegenerateGMMError, match="component .* is empty"):
+        fit_gmm(lumpy, 4)
+    with pytest.raises(InputError, match="non-finite"):
+        fit_gmm(np.array([[0.0, np.nan], [1.0, 1.0]] * 10), 1)
+    with pytest.raises(DegenerateGMMError, match="not positive definite"):
+        check_gmm([1.0], [[0.0, 0.0]], [[[1.0, 2.0], [2.0, 1.0]]])
+    with pytest.raises(DegenerateGMMError, match="sum to 1"):
+        check_gmm([0.5, 0.2], [[0.0, 0.0], [1.0, 1.0]], [np.eye(2), np.eye(2)])
+
+
+def test_gmm_dict_round_trip():
+    gmm = check_gmm([0.4, 0.6], [[0.0, 1.0], [2.0, 3.0]], [np.eye(2), 2 * np.eye(2)])
+    again = GMM.from_dict(gmm.to_dict())
+    np.testing.assert_array_equal(again.covariances, gmm.covariances)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 4), st.integers(1, 3), st.integers(0, 10_000))
+def test_gmr_covariance_is_symmetric_psd_and_responsibilities_sum_to_one(k, d, seed):
+    rng = np.random.default_rng(seed)
+    weights = rng.dirichlet(np.ones(k))
+    means = rng.standard_normal((k, 1 + d))
+    covs = np.array([random_spd(rng, 1 + d) for _ in range(k)])
+    result = gmr(check_gmm(weights, means, covs), rng.uniform(-3, 3, 25))
+    np.testing.assert_allclose(result.responsibilities.sum(1), 1.0)
+    np.testing.assert_allclose(result.covariance, result.covariance.transpose(0, 2, 1), atol=1e-12)
+    assert np.linalg.eigvalsh(result.covariance).min() > -1e-10
+
+
+CLOSED = {"matern12": 0.5, "matern32": 1.5, "matern52": 2.5}
+
+
+@pytest.mark.parametrize("name", sorted(CLOSED))
+def test_closed_form_matern_equals_bessel_form(name):
+    r = np.linspace(0, 3, 31)
+    v, dv = kernel_and_derivative(name, r, 0.7)
+    vb, dvb = matern_bessel(CLOSED[name], r, 0.7)
+    np.testing.assert_allclose(v, vb, atol=1e-12)
+    np.testing.assert_allclose(dv, dvb, atol=1e-12)
+    np.testing.assert_allclose(kernel(name, r, 0.7), v)
+
+
+def test_matern_tends_to_squared_exponential_for_large_nu():
+    r = np.linspace(0, 2, 21)
+    np.testing.assert_allclose(matern_bessel(50.0, r, 0.5)[0], kernel("se", r, 0.5), atol=6e-3)
+    assert np.all(np.isfinite(matern_bessel(60.0, np.linspace(0, 5, 5001), 0.5)[0]))
+
+
+@pytest.mark.parametrize("name", ["se", "matern12", "matern32", "matern52", "matern:2", "matern:0.8"])
+def test_lengthscale_derivative_against_finite_differences(name):
+    r = np.linspace(0.01, 2, 17)
+    ell, eps = 0.45, 1e-6
+    _, analytic = kernel_and_derivative(name, r, ell)
+    numeric = (kernel(name, r, ell + eps) - kernel(name, r, ell - eps)) / (2 * eps)
+    np.testing.assert_allclose(analytic, numeric, rtol=1e-5, atol=1e-8)
+    assert kernel(name, np.array([0.0]), ell)[0] == pytest.approx(1.0)
+
+
+def test_unknown_kernel_names_the_value():
+    for bad in ("rbf", "matern:-1", "matern:x", "matern:500"):
+        with pytest.raises(InputError, match=repr(bad)):
+            kernel(bad, np.zeros(2), 1.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.sampled_from(["se", "matern12", "matern32", "matern52", "matern:2"]), st.floats(0.05, 5.0),
+       st.integers(0, 10_000))
+def test_kernel_gram_matrices_are_psd(name, ell, seed):
+    t = np.sort(np.random.default_rng(seed).uniform(0, 10, 30))
+    gram = kernel(name, t[:, None] - t[None, :], ell)
+    assert np.linalg.eigvalsh(gram).min() > -1e-8

@@ -1,0 +1,218 @@
+"""MP-GPR against independent references: ordinary GP regression, finite differences, dense solves, sampling."""
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lfd.demos import RAIL_P01_DIR, load_demo_dir
+from lfd.errors import InputError, ViaPointError
+from lfd.gmm import check_gmm
+from lfd.kernels import kernel
+from lfd.mpgpr import (MPGPRPosterior, condition_batch, fit_hyperparameters, log_marginal_likelihood, make_prior,
+                       prior_kernel, prior_marginal_covariances, prior_mean, sample_prior, tracking_covariances)
+from lfd.skill import METHODS, Skill, learn_skill, plan
+
+
+def random_prior(seed, k=3, d=2, duration=5.0, kernels="matern52"):
+    rng = np.random.default_rng(seed)
+    means = np.column_stack([np.linspace(0.5, duration - 0.5, k), rng.standard_normal((k, d))])
+    covs = []
+    for _ in range(k):
+        a = rng.standard_normal((1 + d, 1 + d)) * 0.3
+        covs.append(a @ a.T + np.diag([0.5] + [0.05] * d))
+    gmm = check_gmm(rng.dirichlet(np.ones(k) * 5), means, covs)
+    return make_prior(gmm, duration, kernels, lengthscales=rng.uniform(0.3, 1.5, k), noise=np.full(d, 1e-3))
+
+
+def constant_mean_prior(variance, lengthscale, kernel_name="matern52"):
+    """One component with no time-output correlation: constant mean mu^y, kernel C kappa(t, t')."""
+    cov = np.diag([4.0, *variance])
+    gmm = check_gmm([1.0], [[1.0, 0.3, -0.2][: 1 + len(variance)]], [cov])
+    return make_prior(gmm, 3.0, kernel_name, lengthscales=[lengthscale], noise=np.full(len(variance), 1e-3))
+
+
+def gp_regression(train_t, train_y, test_t, variance, lengthscale, noise, mean):
+    """Textbook zero-mean GP regression on y - mean with kernel variance * kappa, one output."""
+    k = lambda a, b: variance * kernel("matern52", a[:, None] - b[None, :], lengthscale)
+    a = k(train_t, train_t) + noise * np.eye(train_t.size)
+    k_star = k(test_t, train_t)
+    post_mean = mean + k_star @ np.linalg.solve(a, train_y - mean)
+    post_cov = k(test_t, test_t) - k_star @ np.linalg.solve(a, k_star.T)
+    return post_mean, post_cov
+
+
+def test_one_component_constant_mean_is_ordinary_gp_regression():
+    prior = constant_mean_prior([0.04], 0.6)
+    train_t = np.array([0.2, 0.9, 1.7, 2.5])
+    train_y = np.array([0.35, 0.1, 0.5, 0.2])
+    test_t = np.linspace(0, 3, 13)
+    noise = 1e-4
+    mean, cov = condition_batch(prior, test_t, train_t, train_y[:, None], noise)
+    expected_mean, expected_cov = gp_regression(train_t, train_y, test_t, 0.04, 0.6, noise, 0.3)
+    np.testing.assert_allclose(mean[:, 0], expected_mean, atol=1e-10)
+    np.testing.assert_allclose(cov[:, 0, 0], np.diag(expected_cov), atol=1e-12)
+    incremental = MPGPRPosterior(prior, test_t).add_via_points(train_t, train_y[:, None], noise)
+    np.testing.assert_allclose(incremental.full_covariance, expected_cov, atol=1e-12)
+
+
+def test_one_component_two_outputs_is_coregionalised_gp():
+    prior = constant_mean_prior([0.04, 0.09], 0.6)
+    t = np.array([0.0, 0.5, 2.0])
+    expected = np.kron(kernel("matern52", t[:, None] - t[None, :], 0.6), np.diag([0.04, 0.09]))
+    np.testing.assert_allclose(prior_kernel(prior, t), expected, atol=1e-14)
+    np.testing.assert_allclose(prior_mean(prior, t), np.tile([0.3, -0.2], (3, 1)))
+
+
+@pytest.mark.parametrize("kernels", ["matern52", "se", ["matern12", "matern32", "matern:2"]])
+def test_likelihood_gradient_matches_finite_differences(kernels):
+    prior = random_prior(7, kernels=kernels)
+    rng = np.random.default_rng(8)
+    times = np.linspace(0, 5, 15)
+    samples = sample_prior(prior, times, 4, rng) + 0.03 * rng.standard_normal((4, 15, 2))
+    value, grad = log_marginal_likelihood(prior, times, samples, with_gradient=True)
+    assert value == pytest.approx(log_marginal_likelihood(prior, times, samples))
+    params = np.log(np.concatenate([prior.lengthscales, prior.noise]))
+    k = prior.lengthscales.size
+    eps = 1e-6
+    for i in range(params.size):
+        up, down = params.copy(), params.copy()
+        up[i] += eps
+        down[i] -= eps
+        f = lambda p: log_marginal_likelihood(make_prior(prior.gmm, prior.duration, prior.kernels, np.exp(p[:k]),
+                                                         np.exp(p[k:])), times, samples)
+        numeric = (f(up) - f(down)) / (2 * eps)
+        assert grad[i] == pytest.approx(numeric, rel=1e-5, abs=1e-6)
+
+
+def test_likelihood_equals_dense_multivariate_normal():
+    from scipy.stats import multivariate_normal
+    prior = random_prior(9)
+    times = np.linspace(0, 5, 8)
+    y = sample_prior(prior, times, 2, np.random.default_rng(0))
+    cov = prior_kernel(prior, times) + np.kron(np.eye(8), np.diag(prior.noise))
+    mean = prior_mean(prior, times).reshape(-1)
+    expected = sum(multivariate_normal(mean, cov).logpdf(s.reshape(-1)) for s in y)
+    assert log_marginal_likelihood(prior, times, y) == pytest.approx(expected, rel=1e-10)
+
+
+def test_fit_recovers_lengthscale_from_samples():
+    prior = constant_mean_prior([0.04], 0.5)
+    times = np.linspace(0, 3, 40)
+    rng = np.random.default_rng(11)
+    samples = sample_prior(prior, times, 30, rng) + np.sqrt(1e-3) * rng.standard_normal((30, 40, 1))
+    start = make_prior(prior.gmm, prior.duration, "matern52", lengthscales=[2.0], noise=[1e-2])
+    fit = fit_hyperparameters(start, times, samples)
+    assert fit.prior.lengthscales[0] == pytest.approx(0.5, rel=0.15)
+    assert fit.prior.noise[0] == pytest.approx(1e-3, rel=0.3)
+    assert fit.log_likelihood >= log_marginal_likelihood(prior, times, samples) - 1.0
+
+
+def test_incremental_update_equals_dense_refit():
+    prior = random_prior(12)
+    rng = np.random.default_rng(13)
+    query = np.linspace(0, 5, 30)
+    via_t = rng.uniform(0, 5, 9)
+    via_y = rng.standard_normal((9, 2))
+    covs = [np.diag(rng.uniform(1e-5, 1e-3, 2)) for _ in range(9)]
+    posterior = MPGPRPosterior(prior, query)
+    for j in range(9):
+        posterior.add_via_point(via_t[j], via_y[j], covs[j])
+        mean, cov = condition_batch(prior, query, via_t[:j + 1], via_y[:j + 1], np.array(covs[:j + 1]))
+        np.testing.assert_allclose(posterior.mean, mean, atol=1e-9)
+        np.testing.assert_allclose(posterior.covariance, cov, atol=1e-11)
+    other = np.linspace(-0.1, 5.1, 17)
+    mean, cov = posterior.predict(other)
+    dense_mean, dense_cov = condition_batch(prior, other, via_t, via_y, np.array(covs))
+    np.testing.assert_allclose(mean, dense_mean, atol=1e-9)
+    np.testing.assert_allclose(cov, dense_cov, atol=1e-11)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 12))
+def test_posterior_passes_plausible_via_points_within_noise_and_stays_psd(seed, n_via):
+    prior = random_prior(seed % 50)
+    rng = np.random.default_rng(seed)
+    via_t = np.sort(rng.choice(np.linspace(0.1, 4.9, 200), n_via, replace=False))
+    # Via-points drawn from the prior itself: plausible targets, which the posterior must reach.
+    via_y = sample_prior(prior, via_t, 1, rng)[0]
+    noise = 1e-6
+    posterior = MPGPRPosterior(prior, np.linspace(0, 5, 40)).add_via_points(via_t, via_y, noise)
+    mean, cov = posterior.predict(via_t)
+    prior_var = np.trace(prior_marginal_covariances(prior, via_t), axis1=1, axis2=2)
+    # Shrinkage towards the prior is at most noise / (prior variance + noise) of the residual.
+    assert np.all(np.linalg.norm(mean - via_y, axis=1) <= 5 * np.sqrt(noise) + 1e-3 * np.sqrt(prior_var))
+    full = posterior.full_covariance
+    np.testing.assert_allclose(full, full.T, atol=1e-12)
+    assert np.linalg.eigvalsh(full).min() > -1e-9
+    assert np.all(np.trace(cov, axis1=1, axis2=2) <= 2 * noise + 1e-9 + 1e-6 * prior_var)
+
+
+def test_posterior_samples_match_mean_and_covariance():
+    prior = random_prior(14)
+    posterior = MPGPRPosterior(prior, np.linspace(0, 5, 12)).add_via_points([1.0, 3.0], [[0.1, 0.2], [0.0, -0.1]],
+                                                                             1e-4)
+    n = 40_000
+    samples = posterior.sample(n, np.random.default_rng(15)).reshape(n, -1)
+    sd = np.sqrt(np.diag(posterior.full_covariance))
+    # Standard errors: mean sd / sqrt(n); covariance about sd_i sd_j sqrt(2 / n).
+    assert np.all(np.abs(samples.mean(0) - posterior.mean.reshape(-1)) <= 5 * sd / np.sqrt(n) + 1e-12)
+    assert np.all(np.abs(np.cov(samples.T) - posterior.full_covariance) <= 5 * np.outer(sd, sd) * np.sqrt(2 / n) + 1e-12)
+
+
+def test_tracking_precision_scales_with_prior_covariance():
+    prior = random_prior(16)
+    t = np.array([1.0, 4.0])
+    covs = tracking_covariances(prior, t, 100.0)
+    np.testing.assert_allclose(covs, prior_marginal_covariances(prior, t) / 100.0, atol=1e-11)
+    with pytest.raises(ViaPointError, match="precision"):
+        tracking_covariances(prior, t, 0.0)
+
+
+def test_via_point_errors():
+    prior = random_prior(17)
+    posterior = MPGPRPosterior(prior, np.linspace(0, 5, 10))
+    with pytest.raises(ViaPointError, match="at least one via-point"):
+        condition_batch(prior, [1.0], [], np.zeros((0, 2)))
+    with pytest.raises(ViaPointError, match="outside the model's time range") as info:
+        posterior.add_via_point(50.0, [0.0, 0.0])
+    assert info.value.value == 50.0
+    posterior.add_via_point(2.0, [0.0, 0.0])
+    with pytest.raises(ViaPointError, match="same time t = 2.0"):
+        posterior.add_via_point(2.0, [1.0, 1.0])
+    with pytest.raises(ViaPointError, match="same time"):
+        condition_batch(prior, [1.0], [1.0, 1.0], np.zeros((2, 2)))
+    assert posterior.n_via == 1  # the rejected points left the factorisation untouched
+    with pytest.raises(InputError, match="one kernel per GMM component"):
+        make_prior(prior.gmm, 5.0, ["se"])
+
+
+@pytest.fixture(scope="module")
+def pressing_skill():
+    return learn_skill(load_demo_dir(RAIL_P01_DIR / "pressing", limit=5))
+
+
+def test_skill_round_trips_through_json_and_plans_every_method(pressing_skill):
+    skill, stats = pressing_skill
+    assert stats["n_demos"] == 5 and stats["converged"]
+    again = Skill.from_dict(json.loads(json.dumps(skill.to_dict())))
+    grid = skill.grid()
+    via_t = np.array([2.0, 6.0])
+    via_y = plan(skill, "gmr", via_t).mean + 0.01
+    for method in METHODS:
+        a = plan(skill, method, grid, via_t, via_y)
+        b = plan(again, method, grid, via_t, via_y)
+        np.testing.assert_allclose(a.mean, b.mean, atol=1e-12)
+        np.testing.assert_allclose(a.covariance, b.covariance, atol=1e-14)
+        assert a.mean.shape == (100, 3) and a.covariance.shape == (100, 3, 3)
+    with pytest.raises(InputError, match="unknown method 'dmp'"):
+        plan(skill, "dmp", grid)
+    with pytest.raises(InputError, match="lacks field 'gmm'"):
+        Skill.from_dict({k: v for k, v in skill.to_dict().items() if k != "gmm"})
+
+
+def test_mpgpr_plan_without_via_points_is_gmr_mean(pressing_skill):
+    skill, _ = pressing_skill
+    grid = skill.grid()
+    np.testing.assert_allclose(plan(skill, "mpgpr", grid).mean, plan(skill, "gmr", grid).mean, atol=1e-12)
