@@ -72,7 +72,7 @@ services:
     restart: "no"
     depends_on: [router, store, learner, recovery]
     command: ["robocell", "demo", "--zenoh-config", "/etc/robocell/cell.json5",
-              "--json", "/var/lib/robocell/out/demo.json"]
+              "--out", "/var/lib/robocell/out", "--json", "/var/lib/robocell/out/demo.json"]
     volumes:
       - {type: volume, source: sim-out, target: /var/lib/robocell/out}
       - {type: bind, source: ./zenoh/cell.json5, target: /etc/robocell/cell.json5, read_only: true, bind: {create_host_path: false}}
