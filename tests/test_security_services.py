@@ -1,9 +1,9 @@
 """The real services under the secure layout: the access control lets their traffic through and
 still stops the cell from writing models.
 
-The skill store, the learner and the recovery service run in this process, each on a session opened
-with its own identity's config (certificate + password) against the embedded secure router; the
-cell is a RobocellClient on the cell identity. This is the traffic of `robocell up --secure`.
+`robocell up --secure` (services.launcher.start_stack(secure=True)): the embedded secure router and
+the skill store, learner and recovery service as subprocesses, each with its own identity's config
+(certificate + password); the cell is a RobocellClient on the cell identity.
 """
 from __future__ import annotations
 
@@ -15,10 +15,8 @@ from schemas import Demonstration, RecoveryRequest, SkillModel, TrainRequest, Vi
 from services import security
 from services.client import RobocellClient
 from services.errors import ServiceUnavailableError
-from services.learner import LearnerService
-from services.recovery import RecoveryService
-from services.skill_store import SkillStoreService
-from services.zenoh_session import free_tcp_port
+from services.launcher import SECURE_IDENTITY, start_stack
+from services.zenoh_session import zenoh_config
 
 SKILL = "pick"
 
@@ -36,25 +34,31 @@ def synthetic_demo(index: int, n: int = 40) -> Demonstration:
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    cert_dir = security.make_dev_credentials(tmp_path_factory.mktemp("certs"))
-    router, paths = security.open_secure_router(cert_dir, free_tcp_port())
-    sessions, services = {}, []
-    try:
-        for identity in security.IDENTITIES:
-            sessions[identity] = zenoh.open(security.load_zenoh_config(paths[identity]))
-        services = [SkillStoreService(sessions["store"], tmp_path_factory.mktemp("store")).start(),
-                    LearnerService(sessions["learner"]).start(),
-                    RecoveryService(sessions["recovery"]).start()]
-        cell = RobocellClient(sessions["cell"], timeout=5.0)
-        cell.wait_for_services(timeout=20.0)
-        yield {"cell": cell, "sessions": sessions,
-               "learner_client": RobocellClient(sessions["learner"], timeout=5.0)}
-    finally:
-        for service in reversed(services):
-            service.close()
-        for session in sessions.values():
-            session.close()
-        router.close()
+    """`robocell up --secure`: the embedded secure router and the services as subprocesses."""
+    with start_stack(tmp_path_factory.mktemp("cell"), secure=True) as running:
+        cell_session = zenoh.open(running.client_config())
+        learner_session = zenoh.open(security.load_zenoh_config(running.secure_configs["learner"]))
+        try:
+            yield {"stack": running, "cell": RobocellClient(cell_session, timeout=5.0),
+                   "sessions": {"cell": cell_session, "learner": learner_session},
+                   "learner_client": RobocellClient(learner_session, timeout=5.0)}
+        finally:
+            cell_session.close()
+            learner_session.close()
+
+
+def test_the_services_run_as_processes_with_the_secure_configs(stack):
+    running = stack["stack"]
+    assert running.endpoint.startswith("tls/")
+    for name, identity in SECURE_IDENTITY.items():
+        args = running.service_args(name)
+        assert args[args.index("--zenoh-config") + 1] == str(running.secure_configs[identity])
+        assert running.processes[name].poll() is None
+
+
+def test_a_plain_client_cannot_reach_the_secure_stack(stack):
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zenoh_config(connect=[stack["stack"].endpoint.replace("tls/", "tcp/")])).close()
 
 
 def test_demos_training_and_recovery_work_through_the_access_control(stack):
