@@ -18,13 +18,13 @@ $(STAMP): $(BIN)/python pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/robocell bench table1 --json out/table1.json --plots out/table1
+	$(BIN)/robocell demo --json out/demo.json
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/robocell bench table1 --json out/table1.json --plots out/table1
+	$(BIN)/robocell demo --json out/demo.json
 	$(BIN)/robocell bench viapoints --json out/viapoints.json
 
 clean:
