@@ -24,7 +24,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/robocell demo --json out/demo.json
+	$(BIN)/robocell bench table1 --json out/table1.json --plots out/table1
 	$(BIN)/robocell bench viapoints --json out/viapoints.json
 
 clean:
