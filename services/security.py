@@ -157,9 +157,15 @@ def check_cell(cell: str) -> str:
     return cell
 
 
-def _no_scouting() -> dict:
-    # Every endpoint is explicit: nothing is discovered, so nothing unplanned joins.
-    return {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
+def _tls_node(mode: str, endpoints: dict, tls: dict, usrpwd: dict) -> dict:
+    """A config that speaks TLS only and never scouts: every endpoint is explicit, so nothing
+    unplanned is discovered or joins."""
+    return {
+        "mode": mode,
+        **endpoints,
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"protocols": ["tls"], "tls": tls}, "auth": {"usrpwd": usrpwd}},
+    }
 
 
 def router_config(cert_dir: str, listen_endpoint: str, cell: str = DEFAULT_CELL) -> dict:
@@ -175,24 +181,11 @@ def router_config(cert_dir: str, listen_endpoint: str, cell: str = DEFAULT_CELL)
     cell : str
         Cell id the access control is written for.
     """
-    return {
-        "mode": "router",
-        "listen": {"endpoints": [listen_endpoint]},
-        "scouting": _no_scouting(),
-        "transport": {
-            "link": {
-                "protocols": ["tls"],
-                "tls": {
-                    "root_ca_certificate": f"{cert_dir}/ca.pem",
-                    "listen_certificate": f"{cert_dir}/router.pem",
-                    "listen_private_key": f"{cert_dir}/router.key",
-                    "enable_mtls": True,
-                },
-            },
-            "auth": {"usrpwd": {"dictionary_file": f"{cert_dir}/credentials.txt"}},
-        },
-        "access_control": access_control(cell),
-    }
+    tls = {"root_ca_certificate": f"{cert_dir}/ca.pem", "listen_certificate": f"{cert_dir}/router.pem",
+           "listen_private_key": f"{cert_dir}/router.key", "enable_mtls": True}
+    config = _tls_node("router", {"listen": {"endpoints": [listen_endpoint]}}, tls,
+                       {"dictionary_file": f"{cert_dir}/credentials.txt"})
+    return config | {"access_control": access_control(cell)}
 
 
 def client_config(identity: str, cert_dir: str, connect_endpoint: str) -> dict:
@@ -204,25 +197,11 @@ def client_config(identity: str, cert_dir: str, connect_endpoint: str) -> dict:
     if identity not in IDENTITIES:
         raise InputError(f"identity must be one of {IDENTITIES}, got {describe(identity)}",
                          field="identity", value=identity)
-    return {
-        "mode": "client",
-        "connect": {"endpoints": [connect_endpoint]},
-        "scouting": _no_scouting(),
-        "transport": {
-            "link": {
-                "protocols": ["tls"],
-                "tls": {
-                    "root_ca_certificate": f"{cert_dir}/ca.pem",
-                    "connect_certificate": f"{cert_dir}/{identity}.pem",
-                    "connect_private_key": f"{cert_dir}/{identity}.key",
-                    "enable_mtls": True,
-                    "verify_name_on_connect": True,
-                },
-            },
-            "auth": {"usrpwd": {"user": identity,
-                                "password": f"{PASSWORD_FILE_PREFIX}{cert_dir}/{identity}.password"}},
-        },
-    }
+    tls = {"root_ca_certificate": f"{cert_dir}/ca.pem", "connect_certificate": f"{cert_dir}/{identity}.pem",
+           "connect_private_key": f"{cert_dir}/{identity}.key", "enable_mtls": True,
+           "verify_name_on_connect": True}
+    return _tls_node("client", {"connect": {"endpoints": [connect_endpoint]}}, tls,
+                     {"user": identity, "password": f"{PASSWORD_FILE_PREFIX}{cert_dir}/{identity}.password"})
 
 
 def layout_configs(cert_dir: str, host: str, port: int, cell: str = DEFAULT_CELL,
