@@ -123,8 +123,14 @@ def viapoint_timing(skill, n_points: int = 100, n_via: int = 42, offset_m: float
     at_via, _ = posterior.predict(via_t)
     misses = via_point_error(via_y, at_via)
     kmp_at_via, _ = kmp_predict(kmp_faithful(), via_t)
+    # How the miss depends on the via-point noise: the posterior trades the noise against the prior variance.
+    by_variance = {}
+    for variance in (1e-6, 1e-7, 1e-8):
+        at, _ = MPGPRPosterior(skill.prior, grid).add_via_points(via_t, via_y, variance).predict(via_t)
+        by_variance[f"{variance:g}"] = 1e3 * via_point_error(via_y, at).max
     return {"n_points": n_points, "n_via": n_via, "offset_m": offset_m, "via_variance_m2": via_variance,
             "ms_per_via": ms,
             "ratio": {"kmp_over_mpgpr": ms["kmp"] / ms["mpgpr"], "refit_over_mpgpr": ms["mpgpr_refit"] / ms["mpgpr"]},
             "via_error_mm": {"mpgpr_max": 1e3 * misses.max, "mpgpr_mean": 1e3 * misses.mean,
-                             "kmp_max": 1e3 * via_point_error(via_y, kmp_at_via).max}}
+                             "kmp_max": 1e3 * via_point_error(via_y, kmp_at_via).max},
+            "mpgpr_max_error_mm_by_via_variance": by_variance}

@@ -93,5 +93,7 @@ def run_viapoints(args) -> int:
     e = r["via_error_mm"]
     print(f"  via-point error at {r['via_variance_m2']:g} m^2 noise, {1e3 * r['offset_m']:.0f} mm offset: MP-GPR max "
           f"{e['mpgpr_max']:.3f} mm (mean {e['mpgpr_mean']:.3f}), KMP max {e['kmp_max']:.3f} mm")
+    print("  MP-GPR max via-point error by via-point variance: " + ", ".join(
+        f"{v} m^2: {mm:.3f} mm" for v, mm in r["mpgpr_max_error_mm_by_via_variance"].items()))
     _write_json(args.json, r)
     return 0
