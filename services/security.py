@@ -87,8 +87,8 @@ def _serve(keys: tuple[str, ...]) -> list[Grant]:
 def grants() -> dict[str, list[Grant]]:
     """What each identity may do; anything not granted here is denied (``default_permission: deny``).
 
-    - cell: put demonstrations (plain, or acknowledged as a get with payload) and anomalies, ask for
-      training and recovery plans;
+    - cell: put demonstrations (plain, or acknowledged as a get with payload) and anomalies, watch
+      its anomalies (a monitor shows an event crossed the router), ask for training and recovery;
     - store: subscribe to and serve demonstrations and skill models (it stores what the learner puts);
     - learner: serve training, read demonstrations and models, put models (the only one that may);
     - recovery: serve recovery plans, read and subscribe to models;
@@ -100,12 +100,12 @@ def grants() -> dict[str, list[Grant]]:
     recovery service a model). Moving acknowledged writes to keys of their own closes it;
     tests/test_security.py keeps it visible as a strict xfail.
     """
-    demos, models = ("demos/**",), ("skills/*/model",)
+    demos, models, anomalies = ("demos/**",), ("skills/*/model",), ("anomalies/**",)
     train, plan = ("learner/train",), ("recovery/plan",)
     alive = [Grant(INGRESS, LIVELINESS_MESSAGES, ("alive/**",)),
              Grant(EGRESS, ("liveliness_token", "reply"), ("alive/**",))]
     return {
-        "cell": _publish(demos + ("anomalies/**",)) + _ask(demos + plan + train) + alive,
+        "cell": _publish(demos + anomalies) + _subscribe(anomalies) + _ask(demos + plan + train) + alive,
         "store": _subscribe(demos + models) + _serve(demos + models) + alive,
         "learner": _serve(train) + _ask(demos + models) + _publish(models) + alive,
         "recovery": _serve(plan) + _ask(models) + _subscribe(models) + alive,

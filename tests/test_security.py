@@ -133,6 +133,21 @@ def test_cell_query_for_a_recovery_plan_is_answered_by_the_recovery_identity(lay
     assert PLAN in listeners["plan_queries"]
 
 
+def test_a_cell_monitor_sees_the_cells_anomaly_events(layout, listeners):
+    monitor_inbox = Inbox()
+    monitor = zenoh.open(security.load_zenoh_config(layout["paths"]["cell"]))
+    try:
+        subscriber = monitor.declare_subscriber(f"{ROOT}/anomalies/*", monitor_inbox)
+        key = f"{ROOT}/anomalies/arm1"
+        deadline = time.monotonic() + ARRIVE_S
+        while not monitor_inbox.wait_for(key, 0.1) and time.monotonic() < deadline:
+            layout["sessions"]["cell"].put(key, b"anomaly")
+        assert monitor_inbox.wait_for(key, 0.1)
+        subscriber.undeclare()
+    finally:
+        monitor.close()
+
+
 def test_learner_model_reaches_store_and_recovery(layout, listeners):
     key = f"{ROOT}/skills/pick/model"
     layout["sessions"]["learner"].put(key, b"model-from-learner")
