@@ -88,20 +88,35 @@ def _run_over_zenoh(scenario, args, stack_dir, log, progress):
     import zenoh
 
     from cell_sim.story import ZenohLink, run_story
+    from schemas import AnomalyEvent
     from services.client import RobocellClient
     from services.launcher import start_stack
+    from services.zenoh_session import Keys
 
     progress("starting the embedded Zenoh router and the services (skill store, learner, recovery) ...")
     with start_stack(stack_dir, processes=True) as stack:
         session = zenoh.open(stack.client_config())
+        # A second session stands for whoever watches the cell: it shows the AnomalyEvent crossed the router.
+        monitor = zenoh.open(stack.client_config())
+        received = []
         try:
+            subscriber = monitor.declare_subscriber(Keys(stack.cell).anomaly("*"),
+                                                    lambda sample: received.append(sample.payload.to_bytes()))
             client = RobocellClient(session, stack.cell)
             story = run_story(scenario, ZenohLink(client), method=args.method, via_source=args.via, seed=args.seed,
                               gui=args.gui, log=log, progress=progress)
+            deadline = time.monotonic() + 2.0
+            while story.anomaly is not None and not received and time.monotonic() < deadline:
+                time.sleep(0.01)
+            subscriber.undeclare()
             stored = sorted(p.name for p in (stack_dir / "store").rglob("*.mcap"))
         finally:
+            monitor.close()
             session.close()
-        note = {"endpoint": stack.endpoint, "data_dir": str(stack_dir), "stored_demo_mcaps": len(stored)}
+        events = [AnomalyEvent.from_payload(raw) for raw in received]
+        note = {"endpoint": stack.endpoint, "data_dir": str(stack_dir), "stored_demo_mcaps": len(stored),
+                "anomaly_events_received": len(events),
+                "anomaly_received_matches": bool(events) and events[0] == story.anomaly}
     return story, note
 
 
@@ -126,6 +141,11 @@ def print_report(report: dict) -> None:
               f"{'n/a' if clearance is None else f'{1000 * clearance:.1f} mm'}")
     print("time per step: " + ", ".join(f"{k} {v:.2f} s" for k, v in steps.items()))
     outputs = report["outputs"]
+    if outputs.get("stack"):
+        stack = outputs["stack"]
+        print(f"over Zenoh ({stack['endpoint']}): store holds {stack['stored_demo_mcaps']} demonstration MCAP files; "
+              f"AnomalyEvents received by a monitor session: {stack['anomaly_events_received']} "
+              f"(identical to the one sent: {stack['anomaly_received_matches']})")
     print(f"MCAP log: {outputs['mcap']} ({outputs['mcap_messages']} messages); figure: {outputs['figure']}")
     print(f"wall time: {report['wall_time_s']:.1f} s")
 

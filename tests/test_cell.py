@@ -1,0 +1,249 @@
+"""The PyBullet cell in DIRECT mode: scenarios, nominal run, collision detection, recovery, faults.
+
+One trained skill (five scripted demonstrations, lfd in-process) is shared by the whole module.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cell_sim.cell import Cell
+from cell_sim.executor import WORKSPACE_Z, check_path
+from cell_sim.recovery import (ViaPoints, in_process_planner, obstacle_window, recover, safe_height)
+from cell_sim.run import nominal_run, via_factory
+from cell_sim.scenario import (DEFAULT_OBJECTS, DEFAULT_SCENARIO_FILE, Obstacle, Scenario, generate_scenario,
+                               load_scenario, route_point, with_overrides)
+from cell_sim.story import SKILL_DURATION, InProcessLink, demonstration_message
+from cell_sim.demonstrator import scripted_demonstrations
+from lfd.errors import InputError
+from schemas import TrainRequest
+
+DURATION = SKILL_DURATION
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return scripted_demonstrations(Scenario())
+
+
+@pytest.fixture(scope="module")
+def skill(demos):
+    link = InProcessLink()
+    for demo in demos:
+        link.put_demo(demonstration_message(demo))
+    link.train(TrainRequest(skill="bin_picking", duration=DURATION))
+    return link.skill
+
+
+@pytest.fixture(scope="module")
+def planner(skill):
+    return in_process_planner(skill)
+
+
+@pytest.fixture()
+def stopped(planner):
+    """A cell with the default obstacle whose learned path has just been stopped by the collision."""
+    cell = Cell(Scenario())
+    nominal = nominal_run(cell, planner, "mpgpr", DURATION)
+    yield cell, nominal
+    cell.close()
+
+
+# -- scenarios ------------------------------------------------------------------------------------------
+def test_default_scenario_file_is_the_default_scenario():
+    assert load_scenario(DEFAULT_SCENARIO_FILE) == Scenario()
+    assert Scenario().obstacle.size == (0.35, 0.17, 0.27)
+
+
+def test_scenario_round_trips_through_json(tmp_path):
+    scenario = with_overrides(Scenario(), obstacle_position=(0.45, 0.02), obstacle_size=(0.3, 0.15, 0.25),
+                              obstacle_yaw=0.3)
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(scenario.to_dict()))
+    assert load_scenario(path) == scenario
+    assert load_scenario(path).obstacle == Obstacle((0.45, 0.02), (0.3, 0.15, 0.25), 0.3)
+
+
+@pytest.mark.parametrize("data, field", [
+    ({"obstacle": {"position": [0.4, float("nan")]}}, "obstacle.position"),
+    ({"obstacle": {"position": [0.4, 0.0], "size": [0.3, -0.1, 0.2]}}, "obstacle.size"),
+    ({"obstacle": {"position": [0.4, 0.0], "colour": "red"}}, "obstacle.colour"),
+    ({"objects": []}, "objects"),
+    ({"pick_index": 9}, "pick_index"),
+    ({"container": [0.3]}, "container"),
+    ({"wheels": 4}, "wheels"),
+])
+def test_bad_scenario_names_the_field(data, field):
+    with pytest.raises(InputError) as info:
+        Scenario.from_dict(data)
+    assert info.value.field == field
+
+
+def test_missing_scenario_file_is_a_clear_error(tmp_path):
+    with pytest.raises(InputError, match="does not exist"):
+        load_scenario(tmp_path / "nope.json")
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(min_value=0, max_value=2**31 - 1))
+def test_generated_obstacles_block_the_route_and_leave_the_cell_free(seed):
+    scenario = generate_scenario(seed)
+    assert scenario == generate_scenario(seed)
+    obstacle = scenario.obstacle
+    route = np.array([route_point(f)[0] for f in np.linspace(0.0, 1.0, 101)])
+    assert obstacle.contains_xy(route).any()
+    assert not obstacle.contains_xy(np.array(DEFAULT_OBJECTS), margin=0.05).any()
+    assert not obstacle.contains_xy(np.array([scenario.container]), margin=0.1).any()
+
+
+# -- kinematics -----------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def empty_cell():
+    cell = Cell(Scenario().without_obstacle())
+    yield cell
+    cell.close()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.tuples(st.floats(-0.9, 0.9), st.floats(-0.9, 0.9), st.floats(-0.2, 1.0)))
+def test_ik_never_leaves_the_joint_limits(empty_cell, target):
+    start = empty_cell.joints()
+    joints, residual = empty_cell.solve_ik(np.array(target), start)
+    assert np.all(joints >= empty_cell.lower) and np.all(joints <= empty_cell.upper)
+    assert np.array_equal(empty_cell.joints(), start), "solve_ik must leave the arm where it was"
+    reached, _ = empty_cell.tool_pose_at(joints)
+    empty_cell.set_joints(start)
+    assert residual == pytest.approx(float(np.linalg.norm(reached - target)), abs=1e-9)
+
+
+# -- demonstrations and the nominal run -----------------------------------------------------------------
+def test_demonstrations_vary_and_place_their_objects(demos):
+    assert len(demos) == 5
+    assert all(d.placed for d in demos)
+    durations = [d.times[-1] for d in demos]
+    assert max(durations) - min(durations) > 0.5
+    assert len({d.object_index for d in demos}) == 5
+    assert len({round(float(d.positions[:, 2].max()), 3) for d in demos}) == 5
+
+
+def test_learned_path_places_the_object_without_obstacle(planner):
+    with Cell(Scenario().without_obstacle()) as cell:
+        nominal = nominal_run(cell, planner, "mpgpr", DURATION)
+    assert nominal.execution.status == "completed"
+    assert not nominal.collided
+    assert nominal.placed
+
+
+def test_learned_path_collides_with_default_obstacle_and_the_arm_stops(stopped):
+    cell, nominal = stopped
+    execution = nominal.execution
+    assert execution.status == "anomaly"
+    assert execution.collided and execution.contacts
+    assert "obstacle" in execution.reason
+    held_before = cell.object_position(cell.held)
+    tool_before = cell.tool_position()
+    cell.step(120)
+    assert np.linalg.norm(cell.tool_position() - tool_before) < 2e-3
+    assert np.linalg.norm(cell.object_position(cell.held) - held_before) < 2e-3
+    # The stop is at the obstacle: the contact lies on it, within the learned path's obstacle window.
+    window = obstacle_window(nominal.path.times, nominal.path.mean, cell.scenario.obstacle)
+    assert window[0] <= execution.stop_time <= window[1]
+    assert max(c["point"][2] for c in execution.contacts) <= cell.scenario.obstacle.height + 1e-3
+
+
+@pytest.mark.parametrize("source", ["geometry", "corrective"])
+def test_recovered_path_avoids_the_obstacle_and_places_the_object(stopped, planner, source):
+    cell, nominal = stopped
+    result = recover(cell, planner, "mpgpr", nominal.path.times, nominal.path.mean,
+                     nominal.execution, via_factory(source, cell, nominal, np.random.default_rng(1)), DURATION)
+    assert result.status == "recovered", result.reason
+    assert not result.execution.collided
+    assert result.placed
+    assert 0.0 < result.execution.min_clearance < 0.2
+    # The path passed its via-points (the first one is where the arm backed off to).
+    reached = np.array([np.interp(result.via.times, result.path.times, result.path.mean[:, d]) for d in range(3)]).T
+    assert np.max(np.linalg.norm(reached - result.via.positions, axis=1)) < 0.01
+    assert np.all(result.via.positions[-5:, 2] >= safe_height(cell.scenario.obstacle) - 1e-6)
+
+
+def test_gmr_without_via_points_collides_again(stopped, planner):
+    cell, nominal = stopped
+    result = recover(cell, planner, "gmr", nominal.path.times, nominal.path.mean, nominal.execution,
+                     via_factory("geometry", cell, nominal, np.random.default_rng(1)), DURATION)
+    assert result.status == "anomaly"
+    assert result.execution.collided
+    assert not result.placed
+
+
+# -- faults: the arm stays stopped and the result says why ----------------------------------------------
+def _assert_safe_stop(cell):
+    held = cell.held
+    tool_before = cell.tool_position()
+    cell.step(120)
+    assert held is not None and cell.held == held, "the object must stay in the gripper"
+    assert np.linalg.norm(cell.tool_position() - tool_before) < 2e-3
+
+
+def _fixed_via(times, positions):
+    return lambda window, contact_z: ViaPoints(np.asarray(times, float), np.asarray(positions, float), "test")
+
+
+def test_unreachable_via_point_keeps_the_arm_stopped(stopped, planner):
+    cell, nominal = stopped
+    result = recover(cell, planner, "mpgpr", nominal.path.times, nominal.path.mean, nominal.execution,
+                     _fixed_via([5.0], [[0.62, 0.0, 0.50]]), DURATION)
+    assert result.status == "fault"
+    assert result.fault.code == "unreachable_via_point"
+    assert "t=5.00" in result.reason and "reach" in result.reason
+    assert result.execution is None
+    _assert_safe_stop(cell)
+
+
+def test_path_leaving_the_workspace_is_refused(stopped, planner):
+    cell, nominal = stopped
+    # Reachable by IK, but under the workspace floor: the planned path would scrape the table.
+    result = recover(cell, planner, "mpgpr", nominal.path.times, nominal.path.mean, nominal.execution,
+                     _fixed_via([6.0], [[0.40, 0.10, WORKSPACE_Z[0] - 0.02]]), DURATION)
+    assert result.status == "fault"
+    assert result.fault.code == "outside_workspace"
+    assert "workspace" in result.reason
+    _assert_safe_stop(cell)
+
+
+def test_path_beyond_the_joint_speed_limits_is_refused(stopped, planner):
+    cell, nominal = stopped
+    t_back = 1.0  # recover backs off to about this time; a 25 cm jump 0.2 s later needs too fast joints
+    back = np.interp(t_back, nominal.path.times, nominal.path.mean[:, 2])
+    jump = [np.interp(t_back + 0.3, nominal.path.times, nominal.path.mean[:, d]) for d in range(3)]
+    jump[2] = back + 0.25
+    result = recover(cell, planner, "mpgpr", nominal.path.times, nominal.path.mean, nominal.execution,
+                     _fixed_via([t_back + 0.3], [jump]), DURATION)
+    assert result.status == "fault"
+    assert result.fault.code in ("joint_velocity_limit", "unreachable")
+    _assert_safe_stop(cell)
+
+
+@pytest.mark.parametrize("point, code", [
+    ((0.0, 0.0, 0.3), "outside_workspace"),       # inside the pedestal's column
+    ((0.9, 0.0, 0.2), "outside_workspace"),       # beyond the reach radius
+    ((0.4, 0.0, 2.0), "outside_workspace"),       # above the workspace
+    ((0.55, 0.0, 0.62), "unreachable"),           # inside the box but not reachable pointing down
+    ((0.4, 0.0, math.nan), "outside_workspace"),
+])
+def test_check_path_names_the_failed_check(empty_cell, point, code):
+    times = np.linspace(0.0, 4.0, 5)
+    positions = np.array([[0.4, -0.2, 0.1], [0.4, -0.1, 0.15], point, [0.35, 0.1, 0.15], [0.3, 0.28, 0.14]])
+    fault = check_path(empty_cell, times, positions)
+    assert fault is not None and fault.code == code, fault
+    if code != "outside_workspace" or not math.isnan(point[2]):
+        assert fault.time == pytest.approx(2.0)
+
+
+def test_check_path_accepts_the_learned_path(empty_cell, planner):
+    path = planner("mpgpr", np.linspace(0.0, DURATION, 100), np.zeros(0), np.zeros((0, 3)))
+    assert check_path(empty_cell, path.times, path.mean) is None
