@@ -5,7 +5,7 @@ import math
 from typing import Annotated, Any, ClassVar
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, field_validator, model_validator
 
 from lfd.errors import InputError, describe
 from schemas import limits
@@ -30,19 +30,22 @@ class SchemaVersionError(InputError):
 
 
 def _plain(value: Any) -> Any:
-    """Accept numpy arrays and scalars wherever a list of floats is expected."""
+    """Numpy arrays and scalars (also inside a list) as plain Python lists and numbers."""
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
+    if isinstance(value, list) and value and isinstance(value[0], (np.ndarray, np.generic)):
+        return [_plain(item) for item in value]
     return value
 
 
 Name = Annotated[str, StringConstraints(pattern=limits.NAME_PATTERN)]
 Text = Annotated[str, StringConstraints(max_length=limits.MAX_TEXT_CHARS)]
-Vector = Annotated[list[float], BeforeValidator(_plain), Field(min_length=1, max_length=limits.MAX_DIM)]
-Matrix = Annotated[list[Vector], BeforeValidator(_plain), Field(min_length=1, max_length=limits.MAX_DIM)]
-Times = Annotated[list[float], BeforeValidator(_plain)]
+# Array fields are plain nested lists; Message converts numpy input once per field, not per row.
+Vector = Annotated[list[float], Field(min_length=1, max_length=limits.MAX_DIM)]
+Matrix = Annotated[list[Vector], Field(min_length=1, max_length=limits.MAX_DIM)]
+Times = list[float]
 MetadataValue = str | bool | int | float | None
 Metadata = Annotated[dict[Annotated[str, StringConstraints(max_length=128)], MetadataValue],
                      Field(max_length=limits.MAX_METADATA_ENTRIES)]
@@ -52,6 +55,8 @@ def error_field(loc: tuple) -> str:
     """Dotted field path of a pydantic error location: ('via_points', 3, 't') -> 'via_points[3].t'."""
     text = ""
     for part in loc:
+        if isinstance(part, str) and not part.isidentifier():
+            continue  # a union branch tag such as 'list[constrained-str]', not a field
         text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
     return text
 
@@ -71,6 +76,8 @@ def check_rows(rows: list[list[float]], n_rows: int, field: str, width: int | No
         raise InputError(f"{field} has {len(rows)} rows, expected {n_rows} (one per time)",
                          field=field, value=len(rows))
     width = len(rows[0]) if width is None and rows else width
+    if set(map(len, rows)) <= {width}:  # the common, valid case without a Python loop
+        return width or 0
     for i, row in enumerate(rows):
         if len(row) != width:
             raise InputError(f"{field}[{i}] has {len(row)} values, expected {width}",
@@ -104,6 +111,13 @@ class Message(BaseModel):
     max_payload_bytes: ClassVar[int] = limits.MAX_REQUEST_BYTES
 
     schema_version: int = limits.SCHEMA_VERSION
+
+    @model_validator(mode="before")
+    @classmethod
+    def _numpy_to_lists(cls, data: Any) -> Any:
+        if isinstance(data, dict) and any(isinstance(v, (np.ndarray, np.generic, list)) for v in data.values()):
+            return {key: _plain(value) for key, value in data.items()}
+        return data
 
     @field_validator("schema_version")
     @classmethod

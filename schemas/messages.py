@@ -148,6 +148,14 @@ class SkillModel(Message):
             raise InputError(f"time_range must have end > start, got {self.time_range!r}", field="time_range",
                              value=self.time_range)
         check_finite_tree(self.parameters, "parameters")
+        # The summary restates lfd's parameters for other readers: it must not disagree with them.
+        for name in ("kernels", "lengthscales", "noise"):
+            if name in self.parameters and self.parameters[name] != getattr(self, name):
+                raise InputError(f"{name} {getattr(self, name)!r} disagrees with parameters.{name} "
+                                 f"{self.parameters[name]!r}", field=name, value=getattr(self, name))
+        if "duration" in self.parameters and self.parameters["duration"] != end:
+            raise InputError(f"time_range {self.time_range!r} disagrees with parameters.duration "
+                             f"{self.parameters['duration']!r}", field="time_range", value=self.time_range)
         for name, values in (("kernels", self.kernels), ("lengthscales", self.lengthscales)):
             if len(values) != self.n_components:
                 raise InputError(f"{name} has {len(values)} entries for {self.n_components} components",
@@ -216,13 +224,15 @@ class RecoveryRequest(Message):
             seen[via.t] = i
         return self
 
-    def via_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """(n,) times, (n, D) positions and (n, D, D) covariances or None when none is given.
+    def via_arrays(self, dim: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(n,) times, (n, D) positions and (n, D, D) covariances, or None when no via-point has one.
 
-        A via-point without covariance gets None only when all of them lack one; mixing is refused.
+        Mixing via-points with and without covariance is refused. ``dim`` is D of an empty list.
         """
         times = np.array([v.t for v in self.via_points], dtype=float)
-        positions = np.array([v.position for v in self.via_points], dtype=float).reshape(len(times), -1)
+        if not self.via_points:
+            return times, np.empty((0, dim)), None
+        positions = np.array([v.position for v in self.via_points], dtype=float)
         given = [v.covariance is not None for v in self.via_points]
         if not any(given):
             return times, positions, None
@@ -257,8 +267,9 @@ class RecoveryPath(Message):
         if len(self.covariance) != len(self.times):
             raise InputError(f"covariance has {len(self.covariance)} matrices for {len(self.times)} times",
                              field="covariance", value=len(self.covariance))
-        for i, matrix in enumerate(self.covariance):
-            check_rows(matrix, dim, f"covariance[{i}]", width=dim)
+        if set(map(len, self.covariance)) != {dim} or {len(row) for m in self.covariance for row in m} != {dim}:
+            for i, matrix in enumerate(self.covariance):
+                check_rows(matrix, dim, f"covariance[{i}]", width=dim)
         return self
 
     def mean_array(self) -> np.ndarray:

@@ -39,7 +39,7 @@ def query_times_of(request: RecoveryRequest, skill: Skill) -> np.ndarray:
 def plan_recovery(request: RecoveryRequest, model: SkillModel, skill: Skill) -> RecoveryPath:
     """The RecoveryPath answering ``request`` with ``skill`` (the lfd Skill of ``model``)."""
     started = time.perf_counter()
-    via_times, via_positions, via_covariances = request.via_arrays()
+    via_times, via_positions, via_covariances = request.via_arrays(dim=model.dim)
     if via_positions.size and via_positions.shape[1] != model.dim:
         raise ViaPointError(f"via-points have {via_positions.shape[1]} coordinates, skill {model.skill!r} has "
                             f"{model.dim}", field="via_points[0].position", value=via_positions.shape[1])

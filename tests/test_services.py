@@ -1,0 +1,242 @@
+"""The three services over real Zenoh on loopback: import RAIL demos, train, recover, bad input, restarts."""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+import zenoh
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from lfd.skill import METHODS, learn_skill, plan
+from schemas import Demonstration, ErrorReply, RecoveryRequest, TrainRequest, ViaPoint
+from schemas import limits
+from services.client import RobocellClient
+from services.convert import demo_of, skill_of
+from services.errors import ServiceError, ServiceUnavailableError
+from services.learner import LearnerService
+from services.zenoh_session import zenoh_config
+from tests.conftest import RAIL_SKILL, running_stack, synthetic_demonstration
+
+
+def wait_until(predicate, timeout: float = 10.0, interval: float = 0.05):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"condition not met within {timeout} s")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, rail_demos):
+    """In-process stack with the RAIL 'reaching' demos imported and trained once (default settings)."""
+    with running_stack(tmp_path_factory.mktemp("cell"), processes=False) as (stack, client):
+        for demo in rail_demos:
+            assert client.put_demo(demo).kind == "demo"
+        reply = client.train(TrainRequest(skill=RAIL_SKILL))
+        yield stack, client, reply
+
+
+def via_request(client, method="mpgpr", n_via=3, offset=0.02, **extra) -> tuple[RecoveryRequest, np.ndarray]:
+    """Via-points on the default 100-point grid, displaced from the prior mean by ``offset`` m."""
+    model = client.get_model(RAIL_SKILL)
+    skill = skill_of(model)
+    grid = np.linspace(*model.time_range, 100)
+    index = np.linspace(10, 90, n_via).astype(int)
+    prior = plan(skill, "gmr", grid).mean
+    # A tight via-point covariance: the path must pass within a millimetre (the default 1e-6 m^2 is a
+    # soft constraint where the demonstrations' own variance is of the same order).
+    via = [ViaPoint(t=grid[i], position=prior[i] + offset, covariance=(np.eye(3) * 1e-9).tolist()) for i in index]
+    return RecoveryRequest(skill=RAIL_SKILL, via_points=via, method=method, **extra), index
+
+
+def raw_query(session: zenoh.Session, key: str, payload: bytes | None) -> list[tuple[bool, bytes]]:
+    return [(r.ok is not None, (r.ok or r.err).payload.to_bytes()) for r in session.get(key, payload=payload, timeout=10)]
+
+
+# -- the main path ----------------------------------------------------------------------------------
+def test_import_train_recover_equals_direct_lfd(trained, rail_demos):
+    _stack, client, reply = trained
+    assert reply.version == 1 and reply.demo_ids == [d.demo_id for d in rail_demos]
+    assert sorted(s.demo_id for s in client.list_demos(RAIL_SKILL)) == reply.demo_ids
+    direct_skill, _stats = learn_skill([demo_of(d) for d in rail_demos])
+    model = client.get_model(RAIL_SKILL)
+    np.testing.assert_allclose(model.lengthscales, direct_skill.prior.lengthscales, rtol=1e-6)
+    for method in METHODS:
+        request, index = via_request(client, method)
+        path = client.recover(request)
+        assert (path.method, path.model_version, len(path.times)) == (method, 1, 100)
+        times, positions, covariances = request.via_arrays()
+        direct = plan(direct_skill, method, np.linspace(*model.time_range, 100), times, positions, covariances)
+        np.testing.assert_allclose(path.mean_array(), direct.mean, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(path.covariance_array(), direct.covariance, rtol=1e-6, atol=1e-12)
+        # ...and the same numbers as lfd on the very model the service used, to the last bit of JSON.
+        exact = plan(skill_of(model), method, path.times_array(), times, positions, covariances)
+        np.testing.assert_array_equal(path.mean_array(), exact.mean)
+        if method != "gmr":
+            error = np.linalg.norm(path.mean_array()[index] - positions, axis=1)
+            assert error.max() < 1e-3, (method, error)
+
+
+def test_recovery_with_query_times_covariances_and_pinned_version(trained):
+    _stack, client, _reply = trained
+    request, _ = via_request(client, n_via=2)
+    cov = [np.eye(3) * 1e-4, np.eye(3) * 1e-6]
+    via = [ViaPoint(t=v.t, position=v.position, covariance=c) for v, c in zip(request.via_points, cov)]
+    request = RecoveryRequest(skill=RAIL_SKILL, query_times=[0.0, 1.0, 2.0], via_points=via, model_version=1,
+                              request_id="abc")
+    path = client.recover(request)
+    assert path.times == [0.0, 1.0, 2.0] and path.request_id == "abc"
+    assert np.all(np.linalg.eigvalsh(path.covariance_array()) > -1e-12)
+
+
+BAD_RECOVERY = [
+    (b'{"skill": "reaching", "via_points": [', "malformed_json", "payload"),
+    (b'{"schema_version": 2, "skill": "reaching"}', "schema_version", "schema_version"),
+    (b'{"skill": "no-such-skill"}', "not_found", "skill"),
+    (b'{"skill": "reaching", "model_version": 42}', "not_found", "version"),
+    (b'{"skill": "reaching", "via_points": [{"t": 1.0, "position": [0.5, NaN, 0.3]}]}', "invalid_input",
+     "via_points[0].position[1]"),
+    (b'{"skill": "reaching", "via_points": [{"t": 99.0, "position": [0.5, 0.1, 0.3]}]}', "invalid_via_point",
+     "via_points[0].t"),
+    (b'{"skill": "reaching", "via_points": [{"t": 1.0, "position": [0.5, 0.1]}]}', "invalid_via_point",
+     "via_points[0].position"),
+    (json.dumps({"skill": "reaching", "via_points": [{"t": 0.01 * i, "position": [0, 0, 0]}
+                                                     for i in range(limits.MAX_VIA_POINTS + 1)]}).encode(),
+     "invalid_input", "via_points"),
+    (b'{"skill": "reaching", "pad": "' + b"x" * (limits.MAX_REQUEST_BYTES + 10) + b'"}', "too_large", "payload"),
+    (None, "malformed_json", "payload"),
+]
+
+
+@pytest.mark.parametrize("payload, code, field", BAD_RECOVERY)
+def test_bad_recovery_requests_get_an_error_reply_and_the_service_keeps_serving(trained, payload, code, field):
+    _stack, client, _reply = trained
+    replies = raw_query(client.session, client.keys.recovery, payload)
+    assert len(replies) == 1 and not replies[0][0]
+    error = ErrorReply.from_payload(replies[0][1])
+    assert (error.code, error.field) == (code, field), error
+    assert error.message
+    request, _ = via_request(client)
+    assert client.recover(request).model_version >= 1
+
+
+def test_bad_store_and_learner_input(trained, rail_demos):
+    _stack, client, _reply = trained
+    stored = rail_demos[0]
+    changed = Demonstration.from_data({**stored.model_dump(), "source": "overwrite attempt"})
+    with pytest.raises(ServiceError) as caught:
+        client.put_demo(changed)
+    assert (caught.value.code, caught.value.field) == ("conflict", "demo_id")
+    assert client.put_demo(stored).duplicate
+    assert client.get_demo(RAIL_SKILL, stored.demo_id) == stored
+    # A demonstration sent on another demo's key.
+    replies = raw_query(client.session, client.keys.demo(RAIL_SKILL, "other"), stored.to_payload())
+    assert ErrorReply.from_payload(replies[0][1]).field == "demo_id"
+    with pytest.raises(ServiceError) as caught:
+        client.get_demo(RAIL_SKILL, "missing")
+    assert caught.value.code == "not_found"
+    with pytest.raises(ServiceError) as caught:
+        client.train(TrainRequest(skill="no-such-skill"))
+    assert (caught.value.code, caught.value.field) == ("not_found", "skill")
+    replies = raw_query(client.session, client.keys.train, b'{"skill": "reaching", "n_components": 0}')
+    assert ErrorReply.from_payload(replies[0][1]).field == "n_components"
+    replies = raw_query(client.session, client.keys.model(RAIL_SKILL) + "?version=abc", None)
+    assert ErrorReply.from_payload(replies[0][1]).field == "version"
+    assert client.model_versions(RAIL_SKILL)[0] == 1
+
+
+junk = st.one_of(
+    st.binary(max_size=300),
+    st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+                 lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+                 max_leaves=15).map(lambda v: json.dumps(v).encode()),
+    st.fixed_dictionaries({"skill": st.sampled_from(["reaching", "x"]),
+                           "via_points": st.lists(st.fixed_dictionaries(
+                               {"t": st.floats(), "position": st.lists(st.floats(), max_size=4)}), max_size=4),
+                           "method": st.sampled_from(["mpgpr", "promp", "kmp", "gmr", "bad"])})
+    .map(lambda v: json.dumps(v).encode()),
+)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(payload=junk, target=st.sampled_from(["recovery", "demo", "model", "train"]))
+def test_generated_payloads_get_a_reply_and_leave_the_services_alive(trained, payload, target):
+    _stack, client, _reply = trained
+    keys = client.keys
+    key = {"recovery": keys.recovery, "demo": keys.demo("fuzz", "d1"), "model": keys.model("fuzz"),
+           "train": keys.train}[target]
+    replies = raw_query(client.session, key, payload)
+    assert len(replies) == 1
+    ok, data = replies[0]
+    if not ok:
+        error = ErrorReply.from_payload(data)
+        assert error.code != "internal_error", error
+
+
+def test_services_alive_after_generated_input(trained):
+    _stack, client, _reply = trained
+    assert client.alive_services() == {"skill_store", "learner", "recovery"}
+    request, _ = via_request(client)
+    assert len(client.recover(request).times) == 100
+    assert client.list_demos("fuzz") == []
+
+
+# -- persistence and versions -------------------------------------------------------------------------
+def test_restarted_store_finds_every_demo_and_model(tmp_path):
+    demos = [synthetic_demonstration(i) for i in range(4)]
+    with running_stack(tmp_path, processes=False) as (_stack, client):
+        for demo in demos[:3]:
+            client.put_demo(demo)
+        client.put_demo(demos[3], ack=False)  # the streaming path
+        wait_until(lambda: len(client.list_demos("pick")) == 4)
+        first = client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False))
+        second = client.train(TrainRequest(skill="pick", n_components=3, fit_hyperparameters=False))
+        models = {v: client.get_model("pick", v) for v in (1, 2)}
+    assert (first.version, second.version) == (1, 2)
+    with running_stack(tmp_path, processes=False) as (stack, client):
+        assert stack.in_process["skill_store"][1].repository.report.quarantined == []
+        assert [client.get_demo("pick", d.demo_id) for d in demos] == demos
+        assert client.model_versions("pick") == [1, 2]
+        assert client.get_model("pick") == models[2]
+        assert client.get_model("pick", 1) == models[1]
+        assert client.recover(RecoveryRequest(skill="pick")).model_version == 2
+
+
+def test_recovery_follows_new_versions_and_learner_retrains_on_new_demos(tmp_path):
+    with running_stack(tmp_path, processes=False) as (_stack, client):
+        for i in range(3):
+            client.put_demo(synthetic_demonstration(i))
+        request = RecoveryRequest(skill="pick", via_points=[ViaPoint(t=1.0, position=[0.2, 0.1, 0.22])])
+        client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False))
+        assert client.recover(request).model_version == 1
+        client.train(TrainRequest(skill="pick", n_components=3, fit_hyperparameters=False))
+        assert wait_until(lambda: client.recover(request).model_version == 2)
+        assert client.recover(request.model_copy(update={"model_version": 1})).model_version == 1
+
+        learner_session = zenoh.open(_stack.client_config())
+        retrainer = LearnerService(learner_session, retrain_interval=0.2)
+        retrainer.start()
+        try:
+            client.put_demo(synthetic_demonstration(3))
+            newest = wait_until(lambda: (m := client.get_model("pick")).version == 3 and m, timeout=30)
+            assert "d0003" in newest.demo_ids and newest.n_components == 3
+        finally:
+            retrainer.close()
+            learner_session.close()
+
+
+def test_client_reports_a_missing_service(router):
+    _router, endpoint = router
+    session = zenoh.open(zenoh_config(connect=[endpoint]))
+    try:
+        client = RobocellClient(session, timeout=0.5)
+        with pytest.raises(ServiceUnavailableError) as caught:
+            client.recover(RecoveryRequest(skill="pick"))
+        assert caught.value.code == "unavailable"
+    finally:
+        session.close()
