@@ -12,7 +12,10 @@ import zenoh
 
 from lfd.errors import RobocellError
 from schemas import ErrorReply, Message
-from services.zenoh_session import DEFAULT_CELL, Keys
+from services.zenoh_session import DEFAULT_CELL, Keys, open_session
+
+#: How long a service waits for its router at start.
+STARTUP_TIMEOUT_S = 60.0
 
 log = logging.getLogger("robocell.services")
 
@@ -137,7 +140,7 @@ def run_until_signalled(service_factory: Callable[[zenoh.Session], Service], con
     """Open a session, start the service, serve until SIGINT or SIGTERM, then shut down cleanly."""
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    session = zenoh.open(config)
+    session = open_session(config, timeout=STARTUP_TIMEOUT_S)
     try:
         service = service_factory(session).start()
         print(f"robocell: {service.name} serving {service.keys.root} (Ctrl-C to stop)", file=sys.stderr, flush=True)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -10,6 +11,7 @@ from typing import Iterable
 import zenoh
 
 from lfd.errors import InputError
+from services.errors import ServiceUnavailableError
 
 DEFAULT_CELL = "cell1"
 #: The services, by the name their liveliness token and `robocell serve` use.
@@ -27,9 +29,11 @@ def zenoh_config(config_file: str | Path | None = None, connect: Iterable[str] =
                  mode: str | None = None) -> zenoh.Config:
     """A zenoh.Config from an optional JSON5 file, overridden by explicit endpoints and mode.
 
+    A file is loaded with services.security.load_zenoh_config (password references resolved).
     Without a file, multicast scouting is off so that sessions only meet the routers they are told
     about (several cells or test runs on one machine must not discover each other); the mode defaults
-    to ``client`` when ``connect`` is given, else ``peer``.
+    to ``client`` when ``connect`` is given, else ``peer``. A client session needs its router at
+    open time: use :func:`open_session` to wait for it.
     """
     connect, listen = list(connect), list(listen)
     if config_file is not None:
@@ -40,6 +44,8 @@ def zenoh_config(config_file: str | Path | None = None, connect: Iterable[str] =
         config = zenoh.Config()
         config.insert_json5("scouting/multicast/enabled", "false")
         mode = mode or ("client" if connect else "peer")
+        # Reconnect within a second when the router comes back (default backoff grows to 4 s).
+        config.insert_json5("connect/retry", '{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}')
     if mode is not None:
         config.insert_json5("mode", json.dumps(mode))
     if connect:
@@ -47,6 +53,22 @@ def zenoh_config(config_file: str | Path | None = None, connect: Iterable[str] =
     if listen:
         config.insert_json5("listen/endpoints", json.dumps(listen))
     return config
+
+
+def open_session(config: zenoh.Config, timeout: float = 30.0) -> zenoh.Session:
+    """``zenoh.open(config)``, retried until the router accepts the connection or ``timeout`` s pass.
+
+    Processes of a cell may start in any order; a client-mode session cannot open before its router.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError as exc:
+            if time.monotonic() >= deadline:
+                raise ServiceUnavailableError(f"could not open a Zenoh session within {timeout} s: {exc}",
+                                              field="connect", value=str(exc)) from None
+            time.sleep(0.1)
 
 
 def router_config(listen_endpoint: str, config_file: str | Path | None = None) -> zenoh.Config:

@@ -17,7 +17,7 @@ from schemas import Demonstration
 from services.client import RobocellClient
 from services.importer import demonstrations_from_path
 from services.launcher import start_stack
-from services.zenoh_session import free_tcp_port, loopback_endpoint, open_router, zenoh_config
+from services.zenoh_session import free_tcp_port, loopback_endpoint, open_router, open_session, zenoh_config
 
 RAIL_SKILL = "reaching"
 
@@ -40,7 +40,7 @@ def router(free_port):
 
 @contextlib.contextmanager
 def client_session(endpoint: str):
-    session = zenoh.open(zenoh_config(connect=[endpoint]))
+    session = open_session(zenoh_config(connect=[endpoint]))
     try:
         yield session
     finally:

@@ -25,11 +25,9 @@ def _zenoh_options(parser) -> None:
 @contextmanager
 def _session(args):
     """A Zenoh session from the command's options (default: connect to `robocell up` on loopback)."""
-    import zenoh
+    from services.zenoh_session import config_from_args, open_session
 
-    from services.zenoh_session import config_from_args
-
-    session = zenoh.open(config_from_args(args, default_connect=_default_endpoint()))
+    session = open_session(config_from_args(args, default_connect=_default_endpoint()), timeout=10.0)
     try:
         yield session
     finally:
@@ -85,10 +83,13 @@ def cmd_serve(args) -> int:
     from services.zenoh_session import config_from_args
 
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {args.service} %(levelname)s %(message)s")
+    from threadpoolctl import threadpool_limits
+
     config = config_from_args(args, default_connect=_default_endpoint())
     data_dir = Path(args.data_dir)
-    return run_until_signalled(lambda session: make_service(args.service, session, args.cell, data_dir,
-                                                            retrain_interval=args.retrain_interval), config)
+    with threadpool_limits(limits=1):  # small matrices, several services per machine: one BLAS thread each
+        return run_until_signalled(lambda session: make_service(args.service, session, args.cell, data_dir,
+                                                                retrain_interval=args.retrain_interval), config)
 
 
 # -- import / record --------------------------------------------------------------------------------
