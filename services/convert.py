@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from lfd.demos import Demo
+from lfd.errors import ModelError
 from lfd.skill import Plan, Skill
 from schemas import Demonstration, RecoveryPath, SkillModel, TrainRequest
 
@@ -51,7 +52,17 @@ def skill_of(model: SkillModel) -> Skill:
 
 def recovery_path_of(plan: Plan, *, skill: str, model_version: int, compute_time_ms: float,
                      request_id: str | None = None) -> RecoveryPath:
-    """The RecoveryPath message of an lfd Plan."""
-    return RecoveryPath(skill=skill, method=plan.method, model_version=model_version, times=plan.times,
-                        mean=plan.mean, covariance=plan.covariance, compute_time_ms=compute_time_ms,
-                        request_id=request_id)
+    """The RecoveryPath message of an lfd Plan.
+
+    lfd's Plan contract fixes the shapes, so only finiteness is checked here (a numerical failure must
+    not leave as a path); full validation of ~1,300 floats would cost a fifth of a round trip.
+    """
+    for name in ("times", "mean", "covariance"):
+        values = getattr(plan, name)
+        if not np.all(np.isfinite(values)):
+            raise ModelError(f"the {plan.method} plan has non-finite values in its {name}", field=name,
+                             value=int(np.count_nonzero(~np.isfinite(values))))
+    return RecoveryPath.model_construct(skill=skill, method=plan.method, model_version=model_version,
+                                        times=plan.times.tolist(), mean=plan.mean.tolist(),
+                                        covariance=plan.covariance.tolist(), compute_time_ms=float(compute_time_ms),
+                                        request_id=request_id)

@@ -32,6 +32,14 @@ def register_bench(sub) -> None:
     p.add_argument("--points", type=int, default=100, help="query grid length (default 100)")
     p.add_argument("--method", default="mpgpr", choices=("mpgpr", "promp", "kmp", "gmr"))
     p.set_defaults(func=run_latency)
+    load = sub.add_parser("load", help="concurrent recovery clients for S seconds: throughput, latency, errors, memory")
+    load.add_argument("--clients", type=int, default=4, help="concurrent client processes (default 4)")
+    load.add_argument("--seconds", type=float, default=10.0, help="measured duration (default 10)")
+    load.add_argument("--via", type=int, default=10, help="via-points per request (default 10)")
+    load.add_argument("--points", type=int, default=100, help="query grid length (default 100)")
+    load.add_argument("--method", default="mpgpr", choices=("mpgpr", "promp", "kmp", "gmr"))
+    load.add_argument("--json", type=Path, help="write the figures as JSON here")
+    load.set_defaults(func=run_load)
 
 
 # -- pieces run in child processes --------------------------------------------------------------------
@@ -53,8 +61,10 @@ def _echo_server(endpoint: str, ready, stop) -> None:
     session.close()
 
 
-def _client_worker(endpoint: str, payload: bytes | None, kind: str, n_requests: int, start_at: float, out) -> None:
-    """Send ``n_requests`` queries one after another; put (latencies s, errors, t_first, t_last) on ``out``."""
+def _client_worker(endpoint: str, payloads: list[bytes | None], kind: str, n_requests: int | None,
+                   seconds: float | None, start_at: float, out) -> None:
+    """Send queries one after another (``n_requests`` of them, or for ``seconds``), cycling through
+    ``payloads``; put (latencies s, server plan times ms, errors, t_first, t_last) on ``out``."""
     import zenoh
 
     from schemas import RecoveryPath
@@ -64,49 +74,58 @@ def _client_worker(endpoint: str, payload: bytes | None, kind: str, n_requests: 
     session = zenoh.open(zenoh_config(connect=[endpoint]))
     client = RobocellClient(session)
     key = ECHO_KEY if kind == "echo" else client.keys.recovery
-    for _ in range(20):  # warm up: routes, caches
+    for payload in payloads[:20] * (20 // len(payloads[:20])):  # warm up: routes, caches
         list(session.get(key, payload=payload, timeout=10))
     while time.time() < start_at:
         time.sleep(0.001)
-    latencies, errors = np.empty(n_requests), 0
+    latencies, plan_ms, errors = [], [], 0
     first = time.perf_counter()
-    for i in range(n_requests):
+    stop_at = None if seconds is None else first + seconds
+    i = 0
+    while (n_requests is not None and i < n_requests) or (stop_at is not None and time.perf_counter() < stop_at):
         started = time.perf_counter()
-        replies = list(session.get(key, payload=payload, timeout=10))
+        replies = list(session.get(key, payload=payloads[i % len(payloads)], timeout=10))
         if kind == "recovery":  # a real client decodes and validates the path
             if len(replies) != 1 or replies[0].ok is None:
                 errors += 1
             else:
-                RecoveryPath.from_payload(replies[0].ok.payload.to_bytes())
+                plan_ms.append(RecoveryPath.from_payload(replies[0].ok.payload.to_bytes()).compute_time_ms)
         elif len(replies) != 1:
             errors += 1
-        latencies[i] = time.perf_counter() - started
+        latencies.append(time.perf_counter() - started)
+        i += 1
     last = time.perf_counter()
     session.close()
-    out.put((latencies.tolist(), errors, first, last))
+    out.put((latencies, plan_ms, errors, first, last))
 
 
-def run_clients(endpoint: str, payload: bytes | None, kind: str, n_clients: int, n_requests: int) -> dict:
-    """Latency figures of ``n_clients`` processes each sending ``n_requests`` queries."""
+def run_clients(endpoint: str, payloads: list[bytes | None], kind: str, n_clients: int, n_requests: int | None = None,
+                seconds: float | None = None) -> dict:
+    """Latency figures of ``n_clients`` processes each sending ``n_requests`` queries (or for ``seconds``)."""
     context = multiprocessing.get_context("spawn")
     out = context.Queue()
     start_at = time.time() + 2.0 + 0.5 * n_clients  # all clients start together, after their warm-up
-    workers = [context.Process(target=_client_worker, args=(endpoint, payload, kind, n_requests, start_at, out))
+    workers = [context.Process(target=_client_worker,
+                               args=(endpoint, payloads, kind, n_requests, seconds, start_at, out))
                for _ in range(n_clients)]
     for worker in workers:
         worker.start()
-    results = [out.get(timeout=600) for _ in workers]
+    results = [out.get(timeout=900) for _ in workers]
     for worker in workers:
         worker.join()
     latencies = np.concatenate([np.asarray(r[0]) for r in results]) * 1e3
-    wall = max(r[3] for r in results) - min(r[2] for r in results)
-    return {"clients": n_clients, "requests": int(latencies.size), "errors": int(sum(r[1] for r in results)),
-            "p50_ms": float(np.percentile(latencies, 50)), "p99_ms": float(np.percentile(latencies, 99)),
-            "mean_ms": float(latencies.mean()), "qps": float(latencies.size / wall)}
+    plan_ms = np.concatenate([np.asarray(r[1]) for r in results])
+    wall = max(r[4] for r in results) - min(r[3] for r in results)
+    figures = {"clients": n_clients, "requests": int(latencies.size), "errors": int(sum(r[2] for r in results)),
+               "p50_ms": float(np.percentile(latencies, 50)), "p99_ms": float(np.percentile(latencies, 99)),
+               "mean_ms": float(latencies.mean()), "qps": float(latencies.size / wall), "seconds": float(wall)}
+    if plan_ms.size:
+        figures["server_plan_p50_ms"] = float(np.percentile(plan_ms, 50))
+    return figures
 
 
-def bench_request(client, n_via: int, n_points: int, method: str):
-    """A RecoveryRequest with ``n_via`` via-points 1 cm off the prior mean, on an ``n_points`` grid."""
+def bench_request(client, n_via: int, n_points: int, method: str, offset: float = 0.01):
+    """A RecoveryRequest with ``n_via`` via-points ``offset`` m off the prior mean, on an ``n_points`` grid."""
     from lfd.skill import plan
     from schemas import RecoveryRequest, ViaPoint
     from services.convert import skill_of
@@ -115,7 +134,7 @@ def bench_request(client, n_via: int, n_points: int, method: str):
     grid = np.linspace(*model.time_range, n_points)
     prior = plan(skill_of(model), "gmr", grid).mean
     index = np.linspace(0.05 * (n_points - 1), 0.95 * (n_points - 1), n_via).astype(int)
-    via = [ViaPoint(t=grid[i], position=prior[i] + 0.01) for i in index]
+    via = [ViaPoint(t=grid[i], position=prior[i] + offset) for i in index]
     return RecoveryRequest(skill=SKILL, via_points=via, n_points=n_points, method=method)
 
 
@@ -162,31 +181,83 @@ def run_latency(args) -> int:
                        "cpu_count": os.cpu_count(), "empty_query": {}, "recovery": {}}
             for n in args.clients:
                 progress(f"{n} client(s): empty query x {args.requests} ...")
-                figures["empty_query"][str(n)] = run_clients(stack.endpoint, None, "echo", n, args.requests)
+                figures["empty_query"][str(n)] = run_clients(stack.endpoint, [None], "echo", n, args.requests)
                 progress(f"{n} client(s): RecoveryRequest x {args.requests} ...")
-                figures["recovery"][str(n)] = run_clients(stack.endpoint, payload, "recovery", n, args.requests)
+                figures["recovery"][str(n)] = run_clients(stack.endpoint, [payload], "recovery", n, args.requests)
         finally:
             stop.set()
             echo.join(10)
             session.close()
             stack.stop()
     print_latency(figures)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(figures, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    _write_json(args.json, figures)
+    return 0
+
+
+def _write_json(path: Path | None, figures: dict) -> None:
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(figures, indent=2) + "\n")
+        print(f"wrote {path}")
+
+
+def resident_mb(stack) -> dict[str, float]:
+    """Resident memory (MB) of each service process."""
+    import psutil
+
+    return {name: psutil.Process(p.pid).memory_info().rss / 2**20 for name, p in sorted(stack.processes.items())}
+
+
+def run_load(args) -> int:
+    def progress(text):
+        print(text, file=sys.stderr, flush=True)
+
+    with tempfile.TemporaryDirectory(prefix="robocell-load-") as tmp:
+        stack, session, client = prepared_stack(Path(tmp), progress)
+        try:
+            # Distinct requests, so that nothing but the model is reused between them.
+            payloads = [bench_request(client, args.via, args.points, args.method, offset=0.002 * (k - 8)).to_payload()
+                        for k in range(16)]
+            warm_up = max(2.0, args.seconds / 5)
+            progress(f"warm-up: {args.clients} clients for {warm_up:g} s ...")
+            run_clients(stack.endpoint, payloads, "recovery", args.clients, seconds=warm_up)
+            before = resident_mb(stack)
+            progress(f"load: {args.clients} clients for {args.seconds:g} s ...")
+            figures = run_clients(stack.endpoint, payloads, "recovery", args.clients, seconds=args.seconds)
+            after = resident_mb(stack)
+            progress(f"again: {args.clients} clients for {args.seconds:g} s (memory must not keep growing) ...")
+            again = run_clients(stack.endpoint, payloads, "recovery", args.clients, seconds=args.seconds)
+            after_again = resident_mb(stack)
+        finally:
+            session.close()
+            stack.stop()
+    figures.update(method=args.method, n_via=args.via, n_points=args.points, second_run=again,
+                   rss_mb={"before": before, "after": after, "after_second_run": after_again})
+    print(f"load: {args.clients} clients x {args.seconds:g} s, {args.method}, {args.via} via-points, "
+          f"{args.points}-point grid")
+    for label, row in (("run 1", figures), ("run 2", again)):
+        print(f"  {label}: {row['requests']} requests, {row['qps']:.0f} qps, p50 {row['p50_ms']:.2f} ms, "
+              f"p99 {row['p99_ms']:.2f} ms, errors {row['errors']}")
+    print(f"  {'service':<12} {'RSS before MB':>14} {'after run 1':>12} {'after run 2':>12}")
+    for name in before:
+        print(f"  {name:<12} {before[name]:>14.1f} {after[name]:>12.1f} {after_again[name]:>12.1f}")
+    _write_json(args.json, figures)
     return 0
 
 
 def print_latency(figures: dict) -> None:
     print(f"RecoveryRequest over loopback Zenoh: {figures['n_points']}-point grid, {figures['n_via']} via-points, "
           f"{figures['method']}; services and clients in separate processes on {figures['cpu_count']} cores")
-    header = f"{'clients':>7} | {'what':<16} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6}"
+    header = (f"{'clients':>7} | {'what':<16} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
+              f"{'plan p50 ms':>11}")
     print(header)
     print("-" * len(header))
     for n in figures["recovery"]:
         for what, row in (("empty query", figures["empty_query"][n]), ("RecoveryRequest", figures["recovery"][n])):
+            plan = f"{row['server_plan_p50_ms']:>11.3f}" if "server_plan_p50_ms" in row else f"{'':>11}"
             print(f"{n:>7} | {what:<16} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | {row['qps']:>7.0f} | "
-                  f"{row['errors']:>6}")
+                  f"{row['errors']:>6} | {plan}")
+    print("plan p50 ms: time inside lfd.skill.plan on the service (RecoveryPath.compute_time_ms); the rest of a "
+          "round trip is validation, JSON and Zenoh")
     print(f"targets: p50 <= {TARGETS['p50_ms_1_client']} ms and p99 <= {TARGETS['p99_ms_1_client']} ms from one "
           f"client, >= {TARGETS['qps_4_clients']:.0f} qps from four")
