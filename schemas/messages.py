@@ -5,7 +5,7 @@ never sees a ragged or non-finite array. Each class accepts numpy arrays for its
 """
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, get_args
 
 import numpy as np
 from pydantic import Field, StringConstraints, field_validator, model_validator
@@ -16,8 +16,8 @@ from schemas.base import (Matrix, Message, Metadata, Name, Text, Times, Vector, 
                           check_increasing, check_rows)
 
 Method = Literal["mpgpr", "promp", "kmp", "gmr"]
-#: Methods in the order lfd.skill.METHODS lists them.
-METHOD_NAMES: tuple[str, ...] = ("mpgpr", "promp", "kmp", "gmr")
+#: The planning methods, as lfd.skill.METHODS lists them (a test keeps the two equal).
+METHOD_NAMES: tuple[str, ...] = get_args(Method)
 KernelName = Annotated[str, StringConstraints(pattern=r"^(se|matern12|matern32|matern52|matern:[0-9.eE+\-]+)$")]
 ErrorCode = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]{0,63}$")]
 

@@ -18,6 +18,7 @@ from typing import Iterator
 
 import zenoh
 
+from lfd.errors import InputError
 from services.client import RobocellClient
 from services.errors import ServiceUnavailableError
 from services.zenoh_session import (DEFAULT_CELL, SERVICE_NAMES, free_tcp_port, loopback_endpoint, open_router,
@@ -139,7 +140,7 @@ def make_service(name: str, session: zenoh.Session, cell: str, data_dir: Path | 
         from services.recovery import RecoveryService
 
         return RecoveryService(session, cell)
-    raise ValueError(f"unknown service {name!r}; use one of {', '.join(SERVICE_NAMES)}")
+    raise InputError(f"unknown service {name!r}; use one of {', '.join(SERVICE_NAMES)}", field="service", value=name)
 
 
 @contextlib.contextmanager

@@ -18,7 +18,7 @@ from schemas import AnomalyEvent, Demonstration, Message, SkillModel
 from schemas.limits import SCHEMA_VERSION
 
 DEMO_TOPIC = "/robocell/demonstration"
-SAMPLE_TOPIC = "/robocell/demonstration/samples"
+SAMPLE_TOPIC = DEMO_TOPIC + "/samples"
 PROFILE = "robocell"
 
 #: One sample of a demonstration, as its own message so that Foxglove plots positions over time.
@@ -87,6 +87,19 @@ class McapLog:
         self._sequence += 1
         self.count += 1
 
+    def demonstration(self, demo: Demonstration, start_ns: int, topic: str = DEMO_TOPIC) -> int:
+        """Log a whole demonstration at ``start_ns`` and one sample message per time step after it
+        (``<topic>/samples``); returns the log time of the last sample."""
+        self.log(topic, demo, start_ns)
+        stamp = start_ns
+        for i, t in enumerate(demo.times):
+            sample = {"t": t, "position": demo.positions[i]}
+            if demo.orientations is not None:
+                sample["orientation"] = demo.orientations[i]
+            stamp = start_ns + int(round((t - demo.times[0]) * 1e9))
+            self.log_json(f"{topic}/samples", "robocell.DemoSample", SAMPLE_SCHEMA, sample, stamp)
+        return stamp
+
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name=name, data=data)
 
@@ -100,12 +113,7 @@ def write_demo_mcap(stream: IO[bytes], demo: Demonstration, stored_ns: int | Non
     log = McapLog(stream)
     log.metadata("robocell", {"skill": demo.skill, "demo_id": demo.demo_id, "schema_version": str(SCHEMA_VERSION),
                               "kind": "demonstration"})
-    log.log(DEMO_TOPIC, demo, start)
-    for i, t in enumerate(demo.times):
-        sample = {"t": t, "position": demo.positions[i]}
-        if demo.orientations is not None:
-            sample["orientation"] = demo.orientations[i]
-        log.log_json(SAMPLE_TOPIC, "robocell.DemoSample", SAMPLE_SCHEMA, sample, start + int(round(t * 1e9)))
+    log.demonstration(demo, start)
     log.finish()
 
 

@@ -167,16 +167,18 @@ class Keys:
             raise InputError(f"key {key!r} is not under {prefix!r}", field="key", value=key)
         return key[len(prefix):].split("/")
 
+    def _concrete(self, key: str, pattern: tuple[str | None, ...], shape: str) -> list[str]:
+        """Chunks of ``key`` matching ``pattern`` (None: any single chunk); InputError naming ``shape``."""
+        chunks = self.chunks(str(key))
+        if len(chunks) != len(pattern) or any(p is not None and p != c for p, c in zip(pattern, chunks)):
+            raise InputError(f"key {key!r} is not {self.root}/{shape}", field="key", value=str(key))
+        return chunks
+
     def parse_demo(self, key: str) -> tuple[str, str]:
         """(skill, demo_id) of a concrete demo key."""
-        chunks = self.chunks(str(key))
-        if len(chunks) != 3 or chunks[0] != "demos":
-            raise InputError(f"key {key!r} is not robocell/<cell>/demos/<skill>/<demo_id>", field="key", value=key)
-        return chunks[1], chunks[2]
+        _kind, skill, demo_id = self._concrete(key, ("demos", None, None), "demos/<skill>/<demo_id>")
+        return skill, demo_id
 
     def parse_model(self, key: str) -> str:
         """Skill of a concrete model key."""
-        chunks = self.chunks(str(key))
-        if len(chunks) != 3 or chunks[0] != "skills" or chunks[2] != "model":
-            raise InputError(f"key {key!r} is not robocell/<cell>/skills/<skill>/model", field="key", value=key)
-        return chunks[1]
+        return self._concrete(key, ("skills", None, "model"), "skills/<skill>/model")[1]

@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from lfd.errors import InputError, ViaPointError
-from schemas import (ALL_MESSAGES, AnomalyEvent, Demonstration, ErrorReply, MalformedPayloadError,
+from schemas import (ALL_MESSAGES, METHOD_NAMES, AnomalyEvent, Demonstration, ErrorReply, MalformedPayloadError,
                      PayloadTooLargeError, RecoveryPath, RecoveryRequest, SchemaVersionError, SkillModel,
                      TrainRequest, ViaPoint)
 from schemas import limits
@@ -209,6 +209,12 @@ def test_anomaly_event():
     assert AnomalyEvent.from_payload(event.to_payload()) == event
     with pytest.raises(InputError):
         AnomalyEvent.from_data({**event.model_dump(), "t": -1.0})
+
+
+def test_method_names_are_lfds():
+    from lfd.skill import METHODS
+
+    assert METHOD_NAMES == METHODS
 
 
 def test_limits_table_lists_every_bound():

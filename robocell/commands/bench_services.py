@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas import METHOD_NAMES
+
 #: Targets of issue 3 (printed beside the figures, never asserted).
 TARGETS = {"p50_ms_1_client": 2.0, "p99_ms_1_client": 10.0, "qps_4_clients": 500.0}
 ECHO_KEY = "robocell/bench/echo"
@@ -30,14 +32,14 @@ def register_bench(sub) -> None:
     p.add_argument("--clients", type=int, nargs="+", default=[1, 4], help="client counts to run (default 1 4)")
     p.add_argument("--via", type=int, default=10, help="via-points per request (default 10)")
     p.add_argument("--points", type=int, default=100, help="query grid length (default 100)")
-    p.add_argument("--method", default="mpgpr", choices=("mpgpr", "promp", "kmp", "gmr"))
+    p.add_argument("--method", default="mpgpr", choices=METHOD_NAMES)
     p.set_defaults(func=run_latency)
     load = sub.add_parser("load", help="concurrent recovery clients for S seconds: throughput, latency, errors, memory")
     load.add_argument("--clients", type=int, default=4, help="concurrent client processes (default 4)")
     load.add_argument("--seconds", type=float, default=10.0, help="measured duration (default 10)")
     load.add_argument("--via", type=int, default=10, help="via-points per request (default 10)")
     load.add_argument("--points", type=int, default=100, help="query grid length (default 100)")
-    load.add_argument("--method", default="mpgpr", choices=("mpgpr", "promp", "kmp", "gmr"))
+    load.add_argument("--method", default="mpgpr", choices=METHOD_NAMES)
     load.add_argument("--json", type=Path, help="write the figures as JSON here")
     load.set_defaults(func=run_load)
 

@@ -210,9 +210,8 @@ def plot_recovery(path, request, out: str) -> None:
 
 # -- registration -----------------------------------------------------------------------------------
 def register(sub) -> None:
+    from schemas import METHOD_NAMES as methods
     from services.zenoh_session import SERVICE_NAMES
-
-    methods = ("mpgpr", "promp", "kmp", "gmr")
 
     up = sub.add_parser("up", help="embedded Zenoh router + the three services as processes (Ctrl-C stops all)")
     up.add_argument("--data-dir", default=DEFAULT_DATA_DIR, help=f"store data and logs (default ./{DEFAULT_DATA_DIR})")
