@@ -100,6 +100,18 @@ def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
             assert main(["import", str(bag), "--skill", "copied", *connect]) == 0
             assert [s.demo_id for s in client.list_demos("copied")] == ["d0000", "d0001", "d0002"]
             assert sorted(s.demo_id for s in client.list_demos("pick")) == ["d0000", "d0001", "d0002"]
+
+            # `robocell up` restarts a service that dies, and it serves the latest model again.
+            recovery = next(c for c in children if "recovery" in c.cmdline())
+            recovery.kill()
+            recovery.wait(10)
+            deadline = time.monotonic() + 30
+            while len(psutil.Process(up.pid).children()) < 3 or "recovery" not in client.alive_services(0.5):
+                assert time.monotonic() < deadline, "recovery was not restarted"
+                time.sleep(0.1)
+            assert main(["recover", "reaching", "--via", "1.0,0.5,-0.2,0.4", *connect]) == 0
+            assert "reaching v1 mpgpr" in capsys.readouterr().out
+            children = psutil.Process(up.pid).children(recursive=True)
         assert stop_process(up) == 0
         assert not any(child.is_running() and child.status() != psutil.STATUS_ZOMBIE for child in children)
     finally:
