@@ -26,7 +26,10 @@ COMMAND_MODULES = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="robocell", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="robocell",
+        description="Learn robot anomaly-recovery skills (MP-GPR) from a few demonstrations and serve recovery "
+                    "paths over Zenoh.")
     sub = parser.add_subparsers(dest="command", required=True)
     for module_name in dict.fromkeys(COMMAND_MODULES.values()):
         try:
