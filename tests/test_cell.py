@@ -247,3 +247,42 @@ def test_check_path_names_the_failed_check(empty_cell, point, code):
 def test_check_path_accepts_the_learned_path(empty_cell, planner):
     path = planner("mpgpr", np.linspace(0.0, DURATION, 100), np.zeros(0), np.zeros((0, 3)))
     assert check_path(empty_cell, path.times, path.mean) is None
+
+
+@pytest.fixture()
+def silent_recovery_service():
+    """A real router and a real session that declares the recovery queryable but never answers."""
+    import zenoh
+
+    from services.client import RobocellClient
+    from services.zenoh_session import Keys, free_tcp_port, loopback_endpoint, open_router, zenoh_config
+
+    endpoint = loopback_endpoint(free_tcp_port())
+    router = open_router(endpoint)
+    service = zenoh.open(zenoh_config(connect=[endpoint]))
+    cell_session = zenoh.open(zenoh_config(connect=[endpoint]))
+    pending = []  # holding the queries unanswered keeps each get waiting until its timeout
+    queryable = service.declare_queryable(Keys().recovery, pending.append)
+    try:
+        yield RobocellClient(cell_session), pending
+    finally:
+        queryable.undeclare()
+        pending.clear()
+        for session in (cell_session, service, router):
+            session.close()
+
+
+def test_recovery_service_that_does_not_answer_leaves_the_arm_stopped(stopped, silent_recovery_service):
+    from cell_sim.story import ZenohLink, link_planner
+
+    cell, nominal = stopped
+    client, pending = silent_recovery_service
+    planner = link_planner(ZenohLink(client), timeout=0.5)
+    result = recover(cell, planner, "mpgpr", nominal.path.times, nominal.path.mean, nominal.execution,
+                     via_factory("geometry", cell, nominal, np.random.default_rng(1)), DURATION)
+    assert pending, "the request must have reached the (silent) recovery service"
+    assert result.status == "fault"
+    assert result.fault.code == "recovery_timeout"
+    assert "did not answer within 0.5 s" in result.reason
+    assert result.path is None and result.execution is None
+    _assert_safe_stop(cell)
