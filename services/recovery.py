@@ -3,6 +3,10 @@
 Models come from the skill store on first use and are cached; every model put on
 ``robocell/<cell>/skills/<skill>/model`` (the learner announces each new version there) replaces the
 cached one when its version is newer, so requests follow new versions without a restart.
+
+"Latest" is eventually consistent: the announcement of a new version (a large message) may arrive a
+few milliseconds after the learner's TrainReply. A client that needs the version it just trained asks
+for it by ``model_version``; a requested version newer than the cached one becomes the latest.
 """
 from __future__ import annotations
 
@@ -88,7 +92,7 @@ class RecoveryService(Service):
                 self._pinned.move_to_end((skill, version))
                 return self._pinned[(skill, version)]
         model = self.client.get_model(skill, version)
-        if version is None:
+        if version is None or latest is None or version > latest[0].version:
             return self._remember(model)
         entry = (model, skill_of(model))
         with self._lock:
