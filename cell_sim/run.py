@@ -53,11 +53,12 @@ def pick(cell: Cell, index: int) -> np.ndarray:
 
 def nominal_run(cell: Cell, planner: Planner, method: str, duration: float, *, stop_on_anomaly: bool = True
                 ) -> Nominal:
-    """Pick the scenario's object, plan the skill from the grasp (one via-point at t = 0), execute it."""
+    """Pick the scenario's object, carry it to the start of the learned mean path (the method's prior, no
+    via-points) and execute that path."""
     start = pick(cell, cell.scenario.pick_index)
     query = np.linspace(0.0, duration, QUERY_POINTS)
     try:
-        path = planner(method, query, np.array([0.0]), start[None, :])
+        path = planner(method, query, np.zeros(0), np.zeros((0, 3)))
     except RecoveryTimeout as exc:
         cell.hold()
         return Nominal(None, None, fault=Fault("recovery_timeout", str(exc)))
@@ -65,7 +66,7 @@ def nominal_run(cell: Cell, planner: Planner, method: str, duration: float, *, s
     if fault is not None:
         cell.hold()
         return Nominal(path, None, fault=fault)
-    if np.linalg.norm(path.mean[0] - start) > 0.005:  # a method that ignores the start via-point (gmr)
+    if np.linalg.norm(path.mean[0] - start) > 0.002:  # the object lies a little off the taught start
         cell.move_to(path.mean[0], seconds=0.5)
     execution = track_path(cell, path.times, path.mean, stop_on_anomaly=stop_on_anomaly)
     placed = False

@@ -286,3 +286,30 @@ def test_recovery_service_that_does_not_answer_leaves_the_arm_stopped(stopped, s
     assert "did not answer within 0.5 s" in result.reason
     assert result.path is None and result.execution is None
     _assert_safe_stop(cell)
+
+
+# -- the benchmark --------------------------------------------------------------------------------------
+def test_bench_cell_on_an_unseen_scenario(tmp_path, capsys):
+    from robocell.cli import main
+
+    out = tmp_path / "bench.json"
+    assert main(["bench", "cell", "--seeds", "1", "--seed-start", "7777", "--methods", "mpgpr,gmr",
+                 "--json", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "mpgpr" in table and "gmr" in table and "success" in table
+    result = json.loads(out.read_text())
+    assert result["seeds"] == [7777]
+    mpgpr, gmr = result["methods"]["mpgpr"], result["methods"]["gmr"]
+    assert mpgpr["nominal_collided_rate"] == 1.0
+    assert mpgpr["success_rate"] == 1.0 and mpgpr["min_clearance_m"] > 0.0
+    assert gmr["success_rate"] == 0.0 and gmr["contact_rate"] == 1.0
+    assert mpgpr["mean_deviation_away_m"] is not None
+
+
+def test_bench_cell_rejects_unknown_methods():
+    from robocell.cli import main
+
+    with pytest.raises(SystemExit):  # argparse refuses an unknown choice
+        main(["bench", "cell", "--via", "magic"])
+    assert main(["bench", "cell", "--methods", "mpgpr,rrt"]) == 2
+    assert main(["bench", "cell", "--seeds", "0"]) == 2
