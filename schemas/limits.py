@@ -28,6 +28,8 @@ MAX_VIA_POINTS = 64
 MAX_QUERY_POINTS = 2_000
 #: GMM components of a skill.
 MAX_COMPONENTS = 32
+#: Largest model version number (versions count up from 1).
+MAX_VERSION = 999_999_999
 #: Contact points in one AnomalyEvent.
 MAX_CONTACT_POINTS = 256
 #: Entries in a free-form metadata mapping.

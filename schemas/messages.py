@@ -20,6 +20,7 @@ Method = Literal["mpgpr", "promp", "kmp", "gmr"]
 METHOD_NAMES: tuple[str, ...] = get_args(Method)
 KernelName = Annotated[str, StringConstraints(pattern=r"^(se|matern12|matern32|matern52|matern:[0-9.eE+\-]+)$")]
 ErrorCode = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]{0,63}$")]
+Version = Annotated[int, Field(ge=1, le=limits.MAX_VERSION)]
 
 
 class Demonstration(Message):
@@ -80,7 +81,7 @@ class StoreAck(Message):
     kind: Literal["demo", "model"]
     skill: Name
     demo_id: Name | None = None
-    version: int | None = None
+    version: Version | None = None
     duplicate: bool = False
 
 
@@ -108,7 +109,7 @@ class TrainReply(Message):
     """Summary of a newly stored model version."""
 
     skill: Name
-    version: Annotated[int, Field(ge=1)]
+    version: Version
     demo_ids: list[Name]
     n_components: int
     kernels: list[KernelName]
@@ -127,7 +128,7 @@ class SkillModel(Message):
     max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
 
     skill: Name
-    version: Annotated[int, Field(ge=1)]
+    version: Version
     created_unix: float
     demo_ids: Annotated[list[Name], Field(min_length=1, max_length=limits.MAX_TRAIN_DEMOS)]
     n_components: Annotated[int, Field(ge=1, le=limits.MAX_COMPONENTS)]
@@ -136,7 +137,7 @@ class SkillModel(Message):
     lengthscales: Annotated[list[float], Field(min_length=1, max_length=limits.MAX_COMPONENTS)]
     noise: Vector
     time_range: tuple[float, float]
-    n_points: int
+    n_points: Annotated[int, Field(ge=2, le=limits.MAX_QUERY_POINTS)]
     fit_statistics: dict[Annotated[str, StringConstraints(max_length=128)], float] = Field(default_factory=dict)
     train_request: TrainRequest | None = None
     parameters: dict[str, Any]
@@ -205,7 +206,7 @@ class RecoveryRequest(Message):
     query_times: Annotated[Times, Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)] | None = None
     n_points: Annotated[int, Field(ge=2, le=limits.MAX_QUERY_POINTS)] = 100
     method: Method = "mpgpr"
-    model_version: Annotated[int, Field(ge=1)] | None = None
+    model_version: Version | None = None
     request_id: Annotated[str, StringConstraints(max_length=128)] | None = None
 
     @model_validator(mode="after")
@@ -253,7 +254,7 @@ class RecoveryPath(Message):
 
     skill: Name
     method: Method
-    model_version: int
+    model_version: Version
     times: Annotated[Times, Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
     mean: Annotated[list[Vector], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
     covariance: Annotated[list[Matrix], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
@@ -323,7 +324,7 @@ class ModelIndex(Message):
     """The versions of a skill's model the store holds."""
 
     skill: Name
-    versions: list[int]
+    versions: list[Version]
 
 
 #: Every schema exported to schemas/json/, by file stem.

@@ -17,6 +17,7 @@ import zenoh
 
 from lfd.errors import InputError
 from schemas import Demonstration, ModelIndex, SkillModel
+from schemas.limits import MAX_VERSION
 from services.errors import NotFoundError
 from services.runtime import Replies, Service, query_payload
 from services.storage import SkillRepository
@@ -121,7 +122,7 @@ def parse_version(text: str | None) -> int | None:
     """The ``version=N`` selector parameter as an int >= 1 (None when absent)."""
     if text is None:
         return None
-    if not text.isdigit() or int(text) < 1 or len(text) > 9:
+    if not text.isdigit() or len(text) > 9 or not 1 <= int(text) <= MAX_VERSION:
         raise InputError(f"version must be a positive integer, got {text!r}", field="version", value=text)
     return int(text)
 
