@@ -11,9 +11,9 @@ from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest
 from services.mcap_files import SAMPLE_SCHEMA, McapLog
 
 TOPIC_DEMO = "/robocell/demonstration"
-TOPIC_DEMO_SAMPLES = "/robocell/demonstration/samples"
 TOPIC_SCENARIO = "/cell/scenario"
 TOPIC_ANOMALY = "/cell/anomaly"
+TOPIC_CORRECTIVE = "/cell/recovery/corrective_demonstration"
 TOPIC_REQUEST = "/cell/recovery/request"
 TOPIC_PATH = "/cell/recovery/path"
 TOPIC_EXECUTED = "/cell/executed"
@@ -51,11 +51,11 @@ class RunLog:
     def scenario(self, scenario_dict: dict) -> None:
         self._log.log_json(TOPIC_SCENARIO, "robocell.Scenario", SCENARIO_SCHEMA, scenario_dict, self._now())
 
-    def demonstration(self, demo: Demonstration) -> None:
+    def demonstration(self, demo: Demonstration, topic: str = TOPIC_DEMO) -> None:
         start = self._now()
-        self._log.log(TOPIC_DEMO, demo, start)
+        self._log.log(topic, demo, start)
         for t, p in zip(demo.times, demo.positions):
-            self._log.log_json(TOPIC_DEMO_SAMPLES, "robocell.DemoSample", SAMPLE_SCHEMA, {"t": t, "position": p},
+            self._log.log_json(f"{topic}/samples", "robocell.DemoSample", SAMPLE_SCHEMA, {"t": t, "position": p},
                                start + int(round(t * 1e9)))
         self._clock = start + int(round(demo.times[-1] * 1e9))
 

@@ -265,6 +265,11 @@ def run_story(scenario: Scenario, link, *, method: str = "mpgpr", via_source: st
             story.recovery = recover(cell, planner, method, story.nominal.path.times, story.nominal.path.mean,
                                      execution, via_factory(via_source, cell, story.nominal,
                                                             np.random.default_rng(seed + 1)), SKILL_DURATION)
+        via = story.recovery.via
+        if log is not None and via is not None and via.corrective is not None:
+            from cell_sim.runlog import TOPIC_CORRECTIVE
+
+            log.demonstration(demonstration_message(via.corrective, source="scripted_corrective"), TOPIC_CORRECTIVE)
         recovered = story.recovery.execution
         if log is not None and recovered is not None:
             log.executed("recovery", recovered.times, recovered.commanded, recovered.actual)

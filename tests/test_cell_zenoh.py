@@ -59,6 +59,9 @@ def test_run_log_reads_back_with_mcap(demo_run):
             by_topic.setdefault(channel.topic, []).append(message.data)
     demos = [Demonstration.from_payload(d) for d in by_topic[runlog.TOPIC_DEMO]]
     assert [d.demo_id for d in demos] == [d["name"] for d in report["demonstrations"]]
+    (corrective,) = [Demonstration.from_payload(d) for d in by_topic[runlog.TOPIC_CORRECTIVE]]
+    assert max(p[2] for p in corrective.positions) > report["scenario"]["obstacle"]["size"][2]
+    assert len(by_topic[runlog.TOPIC_DEMO + "/samples"]) == sum(d["samples"] for d in report["demonstrations"])
     (anomaly,) = [AnomalyEvent.from_payload(d) for d in by_topic[runlog.TOPIC_ANOMALY]]
     assert anomaly.kind == "collision"
     assert anomaly.contact_points == [c["point"] for c in report["nominal"]["contact_points"]]

@@ -131,9 +131,12 @@ def print_report(report: dict) -> None:
     if free:
         print(f"without obstacle: placed {free['placed']}, contact {free['collided']}, "
               f"max tracking error {1000 * (free['max_tracking_error_m'] or 0):.1f} mm")
-    print(f"with obstacle, learned path: collided {nominal['collided']} "
-          f"(stopped at t = {nominal['stop_time_s']} s: {nominal['detection']}); "
-          f"AnomalyEvent published {nominal['anomaly_published']}")
+    if report["scenario"]["obstacle"] is None:
+        print("no obstacle in this scenario: nothing to recover from")
+    else:
+        print(f"with obstacle, learned path: collided {nominal['collided']} "
+              f"(stopped at t = {nominal['stop_time_s']} s: {nominal['detection']}); "
+              f"AnomalyEvent published {nominal['anomaly_published']}")
     if recovered["status"] is not None:
         clearance = recovered["min_clearance_m"]
         print(f"recovery: {recovered['status']} ({recovered['reason']}); contact {recovered['collided']} "
