@@ -8,16 +8,14 @@ arm holds still and the outcome says why.
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 import numpy as np
 
-from cell_sim import VIA_SOURCES  # noqa: F401  (re-exported)
 from cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, Cell
-from cell_sim.demonstrator import RecordedDemo, _resample_indices, corrective_path
+from cell_sim.demonstrator import RecordedDemo, corrective_path
 from cell_sim.executor import Execution, Fault, check_path, interpolate_path, track_path
 from cell_sim.scenario import Obstacle
 from lfd.errors import RobocellError

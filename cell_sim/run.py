@@ -2,15 +2,15 @@
 obstacle stops it. Transport-agnostic: the planner decides whether lfd runs in-process or over Zenoh."""
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from cell_sim import VIA_SOURCES
 from cell_sim.cell import GRASP_HANG, Cell
 from cell_sim.executor import Execution, Fault, check_path, track_path
-from cell_sim.recovery import (QUERY_POINTS, Planner, PlannedPath, Recovery, RecoveryTimeout, ViaPoints,
+from cell_sim.recovery import (QUERY_POINTS, Planner, PlannedPath, Recovery, RecoveryTimeout,
                                corrective_via_points, geometric_via_points, recover)
 from cell_sim.scenario import Scenario
 from lfd.errors import InputError, RobocellError
@@ -62,6 +62,9 @@ def nominal_run(cell: Cell, planner: Planner, method: str, duration: float, *, s
     except RecoveryTimeout as exc:
         cell.hold()
         return Nominal(None, None, fault=Fault("recovery_timeout", str(exc)))
+    except RobocellError as exc:
+        cell.hold()
+        return Nominal(None, None, fault=Fault("recovery_error", f"{exc.code}: {exc}"))
     fault = check_path(cell, path.times, path.mean)
     if fault is not None:
         cell.hold()
@@ -87,8 +90,8 @@ def via_factory(source: str, cell: Cell, nominal: Nominal, rng: np.random.Genera
     if source == "corrective":
         return lambda window, contact_z: corrective_via_points(cell.scenario, cell.scenario.pick_index, times, mean,
                                                                obstacle, window, contact_z=contact_z, rng=rng)
-    raise InputError(f"via-point source must be one of corrective, geometry; got {source!r}", field="via_source",
-                     value=source)
+    raise InputError(f"via-point source must be one of {', '.join(VIA_SOURCES)}; got {source!r}",
+                     field="via_source", value=source)
 
 
 def run_scenario(scenario: Scenario, planner: Planner, method: str, duration: float, *,

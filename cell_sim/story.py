@@ -19,8 +19,8 @@ import numpy as np
 from cell_sim.cell import Cell
 from cell_sim.demonstrator import RecordedDemo, scripted_demonstrations
 from cell_sim.executor import Execution
-from cell_sim.recovery import PlannedPath, Planner, Recovery, RecoveryTimeout, obstacle_window
-from cell_sim.run import Nominal, nominal_run, via_factory, recover
+from cell_sim.recovery import PlannedPath, Planner, Recovery, RecoveryTimeout, obstacle_window, recover
+from cell_sim.run import Nominal, nominal_run, via_factory
 from cell_sim.scenario import Scenario
 from lfd.errors import RobocellError
 from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest, ViaPoint

@@ -313,3 +313,14 @@ def test_bench_cell_rejects_unknown_methods():
         main(["bench", "cell", "--via", "magic"])
     assert main(["bench", "cell", "--methods", "mpgpr,rrt"]) == 2
     assert main(["bench", "cell", "--seeds", "0"]) == 2
+
+
+def test_no_answer_before_the_run_keeps_the_arm_at_the_grasp(silent_recovery_service):
+    from cell_sim.story import ZenohLink, link_planner
+
+    client, pending = silent_recovery_service
+    with Cell(Scenario()) as cell:
+        nominal = nominal_run(cell, link_planner(ZenohLink(client), timeout=0.3), "mpgpr", DURATION)
+        assert pending
+        assert nominal.execution is None and nominal.fault.code == "recovery_timeout"
+        _assert_safe_stop(cell)
