@@ -24,7 +24,7 @@ from schemas import RecoveryPath, RecoveryRequest, SkillModel
 from services.client import RobocellClient
 from services.convert import recovery_path_of, skill_of
 from services.runtime import Replies, Service, query_payload
-from services.zenoh_session import DEFAULT_CELL
+from services.zenoh_session import DEFAULT_CELL, check_key_matches
 
 log = logging.getLogger("robocell.recovery")
 
@@ -69,7 +69,9 @@ class RecoveryService(Service):
 
     def _on_model_put(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
-            self._remember(SkillModel.from_payload(sample.payload.to_bytes()))
+            model = SkillModel.from_payload(sample.payload.to_bytes())
+            check_key_matches(self.keys.parse_model(str(sample.key_expr)), None, model.skill, None, "model")
+            self._remember(model)
 
     def _remember(self, model: SkillModel) -> tuple[SkillModel, Skill]:
         entry = (model, skill_of(model))

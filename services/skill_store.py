@@ -21,18 +21,11 @@ from schemas.limits import MAX_VERSION
 from services.errors import NotFoundError
 from services.runtime import Replies, Service, query_payload
 from services.storage import SkillRepository
-from services.zenoh_session import DEFAULT_CELL
+from services.zenoh_session import DEFAULT_CELL, check_key_matches
 
 
 def _is_wild(key: str) -> bool:
     return "*" in key or "$" in key
-
-
-def _check_key(key_skill: str, key_id: str | None, skill: str, item_id: str | None, what: str) -> None:
-    if key_skill != skill:
-        raise InputError(f"{what} for skill {skill!r} sent on the key of skill {key_skill!r}", field="skill", value=skill)
-    if key_id is not None and key_id != item_id:
-        raise InputError(f"{what} {item_id!r} sent on the key of {key_id!r}", field="demo_id", value=item_id)
 
 
 class SkillStoreService(Service):
@@ -52,7 +45,7 @@ class SkillStoreService(Service):
     def _ingest_demo(self, key: str, payload: bytes) -> Demonstration:
         skill, demo_id = self.keys.parse_demo(key)
         demo = Demonstration.from_payload(payload)
-        _check_key(skill, demo_id, demo.skill, demo.demo_id, "demonstration")
+        check_key_matches(skill, demo_id, demo.skill, demo.demo_id, "demonstration")
         return demo
 
     def _on_demo_put(self, sample: zenoh.Sample) -> None:
@@ -92,7 +85,7 @@ class SkillStoreService(Service):
             raise InputError("stored models cannot be deleted", field="key", value=str(sample.key_expr))
         skill = self.keys.parse_model(str(sample.key_expr))
         model = SkillModel.from_payload(sample.payload.to_bytes())
-        _check_key(skill, None, model.skill, None, "model")
+        check_key_matches(skill, None, model.skill, None, "model")
         self.repository.add_model(model)
 
     def _on_model_query(self, query: zenoh.Query) -> Replies:
@@ -101,7 +94,7 @@ class SkillStoreService(Service):
         if payload is not None:
             skill = self.keys.parse_model(key)
             model = SkillModel.from_payload(payload)
-            _check_key(skill, None, model.skill, None, "model")
+            check_key_matches(skill, None, model.skill, None, "model")
             return [(key, self.repository.add_model(model))]
         if _is_wild(key):
             wanted = zenoh.KeyExpr(key)

@@ -113,6 +113,14 @@ def config_from_args(args, default_connect: str | None = None) -> zenoh.Config:
     return zenoh_config(args.zenoh_config, connect=connect, listen=args.listen)
 
 
+def check_key_matches(key_skill: str, key_id: str | None, skill: str, item_id: str | None, what: str) -> None:
+    """Raise InputError unless a message's skill (and demo id) are the ones its key names."""
+    if key_skill != skill:
+        raise InputError(f"{what} for skill {skill!r} sent on the key of skill {key_skill!r}", field="skill", value=skill)
+    if key_id is not None and key_id != item_id:
+        raise InputError(f"{what} {item_id!r} sent on the key of {key_id!r}", field="demo_id", value=item_id)
+
+
 @dataclass(frozen=True)
 class Keys:
     """Every key expression of one cell (design.md, "Key expressions")."""
