@@ -31,15 +31,25 @@ class TrainedCell:
     demo_positions: np.ndarray  # (M, N, 3) m, aligned
 
 
-def train_cell_skill(seed: int = 0) -> TrainedCell:
+def trained_cell(skill, recorded) -> TrainedCell:
+    """A TrainedCell of a skill and the RecordedDemos it was learned from."""
     from lfd.align import align_demos
+    from lfd.demos import check_demo
+
+    aligned = align_demos([check_demo(d.times, d.positions, d.name) for d in recorded], n_points=200,
+                          duration=SKILL_DURATION)
+    return TrainedCell(skill, aligned.times, aligned.positions)
+
+
+def train_cell_skill(seed: int = 0) -> TrainedCell:
+    """Record the scripted demonstrations in the default cell and learn the skill from them."""
     from lfd.demos import check_demo
     from lfd.skill import learn_skill
 
-    demos = [check_demo(d.times, d.positions, d.name) for d in scripted_demonstrations(Scenario(), seed=seed)]
-    skill, _ = learn_skill(demos, duration=SKILL_DURATION, seed=seed)
-    aligned = align_demos(demos, n_points=200, duration=SKILL_DURATION)
-    return TrainedCell(skill, aligned.times, aligned.positions)
+    recorded = scripted_demonstrations(Scenario(), seed=seed)
+    skill, _ = learn_skill([check_demo(d.times, d.positions, d.name) for d in recorded], duration=SKILL_DURATION,
+                           seed=seed)
+    return trained_cell(skill, recorded)
 
 
 def deviation_away_from_obstacle(times: np.ndarray, path: np.ndarray, window: tuple[float, float] | None,
@@ -125,9 +135,12 @@ def summarise(rows: list[dict], methods=BENCH_METHODS) -> dict[str, dict]:
 
 
 def run_bench(seeds: int, *, seed_start: int = DEFAULT_SEED_START, methods=BENCH_METHODS,
-              via_source: str = "geometry", progress=lambda text: None) -> dict:
+              via_source: str = "geometry", trained: TrainedCell | None = None,
+              progress=lambda text: None) -> dict:
+    """Every method on the scenarios of seeds seed_start .. seed_start + seeds - 1 (trains first unless
+    ``trained`` is given)."""
     started = time.perf_counter()
-    trained = train_cell_skill()
+    trained = train_cell_skill() if trained is None else trained
     train_s = time.perf_counter() - started
     rows = []
     for seed in range(seed_start, seed_start + seeds):

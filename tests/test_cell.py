@@ -289,15 +289,14 @@ def test_recovery_service_that_does_not_answer_leaves_the_arm_stopped(stopped, s
 
 
 # -- the benchmark --------------------------------------------------------------------------------------
-def test_bench_cell_on_an_unseen_scenario(tmp_path, capsys):
-    from robocell.cli import main
+def test_bench_cell_on_an_unseen_scenario(skill, demos):
+    from cell_sim.bench import run_bench, trained_cell
+    from robocell.commands.bench_cell import format_table
 
-    out = tmp_path / "bench.json"
-    assert main(["bench", "cell", "--seeds", "1", "--seed-start", "7777", "--methods", "mpgpr,gmr",
-                 "--json", str(out)]) == 0
-    table = capsys.readouterr().out
+    result = run_bench(1, seed_start=7777, methods=("mpgpr", "gmr"), trained=trained_cell(skill, demos))
+    table = format_table(result)
     assert "mpgpr" in table and "gmr" in table and "success" in table
-    result = json.loads(out.read_text())
+    result = json.loads(json.dumps(result, default=float))  # what --json writes
     assert result["seeds"] == [7777]
     mpgpr, gmr = result["methods"]["mpgpr"], result["methods"]["gmr"]
     assert mpgpr["nominal_collided_rate"] == 1.0
