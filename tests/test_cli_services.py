@@ -155,3 +155,19 @@ def test_zenoh_config_file_option(tmp_path, router):
         finally:
             assert stop_process(serve, signal.SIGTERM) == 0
     assert main(["serve", "skill_store", "--zenoh-config", str(tmp_path / "missing.json5")]) == 2
+
+
+def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
+    """Smoke test of the benchmarks on tiny runs (the figures themselves are never asserted)."""
+    out = tmp_path / "latency.json"
+    assert main(["bench", "latency", "--requests", "20", "--clients", "1", "2", "--json", str(out)]) == 0
+    figures = json.loads(out.read_text())
+    for n in ("1", "2"):
+        assert figures["recovery"][n]["requests"] == 20 * int(n) and figures["recovery"][n]["errors"] == 0
+        assert figures["empty_query"][n]["errors"] == 0 and figures["recovery"][n]["server_plan_p50_ms"] > 0
+    assert "RecoveryRequest" in capsys.readouterr().out
+    out = tmp_path / "load.json"
+    assert main(["bench", "load", "--clients", "1", "--seconds", "0.5", "--json", str(out)]) == 0
+    figures = json.loads(out.read_text())
+    assert figures["errors"] == 0 and figures["requests"] > 0
+    assert set(figures["rss_mb"]["after"]) == {"skill_store", "learner", "recovery"}

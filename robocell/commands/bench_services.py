@@ -13,6 +13,7 @@ import os
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -63,31 +64,30 @@ def _echo_server(endpoint: str, ready, stop) -> None:
     session.close()
 
 
-def _client_worker(endpoint: str, payloads: list[bytes | None], kind: str, n_requests: int | None,
-                   seconds: float | None, start_at: float, out) -> None:
-    """Send queries one after another (``n_requests`` of them, or for ``seconds``), cycling through
-    ``payloads``; put (latencies s, server plan times ms, errors, t_first, t_last) on ``out``."""
-    import zenoh
+@dataclass(frozen=True)
+class Phase:
+    """One measured run: ``kind`` "echo" or "recovery", cycling through ``payloads``, for ``n_requests``
+    queries per client or for ``seconds``."""
 
+    kind: str
+    payloads: tuple[bytes | None, ...]
+    n_requests: int | None = None
+    seconds: float | None = None
+
+
+def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], int, float, float]:
     from schemas import RecoveryPath
-    from services.client import RobocellClient
-    from services.zenoh_session import zenoh_config
 
-    session = zenoh.open(zenoh_config(connect=[endpoint]))
-    client = RobocellClient(session)
-    key = ECHO_KEY if kind == "echo" else client.keys.recovery
-    for payload in payloads[:20] * (20 // len(payloads[:20])):  # warm up: routes, caches
-        list(session.get(key, payload=payload, timeout=10))
-    while time.time() < start_at:
-        time.sleep(0.001)
+    key = ECHO_KEY if phase.kind == "echo" else keys.recovery
     latencies, plan_ms, errors = [], [], 0
     first = time.perf_counter()
-    stop_at = None if seconds is None else first + seconds
+    stop_at = None if phase.seconds is None else first + phase.seconds
     i = 0
-    while (n_requests is not None and i < n_requests) or (stop_at is not None and time.perf_counter() < stop_at):
+    while (phase.n_requests is not None and i < phase.n_requests) or \
+            (stop_at is not None and time.perf_counter() < stop_at):
         started = time.perf_counter()
-        replies = list(session.get(key, payload=payloads[i % len(payloads)], timeout=10))
-        if kind == "recovery":  # a real client decodes and validates the path
+        replies = list(session.get(key, payload=phase.payloads[i % len(phase.payloads)], timeout=10))
+        if phase.kind == "recovery":  # a real client decodes and validates the path
             if len(replies) != 1 or replies[0].ok is None:
                 errors += 1
             else:
@@ -96,25 +96,54 @@ def _client_worker(endpoint: str, payloads: list[bytes | None], kind: str, n_req
             errors += 1
         latencies.append(time.perf_counter() - started)
         i += 1
-    last = time.perf_counter()
+    return latencies, plan_ms, errors, first, time.perf_counter()
+
+
+def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out) -> None:
+    """One client process: for each phase, warm up, report ready, wait for the common start, measure,
+    put (latencies s, server plan times ms, errors, t_first, t_last) on ``out``."""
+    import zenoh
+
+    from services.zenoh_session import Keys, zenoh_config
+
+    session = zenoh.open(zenoh_config(connect=[endpoint]))
+    keys = Keys()
+    for phase, start in zip(phases, starts):
+        _run_phase(session, keys, Phase(phase.kind, phase.payloads, n_requests=20))  # warm up routes, caches
+        ready.put(True)
+        start.wait()
+        out.put(_run_phase(session, keys, phase))
     session.close()
-    out.put((latencies, plan_ms, errors, first, last))
 
 
-def run_clients(endpoint: str, payloads: list[bytes | None], kind: str, n_clients: int, n_requests: int | None = None,
-                seconds: float | None = None) -> dict:
-    """Latency figures of ``n_clients`` processes each sending ``n_requests`` queries (or for ``seconds``)."""
-    context = multiprocessing.get_context("spawn")
-    out = context.Queue()
-    start_at = time.time() + 2.0 + 0.5 * n_clients  # all clients start together, after their warm-up
-    workers = [context.Process(target=_client_worker,
-                               args=(endpoint, payloads, kind, n_requests, seconds, start_at, out))
-               for _ in range(n_clients)]
-    for worker in workers:
-        worker.start()
-    results = [out.get(timeout=900) for _ in workers]
-    for worker in workers:
-        worker.join()
+class ClientProcesses:
+    """``n_clients`` client processes that run the given phases together; ``next_phase()`` runs one and
+    returns its figures (the caller may measure the services between phases)."""
+
+    def __init__(self, endpoint: str, n_clients: int, phases: list[Phase]):
+        context = multiprocessing.get_context("spawn")
+        self.n_clients = n_clients
+        self._ready, self._out = context.Queue(), context.Queue()
+        self._starts = [context.Event() for _ in phases]
+        self._phase = 0
+        self._workers = [context.Process(target=_client_worker, args=(endpoint, phases, self._ready, self._starts,
+                                                                      self._out)) for _ in range(n_clients)]
+        for worker in self._workers:
+            worker.start()
+
+    def next_phase(self) -> dict:
+        for _ in self._workers:  # all clients start together, after their warm-up
+            self._ready.get(timeout=120)
+        self._starts[self._phase].set()
+        self._phase += 1
+        results = [self._out.get(timeout=900) for _ in self._workers]
+        if self._phase == len(self._starts):
+            for worker in self._workers:
+                worker.join(30)
+        return summarize(results, self.n_clients)
+
+
+def summarize(results: list, n_clients: int) -> dict:
     latencies = np.concatenate([np.asarray(r[0]) for r in results]) * 1e3
     plan_ms = np.concatenate([np.asarray(r[1]) for r in results])
     wall = max(r[4] for r in results) - min(r[3] for r in results)
@@ -181,11 +210,14 @@ def run_latency(args) -> int:
             client.recover(request)  # the service caches the model
             figures = {"n_points": args.points, "n_via": args.via, "method": args.method,
                        "cpu_count": os.cpu_count(), "empty_query": {}, "recovery": {}}
+            phases = [Phase("echo", (None,), n_requests=args.requests),
+                      Phase("recovery", (payload,), n_requests=args.requests)]
             for n in args.clients:
-                progress(f"{n} client(s): empty query x {args.requests} ...")
-                figures["empty_query"][str(n)] = run_clients(stack.endpoint, [None], "echo", n, args.requests)
-                progress(f"{n} client(s): RecoveryRequest x {args.requests} ...")
-                figures["recovery"][str(n)] = run_clients(stack.endpoint, [payload], "recovery", n, args.requests)
+                clients = ClientProcesses(stack.endpoint, n, phases)
+                progress(f"{n} client(s): empty query x {args.requests} each ...")
+                figures["empty_query"][str(n)] = clients.next_phase()
+                progress(f"{n} client(s): RecoveryRequest x {args.requests} each ...")
+                figures["recovery"][str(n)] = clients.next_phase()
         finally:
             stop.set()
             echo.join(10)
@@ -220,15 +252,19 @@ def run_load(args) -> int:
             # Distinct requests, so that nothing but the model is reused between them.
             payloads = [bench_request(client, args.via, args.points, args.method, offset=0.002 * (k - 8)).to_payload()
                         for k in range(16)]
-            warm_up = max(2.0, args.seconds / 5)
+            warm_up = max(1.0, args.seconds / 5)
+            clients = ClientProcesses(stack.endpoint, args.clients, [
+                Phase("recovery", tuple(payloads), seconds=warm_up),
+                Phase("recovery", tuple(payloads), seconds=args.seconds),
+                Phase("recovery", tuple(payloads), seconds=args.seconds)])
             progress(f"warm-up: {args.clients} clients for {warm_up:g} s ...")
-            run_clients(stack.endpoint, payloads, "recovery", args.clients, seconds=warm_up)
+            clients.next_phase()
             before = resident_mb(stack)
             progress(f"load: {args.clients} clients for {args.seconds:g} s ...")
-            figures = run_clients(stack.endpoint, payloads, "recovery", args.clients, seconds=args.seconds)
+            figures = clients.next_phase()
             after = resident_mb(stack)
             progress(f"again: {args.clients} clients for {args.seconds:g} s (memory must not keep growing) ...")
-            again = run_clients(stack.endpoint, payloads, "recovery", args.clients, seconds=args.seconds)
+            again = clients.next_phase()
             after_again = resident_mb(stack)
         finally:
             session.close()
