@@ -77,7 +77,9 @@ def run_one(trained: TrainedCell, scenario: Scenario, method: str, via_source: s
     recovery = result.recovery
     if recovery is None:  # the obstacle did not stop the learned path
         execution = result.nominal.execution
-        row.update(status="no_anomaly" if execution is not None else "fault", placed=result.nominal.placed,
+        row.update(status="no_anomaly" if execution is not None else "fault",
+                   reason=None if result.nominal.fault is None else result.nominal.fault.message,
+                   placed=result.nominal.placed,
                    collided=result.nominal.collided,
                    fault=None if result.nominal.fault is None else result.nominal.fault.code,
                    min_clearance_m=None if execution is None else execution.min_clearance)
@@ -85,7 +87,7 @@ def run_one(trained: TrainedCell, scenario: Scenario, method: str, via_source: s
         plan_ms = None
     else:
         execution = recovery.execution
-        row.update(status=recovery.status, placed=recovery.placed,
+        row.update(status=recovery.status, reason=recovery.reason, placed=recovery.placed,
                    collided=bool(execution is not None and execution.collided),
                    fault=None if recovery.fault is None else recovery.fault.code,
                    min_clearance_m=None if execution is None else execution.min_clearance)
