@@ -1,12 +1,13 @@
 """What every service shares: answering queries with ErrorReply on failure, liveliness, clean shutdown."""
 from __future__ import annotations
 
+import contextlib
 import logging
 import signal
 import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 import zenoh
 
@@ -136,20 +137,30 @@ class Service:
         self.close()
 
 
-def run_until_signalled(service_factory: Callable[[zenoh.Session], Service], config: zenoh.Config) -> int:
-    """Open a session, start the service, serve until SIGINT or SIGTERM, then shut down cleanly."""
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An Event that SIGINT or SIGTERM sets while the context is open (main thread only)."""
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    session = open_session(config, timeout=STARTUP_TIMEOUT_S)
     try:
-        service = service_factory(session).start()
-        print(f"robocell: {service.name} serving {service.keys.root} (Ctrl-C to stop)", file=sys.stderr, flush=True)
-        while not stop.wait(0.5):
-            pass
-        service.close()
-        print(f"robocell: {service.name} stopped", file=sys.stderr, flush=True)
-        return 0
+        yield stop
     finally:
-        session.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def run_until_signalled(service_factory: Callable[[zenoh.Session], Service], config: zenoh.Config) -> int:
+    """Open a session, start the service, serve until SIGINT or SIGTERM, then shut down cleanly."""
+    with stop_on_signals() as stop:
+        session = open_session(config, timeout=STARTUP_TIMEOUT_S)
+        try:
+            service = service_factory(session).start()
+            print(f"robocell: {service.name} serving {service.keys.root} (Ctrl-C to stop)", file=sys.stderr,
+                  flush=True)
+            while not stop.wait(0.5):
+                pass
+            service.close()
+            print(f"robocell: {service.name} stopped", file=sys.stderr, flush=True)
+            return 0
+        finally:
+            session.close()

@@ -1,9 +1,7 @@
 """`robocell up | serve | import | record | train | recover`: run the services and talk to them."""
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -34,18 +32,6 @@ def _session(args):
         session.close()
 
 
-@contextmanager
-def _stop_on_signals():
-    """An Event set by SIGINT or SIGTERM while the context is open."""
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
 def _progress(done: int, total: int, what: str) -> None:
     end = "\n" if done == total else ""
     print(f"\r{what}: {done}/{total}", end=end, file=sys.stderr, flush=True)
@@ -54,16 +40,18 @@ def _progress(done: int, total: int, what: str) -> None:
 # -- up / serve -------------------------------------------------------------------------------------
 def cmd_up(args) -> int:
     from services.launcher import launch_stack
+    from services.runtime import stop_on_signals
+    from services.zenoh_session import SERVICE_NAMES
 
     service_options = {"learner": ["--retrain-interval", str(args.retrain_interval)]} if args.retrain_interval else {}
-    print(f"robocell: starting router on port {args.port} and {', '.join(('skill_store', 'learner', 'recovery'))}...",
+    print(f"robocell: starting router on port {args.port} and {', '.join(SERVICE_NAMES)}...",
           file=sys.stderr, flush=True)
     stack = launch_stack(args.data_dir, cell=args.cell, port=args.port, secure=args.secure,
                          service_options=service_options)
     try:
         print(f"robocell: cell {args.cell} up at {stack.endpoint} (data in {Path(args.data_dir).resolve()}, "
               f"logs in {stack.log_dir}); Ctrl-C stops all", file=sys.stderr, flush=True)
-        with _stop_on_signals() as stop:
+        with stop_on_signals() as stop:
             while not stop.wait(0.5):
                 for name, process in list(stack.processes.items()):
                     if process.poll() is not None:  # a crashed service is restarted, a cell runs for months
@@ -112,11 +100,12 @@ def cmd_import(args) -> int:
 
 def cmd_record(args) -> int:
     from services.recorder import Recorder
+    from services.runtime import stop_on_signals
     from services.zenoh_session import Keys
 
     keys = Keys(args.cell)
     key = args.key or keys.everything
-    with _session(args) as session, _stop_on_signals() as stop:
+    with _session(args) as session, stop_on_signals() as stop:
         recorder = Recorder(session, args.out, key, keys)
         print(f"recording {key} to {args.out} (Ctrl-C to stop)", file=sys.stderr, flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
