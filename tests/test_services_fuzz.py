@@ -106,48 +106,34 @@ def check_reply(replies: list, endpoint: str) -> None:
         assert error.code != "internal_error", error
 
 
-def fuzz_settings(fn):
-    return settings(max_examples=EXAMPLES_PER_ENDPOINT, deadline=None, database=None,
-                    suppress_health_check=list(HealthCheck))(fn)
+def query(client, key: str, endpoint: str, payload: bytes) -> None:
+    check_reply(list(client.session.get(key, payload=payload, timeout=10)), endpoint)
 
 
-QUERY_KEYS = {"recovery": KEYS.recovery, "demo": KEYS.demo("fuzz", "d1"), "model": KEYS.model("fuzz"),
-              "train": KEYS.train}
+def put(client, key: str, _endpoint: str, payload: bytes) -> None:
+    """Store (demos, models) and recovery (models) subscribe; a put has no reply, only survival counts."""
+    client.session.put(key, payload)
 
 
-@pytest.mark.parametrize("endpoint", sorted(QUERY_KEYS))
-def test_generated_queries_get_one_valid_or_error_reply(cell, endpoint):
+ENDPOINTS = [(query, "recovery", KEYS.recovery), (query, "demo", KEYS.demo("fuzz", "d1")),
+             (query, "model", KEYS.model("fuzz")), (query, "train", KEYS.train),
+             (put, "demo", KEYS.demo("fuzz", "p1")), (put, "model", KEYS.model("fuzz"))]
+
+
+@pytest.mark.parametrize("send, endpoint, key", ENDPOINTS, ids=[f"{f.__name__}-{e}" for f, e, _k in ENDPOINTS])
+def test_generated_payloads_to_every_endpoint(cell, send, endpoint, key):
     _stack, client, _before = cell
     count = 0
 
-    @fuzz_settings
+    @settings(max_examples=EXAMPLES_PER_ENDPOINT, deadline=None, database=None,
+              suppress_health_check=list(HealthCheck))
     @given(payload=payloads(endpoint))
-    def send(payload):
+    def generated(payload):
         nonlocal count
         count += 1
-        check_reply(list(client.session.get(QUERY_KEYS[endpoint], payload=payload, timeout=10)), endpoint)
+        send(client, key, endpoint, payload)
 
-    send()
-    assert count >= EXAMPLES_PER_ENDPOINT
-
-
-PUT_KEYS = {"demo": KEYS.demo("fuzz", "p1"), "model": KEYS.model("fuzz")}
-
-
-@pytest.mark.parametrize("endpoint", sorted(PUT_KEYS))
-def test_generated_puts_to_the_subscribers(cell, endpoint):
-    """Store (demos, models) and recovery (models) subscribe; a put has no reply, so only survival counts."""
-    _stack, client, _before = cell
-    count = 0
-
-    @fuzz_settings
-    @given(payload=payloads(endpoint))
-    def send(payload):
-        nonlocal count
-        count += 1
-        client.session.put(PUT_KEYS[endpoint], payload)
-
-    send()
+    generated()
     assert count >= EXAMPLES_PER_ENDPOINT
 
 
