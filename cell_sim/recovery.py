@@ -19,6 +19,7 @@ from cell_sim.demonstrator import RecordedDemo, corrective_path
 from cell_sim.executor import Execution, Fault, check_path, interpolate_path, track_path
 from cell_sim.scenario import Obstacle
 from lfd.errors import RobocellError
+from services.errors import ServiceUnavailableError  # no planner answered in time
 
 CLEARANCE_MARGIN = 0.05      # m between the obstacle top and the lowest point of the load
 XY_MARGIN = 0.09             # m around the obstacle footprint: the gripper's half width plus room
@@ -28,12 +29,6 @@ RETREAT_LEAD = RAMP + 0.6    # s of skill time before the obstacle window the ar
 OVER_OBSTACLE_POINTS = 5     # via-points across the obstacle
 RAMP_POINTS = 2              # via-points on the climb, so the climb is spread over RAMP (joint speed)
 QUERY_POINTS = 100
-
-
-class RecoveryTimeout(RobocellError):
-    """The planner did not answer in time (raised by planners, turned into a fault here)."""
-
-    code = "recovery_timeout"
 
 
 @dataclass
@@ -195,7 +190,7 @@ def recover(cell: Cell, planner: Planner, method: str, nominal_times: np.ndarray
     started = time.perf_counter()
     try:
         path = planner(method, query, via.times, via.positions)
-    except RecoveryTimeout as exc:
+    except ServiceUnavailableError as exc:
         return _stopped(cell, outcome, Fault("recovery_timeout", str(exc)))
     except RobocellError as exc:
         return _stopped(cell, outcome, Fault("recovery_error", f"{exc.code}: {exc}"))

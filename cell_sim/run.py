@@ -10,10 +10,11 @@ import numpy as np
 from cell_sim import VIA_SOURCES
 from cell_sim.cell import GRASP_HANG, Cell
 from cell_sim.executor import Execution, Fault, check_path, track_path
-from cell_sim.recovery import (QUERY_POINTS, Planner, PlannedPath, Recovery, RecoveryTimeout,
+from cell_sim.recovery import (QUERY_POINTS, Planner, PlannedPath, Recovery,
                                corrective_via_points, geometric_via_points, recover)
 from cell_sim.scenario import Scenario
 from lfd.errors import InputError, RobocellError
+from services.errors import ServiceUnavailableError
 
 
 @dataclass
@@ -59,7 +60,7 @@ def nominal_run(cell: Cell, planner: Planner, method: str, duration: float, *, s
     query = np.linspace(0.0, duration, QUERY_POINTS)
     try:
         path = planner(method, query, np.zeros(0), np.zeros((0, 3)))
-    except RecoveryTimeout as exc:
+    except ServiceUnavailableError as exc:
         cell.hold()
         return Nominal(None, None, fault=Fault("recovery_timeout", str(exc)))
     except RobocellError as exc:

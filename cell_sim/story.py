@@ -19,7 +19,7 @@ import numpy as np
 from cell_sim.cell import Cell
 from cell_sim.demonstrator import RecordedDemo, scripted_demonstrations
 from cell_sim.executor import Execution
-from cell_sim.recovery import PlannedPath, Planner, Recovery, RecoveryTimeout, obstacle_window, recover
+from cell_sim.recovery import PlannedPath, Planner, Recovery, obstacle_window, recover
 from cell_sim.run import Nominal, nominal_run, via_factory
 from cell_sim.scenario import Scenario
 from lfd.errors import RobocellError
@@ -110,13 +110,13 @@ class ZenohLink:
         try:
             return self.client.recover(request, timeout=timeout)
         except ServiceUnavailableError as exc:
-            raise RecoveryTimeout(f"the recovery service did not answer within {timeout} s ({exc})",
-                                  field="timeout", value=timeout) from None
+            raise ServiceUnavailableError(f"the recovery service did not answer within {timeout} s ({exc})",
+                                          field="timeout", value=timeout) from None
         except ServiceError as exc:
             # Zenoh itself ends an unanswered query with an error reply whose text is "Timeout".
             if exc.code == "remote_error" and exc.message.strip().lower() == "timeout":
-                raise RecoveryTimeout(f"the recovery service did not answer within {timeout} s", field="timeout",
-                                      value=timeout) from None
+                raise ServiceUnavailableError(f"the recovery service did not answer within {timeout} s",
+                                              field="timeout", value=timeout) from None
             raise
 
     def publish_anomaly(self, event: AnomalyEvent) -> None:
