@@ -1,8 +1,9 @@
 """Every size bound robocell enforces, in one place.
 
 Each message and stored record is checked against these before anything acts on it; a payload that
-breaks one gets an ErrorReply naming the bound (code ``too_large`` or ``invalid_input``). The README's
-"Limits" table is generated from this module's docstrings, so change the numbers here only.
+breaks one gets an ErrorReply naming the bound (codes ``too_large``, ``invalid_input``,
+``limit_exceeded``). :func:`limits_table` gives the rows of a "Limits" table for the README; change the
+numbers here only.
 """
 from __future__ import annotations
 
