@@ -398,18 +398,26 @@ def sample_prior(prior: MPGPRPrior, times: np.ndarray, n_samples: int, rng: np.r
 def condition_batch(prior: MPGPRPrior, query_times, via_times, via_positions, via_covariances=None):
     """Posterior mean (N, D) and per-time covariance (N, D, D) by one dense solve from scratch.
 
-    The reference against which the incremental update is tested and timed ("refit")."""
+    Only the per-time blocks are formed (never the N D x N D covariance), so a one-shot request costs
+    O(n^3 D^3 + N n^2 D^2). The reference against which the incremental update is tested and timed ("refit")."""
     t_v, y_v, s_v = check_model_via_points(prior, via_times, via_positions, via_covariances)
     t_q = np.asarray(query_times, float).reshape(-1)
     d = prior.n_outputs
-    a = prior_kernel(prior, t_v) + _block_diag(s_v)
-    k_vq = prior_kernel(prior, t_v, t_q)
-    chol = np.linalg.cholesky(a)
+    h_v = gmr_responsibilities(prior.gmm, t_v)
+    h_q = gmr_responsibilities(prior.gmm, t_q)
+    a = _blocks(_component_scalars(prior, h_v, t_v, h_v, t_v), prior.conditional) + _block_diag(s_v)
+    k_vq = _blocks(_component_scalars(prior, h_v, t_v, h_q, t_q), prior.conditional)
+    try:
+        chol = np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:
+        raise ModelError("the via-point covariance is singular; give the via-points larger covariances",
+                         field="via_points.covariance", value=t_v.tolist()) from None
     residual = (y_v - prior_mean(prior, t_v)).reshape(-1)
-    mean = prior_mean(prior, t_q) + (k_vq.T @ cho_solve((chol, True), residual)).reshape(-1, d)
-    full = prior_kernel(prior, t_q) - k_vq.T @ cho_solve((chol, True), k_vq)
-    n = t_q.size
-    return mean, full.reshape(n, d, n, d)[np.arange(n), :, np.arange(n), :]
+    v = _lower_solve(chol, k_vq)                                                            # (n D, N D)
+    mean = prior_mean(prior, t_q) + (v.T @ _lower_solve(chol, residual)).reshape(-1, d)
+    vv = v.reshape(v.shape[0], t_q.size, d)
+    cov = np.einsum("nk,kab->nab", h_q ** 2, prior.conditional) - np.einsum("sna,snb->nab", vv, vv)
+    return mean, cov
 
 
 def _block_diag(blocks: np.ndarray) -> np.ndarray:

@@ -15,7 +15,8 @@ from lfd.demos import Demo, check_demos
 from lfd.errors import InputError
 from lfd.gmm import GMM, fit_gmm, gmr
 from lfd.kmp import kmp_condition_batch, kmp_fit, kmp_predict
-from lfd.mpgpr import MPGPRPosterior, MPGPRPrior, check_model_via_points, fit_hyperparameters, make_prior
+from lfd.mpgpr import (MPGPRPrior, check_model_via_points, condition_batch, fit_hyperparameters, make_prior,
+                       prior_marginal_covariances, prior_mean)
 from lfd.promp import ProMPModel, fit_promp, promp_condition, promp_predict
 
 METHODS = ("mpgpr", "promp", "kmp", "gmr")
@@ -156,11 +157,12 @@ def plan(skill: Skill, method: str, query_times, via_times=(), via_positions=(),
                          value=query.size)
     t_v, y_v, s_v = check_model_via_points(skill.prior, via_times, via_positions, via_covariances, require=False)
     if method == "mpgpr":
-        posterior = MPGPRPosterior(skill.prior, query)
-        for t, y, s in zip(t_v, y_v, s_v):
-            posterior.add_via_point(t, y, s)
-        mean, cov = (posterior.mean, posterior.covariance) if np.array_equal(query, posterior.query_times) \
-            else posterior.predict(query)
+        # A one-shot request needs one solve and the per-time blocks only; MPGPRPosterior is for adding
+        # via-points one at a time.
+        if t_v.size:
+            mean, cov = condition_batch(skill.prior, query, t_v, y_v, s_v)
+        else:
+            mean, cov = prior_mean(skill.prior, query), prior_marginal_covariances(skill.prior, query)
     elif method == "promp":
         model = promp_condition(skill.promp, t_v, y_v, s_v) if t_v.size else skill.promp
         mean, cov = promp_predict(model, query)
