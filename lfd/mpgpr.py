@@ -237,8 +237,8 @@ class MPGPRPosterior:
     """MP-GPR conditioned on via-points, on a fixed query grid, with O(n^2) incremental additions.
 
     The factor L of A = K_vv + S_v (via-point covariance plus their noise) grows by one block row per
-    via-point (block Cholesky), and so do W = L^-1 K_vq and alpha = L^-1 (v - mu_v); the query mean and
-    covariance are then updated by a rank-D correction, never recomputed.
+    via-point (block Cholesky), and so do W = L^-1 K_vq and alpha = L^-1 (v - mu_v); the query mean and the
+    per-time covariance blocks are then updated by a rank-D correction, never recomputed.
 
     Parameters
     ----------
@@ -256,8 +256,8 @@ class MPGPRPosterior:
         self._d = d
         self._h_q = gmr_responsibilities(prior.gmm, self.query_times)
         self._mean = prior_mean(prior, self.query_times).reshape(-1)
-        self._cov = _blocks(_component_scalars(prior, self._h_q, self.query_times, self._h_q, self.query_times),
-                            prior.conditional)
+        self._prior_cov = None  # the N D x N D prior covariance, formed only if the full posterior is asked for
+        self._blocks = np.einsum("nk,kab->nab", self._h_q ** 2, prior.conditional)
         self.via_times = np.empty(0)
         self.via_positions = np.empty((0, d))
         self.via_covariances = np.empty((0, d, d))
@@ -277,22 +277,24 @@ class MPGPRPosterior:
 
     @property
     def full_covariance(self) -> np.ndarray:
-        """Posterior covariance of the whole query trajectory, shape (N * D, N * D), m^2, time-major."""
-        return self._cov
+        """Posterior covariance of the whole query trajectory, shape (N * D, N * D), m^2, time-major:
+        K_qq - W^T W, formed on demand (only sampling needs it)."""
+        if self._prior_cov is None:
+            self._prior_cov = self._cross(self._h_q, self.query_times, self._h_q, self.query_times)
+        w = self._w[:self.n_via * self._d]
+        return self._prior_cov - w.T @ w
 
     @property
     def covariance(self) -> np.ndarray:
         """Per-time posterior covariance blocks, shape (N, D, D), m^2 (latent, without observation noise)."""
-        n, d = self.query_times.size, self._d
-        idx = np.arange(n)
-        return self._cov.reshape(n, d, n, d)[idx, :, idx, :]
+        return self._blocks.copy()
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         return _blocks(_component_scalars(self.prior, h_new, t_new, h_other, t_other), self.prior.conditional)
 
     def add_via_point(self, t: float, position, covariance=None) -> "MPGPRPosterior":
         """Condition on one more via-point at time ``t`` (s) with ``position`` (D,) m and ``covariance``
-        (D, D) m^2 (None: DEFAULT_VIA_VARIANCE). Costs O(n^2 D^2 + N n D^2 + N^2 D^2). Returns self."""
+        (D, D) m^2 (None: DEFAULT_VIA_VARIANCE). Costs O(n^2 D^2 + N n D^2). Returns self."""
         t_arr, y, cov = check_model_via_points(self.prior, [t], np.reshape(position, (1, -1)),
                                          None if covariance is None else np.reshape(covariance, (1, self._d, self._d))
                                          if np.ndim(covariance) >= 2 else covariance)
@@ -325,7 +327,8 @@ class MPGPRPosterior:
         self._alpha[n:n + d] = alpha2
         self._h_v[self.n_via] = h_new[0]
         self._mean += w2.T @ alpha2
-        self._cov -= w2.T @ w2
+        w2_blocks = w2.reshape(d, -1, d)
+        self._blocks -= np.einsum("sna,snb->nab", w2_blocks, w2_blocks)
         self.via_times = np.append(self.via_times, t_arr)
         self.via_positions = np.vstack([self.via_positions, y])
         self.via_covariances = np.concatenate([self.via_covariances, cov])
@@ -371,7 +374,7 @@ class MPGPRPosterior:
 
     def sample(self, n_samples: int, rng: np.random.Generator) -> np.ndarray:
         """Draw trajectories from the posterior at the query times, shape (n_samples, N, D)."""
-        return sample_gaussian(self._mean, self._cov, n_samples, rng).reshape(n_samples, -1, self._d)
+        return sample_gaussian(self._mean, self.full_covariance, n_samples, rng).reshape(n_samples, -1, self._d)
 
 
 def _lower_solve(lower: np.ndarray, rhs: np.ndarray) -> np.ndarray:
