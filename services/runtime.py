@@ -151,6 +151,10 @@ def stop_on_signals() -> Iterator[threading.Event]:
 
 def run_until_signalled(service_factory: Callable[[zenoh.Session], Service], config: zenoh.Config) -> int:
     """Open a session, start the service, serve until SIGINT or SIGTERM, then shut down cleanly."""
+    from threadpoolctl import threadpool_limits
+
+    # Requests are small matrices served concurrently: BLAS threads would only contend for the cores.
+    threadpool_limits(limits=1)
     with stop_on_signals() as stop:
         session = open_session(config, timeout=STARTUP_TIMEOUT_S)
         try:
