@@ -1,5 +1,6 @@
-"""The MCAP log of a cell run: demonstrations, the anomaly, the recovery request and path, the executed
-path. Every channel has a JSON schema, so Foxglove opens the file and plots the samples."""
+"""The MCAP log of a cell run: everything the cell sends and receives (demonstrations, the training
+request and reply, the plan requests and paths, the anomaly) and the executed paths. Every channel has a
+JSON schema, so Foxglove opens the file and plots the samples."""
 from __future__ import annotations
 
 import time
@@ -7,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest
+from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest
 from services.mcap_files import SAMPLE_SCHEMA, McapLog
 
 TOPIC_DEMO = "/robocell/demonstration"
@@ -16,6 +17,12 @@ TOPIC_ANOMALY = "/cell/anomaly"
 TOPIC_CORRECTIVE = "/cell/recovery/corrective_demonstration"
 TOPIC_REQUEST = "/cell/recovery/request"
 TOPIC_PATH = "/cell/recovery/path"
+TOPIC_NOMINAL_REQUEST = "/cell/nominal/request"
+TOPIC_NOMINAL_PATH = "/cell/nominal/path"
+TOPIC_TRAIN_REQUEST = "/cell/train/request"
+TOPIC_TRAIN_REPLY = "/cell/train/reply"
+#: Topics of the plan requests and paths per story phase (the learned mean path, the recovery path).
+PLAN_TOPICS = {"nominal": (TOPIC_NOMINAL_REQUEST, TOPIC_NOMINAL_PATH), "recovery": (TOPIC_REQUEST, TOPIC_PATH)}
 TOPIC_EXECUTED = "/cell/executed"
 
 EXECUTED_SCHEMA = {
@@ -29,6 +36,8 @@ EXECUTED_SCHEMA = {
     },
     "required": ["phase", "t", "commanded", "actual"],
 }
+TRAIN_REPLY_SCHEMA = {"title": "TrainResult", "type": "object",
+                      "description": "what the learner answered: version, demo_ids, fit_statistics, train_time_s"}
 SCENARIO_SCHEMA = {"title": "Scenario", "type": "object",
                    "description": "cell_sim.scenario.Scenario.to_dict(): objects, container, obstacle (m, rad)"}
 
@@ -62,11 +71,15 @@ class RunLog:
     def anomaly(self, event: AnomalyEvent) -> None:
         self._log.log(TOPIC_ANOMALY, event, self._now())
 
-    def recovery_request(self, request: RecoveryRequest) -> None:
-        self._log.log(TOPIC_REQUEST, request, self._now())
+    def train(self, request: TrainRequest, result: dict) -> None:
+        self._log.log(TOPIC_TRAIN_REQUEST, request, self._now())
+        self._log.log_json(TOPIC_TRAIN_REPLY, "robocell.TrainResult", TRAIN_REPLY_SCHEMA, result, self._now())
 
-    def recovery_path(self, path: RecoveryPath) -> None:
-        self._log.log(TOPIC_PATH, path, self._now())
+    def plan_request(self, phase: str, request: RecoveryRequest) -> None:
+        self._log.log(PLAN_TOPICS[phase][0], request, self._now())
+
+    def plan_path(self, phase: str, path: RecoveryPath) -> None:
+        self._log.log(PLAN_TOPICS[phase][1], path, self._now())
 
     def executed(self, phase: str, times: np.ndarray, commanded: np.ndarray, actual: np.ndarray) -> None:
         if len(times) == 0:

@@ -8,6 +8,7 @@ messages, which the run log records.
 """
 from __future__ import annotations
 
+import hashlib
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -31,17 +32,27 @@ SKILL_DURATION = 10.0   # s: demos are aligned by DTW within 10 s, as in the pap
 RECOVERY_TIMEOUT_S = 5.0
 
 
+def demo_id(demo: RecordedDemo) -> str:
+    """``<name>-<digest>``: the id names the content, so a re-run against a store that keeps its data is
+    acknowledged as duplicates, and a run with other demonstrations never collides with stored ones."""
+    digest = hashlib.sha256()
+    for array in (demo.times, demo.positions):
+        digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    return f"{demo.name}-{digest.hexdigest()[:12]}"
+
+
 def demonstration_message(demo: RecordedDemo, skill: str = SKILL, source: str = "scripted_kinesthetic"
                           ) -> Demonstration:
-    return Demonstration(skill=skill, demo_id=demo.name, times=demo.times, positions=demo.positions, source=source,
-                         metadata={"object_index": demo.object_index, "placed": demo.placed})
+    return Demonstration(skill=skill, demo_id=demo_id(demo), times=demo.times, positions=demo.positions,
+                         source=source, metadata={"name": demo.name, "object_index": demo.object_index,
+                                                  "placed": demo.placed})
 
 
-def recovery_request(skill: str, method: str, query_times, via_times, via_positions, request_id: str
-                     ) -> RecoveryRequest:
+def recovery_request(skill: str, method: str, query_times, via_times, via_positions, request_id: str,
+                     model_version: int | None = None) -> RecoveryRequest:
     vias = [ViaPoint(t=float(t), position=[float(v) for v in p]) for t, p in zip(via_times, via_positions)]
     return RecoveryRequest(skill=skill, method=method, via_points=vias, query_times=[float(t) for t in query_times],
-                           request_id=request_id)
+                           model_version=model_version, request_id=request_id)
 
 
 def anomaly_event(execution: Execution, skill: str = SKILL, robot: str = ROBOT) -> AnomalyEvent:
@@ -70,10 +81,11 @@ class InProcessLink:
         from lfd.demos import check_demo
         from lfd.skill import learn_skill
 
-        demos = [check_demo(d.times_array(), d.positions_array(), d.demo_id) for d in self.demos]
+        demos = [check_demo(d.times_array(), d.positions_array(), d.demo_id) for d in self.demos
+                 if request.demo_ids is None or d.demo_id in request.demo_ids]
         self.skill, stats = learn_skill(demos, n_components=request.n_components, kernels=request.kernels,
                                         duration=request.duration, n_points=request.n_points, seed=request.seed)
-        return {"version": 1, "fit_statistics": stats}
+        return {"version": 1, "demo_ids": [d.name for d in demos], "fit_statistics": stats}
 
     def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
         from lfd.skill import plan
@@ -102,7 +114,8 @@ class ZenohLink:
 
     def train(self, request: TrainRequest) -> dict:
         reply = self.client.train(request)
-        return {"version": reply.version, "fit_statistics": reply.fit_statistics, "train_time_s": reply.train_time_s}
+        return {"version": reply.version, "demo_ids": reply.demo_ids, "fit_statistics": reply.fit_statistics,
+                "train_time_s": reply.train_time_s}
 
     def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
         from services.errors import ServiceError, ServiceUnavailableError
@@ -123,13 +136,18 @@ class ZenohLink:
         self.client.publish_anomaly(event)
 
 
-def link_planner(link, skill: str = SKILL, *, timeout: float = RECOVERY_TIMEOUT_S,
+def link_planner(link, skill: str = SKILL, *, timeout: float = RECOVERY_TIMEOUT_S, model_version: int | None = None,
                  on_exchange: Callable[[RecoveryRequest, RecoveryPath | None], None] | None = None) -> Planner:
-    """A Planner that sends a RecoveryRequest through ``link`` and returns its RecoveryPath as arrays."""
+    """A Planner that sends a RecoveryRequest through ``link`` and returns its RecoveryPath as arrays.
+
+    ``model_version`` pins the model (the one just trained: "latest" is eventually consistent, and a
+    shared recovery service may still hold an older version); None asks for the latest.
+    """
     counter = iter(range(1, 1_000_000))
 
     def planner(method, query_times, via_times, via_positions):
-        request = recovery_request(skill, method, query_times, via_times, via_positions, f"req{next(counter)}")
+        request = recovery_request(skill, method, query_times, via_times, via_positions, f"req{next(counter)}",
+                                   model_version)
         started = time.perf_counter()
         try:
             answer = link.recover(request, timeout)
@@ -174,8 +192,9 @@ class Story:
             "via_source": self.via_source,
             "link": self.link,
             "scenario": self.scenario.to_dict(),
-            "demonstrations": [{"name": d.name, "duration_s": round(float(d.times[-1]), 3), "samples": len(d.times),
-                                "object_index": d.object_index, "placed": d.placed} for d in self.demos],
+            "demonstrations": [{"name": d.name, "demo_id": demo_id(d), "duration_s": round(float(d.times[-1]), 3),
+                                "samples": len(d.times), "object_index": d.object_index, "placed": d.placed}
+                               for d in self.demos],
             "training": self.train,
             "obstacle_free": None if self.obstacle_free is None else {
                 "collided": self.obstacle_free.collided, "placed": self.obstacle_free.placed,
@@ -222,23 +241,30 @@ def run_story(scenario: Scenario, link, *, method: str = "mpgpr", via_source: st
     def exchange(phase):
         def record(request, answer):
             story.exchanges.append((phase, request, answer))
-            if log is not None and phase == "recovery":
-                log.recovery_request(request)
+            if log is not None:
+                log.plan_request(phase, request)
                 if answer is not None:
-                    log.recovery_path(answer)
+                    log.plan_path(phase, answer)
         return record
 
     with step("demonstrations"):
         story.demos = scripted_demonstrations(scenario, seed=seed)
+    messages = [demonstration_message(demo) for demo in story.demos]
     with step("store"):
-        for demo in story.demos:
-            message = demonstration_message(demo)
+        for message in messages:
             link.put_demo(message)
             if log is not None:
                 log.demonstration(message)
     with step("train"):
-        story.train = link.train(TrainRequest(skill=SKILL, duration=SKILL_DURATION, seed=seed))
-    nominal_planner = link_planner(link, timeout=recovery_timeout, on_exchange=exchange("nominal"))
+        # Exactly this run's demonstrations: a store that keeps its data may hold other runs' too.
+        request = TrainRequest(skill=SKILL, duration=SKILL_DURATION, seed=seed,
+                               demo_ids=[m.demo_id for m in messages])
+        story.train = link.train(request)
+        if log is not None:
+            log.train(request, story.train)
+    version = story.train.get("version")
+    nominal_planner = link_planner(link, timeout=recovery_timeout, model_version=version,
+                                   on_exchange=exchange("nominal"))
     with step("obstacle_free_run"):
         with Cell(scenario.without_obstacle(), gui=gui) as cell:
             story.obstacle_free = nominal_run(cell, nominal_planner, method, SKILL_DURATION)
@@ -261,7 +287,8 @@ def run_story(scenario: Scenario, link, *, method: str = "mpgpr", via_source: st
             if log is not None:
                 log.anomaly(story.anomaly)
         with step("recovery"):
-            planner = link_planner(link, timeout=recovery_timeout, on_exchange=exchange("recovery"))
+            planner = link_planner(link, timeout=recovery_timeout, model_version=version,
+                                   on_exchange=exchange("recovery"))
             story.recovery = recover(cell, planner, method, story.nominal.path.times, story.nominal.path.mean,
                                      execution, via_factory(via_source, cell, story.nominal,
                                                             np.random.default_rng(seed + 1)), SKILL_DURATION)

@@ -1,7 +1,9 @@
-"""`robocell demo` end to end: the embedded Zenoh router, the services as processes, PyBullet DIRECT.
+"""`robocell demo` end to end over real Zenoh on loopback, the services as processes or sessions, PyBullet DIRECT.
 
-One run of the command is shared by the module; the tests read back what it wrote: the JSON report, the
-MCAP log of the run (with the mcap reader), the figure, and the skill store's demonstration files.
+Embedded: one run of the command (its own router and services) is shared by the module; the tests read
+back what it wrote: the JSON report, the MCAP log of the run (with the mcap reader), the figure, and the
+skill store's demonstration files. External: the command joins a stack the test starts (--connect, and
+--zenoh-config with the cell identity under TLS and access control).
 """
 from __future__ import annotations
 
@@ -13,7 +15,9 @@ from mcap.reader import make_reader
 
 from cell_sim import runlog
 from robocell.cli import main
-from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest
+from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest
+from services.launcher import start_stack
+from services.zenoh_session import free_tcp_port, loopback_endpoint, open_router
 
 
 @pytest.fixture(scope="module")
@@ -47,18 +51,26 @@ def test_anomaly_crossed_the_router_and_demos_were_stored(demo_run):
     assert len(list((out / "stack" / "store").rglob("*.mcap"))) == 5
 
 
-def test_run_log_reads_back_with_mcap(demo_run):
-    _, out, report = demo_run
+def read_run_log(path) -> tuple[dict[str, list[bytes]], dict[str, dict]]:
+    """(topic -> message payloads in log order, metadata name -> record) of a run MCAP."""
     by_topic: dict[str, list] = {}
-    with (out / "run.mcap").open("rb") as stream:
+    with path.open("rb") as stream:
         reader = make_reader(stream, validate_crcs=True)
         summary = reader.get_summary()
         assert summary is not None
         assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
-        for schema, channel, message in reader.iter_messages():
+        for _schema, channel, message in reader.iter_messages():
             by_topic.setdefault(channel.topic, []).append(message.data)
+        metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
+    return by_topic, metadata
+
+
+def test_run_log_reads_back_with_mcap(demo_run):
+    _, out, report = demo_run
+    by_topic, _ = read_run_log(out / "run.mcap")
     demos = [Demonstration.from_payload(d) for d in by_topic[runlog.TOPIC_DEMO]]
-    assert [d.demo_id for d in demos] == [d["name"] for d in report["demonstrations"]]
+    assert [d.demo_id for d in demos] == [d["demo_id"] for d in report["demonstrations"]]
+    assert [d.metadata["name"] for d in demos] == [d["name"] for d in report["demonstrations"]]
     (corrective,) = [Demonstration.from_payload(d) for d in by_topic[runlog.TOPIC_CORRECTIVE]]
     assert max(p[2] for p in corrective.positions) > report["scenario"]["obstacle"]["size"][2]
     assert len(by_topic[runlog.TOPIC_DEMO + "/samples"]) == sum(d["samples"] for d in report["demonstrations"])
@@ -81,3 +93,97 @@ def test_figure_is_a_png(demo_run):
     figure = out / "figure7.png"
     assert report["outputs"]["figure"] == str(figure)
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# -- joining an external router ------------------------------------------------------------------------
+def run_demo(out, *options: str) -> tuple[int, dict]:
+    code = main(["demo", "--wait", "20", *options, "--out", str(out), "--json", str(out / "demo.json")])
+    report = json.loads((out / "demo.json").read_text()) if (out / "demo.json").exists() else None
+    return code, report
+
+
+def check_recovered_through(report: dict, out, endpoint: str) -> None:
+    """The whole story ran through the external services and everything the cell exchanged is in its log."""
+    assert report["link"] == "zenoh"
+    stack = report["outputs"]["stack"]
+    assert stack["router"] == "external" and stack["endpoint"].startswith(endpoint)
+    assert report["nominal"]["collided"] is True
+    recovered = report["recovered"]
+    assert recovered["status"] is not None and recovered["fault"] is None
+    assert recovered["placed"] is True and recovered["collided"] is False and recovered["contact_steps"] == 0
+    assert stack["anomaly_events_received"] == 1 and stack["anomaly_received_matches"] is True
+    ids = [d["demo_id"] for d in report["demonstrations"]]
+    assert stack["demos_listed_by_store"] == len(ids) == 5
+    assert sorted(report["training"]["demo_ids"]) == sorted(ids)
+
+    by_topic, metadata = read_run_log(out / "run.mcap")
+    assert metadata["zenoh"]["router"] == "external" and metadata["zenoh"]["endpoint"] == stack["endpoint"]
+    assert [Demonstration.from_payload(d).demo_id for d in by_topic[runlog.TOPIC_DEMO]] == ids
+    (train,) = [TrainRequest.from_payload(d) for d in by_topic[runlog.TOPIC_TRAIN_REQUEST]]
+    assert train.demo_ids == ids
+    (trained,) = [json.loads(d) for d in by_topic[runlog.TOPIC_TRAIN_REPLY]]
+    version = trained["version"]
+    # The learned mean path is a plan without via-points (the cell may not read models), pinned to the
+    # version just trained, like the recovery.
+    nominal = [RecoveryRequest.from_payload(d) for d in by_topic[runlog.TOPIC_NOMINAL_REQUEST]]
+    assert len(nominal) == 2 and all(r.via_points == [] and r.model_version == version for r in nominal)
+    assert [RecoveryPath.from_payload(d).model_version for d in by_topic[runlog.TOPIC_NOMINAL_PATH]] == [version] * 2
+    (request,) = [RecoveryRequest.from_payload(d) for d in by_topic[runlog.TOPIC_REQUEST]]
+    assert request.via_points and request.model_version == version
+    (path,) = [RecoveryPath.from_payload(d) for d in by_topic[runlog.TOPIC_PATH]]
+    assert path.request_id == request.request_id and path.model_version == version
+    assert len(by_topic[runlog.TOPIC_ANOMALY]) == 1
+
+
+def test_demo_joins_an_external_router_with_connect_and_reruns_on_its_store(tmp_path):
+    with start_stack(tmp_path / "stack", processes=False) as stack:
+        code, report = run_demo(tmp_path / "run1", "--connect", stack.endpoint)
+        assert code == 0
+        check_recovered_through(report, tmp_path / "run1", stack.endpoint)
+        assert len(list((stack.data_dir / "store").rglob("*.mcap"))) == 5
+        assert not (tmp_path / "run1" / "stack").exists()  # no embedded stack was started
+
+        # The store keeps its data: another run with other demonstrations neither collides with the stored
+        # ones nor trains on them.
+        code, again = run_demo(tmp_path / "run2", "--connect", stack.endpoint, "--seed", "1")
+        assert code == 0
+        check_recovered_through(again, tmp_path / "run2", stack.endpoint)
+        assert not {d["demo_id"] for d in report["demonstrations"]} & {d["demo_id"] for d in again["demonstrations"]}
+        assert again["training"]["version"] == report["training"]["version"] + 1
+        assert len(list((stack.data_dir / "store").rglob("*.mcap"))) == 10
+
+
+def test_demo_runs_as_the_cell_identity_under_access_control(tmp_path):
+    """TLS, user/password and the router's access control: the cell identity has every right the demo uses."""
+    with start_stack(tmp_path / "stack", secure=True, processes=False) as stack:
+        cell_config = stack.secure_configs["cell"]
+        assert "password" in cell_config.read_text() and "file:" in cell_config.read_text()
+        code, report = run_demo(tmp_path / "out", "--zenoh-config", str(cell_config))
+        assert code == 0
+        check_recovered_through(report, tmp_path / "out", stack.endpoint)
+
+
+def test_demo_says_which_services_are_missing_on_an_external_router(tmp_path, capsys):
+    endpoint = loopback_endpoint(free_tcp_port())
+    router = open_router(endpoint)
+    try:
+        code, report = run_demo(tmp_path, "--connect", endpoint, "--wait", "0.5")
+    finally:
+        router.close()
+    error = capsys.readouterr().err
+    assert code == 2 and report is None
+    for service in ("skill_store", "learner", "recovery"):
+        assert f"robocell/cell1/alive/{service}" in error
+    assert endpoint in error
+
+
+def test_demo_says_when_the_external_router_is_unreachable(tmp_path, capsys):
+    endpoint = loopback_endpoint(free_tcp_port())
+    code, report = run_demo(tmp_path, "--connect", endpoint, "--wait", "0.5")
+    assert code == 2 and report is None
+    assert f"could not reach the Zenoh router at {endpoint}" in capsys.readouterr().err
+
+
+def test_demo_in_process_takes_no_zenoh_options(tmp_path, capsys):
+    code, _ = run_demo(tmp_path, "--in-process", "--connect", "tcp/127.0.0.1:1")
+    assert code == 2 and "--in-process" in capsys.readouterr().err

@@ -155,7 +155,9 @@ def test_compose_command_lines_parse_with_the_robocell_cli(resolved, service):
     commands = subcommands(parser)
     if command[1] not in commands:  # modules register lazily; a missing one is not this test's subject
         pytest.skip(f"`robocell {command[1]}` is not built yet")
-    if "--zenoh-config" not in commands[command[1]].format_help():
-        pytest.xfail(f"`robocell {command[1]}` does not take --zenoh-config yet: it cannot join an external router")
     args = parser.parse_args(command[1:])
     assert args.zenoh_config == f"/etc/robocell/{SERVICE_IDENTITY[service]}.json5"
+    if service == "sim":  # the demo joins the compose router, it starts no stack of its own
+        from robocell.commands.demo import joins_router
+
+        assert joins_router(args) and args.cell == security.DEFAULT_CELL

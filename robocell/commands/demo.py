@@ -1,7 +1,13 @@
-"""`robocell demo`: the whole cell story headless, on the embedded Zenoh router with the services as
-processes: demonstrations -> store (MCAP) -> train -> obstacle-free run -> obstacle -> collision ->
-AnomalyEvent -> recovery over Zenoh -> execution -> placed. Writes the JSON report, an MCAP log of the
-run and a Figure-7-like PNG."""
+"""`robocell demo`: the whole cell story headless over Zenoh: demonstrations -> store (MCAP) -> train ->
+obstacle-free run -> obstacle -> collision -> AnomalyEvent -> recovery over Zenoh -> execution -> placed.
+Writes the JSON report, an MCAP log of the run and a Figure-7-like PNG.
+
+By default it starts its own embedded router and the services as processes. With ``--zenoh-config``
+or ``--connect`` it joins an external router instead (the docker-compose layout, or `robocell up`):
+it waits for the services' liveliness tokens and runs the story through them with the rights of the
+``cell`` identity only (put and query demonstrations, ask for training and plans, put and watch its
+anomalies; it never reads a model: the learned mean path is a plan without via-points).
+"""
 from __future__ import annotations
 
 import json
@@ -10,6 +16,11 @@ import time
 from pathlib import Path
 
 DEFAULT_OUT_DIR = Path("out") / "demo"
+#: How long an external router and its services may take to be reachable and alive, s (as long as
+#: services.launcher gives the embedded ones: containers start in any order).
+DEFAULT_WAIT_S = 60.0
+#: How long the monitor session waits for the AnomalyEvent to come back through the router, s.
+ANOMALY_ECHO_TIMEOUT_S = 2.0
 
 
 def add_scenario_arguments(parser) -> None:
@@ -34,12 +45,14 @@ def scenario_from_args(args):
 def register(sub) -> None:
     from cell_sim import VIA_SOURCES
     from schemas.messages import METHOD_NAMES
+    from services.zenoh_session import add_zenoh_arguments
 
     parser = sub.add_parser("demo", help="run the whole bin-picking recovery story in PyBullet over Zenoh")
     add_scenario_arguments(parser)
     parser.add_argument("--json", default=None, metavar="OUT", help="write the report as JSON")
     parser.add_argument("--out", default=str(DEFAULT_OUT_DIR), metavar="DIR",
-                        help=f"directory for the MCAP log, the figure and the stack's data (default {DEFAULT_OUT_DIR})")
+                        help=f"directory for the MCAP log, the figure and the embedded stack's data "
+                             f"(default {DEFAULT_OUT_DIR})")
     parser.add_argument("--gui", action="store_true", help="open the PyBullet GUI (needs a display)")
     parser.add_argument("--method", choices=METHOD_NAMES, default="mpgpr")
     parser.add_argument("--via", choices=VIA_SOURCES, default="corrective",
@@ -47,14 +60,33 @@ def register(sub) -> None:
                              "geometry")
     parser.add_argument("--in-process", action="store_true", help="call lfd directly instead of the services")
     parser.add_argument("--seed", type=int, default=0, help="seed of the demonstrator's variability")
+    zenoh_options = parser.add_argument_group(
+        "Zenoh", "by default the demo starts an embedded router and the services; with --zenoh-config or "
+                 "--connect it joins that router and its services instead")
+    add_zenoh_arguments(zenoh_options)
+    zenoh_options.add_argument("--wait", type=float, default=DEFAULT_WAIT_S, metavar="S",
+                               help="how long to wait for the router and the services' liveliness tokens "
+                                    f"(default {DEFAULT_WAIT_S:g} s)")
     parser.set_defaults(func=run)
+
+
+def joins_router(args) -> bool:
+    """True when the options name an external router (the demo then starts no stack of its own)."""
+    return bool(args.zenoh_config or args.connect or args.listen)
 
 
 def run(args) -> int:
     from cell_sim.runlog import RunLog
     from cell_sim.story import InProcessLink, fresh_dir, run_story, story_figure
+    from lfd.errors import InputError
 
     started = time.perf_counter()
+    if args.in_process and joins_router(args):
+        raise InputError("--in-process calls lfd directly and takes no Zenoh options; drop --zenoh-config, "
+                         "--connect and --listen", field="--in-process", value=True)
+    if args.wait <= 0:
+        raise InputError(f"--wait must be a positive number of seconds, got {args.wait}", field="--wait",
+                         value=args.wait)
     scenario = scenario_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -65,8 +97,10 @@ def run(args) -> int:
             story = run_story(scenario, InProcessLink(), method=args.method, via_source=args.via, seed=args.seed,
                               gui=args.gui, log=log, progress=progress)
             stack_note = None
+        elif joins_router(args):
+            story, stack_note = _run_on_external_router(scenario, args, log, progress)
         else:
-            story, stack_note = _run_over_zenoh(scenario, args, fresh_dir(out / "stack"), log, progress)
+            story, stack_note = _run_on_embedded_stack(scenario, args, fresh_dir(out / "stack"), log, progress)
     finally:
         log.close()
     figure = story_figure(story, out / "figure7.png") if story.nominal is not None and story.nominal.path else None
@@ -84,40 +118,102 @@ def run(args) -> int:
     return 0 if ok or scenario.obstacle is None else 1
 
 
-def _run_over_zenoh(scenario, args, stack_dir, log, progress):
-    import zenoh
-
-    from cell_sim.story import ZenohLink, run_story
-    from schemas import AnomalyEvent
-    from services.client import RobocellClient
+def _run_on_embedded_stack(scenario, args, stack_dir, log, progress):
     from services.launcher import start_stack
-    from services.zenoh_session import Keys
 
     progress("starting the embedded Zenoh router and the services (skill store, learner, recovery) ...")
-    with start_stack(stack_dir, processes=True) as stack:
-        session = zenoh.open(stack.client_config())
-        # A second session stands for whoever watches the cell: it shows the AnomalyEvent crossed the router.
-        monitor = zenoh.open(stack.client_config())
-        received = []
-        try:
-            subscriber = monitor.declare_subscriber(Keys(stack.cell).anomaly("*"),
-                                                    lambda sample: received.append(sample.payload.to_bytes()))
-            client = RobocellClient(session, stack.cell)
-            story = run_story(scenario, ZenohLink(client), method=args.method, via_source=args.via, seed=args.seed,
-                              gui=args.gui, log=log, progress=progress)
-            deadline = time.monotonic() + 2.0
-            while story.anomaly is not None and not received and time.monotonic() < deadline:
-                time.sleep(0.01)
-            subscriber.undeclare()
-            stored = sorted(p.name for p in (stack_dir / "store").rglob("*.mcap"))
-        finally:
+    with start_stack(stack_dir, cell=args.cell, processes=True) as stack:
+        story, note = _run_through_services(scenario, args, stack.client_config, stack.cell, log, progress,
+                                            router="embedded", where=stack.endpoint)
+    stored = sorted(p.name for p in (stack_dir / "store").rglob("*.mcap"))
+    return story, {**note, "data_dir": str(stack_dir), "stored_demo_mcaps": len(stored)}
+
+
+def _run_on_external_router(scenario, args, log, progress):
+    from services.zenoh_session import config_from_args
+
+    where = _router_description(args)
+    progress(f"joining the Zenoh router at {where} as cell {args.cell} ...")
+    return _run_through_services(scenario, args, lambda: config_from_args(args), args.cell, log, progress,
+                                 router="external", where=where)
+
+
+def _run_through_services(scenario, args, make_config, cell, log, progress, *, router: str, where: str):
+    """The story through the services of ``cell``, over a session opened with ``make_config()``.
+
+    A second session from the same config stands for whoever watches the cell: it shows the
+    AnomalyEvent crossed the router (a subscriber on the sending session would get it locally).
+    """
+    from cell_sim.story import SKILL, ZenohLink, demo_id, run_story
+    from schemas import AnomalyEvent
+    from services.client import RobocellClient
+    from services.zenoh_session import Keys
+
+    log.metadata("zenoh", {"router": router, "endpoint": where, "cell": cell,
+                           "zenoh_config": args.zenoh_config or ""})
+    session = _open(make_config(), args.wait, where)
+    monitor = None
+    received = []
+    try:
+        client = RobocellClient(session, cell)
+        _wait_for_services(client, cell, args.wait, where)
+        monitor = _open(make_config(), args.wait, where)
+        subscriber = monitor.declare_subscriber(Keys(cell).anomaly("*"),
+                                                lambda sample: received.append(sample.payload.to_bytes()))
+        story = run_story(scenario, ZenohLink(client), method=args.method, via_source=args.via, seed=args.seed,
+                          gui=args.gui, log=log, progress=progress)
+        deadline = time.monotonic() + ANOMALY_ECHO_TIMEOUT_S
+        while story.anomaly is not None and not received and time.monotonic() < deadline:
+            time.sleep(0.01)
+        subscriber.undeclare()
+        listed = {summary.demo_id for summary in client.list_demos(SKILL)}
+    finally:
+        if monitor is not None:
             monitor.close()
-            session.close()
-        events = [AnomalyEvent.from_payload(raw) for raw in received]
-        note = {"endpoint": stack.endpoint, "data_dir": str(stack_dir), "stored_demo_mcaps": len(stored),
-                "anomaly_events_received": len(events),
-                "anomaly_received_matches": bool(events) and events[0] == story.anomaly}
-    return story, note
+        session.close()
+    events = [AnomalyEvent.from_payload(raw) for raw in received]
+    return story, {"router": router, "endpoint": where, "cell": cell,
+                   "demos_listed_by_store": sum(demo_id(d) in listed for d in story.demos),
+                   "anomaly_events_received": len(events),
+                   "anomaly_received_matches": bool(events) and events[0] == story.anomaly}
+
+
+def _open(config, timeout: float, where: str):
+    from services.errors import ServiceUnavailableError
+    from services.zenoh_session import open_session
+
+    try:
+        return open_session(config, timeout=timeout)
+    except ServiceUnavailableError as exc:
+        raise ServiceUnavailableError(f"could not reach the Zenoh router at {where} within {timeout:g} s "
+                                      f"({exc.value})", field="connect", value=where) from None
+
+
+def _wait_for_services(client, cell: str, timeout: float, where: str) -> None:
+    """Wait for every service's liveliness token; a clear error names the missing ones and where."""
+    from services.errors import ServiceUnavailableError
+    from services.zenoh_session import SERVICE_NAMES
+
+    try:
+        client.wait_for_services(SERVICE_NAMES, timeout=timeout)
+    except ServiceUnavailableError as exc:
+        missing = exc.value if isinstance(exc.value, list) else list(SERVICE_NAMES)
+        tokens = ", ".join(client.keys.alive(name) for name in missing)
+        raise ServiceUnavailableError(
+            f"no liveliness token {tokens} after {timeout:g} s on {where}: start the "
+            f"services (robocell up, or docker compose up store learner recovery) for cell {cell!r}, or check "
+            "--cell and the Zenoh config", field="service", value=missing) from None
+
+
+def _router_description(args) -> str:
+    """The endpoints the options connect to, for messages and the report."""
+    import json
+
+    from services.zenoh_session import config_from_args
+
+    endpoints = json.loads(config_from_args(args).get_json("connect/endpoints"))
+    text = ", ".join(endpoints) if endpoints else "(no connect endpoint)"
+    return f"{text} ({args.zenoh_config})" if args.zenoh_config else text
 
 
 def print_report(report: dict) -> None:
@@ -146,9 +242,10 @@ def print_report(report: dict) -> None:
     outputs = report["outputs"]
     if outputs.get("stack"):
         stack = outputs["stack"]
-        print(f"over Zenoh ({stack['endpoint']}): store holds {stack['stored_demo_mcaps']} demonstration MCAP files; "
-              f"AnomalyEvents received by a monitor session: {stack['anomaly_events_received']} "
-              f"(identical to the one sent: {stack['anomaly_received_matches']})")
+        print(f"over Zenoh ({stack['router']} router {stack['endpoint']}, cell {stack['cell']}): the store lists "
+              f"{stack['demos_listed_by_store']} of this run's demonstrations; AnomalyEvents received by a monitor "
+              f"session: {stack['anomaly_events_received']} (identical to the one sent: "
+              f"{stack['anomaly_received_matches']})")
     print(f"MCAP log: {outputs['mcap']} ({outputs['mcap_messages']} messages); figure: {outputs['figure']}")
     print(f"wall time: {report['wall_time_s']:.1f} s")
 
