@@ -98,7 +98,9 @@ def _blocks(scalars: np.ndarray, conditional: np.ndarray) -> np.ndarray:
     """sum_k S_k (x) C_k as a (Na * D, Nb * D) matrix, time-major."""
     na, nb = scalars.shape[1:]
     d = conditional.shape[1]
-    return np.einsum("kij,kab->iajb", scalars, conditional).reshape(na * d, nb * d)
+    # One GEMM (Na Nb x K) @ (K x D^2), then the time-major interleave: much faster than a 4-index einsum.
+    blocks = np.tensordot(scalars, conditional, axes=([0], [0]))                      # (Na, Nb, D, D)
+    return blocks.transpose(0, 2, 1, 3).reshape(na * d, nb * d)
 
 
 def prior_kernel(prior: MPGPRPrior, times_a: np.ndarray, times_b: np.ndarray | None = None) -> np.ndarray:

@@ -85,10 +85,21 @@ def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: fl
         raise ViaPointError(f"via-point covariances must have shape ({n}, {n_dims}, {n_dims}) (or ({n}, {n_dims}), "
                             f"({n},), a scalar), got {np.shape(covariances)}", field="via_points.covariance",
                             value=list(np.shape(covariances)))
-    for j, c in enumerate(cov):
-        scale = max(1.0, float(np.max(np.abs(c)))) if np.all(np.isfinite(c)) else 1.0
-        if not np.all(np.isfinite(c)) or not np.allclose(c, c.T, rtol=0.0, atol=1e-12 * scale) \
-                or np.linalg.eigvalsh(0.5 * (c + c.T))[0] < -1e-12 * scale:
-            raise ViaPointError(f"via-point {j} covariance must be finite, symmetric and positive semi-definite, "
-                                f"got {describe(c.tolist())}", field=f"via_points[{j}].covariance", value=c.tolist())
-    return np.array(cov)
+    cov = np.array(cov)
+    if n == 0:
+        return cov
+    # Vectorised over the via-points: this runs on every recovery request.
+    finite = np.isfinite(cov).all(axis=(1, 2))
+    scale = np.maximum(1.0, np.abs(np.where(np.isfinite(cov), cov, 0.0)).max(axis=(1, 2)))
+    symmetric = np.abs(cov - cov.transpose(0, 2, 1)).max(axis=(1, 2), initial=0.0) <= 1e-12 * scale
+    smallest = np.full(n, -np.inf)
+    ok = finite & symmetric
+    if ok.any():
+        smallest[ok] = np.linalg.eigvalsh(cov[ok])[:, 0]
+    bad = np.flatnonzero(~ok | (smallest < -1e-12 * scale))
+    if bad.size:
+        j = int(bad[0])
+        raise ViaPointError(f"via-point {j} covariance must be finite, symmetric and positive semi-definite, "
+                            f"got {describe(cov[j].tolist())}", field=f"via_points[{j}].covariance",
+                            value=cov[j].tolist())
+    return cov
