@@ -70,11 +70,10 @@ class RobocellClient:
     # -- skill store ------------------------------------------------------------------------------
     def put_demo(self, demo: Demonstration, ack: bool = True) -> StoreAck | None:
         """Send a demonstration; with ``ack`` wait until the store has it on disk and return its StoreAck."""
-        key = self.keys.demo(demo.skill, demo.demo_id)
         if not ack:
-            self.session.put(key, demo.to_payload(), encoding=JSON)
+            self.session.put(self.keys.demo(demo.skill, demo.demo_id), demo.to_payload(), encoding=JSON)
             return None
-        return self.query_one(key, StoreAck, demo, service="skill store")
+        return self.query_one(self.keys.demo_ingest(demo.skill, demo.demo_id), StoreAck, demo, service="skill store")
 
     def list_demos(self, skill: str) -> list[DemoSummary]:
         """Summaries of a skill's demonstrations, oldest first ([] when the skill has none)."""
@@ -86,7 +85,7 @@ class RobocellClient:
 
     def put_model(self, model: SkillModel) -> StoreAck:
         """Store a model version (acknowledged once durable)."""
-        return self.query_one(self.keys.model(model.skill), StoreAck, model, service="skill store")
+        return self.query_one(self.keys.model_ingest(model.skill), StoreAck, model, service="skill store")
 
     def get_model(self, skill: str, version: int | None = None) -> SkillModel:
         """The latest (or the given) model version of a skill."""

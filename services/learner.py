@@ -1,7 +1,7 @@
 """Learner service: TrainRequest -> demonstrations from the store -> lfd.skill.learn_skill -> new model version.
 
-The new SkillModel is stored through the store's acknowledged path, then also put on its key so that
-recovery services switch to it at once. With ``retrain_interval`` set, the learner polls the store and
+The new SkillModel is stored through the store's acknowledged path (``ingest/models/<skill>``), then
+also put on its model key (``skills/<skill>/model``) so that recovery services switch to it at once. With ``retrain_interval`` set, the learner polls the store and
 retrains a skill (with the settings of its latest model) when demonstrations it was not trained on
 have arrived.
 """

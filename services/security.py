@@ -29,12 +29,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lfd.errors import InputError, RobocellError, describe
+from services.zenoh_session import DEFAULT_CELL, Keys
 
 #: Client identities, each a username, a certificate common name and a config file name.
 IDENTITIES = ("store", "learner", "recovery", "cell")
 #: Every config file the layouts use: the router's plus one per identity.
 CONFIG_NAMES = ("router",) + IDENTITIES
-DEFAULT_CELL = "cell1"
 DEFAULT_PORT = 7447
 #: The docker-compose layout (deploy/docker-compose.yml mounts the certs and configs here).
 DEPLOY_CERT_DIR = "/etc/robocell/certs"
@@ -87,27 +87,33 @@ def _serve(keys: tuple[str, ...]) -> list[Grant]:
 def grants() -> dict[str, list[Grant]]:
     """What each identity may do; anything not granted here is denied (``default_permission: deny``).
 
-    - cell: put demonstrations (plain, or acknowledged as a get with payload) and anomalies, watch
-      its anomalies (a monitor shows an event crossed the router), ask for training and recovery;
-    - store: subscribe to and serve demonstrations and skill models (it stores what the learner puts);
-    - learner: serve training, read demonstrations and models, put models (the only one that may);
+    - cell: put demonstrations (plain on ``demos/<skill>/<id>``, or acknowledged as a get with payload
+      on ``ingest/demos/<skill>/<id>``) and anomalies, read demonstrations, watch its anomalies (a
+      monitor shows an event crossed the router), ask for training and recovery; the importer runs as
+      the cell;
+    - store: subscribe to and serve demonstrations and skill models, serve both ingest keys;
+    - learner: serve training, read demonstrations and models, put models (plain on
+      ``skills/<skill>/model``, or acknowledged on ``ingest/models/<skill>``): the only one that may;
     - recovery: serve recovery plans, read and subscribe to models;
     - everyone: liveliness tokens under ``alive/**``.
 
-    Known gap: acknowledged writes travel as queries with a payload on the same keys as reads, and
-    access control matches key expressions and message kinds, never payloads, so whoever may read a
-    key through the store's queryable can also send the store a write there (the learner a demo, the
-    recovery service a model). Moving acknowledged writes to keys of their own closes it;
-    tests/test_security.py keeps it visible as a strict xfail.
+    Access control matches key expressions and message kinds, never payloads, so an acknowledged
+    write is a query on an ingest key of its own: "may read a key" never implies "may write there".
+    The store refuses a payload on a read key, which closes the last path (a read query with a
+    payload). The keys come from services.zenoh_session.Keys, relative to ``robocell/<cell>/``.
     """
-    demos, models, anomalies = ("demos/**",), ("skills/*/model",), ("anomalies/**",)
-    train, plan = ("learner/train",), ("recovery/plan",)
-    alive = [Grant(INGRESS, LIVELINESS_MESSAGES, ("alive/**",)),
-             Grant(EGRESS, ("liveliness_token", "reply"), ("alive/**",))]
+    keys = Keys()
+    demos, models = (keys.relative(keys.all_demos),), (keys.relative(keys.model()),)
+    demo_ingest, model_ingest = (keys.relative(keys.demo_ingest()),), (keys.relative(keys.model_ingest()),)
+    anomalies = (keys.relative(keys.anomaly("**")),)
+    train, plan = (keys.relative(keys.train),), (keys.relative(keys.recovery),)
+    alive_keys = (keys.relative(keys.alive("**")),)
+    alive = [Grant(INGRESS, LIVELINESS_MESSAGES, alive_keys), Grant(EGRESS, ("liveliness_token", "reply"), alive_keys)]
     return {
-        "cell": _publish(demos + anomalies) + _subscribe(anomalies) + _ask(demos + plan + train) + alive,
-        "store": _subscribe(demos + models) + _serve(demos + models) + alive,
-        "learner": _serve(train) + _ask(demos + models) + _publish(models) + alive,
+        "cell": (_publish(demos + anomalies) + _subscribe(anomalies) + _ask(demos + demo_ingest + plan + train)
+                 + alive),
+        "store": _subscribe(demos + models) + _serve(demos + models + demo_ingest + model_ingest) + alive,
+        "learner": _serve(train) + _ask(demos + models + model_ingest) + _publish(models) + alive,
         "recovery": _serve(plan) + _ask(models) + _subscribe(models) + alive,
     }
 

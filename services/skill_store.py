@@ -1,13 +1,22 @@
 """Skill store service: a thin Zenoh adapter over services.storage.SkillRepository.
 
-Demonstrations (``robocell/<cell>/demos/<skill>/<demo_id>``):
-  get with a Demonstration payload -> StoreAck once durable (the acknowledged path);
-  put of a Demonstration           -> stored, nothing to answer (the streaming path);
-  get of a concrete key            -> the Demonstration;
-  get of ``demos/<skill>/*``       -> one DemoSummary per demo (the full Demonstration with ``?full``).
-Models (``robocell/<cell>/skills/<skill>/model``):
-  get with a SkillModel payload -> StoreAck once durable; put of a SkillModel -> stored;
-  get -> the latest SkillModel, ``?version=N`` that version, ``?versions`` a ModelIndex.
+Writes and reads have keys of their own, so that the router's access control (which sees keys and
+message kinds, never payloads) can let a service read what it may not write.
+
+Demonstrations:
+  put of a Demonstration on ``demos/<skill>/<demo_id>``           -> stored (the streaming path);
+  get with a Demonstration payload on ``ingest/demos/<skill>/<demo_id>``
+                                                                  -> StoreAck once durable (acknowledged);
+  get of ``demos/<skill>/<demo_id>``                              -> the Demonstration;
+  get of ``demos/<skill>/*``                                      -> one DemoSummary per demo (the full
+                                                                     Demonstration with ``?full``).
+Models:
+  put of a SkillModel on ``skills/<skill>/model``                 -> stored (the learner's announcement);
+  get with a SkillModel payload on ``ingest/models/<skill>``      -> StoreAck once durable (acknowledged);
+  get of ``skills/<skill>/model``                                 -> the latest SkillModel, ``?version=N``
+                                                                     that version, ``?versions`` a ModelIndex.
+A get with a payload on a read key, or without one on an ingest key, gets an ErrorReply (field ``payload``).
+All keys are under ``robocell/<cell>/`` (services.zenoh_session.Keys).
 """
 from __future__ import annotations
 
@@ -21,11 +30,23 @@ from schemas.limits import MAX_VERSION
 from services.errors import NotFoundError
 from services.runtime import Replies, Service, query_payload
 from services.storage import SkillRepository
-from services.zenoh_session import DEFAULT_CELL, check_key_matches
+from services.zenoh_session import DEFAULT_CELL, check_key_matches, is_wild
 
 
-def _is_wild(key: str) -> bool:
-    return "*" in key or "$" in key
+def read_only(query: zenoh.Query, write_key: str) -> None:
+    """Raise InputError if a read query carries a payload (writes go to ``write_key``)."""
+    if query.payload is not None:
+        raise InputError(f"{query.key_expr} is read-only and a get there carries no payload; send an "
+                         f"acknowledged write to {write_key}", field="payload", value=str(query.key_expr))
+
+
+def write_payload(query: zenoh.Query, what: str) -> bytes:
+    """The payload of an acknowledged write; InputError if there is none."""
+    payload = query_payload(query)
+    if payload is None:
+        raise InputError(f"an acknowledged write to {query.key_expr} needs a {what} payload",
+                         field="payload", value=None)
+    return payload
 
 
 class SkillStoreService(Service):
@@ -38,12 +59,14 @@ class SkillStoreService(Service):
     def declare(self) -> None:
         self.queryable(self.keys.all_demos, self._on_demo_query)
         self.subscriber(self.keys.all_demos, self._on_demo_put)
-        self.queryable(self.keys.model("*"), self._on_model_query)
-        self.subscriber(self.keys.model("*"), self._on_model_put)
+        self.queryable(self.keys.demo_ingest(), self._on_demo_ingest)
+        self.queryable(self.keys.model(), self._on_model_query)
+        self.subscriber(self.keys.model(), self._on_model_put)
+        self.queryable(self.keys.model_ingest(), self._on_model_ingest)
 
     # -- demonstrations -------------------------------------------------------------------------
-    def _ingest_demo(self, key: str, payload: bytes) -> Demonstration:
-        skill, demo_id = self.keys.parse_demo(key)
+    @staticmethod
+    def _demo_of(skill: str, demo_id: str, payload: bytes) -> Demonstration:
         demo = Demonstration.from_payload(payload)
         check_key_matches(skill, demo_id, demo.skill, demo.demo_id, "demonstration")
         return demo
@@ -51,19 +74,19 @@ class SkillStoreService(Service):
     def _on_demo_put(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
             raise InputError("stored demonstrations cannot be deleted", field="key", value=str(sample.key_expr))
-        demo = self._ingest_demo(str(sample.key_expr), sample.payload.to_bytes())
-        self.repository.add_demo(demo)
+        skill, demo_id = self.keys.parse_demo(str(sample.key_expr))
+        self.repository.add_demo(self._demo_of(skill, demo_id, sample.payload.to_bytes()))
+
+    def _on_demo_ingest(self, query: zenoh.Query) -> Replies:
+        key = str(query.key_expr)
+        skill, demo_id = self.keys.parse_demo_ingest(key)
+        demo = self._demo_of(skill, demo_id, write_payload(query, "Demonstration"))
+        return [(key, self.repository.add_demo(demo))]
 
     def _on_demo_query(self, query: zenoh.Query) -> Replies:
         key = str(query.key_expr)
-        payload = query_payload(query)
-        if payload is not None:
-            if _is_wild(key):
-                raise InputError("a demonstration must be sent on its concrete key demos/<skill>/<demo_id>",
-                                 field="key", value=key)
-            demo = self._ingest_demo(key, payload)
-            return [(key, self.repository.add_demo(demo))]
-        if not _is_wild(key):
+        read_only(query, self.keys.demo_ingest("<skill>", "<demo_id>"))
+        if not is_wild(key):
             skill, demo_id = self.keys.parse_demo(key)
             return [(key, self.repository.demo(skill, demo_id))]
         return self._list_demos(query, key)
@@ -80,23 +103,28 @@ class SkillStoreService(Service):
         return replies
 
     # -- models -------------------------------------------------------------------------------
+    @staticmethod
+    def _model_of(skill: str, payload: bytes) -> SkillModel:
+        model = SkillModel.from_payload(payload)
+        check_key_matches(skill, None, model.skill, None, "model")
+        return model
+
     def _on_model_put(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
             raise InputError("stored models cannot be deleted", field="key", value=str(sample.key_expr))
         skill = self.keys.parse_model(str(sample.key_expr))
-        model = SkillModel.from_payload(sample.payload.to_bytes())
-        check_key_matches(skill, None, model.skill, None, "model")
-        self.repository.add_model(model)
+        self.repository.add_model(self._model_of(skill, sample.payload.to_bytes()))
+
+    def _on_model_ingest(self, query: zenoh.Query) -> Replies:
+        key = str(query.key_expr)
+        skill = self.keys.parse_model_ingest(key)
+        model = self._model_of(skill, write_payload(query, "SkillModel"))
+        return [(key, self.repository.add_model(model))]
 
     def _on_model_query(self, query: zenoh.Query) -> Replies:
         key = str(query.key_expr)
-        payload = query_payload(query)
-        if payload is not None:
-            skill = self.keys.parse_model(key)
-            model = SkillModel.from_payload(payload)
-            check_key_matches(skill, None, model.skill, None, "model")
-            return [(key, self.repository.add_model(model))]
-        if _is_wild(key):
+        read_only(query, self.keys.model_ingest("<skill>"))
+        if is_wild(key):
             wanted = zenoh.KeyExpr(key)
             return [(self.keys.model(skill), self.repository.model(skill))
                     for skill in self.repository.skills()

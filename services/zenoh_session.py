@@ -132,7 +132,7 @@ class Keys:
         return f"robocell/{self.cell}"
 
     def demo(self, skill: str, demo_id: str) -> str:
-        """One demonstration: put (stream), get with payload (acknowledged put), get (read)."""
+        """One demonstration: put (the streaming write), get (read; a payload is refused)."""
         return f"{self.root}/demos/{skill}/{demo_id}"
 
     def demos(self, skill: str = "*") -> str:
@@ -145,8 +145,19 @@ class Keys:
         return f"{self.root}/demos/**"
 
     def model(self, skill: str = "*") -> str:
-        """A skill's model: get (latest, or ?version=N, or ?versions), put, get with payload (acknowledged)."""
+        """A skill's model: get (latest, or ?version=N, or ?versions; a payload is refused), put (announce)."""
         return f"{self.root}/skills/{skill}/model"
+
+    # Acknowledged writes are gets with a payload. They have keys of their own, apart from the
+    # read keys, because the router's access control sees keys and message kinds, never payloads:
+    # on its own key, "may write" is a grant that "may read" does not imply.
+    def demo_ingest(self, skill: str = "*", demo_id: str = "*") -> str:
+        """Acknowledged write of one demonstration: get with a Demonstration payload -> StoreAck."""
+        return f"{self.root}/ingest/demos/{skill}/{demo_id}"
+
+    def model_ingest(self, skill: str = "*") -> str:
+        """Acknowledged write of a model version: get with a SkillModel payload -> StoreAck."""
+        return f"{self.root}/ingest/models/{skill}"
 
     @property
     def train(self) -> str:
@@ -168,6 +179,10 @@ class Keys:
         """All of this cell's traffic (what `robocell record` records by default)."""
         return f"{self.root}/**"
 
+    def relative(self, key: str) -> str:
+        """``key`` without the ``robocell/<cell>/`` prefix (how the access control lists keys)."""
+        return "/".join(self.chunks(key))
+
     def chunks(self, key: str) -> list[str]:
         """The chunks of ``key`` after ``robocell/<cell>/``; raises InputError for another cell's key."""
         prefix = self.root + "/"
@@ -176,9 +191,10 @@ class Keys:
         return key[len(prefix):].split("/")
 
     def _concrete(self, key: str, pattern: tuple[str | None, ...], shape: str) -> list[str]:
-        """Chunks of ``key`` matching ``pattern`` (None: any single chunk); InputError naming ``shape``."""
+        """Chunks of ``key`` matching ``pattern`` (None: any single chunk without wildcards);
+        InputError naming ``shape``."""
         chunks = self.chunks(str(key))
-        if len(chunks) != len(pattern) or any(p is not None and p != c for p, c in zip(pattern, chunks)):
+        if len(chunks) != len(pattern) or any(p != c if p is not None else is_wild(c) for p, c in zip(pattern, chunks)):
             raise InputError(f"key {key!r} is not {self.root}/{shape}", field="key", value=str(key))
         return chunks
 
@@ -190,3 +206,18 @@ class Keys:
     def parse_model(self, key: str) -> str:
         """Skill of a concrete model key."""
         return self._concrete(key, ("skills", None, "model"), "skills/<skill>/model")[1]
+
+    def parse_demo_ingest(self, key: str) -> tuple[str, str]:
+        """(skill, demo_id) of a concrete demo-ingest key."""
+        _ingest, _kind, skill, demo_id = self._concrete(key, ("ingest", "demos", None, None),
+                                                         "ingest/demos/<skill>/<demo_id>")
+        return skill, demo_id
+
+    def parse_model_ingest(self, key: str) -> str:
+        """Skill of a concrete model-ingest key."""
+        return self._concrete(key, ("ingest", "models", None), "ingest/models/<skill>")[2]
+
+
+def is_wild(key: str) -> bool:
+    """Whether a key expression (or one chunk) holds a wildcard (``*``, ``**``, ``$*``)."""
+    return "*" in key or "$" in key

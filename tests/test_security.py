@@ -17,10 +17,11 @@ import zenoh
 
 from lfd.errors import InputError
 from services import security
-from services.zenoh_session import free_tcp_port
+from services.zenoh_session import Keys, free_tcp_port
 
 CELL = security.DEFAULT_CELL
-ROOT = f"robocell/{CELL}"
+KEYS = Keys(CELL)
+ROOT = KEYS.root
 DEMOS = f"{ROOT}/demos/**"
 MODELS = f"{ROOT}/skills/*/model"
 PLAN = f"{ROOT}/recovery/plan"
@@ -285,25 +286,56 @@ def test_liveliness_tokens_are_seen_through_the_router(layout, listeners):
         token.undeclare()
 
 
-@pytest.mark.xfail(strict=True, reason="acknowledged writes share the read keys: access control cannot "
-                                       "tell a get with payload from a read (see services.security.grants)")
-@pytest.mark.parametrize("writer, key", [("recovery", f"{ROOT}/skills/pick/model"),
-                                         ("learner", f"{ROOT}/demos/pick/from-learner")])
-def test_only_the_allowed_writer_reaches_the_store_write_queryable(layout, writer, key):
-    writes = []
+@pytest.fixture(scope="module")
+def ingest(layout, listeners):
+    """Stand-ins for the store's ingest queryables, on the store identity: the keys of every write
+    query that reached them."""
+    writes: list[str] = []
 
-    def store_queryable(query: zenoh.Query) -> None:
-        if query.payload is not None:
-            writes.append(str(query.key_expr))
+    def store_ingest(query: zenoh.Query) -> None:
+        writes.append(str(query.key_expr))
         query.reply(query.key_expr, b"ack")
 
-    queryable = layout["sessions"]["store"].declare_queryable(key, store_queryable)
-    try:
-        time.sleep(0.2)
-        list(layout["sessions"][writer].get(key, payload=b"write", timeout=QUIET_S))
-    finally:
+    store = layout["sessions"]["store"]
+    queryables = [store.declare_queryable(KEYS.demo_ingest(), store_ingest),
+                  store.declare_queryable(KEYS.model_ingest(), store_ingest)]
+    # Wait until the router routes the cell's allowed write to them.
+    probe = KEYS.demo_ingest("warmup", "0")
+    deadline = time.monotonic() + ARRIVE_S
+    while probe not in writes and time.monotonic() < deadline:
+        list(layout["sessions"]["cell"].get(probe, payload=b"write", timeout=0.2))
+    assert probe in writes, "the cell's allowed acknowledged write never reached the store"
+    yield writes
+    for queryable in queryables:
         queryable.undeclare()
-    assert writes == []
+
+
+#: (identity, key of a write query, whether the router lets it reach the store).
+WRITE_QUERIES = [
+    ("cell", KEYS.demo_ingest("pick", "from-cell"), True),
+    ("learner", KEYS.model_ingest("from-learner"), True),
+    ("learner", KEYS.demo_ingest("pick", "from-learner"), False),
+    ("recovery", KEYS.demo_ingest("pick", "from-recovery"), False),
+    ("recovery", KEYS.model_ingest("from-recovery"), False),
+    ("cell", KEYS.model_ingest("from-cell"), False),
+    # Wildcards that cover the ingest keys are inside no grant of the learner or the recovery service.
+    ("learner", "robocell/**", False),
+    ("recovery", f"{ROOT}/ingest/**", False),
+    ("recovery", KEYS.model_ingest("*"), False),
+]
+
+
+@pytest.mark.parametrize("writer, key, reaches", WRITE_QUERIES,
+                         ids=[f"{w}-{k.removeprefix(ROOT + '/')}" for w, k, _ in WRITE_QUERIES])
+def test_only_the_cell_writes_demos_and_only_the_learner_writes_models(layout, ingest, writer, key, reaches):
+    before = len(ingest)
+    replies = list(layout["sessions"][writer].get(key, payload=b"write", timeout=ARRIVE_S if reaches else QUIET_S))
+    # The get returns once answered or timed out: a query let through has reached the store by then.
+    arrived = ingest[before:]
+    if reaches:
+        assert ok_payloads(replies) == [b"ack"] and arrived == [key]
+    else:
+        assert ok_payloads(replies) == [] and arrived == []
 
 
 # --- the access-control table itself ----------------------------------------------------------
@@ -323,12 +355,24 @@ def test_access_control_references_are_consistent_and_default_deny():
     assert all(key.startswith(f"robocell/{CELL}/") for rule in acl["rules"] for key in rule["key_exprs"])
 
 
-def test_only_the_learner_may_put_models():
-    writers = {identity for identity, identity_grants in security.grants().items()
-               for grant in identity_grants
-               if grant.flow == security.INGRESS and "put" in grant.messages
-               and any(key.startswith("skills/") for key in grant.keys)}
-    assert writers == {"learner"}
+def sent_by(identity: str) -> set[tuple[str, str]]:
+    """(message, relative key) pairs ``identity`` may send to the router."""
+    return {(message, key) for grant in security.grants()[identity] if grant.flow == security.INGRESS
+            for message in grant.messages for key in grant.keys}
+
+
+def test_only_the_cell_may_write_demos_and_only_the_learner_models():
+    demo_writes = {("put", KEYS.relative(KEYS.all_demos)), ("query", KEYS.relative(KEYS.demo_ingest()))}
+    model_writes = {("put", KEYS.relative(KEYS.model())), ("query", KEYS.relative(KEYS.model_ingest()))}
+    assert {identity for identity in security.IDENTITIES if sent_by(identity) & demo_writes} == {"cell"}
+    assert {identity for identity in security.IDENTITIES if sent_by(identity) & model_writes} == {"learner"}
+    assert demo_writes <= sent_by("cell") and model_writes <= sent_by("learner")
+    # The ingest keys are apart from every read key: no other query grant reaches them.
+    for identity in security.IDENTITIES:
+        for message, key in sent_by(identity):
+            for write_key in (KEYS.demo_ingest(), KEYS.model_ingest()):
+                if message == "query" and zenoh.KeyExpr(f"{ROOT}/{key}").intersects(zenoh.KeyExpr(write_key)):
+                    assert (message, key) in demo_writes | model_writes, (identity, message, key)
 
 
 @pytest.mark.parametrize("cell", ["", "a/b", "**", "c$1", None])

@@ -1,5 +1,7 @@
 """The real services under the secure layout: the access control lets their traffic through and
-still stops the cell from writing models.
+still stops every identity from writing what is not its own to write (the cell a model, the learner
+a demonstration, the recovery service either), by put, by acknowledged write or by a payload on a
+read key.
 
 `robocell up --secure` (services.launcher.start_stack(secure=True)): the embedded secure router and
 the skill store, learner and recovery service as subprocesses, each with its own identity's config
@@ -11,7 +13,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from schemas import Demonstration, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
+from schemas import Demonstration, ErrorReply, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
 from services import security
 from services.client import RobocellClient
 from services.errors import ServiceUnavailableError
@@ -36,15 +38,16 @@ def synthetic_demo(index: int, n: int = 40) -> Demonstration:
 def stack(tmp_path_factory):
     """`robocell up --secure`: the embedded secure router and the services as subprocesses."""
     with start_stack(tmp_path_factory.mktemp("cell"), secure=True) as running:
-        cell_session = zenoh.open(running.client_config())
-        learner_session = zenoh.open(security.load_zenoh_config(running.secure_configs["learner"]))
+        sessions = {"cell": zenoh.open(running.client_config())}
         try:
-            yield {"stack": running, "cell": RobocellClient(cell_session, timeout=5.0),
-                   "sessions": {"cell": cell_session, "learner": learner_session},
-                   "learner_client": RobocellClient(learner_session, timeout=5.0)}
+            for identity in ("learner", "recovery"):
+                sessions[identity] = zenoh.open(security.load_zenoh_config(running.secure_configs[identity]))
+            yield {"stack": running, "cell": RobocellClient(sessions["cell"], timeout=5.0), "sessions": sessions,
+                   "learner_client": RobocellClient(sessions["learner"], timeout=5.0),
+                   "recovery_client": RobocellClient(sessions["recovery"], timeout=5.0)}
         finally:
-            cell_session.close()
-            learner_session.close()
+            for session in sessions.values():
+                session.close()
 
 
 def test_the_services_run_as_processes_with_the_secure_configs(stack):
@@ -88,3 +91,45 @@ def test_the_cell_cannot_store_a_model_by_put_or_by_acknowledged_write(stack):
     with pytest.raises(ServiceUnavailableError):
         cell.get_model(SKILL)  # nor may the cell read models
     assert learner_client.model_versions(SKILL) == versions_before
+
+
+def refused_payload(session: zenoh.Session, key: str, payload: bytes) -> ErrorReply:
+    """The store's answer to a get with a payload on a read key (it must be one ErrorReply)."""
+    replies = list(session.get(key, payload=payload, timeout=5.0))
+    assert len(replies) == 1 and replies[0].err is not None, replies
+    return ErrorReply.from_payload(replies[0].err.payload.to_bytes())
+
+
+def test_the_learner_cannot_store_a_demo_by_any_path(stack):
+    cell, learner_client = stack["cell"], stack["learner_client"]
+    learner = stack["sessions"]["learner"]
+    demos_before = [summary.demo_id for summary in cell.list_demos(SKILL)]
+    forged = [synthetic_demo(20 + i) for i in range(3)]
+    learner.put(cell.keys.demo(SKILL, forged[0].demo_id), forged[0].to_payload())
+    with pytest.raises(ServiceUnavailableError):
+        learner_client.put_demo(forged[1])  # the ingest query is denied at the router: nobody answers
+    # The learner may read demos, so this get reaches the store, which refuses its payload. The
+    # learner's put went ahead of it on the same route: had the router let it through, the store
+    # would have handled it before this query.
+    error = refused_payload(learner, cell.keys.demo(SKILL, forged[2].demo_id), forged[2].to_payload())
+    assert (error.code, error.field) == ("invalid_input", "payload")
+    assert [summary.demo_id for summary in cell.list_demos(SKILL)] == demos_before
+
+
+def test_the_recovery_service_cannot_store_a_model_by_any_path(stack):
+    cell, learner_client, recovery_client = stack["cell"], stack["learner_client"], stack["recovery_client"]
+    recovery = stack["sessions"]["recovery"]
+    versions_before = learner_client.model_versions(SKILL)
+    genuine = recovery_client.get_model(SKILL)  # the recovery service may read models
+    forged = genuine.model_copy(update={"version": max(versions_before) + 1})
+    recovery.put(cell.keys.model(SKILL), forged.to_payload())
+    with pytest.raises(ServiceUnavailableError):
+        recovery_client.put_model(forged)
+    error = refused_payload(recovery, cell.keys.model(SKILL), forged.to_payload())
+    assert (error.code, error.field) == ("invalid_input", "payload")
+    assert learner_client.model_versions(SKILL) == versions_before
+    assert recovery_client.get_model(SKILL) == genuine
+    # The recovery service itself (which subscribes to models) still plans with the genuine version.
+    path = cell.recover(RecoveryRequest(skill=SKILL, n_points=20,
+                                        via_points=[ViaPoint(t=1.0, position=[0.2, 0.25, 0.22])]))
+    assert path.model_version == genuine.version

@@ -135,8 +135,24 @@ def test_bad_store_and_learner_input(trained, rail_demos):
     assert client.put_demo(stored).duplicate
     assert client.get_demo(RAIL_SKILL, stored.demo_id) == stored
     # A demonstration sent on another demo's key.
-    replies = raw_query(client.session, client.keys.demo(RAIL_SKILL, "other"), stored.to_payload())
+    replies = raw_query(client.session, client.keys.demo_ingest(RAIL_SKILL, "other"), stored.to_payload())
     assert ErrorReply.from_payload(replies[0][1]).field == "demo_id"
+    assert ErrorReply.from_payload(raw_query(client.session, client.keys.model_ingest("other"),
+                                             client.get_model(RAIL_SKILL).to_payload())[0][1]).field == "skill"
+    # Writes go to the ingest keys only: a read key refuses a payload, an ingest key wants one.
+    for key in (client.keys.demo(RAIL_SKILL, "written-on-the-read-key"), client.keys.demos(RAIL_SKILL),
+                client.keys.model(RAIL_SKILL), client.keys.demo_ingest(RAIL_SKILL, "empty"),
+                client.keys.model_ingest(RAIL_SKILL)):
+        payload = stored.to_payload() if "ingest" not in key else None
+        replies = raw_query(client.session, key, payload)
+        assert len(replies) == 1 and not replies[0][0], key
+        error = ErrorReply.from_payload(replies[0][1])
+        assert (error.code, error.field) == ("invalid_input", "payload"), error
+    # Wildcards on an ingest key name no demonstration or model.
+    for key in (client.keys.demo_ingest(RAIL_SKILL, "*"), client.keys.model_ingest("*")):
+        error = ErrorReply.from_payload(raw_query(client.session, key, stored.to_payload())[0][1])
+        assert (error.code, error.field) == ("invalid_input", "key"), error
+    assert "written-on-the-read-key" not in {s.demo_id for s in client.list_demos(RAIL_SKILL)}
     with pytest.raises(ServiceError) as caught:
         client.get_demo(RAIL_SKILL, "missing")
     assert caught.value.code == "not_found"
@@ -164,11 +180,12 @@ junk = st.one_of(
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(payload=junk, target=st.sampled_from(["recovery", "demo", "model", "train"]))
+@given(payload=junk, target=st.sampled_from(["recovery", "demo", "model", "demo_ingest", "model_ingest", "train"]))
 def test_generated_payloads_get_a_reply_and_leave_the_services_alive(trained, payload, target):
     _stack, client, _reply = trained
     keys = client.keys
     key = {"recovery": keys.recovery, "demo": keys.demo("fuzz", "d1"), "model": keys.model("fuzz"),
+           "demo_ingest": keys.demo_ingest("fuzz", "d1"), "model_ingest": keys.model_ingest("fuzz"),
            "train": keys.train}[target]
     replies = raw_query(client.session, key, payload)
     assert len(replies) == 1
@@ -240,3 +257,4 @@ def test_client_reports_a_missing_service(router):
         assert caught.value.code == "unavailable"
     finally:
         session.close()
+
