@@ -10,6 +10,7 @@ from typing import TypeVar
 
 import zenoh
 
+from lfd.errors import RobocellError
 from schemas import (AnomalyEvent, Demonstration, DemoSummary, ErrorReply, Message, ModelIndex, RecoveryPath,
                      RecoveryRequest, SkillModel, StoreAck, TrainReply, TrainRequest)
 from services.errors import ServiceError, ServiceUnavailableError
@@ -23,13 +24,26 @@ QUERY_TIMEOUT_S = 10.0
 TRAIN_TIMEOUT_S = 300.0
 
 
-def error_of(reply_error: zenoh.ReplyError) -> ServiceError:
-    """ServiceError of a ``reply_err``; a payload that is not an ErrorReply is kept as its text."""
+#: The text of the error reply Zenoh itself gives a query that no queryable answered in time.
+ZENOH_TIMEOUT_REPLY = "Timeout"
+
+
+def error_of(reply_error: zenoh.ReplyError, selector: str = "", timeout: float | None = None) -> RobocellError:
+    """The error a ``reply_err`` stands for.
+
+    A service's ErrorReply becomes a ServiceError; Zenoh's own "Timeout" reply (no queryable answered
+    within ``timeout`` s) a ServiceUnavailableError; any other payload a ServiceError with code
+    ``remote_error`` keeping its text.
+    """
     raw = reply_error.payload.to_bytes()
     try:
         reply = ErrorReply.from_payload(raw)
     except Exception:
-        reply = ErrorReply(code="remote_error", message=raw[:2000].decode("utf-8", "replace"))
+        text = raw[:2000].decode("utf-8", "replace")
+        if text.strip() == ZENOH_TIMEOUT_REPLY:
+            return ServiceUnavailableError(f"no answer to {selector or 'the query'} within {timeout} s "
+                                           f"(zenoh: {ZENOH_TIMEOUT_REPLY})", field="timeout", value=timeout)
+        reply = ErrorReply(code="remote_error", message=text)
     return ServiceError(reply)
 
 
@@ -44,16 +58,21 @@ class RobocellClient:
     # -- plumbing ---------------------------------------------------------------------------------
     def query(self, selector: str, reply_type: type[M], payload: Message | bytes | None = None,
               timeout: float | None = None) -> list[M]:
-        """All replies to a get, parsed as ``reply_type``; the first reply_err raises ServiceError."""
+        """All replies to a get, parsed as ``reply_type``.
+
+        The first reply_err raises: ServiceError for a service's ErrorReply, ServiceUnavailableError
+        when a queryable did not answer within the timeout.
+        """
         data = payload.to_payload() if isinstance(payload, Message) else payload
+        timeout = self.timeout if timeout is None else timeout
         replies = self.session.get(selector, payload=data, encoding=JSON if data is not None else None,
-                                   timeout=self.timeout if timeout is None else timeout)
+                                   timeout=timeout)
         results, error = [], None
         for reply in replies:
             if reply.ok is not None:
                 results.append(reply_type.from_payload(reply.ok.payload.to_bytes()))
             elif error is None:
-                error = error_of(reply.err)
+                error = error_of(reply.err, selector, timeout)
         if error is not None:
             raise error
         return results

@@ -18,7 +18,7 @@ from services.convert import demo_of, skill_of
 from services.errors import ServiceError, ServiceUnavailableError
 from services.learner import LearnerService
 from services.zenoh_session import zenoh_config
-from tests.conftest import RAIL_SKILL, running_stack, synthetic_demonstration
+from tests.conftest import RAIL_SKILL, client_session, running_stack, synthetic_demonstration
 
 
 def wait_until(predicate, timeout: float = 10.0, interval: float = 0.05):
@@ -258,3 +258,26 @@ def test_client_reports_a_missing_service(router):
     finally:
         session.close()
 
+
+def test_a_service_that_does_not_answer_in_time_is_unavailable(router):
+    """Zenoh ends a query whose queryable never replies with its own "Timeout" error reply: the client
+    reports that as ServiceUnavailableError, not as an error the service sent."""
+    _router, endpoint = router
+    held = []
+    with client_session(endpoint) as stuck, client_session(endpoint) as session:
+        client = RobocellClient(session, timeout=0.3)
+        queryables = [stuck.declare_queryable(key, held.append)  # keeps each query, never replies
+                      for key in (client.keys.recovery, client.keys.all_demos)]
+        try:
+            # Until the router knows the queryables a get ends at once with no reply at all.
+            for key in (client.keys.recovery, client.keys.demos("pick")):
+                wait_until(lambda key=key: list(session.get(key, timeout=0.2)))
+            for call in (lambda: client.recover(RecoveryRequest(skill="pick")), lambda: client.list_demos("pick")):
+                with pytest.raises(ServiceUnavailableError) as caught:
+                    call()
+                assert (caught.value.code, caught.value.field, caught.value.value) == ("unavailable", "timeout", 0.3)
+        finally:
+            for query in held:
+                query.drop()
+            for queryable in queryables:
+                queryable.undeclare()
