@@ -165,16 +165,18 @@ def trained_stack(data_dir: Path, progress: Progress = _quiet) -> Iterator[tuple
 
 # -- the scenarios ----------------------------------------------------------------------------------
 def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_after: int | None = None,
-                             progress: Progress = _quiet) -> dict:
+                             senders: int = 4, progress: Progress = _quiet) -> dict:
     """kill -9 the skill store while ``n_demos`` demonstrations stream in, each sent until acknowledged.
 
-    The store is killed once ``kill_after`` (default 30 %) are acknowledged and restarted at once; the
-    sender retries like a real one. After the stream, the store is stopped cleanly and started again,
+    ``senders`` threads (recorders) share the stream, so that requests are always waiting and the kill
+    finds the store at work. The store is killed once ``kill_after`` (default 30 %) are acknowledged
+    and restarted at once; each sender retries like a real one. After the stream, the store is stopped cleanly and started again,
     and everything is read back from what it rebuilt from disk.
 
     Returns the figures of :class:`Acknowledged` plus ``killed_after`` (acks before the kill),
     ``failed_requests`` (requests that got no ack: the kill was noticed), ``duplicate_acks`` (re-sent
-    demos the store already had: written before the kill, acked after), ``quarantined`` (files the
+    demos the store already had: written before the kill, acked after), ``temp_files_at_kill`` (writes
+    the kill cut short, found on disk before the restart), ``quarantined`` (files the
     rebuild set aside), ``temp_files_left`` (half-written files still in the store's folders) and
     ``unexpected`` (served demos that were never sent).
     """
@@ -188,9 +190,9 @@ def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_aft
     with stack_with_client(data_dir, services=("skill_store",)) as (stack, client):
         acked = Acknowledged()
 
-        def stream():
+        def stream(share: list[Demonstration]):
             try:
-                for demo in demos:
+                for demo in share:
                     deadline = time.monotonic() + SERVE_AGAIN_TIMEOUT_S
                     while True:  # a real sender retries until acknowledged
                         try:
@@ -206,20 +208,24 @@ def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_aft
             except RobocellError as exc:
                 sender_error.append(exc)
 
-        sender = threading.Thread(target=stream, name="demo-stream")
-        sender.start()
+        threads = [threading.Thread(target=stream, args=(demos[k::senders],), name=f"demo-stream-{k}")
+                   for k in range(senders)]
+        for thread in threads:
+            thread.start()
         try:
-            while len(ack_times) < kill_after and sender.is_alive():
+            while len(ack_times) < kill_after and all(thread.is_alive() for thread in threads):
                 time.sleep(0.002)
             killed_after = len(ack_times)
             stack.kill_service("skill_store", signal.SIGKILL)
+            temp_files_at_kill = len(list((data_dir / "store").glob(f"*/*/.*{TEMP_SUFFIX}")))
             restarted_at = time.monotonic()
             stack.start_service("skill_store")
         finally:
-            sender.join(timeout=SERVE_AGAIN_TIMEOUT_S * 2)
-        if sender.is_alive() or sender_error:
+            for thread in threads:
+                thread.join(timeout=SERVE_AGAIN_TIMEOUT_S * 2)
+        if sender_error or any(thread.is_alive() for thread in threads):
             raise ServiceUnavailableError(f"the stream stopped after {len(ack_times)} of {n_demos} acks: "
-                                          f"{sender_error or 'sender still waiting'}", field="service",
+                                          f"{sender_error or 'a sender is still waiting'}", field="service",
                                           value="skill_store")
         after_restart = [t for t in ack_times if t > restarted_at]
         progress("store: clean restart, reading every acknowledged demo back ...")
@@ -230,8 +236,8 @@ def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_aft
         listed = {summary.demo_id for summary in client.list_demos(skill)}
     store_dir = data_dir / "store"
     figures.update(
-        scenario="store_kill_during_stream", n_demos=n_demos, killed_after=killed_after,
-        failed_requests=len(failures), duplicate_acks=sum(duplicates),
+        scenario="store_kill_during_stream", n_demos=n_demos, senders=senders, killed_after=killed_after,
+        failed_requests=len(failures), duplicate_acks=sum(duplicates), temp_files_at_kill=temp_files_at_kill,
         quarantined=len(list((store_dir / "quarantine").glob("*.reason.txt"))),
         temp_files_left=len(list(store_dir.glob(f"*/*/.*{TEMP_SUFFIX}"))),
         unexpected=len(listed - {demo.demo_id for demo in demos}),
