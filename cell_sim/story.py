@@ -118,19 +118,13 @@ class ZenohLink:
                 "train_time_s": reply.train_time_s}
 
     def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
-        from services.errors import ServiceError, ServiceUnavailableError
+        from services.errors import ServiceUnavailableError
 
         try:
             return self.client.recover(request, timeout=timeout)
         except ServiceUnavailableError as exc:
             raise ServiceUnavailableError(f"the recovery service did not answer within {timeout} s ({exc})",
                                           field="timeout", value=timeout) from None
-        except ServiceError as exc:
-            # Zenoh itself ends an unanswered query with an error reply whose text is "Timeout".
-            if exc.code == "remote_error" and exc.message.strip().lower() == "timeout":
-                raise ServiceUnavailableError(f"the recovery service did not answer within {timeout} s",
-                                              field="timeout", value=timeout) from None
-            raise
 
     def publish_anomaly(self, event: AnomalyEvent) -> None:
         self.client.publish_anomaly(event)

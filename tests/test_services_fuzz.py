@@ -115,12 +115,16 @@ def put(client, key: str, _endpoint: str, payload: bytes) -> None:
     client.session.put(key, payload)
 
 
-ENDPOINTS = [(query, "recovery", KEYS.recovery), (query, "demo", KEYS.demo("fuzz", "d1")),
-             (query, "model", KEYS.model("fuzz")), (query, "train", KEYS.train),
-             (put, "demo", KEYS.demo("fuzz", "p1")), (put, "model", KEYS.model("fuzz"))]
+# (send, message type, key, test id): every queryable (reads with a payload are refused; acknowledged writes go
+# to the ingest keys) and every subscriber.
+ENDPOINTS = [(query, "recovery", KEYS.recovery, "query-recovery"), (query, "demo", KEYS.demo("fuzz", "d1"), "query-demo"),
+             (query, "model", KEYS.model("fuzz"), "query-model"), (query, "train", KEYS.train, "query-train"),
+             (query, "demo", KEYS.demo_ingest("fuzz", "d1"), "ingest-demo"),
+             (query, "model", KEYS.model_ingest("fuzz"), "ingest-model"),
+             (put, "demo", KEYS.demo("fuzz", "p1"), "put-demo"), (put, "model", KEYS.model("fuzz"), "put-model")]
 
 
-@pytest.mark.parametrize("send, endpoint, key", ENDPOINTS, ids=[f"{f.__name__}-{e}" for f, e, _k in ENDPOINTS])
+@pytest.mark.parametrize("send, endpoint, key", [e[:3] for e in ENDPOINTS], ids=[e[3] for e in ENDPOINTS])
 def test_generated_payloads_to_every_endpoint(cell, send, endpoint, key):
     _stack, client, _before = cell
     count = 0
