@@ -18,8 +18,7 @@ from cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, Cell
 from cell_sim.demonstrator import RecordedDemo, corrective_path
 from cell_sim.executor import Execution, Fault, check_path, interpolate_path, track_path
 from cell_sim.scenario import Obstacle
-from lfd.errors import RobocellError
-from services.errors import ServiceUnavailableError  # no planner answered in time
+from lfd.errors import RobocellError, ServiceUnavailableError  # no planner answered in time
 
 CLEARANCE_MARGIN = 0.05      # m between the obstacle top and the lowest point of the load
 XY_MARGIN = 0.09             # m around the obstacle footprint: the gripper's half width plus room

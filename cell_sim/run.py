@@ -13,8 +13,7 @@ from cell_sim.executor import Execution, Fault, check_path, track_path
 from cell_sim.recovery import (QUERY_POINTS, Planner, PlannedPath, Recovery,
                                corrective_via_points, geometric_via_points, recover)
 from cell_sim.scenario import Scenario
-from lfd.errors import InputError, RobocellError
-from services.errors import ServiceUnavailableError
+from lfd.errors import InputError, RobocellError, ServiceUnavailableError
 
 
 @dataclass

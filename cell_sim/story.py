@@ -118,7 +118,7 @@ class ZenohLink:
                 "train_time_s": reply.train_time_s}
 
     def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
-        from services.errors import ServiceUnavailableError
+        from lfd.errors import ServiceUnavailableError
 
         try:
             return self.client.recover(request, timeout=timeout)

@@ -7,26 +7,8 @@ from typing import Annotated, Any, ClassVar
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, field_validator, model_validator
 
-from lfd.errors import InputError, describe
+from lfd.errors import InputError, MalformedPayloadError, PayloadTooLargeError, SchemaVersionError, describe
 from schemas import limits
-
-
-class PayloadTooLargeError(InputError):
-    """A payload is larger than the bound for its kind (schemas.limits)."""
-
-    code = "too_large"
-
-
-class MalformedPayloadError(InputError):
-    """A payload is not UTF-8 JSON at all."""
-
-    code = "malformed_json"
-
-
-class SchemaVersionError(InputError):
-    """A message carries a schema version this build does not speak."""
-
-    code = "schema_version"
 
 
 def _plain(value: Any) -> Any:

@@ -10,10 +10,9 @@ from typing import TypeVar
 
 import zenoh
 
-from lfd.errors import RobocellError
+from lfd.errors import RobocellError, ServiceError, ServiceUnavailableError
 from schemas import (AnomalyEvent, Demonstration, DemoSummary, ErrorReply, Message, ModelIndex, RecoveryPath,
                      RecoveryRequest, SkillModel, StoreAck, TrainReply, TrainRequest)
-from services.errors import ServiceError, ServiceUnavailableError
 from services.runtime import JSON
 from services.zenoh_session import DEFAULT_CELL, SERVICE_NAMES, Keys
 

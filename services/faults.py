@@ -29,11 +29,10 @@ import psutil
 import zenoh
 
 from lfd.demos import RAIL_P01_DIR, Demo, load_demo_dir
-from lfd.errors import RobocellError
+from lfd.errors import RobocellError, ServiceError, ServiceUnavailableError
 from schemas import Demonstration, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
 from services.client import RobocellClient
 from services.convert import demonstration_of
-from services.errors import ServiceError, ServiceUnavailableError
 from services.importer import demonstrations_from_path
 from services.launcher import Stack, start_stack
 from services.storage import TEMP_SUFFIX

@@ -18,9 +18,8 @@ from typing import Iterator
 
 import zenoh
 
-from lfd.errors import InputError
+from lfd.errors import InputError, ServiceUnavailableError
 from services.client import RobocellClient
-from services.errors import ServiceUnavailableError
 from services.zenoh_session import (DEFAULT_CELL, SERVICE_NAMES, free_tcp_port, loopback_endpoint, open_router,
                                     zenoh_config)
 

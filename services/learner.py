@@ -13,13 +13,12 @@ import time
 
 import zenoh
 
-from lfd.errors import DemonstrationError
+from lfd.errors import ConflictError, DemonstrationError, NotFoundError, ServiceError
 from lfd.skill import learn_skill
 from schemas import SkillModel, TrainReply, TrainRequest
 from schemas.limits import MAX_TRAIN_DEMOS
 from services.client import RobocellClient
 from services.convert import demo_of, skill_model_of
-from services.errors import ConflictError, NotFoundError, ServiceError
 from services.runtime import JSON, Replies, Service, query_payload
 from services.zenoh_session import DEFAULT_CELL
 

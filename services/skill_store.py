@@ -24,10 +24,9 @@ from pathlib import Path
 
 import zenoh
 
-from lfd.errors import InputError
+from lfd.errors import InputError, NotFoundError
 from schemas import Demonstration, ModelIndex, SkillModel
 from schemas.limits import MAX_VERSION
-from services.errors import NotFoundError
 from services.runtime import Replies, Service, query_payload
 from services.storage import SkillRepository
 from services.zenoh_session import DEFAULT_CELL, check_key_matches, is_wild

@@ -23,10 +23,9 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lfd.errors import InputError
+from lfd.errors import ConflictError, InputError, LimitExceededError, NotFoundError
 from schemas import Demonstration, DemoSummary, SkillModel, StoreAck
 from schemas.limits import MAX_DEMOS_PER_SKILL
-from services.errors import ConflictError, LimitExceededError, NotFoundError
 from services.mcap_files import read_demo_mcap, write_demo_mcap
 
 log = logging.getLogger("robocell.store")

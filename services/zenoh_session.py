@@ -10,8 +10,7 @@ from typing import Iterable
 
 import zenoh
 
-from lfd.errors import InputError
-from services.errors import ServiceUnavailableError
+from lfd.errors import InputError, ServiceUnavailableError
 
 DEFAULT_CELL = "cell1"
 #: The services, by the name their liveliness token and `robocell serve` use.

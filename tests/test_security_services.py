@@ -16,7 +16,7 @@ import zenoh
 from schemas import Demonstration, ErrorReply, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
 from services import security
 from services.client import RobocellClient
-from services.errors import ServiceUnavailableError
+from lfd.errors import ServiceUnavailableError
 from services.launcher import SECURE_IDENTITY, start_stack
 from services.zenoh_session import zenoh_config
 

@@ -15,7 +15,7 @@ from schemas import Demonstration, ErrorReply, RecoveryRequest, TrainRequest, Vi
 from schemas import limits
 from services.client import RobocellClient
 from services.convert import demo_of, skill_of
-from services.errors import ServiceError, ServiceUnavailableError
+from lfd.errors import ServiceError, ServiceUnavailableError
 from services.learner import LearnerService
 from services.zenoh_session import zenoh_config
 from tests.conftest import RAIL_SKILL, client_session, running_stack, synthetic_demonstration

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from schemas import (Demonstration, DemoSummary, ErrorReply, RecoveryPath, RecoveryRequest, SkillModel, StoreAck,
                      TrainReply, TrainRequest, ViaPoint)
 from services.client import RobocellClient
-from services.errors import ServiceError
+from lfd.errors import ServiceError
 from services.launcher import start_stack
 from services.zenoh_session import Keys
 from tests.conftest import synthetic_demonstration

@@ -7,7 +7,7 @@ import pytest
 from mcap.reader import make_reader
 
 from schemas import Demonstration, SkillModel
-from services.errors import ConflictError, NotFoundError
+from lfd.errors import ConflictError, NotFoundError
 from services.mcap_files import DEMO_TOPIC, SAMPLE_TOPIC, read_demo_mcap
 from services.storage import SkillRepository, demo_bytes, model_file_name
 from tests.conftest import synthetic_demonstration

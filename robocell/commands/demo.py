@@ -179,7 +179,7 @@ def _run_through_services(scenario, args, make_config, cell, log, progress, *, r
 
 
 def _open(config, timeout: float, where: str):
-    from services.errors import ServiceUnavailableError
+    from lfd.errors import ServiceUnavailableError
     from services.zenoh_session import open_session
 
     try:
@@ -191,7 +191,7 @@ def _open(config, timeout: float, where: str):
 
 def _wait_for_services(client, cell: str, timeout: float, where: str) -> None:
     """Wait for every service's liveliness token; a clear error names the missing ones and where."""
-    from services.errors import ServiceUnavailableError
+    from lfd.errors import ServiceUnavailableError
     from services.zenoh_session import SERVICE_NAMES
 
     try:
