@@ -5,7 +5,7 @@ units of what it returns. Bad input raises :class:`lfd.errors.InputError` naming
 """
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 

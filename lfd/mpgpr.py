@@ -25,7 +25,7 @@ from scipy.optimize import minimize
 from lfd.errors import InputError, ModelError, ViaPointError, describe
 from lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
 from lfd.kernels import kernel, kernel_and_derivative, parse_kernel
-from lfd.viapoints import DEFAULT_VIA_VARIANCE, check_via_points
+from lfd.viapoints import check_via_points
 
 LOG_2PI = np.log(2.0 * np.pi)
 

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lfd.errors import InputError, ViaPointError
+from lfd.errors import InputError
 from lfd.checks import checked_array
 from lfd.metrics import (
     band_deviation,

@@ -2,9 +2,9 @@
 PyBullet cell; prints success rate, smallest clearance and deviation from the demos away from the obstacle."""
 from __future__ import annotations
 
-import json
 import sys
-from pathlib import Path
+
+from robocell.commands.output import write_json
 
 
 def register_bench(bench_sub) -> None:
@@ -36,10 +36,7 @@ def run(args) -> int:
     result = run_bench(args.seeds, seed_start=start, methods=methods, via_source=args.via,
                        progress=lambda text: print(text, file=sys.stderr, flush=True))
     print(format_table(result))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2, default=float) + "\n")
-        print(f"figures: {args.json}")
+    write_json(args.json, result, label="figures:")
     return 0
 
 

@@ -1,11 +1,11 @@
 """`robocell bench table1` and `robocell bench viapoints`: the paper's benchmarks."""
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 from lfd.demos import RAIL_P01_DIR
+from robocell.commands.output import write_json
 
 PAPER_METHODS = ("promp", "kmp", "mpgpr")
 ALL_METHODS = ("mpgpr", "promp", "kmp", "gmr")
@@ -27,13 +27,6 @@ def register_bench(sub) -> None:
     v.add_argument("--points", type=int, default=100, help="query grid length")
     v.add_argument("--repeats", type=int, default=5, help="runs of each method; the best is reported")
     v.set_defaults(func=run_viapoints)
-
-
-def _write_json(path: Path | None, data: dict) -> None:
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(data, indent=2) + "\n")
-        print(f"wrote {path}")
 
 
 def run_table1(args) -> int:
@@ -67,7 +60,7 @@ def run_table1(args) -> int:
             path = plot_methods(args.plots / f"{name}.png", f"{name} (M = {r['M']})", r["times"], r["demos"],
                                 r["plans"])
             print(f"wrote {path}")
-    _write_json(args.json, {"tasks": {name: {"M": r["M"], "rmse": r["rmse"], "variability": r["variability"],
+    write_json(args.json, {"tasks": {name: {"M": r["M"], "rmse": r["rmse"], "variability": r["variability"],
                                              "fit_s": r["fit_s"]} for name, r in tasks.items()}})
     return 0
 
@@ -95,5 +88,5 @@ def run_viapoints(args) -> int:
           f"{e['mpgpr_max']:.3f} mm (mean {e['mpgpr_mean']:.3f}), KMP max {e['kmp_max']:.3f} mm")
     print("  MP-GPR max via-point error by via-point variance: " + ", ".join(
         f"{v} m^2: {mm:.3f} mm" for v, mm in r["mpgpr_max_error_mm_by_via_variance"].items()))
-    _write_json(args.json, r)
+    write_json(args.json, r)
     return 0

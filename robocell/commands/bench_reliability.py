@@ -6,12 +6,13 @@ service, close and reopen the router, kill the learner mid-training.
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from robocell.commands.output import write_json
 
 #: Target of issue 5, printed beside the figure (never asserted): the recovery service serves again within 2 s.
 RECOVERY_SERVE_AGAIN_TARGET_S = 2.0
@@ -54,10 +55,7 @@ def run(args) -> int:
     report = {"n_demos": args.demos, "cpu_count": os.cpu_count(), "wall_s": time.monotonic() - started,
               "scenarios": results}
     print(format_table(report))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"figures: {args.json}")
+    write_json(args.json, report, label="figures:")
     return 1 if any("error" in figures for figures in results.values()) else 0
 
 

@@ -7,7 +7,6 @@ to an echo queryable in another process: what the transport alone costs.
 """
 from __future__ import annotations
 
-import json
 import multiprocessing
 import os
 import sys
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas import METHOD_NAMES
+from robocell.commands.output import write_json
 
 #: Targets of issue 3 (printed beside the figures, never asserted).
 TARGETS = {"p50_ms_1_client": 2.0, "p99_ms_1_client": 10.0, "qps_4_clients": 500.0}
@@ -224,15 +224,8 @@ def run_latency(args) -> int:
             session.close()
             stack.stop()
     print_latency(figures)
-    _write_json(args.json, figures)
+    write_json(args.json, figures)
     return 0
-
-
-def _write_json(path: Path | None, figures: dict) -> None:
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(figures, indent=2) + "\n")
-        print(f"wrote {path}")
 
 
 def resident_mb(stack) -> dict[str, float]:
@@ -279,7 +272,7 @@ def run_load(args) -> int:
     print(f"  {'service':<12} {'RSS before MB':>14} {'after run 1':>12} {'after run 2':>12}")
     for name in before:
         print(f"  {name:<12} {before[name]:>14.1f} {after[name]:>12.1f} {after_again[name]:>12.1f}")
-    _write_json(args.json, figures)
+    write_json(args.json, figures)
     return 0
 
 

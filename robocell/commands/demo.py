@@ -10,10 +10,11 @@ anomalies; it never reads a model: the learned mean path is a plan without via-p
 """
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
+
+from robocell.commands.output import write_json
 
 DEFAULT_OUT_DIR = Path("out") / "demo"
 #: How long an external router and its services may take to be reachable and alive, s (as long as
@@ -109,10 +110,7 @@ def run(args) -> int:
                          "figure": str(figure) if figure else None, "stack": stack_note}
     report["wall_time_s"] = round(time.perf_counter() - started, 3)
     print_report(report)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
-        print(f"report: {args.json}")
+    write_json(args.json, report, label="report:")
     recovered = report["recovered"]
     ok = report["nominal"]["collided"] and recovered["placed"] and not recovered["collided"]
     return 0 if ok or scenario.obstacle is None else 1

@@ -6,6 +6,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from robocell.commands.output import prepare_output, write_json
+
 DEFAULT_PORT = 7447
 DEFAULT_DATA_DIR = "robocell-data"
 
@@ -162,9 +164,7 @@ def cmd_recover(args) -> int:
     print(f"{path.skill} v{path.model_version} {path.method}: {len(path.times)} points over "
           f"{path.times[0]:g}..{path.times[-1]:g} s, computed in {path.compute_time_ms:.2f} ms")
     print(f"start {mean[0].round(4).tolist()}  end {mean[-1].round(4).tolist()}")
-    if args.json:
-        Path(args.json).write_text(path.model_dump_json(indent=1))
-        print(f"wrote {args.json}")
+    write_json(args.json, path.model_dump_json(indent=1))
     if args.plot:
         plot_recovery(path, request, args.plot)
         print(f"wrote {args.plot}")
@@ -193,7 +193,7 @@ def plot_recovery(path, request, out: str) -> None:
     axes[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle(f"{path.skill} v{path.model_version}: recovery path")
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    fig.savefig(prepare_output(out), dpi=110)
     plt.close(fig)
 
 
