@@ -231,10 +231,11 @@ def gmr_responsibilities(gmm: GMM, times: np.ndarray) -> np.ndarray:
     return p / p.sum(axis=1, keepdims=True)
 
 
-def gmr_mean(gmm: GMM, times: np.ndarray) -> np.ndarray:
-    """GMR mean only (no covariance) at ``times`` (N,), shape (N, D), metres."""
+def gmr_mean(gmm: GMM, times: np.ndarray, responsibilities: np.ndarray | None = None) -> np.ndarray:
+    """GMR mean only (no covariance) at ``times`` (N,), shape (N, D), metres; pass the responsibilities
+    (N, K) when they are at hand."""
     t = np.asarray(times, dtype=float).reshape(-1)
-    h = gmr_responsibilities(gmm, t)
+    h = gmr_responsibilities(gmm, t) if responsibilities is None else responsibilities
     gain = gmm.covariances[:, 1:, 0] / gmm.covariances[:, 0, 0, None]          # (K, D)
     comp_means = gmm.means[None, :, 1:] + gain[None] * (t[:, None, None] - gmm.means[None, :, 0, None])
     return np.einsum("nk,nkd->nd", h, comp_means)

@@ -406,7 +406,12 @@ def condition_batch(prior: MPGPRPrior, query_times, via_times, via_positions, vi
     Only the per-time blocks are formed (never the N D x N D covariance), so a one-shot request costs
     O(n^3 D^3 + N n^2 D^2). The reference against which the incremental update is tested and timed ("refit")."""
     t_v, y_v, s_v = check_model_via_points(prior, via_times, via_positions, via_covariances)
-    t_q = np.asarray(query_times, float).reshape(-1)
+    return condition_checked(prior, np.asarray(query_times, float).reshape(-1), t_v, y_v, s_v)
+
+
+def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
+    """:func:`condition_batch` on via-points already checked by :func:`check_model_via_points` (t_v (n,),
+    y_v (n, D), s_v (n, D, D)), for callers that validated them once already."""
     d = prior.n_outputs
     h_v = gmr_responsibilities(prior.gmm, t_v)
     h_q = gmr_responsibilities(prior.gmm, t_q)
@@ -417,9 +422,9 @@ def condition_batch(prior: MPGPRPrior, query_times, via_times, via_positions, vi
     except np.linalg.LinAlgError:
         raise ModelError("the via-point covariance is singular; give the via-points larger covariances",
                          field="via_points.covariance", value=t_v.tolist()) from None
-    residual = (y_v - prior_mean(prior, t_v)).reshape(-1)
+    residual = (y_v - gmr_mean(prior.gmm, t_v, h_v)).reshape(-1)
     v = _lower_solve(chol, k_vq)                                                            # (n D, N D)
-    mean = prior_mean(prior, t_q) + (v.T @ _lower_solve(chol, residual)).reshape(-1, d)
+    mean = gmr_mean(prior.gmm, t_q, h_q) + (v.T @ _lower_solve(chol, residual)).reshape(-1, d)
     vv = v.reshape(v.shape[0], t_q.size, d)
     cov = np.einsum("nk,kab->nab", h_q ** 2, prior.conditional) - np.einsum("sna,snb->nab", vv, vv)
     return mean, cov

@@ -15,7 +15,7 @@ from lfd.demos import Demo, check_demos
 from lfd.errors import InputError
 from lfd.gmm import GMM, fit_gmm, gmr
 from lfd.kmp import kmp_condition_batch, kmp_fit, kmp_predict
-from lfd.mpgpr import (MPGPRPrior, check_model_via_points, condition_batch, fit_hyperparameters, make_prior,
+from lfd.mpgpr import (MPGPRPrior, check_model_via_points, condition_checked, fit_hyperparameters, make_prior,
                        prior_marginal_covariances, prior_mean)
 from lfd.promp import ProMPModel, fit_promp, promp_condition, promp_predict
 
@@ -160,7 +160,7 @@ def plan(skill: Skill, method: str, query_times, via_times=(), via_positions=(),
         # A one-shot request needs one solve and the per-time blocks only; MPGPRPosterior is for adding
         # via-points one at a time.
         if t_v.size:
-            mean, cov = condition_batch(skill.prior, query, t_v, y_v, s_v)
+            mean, cov = condition_checked(skill.prior, query, t_v, y_v, s_v)
         else:
             mean, cov = prior_mean(skill.prior, query), prior_marginal_covariances(skill.prior, query)
     elif method == "promp":
