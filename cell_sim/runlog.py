@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest
-from services.mcap_files import SAMPLE_SCHEMA, McapLog
+from services.mcap_files import DEMO_TOPIC, McapLog
 
-TOPIC_DEMO = "/robocell/demonstration"
+TOPIC_DEMO = DEMO_TOPIC
 TOPIC_SCENARIO = "/cell/scenario"
 TOPIC_ANOMALY = "/cell/anomaly"
 TOPIC_CORRECTIVE = "/cell/recovery/corrective_demonstration"
@@ -61,12 +61,8 @@ class RunLog:
         self._log.log_json(TOPIC_SCENARIO, "robocell.Scenario", SCENARIO_SCHEMA, scenario_dict, self._now())
 
     def demonstration(self, demo: Demonstration, topic: str = TOPIC_DEMO) -> None:
-        start = self._now()
-        self._log.log(topic, demo, start)
-        for t, p in zip(demo.times, demo.positions):
-            self._log.log_json(f"{topic}/samples", "robocell.DemoSample", SAMPLE_SCHEMA, {"t": t, "position": p},
-                               start + int(round(t * 1e9)))
-        self._clock = start + int(round(demo.times[-1] * 1e9))
+        """The whole message, then one sample message per time step (the skill store's file layout)."""
+        self._clock = self._log.demonstration(demo, self._now(), topic)
 
     def anomaly(self, event: AnomalyEvent) -> None:
         self._log.log(TOPIC_ANOMALY, event, self._now())
