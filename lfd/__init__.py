@@ -1,1 +1,1 @@
-"""robocell.lfd: learning from demonstration, pure functions over numpy arrays (no I/O but CSV loading)."""
+"""lfd: learning from demonstration, pure functions over numpy arrays (file I/O only in lfd.demos and lfd.plots)."""

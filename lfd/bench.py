@@ -28,7 +28,7 @@ PAPER_TABLE1 = {
     "pressing": {"rmse": {"promp": 0.583, "kmp": 0.587, "mpgpr": 0.591},
                  "variability": {"promp": 0.110, "kmp": 0.409, "mpgpr": 0.059}},
 }
-# Paper section 4.3.2: seconds per added via-point, 100-point trajectory, 42 via-points.
+# Paper section 4.3.2: milliseconds per added via-point, 100-point trajectory, 42 via-points.
 PAPER_MS_PER_VIA = {"kmp": 373.0, "mpgpr": 97.0}
 
 

@@ -1,7 +1,7 @@
 """Demonstrations: checked containers and the one CSV loader.
 
 A demonstration is a time series of end-effector positions: ``times`` (N,) in seconds, strictly increasing,
-and ``positions`` (N, D) in metres. This module is the only file I/O in ``lfd``.
+and ``positions`` (N, D) in metres. This module is the only place ``lfd`` reads files.
 """
 from __future__ import annotations
 

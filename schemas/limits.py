@@ -45,7 +45,7 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"
 
 
 def limits_table() -> list[tuple[str, object, str]]:
-    """The limits as (name, value, description) rows, for the README and `robocell --help`."""
+    """The limits as (name, value, description) rows, for the README's "Limits" table."""
     import inspect
     import sys
 
