@@ -7,9 +7,6 @@ from pathlib import Path
 from lfd.demos import RAIL_P01_DIR
 from robocell.commands.output import write_json
 
-PAPER_METHODS = ("promp", "kmp", "mpgpr")
-ALL_METHODS = ("mpgpr", "promp", "kmp", "gmr")
-
 
 def register_bench(sub) -> None:
     p = sub.add_parser("table1", help="RMSE and variability of MP-GPR, ProMP, KMP, GMR per task (paper Table 1)")
@@ -32,6 +29,7 @@ def register_bench(sub) -> None:
 def run_table1(args) -> int:
     from lfd.bench import PAPER_TABLE1, table1
     from lfd.plots import plot_methods
+    from lfd.skill import METHODS
 
     def progress(task, i, total):
         print(f"[{i + 1}/{total}] {task}: aligning, fitting GMM, MP-GPR hyperparameters, ProMP ...",
@@ -42,19 +40,19 @@ def run_table1(args) -> int:
     with threadpool_limits(limits=1):  # fit times comparable across machines and runs
         result = table1(args.data, max_demos=args.max_demos, progress=progress, n_points=args.points)
     tasks = result["tasks"]
-    header = (f"{'task':<10}{'M':>3} | " + " ".join(f"{'RMSE ' + m:>12}" for m in ALL_METHODS) + " | "
-              + " ".join(f"{'V ' + m:>10}" for m in ALL_METHODS) + f" | {'fit s':>6}")
+    header = (f"{'task':<10}{'M':>3} | " + " ".join(f"{'RMSE ' + m:>12}" for m in METHODS) + " | "
+              + " ".join(f"{'V ' + m:>10}" for m in METHODS) + f" | {'fit s':>6}")
     print(header)
     print("-" * len(header))
     for name, r in tasks.items():
-        print(f"{name:<10}{r['M']:>3} | " + " ".join(f"{r['rmse'][m]:>12.3f}" for m in ALL_METHODS) + " | "
-              + " ".join(f"{r['variability'][m]:>10.3f}" for m in ALL_METHODS) + f" | {r['fit_s']:>6.2f}")
+        print(f"{name:<10}{r['M']:>3} | " + " ".join(f"{r['rmse'][m]:>12.3f}" for m in METHODS) + " | "
+              + " ".join(f"{r['variability'][m]:>10.3f}" for m in METHODS) + f" | {r['fit_s']:>6.2f}")
         paper = PAPER_TABLE1.get(name)
         if paper:
             print(f"{'  paper':<10}{5:>3} | " + " ".join(
-                f"{paper['rmse'][m]:>12.3f}" if m in paper["rmse"] else f"{'-':>12}" for m in ALL_METHODS) + " | "
+                f"{paper['rmse'][m]:>12.3f}" if m in paper["rmse"] else f"{'-':>12}" for m in METHODS) + " | "
                 + " ".join(f"{paper['variability'][m]:>10.3f}" if m in paper["variability"] else f"{'-':>10}"
-                           for m in ALL_METHODS) + " |")
+                           for m in METHODS) + " |")
     if args.plots:
         for name, r in tasks.items():
             path = plot_methods(args.plots / f"{name}.png", f"{name} (M = {r['M']})", r["times"], r["demos"],
