@@ -23,7 +23,7 @@ from cell_sim.executor import Execution
 from cell_sim.recovery import PlannedPath, Planner, Recovery, obstacle_window, recover
 from cell_sim.run import Nominal, nominal_run, via_factory
 from cell_sim.scenario import Scenario
-from lfd.errors import RobocellError
+from lfd.errors import RobocellError, ServiceUnavailableError
 from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest, ViaPoint
 
 SKILL = "bin_picking"
@@ -65,7 +65,8 @@ def anomaly_event(execution: Execution, skill: str = SKILL, robot: str = ROBOT) 
 
 
 class InProcessLink:
-    """lfd in this process: the same messages as the services, without Zenoh."""
+    """lfd in this process through the services' own conversions (services.convert, the recovery
+    service's plan_recovery): the same messages as the services, without Zenoh."""
 
     name = "in-process"
 
@@ -73,29 +74,27 @@ class InProcessLink:
         self.demos: list[Demonstration] = []
         self.anomalies: list[AnomalyEvent] = []
         self.skill = None
+        self.model = None
 
     def put_demo(self, demo: Demonstration) -> None:
         self.demos.append(demo)
 
     def train(self, request: TrainRequest) -> dict:
-        from lfd.demos import check_demo
         from lfd.skill import learn_skill
+        from services.convert import demo_of, skill_model_of
 
-        demos = [check_demo(d.times_array(), d.positions_array(), d.demo_id) for d in self.demos
-                 if request.demo_ids is None or d.demo_id in request.demo_ids]
+        demos = [demo_of(d) for d in self.demos if request.demo_ids is None or d.demo_id in request.demo_ids]
         self.skill, stats = learn_skill(demos, n_components=request.n_components, kernels=request.kernels,
-                                        duration=request.duration, n_points=request.n_points, seed=request.seed)
-        return {"version": 1, "demo_ids": [d.name for d in demos], "fit_statistics": stats}
+                                        duration=request.duration, n_points=request.n_points,
+                                        fit_hyperparameters_=request.fit_hyperparameters, seed=request.seed)
+        self.model = skill_model_of(self.skill, stats, name=request.skill, version=1,
+                                    demo_ids=[d.name for d in demos], request=request)
+        return {"version": 1, "demo_ids": self.model.demo_ids, "fit_statistics": self.model.fit_statistics}
 
     def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
-        from lfd.skill import plan
+        from services.recovery import plan_recovery
 
-        started = time.perf_counter()
-        times, positions, covariances = request.via_arrays()
-        result = plan(self.skill, request.method, np.asarray(request.query_times), times, positions, covariances)
-        return RecoveryPath(skill=request.skill, method=request.method, model_version=1, times=result.times,
-                            mean=result.mean, covariance=result.covariance,
-                            compute_time_ms=(time.perf_counter() - started) * 1e3, request_id=request.request_id)
+        return plan_recovery(request, self.model, self.skill)
 
     def publish_anomaly(self, event: AnomalyEvent) -> None:
         self.anomalies.append(event)
@@ -118,8 +117,6 @@ class ZenohLink:
                 "train_time_s": reply.train_time_s}
 
     def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
-        from lfd.errors import ServiceUnavailableError
-
         try:
             return self.client.recover(request, timeout=timeout)
         except ServiceUnavailableError as exc:
