@@ -1,4 +1,5 @@
-"""Shared input checks: arrays of a given shape with finite values, raising InputError that names the field."""
+"""Shared input checks: arrays of a given shape with finite values and positive numbers, raising InputError that
+names the field."""
 from __future__ import annotations
 
 from typing import Sequence
@@ -66,6 +67,17 @@ def checked_array(
         )
     return array
 
+
+def checked_positive(field: str, value: object, *, allow_zero: bool = False) -> float:
+    """``value`` as a finite float > 0 (>= 0 with ``allow_zero``), or raise InputError naming the field."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = float("nan")
+    if not np.isfinite(number) or number < 0.0 or (number == 0.0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise InputError(f"{field} must be a finite number {bound}, got {value!r}", field=field, value=describe(value))
+    return number
 
 
 def _shape_text(shape: Sequence[int | None]) -> str:

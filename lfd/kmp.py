@@ -41,8 +41,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from lfd.errors import InputError, ModelError, describe
-from lfd.checks import checked_array
+from lfd.errors import InputError, ModelError
+from lfd.checks import checked_array, checked_positive
 from lfd.viapoints import check_via_points
 
 __all__ = [
@@ -123,13 +123,6 @@ def kmp_kernel(
     return kernel_sigma**2 * np.exp(-(scaled**2) / lengthscale)
 
 
-def _positive(field: str, value: float) -> float:
-    number = float(value)
-    if not np.isfinite(number) or number <= 0.0:
-        raise InputError(f"{field} must be a finite positive number, got {value!r}", field=field, value=describe(value))
-    return number
-
-
 def _regularised_gram(model_like: KMPModel, regulariser: float) -> np.ndarray:
     """K + regulariser * blockdiag(Sigma_i), (N D, N D), point-major ordering (i * D + d)."""
     gram = kmp_kernel(
@@ -206,11 +199,11 @@ def kmp_fit(
         times=times,
         means=means,
         covariances=0.5 * (covariances + covariances.transpose(0, 2, 1)),
-        kernel_sigma=_positive("kernel_sigma", kernel_sigma),
-        lengthscale=_positive("lengthscale", lengthscale),
-        lambda_mean=_positive("lambda_mean", lambda_mean),
-        lambda_cov=_positive("lambda_cov", lambda_cov),
-        time_scale=_positive("time_scale", span if time_scale is None else time_scale),
+        kernel_sigma=checked_positive("kernel_sigma", kernel_sigma),
+        lengthscale=checked_positive("lengthscale", lengthscale),
+        lambda_mean=checked_positive("lambda_mean", lambda_mean),
+        lambda_cov=checked_positive("lambda_cov", lambda_cov),
+        time_scale=checked_positive("time_scale", span if time_scale is None else time_scale),
         mean_inverse=np.empty((0, 0)),
         cov_inverse=np.empty((0, 0)),
     )

@@ -9,8 +9,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from lfd.checks import checked_array
-from lfd.errors import InputError, describe
+from lfd.checks import checked_array, checked_positive
+from lfd.errors import InputError
 
 __all__ = [
     "rmse",
@@ -21,13 +21,6 @@ __all__ = [
     "mean_squared_jerk",
     "integrated_squared_jerk",
 ]
-
-
-def _checked_positive(field: str, value: float) -> float:
-    number = float(value)
-    if not np.isfinite(number) or number <= 0.0:
-        raise InputError(f"{field} must be a finite positive number, got {value!r}", field=field, value=describe(value))
-    return number
 
 
 def rmse(demos: np.ndarray, reproduction: np.ndarray) -> float:
@@ -138,7 +131,7 @@ def band_deviation(demos: np.ndarray, reproduction: np.ndarray) -> float:
 
 def _third_differences(positions: np.ndarray, dt: float) -> np.ndarray:
     positions = checked_array("positions", positions, (None, None), min_sizes=(4, 1))
-    dt = _checked_positive("dt", dt)
+    dt = checked_positive("dt", dt)
     # Forward third difference: exact for cubic polynomials on a uniform grid.
     return np.diff(positions, n=3, axis=0) / dt**3
 

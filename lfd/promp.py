@@ -35,7 +35,7 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from lfd.errors import DemonstrationError, InputError, ModelError, describe
-from lfd.checks import checked_array
+from lfd.checks import checked_array, checked_positive
 from lfd.viapoints import DEFAULT_VIA_VARIANCE, check_via_points
 
 __all__ = [
@@ -104,9 +104,9 @@ class ProMPModel:
             weight_cov=weight_cov,
             n_basis=n_basis,
             n_dims=n_dims,
-            width=_positive_float("width", data["width"]),
-            duration=_positive_float("duration", data["duration"]),
-            noise=_positive_float("noise", data["noise"], allow_zero=True),
+            width=checked_positive("width", data["width"]),
+            duration=checked_positive("duration", data["duration"]),
+            noise=checked_positive("noise", data["noise"], allow_zero=True),
         )
 
 
@@ -114,17 +114,6 @@ def _positive_int(field: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise InputError(f"{field} must be a positive integer, got {value!r}", field=field, value=describe(value))
     return int(value)
-
-
-def _positive_float(field: str, value: Any, *, allow_zero: bool = False) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        number = float("nan")
-    if not np.isfinite(number) or number < 0.0 or (number == 0.0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise InputError(f"{field} must be a finite number {bound}, got {value!r}", field=field, value=describe(value))
-    return number
 
 
 def promp_basis(phase: np.ndarray, n_basis: int, width: float) -> np.ndarray:
@@ -143,7 +132,7 @@ def promp_basis(phase: np.ndarray, n_basis: int, width: float) -> np.ndarray:
     """
     phase = checked_array("phase", phase, (None,))
     n_basis = _positive_int("n_basis", n_basis)
-    width = _positive_float("width", width)
+    width = checked_positive("width", width)
     centres = np.linspace(0.0, 1.0, n_basis)
     exponent = -0.5 * ((phase[:, None] - centres[None, :]) / width) ** 2
     # Normalise in log space so far-out phases do not underflow to 0/0.
@@ -206,10 +195,10 @@ def fit_promp(
             field="times",
             value=float(times[index + 1]),
         )
-    duration = _positive_float("duration", times[-1] if duration is None else duration)
-    ridge = _positive_float("ridge", ridge, allow_zero=True)
-    cov_regulariser = _positive_float("cov_regulariser", cov_regulariser, allow_zero=True)
-    noise = _positive_float("noise", noise, allow_zero=True)
+    duration = checked_positive("duration", times[-1] if duration is None else duration)
+    ridge = checked_positive("ridge", ridge, allow_zero=True)
+    cov_regulariser = checked_positive("cov_regulariser", cov_regulariser, allow_zero=True)
+    noise = checked_positive("noise", noise, allow_zero=True)
     n_demos, _, n_dims = demos.shape
 
     basis = promp_basis(times / duration, n_basis, width)  # (N, B)
