@@ -182,7 +182,8 @@ class FitResult:
 def hyperparameter_bounds(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray):
     """Bounds relative to the data: lengthscale in [grid step / 2, 2 duration] seconds, noise per output in
     [1e-6, 1] times that output's residual variance about the GMR mean (so units do not matter)."""
-    step = float(np.min(np.diff(np.unique(times)))) if np.unique(times).size > 1 else prior.duration / 100
+    distinct = np.unique(times)
+    step = float(np.min(np.diff(distinct))) if distinct.size > 1 else prior.duration / 100
     scale = np.var(positions - prior_mean(prior, times)[None], axis=(0, 1)) + 1e-12
     ell_bounds = [(step / 2.0, 2.0 * prior.duration)] * prior.gmm.n_components
     noise_bounds = [(1e-6 * s, s) for s in scale]
@@ -199,7 +200,7 @@ def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndar
     start_ell = np.clip(np.full(k, prior.duration / (2.0 * k)), *ell_bounds[0])
     x0 = np.log(np.concatenate([start_ell, 1e-2 * scale]))
     log_bounds = [(np.log(lo), np.log(hi)) for lo, hi in (*ell_bounds, *noise_bounds)]
-    n_points = positions.shape[0] * positions.size // positions.shape[0]
+    n_values = positions.size
 
     def objective(x):
         candidate = replace(prior, lengthscales=np.exp(x[:k]), noise=np.exp(x[k:]))
@@ -207,13 +208,13 @@ def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndar
             value, grad = log_marginal_likelihood(candidate, times, positions, with_gradient=True)
         except ModelError:
             return 1e10, np.zeros_like(x)
-        return -value / n_points, -grad / n_points   # per-point scaling keeps L-BFGS-B's tolerances meaningful
+        return -value / n_values, -grad / n_values   # per-value scaling keeps L-BFGS-B's tolerances meaningful
 
     started = time.perf_counter()
     result = minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=log_bounds,
                       options={"maxiter": max_iter})
     fitted = replace(prior, lengthscales=np.exp(result.x[:k]), noise=np.exp(result.x[k:]))
-    return FitResult(fitted, float(-result.fun * n_points), int(result.nit), time.perf_counter() - started,
+    return FitResult(fitted, float(-result.fun * n_values), int(result.nit), time.perf_counter() - started,
                      bool(result.success), str(result.message))
 
 
