@@ -231,14 +231,18 @@ def gmr_responsibilities(gmm: GMM, times: np.ndarray) -> np.ndarray:
     return p / p.sum(axis=1, keepdims=True)
 
 
+def component_means(gmm: GMM, times: np.ndarray) -> np.ndarray:
+    """m_k(t) = mu_k^y + S_k^yt (S_k^tt)^-1 (t - mu_k^t) at ``times`` (N,), shape (N, K, D), metres."""
+    gain = gmm.covariances[:, 1:, 0] / gmm.covariances[:, 0, 0, None]          # (K, D)
+    return gmm.means[None, :, 1:] + gain[None] * (times[:, None, None] - gmm.means[None, :, 0, None])
+
+
 def gmr_mean(gmm: GMM, times: np.ndarray, responsibilities: np.ndarray | None = None) -> np.ndarray:
     """GMR mean only (no covariance) at ``times`` (N,), shape (N, D), metres; pass the responsibilities
     (N, K) when they are at hand."""
     t = np.asarray(times, dtype=float).reshape(-1)
     h = gmr_responsibilities(gmm, t) if responsibilities is None else responsibilities
-    gain = gmm.covariances[:, 1:, 0] / gmm.covariances[:, 0, 0, None]          # (K, D)
-    comp_means = gmm.means[None, :, 1:] + gain[None] * (t[:, None, None] - gmm.means[None, :, 0, None])
-    return np.einsum("nk,nkd->nd", h, comp_means)
+    return np.einsum("nk,nkd->nd", h, component_means(gmm, t))
 
 
 def conditional_covariances(gmm: GMM) -> np.ndarray:
@@ -251,8 +255,7 @@ def gmr(gmm: GMM, times: np.ndarray) -> GMRResult:
     """Condition the joint GMM on time: GMR mean and covariance at ``times`` (N,), vectorised over N."""
     t = np.asarray(times, dtype=float).reshape(-1)
     h = gmr_responsibilities(gmm, t)
-    gain = gmm.covariances[:, 1:, 0] / gmm.covariances[:, 0, 0, None]          # (K, D)
-    comp_means = gmm.means[None, :, 1:] + gain[None] * (t[:, None, None] - gmm.means[None, :, 0, None])
+    comp_means = component_means(gmm, t)
     cond = conditional_covariances(gmm)
     mean = np.einsum("nk,nkd->nd", h, comp_means)
     second = np.einsum("nk,kab->nab", h, cond) + np.einsum("nk,nka,nkb->nab", h, comp_means, comp_means)
