@@ -27,7 +27,7 @@ CHECK_SAMPLES = 60             # path points checked by IK before execution
 @dataclass
 class Fault:
     """Why a path was refused. code: outside_workspace | unreachable | joint_velocity_limit |
-    recovery_timeout | recovery_error | no_grasp."""
+    unreachable_via_point | recovery_timeout | recovery_error."""
 
     code: str
     message: str
@@ -108,7 +108,7 @@ def check_path(cell: Cell, times: np.ndarray, positions: np.ndarray) -> Fault | 
 
 
 def track_path(cell: Cell, times: np.ndarray, positions: np.ndarray, *, detect: bool = True,
-               stop_on_anomaly: bool = True, tracking_threshold: float = TRACKING_THRESHOLD) -> Execution:
+               tracking_threshold: float = TRACKING_THRESHOLD) -> Execution:
     """Follow ``positions`` (N, 3) at ``times`` (N,) (skill time, s) with the tool; see module doc.
 
     With ``detect`` the arm stops at the first obstacle contact or tracking error above the threshold and
@@ -138,10 +138,12 @@ def track_path(cell: Cell, times: np.ndarray, positions: np.ndarray, *, detect: 
                 result.contacts.append({"time": round(float(t), 4), "what": what, "point": point.round(4).tolist()})
         if k % RECORD_EVERY == 0:
             result.min_clearance = min(result.min_clearance, cell.obstacle_clearance())
-        if k % RECORD_EVERY == 0 or k == steps:
-            rec_t.append(t), rec_cmd.append(target), rec_act.append(actual)
-        anomaly = contacts or error > tracking_threshold
-        if detect and anomaly and stop_on_anomaly:
+        stop = detect and (bool(contacts) or error > tracking_threshold)
+        if k % RECORD_EVERY == 0 or k == steps or stop:
+            rec_t.append(t)
+            rec_cmd.append(target)
+            rec_act.append(actual)
+        if stop:
             cell.hold()
             result.status = "anomaly"
             result.stop_time = t
@@ -149,7 +151,6 @@ def track_path(cell: Cell, times: np.ndarray, positions: np.ndarray, *, detect: 
             result.reason = (f"contact of {contacts[0][0]} with the obstacle at {contacts[0][1].round(3).tolist()}"
                              if contacts else f"tracking error {error * 1000:.0f} mm above "
                              f"{tracking_threshold * 1000:.0f} mm")
-            rec_t.append(t), rec_cmd.append(target), rec_act.append(actual)
             cell.step(int(0.25 / cell.dt))  # let the stopped arm settle
             break
     result.times = np.array(rec_t)
