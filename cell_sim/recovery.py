@@ -47,6 +47,18 @@ class Planner(Protocol):
                  via_positions: np.ndarray) -> PlannedPath: ...
 
 
+def ask_planner(planner: Planner, method: str, query_times: np.ndarray, via_times: np.ndarray,
+                via_positions: np.ndarray) -> PlannedPath | Fault:
+    """The planner's path, or the Fault its failure is: no answer in time (recovery_timeout) or an
+    error reply (recovery_error)."""
+    try:
+        return planner(method, query_times, via_times, via_positions)
+    except ServiceUnavailableError as exc:
+        return Fault("recovery_timeout", str(exc))
+    except RobocellError as exc:
+        return Fault("recovery_error", f"{exc.code}: {exc}")
+
+
 def in_process_planner(skill) -> Planner:
     """Plan with lfd.skill.plan on a Skill held in this process."""
     from lfd.skill import plan
@@ -187,12 +199,9 @@ def recover(cell: Cell, planner: Planner, method: str, nominal_times: np.ndarray
 
     query = np.linspace(t_back, duration, QUERY_POINTS)
     started = time.perf_counter()
-    try:
-        path = planner(method, query, via.times, via.positions)
-    except ServiceUnavailableError as exc:
-        return _stopped(cell, outcome, Fault("recovery_timeout", str(exc)))
-    except RobocellError as exc:
-        return _stopped(cell, outcome, Fault("recovery_error", f"{exc.code}: {exc}"))
+    path = ask_planner(planner, method, query, via.times, via.positions)
+    if isinstance(path, Fault):
+        return _stopped(cell, outcome, path)
     timings["plan_s"] = time.perf_counter() - started
     outcome.path = path
     fault = check_path(cell, path.times, path.mean)

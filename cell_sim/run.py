@@ -2,23 +2,23 @@
 obstacle stops it. Transport-agnostic: the planner decides whether lfd runs in-process or over Zenoh."""
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from cell_sim import VIA_SOURCES
 from cell_sim.cell import GRASP_HANG, Cell
 from cell_sim.executor import Execution, Fault, check_path, track_path
-from cell_sim.recovery import (QUERY_POINTS, Planner, PlannedPath, Recovery,
+from cell_sim.recovery import (QUERY_POINTS, Planner, PlannedPath, Recovery, ask_planner,
                                corrective_via_points, geometric_via_points, recover)
 from cell_sim.scenario import Scenario
-from lfd.errors import InputError, RobocellError, ServiceUnavailableError
+from lfd.errors import InputError
 
 
 @dataclass
 class Nominal:
-    """The learned path executed as taught. status: completed | anomaly | fault."""
+    """The learned path executed as taught: the planned path and its execution (the execution's status:
+    completed | anomaly), or the fault that kept the arm at the grasp (no path, or a path refused)."""
 
     path: PlannedPath | None
     execution: Execution | None
@@ -37,7 +37,6 @@ class RunResult:
     via_source: str
     nominal: Nominal
     recovery: Recovery | None
-    timings: dict = field(default_factory=dict)
 
 
 def pick(cell: Cell, index: int) -> np.ndarray:
@@ -51,27 +50,22 @@ def pick(cell: Cell, index: int) -> np.ndarray:
     return cell.tool_position()
 
 
-def nominal_run(cell: Cell, planner: Planner, method: str, duration: float, *, stop_on_anomaly: bool = True
-                ) -> Nominal:
+def nominal_run(cell: Cell, planner: Planner, method: str, duration: float) -> Nominal:
     """Pick the scenario's object, carry it to the start of the learned mean path (the method's prior, no
     via-points) and execute that path."""
     start = pick(cell, cell.scenario.pick_index)
     query = np.linspace(0.0, duration, QUERY_POINTS)
-    try:
-        path = planner(method, query, np.zeros(0), np.zeros((0, 3)))
-    except ServiceUnavailableError as exc:
+    path = ask_planner(planner, method, query, np.zeros(0), np.zeros((0, 3)))
+    if isinstance(path, Fault):
         cell.hold()
-        return Nominal(None, None, fault=Fault("recovery_timeout", str(exc)))
-    except RobocellError as exc:
-        cell.hold()
-        return Nominal(None, None, fault=Fault("recovery_error", f"{exc.code}: {exc}"))
+        return Nominal(None, None, fault=path)
     fault = check_path(cell, path.times, path.mean)
     if fault is not None:
         cell.hold()
         return Nominal(path, None, fault=fault)
     if np.linalg.norm(path.mean[0] - start) > 0.002:  # the object lies a little off the taught start
         cell.move_to(path.mean[0], seconds=0.5)
-    execution = track_path(cell, path.times, path.mean, stop_on_anomaly=stop_on_anomaly)
+    execution = track_path(cell, path.times, path.mean)
     placed = False
     if execution.status == "completed":
         held = cell.held
@@ -97,15 +91,10 @@ def via_factory(source: str, cell: Cell, nominal: Nominal, rng: np.random.Genera
 def run_scenario(scenario: Scenario, planner: Planner, method: str, duration: float, *,
                  via_source: str = "geometry", seed: int = 0, gui: bool = False) -> RunResult:
     """The learned skill in ``scenario``: nominal run; if it stops on the obstacle, recovery."""
-    timings = {}
     with Cell(scenario, gui=gui) as cell:
-        started = time.perf_counter()
         nominal = nominal_run(cell, planner, method, duration)
-        timings["nominal_s"] = time.perf_counter() - started
         recovery = None
         if nominal.execution is not None and nominal.execution.status == "anomaly":
-            started = time.perf_counter()
             recovery = recover(cell, planner, method, nominal.path.times, nominal.path.mean, nominal.execution,
                                via_factory(via_source, cell, nominal, np.random.default_rng(seed)), duration)
-            timings["recovery_s"] = time.perf_counter() - started
-    return RunResult(scenario, method, via_source, nominal, recovery, timings)
+    return RunResult(scenario, method, via_source, nominal, recovery)
