@@ -8,7 +8,6 @@ attaches the object to the tool with a fixed constraint. Units: metres, radians,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,22 +38,16 @@ IK_POSITION_TOL = 2e-3          # a target counts as reached by IK within this d
 IK_AXIS_WEIGHT = 0.3            # weight of the tool-down axis error against the position error (per metre)
 
 
-@dataclass(frozen=True)
-class ToolState:
-    position: np.ndarray   # (3,) tool position, m
-    joints: np.ndarray     # (6,) arm joint angles, rad
-
-
 class Cell:
     """One PyBullet world (its own DIRECT or GUI connection) built from a Scenario."""
 
-    def __init__(self, scenario: Scenario, *, gui: bool = False, substeps: int = 1):
+    def __init__(self, scenario: Scenario, *, gui: bool = False):
         self.scenario = scenario
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         self._pb = _Bound(self.client)
         self._pb.setGravity(0, 0, -9.81)
         self._pb.setTimeStep(1.0 / PHYSICS_HZ)
-        self._pb.setPhysicsEngineParameter(numSubSteps=substeps, numSolverIterations=30)
+        self._pb.setPhysicsEngineParameter(numSubSteps=1, numSolverIterations=30)
         self.dt = 1.0 / PHYSICS_HZ
         self.time = 0.0
         self.table = self._box((0.6, 0.8, 0.05), (0.25, 0.0, -0.025), mass=0.0, color=(0.6, 0.45, 0.3, 1))
@@ -211,7 +204,7 @@ class Cell:
         q = self.joints()
         steps = max(1, int(round(seconds / self.dt)))
         for i in range(1, steps + 1):
-            s = _smoothstep(i / steps)
+            s = smoothstep(i / steps)
             if i % 4 == 1 or i == steps:
                 q, _ = self.solve_ik(start + s * (np.asarray(target) - start), q, iterations=20)
                 self.command_joints(q)
@@ -301,7 +294,7 @@ class _Bound:
         return call
 
 
-def _smoothstep(s: float) -> float:
-    """Minimum-jerk phase 0 -> 1."""
-    s = min(max(s, 0.0), 1.0)
+def smoothstep(s):
+    """Minimum-jerk phase 0 -> 1 of ``s`` (a number or an array), clipped to [0, 1] outside."""
+    s = np.clip(s, 0.0, 1.0)
     return s * s * s * (10 - 15 * s + 6 * s * s)

@@ -12,9 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cell_sim.cell import GRASP_TOOL_Z, HOME_JOINTS, Cell
+from cell_sim.cell import GRASP_TOOL_Z, HOME_JOINTS, Cell, smoothstep
 from cell_sim.executor import track_path
 from cell_sim.scenario import Scenario
+from lfd.errors import InputError
 
 RELEASE_TOOL_Z = 0.14        # tool height over the container when the object is let go, m
 DEMO_DURATION = (8.0, 10.5)  # s
@@ -46,11 +47,11 @@ def carry_path(start_xy, end_xy, duration: float, *, lift: float, bulge: float, 
     s = s + warp * np.sin(np.pi * s) * s * (1 - s)  # monotone for |warp| < 1
     r0, a0 = math.hypot(*start_xy), math.atan2(start_xy[1], start_xy[0])
     r1, a1 = math.hypot(*end_xy), math.atan2(end_xy[1], end_xy[0])
-    horizontal = _smoothstep((s - 0.12) / 0.76)
+    horizontal = smoothstep((s - 0.12) / 0.76)
     radius = r0 + (r1 - r0) * horizontal + bulge * np.sin(np.pi * horizontal)
     angle = a0 + (a1 - a0) * horizontal
-    rise = _smoothstep(s / 0.25)
-    fall = _smoothstep((s - 0.72) / 0.26)
+    rise = smoothstep(s / 0.25)
+    fall = smoothstep((s - 0.72) / 0.26)
     z = start_z + (lift - start_z) * rise + (end_z - lift) * fall
     return times, np.column_stack([radius * np.cos(angle), radius * np.sin(angle), z])
 
@@ -64,7 +65,8 @@ def demonstrate(cell: Cell, times: np.ndarray, path: np.ndarray, object_index: i
     cell.move_to(path[0], seconds=0.5)
     grasped = cell.grasp_nearest()
     if grasped is None:
-        raise RuntimeError(f"demonstrator could not grasp object {object_index} at {path[0]}")
+        raise InputError(f"demonstrator could not grasp object {object_index} at {np.round(path[0], 3).tolist()}",
+                         field="object_index", value=object_index)
     run = track_path(cell, times, path, detect=False)
     cell.release()
     cell.step(int(0.6 / cell.dt))
@@ -96,8 +98,8 @@ def corrective_path(times: np.ndarray, mean: np.ndarray, window: tuple[float, fl
     """The skill's mean path (N, 3) lifted to ``height`` m over ``window`` (t_in, t_out) s, with smooth
     ramps of ``ramp`` s before and after: the corrective demonstration a person gives over the obstacle."""
     t_in, t_out = window
-    up = _smoothstep((times - (t_in - ramp)) / ramp)
-    down = 1.0 - _smoothstep((times - t_out) / ramp)
+    up = smoothstep((times - (t_in - ramp)) / ramp)
+    down = 1.0 - smoothstep((times - t_out) / ramp)
     weight = np.minimum(up, down)
     out = mean.copy()
     out[:, 2] = np.maximum(mean[:, 2], mean[:, 2] + (height - mean[:, 2]) * weight)
@@ -107,8 +109,3 @@ def corrective_path(times: np.ndarray, mean: np.ndarray, window: tuple[float, fl
 def _resample_indices(times: np.ndarray, hz: float) -> np.ndarray:
     grid = np.arange(times[0], times[-1], 1.0 / hz)
     return np.unique(np.append(np.searchsorted(times, grid), len(times) - 1))
-
-
-def _smoothstep(s):
-    s = np.clip(s, 0.0, 1.0)
-    return s * s * s * (10 - 15 * s + 6 * s * s)
