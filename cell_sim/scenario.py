@@ -78,8 +78,7 @@ class Scenario:
     name: str = "default"
     objects: tuple[tuple[float, float], ...] = DEFAULT_OBJECTS
     container: tuple[float, float] = CONTAINER_CENTRE
-    obstacle: Obstacle | None = field(default_factory=lambda: Obstacle(position=_default_obstacle_xy(),
-                                                                          yaw=_default_obstacle_yaw()))
+    obstacle: Obstacle | None = field(default_factory=lambda: default_obstacle())
     pick_index: int = 0
 
     def __post_init__(self):
@@ -122,7 +121,7 @@ class Scenario:
         if "container" in data:
             kwargs["container"] = _as_tuple("container", data["container"])
         if "pick_index" in data:
-            kwargs["pick_index"] = int(data["pick_index"])
+            kwargs["pick_index"] = _as_index("pick_index", data["pick_index"])
         if "obstacle" in data:
             kwargs["obstacle"] = _obstacle_from_dict(data["obstacle"])
         return cls(**kwargs)
@@ -148,7 +147,7 @@ def with_overrides(scenario: Scenario, *, obstacle_position=None, obstacle_size=
         return scenario.without_obstacle()
     if obstacle_position is None and obstacle_size is None and obstacle_yaw is None:
         return scenario
-    base = scenario.obstacle or Obstacle(position=_default_obstacle_xy(), yaw=_default_obstacle_yaw())
+    base = scenario.obstacle or default_obstacle()
     obstacle = Obstacle(
         position=tuple(map(float, obstacle_position)) if obstacle_position is not None else base.position,
         size=tuple(map(float, obstacle_size)) if obstacle_size is not None else base.size,
@@ -197,13 +196,10 @@ def _clear_of_cell_furniture(obstacle: Obstacle, margin: float = 0.05) -> bool:
     return bool(np.all(np.hypot(gap[:, 0], gap[:, 1]) > radii + margin))
 
 
-def _default_obstacle_xy() -> tuple[float, float]:
-    xy, _ = route_point(0.5)
-    return (round(xy[0], 4), round(xy[1], 4))
-
-
-def _default_obstacle_yaw() -> float:
-    return round(route_point(0.5)[1], 4)
+def default_obstacle() -> Obstacle:
+    """The paper's box across the middle of the taught route, turned to it."""
+    xy, yaw = route_point(0.5)
+    return Obstacle(position=(round(xy[0], 4), round(xy[1], 4)), yaw=round(yaw, 4))
 
 
 def _to_box_frame(points_xy: np.ndarray, centre, yaw: float) -> np.ndarray:
@@ -224,7 +220,7 @@ def _obstacle_from_dict(data) -> Obstacle | None:
                          value=data[unknown[0]])
     return Obstacle(position=_as_tuple("obstacle.position", data["position"]),
                     size=_as_tuple("obstacle.size", data.get("size", DEFAULT_OBSTACLE_SIZE)),
-                    yaw=float(data.get("yaw", 0.0)))
+                    yaw=_as_number("obstacle.yaw", data.get("yaw", 0.0)))
 
 
 def _as_tuple(name: str, value) -> tuple[float, ...]:
@@ -232,6 +228,18 @@ def _as_tuple(name: str, value) -> tuple[float, ...]:
         return tuple(float(v) for v in value)
     except (TypeError, ValueError):
         raise InputError(f"{name} must be a list of numbers, got {describe(value)}", field=name, value=value)
+
+
+def _as_number(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{name} must be a number, got {describe(value)}", field=name, value=value)
+    return float(value)
+
+
+def _as_index(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not float(value).is_integer():
+        raise InputError(f"{name} must be a whole number, got {describe(value)}", field=name, value=value)
+    return int(value)
 
 
 def _check_vector(name: str, value, length: int) -> None:

@@ -75,6 +75,9 @@ def test_scenario_round_trips_through_json(tmp_path):
     ({"obstacle": {"position": [0.4, 0.0], "colour": "red"}}, "obstacle.colour"),
     ({"objects": []}, "objects"),
     ({"pick_index": 9}, "pick_index"),
+    ({"pick_index": "first"}, "pick_index"),
+    ({"pick_index": 1.5}, "pick_index"),
+    ({"obstacle": {"position": [0.4, 0.0], "yaw": "north"}}, "obstacle.yaw"),
     ({"container": [0.3]}, "container"),
     ({"wheels": 4}, "wheels"),
 ])
