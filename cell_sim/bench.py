@@ -17,8 +17,7 @@ from cell_sim.recovery import RAMP, in_process_planner, obstacle_window
 from cell_sim.run import run_scenario
 from cell_sim.scenario import Scenario, generate_scenario
 from cell_sim.story import SKILL_DURATION
-
-BENCH_METHODS = ("mpgpr", "promp", "kmp", "gmr")
+from lfd.skill import METHODS as BENCH_METHODS
 DEFAULT_SEED_START = 1000
 
 

@@ -9,6 +9,7 @@ from robocell.commands.output import write_json
 
 def register_bench(bench_sub) -> None:
     from cell_sim import VIA_SOURCES
+    from schemas import METHOD_NAMES
 
     parser = bench_sub.add_parser("cell", help="recovery success in generated cell scenarios, per method")
     parser.add_argument("--seeds", type=int, default=10, help="number of generated scenarios (default 10)")
@@ -16,7 +17,7 @@ def register_bench(bench_sub) -> None:
                         help="first scenario seed (default 1000: a range the code was not tuned on)")
     parser.add_argument("--via", choices=VIA_SOURCES, default="geometry",
                         help="where the via-points come from (default geometry)")
-    parser.add_argument("--methods", default="mpgpr,promp,kmp,gmr", help="comma-separated methods")
+    parser.add_argument("--methods", default=",".join(METHOD_NAMES), help="comma-separated methods (default %(default)s)")
     parser.add_argument("--json", default=None, metavar="OUT", help="write the figures and every run as JSON")
     parser.set_defaults(func=run)
 
