@@ -152,9 +152,7 @@ def test_compose_command_lines_parse_with_the_robocell_cli(resolved, service):
     command = resolved["services"][service]["command"]
     assert command[0] == "robocell"
     parser = build_parser()
-    commands = subcommands(parser)
-    if command[1] not in commands:  # modules register lazily; a missing one is not this test's subject
-        pytest.skip(f"`robocell {command[1]}` is not built yet")
+    assert command[1] in subcommands(parser), f"compose runs `robocell {command[1]}`, which the CLI does not have"
     args = parser.parse_args(command[1:])
     assert args.zenoh_config == f"/etc/robocell/{SERVICE_IDENTITY[service]}.json5"
     if service == "sim":  # the demo joins the compose router, it starts no stack of its own
