@@ -301,6 +301,11 @@ class MPGPRPosterior:
         t_arr, y, cov = check_model_via_points(self.prior, [t], np.reshape(position, (1, -1)),
                                          None if covariance is None else np.reshape(covariance, (1, self._d, self._d))
                                          if np.ndim(covariance) >= 2 else covariance)
+        return self._add_checked(t_arr, y, cov)
+
+    def _add_checked(self, t_arr: np.ndarray, y: np.ndarray, cov: np.ndarray) -> "MPGPRPosterior":
+        """:meth:`add_via_point` on one via-point checked by check_model_via_points: t_arr (1,), y (1, D),
+        cov (1, D, D). Only its time against the earlier via-points is checked here."""
         if self.n_via and np.min(np.abs(self.via_times - t_arr[0])) <= 1e-9 * max(1.0, self.prior.duration):
             j = int(np.argmin(np.abs(self.via_times - t_arr[0])))
             raise ViaPointError(f"via-points {j} and {self.n_via} are at the same time t = {float(t_arr[0])!r} s",
@@ -321,7 +326,7 @@ class MPGPRPosterior:
             raise ModelError(f"via-point at t = {t_arr[0]!r} s makes the via-point covariance singular; give it a "
                              "larger covariance", field="via_points.covariance", value=cov[0].tolist()) from None
         w2 = _lower_solve(l22, k_new_q - l21 @ w)
-        residual = y[0] - prior_mean(self.prior, t_arr)[0]
+        residual = y[0] - gmr_mean(self.prior.gmm, t_arr, h_new)[0]
         alpha2 = _lower_solve(l22, residual - l21 @ alpha)
         self._reserve(n + d)
         self._chol[n:n + d, :n] = l21
@@ -354,10 +359,10 @@ class MPGPRPosterior:
         self._chol, self._w, self._alpha, self._h_v = chol, w, alpha, h_v
 
     def add_via_points(self, times, positions, covariances=None) -> "MPGPRPosterior":
-        """Add several via-points one after the other (validated together first). Returns self."""
+        """Add several via-points one after the other (validated together, once). Returns self."""
         times, positions, covs = check_model_via_points(self.prior, times, positions, covariances, require=False)
-        for t, y, c in zip(times, positions, covs):
-            self.add_via_point(t, y, c)
+        for j in range(times.size):
+            self._add_checked(times[j:j + 1], positions[j:j + 1], covs[j:j + 1])
         return self
 
     def predict(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

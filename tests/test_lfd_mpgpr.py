@@ -183,7 +183,13 @@ def test_via_point_errors():
         posterior.add_via_point(2.0, [1.0, 1.0])
     with pytest.raises(ViaPointError, match="same time"):
         condition_batch(prior, [1.0], [1.0, 1.0], np.zeros((2, 2)))
-    assert posterior.n_via == 1  # the rejected points left the factorisation untouched
+    # The rejected points left the factorisation untouched: it equals one built from the accepted point alone.
+    assert posterior.n_via == 1
+    with pytest.raises(ViaPointError, match="same time"):
+        posterior.add_via_points([2.0], [[1.0, 1.0]])
+    alone = MPGPRPosterior(prior, np.linspace(0, 5, 10)).add_via_point(2.0, [0.0, 0.0])
+    np.testing.assert_array_equal(posterior.mean, alone.mean)
+    np.testing.assert_array_equal(posterior.covariance, alone.covariance)
     with pytest.raises(InputError, match="one kernel per GMM component"):
         make_prior(prior.gmm, 5.0, ["se"])
 
