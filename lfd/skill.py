@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -14,7 +15,7 @@ from lfd.align import AlignedDemos, align_demos, time_grid
 from lfd.demos import Demo, check_demos
 from lfd.errors import InputError
 from lfd.gmm import GMM, fit_gmm, gmr
-from lfd.kmp import kmp_condition_batch, kmp_fit, kmp_predict
+from lfd.kmp import KMPModel, kmp_condition_batch, kmp_fit, kmp_predict
 from lfd.mpgpr import (MPGPRPrior, check_model_via_points, condition_checked, fit_hyperparameters, make_prior,
                        prior_marginal_covariances, prior_mean)
 from lfd.promp import ProMPModel, fit_promp, promp_condition, promp_predict
@@ -52,6 +53,14 @@ class Skill:
 
     def grid(self) -> np.ndarray:
         return time_grid(self.duration, self.n_points)
+
+    @cached_property
+    def kmp(self) -> KMPModel:
+        """The KMP baseline: its reference database is the GMR of the prior's GMM on :meth:`grid`. Built on
+        first use and kept (two inversions of an N D x N D matrix that every KMP plan would repeat)."""
+        grid = self.grid()
+        reference = gmr(self.prior.gmm, grid)
+        return kmp_fit(grid, reference.mean, reference.covariance)
 
     def to_dict(self) -> dict:
         """Plain JSON types only; inverse of :meth:`from_dict`."""
@@ -167,11 +176,7 @@ def plan(skill: Skill, method: str, query_times, via_times=(), via_positions=(),
         model = promp_condition(skill.promp, t_v, y_v, s_v) if t_v.size else skill.promp
         mean, cov = promp_predict(model, query)
     elif method == "kmp":
-        grid = skill.grid()
-        reference = gmr(skill.prior.gmm, grid)
-        model = kmp_fit(grid, reference.mean, reference.covariance)
-        if t_v.size:
-            model = kmp_condition_batch(model, t_v, y_v, s_v)
+        model = kmp_condition_batch(skill.kmp, t_v, y_v, s_v) if t_v.size else skill.kmp
         mean, cov = kmp_predict(model, query)
     else:
         result = gmr(skill.prior.gmm, query)
