@@ -7,9 +7,9 @@ from lfd.demos import load_demo_dir
 from lfd.errors import InputError
 from schemas import Demonstration
 from services.convert import demonstration_of
-from services.mcap_files import iter_bag
+from services.mcap_files import iter_bag, schema_name_of
 
-DEMO_SCHEMA = "robocell.Demonstration"
+DEMO_SCHEMA = schema_name_of(Demonstration)
 
 
 def demonstrations_from_path(path: str | Path, skill: str) -> list[Demonstration]:

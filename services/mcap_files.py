@@ -5,10 +5,11 @@ Every channel carrying a robocell message has a ``jsonschema`` schema (the messa
 """
 from __future__ import annotations
 
+import functools
 import json
 import time
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO, Callable, Iterator
 
 from mcap.reader import make_reader
 from mcap.writer import Writer
@@ -34,7 +35,14 @@ SAMPLE_SCHEMA = {
 }
 
 
+def schema_name_of(cls: type[Message]) -> str:
+    """The MCAP schema name of a message class's channels, e.g. ``robocell.Demonstration``."""
+    return f"robocell.{cls.__name__}"
+
+
+@functools.cache
 def _schema_bytes(cls: type[Message]) -> bytes:
+    # pydantic builds the JSON Schema anew on every call (0.5-1 ms): once per class is enough.
     return json.dumps(cls.model_json_schema()).encode()
 
 
@@ -53,31 +61,35 @@ class McapLog:
         self._sequence = 0
         self.count = 0
 
-    def _schema_id(self, name: str, data: bytes) -> int:
-        if name not in self._schemas:
-            self._schemas[name] = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
-        return self._schemas[name]
-
-    def _channel_id(self, topic: str, schema_name: str | None, schema_data: bytes | None, encoding: str) -> int:
-        if topic not in self._channels:
-            schema_id = 0 if schema_name is None else self._schema_id(schema_name, schema_data)
-            self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding=encoding,
-                                                                  schema_id=schema_id)
-        return self._channels[topic]
+    def _channel_id(self, topic: str, encoding: str, schema_name: str | None = None,
+                    schema_data: Callable[[], bytes] | None = None) -> int:
+        """The topic's channel, registered (with its schema) on first use; ``schema_data`` is called
+        only then, so that a message or sample on a known topic costs no schema serialisation."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            schema_id = 0
+            if schema_name is not None:
+                if schema_name not in self._schemas:
+                    self._schemas[schema_name] = self._writer.register_schema(name=schema_name, encoding="jsonschema",
+                                                                              data=schema_data())
+                schema_id = self._schemas[schema_name]
+            channel = self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding=encoding,
+                                                                            schema_id=schema_id)
+        return channel
 
     def log(self, topic: str, message: Message | bytes, log_time_ns: int | None = None, *,
             encoding: str = "json") -> None:
         if isinstance(message, Message):
-            name = f"robocell.{type(message).__name__}"
-            channel = self._channel_id(topic, name, _schema_bytes(type(message)), "json")
+            cls = type(message)
+            channel = self._channel_id(topic, "json", schema_name_of(cls), lambda: _schema_bytes(cls))
             data = message.to_payload()
         else:
-            channel = self._channel_id(topic, None, None, encoding)
+            channel = self._channel_id(topic, encoding)
             data = bytes(message)
         self.log_raw(channel, data, log_time_ns)
 
     def log_json(self, topic: str, schema_name: str, schema: dict, record: dict, log_time_ns: int) -> None:
-        channel = self._channel_id(topic, schema_name, json.dumps(schema).encode(), "json")
+        channel = self._channel_id(topic, "json", schema_name, lambda: json.dumps(schema).encode())
         self.log_raw(channel, json.dumps(record).encode(), log_time_ns)
 
     def log_raw(self, channel: int, data: bytes, log_time_ns: int | None) -> None:
@@ -141,7 +153,7 @@ def read_demo_mcap(path: str | Path) -> Demonstration:
     raise InputError(f"{path.name} has no {DEMO_TOPIC} message", field="file", value=str(path))
 
 
-#: Message class of each kind of key (second chunk after robocell/<cell>/), for typed bag channels.
+#: Message class of each kind of key (the first chunk after robocell/<cell>/), for typed bag channels.
 MESSAGE_OF_KEY_KIND: dict[str, type[Message]] = {
     "demos": Demonstration,
     "skills": SkillModel,
