@@ -10,7 +10,7 @@ from typing import Annotated, Any, ClassVar, Literal, get_args
 import numpy as np
 from pydantic import Field, StringConstraints, field_validator, model_validator
 
-from lfd.errors import InputError, ViaPointError
+from lfd.errors import InputError, RobocellError, ViaPointError, describe
 from schemas import limits
 from schemas.base import (Matrix, Message, Metadata, Name, Text, Times, Vector, check_finite_tree,
                           check_increasing, check_rows)
@@ -311,8 +311,6 @@ class ErrorReply(Message):
     @classmethod
     def from_exception(cls, exc: BaseException) -> "ErrorReply":
         """ErrorReply of any exception; RobocellErrors keep their code, field and value."""
-        from lfd.errors import RobocellError, describe
-
         if isinstance(exc, RobocellError):
             value = None if exc.value is None else describe(exc.value, limit=200)
             return cls(code=exc.code, message=exc.message[: 4 * limits.MAX_TEXT_CHARS],
