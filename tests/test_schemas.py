@@ -218,8 +218,12 @@ def test_method_names_are_lfds():
 
 
 def test_limits_table_lists_every_bound():
-    names = {row[0] for row in limits.limits_table()}
-    assert {"MAX_PAYLOAD_BYTES", "MAX_SAMPLES_PER_DEMO", "MAX_DEMOS_PER_SKILL", "MAX_VIA_POINTS"} <= names
+    rows = limits.limits_table()
+    names = [row[0] for row in rows]
+    assert len(names) == len(set(names))
+    assert set(names) == {name for name in vars(limits) if name.isupper()}
+    for name, value, description in rows:
+        assert value == getattr(limits, name) and description, name
 
 
 # -- generated input --------------------------------------------------------------------------------
