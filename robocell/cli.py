@@ -1,8 +1,8 @@
 """The `robocell` command: one subcommand module per concern under robocell/commands/.
 
 Each module exposes ``register(subparsers)``, which adds its parser(s) and sets ``func`` to a callable
-taking the parsed namespace and returning an exit code. Modules are imported lazily by name so that a
-command's heavy imports (pybullet, zenoh) cost nothing to the others.
+taking the parsed namespace and returning an exit code. Every module is imported to build the parser, so
+each keeps its heavy imports (pybullet, zenoh) inside the functions that run a command.
 """
 from __future__ import annotations
 
@@ -12,17 +12,8 @@ import sys
 
 from lfd.errors import RobocellError
 
-# Subcommand -> module under robocell.commands that registers it.
-COMMAND_MODULES = {
-    "bench": "bench",
-    "up": "services_cmd",
-    "serve": "services_cmd",
-    "import": "services_cmd",
-    "record": "services_cmd",
-    "train": "services_cmd",
-    "recover": "services_cmd",
-    "demo": "demo",
-}
+# Modules under robocell.commands, each registering its subcommands (`robocell --help` lists them).
+COMMAND_MODULES = ("bench", "services_cmd", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,14 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Learn robot anomaly-recovery skills (MP-GPR) from a few demonstrations and serve recovery "
                     "paths over Zenoh.")
     sub = parser.add_subparsers(dest="command", required=True)
-    for module_name in dict.fromkeys(COMMAND_MODULES.values()):
-        try:
-            module = importlib.import_module(f"robocell.commands.{module_name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"robocell.commands.{module_name}":
-                raise
-            continue  # command not built yet
-        module.register(sub)
+    for module_name in COMMAND_MODULES:
+        importlib.import_module(f"robocell.commands.{module_name}").register(sub)
     return parser
 
 

@@ -11,10 +11,4 @@ def register(sub) -> None:
     parser = sub.add_parser("bench", help="run a benchmark and print its figures")
     bench_sub = parser.add_subparsers(dest="bench", required=True)
     for name in BENCH_MODULES:
-        try:
-            module = importlib.import_module(f"robocell.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"robocell.commands.{name}":
-                raise
-            continue
-        module.register_bench(bench_sub)
+        importlib.import_module(f"robocell.commands.{name}").register_bench(bench_sub)
