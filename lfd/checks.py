@@ -80,5 +80,14 @@ def checked_positive(field: str, value: object, *, allow_zero: bool = False) -> 
     return number
 
 
+def checked_query_times(value: object) -> np.ndarray:
+    """Times to evaluate a trajectory at, as a non-empty (N,) float64 array of finite seconds, or InputError."""
+    times = np.asarray(value, dtype=float).reshape(-1)
+    if times.size == 0 or not np.all(np.isfinite(times)):
+        raise InputError("query times must be a non-empty array of finite seconds", field="query_times",
+                         value=describe(times.tolist()))
+    return times
+
+
 def _shape_text(shape: Sequence[int | None]) -> str:
     return "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"

@@ -22,6 +22,7 @@ from scipy.linalg import cho_solve, solve_triangular
 from scipy.linalg.lapack import dtrtrs
 from scipy.optimize import minimize
 
+from lfd.checks import checked_query_times
 from lfd.errors import InputError, ModelError, ViaPointError, describe
 from lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
 from lfd.kernels import kernel, kernel_and_derivative, parse_kernel
@@ -251,10 +252,7 @@ class MPGPRPosterior:
 
     def __init__(self, prior: MPGPRPrior, query_times: np.ndarray):
         self.prior = prior
-        self.query_times = np.asarray(query_times, float).reshape(-1)
-        if self.query_times.size == 0 or not np.all(np.isfinite(self.query_times)):
-            raise InputError("query times must be a non-empty array of finite seconds", field="query_times",
-                             value=describe(self.query_times.tolist()))
+        self.query_times = checked_query_times(query_times)
         d = prior.n_outputs
         self._d = d
         self._h_q = gmr_responsibilities(prior.gmm, self.query_times)

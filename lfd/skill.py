@@ -12,6 +12,7 @@ from functools import cached_property
 import numpy as np
 
 from lfd.align import AlignedDemos, align_demos, time_grid
+from lfd.checks import checked_query_times
 from lfd.demos import Demo, check_demos
 from lfd.errors import InputError
 from lfd.gmm import GMM, fit_gmm, gmr
@@ -160,10 +161,7 @@ def plan(skill: Skill, method: str, query_times, via_times=(), via_positions=(),
     GMR cannot pass through via-points: it ignores them (that is its row in the comparison).
     """
     check_method(method)
-    query = np.asarray(query_times, float).reshape(-1)
-    if query.size == 0 or not np.all(np.isfinite(query)):
-        raise InputError("query times must be a non-empty array of finite seconds", field="query_times",
-                         value=query.size)
+    query = checked_query_times(query_times)
     t_v, y_v, s_v = check_model_via_points(skill.prior, via_times, via_positions, via_covariances, require=False)
     if method == "mpgpr":
         # A one-shot request needs one solve and the per-time blocks only; MPGPRPosterior is for adding
