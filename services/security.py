@@ -28,14 +28,15 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import zenoh
+
 from lfd.errors import InputError, RobocellError, describe
-from services.zenoh_session import DEFAULT_CELL, Keys
+from services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, Keys
 
 #: Client identities, each a username, a certificate common name and a config file name.
 IDENTITIES = ("store", "learner", "recovery", "cell")
 #: Every config file the layouts use: the router's plus one per identity.
 CONFIG_NAMES = ("router",) + IDENTITIES
-DEFAULT_PORT = 7447
 #: The docker-compose layout (deploy/docker-compose.yml mounts the certs and configs here).
 DEPLOY_CERT_DIR = "/etc/robocell/certs"
 DEPLOY_ROUTER_HOST = "router"
@@ -327,14 +328,12 @@ def resolve_password(reference: str) -> str:
     return password
 
 
-def load_zenoh_config(path: str | Path):
-    """Load a Zenoh config file and resolve its password reference; returns a ``zenoh.Config``.
+def load_zenoh_config(path: str | Path) -> zenoh.Config:
+    """Load a Zenoh config file and resolve its password reference.
 
     Use this, not ``zenoh.Config.from_file``, for every ``--zenoh-config FILE``: it is the same
     call for configs without authentication.
     """
-    import zenoh
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"zenoh config file {str(path)!r} does not exist", field="zenoh_config",
@@ -350,14 +349,13 @@ def load_zenoh_config(path: str | Path):
     return config
 
 
-def open_secure_router(cert_dir: str | Path, port: int, *, cell: str = DEFAULT_CELL):
+def open_secure_router(cert_dir: str | Path, port: int, *,
+                       cell: str = DEFAULT_CELL) -> tuple[zenoh.Session, dict[str, Path]]:
     """Open the embedded router (a Python Zenoh session in router mode) with the secure config.
 
     Writes the layout's configs (see :func:`secure_configs`) and returns ``(session, paths)``; the
     caller closes the session.
     """
-    import zenoh
-
     paths = secure_configs(cert_dir, port, cell=cell)
     return zenoh.open(load_zenoh_config(paths["router"])), paths
 

@@ -13,6 +13,8 @@ import zenoh
 from lfd.errors import InputError, ServiceUnavailableError
 
 DEFAULT_CELL = "cell1"
+#: Port of the router `robocell up` runs and clients connect to by default (Zenoh's own default).
+DEFAULT_PORT = 7447
 #: The services, by the name their liveliness token and `robocell serve` use.
 SERVICE_NAMES = ("skill_store", "learner", "recovery")
 
@@ -70,20 +72,15 @@ def open_session(config: zenoh.Config, timeout: float = 30.0) -> zenoh.Session:
             time.sleep(0.1)
 
 
-def router_config(listen_endpoint: str, config_file: str | Path | None = None) -> zenoh.Config:
-    """Config of an embedded router listening on ``listen_endpoint`` only."""
-    config = zenoh_config(config_file, listen=[listen_endpoint], mode="router")
-    if config_file is None:
-        config.insert_json5("scouting/gossip/enabled", "false")
-    return config
+def open_router(listen_endpoint: str) -> zenoh.Session:
+    """Open a Zenoh session in router mode listening on ``listen_endpoint`` only (e.g. ``tcp/127.0.0.1:7447``).
 
-
-def open_router(listen_endpoint: str, config_file: str | Path | None = None) -> zenoh.Session:
-    """Open a Zenoh session in router mode on ``listen_endpoint`` (e.g. ``tcp/127.0.0.1:7447``).
-
-    This is the embedded router of tests, `robocell up` and the cell demo.
+    This is the embedded router of tests, `robocell up` and the cell demo (the secure one is
+    services.security.open_secure_router).
     """
-    return zenoh.open(router_config(listen_endpoint, config_file))
+    config = zenoh_config(listen=[listen_endpoint], mode="router")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    return zenoh.open(config)
 
 
 def loopback_endpoint(port: int) -> str:
