@@ -8,18 +8,14 @@ from pathlib import Path
 
 from robocell.commands.output import prepare_output, write_json
 
-DEFAULT_PORT = 7447
 DEFAULT_DATA_DIR = "robocell-data"
 
 
 def _default_endpoint() -> str:
-    return f"tcp/127.0.0.1:{DEFAULT_PORT}"
+    """Where `robocell up` listens by default."""
+    from services.zenoh_session import DEFAULT_PORT, loopback_endpoint
 
-
-def _zenoh_options(parser) -> None:
-    from services.zenoh_session import add_zenoh_arguments
-
-    add_zenoh_arguments(parser)
+    return loopback_endpoint(DEFAULT_PORT)
 
 
 @contextmanager
@@ -66,20 +62,17 @@ def cmd_up(args) -> int:
 
 
 def cmd_serve(args) -> int:
-    from services.launcher import make_service
-    from services.runtime import run_until_signalled
     import logging
 
+    from services.launcher import make_service
+    from services.runtime import run_until_signalled
     from services.zenoh_session import config_from_args
 
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {args.service} %(levelname)s %(message)s")
-    from threadpoolctl import threadpool_limits
-
     config = config_from_args(args, default_connect=_default_endpoint())
     data_dir = Path(args.data_dir)
-    with threadpool_limits(limits=1):  # small matrices, several services per machine: one BLAS thread each
-        return run_until_signalled(lambda session: make_service(args.service, session, args.cell, data_dir,
-                                                                retrain_interval=args.retrain_interval), config)
+    return run_until_signalled(lambda session: make_service(args.service, session, args.cell, data_dir,
+                                                            retrain_interval=args.retrain_interval), config)
 
 
 # -- import / record --------------------------------------------------------------------------------
@@ -124,11 +117,11 @@ def cmd_train(args) -> int:
     from schemas import TrainRequest
     from services.client import RobocellClient
 
-    names = args.kernel or ["matern52"]
-    kernels = names[0] if len(names) == 1 else names
-    request = TrainRequest.from_data({"skill": args.skill, "n_components": args.components, "kernels": kernels,
-                                      "duration": args.duration, "n_points": args.n_points,
-                                      "fit_hyperparameters": not args.no_fit, "seed": args.seed})
+    data = {"skill": args.skill, "n_components": args.components, "duration": args.duration,
+            "n_points": args.n_points, "fit_hyperparameters": not args.no_fit, "seed": args.seed}
+    if args.kernel:  # else the request's default kernel
+        data["kernels"] = args.kernel[0] if len(args.kernel) == 1 else args.kernel
+    request = TrainRequest.from_data(data)
     with _session(args) as session:
         print(f"training {args.skill}...", file=sys.stderr, flush=True)
         reply = RobocellClient(session, args.cell).train(request, timeout=args.timeout)
@@ -200,12 +193,14 @@ def plot_recovery(path, request, out: str) -> None:
 # -- registration -----------------------------------------------------------------------------------
 def register(sub) -> None:
     from schemas import METHOD_NAMES as methods
-    from services.zenoh_session import SERVICE_NAMES
+    from schemas import RecoveryRequest, TrainRequest
+    from services.client import TRAIN_TIMEOUT_S
+    from services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, SERVICE_NAMES, add_zenoh_arguments
 
     up = sub.add_parser("up", help="embedded Zenoh router + the three services as processes (Ctrl-C stops all)")
     up.add_argument("--data-dir", default=DEFAULT_DATA_DIR, help=f"store data and logs (default ./{DEFAULT_DATA_DIR})")
     up.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"router port on 127.0.0.1 (default {DEFAULT_PORT})")
-    up.add_argument("--cell", default="cell1")
+    up.add_argument("--cell", default=DEFAULT_CELL, help=f"cell id in every key expression (default {DEFAULT_CELL})")
     up.add_argument("--secure", action="store_true", help="TLS, user/password and access control (services.security)")
     up.add_argument("--retrain-interval", type=float, default=None, metavar="S",
                     help="learner retrains skills with new demonstrations every S seconds")
@@ -216,44 +211,51 @@ def register(sub) -> None:
     serve.add_argument("--data-dir", default=str(Path(DEFAULT_DATA_DIR) / "store"), help="skill store data directory")
     serve.add_argument("--retrain-interval", type=float, default=None, metavar="S",
                        help="learner: retrain skills with new demonstrations every S seconds")
-    _zenoh_options(serve)
+    add_zenoh_arguments(serve)
     serve.set_defaults(func=cmd_serve)
 
     imp = sub.add_parser("import", help="send demonstrations (CSV directory or MCAP file) to the skill store")
     imp.add_argument("path", help="directory of t,x,y,z CSV files, or an .mcap file")
     imp.add_argument("--skill", required=True)
     imp.add_argument("--no-ack", action="store_true", help="plain puts, no acknowledgement")
-    _zenoh_options(imp)
+    add_zenoh_arguments(imp)
     imp.set_defaults(func=cmd_import)
 
     rec = sub.add_parser("record", help="record matching Zenoh traffic to MCAP until stopped")
     rec.add_argument("--out", required=True, help="output .mcap file")
     rec.add_argument("--key", default=None, help="key expression (default robocell/<cell>/**)")
     rec.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    _zenoh_options(rec)
+    add_zenoh_arguments(rec)
     rec.set_defaults(func=cmd_record)
 
     train = sub.add_parser("train", help="train a new model version of a skill from its stored demonstrations")
     train.add_argument("skill")
-    train.add_argument("--components", type=int, default=4, help="GMM components K (default 4)")
+    defaults = {name: field.default for name, field in TrainRequest.model_fields.items()}  # one place: the schema
+    train.add_argument("--components", type=int, default=defaults["n_components"],
+                       help=f"GMM components K (default {defaults['n_components']})")
     train.add_argument("--kernel", action="append", default=None,
-                       help="kernel name (se, matern12/32/52, matern:<nu>); once, or once per component")
+                       help="kernel name (se, matern12/32/52, matern:<nu>); once, or once per component "
+                            f"(default {defaults['kernels']})")
     train.add_argument("--duration", type=float, default=None, help="aligned duration in s (default: reference demo)")
-    train.add_argument("--n-points", type=int, default=100, help="alignment grid length (default 100)")
+    train.add_argument("--n-points", type=int, default=defaults["n_points"],
+                       help=f"alignment grid length (default {defaults['n_points']})")
     train.add_argument("--no-fit", action="store_true", help="skip the hyperparameter fit")
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the learner")
-    _zenoh_options(train)
+    train.add_argument("--seed", type=int, default=defaults["seed"])
+    train.add_argument("--timeout", type=float, default=TRAIN_TIMEOUT_S,
+                       help=f"seconds to wait for the learner (default {TRAIN_TIMEOUT_S:g})")
+    add_zenoh_arguments(train)
     train.set_defaults(func=cmd_train)
 
     recover = sub.add_parser("recover", help="ask the recovery service for a path through via-points")
     recover.add_argument("skill")
     recover.add_argument("--via", action="append", default=[], metavar="T,X,Y,Z", help="a via-point (repeatable)")
-    recover.add_argument("--method", choices=methods, default="mpgpr")
-    recover.add_argument("--n-points", type=int, default=100)
+    defaults = {name: field.default for name, field in RecoveryRequest.model_fields.items()}
+    recover.add_argument("--method", choices=methods, default=defaults["method"])
+    recover.add_argument("--n-points", type=int, default=defaults["n_points"],
+                         help=f"query grid length (default {defaults['n_points']})")
     recover.add_argument("--version", type=int, default=None, help="model version (default latest)")
     recover.add_argument("--plot", default=None, metavar="OUT.png")
     recover.add_argument("--json", default=None, metavar="OUT.json")
-    _zenoh_options(recover)
+    add_zenoh_arguments(recover)
     recover.set_defaults(func=cmd_recover)
 
