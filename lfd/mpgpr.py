@@ -26,7 +26,7 @@ from lfd.checks import checked_query_times
 from lfd.errors import InputError, ModelError, ViaPointError, describe
 from lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
 from lfd.kernels import kernel, kernel_and_derivative, parse_kernel
-from lfd.viapoints import check_via_points
+from lfd.viapoints import block_diagonal, check_via_points
 
 LOG_2PI = np.log(2.0 * np.pi)
 
@@ -419,7 +419,7 @@ def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: 
     d = prior.n_outputs
     h_v = gmr_responsibilities(prior.gmm, t_v)
     h_q = gmr_responsibilities(prior.gmm, t_q)
-    a = _blocks(_component_scalars(prior, h_v, t_v, h_v, t_v), prior.conditional) + _block_diag(s_v)
+    a = _blocks(_component_scalars(prior, h_v, t_v, h_v, t_v), prior.conditional) + block_diagonal(s_v)
     k_vq = _blocks(_component_scalars(prior, h_v, t_v, h_q, t_q), prior.conditional)
     try:
         chol = np.linalg.cholesky(a)
@@ -432,11 +432,3 @@ def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: 
     vv = v.reshape(v.shape[0], t_q.size, d)
     cov = np.einsum("nk,kab->nab", h_q ** 2, prior.conditional) - np.einsum("sna,snb->nab", vv, vv)
     return mean, cov
-
-
-def _block_diag(blocks: np.ndarray) -> np.ndarray:
-    n, d, _ = blocks.shape
-    out = np.zeros((n * d, n * d))
-    for j in range(n):
-        out[j * d:(j + 1) * d, j * d:(j + 1) * d] = blocks[j]
-    return out

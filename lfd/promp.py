@@ -36,7 +36,7 @@ from scipy.linalg import cho_factor, cho_solve
 
 from lfd.errors import DemonstrationError, InputError, ModelError, describe
 from lfd.checks import checked_array, checked_positive
-from lfd.viapoints import DEFAULT_VIA_VARIANCE, check_via_points
+from lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal, check_via_points
 
 __all__ = [
     "DEFAULT_VIA_VARIANCE",
@@ -302,10 +302,7 @@ def promp_condition(
     if via_times.size == 0:
         return model
     psi = _observation_matrix(model, via_times)  # (n*D, P)
-    noise = np.zeros((psi.shape[0], psi.shape[0]))
-    n_dims = model.n_dims
-    for index, covariance in enumerate(via_covariances):
-        noise[index * n_dims : (index + 1) * n_dims, index * n_dims : (index + 1) * n_dims] = covariance
+    noise = block_diagonal(via_covariances)
     cov_psi_t = model.weight_cov @ psi.T  # (P, n*D)
     innovation_cov = psi @ cov_psi_t + noise
     try:

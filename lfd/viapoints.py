@@ -65,6 +65,15 @@ def check_via_points(via_times, via_positions, via_covariances=None, *, n_dims: 
     return times, positions, via_covariance_blocks(via_covariances, n, n_dims, default_variance)
 
 
+def block_diagonal(blocks: np.ndarray) -> np.ndarray:
+    """The (n D, n D) block-diagonal matrix of (n, D, D) blocks (via-point-major, then dimension)."""
+    n, d, _ = blocks.shape
+    out = np.zeros((n, d, n, d))
+    index = np.arange(n)
+    out[index, :, index, :] = blocks
+    return out.reshape(n * d, n * d)
+
+
 def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: float = DEFAULT_VIA_VARIANCE):
     """Expand any accepted covariance form to (n, D, D) blocks and check each is symmetric PSD."""
     eye = np.eye(n_dims)

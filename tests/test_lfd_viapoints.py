@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lfd.errors import ViaPointError
-from lfd.viapoints import DEFAULT_VIA_VARIANCE, check_via_points
+from lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal, check_via_points
 
 
 def test_defaults_and_covariance_forms():
@@ -48,3 +48,11 @@ def test_valid_points_pass_and_come_back_unchanged(milliseconds):
     t, y, s = check_via_points(times, positions, n_dims=3)
     np.testing.assert_array_equal(t, times)
     np.testing.assert_array_equal(y, positions)
+
+
+def test_block_diagonal_equals_scipy():
+    from scipy.linalg import block_diag
+
+    blocks = np.random.default_rng(0).standard_normal((4, 3, 3))
+    np.testing.assert_array_equal(block_diagonal(blocks), block_diag(*blocks))
+    assert block_diagonal(np.empty((0, 3, 3))).shape == (0, 0)
