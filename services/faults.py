@@ -35,7 +35,7 @@ from services.client import RobocellClient
 from services.convert import demonstration_of
 from services.importer import demonstrations_from_path
 from services.launcher import Stack, start_stack
-from services.storage import TEMP_SUFFIX
+from services.storage import unfinished_writes
 from services.zenoh_session import open_router
 
 Progress = Callable[[str], None]
@@ -48,7 +48,7 @@ QUICK_SKILL = "pick"
 REQUEST_TIMEOUT_S = 2.0
 #: Liveness bound (s): a service that has not answered again by then is reported as unavailable.
 SERVE_AGAIN_TIMEOUT_S = 60.0
-#: A training that takes this long (s) when nobody kills it: a fine grid and a hyperparameter fit.
+#: A training slow enough to be killed in the middle: a 1000-point grid and a hyperparameter fit.
 SLOW_TRAINING = TrainRequest(skill=RAIL_SKILL, n_points=1000)
 QUICK_TRAINING = TrainRequest(skill=QUICK_SKILL, n_components=2, fit_hyperparameters=False)
 
@@ -169,8 +169,8 @@ def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_aft
 
     ``senders`` threads (recorders) share the stream, so that requests are always waiting and the kill
     finds the store at work. The store is killed once ``kill_after`` (default 30 %) are acknowledged
-    and restarted at once; each sender retries like a real one. After the stream, the store is stopped cleanly and started again,
-    and everything is read back from what it rebuilt from disk.
+    and restarted at once; each sender retries like a real one. After the stream, the store is stopped
+    cleanly and started again, and everything is read back from what it rebuilt from disk.
 
     Returns the figures of :class:`Acknowledged` plus ``killed_after`` (acks before the kill),
     ``failed_requests`` (requests that got no ack: the kill was noticed), ``duplicate_acks`` (re-sent
@@ -216,7 +216,7 @@ def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_aft
                 time.sleep(0.002)
             killed_after = len(ack_times)
             stack.kill_service("skill_store", signal.SIGKILL)
-            temp_files_at_kill = len(list((data_dir / "store").glob(f"*/*/.*{TEMP_SUFFIX}")))
+            temp_files_at_kill = len(unfinished_writes(data_dir / "store"))
             restarted_at = time.monotonic()
             stack.start_service("skill_store")
         finally:
@@ -238,7 +238,7 @@ def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_aft
         scenario="store_kill_during_stream", n_demos=n_demos, senders=senders, killed_after=killed_after,
         failed_requests=len(failures), duplicate_acks=sum(duplicates), temp_files_at_kill=temp_files_at_kill,
         quarantined=len(list((store_dir / "quarantine").glob("*.reason.txt"))),
-        temp_files_left=len(list(store_dir.glob(f"*/*/.*{TEMP_SUFFIX}"))),
+        temp_files_left=len(unfinished_writes(store_dir)),
         unexpected=len(listed - {demo.demo_id for demo in demos}),
         seconds_to_serve_again=after_restart[0] - restarted_at if after_restart else None)
     return figures

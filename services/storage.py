@@ -16,7 +16,6 @@ from __future__ import annotations
 import io
 import logging
 import os
-import re
 import threading
 import time
 import uuid
@@ -31,11 +30,16 @@ from services.mcap_files import read_demo_mcap, write_demo_mcap
 log = logging.getLogger("robocell.store")
 
 TEMP_SUFFIX = ".tmp"
-MODEL_FILE = re.compile(r"^v(\d{6,})\.json$")
 
 
 def model_file_name(version: int) -> str:
     return f"v{version:06d}.json"
+
+
+def unfinished_writes(root: str | Path) -> list[Path]:
+    """Temporary files of writes not yet renamed into place under a store's data directory ``root``
+    (none once a rebuild has recovered or quarantined them)."""
+    return sorted(Path(root).glob(f"*/*/.*{TEMP_SUFFIX}"))
 
 
 def fsync_directory(directory: Path) -> None:
@@ -114,7 +118,7 @@ class SkillRepository:
             self._latest.clear()
             for directory in (self.demo_dir, self.model_dir):
                 directory.mkdir(parents=True, exist_ok=True)
-            for temp in sorted(self.root.glob(f"*/*/.*{TEMP_SUFFIX}")):
+            for temp in unfinished_writes(self.root):
                 self._recover_temp(temp, report)
             for path in sorted(self.demo_dir.glob("*/*.mcap")):
                 self._index_demo_file(path, report)
