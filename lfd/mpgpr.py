@@ -115,8 +115,12 @@ def prior_kernel(prior: MPGPRPrior, times_a: np.ndarray, times_b: np.ndarray | N
 
 def prior_marginal_covariances(prior: MPGPRPrior, times: np.ndarray) -> np.ndarray:
     """k(t, t) = sum_k h_k(t)^2 C_k, shape (N, D, D), m^2 (kappa_k(0) = 1)."""
-    h = gmr_responsibilities(prior.gmm, np.asarray(times, float).reshape(-1))
-    return np.einsum("nk,kab->nab", h ** 2, prior.conditional)
+    return _marginal_blocks(prior, gmr_responsibilities(prior.gmm, np.asarray(times, float).reshape(-1)))
+
+
+def _marginal_blocks(prior: MPGPRPrior, responsibilities: np.ndarray) -> np.ndarray:
+    """:func:`prior_marginal_covariances` from the responsibilities (N, K) at the times, shape (N, D, D)."""
+    return np.einsum("nk,kab->nab", responsibilities ** 2, prior.conditional)
 
 
 def _check_training(times, positions, n_outputs: int) -> tuple[np.ndarray, np.ndarray]:
@@ -258,7 +262,7 @@ class MPGPRPosterior:
         self._h_q = gmr_responsibilities(prior.gmm, self.query_times)
         self._mean = prior_mean(prior, self.query_times).reshape(-1)
         self._prior_cov = None  # the N D x N D prior covariance, formed only if the full posterior is asked for
-        self._blocks = np.einsum("nk,kab->nab", self._h_q ** 2, prior.conditional)
+        self._blocks = _marginal_blocks(prior, self._h_q)
         self.via_times = np.empty(0)
         self.via_positions = np.empty((0, d))
         self.via_covariances = np.empty((0, d, d))
@@ -310,7 +314,7 @@ class MPGPRPosterior:
                                 field=f"via_points[{self.n_via}].t", value=float(t_arr[0]))
         h_new = gmr_responsibilities(self.prior.gmm, t_arr)
         d, n = self._d, self.n_via * self._d
-        k_new_new = np.einsum("k,kab->ab", h_new[0] ** 2, self.prior.conditional) + cov[0]   # kappa(0) = 1
+        k_new_new = _marginal_blocks(self.prior, h_new)[0] + cov[0]
         chol, w, alpha = self._chol[:n, :n], self._w[:n], self._alpha[:n]
         # One kernel evaluation against the earlier via-points and the query grid together.
         k_new_all = self._cross(h_new, t_arr, np.vstack([self._h_v[:self.n_via], self._h_q]),
@@ -368,7 +372,7 @@ class MPGPRPosterior:
         t = np.asarray(times, float).reshape(-1)
         h = gmr_responsibilities(self.prior.gmm, t)
         mean = prior_mean(self.prior, t)
-        cov = np.einsum("nk,kab->nab", h ** 2, self.prior.conditional)
+        cov = _marginal_blocks(self.prior, h)
         if self.n_via:
             n = self.n_via * self._d
             k_vt = self._cross(self._h_v[:self.n_via], self.via_times, h, t)            # (n D, N D)
@@ -430,5 +434,5 @@ def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: 
     v = _lower_solve(chol, k_vq)                                                            # (n D, N D)
     mean = gmr_mean(prior.gmm, t_q, h_q) + (v.T @ _lower_solve(chol, residual)).reshape(-1, d)
     vv = v.reshape(v.shape[0], t_q.size, d)
-    cov = np.einsum("nk,kab->nab", h_q ** 2, prior.conditional) - np.einsum("sna,snb->nab", vv, vv)
+    cov = _marginal_blocks(prior, h_q) - np.einsum("sna,snb->nab", vv, vv)
     return mean, cov
