@@ -6,8 +6,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
-
 from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest
 from services.mcap_files import DEMO_TOPIC, McapLog
 
@@ -71,17 +69,20 @@ class RunLog:
         self._log.log(TOPIC_TRAIN_REQUEST, request, self._now())
         self._log.log_json(TOPIC_TRAIN_REPLY, "robocell.TrainResult", TRAIN_REPLY_SCHEMA, result, self._now())
 
-    def plan_request(self, phase: str, request: RecoveryRequest) -> None:
-        self._log.log(PLAN_TOPICS[phase][0], request, self._now())
+    def plan_exchange(self, phase: str, request: RecoveryRequest, path: RecoveryPath | None) -> None:
+        """A plan request of ``phase`` (a key of PLAN_TOPICS) and its answer (None: it got none)."""
+        request_topic, path_topic = PLAN_TOPICS[phase]
+        self._log.log(request_topic, request, self._now())
+        if path is not None:
+            self._log.log(path_topic, path, self._now())
 
-    def plan_path(self, phase: str, path: RecoveryPath) -> None:
-        self._log.log(PLAN_TOPICS[phase][1], path, self._now())
-
-    def executed(self, phase: str, times: np.ndarray, commanded: np.ndarray, actual: np.ndarray) -> None:
-        if len(times) == 0:
+    def executed(self, phase: str, execution) -> None:
+        """The commanded and measured tool positions of a cell_sim Execution (None: nothing ran)."""
+        if execution is None or len(execution.times) == 0:
             return
+        times = execution.times
         start = self._now()
-        for t, c, a in zip(times, commanded, actual):
+        for t, c, a in zip(times, execution.commanded, execution.actual):
             record = {"phase": phase, "t": float(t), "commanded": [float(v) for v in c],
                       "actual": [float(v) for v in a]}
             self._log.log_json(TOPIC_EXECUTED, "robocell.ExecutedSample", EXECUTED_SCHEMA, record,

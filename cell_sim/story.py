@@ -9,9 +9,10 @@ messages, which the run log records.
 from __future__ import annotations
 
 import hashlib
-import shutil
 import time
 from dataclasses import dataclass, field
+from functools import partial
+from itertools import count
 from pathlib import Path
 from typing import Callable
 
@@ -22,6 +23,7 @@ from cell_sim.demonstrator import RecordedDemo, scripted_demonstrations
 from cell_sim.executor import Execution
 from cell_sim.recovery import PlannedPath, Planner, Recovery, obstacle_window, recover
 from cell_sim.run import Nominal, nominal_run, via_factory
+from cell_sim.runlog import TOPIC_CORRECTIVE, RunLog
 from cell_sim.scenario import Scenario
 from lfd.errors import RobocellError, ServiceUnavailableError
 from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest, ViaPoint
@@ -134,7 +136,7 @@ def link_planner(link, skill: str = SKILL, *, timeout: float = RECOVERY_TIMEOUT_
     ``model_version`` pins the model (the one just trained: "latest" is eventually consistent, and a
     shared recovery service may still hold an older version); None asks for the latest.
     """
-    counter = iter(range(1, 1_000_000))
+    counter = count(1)
 
     def planner(method, query_times, via_times, via_positions):
         request = recovery_request(skill, method, query_times, via_times, via_positions, f"req{next(counter)}",
@@ -169,7 +171,6 @@ class Story:
     nominal: Nominal | None = None
     anomaly: AnomalyEvent | None = None
     recovery: Recovery | None = None
-    exchanges: list[tuple[str, RecoveryRequest, RecoveryPath | None]] = field(default_factory=list)
     steps: dict[str, float] = field(default_factory=dict)
 
     def summary(self) -> dict:
@@ -218,25 +219,15 @@ class Story:
         }
 
 
-def run_story(scenario: Scenario, link, *, method: str = "mpgpr", via_source: str = "corrective", seed: int = 0,
-              gui: bool = False, log=None, progress: Callable[[str], None] = lambda text: None,
+def run_story(scenario: Scenario, link, *, log: RunLog, method: str = "mpgpr", via_source: str = "corrective",
+              seed: int = 0, gui: bool = False, progress: Callable[[str], None] = lambda text: None,
               recovery_timeout: float = RECOVERY_TIMEOUT_S) -> Story:
-    """Run the story through ``link``; ``log`` (a RunLog) records the messages and executed paths."""
+    """Run the story through ``link``; ``log`` records the messages and executed paths."""
     story = Story(scenario, method, via_source, link.name)
-    if log is not None:
-        log.scenario(scenario.to_dict())
+    log.scenario(scenario.to_dict())
 
     def step(name):
         return _Step(story, name, progress)
-
-    def exchange(phase):
-        def record(request, answer):
-            story.exchanges.append((phase, request, answer))
-            if log is not None:
-                log.plan_request(phase, request)
-                if answer is not None:
-                    log.plan_path(phase, answer)
-        return record
 
     with step("demonstrations"):
         story.demos = scripted_demonstrations(scenario, seed=seed)
@@ -244,53 +235,43 @@ def run_story(scenario: Scenario, link, *, method: str = "mpgpr", via_source: st
     with step("store"):
         for message in messages:
             link.put_demo(message)
-            if log is not None:
-                log.demonstration(message)
+            log.demonstration(message)
     with step("train"):
         # Exactly this run's demonstrations: a store that keeps its data may hold other runs' too.
         request = TrainRequest(skill=SKILL, duration=SKILL_DURATION, seed=seed,
                                demo_ids=[m.demo_id for m in messages])
         story.train = link.train(request)
-        if log is not None:
-            log.train(request, story.train)
+        log.train(request, story.train)
     version = story.train.get("version")
     nominal_planner = link_planner(link, timeout=recovery_timeout, model_version=version,
-                                   on_exchange=exchange("nominal"))
+                                   on_exchange=partial(log.plan_exchange, "nominal"))
     with step("obstacle_free_run"):
         with Cell(scenario.without_obstacle(), gui=gui) as cell:
             story.obstacle_free = nominal_run(cell, nominal_planner, method, SKILL_DURATION)
-        if log is not None and story.obstacle_free.execution is not None:
-            e = story.obstacle_free.execution
-            log.executed("obstacle_free", e.times, e.commanded, e.actual)
+        log.executed("obstacle_free", story.obstacle_free.execution)
     if scenario.obstacle is None:
         return story
     with Cell(scenario, gui=gui) as cell:
         with step("nominal_run"):
             story.nominal = nominal_run(cell, nominal_planner, method, SKILL_DURATION)
         execution = story.nominal.execution
-        if log is not None and execution is not None:
-            log.executed("nominal", execution.times, execution.commanded, execution.actual)
+        log.executed("nominal", execution)
         if execution is None or execution.status != "anomaly":
             return story
         with step("anomaly_published"):
             story.anomaly = anomaly_event(execution)
             link.publish_anomaly(story.anomaly)
-            if log is not None:
-                log.anomaly(story.anomaly)
+            log.anomaly(story.anomaly)
         with step("recovery"):
             planner = link_planner(link, timeout=recovery_timeout, model_version=version,
-                                   on_exchange=exchange("recovery"))
+                                   on_exchange=partial(log.plan_exchange, "recovery"))
             story.recovery = recover(cell, planner, method, story.nominal.path.times, story.nominal.path.mean,
                                      execution, via_factory(via_source, cell, story.nominal,
                                                             np.random.default_rng(seed + 1)), SKILL_DURATION)
         via = story.recovery.via
-        if log is not None and via is not None and via.corrective is not None:
-            from cell_sim.runlog import TOPIC_CORRECTIVE
-
+        if via is not None and via.corrective is not None:
             log.demonstration(demonstration_message(via.corrective, source="scripted_corrective"), TOPIC_CORRECTIVE)
-        recovered = story.recovery.execution
-        if log is not None and recovered is not None:
-            log.executed("recovery", recovered.times, recovered.commanded, recovered.actual)
+        log.executed("recovery", story.recovery.execution)
         for name, seconds in story.recovery.timings.items():
             story.steps[f"recovery.{name}"] = seconds
     return story
@@ -336,14 +317,6 @@ def story_figure(story: Story, path: str | Path) -> Path:
         recovered_covariance=path_recovered.covariance if path_recovered else None, executed=executed,
         stop_time=nominal.execution.stop_time if nominal.execution is not None else None,
         title=f"{story.method}: recovery over the obstacle ({story.via_source} via-points)")
-
-
-def fresh_dir(path: str | Path) -> Path:
-    path = Path(path)
-    if path.exists():
-        shutil.rmtree(path)
-    path.mkdir(parents=True)
-    return path
 
 
 def _round(value, digits: int = 5):

@@ -5,11 +5,13 @@ Writes the JSON report, an MCAP log of the run and a Figure-7-like PNG.
 By default it starts its own embedded router and the services as processes. With ``--zenoh-config``
 or ``--connect`` it joins an external router instead (the docker-compose layout, or `robocell up`):
 it waits for the services' liveliness tokens and runs the story through them with the rights of the
-``cell`` identity only (put and query demonstrations, ask for training and plans, put and watch its
-anomalies; it never reads a model: the learned mean path is a plan without via-points).
+``cell`` identity only (acknowledged demonstration writes on ``robocell/<cell>/ingest/demos/...``, the
+store's demonstration list, training and plan queries, putting and watching its anomalies; it never
+reads a model: the learned mean path is a plan without via-points).
 """
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -78,7 +80,7 @@ def joins_router(args) -> bool:
 
 def run(args) -> int:
     from cell_sim.runlog import RunLog
-    from cell_sim.story import InProcessLink, fresh_dir, run_story, story_figure
+    from cell_sim.story import InProcessLink, run_story, story_figure
     from lfd.errors import InputError
 
     started = time.perf_counter()
@@ -101,7 +103,7 @@ def run(args) -> int:
         elif joins_router(args):
             story, stack_note = _run_on_external_router(scenario, args, log, progress)
         else:
-            story, stack_note = _run_on_embedded_stack(scenario, args, fresh_dir(out / "stack"), log, progress)
+            story, stack_note = _run_on_embedded_stack(scenario, args, _fresh_dir(out / "stack"), log, progress)
     finally:
         log.close()
     figure = story_figure(story, out / "figure7.png") if story.nominal is not None and story.nominal.path else None
@@ -246,6 +248,14 @@ def print_report(report: dict) -> None:
               f"{stack['anomaly_received_matches']})")
     print(f"MCAP log: {outputs['mcap']} ({outputs['mcap_messages']} messages); figure: {outputs['figure']}")
     print(f"wall time: {report['wall_time_s']:.1f} s")
+
+
+def _fresh_dir(path: Path) -> Path:
+    """``path`` as a new empty directory (the embedded stack starts from no data)."""
+    if path.exists():
+        shutil.rmtree(path)
+    path.mkdir(parents=True)
+    return path
 
 
 def _printer(started: float):
