@@ -74,34 +74,27 @@ def run_one(trained: TrainedCell, scenario: Scenario, method: str, via_source: s
     row = {"seed": seed, "method": method, "scenario": scenario.to_dict(), "wall_s": time.perf_counter() - started,
            "nominal_collided": result.nominal.collided}
     recovery = result.recovery
-    if recovery is None:  # the obstacle did not stop the learned path
-        execution = result.nominal.execution
-        row.update(status="no_anomaly" if execution is not None else "fault",
-                   reason=None if result.nominal.fault is None else result.nominal.fault.message,
-                   placed=result.nominal.placed,
-                   collided=result.nominal.collided,
-                   fault=None if result.nominal.fault is None else result.nominal.fault.code,
-                   min_clearance_m=None if execution is None else execution.min_clearance)
-        path_times, path_mean = (result.nominal.path.times, result.nominal.path.mean) if result.nominal.path else (None, None)
-        plan_ms = None
+    if recovery is None:  # the obstacle did not stop the learned path (or a fault kept the arm still)
+        nominal = result.nominal
+        execution, path, fault, placed = nominal.execution, nominal.path, nominal.fault, nominal.placed
+        status = "no_anomaly" if execution is not None else "fault"
+        reason = None if fault is None else fault.message
     else:
-        execution = recovery.execution
-        row.update(status=recovery.status, reason=recovery.reason, placed=recovery.placed,
-                   collided=bool(execution is not None and execution.collided),
-                   fault=None if recovery.fault is None else recovery.fault.code,
-                   min_clearance_m=None if execution is None else execution.min_clearance)
-        path_times, path_mean = (recovery.path.times, recovery.path.mean) if recovery.path else (None, None)
-        plan_ms = None if recovery.path is None else 1e3 * recovery.path.compute_time_s
-    row["success"] = bool(row["placed"] and not row["collided"])
-    row["plan_ms"] = plan_ms
-    if path_times is not None and scenario.obstacle is not None:
+        execution, path, fault, placed = recovery.execution, recovery.path, recovery.fault, recovery.placed
+        status, reason = recovery.status, recovery.reason
+    clearance = None if execution is None else execution.min_clearance
+    collided = bool(execution is not None and execution.collided)
+    row.update(status=status, reason=reason, placed=placed, collided=collided,
+               fault=None if fault is None else fault.code,
+               min_clearance_m=clearance if clearance is not None and np.isfinite(clearance) else None,
+               success=bool(placed and not collided),
+               plan_ms=None if recovery is None or recovery.path is None else 1e3 * recovery.path.compute_time_s)
+    if path is not None and scenario.obstacle is not None:
         window = obstacle_window(result.nominal.path.times, result.nominal.path.mean, scenario.obstacle)
         row["deviation_away_m"], row["band_excess_away_m"] = deviation_away_from_obstacle(
-            path_times, path_mean, window, trained.demo_times, trained.demo_positions)
+            path.times, path.mean, window, trained.demo_times, trained.demo_positions)
     else:
         row["deviation_away_m"] = row["band_excess_away_m"] = None
-    if row["min_clearance_m"] is not None and not np.isfinite(row["min_clearance_m"]):
-        row["min_clearance_m"] = None
     return row
 
 
