@@ -80,6 +80,16 @@ def checked_positive(field: str, value: object, *, allow_zero: bool = False) -> 
     return number
 
 
+def checked_increasing(field: str, times: np.ndarray) -> np.ndarray:
+    """``times`` (N,) unchanged if strictly increasing, else InputError naming the first offending index."""
+    bad = np.flatnonzero(np.diff(times) <= 0.0)
+    if bad.size:
+        index = int(bad[0]) + 1
+        raise InputError(f"{field} must increase strictly, got {times[index - 1]} then {times[index]} at index {index}",
+                         field=field, value=float(times[index]))
+    return times
+
+
 def checked_query_times(value: object) -> np.ndarray:
     """Times to evaluate a trajectory at, as a non-empty (N,) float64 array of finite seconds, or InputError."""
     times = np.asarray(value, dtype=float).reshape(-1)

@@ -41,8 +41,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from lfd.errors import InputError, ModelError
-from lfd.checks import checked_array, checked_positive
+from lfd.errors import ModelError
+from lfd.checks import checked_array, checked_increasing, checked_positive
 from lfd.viapoints import check_via_points
 
 __all__ = [
@@ -187,13 +187,7 @@ def kmp_fit(
     means = checked_array("means", means, (times.size, None))
     n_dims = means.shape[1]
     covariances = checked_array("covariances", covariances, (times.size, n_dims, n_dims))
-    if np.any(np.diff(times) <= 0.0):
-        index = int(np.argmax(np.diff(times) <= 0.0)) + 1
-        raise InputError(
-            f"times must increase strictly, got {times[index - 1]} then {times[index]} at index {index}",
-            field="times",
-            value=float(times[index]),
-        )
+    checked_increasing("times", times)
     span = float(times[-1] - times[0])
     model = KMPModel(
         times=times,

@@ -35,7 +35,7 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from lfd.errors import DemonstrationError, InputError, ModelError, describe
-from lfd.checks import checked_array, checked_positive
+from lfd.checks import checked_array, checked_increasing, checked_positive
 from lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal, check_via_points
 
 __all__ = [
@@ -188,13 +188,7 @@ def fit_promp(
             field="demos",
             value=demos.shape[0],
         )
-    if np.any(np.diff(times) <= 0.0):
-        index = int(np.argmax(np.diff(times) <= 0.0))
-        raise InputError(
-            f"times must increase strictly, got {times[index]} then {times[index + 1]} at index {index + 1}",
-            field="times",
-            value=float(times[index + 1]),
-        )
+    checked_increasing("times", times)
     duration = checked_positive("duration", times[-1] if duration is None else duration)
     ridge = checked_positive("ridge", ridge, allow_zero=True)
     cov_regulariser = checked_positive("cov_regulariser", cov_regulariser, allow_zero=True)
