@@ -266,7 +266,8 @@ def kmp_condition(
         via_times, via_positions, via_covariances, n_dims=model.n_dims
     )
     for time, position, covariance in zip(via_times, via_positions, via_covariances):
-        model = kmp_insert_via_point(model, float(time), position, covariance)
+        # kmp_insert_via_point without checking each point again.
+        model = _rebuild_inverted(_with_via_point(model, float(time), position, covariance))
     return model
 
 
