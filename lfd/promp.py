@@ -19,7 +19,7 @@ Conventions chosen here (the paper leaves them loose):
   via-points offset 3.5 cm): misses <= 1.6 mm, variability changed by <= 6 % (1e-4: misses up to 7.7 mm;
   1e-2: misses <= 0.5 mm but writing's variability +37 %).
 - Via-points condition the weight distribution with an explicit observation covariance per via-point
-  (default ``DEFAULT_VIA_VARIANCE`` * I, m^2), in Joseph form so the posterior stays symmetric PSD, and
+  (default ``lfd.viapoints.DEFAULT_VIA_VARIANCE`` * I, m^2), in Joseph form so the posterior stays symmetric PSD, and
   the result is checked for finiteness.
 - :func:`promp_predict` returns the covariance of the trajectory distribution Phi Sigma_w Phi^T, WITHOUT
   the observation noise unless ``include_noise=True`` (then + noise * I).
@@ -36,10 +36,9 @@ from scipy.linalg import cho_factor, cho_solve
 
 from lfd.errors import DemonstrationError, InputError, ModelError, describe
 from lfd.checks import checked_array, checked_increasing, checked_positive
-from lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal, check_via_points
+from lfd.viapoints import block_diagonal, check_via_points
 
 __all__ = [
-    "DEFAULT_VIA_VARIANCE",
     "ProMPModel",
     "promp_basis",
     "fit_promp",
