@@ -13,7 +13,7 @@ import numpy as np
 
 from lfd.align import AlignedDemos, align_demos, time_grid
 from lfd.checks import checked_query_times
-from lfd.demos import Demo, check_demos
+from lfd.demos import Demo
 from lfd.errors import InputError
 from lfd.gmm import GMM, fit_gmm, gmr
 from lfd.kmp import KMPModel, kmp_condition_batch, kmp_fit, kmp_predict
@@ -104,7 +104,7 @@ def learn_skill(demos: list[Demo], *, n_components: int = 4, kernels: str | list
     """
     started = time.perf_counter()
     if aligned is None:
-        aligned = align_demos(check_demos(demos), n_points=n_points, duration=duration)
+        aligned = align_demos(demos, n_points=n_points, duration=duration)   # checks the demos
     t_align = time.perf_counter()
     data = aligned.stacked()
     gmm = fit_gmm(data, n_components, rng=np.random.default_rng(seed))
