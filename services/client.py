@@ -1,11 +1,12 @@
 """RobocellClient: typed calls to the skill store, the learner and the recovery service over Zenoh.
 
-Every call either returns validated messages or raises: ServiceError (carrying the service's
-ErrorReply, ``.code`` e.g. ``not_found``, ``invalid_via_point``) or ServiceUnavailableError when no
-service answered within the timeout.
+Every call either returns validated messages or raises (both errors live in lfd.errors): ServiceError
+(carrying the service's ErrorReply, ``.code`` e.g. ``not_found``, ``invalid_via_point``) or
+ServiceUnavailableError when no service answered within the timeout.
 """
 from __future__ import annotations
 
+import time
 from typing import TypeVar
 
 import zenoh
@@ -21,8 +22,6 @@ M = TypeVar("M", bound=Message)
 #: Default timeouts in seconds: store and recovery answer in milliseconds, training takes seconds.
 QUERY_TIMEOUT_S = 10.0
 TRAIN_TIMEOUT_S = 300.0
-
-
 #: The text of the error reply Zenoh itself gives a query that no queryable answered in time.
 ZENOH_TIMEOUT_REPLY = "Timeout"
 
@@ -78,10 +77,11 @@ class RobocellClient:
 
     def query_one(self, selector: str, reply_type: type[M], payload: Message | bytes | None = None,
                   timeout: float | None = None, service: str = "service") -> M:
+        """The first reply of :meth:`query`; ServiceUnavailableError naming ``service`` when there is none."""
+        timeout = self.timeout if timeout is None else timeout
         results = self.query(selector, reply_type, payload, timeout)
         if not results:
-            raise ServiceUnavailableError(f"no {service} answered {selector} within "
-                                          f"{self.timeout if timeout is None else timeout} s", field="service",
+            raise ServiceUnavailableError(f"no {service} answered {selector} within {timeout} s", field="service",
                                           value=service)
         return results[0]
 
@@ -135,10 +135,7 @@ class RobocellClient:
 
     def wait_for_services(self, services=SERVICE_NAMES, timeout: float = 30.0) -> None:
         """Block until every named service is alive; raise ServiceUnavailableError after ``timeout`` s."""
-        import time
-
         deadline = time.monotonic() + timeout
-        missing = set(services)
         while True:
             missing = set(services) - self.alive_services(timeout=1.0)
             if not missing:

@@ -1,9 +1,9 @@
 """Learner service: TrainRequest -> demonstrations from the store -> lfd.skill.learn_skill -> new model version.
 
 The new SkillModel is stored through the store's acknowledged path (``ingest/models/<skill>``), then
-also put on its model key (``skills/<skill>/model``) so that recovery services switch to it at once. With ``retrain_interval`` set, the learner polls the store and
-retrains a skill (with the settings of its latest model) when demonstrations it was not trained on
-have arrived.
+also put on its model key (``skills/<skill>/model``) so that recovery services switch to it at once.
+With ``retrain_interval`` set, the learner polls the store and retrains a skill (with the settings of
+its latest model) when demonstrations it was not trained on have arrived.
 """
 from __future__ import annotations
 
