@@ -9,29 +9,18 @@ the skill store, learner and recovery service as subprocesses, each with its own
 """
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import zenoh
 
-from schemas import Demonstration, ErrorReply, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
+from schemas import ErrorReply, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
 from services import security
 from services.client import RobocellClient
 from lfd.errors import ServiceUnavailableError
 from services.launcher import SECURE_IDENTITY, start_stack
 from services.zenoh_session import zenoh_config
+from tests.conftest import synthetic_demonstration
 
 SKILL = "pick"
-
-
-def synthetic_demo(index: int, n: int = 40) -> Demonstration:
-    """A smooth reach with a small, index-dependent detour (seeded, no data files)."""
-    rng = np.random.default_rng(index)
-    t = np.linspace(0.0, 2.0 + 0.1 * index, n)
-    s = t / t[-1]
-    positions = np.stack([0.4 * s, 0.1 * np.sin(np.pi * s) * (1 + 0.1 * index), 0.2 + 0.05 * s], axis=1)
-    positions += rng.normal(0.0, 1e-3, positions.shape)
-    return Demonstration(skill=SKILL, demo_id=f"d{index}", times=t.tolist(), positions=positions.tolist(),
-                         source="test")
 
 
 @pytest.fixture(scope="module")
@@ -66,9 +55,10 @@ def test_a_plain_client_cannot_reach_the_secure_stack(stack):
 
 def test_demos_training_and_recovery_work_through_the_access_control(stack):
     cell = stack["cell"]
-    acks = [cell.put_demo(synthetic_demo(i)) for i in range(3)]
-    assert [ack.demo_id for ack in acks] == ["d0", "d1", "d2"]
-    assert [summary.demo_id for summary in cell.list_demos(SKILL)] == ["d0", "d1", "d2"]
+    demos = [synthetic_demonstration(i, SKILL) for i in range(3)]
+    acks = [cell.put_demo(demo) for demo in demos]
+    assert [ack.demo_id for ack in acks] == [demo.demo_id for demo in demos]
+    assert [summary.demo_id for summary in cell.list_demos(SKILL)] == [demo.demo_id for demo in demos]
     reply = cell.train(TrainRequest(skill=SKILL, n_components=2, n_points=20, fit_hyperparameters=False),
                        timeout=120.0)
     assert reply.version == 1
@@ -85,7 +75,7 @@ def test_the_cell_cannot_store_a_model_by_put_or_by_acknowledged_write(stack):
     stack["sessions"]["cell"].put(cell.keys.model(SKILL), forged.to_payload())
     # An acknowledged demo from the cell after the put: once acknowledged, a put that was let
     # through ahead of it on the same route would have reached the store too.
-    cell.put_demo(synthetic_demo(10))
+    cell.put_demo(synthetic_demonstration(10, SKILL))
     with pytest.raises(ServiceUnavailableError):
         cell.put_model(forged)  # the query is denied at the router: nobody answers
     with pytest.raises(ServiceUnavailableError):
@@ -104,7 +94,7 @@ def test_the_learner_cannot_store_a_demo_by_any_path(stack):
     cell, learner_client = stack["cell"], stack["learner_client"]
     learner = stack["sessions"]["learner"]
     demos_before = [summary.demo_id for summary in cell.list_demos(SKILL)]
-    forged = [synthetic_demo(20 + i) for i in range(3)]
+    forged = [synthetic_demonstration(20 + i, SKILL) for i in range(3)]
     learner.put(cell.keys.demo(SKILL, forged[0].demo_id), forged[0].to_payload())
     with pytest.raises(ServiceUnavailableError):
         learner_client.put_demo(forged[1])  # the ingest query is denied at the router: nobody answers

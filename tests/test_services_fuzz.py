@@ -15,8 +15,7 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from schemas import (Demonstration, DemoSummary, ErrorReply, RecoveryPath, RecoveryRequest, SkillModel, StoreAck,
-                     TrainReply, TrainRequest, ViaPoint)
+from schemas import ErrorReply, RecoveryPath, RecoveryRequest, StoreAck, TrainReply, TrainRequest, ViaPoint
 from services.client import RobocellClient
 from lfd.errors import ServiceError
 from services.launcher import start_stack
@@ -153,14 +152,15 @@ def test_every_service_is_alive_and_correct_afterwards(cell):
     assert after.mean == before.mean and after.covariance == before.covariance
     assert sorted(s.demo_id for s in client.list_demos("pick")) == ["d0000", "d0001", "d0002"]
     assert client.model_versions("pick") == [1]
-    assert isinstance(client.list_demos("fuzz"), list)
-    for summary in client.list_demos("fuzz"):  # whatever was accepted is a valid, readable demonstration
-        assert isinstance(summary, DemoSummary)
-        assert isinstance(client.get_demo("fuzz", summary.demo_id), Demonstration)
+    for summary in client.list_demos("fuzz"):  # whatever was accepted is readable and what its summary says
+        demo = client.get_demo("fuzz", summary.demo_id)
+        assert (demo.skill, demo.demo_id, len(demo.times), demo.dim) == ("fuzz", summary.demo_id, summary.n_samples,
+                                                                         summary.dim)
     try:
         versions = client.model_versions("fuzz")
     except ServiceError as exc:
         assert exc.code == "not_found"
         versions = []
     for version in versions:  # likewise for any model that was accepted
-        assert isinstance(client.get_model("fuzz", version), SkillModel)
+        model = client.get_model("fuzz", version)
+        assert (model.skill, model.version) == ("fuzz", version)
