@@ -11,5 +11,7 @@ def test_write_json_makes_missing_folders(tmp_path, capsys):
     write_json(tmp_path / "c" / "raw.json", '{"y": 2}', label="report:")
     assert json.loads((tmp_path / "c" / "raw.json").read_text()) == {"y": 2}
     assert "report:" in capsys.readouterr().out
-    write_json(None, {"ignored": True})
+    before = sorted(tmp_path.rglob("*"))
+    write_json(None, {"ignored": True})  # no --json given: nothing written, nothing printed
+    assert sorted(tmp_path.rglob("*")) == before and capsys.readouterr().out == ""
     assert prepare_output(tmp_path / "d" / "e.png").parent.is_dir()
