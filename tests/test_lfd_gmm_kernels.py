@@ -85,7 +85,8 @@ def test_degenerate_gmm_inputs_raise_specific_errors():
 def test_gmm_dict_round_trip():
     gmm = check_gmm([0.4, 0.6], [[0.0, 1.0], [2.0, 3.0]], [np.eye(2), 2 * np.eye(2)])
     again = GMM.from_dict(gmm.to_dict())
-    np.testing.assert_array_equal(again.covariances, gmm.covariances)
+    for name in ("weights", "means", "covariances"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(gmm, name))
 
 
 @settings(max_examples=40, deadline=None)
