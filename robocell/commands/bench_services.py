@@ -169,8 +169,15 @@ def bench_request(client, n_via: int, n_points: int, method: str, offset: float 
     return RecoveryRequest(skill=SKILL, via_points=via, n_points=n_points, method=method)
 
 
-def prepared_stack(data_dir: Path, progress=print):
-    """An embedded stack (services as processes) with the RAIL 'reaching' demos imported and trained."""
+def progress(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def prepared_stack(data_dir: Path):
+    """An embedded stack (services as processes) with the RAIL 'reaching' demos imported and trained.
+
+    The caller closes the session and stops the stack; when preparing fails, both are done here.
+    """
     import zenoh
 
     from lfd.demos import RAIL_P01_DIR
@@ -181,24 +188,26 @@ def prepared_stack(data_dir: Path, progress=print):
 
     progress("starting the router and the three services ...")
     stack = launch_stack(data_dir)
-    session = zenoh.open(stack.client_config())
-    client = RobocellClient(session)
-    demos = demonstrations_from_path(RAIL_P01_DIR / SKILL, SKILL)[:5]
-    for demo in demos:
-        client.put_demo(demo)
-    progress(f"imported {len(demos)} RAIL demos; training {SKILL} ...")
-    client.train(TrainRequest(skill=SKILL))
+    session = None
+    try:
+        session = zenoh.open(stack.client_config())
+        client = RobocellClient(session)
+        demos = demonstrations_from_path(RAIL_P01_DIR / SKILL, SKILL)[:5]
+        for demo in demos:
+            client.put_demo(demo)
+        progress(f"imported {len(demos)} RAIL demos; training {SKILL} ...")
+        client.train(TrainRequest(skill=SKILL))
+    except BaseException:  # the service processes must not outlive a failed benchmark
+        if session is not None:
+            session.close()
+        stack.stop()
+        raise
     return stack, session, client
 
 
 def run_latency(args) -> int:
-    import zenoh  # noqa: F401  (fail early when zenoh is missing)
-
-    def progress(text):
-        print(text, file=sys.stderr, flush=True)
-
     with tempfile.TemporaryDirectory(prefix="robocell-bench-") as tmp:
-        stack, session, client = prepared_stack(Path(tmp), progress)
+        stack, session, client = prepared_stack(Path(tmp))
         context = multiprocessing.get_context("spawn")
         ready, stop = context.Event(), context.Event()
         echo = context.Process(target=_echo_server, args=(stack.endpoint, ready, stop))
@@ -236,11 +245,8 @@ def resident_mb(stack) -> dict[str, float]:
 
 
 def run_load(args) -> int:
-    def progress(text):
-        print(text, file=sys.stderr, flush=True)
-
     with tempfile.TemporaryDirectory(prefix="robocell-load-") as tmp:
-        stack, session, client = prepared_stack(Path(tmp), progress)
+        stack, session, client = prepared_stack(Path(tmp))
         try:
             # Distinct requests, so that nothing but the model is reused between them.
             payloads = [bench_request(client, args.via, args.points, args.method, offset=0.002 * (k - 8)).to_payload()
