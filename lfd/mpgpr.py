@@ -244,8 +244,8 @@ def tracking_covariances(prior: MPGPRPrior, times: np.ndarray, precision: float)
 class MPGPRPosterior:
     """MP-GPR conditioned on via-points, on a fixed query grid, with O(n^2) incremental additions.
 
-    The factor L of A = K_vv + S_v (via-point covariance plus their noise) grows by one block row per
-    via-point (block Cholesky), and so do W = L^-1 K_vq and alpha = L^-1 (v - mu_v); the query mean and the
+    The factor L of A = K_vv + S_v (the prior covariance between the via-point times plus the via-points' own
+    covariances) grows by one block row per via-point (block Cholesky), and so do W = L^-1 K_vq and alpha = L^-1 (v - mu_v); the query mean and the
     per-time covariance blocks are then updated by a rank-D correction, never recomputed.
 
     Parameters
