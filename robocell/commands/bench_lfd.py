@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from lfd.demos import RAIL_P01_DIR
+from lfd.demos import RAIL_P01_DIR, load_demo_dir
 from robocell.commands.output import write_json
 
 
@@ -67,7 +67,6 @@ def run_viapoints(args) -> int:
     from threadpoolctl import threadpool_info, threadpool_limits
 
     from lfd.bench import PAPER_MS_PER_VIA, viapoint_timing
-    from lfd.demos import load_demo_dir
     from lfd.skill import learn_skill
 
     skill, _ = learn_skill(load_demo_dir(args.data, limit=5), n_points=args.points)
