@@ -44,12 +44,13 @@ class Stack:
     log_dir: Path | None = None
     service_options: dict[str, list[str]] = field(default_factory=dict)
 
-    def client_config(self) -> zenoh.Config:
-        """A zenoh.Config that connects a client to this stack's router (the cell's identity when secure)."""
+    def client_config(self, identity: str = "cell") -> zenoh.Config:
+        """A zenoh.Config that connects to this stack's router; when secure, as ``identity``
+        (services.security.IDENTITIES: the cell's by default)."""
         if self.secure_configs is not None:
             from services.security import load_zenoh_config
 
-            return load_zenoh_config(self.secure_configs["cell"])
+            return load_zenoh_config(self.secure_configs[identity])
         return zenoh_config(connect=[self.endpoint])
 
     def service_args(self, name: str) -> list[str]:
@@ -192,7 +193,7 @@ def launch_stack(data_dir: str | Path, *, cell: str = DEFAULT_CELL, port: int | 
             if processes:
                 stack.start_service(name)
             else:
-                session = zenoh.open(stack.client_config() if not secure else _service_config(stack, name))
+                session = zenoh.open(stack.client_config(SECURE_IDENTITY[name]))
                 service = make_service(name, session, cell, data_dir / "store")
                 stack.in_process[name] = (session, service.start())
         stack.wait_ready(services)
@@ -200,9 +201,3 @@ def launch_stack(data_dir: str | Path, *, cell: str = DEFAULT_CELL, port: int | 
         stack.stop()
         raise
     return stack
-
-
-def _service_config(stack: Stack, name: str) -> zenoh.Config:
-    from services.security import load_zenoh_config
-
-    return load_zenoh_config(stack.secure_configs[SECURE_IDENTITY[name]])

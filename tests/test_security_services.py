@@ -13,7 +13,6 @@ import pytest
 import zenoh
 
 from schemas import ErrorReply, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
-from services import security
 from services.client import RobocellClient
 from lfd.errors import ServiceUnavailableError
 from services.launcher import SECURE_IDENTITY, start_stack
@@ -27,10 +26,10 @@ SKILL = "pick"
 def stack(tmp_path_factory):
     """`robocell up --secure`: the embedded secure router and the services as subprocesses."""
     with start_stack(tmp_path_factory.mktemp("cell"), secure=True) as running:
-        sessions = {"cell": zenoh.open(running.client_config())}
+        sessions = {}
         try:
-            for identity in ("learner", "recovery"):
-                sessions[identity] = zenoh.open(security.load_zenoh_config(running.secure_configs[identity]))
+            for identity in ("cell", "learner", "recovery"):
+                sessions[identity] = zenoh.open(running.client_config(identity))
             yield {"stack": running, "cell": RobocellClient(sessions["cell"], timeout=5.0), "sessions": sessions,
                    "learner_client": RobocellClient(sessions["learner"], timeout=5.0),
                    "recovery_client": RobocellClient(sessions["recovery"], timeout=5.0)}
