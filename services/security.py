@@ -1,7 +1,7 @@
 """Zenoh authentication, TLS and access control for the robocell processes.
 
-One place defines who may do what on the bus: :func:`access_control` (the router's ACL) and the
-router/client configs built around it. The same builders render
+One place defines who may do what on the bus: :func:`grants`, which :func:`access_control` renders
+into the router's ACL, with the router/client configs built around it. The same builders render
 
 * the committed files in ``deploy/zenoh/`` (the docker-compose layout: router host ``router``, certs
   mounted at ``/etc/robocell/certs``), kept in sync by a test and by ``python -m services.security
