@@ -23,7 +23,7 @@ from scipy.linalg.lapack import dtrtrs
 from scipy.optimize import minimize
 
 from lfd.checks import checked_query_times
-from lfd.errors import InputError, ModelError, ViaPointError, describe
+from lfd.errors import InputError, ModelError, RobocellError, ViaPointError, describe
 from lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
 from lfd.kernels import kernel, kernel_and_derivative, parse_kernel
 from lfd.viapoints import block_diagonal, check_via_points
@@ -361,10 +361,19 @@ class MPGPRPosterior:
         self._chol, self._w, self._alpha, self._h_v = chol, w, alpha, h_v
 
     def add_via_points(self, times, positions, covariances=None) -> "MPGPRPosterior":
-        """Add several via-points one after the other (validated together, once). Returns self."""
+        """Add several via-points one after the other (validated together, once). Returns self.
+
+        All or nothing: when one of them is refused (a time already taken, a singular covariance) the
+        posterior is left as it was before the call."""
         times, positions, covs = check_model_via_points(self.prior, times, positions, covariances, require=False)
-        for j in range(times.size):
-            self._add_checked(times[j:j + 1], positions[j:j + 1], covs[j:j + 1])
+        # The factor buffers past n_via are never read, so restoring these undoes the additions.
+        before = (self._mean.copy(), self._blocks.copy(), self.via_times, self.via_positions, self.via_covariances)
+        try:
+            for j in range(times.size):
+                self._add_checked(times[j:j + 1], positions[j:j + 1], covs[j:j + 1])
+        except RobocellError:
+            self._mean, self._blocks, self.via_times, self.via_positions, self.via_covariances = before
+            raise
         return self
 
     def predict(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

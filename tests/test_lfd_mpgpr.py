@@ -185,11 +185,17 @@ def test_via_point_errors():
         condition_batch(prior, [1.0], [1.0, 1.0], np.zeros((2, 2)))
     # The rejected points left the factorisation untouched: it equals one built from the accepted point alone.
     assert posterior.n_via == 1
-    with pytest.raises(ViaPointError, match="same time"):
-        posterior.add_via_points([2.0], [[1.0, 1.0]])
+    with pytest.raises(ViaPointError, match="via-points 0 and 2 are at the same time"):
+        posterior.add_via_points([3.0, 2.0], [[1.0, 1.0], [1.0, 1.0]])  # all or nothing: 3.0 is not kept
     alone = MPGPRPosterior(prior, np.linspace(0, 5, 10)).add_via_point(2.0, [0.0, 0.0])
     np.testing.assert_array_equal(posterior.mean, alone.mean)
     np.testing.assert_array_equal(posterior.covariance, alone.covariance)
+    assert posterior.n_via == 1
+    # ... and it goes on from there like the other one.
+    posterior.add_via_point(3.0, [1.0, 1.0])
+    alone.add_via_point(3.0, [1.0, 1.0])
+    np.testing.assert_array_equal(posterior.mean, alone.mean)
+    np.testing.assert_array_equal(posterior.predict([2.5])[1], alone.predict([2.5])[1])
     with pytest.raises(InputError, match="one kernel per GMM component"):
         make_prior(prior.gmm, 5.0, ["se"])
 
