@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 from robocell.cli import main
+from robocell.commands import bench_reliability
 from services import faults
 
 N_DEMOS = 1000
@@ -55,6 +56,10 @@ def test_killing_the_learner_mid_training_leaves_no_partial_model(tmp_path):
     assert figures["killed_mid_training"] is True, "the training finished before the kill"
     assert figures["models_served_by_store"] == figures["paths_served_by_recovery"] == figures["model_files"] == 0
     assert figures["version_after_retrain"] == 1
+
+
+def test_bench_faults_names_every_scenario():
+    assert bench_reliability.SCENARIO_NAMES == tuple(faults.SCENARIOS)
 
 
 def test_bench_faults_prints_a_table_and_writes_json(tmp_path, capsys):

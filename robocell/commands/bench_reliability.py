@@ -16,17 +16,18 @@ from robocell.commands.output import write_json
 
 #: Target of issue 5, printed beside the figure (never asserted): the recovery service serves again within 2 s.
 RECOVERY_SERVE_AGAIN_TARGET_S = 2.0
+#: The names of services.faults.SCENARIOS, in its order (a test keeps them equal). Importing services.faults
+#: to build the parser would load lfd and scipy for every `robocell` command and service process (~0.3 s).
+SCENARIO_NAMES = ("store_kill_during_stream", "recovery_restart", "router_restart", "learner_kill_mid_training")
 
 
 def register_bench(sub) -> None:
-    from services.faults import SCENARIOS
-
     parser = sub.add_parser("faults", help="kill services and the router under load: acknowledged, found, lost, "
                                            "time to serve again")
     parser.add_argument("--demos", type=int, default=1000,
                         help="demonstrations streamed while the store is killed (default 1000)")
-    parser.add_argument("--only", choices=list(SCENARIOS), action="append", default=None, metavar="SCENARIO",
-                        help=f"run only this scenario (repeatable): {', '.join(SCENARIOS)}")
+    parser.add_argument("--only", choices=SCENARIO_NAMES, action="append", default=None, metavar="SCENARIO",
+                        help=f"run only this scenario (repeatable): {', '.join(SCENARIO_NAMES)}")
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the figures as JSON here")
     parser.set_defaults(func=run)
 
@@ -41,7 +42,7 @@ def run(args) -> int:
     def progress(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
-    names = args.only or list(SCENARIOS)
+    names = args.only or list(SCENARIO_NAMES)
     results: dict[str, dict] = {}
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="robocell-faults-") as tmp:
