@@ -11,7 +11,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from lfd.skill import METHODS, learn_skill, plan
-from schemas import Demonstration, ErrorReply, RecoveryRequest, TrainRequest, ViaPoint
+from schemas import (Demonstration, ErrorReply, RecoveryPath, RecoveryRequest, StoreAck, TrainReply, TrainRequest,
+                     ViaPoint)
 from schemas import limits
 from services.client import RobocellClient
 from services.convert import demo_of, skill_of
@@ -179,8 +180,13 @@ junk = st.one_of(
 )
 
 
+#: What a generated payload may be answered with on each target; None: a read key, which refuses any payload.
+JUNK_REPLY = {"recovery": RecoveryPath, "demo": None, "model": None, "demo_ingest": StoreAck, "model_ingest": StoreAck,
+              "train": TrainReply}
+
+
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(payload=junk, target=st.sampled_from(["recovery", "demo", "model", "demo_ingest", "model_ingest", "train"]))
+@given(payload=junk, target=st.sampled_from(sorted(JUNK_REPLY)))
 def test_generated_payloads_get_a_reply_and_leave_the_services_alive(trained, payload, target):
     _stack, client, _reply = trained
     keys = client.keys
@@ -190,7 +196,10 @@ def test_generated_payloads_get_a_reply_and_leave_the_services_alive(trained, pa
     replies = raw_query(client.session, key, payload)
     assert len(replies) == 1
     ok, data = replies[0]
-    if not ok:
+    if ok:
+        assert JUNK_REPLY[target] is not None, f"the read key {key} accepted a payload"
+        JUNK_REPLY[target].from_payload(data)
+    else:
         error = ErrorReply.from_payload(data)
         assert error.code != "internal_error", error
 
