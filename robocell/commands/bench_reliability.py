@@ -65,8 +65,9 @@ def _check(figures: dict) -> str:
     name = figures["scenario"]
     no_yes = {False: "no", True: "yes"}
     if name == "store_kill_during_stream":
-        return (f"{figures['senders']} senders, killed after {figures['killed_after']} acks; {figures['failed_requests']} unanswered requests; "
-                f"{figures['duplicate_acks']} duplicate acks; writes cut short {figures['temp_files_at_kill']}; quarantined {figures['quarantined']}; "
+        return (f"{figures['senders']} senders, killed after {figures['killed_after']} acks; "
+                f"{figures['failed_requests']} unanswered requests; {figures['duplicate_acks']} duplicate acks; "
+                f"writes cut short {figures['temp_files_at_kill']}; quarantined {figures['quarantined']}; "
                 f"temp files left {figures['temp_files_left']}; unexpected demos {figures['unexpected']}")
     if name == "recovery_restart":
         return (f"serves v{figures['version_served_after_restart']} (latest v{figures['latest_version']}); "
