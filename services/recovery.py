@@ -85,10 +85,8 @@ class RecoveryService(Service):
     def model_for(self, skill: str, version: int | None = None) -> tuple[SkillModel, Skill]:
         """The (record, lfd Skill) to plan with: cached, else fetched from the store (NotFound passes through)."""
         with self._lock:
-            if version is None and skill in self._latest:
-                return self._latest[skill]
             latest = self._latest.get(skill)
-            if latest is not None and latest[0].version == version:
+            if latest is not None and (version is None or latest[0].version == version):
                 return latest
             if (skill, version) in self._pinned:
                 self._pinned.move_to_end((skill, version))
