@@ -88,7 +88,7 @@ class InProcessLink:
         demos = [demo_of(d) for d in self.demos if request.demo_ids is None or d.demo_id in request.demo_ids]
         self.skill, stats = learn_skill(demos, n_components=request.n_components, kernels=request.kernels,
                                         duration=request.duration, n_points=request.n_points,
-                                        fit_hyperparameters_=request.fit_hyperparameters, seed=request.seed)
+                                        optimise_hyperparameters=request.fit_hyperparameters, seed=request.seed)
         self.model = skill_model_of(self.skill, stats, name=request.skill, version=1,
                                     demo_ids=[d.name for d in demos], request=request)
         return {"version": 1, "demo_ids": self.model.demo_ids, "fit_statistics": self.model.fit_statistics}

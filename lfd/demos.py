@@ -7,15 +7,12 @@ from __future__ import annotations
 
 import csv
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from lfd.errors import DemonstrationError, describe
 
-# The vendored participant 1 of the RAIL benchmark (see its README for provenance and citation).
-RAIL_P01_DIR = Path(str(resources.files("robocell") / "data" / "rail_p01"))
 
 POSITION_COLUMNS = ("x", "y", "z")
 

@@ -82,7 +82,7 @@ class Skill:
 
 
 def learn_skill(demos: list[Demo], *, n_components: int = 4, kernels: str | list[str] = "matern52",
-                duration: float | None = None, n_points: int = 100, fit_hyperparameters_: bool = True,
+                duration: float | None = None, n_points: int = 100, optimise_hyperparameters: bool = True,
                 seed: int = 0, aligned: AlignedDemos | None = None) -> tuple[Skill, dict]:
     """Learn a skill from demonstrations.
 
@@ -93,7 +93,7 @@ def learn_skill(demos: list[Demo], *, n_components: int = 4, kernels: str | list
     kernels : one kernel name for every component, or K names.
     duration : the aligned time range [0, duration] in seconds; default the reference demo's duration.
     n_points : length of the alignment grid.
-    fit_hyperparameters_ : maximise the likelihood over lengthscales and noise (else keep the defaults).
+    optimise_hyperparameters : maximise the likelihood over lengthscales and noise (else keep the defaults).
     seed : seeds the k-means++ fallback of the GMM initialisation.
     aligned : already aligned demos (skips the DTW step).
 
@@ -112,7 +112,7 @@ def learn_skill(demos: list[Demo], *, n_components: int = 4, kernels: str | list
     prior = make_prior(gmm, aligned.duration, kernels)
     stats = {"n_demos": int(aligned.positions.shape[0]), "n_points": int(aligned.times.size),
              "duration_s": aligned.duration}
-    if fit_hyperparameters_:
+    if optimise_hyperparameters:
         fit = fit_hyperparameters(prior, aligned.times, aligned.positions)
         prior = fit.prior
         stats.update(log_likelihood=fit.log_likelihood, iterations=fit.iterations, converged=fit.converged)

@@ -28,7 +28,8 @@ import numpy as np
 import psutil
 import zenoh
 
-from lfd.demos import RAIL_P01_DIR, Demo, load_demo_dir
+from lfd.demos import Demo, load_demo_dir
+from robocell.data import RAIL_P01_DIR
 from lfd.errors import RobocellError, ServiceError, ServiceUnavailableError
 from schemas import Demonstration, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
 from services.client import RobocellClient

@@ -63,7 +63,7 @@ class LearnerService(Service):
             demos = [demo_of(self.client.get_demo(request.skill, demo_id)) for demo_id in demo_ids]
             skill, stats = learn_skill(demos, n_components=request.n_components, kernels=request.kernels,
                                        duration=request.duration, n_points=request.n_points,
-                                       fit_hyperparameters_=request.fit_hyperparameters, seed=request.seed)
+                                       optimise_hyperparameters=request.fit_hyperparameters, seed=request.seed)
             model = None
             for _attempt in range(VERSION_RETRIES):
                 model = skill_model_of(skill, stats, name=request.skill, version=self._next_version(request.skill),

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from lfd.demos import RAIL_P01_DIR
+from robocell.data import RAIL_P01_DIR
 from schemas import Demonstration
 from services.client import RobocellClient
 from services.importer import demonstrations_from_path

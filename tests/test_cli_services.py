@@ -12,7 +12,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from lfd.demos import RAIL_P01_DIR
+from robocell.data import RAIL_P01_DIR
 from robocell.cli import main
 from schemas import AnomalyEvent, RecoveryPath
 from services.client import RobocellClient

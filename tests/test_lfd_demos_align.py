@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from lfd.align import align_demos, resample_demos, time_grid, warp_onto
-from lfd.demos import RAIL_P01_DIR, check_demo, check_demos, demos_from_arrays, load_demo_csv, load_demo_dir, task_dirs
+from lfd.demos import check_demo, check_demos, demos_from_arrays, load_demo_csv, load_demo_dir, task_dirs
+from robocell.data import RAIL_P01_DIR
 from lfd.errors import DemonstrationError, InputError, RobocellError
 
 

@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lfd.demos import RAIL_P01_DIR, load_demo_dir
+from lfd.demos import load_demo_dir
+from robocell.data import RAIL_P01_DIR
 from lfd.errors import InputError, ViaPointError
 from lfd.gmm import check_gmm
 from lfd.kernels import kernel

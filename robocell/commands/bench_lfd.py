@@ -4,7 +4,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from lfd.demos import RAIL_P01_DIR, load_demo_dir
+from lfd.demos import load_demo_dir
+from robocell.data import RAIL_P01_DIR
 from robocell.commands.output import write_json
 
 

@@ -180,7 +180,7 @@ def prepared_stack(data_dir: Path):
     """
     import zenoh
 
-    from lfd.demos import RAIL_P01_DIR
+    from robocell.data import RAIL_P01_DIR
     from schemas import TrainRequest
     from services.client import RobocellClient
     from services.importer import demonstrations_from_path
