@@ -1,4 +1,5 @@
 # Every target creates .venv when missing and installs the project into it first.
+# Python 3.10-3.12; the PyBullet cell (extra "sim") installs on 3.10 and 3.11 only.
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
@@ -12,7 +13,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e ".[test]"
+	$(BIN)/python -m pip install --quiet -e ".[sim,test]"
 	@touch $(STAMP)
 
 install: $(STAMP)
@@ -21,6 +22,8 @@ demo: $(STAMP)
 	$(BIN)/robocell demo --json out/demo.json
 
 test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

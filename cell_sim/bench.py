@@ -4,6 +4,7 @@ Per method: success rate (the object placed and no contact after recovery), smal
 obstacle, and how far the recovered path strays from the demonstrations away from the obstacle (where
 it should keep their shape). Scenarios come from seeds the code was not tuned on (a fresh range).
 """
+
 from __future__ import annotations
 
 import time
@@ -12,12 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cell_sim.demonstrator import scripted_demonstrations
-from cell_sim.recovery import RAMP, in_process_planner, obstacle_window
-from cell_sim.run import run_scenario
-from cell_sim.scenario import Scenario, generate_scenario
-from cell_sim.story import SKILL_DURATION
-from lfd.skill import METHODS as BENCH_METHODS
+from robocell.cell_sim.demonstrator import scripted_demonstrations
+from robocell.cell_sim.recovery import RAMP, in_process_planner, obstacle_window
+from robocell.cell_sim.run import run_scenario
+from robocell.cell_sim.scenario import Scenario, generate_scenario
+from robocell.cell_sim.story import SKILL_DURATION
+from robocell.lfd.skill import METHODS as BENCH_METHODS
+
 DEFAULT_SEED_START = 1000
 
 
@@ -26,43 +28,50 @@ class TrainedCell:
     """The skill learned once from the scripted demos, and those demos aligned on a fine grid."""
 
     skill: object
-    demo_times: np.ndarray      # (N,) s
+    demo_times: np.ndarray  # (N,) s
     demo_positions: np.ndarray  # (M, N, 3) m, aligned
 
 
 def trained_cell(skill, recorded) -> TrainedCell:
     """A TrainedCell of a skill and the RecordedDemos it was learned from."""
-    from lfd.align import align_demos
-    from lfd.demos import check_demo
+    from robocell.lfd.align import align_demos
+    from robocell.lfd.demos import check_demo
 
-    aligned = align_demos([check_demo(d.times, d.positions, d.name) for d in recorded], n_points=200,
-                          duration=SKILL_DURATION)
+    aligned = align_demos(
+        [check_demo(d.times, d.positions, d.name) for d in recorded], n_points=200, duration=SKILL_DURATION
+    )
     return TrainedCell(skill, aligned.times, aligned.positions)
 
 
 def train_cell_skill(seed: int = 0) -> TrainedCell:
     """Record the scripted demonstrations in the default cell and learn the skill from them."""
-    from lfd.demos import check_demo
-    from lfd.skill import learn_skill
+    from robocell.lfd.demos import check_demo
+    from robocell.lfd.skill import learn_skill
 
     recorded = scripted_demonstrations(Scenario(), seed=seed)
-    skill, _ = learn_skill([check_demo(d.times, d.positions, d.name) for d in recorded], duration=SKILL_DURATION,
-                           seed=seed)
+    skill, _ = learn_skill(
+        [check_demo(d.times, d.positions, d.name) for d in recorded], duration=SKILL_DURATION, seed=seed
+    )
     return trained_cell(skill, recorded)
 
 
-def deviation_away_from_obstacle(times: np.ndarray, path: np.ndarray, window: tuple[float, float] | None,
-                                 demo_times: np.ndarray, demo_positions: np.ndarray) -> tuple[float, float]:
+def deviation_away_from_obstacle(
+    times: np.ndarray,
+    path: np.ndarray,
+    window: tuple[float, float] | None,
+    demo_times: np.ndarray,
+    demo_positions: np.ndarray,
+) -> tuple[float, float]:
     """Mean distance (m) of ``path`` (N, 3) at ``times`` (N,) from the demos' mean, and the largest excess
     (m) beyond the demos' per-time band, both over the times more than RAMP s away from ``window``."""
-    from lfd.metrics import band_deviation
+    from robocell.lfd.metrics import band_deviation
 
-    away = np.ones(len(times), bool) if window is None else (
-        (times < window[0] - RAMP) | (times > window[1] + RAMP))
+    away = np.ones(len(times), bool) if window is None else ((times < window[0] - RAMP) | (times > window[1] + RAMP))
     if not np.any(away):
         return float("nan"), float("nan")
-    demos = np.stack([np.column_stack([np.interp(times[away], demo_times, demo[:, d]) for d in range(3)])
-                      for demo in demo_positions])
+    demos = np.stack(
+        [np.column_stack([np.interp(times[away], demo_times, demo[:, d]) for d in range(3)]) for demo in demo_positions]
+    )
     mean_distance = float(np.mean(np.linalg.norm(path[away] - demos.mean(axis=0), axis=1)))
     return mean_distance, band_deviation(demos, path[away])
 
@@ -71,8 +80,13 @@ def run_one(trained: TrainedCell, scenario: Scenario, method: str, via_source: s
     planner = in_process_planner(trained.skill)
     started = time.perf_counter()
     result = run_scenario(scenario, planner, method, SKILL_DURATION, via_source=via_source, seed=seed)
-    row = {"seed": seed, "method": method, "scenario": scenario.to_dict(), "wall_s": time.perf_counter() - started,
-           "nominal_collided": result.nominal.collided}
+    row = {
+        "seed": seed,
+        "method": method,
+        "scenario": scenario.to_dict(),
+        "wall_s": time.perf_counter() - started,
+        "nominal_collided": result.nominal.collided,
+    }
     recovery = result.recovery
     if recovery is None:  # the obstacle did not stop the learned path (or a fault kept the arm still)
         nominal = result.nominal
@@ -84,15 +98,21 @@ def run_one(trained: TrainedCell, scenario: Scenario, method: str, via_source: s
         status, reason = recovery.status, recovery.reason
     clearance = None if execution is None else execution.min_clearance
     collided = bool(execution is not None and execution.collided)
-    row.update(status=status, reason=reason, placed=placed, collided=collided,
-               fault=None if fault is None else fault.code,
-               min_clearance_m=clearance if clearance is not None and np.isfinite(clearance) else None,
-               success=bool(placed and not collided),
-               plan_ms=None if recovery is None or recovery.path is None else 1e3 * recovery.path.compute_time_s)
+    row.update(
+        status=status,
+        reason=reason,
+        placed=placed,
+        collided=collided,
+        fault=None if fault is None else fault.code,
+        min_clearance_m=clearance if clearance is not None and np.isfinite(clearance) else None,
+        success=bool(placed and not collided),
+        plan_ms=None if recovery is None or recovery.path is None else 1e3 * recovery.path.compute_time_s,
+    )
     if path is not None and scenario.obstacle is not None:
         window = obstacle_window(result.nominal.path.times, result.nominal.path.mean, scenario.obstacle)
         row["deviation_away_m"], row["band_excess_away_m"] = deviation_away_from_obstacle(
-            path.times, path.mean, window, trained.demo_times, trained.demo_positions)
+            path.times, path.mean, window, trained.demo_times, trained.demo_positions
+        )
     else:
         row["deviation_away_m"] = row["band_excess_away_m"] = None
     return row
@@ -106,10 +126,16 @@ def summarise(rows: list[dict], methods=BENCH_METHODS) -> dict[str, dict]:
         if not mine:
             continue
         clearances = [r["min_clearance_m"] for r in mine if r["min_clearance_m"] is not None and not r["collided"]]
-        deviations = [r["deviation_away_m"] for r in mine if r["deviation_away_m"] is not None
-                      and np.isfinite(r["deviation_away_m"])]
-        excess = [r["band_excess_away_m"] for r in mine if r["band_excess_away_m"] is not None
-                  and np.isfinite(r["band_excess_away_m"])]
+        deviations = [
+            r["deviation_away_m"]
+            for r in mine
+            if r["deviation_away_m"] is not None and np.isfinite(r["deviation_away_m"])
+        ]
+        excess = [
+            r["band_excess_away_m"]
+            for r in mine
+            if r["band_excess_away_m"] is not None and np.isfinite(r["band_excess_away_m"])
+        ]
         plans = [r["plan_ms"] for r in mine if r["plan_ms"] is not None]
         out[method] = {
             "runs": len(mine),
@@ -128,9 +154,15 @@ def summarise(rows: list[dict], methods=BENCH_METHODS) -> dict[str, dict]:
     return out
 
 
-def run_bench(seeds: int, *, seed_start: int = DEFAULT_SEED_START, methods=BENCH_METHODS,
-              via_source: str = "geometry", trained: TrainedCell | None = None,
-              progress=lambda text: None) -> dict:
+def run_bench(
+    seeds: int,
+    *,
+    seed_start: int = DEFAULT_SEED_START,
+    methods=BENCH_METHODS,
+    via_source: str = "geometry",
+    trained: TrainedCell | None = None,
+    progress=lambda text: None,
+) -> dict:
     """Every method on the scenarios of seeds seed_start .. seed_start + seeds - 1 (trains first unless
     ``trained`` is given)."""
     started = time.perf_counter()
@@ -143,6 +175,11 @@ def run_bench(seeds: int, *, seed_start: int = DEFAULT_SEED_START, methods=BENCH
             rows.append(run_one(trained, scenario, method, via_source, seed))
             r = rows[-1]
             progress(f"seed {seed} {method}: {r['status']}, success {r['success']}")
-    return {"seeds": list(range(seed_start, seed_start + seeds)), "via_source": via_source,
-            "methods": summarise(rows, methods), "runs": rows, "train_s": train_s,
-            "wall_s": time.perf_counter() - started}
+    return {
+        "seeds": list(range(seed_start, seed_start + seeds)),
+        "via_source": via_source,
+        "methods": summarise(rows, methods),
+        "runs": rows,
+        "train_s": train_s,
+        "wall_s": time.perf_counter() - started,
+    }

@@ -5,6 +5,7 @@ The arm is driven by inverse kinematics (damped least squares on pybullet's Jaco
 down, joints clamped to the URDF limits) and joint position control with the URDF effort limits. A grasp
 attaches the object to the tool with a fixed constraint. Units: metres, radians, seconds.
 """
+
 from __future__ import annotations
 
 import math
@@ -13,29 +14,29 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
-from cell_sim.scenario import Obstacle, Scenario
+from robocell.cell_sim.scenario import Obstacle, Scenario
 
 ASSET_DIR = Path(__file__).resolve().parent / "assets" / "kinova_gen3_lite"
 ROBOT_URDF = ASSET_DIR / "gen3_lite_gen3_lite_2f.urdf"
 
 PHYSICS_HZ = 240.0
-PEDESTAL_HEIGHT = 0.12          # the arm stands on a pedestal so the obstacle top is within reach
-TOOL_LINK = 7                   # tool_frame, between the fingertips
+PEDESTAL_HEIGHT = 0.12  # the arm stands on a pedestal so the obstacle top is within reach
+TOOL_LINK = 7  # tool_frame, between the fingertips
 ARM_JOINTS = (0, 1, 2, 3, 4, 5)
 FINGER_JOINTS = (9, 10, 11, 12)
 FINGER_OPEN = (0.0, 0.0, 0.0, 0.0)
 FINGER_CLOSED = (0.55, -0.3, 0.55, -0.3)
-ARM_EFFORT = (10.0, 14.0, 10.0, 7.0, 7.0, 7.0)        # N m, from the URDF
-ARM_VELOCITY = (1.6, 1.6, 1.6, 1.6, 1.6, 3.2)         # rad/s, from the URDF
+ARM_EFFORT = (10.0, 14.0, 10.0, 7.0, 7.0, 7.0)  # N m, from the URDF
+ARM_VELOCITY = (1.6, 1.6, 1.6, 1.6, 1.6, 3.2)  # rad/s, from the URDF
 HOME_JOINTS = (-0.66, -1.0, 0.9, 1.5708, 1.25, -0.95)  # tool down above the picking area
-OBJECT_HALF = 0.02              # objects are 4 cm cubes
+OBJECT_HALF = 0.02  # objects are 4 cm cubes
 OBJECT_MASS = 0.05
-GRASP_HANG = 0.025              # object centre below the tool when held
-GRASP_TOOL_Z = OBJECT_HALF + GRASP_HANG   # tool height when grasping an object on the table
-CONTAINER_INNER = 0.16          # inner side of the square container
-CONTAINER_WALL = (0.01, 0.08)   # thickness, height
-IK_POSITION_TOL = 2e-3          # a target counts as reached by IK within this distance
-IK_AXIS_WEIGHT = 0.3            # weight of the tool-down axis error against the position error (per metre)
+GRASP_HANG = 0.025  # object centre below the tool when held
+GRASP_TOOL_Z = OBJECT_HALF + GRASP_HANG  # tool height when grasping an object on the table
+CONTAINER_INNER = 0.16  # inner side of the square container
+CONTAINER_WALL = (0.01, 0.08)  # thickness, height
+IK_POSITION_TOL = 2e-3  # a target counts as reached by IK within this distance
+IK_AXIS_WEIGHT = 0.3  # weight of the tool-down axis error against the position error (per metre)
 
 
 class Cell:
@@ -51,14 +52,18 @@ class Cell:
         self.dt = 1.0 / PHYSICS_HZ
         self.time = 0.0
         self.table = self._box((0.6, 0.8, 0.05), (0.25, 0.0, -0.025), mass=0.0, color=(0.6, 0.45, 0.3, 1))
-        self.pedestal = self._box((0.16, 0.16, PEDESTAL_HEIGHT), (0.0, 0.0, PEDESTAL_HEIGHT / 2), mass=0.0,
-                                  color=(0.3, 0.3, 0.3, 1))
-        self.robot = self._pb.loadURDF(str(ROBOT_URDF), [0, 0, PEDESTAL_HEIGHT], useFixedBase=True,
-                                       flags=pb.URDF_USE_INERTIA_FROM_FILE)
+        self.pedestal = self._box(
+            (0.16, 0.16, PEDESTAL_HEIGHT), (0.0, 0.0, PEDESTAL_HEIGHT / 2), mass=0.0, color=(0.3, 0.3, 0.3, 1)
+        )
+        self.robot = self._pb.loadURDF(
+            str(ROBOT_URDF), [0, 0, PEDESTAL_HEIGHT], useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE
+        )
         self.lower = np.array([self._pb.getJointInfo(self.robot, j)[8] for j in ARM_JOINTS])
         self.upper = np.array([self._pb.getJointInfo(self.robot, j)[9] for j in ARM_JOINTS])
-        self.objects = [self._box((2 * OBJECT_HALF,) * 3, (x, y, OBJECT_HALF), mass=OBJECT_MASS,
-                                  color=(0.85, 0.2, 0.15, 1)) for x, y in scenario.objects]
+        self.objects = [
+            self._box((2 * OBJECT_HALF,) * 3, (x, y, OBJECT_HALF), mass=OBJECT_MASS, color=(0.85, 0.2, 0.15, 1))
+            for x, y in scenario.objects
+        ]
         for body in self.objects:
             for link in range(-1, self._pb.getNumJoints(self.robot)):
                 # The object is a payload: the fixed grasp constraint holds it, the fingers need not touch it.
@@ -76,8 +81,7 @@ class Cell:
         half = [s / 2 for s in size]
         shape = self._pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half)
         visual = self._pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=color)
-        return self._pb.createMultiBody(mass, shape, visual, list(position),
-                                        pb.getQuaternionFromEuler([0, 0, yaw]))
+        return self._pb.createMultiBody(mass, shape, visual, list(position), pb.getQuaternionFromEuler([0, 0, yaw]))
 
     def _container(self, centre) -> int:
         thick, height = CONTAINER_WALL
@@ -88,22 +92,38 @@ class Cell:
             half = (thick / 2, outer / 2, height / 2) if sx else (outer / 2, thick / 2, height / 2)
             offset = ((inner + thick) / 2 * sx, (inner + thick) / 2 * sy, height / 2)
             parts.append((half, offset))
-        shapes = [self._pb.createCollisionShape(pb.GEOM_BOX, halfExtents=h, collisionFramePosition=o)
-                  for h, o in parts]
-        visuals = [self._pb.createVisualShape(pb.GEOM_BOX, halfExtents=h, visualFramePosition=o,
-                                              rgbaColor=(0.2, 0.4, 0.8, 1)) for h, o in parts]
+        shapes = [self._pb.createCollisionShape(pb.GEOM_BOX, halfExtents=h, collisionFramePosition=o) for h, o in parts]
+        visuals = [
+            self._pb.createVisualShape(pb.GEOM_BOX, halfExtents=h, visualFramePosition=o, rgbaColor=(0.2, 0.4, 0.8, 1))
+            for h, o in parts
+        ]
         # One static body with five boxes: a base box plus four walls as fixed links.
         return self._pb.createMultiBody(
-            0.0, shapes[0], visuals[0], [centre[0], centre[1], 0.0],
-            linkMasses=[0.0] * 4, linkCollisionShapeIndices=shapes[1:], linkVisualShapeIndices=visuals[1:],
-            linkPositions=[[0, 0, 0]] * 4, linkOrientations=[[0, 0, 0, 1]] * 4,
-            linkInertialFramePositions=[[0, 0, 0]] * 4, linkInertialFrameOrientations=[[0, 0, 0, 1]] * 4,
-            linkParentIndices=[0] * 4, linkJointTypes=[pb.JOINT_FIXED] * 4, linkJointAxis=[[0, 0, 1]] * 4)
+            0.0,
+            shapes[0],
+            visuals[0],
+            [centre[0], centre[1], 0.0],
+            linkMasses=[0.0] * 4,
+            linkCollisionShapeIndices=shapes[1:],
+            linkVisualShapeIndices=visuals[1:],
+            linkPositions=[[0, 0, 0]] * 4,
+            linkOrientations=[[0, 0, 0, 1]] * 4,
+            linkInertialFramePositions=[[0, 0, 0]] * 4,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * 4,
+            linkParentIndices=[0] * 4,
+            linkJointTypes=[pb.JOINT_FIXED] * 4,
+            linkJointAxis=[[0, 0, 1]] * 4,
+        )
 
     def _obstacle(self, obstacle: Obstacle) -> int:
         size = obstacle.size
-        return self._box(size, (obstacle.position[0], obstacle.position[1], size[2] / 2), mass=0.0,
-                         color=(0.95, 0.75, 0.1, 1), yaw=obstacle.yaw)
+        return self._box(
+            size,
+            (obstacle.position[0], obstacle.position[1], size[2] / 2),
+            mass=0.0,
+            color=(0.95, 0.75, 0.1, 1),
+            yaw=obstacle.yaw,
+        )
 
     def close(self) -> None:
         if self.client is not None and pb.isConnected(self.client):
@@ -155,8 +175,9 @@ class Cell:
             if residual < 1e-4 and np.linalg.norm(axis_error) < 1e-3:
                 break
             all_joints = list(q) + [0.0] * len(FINGER_JOINTS)
-            linear, angular = self._pb.calculateJacobian(self.robot, TOOL_LINK, [0, 0, 0], all_joints,
-                                                         [0.0] * len(all_joints), [0.0] * len(all_joints))
+            linear, angular = self._pb.calculateJacobian(
+                self.robot, TOOL_LINK, [0, 0, 0], all_joints, [0.0] * len(all_joints), [0.0] * len(all_joints)
+            )
             jac = np.vstack([np.array(linear)[:, :6], IK_AXIS_WEIGHT * np.array(angular)[:, :6]])
             error = np.concatenate([position_error, IK_AXIS_WEIGHT * axis_error])
             step = jac.T @ np.linalg.solve(jac @ jac.T + 4e-4 * np.eye(6), error)
@@ -179,8 +200,15 @@ class Cell:
         """Joint position targets within the limits, at the URDF effort and velocity limits."""
         joints = np.clip(np.asarray(joints, float), self.lower, self.upper)
         for j, q, force, speed in zip(ARM_JOINTS, joints, ARM_EFFORT, ARM_VELOCITY):
-            self._pb.setJointMotorControl2(self.robot, j, pb.POSITION_CONTROL, targetPosition=float(q),
-                                           force=force, maxVelocity=speed, positionGain=0.3)
+            self._pb.setJointMotorControl2(
+                self.robot,
+                j,
+                pb.POSITION_CONTROL,
+                targetPosition=float(q),
+                force=force,
+                maxVelocity=speed,
+                positionGain=0.3,
+            )
 
     def hold(self) -> None:
         """Stop: hold the measured joint angles (the safe state)."""
@@ -217,7 +245,7 @@ class Cell:
         """Attach the object nearest to the tool if its centre is within ``max_distance``; its index."""
         tool = self.tool_position()
         best, best_distance = None, max_distance
-        for index, body in enumerate(self.objects):
+        for index in range(len(self.objects)):
             distance = float(np.linalg.norm(self.object_position(index) - (tool - (0, 0, GRASP_HANG))))
             if distance <= best_distance:
                 best, best_distance = index, distance
@@ -227,11 +255,12 @@ class Cell:
         tool_state = self._pb.getLinkState(self.robot, TOOL_LINK, computeForwardKinematics=True)
         object_position, object_orientation = self._pb.getBasePositionAndOrientation(body)
         inverse_position, inverse_orientation = pb.invertTransform(tool_state[4], tool_state[5])
-        local_position, local_orientation = pb.multiplyTransforms(inverse_position, inverse_orientation,
-                                                                  object_position, object_orientation)
+        local_position, local_orientation = pb.multiplyTransforms(
+            inverse_position, inverse_orientation, object_position, object_orientation
+        )
         self._grasp_constraint = self._pb.createConstraint(
-            self.robot, TOOL_LINK, body, -1, pb.JOINT_FIXED, [0, 0, 0], local_position, [0, 0, 0],
-            local_orientation)
+            self.robot, TOOL_LINK, body, -1, pb.JOINT_FIXED, [0, 0, 0], local_position, [0, 0, 0], local_orientation
+        )
         self._pb.changeConstraint(self._grasp_constraint, maxForce=50.0)
         self.held = best
         self.set_fingers(FINGER_CLOSED)
@@ -262,11 +291,14 @@ class Cell:
         """Contacts of the arm or the held object with the obstacle: (what touched, world point (3,))."""
         if self.obstacle is None:
             return []
-        touching = [(f"robot link {c[3]}", np.array(c[6]))
-                    for c in self._pb.getContactPoints(self.robot, self.obstacle)]
+        touching = [
+            (f"robot link {c[3]}", np.array(c[6])) for c in self._pb.getContactPoints(self.robot, self.obstacle)
+        ]
         if self.held is not None:
-            touching += [("held object", np.array(c[6]))
-                         for c in self._pb.getContactPoints(self.objects[self.held], self.obstacle)]
+            touching += [
+                ("held object", np.array(c[6]))
+                for c in self._pb.getContactPoints(self.objects[self.held], self.obstacle)
+            ]
         return touching
 
     def obstacle_clearance(self, search: float = 0.5) -> float:

@@ -5,6 +5,7 @@ container and drops it in, with human-like variability: its own duration, lift h
 drop point and a warp of the timing. The arm executes the scripted tool path in the cell and the
 *measured* tool position is recorded, as a person guiding the arm would be.
 """
+
 from __future__ import annotations
 
 import math
@@ -12,12 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cell_sim.cell import GRASP_TOOL_Z, HOME_JOINTS, Cell, smoothstep
-from cell_sim.executor import track_path
-from cell_sim.scenario import Scenario
-from lfd.errors import InputError
+from robocell.cell_sim.cell import GRASP_TOOL_Z, HOME_JOINTS, Cell, smoothstep
+from robocell.cell_sim.executor import track_path
+from robocell.cell_sim.scenario import Scenario
+from robocell.lfd.errors import InputError
 
-RELEASE_TOOL_Z = 0.14        # tool height over the container when the object is let go, m
+RELEASE_TOOL_Z = 0.14  # tool height over the container when the object is let go, m
 DEMO_DURATION = (8.0, 10.5)  # s
 LIFT_HEIGHT = (0.15, 0.185)  # cruise height of the tool, m (the taught path stays low)
 SAMPLE_HZ = 60.0
@@ -34,8 +35,18 @@ class RecordedDemo:
     placed: bool
 
 
-def carry_path(start_xy, end_xy, duration: float, *, lift: float, bulge: float, warp: float,
-               end_z: float = RELEASE_TOOL_Z, start_z: float = GRASP_TOOL_Z, n: int = 400):
+def carry_path(
+    start_xy,
+    end_xy,
+    duration: float,
+    *,
+    lift: float,
+    bulge: float,
+    warp: float,
+    end_z: float = RELEASE_TOOL_Z,
+    start_z: float = GRASP_TOOL_Z,
+    n: int = 400,
+):
     """Scripted tool path from a grasp to the drop point, (n,) times and (n, 3) positions.
 
     The horizontal motion follows the arc about the base (polar interpolation) bulged outwards by
@@ -56,8 +67,9 @@ def carry_path(start_xy, end_xy, duration: float, *, lift: float, bulge: float, 
     return times, np.column_stack([radius * np.cos(angle), radius * np.sin(angle), z])
 
 
-def demonstrate(cell: Cell, times: np.ndarray, path: np.ndarray, object_index: int, name: str,
-                sample_hz: float = SAMPLE_HZ) -> RecordedDemo:
+def demonstrate(
+    cell: Cell, times: np.ndarray, path: np.ndarray, object_index: int, name: str, sample_hz: float = SAMPLE_HZ
+) -> RecordedDemo:
     """Guide the arm to the object, grasp it, carry it along ``path`` and drop it; record the tool."""
     cell.set_joints(HOME_JOINTS)
     cell.command_joints(HOME_JOINTS)
@@ -65,14 +77,22 @@ def demonstrate(cell: Cell, times: np.ndarray, path: np.ndarray, object_index: i
     cell.move_to(path[0], seconds=0.5)
     grasped = cell.grasp_nearest()
     if grasped is None:
-        raise InputError(f"demonstrator could not grasp object {object_index} at {np.round(path[0], 3).tolist()}",
-                         field="object_index", value=object_index)
+        raise InputError(
+            f"demonstrator could not grasp object {object_index} at {np.round(path[0], 3).tolist()}",
+            field="object_index",
+            value=object_index,
+        )
     run = track_path(cell, times, path, detect=False)
     cell.release()
     cell.step(int(0.6 / cell.dt))
     keep = _resample_indices(run.times, sample_hz)
-    return RecordedDemo(name=name, times=run.times[keep] - run.times[0], positions=run.actual[keep],
-                        object_index=grasped, placed=cell.in_container(grasped))
+    return RecordedDemo(
+        name=name,
+        times=run.times[keep] - run.times[0],
+        positions=run.actual[keep],
+        object_index=grasped,
+        placed=cell.in_container(grasped),
+    )
 
 
 def scripted_demonstrations(scenario: Scenario, count: int = 5, seed: int = 0) -> list[RecordedDemo]:
@@ -84,17 +104,24 @@ def scripted_demonstrations(scenario: Scenario, count: int = 5, seed: int = 0) -
             index = i % len(scenario.objects)
             start = scenario.objects[index]
             end = np.asarray(scenario.container) + rng.uniform(-0.012, 0.012, 2)
-            times, path = carry_path(start, end, rng.uniform(*DEMO_DURATION), lift=rng.uniform(*LIFT_HEIGHT),
-                                     bulge=rng.uniform(-0.02, 0.02), warp=rng.uniform(-0.25, 0.25),
-                                     start_z=GRASP_TOOL_Z + rng.uniform(0.0, 0.004))
+            times, path = carry_path(
+                start,
+                end,
+                rng.uniform(*DEMO_DURATION),
+                lift=rng.uniform(*LIFT_HEIGHT),
+                bulge=rng.uniform(-0.02, 0.02),
+                warp=rng.uniform(-0.25, 0.25),
+                start_z=GRASP_TOOL_Z + rng.uniform(0.0, 0.004),
+            )
             demos.append(demonstrate(cell, times, path, index, name=f"demo{i + 1:02d}"))
             for j, xy in enumerate(scenario.objects):
                 cell.reset_object(j, xy)
     return demos
 
 
-def corrective_path(times: np.ndarray, mean: np.ndarray, window: tuple[float, float], height: float,
-                    ramp: float = 1.0) -> np.ndarray:
+def corrective_path(
+    times: np.ndarray, mean: np.ndarray, window: tuple[float, float], height: float, ramp: float = 1.0
+) -> np.ndarray:
     """The skill's mean path (N, 3) lifted to ``height`` m over ``window`` (t_in, t_out) s, with smooth
     ramps of ``ramp`` s before and after: the corrective demonstration a person gives over the obstacle."""
     t_in, t_out = window

@@ -1,5 +1,6 @@
 """A figure like the paper's Figure 7: x, y, z over time with the demonstrations (grey), the obstacle, the
 via-points, the recovered mean with its band and the executed path."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,18 +8,30 @@ from pathlib import Path
 import numpy as np
 
 
-def plot_recovery(path: str | Path, *, demos: list[tuple[np.ndarray, np.ndarray]], nominal_times: np.ndarray,
-                  nominal_mean: np.ndarray, obstacle_window: tuple[float, float] | None,
-                  obstacle_height: float | None, via_times: np.ndarray | None, via_positions: np.ndarray | None,
-                  recovered_times: np.ndarray | None, recovered_mean: np.ndarray | None,
-                  recovered_covariance: np.ndarray | None, executed: list[tuple[str, np.ndarray, np.ndarray]],
-                  stop_time: float | None = None, title: str = "") -> Path:
+def plot_recovery(
+    path: str | Path,
+    *,
+    demos: list[tuple[np.ndarray, np.ndarray]],
+    nominal_times: np.ndarray,
+    nominal_mean: np.ndarray,
+    obstacle_window: tuple[float, float] | None,
+    obstacle_height: float | None,
+    via_times: np.ndarray | None,
+    via_positions: np.ndarray | None,
+    recovered_times: np.ndarray | None,
+    recovered_mean: np.ndarray | None,
+    recovered_covariance: np.ndarray | None,
+    executed: list[tuple[str, np.ndarray, np.ndarray]],
+    stop_time: float | None = None,
+    title: str = "",
+) -> Path:
     """Write the figure as PNG and return its path.
 
     demos: (times (N_m,), positions (N_m, 3)) per demonstration, s and m, on the skill's time axis.
     executed: (label, times (M,), positions (M, 3)) per executed segment. Bands are +- 2 standard deviations.
     """
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -30,16 +43,28 @@ def plot_recovery(path: str | Path, *, demos: list[tuple[np.ndarray, np.ndarray]
         if obstacle_window is not None:
             axis.axvspan(*obstacle_window, color="tab:orange", alpha=0.15, label="over the obstacle")
             if d == 2 and obstacle_height is not None:
-                axis.fill_between(obstacle_window, 0, obstacle_height, color="tab:orange", alpha=0.45,
-                                  label="obstacle height")
+                axis.fill_between(
+                    obstacle_window, 0, obstacle_height, color="tab:orange", alpha=0.45, label="obstacle height"
+                )
         if recovered_times is not None:
             std = np.sqrt(np.maximum(recovered_covariance[:, d, d], 0.0))
-            axis.fill_between(recovered_times, recovered_mean[:, d] - 2 * std, recovered_mean[:, d] + 2 * std,
-                              color="tab:green", alpha=0.25, label="recovered +-2 sd")
+            axis.fill_between(
+                recovered_times,
+                recovered_mean[:, d] - 2 * std,
+                recovered_mean[:, d] + 2 * std,
+                color="tab:green",
+                alpha=0.25,
+                label="recovered +-2 sd",
+            )
             axis.plot(recovered_times, recovered_mean[:, d], color="tab:green", lw=1.5, label="recovered mean")
         for label_exec, t, p in executed:
-            axis.plot(t, p[:, d], lw=1.2, label=label_exec,
-                      color="tab:red" if "collid" in label_exec or "nominal" in label_exec else "black")
+            axis.plot(
+                t,
+                p[:, d],
+                lw=1.2,
+                label=label_exec,
+                color="tab:red" if "collid" in label_exec or "nominal" in label_exec else "black",
+            )
         if via_times is not None:
             axis.plot(via_times, via_positions[:, d], "o", ms=5, mfc="none", mec="tab:purple", label="via-points")
         if stop_time is not None:

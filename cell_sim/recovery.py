@@ -6,27 +6,30 @@ turns via-points into a path: lfd in-process, or the recovery service over Zenoh
 (unreachable via-points, no answer, a path out of the workspace or joint limits, a second contact), the
 arm holds still and the outcome says why.
 """
+
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
-from cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, Cell
-from cell_sim.demonstrator import RecordedDemo, corrective_path
-from cell_sim.executor import Execution, Fault, check_path, interpolate_path, track_path
-from cell_sim.scenario import Obstacle
-from lfd.errors import RobocellError, ServiceUnavailableError  # no planner answered in time
+from robocell.cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, Cell
+from robocell.cell_sim.demonstrator import RecordedDemo, corrective_path
+from robocell.cell_sim.executor import Execution, Fault, check_path, interpolate_path, track_path
+from robocell.cell_sim.scenario import Obstacle
+from robocell.lfd.errors import RobocellError
+from robocell.schemas.errors import ServiceUnavailableError  # no planner answered in time
 
-CLEARANCE_MARGIN = 0.05      # m between the obstacle top and the lowest point of the load
-XY_MARGIN = 0.09             # m around the obstacle footprint: the gripper's half width plus room
-LOAD_DROP = GRASP_HANG + OBJECT_HALF   # lowest point of the held object below the tool, m
-RAMP = 1.5                   # s of skill time to climb to the safe height before the obstacle window
-RETREAT_LEAD = RAMP + 0.6    # s of skill time before the obstacle window the arm backs off to
-OVER_OBSTACLE_POINTS = 5     # via-points across the obstacle
-RAMP_POINTS = 2              # via-points on the climb, so the climb is spread over RAMP (joint speed)
+CLEARANCE_MARGIN = 0.05  # m between the obstacle top and the lowest point of the load
+XY_MARGIN = 0.09  # m around the obstacle footprint: the gripper's half width plus room
+LOAD_DROP = GRASP_HANG + OBJECT_HALF  # lowest point of the held object below the tool, m
+RAMP = 1.5  # s of skill time to climb to the safe height before the obstacle window
+RETREAT_LEAD = RAMP + 0.6  # s of skill time before the obstacle window the arm backs off to
+OVER_OBSTACLE_POINTS = 5  # via-points across the obstacle
+RAMP_POINTS = 2  # via-points on the climb, so the climb is spread over RAMP (joint speed)
 QUERY_POINTS = 100
 
 
@@ -43,12 +46,14 @@ class PlannedPath:
 
 
 class Planner(Protocol):
-    def __call__(self, method: str, query_times: np.ndarray, via_times: np.ndarray,
-                 via_positions: np.ndarray) -> PlannedPath: ...
+    def __call__(
+        self, method: str, query_times: np.ndarray, via_times: np.ndarray, via_positions: np.ndarray
+    ) -> PlannedPath: ...
 
 
-def ask_planner(planner: Planner, method: str, query_times: np.ndarray, via_times: np.ndarray,
-                via_positions: np.ndarray) -> PlannedPath | Fault:
+def ask_planner(
+    planner: Planner, method: str, query_times: np.ndarray, via_times: np.ndarray, via_positions: np.ndarray
+) -> PlannedPath | Fault:
     """The planner's path, or the Fault its failure is: no answer in time (recovery_timeout) or an
     error reply (recovery_error)."""
     try:
@@ -61,14 +66,24 @@ def ask_planner(planner: Planner, method: str, query_times: np.ndarray, via_time
 
 def in_process_planner(skill) -> Planner:
     """Plan with lfd.skill.plan on a Skill held in this process."""
-    from lfd.skill import plan
+    from robocell.lfd.skill import plan
 
     def planner(method, query_times, via_times, via_positions):
         started = time.perf_counter()
-        result = plan(skill, method, np.asarray(query_times, float), np.asarray(via_times, float),
-                      np.asarray(via_positions, float).reshape(-1, 3))
-        return PlannedPath(np.asarray(result.times), np.asarray(result.mean), np.asarray(result.covariance),
-                           method, time.perf_counter() - started)
+        result = plan(
+            skill,
+            method,
+            np.asarray(query_times, float),
+            np.asarray(via_times, float),
+            np.asarray(via_positions, float).reshape(-1, 3),
+        )
+        return PlannedPath(
+            np.asarray(result.times),
+            np.asarray(result.mean),
+            np.asarray(result.covariance),
+            method,
+            time.perf_counter() - started,
+        )
 
     return planner
 
@@ -106,8 +121,9 @@ def safe_height(obstacle: Obstacle, contact_z: float | None = None, margin: floa
     return top + LOAD_DROP + margin
 
 
-def obstacle_window(times: np.ndarray, path: np.ndarray, obstacle: Obstacle,
-                    xy_margin: float = XY_MARGIN) -> tuple[float, float] | None:
+def obstacle_window(
+    times: np.ndarray, path: np.ndarray, obstacle: Obstacle, xy_margin: float = XY_MARGIN
+) -> tuple[float, float] | None:
     """First and last time (s) at which the path's (N, 3) horizontal position lies over the obstacle
     footprint grown by ``xy_margin``; None when it never does."""
     inside = obstacle.contains_xy(path[:, :2], xy_margin)
@@ -128,8 +144,15 @@ def via_times_over(window: tuple[float, float]) -> np.ndarray:
     return np.concatenate([climb, np.linspace(window[0], window[1], OVER_OBSTACLE_POINTS)])
 
 
-def geometric_via_points(times: np.ndarray, mean: np.ndarray, obstacle: Obstacle, window, *,
-                         contact_z: float | None = None, margin: float = CLEARANCE_MARGIN) -> ViaPoints:
+def geometric_via_points(
+    times: np.ndarray,
+    mean: np.ndarray,
+    obstacle: Obstacle,
+    window,
+    *,
+    contact_z: float | None = None,
+    margin: float = CLEARANCE_MARGIN,
+) -> ViaPoints:
     """(b) Via-points over the obstacle: the skill's path lifted smoothly (over RAMP s) to the safe height
     and kept there while it crosses the grown footprint."""
     via_t = via_times_over(window)
@@ -137,13 +160,22 @@ def geometric_via_points(times: np.ndarray, mean: np.ndarray, obstacle: Obstacle
     return ViaPoints(via_t, np.array([interpolate_path(times, lifted, t) for t in via_t]), "geometry")
 
 
-def corrective_via_points(scenario, pick_index: int, times: np.ndarray, mean: np.ndarray, obstacle: Obstacle,
-                          window, *, contact_z: float | None = None, rng: np.random.Generator,
-                          margin: float = CLEARANCE_MARGIN) -> ViaPoints:
+def corrective_via_points(
+    scenario,
+    pick_index: int,
+    times: np.ndarray,
+    mean: np.ndarray,
+    obstacle: Obstacle,
+    window,
+    *,
+    contact_z: float | None = None,
+    rng: np.random.Generator,
+    margin: float = CLEARANCE_MARGIN,
+) -> ViaPoints:
     """(a) A corrective demonstration: the demonstrator guides the arm over the obstacle (in a cell with the
     obstacle, holding the object), the tool is recorded, and the via-points are its positions across the
     obstacle window. A person lifts a little higher than strictly needed."""
-    from cell_sim.demonstrator import demonstrate
+    from robocell.cell_sim.demonstrator import demonstrate
 
     height = safe_height(obstacle, contact_z, margin) + rng.uniform(0.0, 0.02)
     path = corrective_path(times, mean, window, height, ramp=RAMP)
@@ -161,15 +193,26 @@ def unreachable_via_point(cell: Cell, via: ViaPoints) -> Fault | None:
     for t, p in zip(via.times, via.positions):
         joints, residual = cell.solve_ik(p, joints)
         if residual > IK_POSITION_TOL:
-            return Fault("unreachable_via_point",
-                         f"via-point at t={t:.2f} s, {np.round(p, 3).tolist()} m, is out of the arm's reach within "
-                         f"its joint limits (IK residual {residual * 1000:.1f} mm)", float(t), p.tolist())
+            return Fault(
+                "unreachable_via_point",
+                f"via-point at t={t:.2f} s, {np.round(p, 3).tolist()} m, is out of the arm's reach within "
+                f"its joint limits (IK residual {residual * 1000:.1f} mm)",
+                float(t),
+                p.tolist(),
+            )
     return None
 
 
-def recover(cell: Cell, planner: Planner, method: str, nominal_times: np.ndarray, nominal_mean: np.ndarray,
-            anomaly: Execution, via_factory: Callable[[tuple[float, float], float | None], ViaPoints],
-            duration: float) -> Recovery:
+def recover(
+    cell: Cell,
+    planner: Planner,
+    method: str,
+    nominal_times: np.ndarray,
+    nominal_mean: np.ndarray,
+    anomaly: Execution,
+    via_factory: Callable[[tuple[float, float], float | None], ViaPoints],
+    duration: float,
+) -> Recovery:
     """Back off, get via-points, ask the planner, check and execute the path from the back-off point, drop
     the object and check that it lies in the container. The arm holds still on any fault."""
     obstacle = cell.scenario.obstacle
@@ -190,8 +233,12 @@ def recover(cell: Cell, planner: Planner, method: str, nominal_times: np.ndarray
     over = via_factory(window, contact_z)
     timings["via_points_s"] = time.perf_counter() - started
     # The path must start where the arm now is: the back-off position is the first via-point.
-    via = ViaPoints(np.concatenate([[t_back], over.times]), np.vstack([outcome.retreat_position, over.positions]),
-                    over.source, over.corrective)
+    via = ViaPoints(
+        np.concatenate([[t_back], over.times]),
+        np.vstack([outcome.retreat_position, over.positions]),
+        over.source,
+        over.corrective,
+    )
     outcome.via = via
     fault = unreachable_via_point(cell, via)
     if fault is not None:

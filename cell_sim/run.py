@@ -1,18 +1,27 @@
 """One pick-and-place run in a scenario: nominal execution of the learned skill, and recovery when the
 obstacle stops it. Transport-agnostic: the planner decides whether lfd runs in-process or over Zenoh."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from cell_sim import VIA_SOURCES
-from cell_sim.cell import GRASP_HANG, Cell
-from cell_sim.executor import Execution, Fault, check_path, track_path
-from cell_sim.recovery import (QUERY_POINTS, Planner, PlannedPath, Recovery, ask_planner,
-                               corrective_via_points, geometric_via_points, recover)
-from cell_sim.scenario import Scenario
-from lfd.errors import InputError
+from robocell.cell_sim import VIA_SOURCES
+from robocell.cell_sim.cell import GRASP_HANG, Cell
+from robocell.cell_sim.executor import Execution, Fault, check_path, track_path
+from robocell.cell_sim.recovery import (
+    QUERY_POINTS,
+    PlannedPath,
+    Planner,
+    Recovery,
+    ask_planner,
+    corrective_via_points,
+    geometric_via_points,
+    recover,
+)
+from robocell.cell_sim.scenario import Scenario
+from robocell.lfd.errors import InputError
 
 
 @dataclass
@@ -45,8 +54,9 @@ def pick(cell: Cell, index: int) -> np.ndarray:
     cell.move_to(grasp + (0.0, 0.0, 0.06), seconds=0.6)
     cell.move_to(grasp, seconds=0.5)
     if cell.grasp_nearest() is None:
-        raise InputError(f"could not grasp object {index} at {np.round(grasp, 3).tolist()}", field="pick_index",
-                         value=index)
+        raise InputError(
+            f"could not grasp object {index} at {np.round(grasp, 3).tolist()}", field="pick_index", value=index
+        )
     return cell.tool_position()
 
 
@@ -82,19 +92,37 @@ def via_factory(source: str, cell: Cell, nominal: Nominal, rng: np.random.Genera
     if source == "geometry":
         return lambda window, contact_z: geometric_via_points(times, mean, obstacle, window, contact_z=contact_z)
     if source == "corrective":
-        return lambda window, contact_z: corrective_via_points(cell.scenario, cell.scenario.pick_index, times, mean,
-                                                               obstacle, window, contact_z=contact_z, rng=rng)
-    raise InputError(f"via-point source must be one of {', '.join(VIA_SOURCES)}; got {source!r}",
-                     field="via_source", value=source)
+        return lambda window, contact_z: corrective_via_points(
+            cell.scenario, cell.scenario.pick_index, times, mean, obstacle, window, contact_z=contact_z, rng=rng
+        )
+    raise InputError(
+        f"via-point source must be one of {', '.join(VIA_SOURCES)}; got {source!r}", field="via_source", value=source
+    )
 
 
-def run_scenario(scenario: Scenario, planner: Planner, method: str, duration: float, *,
-                 via_source: str = "geometry", seed: int = 0, gui: bool = False) -> RunResult:
+def run_scenario(
+    scenario: Scenario,
+    planner: Planner,
+    method: str,
+    duration: float,
+    *,
+    via_source: str = "geometry",
+    seed: int = 0,
+    gui: bool = False,
+) -> RunResult:
     """The learned skill in ``scenario``: nominal run; if it stops on the obstacle, recovery."""
     with Cell(scenario, gui=gui) as cell:
         nominal = nominal_run(cell, planner, method, duration)
         recovery = None
         if nominal.execution is not None and nominal.execution.status == "anomaly":
-            recovery = recover(cell, planner, method, nominal.path.times, nominal.path.mean, nominal.execution,
-                               via_factory(via_source, cell, nominal, np.random.default_rng(seed)), duration)
+            recovery = recover(
+                cell,
+                planner,
+                method,
+                nominal.path.times,
+                nominal.path.mean,
+                nominal.execution,
+                via_factory(via_source, cell, nominal, np.random.default_rng(seed)),
+                duration,
+            )
     return RunResult(scenario, method, via_source, nominal, recovery)

@@ -1,13 +1,14 @@
 """The MCAP log of a cell run: everything the cell sends and receives (demonstrations, the training
 request and reply, the plan requests and paths, the anomaly) and the executed paths. Every channel has a
 JSON schema, so Foxglove opens the file and plots the samples."""
+
 from __future__ import annotations
 
 import time
 from pathlib import Path
 
-from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest
-from services.mcap_files import DEMO_TOPIC, McapLog
+from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest
+from robocell.services.mcap_files import DEMO_TOPIC, McapLog
 
 TOPIC_DEMO = DEMO_TOPIC
 TOPIC_SCENARIO = "/cell/scenario"
@@ -34,10 +35,16 @@ EXECUTED_SCHEMA = {
     },
     "required": ["phase", "t", "commanded", "actual"],
 }
-TRAIN_REPLY_SCHEMA = {"title": "TrainResult", "type": "object",
-                      "description": "what the learner answered: version, demo_ids, fit_statistics, train_time_s"}
-SCENARIO_SCHEMA = {"title": "Scenario", "type": "object",
-                   "description": "cell_sim.scenario.Scenario.to_dict(): objects, container, obstacle (m, rad)"}
+TRAIN_REPLY_SCHEMA = {
+    "title": "TrainResult",
+    "type": "object",
+    "description": "what the learner answered: version, demo_ids, fit_statistics, train_time_s",
+}
+SCENARIO_SCHEMA = {
+    "title": "Scenario",
+    "type": "object",
+    "description": "robocell.cell_sim.scenario.Scenario.to_dict(): objects, container, obstacle (m, rad)",
+}
 
 
 class RunLog:
@@ -83,10 +90,19 @@ class RunLog:
         times = execution.times
         start = self._now()
         for t, c, a in zip(times, execution.commanded, execution.actual):
-            record = {"phase": phase, "t": float(t), "commanded": [float(v) for v in c],
-                      "actual": [float(v) for v in a]}
-            self._log.log_json(TOPIC_EXECUTED, "robocell.ExecutedSample", EXECUTED_SCHEMA, record,
-                               start + int(round((t - times[0]) * 1e9)))
+            record = {
+                "phase": phase,
+                "t": float(t),
+                "commanded": [float(v) for v in c],
+                "actual": [float(v) for v in a],
+            }
+            self._log.log_json(
+                TOPIC_EXECUTED,
+                "robocell.ExecutedSample",
+                EXECUTED_SCHEMA,
+                record,
+                start + int(round((t - times[0]) * 1e9)),
+            )
         self._clock = start + int(round((times[-1] - times[0]) * 1e9))
 
     def metadata(self, name: str, data: dict) -> None:

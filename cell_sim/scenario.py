@@ -4,6 +4,7 @@ A scenario is plain data (frozen dataclasses), loaded from a JSON file, overrida
 flags, and generated from a seed for the benchmark. All positions in metres in the world frame (table top
 at z = 0, robot base at the origin on a pedestal), yaw in radians about +z.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -15,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from lfd.errors import InputError, describe
+from robocell.lfd.errors import InputError, describe
 
 DEFAULT_OBSTACLE_SIZE = (0.35, 0.17, 0.27)  # length x width x height, the paper's box
 PICK_CENTRE = (0.40, -0.22)
@@ -45,8 +46,11 @@ class Obstacle:
         _check_vector("obstacle.position", self.position, 2)
         _check_vector("obstacle.size", self.size, 3)
         if min(self.size) <= 0.0:
-            raise InputError(f"obstacle.size must be positive, got {describe(self.size)}",
-                             field="obstacle.size", value=list(self.size))
+            raise InputError(
+                f"obstacle.size must be positive, got {describe(self.size)}",
+                field="obstacle.size",
+                value=list(self.size),
+            )
         _check_finite("obstacle.yaw", self.yaw)
 
     @property
@@ -63,8 +67,7 @@ class Obstacle:
     def contains_xy(self, points_xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Whether each point (M, 2) lies inside the footprint grown by ``margin``; shape (M,) bool."""
         local = _to_box_frame(np.asarray(points_xy, float), self.position, self.yaw)
-        return (np.abs(local[:, 0]) <= self.size[0] / 2 + margin) & (
-            np.abs(local[:, 1]) <= self.size[1] / 2 + margin)
+        return (np.abs(local[:, 0]) <= self.size[0] / 2 + margin) & (np.abs(local[:, 1]) <= self.size[1] / 2 + margin)
 
 
 @dataclass(frozen=True)
@@ -88,10 +91,13 @@ class Scenario:
             _check_vector(f"objects[{i}]", xy, 2)
         _check_vector("container", self.container, 2)
         if not 0 <= self.pick_index < len(self.objects):
-            raise InputError(f"pick_index must index objects (0..{len(self.objects) - 1}), got "
-                             f"{self.pick_index}", field="pick_index", value=self.pick_index)
+            raise InputError(
+                f"pick_index must index objects (0..{len(self.objects) - 1}), got {self.pick_index}",
+                field="pick_index",
+                value=self.pick_index,
+            )
 
-    def without_obstacle(self) -> "Scenario":
+    def without_obstacle(self) -> Scenario:
         return dataclasses.replace(self, obstacle=None)
 
     def to_dict(self) -> dict[str, Any]:
@@ -99,20 +105,23 @@ class Scenario:
         data["objects"] = [list(xy) for xy in self.objects]
         data["container"] = list(self.container)
         if self.obstacle is not None:
-            data["obstacle"] = {"position": list(self.obstacle.position), "size": list(self.obstacle.size),
-                                "yaw": self.obstacle.yaw}
+            data["obstacle"] = {
+                "position": list(self.obstacle.position),
+                "size": list(self.obstacle.size),
+                "yaw": self.obstacle.yaw,
+            }
         return data
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "Scenario":
+    def from_dict(cls, data: dict[str, Any]) -> Scenario:
         if not isinstance(data, dict):
-            raise InputError(f"a scenario must be a JSON object, got {describe(data)}", field="scenario",
-                             value=data)
+            raise InputError(f"a scenario must be a JSON object, got {describe(data)}", field="scenario", value=data)
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise InputError(f"unknown scenario field(s) {unknown}; known: {sorted(known)}", field=unknown[0],
-                             value=data[unknown[0]])
+            raise InputError(
+                f"unknown scenario field(s) {unknown}; known: {sorted(known)}", field=unknown[0], value=data[unknown[0]]
+            )
         kwargs: dict[str, Any] = {}
         if "name" in data:
             kwargs["name"] = str(data["name"])
@@ -133,15 +142,17 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
-        raise InputError(f"scenario file {str(path)!r} does not exist", field="scenario", value=str(path))
+        raise InputError(f"scenario file {str(path)!r} does not exist", field="scenario", value=str(path)) from None
     except json.JSONDecodeError as exc:
-        raise InputError(f"scenario file {str(path)!r} is not valid JSON: {exc}", field="scenario",
-                         value=str(path))
+        raise InputError(
+            f"scenario file {str(path)!r} is not valid JSON: {exc}", field="scenario", value=str(path)
+        ) from None
     return Scenario.from_dict(data)
 
 
-def with_overrides(scenario: Scenario, *, obstacle_position=None, obstacle_size=None, obstacle_yaw=None,
-                   no_obstacle: bool = False) -> Scenario:
+def with_overrides(
+    scenario: Scenario, *, obstacle_position=None, obstacle_size=None, obstacle_yaw=None, no_obstacle: bool = False
+) -> Scenario:
     """Return ``scenario`` with the obstacle fields given (not None) replaced."""
     if no_obstacle:
         return scenario.without_obstacle()
@@ -151,12 +162,17 @@ def with_overrides(scenario: Scenario, *, obstacle_position=None, obstacle_size=
     obstacle = Obstacle(
         position=tuple(map(float, obstacle_position)) if obstacle_position is not None else base.position,
         size=tuple(map(float, obstacle_size)) if obstacle_size is not None else base.size,
-        yaw=float(obstacle_yaw) if obstacle_yaw is not None else base.yaw)
+        yaw=float(obstacle_yaw) if obstacle_yaw is not None else base.yaw,
+    )
     return dataclasses.replace(scenario, obstacle=obstacle)
 
 
-def route_point(fraction: float, radial_offset: float = 0.0,
-                start: tuple[float, float] = PICK_CENTRE, end: tuple[float, float] = CONTAINER_CENTRE):
+def route_point(
+    fraction: float,
+    radial_offset: float = 0.0,
+    start: tuple[float, float] = PICK_CENTRE,
+    end: tuple[float, float] = CONTAINER_CENTRE,
+):
     """Point (x, y) and heading at ``fraction`` along the arc about the robot base from start to end.
 
     The demonstrator carries objects along this arc (polar interpolation about the base), so an obstacle
@@ -179,9 +195,11 @@ def generate_scenario(seed: int) -> Scenario:
     for _ in range(100):
         size = (rng.uniform(*GENERATED_LENGTH), rng.uniform(*GENERATED_WIDTH), rng.uniform(*GENERATED_HEIGHT))
         xy, radial_yaw = route_point(rng.uniform(0.42, 0.58), rng.uniform(-0.03, 0.03))
-        obstacle = Obstacle(position=(round(xy[0], 4), round(xy[1], 4)),
-                            size=tuple(round(s, 4) for s in size),
-                            yaw=round(radial_yaw + rng.uniform(-0.35, 0.35), 4))
+        obstacle = Obstacle(
+            position=(round(xy[0], 4), round(xy[1], 4)),
+            size=tuple(round(s, 4) for s in size),
+            yaw=round(radial_yaw + rng.uniform(-0.35, 0.35), 4),
+        )
         if _clear_of_cell_furniture(obstacle):
             return Scenario(name=f"seed{seed}", obstacle=obstacle, pick_index=int(rng.integers(len(DEFAULT_OBJECTS))))
     raise InputError(f"could not place an obstacle for seed {seed}", field="seed", value=seed)
@@ -212,22 +230,24 @@ def _obstacle_from_dict(data) -> Obstacle | None:
     if data is None:
         return None
     if not isinstance(data, dict) or "position" not in data:
-        raise InputError(f"obstacle must be null or an object with a position, got {describe(data)}",
-                         field="obstacle", value=data)
+        raise InputError(
+            f"obstacle must be null or an object with a position, got {describe(data)}", field="obstacle", value=data
+        )
     unknown = sorted(set(data) - {"position", "size", "yaw"})
     if unknown:
-        raise InputError(f"unknown obstacle field(s) {unknown}", field=f"obstacle.{unknown[0]}",
-                         value=data[unknown[0]])
-    return Obstacle(position=_as_tuple("obstacle.position", data["position"]),
-                    size=_as_tuple("obstacle.size", data.get("size", DEFAULT_OBSTACLE_SIZE)),
-                    yaw=_as_number("obstacle.yaw", data.get("yaw", 0.0)))
+        raise InputError(f"unknown obstacle field(s) {unknown}", field=f"obstacle.{unknown[0]}", value=data[unknown[0]])
+    return Obstacle(
+        position=_as_tuple("obstacle.position", data["position"]),
+        size=_as_tuple("obstacle.size", data.get("size", DEFAULT_OBSTACLE_SIZE)),
+        yaw=_as_number("obstacle.yaw", data.get("yaw", 0.0)),
+    )
 
 
 def _as_tuple(name: str, value) -> tuple[float, ...]:
     try:
         return tuple(float(v) for v in value)
     except (TypeError, ValueError):
-        raise InputError(f"{name} must be a list of numbers, got {describe(value)}", field=name, value=value)
+        raise InputError(f"{name} must be a list of numbers, got {describe(value)}", field=name, value=value) from None
 
 
 def _as_number(name: str, value) -> float:
@@ -244,8 +264,7 @@ def _as_index(name: str, value) -> int:
 
 def _check_vector(name: str, value, length: int) -> None:
     if len(value) != length:
-        raise InputError(f"{name} must have {length} numbers, got {describe(value)}", field=name,
-                         value=list(value))
+        raise InputError(f"{name} must have {length} numbers, got {describe(value)}", field=name, value=list(value))
     for v in value:
         _check_finite(name, v)
 

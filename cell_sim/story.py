@@ -6,31 +6,33 @@ skill store writes each demonstration to MCAP, the learner trains, the recovery 
 ``InProcessLink`` calls lfd directly (for benchmarks and quick checks). Both exchange the same schema
 messages, which the run log records.
 """
+
 from __future__ import annotations
 
 import hashlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from itertools import count
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from cell_sim.cell import Cell
-from cell_sim.demonstrator import RecordedDemo, scripted_demonstrations
-from cell_sim.executor import Execution
-from cell_sim.recovery import PlannedPath, Planner, Recovery, obstacle_window, recover
-from cell_sim.run import Nominal, nominal_run, via_factory
-from cell_sim.runlog import TOPIC_CORRECTIVE, RunLog
-from cell_sim.scenario import Scenario
-from lfd.errors import RobocellError, ServiceUnavailableError
-from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest, ViaPoint
+from robocell.cell_sim.cell import Cell
+from robocell.cell_sim.demonstrator import RecordedDemo, scripted_demonstrations
+from robocell.cell_sim.executor import Execution
+from robocell.cell_sim.recovery import PlannedPath, Planner, Recovery, obstacle_window, recover
+from robocell.cell_sim.run import Nominal, nominal_run, via_factory
+from robocell.cell_sim.runlog import TOPIC_CORRECTIVE, RunLog
+from robocell.cell_sim.scenario import Scenario
+from robocell.lfd.errors import RobocellError
+from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest, ViaPoint
+from robocell.schemas.errors import ServiceUnavailableError
 
 SKILL = "bin_picking"
 ROBOT = "gen3_lite"
-SKILL_DURATION = 10.0   # s: demos are aligned by DTW within 10 s, as in the paper
+SKILL_DURATION = 10.0  # s: demos are aligned by DTW within 10 s, as in the paper
 RECOVERY_TIMEOUT_S = 5.0
 
 
@@ -43,27 +45,46 @@ def demo_id(demo: RecordedDemo) -> str:
     return f"{demo.name}-{digest.hexdigest()[:12]}"
 
 
-def demonstration_message(demo: RecordedDemo, skill: str = SKILL, source: str = "scripted_kinesthetic"
-                          ) -> Demonstration:
-    return Demonstration(skill=skill, demo_id=demo_id(demo), times=demo.times, positions=demo.positions,
-                         source=source, metadata={"name": demo.name, "object_index": demo.object_index,
-                                                  "placed": demo.placed})
+def demonstration_message(
+    demo: RecordedDemo, skill: str = SKILL, source: str = "scripted_kinesthetic"
+) -> Demonstration:
+    return Demonstration(
+        skill=skill,
+        demo_id=demo_id(demo),
+        times=demo.times,
+        positions=demo.positions,
+        source=source,
+        metadata={"name": demo.name, "object_index": demo.object_index, "placed": demo.placed},
+    )
 
 
-def recovery_request(skill: str, method: str, query_times, via_times, via_positions, request_id: str,
-                     model_version: int | None = None) -> RecoveryRequest:
+def recovery_request(
+    skill: str, method: str, query_times, via_times, via_positions, request_id: str, model_version: int | None = None
+) -> RecoveryRequest:
     vias = [ViaPoint(t=float(t), position=[float(v) for v in p]) for t, p in zip(via_times, via_positions)]
-    return RecoveryRequest(skill=skill, method=method, via_points=vias, query_times=[float(t) for t in query_times],
-                           model_version=model_version, request_id=request_id)
+    return RecoveryRequest(
+        skill=skill,
+        method=method,
+        via_points=vias,
+        query_times=[float(t) for t in query_times],
+        model_version=model_version,
+        request_id=request_id,
+    )
 
 
 def anomaly_event(execution: Execution, skill: str = SKILL, robot: str = ROBOT) -> AnomalyEvent:
     points = [c["point"] for c in execution.contacts]
-    return AnomalyEvent(robot=robot, kind="collision" if points else "tracking_error", skill=skill,
-                        t=float(execution.stop_time), stamp_unix=time.time(),
-                        position=[float(v) for v in execution.stop_position], contact_points=points,
-                        message=execution.reason,
-                        metadata={"max_tracking_error_m": round(execution.max_tracking_error, 5)})
+    return AnomalyEvent(
+        robot=robot,
+        kind="collision" if points else "tracking_error",
+        skill=skill,
+        t=float(execution.stop_time),
+        stamp_unix=time.time(),
+        position=[float(v) for v in execution.stop_position],
+        contact_points=points,
+        message=execution.reason,
+        metadata={"max_tracking_error_m": round(execution.max_tracking_error, 5)},
+    )
 
 
 class InProcessLink:
@@ -82,19 +103,26 @@ class InProcessLink:
         self.demos.append(demo)
 
     def train(self, request: TrainRequest) -> dict:
-        from lfd.skill import learn_skill
-        from services.convert import demo_of, skill_model_of
+        from robocell.lfd.skill import learn_skill
+        from robocell.services.convert import demo_of, skill_model_of
 
         demos = [demo_of(d) for d in self.demos if request.demo_ids is None or d.demo_id in request.demo_ids]
-        self.skill, stats = learn_skill(demos, n_components=request.n_components, kernels=request.kernels,
-                                        duration=request.duration, n_points=request.n_points,
-                                        optimise_hyperparameters=request.fit_hyperparameters, seed=request.seed)
-        self.model = skill_model_of(self.skill, stats, name=request.skill, version=1,
-                                    demo_ids=[d.name for d in demos], request=request)
+        self.skill, stats = learn_skill(
+            demos,
+            n_components=request.n_components,
+            kernels=request.kernels,
+            duration=request.duration,
+            n_points=request.n_points,
+            optimise_hyperparameters=request.fit_hyperparameters,
+            seed=request.seed,
+        )
+        self.model = skill_model_of(
+            self.skill, stats, name=request.skill, version=1, demo_ids=[d.name for d in demos], request=request
+        )
         return {"version": 1, "demo_ids": self.model.demo_ids, "fit_statistics": self.model.fit_statistics}
 
     def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
-        from services.recovery import plan_recovery
+        from robocell.services.recovery import plan_recovery
 
         return plan_recovery(request, self.model, self.skill)
 
@@ -115,22 +143,33 @@ class ZenohLink:
 
     def train(self, request: TrainRequest) -> dict:
         reply = self.client.train(request)
-        return {"version": reply.version, "demo_ids": reply.demo_ids, "fit_statistics": reply.fit_statistics,
-                "train_time_s": reply.train_time_s}
+        return {
+            "version": reply.version,
+            "demo_ids": reply.demo_ids,
+            "fit_statistics": reply.fit_statistics,
+            "train_time_s": reply.train_time_s,
+        }
 
     def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
         try:
             return self.client.recover(request, timeout=timeout)
         except ServiceUnavailableError as exc:
-            raise ServiceUnavailableError(f"the recovery service did not answer within {timeout} s ({exc})",
-                                          field="timeout", value=timeout) from None
+            raise ServiceUnavailableError(
+                f"the recovery service did not answer within {timeout} s ({exc})", field="timeout", value=timeout
+            ) from None
 
     def publish_anomaly(self, event: AnomalyEvent) -> None:
         self.client.publish_anomaly(event)
 
 
-def link_planner(link, skill: str = SKILL, *, timeout: float = RECOVERY_TIMEOUT_S, model_version: int | None = None,
-                 on_exchange: Callable[[RecoveryRequest, RecoveryPath | None], None] | None = None) -> Planner:
+def link_planner(
+    link,
+    skill: str = SKILL,
+    *,
+    timeout: float = RECOVERY_TIMEOUT_S,
+    model_version: int | None = None,
+    on_exchange: Callable[[RecoveryRequest, RecoveryPath | None], None] | None = None,
+) -> Planner:
     """A Planner that sends a RecoveryRequest through ``link`` and returns its RecoveryPath as arrays.
 
     ``model_version`` pins the model (the one just trained: "latest" is eventually consistent, and a
@@ -139,8 +178,9 @@ def link_planner(link, skill: str = SKILL, *, timeout: float = RECOVERY_TIMEOUT_
     counter = count(1)
 
     def planner(method, query_times, via_times, via_positions):
-        request = recovery_request(skill, method, query_times, via_times, via_positions, f"req{next(counter)}",
-                                   model_version)
+        request = recovery_request(
+            skill, method, query_times, via_times, via_positions, f"req{next(counter)}", model_version
+        )
         started = time.perf_counter()
         try:
             answer = link.recover(request, timeout)
@@ -150,9 +190,14 @@ def link_planner(link, skill: str = SKILL, *, timeout: float = RECOVERY_TIMEOUT_
             raise
         if on_exchange is not None:
             on_exchange(request, answer)
-        return PlannedPath(answer.times_array(), answer.mean_array(), answer.covariance_array(), method,
-                           time.perf_counter() - started, {"model_version": answer.model_version,
-                                                            "compute_time_ms": answer.compute_time_ms})
+        return PlannedPath(
+            answer.times_array(),
+            answer.mean_array(),
+            answer.covariance_array(),
+            method,
+            time.perf_counter() - started,
+            {"model_version": answer.model_version, "compute_time_ms": answer.compute_time_ms},
+        )
 
     return planner
 
@@ -184,14 +229,27 @@ class Story:
             "via_source": self.via_source,
             "link": self.link,
             "scenario": self.scenario.to_dict(),
-            "demonstrations": [{"name": d.name, "demo_id": demo_id(d), "duration_s": round(float(d.times[-1]), 3),
-                                "samples": len(d.times), "object_index": d.object_index, "placed": d.placed}
-                               for d in self.demos],
+            "demonstrations": [
+                {
+                    "name": d.name,
+                    "demo_id": demo_id(d),
+                    "duration_s": round(float(d.times[-1]), 3),
+                    "samples": len(d.times),
+                    "object_index": d.object_index,
+                    "placed": d.placed,
+                }
+                for d in self.demos
+            ],
             "training": self.train,
-            "obstacle_free": None if self.obstacle_free is None else {
-                "collided": self.obstacle_free.collided, "placed": self.obstacle_free.placed,
+            "obstacle_free": None
+            if self.obstacle_free is None
+            else {
+                "collided": self.obstacle_free.collided,
+                "placed": self.obstacle_free.placed,
                 "max_tracking_error_m": _round(self.obstacle_free.execution.max_tracking_error)
-                if self.obstacle_free.execution else None},
+                if self.obstacle_free.execution
+                else None,
+            },
             "nominal": {
                 "collided": bool(nominal is not None and nominal.collided),
                 "status": None if nominal is None else nominal.status,
@@ -210,18 +268,30 @@ class Story:
                 "min_clearance_m": None if executed is None else _round(executed.min_clearance),
                 "max_tracking_error_m": None if executed is None else _round(executed.max_tracking_error),
                 "retreat_time_s": None if recovery is None else _round(recovery.retreat_time),
-                "via_points": None if recovery is None or recovery.via is None else {
+                "via_points": None
+                if recovery is None or recovery.via is None
+                else {
                     "times": [_round(t) for t in recovery.via.times],
-                    "positions": np.round(recovery.via.positions, 4).tolist()},
+                    "positions": np.round(recovery.via.positions, 4).tolist(),
+                },
                 "fault": None if recovery is None or recovery.fault is None else recovery.fault.to_dict(),
             },
             "steps_s": {k: round(v, 3) for k, v in self.steps.items()},
         }
 
 
-def run_story(scenario: Scenario, link, *, log: RunLog, method: str = "mpgpr", via_source: str = "corrective",
-              seed: int = 0, gui: bool = False, progress: Callable[[str], None] = lambda text: None,
-              recovery_timeout: float = RECOVERY_TIMEOUT_S) -> Story:
+def run_story(
+    scenario: Scenario,
+    link,
+    *,
+    log: RunLog,
+    method: str = "mpgpr",
+    via_source: str = "corrective",
+    seed: int = 0,
+    gui: bool = False,
+    progress: Callable[[str], None] = lambda text: None,
+    recovery_timeout: float = RECOVERY_TIMEOUT_S,
+) -> Story:
     """Run the story through ``link``; ``log`` records the messages and executed paths."""
     story = Story(scenario, method, via_source, link.name)
     log.scenario(scenario.to_dict())
@@ -238,13 +308,13 @@ def run_story(scenario: Scenario, link, *, log: RunLog, method: str = "mpgpr", v
             log.demonstration(message)
     with step("train"):
         # Exactly this run's demonstrations: a store that keeps its data may hold other runs' too.
-        request = TrainRequest(skill=SKILL, duration=SKILL_DURATION, seed=seed,
-                               demo_ids=[m.demo_id for m in messages])
+        request = TrainRequest(skill=SKILL, duration=SKILL_DURATION, seed=seed, demo_ids=[m.demo_id for m in messages])
         story.train = link.train(request)
         log.train(request, story.train)
     version = story.train.get("version")
-    nominal_planner = link_planner(link, timeout=recovery_timeout, model_version=version,
-                                   on_exchange=partial(log.plan_exchange, "nominal"))
+    nominal_planner = link_planner(
+        link, timeout=recovery_timeout, model_version=version, on_exchange=partial(log.plan_exchange, "nominal")
+    )
     with step("obstacle_free_run"):
         with Cell(scenario.without_obstacle(), gui=gui) as cell:
             story.obstacle_free = nominal_run(cell, nominal_planner, method, SKILL_DURATION)
@@ -263,11 +333,22 @@ def run_story(scenario: Scenario, link, *, log: RunLog, method: str = "mpgpr", v
             link.publish_anomaly(story.anomaly)
             log.anomaly(story.anomaly)
         with step("recovery"):
-            planner = link_planner(link, timeout=recovery_timeout, model_version=version,
-                                   on_exchange=partial(log.plan_exchange, "recovery"))
-            story.recovery = recover(cell, planner, method, story.nominal.path.times, story.nominal.path.mean,
-                                     execution, via_factory(via_source, cell, story.nominal,
-                                                            np.random.default_rng(seed + 1)), SKILL_DURATION)
+            planner = link_planner(
+                link,
+                timeout=recovery_timeout,
+                model_version=version,
+                on_exchange=partial(log.plan_exchange, "recovery"),
+            )
+            story.recovery = recover(
+                cell,
+                planner,
+                method,
+                story.nominal.path.times,
+                story.nominal.path.mean,
+                execution,
+                via_factory(via_source, cell, story.nominal, np.random.default_rng(seed + 1)),
+                SKILL_DURATION,
+            )
         via = story.recovery.via
         if via is not None and via.corrective is not None:
             log.demonstration(demonstration_message(via.corrective, source="scripted_corrective"), TOPIC_CORRECTIVE)
@@ -293,7 +374,7 @@ class _Step:
 
 def story_figure(story: Story, path: str | Path) -> Path:
     """The Figure-7-like PNG of a story."""
-    from cell_sim.figure import plot_recovery
+    from robocell.cell_sim.figure import plot_recovery
 
     nominal = story.nominal
     recovery = story.recovery
@@ -301,22 +382,33 @@ def story_figure(story: Story, path: str | Path) -> Path:
     window = obstacle_window(nominal.path.times, nominal.path.mean, obstacle) if nominal and obstacle else None
     executed = []
     if nominal is not None and nominal.execution is not None:
-        executed.append(("executed (nominal, collided)" if nominal.collided else "executed (nominal)",
-                         nominal.execution.times, nominal.execution.actual))
+        executed.append(
+            (
+                "executed (nominal, collided)" if nominal.collided else "executed (nominal)",
+                nominal.execution.times,
+                nominal.execution.actual,
+            )
+        )
     if recovery is not None and recovery.execution is not None:
         executed.append(("executed (recovery)", recovery.execution.times, recovery.execution.actual))
     demos = [(d.times * SKILL_DURATION / d.times[-1], d.positions) for d in story.demos]
     path_recovered = recovery.path if recovery is not None else None
     return plot_recovery(
-        path, demos=demos, nominal_times=nominal.path.times, nominal_mean=nominal.path.mean,
-        obstacle_window=window, obstacle_height=obstacle.height if obstacle else None,
+        path,
+        demos=demos,
+        nominal_times=nominal.path.times,
+        nominal_mean=nominal.path.mean,
+        obstacle_window=window,
+        obstacle_height=obstacle.height if obstacle else None,
         via_times=recovery.via.times if recovery and recovery.via else None,
         via_positions=recovery.via.positions if recovery and recovery.via else None,
         recovered_times=path_recovered.times if path_recovered else None,
         recovered_mean=path_recovered.mean if path_recovered else None,
-        recovered_covariance=path_recovered.covariance if path_recovered else None, executed=executed,
+        recovered_covariance=path_recovered.covariance if path_recovered else None,
+        executed=executed,
         stop_time=nominal.execution.stop_time if nominal.execution is not None else None,
-        title=f"{story.method}: recovery over the obstacle ({story.via_source} via-points)")
+        title=f"{story.method}: recovery over the obstacle ({story.via_source} via-points)",
+    )
 
 
 def _round(value, digits: int = 5):

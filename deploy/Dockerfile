@@ -10,19 +10,20 @@ RUN apt-get update \
  && apt-get install -y --no-install-recommends build-essential \
  && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 COPY lfd ./lfd
 COPY schemas ./schemas
 COPY services ./services
 COPY cell_sim ./cell_sim
+COPY bench ./bench
 COPY robocell ./robocell
-RUN pip wheel --wheel-dir /wheels .
+RUN pip wheel --wheel-dir /wheels ".[sim]"
 
 FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 MPLBACKEND=Agg MPLCONFIGDIR=/tmp/matplotlib
 COPY --from=builder /wheels /tmp/wheels
-RUN pip install --no-index --find-links /tmp/wheels robocell \
+RUN pip install --no-index --find-links /tmp/wheels "robocell[sim]" \
  && rm -rf /tmp/wheels \
  && useradd --system --uid 10001 --home-dir /var/lib/robocell --shell /usr/sbin/nologin robocell \
  && mkdir -p /var/lib/robocell/store /var/lib/robocell/out /etc/robocell/certs \

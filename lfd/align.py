@@ -1,4 +1,5 @@
 """Time alignment of demonstrations: DTW onto a reference demo, then resampling onto one common grid."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -6,8 +7,8 @@ from dataclasses import dataclass
 import dtw  # dtw-python
 import numpy as np
 
-from lfd.demos import Demo, check_demos
-from lfd.errors import InputError
+from robocell.lfd.demos import Demo, check_demos
+from robocell.lfd.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -41,8 +42,9 @@ class AlignedDemos:
 def time_grid(duration: float, n_points: int) -> np.ndarray:
     """Uniform grid of ``n_points`` times on [0, duration] (seconds), shape (n_points,)."""
     if not np.isfinite(duration) or duration <= 0:
-        raise InputError(f"duration must be a positive number of seconds, got {duration!r}", field="duration",
-                         value=duration)
+        raise InputError(
+            f"duration must be a positive number of seconds, got {duration!r}", field="duration", value=duration
+        )
     if int(n_points) != n_points or n_points < 2:
         raise InputError(f"n_points must be an integer >= 2, got {n_points!r}", field="n_points", value=n_points)
     return np.linspace(0.0, float(duration), int(n_points))
@@ -51,8 +53,7 @@ def time_grid(duration: float, n_points: int) -> np.ndarray:
 def resample_uniform(demo: Demo, n_points: int) -> np.ndarray:
     """Linear interpolation of a demo onto ``n_points`` uniform samples of its own time span, shape (n_points, D)."""
     phase = np.linspace(demo.times[0], demo.times[-1], n_points)
-    return np.column_stack([np.interp(phase, demo.times, demo.positions[:, d])
-                            for d in range(demo.positions.shape[1])])
+    return np.column_stack([np.interp(phase, demo.times, demo.positions[:, d]) for d in range(demo.positions.shape[1])])
 
 
 # Sakoe-Chiba symmetric step pattern with slope constraint P = 2. The unconstrained symmetric2 pattern lets one
@@ -81,9 +82,14 @@ def median_duration_index(demos: list[Demo]) -> int:
     return int(np.argsort(durations)[(len(durations) - 1) // 2])
 
 
-def align_demos(demos: list[Demo], n_points: int = 100, duration: float | None = None,
-                reference: int | None = None, dtw_samples: int = 300,
-                step_pattern: str = DEFAULT_STEP_PATTERN) -> AlignedDemos:
+def align_demos(
+    demos: list[Demo],
+    n_points: int = 100,
+    duration: float | None = None,
+    reference: int | None = None,
+    dtw_samples: int = 300,
+    step_pattern: str = DEFAULT_STEP_PATTERN,
+) -> AlignedDemos:
     """Align demonstrations by DTW onto a reference demo and resample them onto one grid.
 
     Parameters
@@ -102,16 +108,16 @@ def align_demos(demos: list[Demo], n_points: int = 100, duration: float | None =
     demos = check_demos(demos)
     ref = median_duration_index(demos) if reference is None else int(reference)
     if not 0 <= ref < len(demos):
-        raise InputError(f"reference must index one of the {len(demos)} demos, got {reference!r}",
-                         field="reference", value=reference)
+        raise InputError(
+            f"reference must index one of the {len(demos)} demos, got {reference!r}", field="reference", value=reference
+        )
     duration = demos[ref].duration if duration is None else float(duration)
     grid = time_grid(duration, n_points)
     ref_samples = resample_uniform(demos[ref], dtw_samples)
     phase_ref = np.linspace(0.0, duration, dtw_samples)
     aligned = np.empty((len(demos), grid.size, ref_samples.shape[1]))
     for m, demo in enumerate(demos):
-        warped = ref_samples if m == ref else warp_onto(resample_uniform(demo, dtw_samples), ref_samples,
-                                                           step_pattern)
+        warped = ref_samples if m == ref else warp_onto(resample_uniform(demo, dtw_samples), ref_samples, step_pattern)
         for d in range(warped.shape[1]):
             aligned[m, :, d] = np.interp(grid, phase_ref, warped[:, d])
     return AlignedDemos(times=grid, positions=aligned, reference=ref)

@@ -3,6 +3,7 @@
 - :func:`table1`: RMSE and variability of MP-GPR, ProMP, KMP and GMR on every task folder of a data set.
 - :func:`viapoint_timing`: milliseconds per added via-point, MP-GPR incremental vs refit vs faithful KMP.
 """
+
 from __future__ import annotations
 
 import time
@@ -10,23 +11,31 @@ from pathlib import Path
 
 import numpy as np
 
-from lfd.align import align_demos
-from lfd.demos import load_demo_dir, task_dirs
-from lfd.kmp import kmp_fit, kmp_insert_via_point, kmp_predict
-from lfd.metrics import rmse, variability, via_point_error
-from lfd.mpgpr import MPGPRPosterior, condition_batch, prior_mean
-from lfd.skill import METHODS, learn_skill, plan
+from robocell.lfd.align import align_demos
+from robocell.lfd.demos import load_demo_dir, task_dirs
+from robocell.lfd.kmp import kmp_fit, kmp_insert_via_point, kmp_predict
+from robocell.lfd.metrics import rmse, variability, via_point_error
+from robocell.lfd.mpgpr import MPGPRPosterior, condition_batch, prior_mean
+from robocell.lfd.skill import METHODS, learn_skill, plan
 
 # Wu et al. 2021, Table 1 (participant 1, first five demos; M = 5 in the paper for every task).
 PAPER_TABLE1 = {
-    "reaching": {"rmse": {"promp": 1.717, "kmp": 1.735, "mpgpr": 1.723},
-                 "variability": {"promp": 0.365, "kmp": 1.070, "mpgpr": 0.173}},
-    "pushing": {"rmse": {"promp": 0.986, "kmp": 0.992, "mpgpr": 0.995},
-                "variability": {"promp": 0.193, "kmp": 0.645, "mpgpr": 0.099}},
-    "writing": {"rmse": {"promp": 0.195, "kmp": 0.216, "mpgpr": 0.214},
-                "variability": {"promp": 0.041, "kmp": 0.196, "mpgpr": 0.020}},
-    "pressing": {"rmse": {"promp": 0.583, "kmp": 0.587, "mpgpr": 0.591},
-                 "variability": {"promp": 0.110, "kmp": 0.409, "mpgpr": 0.059}},
+    "reaching": {
+        "rmse": {"promp": 1.717, "kmp": 1.735, "mpgpr": 1.723},
+        "variability": {"promp": 0.365, "kmp": 1.070, "mpgpr": 0.173},
+    },
+    "pushing": {
+        "rmse": {"promp": 0.986, "kmp": 0.992, "mpgpr": 0.995},
+        "variability": {"promp": 0.193, "kmp": 0.645, "mpgpr": 0.099},
+    },
+    "writing": {
+        "rmse": {"promp": 0.195, "kmp": 0.216, "mpgpr": 0.214},
+        "variability": {"promp": 0.041, "kmp": 0.196, "mpgpr": 0.020},
+    },
+    "pressing": {
+        "rmse": {"promp": 0.583, "kmp": 0.587, "mpgpr": 0.591},
+        "variability": {"promp": 0.110, "kmp": 0.409, "mpgpr": 0.059},
+    },
 }
 # Paper section 4.3.2: milliseconds per added via-point, 100-point trajectory, 42 via-points.
 PAPER_MS_PER_VIA = {"kmp": 373.0, "mpgpr": 97.0}
@@ -44,8 +53,16 @@ def evaluate_task(demos, n_points: int = 100, n_components: int = 4, kernels="ma
     aligned = align_demos(demos, n_points=n_points)
     skill, stats = learn_skill(demos, aligned=aligned, n_components=n_components, kernels=kernels)
     fit_s = time.perf_counter() - started
-    result = {"M": int(aligned.positions.shape[0]), "fit_s": fit_s, "fit": stats, "rmse": {}, "variability": {},
-              "times": aligned.times, "demos": aligned.positions, "plans": {}}
+    result = {
+        "M": int(aligned.positions.shape[0]),
+        "fit_s": fit_s,
+        "fit": stats,
+        "rmse": {},
+        "variability": {},
+        "times": aligned.times,
+        "demos": aligned.positions,
+        "plans": {},
+    }
     for method in METHODS:
         p = plan(skill, method, aligned.times)
         result["rmse"][method] = rmse(aligned.positions, p.mean)
@@ -78,8 +95,9 @@ def offset_via_points(skill, n_via: int, offset_m: float) -> tuple[np.ndarray, n
     return times, prior_mean(skill.prior, times) + offset_m * direction
 
 
-def viapoint_timing(skill, n_points: int = 100, n_via: int = 42, offset_m: float = 0.035,
-                    via_variance: float = 1e-6, repeats: int = 5) -> dict:
+def viapoint_timing(
+    skill, n_points: int = 100, n_via: int = 42, offset_m: float = 0.035, via_variance: float = 1e-6, repeats: int = 5
+) -> dict:
     """Time adding ``n_via`` via-points one at a time, each followed by the posterior mean and covariance at
     ``n_points`` times, for MP-GPR incremental, MP-GPR refit from scratch and faithful KMP (rebuild and invert
     after every insertion), interleaved in one run; the best of ``repeats`` runs of each.
@@ -102,7 +120,7 @@ def viapoint_timing(skill, n_points: int = 100, n_via: int = 42, offset_m: float
 
     def mpgpr_refit():
         for j in range(n_via):
-            condition_batch(skill.prior, grid, via_t[:j + 1], via_y[:j + 1], via_cov[:j + 1])
+            condition_batch(skill.prior, grid, via_t[: j + 1], via_y[: j + 1], via_cov[: j + 1])
 
     def kmp_faithful():
         model = kmp_fit(grid, reference.mean, reference.covariance)
@@ -128,9 +146,17 @@ def viapoint_timing(skill, n_points: int = 100, n_via: int = 42, offset_m: float
     for variance in (1e-6, 1e-7, 1e-8):
         at, _ = MPGPRPosterior(skill.prior, grid).add_via_points(via_t, via_y, variance).predict(via_t)
         by_variance[f"{variance:g}"] = 1e3 * via_point_error(via_y, at).max
-    return {"n_points": n_points, "n_via": n_via, "offset_m": offset_m, "via_variance_m2": via_variance,
-            "ms_per_via": ms,
-            "ratio": {"kmp_over_mpgpr": ms["kmp"] / ms["mpgpr"], "refit_over_mpgpr": ms["mpgpr_refit"] / ms["mpgpr"]},
-            "via_error_mm": {"mpgpr_max": 1e3 * misses.max, "mpgpr_mean": 1e3 * misses.mean,
-                             "kmp_max": 1e3 * via_point_error(via_y, kmp_at_via).max},
-            "mpgpr_max_error_mm_by_via_variance": by_variance}
+    return {
+        "n_points": n_points,
+        "n_via": n_via,
+        "offset_m": offset_m,
+        "via_variance_m2": via_variance,
+        "ms_per_via": ms,
+        "ratio": {"kmp_over_mpgpr": ms["kmp"] / ms["mpgpr"], "refit_over_mpgpr": ms["mpgpr_refit"] / ms["mpgpr"]},
+        "via_error_mm": {
+            "mpgpr_max": 1e3 * misses.max,
+            "mpgpr_mean": 1e3 * misses.mean,
+            "kmp_max": 1e3 * via_point_error(via_y, kmp_at_via).max,
+        },
+        "mpgpr_max_error_mm_by_via_variance": by_variance,
+    }

@@ -1,12 +1,13 @@
 """Shared input checks: arrays of a given shape with finite values and positive numbers, raising InputError that
 names the field."""
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
-from lfd.errors import InputError, describe
+from robocell.lfd.errors import InputError, describe
 
 
 def checked_array(
@@ -85,8 +86,11 @@ def checked_increasing(field: str, times: np.ndarray) -> np.ndarray:
     bad = np.flatnonzero(np.diff(times) <= 0.0)
     if bad.size:
         index = int(bad[0]) + 1
-        raise InputError(f"{field} must increase strictly, got {times[index - 1]} then {times[index]} at index {index}",
-                         field=field, value=float(times[index]))
+        raise InputError(
+            f"{field} must increase strictly, got {times[index - 1]} then {times[index]} at index {index}",
+            field=field,
+            value=float(times[index]),
+        )
     return times
 
 
@@ -94,8 +98,11 @@ def checked_query_times(value: object) -> np.ndarray:
     """Times to evaluate a trajectory at, as a non-empty (N,) float64 array of finite seconds, or InputError."""
     times = np.asarray(value, dtype=float).reshape(-1)
     if times.size == 0 or not np.all(np.isfinite(times)):
-        raise InputError("query times must be a non-empty array of finite seconds", field="query_times",
-                         value=describe(times.tolist()))
+        raise InputError(
+            "query times must be a non-empty array of finite seconds",
+            field="query_times",
+            value=describe(times.tolist()),
+        )
     return times
 
 

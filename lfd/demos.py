@@ -3,6 +3,7 @@
 A demonstration is a time series of end-effector positions: ``times`` (N,) in seconds, strictly increasing,
 and ``positions`` (N, D) in metres. This module is the only place ``lfd`` reads files.
 """
+
 from __future__ import annotations
 
 import csv
@@ -11,8 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lfd.errors import DemonstrationError, describe
-
+from robocell.lfd.errors import DemonstrationError, describe
 
 POSITION_COLUMNS = ("x", "y", "z")
 
@@ -54,27 +54,38 @@ def check_demo(times, positions, name: str = "") -> Demo:
     if positions.ndim == 1:
         positions = positions[:, None]
     if times.ndim != 1:
-        raise DemonstrationError(f"{label}: times must be 1-D, got shape {times.shape}", field="times", value=times.shape)
+        raise DemonstrationError(
+            f"{label}: times must be 1-D, got shape {times.shape}", field="times", value=times.shape
+        )
     if positions.ndim != 2 or positions.shape[0] != times.shape[0]:
         raise DemonstrationError(
             f"{label}: positions must have shape (N={times.shape[0]}, D), got {positions.shape}",
-            field="positions", value=positions.shape)
+            field="positions",
+            value=positions.shape,
+        )
     if times.shape[0] < 2:
-        raise DemonstrationError(f"{label}: needs at least 2 samples, got {times.shape[0]}", field="times",
-                                 value=times.shape[0])
+        raise DemonstrationError(
+            f"{label}: needs at least 2 samples, got {times.shape[0]}", field="times", value=times.shape[0]
+        )
     for field, array in (("times", times), ("positions", positions)):
         bad = np.flatnonzero(~np.isfinite(array).reshape(array.shape[0], -1).all(axis=1))
         if bad.size:
             i = int(bad[0])
-            raise DemonstrationError(f"{label}: {field}[{i}] is not finite ({describe(array[i].tolist())})",
-                                     field=field, value=array[i].tolist())
+            raise DemonstrationError(
+                f"{label}: {field}[{i}] is not finite ({describe(array[i].tolist())})",
+                field=field,
+                value=array[i].tolist(),
+            )
     steps = np.diff(times)
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
         i = int(bad[0])
         raise DemonstrationError(
             f"{label}: times must be strictly increasing, but times[{i + 1}] = {float(times[i + 1])!r} "
-            f"<= times[{i}] = {float(times[i])!r}", field="times", value=float(times[i + 1]))
+            f"<= times[{i}] = {float(times[i])!r}",
+            field="times",
+            value=float(times[i + 1]),
+        )
     return Demo(times=times, positions=positions, name=name)
 
 
@@ -82,13 +93,15 @@ def check_demos(demos: list[Demo], minimum: int = 2) -> list[Demo]:
     """Check a set of demonstrations: at least ``minimum`` of them, all with the same dimension D."""
     demos = list(demos)
     if len(demos) < minimum:
-        raise DemonstrationError(f"need at least {minimum} demonstrations, got {len(demos)}", field="demos",
-                                 value=len(demos))
+        raise DemonstrationError(
+            f"need at least {minimum} demonstrations, got {len(demos)}", field="demos", value=len(demos)
+        )
     dims = {d.positions.shape[1] for d in demos}
     if len(dims) != 1:
         shapes = {d.name or i: d.positions.shape[1] for i, d in enumerate(demos)}
-        raise DemonstrationError(f"demonstrations have mismatched dimensions: {shapes}", field="positions",
-                                 value=shapes)
+        raise DemonstrationError(
+            f"demonstrations have mismatched dimensions: {shapes}", field="positions", value=shapes
+        )
     return demos
 
 
@@ -97,8 +110,10 @@ def demos_from_arrays(times_list, positions_list, names=None) -> list[Demo]:
     times_list, positions_list = list(times_list), list(positions_list)
     if len(times_list) != len(positions_list):
         raise DemonstrationError(
-            f"got {len(times_list)} time arrays but {len(positions_list)} position arrays", field="positions",
-            value=len(positions_list))
+            f"got {len(times_list)} time arrays but {len(positions_list)} position arrays",
+            field="positions",
+            value=len(positions_list),
+        )
     names = list(names) if names is not None else [f"demo{i}" for i in range(len(times_list))]
     return check_demos([check_demo(t, p, n) for t, p, n in zip(times_list, positions_list, names)])
 
@@ -120,8 +135,9 @@ def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS)
             raise DemonstrationError(f"{path}: empty file", field="file", value=str(path)) from None
         missing = [c for c in ("t", *columns) if c not in header]
         if missing:
-            raise DemonstrationError(f"{path}: missing column(s) {missing}; header is {header}", field="columns",
-                                     value=missing)
+            raise DemonstrationError(
+                f"{path}: missing column(s) {missing}; header is {header}", field="columns", value=missing
+            )
         index = [header.index(c) for c in ("t", *columns)]
         rows = []
         for line_no, row in enumerate(reader, start=2):
@@ -130,8 +146,9 @@ def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS)
             try:
                 rows.append([float(row[i]) for i in index])
             except (ValueError, IndexError):
-                raise DemonstrationError(f"{path}:{line_no}: not a numeric row: {describe(row)}", field="row",
-                                         value=line_no) from None
+                raise DemonstrationError(
+                    f"{path}:{line_no}: not a numeric row: {describe(row)}", field="row", value=line_no
+                ) from None
     data = np.array(rows, dtype=float).reshape(-1, 1 + len(columns))
     return check_demo(data[:, 0], data[:, 1:], name=path.stem)
 

@@ -3,6 +3,7 @@
 Every error names the failed check, the offending field and its value, so that a service can turn it
 into an ErrorReply without guessing.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -48,57 +49,6 @@ class DegenerateGMMError(ModelError):
     """EM produced an empty or singular component."""
 
     code = "degenerate_gmm"
-
-
-class NotFoundError(InputError):
-    """An unknown skill, demonstration or model version."""
-
-    code = "not_found"
-
-
-class ConflictError(InputError):
-    """An attempt to overwrite a stored demonstration or model version with different content."""
-
-    code = "conflict"
-
-
-class LimitExceededError(InputError):
-    """A store-wide bound of schemas.limits is reached (e.g. demonstrations per skill)."""
-
-    code = "limit_exceeded"
-
-
-class PayloadTooLargeError(InputError):
-    """A payload is larger than the bound for its kind (schemas.limits)."""
-
-    code = "too_large"
-
-
-class MalformedPayloadError(InputError):
-    """A payload is not UTF-8 JSON at all."""
-
-    code = "malformed_json"
-
-
-class SchemaVersionError(InputError):
-    """A message carries a schema version this build does not speak."""
-
-    code = "schema_version"
-
-
-class ServiceError(RobocellError):
-    """A service answered with an ErrorReply; ``.reply`` holds it, ``.code`` is its code."""
-
-    def __init__(self, reply):
-        super().__init__(reply.message, field=reply.field, value=reply.value)
-        self.reply = reply
-        self.code = reply.code
-
-
-class ServiceUnavailableError(RobocellError):
-    """No service answered within the timeout."""
-
-    code = "unavailable"
 
 
 def describe(value: Any, limit: int = 80) -> str:

@@ -2,6 +2,7 @@
 
 Joint data rows are ``(t, y_1, ..., y_D)``: column 0 is the input (time, seconds), the rest the outputs.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -9,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
-from lfd.errors import DegenerateGMMError, InputError
+from robocell.lfd.errors import DegenerateGMMError, InputError
 
 LOG_2PI = np.log(2.0 * np.pi)
 
@@ -39,35 +40,53 @@ class GMM:
         return self.means.shape[1] - 1
 
     def to_dict(self) -> dict:
-        return {"weights": self.weights.tolist(), "means": self.means.tolist(),
-                "covariances": self.covariances.tolist()}
+        return {
+            "weights": self.weights.tolist(),
+            "means": self.means.tolist(),
+            "covariances": self.covariances.tolist(),
+        }
 
     @classmethod
-    def from_dict(cls, data: dict) -> "GMM":
-        return check_gmm(np.asarray(data["weights"], float), np.asarray(data["means"], float),
-                         np.asarray(data["covariances"], float))
+    def from_dict(cls, data: dict) -> GMM:
+        return check_gmm(
+            np.asarray(data["weights"], float), np.asarray(data["means"], float), np.asarray(data["covariances"], float)
+        )
 
 
 def check_gmm(weights, means, covariances) -> GMM:
     """Validate GMM parameters (shapes, finiteness, weights, positive definite covariances)."""
     weights, means, covariances = (np.asarray(a, dtype=float) for a in (weights, means, covariances))
     k = weights.shape[0] if weights.ndim == 1 else -1
-    if k < 1 or means.ndim != 2 or means.shape[0] != k or means.shape[1] < 2 or \
-            covariances.shape != (k, means.shape[1], means.shape[1]):
-        raise InputError(f"GMM shapes do not fit: weights {weights.shape}, means {means.shape}, "
-                         f"covariances {covariances.shape}", field="gmm", value=[weights.shape, means.shape])
+    if (
+        k < 1
+        or means.ndim != 2
+        or means.shape[0] != k
+        or means.shape[1] < 2
+        or covariances.shape != (k, means.shape[1], means.shape[1])
+    ):
+        raise InputError(
+            f"GMM shapes do not fit: weights {weights.shape}, means {means.shape}, covariances {covariances.shape}",
+            field="gmm",
+            value=[weights.shape, means.shape],
+        )
     for name, array in (("weights", weights), ("means", means), ("covariances", covariances)):
         if not np.all(np.isfinite(array)):
             raise InputError(f"GMM {name} contain non-finite values", field=f"gmm.{name}", value=name)
     if np.any(weights <= 0) or abs(weights.sum() - 1.0) > 1e-6:
-        raise DegenerateGMMError(f"GMM weights must be positive and sum to 1, got {weights.tolist()}",
-                                 field="gmm.weights", value=weights.tolist())
+        raise DegenerateGMMError(
+            f"GMM weights must be positive and sum to 1, got {weights.tolist()}",
+            field="gmm.weights",
+            value=weights.tolist(),
+        )
     for i, cov in enumerate(covariances):
         try:
             np.linalg.cholesky(cov)
         except np.linalg.LinAlgError:
-            raise DegenerateGMMError(f"GMM component {i} covariance is not positive definite",
-                                     field=f"gmm.covariances[{i}]", value=np.linalg.eigvalsh(cov).tolist()) from None
+            raise DegenerateGMMError(
+                f"GMM component {i} covariance is not positive definite",
+                field=f"gmm.covariances[{i}]",
+                value=np.linalg.eigvalsh(cov).tolist(),
+            ) from None
     return GMM(weights, means, covariances)
 
 
@@ -80,8 +99,9 @@ def gaussian_log_density(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np
 
 def component_log_densities(gmm: GMM, data: np.ndarray) -> np.ndarray:
     """log(pi_k N(x_n | mu_k, S_k)), shape (N, K)."""
-    return np.column_stack([np.log(w) + gaussian_log_density(data, m, c)
-                            for w, m, c in zip(gmm.weights, gmm.means, gmm.covariances)])
+    return np.column_stack(
+        [np.log(w) + gaussian_log_density(data, m, c) for w, m, c in zip(gmm.weights, gmm.means, gmm.covariances)]
+    )
 
 
 def time_bin_init(data: np.ndarray, n_components: int) -> np.ndarray:
@@ -101,8 +121,7 @@ def kmeans_pp_init(data: np.ndarray, n_components: int, rng: np.random.Generator
     centres = np.array(centres)
     for _ in range(n_iter):
         labels = np.argmin(((z[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
-        centres = np.array([z[labels == k].mean(0) if np.any(labels == k) else centres[k]
-                            for k in range(n_components)])
+        centres = np.array([z[labels == k].mean(0) if np.any(labels == k) else centres[k] for k in range(n_components)])
     return labels
 
 
@@ -110,9 +129,12 @@ def _m_step(data: np.ndarray, resp: np.ndarray, regulariser: np.ndarray) -> GMM:
     counts = resp.sum(axis=0)
     if np.any(counts < 1e-8 * data.shape[0]) or np.any(counts < 1.0):
         k = int(np.argmin(counts))
-        raise DegenerateGMMError(f"GMM component {k} is empty (responsibility mass {counts[k]:.3g} of "
-                                 f"{data.shape[0]} points); use fewer components", field="n_components",
-                                 value=int(resp.shape[1]))
+        raise DegenerateGMMError(
+            f"GMM component {k} is empty (responsibility mass {counts[k]:.3g} of "
+            f"{data.shape[0]} points); use fewer components",
+            field="n_components",
+            value=int(resp.shape[1]),
+        )
     weights = counts / counts.sum()
     means = (resp.T @ data) / counts[:, None]
     covariances = np.empty((resp.shape[1], data.shape[1], data.shape[1]))
@@ -122,8 +144,15 @@ def _m_step(data: np.ndarray, resp: np.ndarray, regulariser: np.ndarray) -> GMM:
     return GMM(weights, means, covariances)
 
 
-def fit_gmm(data: np.ndarray, n_components: int = 4, regularisation: float = 1e-4, max_iter: int = 200,
-            tol: float = 1e-7, init: str = "time_bins", rng: np.random.Generator | None = None) -> GMM:
+def fit_gmm(
+    data: np.ndarray,
+    n_components: int = 4,
+    regularisation: float = 1e-4,
+    max_iter: int = 200,
+    tol: float = 1e-7,
+    init: str = "time_bins",
+    rng: np.random.Generator | None = None,
+) -> GMM:
     """Fit a GMM on joint rows ``(t, y)`` by expectation-maximisation.
 
     Parameters
@@ -148,12 +177,16 @@ def fit_gmm(data: np.ndarray, n_components: int = 4, regularisation: float = 1e-
     if not np.all(np.isfinite(data)):
         raise InputError("GMM data contain non-finite values", field="data", value="nan/inf")
     if int(n_components) != n_components or n_components < 1:
-        raise InputError(f"n_components must be a positive integer, got {n_components!r}", field="n_components",
-                         value=n_components)
+        raise InputError(
+            f"n_components must be a positive integer, got {n_components!r}", field="n_components", value=n_components
+        )
     n_components = int(n_components)
     if data.shape[0] < n_components * data.shape[1]:
-        raise DegenerateGMMError(f"{data.shape[0]} points are too few for {n_components} components in "
-                                 f"{data.shape[1]} dimensions", field="n_components", value=n_components)
+        raise DegenerateGMMError(
+            f"{data.shape[0]} points are too few for {n_components} components in {data.shape[1]} dimensions",
+            field="n_components",
+            value=n_components,
+        )
     regulariser = np.diag(regularisation * np.var(data, axis=0) + 1e-12)
     if init == "time_bins":
         labels = time_bin_init(data, n_components)
@@ -168,8 +201,9 @@ def fit_gmm(data: np.ndarray, n_components: int = 4, regularisation: float = 1e-
         try:
             log_joint = component_log_densities(gmm, data)
         except np.linalg.LinAlgError:
-            raise DegenerateGMMError("a GMM covariance became singular during EM", field="n_components",
-                                     value=n_components) from None
+            raise DegenerateGMMError(
+                "a GMM covariance became singular during EM", field="n_components", value=n_components
+            ) from None
         log_norm = logsumexp(log_joint, axis=1)
         resp = np.exp(log_joint - log_norm[:, None])
         gmm = _m_step(data, resp, regulariser)
@@ -224,8 +258,7 @@ def gmr_responsibilities(gmm: GMM, times: np.ndarray) -> np.ndarray:
     """h_k(t) computed in log space, shape (N, K)."""
     t = np.asarray(times, dtype=float).reshape(-1, 1)
     var_t = gmm.covariances[:, 0, 0]
-    log_p = (np.log(gmm.weights) - 0.5 * (LOG_2PI + np.log(var_t))
-             - 0.5 * (t - gmm.means[:, 0]) ** 2 / var_t)
+    log_p = np.log(gmm.weights) - 0.5 * (LOG_2PI + np.log(var_t)) - 0.5 * (t - gmm.means[:, 0]) ** 2 / var_t
     # Plain max-shift normalisation: scipy's logsumexp costs more than the rest on this hot path.
     p = np.exp(log_p - log_p.max(axis=1, keepdims=True))
     return p / p.sum(axis=1, keepdims=True)
@@ -233,7 +266,7 @@ def gmr_responsibilities(gmm: GMM, times: np.ndarray) -> np.ndarray:
 
 def component_means(gmm: GMM, times: np.ndarray) -> np.ndarray:
     """m_k(t) = mu_k^y + S_k^yt (S_k^tt)^-1 (t - mu_k^t) at ``times`` (N,), shape (N, K, D), metres."""
-    gain = gmm.covariances[:, 1:, 0] / gmm.covariances[:, 0, 0, None]          # (K, D)
+    gain = gmm.covariances[:, 1:, 0] / gmm.covariances[:, 0, 0, None]  # (K, D)
     return gmm.means[None, :, 1:] + gain[None] * (times[:, None, None] - gmm.means[None, :, 0, None])
 
 

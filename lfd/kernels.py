@@ -3,6 +3,7 @@
 Names: "se" (squared exponential), "matern12", "matern32", "matern52" (closed forms) and "matern:<nu>" for any
 0 < nu <= 60 through the modified Bessel function of the second kind (e.g. the paper's "matern:2").
 """
+
 from __future__ import annotations
 
 from functools import lru_cache
@@ -10,7 +11,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import gammaln, kve
 
-from lfd.errors import InputError
+from robocell.lfd.errors import InputError
 
 CLOSED_FORM_NU = {"matern12": 0.5, "matern32": 1.5, "matern52": 2.5}
 KERNEL_NAMES = ("se", *CLOSED_FORM_NU)
@@ -32,9 +33,12 @@ def parse_kernel(name: str) -> tuple[str, float]:
             nu = float("nan")
         if np.isfinite(nu) and 0 < nu <= MAX_BESSEL_NU:
             return "matern", nu
-    raise InputError(f"unknown kernel {name!r}; use one of {', '.join(KERNEL_NAMES)} or 'matern:<nu>' with "
-                     f"0 < nu <= {MAX_BESSEL_NU:g} (larger nu: use 'se')",
-                     field="kernels", value=name)
+    raise InputError(
+        f"unknown kernel {name!r}; use one of {', '.join(KERNEL_NAMES)} or 'matern:<nu>' with "
+        f"0 < nu <= {MAX_BESSEL_NU:g} (larger nu: use 'se')",
+        field="kernels",
+        value=name,
+    )
 
 
 def kernel_and_derivative(name: str, lag: np.ndarray, lengthscale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -49,17 +53,17 @@ def kernel_and_derivative(name: str, lag: np.ndarray, lengthscale: float) -> tup
     ell = float(lengthscale)
     if family == "se":
         value = np.exp(-0.5 * (r / ell) ** 2)
-        return value, value * r ** 2 / ell ** 3
+        return value, value * r**2 / ell**3
     x = np.sqrt(2.0 * nu) * r / ell
     if nu == 0.5:
         value = np.exp(-x)
         return value, value * x / ell
     if nu == 1.5:
         e = np.exp(-x)
-        return (1.0 + x) * e, e * x ** 2 / ell
+        return (1.0 + x) * e, e * x**2 / ell
     if nu == 2.5:
         e = np.exp(-x)
-        return (1.0 + x + x ** 2 / 3.0) * e, e * x ** 2 * (1.0 + x) / (3.0 * ell)
+        return (1.0 + x + x**2 / 3.0) * e, e * x**2 * (1.0 + x) / (3.0 * ell)
     return matern_bessel(nu, r, ell)
 
 

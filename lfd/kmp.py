@@ -20,7 +20,8 @@ vendored RAIL participant 1 data (first 5 demos, linear resampling onto 100 poin
 and covariance standing in for GMR), raw seconds give a variability of 0.79 / 0.54 / 0.27 / 0.37 m for
 reaching / pushing / writing / pressing, the magnitudes of the paper's KMP column (1.07 / 0.65 / 0.20 /
 0.41), while a phase on [0, 1] gives 0.43 / 0.21 / 0.03 / 0.12: we keep the reading that reproduces the
-paper (with the project's DTW + GMR pipeline, ``robocell bench table1``: 0.64 / 0.51 / 0.21 / 0.37). Caveat: with raw seconds the correlation length is ~0.22 s, so on a grid coarser than ~0.2 s
+paper (with the project's DTW + GMR pipeline, ``robocell bench table1``: 0.64 / 0.51 / 0.21 / 0.37).
+Caveat: with raw seconds the correlation length is ~0.22 s, so on a grid coarser than ~0.2 s
 (100 points over > 20 s) the mean sags towards zero BETWEEN database points (measured: 1.3 mm at 5 s,
 14 mm at 18 s); query on the database grid, or pass ``time_scale=None`` to use the database span
 (s = phase on [0, 1], the same smoothness for every duration). The via-point replacement threshold
@@ -34,6 +35,7 @@ database edits, one rebuild and Cholesky solves at the end); it gives the same r
 
 Units: times in seconds, positions in metres, covariances in m^2.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -41,9 +43,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from lfd.errors import ModelError
-from lfd.checks import checked_array, checked_increasing, checked_positive
-from lfd.viapoints import check_via_points
+from robocell.lfd.checks import checked_array, checked_increasing, checked_positive
+from robocell.lfd.errors import ModelError
+from robocell.lfd.viapoints import check_via_points
 
 __all__ = [
     "REPLACE_THRESHOLD",

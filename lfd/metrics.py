@@ -3,14 +3,15 @@
 Pure functions over numpy arrays. Positions are in metres, times in seconds; every function states the
 units of what it returns. Bad input raises :class:`lfd.errors.InputError` naming the field and the value.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
 
 import numpy as np
 
-from lfd.checks import checked_array, checked_positive
-from lfd.errors import InputError
+from robocell.lfd.checks import checked_array, checked_positive
+from robocell.lfd.errors import InputError
 
 __all__ = [
     "rmse",

@@ -12,6 +12,7 @@ at time i.
 Via-points (t_j, v_j, S_j) condition this prior alone (the demos are already in mean and kernel). Returned
 posterior covariances are those of the latent trajectory: they exclude the via-points' observation noise.
 """
+
 from __future__ import annotations
 
 import time
@@ -22,11 +23,11 @@ from scipy.linalg import cho_solve, solve_triangular
 from scipy.linalg.lapack import dtrtrs
 from scipy.optimize import minimize
 
-from lfd.checks import checked_query_times
-from lfd.errors import InputError, ModelError, RobocellError, ViaPointError, describe
-from lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
-from lfd.kernels import kernel, kernel_and_derivative, parse_kernel
-from lfd.viapoints import block_diagonal, check_via_points
+from robocell.lfd.checks import checked_query_times
+from robocell.lfd.errors import InputError, ModelError, RobocellError, ViaPointError, describe
+from robocell.lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
+from robocell.lfd.kernels import kernel, kernel_and_derivative, parse_kernel
+from robocell.lfd.viapoints import block_diagonal, check_via_points
 
 LOG_2PI = np.log(2.0 * np.pi)
 
@@ -59,24 +60,34 @@ class MPGPRPrior:
         return self.gmm.n_outputs
 
 
-def make_prior(gmm: GMM, duration: float, kernels: str | list[str] | tuple[str, ...] = "matern52",
-               lengthscales=None, noise=None) -> MPGPRPrior:
+def make_prior(
+    gmm: GMM, duration: float, kernels: str | list[str] | tuple[str, ...] = "matern52", lengthscales=None, noise=None
+) -> MPGPRPrior:
     """Build an MP-GPR prior with checked kernel choices; default lengthscale duration / (2 K), noise 1e-6 m^2."""
     k = gmm.n_components
     kernels = (kernels,) * k if isinstance(kernels, str) else tuple(kernels)
     if len(kernels) != k:
-        raise InputError(f"need one kernel per GMM component ({k}), got {len(kernels)}: {list(kernels)}",
-                         field="kernels", value=list(kernels))
+        raise InputError(
+            f"need one kernel per GMM component ({k}), got {len(kernels)}: {list(kernels)}",
+            field="kernels",
+            value=list(kernels),
+        )
     for name in kernels:
         parse_kernel(name)
     lengthscales = np.full(k, duration / (2.0 * k)) if lengthscales is None else np.asarray(lengthscales, float)
     noise = np.full(gmm.n_outputs, 1e-6) if noise is None else np.asarray(noise, float)
     if lengthscales.shape != (k,) or np.any(~np.isfinite(lengthscales)) or np.any(lengthscales <= 0):
-        raise InputError(f"lengthscales must be {k} positive numbers, got {describe(lengthscales.tolist())}",
-                         field="lengthscales", value=lengthscales.tolist())
+        raise InputError(
+            f"lengthscales must be {k} positive numbers, got {describe(lengthscales.tolist())}",
+            field="lengthscales",
+            value=lengthscales.tolist(),
+        )
     if noise.shape != (gmm.n_outputs,) or np.any(~np.isfinite(noise)) or np.any(noise <= 0):
-        raise InputError(f"noise must be {gmm.n_outputs} positive variances, got {describe(noise.tolist())}",
-                         field="noise", value=noise.tolist())
+        raise InputError(
+            f"noise must be {gmm.n_outputs} positive variances, got {describe(noise.tolist())}",
+            field="noise",
+            value=noise.tolist(),
+        )
     return MPGPRPrior(gmm, kernels, lengthscales, noise, float(duration))
 
 
@@ -88,7 +99,7 @@ def prior_mean(prior: MPGPRPrior, times: np.ndarray) -> np.ndarray:
 def _component_scalars(prior: MPGPRPrior, h_a, t_a, h_b, t_b, with_derivative: bool = False):
     """S_k[i, j] = h_k(t_i) h_k(t_j) kappa_k(|t_i - t_j|), shape (K, Na, Nb), and its d/d l_k if asked."""
     lag = np.abs(t_a[:, None] - t_b[None, :])
-    outer = h_a.T[:, :, None] * h_b.T[:, None, :]                                   # (K, Na, Nb)
+    outer = h_a.T[:, :, None] * h_b.T[:, None, :]  # (K, Na, Nb)
     if not with_derivative:
         return outer * np.array([kernel(name, lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)])
     pairs = [kernel_and_derivative(name, lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)]
@@ -100,7 +111,7 @@ def _blocks(scalars: np.ndarray, conditional: np.ndarray) -> np.ndarray:
     na, nb = scalars.shape[1:]
     d = conditional.shape[1]
     # One GEMM (Na Nb x K) @ (K x D^2), then the time-major interleave: much faster than a 4-index einsum.
-    blocks = np.tensordot(scalars, conditional, axes=([0], [0]))                      # (Na, Nb, D, D)
+    blocks = np.tensordot(scalars, conditional, axes=([0], [0]))  # (Na, Nb, D, D)
     return blocks.transpose(0, 2, 1, 3).reshape(na * d, nb * d)
 
 
@@ -120,22 +131,24 @@ def prior_marginal_covariances(prior: MPGPRPrior, times: np.ndarray) -> np.ndarr
 
 def _marginal_blocks(prior: MPGPRPrior, responsibilities: np.ndarray) -> np.ndarray:
     """:func:`prior_marginal_covariances` from the responsibilities (N, K) at the times, shape (N, D, D)."""
-    return np.einsum("nk,kab->nab", responsibilities ** 2, prior.conditional)
+    return np.einsum("nk,kab->nab", responsibilities**2, prior.conditional)
 
 
 def _check_training(times, positions, n_outputs: int) -> tuple[np.ndarray, np.ndarray]:
     times = np.asarray(times, float).reshape(-1)
     positions = np.asarray(positions, float)
     if positions.ndim != 3 or positions.shape[1:] != (times.size, n_outputs):
-        raise InputError(f"training positions must have shape (M, {times.size}, {n_outputs}), got "
-                         f"{positions.shape}", field="positions", value=positions.shape)
+        raise InputError(
+            f"training positions must have shape (M, {times.size}, {n_outputs}), got {positions.shape}",
+            field="positions",
+            value=positions.shape,
+        )
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(positions))):
         raise InputError("training data contain non-finite values", field="positions", value="nan/inf")
     return times, positions
 
 
-def log_marginal_likelihood(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray,
-                            with_gradient: bool = False):
+def log_marginal_likelihood(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray, with_gradient: bool = False):
     """Exact log marginal likelihood of M aligned demos as independent draws of the prior plus noise.
 
     Parameters
@@ -151,17 +164,19 @@ def log_marginal_likelihood(prior: MPGPRPrior, times: np.ndarray, positions: np.
     times, positions = _check_training(times, positions, prior.n_outputs)
     m, n, d = positions.shape
     h = gmr_responsibilities(prior.gmm, times)
-    residuals = (positions - prior_mean(prior, times)[None]).reshape(m, n * d).T       # (N D, M)
+    residuals = (positions - prior_mean(prior, times)[None]).reshape(m, n * d).T  # (N D, M)
     scalars, dscalars = _component_scalars(prior, h, times, h, times, with_derivative=True)
     cov = _blocks(scalars, prior.conditional) + np.kron(np.eye(n), np.diag(prior.noise))
     try:
         chol = np.linalg.cholesky(cov)
     except np.linalg.LinAlgError:
-        raise ModelError("MP-GPR training covariance is not positive definite", field="lengthscales",
-                         value=prior.lengthscales.tolist()) from None
+        raise ModelError(
+            "MP-GPR training covariance is not positive definite",
+            field="lengthscales",
+            value=prior.lengthscales.tolist(),
+        ) from None
     alpha = cho_solve((chol, True), residuals)
-    value = (-0.5 * np.sum(residuals * alpha) - m * np.sum(np.log(np.diag(chol)))
-             - 0.5 * m * n * d * LOG_2PI)
+    value = -0.5 * np.sum(residuals * alpha) - m * np.sum(np.log(np.diag(chol))) - 0.5 * m * n * d * LOG_2PI
     if not with_gradient:
         return value
     # dL/dtheta = 1/2 tr(W dA/dtheta), W = alpha alpha^T - M A^-1.
@@ -195,8 +210,7 @@ def hyperparameter_bounds(prior: MPGPRPrior, times: np.ndarray, positions: np.nd
     return ell_bounds, noise_bounds, scale
 
 
-def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray,
-                        max_iter: int = 200) -> FitResult:
+def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray, max_iter: int = 200) -> FitResult:
     """Maximise the log marginal likelihood over the K lengthscales and D noise variances (L-BFGS-B in log
     space, analytic gradient). The GMM stays fixed. Starts from l_k = duration / (2K), noise = 1e-2 x scale."""
     times, positions = _check_training(times, positions, prior.n_outputs)
@@ -213,20 +227,26 @@ def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndar
             value, grad = log_marginal_likelihood(candidate, times, positions, with_gradient=True)
         except ModelError:
             return 1e10, np.zeros_like(x)
-        return -value / n_values, -grad / n_values   # per-value scaling keeps L-BFGS-B's tolerances meaningful
+        return -value / n_values, -grad / n_values  # per-value scaling keeps L-BFGS-B's tolerances meaningful
 
     started = time.perf_counter()
-    result = minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=log_bounds,
-                      options={"maxiter": max_iter})
+    result = minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=log_bounds, options={"maxiter": max_iter})
     fitted = replace(prior, lengthscales=np.exp(result.x[:k]), noise=np.exp(result.x[k:]))
-    return FitResult(fitted, float(-result.fun * n_values), int(result.nit), time.perf_counter() - started,
-                     bool(result.success), str(result.message))
+    return FitResult(
+        fitted,
+        float(-result.fun * n_values),
+        int(result.nit),
+        time.perf_counter() - started,
+        bool(result.success),
+        str(result.message),
+    )
 
 
 def check_model_via_points(prior: MPGPRPrior, times, positions, covariances=None, require: bool = True):
     """Validate via-points against the model's dimension and time range (lfd.viapoints.check_via_points)."""
-    return check_via_points(times, positions, covariances, n_dims=prior.n_outputs, time_range=(0.0, prior.duration),
-                            require=require)
+    return check_via_points(
+        times, positions, covariances, n_dims=prior.n_outputs, time_range=(0.0, prior.duration), require=require
+    )
 
 
 def tracking_covariances(prior: MPGPRPrior, times: np.ndarray, precision: float) -> np.ndarray:
@@ -235,8 +255,9 @@ def tracking_covariances(prior: MPGPRPrior, times: np.ndarray, precision: float)
     A high ``precision`` asks the robot to track the via-point tightly; where the demonstrations vary a lot the
     required tracking precision is lowered accordingly (the paper's section 3.4)."""
     if not np.isfinite(precision) or precision <= 0:
-        raise ViaPointError(f"tracking precision must be positive, got {precision!r}", field="precision",
-                            value=precision)
+        raise ViaPointError(
+            f"tracking precision must be positive, got {precision!r}", field="precision", value=precision
+        )
     cov = prior_marginal_covariances(prior, times) / precision
     return cov + 1e-12 * np.eye(prior.n_outputs)
 
@@ -245,8 +266,9 @@ class MPGPRPosterior:
     """MP-GPR conditioned on via-points, on a fixed query grid, with O(n^2) incremental additions.
 
     The factor L of A = K_vv + S_v (the prior covariance between the via-point times plus the via-points' own
-    covariances) grows by one block row per via-point (block Cholesky), and so do W = L^-1 K_vq and alpha = L^-1 (v - mu_v); the query mean and the
-    per-time covariance blocks are then updated by a rank-D correction, never recomputed.
+    covariances) grows by one block row per via-point (block Cholesky), and so do W = L^-1 K_vq and
+    alpha = L^-1 (v - mu_v); the query mean and the per-time covariance blocks are then updated by a rank-D
+    correction, never recomputed.
 
     Parameters
     ----------
@@ -286,7 +308,7 @@ class MPGPRPosterior:
         K_qq - W^T W, formed on demand (only sampling needs it)."""
         if self._prior_cov is None:
             self._prior_cov = self._cross(self._h_q, self.query_times, self._h_q, self.query_times)
-        w = self._w[:self.n_via * self._d]
+        w = self._w[: self.n_via * self._d]
         return self._prior_cov - w.T @ w
 
     @property
@@ -297,44 +319,61 @@ class MPGPRPosterior:
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         return _blocks(_component_scalars(self.prior, h_new, t_new, h_other, t_other), self.prior.conditional)
 
-    def add_via_point(self, t: float, position, covariance=None) -> "MPGPRPosterior":
+    def add_via_point(self, t: float, position, covariance=None) -> MPGPRPosterior:
         """Condition on one more via-point at time ``t`` (s) with ``position`` (D,) m and ``covariance``
         (D, D) m^2 (None: DEFAULT_VIA_VARIANCE). Costs O(n^2 D^2 + N n D^2). Returns self."""
-        t_arr, y, cov = check_model_via_points(self.prior, [t], np.reshape(position, (1, -1)),
-                                         None if covariance is None else np.reshape(covariance, (1, self._d, self._d))
-                                         if np.ndim(covariance) >= 2 else covariance)
+        t_arr, y, cov = check_model_via_points(
+            self.prior,
+            [t],
+            np.reshape(position, (1, -1)),
+            None
+            if covariance is None
+            else np.reshape(covariance, (1, self._d, self._d))
+            if np.ndim(covariance) >= 2
+            else covariance,
+        )
         return self._add_checked(t_arr, y, cov)
 
-    def _add_checked(self, t_arr: np.ndarray, y: np.ndarray, cov: np.ndarray) -> "MPGPRPosterior":
+    def _add_checked(self, t_arr: np.ndarray, y: np.ndarray, cov: np.ndarray) -> MPGPRPosterior:
         """:meth:`add_via_point` on one via-point checked by check_model_via_points: t_arr (1,), y (1, D),
         cov (1, D, D). Only its time against the earlier via-points is checked here."""
         if self.n_via and np.min(np.abs(self.via_times - t_arr[0])) <= 1e-9 * max(1.0, self.prior.duration):
             j = int(np.argmin(np.abs(self.via_times - t_arr[0])))
-            raise ViaPointError(f"via-points {j} and {self.n_via} are at the same time t = {float(t_arr[0])!r} s",
-                                field=f"via_points[{self.n_via}].t", value=float(t_arr[0]))
+            raise ViaPointError(
+                f"via-points {j} and {self.n_via} are at the same time t = {float(t_arr[0])!r} s",
+                field=f"via_points[{self.n_via}].t",
+                value=float(t_arr[0]),
+            )
         h_new = gmr_responsibilities(self.prior.gmm, t_arr)
         d, n = self._d, self.n_via * self._d
         k_new_new = _marginal_blocks(self.prior, h_new)[0] + cov[0]
         chol, w, alpha = self._chol[:n, :n], self._w[:n], self._alpha[:n]
         # One kernel evaluation against the earlier via-points and the query grid together.
-        k_new_all = self._cross(h_new, t_arr, np.vstack([self._h_v[:self.n_via], self._h_q]),
-                                np.concatenate([self.via_times, self.query_times]))
-        k_new_old, k_new_q = k_new_all[:, :n], k_new_all[:, n:]                               # (D, n D), (D, N D)
+        k_new_all = self._cross(
+            h_new,
+            t_arr,
+            np.vstack([self._h_v[: self.n_via], self._h_q]),
+            np.concatenate([self.via_times, self.query_times]),
+        )
+        k_new_old, k_new_q = k_new_all[:, :n], k_new_all[:, n:]  # (D, n D), (D, N D)
         l21 = _lower_solve(chol, k_new_old.T).T if n else np.empty((d, 0))
         schur = k_new_new - l21 @ l21.T
         try:
             l22 = np.linalg.cholesky(0.5 * (schur + schur.T))
         except np.linalg.LinAlgError:
-            raise ModelError(f"via-point at t = {t_arr[0]!r} s makes the via-point covariance singular; give it a "
-                             "larger covariance", field="via_points.covariance", value=cov[0].tolist()) from None
+            raise ModelError(
+                f"via-point at t = {t_arr[0]!r} s makes the via-point covariance singular; give it a larger covariance",
+                field="via_points.covariance",
+                value=cov[0].tolist(),
+            ) from None
         w2 = _lower_solve(l22, k_new_q - l21 @ w)
         residual = y[0] - gmr_mean(self.prior.gmm, t_arr, h_new)[0]
         alpha2 = _lower_solve(l22, residual - l21 @ alpha)
         self._reserve(n + d)
-        self._chol[n:n + d, :n] = l21
-        self._chol[n:n + d, n:n + d] = l22
-        self._w[n:n + d] = w2
-        self._alpha[n:n + d] = alpha2
+        self._chol[n : n + d, :n] = l21
+        self._chol[n : n + d, n : n + d] = l22
+        self._w[n : n + d] = w2
+        self._alpha[n : n + d] = alpha2
         self._h_v[self.n_via] = h_new[0]
         self._mean += w2.T @ alpha2
         w2_blocks = w2.reshape(d, -1, d)
@@ -357,10 +396,10 @@ class MPGPRPosterior:
         alpha = np.zeros(new)
         alpha[:capacity] = self._alpha
         h_v = np.zeros((new // self._d + 1, self._h_v.shape[1]))
-        h_v[:self._h_v.shape[0]] = self._h_v
+        h_v[: self._h_v.shape[0]] = self._h_v
         self._chol, self._w, self._alpha, self._h_v = chol, w, alpha, h_v
 
-    def add_via_points(self, times, positions, covariances=None) -> "MPGPRPosterior":
+    def add_via_points(self, times, positions, covariances=None) -> MPGPRPosterior:
         """Add several via-points one after the other (validated together, once). Returns self.
 
         All or nothing: when one of them is refused (a time already taken, a singular covariance) the
@@ -370,7 +409,7 @@ class MPGPRPosterior:
         before = (self._mean.copy(), self._blocks.copy(), self.via_times, self.via_positions, self.via_covariances)
         try:
             for j in range(times.size):
-                self._add_checked(times[j:j + 1], positions[j:j + 1], covs[j:j + 1])
+                self._add_checked(times[j : j + 1], positions[j : j + 1], covs[j : j + 1])
         except RobocellError:
             self._mean, self._blocks, self.via_times, self.via_positions, self.via_covariances = before
             raise
@@ -384,7 +423,7 @@ class MPGPRPosterior:
         cov = _marginal_blocks(self.prior, h)
         if self.n_via:
             n = self.n_via * self._d
-            k_vt = self._cross(self._h_v[:self.n_via], self.via_times, h, t)            # (n D, N D)
+            k_vt = self._cross(self._h_v[: self.n_via], self.via_times, h, t)  # (n D, N D)
             v = solve_triangular(self._chol[:n, :n], k_vt, lower=True)
             mean = mean + (v.T @ self._alpha[:n]).reshape(-1, self._d)
             vv = v.reshape(v.shape[0], t.size, self._d)
@@ -437,10 +476,13 @@ def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: 
     try:
         chol = np.linalg.cholesky(a)
     except np.linalg.LinAlgError:
-        raise ModelError("the via-point covariance is singular; give the via-points larger covariances",
-                         field="via_points.covariance", value=t_v.tolist()) from None
+        raise ModelError(
+            "the via-point covariance is singular; give the via-points larger covariances",
+            field="via_points.covariance",
+            value=t_v.tolist(),
+        ) from None
     residual = (y_v - gmr_mean(prior.gmm, t_v, h_v)).reshape(-1)
-    v = _lower_solve(chol, k_vq)                                                            # (n D, N D)
+    v = _lower_solve(chol, k_vq)  # (n D, N D)
     mean = gmr_mean(prior.gmm, t_q, h_q) + (v.T @ _lower_solve(chol, residual)).reshape(-1, d)
     vv = v.reshape(v.shape[0], t_q.size, d)
     cov = _marginal_blocks(prior, h_q) - np.einsum("sna,snb->nab", vv, vv)

@@ -1,4 +1,5 @@
 """Figures (matplotlib, Agg backend): the paper's Figure 3 per task."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,12 +11,14 @@ METHOD_LABELS = {"mpgpr": "MP-GPR", "promp": "ProMP", "kmp": "KMP", "gmr": "GMR"
 AXIS_LABELS = ("x [m]", "y [m]", "z [m]")
 
 
-def plot_methods(path: str | Path, title: str, times: np.ndarray, demos: np.ndarray, plans: dict,
-                 via_times=None, via_positions=None) -> Path:
+def plot_methods(
+    path: str | Path, title: str, times: np.ndarray, demos: np.ndarray, plans: dict, via_times=None, via_positions=None
+) -> Path:
     """Demos (M, N, D) in grey and each method's mean with a one-standard-deviation band, one panel per
     output dimension against time. ``plans`` maps a method name to an object with .mean (N, D) and
     .covariance (N, D, D). Writes a PNG and returns its path."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -27,7 +30,7 @@ def plot_methods(path: str | Path, title: str, times: np.ndarray, demos: np.ndar
             ax.plot(times, demo[:, dim], color="0.7", lw=1)
         for name, p in plans.items():
             sd = np.sqrt(np.maximum(p.covariance[:, dim, dim], 0))
-            colour = METHOD_COLOURS.get(name, None)
+            colour = METHOD_COLOURS.get(name)
             ax.plot(p.times, p.mean[:, dim], color=colour, lw=1.6, label=METHOD_LABELS.get(name, name))
             ax.fill_between(p.times, p.mean[:, dim] - sd, p.mean[:, dim] + sd, color=colour, alpha=0.18, lw=0)
         if via_times is not None and len(via_times):

@@ -26,6 +26,7 @@ Conventions chosen here (the paper leaves them loose):
 
 Units: times in seconds, positions in metres, ``noise`` and covariances in m^2.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -34,9 +35,9 @@ from typing import Any
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from lfd.errors import DemonstrationError, InputError, ModelError, describe
-from lfd.checks import checked_array, checked_increasing, checked_positive
-from lfd.viapoints import block_diagonal, check_via_points
+from robocell.lfd.checks import checked_array, checked_increasing, checked_positive
+from robocell.lfd.errors import DemonstrationError, InputError, ModelError, describe
+from robocell.lfd.viapoints import block_diagonal, check_via_points
 
 __all__ = [
     "ProMPModel",
@@ -88,9 +89,13 @@ class ProMPModel:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "ProMPModel":
+    def from_dict(cls, data: dict[str, Any]) -> ProMPModel:
         """Inverse of :meth:`to_dict`; raises InputError on a missing or malformed field."""
-        missing = [key for key in ("weight_mean", "weight_cov", "n_basis", "n_dims", "width", "duration", "noise") if key not in data]
+        missing = [
+            key
+            for key in ("weight_mean", "weight_cov", "n_basis", "n_dims", "width", "duration", "noise")
+            if key not in data
+        ]
         if missing:
             raise InputError(f"ProMP record lacks field {missing[0]!r}", field=missing[0], value=None)
         n_basis = _positive_int("n_basis", data["n_basis"])
@@ -202,7 +207,8 @@ def fit_promp(
         factor = cho_factor(gram)
     except np.linalg.LinAlgError as exc:
         raise ModelError(
-            f"ProMP basis Gram matrix is singular (n_basis={n_basis}, width={width}, {times.size} samples); raise ridge",
+            f"ProMP basis Gram matrix is singular (n_basis={n_basis}, width={width}, {times.size} samples); "
+            "raise ridge",
             field="ridge",
             value=ridge,
         ) from exc
@@ -313,7 +319,11 @@ def promp_condition(
     cov = reduction @ model.weight_cov @ reduction.T + gain @ noise @ gain.T
     cov = 0.5 * (cov + cov.T)
     if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
-        raise ModelError("ProMP conditioning produced non-finite weights", field="via_positions", value=describe(via_positions.tolist()))
+        raise ModelError(
+            "ProMP conditioning produced non-finite weights",
+            field="via_positions",
+            value=describe(via_positions.tolist()),
+        )
     return ProMPModel(
         weight_mean=mean,
         weight_cov=cov,

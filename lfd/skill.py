@@ -3,6 +3,7 @@
 ``learn_skill`` aligns demonstrations, fits the GMM, the MP-GPR hyperparameters and the ProMP baseline;
 ``plan`` returns a trajectory distribution through via-points with any of the four methods.
 """
+
 from __future__ import annotations
 
 import time
@@ -11,17 +12,23 @@ from functools import cached_property
 
 import numpy as np
 
-from lfd.align import AlignedDemos, align_demos, time_grid
-from lfd.checks import checked_query_times
-from lfd.demos import Demo
-from lfd.errors import InputError
-from lfd.gmm import GMM, fit_gmm, gmr
-from lfd.kmp import KMPModel, kmp_condition_batch, kmp_fit, kmp_predict
-from lfd.mpgpr import (MPGPRPrior, check_model_via_points, condition_checked, fit_hyperparameters, make_prior,
-                       prior_marginal_covariances, prior_mean)
-from lfd.promp import ProMPModel, fit_promp, promp_condition, promp_predict
+from robocell.lfd.align import AlignedDemos, align_demos, time_grid
+from robocell.lfd.checks import checked_query_times
+from robocell.lfd.demos import Demo
+from robocell.lfd.errors import InputError
+from robocell.lfd.gmm import GMM, fit_gmm, gmr
+from robocell.lfd.kmp import KMPModel, kmp_condition_batch, kmp_fit, kmp_predict
+from robocell.lfd.mpgpr import (
+    MPGPRPrior,
+    check_model_via_points,
+    condition_checked,
+    fit_hyperparameters,
+    make_prior,
+    prior_marginal_covariances,
+    prior_mean,
+)
+from robocell.lfd.promp import ProMPModel, fit_promp, promp_condition, promp_predict
 
-METHODS = ("mpgpr", "promp", "kmp", "gmr")
 SKILL_FORMAT = 1
 
 
@@ -65,25 +72,41 @@ class Skill:
 
     def to_dict(self) -> dict:
         """Plain JSON types only; inverse of :meth:`from_dict`."""
-        return {"format": SKILL_FORMAT, "duration": self.duration, "n_points": int(self.n_points),
-                "gmm": self.prior.gmm.to_dict(), "kernels": list(self.prior.kernels),
-                "lengthscales": self.prior.lengthscales.tolist(), "noise": self.prior.noise.tolist(),
-                "promp": self.promp.to_dict()}
+        return {
+            "format": SKILL_FORMAT,
+            "duration": self.duration,
+            "n_points": int(self.n_points),
+            "gmm": self.prior.gmm.to_dict(),
+            "kernels": list(self.prior.kernels),
+            "lengthscales": self.prior.lengthscales.tolist(),
+            "noise": self.prior.noise.tolist(),
+            "promp": self.promp.to_dict(),
+        }
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Skill":
-        missing = [k for k in ("duration", "n_points", "gmm", "kernels", "lengthscales", "noise", "promp")
-                   if k not in data]
+    def from_dict(cls, data: dict) -> Skill:
+        missing = [
+            k for k in ("duration", "n_points", "gmm", "kernels", "lengthscales", "noise", "promp") if k not in data
+        ]
         if missing:
             raise InputError(f"skill record lacks field {missing[0]!r}", field=missing[0], value=None)
-        prior = make_prior(GMM.from_dict(data["gmm"]), float(data["duration"]), data["kernels"],
-                           data["lengthscales"], data["noise"])
+        prior = make_prior(
+            GMM.from_dict(data["gmm"]), float(data["duration"]), data["kernels"], data["lengthscales"], data["noise"]
+        )
         return cls(prior, ProMPModel.from_dict(data["promp"]), int(data["n_points"]))
 
 
-def learn_skill(demos: list[Demo], *, n_components: int = 4, kernels: str | list[str] = "matern52",
-                duration: float | None = None, n_points: int = 100, optimise_hyperparameters: bool = True,
-                seed: int = 0, aligned: AlignedDemos | None = None) -> tuple[Skill, dict]:
+def learn_skill(
+    demos: list[Demo],
+    *,
+    n_components: int = 4,
+    kernels: str | list[str] = "matern52",
+    duration: float | None = None,
+    n_points: int = 100,
+    optimise_hyperparameters: bool = True,
+    seed: int = 0,
+    aligned: AlignedDemos | None = None,
+) -> tuple[Skill, dict]:
     """Learn a skill from demonstrations.
 
     Parameters
@@ -104,14 +127,17 @@ def learn_skill(demos: list[Demo], *, n_components: int = 4, kernels: str | list
     """
     started = time.perf_counter()
     if aligned is None:
-        aligned = align_demos(demos, n_points=n_points, duration=duration)   # checks the demos
+        aligned = align_demos(demos, n_points=n_points, duration=duration)  # checks the demos
     t_align = time.perf_counter()
     data = aligned.stacked()
     gmm = fit_gmm(data, n_components, rng=np.random.default_rng(seed))
     t_gmm = time.perf_counter()
     prior = make_prior(gmm, aligned.duration, kernels)
-    stats = {"n_demos": int(aligned.positions.shape[0]), "n_points": int(aligned.times.size),
-             "duration_s": aligned.duration}
+    stats = {
+        "n_demos": int(aligned.positions.shape[0]),
+        "n_points": int(aligned.times.size),
+        "duration_s": aligned.duration,
+    }
     if optimise_hyperparameters:
         fit = fit_hyperparameters(prior, aligned.times, aligned.positions)
         prior = fit.prior
@@ -119,8 +145,13 @@ def learn_skill(demos: list[Demo], *, n_components: int = 4, kernels: str | list
     t_hyper = time.perf_counter()
     promp = fit_promp(aligned.times, aligned.positions, duration=aligned.duration)
     finished = time.perf_counter()
-    stats.update(align_s=t_align - started, gmm_s=t_gmm - t_align, hyperparameters_s=t_hyper - t_gmm,
-                 promp_s=finished - t_hyper, total_s=finished - started)
+    stats.update(
+        align_s=t_align - started,
+        gmm_s=t_gmm - t_align,
+        hyperparameters_s=t_hyper - t_gmm,
+        promp_s=finished - t_hyper,
+        total_s=finished - started,
+    )
     return Skill(prior, promp, int(aligned.times.size)), stats
 
 
@@ -143,8 +174,40 @@ class Plan:
     method: str
 
 
-def check_method(method: str) -> str:
-    if method not in METHODS:
+def plan_mpgpr(skill: Skill, query, via_times, via_positions, via_covariances):
+    """MP-GPR: one dense solve forming only the per-time blocks (MPGPRPosterior adds via-points one at a time)."""
+    if via_times.size:
+        return condition_checked(skill.prior, query, via_times, via_positions, via_covariances)
+    return prior_mean(skill.prior, query), prior_marginal_covariances(skill.prior, query)
+
+
+def plan_promp(skill: Skill, query, via_times, via_positions, via_covariances):
+    """ProMP: the weight distribution conditioned on the via-points, then projected on the query times."""
+    model = promp_condition(skill.promp, via_times, via_positions, via_covariances) if via_times.size else skill.promp
+    return promp_predict(model, query)
+
+
+def plan_kmp(skill: Skill, query, via_times, via_positions, via_covariances):
+    """KMP: the reference database with the via-points inserted (batch variant, same result as one by one)."""
+    model = kmp_condition_batch(skill.kmp, via_times, via_positions, via_covariances) if via_times.size else skill.kmp
+    return kmp_predict(model, query)
+
+
+def plan_gmr(skill: Skill, query, via_times, via_positions, via_covariances):
+    """GMR cannot pass through via-points: it ignores them (that is its row in the comparison)."""
+    result = gmr(skill.prior.gmm, query)
+    return result.mean, result.covariance
+
+
+#: Planning methods by name. Each takes (skill, query times (N,), via times (n,), positions (n, D),
+#: covariances (n, D, D)), all checked, and returns the mean (N, D) and per-time covariance (N, D, D).
+PLANNERS = {"mpgpr": plan_mpgpr, "promp": plan_promp, "kmp": plan_kmp, "gmr": plan_gmr}
+METHODS = tuple(PLANNERS)
+
+
+def checked_method(method: str) -> str:
+    """``method`` if it names a planner of PLANNERS; raises InputError otherwise."""
+    if method not in PLANNERS:
         raise InputError(f"unknown method {method!r}; use one of {', '.join(METHODS)}", field="method", value=method)
     return method
 
@@ -154,29 +217,13 @@ def plan(skill: Skill, method: str, query_times, via_times=(), via_positions=(),
 
     Parameters
     ----------
+    method : a name of PLANNERS.
     via_times : (n,) seconds inside the skill's time range; may be empty (the prior is returned).
     via_positions : (n, D) metres.
     via_covariances : None (1e-6 m^2 I each), a scalar, (n,), (n, D) or (n, D, D) m^2.
-
-    GMR cannot pass through via-points: it ignores them (that is its row in the comparison).
     """
-    check_method(method)
+    planner = PLANNERS[checked_method(method)]
     query = checked_query_times(query_times)
     t_v, y_v, s_v = check_model_via_points(skill.prior, via_times, via_positions, via_covariances, require=False)
-    if method == "mpgpr":
-        # A one-shot request needs one solve and the per-time blocks only; MPGPRPosterior is for adding
-        # via-points one at a time.
-        if t_v.size:
-            mean, cov = condition_checked(skill.prior, query, t_v, y_v, s_v)
-        else:
-            mean, cov = prior_mean(skill.prior, query), prior_marginal_covariances(skill.prior, query)
-    elif method == "promp":
-        model = promp_condition(skill.promp, t_v, y_v, s_v) if t_v.size else skill.promp
-        mean, cov = promp_predict(model, query)
-    elif method == "kmp":
-        model = kmp_condition_batch(skill.kmp, t_v, y_v, s_v) if t_v.size else skill.kmp
-        mean, cov = kmp_predict(model, query)
-    else:
-        result = gmr(skill.prior.gmm, query)
-        mean, cov = result.mean, result.covariance
+    mean, cov = planner(skill, query, t_v, y_v, s_v)
     return Plan(query, mean, cov, method)

@@ -3,12 +3,13 @@
 A via-point is a time t (s), a position v (D,) in metres and a covariance S (D, D) in m^2 that says how
 tightly the trajectory must pass through v.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from lfd.checks import checked_array
-from lfd.errors import InputError, ViaPointError, describe
+from robocell.lfd.checks import checked_array
+from robocell.lfd.errors import InputError, ViaPointError, describe
 
 # Via-point variance when a caller gives none: 1e-6 m^2, a 1 mm standard deviation.
 DEFAULT_VIA_VARIANCE = 1e-6
@@ -16,9 +17,16 @@ DEFAULT_VIA_VARIANCE = 1e-6
 TIME_RANGE_TOLERANCE = 0.05
 
 
-def check_via_points(via_times, via_positions, via_covariances=None, *, n_dims: int,
-                     time_range: tuple[float, float] | None = None, require: bool = False,
-                     default_variance: float = DEFAULT_VIA_VARIANCE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def check_via_points(
+    via_times,
+    via_positions,
+    via_covariances=None,
+    *,
+    n_dims: int,
+    time_range: tuple[float, float] | None = None,
+    require: bool = False,
+    default_variance: float = DEFAULT_VIA_VARIANCE,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Validate via-points and return times (n,), positions (n, D) and covariances (n, D, D).
 
     Parameters
@@ -51,17 +59,23 @@ def check_via_points(via_times, via_positions, via_covariances=None, *, n_dims: 
         outside = np.flatnonzero((times < start - margin) | (times > end + margin))
         if outside.size:
             j = int(outside[0])
-            raise ViaPointError(f"via-point {j} at t = {float(times[j])!r} s is outside the model's time range "
-                                f"[{start:.6g}, {end:.6g}] s (tolerance {margin:.3g} s)", field=f"via_points[{j}].t",
-                                value=float(times[j]))
+            raise ViaPointError(
+                f"via-point {j} at t = {float(times[j])!r} s is outside the model's time range "
+                f"[{start:.6g}, {end:.6g}] s (tolerance {margin:.3g} s)",
+                field=f"via_points[{j}].t",
+                value=float(times[j]),
+            )
     if n > 1:
         order = np.argsort(times, kind="stable")
         scale = 1.0 if time_range is None else max(1.0, time_range[1] - time_range[0])
         same = np.flatnonzero(np.diff(times[order]) <= 1e-9 * scale)
         if same.size:
             a, b = sorted((int(order[same[0]]), int(order[same[0] + 1])))
-            raise ViaPointError(f"via-points {a} and {b} are at the same time t = {float(times[a])!r} s",
-                                field=f"via_points[{b}].t", value=float(times[b]))
+            raise ViaPointError(
+                f"via-points {a} and {b} are at the same time t = {float(times[a])!r} s",
+                field=f"via_points[{b}].t",
+                value=float(times[b]),
+            )
     return times, positions, via_covariance_blocks(via_covariances, n, n_dims, default_variance)
 
 
@@ -82,8 +96,11 @@ def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: fl
     try:
         cov = np.asarray(covariances, dtype=float)
     except (TypeError, ValueError):
-        raise ViaPointError(f"via-point covariances must be numeric, got {describe(covariances)}",
-                            field="via_points.covariance", value=describe(covariances)) from None
+        raise ViaPointError(
+            f"via-point covariances must be numeric, got {describe(covariances)}",
+            field="via_points.covariance",
+            value=describe(covariances),
+        ) from None
     if cov.ndim == 0:
         cov = np.broadcast_to(cov * eye, (n, n_dims, n_dims))
     elif cov.shape == (n,):
@@ -91,9 +108,12 @@ def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: fl
     elif cov.shape == (n, n_dims) and n_dims > 1:
         cov = cov[:, :, None] * eye
     if cov.shape != (n, n_dims, n_dims):
-        raise ViaPointError(f"via-point covariances must have shape ({n}, {n_dims}, {n_dims}) (or ({n}, {n_dims}), "
-                            f"({n},), a scalar), got {np.shape(covariances)}", field="via_points.covariance",
-                            value=list(np.shape(covariances)))
+        raise ViaPointError(
+            f"via-point covariances must have shape ({n}, {n_dims}, {n_dims}) (or ({n}, {n_dims}), "
+            f"({n},), a scalar), got {np.shape(covariances)}",
+            field="via_points.covariance",
+            value=list(np.shape(covariances)),
+        )
     cov = np.array(cov)
     if n == 0:
         return cov
@@ -108,7 +128,10 @@ def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: fl
     bad = np.flatnonzero(~ok | (smallest < -1e-12 * scale))
     if bad.size:
         j = int(bad[0])
-        raise ViaPointError(f"via-point {j} covariance must be finite, symmetric and positive semi-definite, "
-                            f"got {describe(cov[j].tolist())}", field=f"via_points[{j}].covariance",
-                            value=cov[j].tolist())
+        raise ViaPointError(
+            f"via-point {j} covariance must be finite, symmetric and positive semi-definite, "
+            f"got {describe(cov[j].tolist())}",
+            field=f"via_points[{j}].covariance",
+            value=cov[j].tolist(),
+        )
     return cov

@@ -4,13 +4,15 @@ Each module exposes ``register(subparsers)``, which adds its parser(s) and sets 
 taking the parsed namespace and returning an exit code. Every module is imported to build the parser, so
 each keeps its heavy imports (pybullet, zenoh) inside the functions that run a command.
 """
+
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
 
-from lfd.errors import RobocellError
+from robocell import __version__
+from robocell.lfd.errors import RobocellError
 
 # Modules under robocell.commands, each registering its subcommands (`robocell --help` lists them).
 COMMAND_MODULES = ("bench", "services_cmd", "demo")
@@ -20,7 +22,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="robocell",
         description="Learn robot anomaly-recovery skills (MP-GPR) from a few demonstrations and serve recovery "
-                    "paths over Zenoh.")
+        "paths over Zenoh.",
+    )
+    parser.add_argument("--version", action="version", version=f"robocell {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for module_name in COMMAND_MODULES:
         importlib.import_module(f"robocell.commands.{module_name}").register(sub)

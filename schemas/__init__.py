@@ -1,12 +1,42 @@
 """robocell schemas: pydantic v2 models of every message and stored record (see schemas.messages)."""
-from schemas.base import MalformedPayloadError, Message, PayloadTooLargeError, SchemaVersionError
-from schemas.limits import SCHEMA_VERSION
-from schemas.messages import (ALL_MESSAGES, METHOD_NAMES, AnomalyEvent, Demonstration, DemoSummary, ErrorReply,
-                              ModelIndex, RecoveryPath, RecoveryRequest, SkillModel, StoreAck, TrainReply,
-                              TrainRequest, ViaPoint)
+
+from robocell.schemas.base import MalformedPayloadError, Message, PayloadTooLargeError, SchemaVersionError
+from robocell.schemas.limits import SCHEMA_VERSION
+from robocell.schemas.messages import (
+    ALL_MESSAGES,
+    METHOD_NAMES,
+    AnomalyEvent,
+    Demonstration,
+    DemoSummary,
+    ErrorReply,
+    ModelIndex,
+    RecoveryPath,
+    RecoveryRequest,
+    SkillModel,
+    StoreAck,
+    TrainReply,
+    TrainRequest,
+    ViaPoint,
+)
 
 __all__ = [
-    "ALL_MESSAGES", "METHOD_NAMES", "SCHEMA_VERSION", "AnomalyEvent", "Demonstration", "DemoSummary", "ErrorReply",
-    "MalformedPayloadError", "Message", "ModelIndex", "PayloadTooLargeError", "RecoveryPath", "RecoveryRequest",
-    "SchemaVersionError", "SkillModel", "StoreAck", "TrainReply", "TrainRequest", "ViaPoint",
+    "ALL_MESSAGES",
+    "METHOD_NAMES",
+    "SCHEMA_VERSION",
+    "AnomalyEvent",
+    "Demonstration",
+    "DemoSummary",
+    "ErrorReply",
+    "MalformedPayloadError",
+    "Message",
+    "ModelIndex",
+    "PayloadTooLargeError",
+    "RecoveryPath",
+    "RecoveryRequest",
+    "SchemaVersionError",
+    "SkillModel",
+    "StoreAck",
+    "TrainReply",
+    "TrainRequest",
+    "ViaPoint",
 ]

@@ -1,4 +1,5 @@
 """The base of every robocell message: strict pydantic v2, JSON on the wire, errors in lfd's hierarchy."""
+
 from __future__ import annotations
 
 import math
@@ -7,8 +8,9 @@ from typing import Annotated, Any, ClassVar
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, field_validator, model_validator
 
-from lfd.errors import InputError, MalformedPayloadError, PayloadTooLargeError, SchemaVersionError, describe
-from schemas import limits
+from robocell.lfd.errors import InputError, describe
+from robocell.schemas import limits
+from robocell.schemas.errors import MalformedPayloadError, PayloadTooLargeError, SchemaVersionError
 
 
 def _plain(value: Any) -> Any:
@@ -29,8 +31,10 @@ Vector = Annotated[list[float], Field(min_length=1, max_length=limits.MAX_DIM)]
 Matrix = Annotated[list[Vector], Field(min_length=1, max_length=limits.MAX_DIM)]
 Times = list[float]
 MetadataValue = str | bool | int | float | None
-Metadata = Annotated[dict[Annotated[str, StringConstraints(max_length=128)], MetadataValue],
-                     Field(max_length=limits.MAX_METADATA_ENTRIES)]
+Metadata = Annotated[
+    dict[Annotated[str, StringConstraints(max_length=128)], MetadataValue],
+    Field(max_length=limits.MAX_METADATA_ENTRIES),
+]
 
 
 def error_field(loc: tuple) -> str:
@@ -49,21 +53,25 @@ def check_increasing(times: list[float], field: str) -> None:
         if not times[i] > times[i - 1]:
             raise InputError(
                 f"{field} must be strictly increasing: {field}[{i}] = {times[i]!r} <= {times[i - 1]!r}",
-                field=f"{field}[{i}]", value=times[i])
+                field=f"{field}[{i}]",
+                value=times[i],
+            )
 
 
 def check_rows(rows: list[list[float]], n_rows: int, field: str, width: int | None = None) -> int:
     """Check a (n_rows, D) nested list has n_rows rows of one width; return that width D."""
     if len(rows) != n_rows:
-        raise InputError(f"{field} has {len(rows)} rows, expected {n_rows} (one per time)",
-                         field=field, value=len(rows))
+        raise InputError(
+            f"{field} has {len(rows)} rows, expected {n_rows} (one per time)", field=field, value=len(rows)
+        )
     width = len(rows[0]) if width is None and rows else width
     if set(map(len, rows)) <= {width}:  # the common, valid case without a Python loop
         return width or 0
     for i, row in enumerate(rows):
         if len(row) != width:
-            raise InputError(f"{field}[{i}] has {len(row)} values, expected {width}",
-                             field=f"{field}[{i}]", value=len(row))
+            raise InputError(
+                f"{field}[{i}] has {len(row)} values, expected {width}", field=f"{field}[{i}]", value=len(row)
+            )
     return width or 0
 
 
@@ -123,7 +131,9 @@ class Message(BaseModel):
         if size > cls.max_payload_bytes:
             raise PayloadTooLargeError(
                 f"{cls.__name__} payload of {size} bytes exceeds the limit of {cls.max_payload_bytes} bytes",
-                field="payload", value=size)
+                field="payload",
+                value=size,
+            )
         try:
             return cls.model_validate_json(payload)
         except ValidationError as exc:
@@ -162,5 +172,8 @@ def input_error_from_validation(model_name: str, exc: ValidationError) -> InputE
     value = first.get("input")
     shown = "" if isinstance(value, (dict, list)) else f" (got {describe(value)})"
     extra = f"; {len(exc.errors())} problems in all" if exc.error_count() > 1 else ""
-    return InputError(f"{model_name}: {field}: {first['msg']}{shown}{extra}", field=field,
-                      value=None if isinstance(value, (dict, list)) else value)
+    return InputError(
+        f"{model_name}: {field}: {first['msg']}{shown}{extra}",
+        field=field,
+        value=None if isinstance(value, (dict, list)) else value,
+    )

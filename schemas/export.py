@@ -1,8 +1,9 @@
-"""Export the JSON Schema of every message to schemas/json/ (``python -m schemas.export [--check]``).
+"""Export the JSON Schema of every message to schemas/json/ (``python -m robocell.schemas.export [--check]``).
 
-Non-Python clients (Rust, C++, the zenoh CLI) validate against these files; tests/test_schemas.py fails
+Non-Python clients (Rust, C++, the zenoh CLI) validate against these files; tests/schemas/test_schemas.py fails
 when they disagree with the models.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -10,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from schemas.messages import ALL_MESSAGES
+from robocell.schemas.messages import ALL_MESSAGES
 
 JSON_DIR = Path(__file__).resolve().parent / "json"
 
@@ -53,7 +54,7 @@ def stale_schema_files(directory: Path = JSON_DIR) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m schemas.export", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m robocell.schemas.export", description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="only report files that disagree with the models")
     parser.add_argument("--dir", type=Path, default=JSON_DIR)
     args = parser.parse_args(argv)

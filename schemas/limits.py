@@ -5,6 +5,7 @@ breaks one gets an ErrorReply naming the bound (codes ``too_large``, ``invalid_i
 ``limit_exceeded``). :func:`limits_table` gives the rows of a "Limits" table for the README; change the
 numbers here only.
 """
+
 from __future__ import annotations
 
 #: Message schema version carried by every message and stored record.

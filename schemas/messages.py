@@ -3,6 +3,7 @@
 Arrays travel as nested JSON lists of floats (seconds, metres); shapes are checked here, so a service
 never sees a ragged or non-finite array. Each class accepts numpy arrays for its array fields.
 """
+
 from __future__ import annotations
 
 from typing import Annotated, Any, ClassVar, Literal, get_args
@@ -10,10 +11,20 @@ from typing import Annotated, Any, ClassVar, Literal, get_args
 import numpy as np
 from pydantic import Field, StringConstraints, field_validator, model_validator
 
-from lfd.errors import InputError, RobocellError, ViaPointError, describe
-from schemas import limits
-from schemas.base import (Matrix, Message, Metadata, Name, Text, Times, Vector, check_finite_tree,
-                          check_increasing, check_rows)
+from robocell.lfd.errors import InputError, RobocellError, ViaPointError, describe
+from robocell.schemas import limits
+from robocell.schemas.base import (
+    Matrix,
+    Message,
+    Metadata,
+    Name,
+    Text,
+    Times,
+    Vector,
+    check_finite_tree,
+    check_increasing,
+    check_rows,
+)
 
 Method = Literal["mpgpr", "promp", "kmp", "gmr"]
 #: The planning methods, as lfd.skill.METHODS lists them (a test keeps the two equal).
@@ -36,13 +47,18 @@ class Demonstration(Message):
     demo_id: Name
     times: Annotated[Times, Field(min_length=2, max_length=limits.MAX_SAMPLES_PER_DEMO)]
     positions: Annotated[list[Vector], Field(min_length=2, max_length=limits.MAX_SAMPLES_PER_DEMO)]
-    orientations: Annotated[list[Annotated[list[float], Field(min_length=4, max_length=4)]],
-                            Field(max_length=limits.MAX_SAMPLES_PER_DEMO)] | None = None
+    orientations: (
+        Annotated[
+            list[Annotated[list[float], Field(min_length=4, max_length=4)]],
+            Field(max_length=limits.MAX_SAMPLES_PER_DEMO),
+        ]
+        | None
+    ) = None
     source: Text = "unknown"
     metadata: Metadata = Field(default_factory=dict)
 
     @model_validator(mode="after")
-    def _shapes(self) -> "Demonstration":
+    def _shapes(self) -> Demonstration:
         check_increasing(self.times, "times")
         check_rows(self.positions, len(self.times), "positions")
         if self.orientations is not None:
@@ -90,7 +106,9 @@ class TrainRequest(Message):
 
     skill: Name
     n_components: Annotated[int, Field(ge=1, le=limits.MAX_COMPONENTS)] = 4
-    kernels: KernelName | Annotated[list[KernelName], Field(min_length=1, max_length=limits.MAX_COMPONENTS)] = "matern52"
+    kernels: KernelName | Annotated[list[KernelName], Field(min_length=1, max_length=limits.MAX_COMPONENTS)] = (
+        "matern52"
+    )
     duration: Annotated[float, Field(gt=0.0, le=3600.0)] | None = None
     n_points: Annotated[int, Field(ge=10, le=limits.MAX_QUERY_POINTS)] = 100
     fit_hyperparameters: bool = True
@@ -98,10 +116,13 @@ class TrainRequest(Message):
     demo_ids: Annotated[list[Name], Field(min_length=2, max_length=limits.MAX_TRAIN_DEMOS)] | None = None
 
     @model_validator(mode="after")
-    def _kernels_per_component(self) -> "TrainRequest":
+    def _kernels_per_component(self) -> TrainRequest:
         if isinstance(self.kernels, list) and len(self.kernels) != self.n_components:
-            raise InputError(f"kernels lists {len(self.kernels)} names for {self.n_components} components",
-                             field="kernels", value=len(self.kernels))
+            raise InputError(
+                f"kernels lists {len(self.kernels)} names for {self.n_components} components",
+                field="kernels",
+                value=len(self.kernels),
+            )
         return self
 
 
@@ -143,24 +164,34 @@ class SkillModel(Message):
     parameters: dict[str, Any]
 
     @model_validator(mode="after")
-    def _consistent(self) -> "SkillModel":
+    def _consistent(self) -> SkillModel:
         start, end = self.time_range
         if not end > start:
-            raise InputError(f"time_range must have end > start, got {self.time_range!r}", field="time_range",
-                             value=self.time_range)
+            raise InputError(
+                f"time_range must have end > start, got {self.time_range!r}", field="time_range", value=self.time_range
+            )
         check_finite_tree(self.parameters, "parameters")
         # The summary restates lfd's parameters for other readers: it must not disagree with them.
         for name in ("kernels", "lengthscales", "noise"):
             if name in self.parameters and self.parameters[name] != getattr(self, name):
-                raise InputError(f"{name} {getattr(self, name)!r} disagrees with parameters.{name} "
-                                 f"{self.parameters[name]!r}", field=name, value=getattr(self, name))
+                raise InputError(
+                    f"{name} {getattr(self, name)!r} disagrees with parameters.{name} {self.parameters[name]!r}",
+                    field=name,
+                    value=getattr(self, name),
+                )
         if "duration" in self.parameters and self.parameters["duration"] != end:
-            raise InputError(f"time_range {self.time_range!r} disagrees with parameters.duration "
-                             f"{self.parameters['duration']!r}", field="time_range", value=self.time_range)
+            raise InputError(
+                f"time_range {self.time_range!r} disagrees with parameters.duration {self.parameters['duration']!r}",
+                field="time_range",
+                value=self.time_range,
+            )
         for name, values in (("kernels", self.kernels), ("lengthscales", self.lengthscales)):
             if len(values) != self.n_components:
-                raise InputError(f"{name} has {len(values)} entries for {self.n_components} components",
-                                 field=name, value=len(values))
+                raise InputError(
+                    f"{name} has {len(values)} entries for {self.n_components} components",
+                    field=name,
+                    value=len(values),
+                )
         return self
 
 
@@ -186,11 +217,14 @@ class ViaPoint(Message):
         return value
 
     @model_validator(mode="after")
-    def _covariance_matches(self) -> "ViaPoint":
+    def _covariance_matches(self) -> ViaPoint:
         if self.covariance is not None and len(self.covariance) != len(self.position):
-            raise ViaPointError(f"covariance is {len(self.covariance)}x{len(self.covariance)} for a "
-                                f"{len(self.position)}-dimensional position", field="covariance",
-                                value=len(self.covariance))
+            raise ViaPointError(
+                f"covariance is {len(self.covariance)}x{len(self.covariance)} for a "
+                f"{len(self.position)}-dimensional position",
+                field="covariance",
+                value=len(self.covariance),
+            )
         return self
 
 
@@ -210,18 +244,24 @@ class RecoveryRequest(Message):
     request_id: Annotated[str, StringConstraints(max_length=128)] | None = None
 
     @model_validator(mode="after")
-    def _consistent(self) -> "RecoveryRequest":
+    def _consistent(self) -> RecoveryRequest:
         if self.query_times is not None:
             check_increasing(self.query_times, "query_times")
         seen: dict[float, int] = {}
         for i, via in enumerate(self.via_points):
             if len(via.position) != len(self.via_points[0].position):
-                raise ViaPointError(f"via_points[{i}] has {len(via.position)} coordinates, via_points[0] has "
-                                    f"{len(self.via_points[0].position)}", field=f"via_points[{i}].position",
-                                    value=len(via.position))
+                raise ViaPointError(
+                    f"via_points[{i}] has {len(via.position)} coordinates, via_points[0] has "
+                    f"{len(self.via_points[0].position)}",
+                    field=f"via_points[{i}].position",
+                    value=len(via.position),
+                )
             if via.t in seen:
-                raise ViaPointError(f"via_points[{i}] and via_points[{seen[via.t]}] are both at t = {via.t!r}",
-                                    field=f"via_points[{i}].t", value=via.t)
+                raise ViaPointError(
+                    f"via_points[{i}] and via_points[{seen[via.t]}] are both at t = {via.t!r}",
+                    field=f"via_points[{i}].t",
+                    value=via.t,
+                )
             seen[via.t] = i
         return self
 
@@ -239,8 +279,11 @@ class RecoveryRequest(Message):
             return times, positions, None
         if not all(given):
             first = given.index(False)
-            raise ViaPointError("either every via-point has a covariance or none has",
-                                field=f"via_points[{first}].covariance", value=None)
+            raise ViaPointError(
+                "either every via-point has a covariance or none has",
+                field=f"via_points[{first}].covariance",
+                value=None,
+            )
         return times, positions, np.array([v.covariance for v in self.via_points], dtype=float)
 
 
@@ -262,12 +305,15 @@ class RecoveryPath(Message):
     request_id: Annotated[str, StringConstraints(max_length=128)] | None = None
 
     @model_validator(mode="after")
-    def _shapes(self) -> "RecoveryPath":
+    def _shapes(self) -> RecoveryPath:
         check_increasing(self.times, "times")
         dim = check_rows(self.mean, len(self.times), "mean")
         if len(self.covariance) != len(self.times):
-            raise InputError(f"covariance has {len(self.covariance)} matrices for {len(self.times)} times",
-                             field="covariance", value=len(self.covariance))
+            raise InputError(
+                f"covariance has {len(self.covariance)} matrices for {len(self.times)} times",
+                field="covariance",
+                value=len(self.covariance),
+            )
         if set(map(len, self.covariance)) != {dim} or {len(row) for m in self.covariance for row in m} != {dim}:
             for i, matrix in enumerate(self.covariance):
                 check_rows(matrix, dim, f"covariance[{i}]", width=dim)
@@ -309,12 +355,16 @@ class ErrorReply(Message):
     value: Annotated[str, StringConstraints(max_length=256)] | None = None
 
     @classmethod
-    def from_exception(cls, exc: BaseException) -> "ErrorReply":
+    def from_exception(cls, exc: BaseException) -> ErrorReply:
         """ErrorReply of any exception; RobocellErrors keep their code, field and value."""
         if isinstance(exc, RobocellError):
             value = None if exc.value is None else describe(exc.value, limit=200)
-            return cls(code=exc.code, message=exc.message[: 4 * limits.MAX_TEXT_CHARS],
-                       field=None if exc.field is None else str(exc.field)[:256], value=value)
+            return cls(
+                code=exc.code,
+                message=exc.message[: 4 * limits.MAX_TEXT_CHARS],
+                field=None if exc.field is None else str(exc.field)[:256],
+                value=value,
+            )
         return cls(code="internal_error", message=f"{type(exc).__name__}: {exc}"[: limits.MAX_TEXT_CHARS])
 
 
@@ -328,7 +378,18 @@ class ModelIndex(Message):
 #: Every schema exported to schemas/json/, by file stem.
 ALL_MESSAGES: dict[str, type[Message]] = {
     cls.__name__: cls
-    for cls in (Demonstration, DemoSummary, StoreAck, TrainRequest, TrainReply, SkillModel, ViaPoint,
-                RecoveryRequest, RecoveryPath, AnomalyEvent, ErrorReply, ModelIndex)
+    for cls in (
+        Demonstration,
+        DemoSummary,
+        StoreAck,
+        TrainRequest,
+        TrainReply,
+        SkillModel,
+        ViaPoint,
+        RecoveryRequest,
+        RecoveryPath,
+        AnomalyEvent,
+        ErrorReply,
+        ModelIndex,
+    )
 }
-

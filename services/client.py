@@ -4,6 +4,7 @@ Every call either returns validated messages or raises (both errors live in lfd.
 (carrying the service's ErrorReply, ``.code`` e.g. ``not_found``, ``invalid_via_point``) or
 ServiceUnavailableError when no service answered within the timeout.
 """
+
 from __future__ import annotations
 
 import time
@@ -11,11 +12,24 @@ from typing import TypeVar
 
 import zenoh
 
-from lfd.errors import RobocellError, ServiceError, ServiceUnavailableError
-from schemas import (AnomalyEvent, Demonstration, DemoSummary, ErrorReply, Message, ModelIndex, RecoveryPath,
-                     RecoveryRequest, SkillModel, StoreAck, TrainReply, TrainRequest)
-from services.runtime import JSON
-from services.zenoh_session import DEFAULT_CELL, SERVICE_NAMES, Keys
+from robocell.lfd.errors import RobocellError
+from robocell.schemas import (
+    AnomalyEvent,
+    Demonstration,
+    DemoSummary,
+    ErrorReply,
+    Message,
+    ModelIndex,
+    RecoveryPath,
+    RecoveryRequest,
+    SkillModel,
+    StoreAck,
+    TrainReply,
+    TrainRequest,
+)
+from robocell.schemas.errors import ServiceError, ServiceUnavailableError
+from robocell.services.runtime import JSON
+from robocell.services.zenoh_session import DEFAULT_CELL, SERVICE_NAMES, Keys
 
 M = TypeVar("M", bound=Message)
 
@@ -39,8 +53,11 @@ def error_of(reply_error: zenoh.ReplyError, selector: str = "", timeout: float |
     except Exception:
         text = raw[:2000].decode("utf-8", "replace")
         if text.strip() == ZENOH_TIMEOUT_REPLY:
-            return ServiceUnavailableError(f"no answer to {selector or 'the query'} within {timeout} s "
-                                           f"(zenoh: {ZENOH_TIMEOUT_REPLY})", field="timeout", value=timeout)
+            return ServiceUnavailableError(
+                f"no answer to {selector or 'the query'} within {timeout} s (zenoh: {ZENOH_TIMEOUT_REPLY})",
+                field="timeout",
+                value=timeout,
+            )
         reply = ErrorReply(code="remote_error", message=text)
     return ServiceError(reply)
 
@@ -54,8 +71,9 @@ class RobocellClient:
         self.timeout = timeout
 
     # -- plumbing ---------------------------------------------------------------------------------
-    def query(self, selector: str, reply_type: type[M], payload: Message | bytes | None = None,
-              timeout: float | None = None) -> list[M]:
+    def query(
+        self, selector: str, reply_type: type[M], payload: Message | bytes | None = None, timeout: float | None = None
+    ) -> list[M]:
         """All replies to a get, parsed as ``reply_type``.
 
         The first reply_err raises: ServiceError for a service's ErrorReply, ServiceUnavailableError
@@ -63,8 +81,7 @@ class RobocellClient:
         """
         data = payload.to_payload() if isinstance(payload, Message) else payload
         timeout = self.timeout if timeout is None else timeout
-        replies = self.session.get(selector, payload=data, encoding=JSON if data is not None else None,
-                                   timeout=timeout)
+        replies = self.session.get(selector, payload=data, encoding=JSON if data is not None else None, timeout=timeout)
         results, error = [], None
         for reply in replies:
             if reply.ok is not None:
@@ -75,14 +92,21 @@ class RobocellClient:
             raise error
         return results
 
-    def query_one(self, selector: str, reply_type: type[M], payload: Message | bytes | None = None,
-                  timeout: float | None = None, service: str = "service") -> M:
+    def query_one(
+        self,
+        selector: str,
+        reply_type: type[M],
+        payload: Message | bytes | None = None,
+        timeout: float | None = None,
+        service: str = "service",
+    ) -> M:
         """The first reply of :meth:`query`; ServiceUnavailableError naming ``service`` when there is none."""
         timeout = self.timeout if timeout is None else timeout
         results = self.query(selector, reply_type, payload, timeout)
         if not results:
-            raise ServiceUnavailableError(f"no {service} answered {selector} within {timeout} s", field="service",
-                                          value=service)
+            raise ServiceUnavailableError(
+                f"no {service} answered {selector} within {timeout} s", field="service", value=service
+            )
         return results[0]
 
     # -- skill store ------------------------------------------------------------------------------
@@ -130,7 +154,7 @@ class RobocellClient:
         names = set()
         for reply in self.session.liveliness().get(self.keys.alive("*"), timeout=timeout):
             if reply.ok is not None:
-                names.add(str(reply.ok.key_expr)[len(prefix):])
+                names.add(str(reply.ok.key_expr)[len(prefix) :])
         return names
 
     def wait_for_services(self, services=SERVICE_NAMES, timeout: float = 30.0) -> None:
@@ -141,6 +165,9 @@ class RobocellClient:
             if not missing:
                 return
             if time.monotonic() > deadline:
-                raise ServiceUnavailableError(f"services not alive after {timeout} s: {', '.join(sorted(missing))}",
-                                              field="service", value=sorted(missing))
+                raise ServiceUnavailableError(
+                    f"services not alive after {timeout} s: {', '.join(sorted(missing))}",
+                    field="service",
+                    value=sorted(missing),
+                )
             time.sleep(0.05)

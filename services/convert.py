@@ -1,4 +1,5 @@
 """Conversions between wire messages (schemas) and lfd objects; the only place that knows both."""
+
 from __future__ import annotations
 
 import time
@@ -6,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from lfd.demos import Demo
-from lfd.errors import ModelError
-from lfd.skill import Plan, Skill
-from schemas import Demonstration, RecoveryPath, SkillModel, TrainRequest
+from robocell.lfd.demos import Demo
+from robocell.lfd.errors import ModelError
+from robocell.lfd.skill import Plan, Skill
+from robocell.schemas import Demonstration, RecoveryPath, SkillModel, TrainRequest
 
 
 def demo_of(message: Demonstration) -> Demo:
@@ -17,12 +18,14 @@ def demo_of(message: Demonstration) -> Demo:
     return Demo(message.times_array(), message.positions_array(), message.demo_id)
 
 
-def demonstration_of(demo: Demo, skill: str, demo_id: str | None = None, source: str = "unknown",
-                     metadata: dict | None = None) -> Demonstration:
+def demonstration_of(
+    demo: Demo, skill: str, demo_id: str | None = None, source: str = "unknown", metadata: dict | None = None
+) -> Demonstration:
     """A Demonstration message of an lfd Demo; the demo id defaults to the demo's name (file stem)."""
     demo_id = demo_id or Path(demo.name).stem or "demo"
-    return Demonstration(skill=skill, demo_id=demo_id, times=demo.times, positions=demo.positions,
-                         source=source, metadata=metadata or {})
+    return Demonstration(
+        skill=skill, demo_id=demo_id, times=demo.times, positions=demo.positions, source=source, metadata=metadata or {}
+    )
 
 
 def _numbers(stats: dict) -> dict[str, float]:
@@ -34,15 +37,27 @@ def _numbers(stats: dict) -> dict[str, float]:
     return out
 
 
-def skill_model_of(skill: Skill, stats: dict, *, name: str, version: int, demo_ids: list[str],
-                   request: TrainRequest | None = None) -> SkillModel:
+def skill_model_of(
+    skill: Skill, stats: dict, *, name: str, version: int, demo_ids: list[str], request: TrainRequest | None = None
+) -> SkillModel:
     """The SkillModel record of a learned skill: lfd's ``to_dict()`` plus a readable summary."""
     parameters = skill.to_dict()
-    return SkillModel(skill=name, version=version, created_unix=time.time(), demo_ids=demo_ids,
-                      n_components=len(parameters["kernels"]), dim=skill.n_outputs,
-                      kernels=parameters["kernels"], lengthscales=parameters["lengthscales"],
-                      noise=parameters["noise"], time_range=skill.time_range, n_points=skill.n_points,
-                      fit_statistics=_numbers(stats), train_request=request, parameters=parameters)
+    return SkillModel(
+        skill=name,
+        version=version,
+        created_unix=time.time(),
+        demo_ids=demo_ids,
+        n_components=len(parameters["kernels"]),
+        dim=skill.n_outputs,
+        kernels=parameters["kernels"],
+        lengthscales=parameters["lengthscales"],
+        noise=parameters["noise"],
+        time_range=skill.time_range,
+        n_points=skill.n_points,
+        fit_statistics=_numbers(stats),
+        train_request=request,
+        parameters=parameters,
+    )
 
 
 def skill_of(model: SkillModel) -> Skill:
@@ -50,8 +65,9 @@ def skill_of(model: SkillModel) -> Skill:
     return Skill.from_dict(model.parameters)
 
 
-def recovery_path_of(plan: Plan, *, skill: str, model_version: int, compute_time_ms: float,
-                     request_id: str | None = None) -> RecoveryPath:
+def recovery_path_of(
+    plan: Plan, *, skill: str, model_version: int, compute_time_ms: float, request_id: str | None = None
+) -> RecoveryPath:
     """The RecoveryPath message of an lfd Plan.
 
     lfd's Plan contract fixes the shapes, so only finiteness is checked here (a numerical failure must
@@ -60,9 +76,18 @@ def recovery_path_of(plan: Plan, *, skill: str, model_version: int, compute_time
     for name in ("times", "mean", "covariance"):
         values = getattr(plan, name)
         if not np.all(np.isfinite(values)):
-            raise ModelError(f"the {plan.method} plan has non-finite values in its {name}", field=name,
-                             value=int(np.count_nonzero(~np.isfinite(values))))
-    return RecoveryPath.model_construct(skill=skill, method=plan.method, model_version=model_version,
-                                        times=plan.times.tolist(), mean=plan.mean.tolist(),
-                                        covariance=plan.covariance.tolist(), compute_time_ms=float(compute_time_ms),
-                                        request_id=request_id)
+            raise ModelError(
+                f"the {plan.method} plan has non-finite values in its {name}",
+                field=name,
+                value=int(np.count_nonzero(~np.isfinite(values))),
+            )
+    return RecoveryPath.model_construct(
+        skill=skill,
+        method=plan.method,
+        model_version=model_version,
+        times=plan.times.tolist(),
+        mean=plan.mean.tolist(),
+        covariance=plan.covariance.tolist(),
+        compute_time_ms=float(compute_time_ms),
+        request_id=request_id,
+    )

@@ -9,10 +9,11 @@ real harm to it (kill -9 a service, close the router) and returns a dict of meas
 - ``seconds_to_serve_again``: from the restart (new process spawned, or router reopened) until the
   first request is answered; a service's process start (Python imports) is included.
 
-Nothing here asserts: ``tests/test_services_faults.py`` checks the figures, ``robocell bench faults``
+Nothing here asserts: ``tests/services/test_services_faults.py`` checks the figures, ``robocell bench faults``
 prints them. Only liveness has bounds (a service that never answers again raises
 ServiceUnavailableError after a generous timeout).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -20,24 +21,25 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 import psutil
 import zenoh
 
-from lfd.demos import Demo, load_demo_dir
 from robocell.data import RAIL_P01_DIR
-from lfd.errors import RobocellError, ServiceError, ServiceUnavailableError
-from schemas import Demonstration, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
-from services.client import RobocellClient
-from services.convert import demonstration_of
-from services.importer import demonstrations_from_path
-from services.launcher import Stack, start_stack
-from services.storage import unfinished_writes
-from services.zenoh_session import open_router
+from robocell.lfd.demos import Demo, load_demo_dir
+from robocell.lfd.errors import RobocellError
+from robocell.schemas import Demonstration, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
+from robocell.schemas.errors import ServiceError, ServiceUnavailableError
+from robocell.services.client import RobocellClient
+from robocell.services.convert import demonstration_of
+from robocell.services.importer import demonstrations_from_path
+from robocell.services.launcher import Stack, start_stack
+from robocell.services.storage import unfinished_writes
+from robocell.services.zenoh_session import open_router
 
 Progress = Callable[[str], None]
 
@@ -109,8 +111,13 @@ class Acknowledged:
                 found += 1
                 intact += served == stored
         acknowledged = len(self.demos) + len(self.models)
-        return {"acknowledged": acknowledged, "found_after_restart": found, "lost": acknowledged - found,
-                "intact": intact, "corrupted": found - intact}
+        return {
+            "acknowledged": acknowledged,
+            "found_after_restart": found,
+            "lost": acknowledged - found,
+            "intact": intact,
+            "corrupted": found - intact,
+        }
 
 
 def serve_again_seconds(probe: Callable[[], object], timeout: float = SERVE_AGAIN_TIMEOUT_S) -> float:
@@ -125,8 +132,11 @@ def serve_again_seconds(probe: Callable[[], object], timeout: float = SERVE_AGAI
             return time.monotonic() - started
         except RobocellError as exc:
             if time.monotonic() - started > timeout:
-                raise ServiceUnavailableError(f"not serving again after {timeout} s; last error: {exc}",
-                                              field="service", value=getattr(exc, "code", None)) from exc
+                raise ServiceUnavailableError(
+                    f"not serving again after {timeout} s; last error: {exc}",
+                    field="service",
+                    value=getattr(exc, "code", None),
+                ) from exc
             time.sleep(0.02)
 
 
@@ -164,8 +174,13 @@ def trained_stack(data_dir: Path, progress: Progress = _quiet) -> Iterator[tuple
 
 
 # -- the scenarios ----------------------------------------------------------------------------------
-def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_after: int | None = None,
-                             senders: int = 4, progress: Progress = _quiet) -> dict:
+def store_kill_during_stream(
+    data_dir: str | Path,
+    n_demos: int = 1000,
+    kill_after: int | None = None,
+    senders: int = 4,
+    progress: Progress = _quiet,
+) -> dict:
     """kill -9 the skill store while ``n_demos`` demonstrations stream in, each sent until acknowledged.
 
     ``senders`` threads (recorders) share the stream, so that requests are always waiting and the kill
@@ -208,8 +223,9 @@ def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_aft
             except RobocellError as exc:
                 sender_error.append(exc)
 
-        threads = [threading.Thread(target=stream, args=(demos[k::senders],), name=f"demo-stream-{k}")
-                   for k in range(senders)]
+        threads = [
+            threading.Thread(target=stream, args=(demos[k::senders],), name=f"demo-stream-{k}") for k in range(senders)
+        ]
         for thread in threads:
             thread.start()
         try:
@@ -224,9 +240,12 @@ def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_aft
             for thread in threads:
                 thread.join(timeout=SERVE_AGAIN_TIMEOUT_S * 2)
         if sender_error or any(thread.is_alive() for thread in threads):
-            raise ServiceUnavailableError(f"the stream stopped after {len(ack_times)} of {n_demos} acks: "
-                                          f"{sender_error or 'a sender is still waiting'}", field="service",
-                                          value="skill_store")
+            raise ServiceUnavailableError(
+                f"the stream stopped after {len(ack_times)} of {n_demos} acks: "
+                f"{sender_error or 'a sender is still waiting'}",
+                field="service",
+                value="skill_store",
+            )
         after_restart = [t for t in ack_times if t > restarted_at]
         progress("store: clean restart, reading every acknowledged demo back ...")
         stack.kill_service("skill_store", signal.SIGTERM)
@@ -236,12 +255,18 @@ def store_kill_during_stream(data_dir: str | Path, n_demos: int = 1000, kill_aft
         listed = {summary.demo_id for summary in client.list_demos(skill)}
     store_dir = data_dir / "store"
     figures.update(
-        scenario="store_kill_during_stream", n_demos=n_demos, senders=senders, killed_after=killed_after,
-        failed_requests=len(failures), duplicate_acks=sum(duplicates), temp_files_at_kill=temp_files_at_kill,
+        scenario="store_kill_during_stream",
+        n_demos=n_demos,
+        senders=senders,
+        killed_after=killed_after,
+        failed_requests=len(failures),
+        duplicate_acks=sum(duplicates),
+        temp_files_at_kill=temp_files_at_kill,
         quarantined=len(list((store_dir / "quarantine").glob("*.reason.txt"))),
         temp_files_left=len(unfinished_writes(store_dir)),
         unexpected=len(listed - {demo.demo_id for demo in demos}),
-        seconds_to_serve_again=after_restart[0] - restarted_at if after_restart else None)
+        seconds_to_serve_again=after_restart[0] - restarted_at if after_restart else None,
+    )
     return figures
 
 
@@ -263,8 +288,13 @@ def recovery_restart(data_dir: str | Path, progress: Progress = _quiet) -> dict:
         first: list = []
         seconds = serve_again_seconds(lambda: first.append(client.recover(request)))
         figures = acked.check(client)
-    figures.update(scenario="recovery_restart", latest_version=latest, served_while_down=served_while_down,
-                   version_served_after_restart=first[0].model_version, seconds_to_serve_again=seconds)
+    figures.update(
+        scenario="recovery_restart",
+        latest_version=latest,
+        served_while_down=served_while_down,
+        version_served_after_restart=first[0].model_version,
+        seconds_to_serve_again=seconds,
+    )
     return figures
 
 
@@ -294,8 +324,13 @@ def router_restart(data_dir: str | Path, down_seconds: float = 1.0, progress: Pr
         seconds = serve_again_seconds(every_service_answers)
         acked.put_demo(client, varied_demonstrations(4, QUICK_SKILL, n_samples=40)[3])
         figures = acked.check(client)
-    figures.update(scenario="router_restart", down_seconds=down_seconds, served_while_down=served_while_down,
-                   version_served_after_restart=first[-1].model_version, seconds_to_serve_again=seconds)
+    figures.update(
+        scenario="router_restart",
+        down_seconds=down_seconds,
+        served_while_down=served_while_down,
+        version_served_after_restart=first[-1].model_version,
+        seconds_to_serve_again=seconds,
+    )
     return figures
 
 
@@ -304,8 +339,7 @@ def _cpu_seconds(process: subprocess.Popen) -> float:
     return times.user + times.system
 
 
-def learner_kill_mid_training(data_dir: str | Path, busy_cpu_seconds: float = 1.0,
-                              progress: Progress = _quiet) -> dict:
+def learner_kill_mid_training(data_dir: str | Path, busy_cpu_seconds: float = 1.0, progress: Progress = _quiet) -> dict:
     """kill -9 the learner while it trains on the RAIL demos, then restart it.
 
     The kill comes once the learner has spent ``busy_cpu_seconds`` of CPU on the request (it is
@@ -346,10 +380,16 @@ def learner_kill_mid_training(data_dir: str | Path, busy_cpu_seconds: float = 1.
         versions: list = []
         seconds = serve_again_seconds(lambda: versions.append(acked.train(client, retrain)))
         figures = acked.check(client)
-    figures.update(scenario="learner_kill_mid_training", killed_mid_training=killed_mid_training,
-                   training_seconds_before_kill=training_seconds, models_served_by_store=models_served,
-                   paths_served_by_recovery=paths_served, model_files=len(model_files),
-                   version_after_retrain=versions[0], seconds_to_serve_again=seconds)
+    figures.update(
+        scenario="learner_kill_mid_training",
+        killed_mid_training=killed_mid_training,
+        training_seconds_before_kill=training_seconds,
+        models_served_by_store=models_served,
+        paths_served_by_recovery=paths_served,
+        model_files=len(model_files),
+        version_after_retrain=versions[0],
+        seconds_to_serve_again=seconds,
+    )
     return figures
 
 

@@ -1,13 +1,14 @@
 """Read demonstrations to import: a directory of CSV files (lfd.demos) or an MCAP file."""
+
 from __future__ import annotations
 
 from pathlib import Path
 
-from lfd.demos import load_demo_dir
-from lfd.errors import InputError
-from schemas import Demonstration
-from services.convert import demonstration_of
-from services.mcap_files import iter_bag, schema_name_of
+from robocell.lfd.demos import load_demo_dir
+from robocell.lfd.errors import InputError
+from robocell.schemas import Demonstration
+from robocell.services.convert import demonstration_of
+from robocell.services.mcap_files import iter_bag, schema_name_of
 
 DEMO_SCHEMA = schema_name_of(Demonstration)
 
@@ -31,5 +32,6 @@ def demonstrations_from_path(path: str | Path, skill: str) -> list[Demonstration
         if not found:
             raise InputError(f"{path} holds no {DEMO_SCHEMA} message", field="path", value=str(path))
         return found
-    raise InputError(f"{path} is neither a directory of CSV demonstrations nor an .mcap file", field="path",
-                     value=str(path))
+    raise InputError(
+        f"{path} is neither a directory of CSV demonstrations nor an .mcap file", field="path", value=str(path)
+    )

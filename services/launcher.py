@@ -4,6 +4,7 @@
 (``robocell serve SERVICE --connect ...``), or in this process with ``processes=False``; it returns
 once every service has declared its liveliness token.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -12,16 +13,23 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import zenoh
 
-from lfd.errors import InputError, ServiceUnavailableError
-from services.client import RobocellClient
-from services.zenoh_session import (DEFAULT_CELL, SERVICE_NAMES, free_tcp_port, loopback_endpoint, open_router,
-                                    zenoh_config)
+from robocell.lfd.errors import InputError
+from robocell.schemas.errors import ServiceUnavailableError
+from robocell.services.client import RobocellClient
+from robocell.services.zenoh_session import (
+    DEFAULT_CELL,
+    SERVICE_NAMES,
+    free_tcp_port,
+    loopback_endpoint,
+    open_router,
+    zenoh_config,
+)
 
 #: Identity (services.security) of each service in the secure layout.
 SECURE_IDENTITY = {"skill_store": "store", "learner": "learner", "recovery": "recovery"}
@@ -48,7 +56,7 @@ class Stack:
         """A zenoh.Config that connects to this stack's router; when secure, as ``identity``
         (services.security.IDENTITIES: the cell's by default)."""
         if self.secure_configs is not None:
-            from services.security import load_zenoh_config
+            from robocell.services.security import load_zenoh_config
 
             return load_zenoh_config(self.secure_configs[identity])
         return zenoh_config(connect=[self.endpoint])
@@ -91,12 +99,18 @@ class Stack:
             for name in missing:
                 process = self.processes.get(name)
                 if process is not None and process.poll() is not None:
-                    raise ServiceUnavailableError(f"service {name} exited with code {process.returncode}:\n"
-                                                  f"{self.log_tail(name)}", field="service", value=name)
+                    raise ServiceUnavailableError(
+                        f"service {name} exited with code {process.returncode}:\n{self.log_tail(name)}",
+                        field="service",
+                        value=name,
+                    )
             if time.monotonic() > deadline:
                 tails = "\n".join(f"--- {n}:\n{self.log_tail(n)}" for n in sorted(missing))
-                raise ServiceUnavailableError(f"services not alive after {timeout} s: {sorted(missing)}\n{tails}",
-                                              field="service", value=sorted(missing))
+                raise ServiceUnavailableError(
+                    f"services not alive after {timeout} s: {sorted(missing)}\n{tails}",
+                    field="service",
+                    value=sorted(missing),
+                )
             time.sleep(0.05)
 
     def log_tail(self, name: str, lines: int = 30) -> str:
@@ -125,28 +139,36 @@ class Stack:
             self.router.close()
 
 
-def make_service(name: str, session: zenoh.Session, cell: str, data_dir: Path | None = None,
-                 retrain_interval: float | None = None):
+def make_service(
+    name: str, session: zenoh.Session, cell: str, data_dir: Path | None = None, retrain_interval: float | None = None
+):
     """A service object by name (not started)."""
     if name == "skill_store":
-        from services.skill_store import SkillStoreService
+        from robocell.services.skill_store import SkillStoreService
 
         return SkillStoreService(session, data_dir, cell)
     if name == "learner":
-        from services.learner import LearnerService
+        from robocell.services.learner import LearnerService
 
         return LearnerService(session, cell, retrain_interval=retrain_interval)
     if name == "recovery":
-        from services.recovery import RecoveryService
+        from robocell.services.recovery import RecoveryService
 
         return RecoveryService(session, cell)
     raise InputError(f"unknown service {name!r}; use one of {', '.join(SERVICE_NAMES)}", field="service", value=name)
 
 
 @contextlib.contextmanager
-def start_stack(data_dir: str | Path, *, cell: str = DEFAULT_CELL, port: int | None = None, secure: bool = False,
-                processes: bool = True, services=SERVICE_NAMES,
-                service_options: dict[str, list[str]] | None = None) -> Iterator[Stack]:
+def start_stack(
+    data_dir: str | Path,
+    *,
+    cell: str = DEFAULT_CELL,
+    port: int | None = None,
+    secure: bool = False,
+    processes: bool = True,
+    services=SERVICE_NAMES,
+    service_options: dict[str, list[str]] | None = None,
+) -> Iterator[Stack]:
     """Run the embedded cell while the context is open; stops everything on exit (even on error).
 
     Parameters
@@ -159,24 +181,38 @@ def start_stack(data_dir: str | Path, *, cell: str = DEFAULT_CELL, port: int | N
     services : which services to start.
     service_options : extra `robocell serve` options per service (subprocesses only).
     """
-    stack = launch_stack(data_dir, cell=cell, port=port, secure=secure, processes=processes, services=services,
-                         service_options=service_options)
+    stack = launch_stack(
+        data_dir,
+        cell=cell,
+        port=port,
+        secure=secure,
+        processes=processes,
+        services=services,
+        service_options=service_options,
+    )
     try:
         yield stack
     finally:
         stack.stop()
 
 
-def launch_stack(data_dir: str | Path, *, cell: str = DEFAULT_CELL, port: int | None = None, secure: bool = False,
-                 processes: bool = True, services=SERVICE_NAMES,
-                 service_options: dict[str, list[str]] | None = None) -> Stack:
+def launch_stack(
+    data_dir: str | Path,
+    *,
+    cell: str = DEFAULT_CELL,
+    port: int | None = None,
+    secure: bool = False,
+    processes: bool = True,
+    services=SERVICE_NAMES,
+    service_options: dict[str, list[str]] | None = None,
+) -> Stack:
     """Start the embedded cell and return it; the caller must call ``stop()`` (prefer start_stack)."""
     data_dir = Path(data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
     port = port or free_tcp_port()
     secure_paths = None
     if secure:
-        from services.security import make_dev_credentials, open_secure_router
+        from robocell.services.security import make_dev_credentials, open_secure_router
 
         cert_dir = data_dir / "certs"
         if not (cert_dir / "ca.pem").exists():
@@ -186,8 +222,16 @@ def launch_stack(data_dir: str | Path, *, cell: str = DEFAULT_CELL, port: int | 
     else:
         endpoint = loopback_endpoint(port)
         router = open_router(endpoint)
-    stack = Stack(data_dir=data_dir, cell=cell, port=port, endpoint=endpoint, router=router,
-                  secure_configs=secure_paths, log_dir=data_dir / "logs", service_options=service_options or {})
+    stack = Stack(
+        data_dir=data_dir,
+        cell=cell,
+        port=port,
+        endpoint=endpoint,
+        router=router,
+        secure_configs=secure_paths,
+        log_dir=data_dir / "logs",
+        service_options=service_options or {},
+    )
     try:
         for name in services:
             if processes:

@@ -5,6 +5,7 @@ also put on its model key (``skills/<skill>/model``) so that recovery services s
 With ``retrain_interval`` set, the learner polls the store and retrains a skill (with the settings of
 its latest model) when demonstrations it was not trained on have arrived.
 """
+
 from __future__ import annotations
 
 import logging
@@ -13,14 +14,15 @@ import time
 
 import zenoh
 
-from lfd.errors import ConflictError, DemonstrationError, NotFoundError, ServiceError
-from lfd.skill import learn_skill
-from schemas import SkillModel, TrainReply, TrainRequest
-from schemas.limits import MAX_TRAIN_DEMOS
-from services.client import RobocellClient
-from services.convert import demo_of, skill_model_of
-from services.runtime import JSON, Replies, Service, query_payload
-from services.zenoh_session import DEFAULT_CELL
+from robocell.lfd.errors import DemonstrationError
+from robocell.lfd.skill import learn_skill
+from robocell.schemas import SkillModel, TrainReply, TrainRequest
+from robocell.schemas.errors import ConflictError, NotFoundError, ServiceError
+from robocell.schemas.limits import MAX_TRAIN_DEMOS
+from robocell.services.client import RobocellClient
+from robocell.services.convert import demo_of, skill_model_of
+from robocell.services.runtime import JSON, Replies, Service, query_payload
+from robocell.services.zenoh_session import DEFAULT_CELL
 
 log = logging.getLogger("robocell.learner")
 
@@ -61,13 +63,25 @@ class LearnerService(Service):
             started = time.perf_counter()
             demo_ids = self._select_demos(request)
             demos = [demo_of(self.client.get_demo(request.skill, demo_id)) for demo_id in demo_ids]
-            skill, stats = learn_skill(demos, n_components=request.n_components, kernels=request.kernels,
-                                       duration=request.duration, n_points=request.n_points,
-                                       optimise_hyperparameters=request.fit_hyperparameters, seed=request.seed)
+            skill, stats = learn_skill(
+                demos,
+                n_components=request.n_components,
+                kernels=request.kernels,
+                duration=request.duration,
+                n_points=request.n_points,
+                optimise_hyperparameters=request.fit_hyperparameters,
+                seed=request.seed,
+            )
             model = None
             for _attempt in range(VERSION_RETRIES):
-                model = skill_model_of(skill, stats, name=request.skill, version=self._next_version(request.skill),
-                                       demo_ids=demo_ids, request=request)
+                model = skill_model_of(
+                    skill,
+                    stats,
+                    name=request.skill,
+                    version=self._next_version(request.skill),
+                    demo_ids=demo_ids,
+                    request=request,
+                )
                 try:
                     self.client.put_model(model)
                     break
@@ -75,29 +89,46 @@ class LearnerService(Service):
                     if exc.code != ConflictError.code:
                         raise
             else:
-                raise ConflictError(f"could not store a new version of {request.skill!r} after {VERSION_RETRIES} "
-                                    "attempts: other learners keep taking the next version", field="version",
-                                    value=model.version)
+                raise ConflictError(
+                    f"could not store a new version of {request.skill!r} after {VERSION_RETRIES} "
+                    "attempts: other learners keep taking the next version",
+                    field="version",
+                    value=model.version,
+                )
             self.session.put(self.keys.model(request.skill), model.to_payload(), encoding=JSON)
             log.info("trained %s version %d on %d demos", request.skill, model.version, len(demo_ids))
-            return TrainReply(skill=request.skill, version=model.version, demo_ids=demo_ids,
-                              n_components=model.n_components, kernels=model.kernels, time_range=model.time_range,
-                              fit_statistics=model.fit_statistics, train_time_s=time.perf_counter() - started)
+            return TrainReply(
+                skill=request.skill,
+                version=model.version,
+                demo_ids=demo_ids,
+                n_components=model.n_components,
+                kernels=model.kernels,
+                time_range=model.time_range,
+                fit_statistics=model.fit_statistics,
+                train_time_s=time.perf_counter() - started,
+            )
 
     def _select_demos(self, request: TrainRequest) -> list[str]:
         stored = [s.demo_id for s in self.client.list_demos(request.skill)]
         if request.demo_ids is not None:
             missing = sorted(set(request.demo_ids) - set(stored))
             if missing:
-                raise NotFoundError(f"skill {request.skill!r} has no demonstration {missing[0]!r}",
-                                    field="demo_ids", value=missing[0])
+                raise NotFoundError(
+                    f"skill {request.skill!r} has no demonstration {missing[0]!r}", field="demo_ids", value=missing[0]
+                )
             return list(request.demo_ids)
         if not stored:
-            raise NotFoundError(f"unknown skill {request.skill!r}: the store has no demonstrations for it",
-                                field="skill", value=request.skill)
+            raise NotFoundError(
+                f"unknown skill {request.skill!r}: the store has no demonstrations for it",
+                field="skill",
+                value=request.skill,
+            )
         if len(stored) < 2:
-            raise DemonstrationError(f"skill {request.skill!r} has {len(stored)} demonstration; training needs "
-                                     "at least 2", field="skill", value=len(stored))
+            raise DemonstrationError(
+                f"skill {request.skill!r} has {len(stored)} demonstration; training needs at least 2",
+                field="skill",
+                value=len(stored),
+            )
         return stored[-MAX_TRAIN_DEMOS:]
 
     def _next_version(self, skill: str) -> int:
@@ -121,6 +152,8 @@ class LearnerService(Service):
         for model in self.client.query(self.keys.model("*"), SkillModel):
             stored = {s.demo_id for s in self.client.list_demos(model.skill)}
             if stored - set(model.demo_ids) and len(stored) >= 2:
-                settings = (model.train_request or TrainRequest(skill=model.skill)).model_copy(update={"demo_ids": None})
+                settings = (model.train_request or TrainRequest(skill=model.skill)).model_copy(
+                    update={"demo_ids": None}
+                )
                 replies.append(self.train(settings))
         return replies

@@ -3,20 +3,22 @@
 Every channel carrying a robocell message has a ``jsonschema`` schema (the message's JSON Schema) and
 ``json`` messages, so Foxglove and any MCAP reader open the files and plot the samples.
 """
+
 from __future__ import annotations
 
 import functools
 import json
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO, Callable, Iterator
+from typing import IO
 
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from lfd.errors import InputError
-from schemas import AnomalyEvent, Demonstration, Message, SkillModel
-from schemas.limits import SCHEMA_VERSION
+from robocell.lfd.errors import InputError
+from robocell.schemas import AnomalyEvent, Demonstration, Message, SkillModel
+from robocell.schemas.limits import SCHEMA_VERSION
 
 DEMO_TOPIC = "/robocell/demonstration"
 SAMPLE_TOPIC = DEMO_TOPIC + "/samples"
@@ -61,8 +63,9 @@ class McapLog:
         self._sequence = 0
         self.count = 0
 
-    def _channel_id(self, topic: str, encoding: str, schema_name: str | None = None,
-                    schema_data: Callable[[], bytes] | None = None) -> int:
+    def _channel_id(
+        self, topic: str, encoding: str, schema_name: str | None = None, schema_data: Callable[[], bytes] | None = None
+    ) -> int:
         """The topic's channel, registered (with its schema) on first use; ``schema_data`` is called
         only then, so that a message or sample on a known topic costs no schema serialisation."""
         channel = self._channels.get(topic)
@@ -70,15 +73,18 @@ class McapLog:
             schema_id = 0
             if schema_name is not None:
                 if schema_name not in self._schemas:
-                    self._schemas[schema_name] = self._writer.register_schema(name=schema_name, encoding="jsonschema",
-                                                                              data=schema_data())
+                    self._schemas[schema_name] = self._writer.register_schema(
+                        name=schema_name, encoding="jsonschema", data=schema_data()
+                    )
                 schema_id = self._schemas[schema_name]
-            channel = self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding=encoding,
-                                                                            schema_id=schema_id)
+            channel = self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding=encoding, schema_id=schema_id
+            )
         return channel
 
-    def log(self, topic: str, message: Message | bytes, log_time_ns: int | None = None, *,
-            encoding: str = "json") -> None:
+    def log(
+        self, topic: str, message: Message | bytes, log_time_ns: int | None = None, *, encoding: str = "json"
+    ) -> None:
         if isinstance(message, Message):
             cls = type(message)
             channel = self._channel_id(topic, "json", schema_name_of(cls), lambda: _schema_bytes(cls))
@@ -94,8 +100,9 @@ class McapLog:
 
     def log_raw(self, channel: int, data: bytes, log_time_ns: int | None) -> None:
         stamp = time.time_ns() if log_time_ns is None else log_time_ns
-        self._writer.add_message(channel_id=channel, log_time=stamp, data=data, publish_time=stamp,
-                                 sequence=self._sequence)
+        self._writer.add_message(
+            channel_id=channel, log_time=stamp, data=data, publish_time=stamp, sequence=self._sequence
+        )
         self._sequence += 1
         self.count += 1
 
@@ -123,8 +130,10 @@ def write_demo_mcap(stream: IO[bytes], demo: Demonstration, stored_ns: int | Non
     """Write one demonstration: the whole message, then one message per sample (for plotting)."""
     start = time.time_ns() if stored_ns is None else stored_ns
     log = McapLog(stream)
-    log.metadata("robocell", {"skill": demo.skill, "demo_id": demo.demo_id, "schema_version": str(SCHEMA_VERSION),
-                              "kind": "demonstration"})
+    log.metadata(
+        "robocell",
+        {"skill": demo.skill, "demo_id": demo.demo_id, "schema_version": str(SCHEMA_VERSION), "kind": "demonstration"},
+    )
     log.demonstration(demo, start)
     log.finish()
 
@@ -148,8 +157,9 @@ def read_demo_mcap(path: str | Path) -> Demonstration:
     except InputError:
         raise
     except Exception as exc:  # the mcap reader's own errors: truncation, bad magic, CRC mismatch
-        raise InputError(f"{path.name} is not a readable MCAP file: {type(exc).__name__}: {exc}", field="file",
-                         value=str(path)) from None
+        raise InputError(
+            f"{path.name} is not a readable MCAP file: {type(exc).__name__}: {exc}", field="file", value=str(path)
+        ) from None
     raise InputError(f"{path.name} has no {DEMO_TOPIC} message", field="file", value=str(path))
 
 
@@ -166,4 +176,3 @@ def iter_bag(path: str | Path) -> Iterator[tuple[str, str | None, bytes, int]]:
     with Path(path).open("rb") as stream:
         for schema, channel, message in make_reader(stream).iter_messages():
             yield channel.topic, (schema.name if schema else None), message.data, message.log_time
-

@@ -3,6 +3,7 @@
 Samples of robocell messages (demonstrations, models, anomalies) go to a typed JSON-schema channel
 named by their key; anything else, or a payload that fails validation, to a raw channel ``<key>#raw``.
 """
+
 from __future__ import annotations
 
 import threading
@@ -11,9 +12,9 @@ from pathlib import Path
 
 import zenoh
 
-from lfd.errors import RobocellError
-from services.mcap_files import MESSAGE_OF_KEY_KIND, McapLog
-from services.zenoh_session import Keys
+from robocell.lfd.errors import RobocellError
+from robocell.services.mcap_files import MESSAGE_OF_KEY_KIND, McapLog
+from robocell.services.zenoh_session import Keys
 
 
 class Recorder:

@@ -8,6 +8,7 @@ cached one when its version is newer, so requests follow new versions without a 
 few milliseconds after the learner's TrainReply. A client that needs the version it just trained asks
 for it by ``model_version``; a requested version newer than the cached one becomes the latest.
 """
+
 from __future__ import annotations
 
 import logging
@@ -18,13 +19,13 @@ from collections import OrderedDict
 import numpy as np
 import zenoh
 
-from lfd.errors import ViaPointError
-from lfd.skill import Skill, plan
-from schemas import RecoveryPath, RecoveryRequest, SkillModel
-from services.client import RobocellClient
-from services.convert import recovery_path_of, skill_of
-from services.runtime import Replies, Service, query_payload
-from services.zenoh_session import DEFAULT_CELL, check_key_matches
+from robocell.lfd.errors import ViaPointError
+from robocell.lfd.skill import Skill, plan
+from robocell.schemas import RecoveryPath, RecoveryRequest, SkillModel
+from robocell.services.client import RobocellClient
+from robocell.services.convert import recovery_path_of, skill_of
+from robocell.services.runtime import Replies, Service, query_payload
+from robocell.services.zenoh_session import DEFAULT_CELL, check_key_matches
 
 log = logging.getLogger("robocell.recovery")
 
@@ -45,12 +46,20 @@ def plan_recovery(request: RecoveryRequest, model: SkillModel, skill: Skill) -> 
     started = time.perf_counter()
     via_times, via_positions, via_covariances = request.via_arrays(dim=model.dim)
     if via_positions.size and via_positions.shape[1] != model.dim:
-        raise ViaPointError(f"via-points have {via_positions.shape[1]} coordinates, skill {model.skill!r} has "
-                            f"{model.dim}", field="via_points[0].position", value=via_positions.shape[1])
+        raise ViaPointError(
+            f"via-points have {via_positions.shape[1]} coordinates, skill {model.skill!r} has {model.dim}",
+            field="via_points[0].position",
+            value=via_positions.shape[1],
+        )
     result = plan(skill, request.method, query_times_of(request, skill), via_times, via_positions, via_covariances)
     elapsed_ms = (time.perf_counter() - started) * 1e3
-    return recovery_path_of(result, skill=model.skill, model_version=model.version, compute_time_ms=elapsed_ms,
-                            request_id=request.request_id)
+    return recovery_path_of(
+        result,
+        skill=model.skill,
+        model_version=model.version,
+        compute_time_ms=elapsed_ms,
+        request_id=request.request_id,
+    )
 
 
 class RecoveryService(Service):

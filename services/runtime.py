@@ -1,4 +1,5 @@
 """What every service shares: answering queries with ErrorReply on failure, liveliness, clean shutdown."""
+
 from __future__ import annotations
 
 import contextlib
@@ -6,14 +7,14 @@ import logging
 import signal
 import sys
 import threading
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
-from typing import Callable, Iterable, Iterator
 
 import zenoh
 
-from lfd.errors import RobocellError
-from schemas import ErrorReply, Message
-from services.zenoh_session import DEFAULT_CELL, Keys, open_session
+from robocell.lfd.errors import RobocellError
+from robocell.schemas import ErrorReply, Message
+from robocell.services.zenoh_session import DEFAULT_CELL, Keys, open_session
 
 #: How long a service waits for its router at start.
 STARTUP_TIMEOUT_S = 60.0
@@ -108,7 +109,7 @@ class Service:
     def subscriber(self, key: str, handler: SampleHandler) -> None:
         self._declared.append(self.session.declare_subscriber(key, guarded(handler, self.name)))
 
-    def start(self) -> "Service":
+    def start(self) -> Service:
         """Declare everything, then the liveliness token that tells others this service is ready."""
         self.declare()
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
@@ -130,7 +131,7 @@ class Service:
                 pass
         self._declared.clear()
 
-    def __enter__(self) -> "Service":
+    def __enter__(self) -> Service:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -159,8 +160,7 @@ def run_until_signalled(service_factory: Callable[[zenoh.Session], Service], con
         session = open_session(config, timeout=STARTUP_TIMEOUT_S)
         try:
             service = service_factory(session).start()
-            print(f"robocell: {service.name} serving {service.keys.root} (Ctrl-C to stop)", file=sys.stderr,
-                  flush=True)
+            print(f"robocell: {service.name} serving {service.keys.root} (Ctrl-C to stop)", file=sys.stderr, flush=True)
             while not stop.wait(0.5):
                 pass
             service.close()

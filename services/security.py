@@ -4,7 +4,7 @@ One place defines who may do what on the bus: :func:`grants`, which :func:`acces
 into the router's ACL, with the router/client configs built around it. The same builders render
 
 * the committed files in ``deploy/zenoh/`` (the docker-compose layout: router host ``router``, certs
-  mounted at ``/etc/robocell/certs``), kept in sync by a test and by ``python -m services.security
+  mounted at ``/etc/robocell/certs``), kept in sync by a test and by ``python -m robocell.services.security
   write-deploy``;
 * the embedded loopback layout of ``robocell up --secure`` (:func:`secure_configs`): the same files
   with the cert directory and the port substituted.
@@ -19,6 +19,7 @@ Passwords never sit in a config file: a client config names where to read it, as
 :func:`load_zenoh_config` resolves the reference. A config loaded with plain ``zenoh.Config.from_file``
 still parses, but its password is the reference string itself, which the router rejects.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,8 +31,8 @@ from pathlib import Path
 
 import zenoh
 
-from lfd.errors import InputError, RobocellError, describe
-from services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, Keys
+from robocell.lfd.errors import InputError, RobocellError, describe
+from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, Keys
 
 #: Client identities, each a username, a certificate common name and a config file name.
 IDENTITIES = ("store", "learner", "recovery", "cell")
@@ -111,8 +112,9 @@ def grants() -> dict[str, list[Grant]]:
     alive_keys = (keys.relative(keys.alive("**")),)
     alive = [Grant(INGRESS, LIVELINESS_MESSAGES, alive_keys), Grant(EGRESS, ("liveliness_token", "reply"), alive_keys)]
     return {
-        "cell": (_publish(demos + anomalies) + _subscribe(anomalies) + _ask(demos + demo_ingest + plan + train)
-                 + alive),
+        "cell": (
+            _publish(demos + anomalies) + _subscribe(anomalies) + _ask(demos + demo_ingest + plan + train) + alive
+        ),
         "store": _subscribe(demos + models) + _serve(demos + models + demo_ingest + model_ingest) + alive,
         "learner": _serve(train) + _ask(demos + models + model_ingest) + _publish(models) + alive,
         "recovery": _serve(plan) + _ask(models) + _subscribe(models) + alive,
@@ -141,26 +143,40 @@ def access_control(cell: str = DEFAULT_CELL) -> dict:
         rule_ids = []
         for index, grant in enumerate(identity_grants):
             rule_id = f"{identity}-{grant.flow}-{index}"
-            rules.append({"id": rule_id, "permission": "allow", "flows": [grant.flow],
-                          "messages": list(grant.messages),
-                          "key_exprs": [prefix + key for key in grant.keys]})
+            rules.append(
+                {
+                    "id": rule_id,
+                    "permission": "allow",
+                    "flows": [grant.flow],
+                    "messages": list(grant.messages),
+                    "key_exprs": [prefix + key for key in grant.keys],
+                }
+            )
             rule_ids.append(rule_id)
         policies.append({"id": identity, "rules": rule_ids, "subjects": [identity]})
-    rules.append({"id": "no-demo-delete", "permission": "deny", "flows": [INGRESS, EGRESS],
-                  "messages": ["delete"], "key_exprs": [prefix + "demos/**"]})
+    rules.append(
+        {
+            "id": "no-demo-delete",
+            "permission": "deny",
+            "flows": [INGRESS, EGRESS],
+            "messages": ["delete"],
+            "key_exprs": [prefix + "demos/**"],
+        }
+    )
     policies.append({"id": "no-demo-delete", "rules": ["no-demo-delete"], "subjects": ["anyone"]})
-    subjects = [{"id": identity, "usernames": [identity], "cert_common_names": [identity]}
-                for identity in IDENTITIES]
+    subjects = [{"id": identity, "usernames": [identity], "cert_common_names": [identity]} for identity in IDENTITIES]
     subjects.append({"id": "anyone"})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-            "policies": policies}
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
 def check_cell(cell: str) -> str:
     """Raise InputError unless ``cell`` is one plain key-expression chunk."""
     if not isinstance(cell, str) or not cell or any(c in cell for c in "/*$?#"):
-        raise InputError(f"cell id must be a non-empty key-expression chunk without / * $ ? #, "
-                         f"got {describe(cell)}", field="cell", value=cell)
+        raise InputError(
+            f"cell id must be a non-empty key-expression chunk without / * $ ? #, got {describe(cell)}",
+            field="cell",
+            value=cell,
+        )
     return cell
 
 
@@ -188,10 +204,15 @@ def router_config(cert_dir: str, listen_endpoint: str, cell: str = DEFAULT_CELL)
     cell : str
         Cell id the access control is written for.
     """
-    tls = {"root_ca_certificate": f"{cert_dir}/ca.pem", "listen_certificate": f"{cert_dir}/router.pem",
-           "listen_private_key": f"{cert_dir}/router.key", "enable_mtls": True}
-    config = _tls_node("router", {"listen": {"endpoints": [listen_endpoint]}}, tls,
-                       {"dictionary_file": f"{cert_dir}/credentials.txt"})
+    tls = {
+        "root_ca_certificate": f"{cert_dir}/ca.pem",
+        "listen_certificate": f"{cert_dir}/router.pem",
+        "listen_private_key": f"{cert_dir}/router.key",
+        "enable_mtls": True,
+    }
+    config = _tls_node(
+        "router", {"listen": {"endpoints": [listen_endpoint]}}, tls, {"dictionary_file": f"{cert_dir}/credentials.txt"}
+    )
     return config | {"access_control": access_control(cell)}
 
 
@@ -202,24 +223,33 @@ def client_config(identity: str, cert_dir: str, connect_endpoint: str) -> dict:
     :func:`load_zenoh_config`.
     """
     if identity not in IDENTITIES:
-        raise InputError(f"identity must be one of {IDENTITIES}, got {describe(identity)}",
-                         field="identity", value=identity)
-    tls = {"root_ca_certificate": f"{cert_dir}/ca.pem", "connect_certificate": f"{cert_dir}/{identity}.pem",
-           "connect_private_key": f"{cert_dir}/{identity}.key", "enable_mtls": True,
-           "verify_name_on_connect": True}
-    return _tls_node("client", {"connect": {"endpoints": [connect_endpoint]}}, tls,
-                     {"user": identity, "password": f"{PASSWORD_FILE_PREFIX}{cert_dir}/{identity}.password"})
+        raise InputError(
+            f"identity must be one of {IDENTITIES}, got {describe(identity)}", field="identity", value=identity
+        )
+    tls = {
+        "root_ca_certificate": f"{cert_dir}/ca.pem",
+        "connect_certificate": f"{cert_dir}/{identity}.pem",
+        "connect_private_key": f"{cert_dir}/{identity}.key",
+        "enable_mtls": True,
+        "verify_name_on_connect": True,
+    }
+    return _tls_node(
+        "client",
+        {"connect": {"endpoints": [connect_endpoint]}},
+        tls,
+        {"user": identity, "password": f"{PASSWORD_FILE_PREFIX}{cert_dir}/{identity}.password"},
+    )
 
 
-def layout_configs(cert_dir: str, host: str, port: int, cell: str = DEFAULT_CELL,
-                   listen_host: str | None = None) -> dict[str, dict]:
+def layout_configs(
+    cert_dir: str, host: str, port: int, cell: str = DEFAULT_CELL, listen_host: str | None = None
+) -> dict[str, dict]:
     """Every config of one layout, name -> config dict (names: :data:`CONFIG_NAMES`).
 
     ``listen_host`` is where the router binds (default ``host``); clients dial ``host``.
     """
     if not isinstance(port, int) or isinstance(port, bool) or not 0 < port < 65536:
-        raise InputError(f"port must be an integer in 1..65535, got {describe(port)}",
-                         field="port", value=port)
+        raise InputError(f"port must be an integer in 1..65535, got {describe(port)}", field="port", value=port)
     listen = listen_host if listen_host is not None else host
     configs = {"router": router_config(cert_dir, f"tls/{_endpoint_host(listen)}:{port}", cell)}
     for identity in IDENTITIES:
@@ -233,14 +263,15 @@ def _endpoint_host(host: str) -> str:
 
 def deploy_configs() -> dict[str, dict]:
     """The docker-compose layout: router listens on all interfaces, clients dial ``router``."""
-    return layout_configs(DEPLOY_CERT_DIR, DEPLOY_ROUTER_HOST, DEFAULT_PORT, DEFAULT_CELL,
-                          listen_host="0.0.0.0")
+    return layout_configs(DEPLOY_CERT_DIR, DEPLOY_ROUTER_HOST, DEFAULT_PORT, DEFAULT_CELL, listen_host="0.0.0.0")
 
 
 def render_json5(name: str, config: dict) -> str:
     """A config as the text of a JSON5 file (JSON is valid JSON5), with a header saying its origin."""
-    header = (f"// robocell Zenoh config: {name}. Generated by services/security.py "
-              f"(python -m services.security write-deploy); edit the generator, not this file.\n")
+    header = (
+        f"// robocell Zenoh config: {name}. Generated by services/security.py "
+        f"(python -m robocell.services.security write-deploy); edit the generator, not this file.\n"
+    )
     return header + json.dumps(config, indent=2) + "\n"
 
 
@@ -258,8 +289,9 @@ def write_configs(configs: dict[str, dict], out_dir: str | Path) -> dict[str, Pa
     return paths
 
 
-def secure_configs(cert_dir: str | Path, port: int, *, cell: str = DEFAULT_CELL,
-                   host: str = "127.0.0.1") -> dict[str, Path]:
+def secure_configs(
+    cert_dir: str | Path, port: int, *, cell: str = DEFAULT_CELL, host: str = "127.0.0.1"
+) -> dict[str, Path]:
     """Config files for the embedded secure layout on loopback, identity -> path.
 
     The same configs as ``deploy/zenoh/`` with ``cert_dir`` and ``port`` substituted, written to
@@ -276,9 +308,12 @@ def secure_configs(cert_dir: str | Path, port: int, *, cell: str = DEFAULT_CELL,
     cert_path = Path(cert_dir).resolve()
     missing = [name for name in _required_cert_files() if not (cert_path / name).is_file()]
     if missing:
-        raise InputError(f"cert_dir {str(cert_path)!r} lacks {missing}; run "
-                         f"deploy/make-certs.sh {cert_path} (or make_dev_credentials)",
-                         field="cert_dir", value=str(cert_path))
+        raise InputError(
+            f"cert_dir {str(cert_path)!r} lacks {missing}; run "
+            f"deploy/make-certs.sh {cert_path} (or make_dev_credentials)",
+            field="cert_dir",
+            value=str(cert_path),
+        )
     configs = layout_configs(cert_path.as_posix(), host, port, cell)
     return write_configs(configs, cert_path / "zenoh")
 
@@ -297,34 +332,39 @@ def make_dev_credentials(directory: str | Path) -> Path:
     ``deploy/`` (raises RobocellError naming what is missing).
     """
     if not MAKE_CERTS_SCRIPT.is_file():
-        raise RobocellError(f"certificate script not found at {MAKE_CERTS_SCRIPT}",
-                            field="make_certs_script", value=str(MAKE_CERTS_SCRIPT))
+        raise RobocellError(
+            f"certificate script not found at {MAKE_CERTS_SCRIPT}",
+            field="make_certs_script",
+            value=str(MAKE_CERTS_SCRIPT),
+        )
     out = Path(directory)
-    result = subprocess.run(["sh", str(MAKE_CERTS_SCRIPT), str(out)], capture_output=True,
-                            text=True, check=False)
+    result = subprocess.run(["sh", str(MAKE_CERTS_SCRIPT), str(out)], capture_output=True, text=True, check=False)
     if result.returncode != 0:
-        raise RobocellError(f"make-certs.sh failed ({result.returncode}): {result.stderr.strip()}",
-                            field="cert_dir", value=str(out))
+        raise RobocellError(
+            f"make-certs.sh failed ({result.returncode}): {result.stderr.strip()}", field="cert_dir", value=str(out)
+        )
     return out
 
 
 def resolve_password(reference: str) -> str:
     """The password a config refers to: ``file:PATH`` (first line of PATH), ``env:NAME``, or literal."""
     if reference.startswith(PASSWORD_FILE_PREFIX):
-        path = Path(reference[len(PASSWORD_FILE_PREFIX):])
+        path = Path(reference[len(PASSWORD_FILE_PREFIX) :])
         try:
             password = path.read_text().strip()
         except OSError as exc:
-            raise InputError(f"cannot read the password file {str(path)!r}: {exc.strerror}",
-                             field=PASSWORD_FIELD, value=str(path)) from exc
+            raise InputError(
+                f"cannot read the password file {str(path)!r}: {exc.strerror}", field=PASSWORD_FIELD, value=str(path)
+            ) from exc
     elif reference.startswith(PASSWORD_ENV_PREFIX):
-        name = reference[len(PASSWORD_ENV_PREFIX):]
+        name = reference[len(PASSWORD_ENV_PREFIX) :]
         password = os.environ.get(name, "")
     else:
         return reference
     if not password:
-        raise InputError(f"the password {reference!r} refers to is empty or unset",
-                         field=PASSWORD_FIELD, value=reference)
+        raise InputError(
+            f"the password {reference!r} refers to is empty or unset", field=PASSWORD_FIELD, value=reference
+        )
     return password
 
 
@@ -336,21 +376,22 @@ def load_zenoh_config(path: str | Path) -> zenoh.Config:
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"zenoh config file {str(path)!r} does not exist", field="zenoh_config",
-                         value=str(path))
+        raise InputError(f"zenoh config file {str(path)!r} does not exist", field="zenoh_config", value=str(path))
     try:
         config = zenoh.Config.from_file(str(path))
     except zenoh.ZError as exc:
-        raise InputError(f"zenoh config {str(path)!r} is invalid: {exc}", field="zenoh_config",
-                         value=str(path)) from exc
+        raise InputError(
+            f"zenoh config {str(path)!r} is invalid: {exc}", field="zenoh_config", value=str(path)
+        ) from exc
     reference = json.loads(config.get_json(PASSWORD_FIELD))
     if isinstance(reference, str):
         config.insert_json5(PASSWORD_FIELD, json.dumps(resolve_password(reference)))
     return config
 
 
-def open_secure_router(cert_dir: str | Path, port: int, *,
-                       cell: str = DEFAULT_CELL) -> tuple[zenoh.Session, dict[str, Path]]:
+def open_secure_router(
+    cert_dir: str | Path, port: int, *, cell: str = DEFAULT_CELL
+) -> tuple[zenoh.Session, dict[str, Path]]:
     """Open the embedded router (a Python Zenoh session in router mode) with the secure config.
 
     Writes the layout's configs (see :func:`secure_configs`) and returns ``(session, paths)``; the
@@ -361,10 +402,10 @@ def open_secure_router(cert_dir: str | Path, port: int, *,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m services.security write-deploy [DIR]``: regenerate deploy/zenoh/*.json5."""
+    """``python -m robocell.services.security write-deploy [DIR]``: regenerate deploy/zenoh/*.json5."""
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] != "write-deploy" or len(args) > 2:
-        print("usage: python -m services.security write-deploy [DIR]", file=sys.stderr)
+        print("usage: python -m robocell.services.security write-deploy [DIR]", file=sys.stderr)
         return 2
     out = Path(args[1]) if len(args) == 2 else DEPLOY_CONFIG_DIR
     for name, path in write_configs(deploy_configs(), out).items():

@@ -18,33 +18,40 @@ Models:
 A get with a payload on a read key, or without one on an ingest key, gets an ErrorReply (field ``payload``).
 All keys are under ``robocell/<cell>/`` (services.zenoh_session.Keys).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import zenoh
 
-from lfd.errors import InputError, NotFoundError
-from schemas import Demonstration, ModelIndex, SkillModel
-from schemas.limits import MAX_VERSION
-from services.runtime import Replies, Service, query_payload
-from services.storage import SkillRepository
-from services.zenoh_session import DEFAULT_CELL, check_key_matches, is_wild
+from robocell.lfd.errors import InputError
+from robocell.schemas import Demonstration, ModelIndex, SkillModel
+from robocell.schemas.errors import NotFoundError
+from robocell.schemas.limits import MAX_VERSION
+from robocell.services.runtime import Replies, Service, query_payload
+from robocell.services.storage import SkillRepository
+from robocell.services.zenoh_session import DEFAULT_CELL, check_key_matches, is_wild
 
 
 def read_only(query: zenoh.Query, write_key: str) -> None:
     """Raise InputError if a read query carries a payload (writes go to ``write_key``)."""
     if query.payload is not None:
-        raise InputError(f"{query.key_expr} is read-only and a get there carries no payload; send an "
-                         f"acknowledged write to {write_key}", field="payload", value=str(query.key_expr))
+        raise InputError(
+            f"{query.key_expr} is read-only and a get there carries no payload; send an "
+            f"acknowledged write to {write_key}",
+            field="payload",
+            value=str(query.key_expr),
+        )
 
 
 def write_payload(query: zenoh.Query, what: str) -> bytes:
     """The payload of an acknowledged write; InputError if there is none."""
     payload = query_payload(query)
     if payload is None:
-        raise InputError(f"an acknowledged write to {query.key_expr} needs a {what} payload",
-                         field="payload", value=None)
+        raise InputError(
+            f"an acknowledged write to {query.key_expr} needs a {what} payload", field="payload", value=None
+        )
     return payload
 
 
@@ -125,15 +132,18 @@ class SkillStoreService(Service):
         read_only(query, self.keys.model_ingest("<skill>"))
         if is_wild(key):
             wanted = zenoh.KeyExpr(key)
-            return [(self.keys.model(skill), self.repository.model(skill))
-                    for skill in self.repository.skills()
-                    if self.repository.model_versions(skill) and wanted.intersects(zenoh.KeyExpr(self.keys.model(skill)))]
+            return [
+                (self.keys.model(skill), self.repository.model(skill))
+                for skill in self.repository.skills()
+                if self.repository.model_versions(skill) and wanted.intersects(zenoh.KeyExpr(self.keys.model(skill)))
+            ]
         skill = self.keys.parse_model(key)
         if query.parameters.get("versions") is not None:
             versions = self.repository.model_versions(skill)
             if not versions:
-                raise NotFoundError(f"unknown skill {skill!r}: the store has no trained model for it",
-                                    field="skill", value=skill)
+                raise NotFoundError(
+                    f"unknown skill {skill!r}: the store has no trained model for it", field="skill", value=skill
+                )
             return [(key, ModelIndex(skill=skill, versions=versions))]
         return [(key, self.repository.model(skill, parse_version(query.parameters.get("version"))))]
 
@@ -145,4 +155,3 @@ def parse_version(text: str | None) -> int | None:
     if not text.isdigit() or len(text) > 9 or not 1 <= int(text) <= MAX_VERSION:
         raise InputError(f"version must be a positive integer, got {text!r}", field="version", value=text)
     return int(text)
-

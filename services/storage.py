@@ -11,6 +11,7 @@ A write goes to a temporary file in the same directory, is fsynced, then hard-li
 then is it acknowledged. At start the index is rebuilt from disk: a temporary file left by a crash is
 recovered when complete (it was never acknowledged, but it is kept) and quarantined otherwise.
 """
+
 from __future__ import annotations
 
 import io
@@ -22,10 +23,11 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lfd.errors import ConflictError, InputError, LimitExceededError, NotFoundError
-from schemas import Demonstration, DemoSummary, SkillModel, StoreAck
-from schemas.limits import MAX_DEMOS_PER_SKILL
-from services.mcap_files import read_demo_mcap, write_demo_mcap
+from robocell.lfd.errors import InputError
+from robocell.schemas import Demonstration, DemoSummary, SkillModel, StoreAck
+from robocell.schemas.errors import ConflictError, LimitExceededError, NotFoundError
+from robocell.schemas.limits import MAX_DEMOS_PER_SKILL
+from robocell.services.mcap_files import read_demo_mcap, write_demo_mcap
 
 log = logging.getLogger("robocell.store")
 
@@ -78,8 +80,15 @@ def demo_bytes(demo: Demonstration) -> bytes:
 
 
 def summarize(demo: Demonstration, stored_unix: float) -> DemoSummary:
-    return DemoSummary(skill=demo.skill, demo_id=demo.demo_id, n_samples=len(demo.times), dim=demo.dim,
-                       duration=demo.times[-1] - demo.times[0], source=demo.source, stored_unix=stored_unix)
+    return DemoSummary(
+        skill=demo.skill,
+        demo_id=demo.demo_id,
+        n_samples=len(demo.times),
+        dim=demo.dim,
+        duration=demo.times[-1] - demo.times[0],
+        source=demo.source,
+        stored_unix=stored_unix,
+    )
 
 
 @dataclass
@@ -128,8 +137,12 @@ class SkillRepository:
         report.models = sum(len(m) for m in self._models.values())
         report.seconds = time.perf_counter() - started
         if report.recovered or report.quarantined:
-            log.warning("store rebuild: recovered %d, quarantined %d file(s) in %s", len(report.recovered),
-                        len(report.quarantined), self.quarantine_dir)
+            log.warning(
+                "store rebuild: recovered %d, quarantined %d file(s) in %s",
+                len(report.recovered),
+                len(report.quarantined),
+                self.quarantine_dir,
+            )
         return report
 
     def _read_any(self, path: Path) -> Demonstration | SkillModel:
@@ -212,8 +225,11 @@ class SkillRepository:
             if demo.demo_id in known:
                 return self._duplicate_demo(demo)
             if len(known) >= MAX_DEMOS_PER_SKILL:
-                raise LimitExceededError(f"skill {demo.skill!r} already holds {len(known)} demonstrations "
-                                         f"(limit {MAX_DEMOS_PER_SKILL})", field="skill", value=demo.skill)
+                raise LimitExceededError(
+                    f"skill {demo.skill!r} already holds {len(known)} demonstrations (limit {MAX_DEMOS_PER_SKILL})",
+                    field="skill",
+                    value=demo.skill,
+                )
             path = self.demo_path(demo.skill, demo.demo_id)
             if not write_durably(path, demo_bytes(demo)):
                 return self._duplicate_demo(demo)
@@ -222,9 +238,12 @@ class SkillRepository:
 
     def _duplicate_demo(self, demo: Demonstration) -> StoreAck:
         if self.demo(demo.skill, demo.demo_id) != demo:
-            raise ConflictError(f"demonstration {demo.skill}/{demo.demo_id} is already stored with different "
-                                "content; stored demonstrations are never overwritten", field="demo_id",
-                                value=demo.demo_id)
+            raise ConflictError(
+                f"demonstration {demo.skill}/{demo.demo_id} is already stored with different "
+                "content; stored demonstrations are never overwritten",
+                field="demo_id",
+                value=demo.demo_id,
+            )
         return StoreAck(kind="demo", skill=demo.skill, demo_id=demo.demo_id, duplicate=True)
 
     def demo(self, skill: str, demo_id: str) -> Demonstration:
@@ -261,8 +280,11 @@ class SkillRepository:
             path = self.model_dir / model.skill / model_file_name(model.version)
             if model.version in self._models.get(model.skill, {}) or not write_durably(path, model.to_payload()):
                 if self.model(model.skill, model.version) != model:
-                    raise ConflictError(f"model {model.skill} version {model.version} is already stored with "
-                                        "different content", field="version", value=model.version)
+                    raise ConflictError(
+                        f"model {model.skill} version {model.version} is already stored with different content",
+                        field="version",
+                        value=model.version,
+                    )
                 return StoreAck(kind="model", skill=model.skill, version=model.version, duplicate=True)
             self._remember_model(model, path)
         return StoreAck(kind="model", skill=model.skill, version=model.version)
@@ -275,8 +297,11 @@ class SkillRepository:
                 return self._latest[skill]
             path = self._models[skill].get(version)
             if path is None:
-                raise NotFoundError(f"skill {skill!r} has no model version {version} (it has "
-                                    f"{sorted(self._models[skill])})", field="version", value=version)
+                raise NotFoundError(
+                    f"skill {skill!r} has no model version {version} (it has {sorted(self._models[skill])})",
+                    field="version",
+                    value=version,
+                )
         return SkillModel.from_payload(path.read_bytes())
 
     def model_versions(self, skill: str) -> list[int]:

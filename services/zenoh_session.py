@@ -1,16 +1,18 @@
 """Zenoh configuration, the embedded router, and every key expression of design.md in one place."""
+
 from __future__ import annotations
 
 import json
 import socket
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
 
 import zenoh
 
-from lfd.errors import InputError, ServiceUnavailableError
+from robocell.lfd.errors import InputError
+from robocell.schemas.errors import ServiceUnavailableError
 
 DEFAULT_CELL = "cell1"
 #: Port of the router `robocell up` runs and clients connect to by default (Zenoh's own default).
@@ -26,8 +28,12 @@ def free_tcp_port() -> int:
         return sock.getsockname()[1]
 
 
-def zenoh_config(config_file: str | Path | None = None, connect: Iterable[str] = (), listen: Iterable[str] = (),
-                 mode: str | None = None) -> zenoh.Config:
+def zenoh_config(
+    config_file: str | Path | None = None,
+    connect: Iterable[str] = (),
+    listen: Iterable[str] = (),
+    mode: str | None = None,
+) -> zenoh.Config:
     """A zenoh.Config from an optional JSON5 file, overridden by explicit endpoints and mode.
 
     A file is loaded with services.security.load_zenoh_config (password references resolved).
@@ -38,7 +44,7 @@ def zenoh_config(config_file: str | Path | None = None, connect: Iterable[str] =
     """
     connect, listen = list(connect), list(listen)
     if config_file is not None:
-        from services.security import load_zenoh_config  # resolves password references
+        from robocell.services.security import load_zenoh_config  # resolves password references
 
         config = load_zenoh_config(config_file)
     else:
@@ -46,7 +52,9 @@ def zenoh_config(config_file: str | Path | None = None, connect: Iterable[str] =
         config.insert_json5("scouting/multicast/enabled", "false")
         mode = mode or ("client" if connect else "peer")
         # Reconnect within a second when the router comes back (default backoff grows to 4 s).
-        config.insert_json5("connect/retry", '{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}')
+        config.insert_json5(
+            "connect/retry", '{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}'
+        )
     if mode is not None:
         config.insert_json5("mode", json.dumps(mode))
     if connect:
@@ -67,8 +75,9 @@ def open_session(config: zenoh.Config, timeout: float = 30.0) -> zenoh.Session:
             return zenoh.open(config)
         except zenoh.ZError as exc:
             if time.monotonic() >= deadline:
-                raise ServiceUnavailableError(f"could not open a Zenoh session within {timeout} s: {exc}",
-                                              field="connect", value=str(exc)) from None
+                raise ServiceUnavailableError(
+                    f"could not open a Zenoh session within {timeout} s: {exc}", field="connect", value=str(exc)
+                ) from None
             time.sleep(0.1)
 
 
@@ -91,11 +100,19 @@ def loopback_endpoint(port: int) -> str:
 def add_zenoh_arguments(parser) -> None:
     """The Zenoh options every robocell process takes: --zenoh-config, --connect, --listen, --cell."""
     parser.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
-    parser.add_argument("--connect", metavar="ENDPOINT", action="append", default=[],
-                        help="endpoint of a Zenoh router to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    parser.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
-                        help="endpoint to listen on (repeatable)")
-    parser.add_argument("--cell", default=DEFAULT_CELL, help=f"cell id in every key expression (default {DEFAULT_CELL})")
+    parser.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=[],
+        help="endpoint of a Zenoh router to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    parser.add_argument(
+        "--listen", metavar="ENDPOINT", action="append", default=[], help="endpoint to listen on (repeatable)"
+    )
+    parser.add_argument(
+        "--cell", default=DEFAULT_CELL, help=f"cell id in every key expression (default {DEFAULT_CELL})"
+    )
 
 
 def config_from_args(args, default_connect: str | None = None) -> zenoh.Config:
@@ -112,7 +129,9 @@ def config_from_args(args, default_connect: str | None = None) -> zenoh.Config:
 def check_key_matches(key_skill: str, key_id: str | None, skill: str, item_id: str | None, what: str) -> None:
     """Raise InputError unless a message's skill (and demo id) are the ones its key names."""
     if key_skill != skill:
-        raise InputError(f"{what} for skill {skill!r} sent on the key of skill {key_skill!r}", field="skill", value=skill)
+        raise InputError(
+            f"{what} for skill {skill!r} sent on the key of skill {key_skill!r}", field="skill", value=skill
+        )
     if key_id is not None and key_id != item_id:
         raise InputError(f"{what} {item_id!r} sent on the key of {key_id!r}", field="demo_id", value=item_id)
 
@@ -184,7 +203,7 @@ class Keys:
         prefix = self.root + "/"
         if not key.startswith(prefix):
             raise InputError(f"key {key!r} is not under {prefix!r}", field="key", value=key)
-        return key[len(prefix):].split("/")
+        return key[len(prefix) :].split("/")
 
     def _concrete(self, key: str, pattern: tuple[str | None, ...], shape: str) -> list[str]:
         """Chunks of ``key`` matching ``pattern`` (None: any single chunk without wildcards);
@@ -205,8 +224,9 @@ class Keys:
 
     def parse_demo_ingest(self, key: str) -> tuple[str, str]:
         """(skill, demo_id) of a concrete demo-ingest key."""
-        _ingest, _kind, skill, demo_id = self._concrete(key, ("ingest", "demos", None, None),
-                                                         "ingest/demos/<skill>/<demo_id>")
+        _ingest, _kind, skill, demo_id = self._concrete(
+            key, ("ingest", "demos", None, None), "ingest/demos/<skill>/<demo_id>"
+        )
         return skill, demo_id
 
     def parse_model_ingest(self, key: str) -> str:

@@ -1,4 +1,5 @@
 """`robocell bench ...`: every benchmark prints its figures and can write them as JSON."""
+
 from __future__ import annotations
 
 import importlib

@@ -1,18 +1,23 @@
 """`robocell bench table1` and `robocell bench viapoints`: the paper's benchmarks."""
+
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
-from lfd.demos import load_demo_dir
-from robocell.data import RAIL_P01_DIR
 from robocell.commands.output import write_json
+from robocell.data import RAIL_P01_DIR
+from robocell.lfd.demos import load_demo_dir
 
 
 def register_bench(sub) -> None:
     p = sub.add_parser("table1", help="RMSE and variability of MP-GPR, ProMP, KMP, GMR per task (paper Table 1)")
-    p.add_argument("--data", type=Path, default=RAIL_P01_DIR,
-                   help="folder of task folders of CSV demos (t,x,y,z,...); default: vendored RAIL participant 1")
+    p.add_argument(
+        "--data",
+        type=Path,
+        default=RAIL_P01_DIR,
+        help="folder of task folders of CSV demos (t,x,y,z,...); default: vendored RAIL participant 1",
+    )
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
     p.add_argument("--plots", type=Path, default=Path("out/table1"), help="folder for one PNG per task")
     p.add_argument("--max-demos", type=int, default=5, help="use the first min(N, available) demos per task")
@@ -28,47 +33,73 @@ def register_bench(sub) -> None:
 
 
 def run_table1(args) -> int:
-    from lfd.bench import PAPER_TABLE1, table1
-    from lfd.plots import plot_methods
-    from lfd.skill import METHODS
+    from robocell.lfd.bench import PAPER_TABLE1, table1
+    from robocell.lfd.plots import plot_methods
+    from robocell.lfd.skill import METHODS
 
     def progress(task, i, total):
-        print(f"[{i + 1}/{total}] {task}: aligning, fitting GMM, MP-GPR hyperparameters, ProMP ...",
-              file=sys.stderr, flush=True)
+        print(
+            f"[{i + 1}/{total}] {task}: aligning, fitting GMM, MP-GPR hyperparameters, ProMP ...",
+            file=sys.stderr,
+            flush=True,
+        )
 
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1):  # fit times comparable across machines and runs
         result = table1(args.data, max_demos=args.max_demos, progress=progress, n_points=args.points)
     tasks = result["tasks"]
-    header = (f"{'task':<10}{'M':>3} | " + " ".join(f"{'RMSE ' + m:>12}" for m in METHODS) + " | "
-              + " ".join(f"{'V ' + m:>10}" for m in METHODS) + f" | {'fit s':>6}")
+    header = (
+        f"{'task':<10}{'M':>3} | "
+        + " ".join(f"{'RMSE ' + m:>12}" for m in METHODS)
+        + " | "
+        + " ".join(f"{'V ' + m:>10}" for m in METHODS)
+        + f" | {'fit s':>6}"
+    )
     print(header)
     print("-" * len(header))
     for name, r in tasks.items():
-        print(f"{name:<10}{r['M']:>3} | " + " ".join(f"{r['rmse'][m]:>12.3f}" for m in METHODS) + " | "
-              + " ".join(f"{r['variability'][m]:>10.3f}" for m in METHODS) + f" | {r['fit_s']:>6.2f}")
+        print(
+            f"{name:<10}{r['M']:>3} | "
+            + " ".join(f"{r['rmse'][m]:>12.3f}" for m in METHODS)
+            + " | "
+            + " ".join(f"{r['variability'][m]:>10.3f}" for m in METHODS)
+            + f" | {r['fit_s']:>6.2f}"
+        )
         paper = PAPER_TABLE1.get(name)
         if paper:
-            print(f"{'  paper':<10}{5:>3} | " + " ".join(
-                f"{paper['rmse'][m]:>12.3f}" if m in paper["rmse"] else f"{'-':>12}" for m in METHODS) + " | "
-                + " ".join(f"{paper['variability'][m]:>10.3f}" if m in paper["variability"] else f"{'-':>10}"
-                           for m in METHODS) + " |")
+            print(
+                f"{'  paper':<10}{5:>3} | "
+                + " ".join(f"{paper['rmse'][m]:>12.3f}" if m in paper["rmse"] else f"{'-':>12}" for m in METHODS)
+                + " | "
+                + " ".join(
+                    f"{paper['variability'][m]:>10.3f}" if m in paper["variability"] else f"{'-':>10}" for m in METHODS
+                )
+                + " |"
+            )
     if args.plots:
         for name, r in tasks.items():
-            path = plot_methods(args.plots / f"{name}.png", f"{name} (M = {r['M']})", r["times"], r["demos"],
-                                r["plans"])
+            path = plot_methods(
+                args.plots / f"{name}.png", f"{name} (M = {r['M']})", r["times"], r["demos"], r["plans"]
+            )
             print(f"wrote {path}")
-    write_json(args.json, {"tasks": {name: {"M": r["M"], "rmse": r["rmse"], "variability": r["variability"],
-                                             "fit_s": r["fit_s"]} for name, r in tasks.items()}})
+    write_json(
+        args.json,
+        {
+            "tasks": {
+                name: {"M": r["M"], "rmse": r["rmse"], "variability": r["variability"], "fit_s": r["fit_s"]}
+                for name, r in tasks.items()
+            }
+        },
+    )
     return 0
 
 
 def run_viapoints(args) -> int:
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    from lfd.bench import PAPER_MS_PER_VIA, viapoint_timing
-    from lfd.skill import learn_skill
+    from robocell.lfd.bench import PAPER_MS_PER_VIA, viapoint_timing
+    from robocell.lfd.skill import learn_skill
 
     skill, _ = learn_skill(load_demo_dir(args.data, limit=5), n_points=args.points)
     with threadpool_limits(limits=1):
@@ -79,12 +110,18 @@ def run_viapoints(args) -> int:
     for name, ms in r["ms_per_via"].items():
         paper = PAPER_MS_PER_VIA.get(name)
         print(f"  {name:<12} {ms:9.3f} ms per via-point" + (f"   (paper: {paper:.0f} ms)" if paper else ""))
-    print(f"  KMP / MP-GPR incremental: {r['ratio']['kmp_over_mpgpr']:.1f}x;  refit / incremental: "
-          f"{r['ratio']['refit_over_mpgpr']:.1f}x")
+    print(
+        f"  KMP / MP-GPR incremental: {r['ratio']['kmp_over_mpgpr']:.1f}x;  refit / incremental: "
+        f"{r['ratio']['refit_over_mpgpr']:.1f}x"
+    )
     e = r["via_error_mm"]
-    print(f"  via-point error at {r['via_variance_m2']:g} m^2 noise, {1e3 * r['offset_m']:.0f} mm offset: MP-GPR max "
-          f"{e['mpgpr_max']:.3f} mm (mean {e['mpgpr_mean']:.3f}), KMP max {e['kmp_max']:.3f} mm")
-    print("  MP-GPR max via-point error by via-point variance: " + ", ".join(
-        f"{v} m^2: {mm:.3f} mm" for v, mm in r["mpgpr_max_error_mm_by_via_variance"].items()))
+    print(
+        f"  via-point error at {r['via_variance_m2']:g} m^2 noise, {1e3 * r['offset_m']:.0f} mm offset: MP-GPR max "
+        f"{e['mpgpr_max']:.3f} mm (mean {e['mpgpr_mean']:.3f}), KMP max {e['kmp_max']:.3f} mm"
+    )
+    print(
+        "  MP-GPR max via-point error by via-point variance: "
+        + ", ".join(f"{v} m^2: {mm:.3f} mm" for v, mm in r["mpgpr_max_error_mm_by_via_variance"].items())
+    )
     write_json(args.json, r)
     return 0

@@ -5,6 +5,7 @@ The embedded router runs in the benchmark process, the three services as their o
 a client and a service. Beside the recovery figures stands the raw Zenoh round trip of an empty query
 to an echo queryable in another process: what the transport alone costs.
 """
+
 from __future__ import annotations
 
 import multiprocessing
@@ -17,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas import METHOD_NAMES
 from robocell.commands.output import write_json
+from robocell.schemas import METHOD_NAMES
 
 #: Targets of issue 3 (printed beside the figures, never asserted).
 TARGETS = {"p50_ms_1_client": 2.0, "p99_ms_1_client": 10.0, "qps_4_clients": 500.0}
@@ -49,7 +50,7 @@ def register_bench(sub) -> None:
 def _echo_server(endpoint: str, ready, stop) -> None:
     import zenoh
 
-    from services.zenoh_session import zenoh_config
+    from robocell.services.zenoh_session import zenoh_config
 
     session = zenoh.open(zenoh_config(connect=[endpoint]))
 
@@ -76,15 +77,16 @@ class Phase:
 
 
 def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], int, float, float]:
-    from schemas import RecoveryPath
+    from robocell.schemas import RecoveryPath
 
     key = ECHO_KEY if phase.kind == "echo" else keys.recovery
     latencies, plan_ms, errors = [], [], 0
     first = time.perf_counter()
     stop_at = None if phase.seconds is None else first + phase.seconds
     i = 0
-    while (phase.n_requests is not None and i < phase.n_requests) or \
-            (stop_at is not None and time.perf_counter() < stop_at):
+    while (phase.n_requests is not None and i < phase.n_requests) or (
+        stop_at is not None and time.perf_counter() < stop_at
+    ):
         started = time.perf_counter()
         replies = list(session.get(key, payload=phase.payloads[i % len(phase.payloads)], timeout=10))
         if phase.kind == "recovery":  # a real client decodes and validates the path
@@ -104,7 +106,7 @@ def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out) -> No
     put (latencies s, server plan times ms, errors, t_first, t_last) on ``out``."""
     import zenoh
 
-    from services.zenoh_session import Keys, zenoh_config
+    from robocell.services.zenoh_session import Keys, zenoh_config
 
     session = zenoh.open(zenoh_config(connect=[endpoint]))
     keys = Keys()
@@ -126,8 +128,10 @@ class ClientProcesses:
         self._ready, self._out = context.Queue(), context.Queue()
         self._starts = [context.Event() for _ in phases]
         self._phase = 0
-        self._workers = [context.Process(target=_client_worker, args=(endpoint, phases, self._ready, self._starts,
-                                                                      self._out)) for _ in range(n_clients)]
+        self._workers = [
+            context.Process(target=_client_worker, args=(endpoint, phases, self._ready, self._starts, self._out))
+            for _ in range(n_clients)
+        ]
         for worker in self._workers:
             worker.start()
 
@@ -147,9 +151,16 @@ def summarize(results: list, n_clients: int) -> dict:
     latencies = np.concatenate([np.asarray(r[0]) for r in results]) * 1e3
     plan_ms = np.concatenate([np.asarray(r[1]) for r in results])
     wall = max(r[4] for r in results) - min(r[3] for r in results)
-    figures = {"clients": n_clients, "requests": int(latencies.size), "errors": int(sum(r[2] for r in results)),
-               "p50_ms": float(np.percentile(latencies, 50)), "p99_ms": float(np.percentile(latencies, 99)),
-               "mean_ms": float(latencies.mean()), "qps": float(latencies.size / wall), "seconds": float(wall)}
+    figures = {
+        "clients": n_clients,
+        "requests": int(latencies.size),
+        "errors": int(sum(r[2] for r in results)),
+        "p50_ms": float(np.percentile(latencies, 50)),
+        "p99_ms": float(np.percentile(latencies, 99)),
+        "mean_ms": float(latencies.mean()),
+        "qps": float(latencies.size / wall),
+        "seconds": float(wall),
+    }
     if plan_ms.size:
         figures["server_plan_p50_ms"] = float(np.percentile(plan_ms, 50))
     return figures
@@ -157,9 +168,9 @@ def summarize(results: list, n_clients: int) -> dict:
 
 def bench_request(client, n_via: int, n_points: int, method: str, offset: float = 0.01):
     """A RecoveryRequest with ``n_via`` via-points ``offset`` m off the prior mean, on an ``n_points`` grid."""
-    from lfd.skill import plan
-    from schemas import RecoveryRequest, ViaPoint
-    from services.convert import skill_of
+    from robocell.lfd.skill import plan
+    from robocell.schemas import RecoveryRequest, ViaPoint
+    from robocell.services.convert import skill_of
 
     model = client.get_model(SKILL)
     grid = np.linspace(*model.time_range, n_points)
@@ -181,10 +192,10 @@ def prepared_stack(data_dir: Path):
     import zenoh
 
     from robocell.data import RAIL_P01_DIR
-    from schemas import TrainRequest
-    from services.client import RobocellClient
-    from services.importer import demonstrations_from_path
-    from services.launcher import launch_stack
+    from robocell.schemas import TrainRequest
+    from robocell.services.client import RobocellClient
+    from robocell.services.importer import demonstrations_from_path
+    from robocell.services.launcher import launch_stack
 
     progress("starting the router and the three services ...")
     stack = launch_stack(data_dir)
@@ -217,10 +228,18 @@ def run_latency(args) -> int:
             request = bench_request(client, args.via, args.points, args.method)
             payload = request.to_payload()
             client.recover(request)  # the service caches the model
-            figures = {"n_points": args.points, "n_via": args.via, "method": args.method,
-                       "cpu_count": os.cpu_count(), "empty_query": {}, "recovery": {}}
-            phases = [Phase("echo", (None,), n_requests=args.requests),
-                      Phase("recovery", (payload,), n_requests=args.requests)]
+            figures = {
+                "n_points": args.points,
+                "n_via": args.via,
+                "method": args.method,
+                "cpu_count": os.cpu_count(),
+                "empty_query": {},
+                "recovery": {},
+            }
+            phases = [
+                Phase("echo", (None,), n_requests=args.requests),
+                Phase("recovery", (payload,), n_requests=args.requests),
+            ]
             for n in args.clients:
                 clients = ClientProcesses(stack.endpoint, n, phases)
                 progress(f"{n} client(s): empty query x {args.requests} each ...")
@@ -249,13 +268,20 @@ def run_load(args) -> int:
         stack, session, client = prepared_stack(Path(tmp))
         try:
             # Distinct requests, so that nothing but the model is reused between them.
-            payloads = [bench_request(client, args.via, args.points, args.method, offset=0.002 * (k - 8)).to_payload()
-                        for k in range(16)]
+            payloads = [
+                bench_request(client, args.via, args.points, args.method, offset=0.002 * (k - 8)).to_payload()
+                for k in range(16)
+            ]
             warm_up = max(1.0, args.seconds / 5)
-            clients = ClientProcesses(stack.endpoint, args.clients, [
-                Phase("recovery", tuple(payloads), seconds=warm_up),
-                Phase("recovery", tuple(payloads), seconds=args.seconds),
-                Phase("recovery", tuple(payloads), seconds=args.seconds)])
+            clients = ClientProcesses(
+                stack.endpoint,
+                args.clients,
+                [
+                    Phase("recovery", tuple(payloads), seconds=warm_up),
+                    Phase("recovery", tuple(payloads), seconds=args.seconds),
+                    Phase("recovery", tuple(payloads), seconds=args.seconds),
+                ],
+            )
             progress(f"warm-up: {args.clients} clients for {warm_up:g} s ...")
             clients.next_phase()
             before = resident_mb(stack)
@@ -268,13 +294,22 @@ def run_load(args) -> int:
         finally:
             session.close()
             stack.stop()
-    figures.update(method=args.method, n_via=args.via, n_points=args.points, second_run=again,
-                   rss_mb={"before": before, "after": after, "after_second_run": after_again})
-    print(f"load: {args.clients} clients x {args.seconds:g} s, {args.method}, {args.via} via-points, "
-          f"{args.points}-point grid")
+    figures.update(
+        method=args.method,
+        n_via=args.via,
+        n_points=args.points,
+        second_run=again,
+        rss_mb={"before": before, "after": after, "after_second_run": after_again},
+    )
+    print(
+        f"load: {args.clients} clients x {args.seconds:g} s, {args.method}, {args.via} via-points, "
+        f"{args.points}-point grid"
+    )
     for label, row in (("run 1", figures), ("run 2", again)):
-        print(f"  {label}: {row['requests']} requests, {row['qps']:.0f} qps, p50 {row['p50_ms']:.2f} ms, "
-              f"p99 {row['p99_ms']:.2f} ms, errors {row['errors']}")
+        print(
+            f"  {label}: {row['requests']} requests, {row['qps']:.0f} qps, p50 {row['p50_ms']:.2f} ms, "
+            f"p99 {row['p99_ms']:.2f} ms, errors {row['errors']}"
+        )
     print(f"  {'service':<12} {'RSS before MB':>14} {'after run 1':>12} {'after run 2':>12}")
     for name in before:
         print(f"  {name:<12} {before[name]:>14.1f} {after[name]:>12.1f} {after_again[name]:>12.1f}")
@@ -283,18 +318,28 @@ def run_load(args) -> int:
 
 
 def print_latency(figures: dict) -> None:
-    print(f"RecoveryRequest over loopback Zenoh: {figures['n_points']}-point grid, {figures['n_via']} via-points, "
-          f"{figures['method']}; services and clients in separate processes on {figures['cpu_count']} cores")
-    header = (f"{'clients':>7} | {'what':<16} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
-              f"{'plan p50 ms':>11}")
+    print(
+        f"RecoveryRequest over loopback Zenoh: {figures['n_points']}-point grid, {figures['n_via']} via-points, "
+        f"{figures['method']}; services and clients in separate processes on {figures['cpu_count']} cores"
+    )
+    header = (
+        f"{'clients':>7} | {'what':<16} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
+        f"{'plan p50 ms':>11}"
+    )
     print(header)
     print("-" * len(header))
     for n in figures["recovery"]:
         for what, row in (("empty query", figures["empty_query"][n]), ("RecoveryRequest", figures["recovery"][n])):
             plan = f"{row['server_plan_p50_ms']:>11.3f}" if "server_plan_p50_ms" in row else f"{'':>11}"
-            print(f"{n:>7} | {what:<16} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | {row['qps']:>7.0f} | "
-                  f"{row['errors']:>6} | {plan}")
-    print("plan p50 ms: time inside lfd.skill.plan on the service (RecoveryPath.compute_time_ms); the rest of a "
-          "round trip is validation, JSON and Zenoh")
-    print(f"targets: p50 <= {TARGETS['p50_ms_1_client']} ms and p99 <= {TARGETS['p99_ms_1_client']} ms from one "
-          f"client, >= {TARGETS['qps_4_clients']:.0f} qps from four")
+            print(
+                f"{n:>7} | {what:<16} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | {row['qps']:>7.0f} | "
+                f"{row['errors']:>6} | {plan}"
+            )
+    print(
+        "plan p50 ms: time inside lfd.skill.plan on the service (RecoveryPath.compute_time_ms); the rest of a "
+        "round trip is validation, JSON and Zenoh"
+    )
+    print(
+        f"targets: p50 <= {TARGETS['p50_ms_1_client']} ms and p99 <= {TARGETS['p99_ms_1_client']} ms from one "
+        f"client, >= {TARGETS['qps_4_clients']:.0f} qps from four"
+    )

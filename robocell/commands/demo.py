@@ -9,6 +9,7 @@ it waits for the services' liveliness tokens and runs the story through them wit
 store's demonstration list, training and plan queries, putting and watching its anomalies; it never
 reads a model: the learned mean path is a plan without via-points).
 """
+
 from __future__ import annotations
 
 import shutil
@@ -28,8 +29,9 @@ ANOMALY_ECHO_TIMEOUT_S = 2.0
 
 def add_scenario_arguments(parser) -> None:
     """Scenario file and obstacle overrides, shared by the commands that build a cell."""
-    parser.add_argument("--scenario", default=None, metavar="FILE",
-                        help="scenario JSON (default cell_sim/scenarios/default.json)")
+    parser.add_argument(
+        "--scenario", default=None, metavar="FILE", help="scenario JSON (default cell_sim/scenarios/default.json)"
+    )
     parser.add_argument("--obstacle-xy", default=None, metavar="X,Y", help="obstacle centre on the table, m")
     parser.add_argument("--obstacle-size", default=None, metavar="L,W,H", help="obstacle size, m")
     parser.add_argument("--obstacle-yaw", type=float, default=None, metavar="RAD", help="obstacle yaw, rad")
@@ -37,39 +39,55 @@ def add_scenario_arguments(parser) -> None:
 
 
 def scenario_from_args(args):
-    from cell_sim.scenario import DEFAULT_SCENARIO_FILE, load_scenario, with_overrides
+    from robocell.cell_sim.scenario import DEFAULT_SCENARIO_FILE, load_scenario, with_overrides
 
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO_FILE)
-    return with_overrides(scenario, obstacle_position=_numbers("--obstacle-xy", args.obstacle_xy, 2),
-                          obstacle_size=_numbers("--obstacle-size", args.obstacle_size, 3),
-                          obstacle_yaw=args.obstacle_yaw, no_obstacle=args.no_obstacle)
+    return with_overrides(
+        scenario,
+        obstacle_position=_numbers("--obstacle-xy", args.obstacle_xy, 2),
+        obstacle_size=_numbers("--obstacle-size", args.obstacle_size, 3),
+        obstacle_yaw=args.obstacle_yaw,
+        no_obstacle=args.no_obstacle,
+    )
 
 
 def register(sub) -> None:
-    from cell_sim import VIA_SOURCES
-    from schemas.messages import METHOD_NAMES
-    from services.zenoh_session import add_zenoh_arguments
+    from robocell.cell_sim import VIA_SOURCES
+    from robocell.schemas.messages import METHOD_NAMES
+    from robocell.services.zenoh_session import add_zenoh_arguments
 
     parser = sub.add_parser("demo", help="run the whole bin-picking recovery story in PyBullet over Zenoh")
     add_scenario_arguments(parser)
     parser.add_argument("--json", default=None, metavar="OUT", help="write the report as JSON")
-    parser.add_argument("--out", default=str(DEFAULT_OUT_DIR), metavar="DIR",
-                        help=f"directory for the MCAP log, the figure and the embedded stack's data "
-                             f"(default {DEFAULT_OUT_DIR})")
+    parser.add_argument(
+        "--out",
+        default=str(DEFAULT_OUT_DIR),
+        metavar="DIR",
+        help=f"directory for the MCAP log, the figure and the embedded stack's data (default {DEFAULT_OUT_DIR})",
+    )
     parser.add_argument("--gui", action="store_true", help="open the PyBullet GUI (needs a display)")
     parser.add_argument("--method", choices=METHOD_NAMES, default="mpgpr")
-    parser.add_argument("--via", choices=VIA_SOURCES, default="corrective",
-                        help="via-points from a corrective demonstration (as in the paper) or from the obstacle's "
-                             "geometry")
+    parser.add_argument(
+        "--via",
+        choices=VIA_SOURCES,
+        default="corrective",
+        help="via-points from a corrective demonstration (as in the paper) or from the obstacle's geometry",
+    )
     parser.add_argument("--in-process", action="store_true", help="call lfd directly instead of the services")
     parser.add_argument("--seed", type=int, default=0, help="seed of the demonstrator's variability")
     zenoh_options = parser.add_argument_group(
-        "Zenoh", "by default the demo starts an embedded router and the services; with --zenoh-config or "
-                 "--connect it joins that router and its services instead")
+        "Zenoh",
+        "by default the demo starts an embedded router and the services; with --zenoh-config or "
+        "--connect it joins that router and its services instead",
+    )
     add_zenoh_arguments(zenoh_options)
-    zenoh_options.add_argument("--wait", type=float, default=DEFAULT_WAIT_S, metavar="S",
-                               help="how long to wait for the router and the services' liveliness tokens "
-                                    f"(default {DEFAULT_WAIT_S:g} s)")
+    zenoh_options.add_argument(
+        "--wait",
+        type=float,
+        default=DEFAULT_WAIT_S,
+        metavar="S",
+        help=f"how long to wait for the router and the services' liveliness tokens (default {DEFAULT_WAIT_S:g} s)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -79,17 +97,21 @@ def joins_router(args) -> bool:
 
 
 def run(args) -> int:
-    from cell_sim.runlog import RunLog
-    from cell_sim.story import InProcessLink, run_story, story_figure
-    from lfd.errors import InputError
+    from robocell.cell_sim.runlog import RunLog
+    from robocell.cell_sim.story import InProcessLink, run_story, story_figure
+    from robocell.lfd.errors import InputError
 
     started = time.perf_counter()
     if args.in_process and joins_router(args):
-        raise InputError("--in-process calls lfd directly and takes no Zenoh options; drop --zenoh-config, "
-                         "--connect and --listen", field="--in-process", value=True)
+        raise InputError(
+            "--in-process calls lfd directly and takes no Zenoh options; drop --zenoh-config, --connect and --listen",
+            field="--in-process",
+            value=True,
+        )
     if args.wait <= 0:
-        raise InputError(f"--wait must be a positive number of seconds, got {args.wait}", field="--wait",
-                         value=args.wait)
+        raise InputError(
+            f"--wait must be a positive number of seconds, got {args.wait}", field="--wait", value=args.wait
+        )
     scenario = scenario_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -97,8 +119,16 @@ def run(args) -> int:
     progress = _printer(started)
     try:
         if args.in_process:
-            story = run_story(scenario, InProcessLink(), method=args.method, via_source=args.via, seed=args.seed,
-                              gui=args.gui, log=log, progress=progress)
+            story = run_story(
+                scenario,
+                InProcessLink(),
+                method=args.method,
+                via_source=args.via,
+                seed=args.seed,
+                gui=args.gui,
+                log=log,
+                progress=progress,
+            )
             stack_note = None
         elif joins_router(args):
             story, stack_note = _run_on_external_router(scenario, args, log, progress)
@@ -108,8 +138,12 @@ def run(args) -> int:
         log.close()
     figure = story_figure(story, out / "figure7.png") if story.nominal is not None and story.nominal.path else None
     report = story.summary()
-    report["outputs"] = {"mcap": str(out / "run.mcap"), "mcap_messages": log.count,
-                         "figure": str(figure) if figure else None, "stack": stack_note}
+    report["outputs"] = {
+        "mcap": str(out / "run.mcap"),
+        "mcap_messages": log.count,
+        "figure": str(figure) if figure else None,
+        "stack": stack_note,
+    }
     report["wall_time_s"] = round(time.perf_counter() - started, 3)
     print_report(report)
     write_json(args.json, report, label="report:")
@@ -119,23 +153,25 @@ def run(args) -> int:
 
 
 def _run_on_embedded_stack(scenario, args, stack_dir, log, progress):
-    from services.launcher import start_stack
+    from robocell.services.launcher import start_stack
 
     progress("starting the embedded Zenoh router and the services (skill store, learner, recovery) ...")
     with start_stack(stack_dir, cell=args.cell, processes=True) as stack:
-        story, note = _run_through_services(scenario, args, stack.client_config, stack.cell, log, progress,
-                                            router="embedded", where=stack.endpoint)
+        story, note = _run_through_services(
+            scenario, args, stack.client_config, stack.cell, log, progress, router="embedded", where=stack.endpoint
+        )
     stored = sorted(p.name for p in (stack_dir / "store").rglob("*.mcap"))
     return story, {**note, "data_dir": str(stack_dir), "stored_demo_mcaps": len(stored)}
 
 
 def _run_on_external_router(scenario, args, log, progress):
-    from services.zenoh_session import config_from_args
+    from robocell.services.zenoh_session import config_from_args
 
     where = _router_description(args)
     progress(f"joining the Zenoh router at {where} as cell {args.cell} ...")
-    return _run_through_services(scenario, args, lambda: config_from_args(args), args.cell, log, progress,
-                                 router="external", where=where)
+    return _run_through_services(
+        scenario, args, lambda: config_from_args(args), args.cell, log, progress, router="external", where=where
+    )
 
 
 def _run_through_services(scenario, args, make_config, cell, log, progress, *, router: str, where: str):
@@ -144,13 +180,12 @@ def _run_through_services(scenario, args, make_config, cell, log, progress, *, r
     A second session from the same config stands for whoever watches the cell: it shows the
     AnomalyEvent crossed the router (a subscriber on the sending session would get it locally).
     """
-    from cell_sim.story import SKILL, ZenohLink, demo_id, run_story
-    from schemas import AnomalyEvent
-    from services.client import RobocellClient
-    from services.zenoh_session import Keys
+    from robocell.cell_sim.story import SKILL, ZenohLink, demo_id, run_story
+    from robocell.schemas import AnomalyEvent
+    from robocell.services.client import RobocellClient
+    from robocell.services.zenoh_session import Keys
 
-    log.metadata("zenoh", {"router": router, "endpoint": where, "cell": cell,
-                           "zenoh_config": args.zenoh_config or ""})
+    log.metadata("zenoh", {"router": router, "endpoint": where, "cell": cell, "zenoh_config": args.zenoh_config or ""})
     session = _open(make_config(), args.wait, where)
     monitor = None
     received = []
@@ -158,10 +193,19 @@ def _run_through_services(scenario, args, make_config, cell, log, progress, *, r
         client = RobocellClient(session, cell)
         _wait_for_services(client, cell, args.wait, where)
         monitor = _open(make_config(), args.wait, where)
-        subscriber = monitor.declare_subscriber(Keys(cell).anomaly("*"),
-                                                lambda sample: received.append(sample.payload.to_bytes()))
-        story = run_story(scenario, ZenohLink(client), method=args.method, via_source=args.via, seed=args.seed,
-                          gui=args.gui, log=log, progress=progress)
+        subscriber = monitor.declare_subscriber(
+            Keys(cell).anomaly("*"), lambda sample: received.append(sample.payload.to_bytes())
+        )
+        story = run_story(
+            scenario,
+            ZenohLink(client),
+            method=args.method,
+            via_source=args.via,
+            seed=args.seed,
+            gui=args.gui,
+            log=log,
+            progress=progress,
+        )
         deadline = time.monotonic() + ANOMALY_ECHO_TIMEOUT_S
         while story.anomaly is not None and not received and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -172,27 +216,34 @@ def _run_through_services(scenario, args, make_config, cell, log, progress, *, r
             monitor.close()
         session.close()
     events = [AnomalyEvent.from_payload(raw) for raw in received]
-    return story, {"router": router, "endpoint": where, "cell": cell,
-                   "demos_listed_by_store": sum(demo_id(d) in listed for d in story.demos),
-                   "anomaly_events_received": len(events),
-                   "anomaly_received_matches": bool(events) and events[0] == story.anomaly}
+    return story, {
+        "router": router,
+        "endpoint": where,
+        "cell": cell,
+        "demos_listed_by_store": sum(demo_id(d) in listed for d in story.demos),
+        "anomaly_events_received": len(events),
+        "anomaly_received_matches": bool(events) and events[0] == story.anomaly,
+    }
 
 
 def _open(config, timeout: float, where: str):
-    from lfd.errors import ServiceUnavailableError
-    from services.zenoh_session import open_session
+    from robocell.schemas.errors import ServiceUnavailableError
+    from robocell.services.zenoh_session import open_session
 
     try:
         return open_session(config, timeout=timeout)
     except ServiceUnavailableError as exc:
-        raise ServiceUnavailableError(f"could not reach the Zenoh router at {where} within {timeout:g} s "
-                                      f"({exc.value})", field="connect", value=where) from None
+        raise ServiceUnavailableError(
+            f"could not reach the Zenoh router at {where} within {timeout:g} s ({exc.value})",
+            field="connect",
+            value=where,
+        ) from None
 
 
 def _wait_for_services(client, cell: str, timeout: float, where: str) -> None:
     """Wait for every service's liveliness token; a clear error names the missing ones and where."""
-    from lfd.errors import ServiceUnavailableError
-    from services.zenoh_session import SERVICE_NAMES
+    from robocell.schemas.errors import ServiceUnavailableError
+    from robocell.services.zenoh_session import SERVICE_NAMES
 
     try:
         client.wait_for_services(SERVICE_NAMES, timeout=timeout)
@@ -202,14 +253,17 @@ def _wait_for_services(client, cell: str, timeout: float, where: str) -> None:
         raise ServiceUnavailableError(
             f"no liveliness token {tokens} after {timeout:g} s on {where}: start the "
             f"services (robocell up, or docker compose up store learner recovery) for cell {cell!r}, or check "
-            "--cell and the Zenoh config", field="service", value=missing) from None
+            "--cell and the Zenoh config",
+            field="service",
+            value=missing,
+        ) from None
 
 
 def _router_description(args) -> str:
     """The endpoints the options connect to, for messages and the report."""
     import json
 
-    from services.zenoh_session import config_from_args
+    from robocell.services.zenoh_session import config_from_args
 
     endpoints = json.loads(config_from_args(args).get_json("connect/endpoints"))
     text = ", ".join(endpoints) if endpoints else "(no connect endpoint)"
@@ -221,31 +275,41 @@ def print_report(report: dict) -> None:
     print()
     print(f"method {report['method']}, via-points from {report['via_source']}, link {report['link']}")
     demos = report["demonstrations"]
-    print(f"demonstrations: {len(demos)}, durations "
-          f"{', '.join(format(d['duration_s'], '.2f') for d in demos)} s, all placed: {all(d['placed'] for d in demos)}")
+    print(
+        f"demonstrations: {len(demos)}, durations "
+        f"{', '.join(format(d['duration_s'], '.2f') for d in demos)} s, all placed: {all(d['placed'] for d in demos)}"
+    )
     free = report["obstacle_free"]
     if free:
-        print(f"without obstacle: placed {free['placed']}, contact {free['collided']}, "
-              f"max tracking error {1000 * (free['max_tracking_error_m'] or 0):.1f} mm")
+        print(
+            f"without obstacle: placed {free['placed']}, contact {free['collided']}, "
+            f"max tracking error {1000 * (free['max_tracking_error_m'] or 0):.1f} mm"
+        )
     if report["scenario"]["obstacle"] is None:
         print("no obstacle in this scenario: nothing to recover from")
     else:
-        print(f"with obstacle, learned path: collided {nominal['collided']} "
-              f"(stopped at t = {nominal['stop_time_s']} s: {nominal['detection']}); "
-              f"AnomalyEvent published {nominal['anomaly_published']}")
+        print(
+            f"with obstacle, learned path: collided {nominal['collided']} "
+            f"(stopped at t = {nominal['stop_time_s']} s: {nominal['detection']}); "
+            f"AnomalyEvent published {nominal['anomaly_published']}"
+        )
     if recovered["status"] is not None:
         clearance = recovered["min_clearance_m"]
-        print(f"recovery: {recovered['status']} ({recovered['reason']}); contact {recovered['collided']} "
-              f"({recovered['contact_steps']} steps), placed {recovered['placed']}, min clearance "
-              f"{'n/a' if clearance is None else f'{1000 * clearance:.1f} mm'}")
+        print(
+            f"recovery: {recovered['status']} ({recovered['reason']}); contact {recovered['collided']} "
+            f"({recovered['contact_steps']} steps), placed {recovered['placed']}, min clearance "
+            f"{'n/a' if clearance is None else f'{1000 * clearance:.1f} mm'}"
+        )
     print("time per step: " + ", ".join(f"{k} {v:.2f} s" for k, v in steps.items()))
     outputs = report["outputs"]
     if outputs.get("stack"):
         stack = outputs["stack"]
-        print(f"over Zenoh ({stack['router']} router {stack['endpoint']}, cell {stack['cell']}): the store lists "
-              f"{stack['demos_listed_by_store']} of this run's demonstrations; AnomalyEvents received by a monitor "
-              f"session: {stack['anomaly_events_received']} (identical to the one sent: "
-              f"{stack['anomaly_received_matches']})")
+        print(
+            f"over Zenoh ({stack['router']} router {stack['endpoint']}, cell {stack['cell']}): the store lists "
+            f"{stack['demos_listed_by_store']} of this run's demonstrations; AnomalyEvents received by a monitor "
+            f"session: {stack['anomaly_events_received']} (identical to the one sent: "
+            f"{stack['anomaly_received_matches']})"
+        )
     print(f"MCAP log: {outputs['mcap']} ({outputs['mcap_messages']} messages); figure: {outputs['figure']}")
     print(f"wall time: {report['wall_time_s']:.1f} s")
 
@@ -261,11 +325,12 @@ def _fresh_dir(path: Path) -> Path:
 def _printer(started: float):
     def progress(text: str) -> None:
         print(f"[{time.perf_counter() - started:6.1f} s] {text}", file=sys.stderr, flush=True)
+
     return progress
 
 
 def _numbers(flag: str, text: str | None, count: int):
-    from lfd.errors import InputError
+    from robocell.lfd.errors import InputError
 
     if text is None:
         return None

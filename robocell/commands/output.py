@@ -1,4 +1,5 @@
 """Writing what a command produces: one place, so every `--json` / `--plot` path behaves the same."""
+
 from __future__ import annotations
 
 import json

@@ -1,4 +1,5 @@
 """`robocell up | serve | import | record | train | recover`: run the services and talk to them."""
+
 from __future__ import annotations
 
 import sys
@@ -13,7 +14,7 @@ DEFAULT_DATA_DIR = "robocell-data"
 
 def _default_endpoint() -> str:
     """Where `robocell up` listens by default."""
-    from services.zenoh_session import DEFAULT_PORT, loopback_endpoint
+    from robocell.services.zenoh_session import DEFAULT_PORT, loopback_endpoint
 
     return loopback_endpoint(DEFAULT_PORT)
 
@@ -21,7 +22,7 @@ def _default_endpoint() -> str:
 @contextmanager
 def _session(args):
     """A Zenoh session from the command's options (default: connect to `robocell up` on loopback)."""
-    from services.zenoh_session import config_from_args, open_session
+    from robocell.services.zenoh_session import config_from_args, open_session
 
     session = open_session(config_from_args(args, default_connect=_default_endpoint()), timeout=10.0)
     try:
@@ -37,18 +38,24 @@ def _progress(done: int, total: int, what: str) -> None:
 
 # -- up / serve -------------------------------------------------------------------------------------
 def cmd_up(args) -> int:
-    from services.launcher import launch_stack
-    from services.runtime import stop_on_signals
-    from services.zenoh_session import SERVICE_NAMES
+    from robocell.services.launcher import launch_stack
+    from robocell.services.runtime import stop_on_signals
+    from robocell.services.zenoh_session import SERVICE_NAMES
 
     service_options = {"learner": ["--retrain-interval", str(args.retrain_interval)]} if args.retrain_interval else {}
-    print(f"robocell: starting router on port {args.port} and {', '.join(SERVICE_NAMES)}...",
-          file=sys.stderr, flush=True)
-    stack = launch_stack(args.data_dir, cell=args.cell, port=args.port, secure=args.secure,
-                         service_options=service_options)
+    print(
+        f"robocell: starting router on port {args.port} and {', '.join(SERVICE_NAMES)}...", file=sys.stderr, flush=True
+    )
+    stack = launch_stack(
+        args.data_dir, cell=args.cell, port=args.port, secure=args.secure, service_options=service_options
+    )
     try:
-        print(f"robocell: cell {args.cell} up at {stack.endpoint} (data in {Path(args.data_dir).resolve()}, "
-              f"logs in {stack.log_dir}); Ctrl-C stops all", file=sys.stderr, flush=True)
+        print(
+            f"robocell: cell {args.cell} up at {stack.endpoint} (data in {Path(args.data_dir).resolve()}, "
+            f"logs in {stack.log_dir}); Ctrl-C stops all",
+            file=sys.stderr,
+            flush=True,
+        )
         with stop_on_signals() as stop:
             while not stop.wait(0.5):
                 for name, process in list(stack.processes.items()):
@@ -64,21 +71,25 @@ def cmd_up(args) -> int:
 def cmd_serve(args) -> int:
     import logging
 
-    from services.launcher import make_service
-    from services.runtime import run_until_signalled
-    from services.zenoh_session import config_from_args
+    from robocell.services.launcher import make_service
+    from robocell.services.runtime import run_until_signalled
+    from robocell.services.zenoh_session import config_from_args
 
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {args.service} %(levelname)s %(message)s")
     config = config_from_args(args, default_connect=_default_endpoint())
     data_dir = Path(args.data_dir)
-    return run_until_signalled(lambda session: make_service(args.service, session, args.cell, data_dir,
-                                                            retrain_interval=args.retrain_interval), config)
+    return run_until_signalled(
+        lambda session: make_service(
+            args.service, session, args.cell, data_dir, retrain_interval=args.retrain_interval
+        ),
+        config,
+    )
 
 
 # -- import / record --------------------------------------------------------------------------------
 def cmd_import(args) -> int:
-    from services.client import RobocellClient
-    from services.importer import demonstrations_from_path
+    from robocell.services.client import RobocellClient
+    from robocell.services.importer import demonstrations_from_path
 
     demos = demonstrations_from_path(args.path, args.skill)
     duplicates = 0
@@ -94,9 +105,9 @@ def cmd_import(args) -> int:
 
 
 def cmd_record(args) -> int:
-    from services.recorder import Recorder
-    from services.runtime import stop_on_signals
-    from services.zenoh_session import Keys
+    from robocell.services.recorder import Recorder
+    from robocell.services.runtime import stop_on_signals
+    from robocell.services.zenoh_session import Keys
 
     keys = Keys(args.cell)
     key = args.key or keys.everything
@@ -114,26 +125,34 @@ def cmd_record(args) -> int:
 
 # -- train / recover --------------------------------------------------------------------------------
 def cmd_train(args) -> int:
-    from schemas import TrainRequest
-    from services.client import RobocellClient
+    from robocell.schemas import TrainRequest
+    from robocell.services.client import RobocellClient
 
-    data = {"skill": args.skill, "n_components": args.components, "duration": args.duration,
-            "n_points": args.n_points, "fit_hyperparameters": not args.no_fit, "seed": args.seed}
+    data = {
+        "skill": args.skill,
+        "n_components": args.components,
+        "duration": args.duration,
+        "n_points": args.n_points,
+        "fit_hyperparameters": not args.no_fit,
+        "seed": args.seed,
+    }
     if args.kernel:  # else the request's default kernel
         data["kernels"] = args.kernel[0] if len(args.kernel) == 1 else args.kernel
     request = TrainRequest.from_data(data)
     with _session(args) as session:
         print(f"training {args.skill}...", file=sys.stderr, flush=True)
         reply = RobocellClient(session, args.cell).train(request, timeout=args.timeout)
-    print(f"{reply.skill} version {reply.version}: {len(reply.demo_ids)} demos, K={reply.n_components}, "
-          f"kernels {','.join(reply.kernels)}, time range {reply.time_range[0]:g}..{reply.time_range[1]:g} s, "
-          f"trained in {reply.train_time_s:.2f} s")
+    print(
+        f"{reply.skill} version {reply.version}: {len(reply.demo_ids)} demos, K={reply.n_components}, "
+        f"kernels {','.join(reply.kernels)}, time range {reply.time_range[0]:g}..{reply.time_range[1]:g} s, "
+        f"trained in {reply.train_time_s:.2f} s"
+    )
     return 0
 
 
 def parse_via(text: str) -> dict:
     """``T,X,Y,Z[,...]`` -> a ViaPoint mapping (time in s, position in m)."""
-    from lfd.errors import InputError
+    from robocell.lfd.errors import InputError
 
     try:
         values = [float(v) for v in text.split(",")]
@@ -145,17 +164,25 @@ def parse_via(text: str) -> dict:
 
 
 def cmd_recover(args) -> int:
-    from schemas import RecoveryRequest
-    from services.client import RobocellClient
+    from robocell.schemas import RecoveryRequest
+    from robocell.services.client import RobocellClient
 
-    request = RecoveryRequest.from_data({"skill": args.skill, "via_points": [parse_via(v) for v in args.via],
-                                         "n_points": args.n_points, "method": args.method,
-                                         "model_version": args.version})
+    request = RecoveryRequest.from_data(
+        {
+            "skill": args.skill,
+            "via_points": [parse_via(v) for v in args.via],
+            "n_points": args.n_points,
+            "method": args.method,
+            "model_version": args.version,
+        }
+    )
     with _session(args) as session:
         path = RobocellClient(session, args.cell).recover(request)
     mean = path.mean_array()
-    print(f"{path.skill} v{path.model_version} {path.method}: {len(path.times)} points over "
-          f"{path.times[0]:g}..{path.times[-1]:g} s, computed in {path.compute_time_ms:.2f} ms")
+    print(
+        f"{path.skill} v{path.model_version} {path.method}: {len(path.times)} points over "
+        f"{path.times[0]:g}..{path.times[-1]:g} s, computed in {path.compute_time_ms:.2f} ms"
+    )
     print(f"start {mean[0].round(4).tolist()}  end {mean[-1].round(4).tolist()}")
     write_json(args.json, path.model_dump_json(indent=1))
     if args.plot:
@@ -192,25 +219,35 @@ def plot_recovery(path, request, out: str) -> None:
 
 # -- registration -----------------------------------------------------------------------------------
 def register(sub) -> None:
-    from schemas import METHOD_NAMES as methods
-    from schemas import RecoveryRequest, TrainRequest
-    from services.client import TRAIN_TIMEOUT_S
-    from services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, SERVICE_NAMES, add_zenoh_arguments
+    from robocell.schemas import METHOD_NAMES as methods
+    from robocell.schemas import RecoveryRequest, TrainRequest
+    from robocell.services.client import TRAIN_TIMEOUT_S
+    from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, SERVICE_NAMES, add_zenoh_arguments
 
     up = sub.add_parser("up", help="embedded Zenoh router + the three services as processes (Ctrl-C stops all)")
     up.add_argument("--data-dir", default=DEFAULT_DATA_DIR, help=f"store data and logs (default ./{DEFAULT_DATA_DIR})")
     up.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"router port on 127.0.0.1 (default {DEFAULT_PORT})")
     up.add_argument("--cell", default=DEFAULT_CELL, help=f"cell id in every key expression (default {DEFAULT_CELL})")
     up.add_argument("--secure", action="store_true", help="TLS, user/password and access control (services.security)")
-    up.add_argument("--retrain-interval", type=float, default=None, metavar="S",
-                    help="learner retrains skills with new demonstrations every S seconds")
+    up.add_argument(
+        "--retrain-interval",
+        type=float,
+        default=None,
+        metavar="S",
+        help="learner retrains skills with new demonstrations every S seconds",
+    )
     up.set_defaults(func=cmd_up)
 
     serve = sub.add_parser("serve", help="run one service until SIGINT/SIGTERM")
     serve.add_argument("service", choices=SERVICE_NAMES)
     serve.add_argument("--data-dir", default=str(Path(DEFAULT_DATA_DIR) / "store"), help="skill store data directory")
-    serve.add_argument("--retrain-interval", type=float, default=None, metavar="S",
-                       help="learner: retrain skills with new demonstrations every S seconds")
+    serve.add_argument(
+        "--retrain-interval",
+        type=float,
+        default=None,
+        metavar="S",
+        help="learner: retrain skills with new demonstrations every S seconds",
+    )
     add_zenoh_arguments(serve)
     serve.set_defaults(func=cmd_serve)
 
@@ -231,18 +268,34 @@ def register(sub) -> None:
     train = sub.add_parser("train", help="train a new model version of a skill from its stored demonstrations")
     train.add_argument("skill")
     defaults = {name: field.default for name, field in TrainRequest.model_fields.items()}  # one place: the schema
-    train.add_argument("--components", type=int, default=defaults["n_components"],
-                       help=f"GMM components K (default {defaults['n_components']})")
-    train.add_argument("--kernel", action="append", default=None,
-                       help="kernel name (se, matern12/32/52, matern:<nu>); once, or once per component "
-                            f"(default {defaults['kernels']})")
+    train.add_argument(
+        "--components",
+        type=int,
+        default=defaults["n_components"],
+        help=f"GMM components K (default {defaults['n_components']})",
+    )
+    train.add_argument(
+        "--kernel",
+        action="append",
+        default=None,
+        help="kernel name (se, matern12/32/52, matern:<nu>); once, or once per component "
+        f"(default {defaults['kernels']})",
+    )
     train.add_argument("--duration", type=float, default=None, help="aligned duration in s (default: reference demo)")
-    train.add_argument("--n-points", type=int, default=defaults["n_points"],
-                       help=f"alignment grid length (default {defaults['n_points']})")
+    train.add_argument(
+        "--n-points",
+        type=int,
+        default=defaults["n_points"],
+        help=f"alignment grid length (default {defaults['n_points']})",
+    )
     train.add_argument("--no-fit", action="store_true", help="skip the hyperparameter fit")
     train.add_argument("--seed", type=int, default=defaults["seed"])
-    train.add_argument("--timeout", type=float, default=TRAIN_TIMEOUT_S,
-                       help=f"seconds to wait for the learner (default {TRAIN_TIMEOUT_S:g})")
+    train.add_argument(
+        "--timeout",
+        type=float,
+        default=TRAIN_TIMEOUT_S,
+        help=f"seconds to wait for the learner (default {TRAIN_TIMEOUT_S:g})",
+    )
     add_zenoh_arguments(train)
     train.set_defaults(func=cmd_train)
 
@@ -251,11 +304,11 @@ def register(sub) -> None:
     recover.add_argument("--via", action="append", default=[], metavar="T,X,Y,Z", help="a via-point (repeatable)")
     defaults = {name: field.default for name, field in RecoveryRequest.model_fields.items()}
     recover.add_argument("--method", choices=methods, default=defaults["method"])
-    recover.add_argument("--n-points", type=int, default=defaults["n_points"],
-                         help=f"query grid length (default {defaults['n_points']})")
+    recover.add_argument(
+        "--n-points", type=int, default=defaults["n_points"], help=f"query grid length (default {defaults['n_points']})"
+    )
     recover.add_argument("--version", type=int, default=None, help="model version (default latest)")
     recover.add_argument("--plot", default=None, metavar="OUT.png")
     recover.add_argument("--json", default=None, metavar="OUT.json")
     add_zenoh_arguments(recover)
     recover.set_defaults(func=cmd_recover)
-

@@ -1,12 +1,13 @@
 """GMM by EM, GMR against Gaussian conditioning, kernels against closed forms and finite differences."""
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lfd.errors import DegenerateGMMError, InputError
-from lfd.gmm import GMM, check_gmm, fit_gmm, gmm_log_likelihood, gmr, gmr_mean, sample_gmm
-from lfd.kernels import kernel, kernel_and_derivative, matern_bessel
+from robocell.lfd.errors import DegenerateGMMError, InputError
+from robocell.lfd.gmm import GMM, check_gmm, fit_gmm, gmm_log_likelihood, gmr, gmr_mean, sample_gmm
+from robocell.lfd.kernels import kernel, kernel_and_derivative, matern_bessel
 
 
 def random_spd(rng, n, scale=1.0):
@@ -35,8 +36,9 @@ def test_gmr_total_covariance_matches_mixture_moments_by_sampling():
     # For a mixture, the conditional covariance of y given t is the law of total covariance; check it against
     # a Monte Carlo estimate from joint samples in a thin slab around t0.
     rng = np.random.default_rng(2)
-    gmm = check_gmm([0.5, 0.5], [[0.0, 0.0, 1.0], [0.2, 1.0, -1.0]],
-                    [np.diag([0.1, 0.05, 0.02]), np.diag([0.1, 0.03, 0.04])])
+    gmm = check_gmm(
+        [0.5, 0.5], [[0.0, 0.0, 1.0], [0.2, 1.0, -1.0]], [np.diag([0.1, 0.05, 0.02]), np.diag([0.1, 0.03, 0.04])]
+    )
     samples = sample_gmm(gmm, 400_000, rng)
     t0 = 0.1
     slab = samples[np.abs(samples[:, 0] - t0) < 0.01, 1:]
@@ -47,9 +49,11 @@ def test_gmr_total_covariance_matches_mixture_moments_by_sampling():
 
 def test_em_recovers_known_parameters_from_samples():
     rng = np.random.default_rng(3)
-    truth = check_gmm([0.3, 0.7], [[1.0, 0.0, 2.0], [4.0, 1.0, -1.0]],
-                      [[[0.2, 0.05, 0.0], [0.05, 0.1, 0.0], [0.0, 0.0, 0.3]],
-                       [[0.3, 0.0, 0.1], [0.0, 0.2, 0.0], [0.1, 0.0, 0.2]]])
+    truth = check_gmm(
+        [0.3, 0.7],
+        [[1.0, 0.0, 2.0], [4.0, 1.0, -1.0]],
+        [[[0.2, 0.05, 0.0], [0.05, 0.1, 0.0], [0.0, 0.0, 0.3]], [[0.3, 0.0, 0.1], [0.0, 0.2, 0.0], [0.1, 0.0, 0.2]]],
+    )
     data = sample_gmm(truth, 20_000, rng)
     fitted = fit_gmm(data, 2, regularisation=1e-8)
     order = np.argsort(fitted.means[:, 0])
@@ -138,8 +142,11 @@ def test_unknown_kernel_names_the_value():
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.sampled_from(["se", "matern12", "matern32", "matern52", "matern:2"]), st.floats(0.05, 5.0),
-       st.integers(0, 10_000))
+@given(
+    st.sampled_from(["se", "matern12", "matern32", "matern52", "matern:2"]),
+    st.floats(0.05, 5.0),
+    st.integers(0, 10_000),
+)
 def test_kernel_gram_matrices_are_psd(name, ell, seed):
     t = np.sort(np.random.default_rng(seed).uniform(0, 10, 30))
     gram = kernel(name, t[:, None] - t[None, :], ell)

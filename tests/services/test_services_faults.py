@@ -1,13 +1,14 @@
 """Faults with the services as processes (services.faults): kill -9 the store mid-stream, kill and restart
 the recovery service, restart the router, kill the learner mid-training. Nothing acknowledged is lost,
 nothing partial becomes visible, everything serves again by itself. Times are printed (-s), never asserted."""
+
 from __future__ import annotations
 
 import json
 
 from robocell.cli import main
 from robocell.commands import bench_reliability
-from services import faults
+from robocell.services import faults
 
 N_DEMOS = 1000
 
@@ -59,7 +60,7 @@ def test_killing_the_learner_mid_training_leaves_no_partial_model(tmp_path):
 
 
 def test_bench_faults_names_every_scenario():
-    assert bench_reliability.SCENARIO_NAMES == tuple(faults.SCENARIOS)
+    assert tuple(faults.SCENARIOS) == bench_reliability.SCENARIO_NAMES
 
 
 def test_bench_faults_prints_a_table_and_writes_json(tmp_path, capsys):

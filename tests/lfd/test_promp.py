@@ -1,4 +1,5 @@
 """ProMP baseline against independent references: dense Gaussian conditioning, weight recovery."""
+
 from __future__ import annotations
 
 import json
@@ -8,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lfd.errors import DemonstrationError, InputError, ModelError, ViaPointError
-from lfd.promp import ProMPModel, fit_promp, promp_basis, promp_condition, promp_predict
+from robocell.lfd.errors import DemonstrationError, InputError, ModelError, ViaPointError
+from robocell.lfd.promp import ProMPModel, fit_promp, promp_basis, promp_condition, promp_predict
 
 
 def reference_basis(phase, n_basis, width):
@@ -246,6 +247,8 @@ def test_posterior_covariances_are_symmetric_psd_and_shrink(n_basis, n_dims, n_v
     # Conditioning on the via-points one at a time equals conditioning on all at once.
     sequential = model
     for j in range(n_via):
-        sequential = promp_condition(sequential, via_times[j : j + 1], via_positions[j : j + 1], 1e-2 * np.eye(n_dims)[None])
+        sequential = promp_condition(
+            sequential, via_times[j : j + 1], via_positions[j : j + 1], 1e-2 * np.eye(n_dims)[None]
+        )
     np.testing.assert_allclose(sequential.weight_mean, posterior.weight_mean, rtol=1e-7, atol=1e-8)
     np.testing.assert_allclose(sequential.weight_cov, posterior.weight_cov, rtol=1e-7, atol=1e-8)

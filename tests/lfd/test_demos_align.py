@@ -1,11 +1,12 @@
 """Demo loading and checks, DTW alignment."""
+
 import numpy as np
 import pytest
 
-from lfd.align import align_demos, resample_demos, time_grid, warp_onto
-from lfd.demos import check_demo, check_demos, demos_from_arrays, load_demo_csv, load_demo_dir, task_dirs
 from robocell.data import RAIL_P01_DIR
-from lfd.errors import DemonstrationError, InputError, RobocellError
+from robocell.lfd.align import align_demos, resample_demos, time_grid, warp_onto
+from robocell.lfd.demos import check_demo, check_demos, demos_from_arrays, load_demo_csv, load_demo_dir, task_dirs
+from robocell.lfd.errors import DemonstrationError, InputError, RobocellError
 
 
 def test_vendored_rail_data_loads_with_expected_counts():
@@ -19,7 +20,7 @@ def test_vendored_rail_data_loads_with_expected_counts():
 
 def test_csv_round_trip(tmp_path):
     t = np.linspace(0, 1, 7)
-    y = np.column_stack([t, t ** 2, -t])
+    y = np.column_stack([t, t**2, -t])
     path = tmp_path / "d.csv"
     np.savetxt(path, np.column_stack([t, y, np.ones_like(t)]), delimiter=",", header="t,x,y,z,extra", comments="")
     demo = load_demo_csv(path)
@@ -28,14 +29,17 @@ def test_csv_round_trip(tmp_path):
     assert demo.name == "d"
 
 
-@pytest.mark.parametrize("times, positions, field, fragment", [
-    ([0, 1, 1], [[0], [1], [2]], "times", "strictly increasing"),
-    ([0, 2, 1], [[0], [1], [2]], "times", "times[2] = 1.0"),
-    ([0, 1, 2], [[0], [np.nan], [2]], "positions", "positions[1]"),
-    ([0, np.inf, 2], [[0], [1], [2]], "times", "times[1]"),
-    ([0, 1, 2], [[0, 1], [1, 1]], "positions", "shape"),
-    ([0], [[0]], "times", "at least 2"),
-])
+@pytest.mark.parametrize(
+    "times, positions, field, fragment",
+    [
+        ([0, 1, 1], [[0], [1], [2]], "times", "strictly increasing"),
+        ([0, 2, 1], [[0], [1], [2]], "times", "times[2] = 1.0"),
+        ([0, 1, 2], [[0], [np.nan], [2]], "positions", "positions[1]"),
+        ([0, np.inf, 2], [[0], [1], [2]], "times", "times[1]"),
+        ([0, 1, 2], [[0, 1], [1, 1]], "positions", "shape"),
+        ([0], [[0]], "times", "at least 2"),
+    ],
+)
 def test_bad_demo_names_field_and_value(times, positions, field, fragment):
     with pytest.raises(DemonstrationError) as info:
         check_demo(times, positions, "bad")
@@ -75,7 +79,7 @@ def test_time_grid_rejects_bad_arguments():
 
 
 def _curve(phase):
-    return np.column_stack([np.sin(2 * np.pi * phase), np.cos(np.pi * phase), phase ** 2])
+    return np.column_stack([np.sin(2 * np.pi * phase), np.cos(np.pi * phase), phase**2])
 
 
 def test_dtw_undoes_a_known_time_warp():

@@ -1,11 +1,12 @@
 """The shared via-point validation."""
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lfd.errors import ViaPointError
-from lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal, check_via_points
+from robocell.lfd.errors import ViaPointError
+from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal, check_via_points
 
 
 def test_defaults_and_covariance_forms():
@@ -18,17 +19,27 @@ def test_defaults_and_covariance_forms():
     assert t.shape == (0,) and y.shape == (0, 3) and s.shape == (0, 3, 3)
 
 
-@pytest.mark.parametrize("times, positions, cov, kwargs, field, fragment", [
-    ([0.1, 0.1], np.zeros((2, 3)), None, {}, "via_points[1].t", "same time t = 0.1"),
-    ([0.1], np.zeros((1, 2)), None, {}, "via_points.position", "shape"),
-    ([0.1], [[np.nan, 0, 0]], None, {}, "via_points.position", "finite"),
-    ([np.inf], [[0, 0, 0]], None, {}, "via_points.t", "finite"),
-    ([0.1], np.zeros((1, 3)), -np.eye(3)[None], {}, "via_points[0].covariance", "positive semi-definite"),
-    ([0.1], np.zeros((1, 3)), [[[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]], {}, "via_points[0].covariance", "symmetric"),
-    ([0.1], np.zeros((1, 3)), np.eye(2)[None], {}, "via_points.covariance", "shape"),
-    ([], [], None, {"require": True}, "via_points", "at least one via-point"),
-    ([0.5, 12.0], np.zeros((2, 3)), None, {"time_range": (0.0, 10.0)}, "via_points[1].t", "outside the model's time"),
-])
+@pytest.mark.parametrize(
+    "times, positions, cov, kwargs, field, fragment",
+    [
+        ([0.1, 0.1], np.zeros((2, 3)), None, {}, "via_points[1].t", "same time t = 0.1"),
+        ([0.1], np.zeros((1, 2)), None, {}, "via_points.position", "shape"),
+        ([0.1], [[np.nan, 0, 0]], None, {}, "via_points.position", "finite"),
+        ([np.inf], [[0, 0, 0]], None, {}, "via_points.t", "finite"),
+        ([0.1], np.zeros((1, 3)), -np.eye(3)[None], {}, "via_points[0].covariance", "positive semi-definite"),
+        ([0.1], np.zeros((1, 3)), [[[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]], {}, "via_points[0].covariance", "symmetric"),
+        ([0.1], np.zeros((1, 3)), np.eye(2)[None], {}, "via_points.covariance", "shape"),
+        ([], [], None, {"require": True}, "via_points", "at least one via-point"),
+        (
+            [0.5, 12.0],
+            np.zeros((2, 3)),
+            None,
+            {"time_range": (0.0, 10.0)},
+            "via_points[1].t",
+            "outside the model's time",
+        ),
+    ],
+)
 def test_bad_via_points_name_field_and_value(times, positions, cov, kwargs, field, fragment):
     with pytest.raises(ViaPointError) as info:
         check_via_points(times, positions, cov, n_dims=3, **kwargs)
@@ -41,7 +52,7 @@ def test_small_excursion_beyond_time_range_is_tolerated():
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.integers(-10**6, 10**6), min_size=1, max_size=20, unique=True))
+@given(st.lists(st.integers(-(10**6), 10**6), min_size=1, max_size=20, unique=True))
 def test_valid_points_pass_and_come_back_unchanged(milliseconds):
     times = [m / 1000.0 for m in milliseconds]
     positions = np.arange(3 * len(times), dtype=float).reshape(-1, 3)

@@ -1,4 +1,5 @@
 """MP-GPR against independent references: ordinary GP regression, finite differences, dense solves, sampling."""
+
 import json
 
 import numpy as np
@@ -6,14 +7,24 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lfd.demos import load_demo_dir
 from robocell.data import RAIL_P01_DIR
-from lfd.errors import InputError, ViaPointError
-from lfd.gmm import check_gmm
-from lfd.kernels import kernel
-from lfd.mpgpr import (MPGPRPosterior, condition_batch, fit_hyperparameters, log_marginal_likelihood, make_prior,
-                       prior_kernel, prior_marginal_covariances, prior_mean, sample_prior, tracking_covariances)
-from lfd.skill import METHODS, Skill, learn_skill, plan
+from robocell.lfd.demos import load_demo_dir
+from robocell.lfd.errors import InputError, ViaPointError
+from robocell.lfd.gmm import check_gmm
+from robocell.lfd.kernels import kernel
+from robocell.lfd.mpgpr import (
+    MPGPRPosterior,
+    condition_batch,
+    fit_hyperparameters,
+    log_marginal_likelihood,
+    make_prior,
+    prior_kernel,
+    prior_marginal_covariances,
+    prior_mean,
+    sample_prior,
+    tracking_covariances,
+)
+from robocell.lfd.skill import METHODS, Skill, learn_skill, plan
 
 
 def random_prior(seed, k=3, d=2, duration=5.0, kernels="matern52"):
@@ -36,7 +47,10 @@ def constant_mean_prior(variance, lengthscale, kernel_name="matern52"):
 
 def gp_regression(train_t, train_y, test_t, variance, lengthscale, noise, mean):
     """Textbook zero-mean GP regression on y - mean with kernel variance * kappa, one output."""
-    k = lambda a, b: variance * kernel("matern52", a[:, None] - b[None, :], lengthscale)
+
+    def k(a, b):
+        return variance * kernel("matern52", a[:, None] - b[None, :], lengthscale)
+
     a = k(train_t, train_t) + noise * np.eye(train_t.size)
     k_star = k(test_t, train_t)
     post_mean = mean + k_star @ np.linalg.solve(a, train_y - mean)
@@ -81,14 +95,19 @@ def test_likelihood_gradient_matches_finite_differences(kernels):
         up, down = params.copy(), params.copy()
         up[i] += eps
         down[i] -= eps
-        f = lambda p: log_marginal_likelihood(make_prior(prior.gmm, prior.duration, prior.kernels, np.exp(p[:k]),
-                                                         np.exp(p[k:])), times, samples)
+
+        def f(p):
+            return log_marginal_likelihood(
+                make_prior(prior.gmm, prior.duration, prior.kernels, np.exp(p[:k]), np.exp(p[k:])), times, samples
+            )
+
         numeric = (f(up) - f(down)) / (2 * eps)
         assert grad[i] == pytest.approx(numeric, rel=1e-5, abs=1e-6)
 
 
 def test_likelihood_equals_dense_multivariate_normal():
     from scipy.stats import multivariate_normal
+
     prior = random_prior(9)
     times = np.linspace(0, 5, 8)
     y = sample_prior(prior, times, 2, np.random.default_rng(0))
@@ -120,7 +139,7 @@ def test_incremental_update_equals_dense_refit():
     posterior = MPGPRPosterior(prior, query)
     for j in range(9):
         posterior.add_via_point(via_t[j], via_y[j], covs[j])
-        mean, cov = condition_batch(prior, query, via_t[:j + 1], via_y[:j + 1], np.array(covs[:j + 1]))
+        mean, cov = condition_batch(prior, query, via_t[: j + 1], via_y[: j + 1], np.array(covs[: j + 1]))
         np.testing.assert_allclose(posterior.mean, mean, atol=1e-9)
         np.testing.assert_allclose(posterior.covariance, cov, atol=1e-11)
     other = np.linspace(-0.1, 5.1, 17)
@@ -152,14 +171,15 @@ def test_posterior_passes_plausible_via_points_within_noise_and_stays_psd(seed, 
 
 def test_posterior_samples_match_mean_and_covariance():
     prior = random_prior(14)
-    posterior = MPGPRPosterior(prior, np.linspace(0, 5, 12)).add_via_points([1.0, 3.0], [[0.1, 0.2], [0.0, -0.1]],
-                                                                             1e-4)
+    posterior = MPGPRPosterior(prior, np.linspace(0, 5, 12)).add_via_points([1.0, 3.0], [[0.1, 0.2], [0.0, -0.1]], 1e-4)
     n = 40_000
     samples = posterior.sample(n, np.random.default_rng(15)).reshape(n, -1)
     sd = np.sqrt(np.diag(posterior.full_covariance))
     # Standard errors: mean sd / sqrt(n); covariance about sd_i sd_j sqrt(2 / n).
     assert np.all(np.abs(samples.mean(0) - posterior.mean.reshape(-1)) <= 5 * sd / np.sqrt(n) + 1e-12)
-    assert np.all(np.abs(np.cov(samples.T) - posterior.full_covariance) <= 5 * np.outer(sd, sd) * np.sqrt(2 / n) + 1e-12)
+    assert np.all(
+        np.abs(np.cov(samples.T) - posterior.full_covariance) <= 5 * np.outer(sd, sd) * np.sqrt(2 / n) + 1e-12
+    )
 
 
 def test_tracking_precision_scales_with_prior_covariance():

@@ -1,4 +1,5 @@
 """Schemas: exported JSON Schema files agree with the models; validation names the field and value."""
+
 from __future__ import annotations
 
 import json
@@ -9,17 +10,34 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lfd.errors import InputError, ViaPointError
-from schemas import (ALL_MESSAGES, METHOD_NAMES, AnomalyEvent, Demonstration, ErrorReply, MalformedPayloadError,
-                     PayloadTooLargeError, RecoveryPath, RecoveryRequest, SchemaVersionError, SkillModel,
-                     TrainRequest, ViaPoint)
-from schemas import limits
-from schemas.export import JSON_DIR, export_json_schemas, json_schemas, stale_schema_files
+from robocell.lfd.errors import InputError, ViaPointError
+from robocell.schemas import (
+    ALL_MESSAGES,
+    METHOD_NAMES,
+    AnomalyEvent,
+    Demonstration,
+    ErrorReply,
+    MalformedPayloadError,
+    PayloadTooLargeError,
+    RecoveryPath,
+    RecoveryRequest,
+    SchemaVersionError,
+    SkillModel,
+    TrainRequest,
+    ViaPoint,
+    limits,
+)
+from robocell.schemas.export import JSON_DIR, export_json_schemas, json_schemas, stale_schema_files
 
 
 def demo_payload(**changes) -> dict:
-    data = {"schema_version": 1, "skill": "reach", "demo_id": "d1", "times": [0.0, 0.5, 1.0],
-            "positions": [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0]]}
+    data = {
+        "schema_version": 1,
+        "skill": "reach",
+        "demo_id": "d1",
+        "times": [0.0, 0.5, 1.0],
+        "positions": [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0]],
+    }
     data.update(changes)
     return data
 
@@ -30,7 +48,7 @@ def raw(data: dict) -> bytes:
 
 # -- exported files ---------------------------------------------------------------------------------
 def test_committed_json_schemas_match_the_models():
-    assert stale_schema_files() == [], "run `python -m schemas.export` and commit schemas/json/"
+    assert stale_schema_files() == [], "run `python -m robocell.schemas.export` and commit schemas/json/"
     assert {p.stem for p in JSON_DIR.glob("*.json")} == set(ALL_MESSAGES)
 
 
@@ -63,16 +81,19 @@ def test_demonstration_round_trips_exactly_and_accepts_numpy():
     np.testing.assert_array_equal(back.positions_array(), positions)
 
 
-@pytest.mark.parametrize("changes, error, field", [
-    ({"times": [0.0, 1.0, 1.0]}, InputError, "times[2]"),
-    ({"times": [0.0, 1.0]}, InputError, "positions"),
-    ({"positions": [[0.0, 0.0, 0.0], [0.1, 0.0], [0.2, 0.0, 0.0]]}, InputError, "positions[1]"),
-    ({"skill": "no/slash"}, InputError, "skill"),
-    ({"demo_id": ""}, InputError, "demo_id"),
-    ({"schema_version": 2}, SchemaVersionError, "schema_version"),
-    ({"orientations": [[0, 0, 0, 1]]}, InputError, "orientations"),
-    ({"colour": "red"}, InputError, "colour"),
-])
+@pytest.mark.parametrize(
+    "changes, error, field",
+    [
+        ({"times": [0.0, 1.0, 1.0]}, InputError, "times[2]"),
+        ({"times": [0.0, 1.0]}, InputError, "positions"),
+        ({"positions": [[0.0, 0.0, 0.0], [0.1, 0.0], [0.2, 0.0, 0.0]]}, InputError, "positions[1]"),
+        ({"skill": "no/slash"}, InputError, "skill"),
+        ({"demo_id": ""}, InputError, "demo_id"),
+        ({"schema_version": 2}, SchemaVersionError, "schema_version"),
+        ({"orientations": [[0, 0, 0, 1]]}, InputError, "orientations"),
+        ({"colour": "red"}, InputError, "colour"),
+    ],
+)
 def test_bad_demonstrations_name_the_field(changes, error, field):
     with pytest.raises(error) as caught:
         Demonstration.from_payload(raw(demo_payload(**changes)))
@@ -120,17 +141,20 @@ def test_size_bounds():
 
 def test_via_point_checks():
     with pytest.raises(ViaPointError) as caught:
-        RecoveryRequest.from_data({"skill": "r", "via_points": [{"t": 0.5, "position": [0, 0, 0]},
-                                                                {"t": 0.5, "position": [1, 0, 0]}]})
+        RecoveryRequest.from_data(
+            {"skill": "r", "via_points": [{"t": 0.5, "position": [0, 0, 0]}, {"t": 0.5, "position": [1, 0, 0]}]}
+        )
     assert caught.value.field == "via_points[1].t"
     with pytest.raises(ViaPointError) as caught:
-        RecoveryRequest.from_data({"skill": "r", "via_points": [{"t": 0.5, "position": [0, 0, 0]},
-                                                                {"t": 0.6, "position": [1, 0]}]})
+        RecoveryRequest.from_data(
+            {"skill": "r", "via_points": [{"t": 0.5, "position": [0, 0, 0]}, {"t": 0.6, "position": [1, 0]}]}
+        )
     assert caught.value.field == "via_points[1].position"
     asymmetric = [[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
     with pytest.raises(ViaPointError) as caught:
-        RecoveryRequest.from_data({"skill": "r", "via_points": [{"t": 0.5, "position": [0, 0, 0],
-                                                                 "covariance": asymmetric}]})
+        RecoveryRequest.from_data(
+            {"skill": "r", "via_points": [{"t": 0.5, "position": [0, 0, 0], "covariance": asymmetric}]}
+        )
     assert caught.value.field == "via_points[0].covariance"
     with pytest.raises(ViaPointError):
         ViaPoint.from_data({"t": 0.0, "position": [0, 0], "covariance": [[1.0, 0.0], [0.0, -1.0]]})
@@ -139,16 +163,24 @@ def test_via_point_checks():
     with pytest.raises(InputError) as caught:
         RecoveryRequest.from_data({"skill": "r", "method": "spline"})
     assert caught.value.field == "method" and caught.value.value == "spline"
-    mixed = RecoveryRequest.from_data({"skill": "r", "via_points": [
-        {"t": 0.1, "position": [0, 0, 0], "covariance": np.eye(3) * 1e-6}, {"t": 0.2, "position": [0, 0, 0]}]})
+    mixed = RecoveryRequest.from_data(
+        {
+            "skill": "r",
+            "via_points": [
+                {"t": 0.1, "position": [0, 0, 0], "covariance": np.eye(3) * 1e-6},
+                {"t": 0.2, "position": [0, 0, 0]},
+            ],
+        }
+    )
     with pytest.raises(ViaPointError) as caught:
         mixed.via_arrays()
     assert caught.value.field == "via_points[1].covariance"
 
 
 def test_via_arrays_shapes():
-    request = RecoveryRequest(skill="r", via_points=[ViaPoint(t=0.1, position=[1, 2, 3]),
-                                                     ViaPoint(t=0.3, position=[4, 5, 6])])
+    request = RecoveryRequest(
+        skill="r", via_points=[ViaPoint(t=0.1, position=[1, 2, 3]), ViaPoint(t=0.3, position=[4, 5, 6])]
+    )
     times, positions, covariances = request.via_arrays()
     assert times.shape == (2,) and positions.shape == (2, 3) and covariances is None
     empty = RecoveryRequest(skill="r").via_arrays()
@@ -156,8 +188,15 @@ def test_via_arrays_shapes():
 
 
 def test_recovery_path_shapes():
-    good = dict(skill="r", method="mpgpr", model_version=1, times=[0.0, 1.0], mean=np.zeros((2, 3)),
-                covariance=np.tile(np.eye(3), (2, 1, 1)), compute_time_ms=0.1)
+    good = dict(
+        skill="r",
+        method="mpgpr",
+        model_version=1,
+        times=[0.0, 1.0],
+        mean=np.zeros((2, 3)),
+        covariance=np.tile(np.eye(3), (2, 1, 1)),
+        compute_time_ms=0.1,
+    )
     assert RecoveryPath.from_payload(RecoveryPath(**good).to_payload()).covariance_array().shape == (2, 3, 3)
     with pytest.raises(InputError) as caught:
         RecoveryPath.from_data({**good, "covariance": np.tile(np.eye(2), (2, 1, 1))})
@@ -176,13 +215,25 @@ def test_train_request_and_skill_model_checks():
         TrainRequest.from_data({"skill": "r", "kernels": "gaussian"})
     assert caught.value.field == "kernels"
     assert TrainRequest.from_data({"skill": "r", "kernels": "matern:2.5"}).kernels == "matern:2.5"
-    model = dict(skill="r", version=1, created_unix=0.0, demo_ids=["a"], n_components=1, dim=3, kernels=["se"],
-                 lengthscales=[0.1], noise=[1e-6] * 3, time_range=(0.0, 1.0), n_points=100,
-                 parameters={"gmm": {"weights": [1.0]}})
+    model = dict(
+        skill="r",
+        version=1,
+        created_unix=0.0,
+        demo_ids=["a"],
+        n_components=1,
+        dim=3,
+        kernels=["se"],
+        lengthscales=[0.1],
+        noise=[1e-6] * 3,
+        time_range=(0.0, 1.0),
+        n_points=100,
+        parameters={"gmm": {"weights": [1.0]}},
+    )
     assert SkillModel.from_payload(SkillModel(**model).to_payload()).parameters == model["parameters"]
     with pytest.raises(InputError) as caught:
-        SkillModel.from_payload(raw({**model, "parameters": {"gmm": {"weights": [1.0, None]}}})
-                                .replace(b"null", b"NaN"))
+        SkillModel.from_payload(
+            raw({**model, "parameters": {"gmm": {"weights": [1.0, None]}}}).replace(b"null", b"NaN")
+        )
     assert caught.value.field == "parameters.gmm.weights[1]"
     with pytest.raises(InputError) as caught:
         SkillModel.from_data({**model, "time_range": (1.0, 1.0)})
@@ -204,15 +255,16 @@ def test_error_reply_of_exceptions():
 
 
 def test_anomaly_event():
-    event = AnomalyEvent(robot="arm1", skill="pick", t=1.2, stamp_unix=1.0, position=[0.1, 0.2, 0.3],
-                         contact_points=[[0.1, 0.2, 0.3]])
+    event = AnomalyEvent(
+        robot="arm1", skill="pick", t=1.2, stamp_unix=1.0, position=[0.1, 0.2, 0.3], contact_points=[[0.1, 0.2, 0.3]]
+    )
     assert AnomalyEvent.from_payload(event.to_payload()) == event
     with pytest.raises(InputError):
         AnomalyEvent.from_data({**event.model_dump(), "t": -1.0})
 
 
 def test_method_names_are_lfds():
-    from lfd.skill import METHODS
+    from robocell.lfd.skill import METHODS
 
     assert METHOD_NAMES == METHODS
 
@@ -237,8 +289,12 @@ def demonstrations(draw):
     steps = draw(st.lists(st.floats(1e-3, 10.0), min_size=n - 1, max_size=n - 1))
     times = draw(st.floats(0, 100)) + np.cumsum(np.concatenate([[0.0], steps]))
     positions = draw(st.lists(st.lists(finite, min_size=dim, max_size=dim), min_size=n, max_size=n))
-    return Demonstration(skill="s", demo_id=draw(st.from_regex(r"[a-z0-9][a-z0-9_.\-]{0,20}", fullmatch=True)),
-                         times=times, positions=positions)
+    return Demonstration(
+        skill="s",
+        demo_id=draw(st.from_regex(r"[a-z0-9][a-z0-9_.\-]{0,20}", fullmatch=True)),
+        times=times,
+        positions=positions,
+    )
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -247,10 +303,11 @@ def test_generated_demonstrations_round_trip(demo):
     assert Demonstration.from_payload(demo.to_payload()) == demo
 
 
-json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=5),
-                           lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner,
-                                                                                          max_size=4),
-                           max_leaves=20)
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner, max_size=4),
+    max_leaves=20,
+)
 
 
 @settings(max_examples=150, deadline=None)

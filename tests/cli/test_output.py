@@ -1,4 +1,5 @@
 """Command outputs go to any path: missing folders are made."""
+
 import json
 
 from robocell.commands.output import prepare_output, write_json

@@ -5,6 +5,7 @@ messages with hostile values (NaN, infinities, huge numbers and arrays, deep nes
 Every query gets exactly one reply, an ErrorReply that is not an internal error or a valid message;
 afterwards every service is alive and answers a valid request exactly as before.
 """
+
 from __future__ import annotations
 
 import json
@@ -15,12 +16,12 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from schemas import ErrorReply, RecoveryPath, RecoveryRequest, StoreAck, TrainReply, TrainRequest, ViaPoint
-from services.client import RobocellClient
-from lfd.errors import ServiceError
-from services.launcher import start_stack
-from services.zenoh_session import Keys
-from tests.conftest import synthetic_demonstration
+from robocell.schemas import ErrorReply, RecoveryPath, RecoveryRequest, StoreAck, TrainReply, TrainRequest, ViaPoint
+from robocell.schemas.errors import ServiceError
+from robocell.services.client import RobocellClient
+from robocell.services.launcher import start_stack
+from robocell.services.zenoh_session import Keys
+from tests.helpers import synthetic_demonstration
 
 EXAMPLES_PER_ENDPOINT = 2000
 KEYS = Keys()
@@ -43,19 +44,33 @@ def cell(tmp_path_factory):
 
 
 # -- payloads ---------------------------------------------------------------------------------------
-hostile_numbers = st.sampled_from(["NaN", "Infinity", "-Infinity", "1e999", "-1e999", "1" + "0" * 400,
-                                   "1e-400", "-0.0", "9007199254740993"])
+hostile_numbers = st.sampled_from(
+    ["NaN", "Infinity", "-Infinity", "1e999", "-1e999", "1" + "0" * 400, "1e-400", "-0.0", "9007199254740993"]
+)
 unicode_text = st.text(max_size=12)
-json_trees = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | unicode_text,
-                          lambda inner: st.lists(inner, max_size=5) | st.dictionaries(unicode_text, inner, max_size=5),
-                          max_leaves=25)
+json_trees = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | unicode_text,
+    lambda inner: st.lists(inner, max_size=5) | st.dictionaries(unicode_text, inner, max_size=5),
+    max_leaves=25,
+)
 
 VALID = {
     "recovery": VALID_REQUEST.model_dump(),
     "demo": synthetic_demonstration(900, n=5).model_dump(),
-    "model": {"skill": "fuzz", "version": 1, "created_unix": 0.0, "demo_ids": ["a"], "n_components": 1, "dim": 3,
-              "kernels": ["se"], "lengthscales": [0.1], "noise": [1e-6, 1e-6, 1e-6], "time_range": [0.0, 1.0],
-              "n_points": 10, "parameters": {"duration": 1.0}},
+    "model": {
+        "skill": "fuzz",
+        "version": 1,
+        "created_unix": 0.0,
+        "demo_ids": ["a"],
+        "n_components": 1,
+        "dim": 3,
+        "kernels": ["se"],
+        "lengthscales": [0.1],
+        "noise": [1e-6, 1e-6, 1e-6],
+        "time_range": [0.0, 1.0],
+        "n_points": 10,
+        "parameters": {"duration": 1.0},
+    },
     "train": TrainRequest(skill="no-demos-here").model_dump(),
 }
 REPLY_TYPE = {"recovery": RecoveryPath, "demo": StoreAck, "model": StoreAck, "train": TrainReply}
@@ -86,7 +101,7 @@ def mutated(draw, endpoint: str) -> bytes:
         digits = [i for i, ch in enumerate(text) if ch.isdigit()]
         if digits:
             i = draw(st.sampled_from(digits))
-            text = text[:i] + draw(hostile_numbers) + text[i + 1:]
+            text = text[:i] + draw(hostile_numbers) + text[i + 1 :]
         parts[field] = text
     return ("{" + ",".join(f"{json.dumps(k)}:{v}" for k, v in parts.items()) + "}").encode("utf-8", "surrogatepass")
 
@@ -116,11 +131,16 @@ def put(client, key: str, _endpoint: str, payload: bytes) -> None:
 
 # (send, message type, key, test id): every queryable (reads with a payload are refused; acknowledged writes go
 # to the ingest keys) and every subscriber.
-ENDPOINTS = [(query, "recovery", KEYS.recovery, "query-recovery"), (query, "demo", KEYS.demo("fuzz", "d1"), "query-demo"),
-             (query, "model", KEYS.model("fuzz"), "query-model"), (query, "train", KEYS.train, "query-train"),
-             (query, "demo", KEYS.demo_ingest("fuzz", "d1"), "ingest-demo"),
-             (query, "model", KEYS.model_ingest("fuzz"), "ingest-model"),
-             (put, "demo", KEYS.demo("fuzz", "p1"), "put-demo"), (put, "model", KEYS.model("fuzz"), "put-model")]
+ENDPOINTS = [
+    (query, "recovery", KEYS.recovery, "query-recovery"),
+    (query, "demo", KEYS.demo("fuzz", "d1"), "query-demo"),
+    (query, "model", KEYS.model("fuzz"), "query-model"),
+    (query, "train", KEYS.train, "query-train"),
+    (query, "demo", KEYS.demo_ingest("fuzz", "d1"), "ingest-demo"),
+    (query, "model", KEYS.model_ingest("fuzz"), "ingest-model"),
+    (put, "demo", KEYS.demo("fuzz", "p1"), "put-demo"),
+    (put, "model", KEYS.model("fuzz"), "put-model"),
+]
 
 
 @pytest.mark.parametrize("send, endpoint, key", [e[:3] for e in ENDPOINTS], ids=[e[3] for e in ENDPOINTS])
@@ -128,8 +148,7 @@ def test_generated_payloads_to_every_endpoint(cell, send, endpoint, key):
     _stack, client, _before = cell
     count = 0
 
-    @settings(max_examples=EXAMPLES_PER_ENDPOINT, deadline=None, database=None,
-              suppress_health_check=list(HealthCheck))
+    @settings(max_examples=EXAMPLES_PER_ENDPOINT, deadline=None, database=None, suppress_health_check=list(HealthCheck))
     @given(payload=payloads(endpoint))
     def generated(payload):
         nonlocal count
@@ -154,8 +173,12 @@ def test_every_service_is_alive_and_correct_afterwards(cell):
     assert client.model_versions("pick") == [1]
     for summary in client.list_demos("fuzz"):  # whatever was accepted is readable and what its summary says
         demo = client.get_demo("fuzz", summary.demo_id)
-        assert (demo.skill, demo.demo_id, len(demo.times), demo.dim) == ("fuzz", summary.demo_id, summary.n_samples,
-                                                                         summary.dim)
+        assert (demo.skill, demo.demo_id, len(demo.times), demo.dim) == (
+            "fuzz",
+            summary.demo_id,
+            summary.n_samples,
+            summary.dim,
+        )
     try:
         versions = client.model_versions("fuzz")
     except ServiceError as exc:

@@ -2,6 +2,7 @@
 
 One trained skill (five scripted demonstrations, lfd in-process) is shared by the whole module.
 """
+
 from __future__ import annotations
 
 import json
@@ -12,16 +13,24 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cell_sim.cell import Cell
-from cell_sim.executor import WORKSPACE_Z, check_path
-from cell_sim.recovery import (ViaPoints, in_process_planner, obstacle_window, recover, safe_height)
-from cell_sim.run import nominal_run, via_factory
-from cell_sim.scenario import (DEFAULT_OBJECTS, DEFAULT_SCENARIO_FILE, Obstacle, Scenario, generate_scenario,
-                               load_scenario, route_point, with_overrides)
-from cell_sim.story import SKILL_DURATION, InProcessLink, demonstration_message
-from cell_sim.demonstrator import scripted_demonstrations
-from lfd.errors import InputError
-from schemas import TrainRequest
+from robocell.cell_sim.cell import Cell
+from robocell.cell_sim.demonstrator import scripted_demonstrations
+from robocell.cell_sim.executor import WORKSPACE_Z, check_path
+from robocell.cell_sim.recovery import ViaPoints, in_process_planner, obstacle_window, recover, safe_height
+from robocell.cell_sim.run import nominal_run, via_factory
+from robocell.cell_sim.scenario import (
+    DEFAULT_OBJECTS,
+    DEFAULT_SCENARIO_FILE,
+    Obstacle,
+    Scenario,
+    generate_scenario,
+    load_scenario,
+    route_point,
+    with_overrides,
+)
+from robocell.cell_sim.story import SKILL_DURATION, InProcessLink, demonstration_message
+from robocell.lfd.errors import InputError
+from robocell.schemas import TrainRequest
 
 DURATION = SKILL_DURATION
 
@@ -61,26 +70,30 @@ def test_default_scenario_file_is_the_default_scenario():
 
 
 def test_scenario_round_trips_through_json(tmp_path):
-    scenario = with_overrides(Scenario(), obstacle_position=(0.45, 0.02), obstacle_size=(0.3, 0.15, 0.25),
-                              obstacle_yaw=0.3)
+    scenario = with_overrides(
+        Scenario(), obstacle_position=(0.45, 0.02), obstacle_size=(0.3, 0.15, 0.25), obstacle_yaw=0.3
+    )
     path = tmp_path / "s.json"
     path.write_text(json.dumps(scenario.to_dict()))
     assert load_scenario(path) == scenario
     assert load_scenario(path).obstacle == Obstacle((0.45, 0.02), (0.3, 0.15, 0.25), 0.3)
 
 
-@pytest.mark.parametrize("data, field", [
-    ({"obstacle": {"position": [0.4, float("nan")]}}, "obstacle.position"),
-    ({"obstacle": {"position": [0.4, 0.0], "size": [0.3, -0.1, 0.2]}}, "obstacle.size"),
-    ({"obstacle": {"position": [0.4, 0.0], "colour": "red"}}, "obstacle.colour"),
-    ({"objects": []}, "objects"),
-    ({"pick_index": 9}, "pick_index"),
-    ({"pick_index": "first"}, "pick_index"),
-    ({"pick_index": 1.5}, "pick_index"),
-    ({"obstacle": {"position": [0.4, 0.0], "yaw": "north"}}, "obstacle.yaw"),
-    ({"container": [0.3]}, "container"),
-    ({"wheels": 4}, "wheels"),
-])
+@pytest.mark.parametrize(
+    "data, field",
+    [
+        ({"obstacle": {"position": [0.4, float("nan")]}}, "obstacle.position"),
+        ({"obstacle": {"position": [0.4, 0.0], "size": [0.3, -0.1, 0.2]}}, "obstacle.size"),
+        ({"obstacle": {"position": [0.4, 0.0], "colour": "red"}}, "obstacle.colour"),
+        ({"objects": []}, "objects"),
+        ({"pick_index": 9}, "pick_index"),
+        ({"pick_index": "first"}, "pick_index"),
+        ({"pick_index": 1.5}, "pick_index"),
+        ({"obstacle": {"position": [0.4, 0.0], "yaw": "north"}}, "obstacle.yaw"),
+        ({"container": [0.3]}, "container"),
+        ({"wheels": 4}, "wheels"),
+    ],
+)
 def test_bad_scenario_names_the_field(data, field):
     with pytest.raises(InputError) as info:
         Scenario.from_dict(data)
@@ -162,8 +175,16 @@ def test_learned_path_collides_with_default_obstacle_and_the_arm_stops(stopped):
 @pytest.mark.parametrize("source", ["geometry", "corrective"])
 def test_recovered_path_avoids_the_obstacle_and_places_the_object(stopped, planner, source):
     cell, nominal = stopped
-    result = recover(cell, planner, "mpgpr", nominal.path.times, nominal.path.mean,
-                     nominal.execution, via_factory(source, cell, nominal, np.random.default_rng(1)), DURATION)
+    result = recover(
+        cell,
+        planner,
+        "mpgpr",
+        nominal.path.times,
+        nominal.path.mean,
+        nominal.execution,
+        via_factory(source, cell, nominal, np.random.default_rng(1)),
+        DURATION,
+    )
     assert result.status == "recovered", result.reason
     assert not result.execution.collided
     assert result.placed
@@ -176,8 +197,16 @@ def test_recovered_path_avoids_the_obstacle_and_places_the_object(stopped, plann
 
 def test_gmr_without_via_points_collides_again(stopped, planner):
     cell, nominal = stopped
-    result = recover(cell, planner, "gmr", nominal.path.times, nominal.path.mean, nominal.execution,
-                     via_factory("geometry", cell, nominal, np.random.default_rng(1)), DURATION)
+    result = recover(
+        cell,
+        planner,
+        "gmr",
+        nominal.path.times,
+        nominal.path.mean,
+        nominal.execution,
+        via_factory("geometry", cell, nominal, np.random.default_rng(1)),
+        DURATION,
+    )
     assert result.status == "anomaly"
     assert result.execution.collided
     assert not result.placed
@@ -198,8 +227,16 @@ def _fixed_via(times, positions):
 
 def test_unreachable_via_point_keeps_the_arm_stopped(stopped, planner):
     cell, nominal = stopped
-    result = recover(cell, planner, "mpgpr", nominal.path.times, nominal.path.mean, nominal.execution,
-                     _fixed_via([5.0], [[0.62, 0.0, 0.50]]), DURATION)
+    result = recover(
+        cell,
+        planner,
+        "mpgpr",
+        nominal.path.times,
+        nominal.path.mean,
+        nominal.execution,
+        _fixed_via([5.0], [[0.62, 0.0, 0.50]]),
+        DURATION,
+    )
     assert result.status == "fault"
     assert result.fault.code == "unreachable_via_point"
     assert "t=5.00" in result.reason and "reach" in result.reason
@@ -210,8 +247,16 @@ def test_unreachable_via_point_keeps_the_arm_stopped(stopped, planner):
 def test_path_leaving_the_workspace_is_refused(stopped, planner):
     cell, nominal = stopped
     # Reachable by IK, but under the workspace floor: the planned path would scrape the table.
-    result = recover(cell, planner, "mpgpr", nominal.path.times, nominal.path.mean, nominal.execution,
-                     _fixed_via([6.0], [[0.40, 0.10, WORKSPACE_Z[0] - 0.02]]), DURATION)
+    result = recover(
+        cell,
+        planner,
+        "mpgpr",
+        nominal.path.times,
+        nominal.path.mean,
+        nominal.execution,
+        _fixed_via([6.0], [[0.40, 0.10, WORKSPACE_Z[0] - 0.02]]),
+        DURATION,
+    )
     assert result.status == "fault"
     assert result.fault.code == "outside_workspace"
     assert "workspace" in result.reason
@@ -224,20 +269,31 @@ def test_path_beyond_the_joint_speed_limits_is_refused(stopped, planner):
     back = np.interp(t_back, nominal.path.times, nominal.path.mean[:, 2])
     jump = [np.interp(t_back + 0.3, nominal.path.times, nominal.path.mean[:, d]) for d in range(3)]
     jump[2] = back + 0.25
-    result = recover(cell, planner, "mpgpr", nominal.path.times, nominal.path.mean, nominal.execution,
-                     _fixed_via([t_back + 0.3], [jump]), DURATION)
+    result = recover(
+        cell,
+        planner,
+        "mpgpr",
+        nominal.path.times,
+        nominal.path.mean,
+        nominal.execution,
+        _fixed_via([t_back + 0.3], [jump]),
+        DURATION,
+    )
     assert result.status == "fault"
     assert result.fault.code in ("joint_velocity_limit", "unreachable")
     _assert_safe_stop(cell)
 
 
-@pytest.mark.parametrize("point, code", [
-    ((0.0, 0.0, 0.3), "outside_workspace"),       # inside the pedestal's column
-    ((0.9, 0.0, 0.2), "outside_workspace"),       # beyond the reach radius
-    ((0.4, 0.0, 2.0), "outside_workspace"),       # above the workspace
-    ((0.55, 0.0, 0.62), "unreachable"),           # inside the box but not reachable pointing down
-    ((0.4, 0.0, math.nan), "outside_workspace"),
-])
+@pytest.mark.parametrize(
+    "point, code",
+    [
+        ((0.0, 0.0, 0.3), "outside_workspace"),  # inside the pedestal's column
+        ((0.9, 0.0, 0.2), "outside_workspace"),  # beyond the reach radius
+        ((0.4, 0.0, 2.0), "outside_workspace"),  # above the workspace
+        ((0.55, 0.0, 0.62), "unreachable"),  # inside the box but not reachable pointing down
+        ((0.4, 0.0, math.nan), "outside_workspace"),
+    ],
+)
 def test_check_path_names_the_failed_check(empty_cell, point, code):
     times = np.linspace(0.0, 4.0, 5)
     positions = np.array([[0.4, -0.2, 0.1], [0.4, -0.1, 0.15], point, [0.35, 0.1, 0.15], [0.3, 0.28, 0.14]])
@@ -257,8 +313,8 @@ def silent_recovery_service():
     """A real router and a real session that declares the recovery queryable but never answers."""
     import zenoh
 
-    from services.client import RobocellClient
-    from services.zenoh_session import Keys, free_tcp_port, loopback_endpoint, open_router, zenoh_config
+    from robocell.services.client import RobocellClient
+    from robocell.services.zenoh_session import Keys, free_tcp_port, loopback_endpoint, open_router, zenoh_config
 
     endpoint = loopback_endpoint(free_tcp_port())
     router = open_router(endpoint)
@@ -276,13 +332,21 @@ def silent_recovery_service():
 
 
 def test_recovery_service_that_does_not_answer_leaves_the_arm_stopped(stopped, silent_recovery_service):
-    from cell_sim.story import ZenohLink, link_planner
+    from robocell.cell_sim.story import ZenohLink, link_planner
 
     cell, nominal = stopped
     client, pending = silent_recovery_service
     planner = link_planner(ZenohLink(client), timeout=0.5)
-    result = recover(cell, planner, "mpgpr", nominal.path.times, nominal.path.mean, nominal.execution,
-                     via_factory("geometry", cell, nominal, np.random.default_rng(1)), DURATION)
+    result = recover(
+        cell,
+        planner,
+        "mpgpr",
+        nominal.path.times,
+        nominal.path.mean,
+        nominal.execution,
+        via_factory("geometry", cell, nominal, np.random.default_rng(1)),
+        DURATION,
+    )
     assert pending, "the request must have reached the (silent) recovery service"
     assert result.status == "fault"
     assert result.fault.code == "recovery_timeout"
@@ -293,7 +357,7 @@ def test_recovery_service_that_does_not_answer_leaves_the_arm_stopped(stopped, s
 
 # -- the benchmark --------------------------------------------------------------------------------------
 def test_bench_cell_on_an_unseen_scenario(skill, demos):
-    from cell_sim.bench import run_bench, trained_cell
+    from robocell.cell_sim.bench import run_bench, trained_cell
     from robocell.commands.bench_cell import format_table
 
     result = run_bench(1, seed_start=7777, methods=("mpgpr", "gmr"), trained=trained_cell(skill, demos))
@@ -318,7 +382,7 @@ def test_bench_cell_rejects_unknown_methods():
 
 
 def test_no_answer_before_the_run_keeps_the_arm_at_the_grasp(silent_recovery_service):
-    from cell_sim.story import ZenohLink, link_planner
+    from robocell.cell_sim.story import ZenohLink, link_planner
 
     client, pending = silent_recovery_service
     with Cell(Scenario()) as cell:

@@ -1,4 +1,5 @@
 """The service CLI end to end: `robocell up` as a process, import, record, train, recover, serve, signals."""
+
 from __future__ import annotations
 
 import json
@@ -12,12 +13,12 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from robocell.data import RAIL_P01_DIR
 from robocell.cli import main
-from schemas import AnomalyEvent, RecoveryPath
-from services.client import RobocellClient
-from services.zenoh_session import free_tcp_port, loopback_endpoint, zenoh_config
-from tests.conftest import client_session, synthetic_demonstration
+from robocell.data import RAIL_P01_DIR
+from robocell.schemas import AnomalyEvent, RecoveryPath
+from robocell.services.client import RobocellClient
+from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, zenoh_config
+from tests.helpers import client_session, synthetic_demonstration
 
 ROBOCELL = [sys.executable, "-m", "robocell.cli"]
 
@@ -41,8 +42,9 @@ def stop_process(process: subprocess.Popen, sig=signal.SIGINT, timeout: float = 
 def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
     port = free_tcp_port()
     endpoint = loopback_endpoint(port)
-    up = subprocess.Popen([*ROBOCELL, "up", "--port", str(port), "--data-dir", str(tmp_path / "data")],
-                          stderr=subprocess.PIPE, text=True)
+    up = subprocess.Popen(
+        [*ROBOCELL, "up", "--port", str(port), "--data-dir", str(tmp_path / "data")], stderr=subprocess.PIPE, text=True
+    )
     recorder = None
     try:
         with client_session(endpoint) as session:
@@ -52,8 +54,11 @@ def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
             assert len(children) == 3
 
             bag = tmp_path / "traffic.mcap"
-            recorder = subprocess.Popen([*ROBOCELL, "record", "--out", str(bag), "--connect", endpoint,
-                                         "--duration", "60"], stderr=subprocess.PIPE, text=True)
+            recorder = subprocess.Popen(
+                [*ROBOCELL, "record", "--out", str(bag), "--connect", endpoint, "--duration", "60"],
+                stderr=subprocess.PIPE,
+                text=True,
+            )
             assert "recording" in recorder.stderr.readline()
             time.sleep(0.5)  # the recorder's subscriber reaches the router
 
@@ -65,16 +70,34 @@ def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
             for i in range(3):
                 demo = synthetic_demonstration(i)
                 (streamed / f"{demo.demo_id}.csv").write_text(
-                    "t,x,y,z\n" + "\n".join(",".join(map(repr, [t, *p])) for t, p in zip(demo.times, demo.positions)))
+                    "t,x,y,z\n" + "\n".join(",".join(map(repr, [t, *p])) for t, p in zip(demo.times, demo.positions))
+                )
             assert main(["import", str(streamed), "--skill", "pick", "--no-ack", *connect]) == 0
-            client.publish_anomaly(AnomalyEvent(robot="arm1", skill="reaching", t=1.0, stamp_unix=time.time(),
-                                                position=[0.5, -0.2, 0.4]))
+            client.publish_anomaly(
+                AnomalyEvent(robot="arm1", skill="reaching", t=1.0, stamp_unix=time.time(), position=[0.5, -0.2, 0.4])
+            )
             assert main(["train", "reaching", "--components", "3", *connect]) == 0
             assert "reaching version 1: 6 demos, K=3" in capsys.readouterr().out
 
             out_json, out_png = tmp_path / "path.json", tmp_path / "path.png"
-            assert main(["recover", "reaching", "--via", "1.0,0.5,-0.2,0.4", "--via", "2.0,0.5,-0.1,0.35",
-                         "--json", str(out_json), "--plot", str(out_png), *connect]) == 0
+            assert (
+                main(
+                    [
+                        "recover",
+                        "reaching",
+                        "--via",
+                        "1.0,0.5,-0.2,0.4",
+                        "--via",
+                        "2.0,0.5,-0.1,0.35",
+                        "--json",
+                        str(out_json),
+                        "--plot",
+                        str(out_png),
+                        *connect,
+                    ]
+                )
+                == 0
+            )
             path = RecoveryPath.model_validate_json(out_json.read_text())
             assert (path.skill, path.model_version, len(path.times)) == ("reaching", 1, 100)
             assert out_png.stat().st_size > 10_000
@@ -89,13 +112,16 @@ def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
             recorder = None
             with bag.open("rb") as stream:
                 reader = make_reader(stream, validate_crcs=True)
-                messages = [(schema.name if schema else None, channel.topic, message)
-                            for schema, channel, message in reader.iter_messages()]
+                messages = [
+                    (schema.name if schema else None, channel.topic, message)
+                    for schema, channel, message in reader.iter_messages()
+                ]
             topics = {topic: name for name, topic, _m in messages}
             assert topics["robocell/cell1/skills/reaching/model"] == "robocell.SkillModel"
             assert topics["robocell/cell1/anomalies/arm1"] == "robocell.AnomalyEvent"
             assert sorted(t for t, n in topics.items() if n == "robocell.Demonstration") == [
-                f"robocell/cell1/demos/pick/d000{i}" for i in range(3)]
+                f"robocell/cell1/demos/pick/d000{i}" for i in range(3)
+            ]
 
             assert main(["import", str(bag), "--skill", "copied", *connect]) == 0
             assert [s.demo_id for s in client.list_demos("copied")] == ["d0000", "d0001", "d0002"]
@@ -124,8 +150,7 @@ def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_serve_shuts_down_cleanly_on_signals(router, sig):
     _router, endpoint = router
-    serve = subprocess.Popen([*ROBOCELL, "serve", "recovery", "--connect", endpoint], stderr=subprocess.PIPE,
-                             text=True)
+    serve = subprocess.Popen([*ROBOCELL, "serve", "recovery", "--connect", endpoint], stderr=subprocess.PIPE, text=True)
     try:
         with client_session(endpoint) as session:
             client = RobocellClient(session)
@@ -142,10 +167,16 @@ def test_serve_shuts_down_cleanly_on_signals(router, sig):
 def test_zenoh_config_file_option(tmp_path, router):
     _router, endpoint = router
     config = tmp_path / "client.json5"
-    config.write_text(json.dumps({"mode": "client", "connect": {"endpoints": [endpoint]},
-                                  "scouting": {"multicast": {"enabled": False}}}))
-    with subprocess.Popen([*ROBOCELL, "serve", "skill_store", "--zenoh-config", str(config), "--data-dir",
-                           str(tmp_path / "store")], stderr=subprocess.PIPE, text=True) as serve:
+    config.write_text(
+        json.dumps(
+            {"mode": "client", "connect": {"endpoints": [endpoint]}, "scouting": {"multicast": {"enabled": False}}}
+        )
+    )
+    with subprocess.Popen(
+        [*ROBOCELL, "serve", "skill_store", "--zenoh-config", str(config), "--data-dir", str(tmp_path / "store")],
+        stderr=subprocess.PIPE,
+        text=True,
+    ) as serve:
         try:
             session = zenoh.open(zenoh_config(connect=[endpoint]))
             try:

@@ -1,4 +1,5 @@
 """KMP baseline against a dense solve written out here, and the reference insertion rule."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -6,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lfd.errors import InputError, ViaPointError
-from lfd.kmp import (
+from robocell.lfd.errors import InputError, ViaPointError
+from robocell.lfd.kmp import (
     REPLACE_THRESHOLD,
     kmp_condition,
     kmp_condition_batch,

@@ -1,11 +1,13 @@
 """Every documented bound is enforced with a named error (the README's Limits table)."""
+
 import pytest
 
-from lfd.errors import InputError, LimitExceededError
-from schemas import Demonstration, RecoveryRequest, limits
-from services import storage
-from services.storage import SkillRepository
-from tests.conftest import synthetic_demonstration
+from robocell.lfd.errors import InputError
+from robocell.schemas import Demonstration, RecoveryRequest, limits
+from robocell.schemas.errors import LimitExceededError
+from robocell.services import storage
+from robocell.services.storage import SkillRepository
+from tests.helpers import synthetic_demonstration
 
 
 def test_demonstrations_per_skill_bound_is_enforced_and_nothing_accepted_is_lost(tmp_path, monkeypatch):
@@ -25,8 +27,12 @@ def test_demonstrations_per_skill_bound_is_enforced_and_nothing_accepted_is_lost
 
 def test_samples_per_demonstration_bound(tmp_path):
     n = limits.MAX_SAMPLES_PER_DEMO + 1
-    data = {"skill": "pick", "demo_id": "long", "times": [i * 0.001 for i in range(n)],
-            "positions": [[0.0, 0.0, 0.0]] * n}
+    data = {
+        "skill": "pick",
+        "demo_id": "long",
+        "times": [i * 0.001 for i in range(n)],
+        "positions": [[0.0, 0.0, 0.0]] * n,
+    }
     with pytest.raises(InputError) as caught:
         Demonstration.from_data(data)
     assert caught.value.field in ("times", "positions")

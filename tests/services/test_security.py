@@ -5,6 +5,7 @@ services/security.py writes; raw client sessions open with each identity's confi
 checked against a listener that does receive the allowed traffic, so a test fails if the router lets
 the denied message through and also if nothing works at all.
 """
+
 from __future__ import annotations
 
 import copy
@@ -15,9 +16,9 @@ import time
 import pytest
 import zenoh
 
-from lfd.errors import InputError
-from services import security
-from services.zenoh_session import Keys, free_tcp_port
+from robocell.lfd.errors import InputError
+from robocell.services import security
+from robocell.services.zenoh_session import Keys, free_tcp_port
 
 CELL = security.DEFAULT_CELL
 KEYS = Keys(CELL)
@@ -90,10 +91,12 @@ def listeners(layout):
         plan_queries.append(str(query.key_expr))
         query.reply(query.key_expr, b"recovery-path")
 
-    declared = [store.declare_subscriber(DEMOS, inboxes["store_demos"]),
-                store.declare_subscriber(MODELS, inboxes["store_models"]),
-                recovery.declare_subscriber(MODELS, inboxes["recovery_models"]),
-                recovery.declare_queryable(PLAN, answer_plan)]
+    declared = [
+        store.declare_subscriber(DEMOS, inboxes["store_demos"]),
+        store.declare_subscriber(MODELS, inboxes["store_models"]),
+        recovery.declare_subscriber(MODELS, inboxes["recovery_models"]),
+        recovery.declare_queryable(PLAN, answer_plan),
+    ]
     # Declarations travel to the router asynchronously: wait until an allowed put gets through.
     warmup = f"{ROOT}/demos/warmup/0"
     deadline = time.monotonic() + ARRIVE_S
@@ -170,8 +173,8 @@ def test_cell_cannot_put_a_model(layout, listeners):
     assert listeners["store_demos"].wait_for(marker)
     assert listeners["store_models"].wait_for(genuine)
     assert listeners["recovery_models"].wait_for(genuine)
-    assert forged not in listeners["store_models"].keys()
-    assert forged not in listeners["recovery_models"].keys()
+    assert forged not in listeners["store_models"].keys()  # noqa: SIM118 (the listener records keys; it is no dict)
+    assert forged not in listeners["recovery_models"].keys()  # noqa: SIM118 (the listener records keys; it is no dict)
 
 
 def test_nobody_can_delete_a_demo(layout, listeners):
@@ -194,10 +197,13 @@ BAD_CONFIGS = {
     "no credentials": lambda c: c["transport"].pop("auth"),
     "wrong password": lambda c: c["transport"]["auth"]["usrpwd"].update(password="not-the-password"),
     "no CA certificate": lambda c: c["transport"]["link"]["tls"].pop("root_ca_certificate"),
-    "no client certificate": lambda c: [c["transport"]["link"]["tls"].pop(k) for k in
-                                        ("connect_certificate", "connect_private_key", "enable_mtls")],
-    "plain tcp": lambda c: (c["transport"]["link"].pop("protocols"),
-                            c["connect"].update(endpoints=[c["connect"]["endpoints"][0].replace("tls/", "tcp/")])),
+    "no client certificate": lambda c: [
+        c["transport"]["link"]["tls"].pop(k) for k in ("connect_certificate", "connect_private_key", "enable_mtls")
+    ],
+    "plain tcp": lambda c: (
+        c["transport"]["link"].pop("protocols"),
+        c["connect"].update(endpoints=[c["connect"]["endpoints"][0].replace("tls/", "tcp/")]),
+    ),
 }
 
 
@@ -224,8 +230,8 @@ def test_the_cell_password_does_not_work_with_another_certificate(layout, listen
     subject: neither the cell's nor the learner's rights apply."""
     password = (layout["cert_dir"] / "learner.password").read_text().strip()
     session = client_session_with(
-        layout, tmp_path, "cell",
-        lambda c: c["transport"]["auth"]["usrpwd"].update(user="learner", password=password))
+        layout, tmp_path, "cell", lambda c: c["transport"]["auth"]["usrpwd"].update(user="learner", password=password)
+    )
     try:
         demo, model = f"{ROOT}/demos/pick/mixed-identity", f"{ROOT}/skills/mixed/model"
         session.put(demo, b"demo")
@@ -236,8 +242,8 @@ def test_the_cell_password_does_not_work_with_another_certificate(layout, listen
     marker = f"{ROOT}/demos/pick/after-mixed-identity"
     layout["sessions"]["cell"].put(marker, b"demo")
     assert listeners["store_demos"].wait_for(marker)
-    assert demo not in listeners["store_demos"].keys()
-    assert model not in listeners["store_models"].keys()
+    assert demo not in listeners["store_demos"].keys()  # noqa: SIM118 (the listener records keys; it is no dict)
+    assert model not in listeners["store_models"].keys()  # noqa: SIM118 (the listener records keys; it is no dict)
 
 
 def test_the_cell_cannot_impersonate_the_recovery_service(layout, listeners):
@@ -297,8 +303,10 @@ def ingest(layout, listeners):
         query.reply(query.key_expr, b"ack")
 
     store = layout["sessions"]["store"]
-    queryables = [store.declare_queryable(KEYS.demo_ingest(), store_ingest),
-                  store.declare_queryable(KEYS.model_ingest(), store_ingest)]
+    queryables = [
+        store.declare_queryable(KEYS.demo_ingest(), store_ingest),
+        store.declare_queryable(KEYS.model_ingest(), store_ingest),
+    ]
     # Wait until the router routes the cell's allowed write to them.
     probe = KEYS.demo_ingest("warmup", "0")
     deadline = time.monotonic() + ARRIVE_S
@@ -325,8 +333,9 @@ WRITE_QUERIES = [
 ]
 
 
-@pytest.mark.parametrize("writer, key, reaches", WRITE_QUERIES,
-                         ids=[f"{w}-{k.removeprefix(ROOT + '/')}" for w, k, _ in WRITE_QUERIES])
+@pytest.mark.parametrize(
+    "writer, key, reaches", WRITE_QUERIES, ids=[f"{w}-{k.removeprefix(ROOT + '/')}" for w, k, _ in WRITE_QUERIES]
+)
 def test_only_the_cell_writes_demos_and_only_the_learner_writes_models(layout, ingest, writer, key, reaches):
     before = len(ingest)
     replies = list(layout["sessions"][writer].get(key, payload=b"write", timeout=ARRIVE_S if reaches else QUIET_S))
@@ -357,8 +366,13 @@ def test_access_control_references_are_consistent_and_default_deny():
 
 def sent_by(identity: str) -> set[tuple[str, str]]:
     """(message, relative key) pairs ``identity`` may send to the router."""
-    return {(message, key) for grant in security.grants()[identity] if grant.flow == security.INGRESS
-            for message in grant.messages for key in grant.keys}
+    return {
+        (message, key)
+        for grant in security.grants()[identity]
+        if grant.flow == security.INGRESS
+        for message in grant.messages
+        for key in grant.keys
+    }
 
 
 def test_only_the_cell_may_write_demos_and_only_the_learner_models():

@@ -1,4 +1,5 @@
 """The three services over real Zenoh on loopback: import RAIL demos, train, recover, bad input, restarts."""
+
 from __future__ import annotations
 
 import json
@@ -10,16 +11,24 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lfd.skill import METHODS, learn_skill, plan
-from schemas import (Demonstration, ErrorReply, RecoveryPath, RecoveryRequest, StoreAck, TrainReply, TrainRequest,
-                     ViaPoint)
-from schemas import limits
-from services.client import RobocellClient
-from services.convert import demo_of, skill_of
-from lfd.errors import ServiceError, ServiceUnavailableError
-from services.learner import LearnerService
-from services.zenoh_session import zenoh_config
-from tests.conftest import RAIL_SKILL, client_session, running_stack, synthetic_demonstration
+from robocell.lfd.skill import METHODS, learn_skill, plan
+from robocell.schemas import (
+    Demonstration,
+    ErrorReply,
+    RecoveryPath,
+    RecoveryRequest,
+    StoreAck,
+    TrainReply,
+    TrainRequest,
+    ViaPoint,
+    limits,
+)
+from robocell.schemas.errors import ServiceError, ServiceUnavailableError
+from robocell.services.client import RobocellClient
+from robocell.services.convert import demo_of, skill_of
+from robocell.services.learner import LearnerService
+from robocell.services.zenoh_session import zenoh_config
+from tests.helpers import RAIL_SKILL, client_session, running_stack, synthetic_demonstration
 
 
 def wait_until(predicate, timeout: float = 10.0, interval: float = 0.05):
@@ -56,7 +65,9 @@ def via_request(client, method="mpgpr", n_via=3, offset=0.02, **extra) -> tuple[
 
 
 def raw_query(session: zenoh.Session, key: str, payload: bytes | None) -> list[tuple[bool, bytes]]:
-    return [(r.ok is not None, (r.ok or r.err).payload.to_bytes()) for r in session.get(key, payload=payload, timeout=10)]
+    return [
+        (r.ok is not None, (r.ok or r.err).payload.to_bytes()) for r in session.get(key, payload=payload, timeout=10)
+    ]
 
 
 # -- the main path ----------------------------------------------------------------------------------
@@ -88,8 +99,9 @@ def test_recovery_with_query_times_covariances_and_pinned_version(trained):
     request, _ = via_request(client, n_via=2)
     cov = [np.eye(3) * 1e-4, np.eye(3) * 1e-6]
     via = [ViaPoint(t=v.t, position=v.position, covariance=c) for v, c in zip(request.via_points, cov)]
-    request = RecoveryRequest(skill=RAIL_SKILL, query_times=[0.0, 1.0, 2.0], via_points=via, model_version=1,
-                              request_id="abc")
+    request = RecoveryRequest(
+        skill=RAIL_SKILL, query_times=[0.0, 1.0, 2.0], via_points=via, model_version=1, request_id="abc"
+    )
     path = client.recover(request)
     assert path.times == [0.0, 1.0, 2.0] and path.request_id == "abc"
     assert np.all(np.linalg.eigvalsh(path.covariance_array()) > -1e-12)
@@ -100,15 +112,31 @@ BAD_RECOVERY = [
     (b'{"schema_version": 2, "skill": "reaching"}', "schema_version", "schema_version"),
     (b'{"skill": "no-such-skill"}', "not_found", "skill"),
     (b'{"skill": "reaching", "model_version": 42}', "not_found", "version"),
-    (b'{"skill": "reaching", "via_points": [{"t": 1.0, "position": [0.5, NaN, 0.3]}]}', "invalid_input",
-     "via_points[0].position[1]"),
-    (b'{"skill": "reaching", "via_points": [{"t": 99.0, "position": [0.5, 0.1, 0.3]}]}', "invalid_via_point",
-     "via_points[0].t"),
-    (b'{"skill": "reaching", "via_points": [{"t": 1.0, "position": [0.5, 0.1]}]}', "invalid_via_point",
-     "via_points[0].position"),
-    (json.dumps({"skill": "reaching", "via_points": [{"t": 0.01 * i, "position": [0, 0, 0]}
-                                                     for i in range(limits.MAX_VIA_POINTS + 1)]}).encode(),
-     "invalid_input", "via_points"),
+    (
+        b'{"skill": "reaching", "via_points": [{"t": 1.0, "position": [0.5, NaN, 0.3]}]}',
+        "invalid_input",
+        "via_points[0].position[1]",
+    ),
+    (
+        b'{"skill": "reaching", "via_points": [{"t": 99.0, "position": [0.5, 0.1, 0.3]}]}',
+        "invalid_via_point",
+        "via_points[0].t",
+    ),
+    (
+        b'{"skill": "reaching", "via_points": [{"t": 1.0, "position": [0.5, 0.1]}]}',
+        "invalid_via_point",
+        "via_points[0].position",
+    ),
+    (
+        json.dumps(
+            {
+                "skill": "reaching",
+                "via_points": [{"t": 0.01 * i, "position": [0, 0, 0]} for i in range(limits.MAX_VIA_POINTS + 1)],
+            }
+        ).encode(),
+        "invalid_input",
+        "via_points",
+    ),
     (b'{"skill": "reaching", "pad": "' + b"x" * (limits.MAX_REQUEST_BYTES + 10) + b'"}', "too_large", "payload"),
     (None, "malformed_json", "payload"),
 ]
@@ -138,12 +166,22 @@ def test_bad_store_and_learner_input(trained, rail_demos):
     # A demonstration sent on another demo's key.
     replies = raw_query(client.session, client.keys.demo_ingest(RAIL_SKILL, "other"), stored.to_payload())
     assert ErrorReply.from_payload(replies[0][1]).field == "demo_id"
-    assert ErrorReply.from_payload(raw_query(client.session, client.keys.model_ingest("other"),
-                                             client.get_model(RAIL_SKILL).to_payload())[0][1]).field == "skill"
+    assert (
+        ErrorReply.from_payload(
+            raw_query(client.session, client.keys.model_ingest("other"), client.get_model(RAIL_SKILL).to_payload())[0][
+                1
+            ]
+        ).field
+        == "skill"
+    )
     # Writes go to the ingest keys only: a read key refuses a payload, an ingest key wants one.
-    for key in (client.keys.demo(RAIL_SKILL, "written-on-the-read-key"), client.keys.demos(RAIL_SKILL),
-                client.keys.model(RAIL_SKILL), client.keys.demo_ingest(RAIL_SKILL, "empty"),
-                client.keys.model_ingest(RAIL_SKILL)):
+    for key in (
+        client.keys.demo(RAIL_SKILL, "written-on-the-read-key"),
+        client.keys.demos(RAIL_SKILL),
+        client.keys.model(RAIL_SKILL),
+        client.keys.demo_ingest(RAIL_SKILL, "empty"),
+        client.keys.model_ingest(RAIL_SKILL),
+    ):
         payload = stored.to_payload() if "ingest" not in key else None
         replies = raw_query(client.session, key, payload)
         assert len(replies) == 1 and not replies[0][0], key
@@ -169,20 +207,32 @@ def test_bad_store_and_learner_input(trained, rail_demos):
 
 junk = st.one_of(
     st.binary(max_size=300),
-    st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-                 lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
-                 max_leaves=15).map(lambda v: json.dumps(v).encode()),
-    st.fixed_dictionaries({"skill": st.sampled_from(["reaching", "x"]),
-                           "via_points": st.lists(st.fixed_dictionaries(
-                               {"t": st.floats(), "position": st.lists(st.floats(), max_size=4)}), max_size=4),
-                           "method": st.sampled_from(["mpgpr", "promp", "kmp", "gmr", "bad"])})
-    .map(lambda v: json.dumps(v).encode()),
+    st.recursive(
+        st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+        lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+        max_leaves=15,
+    ).map(lambda v: json.dumps(v).encode()),
+    st.fixed_dictionaries(
+        {
+            "skill": st.sampled_from(["reaching", "x"]),
+            "via_points": st.lists(
+                st.fixed_dictionaries({"t": st.floats(), "position": st.lists(st.floats(), max_size=4)}), max_size=4
+            ),
+            "method": st.sampled_from(["mpgpr", "promp", "kmp", "gmr", "bad"]),
+        }
+    ).map(lambda v: json.dumps(v).encode()),
 )
 
 
 #: What a generated payload may be answered with on each target; None: a read key, which refuses any payload.
-JUNK_REPLY = {"recovery": RecoveryPath, "demo": None, "model": None, "demo_ingest": StoreAck, "model_ingest": StoreAck,
-              "train": TrainReply}
+JUNK_REPLY = {
+    "recovery": RecoveryPath,
+    "demo": None,
+    "model": None,
+    "demo_ingest": StoreAck,
+    "model_ingest": StoreAck,
+    "train": TrainReply,
+}
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -190,9 +240,14 @@ JUNK_REPLY = {"recovery": RecoveryPath, "demo": None, "model": None, "demo_inges
 def test_generated_payloads_get_a_reply_and_leave_the_services_alive(trained, payload, target):
     _stack, client, _reply = trained
     keys = client.keys
-    key = {"recovery": keys.recovery, "demo": keys.demo("fuzz", "d1"), "model": keys.model("fuzz"),
-           "demo_ingest": keys.demo_ingest("fuzz", "d1"), "model_ingest": keys.model_ingest("fuzz"),
-           "train": keys.train}[target]
+    key = {
+        "recovery": keys.recovery,
+        "demo": keys.demo("fuzz", "d1"),
+        "model": keys.model("fuzz"),
+        "demo_ingest": keys.demo_ingest("fuzz", "d1"),
+        "model_ingest": keys.model_ingest("fuzz"),
+        "train": keys.train,
+    }[target]
     replies = raw_query(client.session, key, payload)
     assert len(replies) == 1
     ok, data = replies[0]
@@ -275,8 +330,10 @@ def test_a_service_that_does_not_answer_in_time_is_unavailable(router):
     held = []
     with client_session(endpoint) as stuck, client_session(endpoint) as session:
         client = RobocellClient(session, timeout=0.3)
-        queryables = [stuck.declare_queryable(key, held.append)  # keeps each query, never replies
-                      for key in (client.keys.recovery, client.keys.all_demos)]
+        queryables = [
+            stuck.declare_queryable(key, held.append)  # keeps each query, never replies
+            for key in (client.keys.recovery, client.keys.all_demos)
+        ]
         try:
             # Until the router knows the queryables a get ends at once with no reply at all.
             for key in (client.keys.recovery, client.keys.demos("pick")):

@@ -1,4 +1,5 @@
 """Metrics on hand-computed cases, plus the shared input checks."""
+
 from __future__ import annotations
 
 import math
@@ -8,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lfd.errors import InputError
-from lfd.checks import checked_array
-from lfd.metrics import (
+from robocell.lfd.checks import checked_array
+from robocell.lfd.errors import InputError
+from robocell.lfd.metrics import (
     band_deviation,
     integrated_squared_jerk,
     mean_squared_jerk,

@@ -7,17 +7,18 @@ read key.
 the skill store, learner and recovery service as subprocesses, each with its own identity's config
 (certificate + password); the cell is a RobocellClient on the cell identity.
 """
+
 from __future__ import annotations
 
 import pytest
 import zenoh
 
-from schemas import ErrorReply, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
-from services.client import RobocellClient
-from lfd.errors import ServiceUnavailableError
-from services.launcher import SECURE_IDENTITY, start_stack
-from services.zenoh_session import zenoh_config
-from tests.conftest import synthetic_demonstration
+from robocell.schemas import ErrorReply, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
+from robocell.schemas.errors import ServiceUnavailableError
+from robocell.services.client import RobocellClient
+from robocell.services.launcher import SECURE_IDENTITY, start_stack
+from robocell.services.zenoh_session import zenoh_config
+from tests.helpers import synthetic_demonstration
 
 SKILL = "pick"
 
@@ -30,9 +31,13 @@ def stack(tmp_path_factory):
         try:
             for identity in ("cell", "learner", "recovery"):
                 sessions[identity] = zenoh.open(running.client_config(identity))
-            yield {"stack": running, "cell": RobocellClient(sessions["cell"], timeout=5.0), "sessions": sessions,
-                   "learner_client": RobocellClient(sessions["learner"], timeout=5.0),
-                   "recovery_client": RobocellClient(sessions["recovery"], timeout=5.0)}
+            yield {
+                "stack": running,
+                "cell": RobocellClient(sessions["cell"], timeout=5.0),
+                "sessions": sessions,
+                "learner_client": RobocellClient(sessions["learner"], timeout=5.0),
+                "recovery_client": RobocellClient(sessions["recovery"], timeout=5.0),
+            }
         finally:
             for session in sessions.values():
                 session.close()
@@ -58,11 +63,11 @@ def test_demos_training_and_recovery_work_through_the_access_control(stack):
     acks = [cell.put_demo(demo) for demo in demos]
     assert [ack.demo_id for ack in acks] == [demo.demo_id for demo in demos]
     assert [summary.demo_id for summary in cell.list_demos(SKILL)] == [demo.demo_id for demo in demos]
-    reply = cell.train(TrainRequest(skill=SKILL, n_components=2, n_points=20, fit_hyperparameters=False),
-                       timeout=120.0)
+    reply = cell.train(TrainRequest(skill=SKILL, n_components=2, n_points=20, fit_hyperparameters=False), timeout=120.0)
     assert reply.version == 1
-    path = cell.recover(RecoveryRequest(skill=SKILL, n_points=20,
-                                        via_points=[ViaPoint(t=1.0, position=[0.2, 0.25, 0.22])]))
+    path = cell.recover(
+        RecoveryRequest(skill=SKILL, n_points=20, via_points=[ViaPoint(t=1.0, position=[0.2, 0.25, 0.22])])
+    )
     assert path.model_version == 1 and len(path.mean) == 20
 
 
@@ -119,6 +124,7 @@ def test_the_recovery_service_cannot_store_a_model_by_any_path(stack):
     assert learner_client.model_versions(SKILL) == versions_before
     assert recovery_client.get_model(SKILL) == genuine
     # The recovery service itself (which subscribes to models) still plans with the genuine version.
-    path = cell.recover(RecoveryRequest(skill=SKILL, n_points=20,
-                                        via_points=[ViaPoint(t=1.0, position=[0.2, 0.25, 0.22])]))
+    path = cell.recover(
+        RecoveryRequest(skill=SKILL, n_points=20, via_points=[ViaPoint(t=1.0, position=[0.2, 0.25, 0.22])])
+    )
     assert path.model_version == genuine.version

@@ -5,6 +5,7 @@ back what it wrote: the JSON report, the MCAP log of the run (with the mcap read
 skill store's demonstration files. External: the command joins a stack the test starts (--connect, and
 --zenoh-config with the cell identity under TLS and access control).
 """
+
 from __future__ import annotations
 
 import json
@@ -13,11 +14,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from cell_sim import runlog
+from robocell.cell_sim import runlog
 from robocell.cli import main
-from schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest
-from services.launcher import start_stack
-from services.zenoh_session import free_tcp_port, loopback_endpoint, open_router
+from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest
+from robocell.services.launcher import start_stack
+from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, open_router
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
 """The skill store's files: MCAP demonstrations, JSON model versions, durable writes, crash leftovers."""
+
 from __future__ import annotations
 
 import json
@@ -6,18 +7,28 @@ import json
 import pytest
 from mcap.reader import make_reader
 
-from schemas import Demonstration, SkillModel
-from lfd.errors import ConflictError, NotFoundError
-from services.mcap_files import DEMO_TOPIC, SAMPLE_TOPIC, read_demo_mcap
-from services.storage import SkillRepository, demo_bytes, model_file_name
-from tests.conftest import synthetic_demonstration
+from robocell.schemas import Demonstration, SkillModel
+from robocell.schemas.errors import ConflictError, NotFoundError
+from robocell.services.mcap_files import DEMO_TOPIC, SAMPLE_TOPIC, read_demo_mcap
+from robocell.services.storage import SkillRepository, demo_bytes, model_file_name
+from tests.helpers import synthetic_demonstration
 
 
 def model_record(version: int, skill: str = "pick", lengthscale: float = 0.1) -> SkillModel:
-    return SkillModel(skill=skill, version=version, created_unix=1.0, demo_ids=["d0000", "d0001"], n_components=1,
-                      dim=3, kernels=["se"], lengthscales=[lengthscale], noise=[1e-6] * 3, time_range=(0.0, 2.0),
-                      n_points=100, parameters={"duration": 2.0, "kernels": ["se"], "lengthscales": [lengthscale],
-                                                "noise": [1e-6] * 3})
+    return SkillModel(
+        skill=skill,
+        version=version,
+        created_unix=1.0,
+        demo_ids=["d0000", "d0001"],
+        n_components=1,
+        dim=3,
+        kernels=["se"],
+        lengthscales=[lengthscale],
+        noise=[1e-6] * 3,
+        time_range=(0.0, 2.0),
+        n_points=100,
+        parameters={"duration": 2.0, "kernels": ["se"], "lengthscales": [lengthscale], "noise": [1e-6] * 3},
+    )
 
 
 def test_demo_file_is_an_mcap_with_json_schema_channels(tmp_path):

@@ -1,0 +1,61 @@
+"""Errors of the wire and the store: what only services and their clients mean.
+
+The math raises the errors of robocell.lfd.errors; these extend the same hierarchy (every one is a
+RobocellError carrying ``.code``, ``.field`` and ``.value``), so a service turns any of them into an
+ErrorReply the same way.
+"""
+
+from __future__ import annotations
+
+from robocell.lfd.errors import InputError, RobocellError
+
+
+class NotFoundError(InputError):
+    """An unknown skill, demonstration or model version."""
+
+    code = "not_found"
+
+
+class ConflictError(InputError):
+    """An attempt to overwrite a stored demonstration or model version with different content."""
+
+    code = "conflict"
+
+
+class LimitExceededError(InputError):
+    """A store-wide bound of schemas.limits is reached (e.g. demonstrations per skill)."""
+
+    code = "limit_exceeded"
+
+
+class PayloadTooLargeError(InputError):
+    """A payload is larger than the bound for its kind (schemas.limits)."""
+
+    code = "too_large"
+
+
+class MalformedPayloadError(InputError):
+    """A payload is not UTF-8 JSON at all."""
+
+    code = "malformed_json"
+
+
+class SchemaVersionError(InputError):
+    """A message carries a schema version this build does not speak."""
+
+    code = "schema_version"
+
+
+class ServiceError(RobocellError):
+    """A service answered with an ErrorReply; ``.reply`` holds it, ``.code`` is its code."""
+
+    def __init__(self, reply):
+        super().__init__(reply.message, field=reply.field, value=reply.value)
+        self.reply = reply
+        self.code = reply.code
+
+
+class ServiceUnavailableError(RobocellError):
+    """No service answered within the timeout."""
+
+    code = "unavailable"

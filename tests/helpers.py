@@ -1,0 +1,58 @@
+"""Helpers shared by the test packages: real Zenoh sessions and stacks on loopback, demonstrations.
+
+Fixtures built on these live in the conftest of the package that uses them (``tests/services/conftest.py``
+for the Zenoh ones).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from robocell.data import RAIL_P01_DIR
+from robocell.schemas import Demonstration
+from robocell.services.client import RobocellClient
+from robocell.services.importer import demonstrations_from_path
+from robocell.services.launcher import start_stack
+from robocell.services.zenoh_session import open_session, zenoh_config
+
+RAIL_SKILL = "reaching"
+
+
+def rail_demonstrations(skill: str = RAIL_SKILL, limit: int = 5) -> list[Demonstration]:
+    """The first ``limit`` vendored RAIL participant-1 demonstrations of a task, as messages."""
+    return demonstrations_from_path(RAIL_P01_DIR / skill, skill)[:limit]
+
+
+@contextlib.contextmanager
+def client_session(endpoint: str):
+    """A client-mode Zenoh session connected to ``endpoint``."""
+    session = open_session(zenoh_config(connect=[endpoint]))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+@contextlib.contextmanager
+def running_stack(data_dir: Path, **options):
+    """start_stack plus an open client session: yields (stack, RobocellClient)."""
+    with start_stack(data_dir, **options) as stack:
+        session = zenoh.open(stack.client_config())
+        try:
+            yield stack, RobocellClient(session, stack.cell, timeout=10.0)
+        finally:
+            session.close()
+
+
+def synthetic_demonstration(index: int, skill: str = "pick", n: int = 40) -> Demonstration:
+    """A smooth 3-D reach with an index-dependent detour and seeded noise (no data files)."""
+    rng = np.random.default_rng(index)
+    t = np.linspace(0.0, 2.0 + 0.1 * index, n)
+    s = t / t[-1]
+    positions = np.stack([0.4 * s, 0.1 * np.sin(np.pi * s) * (1 + 0.1 * index), 0.2 + 0.05 * s], axis=1)
+    positions += rng.normal(0.0, 1e-3, positions.shape)
+    return Demonstration(skill=skill, demo_id=f"d{index:04d}", times=t, positions=positions, source="test")
