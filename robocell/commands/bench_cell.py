@@ -31,7 +31,7 @@ def register_bench(bench_sub) -> None:
 
 
 def run(args) -> int:
-    from robocell.cell_sim.bench import BENCH_METHODS, DEFAULT_SEED_START, run_bench
+    from robocell.bench.cell import BENCH_METHODS, DEFAULT_SEED_START, run_bench
     from robocell.lfd.errors import InputError
 
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())

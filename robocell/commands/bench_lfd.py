@@ -33,7 +33,7 @@ def register_bench(sub) -> None:
 
 
 def run_table1(args) -> int:
-    from robocell.lfd.bench import PAPER_TABLE1, table1
+    from robocell.bench.paper import PAPER_TABLE1, table1
     from robocell.lfd.plots import plot_methods
     from robocell.lfd.skill import METHODS
 
@@ -98,7 +98,7 @@ def run_table1(args) -> int:
 def run_viapoints(args) -> int:
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    from robocell.lfd.bench import PAPER_MS_PER_VIA, viapoint_timing
+    from robocell.bench.paper import PAPER_MS_PER_VIA, viapoint_timing
     from robocell.lfd.skill import learn_skill
 
     skill, _ = learn_skill(load_demo_dir(args.data, limit=5), n_points=args.points)

@@ -357,7 +357,7 @@ def test_recovery_service_that_does_not_answer_leaves_the_arm_stopped(stopped, s
 
 # -- the benchmark --------------------------------------------------------------------------------------
 def test_bench_cell_on_an_unseen_scenario(skill, demos):
-    from robocell.cell_sim.bench import run_bench, trained_cell
+    from robocell.bench.cell import run_bench, trained_cell
     from robocell.commands.bench_cell import format_table
 
     result = run_bench(1, seed_start=7777, methods=("mpgpr", "gmr"), trained=trained_cell(skill, demos))

@@ -1,4 +1,4 @@
-"""Faults with the services as processes (services.faults): kill -9 the store mid-stream, kill and restart
+"""Faults with the services as processes (robocell.bench.faults): kill -9 the store mid-stream, kill and restart
 the recovery service, restart the router, kill the learner mid-training. Nothing acknowledged is lost,
 nothing partial becomes visible, everything serves again by itself. Times are printed (-s), never asserted."""
 
@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import json
 
+from robocell.bench import faults
 from robocell.cli import main
-from robocell.commands import bench_reliability
-from robocell.services import faults
+from robocell.commands import bench_faults
 
 N_DEMOS = 1000
 
@@ -60,7 +60,7 @@ def test_killing_the_learner_mid_training_leaves_no_partial_model(tmp_path):
 
 
 def test_bench_faults_names_every_scenario():
-    assert tuple(faults.SCENARIOS) == bench_reliability.SCENARIO_NAMES
+    assert tuple(faults.SCENARIOS) == bench_faults.SCENARIO_NAMES
 
 
 def test_bench_faults_prints_a_table_and_writes_json(tmp_path, capsys):

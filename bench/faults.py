@@ -1,4 +1,4 @@
-"""Fault scenarios against the embedded cell with its services as processes (issue 5, "Faults").
+"""Fault scenarios against the embedded cell with its services as processes.
 
 Each scenario starts its own stack (``services.launcher.start_stack``) under a data directory, does
 real harm to it (kill -9 a service, close the router) and returns a dict of measured figures:
@@ -9,7 +9,7 @@ real harm to it (kill -9 a service, close the router) and returns a dict of meas
 - ``seconds_to_serve_again``: from the restart (new process spawned, or router reopened) until the
   first request is answered; a service's process start (Python imports) is included.
 
-Nothing here asserts: ``tests/services/test_services_faults.py`` checks the figures, ``robocell bench faults``
+Nothing here asserts: ``tests/bench/test_faults.py`` checks the figures, ``robocell bench faults``
 prints them. Only liveness has bounds (a service that never answers again raises
 ServiceUnavailableError after a generous timeout).
 """

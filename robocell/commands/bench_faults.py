@@ -1,4 +1,4 @@
-"""`robocell bench faults`: the fault scenarios of services.faults, as a table of measured figures.
+"""`robocell bench faults`: the fault scenarios of robocell.bench.faults, as a table of measured figures.
 
 Each scenario runs on a fresh embedded cell (services as processes) in a temporary directory: kill -9
 the skill store during a stream of acknowledged demonstrations, kill and restart the recovery
@@ -15,9 +15,9 @@ from pathlib import Path
 
 from robocell.commands.output import write_json
 
-#: Target of issue 5, printed beside the figure (never asserted): the recovery service serves again within 2 s.
+#: Target printed beside the figure (never asserted): the recovery service serves again within 2 s.
 RECOVERY_SERVE_AGAIN_TARGET_S = 2.0
-#: The names of services.faults.SCENARIOS, in its order (a test keeps them equal). Importing services.faults
+#: The names of bench.faults.SCENARIOS, in its order (a test keeps them equal). Importing bench.faults
 #: to build the parser would load lfd and scipy for every `robocell` command and service process (~0.3 s).
 SCENARIO_NAMES = ("store_kill_during_stream", "recovery_restart", "router_restart", "learner_kill_mid_training")
 
@@ -42,8 +42,8 @@ def register_bench(sub) -> None:
 
 
 def run(args) -> int:
+    from robocell.bench.faults import SCENARIOS
     from robocell.lfd.errors import InputError, RobocellError
-    from robocell.services.faults import SCENARIOS
 
     if args.demos < 1:
         raise InputError(f"--demos must be at least 1, got {args.demos}", field="--demos", value=args.demos)

@@ -1,4 +1,4 @@
-"""The paper's benchmark protocols as functions returning plain dicts (printing lives in the CLI).
+"""The paper's benchmark protocols as functions returning plain dicts (printing lives in robocell.commands.bench_lfd).
 
 - :func:`table1`: RMSE and variability of MP-GPR, ProMP, KMP and GMR on every task folder of a data set.
 - :func:`viapoint_timing`: milliseconds per added via-point, MP-GPR incremental vs refit vs faithful KMP.

@@ -1,0 +1,302 @@
+"""Recovery latency and load over real loopback Zenoh: the harness behind `robocell bench latency` and
+`robocell bench load`.
+
+The embedded router runs in the benchmark process, the three services as their own processes
+(`robocell serve`), and every client in a process of its own, so that no Python GIL is shared between
+a client and a service. Beside the recovery figures stands the raw Zenoh round trip of an empty query
+to an echo queryable in another process: what the transport alone costs.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+#: Targets printed beside the figures, never asserted.
+TARGETS = {"p50_ms_1_client": 2.0, "p99_ms_1_client": 10.0, "qps_4_clients": 500.0}
+ECHO_KEY = "robocell/bench/echo"
+SKILL = "reaching"
+
+
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+# -- pieces run in child processes --------------------------------------------------------------------
+def _echo_server(endpoint: str, ready, stop) -> None:
+    import zenoh
+
+    from robocell.services.zenoh_session import zenoh_config
+
+    session = zenoh.open(zenoh_config(connect=[endpoint]))
+
+    def reply(query):
+        with query:
+            query.reply(query.key_expr, b"")
+
+    queryable = session.declare_queryable(ECHO_KEY, reply)
+    ready.set()
+    stop.wait()
+    queryable.undeclare()
+    session.close()
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One measured run: ``kind`` "echo" or "recovery", cycling through ``payloads``, for ``n_requests``
+    queries per client or for ``seconds``."""
+
+    kind: str
+    payloads: tuple[bytes | None, ...]
+    n_requests: int | None = None
+    seconds: float | None = None
+
+
+def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], int, float, float]:
+    from robocell.schemas import RecoveryPath
+
+    key = ECHO_KEY if phase.kind == "echo" else keys.recovery
+    latencies, plan_ms, errors = [], [], 0
+    first = time.perf_counter()
+    stop_at = None if phase.seconds is None else first + phase.seconds
+    i = 0
+    while (phase.n_requests is not None and i < phase.n_requests) or (
+        stop_at is not None and time.perf_counter() < stop_at
+    ):
+        started = time.perf_counter()
+        replies = list(session.get(key, payload=phase.payloads[i % len(phase.payloads)], timeout=10))
+        if phase.kind == "recovery":  # a real client decodes and validates the path
+            if len(replies) != 1 or replies[0].ok is None:
+                errors += 1
+            else:
+                plan_ms.append(RecoveryPath.from_payload(replies[0].ok.payload.to_bytes()).compute_time_ms)
+        elif len(replies) != 1:
+            errors += 1
+        latencies.append(time.perf_counter() - started)
+        i += 1
+    return latencies, plan_ms, errors, first, time.perf_counter()
+
+
+def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out) -> None:
+    """One client process: for each phase, warm up, report ready, wait for the common start, measure,
+    put (latencies s, server plan times ms, errors, t_first, t_last) on ``out``."""
+    import zenoh
+
+    from robocell.services.zenoh_session import Keys, zenoh_config
+
+    session = zenoh.open(zenoh_config(connect=[endpoint]))
+    keys = Keys()
+    for phase, start in zip(phases, starts):
+        _run_phase(session, keys, Phase(phase.kind, phase.payloads, n_requests=20))  # warm up routes, caches
+        ready.put(True)
+        start.wait()
+        out.put(_run_phase(session, keys, phase))
+    session.close()
+
+
+class ClientProcesses:
+    """``n_clients`` client processes that run the given phases together; ``next_phase()`` runs one and
+    returns its figures (the caller may measure the services between phases)."""
+
+    def __init__(self, endpoint: str, n_clients: int, phases: list[Phase]):
+        context = multiprocessing.get_context("spawn")
+        self.n_clients = n_clients
+        self._ready, self._out = context.Queue(), context.Queue()
+        self._starts = [context.Event() for _ in phases]
+        self._phase = 0
+        self._workers = [
+            context.Process(target=_client_worker, args=(endpoint, phases, self._ready, self._starts, self._out))
+            for _ in range(n_clients)
+        ]
+        for worker in self._workers:
+            worker.start()
+
+    def next_phase(self) -> dict:
+        for _ in self._workers:  # all clients start together, after their warm-up
+            self._ready.get(timeout=120)
+        self._starts[self._phase].set()
+        self._phase += 1
+        results = [self._out.get(timeout=900) for _ in self._workers]
+        if self._phase == len(self._starts):
+            for worker in self._workers:
+                worker.join(30)
+        return summarize(results, self.n_clients)
+
+
+def summarize(results: list, n_clients: int) -> dict:
+    latencies = np.concatenate([np.asarray(r[0]) for r in results]) * 1e3
+    plan_ms = np.concatenate([np.asarray(r[1]) for r in results])
+    wall = max(r[4] for r in results) - min(r[3] for r in results)
+    figures = {
+        "clients": n_clients,
+        "requests": int(latencies.size),
+        "errors": int(sum(r[2] for r in results)),
+        "p50_ms": float(np.percentile(latencies, 50)),
+        "p99_ms": float(np.percentile(latencies, 99)),
+        "mean_ms": float(latencies.mean()),
+        "qps": float(latencies.size / wall),
+        "seconds": float(wall),
+    }
+    if plan_ms.size:
+        figures["server_plan_p50_ms"] = float(np.percentile(plan_ms, 50))
+    return figures
+
+
+def bench_request(client, n_via: int, n_points: int, method: str, offset: float = 0.01):
+    """A RecoveryRequest with ``n_via`` via-points ``offset`` m off the prior mean, on an ``n_points`` grid."""
+    from robocell.lfd.skill import plan
+    from robocell.schemas import RecoveryRequest, ViaPoint
+    from robocell.services.convert import skill_of
+
+    model = client.get_model(SKILL)
+    grid = np.linspace(*model.time_range, n_points)
+    prior = plan(skill_of(model), "gmr", grid).mean
+    index = np.linspace(0.05 * (n_points - 1), 0.95 * (n_points - 1), n_via).astype(int)
+    via = [ViaPoint(t=grid[i], position=prior[i] + offset) for i in index]
+    return RecoveryRequest(skill=SKILL, via_points=via, n_points=n_points, method=method)
+
+
+def prepared_stack(data_dir: Path, progress: Callable[[str], None] = _stderr):
+    """An embedded stack (services as processes) with the RAIL 'reaching' demos imported and trained.
+
+    The caller closes the session and stops the stack; when preparing fails, both are done here.
+    """
+    import zenoh
+
+    from robocell.data import RAIL_P01_DIR
+    from robocell.schemas import TrainRequest
+    from robocell.services.client import RobocellClient
+    from robocell.services.importer import demonstrations_from_path
+    from robocell.services.launcher import launch_stack
+
+    progress("starting the router and the three services ...")
+    stack = launch_stack(data_dir)
+    session = None
+    try:
+        session = zenoh.open(stack.client_config())
+        client = RobocellClient(session)
+        demos = demonstrations_from_path(RAIL_P01_DIR / SKILL, SKILL)[:5]
+        for demo in demos:
+            client.put_demo(demo)
+        progress(f"imported {len(demos)} RAIL demos; training {SKILL} ...")
+        client.train(TrainRequest(skill=SKILL))
+    except BaseException:  # the service processes must not outlive a failed benchmark
+        if session is not None:
+            session.close()
+        stack.stop()
+        raise
+    return stack, session, client
+
+
+def latency(
+    n_requests: int = 1000,
+    client_counts: tuple[int, ...] = (1, 4),
+    n_via: int = 10,
+    n_points: int = 100,
+    method: str = "mpgpr",
+    progress: Callable[[str], None] = _stderr,
+) -> dict:
+    """Empty-query and RecoveryRequest round trips, ``n_requests`` per client, for each of ``client_counts``
+    concurrent client processes. Returns the figures: ``empty_query`` and ``recovery`` by client count."""
+    with tempfile.TemporaryDirectory(prefix="robocell-bench-") as tmp:
+        stack, session, client = prepared_stack(Path(tmp), progress)
+        context = multiprocessing.get_context("spawn")
+        ready, stop = context.Event(), context.Event()
+        echo = context.Process(target=_echo_server, args=(stack.endpoint, ready, stop))
+        echo.start()
+        try:
+            ready.wait(30)
+            request = bench_request(client, n_via, n_points, method)
+            payload = request.to_payload()
+            client.recover(request)  # the service caches the model
+            figures = {
+                "n_points": n_points,
+                "n_via": n_via,
+                "method": method,
+                "cpu_count": os.cpu_count(),
+                "empty_query": {},
+                "recovery": {},
+            }
+            phases = [
+                Phase("echo", (None,), n_requests=n_requests),
+                Phase("recovery", (payload,), n_requests=n_requests),
+            ]
+            for n in client_counts:
+                clients = ClientProcesses(stack.endpoint, n, phases)
+                progress(f"{n} client(s): empty query x {n_requests} each ...")
+                figures["empty_query"][str(n)] = clients.next_phase()
+                progress(f"{n} client(s): RecoveryRequest x {n_requests} each ...")
+                figures["recovery"][str(n)] = clients.next_phase()
+        finally:
+            stop.set()
+            echo.join(10)
+            session.close()
+            stack.stop()
+    return figures
+
+
+def resident_mb(stack) -> dict[str, float]:
+    """Resident memory (MB) of each service process."""
+    import psutil
+
+    return {name: psutil.Process(p.pid).memory_info().rss / 2**20 for name, p in sorted(stack.processes.items())}
+
+
+def load(
+    n_clients: int = 4,
+    seconds: float = 10.0,
+    n_via: int = 10,
+    n_points: int = 100,
+    method: str = "mpgpr",
+    progress: Callable[[str], None] = _stderr,
+) -> dict:
+    """``n_clients`` client processes send distinct RecoveryRequests for ``seconds`` twice after a warm-up.
+
+    Returns the figures of the first run, plus ``second_run`` and the services' resident memory
+    (``rss_mb``: before, after the first run, after the second), which must not keep growing.
+    """
+    with tempfile.TemporaryDirectory(prefix="robocell-load-") as tmp:
+        stack, session, client = prepared_stack(Path(tmp), progress)
+        try:
+            # Distinct requests, so that nothing but the model is reused between them.
+            payloads = tuple(
+                bench_request(client, n_via, n_points, method, offset=0.002 * (k - 8)).to_payload() for k in range(16)
+            )
+            warm_up = max(1.0, seconds / 5)
+            clients = ClientProcesses(
+                stack.endpoint,
+                n_clients,
+                [
+                    Phase("recovery", payloads, seconds=warm_up),
+                    Phase("recovery", payloads, seconds=seconds),
+                    Phase("recovery", payloads, seconds=seconds),
+                ],
+            )
+            progress(f"warm-up: {n_clients} clients for {warm_up:g} s ...")
+            clients.next_phase()
+            before = resident_mb(stack)
+            progress(f"load: {n_clients} clients for {seconds:g} s ...")
+            figures = clients.next_phase()
+            after = resident_mb(stack)
+            progress(f"again: {n_clients} clients for {seconds:g} s (memory must not keep growing) ...")
+            again = clients.next_phase()
+            after_again = resident_mb(stack)
+        finally:
+            session.close()
+            stack.stop()
+    figures.update(
+        method=method,
+        n_via=n_via,
+        n_points=n_points,
+        second_run=again,
+        rss_mb={"before": before, "after": after, "after_second_run": after_again},
+    )
+    return figures
