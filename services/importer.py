@@ -1,4 +1,5 @@
-"""Read demonstrations to import: a directory of CSV files (lfd.demos) or an MCAP file."""
+"""Read demonstrations to import: a directory of CSV files (lfd.demos), an MCAP file of robocell's, or a
+ROS bag (services.bags)."""
 
 from __future__ import annotations
 
@@ -13,13 +14,23 @@ from robocell.services.mcap_files import iter_bag, schema_name_of
 DEMO_SCHEMA = schema_name_of(Demonstration)
 
 
-def demonstrations_from_path(path: str | Path, skill: str) -> list[Demonstration]:
+def demonstrations_from_path(
+    path: str | Path, skill: str, topic: str | None = None, **bag_options
+) -> list[Demonstration]:
     """Every demonstration in ``path`` as a message of ``skill``.
 
-    A directory: its ``*.csv`` files (columns t,x,y,z[,...]), demo id = file stem. An ``.mcap`` file:
-    every robocell.Demonstration message in it (a store file or a recording), renamed to ``skill``.
+    A directory: its ``*.csv`` files (columns t,x,y,z[,...]), demo id = file stem. An ``.mcap`` file of
+    robocell's: every robocell.Demonstration message in it (a store file or a recording), renamed to
+    ``skill``. A ROS bag (rosbag2 directory, ``.mcap`` or ``.db3``, ROS 1 ``.bag``): the motion on
+    ``topic``, split as services.bags.demonstrations_from_bag does with ``bag_options``.
     """
     path = Path(path)
+    from robocell.services.bags import demonstrations_from_bag, is_ros_bag
+
+    if is_ros_bag(path):
+        if topic is None:
+            raise InputError(f"{path} is a ROS bag: give the --topic to read", field="topic", value=None)
+        return demonstrations_from_bag(path, skill, topic, **bag_options)
     if path.is_dir():
         demos = load_demo_dir(path)
         return [demonstration_of(demo, skill, source=f"csv:{Path(demo.name).name or path.name}") for demo in demos]
@@ -33,5 +44,7 @@ def demonstrations_from_path(path: str | Path, skill: str) -> list[Demonstration
             raise InputError(f"{path} holds no {DEMO_SCHEMA} message", field="path", value=str(path))
         return found
     raise InputError(
-        f"{path} is neither a directory of CSV demonstrations nor an .mcap file", field="path", value=str(path)
+        f"{path} is neither a directory of CSV demonstrations, an .mcap file nor a ROS bag",
+        field="path",
+        value=str(path),
     )

@@ -91,7 +91,7 @@ def cmd_import(args) -> int:
     from robocell.services.client import RobocellClient
     from robocell.services.importer import demonstrations_from_path
 
-    demos = demonstrations_from_path(args.path, args.skill)
+    demos = demonstrations_from_path(args.path, args.skill, **bag_options_of(args))
     duplicates = 0
     with _session(args) as session:
         client = RobocellClient(session, args.cell)
@@ -102,6 +102,20 @@ def cmd_import(args) -> int:
     note = f" ({duplicates} already stored)" if duplicates else ""
     print(f"imported {len(demos)} demonstrations of {args.skill}{note}")
     return 0
+
+
+def bag_options_of(args) -> dict:
+    """The ROS bag options of `robocell import` as keyword arguments of importer.demonstrations_from_path."""
+    if args.topic is None:
+        return {}
+    return {
+        "topic": args.topic,
+        "frames": tuple(args.frames) if args.frames else None,
+        "joints": args.joints.split(",") if args.joints else None,
+        "marker_topic": args.marker_topic,
+        "pause_s": None if args.no_split else args.pause,
+        "still_m": args.still,
+    }
 
 
 def cmd_record(args) -> int:
@@ -221,6 +235,7 @@ def plot_recovery(path, request, out: str) -> None:
 def register(sub) -> None:
     from robocell.schemas import METHOD_NAMES as methods
     from robocell.schemas import RecoveryRequest, TrainRequest
+    from robocell.services.bags import DEFAULT_PAUSE_S, DEFAULT_STILL_M
     from robocell.services.client import TRAIN_TIMEOUT_S
     from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, SERVICE_NAMES, add_zenoh_arguments
 
@@ -251,9 +266,29 @@ def register(sub) -> None:
     add_zenoh_arguments(serve)
     serve.set_defaults(func=cmd_serve)
 
-    imp = sub.add_parser("import", help="send demonstrations (CSV directory or MCAP file) to the skill store")
-    imp.add_argument("path", help="directory of t,x,y,z CSV files, or an .mcap file")
+    imp = sub.add_parser("import", help="send demonstrations (CSV directory, MCAP file or ROS bag) to the skill store")
+    imp.add_argument("path", help="directory of t,x,y,z CSV files, an .mcap file, or a ROS bag (rosbag2 or ROS 1)")
     imp.add_argument("--skill", required=True)
+    bag = imp.add_argument_group("ROS bags (extra ros2; rule in docs/ros2.md)")
+    bag.add_argument("--topic", default=None, help="the PoseStamped, TFMessage or JointState topic to read")
+    bag.add_argument("--frames", nargs=2, metavar=("PARENT", "CHILD"), help="TFMessage: the transform to follow")
+    bag.add_argument("--joints", default=None, metavar="A,B,...", help="JointState: joints, in order (default all)")
+    bag.add_argument("--marker-topic", default=None, help="split at start/stop messages (String or Bool) here")
+    bag.add_argument(
+        "--pause",
+        type=float,
+        default=DEFAULT_PAUSE_S,
+        metavar="S",
+        help=f"else split at pauses of S s ({DEFAULT_PAUSE_S:g})",
+    )
+    bag.add_argument(
+        "--still",
+        type=float,
+        default=DEFAULT_STILL_M,
+        metavar="M",
+        help=f"moving less than M is still ({DEFAULT_STILL_M:g})",
+    )
+    bag.add_argument("--no-split", action="store_true", help="the whole topic is one demonstration")
     imp.add_argument("--no-ack", action="store_true", help="plain puts, no acknowledgement")
     add_zenoh_arguments(imp)
     imp.set_defaults(func=cmd_import)
