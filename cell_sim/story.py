@@ -104,18 +104,10 @@ class InProcessLink:
 
     def train(self, request: TrainRequest) -> dict:
         from robocell.lfd.skill import learn_skill
-        from robocell.services.convert import demo_of, skill_model_of
+        from robocell.services.convert import demo_of, learn_options, skill_model_of
 
         demos = [demo_of(d) for d in self.demos if request.demo_ids is None or d.demo_id in request.demo_ids]
-        self.skill, stats = learn_skill(
-            demos,
-            n_components=request.n_components,
-            kernels=request.kernels,
-            duration=request.duration,
-            n_points=request.n_points,
-            optimise_hyperparameters=request.fit_hyperparameters,
-            seed=request.seed,
-        )
+        self.skill, stats = learn_skill(demos, **learn_options(request))
         self.model = skill_model_of(
             self.skill, stats, name=request.skill, version=1, demo_ids=[d.name for d in demos], request=request
         )

@@ -30,6 +30,16 @@ Text = Annotated[str, StringConstraints(max_length=limits.MAX_TEXT_CHARS)]
 Vector = Annotated[list[float], Field(min_length=1, max_length=limits.MAX_DIM)]
 Matrix = Annotated[list[Vector], Field(min_length=1, max_length=limits.MAX_DIM)]
 Times = list[float]
+# Input coordinates and times are bounded (schemas.limits) so that no arithmetic on them overflows.
+Coordinate = Annotated[float, Field(ge=-limits.MAX_ABS_POSITION, le=limits.MAX_ABS_POSITION)]
+Position = Annotated[list[Coordinate], Field(min_length=1, max_length=limits.MAX_DIM)]
+CovarianceEntry = Annotated[float, Field(ge=-(limits.MAX_ABS_POSITION**2), le=limits.MAX_ABS_POSITION**2)]
+Covariance = Annotated[
+    list[Annotated[list[CovarianceEntry], Field(min_length=1, max_length=limits.MAX_DIM)]],
+    Field(min_length=1, max_length=limits.MAX_DIM),
+]
+Time = Annotated[float, Field(ge=-limits.MAX_ABS_TIME_S, le=limits.MAX_ABS_TIME_S)]
+InputTimes = list[Time]
 MetadataValue = str | bool | int | float | None
 Metadata = Annotated[
     dict[Annotated[str, StringConstraints(max_length=128)], MetadataValue],

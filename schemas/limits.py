@@ -28,6 +28,14 @@ MAX_DIM = 16
 MAX_VIA_POINTS = 64
 #: Query times in one RecoveryRequest (and points in a RecoveryPath).
 MAX_QUERY_POINTS = 2_000
+#: Largest magnitude of a time (s) in a demonstration, via-point or query time: unix stamps fit, and
+#: times in nanoseconds (MCAP log times) and squared times stay finite.
+MAX_ABS_TIME_S = 1e10
+#: Longest demonstration (s): last sample time minus first.
+MAX_DEMO_DURATION_S = 86_400.0
+#: Largest magnitude of a position coordinate (m, or rad for joints) in a demonstration, via-point or
+#: anomaly; a via-point covariance entry is bounded by its square. Sums of squares over a training set stay finite.
+MAX_ABS_POSITION = 1e6
 #: GMM components of a skill.
 MAX_COMPONENTS = 32
 #: Largest model version number (versions count up from 1).

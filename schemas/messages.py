@@ -14,11 +14,15 @@ from pydantic import Field, StringConstraints, field_validator, model_validator
 from robocell.lfd.errors import InputError, RobocellError, ViaPointError, describe
 from robocell.schemas import limits
 from robocell.schemas.base import (
+    Covariance,
+    InputTimes,
     Matrix,
     Message,
     Metadata,
     Name,
+    Position,
     Text,
+    Time,
     Times,
     Vector,
     check_finite_tree,
@@ -45,8 +49,8 @@ class Demonstration(Message):
 
     skill: Name
     demo_id: Name
-    times: Annotated[Times, Field(min_length=2, max_length=limits.MAX_SAMPLES_PER_DEMO)]
-    positions: Annotated[list[Vector], Field(min_length=2, max_length=limits.MAX_SAMPLES_PER_DEMO)]
+    times: Annotated[InputTimes, Field(min_length=2, max_length=limits.MAX_SAMPLES_PER_DEMO)]
+    positions: Annotated[list[Position], Field(min_length=2, max_length=limits.MAX_SAMPLES_PER_DEMO)]
     orientations: (
         Annotated[
             list[Annotated[list[float], Field(min_length=4, max_length=4)]],
@@ -60,6 +64,13 @@ class Demonstration(Message):
     @model_validator(mode="after")
     def _shapes(self) -> Demonstration:
         check_increasing(self.times, "times")
+        span = self.times[-1] - self.times[0]
+        if span > limits.MAX_DEMO_DURATION_S:
+            raise InputError(
+                f"times span {span!r} s, longer than the limit of {limits.MAX_DEMO_DURATION_S} s",
+                field="times",
+                value=span,
+            )
         check_rows(self.positions, len(self.times), "positions")
         if self.orientations is not None:
             check_rows(self.orientations, len(self.times), "orientations", width=4)
@@ -198,9 +209,9 @@ class SkillModel(Message):
 class ViaPoint(Message):
     """A position the recovered path must pass at time t (s), optionally with a (D, D) covariance (m^2)."""
 
-    t: float
-    position: Vector
-    covariance: Matrix | None = None
+    t: Time
+    position: Position
+    covariance: Covariance | None = None
 
     @field_validator("covariance")
     @classmethod
@@ -237,7 +248,7 @@ class RecoveryRequest(Message):
 
     skill: Name
     via_points: Annotated[list[ViaPoint], Field(max_length=limits.MAX_VIA_POINTS)] = Field(default_factory=list)
-    query_times: Annotated[Times, Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)] | None = None
+    query_times: Annotated[InputTimes, Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)] | None = None
     n_points: Annotated[int, Field(ge=2, le=limits.MAX_QUERY_POINTS)] = 100
     method: Method = "mpgpr"
     model_version: Version | None = None
@@ -340,8 +351,8 @@ class AnomalyEvent(Message):
     skill: Name | None = None
     t: float = Field(ge=0.0, description="time into the skill's execution, s")
     stamp_unix: float
-    position: Vector = Field(description="end-effector position at detection, m")
-    contact_points: Annotated[list[Vector], Field(max_length=limits.MAX_CONTACT_POINTS)] = Field(default_factory=list)
+    position: Position = Field(description="end-effector position at detection, m")
+    contact_points: Annotated[list[Position], Field(max_length=limits.MAX_CONTACT_POINTS)] = Field(default_factory=list)
     message: Text = ""
     metadata: Metadata = Field(default_factory=dict)
 

@@ -42,21 +42,36 @@ def skill_model_of(
 ) -> SkillModel:
     """The SkillModel record of a learned skill: lfd's ``to_dict()`` plus a readable summary."""
     parameters = skill.to_dict()
-    return SkillModel(
-        skill=name,
-        version=version,
-        created_unix=time.time(),
-        demo_ids=demo_ids,
-        n_components=len(parameters["kernels"]),
-        dim=skill.n_outputs,
-        kernels=parameters["kernels"],
-        lengthscales=parameters["lengthscales"],
-        noise=parameters["noise"],
-        time_range=skill.time_range,
-        n_points=skill.n_points,
-        fit_statistics=_numbers(stats),
-        train_request=request,
-        parameters=parameters,
+    # Validated like any received model: a learned skill with non-finite parameters raises InputError.
+    return SkillModel.from_data(
+        dict(
+            skill=name,
+            version=version,
+            created_unix=time.time(),
+            demo_ids=demo_ids,
+            n_components=len(parameters["kernels"]),
+            dim=skill.n_outputs,
+            kernels=parameters["kernels"],
+            lengthscales=parameters["lengthscales"],
+            noise=parameters["noise"],
+            time_range=skill.time_range,
+            n_points=skill.n_points,
+            fit_statistics=_numbers(stats),
+            train_request=request,
+            parameters=parameters,
+        )
+    )
+
+
+def learn_options(request: TrainRequest) -> dict:
+    """The keyword arguments of lfd.skill.learn_skill a TrainRequest asks for."""
+    return dict(
+        n_components=request.n_components,
+        kernels=request.kernels,
+        duration=request.duration,
+        n_points=request.n_points,
+        optimise_hyperparameters=request.fit_hyperparameters,
+        seed=request.seed,
     )
 
 

@@ -12,15 +12,16 @@ import logging
 import threading
 import time
 
+import numpy as np
 import zenoh
 
-from robocell.lfd.errors import DemonstrationError
+from robocell.lfd.errors import DemonstrationError, InputError, ModelError, RobocellError
 from robocell.lfd.skill import learn_skill
 from robocell.schemas import SkillModel, TrainReply, TrainRequest
 from robocell.schemas.errors import ConflictError, NotFoundError, ServiceError
 from robocell.schemas.limits import MAX_TRAIN_DEMOS
 from robocell.services.client import RobocellClient
-from robocell.services.convert import demo_of, skill_model_of
+from robocell.services.convert import demo_of, learn_options, skill_model_of
 from robocell.services.runtime import JSON, Replies, Service, query_payload
 from robocell.services.zenoh_session import DEFAULT_CELL
 
@@ -28,6 +29,32 @@ log = logging.getLogger("robocell.learner")
 
 #: How often a version conflict (another learner stored the same version first) is retried.
 VERSION_RETRIES = 5
+
+
+def learn_from(demos: list, request: TrainRequest, demo_ids: list[str]) -> tuple:
+    """lfd.skill.learn_skill with the request's settings; a numerical failure on the demonstrations
+    (overflow, a failed factorisation or warping) becomes a ModelError naming them, not an internal error."""
+    try:
+        return learn_skill(demos, **learn_options(request))
+    except RobocellError:
+        raise
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+        raise ModelError(
+            f"training {request.skill!r} on {len(demo_ids)} demonstrations failed: {type(exc).__name__}: {exc}",
+            field="demo_ids",
+            value=demo_ids,
+        ) from exc
+
+
+def model_of(skill, stats: dict, request: TrainRequest, version: int, demo_ids: list[str]) -> SkillModel:
+    """The SkillModel record of a learned skill; ModelError when it does not validate (e.g. parameters
+    that overflowed on extreme demonstrations)."""
+    try:
+        return skill_model_of(skill, stats, name=request.skill, version=version, demo_ids=demo_ids, request=request)
+    except InputError as exc:
+        raise ModelError(
+            f"the model learned for {request.skill!r} is invalid: {exc.message}", field=exc.field, value=exc.value
+        ) from exc
 
 
 class LearnerService(Service):
@@ -63,25 +90,10 @@ class LearnerService(Service):
             started = time.perf_counter()
             demo_ids = self._select_demos(request)
             demos = [demo_of(self.client.get_demo(request.skill, demo_id)) for demo_id in demo_ids]
-            skill, stats = learn_skill(
-                demos,
-                n_components=request.n_components,
-                kernels=request.kernels,
-                duration=request.duration,
-                n_points=request.n_points,
-                optimise_hyperparameters=request.fit_hyperparameters,
-                seed=request.seed,
-            )
+            skill, stats = learn_from(demos, request, demo_ids)
             model = None
             for _attempt in range(VERSION_RETRIES):
-                model = skill_model_of(
-                    skill,
-                    stats,
-                    name=request.skill,
-                    version=self._next_version(request.skill),
-                    demo_ids=demo_ids,
-                    request=request,
-                )
+                model = model_of(skill, stats, request, self._next_version(request.skill), demo_ids)
                 try:
                     self.client.put_model(model)
                     break

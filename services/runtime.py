@@ -29,6 +29,15 @@ QueryHandler = Callable[[zenoh.Query], Replies]
 SampleHandler = Callable[[zenoh.Sample], None]
 
 
+def log_safe(value: object, limit: int = 300) -> str:
+    """``value`` as text for one log line: control characters (newlines included) escaped, at most
+    ``limit`` characters. Keys and messages come from peers: a newline in them must not forge a line."""
+    text = str(value)
+    if not text.isprintable():
+        text = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def query_payload(query: zenoh.Query) -> bytes | None:
     """The query's payload bytes, or None for a plain get."""
     payload = query.payload
@@ -44,10 +53,10 @@ def answer(query: zenoh.Query, handler: QueryHandler) -> None:
         for key, message in handler(query):
             query.reply(key, message.to_payload(), encoding=JSON)
     except RobocellError as exc:
-        log.info("%s: %s (field %s)", query.key_expr, exc.message, exc.field)
+        log.info("%s: %s (field %s)", log_safe(query.key_expr), log_safe(exc.message), log_safe(exc.field))
         _reply_err(query, ErrorReply.from_exception(exc))
     except Exception as exc:  # a bug, not bad input: log it loudly, answer, keep serving
-        log.exception("internal error answering %s", query.key_expr)
+        log.exception("internal error answering %s", log_safe(query.key_expr))
         _reply_err(query, ErrorReply.from_exception(exc))
     finally:
         query.drop()
@@ -57,7 +66,7 @@ def _reply_err(query: zenoh.Query, reply: ErrorReply) -> None:
     try:
         query.reply_err(reply.to_payload(), encoding=JSON)
     except Exception:  # the querier may be gone; nothing else to tell
-        log.exception("could not send an error reply to %s", query.key_expr)
+        log.exception("could not send an error reply to %s", log_safe(query.key_expr))
 
 
 def guarded(handler: SampleHandler, what: str) -> SampleHandler:
@@ -67,9 +76,15 @@ def guarded(handler: SampleHandler, what: str) -> SampleHandler:
         try:
             handler(sample)
         except RobocellError as exc:
-            log.warning("%s: dropped sample on %s: %s (field %s)", what, sample.key_expr, exc.message, exc.field)
+            log.warning(
+                "%s: dropped sample on %s: %s (field %s)",
+                what,
+                log_safe(sample.key_expr),
+                log_safe(exc.message),
+                log_safe(exc.field),
+            )
         except Exception:
-            log.exception("%s: internal error on sample %s", what, sample.key_expr)
+            log.exception("%s: internal error on sample %s", what, log_safe(sample.key_expr))
 
     return callback
 

@@ -152,6 +152,6 @@ def parse_version(text: str | None) -> int | None:
     """The ``version=N`` selector parameter as an int >= 1 (None when absent)."""
     if text is None:
         return None
-    if not text.isdigit() or len(text) > 9 or not 1 <= int(text) <= MAX_VERSION:
+    if not (text.isascii() and text.isdigit()) or len(text) > 9 or not 1 <= int(text) <= MAX_VERSION:
         raise InputError(f"version must be a positive integer, got {text!r}", field="version", value=text)
     return int(text)
