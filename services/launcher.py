@@ -26,6 +26,7 @@ from robocell.services.zenoh_session import (
     DEFAULT_CELL,
     SERVICE_NAMES,
     free_tcp_port,
+    load_zenoh_config,
     loopback_endpoint,
     open_router,
     zenoh_config,
@@ -56,8 +57,6 @@ class Stack:
         """A zenoh.Config that connects to this stack's router; when secure, as ``identity``
         (services.security.IDENTITIES: the cell's by default)."""
         if self.secure_configs is not None:
-            from robocell.services.security import load_zenoh_config
-
             return load_zenoh_config(self.secure_configs[identity])
         return zenoh_config(connect=[self.endpoint])
 

@@ -16,7 +16,8 @@ without the key, or a key without the password, gets nothing through.
 
 Passwords never sit in a config file: a client config names where to read it, as
 ``password: "file:/path/to/<identity>.password"`` or ``password: "env:VARIABLE"``, and
-:func:`load_zenoh_config` resolves the reference. A config loaded with plain ``zenoh.Config.from_file``
+services.zenoh_session.load_zenoh_config resolves the reference (the session module loads every config
+file; this module only writes them). A config loaded with plain ``zenoh.Config.from_file``
 still parses, but its password is the reference string itself, which the router rejects.
 """
 
@@ -32,7 +33,7 @@ from pathlib import Path
 import zenoh
 
 from robocell.lfd.errors import InputError, RobocellError, describe
-from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, Keys
+from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, PASSWORD_FILE_PREFIX, Keys, load_zenoh_config
 
 #: Client identities, each a username, a certificate common name and a config file name.
 IDENTITIES = ("store", "learner", "recovery", "cell")
@@ -44,10 +45,6 @@ DEPLOY_ROUTER_HOST = "router"
 DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
 DEPLOY_CONFIG_DIR = DEPLOY_DIR / "zenoh"
 MAKE_CERTS_SCRIPT = DEPLOY_DIR / "make-certs.sh"
-#: How a client config refers to its password instead of containing it.
-PASSWORD_FILE_PREFIX = "file:"
-PASSWORD_ENV_PREFIX = "env:"
-PASSWORD_FIELD = "transport/auth/usrpwd/password"
 
 INGRESS, EGRESS = "ingress", "egress"
 LIVELINESS_MESSAGES = ("liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
@@ -220,7 +217,7 @@ def client_config(identity: str, cert_dir: str, connect_endpoint: str) -> dict:
     """One identity's client config: TLS to the router with its certificate and its password.
 
     The password is a ``file:`` reference to ``<cert_dir>/<identity>.password``, resolved by
-    :func:`load_zenoh_config`.
+    services.zenoh_session.load_zenoh_config.
     """
     if identity not in IDENTITIES:
         raise InputError(
@@ -296,7 +293,7 @@ def secure_configs(
 
     The same configs as ``deploy/zenoh/`` with ``cert_dir`` and ``port`` substituted, written to
     ``<cert_dir>/zenoh/<name>.json5``. Keys: ``router``, ``store``, ``learner``, ``recovery``,
-    ``cell``. Load the client ones with :func:`load_zenoh_config`.
+    ``cell``. Load the client ones with services.zenoh_session.load_zenoh_config.
 
     Parameters
     ----------
@@ -344,49 +341,6 @@ def make_dev_credentials(directory: str | Path) -> Path:
             f"make-certs.sh failed ({result.returncode}): {result.stderr.strip()}", field="cert_dir", value=str(out)
         )
     return out
-
-
-def resolve_password(reference: str) -> str:
-    """The password a config refers to: ``file:PATH`` (first line of PATH), ``env:NAME``, or literal."""
-    if reference.startswith(PASSWORD_FILE_PREFIX):
-        path = Path(reference[len(PASSWORD_FILE_PREFIX) :])
-        try:
-            password = path.read_text().strip()
-        except OSError as exc:
-            raise InputError(
-                f"cannot read the password file {str(path)!r}: {exc.strerror}", field=PASSWORD_FIELD, value=str(path)
-            ) from exc
-    elif reference.startswith(PASSWORD_ENV_PREFIX):
-        name = reference[len(PASSWORD_ENV_PREFIX) :]
-        password = os.environ.get(name, "")
-    else:
-        return reference
-    if not password:
-        raise InputError(
-            f"the password {reference!r} refers to is empty or unset", field=PASSWORD_FIELD, value=reference
-        )
-    return password
-
-
-def load_zenoh_config(path: str | Path) -> zenoh.Config:
-    """Load a Zenoh config file and resolve its password reference.
-
-    Use this, not ``zenoh.Config.from_file``, for every ``--zenoh-config FILE``: it is the same
-    call for configs without authentication.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"zenoh config file {str(path)!r} does not exist", field="zenoh_config", value=str(path))
-    try:
-        config = zenoh.Config.from_file(str(path))
-    except zenoh.ZError as exc:
-        raise InputError(
-            f"zenoh config {str(path)!r} is invalid: {exc}", field="zenoh_config", value=str(path)
-        ) from exc
-    reference = json.loads(config.get_json(PASSWORD_FIELD))
-    if isinstance(reference, str):
-        config.insert_json5(PASSWORD_FIELD, json.dumps(resolve_password(reference)))
-    return config
 
 
 def open_secure_router(

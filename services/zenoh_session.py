@@ -1,8 +1,11 @@
-"""Zenoh configuration, the embedded router, and every key expression of design.md in one place."""
+"""Zenoh sessions: configuration (files loaded with their password references resolved), the embedded
+router, and every key expression of a cell in one place. The rights on those keys live in
+services.security."""
 
 from __future__ import annotations
 
 import json
+import os
 import socket
 import time
 from collections.abc import Iterable
@@ -13,6 +16,11 @@ import zenoh
 
 from robocell.lfd.errors import InputError
 from robocell.schemas.errors import ServiceUnavailableError
+
+#: How a client config refers to its password instead of containing it.
+PASSWORD_FILE_PREFIX = "file:"
+PASSWORD_ENV_PREFIX = "env:"
+PASSWORD_FIELD = "transport/auth/usrpwd/password"
 
 DEFAULT_CELL = "cell1"
 #: Port of the router `robocell up` runs and clients connect to by default (Zenoh's own default).
@@ -36,7 +44,7 @@ def zenoh_config(
 ) -> zenoh.Config:
     """A zenoh.Config from an optional JSON5 file, overridden by explicit endpoints and mode.
 
-    A file is loaded with services.security.load_zenoh_config (password references resolved).
+    A file is loaded with :func:`load_zenoh_config` (password references resolved).
     Without a file, multicast scouting is off so that sessions only meet the routers they are told
     about (several cells or test runs on one machine must not discover each other); the mode defaults
     to ``client`` when ``connect`` is given, else ``peer``. A client session needs its router at
@@ -44,8 +52,6 @@ def zenoh_config(
     """
     connect, listen = list(connect), list(listen)
     if config_file is not None:
-        from robocell.services.security import load_zenoh_config  # resolves password references
-
         config = load_zenoh_config(config_file)
     else:
         config = zenoh.Config()
@@ -61,6 +67,49 @@ def zenoh_config(
         config.insert_json5("connect/endpoints", json.dumps(connect))
     if listen:
         config.insert_json5("listen/endpoints", json.dumps(listen))
+    return config
+
+
+def resolve_password(reference: str) -> str:
+    """The password a config refers to: ``file:PATH`` (first line of PATH), ``env:NAME``, or literal."""
+    if reference.startswith(PASSWORD_FILE_PREFIX):
+        path = Path(reference[len(PASSWORD_FILE_PREFIX) :])
+        try:
+            password = path.read_text().strip()
+        except OSError as exc:
+            raise InputError(
+                f"cannot read the password file {str(path)!r}: {exc.strerror}", field=PASSWORD_FIELD, value=str(path)
+            ) from exc
+    elif reference.startswith(PASSWORD_ENV_PREFIX):
+        name = reference[len(PASSWORD_ENV_PREFIX) :]
+        password = os.environ.get(name, "")
+    else:
+        return reference
+    if not password:
+        raise InputError(
+            f"the password {reference!r} refers to is empty or unset", field=PASSWORD_FIELD, value=reference
+        )
+    return password
+
+
+def load_zenoh_config(path: str | Path) -> zenoh.Config:
+    """Load a Zenoh config file and resolve its password reference.
+
+    Use this, not ``zenoh.Config.from_file``, for every ``--zenoh-config FILE``: it is the same
+    call for configs without authentication.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"zenoh config file {str(path)!r} does not exist", field="zenoh_config", value=str(path))
+    try:
+        config = zenoh.Config.from_file(str(path))
+    except zenoh.ZError as exc:
+        raise InputError(
+            f"zenoh config {str(path)!r} is invalid: {exc}", field="zenoh_config", value=str(path)
+        ) from exc
+    reference = json.loads(config.get_json(PASSWORD_FIELD))
+    if isinstance(reference, str):
+        config.insert_json5(PASSWORD_FIELD, json.dumps(resolve_password(reference)))
     return config
 
 

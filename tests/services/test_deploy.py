@@ -16,7 +16,7 @@ import pytest
 import tomllib
 import zenoh
 
-from robocell.services import security
+from robocell.services import security, zenoh_session
 
 REPO = Path(__file__).resolve().parents[2]
 DEPLOY = REPO / "deploy"
@@ -142,7 +142,7 @@ def test_embedded_secure_configs_are_the_deploy_files_with_cert_dir_and_port_sub
         )
         assert path.read_text() == expected
         zenoh.Config.from_file(str(path))
-        security.load_zenoh_config(path)  # and the password reference resolves
+        zenoh_session.load_zenoh_config(path)  # and the password reference resolves
 
 
 def test_dockerfile_copies_every_package_and_keeps_secrets_out():

@@ -17,7 +17,7 @@ import pytest
 import zenoh
 
 from robocell.lfd.errors import InputError
-from robocell.services import security
+from robocell.services import security, zenoh_session
 from robocell.services.zenoh_session import Keys, free_tcp_port
 
 CELL = security.DEFAULT_CELL
@@ -72,7 +72,7 @@ def layout(tmp_path_factory):
     sessions = {}
     try:
         for identity in security.IDENTITIES:
-            sessions[identity] = zenoh.open(security.load_zenoh_config(paths[identity]))
+            sessions[identity] = zenoh.open(zenoh_session.load_zenoh_config(paths[identity]))
         yield {"cert_dir": cert_dir, "port": port, "paths": paths, "sessions": sessions}
     finally:
         for session in sessions.values():
@@ -119,7 +119,7 @@ def client_session_with(layout, tmp_path, identity: str, change) -> zenoh.Sessio
     change(config)
     path = tmp_path / f"{identity}-altered.json5"
     path.write_text(json.dumps(config))
-    return zenoh.open(security.load_zenoh_config(path))
+    return zenoh.open(zenoh_session.load_zenoh_config(path))
 
 
 # --- allowed flows ----------------------------------------------------------------------------
@@ -139,7 +139,7 @@ def test_cell_query_for_a_recovery_plan_is_answered_by_the_recovery_identity(lay
 
 def test_a_cell_monitor_sees_the_cells_anomaly_events(layout, listeners):
     monitor_inbox = Inbox()
-    monitor = zenoh.open(security.load_zenoh_config(layout["paths"]["cell"]))
+    monitor = zenoh.open(zenoh_session.load_zenoh_config(layout["paths"]["cell"]))
     try:
         subscriber = monitor.declare_subscriber(f"{ROOT}/anomalies/*", monitor_inbox)
         key = f"{ROOT}/anomalies/arm1"
@@ -255,7 +255,7 @@ def test_the_cell_cannot_impersonate_the_recovery_service(layout, listeners):
 
     queryable = layout["sessions"]["cell"].declare_queryable(PLAN, impostor)
     # A second session of the cell asks through the router (the first one would answer itself locally).
-    asker = zenoh.open(security.load_zenoh_config(layout["paths"]["cell"]))
+    asker = zenoh.open(zenoh_session.load_zenoh_config(layout["paths"]["cell"]))
     try:
         time.sleep(0.2)
         replies = list(asker.get(PLAN, timeout=ARRIVE_S))
@@ -403,17 +403,17 @@ def test_password_references_resolve_from_file_env_or_literal(tmp_path, monkeypa
     secret = tmp_path / "x.password"
     secret.write_text("s3cret\n")
     monkeypatch.setenv("ROBOCELL_TEST_PASSWORD", "from-env")
-    assert security.resolve_password(f"file:{secret}") == "s3cret"
-    assert security.resolve_password("env:ROBOCELL_TEST_PASSWORD") == "from-env"
-    assert security.resolve_password("literal") == "literal"
+    assert zenoh_session.resolve_password(f"file:{secret}") == "s3cret"
+    assert zenoh_session.resolve_password("env:ROBOCELL_TEST_PASSWORD") == "from-env"
+    assert zenoh_session.resolve_password("literal") == "literal"
 
 
 @pytest.mark.parametrize("reference", ["file:/nonexistent/robocell.password", "env:ROBOCELL_UNSET_PASSWORD"])
 def test_a_missing_password_is_a_clear_error(reference, monkeypatch):
     monkeypatch.delenv("ROBOCELL_UNSET_PASSWORD", raising=False)
     with pytest.raises(InputError) as error:
-        security.resolve_password(reference)
-    assert error.value.field == security.PASSWORD_FIELD
+        zenoh_session.resolve_password(reference)
+    assert error.value.field == zenoh_session.PASSWORD_FIELD
 
 
 def test_secure_configs_refuse_an_incomplete_cert_dir(tmp_path):

@@ -1,0 +1,68 @@
+"""`robocell import PATH --skill S`: send demonstrations (CSV directory, MCAP file or ROS bag) to the skill store."""
+
+from __future__ import annotations
+
+from robocell.commands.session import command_session, progress
+
+
+def register(sub) -> None:
+    from robocell.services.bags import DEFAULT_PAUSE_S, DEFAULT_STILL_M
+    from robocell.services.zenoh_session import add_zenoh_arguments
+
+    imp = sub.add_parser("import", help="send demonstrations (CSV directory, MCAP file or ROS bag) to the skill store")
+    imp.add_argument("path", help="directory of t,x,y,z CSV files, an .mcap file, or a ROS bag (rosbag2 or ROS 1)")
+    imp.add_argument("--skill", required=True)
+    bag = imp.add_argument_group("ROS bags (extra ros2; rule in docs/ros2.md)")
+    bag.add_argument("--topic", default=None, help="the PoseStamped, TFMessage or JointState topic to read")
+    bag.add_argument("--frames", nargs=2, metavar=("PARENT", "CHILD"), help="TFMessage: the transform to follow")
+    bag.add_argument("--joints", default=None, metavar="A,B,...", help="JointState: joints, in order (default all)")
+    bag.add_argument("--marker-topic", default=None, help="split at start/stop messages (String or Bool) here")
+    bag.add_argument(
+        "--pause",
+        type=float,
+        default=DEFAULT_PAUSE_S,
+        metavar="S",
+        help=f"else split at pauses of S s ({DEFAULT_PAUSE_S:g})",
+    )
+    bag.add_argument(
+        "--still",
+        type=float,
+        default=DEFAULT_STILL_M,
+        metavar="M",
+        help=f"moving less than M is still ({DEFAULT_STILL_M:g})",
+    )
+    bag.add_argument("--no-split", action="store_true", help="the whole topic is one demonstration")
+    imp.add_argument("--no-ack", action="store_true", help="plain puts, no acknowledgement")
+    add_zenoh_arguments(imp)
+    imp.set_defaults(func=cmd_import)
+
+
+def cmd_import(args) -> int:
+    from robocell.services.client import RobocellClient
+    from robocell.services.importer import demonstrations_from_path
+
+    demos = demonstrations_from_path(args.path, args.skill, **bag_options_of(args))
+    duplicates = 0
+    with command_session(args) as session:
+        client = RobocellClient(session, args.cell)
+        for i, demo in enumerate(demos, start=1):
+            ack = client.put_demo(demo, ack=not args.no_ack)
+            duplicates += bool(ack and ack.duplicate)
+            progress(i, len(demos), f"importing into {args.skill}")
+    note = f" ({duplicates} already stored)" if duplicates else ""
+    print(f"imported {len(demos)} demonstrations of {args.skill}{note}")
+    return 0
+
+
+def bag_options_of(args) -> dict:
+    """The ROS bag options of `robocell import` as keyword arguments of importer.demonstrations_from_path."""
+    if args.topic is None:
+        return {}
+    return {
+        "topic": args.topic,
+        "frames": tuple(args.frames) if args.frames else None,
+        "joints": args.joints.split(",") if args.joints else None,
+        "marker_topic": args.marker_topic,
+        "pause_s": None if args.no_split else args.pause,
+        "still_m": args.still,
+    }

@@ -1,0 +1,38 @@
+"""`robocell record --out FILE.mcap`: record matching Zenoh traffic to MCAP until stopped."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from robocell.commands.session import command_session
+
+
+def register(sub) -> None:
+    from robocell.services.zenoh_session import add_zenoh_arguments
+
+    rec = sub.add_parser("record", help="record matching Zenoh traffic to MCAP until stopped")
+    rec.add_argument("--out", required=True, help="output .mcap file")
+    rec.add_argument("--key", default=None, help="key expression (default robocell/<cell>/**)")
+    rec.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    add_zenoh_arguments(rec)
+    rec.set_defaults(func=cmd_record)
+
+
+def cmd_record(args) -> int:
+    from robocell.services.recorder import Recorder
+    from robocell.services.runtime import stop_on_signals
+    from robocell.services.zenoh_session import Keys
+
+    keys = Keys(args.cell)
+    key = args.key or keys.everything
+    with command_session(args) as session, stop_on_signals() as stop:
+        recorder = Recorder(session, args.out, key, keys)
+        print(f"recording {key} to {args.out} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while not stop.wait(0.1):
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+        count = recorder.close()
+    print(f"recorded {count} messages to {args.out}")
+    return 0

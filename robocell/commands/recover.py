@@ -1,0 +1,93 @@
+"""`robocell recover SKILL --via T,X,Y,Z ...`: ask the recovery service for a path through via-points."""
+
+from __future__ import annotations
+
+from robocell.commands.output import prepare_output, write_json
+from robocell.commands.session import command_session
+
+
+def register(sub) -> None:
+    from robocell.schemas import METHOD_NAMES as methods
+    from robocell.schemas import RecoveryRequest
+    from robocell.services.zenoh_session import add_zenoh_arguments
+
+    recover = sub.add_parser("recover", help="ask the recovery service for a path through via-points")
+    recover.add_argument("skill")
+    recover.add_argument("--via", action="append", default=[], metavar="T,X,Y,Z", help="a via-point (repeatable)")
+    defaults = {name: field.default for name, field in RecoveryRequest.model_fields.items()}
+    recover.add_argument("--method", choices=methods, default=defaults["method"])
+    recover.add_argument(
+        "--n-points", type=int, default=defaults["n_points"], help=f"query grid length (default {defaults['n_points']})"
+    )
+    recover.add_argument("--version", type=int, default=None, help="model version (default latest)")
+    recover.add_argument("--plot", default=None, metavar="OUT.png")
+    recover.add_argument("--json", default=None, metavar="OUT.json")
+    add_zenoh_arguments(recover)
+    recover.set_defaults(func=cmd_recover)
+
+
+def parse_via(text: str) -> dict:
+    """``T,X,Y,Z[,...]`` -> a ViaPoint mapping (time in s, position in m)."""
+    from robocell.lfd.errors import InputError
+
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(f"--via {text!r} must be T,X,Y,Z numbers", field="via", value=text) from None
+    if len(values) < 2:
+        raise InputError(f"--via {text!r} needs a time and at least one coordinate", field="via", value=text)
+    return {"t": values[0], "position": values[1:]}
+
+
+def cmd_recover(args) -> int:
+    from robocell.schemas import RecoveryRequest
+    from robocell.services.client import RobocellClient
+
+    request = RecoveryRequest.from_data(
+        {
+            "skill": args.skill,
+            "via_points": [parse_via(v) for v in args.via],
+            "n_points": args.n_points,
+            "method": args.method,
+            "model_version": args.version,
+        }
+    )
+    with command_session(args) as session:
+        path = RobocellClient(session, args.cell).recover(request)
+    mean = path.mean_array()
+    print(
+        f"{path.skill} v{path.model_version} {path.method}: {len(path.times)} points over "
+        f"{path.times[0]:g}..{path.times[-1]:g} s, computed in {path.compute_time_ms:.2f} ms"
+    )
+    print(f"start {mean[0].round(4).tolist()}  end {mean[-1].round(4).tolist()}")
+    write_json(args.json, path.model_dump_json(indent=1))
+    if args.plot:
+        plot_recovery(path, request, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def plot_recovery(path, request, out: str) -> None:
+    """One panel per coordinate: mean with a one-standard-deviation band, via-points as dots."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    times, mean = path.times_array(), path.mean_array()
+    std = np.sqrt(np.maximum(np.diagonal(path.covariance_array(), axis1=1, axis2=2), 0.0))
+    dims = mean.shape[1]
+    fig, axes = plt.subplots(dims, 1, figsize=(7, 2.2 * dims), sharex=True, squeeze=False)
+    for d, ax in enumerate(axes[:, 0]):
+        ax.fill_between(times, mean[:, d] - std[:, d], mean[:, d] + std[:, d], alpha=0.3, label="±1 std")
+        ax.plot(times, mean[:, d], label=f"{path.method} mean")
+        for via in request.via_points:
+            ax.plot(via.t, via.position[d], "ko", ms=4)
+        ax.set_ylabel("xyz"[d] + " (m)" if dims <= 3 else f"y{d} (m)")
+    axes[-1, 0].set_xlabel("t (s)")
+    axes[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle(f"{path.skill} v{path.model_version}: recovery path")
+    fig.tight_layout()
+    fig.savefig(prepare_output(out), dpi=110)
+    plt.close(fig)
