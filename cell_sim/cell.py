@@ -1,5 +1,5 @@
-"""The PyBullet bin-picking cell: a Kinova Gen3 lite on a pedestal, a table, objects, a container and an
-optional box obstacle.
+"""The PyBullet bin-picking cell: a Kinova Gen3 lite on a pedestal, a table, objects, a container, box
+obstacles (none, one or more) and depth cameras.
 
 The arm is driven by inverse kinematics (damped least squares on pybullet's Jacobian, tool pointing
 down, joints clamped to the URDF limits) and joint position control with the URDF effort limits. A grasp
@@ -69,7 +69,7 @@ class Cell:
                 # The object is a payload: the fixed grasp constraint holds it, the fingers need not touch it.
                 self._pb.setCollisionFilterPair(self.robot, body, link, -1, 0)
         self.container = self._container(scenario.container)
-        self.obstacle = self._obstacle(scenario.obstacle) if scenario.obstacle is not None else None
+        self.obstacles = [self._obstacle(o) for o in scenario.obstacles]
         self.held: int | None = None
         self._grasp_constraint: int | None = None
         self.set_joints(HOME_JOINTS)
@@ -124,6 +124,17 @@ class Cell:
             color=(0.95, 0.75, 0.1, 1),
             yaw=obstacle.yaw,
         )
+
+    @property
+    def obstacle(self) -> int | None:
+        """Body id of the first obstacle (None: none)."""
+        return self.obstacles[0] if self.obstacles else None
+
+    def render(self, camera, noise=None, rng: np.random.Generator | None = None):
+        """A depth Frame of ``camera`` (cell_sim.camera.Camera) with ``noise`` (None: exact depth)."""
+        from robocell.cell_sim.camera import render
+
+        return render(self.client, camera, noise, rng if rng is not None else np.random.default_rng())
 
     def close(self) -> None:
         if self.client is not None and pb.isConnected(self.client):
@@ -288,26 +299,29 @@ class Cell:
 
     # -- contact and clearance ------------------------------------------------------------------------
     def obstacle_contacts(self) -> list[tuple[str, np.ndarray]]:
-        """Contacts of the arm or the held object with the obstacle: (what touched, world point (3,))."""
-        if self.obstacle is None:
-            return []
-        touching = [
-            (f"robot link {c[3]}", np.array(c[6])) for c in self._pb.getContactPoints(self.robot, self.obstacle)
-        ]
-        if self.held is not None:
+        """Contacts of the arm or the held object with an obstacle: (what touched, world point (3,))."""
+        touching = []
+        for obstacle in self.obstacles:
             touching += [
-                ("held object", np.array(c[6]))
-                for c in self._pb.getContactPoints(self.objects[self.held], self.obstacle)
+                (f"robot link {c[3]}", np.array(c[6])) for c in self._pb.getContactPoints(self.robot, obstacle)
             ]
+            if self.held is not None:
+                touching += [
+                    ("held object", np.array(c[6]))
+                    for c in self._pb.getContactPoints(self.objects[self.held], obstacle)
+                ]
         return touching
 
     def obstacle_clearance(self, search: float = 0.5) -> float:
-        """Smallest distance between the obstacle and the arm or the held object, m (inf: none closer
+        """Smallest distance between an obstacle and the arm or the held object, m (inf: none closer
         than ``search`` or no obstacle; negative: penetration)."""
-        if self.obstacle is None:
-            return math.inf
         bodies = [self.robot] + ([self.objects[self.held]] if self.held is not None else [])
-        distances = [c[8] for body in bodies for c in self._pb.getClosestPoints(body, self.obstacle, search)]
+        distances = [
+            c[8]
+            for obstacle in self.obstacles
+            for body in bodies
+            for c in self._pb.getClosestPoints(body, obstacle, search)
+        ]
         return float(min(distances)) if distances else math.inf
 
 

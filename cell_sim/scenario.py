@@ -1,8 +1,11 @@
-"""Cell scenarios: where the objects, the container and the unexpected obstacle are.
+"""Cell scenarios: where the objects, the container and the unexpected obstacles are, and the depth
+cameras that watch the cell.
 
 A scenario is plain data (frozen dataclasses), loaded from a JSON file, overridable from command-line
 flags, and generated from a seed for the benchmark. All positions in metres in the world frame (table top
-at z = 0, robot base at the origin on a pedestal), yaw in radians about +z.
+at z = 0, robot base at the origin on a pedestal), yaw in radians about +z. The obstacles are the ground
+truth of the simulation: the cell builds them, the benchmark scores estimates against them, and nothing
+that plans a recovery from perception reads them.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from robocell.cell_sim.camera import Camera, SensorNoise
 from robocell.lfd.errors import InputError, describe
 
 DEFAULT_OBSTACLE_SIZE = (0.35, 0.17, 0.27)  # length x width x height, the paper's box
@@ -28,6 +32,10 @@ DEFAULT_SCENARIO_FILE = SCENARIO_DIR / "default.json"
 GENERATED_LENGTH = (0.25, 0.40)
 GENERATED_WIDTH = (0.12, 0.20)
 GENERATED_HEIGHT = (0.20, 0.29)
+PEDESTAL_HALF = 0.08  # half side of the robot's square pedestal, m (cell.py builds it 0.16 m wide)
+CONTAINER_HALF = 0.09  # half outer side of the container, m
+#: Kinds of generated scenario: the default blocking box and the harder layouts of the benchmark.
+SCENARIO_KINDS = ("blocking", "rotated", "tall_thin", "multiple", "non_blocking")
 
 
 @dataclass(frozen=True)
@@ -72,17 +80,20 @@ class Obstacle:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One cell layout: pickable objects, the container and an optional obstacle.
+    """One cell layout: pickable objects, the container, obstacles (none, one or more) and the cameras.
 
     objects: (x, y) of each object on the table; pick_index: which one the robot picks when it runs the
-    learned skill; container: (x, y) of the container centre.
+    learned skill; container: (x, y) of the container centre; cameras: the depth cameras; sensor: their
+    noise. The file format takes ``"obstacle": {...} | null`` (one) or ``"obstacles": [...]`` (a list).
     """
 
     name: str = "default"
     objects: tuple[tuple[float, float], ...] = DEFAULT_OBJECTS
     container: tuple[float, float] = CONTAINER_CENTRE
-    obstacle: Obstacle | None = field(default_factory=lambda: default_obstacle())
+    obstacles: tuple[Obstacle, ...] = field(default_factory=lambda: (default_obstacle(),))
     pick_index: int = 0
+    cameras: tuple[Camera, ...] = (Camera(),)
+    sensor: SensorNoise = SensorNoise()
 
     def __post_init__(self):
         if len(self.objects) == 0:
@@ -96,27 +107,37 @@ class Scenario:
                 field="pick_index",
                 value=self.pick_index,
             )
+        if not self.cameras:
+            raise InputError("scenario.cameras must hold at least one camera", field="cameras", value=[])
+        names = [c.name for c in self.cameras]
+        if len(set(names)) != len(names):
+            raise InputError(f"camera names must be unique, got {names}", field="cameras", value=names)
+        _check_obstacles(self.obstacles, self.container)
+
+    @property
+    def obstacle(self) -> Obstacle | None:
+        """The first obstacle (None: no obstacle), for what shows one."""
+        return self.obstacles[0] if self.obstacles else None
 
     def without_obstacle(self) -> Scenario:
-        return dataclasses.replace(self, obstacle=None)
+        return dataclasses.replace(self, obstacles=())
 
     def to_dict(self) -> dict[str, Any]:
-        data = dataclasses.asdict(self)
-        data["objects"] = [list(xy) for xy in self.objects]
-        data["container"] = list(self.container)
-        if self.obstacle is not None:
-            data["obstacle"] = {
-                "position": list(self.obstacle.position),
-                "size": list(self.obstacle.size),
-                "yaw": self.obstacle.yaw,
-            }
-        return data
+        return {
+            "name": self.name,
+            "objects": [list(xy) for xy in self.objects],
+            "container": list(self.container),
+            "obstacles": [{"position": list(o.position), "size": list(o.size), "yaw": o.yaw} for o in self.obstacles],
+            "pick_index": self.pick_index,
+            "cameras": [c.to_dict() for c in self.cameras],
+            "sensor": self.sensor.to_dict(),
+        }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Scenario:
         if not isinstance(data, dict):
             raise InputError(f"a scenario must be a JSON object, got {describe(data)}", field="scenario", value=data)
-        known = {f.name for f in dataclasses.fields(cls)}
+        known = {f.name for f in dataclasses.fields(cls)} | {"obstacle"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise InputError(
@@ -131,8 +152,33 @@ class Scenario:
             kwargs["container"] = _as_tuple("container", data["container"])
         if "pick_index" in data:
             kwargs["pick_index"] = _as_index("pick_index", data["pick_index"])
+        if "obstacle" in data and "obstacles" in data:
+            raise InputError(
+                "a scenario gives either obstacle (one, or null) or obstacles (a list), not both",
+                field="obstacles",
+                value={"obstacle": data["obstacle"], "obstacles": data["obstacles"]},
+            )
         if "obstacle" in data:
-            kwargs["obstacle"] = _obstacle_from_dict(data["obstacle"])
+            one = _obstacle_from_dict(data["obstacle"], "obstacle")
+            kwargs["obstacles"] = () if one is None else (one,)
+        if "obstacles" in data:
+            if not isinstance(data["obstacles"], list):
+                raise InputError(
+                    f"obstacles must be a list, got {describe(data['obstacles'])}",
+                    field="obstacles",
+                    value=data["obstacles"],
+                )
+            kwargs["obstacles"] = tuple(
+                _obstacle_from_dict(o, f"obstacles[{i}]", allow_null=False) for i, o in enumerate(data["obstacles"])
+            )
+        if "cameras" in data:
+            if not isinstance(data["cameras"], list):
+                raise InputError(
+                    f"cameras must be a list, got {describe(data['cameras'])}", field="cameras", value=data["cameras"]
+                )
+            kwargs["cameras"] = tuple(_camera_from_dict(c, i) for i, c in enumerate(data["cameras"]))
+        if "sensor" in data:
+            kwargs["sensor"] = _sensor_from_dict(data["sensor"])
         return cls(**kwargs)
 
 
@@ -164,7 +210,8 @@ def with_overrides(
         size=tuple(map(float, obstacle_size)) if obstacle_size is not None else base.size,
         yaw=float(obstacle_yaw) if obstacle_yaw is not None else base.yaw,
     )
-    return dataclasses.replace(scenario, obstacle=obstacle)
+    # The overrides replace the first obstacle; any others stay.
+    return dataclasses.replace(scenario, obstacles=(obstacle, *scenario.obstacles[1:]))
 
 
 def route_point(
@@ -201,7 +248,9 @@ def generate_scenario(seed: int) -> Scenario:
             yaw=round(radial_yaw + rng.uniform(-0.35, 0.35), 4),
         )
         if _clear_of_cell_furniture(obstacle):
-            return Scenario(name=f"seed{seed}", obstacle=obstacle, pick_index=int(rng.integers(len(DEFAULT_OBJECTS))))
+            return Scenario(
+                name=f"seed{seed}", obstacles=(obstacle,), pick_index=int(rng.integers(len(DEFAULT_OBJECTS)))
+            )
     raise InputError(f"could not place an obstacle for seed {seed}", field="seed", value=seed)
 
 
@@ -226,21 +275,116 @@ def _to_box_frame(points_xy: np.ndarray, centre, yaw: float) -> np.ndarray:
     return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
 
 
-def _obstacle_from_dict(data) -> Obstacle | None:
-    if data is None:
+def _obstacle_from_dict(data, name: str, allow_null: bool = True) -> Obstacle | None:
+    if data is None and allow_null:
         return None
     if not isinstance(data, dict) or "position" not in data:
         raise InputError(
-            f"obstacle must be null or an object with a position, got {describe(data)}", field="obstacle", value=data
+            f"{name} must be {'null or ' if allow_null else ''}an object with a position, got {describe(data)}",
+            field=name,
+            value=data,
         )
     unknown = sorted(set(data) - {"position", "size", "yaw"})
     if unknown:
-        raise InputError(f"unknown obstacle field(s) {unknown}", field=f"obstacle.{unknown[0]}", value=data[unknown[0]])
-    return Obstacle(
-        position=_as_tuple("obstacle.position", data["position"]),
-        size=_as_tuple("obstacle.size", data.get("size", DEFAULT_OBSTACLE_SIZE)),
-        yaw=_as_number("obstacle.yaw", data.get("yaw", 0.0)),
+        raise InputError(f"unknown {name} field(s) {unknown}", field=f"{name}.{unknown[0]}", value=data[unknown[0]])
+    try:
+        return Obstacle(
+            position=_as_tuple(f"{name}.position", data["position"]),
+            size=_as_tuple(f"{name}.size", data.get("size", DEFAULT_OBSTACLE_SIZE)),
+            yaw=_as_number(f"{name}.yaw", data.get("yaw", 0.0)),
+        )
+    except InputError as exc:  # Obstacle names its fields obstacle.*: say which obstacle of the list
+        if exc.field and exc.field.startswith("obstacle.") and name != "obstacle":
+            raise InputError(
+                str(exc).replace("obstacle.", f"{name}.", 1), field=name + exc.field[8:], value=exc.value
+            ) from None
+        raise
+
+
+def _camera_from_dict(data, index: int) -> Camera:
+    name = f"cameras[{index}]"
+    if not isinstance(data, dict):
+        raise InputError(f"{name} must be an object, got {describe(data)}", field=name, value=data)
+    known = {f.name for f in dataclasses.fields(Camera)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise InputError(
+            f"unknown {name} field(s) {unknown}; known: {sorted(known)}",
+            field=f"{name}.{unknown[0]}",
+            value=data[unknown[0]],
+        )
+    kwargs: dict[str, Any] = {"name": str(data.get("name", f"camera{index}"))}
+    for key in ("position", "target", "up"):
+        if key in data:
+            kwargs[key] = _as_tuple(f"{name}.{key}", data[key])
+    for key in ("width", "height"):
+        if key in data:
+            kwargs[key] = _as_index(f"{name}.{key}", data[key])
+    for key in ("fov_deg", "near", "far"):
+        if key in data:
+            kwargs[key] = _as_number(f"{name}.{key}", data[key])
+    try:
+        return Camera(**kwargs)
+    except InputError as exc:
+        raise InputError(str(exc), field=exc.field.replace("cameras.", f"{name}.", 1), value=exc.value) from None
+
+
+def _sensor_from_dict(data) -> SensorNoise:
+    if not isinstance(data, dict):
+        raise InputError(f"sensor must be an object, got {describe(data)}", field="sensor", value=data)
+    unknown = sorted(set(data) - {"depth_noise_m", "dropout"})
+    if unknown:
+        raise InputError(f"unknown sensor field(s) {unknown}", field=f"sensor.{unknown[0]}", value=data[unknown[0]])
+    return SensorNoise(
+        **{key: _as_number(f"sensor.{key}", value) for key, value in data.items()},
     )
+
+
+def _check_obstacles(obstacles: tuple[Obstacle, ...], container) -> None:
+    """Refuse obstacles that overlap the robot's pedestal, the container or one another."""
+    pedestal = _square((0.0, 0.0), PEDESTAL_HALF)
+    box = _square(container, CONTAINER_HALF)
+    for i, obstacle in enumerate(obstacles):
+        name = f"obstacles[{i}]"
+        if not isinstance(obstacle, Obstacle):
+            raise InputError(f"{name} must be an Obstacle, got {describe(obstacle)}", field=name, value=obstacle)
+        corners = obstacle.footprint()
+        if convex_overlap(corners, pedestal):
+            raise InputError(
+                f"{name} at {list(obstacle.position)} overlaps the robot's pedestal (a {2 * PEDESTAL_HALF} m square "
+                "at the origin)",
+                field=f"{name}.position",
+                value=list(obstacle.position),
+            )
+        if convex_overlap(corners, box):
+            raise InputError(
+                f"{name} at {list(obstacle.position)} overlaps the container at {list(container)}",
+                field=f"{name}.position",
+                value=list(obstacle.position),
+            )
+        for j in range(i):
+            if convex_overlap(corners, obstacles[j].footprint()):
+                raise InputError(
+                    f"{name} overlaps obstacles[{j}]: two obstacles cannot fill the same space",
+                    field=f"{name}.position",
+                    value=list(obstacle.position),
+                )
+
+
+def _square(centre, half: float) -> np.ndarray:
+    return np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float) * half + np.asarray(centre, float)
+
+
+def convex_overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two convex polygons (corners (n, 2) and (m, 2), in order) overlap with positive area
+    (separating axis test on the edge normals of both)."""
+    for polygon in (a, b):
+        edges = np.roll(polygon, -1, axis=0) - polygon
+        for normal in np.column_stack([-edges[:, 1], edges[:, 0]]):
+            pa, pb = a @ normal, b @ normal
+            if pa.max() <= pb.min() + 1e-12 or pb.max() <= pa.min() + 1e-12:
+                return False
+    return True
 
 
 def _as_tuple(name: str, value) -> tuple[float, ...]:
