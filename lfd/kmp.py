@@ -1,4 +1,4 @@
-"""KMP baseline (kernelized movement primitives, Huang et al., IJRR 2019) with via-points, per reference.md.
+"""KMP baseline (kernelized movement primitives, Huang et al., IJRR 2019) with via-points (docs/method.md).
 
 The reference database is a probabilistic trajectory {t_i, mu_i, Sigma_i}, i = 1..N: the GMR mean and
 covariance sampled on the time grid (the caller computes GMR and passes arrays). With the kernel

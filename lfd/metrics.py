@@ -1,4 +1,4 @@
-"""Metrics of a reproduced trajectory against its demonstrations (reference.md, "Metrics").
+"""Metrics of a reproduced trajectory against its demonstrations (docs/method.md, "Metrics").
 
 Pure functions over numpy arrays. Positions are in metres, times in seconds; every function states the
 units of what it returns. Bad input raises :class:`lfd.errors.InputError` naming the field and the value.
@@ -25,10 +25,11 @@ __all__ = [
 
 
 def rmse(demos: np.ndarray, reproduction: np.ndarray) -> float:
-    """Root-mean-square error of a reproduction against M aligned demos (paper eq. 9, reference.md reading).
+    """Root-mean-square error of a reproduction against M aligned demos (paper eq. 9).
 
     RMSE = sqrt( (1/M) * sum_m sum_i || y_m(t_i) - y_repro(t_i) ||^2 ): the squared errors are summed over
-    the N time points and the D dimensions and averaged over the demos only.
+    the N time points and the D dimensions and averaged over the demos only (the reading of eq. 9 that
+    reproduces the paper's magnitudes).
 
     Parameters
     ----------

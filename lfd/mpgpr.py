@@ -1,6 +1,6 @@
 """MP-GPR: a Gaussian process whose prior mean is the GMR mean and whose kernel is built from the GMM.
 
-Prior (reference.md, step 4), for outputs y in R^D over time t:
+Prior (docs/method.md, "MP-GPR"), for outputs y in R^D over time t:
 
     mu(t)     = sum_k h_k(t) m_k(t)                          (the GMR mean)
     k(t, t')  = sum_k h_k(t) h_k(t') C_k kappa_k(|t - t'|)    (a D x D block per pair of times)

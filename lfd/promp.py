@@ -1,4 +1,4 @@
-"""ProMP baseline (Paraschos et al., NIPS 2013) with via-points, as fixed in reference.md.
+"""ProMP baseline (Paraschos et al., NIPS 2013) with via-points (settings in docs/method.md).
 
 Model: per output dimension d, y_d(t) = phi(z)^T w_d + eps with phase z = t / duration, B normalised
 Gaussian basis functions over z in [0, 1] and eps ~ N(0, noise). The weights of all dimensions are
@@ -14,7 +14,8 @@ Conventions chosen here (the paper leaves them loose):
   dimensionless: the basis values are in [0, 1]).
 - The weight covariance is the unbiased sample covariance over demos plus ``cov_regulariser`` times its
   mean diagonal on the diagonal: with 5 demos and 35 weights a dimension it has rank at most 4, and exact
-  conditioning on it reaches via-points only through near-empty directions (reference.md, pitfalls).
+  conditioning on it reaches via-points only through near-empty directions (and with 10 weights a
+  dimension, unregularised noise-free conditioning diverges: misses of 1e9 m).
   The default 1e-3 was measured on the vendored RAIL participant 1 data (5 demos, 100 points, 42
   via-points offset 3.5 cm): misses <= 1.6 mm, variability changed by <= 6 % (1e-4: misses up to 7.7 mm;
   1e-2: misses <= 0.5 mm but writing's variability +37 %).

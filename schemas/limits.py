@@ -2,7 +2,7 @@
 
 Each message and stored record is checked against these before anything acts on it; a payload that
 breaks one gets an ErrorReply naming the bound (codes ``too_large``, ``invalid_input``,
-``limit_exceeded``). :func:`limits_table` gives the rows of a "Limits" table for the README; change the
+``limit_exceeded``). :func:`limits_table` gives the rows of the Limits table in docs/protocol.md; change the
 numbers here only.
 """
 
@@ -54,7 +54,7 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"
 
 
 def limits_table() -> list[tuple[str, object, str]]:
-    """The limits as (name, value, description) rows, for the README's "Limits" table."""
+    """The limits as (name, value, description) rows, for the Limits table of docs/protocol.md."""
     import inspect
     import sys
 

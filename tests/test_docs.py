@@ -1,18 +1,115 @@
-"""The README's Limits table says what schemas.limits enforces."""
+"""The docs say what the code does: limits, key expressions, error codes, links, the plain-Zenoh example."""
 
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
 from pathlib import Path
 
+import pytest
+
+from robocell.lfd.errors import RobocellError
+from robocell.schemas import RecoveryRequest, TrainRequest, ViaPoint
+from robocell.schemas import errors as _wire_errors  # noqa: F401  (registers the wire errors as subclasses)
 from robocell.schemas.limits import limits_table
+from robocell.services.zenoh_session import Keys
+from tests.helpers import rail_demonstrations, running_stack
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS = ROOT / "docs"
+PROTOCOL = DOCS / "protocol.md"
+EXAMPLE = DOCS / "examples" / "plain_zenoh_recover.py"
+README_MAX_BYTES = 10_240
 
 
-def test_every_limit_is_in_the_readme_with_its_value():
+def test_every_limit_is_in_the_protocol_doc_with_its_value():
     rows = {
         line.split("|")[1].strip(" `"): line.split("|")[2].strip(" `")
-        for line in README.read_text().splitlines()
+        for line in PROTOCOL.read_text().splitlines()
         if line.startswith("| `")
     }
     for name, value, _description in limits_table():
         shown = f"{value:,}" if isinstance(value, int) else str(value)
-        assert rows.get(name) == shown, f"README Limits table: {name} should read {shown}, reads {rows.get(name)}"
+        assert rows.get(name) == shown, (
+            f"docs/protocol.md Limits table: {name} should read {shown}, reads {rows.get(name)}"
+        )
+
+
+def test_the_readme_is_a_front_door_of_at_most_10_kb():
+    size = len(README.read_bytes())
+    assert size <= README_MAX_BYTES, f"README.md is {size} bytes; move depth into docs/ (limit {README_MAX_BYTES})"
+
+
+def test_every_key_expression_is_in_the_protocol_doc():
+    keys = Keys("<cell>")
+    expressions = [
+        keys.demo("<skill>", "<demo_id>"),
+        keys.demos("<skill>"),
+        keys.demo_ingest("<skill>", "<demo_id>"),
+        keys.model("<skill>"),
+        keys.model_ingest("<skill>"),
+        keys.train,
+        keys.recovery,
+        keys.anomaly("<robot>"),
+        keys.alive("<service>"),
+    ]
+    text = PROTOCOL.read_text()
+    for expression in expressions:
+        assert f"`{expression}`" in text, f"docs/protocol.md does not list the key expression {expression}"
+
+
+def _subclasses(cls):
+    for sub in cls.__subclasses__():
+        yield sub
+        yield from _subclasses(sub)
+
+
+def test_every_error_code_is_in_the_protocol_doc():
+    documented = set(re.findall(r"^\| `([a-z_]+)` \|", PROTOCOL.read_text(), re.M))
+    codes = {RobocellError.code} | {cls.code for cls in _subclasses(RobocellError)}
+    assert codes, "no error classes found"
+    missing = codes - documented
+    assert not missing, f"docs/protocol.md Error codes table lacks {sorted(missing)}"
+
+
+def test_every_relative_link_of_the_docs_resolves():
+    pages = [README, *sorted(DOCS.rglob("*.md"))]
+    for page in pages:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+            if "://" in target or target.startswith("mailto:"):
+                continue
+            assert (page.parent / target).exists(), f"{page.relative_to(ROOT)} links to missing {target}"
+
+
+def test_the_protocol_doc_shows_the_example_file_verbatim():
+    assert f"```python\n{EXAMPLE.read_text()}```" in PROTOCOL.read_text(), (
+        "docs/protocol.md must show docs/examples/plain_zenoh_recover.py exactly"
+    )
+
+
+@pytest.mark.slow
+def test_the_plain_zenoh_example_gets_a_path_from_a_real_stack(tmp_path):
+    """The example file, run as its own process with only zenoh and json, against the real services."""
+    with running_stack(tmp_path, processes=False) as (stack, client):
+        for demo in rail_demonstrations("reaching", limit=3):
+            client.put_demo(demo)
+        client.train(TrainRequest(skill="reaching", n_components=3, fit_hyperparameters=False))
+        ok = subprocess.run(
+            [sys.executable, str(EXAMPLE), stack.endpoint, "reaching"], capture_output=True, text=True, timeout=60
+        )
+        expected = client.recover(
+            RecoveryRequest(skill="reaching", via_points=[ViaPoint(t=2.0, position=[0.62, 0.05, 0.25])], n_points=50)
+        )
+        refused = subprocess.run(
+            [sys.executable, str(EXAMPLE), stack.endpoint, "unknown_skill"], capture_output=True, text=True, timeout=60
+        )
+    assert ok.returncode == 0, ok.stderr
+    assert re.search(r"model v1, 50 points", ok.stdout), ok.stdout
+    start, end = (
+        list(map(float, re.findall(r"-?\d+\.\d+", part))) for part in ok.stdout.split("start")[1].split("end")
+    )
+    assert start == pytest.approx(expected.mean[0], abs=1e-3) and end == pytest.approx(expected.mean[-1], abs=1e-3)
+    assert refused.returncode == 1
+    assert '"code":"not_found"' in refused.stderr and '"field":"skill"' in refused.stderr, refused.stderr

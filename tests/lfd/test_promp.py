@@ -115,7 +115,7 @@ def test_posterior_passes_near_via_points_on_demo_data():
 
 def test_regularised_conditioning_stays_finite_far_outside_the_demos():
     # 10 weights a dimension and a via-point 1 m outside the demos: the public implementation diverges
-    # silently here (reference.md); the regularised, noisy conditioning must stay finite and bounded.
+    # silently here (misses of 1e9 m); the regularised, noisy conditioning must stay finite and bounded.
     rng = np.random.default_rng(3)
     times, demos = demo_set(rng)
     model = fit_promp(times, demos, n_basis=10)

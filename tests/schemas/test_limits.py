@@ -1,4 +1,4 @@
-"""Every documented bound is enforced with a named error (the README's Limits table)."""
+"""Every documented bound is enforced with a named error (the Limits table of docs/protocol.md)."""
 
 import pytest
 
