@@ -187,7 +187,7 @@ def check_key_matches(key_skill: str, key_id: str | None, skill: str, item_id: s
 
 @dataclass(frozen=True)
 class Keys:
-    """Every key expression of one cell (design.md, "Key expressions")."""
+    """Every key expression of one cell (the table in docs/protocol.md, "Key expressions")."""
 
     cell: str = DEFAULT_CELL
 
