@@ -1,0 +1,105 @@
+"""`robocell bench adapt`: leave one demo out, plan through via-points taken from it, score every method."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from robocell.commands.output import write_json
+from robocell.data import RAIL_P01_DIR
+
+
+def register_bench(sub) -> None:
+    p = sub.add_parser(
+        "adapt", help="leave-one-out adaptation: error to the left-out demo through its via-points, prior coverage"
+    )
+    p.add_argument(
+        "--data",
+        type=Path,
+        default=RAIL_P01_DIR,
+        help="folder of task folders of CSV demos (t,x,y,z,...); default: vendored RAIL participant 1",
+    )
+    p.add_argument("--via", default="1,3,5", help="comma-separated via-point counts (default %(default)s)")
+    p.add_argument("--max-demos", type=int, default=6, help="leave one out over the first min(N, available) demos")
+    p.add_argument("--points", type=int, default=100, help="aligned grid length")
+    p.add_argument(
+        "--joint-alignment",
+        action="store_true",
+        help="align all demos together before leaving one out (the left-out demo leaks into the training "
+        "alignment; only to compare with figures measured that way)",
+    )
+    p.add_argument("--json", type=Path, help="write the figures as JSON here")
+    p.add_argument("--plots", type=Path, help="folder for one PNG per task (first fold, 3 via-points or the first)")
+    p.set_defaults(func=run)
+
+
+def parse_counts(text: str) -> tuple[int, ...]:
+    from robocell.lfd.errors import InputError
+
+    try:
+        counts = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        counts = ()
+    if not counts or any(n < 1 for n in counts):
+        raise InputError(
+            f"--via must be positive integers separated by commas, got {text!r}", field="--via", value=text
+        )
+    return counts
+
+
+def run(args) -> int:
+    from threadpoolctl import threadpool_limits
+
+    from robocell.bench.adapt import adapt_benchmark, plot_task
+
+    counts = parse_counts(args.via)
+    with threadpool_limits(limits=1):
+        result = adapt_benchmark(
+            args.data,
+            counts,
+            max_demos=args.max_demos,
+            n_points=args.points,
+            joint=args.joint_alignment,
+            progress=lambda text: print(text, file=sys.stderr, flush=True),
+        )
+    print(format_table(result))
+    if args.plots:
+        for name, r in result["tasks"].items():
+            n = 3 if 3 in counts else counts[0]
+            path = plot_task(
+                args.plots / f"adapt_{name}.png", f"{name}: left-out demo 1 of {r['M']}, {n} via-points", r["figure"], n
+            )
+            print(f"wrote {path}")
+    write_json(args.json, to_json(result))
+    return 0
+
+
+def to_json(result: dict) -> dict:
+    return {
+        "tasks": {
+            name: {
+                "M": r["M"],
+                "alignment": r["alignment"],
+                "n_via": {str(n): row for n, row in r["n_via"].items()},
+                "band_width_cm": r["band_width_cm"],
+            }
+            for name, r in result["tasks"].items()
+        }
+    }
+
+
+def format_table(result: dict) -> str:
+    lines = []
+    for name, r in result["tasks"].items():
+        methods = list(r["band_width_cm"])
+        lines.append(f"{name} (M = {r['M']}, leave one out, {r['alignment']} alignment)")
+        lines.append(f"  {'':<22}" + "".join(f"{m:>10}" for m in methods))
+        for n, row in r["n_via"].items():
+            lines.append(f"  {f'RMSE cm, {n} via':<22}" + "".join(f"{row['rmse_cm'][m]:>10.2f}" for m in methods))
+            lines.append(
+                f"  {f'via miss mm, {n} via':<22}" + "".join(f"{row['via_miss_mm'][m]:>10.2f}" for m in methods)
+            )
+        row = next(iter(r["n_via"].values()))
+        lines.append(f"  {'prior 2-sd coverage':<22}" + "".join(f"{row['coverage_2sd'][m]:>10.0%}" for m in methods))
+        lines.append(f"  {'prior band width cm':<22}" + "".join(f"{r['band_width_cm'][m]:>10.2f}" for m in methods))
+    return "\n".join(lines)
