@@ -9,6 +9,7 @@ import numpy as np
 
 from robocell.lfd.demos import Demo, check_demos
 from robocell.lfd.errors import InputError
+from robocell.lfd.orientation import exp_map, log_map, mean_orientation
 
 
 @dataclass(frozen=True)
@@ -23,11 +24,14 @@ class AlignedDemos:
         Demo m's position at ``times[i]`` in metres.
     reference : int
         Index of the demo the others were warped onto (-1 for linear resampling).
+    orientations : ndarray, shape (M, N, 4), or None
+        Demo m's orientation at ``times[i]`` (unit quaternions x, y, z, w), warped with the positions' path.
     """
 
     times: np.ndarray
     positions: np.ndarray
     reference: int = -1
+    orientations: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -50,10 +54,21 @@ def time_grid(duration: float, n_points: int) -> np.ndarray:
     return np.linspace(0.0, float(duration), int(n_points))
 
 
-def resample_uniform(demo: Demo, n_points: int) -> np.ndarray:
-    """Linear interpolation of a demo onto ``n_points`` uniform samples of its own time span, shape (n_points, D)."""
+def resample_uniform(demo: Demo, n_points: int, values: np.ndarray | None = None) -> np.ndarray:
+    """Linear interpolation of a demo's positions (or of other per-sample ``values`` (N, C)) onto ``n_points``
+    uniform samples of its own time span, shape (n_points, D) (or (n_points, C))."""
+    values = demo.positions if values is None else values
     phase = np.linspace(demo.times[0], demo.times[-1], n_points)
-    return np.column_stack([np.interp(phase, demo.times, demo.positions[:, d]) for d in range(demo.positions.shape[1])])
+    return np.column_stack([np.interp(phase, demo.times, values[:, d]) for d in range(values.shape[1])])
+
+
+def orientation_tangents(demos: list[Demo]) -> tuple[np.ndarray, list[np.ndarray]] | None:
+    """The demos' mean orientation (4,) and each demo's orientations as tangent vectors (N_m, 3) rad there,
+    or None when the demos carry no orientations. Interpolating and averaging happen on these vectors."""
+    if demos[0].orientations is None:
+        return None
+    centre = mean_orientation(np.concatenate([d.orientations for d in demos]))
+    return centre, [log_map(d.orientations, centre) for d in demos]
 
 
 # Sakoe-Chiba symmetric step pattern with slope constraint P = 2. The unconstrained symmetric2 pattern lets one
@@ -68,11 +83,22 @@ def warp_onto(query: np.ndarray, reference: np.ndarray, step_pattern: str = DEFA
     Each reference sample receives the mean of the query samples the optimal warping path matches to it
     (Euclidean local distance, ``step_pattern`` of dtw-python).
     """
+    return average_along(warp_path(query, reference, step_pattern), query, reference.shape[0])
+
+
+def warp_path(query: np.ndarray, reference: np.ndarray, step_pattern: str = DEFAULT_STEP_PATTERN):
+    """The optimal DTW warping path of ``query`` (Nq, D) onto ``reference`` (Nr, D): index arrays (query, reference)."""
     path = dtw.dtw(query, reference, step_pattern=step_pattern)
-    warped = np.zeros_like(reference)
-    counts = np.bincount(path.index2, minlength=reference.shape[0]).astype(float)
-    for d in range(reference.shape[1]):
-        warped[:, d] = np.bincount(path.index2, weights=query[path.index1, d], minlength=reference.shape[0])
+    return path.index1, path.index2
+
+
+def average_along(path, values: np.ndarray, n_reference: int) -> np.ndarray:
+    """Per reference sample, the mean of the query ``values`` (Nq, C) the warping ``path`` matches to it, (Nr, C)."""
+    query_index, reference_index = path
+    counts = np.bincount(reference_index, minlength=n_reference).astype(float)
+    warped = np.empty((n_reference, values.shape[1]))
+    for d in range(values.shape[1]):
+        warped[:, d] = np.bincount(reference_index, weights=values[query_index, d], minlength=n_reference)
     return warped / counts[:, None]
 
 
@@ -103,7 +129,8 @@ def align_demos(
 
     Returns
     -------
-    AlignedDemos with positions of shape (M, n_points, D).
+    AlignedDemos with positions of shape (M, n_points, D) and, when the demos carry them, orientations
+    (M, n_points, 4) warped along the positions' DTW paths (in the tangent space at their mean orientation).
     """
     demos = check_demos(demos)
     ref = median_duration_index(demos) if reference is None else int(reference)
@@ -115,12 +142,25 @@ def align_demos(
     grid = time_grid(duration, n_points)
     ref_samples = resample_uniform(demos[ref], dtw_samples)
     phase_ref = np.linspace(0.0, duration, dtw_samples)
+    tangents = orientation_tangents(demos)
     aligned = np.empty((len(demos), grid.size, ref_samples.shape[1]))
+    aligned_tangents = np.empty((len(demos), grid.size, 3))
     for m, demo in enumerate(demos):
-        warped = ref_samples if m == ref else warp_onto(resample_uniform(demo, dtw_samples), ref_samples, step_pattern)
-        for d in range(warped.shape[1]):
-            aligned[m, :, d] = np.interp(grid, phase_ref, warped[:, d])
-    return AlignedDemos(times=grid, positions=aligned, reference=ref)
+        samples = ref_samples if m == ref else resample_uniform(demo, dtw_samples)
+        path = None if m == ref else warp_path(samples, ref_samples, step_pattern)
+        warped = samples if path is None else average_along(path, samples, dtw_samples)
+        aligned[m] = _on_grid(grid, phase_ref, warped)
+        if tangents is not None:
+            tangent = resample_uniform(demo, dtw_samples, tangents[1][m])
+            warped = tangent if path is None else average_along(path, tangent, dtw_samples)
+            aligned_tangents[m] = _on_grid(grid, phase_ref, warped)
+    orientations = None if tangents is None else np.stack([exp_map(r, tangents[0]) for r in aligned_tangents])
+    return AlignedDemos(times=grid, positions=aligned, reference=ref, orientations=orientations)
+
+
+def _on_grid(grid: np.ndarray, phase: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``values`` (P, C) at ``phase`` (P,) onto ``grid`` (N,), shape (N, C)."""
+    return np.column_stack([np.interp(grid, phase, values[:, d]) for d in range(values.shape[1])])
 
 
 def resample_demos(demos: list[Demo], n_points: int = 100, duration: float | None = None) -> AlignedDemos:
@@ -128,4 +168,12 @@ def resample_demos(demos: list[Demo], n_points: int = 100, duration: float | Non
     demos = check_demos(demos)
     duration = float(np.median([d.duration for d in demos])) if duration is None else float(duration)
     grid = time_grid(duration, n_points)
-    return AlignedDemos(times=grid, positions=np.stack([resample_uniform(d, n_points) for d in demos]))
+    tangents = orientation_tangents(demos)
+    orientations = None
+    if tangents is not None:
+        orientations = np.stack(
+            [exp_map(resample_uniform(d, n_points, r), tangents[0]) for d, r in zip(demos, tangents[1])]
+        )
+    return AlignedDemos(
+        times=grid, positions=np.stack([resample_uniform(d, n_points) for d in demos]), orientations=orientations
+    )

@@ -1,7 +1,8 @@
 """Demonstrations: checked containers and the one CSV loader.
 
 A demonstration is a time series of end-effector positions: ``times`` (N,) in seconds, strictly increasing,
-and ``positions`` (N, D) in metres. This module is the only place ``lfd`` reads files.
+``positions`` (N, D) in metres and optionally ``orientations`` (N, 4), unit quaternions (x, y, z, w) made
+continuous in sign. This module is the only place ``lfd`` reads files.
 """
 
 from __future__ import annotations
@@ -12,9 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from robocell.lfd.errors import DemonstrationError, describe
+from robocell.lfd.errors import DemonstrationError, InputError, describe
+from robocell.lfd.orientation import checked_quaternions, continuous
 
 POSITION_COLUMNS = ("x", "y", "z")
+#: The orientation columns of a CSV demonstration (as in the RAIL data), read when all four are present.
+ORIENTATION_COLUMNS = ("qx", "qy", "qz", "qw")
 
 
 @dataclass(frozen=True)
@@ -29,24 +33,28 @@ class Demo:
         Positions in metres.
     name : str
         Identifier used in messages (file name, demo id).
+    orientations : ndarray, shape (N, 4), or None
+        Unit quaternions (x, y, z, w), consecutive ones with a dot product >= 0.
     """
 
     times: np.ndarray
     positions: np.ndarray
     name: str = ""
+    orientations: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
         return float(self.times[-1] - self.times[0])
 
 
-def check_demo(times, positions, name: str = "") -> Demo:
-    """Validate one demonstration and return it as float64 arrays.
+def check_demo(times, positions, name: str = "", orientations=None) -> Demo:
+    """Validate one demonstration and return it as float64 arrays (orientations unit and sign-continuous).
 
     Raises
     ------
     DemonstrationError
-        On wrong shapes, fewer than two samples, non-finite values or non-increasing times.
+        On wrong shapes, fewer than two samples, non-finite values, non-increasing times or orientations
+        that are not (N, 4) unit quaternions.
     """
     label = f"demo {name!r}" if name else "demo"
     times = np.asarray(times, dtype=float)
@@ -86,7 +94,12 @@ def check_demo(times, positions, name: str = "") -> Demo:
             field="times",
             value=float(times[i + 1]),
         )
-    return Demo(times=times, positions=positions, name=name)
+    if orientations is not None:
+        try:
+            orientations = continuous(checked_quaternions("orientations", orientations, n=times.shape[0]))
+        except InputError as exc:
+            raise DemonstrationError(f"{label}: {exc.message}", field=exc.field, value=exc.value) from None
+    return Demo(times=times, positions=positions, name=name, orientations=orientations)
 
 
 def check_demos(demos: list[Demo], minimum: int = 2) -> list[Demo]:
@@ -101,6 +114,11 @@ def check_demos(demos: list[Demo], minimum: int = 2) -> list[Demo]:
         shapes = {d.name or i: d.positions.shape[1] for i, d in enumerate(demos)}
         raise DemonstrationError(
             f"demonstrations have mismatched dimensions: {shapes}", field="positions", value=shapes
+        )
+    without = [d.name or str(i) for i, d in enumerate(demos) if d.orientations is None]
+    if without and len(without) < len(demos):
+        raise DemonstrationError(
+            f"orientations on some demonstrations only: {without} have none", field="orientations", value=without
         )
     return demos
 
@@ -119,12 +137,13 @@ def demos_from_arrays(times_list, positions_list, names=None) -> list[Demo]:
 
 
 def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS) -> Demo:
-    """Load one demonstration from a CSV file with a header ``t,x,y,z[,...]``.
+    """Load one demonstration from a CSV file with a header ``t,x,y,z[,qx,qy,qz,qw,...]``.
 
     Parameters
     ----------
     path : path to the CSV file.
-    columns : names of the position columns to read, in order (default x, y, z).
+    columns : names of the position columns to read, in order (default x, y, z). The orientation columns
+        qx, qy, qz, qw are read too when the header has all four; every row must then give them.
     """
     path = Path(path)
     with path.open(newline="") as handle:
@@ -138,7 +157,9 @@ def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS)
             raise DemonstrationError(
                 f"{path}: missing column(s) {missing}; header is {header}", field="columns", value=missing
             )
-        index = [header.index(c) for c in ("t", *columns)]
+        with_orientation = all(c in header for c in ORIENTATION_COLUMNS)
+        wanted = ("t", *columns, *(ORIENTATION_COLUMNS if with_orientation else ()))
+        index = [header.index(c) for c in wanted]
         rows = []
         for line_no, row in enumerate(reader, start=2):
             if not row:
@@ -146,11 +167,20 @@ def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS)
             try:
                 rows.append([float(row[i]) for i in index])
             except (ValueError, IndexError):
+                blank = [wanted[k] for k, i in enumerate(index) if i >= len(row) or not row[i].strip()]
+                if blank and set(blank) <= set(ORIENTATION_COLUMNS):
+                    raise DemonstrationError(
+                        f"{path}:{line_no}: orientations on some samples only: {blank} empty",
+                        field="orientations",
+                        value=line_no,
+                    ) from None
                 raise DemonstrationError(
                     f"{path}:{line_no}: not a numeric row: {describe(row)}", field="row", value=line_no
                 ) from None
-    data = np.array(rows, dtype=float).reshape(-1, 1 + len(columns))
-    return check_demo(data[:, 0], data[:, 1:], name=path.stem)
+    data = np.array(rows, dtype=float).reshape(-1, len(wanted))
+    n_positions = 1 + len(columns)
+    orientations = data[:, n_positions:] if with_orientation else None
+    return check_demo(data[:, 0], data[:, 1:n_positions], name=path.stem, orientations=orientations)
 
 
 def load_demo_dir(directory: str | Path, limit: int | None = None) -> list[Demo]:

@@ -2,12 +2,16 @@
 
 ``learn_skill`` aligns demonstrations, fits the GMM, the MP-GPR hyperparameters and the ProMP baseline;
 ``plan`` returns a trajectory distribution through via-points with any of the four methods.
+
+Orientations (when the demonstrations carry them) are learned apart from the positions, by the same
+methods on their tangent vectors at one reference orientation (lfd.orientation): the positions' model is
+exactly the one learned without orientations, and a plan maps the tangent plan back to unit quaternions.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -15,7 +19,7 @@ import numpy as np
 from robocell.lfd.align import AlignedDemos, align_demos, time_grid
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.demos import Demo
-from robocell.lfd.errors import InputError
+from robocell.lfd.errors import InputError, ViaPointError
 from robocell.lfd.gmm import GMM, fit_gmm, gmr
 from robocell.lfd.kmp import KMPModel, kmp_condition_batch, kmp_fit, kmp_predict
 from robocell.lfd.mpgpr import (
@@ -27,7 +31,15 @@ from robocell.lfd.mpgpr import (
     prior_marginal_covariances,
     prior_mean,
 )
+from robocell.lfd.orientation import (
+    checked_quaternions,
+    exp_map,
+    inverse_right_jacobian,
+    log_map,
+    mean_orientation,
+)
 from robocell.lfd.promp import ProMPModel, fit_promp, promp_condition, promp_predict
+from robocell.lfd.viapoints import check_via_points
 
 SKILL_FORMAT = 1
 
@@ -41,11 +53,13 @@ class Skill:
     prior : the MP-GPR prior; its GMM also gives the GMR and KMP baselines.
     promp : ProMP weight distribution fitted on the same aligned demos.
     n_points : length of the alignment grid (the KMP reference database is sampled on it).
+    orientation : the orientation model, when the demonstrations carried orientations.
     """
 
     prior: MPGPRPrior
     promp: ProMPModel
     n_points: int
+    orientation: OrientationSkill | None = None
 
     @property
     def duration(self) -> float:
@@ -71,8 +85,8 @@ class Skill:
         return kmp_fit(grid, reference.mean, reference.covariance)
 
     def to_dict(self) -> dict:
-        """Plain JSON types only; inverse of :meth:`from_dict`."""
-        return {
+        """Plain JSON types only; inverse of :meth:`from_dict`. The key "orientation" only when there is one."""
+        data = {
             "format": SKILL_FORMAT,
             "duration": self.duration,
             "n_points": int(self.n_points),
@@ -82,6 +96,12 @@ class Skill:
             "noise": self.prior.noise.tolist(),
             "promp": self.promp.to_dict(),
         }
+        if self.orientation is not None:
+            data["orientation"] = {
+                "reference": self.orientation.reference.tolist(),
+                "tangent": self.orientation.tangent.to_dict(),
+            }
+        return data
 
     @classmethod
     def from_dict(cls, data: dict) -> Skill:
@@ -93,7 +113,30 @@ class Skill:
         prior = make_prior(
             GMM.from_dict(data["gmm"]), float(data["duration"]), data["kernels"], data["lengthscales"], data["noise"]
         )
-        return cls(prior, ProMPModel.from_dict(data["promp"]), int(data["n_points"]))
+        orientation = None
+        if data.get("orientation") is not None:
+            part = data["orientation"]
+            if not isinstance(part, dict) or "reference" not in part or "tangent" not in part:
+                raise InputError(
+                    "skill record's orientation needs 'reference' and 'tangent'", field="orientation", value=None
+                )
+            reference = checked_quaternions("orientation.reference", part["reference"], n=1)[0]
+            orientation = OrientationSkill(reference, Skill.from_dict(part["tangent"]))
+        return cls(prior, ProMPModel.from_dict(data["promp"]), int(data["n_points"]), orientation)
+
+
+@dataclass(frozen=True)
+class OrientationSkill:
+    """Orientations learned in the tangent space at one reference orientation.
+
+    Attributes
+    ----------
+    reference : ndarray, shape (4,), the reference orientation q0 (x, y, z, w): the mean of the aligned demos.
+    tangent : the Skill (same methods as positions) of the tangent vectors log_q0(q) (3,) rad over time.
+    """
+
+    reference: np.ndarray
+    tangent: Skill
 
 
 def learn_skill(
@@ -129,6 +172,24 @@ def learn_skill(
     if aligned is None:
         aligned = align_demos(demos, n_points=n_points, duration=duration)  # checks the demos
     t_align = time.perf_counter()
+    skill, stats = fit_aligned(aligned, n_components, kernels, optimise_hyperparameters, seed)
+    stats.update(align_s=t_align - started)
+    if aligned.orientations is not None:
+        reference = mean_orientation(aligned.orientations.reshape(-1, 4))
+        tangents = np.stack([log_map(q, reference) for q in aligned.orientations])
+        tangent_aligned = AlignedDemos(times=aligned.times, positions=tangents, reference=aligned.reference)
+        tangent, tangent_stats = fit_aligned(tangent_aligned, n_components, kernels, optimise_hyperparameters, seed)
+        skill = replace(skill, orientation=OrientationSkill(reference, tangent))
+        stats.update({f"orientation_{k}": v for k, v in tangent_stats.items() if not k.startswith("n_")})
+    stats.update(total_s=time.perf_counter() - started)
+    return skill, stats
+
+
+def fit_aligned(
+    aligned: AlignedDemos, n_components: int, kernels: str | list[str], optimise_hyperparameters: bool, seed: int
+) -> tuple[Skill, dict]:
+    """The Skill (GMM, MP-GPR prior and hyperparameters, ProMP) of aligned demos, and fit statistics."""
+    started = time.perf_counter()
     data = aligned.stacked()
     gmm = fit_gmm(data, n_components, rng=np.random.default_rng(seed))
     t_gmm = time.perf_counter()
@@ -145,13 +206,7 @@ def learn_skill(
     t_hyper = time.perf_counter()
     promp = fit_promp(aligned.times, aligned.positions, duration=aligned.duration)
     finished = time.perf_counter()
-    stats.update(
-        align_s=t_align - started,
-        gmm_s=t_gmm - t_align,
-        hyperparameters_s=t_hyper - t_gmm,
-        promp_s=finished - t_hyper,
-        total_s=finished - started,
-    )
+    stats.update(gmm_s=t_gmm - started, hyperparameters_s=t_hyper - t_gmm, promp_s=finished - t_hyper)
     return Skill(prior, promp, int(aligned.times.size)), stats
 
 
@@ -166,12 +221,18 @@ class Plan:
     covariance : ndarray, shape (N, D, D), m^2: the method's predictive covariance of the trajectory
         (for MP-GPR and ProMP without the via-points' observation noise).
     method : one of METHODS.
+    orientations : ndarray, shape (N, 4), or None: mean orientations, unit quaternions (x, y, z, w),
+        continuous in sign; None when the skill has no orientation model.
+    orientation_covariance : ndarray, shape (N, 3, 3), rad^2, or None: covariance of the rotation vector d
+        of the orientation error at each mean orientation q (the orientation is q Exp(d)).
     """
 
     times: np.ndarray
     mean: np.ndarray
     covariance: np.ndarray
     method: str
+    orientations: np.ndarray | None = None
+    orientation_covariance: np.ndarray | None = None
 
 
 def plan_mpgpr(skill: Skill, query, via_times, via_positions, via_covariances):
@@ -212,8 +273,22 @@ def checked_method(method: str) -> str:
     return method
 
 
-def plan(skill: Skill, method: str, query_times, via_times=(), via_positions=(), via_covariances=None) -> Plan:
+def plan(
+    skill: Skill,
+    method: str,
+    query_times,
+    via_times=(),
+    via_positions=(),
+    via_covariances=None,
+    *,
+    orientation_times=(),
+    via_orientations=(),
+    orientation_covariances=None,
+) -> Plan:
     """Trajectory distribution at ``query_times`` (N,) through via-points with ``method``.
+
+    Position and orientation via-points are two lists, each with its own times: a via-pose that gives both
+    appears in both at the same time.
 
     Parameters
     ----------
@@ -221,9 +296,68 @@ def plan(skill: Skill, method: str, query_times, via_times=(), via_positions=(),
     via_times : (n,) seconds inside the skill's time range; may be empty (the prior is returned).
     via_positions : (n, D) metres.
     via_covariances : None (1e-6 m^2 I each), a scalar, (n,), (n, D) or (n, D, D) m^2.
+    orientation_times : (k,) seconds of the via-orientations (a skill with an orientation model only).
+    via_orientations : (k, 4) unit quaternions (x, y, z, w).
+    orientation_covariances : None (1e-6 rad^2 I each), a scalar, (k,), (k, 3) or (k, 3, 3) rad^2: covariance
+        of the rotation vector d of the orientation q_v Exp(d) the path must pass.
     """
     planner = PLANNERS[checked_method(method)]
     query = checked_query_times(query_times)
     t_v, y_v, s_v = check_model_via_points(skill.prior, via_times, via_positions, via_covariances, require=False)
+    t_o, r_o, s_o = check_via_orientations(skill, orientation_times, via_orientations, orientation_covariances)
     mean, cov = planner(skill, query, t_v, y_v, s_v)
-    return Plan(query, mean, cov, method)
+    if skill.orientation is None:
+        return Plan(query, mean, cov, method)
+    tangent_mean, tangent_cov = planner(skill.orientation.tangent, query, t_o, r_o, s_o)
+    orientations = exp_map(tangent_mean, skill.orientation.reference)
+    # The covariance of r at the reference, carried to the rotation vector at each mean: d = J_r(r) (r - mean).
+    to_local = np.linalg.inv(np.stack([inverse_right_jacobian(r) for r in tangent_mean]))
+    local = to_local @ tangent_cov @ to_local.transpose(0, 2, 1)
+    return Plan(query, mean, cov, method, orientations, 0.5 * (local + local.transpose(0, 2, 1)))
+
+
+#: Via-orientations farther than this from the skill's reference orientation (rad) are refused: the tangent
+#: chart at the reference degenerates at pi.
+MAX_TANGENT_ANGLE = np.pi - 1e-2
+
+
+def check_via_orientations(skill: Skill, times, orientations, covariances=None):
+    """Via-orientations as tangent targets at the skill's reference: times (k,), rotation vectors (k, 3) rad and
+    covariances (k, 3, 3) rad^2 carried there from each via-orientation's own tangent space.
+
+    Raises
+    ------
+    ViaPointError naming ``via_orientations[j]`` and the offending field.
+    """
+    times = np.asarray(times, dtype=float).reshape(-1)
+    quaternions = np.asarray(orientations, dtype=float)
+    if times.size == 0 and quaternions.size == 0:
+        return times, np.empty((0, 3)), np.empty((0, 3, 3))
+    if skill.orientation is None:
+        raise ViaPointError(
+            "via-orientations given, but the skill was learned without orientations",
+            field="via_orientations",
+            value=int(times.size),
+        )
+    try:
+        quaternions = checked_quaternions("via_orientations.orientation", quaternions, n=times.size)
+        t_o, _, s_o = check_via_points(
+            times, np.zeros((times.size, 3)), covariances, n_dims=3, time_range=skill.time_range
+        )
+    except InputError as exc:
+        field = (exc.field or "via_orientations").replace("via_points", "via_orientations")
+        message = exc.message.replace("via-point", "via-orientation")
+        raise ViaPointError(message, field=field, value=exc.value) from None
+    tangents = log_map(quaternions, skill.orientation.reference)
+    angles = np.linalg.norm(tangents, axis=1)
+    far = np.flatnonzero(angles > MAX_TANGENT_ANGLE)
+    if far.size:
+        j = int(far[0])
+        raise ViaPointError(
+            f"via-orientation {j} is {np.degrees(angles[j]):.1f} deg from the skill's reference orientation; "
+            f"at most {np.degrees(MAX_TANGENT_ANGLE):.1f} deg can be planned",
+            field=f"via_orientations[{j}].orientation",
+            value=quaternions[j].tolist(),
+        )
+    jacobians = np.stack([inverse_right_jacobian(r) for r in tangents])
+    return t_o, tangents, jacobians @ s_o @ jacobians.transpose(0, 2, 1)
