@@ -46,6 +46,12 @@ class SchemaVersionError(InputError):
     code = "schema_version"
 
 
+class CorruptRecordError(RobocellError):
+    """A stored file failed its integrity check when read (CRC, truncation); the store quarantined it."""
+
+    code = "corrupt_record"
+
+
 class ServiceError(RobocellError):
     """A service answered with an ErrorReply; ``.reply`` holds it, ``.code`` is its code."""
 

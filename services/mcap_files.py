@@ -7,6 +7,7 @@ Every channel carrying a robocell message has a ``jsonschema`` schema (the messa
 from __future__ import annotations
 
 import functools
+import io
 import json
 import time
 from collections.abc import Callable, Iterator
@@ -14,6 +15,8 @@ from pathlib import Path
 from typing import IO
 
 from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import Writer
 
 from robocell.lfd.errors import InputError
@@ -56,7 +59,7 @@ class McapLog:
     """
 
     def __init__(self, stream: IO[bytes]):
-        self._writer = Writer(stream)
+        self._writer = Writer(stream, enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library="robocell")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -138,8 +141,19 @@ def write_demo_mcap(stream: IO[bytes], demo: Demonstration, stored_ns: int | Non
     log.finish()
 
 
+def verify_mcap(data: bytes) -> None:
+    """Check every CRC of an MCAP file's bytes: each chunk's (over its decompressed records, whichever
+    channels it holds) and the data section's when the writer recorded one.
+
+    Raises the mcap reader's errors (CRCValidationError, truncation, bad magic, decompression).
+    """
+    for record in StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True).records:
+        if isinstance(record, Chunk):
+            get_chunk_data_stream(record, validate_crc=True)
+
+
 def read_demo_mcap(path: str | Path) -> Demonstration:
-    """Read back a demonstration written by write_demo_mcap (CRCs checked).
+    """Read back a demonstration written by write_demo_mcap, every CRC of the file checked first.
 
     Raises
     ------
@@ -148,7 +162,9 @@ def read_demo_mcap(path: str | Path) -> Demonstration:
     """
     path = Path(path)
     try:
-        with path.open("rb") as stream:
+        data = path.read_bytes()
+        verify_mcap(data)
+        with io.BytesIO(data) as stream:
             reader = make_reader(stream, validate_crcs=True)
             if reader.get_summary() is None:  # no summary: the writer never finished
                 raise InputError(f"{path.name} is incomplete (no MCAP summary)", field="file", value=str(path))
@@ -156,7 +172,7 @@ def read_demo_mcap(path: str | Path) -> Demonstration:
                 return Demonstration.from_payload(message.data)
     except InputError:
         raise
-    except Exception as exc:  # the mcap reader's own errors: truncation, bad magic, CRC mismatch
+    except Exception as exc:  # the mcap reader's own errors: truncation, bad magic, CRC mismatch; OSError
         raise InputError(
             f"{path.name} is not a readable MCAP file: {type(exc).__name__}: {exc}", field="file", value=str(path)
         ) from None

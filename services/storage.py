@@ -4,12 +4,13 @@ Layout under the data directory::
 
     demos/<skill>/<demo_id>.mcap     one demonstration (services.mcap_files)
     models/<skill>/v000001.json      one validated SkillModel version
-    quarantine/                      files found unreadable at start, with a .reason.txt beside each
+    quarantine/                      files found unreadable (at start or when read), a .reason.txt beside each
 
 A write goes to a temporary file in the same directory, is fsynced, then hard-linked to its final name
 (which fails if that name exists, so nothing is ever overwritten) and the directory is fsynced. Only
 then is it acknowledged. At start the index is rebuilt from disk: a temporary file left by a crash is
-recovered when complete (it was never acknowledged, but it is kept) and quarantined otherwise.
+recovered when complete (it was never acknowledged, but it is kept; it replaces a damaged final file)
+and quarantined otherwise. Every read of a demonstration checks all of its MCAP CRCs.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from pathlib import Path
 
 from robocell.lfd.errors import InputError
 from robocell.schemas import Demonstration, DemoSummary, SkillModel, StoreAck
-from robocell.schemas.errors import ConflictError, LimitExceededError, NotFoundError
+from robocell.schemas.errors import ConflictError, CorruptRecordError, LimitExceededError, NotFoundError
 from robocell.schemas.limits import MAX_DEMOS_PER_SKILL
 from robocell.services.mcap_files import read_demo_mcap, write_demo_mcap
 
@@ -71,6 +72,25 @@ def write_durably(path: Path, data: bytes) -> bool:
         temp.unlink(missing_ok=True)
     fsync_directory(path.parent)
     return True
+
+
+#: Joins the parts of a quarantined file's relative path: no skill, demo id or file name holds it.
+QUARANTINE_SEPARATOR = "+"
+
+
+def quarantine_name(quarantine_dir: Path, relative: Path) -> Path:
+    """A free name in ``quarantine_dir`` for the file at ``relative`` (to the data directory).
+
+    ``<stamp>+demos+<skill>+<file>``: the path's parts joined by a character that names never hold, so
+    two files never map to one name (``a/b-c.mcap`` and ``a-b/c.mcap`` stay apart); a file quarantined
+    twice within a second gets a ``.N`` suffix instead of replacing the first one.
+    """
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    base = QUARANTINE_SEPARATOR.join((stamp, *relative.parts))
+    target, n = quarantine_dir / base, 1
+    while target.exists() or target.with_name(target.name + ".reason.txt").exists():
+        target, n = quarantine_dir / f"{base}.{n}", n + 1
+    return target
 
 
 def demo_bytes(demo: Demonstration) -> bytes:
@@ -158,12 +178,18 @@ class SkillRepository:
         except InputError as exc:
             self._quarantine(temp, f"incomplete write left by a crash: {exc.message}", report)
             return
-        if not final.exists():
+        stored = None
+        if final.exists():
+            try:
+                stored = self._read_any(final)
+            except InputError as exc:  # the final file is damaged: the complete temp file replaces it
+                self._quarantine(final, f"unreadable, replaced by the complete {temp.name}: {exc.message}", report)
+        if stored is None:
             os.replace(temp, final)
             fsync_directory(final.parent)
             report.recovered.append(final)
             log.warning("recovered %s from an unfinished write", final)
-        elif self._read_any(final) == record:
+        elif stored == record:
             temp.unlink()  # crash between link and unlink: the data is in the final file
         else:
             self._quarantine(temp, f"differs from the stored {final.name}", report)
@@ -196,15 +222,18 @@ class SkillRepository:
             return
         self._remember_model(model, path)
 
-    def _quarantine(self, path: Path, reason: str, report: RebuildReport) -> None:
-        self.quarantine_dir.mkdir(parents=True, exist_ok=True)
-        stamp = time.strftime("%Y%m%dT%H%M%S")
-        target = self.quarantine_dir / f"{stamp}-{path.parent.parent.name}-{path.parent.name}-{path.name.lstrip('.')}"
-        os.replace(path, target)
-        target.with_name(target.name + ".reason.txt").write_text(f"{path}\n{reason}\n")
-        fsync_directory(self.quarantine_dir)
-        report.quarantined.append(target)
+    def _quarantine(self, path: Path, reason: str, report: RebuildReport | None = None) -> Path:
+        """Move ``path`` into the quarantine directory under a name no other file gets, with its reason beside it."""
+        with self._lock:
+            self.quarantine_dir.mkdir(parents=True, exist_ok=True)
+            target = quarantine_name(self.quarantine_dir, path.relative_to(self.root))
+            os.replace(path, target)
+            target.with_name(target.name + ".reason.txt").write_text(f"{path}\n{reason}\n")
+            fsync_directory(self.quarantine_dir)
+        if report is not None:
+            report.quarantined.append(target)
         log.warning("quarantined %s: %s", path, reason)
+        return target
 
     # -- demonstrations -----------------------------------------------------------------------------
     def demo_path(self, skill: str, demo_id: str) -> Path:
@@ -251,7 +280,18 @@ class SkillRepository:
         if demo_id not in self._demos.get(skill, {}):
             self._require_skill(skill, self._demos, "demonstrations")
             raise NotFoundError(f"skill {skill!r} has no demonstration {demo_id!r}", field="demo_id", value=demo_id)
-        return read_demo_mcap(self.demo_path(skill, demo_id))
+        path = self.demo_path(skill, demo_id)
+        try:
+            return read_demo_mcap(path)
+        except InputError as exc:
+            with self._lock:
+                if self._demos.get(skill, {}).pop(demo_id, None) is not None:
+                    self._quarantine(path, f"failed its check when read: {exc.message}")
+            raise CorruptRecordError(
+                f"demonstration {skill}/{demo_id} is damaged on disk ({exc.message}); the store quarantined it",
+                field="demo_id",
+                value=demo_id,
+            ) from None
 
     def demo_summaries(self, skill: str) -> list[DemoSummary]:
         """Summaries of a skill's demonstrations in storage order (oldest first); [] for an unknown skill."""
@@ -302,7 +342,17 @@ class SkillRepository:
                     field="version",
                     value=version,
                 )
-        return SkillModel.from_payload(path.read_bytes())
+        try:
+            return SkillModel.from_payload(path.read_bytes())
+        except (InputError, OSError) as exc:
+            with self._lock:
+                if self._models.get(skill, {}).pop(version, None) is not None:
+                    self._quarantine(path, f"failed its check when read: {getattr(exc, 'message', exc)}")
+            raise CorruptRecordError(
+                f"model {skill} version {version} is damaged on disk; the store quarantined it",
+                field="version",
+                value=version,
+            ) from None
 
     def model_versions(self, skill: str) -> list[int]:
         with self._lock:
