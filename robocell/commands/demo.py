@@ -285,7 +285,7 @@ def print_report(report: dict) -> None:
             f"without obstacle: placed {free['placed']}, contact {free['collided']}, "
             f"max tracking error {1000 * (free['max_tracking_error_m'] or 0):.1f} mm"
         )
-    if report["scenario"]["obstacle"] is None:
+    if not report["scenario"]["obstacles"]:
         print("no obstacle in this scenario: nothing to recover from")
     else:
         print(
