@@ -73,7 +73,7 @@ def test_run_log_reads_back_with_mcap(demo_run):
     assert [d.demo_id for d in demos] == [d["demo_id"] for d in report["demonstrations"]]
     assert [d.metadata["name"] for d in demos] == [d["name"] for d in report["demonstrations"]]
     (corrective,) = [Demonstration.from_payload(d) for d in by_topic[runlog.TOPIC_CORRECTIVE]]
-    assert max(p[2] for p in corrective.positions) > report["scenario"]["obstacle"]["size"][2]
+    assert max(p[2] for p in corrective.positions) > report["scenario"]["obstacles"][0]["size"][2]
     assert len(by_topic[runlog.TOPIC_DEMO + "/samples"]) == sum(d["samples"] for d in report["demonstrations"])
     (anomaly,) = [AnomalyEvent.from_payload(d) for d in by_topic[runlog.TOPIC_ANOMALY]]
     assert anomaly.kind == "collision"
@@ -86,7 +86,7 @@ def test_run_log_reads_back_with_mcap(demo_run):
     executed = [json.loads(d) for d in by_topic[runlog.TOPIC_EXECUTED]]
     assert {e["phase"] for e in executed} == {"obstacle_free", "nominal", "recovery"}
     recovery_z = [e["actual"][2] for e in executed if e["phase"] == "recovery"]
-    assert max(recovery_z) > report["scenario"]["obstacle"]["size"][2]
+    assert max(recovery_z) > report["scenario"]["obstacles"][0]["size"][2]
 
 
 def test_figure_is_a_png(demo_run):
