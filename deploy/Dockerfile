@@ -16,6 +16,7 @@ COPY schemas ./schemas
 COPY services ./services
 COPY cell_sim ./cell_sim
 COPY bench ./bench
+COPY ros2 ./ros2
 COPY robocell ./robocell
 RUN pip wheel --wheel-dir /wheels ".[sim]"
 

@@ -15,7 +15,7 @@ from robocell import __version__
 from robocell.lfd.errors import RobocellError
 
 # Modules under robocell.commands, each registering its subcommands (`robocell --help` lists them).
-COMMAND_MODULES = ("up", "serve", "import_", "record", "train", "recover", "bench", "demo")
+COMMAND_MODULES = ("up", "serve", "import_", "record", "train", "recover", "bench", "demo", "ros2")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -230,12 +230,17 @@ def read_track(
     return track, markers, msgtype
 
 
+def marker_word(text: str) -> str | None:
+    """``"start"``, ``"stop"`` or None (another text) of a marker's text, case and spaces ignored."""
+    word = text.strip().lower()
+    return "start" if word in START_WORDS else "stop" if word in STOP_WORDS else None
+
+
 def _marker_word(msg, msgtype: str) -> str | None:
-    """``"start"``, ``"stop"`` or None (another text) of a marker message."""
+    """``"start"``, ``"stop"`` or None of a String or Bool marker message."""
     if msgtype == BOOL:
         return "start" if msg.data else "stop"
-    word = str(msg.data).strip().lower()
-    return "start" if word in START_WORDS else "stop" if word in STOP_WORDS else None
+    return marker_word(str(msg.data))
 
 
 def marker_intervals(markers: Iterable[tuple[float, str | None]]) -> list[tuple[float, float]]:

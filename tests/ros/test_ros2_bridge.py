@@ -1,0 +1,217 @@
+"""The ROS 2 bridge against zenoh-ros2-sdk, an rmw_zenoh peer robocell did not write, over real Zenoh.
+
+The peer builds its own key expressions, liveliness tokens, attachments and type hashes from .msg/.srv
+files (here: rosbags' standard definitions written out as files, and the repository's robocell_msgs),
+so every exchange below checks robocell's reading of rmw_zenoh against another one.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from robocell.ros2 import ROBOCELL_MSGS_DIR
+from robocell.schemas import AnomalyEvent, RecoveryRequest, TrainRequest
+from robocell.services import ros2_types
+from robocell.services.ros2_bridge import ANOMALY, PATH, PLAN_RECOVERY, POSE_STAMPED, TOPICS, Ros2Bridge
+from robocell.services.zenoh_session import open_session, zenoh_config
+from tests.helpers import running_stack, synthetic_demonstration
+
+SKILL = "pick"
+#: The standard types the peer needs as .msg files (their dependencies follow).
+STANDARD_TYPES = (PATH, POSE_STAMPED, "std_msgs/msg/String", "service_msgs/msg/ServiceEventInfo")
+SEPARATOR = "=" * 80 + "\n"
+
+
+def write_message_files(root) -> None:
+    """The peer's messages directory: <pkg>/msg/<Name>.msg of the standard types, and robocell_msgs."""
+    store = ros2_types.typestore()
+    for typename in STANDARD_TYPES:
+        text, _ = store.generate_msgdef(typename, ros_version=2)
+        parts = text.split(SEPARATOR)
+        definitions = {typename: parts[0]}
+        for part in parts[1:]:
+            header, body = part.split("\n", 1)
+            package, name = header.removeprefix("MSG: ").split("/")
+            definitions[f"{package}/msg/{name}"] = body
+        for name, body in definitions.items():
+            package, _, message = name.split("/")
+            path = root / package / "msg" / f"{message}.msg"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(body)
+    shutil.copytree(ROBOCELL_MSGS_DIR, root / "robocell_msgs")
+
+
+def wait_for(predicate, timeout: float = 15.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while not (value := predicate()):
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.05)
+    return value
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    """(stack, robocell client, bridge, sdk module, router port): a trained skill, the bridge, the peer."""
+    zenoh_ros2_sdk = pytest.importorskip("zenoh_ros2_sdk")
+    from zenoh_ros2_sdk import message_registry
+    from zenoh_ros2_sdk.session import ZenohSession
+
+    messages = tmp_path_factory.mktemp("ros2_messages")
+    write_message_files(messages)
+    message_registry._registry = message_registry.MessageRegistry(str(messages))
+    with running_stack(tmp_path_factory.mktemp("store"), processes=False) as (stack, client):
+        for i in range(4):
+            client.put_demo(synthetic_demonstration(i, SKILL, n=30))
+        client.train(TrainRequest(skill=SKILL, n_components=2, fit_hyperparameters=False, n_points=40))
+        session = open_session(zenoh_config(connect=[stack.endpoint]))
+        bridge = Ros2Bridge(session, stack.cell, frame="world").start()
+        port = int(stack.endpoint.rsplit(":", 1)[1])
+        ZenohSession._instance = None
+        peer = ZenohSession.get_instance("127.0.0.1", port)
+        try:
+            yield stack, client, bridge, zenoh_ros2_sdk, port
+        finally:
+            bridge.close()
+            session.close()
+            peer.close()
+
+
+def via_point(sdk, t: float, xyz):
+    point = sdk.get_message_class("geometry_msgs/msg/Point")(*xyz)
+    return sdk.get_message_class("robocell_msgs/msg/ViaPoint")(t=t, position=point)
+
+
+def test_peer_lists_the_bridge_topics_and_service(cell):
+    _stack, _client, _bridge, sdk, port = cell
+    topics = dict(wait_for(lambda: sdk.get_topic_names_and_types(router_port=port, timeout=1.0), what="topics"))
+    for _role, (name, typename) in TOPICS.items():
+        if typename == PLAN_RECOVERY:
+            continue
+        assert topics.get(f"/{name}") == [typename], topics
+    services = dict(sdk.get_service_names_and_types(router_port=port, timeout=1.0))
+    assert services["/robocell/plan_recovery"] == [PLAN_RECOVERY]
+
+
+def test_peer_calls_the_recovery_service_and_its_subscriber_receives_the_path(cell):
+    _stack, client, _bridge, sdk, port = cell
+    received = []
+    got = threading.Event()
+    subscriber = sdk.ROS2Subscriber(
+        "/robocell/recovery_path", PATH, lambda msg: (received.append(msg), got.set()), router_port=port
+    )
+    caller = sdk.ROS2ServiceClient("/robocell/plan_recovery", PLAN_RECOVERY, router_port=port, timeout=20.0)
+    try:
+        time.sleep(0.5)  # the subscriber's declaration reaches the bridge's publisher
+        via = [via_point(sdk, 0.8, (0.2, 0.12, 0.22))]
+        response = caller.call(skill=SKILL, via_points=via, n_points=25, method="", model_version=-1)
+        assert response is not None and response.ok, getattr(response, "message", None)
+        expected = client.recover(
+            RecoveryRequest(skill=SKILL, via_points=[{"t": 0.8, "position": [0.2, 0.12, 0.22]}], n_points=25)
+        )
+        assert response.method == "mpgpr" and response.model_version == expected.model_version and response.dim == 3
+        positions = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in response.path.poses])
+        np.testing.assert_allclose(positions, expected.mean_array(), atol=1e-9)
+        np.testing.assert_allclose(response.times, expected.times, atol=1e-12)
+        np.testing.assert_allclose(response.covariance.reshape(25, 3, 3), expected.covariance_array(), atol=1e-12)
+        assert response.path.header.frame_id == "world"
+        assert got.wait(10.0), "the peer's subscriber got no path"
+        np.testing.assert_allclose(
+            [[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in received[0].poses], positions
+        )
+        # a bad request is an answer naming robocell's error, and the service goes on serving
+        unknown = caller.call(skill="nothing", via_points=[], n_points=0, method="", model_version=-1)
+        assert not unknown.ok and unknown.error_code == "not_found" and "nothing" in unknown.message
+        bad = caller.call(skill=SKILL, via_points=via, n_points=1, method="", model_version=-1)
+        assert not bad.ok and "n_points" in bad.message
+        again = caller.call(skill=SKILL, via_points=via, n_points=25, method="", model_version=-1)
+        assert again.ok
+    finally:
+        subscriber.close()
+        caller.close()
+
+
+def test_cell_anomaly_reaches_a_peer_subscriber(cell):
+    _stack, client, _bridge, sdk, port = cell
+    received, got = [], threading.Event()
+    subscriber = sdk.ROS2Subscriber(
+        "/robocell/anomalies", ANOMALY, lambda msg: (received.append(msg), got.set()), router_port=port
+    )
+    try:
+        time.sleep(0.5)
+        event = AnomalyEvent(
+            robot="arm1",
+            skill=SKILL,
+            t=1.25,
+            stamp_unix=1.7e9,
+            position=[0.1, 0.2, 0.3],
+            contact_points=[[0.1, 0.2, 0.31]],
+        )
+        client.publish_anomaly(event)
+        assert got.wait(10.0)
+        msg = received[0]
+        assert (msg.robot, msg.kind, msg.skill, msg.t) == ("arm1", "collision", SKILL, 1.25)
+        assert (msg.position.x, msg.position.y, msg.position.z) == (0.1, 0.2, 0.3)
+        assert msg.contact_points[0].z == 0.31 and msg.header.stamp.sec == 1_700_000_000
+    finally:
+        subscriber.close()
+
+
+def test_peer_publisher_feeds_a_demonstration_between_markers(cell):
+    _stack, client, bridge, sdk, port = cell
+    poses = sdk.ROS2Publisher("/robocell/demo_pose", POSE_STAMPED, router_port=port)
+    markers = sdk.ROS2Publisher("/robocell/demo_marker", "std_msgs/msg/String", router_port=port)
+    cls = sdk.get_message_class
+    try:
+        time.sleep(0.8)  # the bridge's subscribers and the peer's publishers meet
+        before = len(bridge.stored)
+        path = synthetic_demonstration(9, SKILL, n=20).positions_array()
+
+        def publish_pose(i, p):
+            stamp = cls("builtin_interfaces/msg/Time")(sec=1_700_000_000 + i // 10, nanosec=(i % 10) * 100_000_000)
+            header = cls("std_msgs/msg/Header")(stamp=stamp, frame_id="world")
+            pose = cls("geometry_msgs/msg/Pose")(
+                position=cls("geometry_msgs/msg/Point")(*p), orientation=cls("geometry_msgs/msg/Quaternion")(0, 0, 0, 1)
+            )
+            poses.publish(header=header, pose=pose)
+
+        publish_pose(0, path[0])  # before the start marker: not part of the demonstration
+        time.sleep(0.1)
+        markers.publish(data=f"start {SKILL}")
+        time.sleep(0.2)
+        for i, p in enumerate(path):
+            publish_pose(i, p)
+        time.sleep(0.3)
+        markers.publish(data="stop")
+        demo_id = wait_for(lambda: bridge.stored[before:] and bridge.stored[-1], what="a stored demonstration")
+        demo = client.get_demo(SKILL, demo_id)
+        np.testing.assert_allclose(demo.positions_array(), path, atol=1e-12)
+        np.testing.assert_allclose(demo.times, 0.1 * np.arange(20), atol=1e-6)
+        assert demo.source == "ros2:/robocell/demo_pose"
+    finally:
+        poses.close()
+        markers.close()
+
+
+def test_a_malformed_request_is_answered_and_the_service_keeps_serving(cell):
+    stack, _client, bridge, _sdk, _port = cell
+    from robocell.services.ros2_bridge import attachment, parse_attachment
+
+    session = open_session(zenoh_config(connect=[stack.endpoint]))
+    try:
+        key = bridge.endpoints["plan_recovery"].key(0)
+        gid = bytes(range(16))
+        replies = list(
+            session.get(key, payload=b"\x00\x01garbage", attachment=attachment(7, time.time_ns(), gid), timeout=10)
+        )
+        assert len(replies) == 1 and replies[0].ok is not None
+        sequence, _stamp, reply_gid = parse_attachment(replies[0].ok.attachment.to_bytes())
+        assert (sequence, reply_gid) == (7, gid)  # the reply carries the request's sequence number and GID
+        response = ros2_types.deserialize(replies[0].ok.payload.to_bytes(), f"{PLAN_RECOVERY}_Response")
+        assert not response.ok and response.error_code == "invalid_input" and "payload" in response.message
+    finally:
+        session.close()
