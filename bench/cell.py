@@ -14,45 +14,46 @@ from dataclasses import dataclass
 import numpy as np
 
 from robocell.cell_sim.demonstrator import scripted_demonstrations
-from robocell.cell_sim.recovery import RAMP, in_process_planner, obstacle_window
+from robocell.cell_sim.recovery import RAMP, obstacle_window
 from robocell.cell_sim.run import run_scenario
 from robocell.cell_sim.scenario import Scenario, generate_scenario
-from robocell.cell_sim.story import SKILL_DURATION
+from robocell.cell_sim.story import SKILL, SKILL_DURATION, InProcessLink, demonstration_message, link_planner
 from robocell.lfd.skill import METHODS as BENCH_METHODS
+from robocell.schemas import TrainRequest
 
 DEFAULT_SEED_START = 1000
 
 
 @dataclass(frozen=True)
 class TrainedCell:
-    """The skill learned once from the scripted demos, and those demos aligned on a fine grid."""
+    """The skill learned once from the scripted demos (held by an in-process link, which plans as the
+    recovery service does), and those demos aligned on a fine grid."""
 
-    skill: object
+    link: InProcessLink
     demo_times: np.ndarray  # (N,) s
     demo_positions: np.ndarray  # (M, N, 3) m, aligned
 
 
-def trained_cell(skill, recorded) -> TrainedCell:
-    """A TrainedCell of a skill and the RecordedDemos it was learned from."""
+def trained_cell(link: InProcessLink, recorded) -> TrainedCell:
+    """A TrainedCell of a trained link and the RecordedDemos its skill was learned from."""
     from robocell.lfd.align import align_demos
     from robocell.lfd.demos import check_demo
 
     aligned = align_demos(
         [check_demo(d.times, d.positions, d.name) for d in recorded], n_points=200, duration=SKILL_DURATION
     )
-    return TrainedCell(skill, aligned.times, aligned.positions)
+    return TrainedCell(link, aligned.times, aligned.positions)
 
 
 def train_cell_skill(seed: int = 0) -> TrainedCell:
-    """Record the scripted demonstrations in the default cell and learn the skill from them."""
-    from robocell.lfd.demos import check_demo
-    from robocell.lfd.skill import learn_skill
-
+    """Record the scripted demonstrations in the default cell and learn the skill from them, as `robocell demo`
+    does (the same TrainRequest)."""
     recorded = scripted_demonstrations(Scenario(), seed=seed)
-    skill, _ = learn_skill(
-        [check_demo(d.times, d.positions, d.name) for d in recorded], duration=SKILL_DURATION, seed=seed
-    )
-    return trained_cell(skill, recorded)
+    link = InProcessLink()
+    for demo in recorded:
+        link.put_demo(demonstration_message(demo))
+    link.train(TrainRequest(skill=SKILL, duration=SKILL_DURATION, seed=seed))
+    return trained_cell(link, recorded)
 
 
 def deviation_away_from_obstacle(
@@ -77,7 +78,7 @@ def deviation_away_from_obstacle(
 
 
 def run_one(trained: TrainedCell, scenario: Scenario, method: str, via_source: str, seed: int) -> dict:
-    planner = in_process_planner(trained.skill)
+    planner = link_planner(trained.link, model_version=trained.link.model.version)
     started = time.perf_counter()
     result = run_scenario(scenario, planner, method, SKILL_DURATION, via_source=via_source, seed=seed)
     row = {
@@ -106,7 +107,7 @@ def run_one(trained: TrainedCell, scenario: Scenario, method: str, via_source: s
         fault=None if fault is None else fault.code,
         min_clearance_m=clearance if clearance is not None and np.isfinite(clearance) else None,
         success=bool(placed and not collided),
-        plan_ms=None if recovery is None or recovery.path is None else 1e3 * recovery.path.compute_time_s,
+        plan_ms=None if recovery is None or recovery.path is None else recovery.path.info["compute_time_ms"],
     )
     if path is not None and scenario.obstacle is not None:
         window = obstacle_window(result.nominal.path.times, result.nominal.path.mean, scenario.obstacle)

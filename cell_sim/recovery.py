@@ -2,7 +2,8 @@
 
 Via-points come either (a) from a corrective demonstration over the obstacle, as in the paper, or (b) from
 the obstacle's geometry and the contact point with a clearance margin. The planner is any callable that
-turns via-points into a path: lfd in-process, or the recovery service over Zenoh. Whatever goes wrong
+turns via-points into a path; cell_sim.story.link_planner makes one of a Link (the services in this process
+or over Zenoh). Whatever goes wrong
 (unreachable via-points, no answer, a path out of the workspace or joint limits, a second contact), the
 arm holds still and the outcome says why.
 """
@@ -21,6 +22,7 @@ from robocell.cell_sim.demonstrator import RecordedDemo, corrective_path
 from robocell.cell_sim.executor import Execution, Fault, check_path, interpolate_path, track_path
 from robocell.cell_sim.scenario import Obstacle
 from robocell.lfd.errors import RobocellError
+from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
 from robocell.schemas.errors import ServiceUnavailableError  # no planner answered in time
 
 CLEARANCE_MARGIN = 0.05  # m between the obstacle top and the lowest point of the load
@@ -51,6 +53,22 @@ class Planner(Protocol):
     ) -> PlannedPath: ...
 
 
+class Link(Protocol):
+    """How the cell reaches the services: the same messages in this process (cell_sim.story.InProcessLink) or
+    over Zenoh (cell_sim.story.ZenohLink). Errors are RobocellErrors; no answer within ``timeout`` s is a
+    ServiceUnavailableError."""
+
+    name: str
+
+    def put_demo(self, demo: Demonstration) -> None: ...
+
+    def train(self, request: TrainRequest) -> TrainReply: ...
+
+    def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath: ...
+
+    def publish_anomaly(self, event: AnomalyEvent) -> None: ...
+
+
 def ask_planner(
     planner: Planner, method: str, query_times: np.ndarray, via_times: np.ndarray, via_positions: np.ndarray
 ) -> PlannedPath | Fault:
@@ -62,30 +80,6 @@ def ask_planner(
         return Fault("recovery_timeout", str(exc))
     except RobocellError as exc:
         return Fault("recovery_error", f"{exc.code}: {exc}")
-
-
-def in_process_planner(skill) -> Planner:
-    """Plan with lfd.skill.plan on a Skill held in this process."""
-    from robocell.lfd.skill import plan
-
-    def planner(method, query_times, via_times, via_positions):
-        started = time.perf_counter()
-        result = plan(
-            skill,
-            method,
-            np.asarray(query_times, float),
-            np.asarray(via_times, float),
-            np.asarray(via_positions, float).reshape(-1, 3),
-        )
-        return PlannedPath(
-            np.asarray(result.times),
-            np.asarray(result.mean),
-            np.asarray(result.covariance),
-            method,
-            time.perf_counter() - started,
-        )
-
-    return planner
 
 
 @dataclass

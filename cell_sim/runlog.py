@@ -7,7 +7,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest
+from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
 from robocell.services.mcap_files import DEMO_TOPIC, McapLog
 
 TOPIC_DEMO = DEMO_TOPIC
@@ -34,11 +34,6 @@ EXECUTED_SCHEMA = {
         "actual": {"type": "array", "items": {"type": "number"}, "description": "measured tool position, m"},
     },
     "required": ["phase", "t", "commanded", "actual"],
-}
-TRAIN_REPLY_SCHEMA = {
-    "title": "TrainResult",
-    "type": "object",
-    "description": "what the learner answered: version, demo_ids, fit_statistics, train_time_s",
 }
 SCENARIO_SCHEMA = {
     "title": "Scenario",
@@ -72,9 +67,9 @@ class RunLog:
     def anomaly(self, event: AnomalyEvent) -> None:
         self._log.log(TOPIC_ANOMALY, event, self._now())
 
-    def train(self, request: TrainRequest, result: dict) -> None:
+    def train(self, request: TrainRequest, reply: TrainReply) -> None:
         self._log.log(TOPIC_TRAIN_REQUEST, request, self._now())
-        self._log.log_json(TOPIC_TRAIN_REPLY, "robocell.TrainResult", TRAIN_REPLY_SCHEMA, result, self._now())
+        self._log.log(TOPIC_TRAIN_REPLY, reply, self._now())
 
     def plan_exchange(self, phase: str, request: RecoveryRequest, path: RecoveryPath | None) -> None:
         """A plan request of ``phase`` (a key of PLAN_TOPICS) and its answer (None: it got none)."""

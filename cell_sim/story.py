@@ -3,8 +3,8 @@ obstacle -> collision detected -> AnomalyEvent -> recovery request -> execution 
 
 The story talks to the services through a *link*: ``ZenohLink`` uses the real services over Zenoh (the
 skill store writes each demonstration to MCAP, the learner trains, the recovery service plans);
-``InProcessLink`` calls lfd directly (for benchmarks and quick checks). Both exchange the same schema
-messages, which the run log records.
+``InProcessLink`` runs the same training and planning code in this process (for benchmarks and quick
+checks). Both are a cell_sim.recovery.Link and exchange the same schema messages, which the run log records.
 """
 
 from __future__ import annotations
@@ -22,13 +22,23 @@ import numpy as np
 from robocell.cell_sim.cell import Cell
 from robocell.cell_sim.demonstrator import RecordedDemo, scripted_demonstrations
 from robocell.cell_sim.executor import Execution
-from robocell.cell_sim.recovery import PlannedPath, Planner, Recovery, obstacle_window, recover
+from robocell.cell_sim.recovery import Link, PlannedPath, Planner, Recovery, obstacle_window, recover
 from robocell.cell_sim.run import Nominal, nominal_run, via_factory
 from robocell.cell_sim.runlog import TOPIC_CORRECTIVE, RunLog
 from robocell.cell_sim.scenario import Scenario
 from robocell.lfd.errors import RobocellError
-from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest, ViaPoint
-from robocell.schemas.errors import ServiceUnavailableError
+from robocell.lfd.skill import Skill
+from robocell.schemas import (
+    AnomalyEvent,
+    Demonstration,
+    RecoveryPath,
+    RecoveryRequest,
+    SkillModel,
+    TrainReply,
+    TrainRequest,
+    ViaPoint,
+)
+from robocell.schemas.errors import NotFoundError, ServiceUnavailableError
 
 SKILL = "bin_picking"
 ROBOT = "gen3_lite"
@@ -88,35 +98,58 @@ def anomaly_event(execution: Execution, skill: str = SKILL, robot: str = ROBOT) 
 
 
 class InProcessLink:
-    """lfd in this process through the services' own conversions (services.convert, the recovery
-    service's plan_recovery): the same messages as the services, without Zenoh."""
+    """The services' own code in this process, without Zenoh: training through services.training.train_model
+    (as the learner), planning through services.recovery.plan_recovery on the model's Skill rebuilt from its
+    parameters (as the recovery service). The same messages as over Zenoh."""
 
     name = "in-process"
 
     def __init__(self):
         self.demos: list[Demonstration] = []
         self.anomalies: list[AnomalyEvent] = []
-        self.skill = None
-        self.model = None
+        self.models: list[SkillModel] = []  # version v at index v - 1
+        self._skills: dict[int, Skill] = {}
+
+    @property
+    def model(self) -> SkillModel | None:
+        """The latest model version (None before the first training)."""
+        return self.models[-1] if self.models else None
+
+    @property
+    def skill(self) -> Skill | None:
+        """The lfd Skill of the latest model."""
+        return None if self.model is None else self._skills[self.model.version]
 
     def put_demo(self, demo: Demonstration) -> None:
         self.demos.append(demo)
 
-    def train(self, request: TrainRequest) -> dict:
-        from robocell.lfd.skill import learn_skill
-        from robocell.services.convert import demo_of, learn_options, skill_model_of
+    def train(self, request: TrainRequest) -> TrainReply:
+        from robocell.services.convert import skill_of
+        from robocell.services.training import train_model
 
-        demos = [demo_of(d) for d in self.demos if request.demo_ids is None or d.demo_id in request.demo_ids]
-        self.skill, stats = learn_skill(demos, **learn_options(request))
-        self.model = skill_model_of(
-            self.skill, stats, name=request.skill, version=1, demo_ids=[d.name for d in demos], request=request
-        )
-        return {"version": 1, "demo_ids": self.model.demo_ids, "fit_statistics": self.model.fit_statistics}
+        demos = [d for d in self.demos if d.skill == request.skill]
+        if request.demo_ids is not None:
+            by_id = {d.demo_id: d for d in demos}
+            missing = [demo_id for demo_id in request.demo_ids if demo_id not in by_id]
+            if missing:
+                raise NotFoundError(
+                    f"skill {request.skill!r} has no demonstration {missing[0]!r}", field="demo_ids", value=missing[0]
+                )
+            demos = [by_id[demo_id] for demo_id in request.demo_ids]
+        model, reply = train_model(request, demos, version=len(self.models) + 1)
+        self.models.append(model)
+        self._skills[model.version] = skill_of(model)
+        return reply
 
     def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
         from robocell.services.recovery import plan_recovery
 
-        return plan_recovery(request, self.model, self.skill)
+        version = request.model_version or len(self.models)
+        if not 1 <= version <= len(self.models):
+            raise NotFoundError(
+                f"skill {request.skill!r} has no model version {version}", field="model_version", value=version
+            )
+        return plan_recovery(request, self.models[version - 1], self._skills[version])
 
     def publish_anomaly(self, event: AnomalyEvent) -> None:
         self.anomalies.append(event)
@@ -133,14 +166,8 @@ class ZenohLink:
     def put_demo(self, demo: Demonstration) -> None:
         self.client.put_demo(demo, ack=True)
 
-    def train(self, request: TrainRequest) -> dict:
-        reply = self.client.train(request)
-        return {
-            "version": reply.version,
-            "demo_ids": reply.demo_ids,
-            "fit_statistics": reply.fit_statistics,
-            "train_time_s": reply.train_time_s,
-        }
+    def train(self, request: TrainRequest) -> TrainReply:
+        return self.client.train(request)
 
     def recover(self, request: RecoveryRequest, timeout: float) -> RecoveryPath:
         try:
@@ -155,7 +182,7 @@ class ZenohLink:
 
 
 def link_planner(
-    link,
+    link: Link,
     skill: str = SKILL,
     *,
     timeout: float = RECOVERY_TIMEOUT_S,
@@ -203,7 +230,7 @@ class Story:
     via_source: str
     link: str
     demos: list[RecordedDemo] = field(default_factory=list)
-    train: dict = field(default_factory=dict)
+    train: TrainReply | None = None
     obstacle_free: Nominal | None = None
     nominal: Nominal | None = None
     anomaly: AnomalyEvent | None = None
@@ -232,7 +259,7 @@ class Story:
                 }
                 for d in self.demos
             ],
-            "training": self.train,
+            "training": None if self.train is None else self.train.model_dump(mode="json"),
             "obstacle_free": None
             if self.obstacle_free is None
             else {
@@ -274,7 +301,7 @@ class Story:
 
 def run_story(
     scenario: Scenario,
-    link,
+    link: Link,
     *,
     log: RunLog,
     method: str = "mpgpr",
@@ -303,7 +330,7 @@ def run_story(
         request = TrainRequest(skill=SKILL, duration=SKILL_DURATION, seed=seed, demo_ids=[m.demo_id for m in messages])
         story.train = link.train(request)
         log.train(request, story.train)
-    version = story.train.get("version")
+    version = story.train.version
     nominal_planner = link_planner(
         link, timeout=recovery_timeout, model_version=version, on_exchange=partial(log.plan_exchange, "nominal")
     )

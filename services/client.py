@@ -122,6 +122,10 @@ class RobocellClient:
         summaries = self.query(self.keys.demos(skill), DemoSummary)
         return sorted(summaries, key=lambda s: (s.stored_unix, s.demo_id))
 
+    def demos(self, skill: str) -> list[Demonstration]:
+        """Every demonstration of a skill, whole, in one query (the store's ``?full`` listing)."""
+        return self.query(self.keys.demos(skill) + "?full", Demonstration)
+
     def get_demo(self, skill: str, demo_id: str) -> Demonstration:
         return self.query_one(self.keys.demo(skill, demo_id), Demonstration, service="skill store")
 

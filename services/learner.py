@@ -1,4 +1,5 @@
-"""Learner service: TrainRequest -> demonstrations from the store -> lfd.skill.learn_skill -> new model version.
+"""Learner service: TrainRequest -> demonstrations from the store (one full listing) -> services.training.train_model
+-> new model version.
 
 The new SkillModel is stored through the store's acknowledged path (``ingest/models/<skill>``), then
 also put on its model key (``skills/<skill>/model``) so that recovery services switch to it at once.
@@ -10,51 +11,22 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 
-import numpy as np
 import zenoh
 
-from robocell.lfd.errors import DemonstrationError, InputError, ModelError, RobocellError
-from robocell.lfd.skill import learn_skill
-from robocell.schemas import SkillModel, TrainReply, TrainRequest
+from robocell.lfd.errors import DemonstrationError
+from robocell.schemas import Demonstration, SkillModel, TrainReply, TrainRequest
 from robocell.schemas.errors import ConflictError, NotFoundError, ServiceError
 from robocell.schemas.limits import MAX_TRAIN_DEMOS
 from robocell.services.client import RobocellClient
-from robocell.services.convert import demo_of, learn_options, skill_model_of
 from robocell.services.runtime import JSON, Replies, Service, query_payload
+from robocell.services.training import train_model
 from robocell.services.zenoh_session import DEFAULT_CELL
 
 log = logging.getLogger("robocell.learner")
 
 #: How often a version conflict (another learner stored the same version first) is retried.
 VERSION_RETRIES = 5
-
-
-def learn_from(demos: list, request: TrainRequest, demo_ids: list[str]) -> tuple:
-    """lfd.skill.learn_skill with the request's settings; a numerical failure on the demonstrations
-    (overflow, a failed factorisation or warping) becomes a ModelError naming them, not an internal error."""
-    try:
-        return learn_skill(demos, **learn_options(request))
-    except RobocellError:
-        raise
-    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
-        raise ModelError(
-            f"training {request.skill!r} on {len(demo_ids)} demonstrations failed: {type(exc).__name__}: {exc}",
-            field="demo_ids",
-            value=demo_ids,
-        ) from exc
-
-
-def model_of(skill, stats: dict, request: TrainRequest, version: int, demo_ids: list[str]) -> SkillModel:
-    """The SkillModel record of a learned skill; ModelError when it does not validate (e.g. parameters
-    that overflowed on extreme demonstrations)."""
-    try:
-        return skill_model_of(skill, stats, name=request.skill, version=version, demo_ids=demo_ids, request=request)
-    except InputError as exc:
-        raise ModelError(
-            f"the model learned for {request.skill!r} is invalid: {exc.message}", field=exc.field, value=exc.value
-        ) from exc
 
 
 class LearnerService(Service):
@@ -87,19 +59,18 @@ class LearnerService(Service):
     def train(self, request: TrainRequest) -> TrainReply:
         """Fetch the demonstrations, learn, store the new version; returns its summary."""
         with self._train_lock:
-            started = time.perf_counter()
-            demo_ids = self._select_demos(request)
-            demos = [demo_of(self.client.get_demo(request.skill, demo_id)) for demo_id in demo_ids]
-            skill, stats = learn_from(demos, request, demo_ids)
-            model = None
+            model, reply = train_model(request, self._fetch_demos(request), self._next_version(request.skill))
             for _attempt in range(VERSION_RETRIES):
-                model = model_of(skill, stats, request, self._next_version(request.skill), demo_ids)
                 try:
                     self.client.put_model(model)
                     break
                 except ServiceError as exc:
                     if exc.code != ConflictError.code:
                         raise
+                # Another learner stored this version first: the same model as the next version.
+                version = self._next_version(request.skill)
+                model = model.model_copy(update={"version": version})
+                reply = reply.model_copy(update={"version": version})
             else:
                 raise ConflictError(
                     f"could not store a new version of {request.skill!r} after {VERSION_RETRIES} "
@@ -108,17 +79,21 @@ class LearnerService(Service):
                     value=model.version,
                 )
             self.session.put(self.keys.model(request.skill), model.to_payload(), encoding=JSON)
-            log.info("trained %s version %d on %d demos", request.skill, model.version, len(demo_ids))
-            return TrainReply(
-                skill=request.skill,
-                version=model.version,
-                demo_ids=demo_ids,
-                n_components=model.n_components,
-                kernels=model.kernels,
-                time_range=model.time_range,
-                fit_statistics=model.fit_statistics,
-                train_time_s=time.perf_counter() - started,
+            log.info("trained %s version %d on %d demos", request.skill, model.version, len(model.demo_ids))
+            return reply
+
+    def _fetch_demos(self, request: TrainRequest) -> list[Demonstration]:
+        """The demonstrations to train on, in the order :meth:`_select_demos` gives, from one full listing."""
+        demo_ids = self._select_demos(request)
+        stored = {demo.demo_id: demo for demo in self.client.demos(request.skill)}
+        missing = [demo_id for demo_id in demo_ids if demo_id not in stored]
+        if missing:  # listed a moment ago; demonstrations are never deleted, so the store lost it
+            raise NotFoundError(
+                f"the store listed demonstration {missing[0]!r} of {request.skill!r} but did not serve it",
+                field="demo_ids",
+                value=missing[0],
             )
+        return [stored[demo_id] for demo_id in demo_ids]
 
     def _select_demos(self, request: TrainRequest) -> list[str]:
         stored = [s.demo_id for s in self.client.list_demos(request.skill)]

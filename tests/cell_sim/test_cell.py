@@ -1,6 +1,7 @@
 """The PyBullet cell in DIRECT mode: scenarios, nominal run, collision detection, recovery, faults.
 
-One trained skill (five scripted demonstrations, lfd in-process) is shared by the whole module.
+One trained skill (five scripted demonstrations, trained and planned in-process by InProcessLink) is shared by
+the whole module.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from hypothesis import strategies as st
 from robocell.cell_sim.cell import Cell
 from robocell.cell_sim.demonstrator import scripted_demonstrations
 from robocell.cell_sim.executor import WORKSPACE_Z, check_path
-from robocell.cell_sim.recovery import ViaPoints, in_process_planner, obstacle_window, recover, safe_height
+from robocell.cell_sim.recovery import ViaPoints, obstacle_window, recover, safe_height
 from robocell.cell_sim.run import nominal_run, via_factory
 from robocell.cell_sim.scenario import (
     DEFAULT_OBJECTS,
@@ -28,9 +29,10 @@ from robocell.cell_sim.scenario import (
     route_point,
     with_overrides,
 )
-from robocell.cell_sim.story import SKILL_DURATION, InProcessLink, demonstration_message
+from robocell.cell_sim.story import SKILL_DURATION, InProcessLink, demonstration_message, link_planner
 from robocell.lfd.errors import InputError
-from robocell.schemas import TrainRequest
+from robocell.schemas import RecoveryPath, RecoveryRequest, TrainRequest
+from robocell.schemas.errors import NotFoundError
 
 DURATION = SKILL_DURATION
 
@@ -41,17 +43,30 @@ def demos():
 
 
 @pytest.fixture(scope="module")
-def skill(demos):
+def link(demos):
+    """The services' training and planning in this process, trained on the scripted demos."""
     link = InProcessLink()
     for demo in demos:
         link.put_demo(demonstration_message(demo))
     link.train(TrainRequest(skill="bin_picking", duration=DURATION))
-    return link.skill
+    return link
 
 
 @pytest.fixture(scope="module")
-def planner(skill):
-    return in_process_planner(skill)
+def planner(link):
+    return link_planner(link)
+
+
+def test_the_in_process_link_answers_with_the_services_messages(link, demos):
+    assert link.model.version == 1 and link.model.train_request.duration == DURATION
+    assert link.model.demo_ids == [demonstration_message(d).demo_id for d in demos]
+    path = link.recover(RecoveryRequest(skill="bin_picking", n_points=20), timeout=1.0)
+    assert isinstance(path, RecoveryPath) and path.model_version == 1 and len(path.times) == 20
+    with pytest.raises(NotFoundError) as error:
+        link.recover(RecoveryRequest(skill="bin_picking", model_version=2), timeout=1.0)
+    assert error.value.field == "model_version"
+    with pytest.raises(NotFoundError):
+        link.train(TrainRequest(skill="bin_picking", demo_ids=["nope", "neither"]))
 
 
 @pytest.fixture()
@@ -356,11 +371,11 @@ def test_recovery_service_that_does_not_answer_leaves_the_arm_stopped(stopped, s
 
 
 # -- the benchmark --------------------------------------------------------------------------------------
-def test_bench_cell_on_an_unseen_scenario(skill, demos):
+def test_bench_cell_on_an_unseen_scenario(link, demos):
     from robocell.bench.cell import run_bench, trained_cell
     from robocell.commands.bench_cell import format_table
 
-    result = run_bench(1, seed_start=7777, methods=("mpgpr", "gmr"), trained=trained_cell(skill, demos))
+    result = run_bench(1, seed_start=7777, methods=("mpgpr", "gmr"), trained=trained_cell(link, demos))
     table = format_table(result)
     assert "mpgpr" in table and "gmr" in table and "success" in table
     result = json.loads(json.dumps(result, default=float))  # what --json writes

@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 
 from robocell.cell_sim import runlog
 from robocell.cli import main
-from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainRequest
+from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
 from robocell.services.launcher import start_stack
 from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, open_router
 
@@ -122,8 +122,8 @@ def check_recovered_through(report: dict, out, endpoint: str) -> None:
     assert [Demonstration.from_payload(d).demo_id for d in by_topic[runlog.TOPIC_DEMO]] == ids
     (train,) = [TrainRequest.from_payload(d) for d in by_topic[runlog.TOPIC_TRAIN_REQUEST]]
     assert train.demo_ids == ids
-    (trained,) = [json.loads(d) for d in by_topic[runlog.TOPIC_TRAIN_REPLY]]
-    version = trained["version"]
+    (trained,) = [TrainReply.from_payload(d) for d in by_topic[runlog.TOPIC_TRAIN_REPLY]]
+    version = trained.version
     # The learned mean path is a plan without via-points (the cell may not read models), pinned to the
     # version just trained, like the recovery.
     nominal = [RecoveryRequest.from_payload(d) for d in by_topic[runlog.TOPIC_NOMINAL_REQUEST]]

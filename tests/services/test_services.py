@@ -27,6 +27,7 @@ from robocell.schemas.errors import ServiceError, ServiceUnavailableError
 from robocell.services.client import RobocellClient
 from robocell.services.convert import demo_of, skill_of
 from robocell.services.learner import LearnerService
+from robocell.services.training import train_model
 from robocell.services.zenoh_session import zenoh_config
 from tests.helpers import RAIL_SKILL, client_session, running_stack, synthetic_demonstration
 
@@ -92,6 +93,23 @@ def test_import_train_recover_equals_direct_lfd(trained, rail_demos):
         if method != "gmr":
             error = np.linalg.norm(path.mean_array()[index] - positions, axis=1)
             assert error.max() < 1e-3, (method, error)
+
+
+def test_the_learner_trains_through_train_model_on_one_full_listing(trained):
+    _stack, client, _reply = trained
+    demos = [synthetic_demonstration(i, skill="one_path") for i in range(3)]
+    for demo in demos:
+        client.put_demo(demo)
+    assert sorted(client.demos("one_path"), key=lambda d: d.demo_id) == demos  # whole messages, one query
+    request = TrainRequest(skill="one_path", n_components=2, fit_hyperparameters=False)
+    reply = client.train(request)
+    served = client.get_model("one_path")
+    model, direct_reply = train_model(request, demos, version=1)
+    timed = {"created_unix", "fit_statistics", "train_time_s"}  # when and how long: the rest must be equal
+    assert served.model_dump(exclude=timed) == model.model_dump(exclude=timed)
+    assert served.fit_statistics.keys() == model.fit_statistics.keys()
+    assert reply.model_dump(exclude=timed) == direct_reply.model_dump(exclude=timed)
+    assert reply.demo_ids == [d.demo_id for d in demos] and reply.version == 1
 
 
 def test_recovery_with_query_times_covariances_and_pinned_version(trained):

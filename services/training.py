@@ -1,0 +1,62 @@
+"""The one training path: a TrainRequest and its demonstrations -> a SkillModel and the TrainReply.
+
+The learner service calls it on the demonstrations it fetched from the store; the cell's in-process link
+(cell_sim.story.InProcessLink) on the ones it holds. Both get the same model and the same reply.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from robocell.lfd.errors import InputError, ModelError, RobocellError
+from robocell.lfd.skill import learn_skill
+from robocell.schemas import Demonstration, SkillModel, TrainReply, TrainRequest
+from robocell.services.convert import demo_of, learn_options, skill_model_of
+
+
+def train_model(
+    request: TrainRequest, demos: Sequence[Demonstration], version: int = 1
+) -> tuple[SkillModel, TrainReply]:
+    """Learn ``request.skill`` from ``demos`` with the request's settings, as model version ``version``.
+
+    Returns the SkillModel (``demo_ids`` in the order of ``demos``) and its TrainReply, whose
+    ``train_time_s`` is the time spent learning. A numerical failure on the demonstrations (overflow, a
+    failed factorisation or warping) and a learned model that does not validate (parameters that
+    overflowed on extreme demonstrations) raise ModelError, not an internal error.
+    """
+    started = time.perf_counter()
+    demo_ids = [demo.demo_id for demo in demos]
+    try:
+        skill, stats = learn_skill([demo_of(demo) for demo in demos], **learn_options(request))
+    except RobocellError:
+        raise
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+        raise ModelError(
+            f"training {request.skill!r} on {len(demo_ids)} demonstrations failed: {type(exc).__name__}: {exc}",
+            field="demo_ids",
+            value=demo_ids,
+        ) from exc
+    try:
+        model = skill_model_of(skill, stats, name=request.skill, version=version, demo_ids=demo_ids, request=request)
+    except InputError as exc:
+        raise ModelError(
+            f"the model learned for {request.skill!r} is invalid: {exc.message}", field=exc.field, value=exc.value
+        ) from exc
+    return model, train_reply_of(model, time.perf_counter() - started)
+
+
+def train_reply_of(model: SkillModel, train_time_s: float) -> TrainReply:
+    """The TrainReply summarising a stored model version."""
+    return TrainReply(
+        skill=model.skill,
+        version=model.version,
+        demo_ids=model.demo_ids,
+        n_components=model.n_components,
+        kernels=model.kernels,
+        time_range=model.time_range,
+        fit_statistics=model.fit_statistics,
+        train_time_s=train_time_s,
+    )
