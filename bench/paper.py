@@ -13,6 +13,7 @@ import numpy as np
 
 from robocell.lfd.align import align_demos
 from robocell.lfd.demos import load_demo_dir, task_dirs
+from robocell.lfd.gmm import gmr
 from robocell.lfd.kmp import kmp_fit, kmp_insert_via_point, kmp_predict
 from robocell.lfd.metrics import rmse, variability, via_point_error
 from robocell.lfd.mpgpr import MPGPRPosterior, condition_batch, prior_mean
@@ -41,13 +42,39 @@ PAPER_TABLE1 = {
 PAPER_MS_PER_VIA = {"kmp": 373.0, "mpgpr": 97.0}
 
 
+def variability_conventions(gmm, times: np.ndarray, promp_variability: float) -> dict:
+    """Variability (paper eq. 10) of the covariances a report could have meant, at ``times`` (N,) s.
+
+    Our MP-GPR prior covariance at one time is sum_k h_k(t)^2 C_k (unit-variance kernels at lag 0);
+    GMR's total covariance adds to sum_k h_k(t) C_k the spread of the component means m_k(t). Where one
+    component dominates (h_k near 1) the three agree; where components overlap they part.
+
+    Returns
+    -------
+    dict, metres except ``mean_largest_responsibility`` (dimensionless, in [1/K, 1]):
+    ``promp_two_sd`` (2 x the ProMP variability), ``gmr_total``, ``gmr_within`` (sum_k h_k C_k),
+    ``squared_responsibilities`` (sum_k h_k^2 C_k), ``mean_largest_responsibility`` (mean over times of
+    max_k h_k(t)).
+    """
+    result = gmr(gmm, times)
+    h, conditional = result.responsibilities, result.component_covariances
+    return {
+        "promp_two_sd": 2.0 * promp_variability,
+        "gmr_total": variability(result.covariance),
+        "gmr_within": variability(np.einsum("nk,kab->nab", h, conditional)),
+        "squared_responsibilities": variability(np.einsum("nk,kab->nab", h**2, conditional)),
+        "mean_largest_responsibility": float(np.mean(np.max(h, axis=1))),
+    }
+
+
 def evaluate_task(demos, n_points: int = 100, n_components: int = 4, kernels="matern52") -> dict:
     """Fit every method on aligned demos and score it (paper eq. 9 and 10) without via-points.
 
     Returns
     -------
-    dict with M, fit_s (alignment + GMM + hyperparameters + ProMP), rmse and variability per method, and the
-    arrays needed for the figure (times, aligned demos, mean and covariance per method).
+    dict with M, fit_s (alignment + GMM + hyperparameters + ProMP), rmse and variability per method, the
+    variability under other conventions (:func:`variability_conventions`), and the arrays needed for the
+    figure (times, aligned demos, mean and covariance per method).
     """
     started = time.perf_counter()
     aligned = align_demos(demos, n_points=n_points)
@@ -68,6 +95,7 @@ def evaluate_task(demos, n_points: int = 100, n_components: int = 4, kernels="ma
         result["rmse"][method] = rmse(aligned.positions, p.mean)
         result["variability"][method] = variability(p.covariance)
         result["plans"][method] = p
+    result["conventions"] = variability_conventions(skill.prior.gmm, aligned.times, result["variability"]["promp"])
     return result
 
 

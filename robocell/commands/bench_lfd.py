@@ -77,6 +77,7 @@ def run_table1(args) -> int:
                 )
                 + " |"
             )
+    print_variability_conventions(tasks, PAPER_TABLE1)
     if args.plots:
         for name, r in tasks.items():
             path = plot_methods(
@@ -87,12 +88,50 @@ def run_table1(args) -> int:
         args.json,
         {
             "tasks": {
-                name: {"M": r["M"], "rmse": r["rmse"], "variability": r["variability"], "fit_s": r["fit_s"]}
+                name: {
+                    "M": r["M"],
+                    "rmse": r["rmse"],
+                    "variability": r["variability"],
+                    "variability_conventions": r["conventions"],
+                    "fit_s": r["fit_s"],
+                }
                 for name, r in tasks.items()
             }
         },
     )
     return 0
+
+
+def _against(value: float, reference: float | None) -> str:
+    """``value`` and its relative difference from ``reference`` (a paper figure), in a fixed width."""
+    if reference is None:
+        return f"{value:>7.3f} {'':>16}"
+    return f"{value:>7.3f} ({reference:.3f}: {100 * (value / reference - 1):+6.1f} %)"
+
+
+def print_variability_conventions(tasks: dict, paper_table: dict) -> None:
+    """Which reported variance reproduces the paper's variability figures (relative differences)."""
+    print()
+    print("variability (eq. 10) of other covariances; in brackets the paper's figure it is compared with")
+    header = (
+        f"{'task':<10}{'M':>3} | {'2 x V promp (paper promp)':<27} | {'V gmr total (paper mpgpr)':<27} | "
+        f"{'V sum h^2 C':>11} {'V sum h C':>10} {'mpgpr/total':>11} | {'mean max h':>10}"
+    )
+    print(header)
+    print("-" * len(header))
+    for name, r in tasks.items():
+        c = r["conventions"]
+        paper = paper_table.get(name, {}).get("variability", {})
+        print(
+            f"{name:<10}{r['M']:>3} | {_against(c['promp_two_sd'], paper.get('promp')):<27} | "
+            f"{_against(c['gmr_total'], paper.get('mpgpr')):<27} | {c['squared_responsibilities']:>11.3f} "
+            f"{c['gmr_within']:>10.3f} {100 * (r['variability']['mpgpr'] / c['gmr_total'] - 1):>+9.1f} % | "
+            f"{c['mean_largest_responsibility']:>10.2f}"
+        )
+    print(
+        "h = GMR responsibilities, C = conditional covariances; V mpgpr is the variability of sum h^2 C "
+        "(the MP-GPR prior), V gmr total adds to sum h C the spread of the component means"
+    )
 
 
 def run_viapoints(args) -> int:

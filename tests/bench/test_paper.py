@@ -3,8 +3,14 @@
 import json
 
 import numpy as np
+import pytest
 
+from robocell.bench.paper import variability_conventions
 from robocell.cli import main
+from robocell.lfd.demos import load_demo_dir
+from robocell.lfd.gmm import check_gmm
+from robocell.lfd.metrics import variability
+from robocell.lfd.skill import learn_skill, plan
 
 
 def write_task(folder, n_demos, rng, d=3):
@@ -52,8 +58,38 @@ def test_table1_runs_on_another_data_set(tmp_path, capsys):
         for metric in ("rmse", "variability"):
             assert set(task[metric]) == {"mpgpr", "promp", "kmp", "gmr"}
             assert all(np.isfinite(v) and v >= 0 for v in task[metric].values())
+        conventions = task["variability_conventions"]
+        assert conventions["promp_two_sd"] == pytest.approx(2 * task["variability"]["promp"])
+        assert conventions["gmr_total"] == pytest.approx(task["variability"]["gmr"])
     assert (tmp_path / "plots" / "wiping.png").stat().st_size > 10_000
     assert "wiping" in capsys.readouterr().out
+
+
+def test_variability_conventions_of_one_component_agree_in_closed_form():
+    # One component: h = 1 everywhere, so sum h^2 C = sum h C = C and the means have no spread: V = sqrt(trace C).
+    c = np.array([[0.04, 0.01], [0.01, 0.09]])  # conditional covariance of y given t, m^2
+    joint = np.block([[np.array([[2.0]]), np.zeros((1, 2))], [np.zeros((2, 1)), c]])
+    gmm = check_gmm([1.0], [[1.0, 0.2, -0.1]], [joint])
+    v = variability_conventions(gmm, np.linspace(0.0, 2.0, 7), promp_variability=0.25)
+    expected = np.sqrt(np.trace(c))
+    for name in ("gmr_total", "gmr_within", "squared_responsibilities"):
+        assert v[name] == pytest.approx(expected, rel=1e-12), name
+    assert v["mean_largest_responsibility"] == pytest.approx(1.0)
+    assert v["promp_two_sd"] == pytest.approx(0.5)
+
+
+def test_variability_conventions_order_and_the_mpgpr_prior(tmp_path):
+    # Overlapping components: h_k^2 <= h_k and the spread of the means is PSD, so squared <= within <= total;
+    # the MP-GPR prior covariance at lag 0 is sum_k h_k^2 C_k, computed here by the planner instead.
+    write_task(tmp_path / "task", 4, np.random.default_rng(2))
+    demos = load_demo_dir(tmp_path / "task")
+    skill, _ = learn_skill(demos, n_components=4, n_points=50, optimise_hyperparameters=False)
+    grid = skill.grid()
+    v = variability_conventions(skill.prior.gmm, grid, promp_variability=0.0)
+    assert v["squared_responsibilities"] <= v["gmr_within"] + 1e-15 <= v["gmr_total"] + 2e-15
+    assert v["squared_responsibilities"] < v["gmr_total"]
+    assert 0.25 <= v["mean_largest_responsibility"] <= 1.0
+    assert v["squared_responsibilities"] == pytest.approx(variability(plan(skill, "mpgpr", grid).covariance), rel=1e-9)
 
 
 def test_viapoints_benchmark_json_shape(tmp_path):
