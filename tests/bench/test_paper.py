@@ -24,7 +24,7 @@ def write_task(folder, n_demos, rng, d=3):
         header = "t," + ",".join("xyz"[:d]) + ",qx,qy,qz,qw"
         np.savetxt(
             folder / f"p07_d{m + 1:02d}.csv",
-            np.column_stack([t, y, np.zeros((t.size, 4))]),
+            np.column_stack([t, y, np.tile([0.0, 0.0, 0.0, 1.0], (t.size, 1))]),
             delimiter=",",
             header=header,
             comments="",
