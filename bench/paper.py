@@ -78,7 +78,9 @@ def evaluate_task(demos, n_points: int = 100, n_components: int = 4, kernels="ma
     """
     started = time.perf_counter()
     aligned = align_demos(demos, n_points=n_points)
-    skill, stats = learn_skill(demos, aligned=aligned, n_components=n_components, kernels=kernels)
+    skill, stats = learn_skill(
+        demos, aligned=aligned, n_components=n_components, kernels=kernels, learn_orientation=False
+    )
     fit_s = time.perf_counter() - started
     result = {
         "M": int(aligned.positions.shape[0]),

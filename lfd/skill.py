@@ -149,6 +149,7 @@ def learn_skill(
     optimise_hyperparameters: bool = True,
     seed: int = 0,
     aligned: AlignedDemos | None = None,
+    learn_orientation: bool = True,
 ) -> tuple[Skill, dict]:
     """Learn a skill from demonstrations.
 
@@ -162,6 +163,7 @@ def learn_skill(
     optimise_hyperparameters : maximise the likelihood over lengthscales and noise (else keep the defaults).
     seed : seeds the k-means++ fallback of the GMM initialisation.
     aligned : already aligned demos (skips the DTW step).
+    learn_orientation : fit the orientation model when the demos carry orientations.
 
     Returns
     -------
@@ -174,7 +176,7 @@ def learn_skill(
     t_align = time.perf_counter()
     skill, stats = fit_aligned(aligned, n_components, kernels, optimise_hyperparameters, seed)
     stats.update(align_s=t_align - started)
-    if aligned.orientations is not None:
+    if learn_orientation and aligned.orientations is not None:
         reference = mean_orientation(aligned.orientations.reshape(-1, 4))
         tangents = np.stack([log_map(q, reference) for q in aligned.orientations])
         tangent_aligned = AlignedDemos(times=aligned.times, positions=tangents, reference=aligned.reference)

@@ -122,8 +122,9 @@ class Message(BaseModel):
     @field_validator("schema_version")
     @classmethod
     def _known_version(cls, value: int) -> int:
-        if value != limits.SCHEMA_VERSION:
-            raise ValueError(f"schema_version {value} is not supported (this build speaks {limits.SCHEMA_VERSION})")
+        if value not in limits.READABLE_SCHEMA_VERSIONS:
+            readable = ", ".join(map(str, limits.READABLE_SCHEMA_VERSIONS))
+            raise ValueError(f"schema_version {value} is not supported (this build reads {readable})")
         return value
 
     @classmethod

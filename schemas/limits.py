@@ -9,7 +9,9 @@ numbers here only.
 from __future__ import annotations
 
 #: Message schema version carried by every message and stored record.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: Versions still read (records and messages written by earlier builds); what they lack takes its default.
+READABLE_SCHEMA_VERSIONS = (1, 2)
 
 #: Largest payload (bytes) any queryable or subscriber parses. Checked before JSON decoding.
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024

@@ -12,6 +12,7 @@ import numpy as np
 from pydantic import Field, StringConstraints, field_validator, model_validator
 
 from robocell.lfd.errors import InputError, RobocellError, ViaPointError, describe
+from robocell.lfd.orientation import checked_quaternions
 from robocell.schemas import limits
 from robocell.schemas.base import (
     Covariance,
@@ -36,13 +37,33 @@ METHOD_NAMES: tuple[str, ...] = get_args(Method)
 KernelName = Annotated[str, StringConstraints(pattern=r"^(se|matern12|matern32|matern52|matern:[0-9.eE+\-]+)$")]
 ErrorCode = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]{0,63}$")]
 Version = Annotated[int, Field(ge=1, le=limits.MAX_VERSION)]
+#: A unit quaternion (x, y, z, w); the norm is checked where it is used (lfd.orientation.checked_quaternions).
+Quaternion = Annotated[list[float], Field(min_length=4, max_length=4)]
+
+
+def check_quaternions(rows: list[list[float]], field: str) -> None:
+    """Raise InputError naming ``field[i]`` unless every row is a finite unit quaternion."""
+    checked_quaternions(field, rows)
+
+
+def check_covariance(value: list[list[float]], field: str, dim: int | None = None) -> None:
+    """Raise ViaPointError unless ``value`` is a square (dim x dim when given) symmetric PSD matrix."""
+    size = len(value)
+    check_rows(value, size, field, width=size)
+    if dim is not None and size != dim:
+        raise ViaPointError(f"{field} is {size}x{size}, expected {dim}x{dim}", field=field, value=size)
+    matrix = np.asarray(value)
+    if not np.allclose(matrix, matrix.T, rtol=1e-9, atol=1e-12):
+        raise ViaPointError(f"{field} must be symmetric", field=field, value=value)
+    if np.linalg.eigvalsh(matrix).min() < -1e-12 * max(1.0, float(np.abs(matrix).max())):
+        raise ViaPointError(f"{field} must be positive semi-definite", field=field, value=value)
 
 
 class Demonstration(Message):
     """One demonstration of a skill: end-effector positions over time.
 
-    times : (N,) s, strictly increasing. positions : (N, D) m. orientations : (N, 4) quaternions
-    (x, y, z, w), optional.
+    times : (N,) s, strictly increasing. positions : (N, D) m. orientations : (N, 4) unit quaternions
+    (x, y, z, w), optional (since schema version 1; checked unit since version 2).
     """
 
     max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
@@ -74,6 +95,7 @@ class Demonstration(Message):
         check_rows(self.positions, len(self.times), "positions")
         if self.orientations is not None:
             check_rows(self.orientations, len(self.times), "orientations", width=4)
+            check_quaternions(self.orientations, "orientations")
         return self
 
     @property
@@ -89,6 +111,10 @@ class Demonstration(Message):
         """(N, D) float64 metres."""
         return np.asarray(self.positions, dtype=float)
 
+    def orientations_array(self) -> np.ndarray | None:
+        """(N, 4) float64 quaternions (x, y, z, w), or None."""
+        return None if self.orientations is None else np.asarray(self.orientations, dtype=float)
+
 
 class DemoSummary(Message):
     """What the store lists about one stored demonstration."""
@@ -100,6 +126,7 @@ class DemoSummary(Message):
     duration: float
     source: Text = "unknown"
     stored_unix: float = 0.0
+    has_orientations: bool = False
 
 
 class StoreAck(Message):
@@ -125,6 +152,8 @@ class TrainRequest(Message):
     fit_hyperparameters: bool = True
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     demo_ids: Annotated[list[Name], Field(min_length=2, max_length=limits.MAX_TRAIN_DEMOS)] | None = None
+    #: Learn an orientation model too when every demonstration has orientations.
+    orientation: bool = True
 
     @model_validator(mode="after")
     def _kernels_per_component(self) -> TrainRequest:
@@ -154,7 +183,8 @@ class SkillModel(Message):
     """One stored version of a learned skill.
 
     ``parameters`` is exactly ``lfd.skill.Skill.to_dict()``; the other fields summarise it for readers
-    that do not run lfd (GMM sizes, kernels, hyperparameters, time range) and record its provenance.
+    that do not run lfd (GMM sizes, kernels, hyperparameters, time range, the reference orientation of an
+    orientation model) and record its provenance.
     """
 
     max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
@@ -173,6 +203,8 @@ class SkillModel(Message):
     fit_statistics: dict[Annotated[str, StringConstraints(max_length=128)], float] = Field(default_factory=dict)
     train_request: TrainRequest | None = None
     parameters: dict[str, Any]
+    #: The orientation model's reference orientation (x, y, z, w); None when the skill has positions only.
+    orientation_reference: Quaternion | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> SkillModel:
@@ -203,32 +235,58 @@ class SkillModel(Message):
                     field=name,
                     value=len(values),
                 )
+        orientation = self.parameters.get("orientation")
+        stated = orientation.get("reference") if isinstance(orientation, dict) else None
+        if stated != self.orientation_reference:
+            raise InputError(
+                f"orientation_reference {self.orientation_reference!r} disagrees with parameters.orientation "
+                f"reference {stated!r}",
+                field="orientation_reference",
+                value=self.orientation_reference,
+            )
         return self
 
 
 class ViaPoint(Message):
-    """A position the recovered path must pass at time t (s), optionally with a (D, D) covariance (m^2)."""
+    """A via-pose the recovered path must pass at time t (s): a position, an orientation or both.
+
+    position : (D,) m, with an optional (D, D) ``covariance`` (m^2). orientation : unit quaternion (x, y, z, w)
+    (since schema version 2), with an optional (3, 3) ``orientation_covariance`` (rad^2) of the rotation
+    vector d of the orientation ``orientation`` Exp(d) the path must pass.
+    """
 
     t: Time
-    position: Position
+    position: Position | None = None
     covariance: Covariance | None = None
+    orientation: Quaternion | None = None
+    orientation_covariance: Covariance | None = None
 
     @field_validator("covariance")
     @classmethod
     def _symmetric(cls, value: list[list[float]] | None) -> list[list[float]] | None:
-        if value is None:
-            return None
-        dim = len(value)
-        check_rows(value, dim, "covariance", width=dim)
-        matrix = np.asarray(value)
-        if not np.allclose(matrix, matrix.T, rtol=1e-9, atol=1e-12):
-            raise ViaPointError("covariance must be symmetric", field="covariance", value=value)
-        if np.linalg.eigvalsh(matrix).min() < -1e-12 * max(1.0, float(np.abs(matrix).max())):
-            raise ViaPointError("covariance must be positive semi-definite", field="covariance", value=value)
+        if value is not None:
+            check_covariance(value, "covariance")
+        return value
+
+    @field_validator("orientation_covariance")
+    @classmethod
+    def _orientation_symmetric(cls, value: list[list[float]] | None) -> list[list[float]] | None:
+        if value is not None:
+            check_covariance(value, "orientation_covariance", dim=3)
         return value
 
     @model_validator(mode="after")
     def _covariance_matches(self) -> ViaPoint:
+        if self.position is None and self.orientation is None:
+            raise ViaPointError("a via-point needs a position, an orientation or both", field="position", value=None)
+        if self.position is None and self.covariance is not None:
+            raise ViaPointError("covariance given without a position", field="covariance", value=None)
+        if self.orientation is None and self.orientation_covariance is not None:
+            raise ViaPointError(
+                "orientation_covariance given without an orientation", field="orientation_covariance", value=None
+            )
+        if self.orientation is not None:
+            check_quaternions([self.orientation], "orientation")
         if self.covariance is not None and len(self.covariance) != len(self.position):
             raise ViaPointError(
                 f"covariance is {len(self.covariance)}x{len(self.covariance)} for a "
@@ -259,11 +317,12 @@ class RecoveryRequest(Message):
         if self.query_times is not None:
             check_increasing(self.query_times, "query_times")
         seen: dict[float, int] = {}
+        first = next((v for v in self.via_points if v.position is not None), None)
         for i, via in enumerate(self.via_points):
-            if len(via.position) != len(self.via_points[0].position):
+            if via.position is not None and len(via.position) != len(first.position):
                 raise ViaPointError(
-                    f"via_points[{i}] has {len(via.position)} coordinates, via_points[0] has "
-                    f"{len(self.via_points[0].position)}",
+                    f"via_points[{i}] has {len(via.position)} coordinates, the first via-point with a position "
+                    f"has {len(first.position)}",
                     field=f"via_points[{i}].position",
                     value=len(via.position),
                 )
@@ -277,31 +336,43 @@ class RecoveryRequest(Message):
         return self
 
     def via_arrays(self, dim: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """(n,) times, (n, D) positions and (n, D, D) covariances, or None when no via-point has one.
+        """Of the via-points with a position: (n,) times, (n, D) positions and (n, D, D) covariances, or None
+        when none has one.
 
         Mixing via-points with and without covariance is refused. ``dim`` is D of an empty list.
         """
-        times = np.array([v.t for v in self.via_points], dtype=float)
-        if not self.via_points:
-            return times, np.empty((0, dim)), None
-        positions = np.array([v.position for v in self.via_points], dtype=float)
-        given = [v.covariance is not None for v in self.via_points]
+        return self._arrays("position", "covariance", dim)
+
+    def orientation_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Of the via-points with an orientation: (k,) times, (k, 4) quaternions and (k, 3, 3) orientation
+        covariances (rad^2), or None when none has one. Mixing with and without covariance is refused."""
+        return self._arrays("orientation", "orientation_covariance", 4)
+
+    def _arrays(self, value_name: str, covariance_name: str, width: int):
+        chosen = [(i, v) for i, v in enumerate(self.via_points) if getattr(v, value_name) is not None]
+        times = np.array([v.t for _, v in chosen], dtype=float)
+        if not chosen:
+            return times, np.empty((0, width)), None
+        values = np.array([getattr(v, value_name) for _, v in chosen], dtype=float)
+        given = [getattr(v, covariance_name) is not None for _, v in chosen]
         if not any(given):
-            return times, positions, None
+            return times, values, None
         if not all(given):
-            first = given.index(False)
+            first = chosen[given.index(False)][0]
             raise ViaPointError(
-                "either every via-point has a covariance or none has",
-                field=f"via_points[{first}].covariance",
+                f"either every via-point with a {value_name} has a {covariance_name} or none has",
+                field=f"via_points[{first}].{covariance_name}",
                 value=None,
             )
-        return times, positions, np.array([v.covariance for v in self.via_points], dtype=float)
+        return times, values, np.array([getattr(v, covariance_name) for _, v in chosen], dtype=float)
 
 
 class RecoveryPath(Message):
     """The answer to a RecoveryRequest.
 
-    times : (N,) s. mean : (N, D) m. covariance : (N, D, D) m^2.
+    times : (N,) s. mean : (N, D) m. covariance : (N, D, D) m^2. When the skill has an orientation model
+    (since schema version 2): orientations (N, 4) unit quaternions (x, y, z, w) and orientation_covariance
+    (N, 3, 3) rad^2 of the rotation vector d of the orientation error at each (the orientation is q Exp(d)).
     """
 
     max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
@@ -314,6 +385,10 @@ class RecoveryPath(Message):
     covariance: Annotated[list[Matrix], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
     compute_time_ms: float
     request_id: Annotated[str, StringConstraints(max_length=128)] | None = None
+    orientations: Annotated[list[Quaternion], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)] | None = None
+    orientation_covariance: Annotated[list[Matrix], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)] | None = (
+        None
+    )
 
     @model_validator(mode="after")
     def _shapes(self) -> RecoveryPath:
@@ -328,7 +403,23 @@ class RecoveryPath(Message):
         if set(map(len, self.covariance)) != {dim} or {len(row) for m in self.covariance for row in m} != {dim}:
             for i, matrix in enumerate(self.covariance):
                 check_rows(matrix, dim, f"covariance[{i}]", width=dim)
+        if (self.orientations is None) != (self.orientation_covariance is None):
+            raise InputError(
+                "orientations and orientation_covariance come together or not at all",
+                field="orientation_covariance" if self.orientations is not None else "orientations",
+                value=None,
+            )
+        if self.orientations is not None:
+            check_rows(self.orientations, len(self.times), "orientations", width=4)
+            check_quaternions(self.orientations, "orientations")
+            check_rows(self.orientation_covariance, len(self.times), "orientation_covariance", width=3)
+            for i, matrix in enumerate(self.orientation_covariance):
+                check_rows(matrix, 3, f"orientation_covariance[{i}]", width=3)
         return self
+
+    def orientations_array(self) -> np.ndarray | None:
+        """(N, 4) quaternions (x, y, z, w), or None."""
+        return None if self.orientations is None else np.asarray(self.orientations, dtype=float)
 
     def mean_array(self) -> np.ndarray:
         """(N, D) metres."""

@@ -9,13 +9,17 @@ import numpy as np
 
 from robocell.lfd.demos import Demo
 from robocell.lfd.errors import ModelError
+from robocell.lfd.orientation import continuous
 from robocell.lfd.skill import Plan, Skill
 from robocell.schemas import Demonstration, RecoveryPath, SkillModel, TrainRequest
 
 
 def demo_of(message: Demonstration) -> Demo:
-    """The lfd Demo of a Demonstration (name = demo id)."""
-    return Demo(message.times_array(), message.positions_array(), message.demo_id)
+    """The lfd Demo of a Demonstration (name = demo id); the message checked its orientations unit."""
+    orientations = message.orientations_array()
+    if orientations is not None:
+        orientations = continuous(orientations / np.linalg.norm(orientations, axis=1, keepdims=True))
+    return Demo(message.times_array(), message.positions_array(), message.demo_id, orientations)
 
 
 def demonstration_of(
@@ -24,7 +28,13 @@ def demonstration_of(
     """A Demonstration message of an lfd Demo; the demo id defaults to the demo's name (file stem)."""
     demo_id = demo_id or Path(demo.name).stem or "demo"
     return Demonstration(
-        skill=skill, demo_id=demo_id, times=demo.times, positions=demo.positions, source=source, metadata=metadata or {}
+        skill=skill,
+        demo_id=demo_id,
+        times=demo.times,
+        positions=demo.positions,
+        orientations=demo.orientations,
+        source=source,
+        metadata=metadata or {},
     )
 
 
@@ -59,6 +69,7 @@ def skill_model_of(
             fit_statistics=_numbers(stats),
             train_request=request,
             parameters=parameters,
+            orientation_reference=None if skill.orientation is None else parameters["orientation"]["reference"],
         )
     )
 
@@ -72,6 +83,7 @@ def learn_options(request: TrainRequest) -> dict:
         n_points=request.n_points,
         optimise_hyperparameters=request.fit_hyperparameters,
         seed=request.seed,
+        learn_orientation=request.orientation,
     )
 
 
@@ -88,9 +100,9 @@ def recovery_path_of(
     lfd's Plan contract fixes the shapes, so only finiteness is checked here (a numerical failure must
     not leave as a path); full validation of ~1,300 floats would cost a fifth of a round trip.
     """
-    for name in ("times", "mean", "covariance"):
+    for name in ("times", "mean", "covariance", "orientations", "orientation_covariance"):
         values = getattr(plan, name)
-        if not np.all(np.isfinite(values)):
+        if values is not None and not np.all(np.isfinite(values)):
             raise ModelError(
                 f"the {plan.method} plan has non-finite values in its {name}",
                 field=name,
@@ -105,4 +117,6 @@ def recovery_path_of(
         covariance=plan.covariance.tolist(),
         compute_time_ms=float(compute_time_ms),
         request_id=request_id,
+        orientations=None if plan.orientations is None else plan.orientations.tolist(),
+        orientation_covariance=None if plan.orientation_covariance is None else plan.orientation_covariance.tolist(),
     )

@@ -48,3 +48,13 @@ def demonstrations_from_path(
         field="path",
         value=str(path),
     )
+
+
+def orientation_note(demos: list[Demonstration], path: str | Path) -> str:
+    """What an import says of orientations: kept, or absent from the source (then only positions are learned)."""
+    having = sum(d.orientations is not None for d in demos)
+    if having == len(demos):
+        return "orientations kept"
+    if having == 0:
+        return f"{path} has no orientations: positions only"
+    return f"orientations on {having} of {len(demos)} demonstrations only (training needs all or none)"

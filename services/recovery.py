@@ -51,7 +51,18 @@ def plan_recovery(request: RecoveryRequest, model: SkillModel, skill: Skill) -> 
             field="via_points[0].position",
             value=via_positions.shape[1],
         )
-    result = plan(skill, request.method, query_times_of(request, skill), via_times, via_positions, via_covariances)
+    orientation_times, orientations, orientation_covariances = request.orientation_arrays()
+    result = plan(
+        skill,
+        request.method,
+        query_times_of(request, skill),
+        via_times,
+        via_positions,
+        via_covariances,
+        orientation_times=orientation_times,
+        via_orientations=orientations,
+        orientation_covariances=orientation_covariances,
+    )
     elapsed_ms = (time.perf_counter() - started) * 1e3
     return recovery_path_of(
         result,

@@ -108,6 +108,7 @@ def summarize(demo: Demonstration, stored_unix: float) -> DemoSummary:
         duration=demo.times[-1] - demo.times[0],
         source=demo.source,
         stored_unix=stored_unix,
+        has_orientations=demo.orientations is not None,
     )
 
 

@@ -22,9 +22,11 @@ from robocell.services.zenoh_session import open_session, zenoh_config
 RAIL_SKILL = "reaching"
 
 
-def rail_demonstrations(skill: str = RAIL_SKILL, limit: int = 5) -> list[Demonstration]:
-    """The first ``limit`` vendored RAIL participant-1 demonstrations of a task, as messages."""
-    return demonstrations_from_path(RAIL_P01_DIR / skill, skill)[:limit]
+def rail_demonstrations(skill: str = RAIL_SKILL, limit: int = 5, orientations: bool = False) -> list[Demonstration]:
+    """The first ``limit`` vendored RAIL participant-1 demonstrations of a task, as messages; positions only
+    unless ``orientations`` (an orientation model doubles the training time of the tests that train on them)."""
+    demos = demonstrations_from_path(RAIL_P01_DIR / skill, skill)[:limit]
+    return demos if orientations else [d.model_copy(update={"orientations": None}) for d in demos]
 
 
 @contextlib.contextmanager

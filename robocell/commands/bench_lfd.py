@@ -140,7 +140,7 @@ def run_viapoints(args) -> int:
     from robocell.bench.paper import PAPER_MS_PER_VIA, viapoint_timing
     from robocell.lfd.skill import learn_skill
 
-    skill, _ = learn_skill(load_demo_dir(args.data, limit=5), n_points=args.points)
+    skill, _ = learn_skill(load_demo_dir(args.data, limit=5), n_points=args.points, learn_orientation=False)
     with threadpool_limits(limits=1):
         blas = ", ".join(f"{i['internal_api']}={i['num_threads']}" for i in threadpool_info())
         print(f"BLAS threads: {blas}", file=sys.stderr)

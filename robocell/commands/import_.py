@@ -39,7 +39,7 @@ def register(sub) -> None:
 
 def cmd_import(args) -> int:
     from robocell.services.client import RobocellClient
-    from robocell.services.importer import demonstrations_from_path
+    from robocell.services.importer import demonstrations_from_path, orientation_note
 
     demos = demonstrations_from_path(args.path, args.skill, **bag_options_of(args))
     duplicates = 0
@@ -50,7 +50,7 @@ def cmd_import(args) -> int:
             duplicates += bool(ack and ack.duplicate)
             progress(i, len(demos), f"importing into {args.skill}")
     note = f" ({duplicates} already stored)" if duplicates else ""
-    print(f"imported {len(demos)} demonstrations of {args.skill}{note}")
+    print(f"imported {len(demos)} demonstrations of {args.skill}{note}; {orientation_note(demos, args.path)}")
     return 0
 
 

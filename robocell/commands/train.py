@@ -36,6 +36,9 @@ def register(sub) -> None:
         help=f"alignment grid length (default {defaults['n_points']})",
     )
     train.add_argument("--no-fit", action="store_true", help="skip the hyperparameter fit")
+    train.add_argument(
+        "--no-orientation", action="store_true", help="positions only, even when demos have orientations"
+    )
     train.add_argument("--seed", type=int, default=defaults["seed"])
     train.add_argument(
         "--timeout",
@@ -58,6 +61,7 @@ def cmd_train(args) -> int:
         "n_points": args.n_points,
         "fit_hyperparameters": not args.no_fit,
         "seed": args.seed,
+        "orientation": not args.no_orientation,
     }
     if args.kernel:  # else the request's default kernel
         data["kernels"] = args.kernel[0] if len(args.kernel) == 1 else args.kernel

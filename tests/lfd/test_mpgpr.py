@@ -223,7 +223,7 @@ def test_via_point_errors():
 
 @pytest.fixture(scope="module")
 def pressing_skill():
-    return learn_skill(load_demo_dir(RAIL_P01_DIR / "pressing", limit=5))
+    return learn_skill(load_demo_dir(RAIL_P01_DIR / "pressing", limit=5), learn_orientation=False)
 
 
 def test_skill_round_trips_through_json_and_plans_every_method(pressing_skill):

@@ -89,7 +89,7 @@ def test_demonstration_round_trips_exactly_and_accepts_numpy():
         ({"positions": [[0.0, 0.0, 0.0], [0.1, 0.0], [0.2, 0.0, 0.0]]}, InputError, "positions[1]"),
         ({"skill": "no/slash"}, InputError, "skill"),
         ({"demo_id": ""}, InputError, "demo_id"),
-        ({"schema_version": 2}, SchemaVersionError, "schema_version"),
+        ({"schema_version": 3}, SchemaVersionError, "schema_version"),
         ({"orientations": [[0, 0, 0, 1]]}, InputError, "orientations"),
         ({"colour": "red"}, InputError, "colour"),
     ],

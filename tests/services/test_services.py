@@ -127,7 +127,7 @@ def test_recovery_with_query_times_covariances_and_pinned_version(trained):
 
 BAD_RECOVERY = [
     (b'{"skill": "reaching", "via_points": [', "malformed_json", "payload"),
-    (b'{"schema_version": 2, "skill": "reaching"}', "schema_version", "schema_version"),
+    (b'{"schema_version": 3, "skill": "reaching"}', "schema_version", "schema_version"),
     (b'{"skill": "no-such-skill"}', "not_found", "skill"),
     (b'{"skill": "reaching", "model_version": 42}', "not_found", "version"),
     (
