@@ -61,6 +61,12 @@ class ServiceError(RobocellError):
         self.code = reply.code
 
 
+class UntrustedReplyError(RobocellError):
+    """A reply came from another responder than the service asked (services.client.responder_of)."""
+
+    code = "untrusted_reply"
+
+
 class ServiceUnavailableError(RobocellError):
     """No service answered within the timeout."""
 

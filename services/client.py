@@ -7,12 +7,13 @@ ServiceUnavailableError when no service answered within the timeout.
 
 from __future__ import annotations
 
+import json
 import time
 from typing import TypeVar
 
 import zenoh
 
-from robocell.lfd.errors import RobocellError
+from robocell.lfd.errors import InputError, RobocellError
 from robocell.schemas import (
     AnomalyEvent,
     Demonstration,
@@ -27,8 +28,8 @@ from robocell.schemas import (
     TrainReply,
     TrainRequest,
 )
-from robocell.schemas.errors import ServiceError, ServiceUnavailableError
-from robocell.services.runtime import JSON
+from robocell.schemas.errors import ServiceError, ServiceUnavailableError, UntrustedReplyError
+from robocell.services.runtime import JSON, RESPONDER_FIELD
 from robocell.services.zenoh_session import DEFAULT_CELL, SERVICE_NAMES, Keys
 
 M = TypeVar("M", bound=Message)
@@ -38,6 +39,25 @@ QUERY_TIMEOUT_S = 10.0
 TRAIN_TIMEOUT_S = 300.0
 #: The text of the error reply Zenoh itself gives a query that no queryable answered in time.
 ZENOH_TIMEOUT_REPLY = "Timeout"
+
+
+def responder_of(sample: zenoh.Sample) -> str | None:
+    """The service a reply says it comes from (its attachment, services.runtime.responder_attachment)."""
+    attachment = sample.attachment
+    if attachment is None:
+        return None
+    try:
+        responder = json.loads(attachment.to_bytes()).get(RESPONDER_FIELD)
+    except (ValueError, AttributeError):
+        return None
+    return responder if isinstance(responder, str) else None
+
+
+def error_rank(error: RobocellError) -> int:
+    """Which error a failed query raises when it got several: a service's own answer first."""
+    if isinstance(error, ServiceError):
+        return 1 if error.code == "bad_reply" else 0
+    return 2 if isinstance(error, UntrustedReplyError) else 3
 
 
 def error_of(reply_error: zenoh.ReplyError, selector: str = "", timeout: float | None = None) -> RobocellError:
@@ -71,26 +91,66 @@ class RobocellClient:
         self.timeout = timeout
 
     # -- plumbing ---------------------------------------------------------------------------------
-    def query(
-        self, selector: str, reply_type: type[M], payload: Message | bytes | None = None, timeout: float | None = None
-    ) -> list[M]:
-        """All replies to a get, parsed as ``reply_type``.
+    def _replies(self, selector: str, data: bytes | None, timeout: float) -> zenoh.Handler:
+        # Every matching queryable gets the query (not only the "best" one, which may be an
+        # impostor) and every reply comes back unconsolidated, so that a good answer is never
+        # hidden behind a bad one.
+        return self.session.get(
+            selector,
+            payload=data,
+            encoding=JSON if data is not None else None,
+            timeout=timeout,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        )
 
-        The first reply_err raises: ServiceError for a service's ErrorReply, ServiceUnavailableError
-        when a queryable did not answer within the timeout.
+    def query(
+        self,
+        selector: str,
+        reply_type: type[M],
+        payload: Message | bytes | None = None,
+        timeout: float | None = None,
+        *,
+        service: str | None = None,
+        first: bool = False,
+    ) -> list[M]:
+        """The good replies to a get, parsed as ``reply_type``.
+
+        Replies are collected until the query ends (every replier done, or ``timeout`` s); with
+        ``first`` the first good one ends it. A reply is good when it parses as ``reply_type`` and,
+        with ``service`` given, its responder attachment names that service (:func:`responder_of`).
+        Error replies and bad ones count only when no good reply came: then the first ErrorReply
+        raises (ServiceError), else UntrustedReplyError for replies from another responder, else
+        ServiceUnavailableError when a queryable did not answer in time. No reply at all is [].
         """
         data = payload.to_payload() if isinstance(payload, Message) else payload
         timeout = self.timeout if timeout is None else timeout
-        replies = self.session.get(selector, payload=data, encoding=JSON if data is not None else None, timeout=timeout)
-        results, error = [], None
-        for reply in replies:
-            if reply.ok is not None:
+        results: list[M] = []
+        errors: list[RobocellError] = []
+        for reply in self._replies(selector, data, timeout):
+            if reply.ok is None:
+                errors.append(error_of(reply.err, selector, timeout))
+                continue
+            responder = responder_of(reply.ok)
+            if service is not None and responder != service:
+                errors.append(
+                    UntrustedReplyError(
+                        f"a reply to {selector} came from {responder!r}, not from the {service}",
+                        field="responder",
+                        value=responder,
+                    )
+                )
+                continue
+            try:
                 results.append(reply_type.from_payload(reply.ok.payload.to_bytes()))
-            elif error is None:
-                error = error_of(reply.err, selector, timeout)
-        if error is not None:
-            raise error
-        return results
+            except InputError as exc:
+                errors.append(ServiceError(ErrorReply(code="bad_reply", message=exc.message[:2000], field=exc.field)))
+                continue
+            if first:
+                break
+        if results or not errors:
+            return results
+        raise min(errors, key=error_rank)
 
     def query_one(
         self,
@@ -100,9 +160,11 @@ class RobocellClient:
         timeout: float | None = None,
         service: str = "service",
     ) -> M:
-        """The first reply of :meth:`query`; ServiceUnavailableError naming ``service`` when there is none."""
+        """The first good reply (:meth:`query` with ``first``) from ``service`` (a name of
+        SERVICE_NAMES; any responder for another name); ServiceUnavailableError when there is none."""
         timeout = self.timeout if timeout is None else timeout
-        results = self.query(selector, reply_type, payload, timeout)
+        expected = service if service in SERVICE_NAMES else None
+        results = self.query(selector, reply_type, payload, timeout, service=expected, first=True)
         if not results:
             raise ServiceUnavailableError(
                 f"no {service} answered {selector} within {timeout} s", field="service", value=service
@@ -115,11 +177,11 @@ class RobocellClient:
         if not ack:
             self.session.put(self.keys.demo(demo.skill, demo.demo_id), demo.to_payload(), encoding=JSON)
             return None
-        return self.query_one(self.keys.demo_ingest(demo.skill, demo.demo_id), StoreAck, demo, service="skill store")
+        return self.query_one(self.keys.demo_ingest(demo.skill, demo.demo_id), StoreAck, demo, service="skill_store")
 
     def list_demos(self, skill: str) -> list[DemoSummary]:
         """Summaries of a skill's demonstrations, oldest first ([] when the skill has none)."""
-        summaries = self.query(self.keys.demos(skill), DemoSummary)
+        summaries = self.query(self.keys.demos(skill), DemoSummary, service="skill_store")
         return sorted(summaries, key=lambda s: (s.stored_unix, s.demo_id))
 
     def demos(self, skill: str) -> list[Demonstration]:
@@ -127,26 +189,26 @@ class RobocellClient:
         return self.query(self.keys.demos(skill) + "?full", Demonstration)
 
     def get_demo(self, skill: str, demo_id: str) -> Demonstration:
-        return self.query_one(self.keys.demo(skill, demo_id), Demonstration, service="skill store")
+        return self.query_one(self.keys.demo(skill, demo_id), Demonstration, service="skill_store")
 
     def put_model(self, model: SkillModel) -> StoreAck:
         """Store a model version (acknowledged once durable)."""
-        return self.query_one(self.keys.model_ingest(model.skill), StoreAck, model, service="skill store")
+        return self.query_one(self.keys.model_ingest(model.skill), StoreAck, model, service="skill_store")
 
     def get_model(self, skill: str, version: int | None = None) -> SkillModel:
         """The latest (or the given) model version of a skill."""
         selector = self.keys.model(skill) + ("" if version is None else f"?version={int(version)}")
-        return self.query_one(selector, SkillModel, service="skill store")
+        return self.query_one(selector, SkillModel, service="skill_store")
 
     def model_versions(self, skill: str) -> list[int]:
-        return self.query_one(self.keys.model(skill) + "?versions", ModelIndex, service="skill store").versions
+        return self.query_one(self.keys.model(skill) + "?versions", ModelIndex, service="skill_store").versions
 
     # -- learner and recovery ---------------------------------------------------------------------
     def train(self, request: TrainRequest, timeout: float = TRAIN_TIMEOUT_S) -> TrainReply:
         return self.query_one(self.keys.train, TrainReply, request, timeout=timeout, service="learner")
 
     def recover(self, request: RecoveryRequest, timeout: float | None = None) -> RecoveryPath:
-        return self.query_one(self.keys.recovery, RecoveryPath, request, timeout=timeout, service="recovery service")
+        return self.query_one(self.keys.recovery, RecoveryPath, request, timeout=timeout, service="recovery")
 
     def publish_anomaly(self, event: AnomalyEvent) -> None:
         self.session.put(self.keys.anomaly(event.robot), event.to_payload(), encoding=JSON)

@@ -22,6 +22,7 @@ import zenoh
 from robocell.lfd.errors import InputError
 from robocell.schemas.errors import ServiceUnavailableError
 from robocell.services.client import RobocellClient
+from robocell.services.security import SERVICE_OF_IDENTITY
 from robocell.services.zenoh_session import (
     DEFAULT_CELL,
     SERVICE_NAMES,
@@ -33,7 +34,7 @@ from robocell.services.zenoh_session import (
 )
 
 #: Identity (services.security) of each service in the secure layout.
-SECURE_IDENTITY = {"skill_store": "store", "learner": "learner", "recovery": "recovery"}
+SECURE_IDENTITY = {service: identity for identity, service in SERVICE_OF_IDENTITY.items()}
 STOP_TIMEOUT_S = 10.0
 START_TIMEOUT_S = 60.0
 

@@ -136,7 +136,7 @@ class LearnerService(Service):
     def retrain_stale_skills(self) -> list[TrainReply]:
         """Retrain every skill whose latest model misses some stored demonstrations."""
         replies = []
-        for model in self.client.query(self.keys.model("*"), SkillModel):
+        for model in self.client.query(self.keys.model("*"), SkillModel, service="skill_store"):
             stored = {s.demo_id for s in self.client.list_demos(model.skill)}
             if stored - set(model.demo_ids) and len(stored) >= 2:
                 settings = (model.train_request or TrainRequest(skill=model.skill)).model_copy(

@@ -1,8 +1,9 @@
 """Recovery service: RecoveryRequest -> lfd.skill.plan on the skill's latest model -> RecoveryPath.
 
-Models come from the skill store on first use and are cached; every model put on
-``robocell/<cell>/skills/<skill>/model`` (the learner announces each new version there) replaces the
-cached one when its version is newer, so requests follow new versions without a restart.
+Models come from the skill store on first use and are cached; a model put on
+``robocell/<cell>/skills/<skill>/model`` (the learner announces each new version there) with a newer
+version drops the cached one, and the next request fetches the latest from the store, so requests
+follow new versions without a restart and use only models the store acknowledged.
 
 "Latest" is eventually consistent: the announcement of a new version (a large message) may arrive a
 few milliseconds after the learner's TrainReply. A client that needs the version it just trained asks
@@ -88,10 +89,17 @@ class RecoveryService(Service):
         self.subscriber(self.keys.model("*"), self._on_model_put)
 
     def _on_model_put(self, sample: zenoh.Sample) -> None:
+        """An announced new version only invalidates the cached latest model: the next request takes
+        the latest from the store, which holds only the versions it acknowledged (an announcement
+        may come from anyone allowed to put there, with any version)."""
         if sample.kind == zenoh.SampleKind.PUT:
             model = SkillModel.from_payload(sample.payload.to_bytes())
             check_key_matches(self.keys.parse_model(str(sample.key_expr)), None, model.skill, None, "model")
-            self._remember(model)
+            with self._lock:
+                current = self._latest.get(model.skill)
+                if current is not None and model.version > current[0].version:
+                    del self._latest[model.skill]
+                    log.info("%s version %d announced: the next request asks the store", model.skill, model.version)
 
     def _remember(self, model: SkillModel) -> tuple[SkillModel, Skill]:
         entry = (model, skill_of(model))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import signal
 import sys
@@ -16,6 +17,8 @@ from robocell.lfd.errors import RobocellError
 from robocell.schemas import ErrorReply, Message
 from robocell.services.zenoh_session import DEFAULT_CELL, Keys, open_session
 
+#: The attachment field naming the service that sent a reply.
+RESPONDER_FIELD = "service"
 #: How long a service waits for its router at start.
 STARTUP_TIMEOUT_S = 60.0
 
@@ -44,14 +47,24 @@ def query_payload(query: zenoh.Query) -> bytes | None:
     return None if payload is None else payload.to_bytes()
 
 
-def answer(query: zenoh.Query, handler: QueryHandler) -> None:
-    """Run ``handler`` and send its replies; any failure becomes one ``reply_err`` with an ErrorReply.
+def responder_attachment(service: str) -> bytes:
+    """The attachment of every reply a service sends: the service's name (see client.responder_of).
+
+    Anyone on an open bus can write it; under ``--secure`` the router lets only the service's own
+    identity reply on its keys (services.security.grants), so there it names who answered.
+    """
+    return json.dumps({RESPONDER_FIELD: service}).encode()
+
+
+def answer(query: zenoh.Query, handler: QueryHandler, attachment: bytes | None = None) -> None:
+    """Run ``handler`` and send its replies (each with ``attachment``); any failure becomes one
+    ``reply_err`` with an ErrorReply.
 
     Never raises: a service survives any input.
     """
     try:
         for key, message in handler(query):
-            query.reply(key, message.to_payload(), encoding=JSON)
+            query.reply(key, message.to_payload(), encoding=JSON, attachment=attachment)
     except RobocellError as exc:
         log.info("%s: %s (field %s)", log_safe(query.key_expr), log_safe(exc.message), log_safe(exc.field))
         _reply_err(query, ErrorReply.from_exception(exc))
@@ -113,11 +126,13 @@ class Service:
         if offload and self._workers is None:
             self._workers = ThreadPoolExecutor(max_workers=1, thread_name_prefix=self.name)
 
+        attachment = responder_attachment(self.name)
+
         def callback(query: zenoh.Query) -> None:
             if offload:
-                self._workers.submit(answer, query, handler)
+                self._workers.submit(answer, query, handler, attachment)
             else:
-                answer(query, handler)
+                answer(query, handler, attachment)
 
         self._declared.append(self.session.declare_queryable(key, callback))
 

@@ -37,6 +37,8 @@ from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, PASSWORD
 
 #: Client identities, each a username, a certificate common name and a config file name.
 IDENTITIES = ("store", "learner", "recovery", "cell")
+#: The service each service identity runs (the name of its liveliness token); the cell runs none.
+SERVICE_OF_IDENTITY = {"store": "skill_store", "learner": "learner", "recovery": "recovery"}
 #: Every config file the layouts use: the router's plus one per identity.
 CONFIG_NAMES = ("router",) + IDENTITIES
 #: The docker-compose layout (deploy/docker-compose.yml mounts the certs and configs here).
@@ -47,7 +49,7 @@ DEPLOY_CONFIG_DIR = DEPLOY_DIR / "zenoh"
 MAKE_CERTS_SCRIPT = DEPLOY_DIR / "make-certs.sh"
 
 INGRESS, EGRESS = "ingress", "egress"
-LIVELINESS_MESSAGES = ("liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
+LIVELINESS_WATCH_MESSAGES = ("declare_liveliness_subscriber", "liveliness_query")
 
 
 @dataclass(frozen=True)
@@ -94,7 +96,8 @@ def grants() -> dict[str, list[Grant]]:
     - learner: serve training, read demonstrations and models, put models (plain on
       ``skills/<skill>/model``, or acknowledged on ``ingest/models/<skill>``): the only one that may;
     - recovery: serve recovery plans, read and subscribe to models;
-    - everyone: liveliness tokens under ``alive/**``.
+    - everyone: watch and query the liveliness tokens under ``alive/**``; each service identity
+      declares only its own token (``alive/<service>``, :data:`SERVICE_OF_IDENTITY`).
 
     Access control matches key expressions and message kinds, never payloads, so an acknowledged
     write is a query on an ingest key of its own: "may read a key" never implies "may write there".
@@ -106,16 +109,34 @@ def grants() -> dict[str, list[Grant]]:
     demo_ingest, model_ingest = (keys.relative(keys.demo_ingest()),), (keys.relative(keys.model_ingest()),)
     anomalies = (keys.relative(keys.anomaly("**")),)
     train, plan = (keys.relative(keys.train),), (keys.relative(keys.recovery),)
-    alive_keys = (keys.relative(keys.alive("**")),)
-    alive = [Grant(INGRESS, LIVELINESS_MESSAGES, alive_keys), Grant(EGRESS, ("liveliness_token", "reply"), alive_keys)]
     return {
         "cell": (
-            _publish(demos + anomalies) + _subscribe(anomalies) + _ask(demos + demo_ingest + plan + train) + alive
+            _publish(demos + anomalies)
+            + _subscribe(anomalies)
+            + _ask(demos + demo_ingest + plan + train)
+            + _liveliness("cell")
         ),
-        "store": _subscribe(demos + models) + _serve(demos + models + demo_ingest + model_ingest) + alive,
-        "learner": _serve(train) + _ask(demos + models + model_ingest) + _publish(models) + alive,
-        "recovery": _serve(plan) + _ask(models) + _subscribe(models) + alive,
+        "store": _subscribe(demos + models)
+        + _serve(demos + models + demo_ingest + model_ingest)
+        + _liveliness("store"),
+        "learner": _serve(train) + _ask(demos + models + model_ingest) + _publish(models) + _liveliness("learner"),
+        "recovery": _serve(plan) + _ask(models) + _subscribe(models) + _liveliness("recovery"),
     }
+
+
+def _liveliness(identity: str) -> list[Grant]:
+    """Everyone watches and queries the tokens under ``alive/**``; a service's identity declares only
+    its own token (``alive/<service>``), so no identity can pose as another service."""
+    keys = Keys()
+    everyone = (keys.relative(keys.alive("**")),)
+    watch = [
+        Grant(INGRESS, LIVELINESS_WATCH_MESSAGES, everyone),
+        Grant(EGRESS, ("liveliness_token", "reply"), everyone),
+    ]
+    service = SERVICE_OF_IDENTITY.get(identity)
+    if service is None:
+        return watch
+    return [Grant(INGRESS, ("liveliness_token",), (keys.relative(keys.alive(service)),))] + watch
 
 
 def access_control(cell: str = DEFAULT_CELL) -> dict:

@@ -315,11 +315,28 @@ class SkillRepository:
         if latest is None or model.version > latest.version:
             self._latest[model.skill] = model
 
-    def add_model(self, model: SkillModel) -> StoreAck:
-        """Store a model version durably; identical re-sends are duplicates, different ones conflicts."""
+    def next_model_version(self, skill: str) -> int:
+        """The version the next model of ``skill`` must carry: one more than the newest stored (1 at first)."""
         with self._lock:
+            return max(self._models.get(skill, {0: None})) + 1
+
+    def add_model(self, model: SkillModel) -> StoreAck:
+        """Store a model version durably; identical re-sends are duplicates, different ones conflicts.
+
+        The store assigns versions: a new model must carry :meth:`next_model_version`, anything else
+        is a conflict (field ``version``), so versions count up by one and nobody can jump ahead.
+        """
+        with self._lock:
+            known = model.version in self._models.get(model.skill, {})
+            expected = self.next_model_version(model.skill)
+            if not known and model.version != expected:
+                raise ConflictError(
+                    f"model {model.skill} version {model.version} is not the store's next version {expected}",
+                    field="version",
+                    value=model.version,
+                )
             path = self.model_dir / model.skill / model_file_name(model.version)
-            if model.version in self._models.get(model.skill, {}) or not write_durably(path, model.to_payload()):
+            if known or not write_durably(path, model.to_payload()):
                 if self.model(model.skill, model.version) != model:
                     raise ConflictError(
                         f"model {model.skill} version {model.version} is already stored with different content",

@@ -50,6 +50,19 @@ def running_stack(data_dir: Path, **options):
             session.close()
 
 
+@contextlib.contextmanager
+def trained_stack(data_dir: Path, n_demos: int = 3):
+    """running_stack in this process with ``n_demos`` synthetic 'pick' demos stored and trained once
+    (version 1, two components, default hyperparameters): yields (stack, RobocellClient)."""
+    from robocell.schemas import TrainRequest
+
+    with running_stack(data_dir, processes=False) as (stack, client):
+        for i in range(n_demos):
+            client.put_demo(synthetic_demonstration(i))
+        client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False))
+        yield stack, client
+
+
 def synthetic_demonstration(index: int, skill: str = "pick", n: int = 40) -> Demonstration:
     """A smooth 3-D reach with an index-dependent detour and seeded noise (no data files)."""
     rng = np.random.default_rng(index)

@@ -15,16 +15,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from robocell.schemas import ErrorReply, RecoveryRequest, StoreAck, TrainReply, TrainRequest, limits
-from tests.helpers import running_stack, synthetic_demonstration
+from tests.helpers import synthetic_demonstration, trained_stack
 
 
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory):
     """In-process stack with skill 'pick' trained once: yields the client."""
-    with running_stack(tmp_path_factory.mktemp("hostile"), processes=False) as (_stack, client):
-        for i in range(3):
-            client.put_demo(synthetic_demonstration(i))
-        client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False))
+    with trained_stack(tmp_path_factory.mktemp("hostile")) as (_stack, client):
         yield client
 
 

@@ -292,6 +292,35 @@ def test_liveliness_tokens_are_seen_through_the_router(layout, listeners):
         token.undeclare()
 
 
+def test_an_identity_cannot_declare_another_services_liveliness_token(layout, listeners):
+    """Only the recovery identity may say the recovery service is alive; the learner and the cell
+    declaring that token, or the store declaring the learner's, are not seen by anyone."""
+    sessions = layout["sessions"]
+    forged = [
+        sessions["learner"].liveliness().declare_token(f"{ROOT}/alive/recovery"),
+        sessions["cell"].liveliness().declare_token(f"{ROOT}/alive/recovery"),
+        sessions["store"].liveliness().declare_token(f"{ROOT}/alive/learner"),
+    ]
+    honest = sessions["recovery"].liveliness().declare_token(f"{ROOT}/alive/recovery")
+
+    def alive(querier: str, service: str) -> list[str]:
+        # A session sees its own tokens locally: each querier asks for a token it did not declare.
+        replies = sessions[querier].liveliness().get(f"{ROOT}/alive/{service}", timeout=1.0)
+        return [str(reply.ok.key_expr) for reply in replies if reply.ok is not None]
+
+    try:
+        deadline, seen = time.monotonic() + ARRIVE_S, []
+        while not seen and time.monotonic() < deadline:
+            seen = alive("store", "recovery")
+        honest.undeclare()
+        time.sleep(QUIET_S)
+        assert seen == [f"{ROOT}/alive/recovery"]
+        assert alive("store", "recovery") == [] and alive("cell", "learner") == []
+    finally:
+        for token in forged:
+            token.undeclare()
+
+
 @pytest.fixture(scope="module")
 def ingest(layout, listeners):
     """Stand-ins for the store's ingest queryables, on the store identity: the keys of every write
