@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
+from scipy.linalg import solve_triangular
 
 from robocell.lfd.errors import DegenerateGMMError, InputError
 
@@ -93,15 +93,22 @@ def check_gmm(weights, means, covariances) -> GMM:
 def gaussian_log_density(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """log N(x | mean, cov) for rows of ``x`` (N, E), shape (N,)."""
     chol = np.linalg.cholesky(cov)
-    z = np.linalg.solve(chol, (x - mean).T)
-    return -0.5 * (np.sum(z * z, axis=0) + x.shape[1] * LOG_2PI) - np.sum(np.log(np.diag(chol)))
+    z = solve_triangular(chol, (x - mean).T, lower=True, check_finite=False)
+    return -0.5 * (np.einsum("en,en->n", z, z) + x.shape[1] * LOG_2PI) - np.sum(np.log(np.diag(chol)))
 
 
 def component_log_densities(gmm: GMM, data: np.ndarray) -> np.ndarray:
     """log(pi_k N(x_n | mu_k, S_k)), shape (N, K)."""
-    return np.column_stack(
-        [np.log(w) + gaussian_log_density(data, m, c) for w, m, c in zip(gmm.weights, gmm.means, gmm.covariances)]
-    )
+    out = np.empty((data.shape[0], gmm.n_components))
+    for k, (w, m, c) in enumerate(zip(gmm.weights, gmm.means, gmm.covariances)):
+        out[:, k] = np.log(w) + gaussian_log_density(data, m, c)
+    return out
+
+
+def _log_normaliser(log_joint: np.ndarray) -> np.ndarray:
+    """log sum_k exp(log_joint[:, k]), shape (N,), by a max shift (scipy's logsumexp costs more here)."""
+    top = log_joint.max(axis=1)
+    return top + np.log(np.exp(log_joint - top[:, None]).sum(axis=1))
 
 
 def time_bin_init(data: np.ndarray, n_components: int) -> np.ndarray:
@@ -204,7 +211,7 @@ def fit_gmm(
             raise DegenerateGMMError(
                 "a GMM covariance became singular during EM", field="n_components", value=n_components
             ) from None
-        log_norm = logsumexp(log_joint, axis=1)
+        log_norm = _log_normaliser(log_joint)
         resp = np.exp(log_joint - log_norm[:, None])
         gmm = _m_step(data, resp, regulariser)
         mean_ll = float(log_norm.mean())
@@ -216,7 +223,7 @@ def fit_gmm(
 
 def gmm_log_likelihood(gmm: GMM, data: np.ndarray) -> float:
     """Mean log-likelihood per row of ``data`` (N, 1 + D)."""
-    return float(logsumexp(component_log_densities(gmm, np.asarray(data, float)), axis=1).mean())
+    return float(_log_normaliser(component_log_densities(gmm, np.asarray(data, float))).mean())
 
 
 def sample_gmm(gmm: GMM, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
-from scipy.linalg.lapack import dtrtrs
+from scipy.linalg.lapack import dpotrf, dpotri, dtrtrs
 from scipy.optimize import minimize
 
 from robocell.lfd.checks import checked_query_times
@@ -96,14 +96,11 @@ def prior_mean(prior: MPGPRPrior, times: np.ndarray) -> np.ndarray:
     return gmr_mean(prior.gmm, times)
 
 
-def _component_scalars(prior: MPGPRPrior, h_a, t_a, h_b, t_b, with_derivative: bool = False):
-    """S_k[i, j] = h_k(t_i) h_k(t_j) kappa_k(|t_i - t_j|), shape (K, Na, Nb), and its d/d l_k if asked."""
+def _component_scalars(prior: MPGPRPrior, h_a, t_a, h_b, t_b) -> np.ndarray:
+    """S_k[i, j] = h_k(t_i) h_k(t_j) kappa_k(|t_i - t_j|), shape (K, Na, Nb)."""
     lag = np.abs(t_a[:, None] - t_b[None, :])
     outer = h_a.T[:, :, None] * h_b.T[:, None, :]  # (K, Na, Nb)
-    if not with_derivative:
-        return outer * np.array([kernel(name, lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)])
-    pairs = [kernel_and_derivative(name, lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)]
-    return outer * np.array([v for v, _ in pairs]), outer * np.array([dv for _, dv in pairs])
+    return outer * np.array([kernel(name, lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)])
 
 
 def _blocks(scalars: np.ndarray, conditional: np.ndarray) -> np.ndarray:
@@ -148,6 +145,86 @@ def _check_training(times, positions, n_outputs: int) -> tuple[np.ndarray, np.nd
     return times, positions
 
 
+@dataclass(frozen=True)
+class _Training:
+    """What the likelihood needs of aligned demos that does not change while the hyperparameters do: the
+    lags, the products h_k(t_i) h_k(t_j) (K, N, N) and the residuals about the GMR mean (N D, M)."""
+
+    times: np.ndarray
+    lag: np.ndarray
+    outer: np.ndarray
+    residuals: np.ndarray
+    n_demos: int
+
+    @classmethod
+    def of(cls, prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray) -> _Training:
+        m, n, d = positions.shape
+        h = gmr_responsibilities(prior.gmm, times)
+        residuals = (positions - prior_mean(prior, times)[None]).reshape(m, n * d).T
+        lag = np.abs(times[:, None] - times[None, :])
+        return cls(times, lag, h.T[:, :, None] * h.T[:, None, :], np.ascontiguousarray(residuals), m)
+
+
+def _training_covariance(prior: MPGPRPrior, data: _Training, scalars: np.ndarray) -> np.ndarray:
+    """sum_k S_k (x) C_k + I (x) diag(noise), (N D, N D), written output pair by output pair into one buffer
+    (no (N, N, D, D) intermediate: at N D = 6000 each such array is 288 MB)."""
+    n, d = data.times.size, prior.n_outputs
+    cov = np.empty((n, d, n, d))
+    flat_scalars = scalars.reshape(scalars.shape[0], -1)
+    for a in range(d):
+        for b in range(a, d):
+            block = (prior.conditional[:, a, b] @ flat_scalars).reshape(n, n)
+            cov[:, a, :, b] = block
+            if b != a:
+                cov[:, b, :, a] = block.T
+    cov = cov.reshape(n * d, n * d)
+    cov.flat[:: n * d + 1] += np.tile(prior.noise, n)
+    return cov
+
+
+def _likelihood(prior: MPGPRPrior, data: _Training, with_gradient: bool):
+    """:func:`log_marginal_likelihood` on precomputed training data."""
+    n, d, m = data.times.size, prior.n_outputs, data.n_demos
+    kernels = [kernel_and_derivative(name, data.lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)]
+    scalars = data.outer * np.array([value for value, _ in kernels])
+    cov = _training_covariance(prior, data, scalars)
+    del scalars
+    # One factor serves all M demos: they are independent draws of the same covariance.
+    chol, info = dpotrf(cov, lower=1, overwrite_a=1, clean=1)
+    if info != 0:
+        raise ModelError(
+            "MP-GPR training covariance is not positive definite",
+            field="lengthscales",
+            value=prior.lengthscales.tolist(),
+        )
+    alpha = cho_solve((chol, True), data.residuals)
+    value = -0.5 * np.sum(data.residuals * alpha) - m * np.sum(np.log(np.diag(chol))) - 0.5 * m * n * d * LOG_2PI
+    if not with_gradient:
+        return value
+    # dL/dtheta = 1/2 tr(W dA/dtheta), W = alpha alpha^T - M A^-1, with dA/dl_k = dS_k (x) C_k:
+    # tr(W (dS_k (x) C_k)) = sum_ab C_k[a, b] <dS_k, W[:, a, :, b]>.
+    inverse, info = dpotri(chol, lower=1, overwrite_c=1)
+    del chol
+    if info != 0:
+        raise ModelError(
+            "MP-GPR training covariance is singular", field="lengthscales", value=prior.lengthscales.tolist()
+        )
+    weights = np.tril(inverse)
+    weights += np.tril(inverse, -1).T
+    del inverse
+    weights *= -m
+    weights += alpha @ alpha.T
+    w4 = weights.reshape(n, d, n, d)
+    dscalars = (data.outer * np.array([dv for _, dv in kernels])).reshape(len(kernels), -1)
+    grad_ell = np.zeros(len(kernels))
+    for a in range(d):
+        for b in range(d):
+            grad_ell += prior.conditional[:, a, b] * (dscalars @ w4[:, a, :, b].reshape(-1))
+    grad_ell *= 0.5 * prior.lengthscales
+    grad_noise = 0.5 * np.einsum("iaia->a", w4) * prior.noise
+    return value, np.concatenate([grad_ell, grad_noise])
+
+
 def log_marginal_likelihood(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray, with_gradient: bool = False):
     """Exact log marginal likelihood of M aligned demos as independent draws of the prior plus noise.
 
@@ -162,29 +239,7 @@ def log_marginal_likelihood(prior: MPGPRPrior, times: np.ndarray, positions: np.
     value : float (nats), and gradient : ndarray, shape (K + D,) if asked.
     """
     times, positions = _check_training(times, positions, prior.n_outputs)
-    m, n, d = positions.shape
-    h = gmr_responsibilities(prior.gmm, times)
-    residuals = (positions - prior_mean(prior, times)[None]).reshape(m, n * d).T  # (N D, M)
-    scalars, dscalars = _component_scalars(prior, h, times, h, times, with_derivative=True)
-    cov = _blocks(scalars, prior.conditional) + np.kron(np.eye(n), np.diag(prior.noise))
-    try:
-        chol = np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError:
-        raise ModelError(
-            "MP-GPR training covariance is not positive definite",
-            field="lengthscales",
-            value=prior.lengthscales.tolist(),
-        ) from None
-    alpha = cho_solve((chol, True), residuals)
-    value = -0.5 * np.sum(residuals * alpha) - m * np.sum(np.log(np.diag(chol))) - 0.5 * m * n * d * LOG_2PI
-    if not with_gradient:
-        return value
-    # dL/dtheta = 1/2 tr(W dA/dtheta), W = alpha alpha^T - M A^-1.
-    weights = alpha @ alpha.T - m * cho_solve((chol, True), np.eye(n * d))
-    w4 = weights.reshape(n, d, n, d)
-    grad_ell = 0.5 * np.einsum("iajb,kij,kab->k", w4, dscalars, prior.conditional) * prior.lengthscales
-    grad_noise = 0.5 * np.einsum("iaia->a", w4) * prior.noise
-    return value, np.concatenate([grad_ell, grad_noise])
+    return _likelihood(prior, _Training.of(prior, times, positions), with_gradient)
 
 
 @dataclass(frozen=True)
@@ -220,11 +275,12 @@ def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndar
     x0 = np.log(np.concatenate([start_ell, 1e-2 * scale]))
     log_bounds = [(np.log(lo), np.log(hi)) for lo, hi in (*ell_bounds, *noise_bounds)]
     n_values = positions.size
+    data = _Training.of(prior, times, positions)  # what every evaluation shares
 
     def objective(x):
         candidate = replace(prior, lengthscales=np.exp(x[:k]), noise=np.exp(x[k:]))
         try:
-            value, grad = log_marginal_likelihood(candidate, times, positions, with_gradient=True)
+            value, grad = _likelihood(candidate, data, with_gradient=True)
         except ModelError:
             return 1e10, np.zeros_like(x)
         return -value / n_values, -grad / n_values  # per-value scaling keeps L-BFGS-B's tolerances meaningful
