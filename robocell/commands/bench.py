@@ -5,7 +5,15 @@ from __future__ import annotations
 import importlib
 
 # Modules under robocell.commands that add `bench` subcommands via register_bench(subparsers).
-BENCH_MODULES = ["bench_lfd", "bench_adapt", "bench_services", "bench_cell", "bench_faults", "bench_pose", "bench_scaling"]
+BENCH_MODULES = [
+    "bench_lfd",
+    "bench_adapt",
+    "bench_services",
+    "bench_cell",
+    "bench_faults",
+    "bench_pose",
+    "bench_scaling",
+]
 
 
 def register(sub) -> None:
