@@ -37,10 +37,10 @@ class TrainedCell:
 def trained_cell(link: InProcessLink, recorded) -> TrainedCell:
     """A TrainedCell of a trained link and the RecordedDemos its skill was learned from."""
     from robocell.lfd.align import align_demos
-    from robocell.lfd.demos import check_demo
+    from robocell.lfd.demos import checked_demo
 
     aligned = align_demos(
-        [check_demo(d.times, d.positions, d.name) for d in recorded], n_points=200, duration=SKILL_DURATION
+        [checked_demo(d.times, d.positions, d.name) for d in recorded], n_points=200, duration=SKILL_DURATION
     )
     return TrainedCell(link, aligned.times, aligned.positions)
 

@@ -14,7 +14,7 @@ import numpy as np
 from robocell.lfd.align import align_demos
 from robocell.lfd.demos import load_demo_dir, task_dirs
 from robocell.lfd.gmm import gmr
-from robocell.lfd.kmp import kmp_fit, kmp_insert_via_point, kmp_predict
+from robocell.lfd.kmp import fit_kmp, insert_kmp_via_point, predict_kmp
 from robocell.lfd.metrics import rmse, variability, via_point_error
 from robocell.lfd.mpgpr import MPGPRPosterior, condition_batch, prior_mean
 from robocell.lfd.skill import METHODS, learn_skill, plan
@@ -153,10 +153,10 @@ def viapoint_timing(
             condition_batch(skill.prior, grid, via_t[: j + 1], via_y[: j + 1], via_cov[: j + 1])
 
     def kmp_faithful():
-        model = kmp_fit(grid, reference.mean, reference.covariance)
+        model = fit_kmp(grid, reference.mean, reference.covariance)
         for j in range(n_via):
-            model = kmp_insert_via_point(model, via_t[j], via_y[j], via_cov[j])
-            kmp_predict(model, grid)
+            model = insert_kmp_via_point(model, via_t[j], via_y[j], via_cov[j])
+            predict_kmp(model, grid)
         return model
 
     runs = {"mpgpr": mpgpr_incremental, "mpgpr_refit": mpgpr_refit, "kmp": kmp_faithful}
@@ -170,7 +170,7 @@ def viapoint_timing(
     posterior = mpgpr_incremental()
     at_via, _ = posterior.predict(via_t)
     misses = via_point_error(via_y, at_via)
-    kmp_at_via, _ = kmp_predict(kmp_faithful(), via_t)
+    kmp_at_via, _ = predict_kmp(kmp_faithful(), via_t)
     # How the miss depends on the via-point noise: the posterior trades the noise against the prior variance.
     by_variance = {}
     for variance in (1e-6, 1e-7, 1e-8):

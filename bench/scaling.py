@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robocell.lfd.demos import Demo, check_demo
+from robocell.lfd.demos import Demo, checked_demo
 from robocell.lfd.skill import Skill, learn_skill, plan
 
 #: The sizes of the issue's table: demos, grid lengths, dimensions, via-point counts.
@@ -37,7 +37,7 @@ def synthetic_demos(n_demos: int, n_samples: int, n_dims: int, rng: np.random.Ge
         scaled = amplitude * (1.0 + 0.1 * rng.standard_normal(amplitude.shape))
         positions = np.einsum("dh,ndh->nd", scaled, np.sin(phase[:, None, :] + offset[None]))
         positions += rng.normal(0.0, 1e-3, positions.shape)
-        demos.append(check_demo(t, positions, f"synthetic{j}"))
+        demos.append(checked_demo(t, positions, f"synthetic{j}"))
     return demos
 
 

@@ -66,7 +66,7 @@ def interpolate_path(times: np.ndarray, positions: np.ndarray, query: float) -> 
     return np.array([np.interp(query, times, positions[:, d]) for d in range(positions.shape[1])])
 
 
-def check_path(cell: Cell, times: np.ndarray, positions: np.ndarray) -> Fault | None:
+def path_fault(cell: Cell, times: np.ndarray, positions: np.ndarray) -> Fault | None:
     """Refuse a path that leaves the workspace, that IK cannot reach within the joint limits, or that
     needs faster joints than the arm has. Returns None when the path is fine."""
     times = np.asarray(times, float)

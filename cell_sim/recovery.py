@@ -19,7 +19,7 @@ import numpy as np
 
 from robocell.cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, Cell
 from robocell.cell_sim.demonstrator import RecordedDemo, corrective_path
-from robocell.cell_sim.executor import Execution, Fault, check_path, interpolate_path, track_path
+from robocell.cell_sim.executor import Execution, Fault, interpolate_path, path_fault, track_path
 from robocell.cell_sim.scenario import Obstacle
 from robocell.lfd.errors import RobocellError
 from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
@@ -245,7 +245,7 @@ def recover(
         return _stopped(cell, outcome, path)
     timings["plan_s"] = time.perf_counter() - started
     outcome.path = path
-    fault = check_path(cell, path.times, path.mean)
+    fault = path_fault(cell, path.times, path.mean)
     if fault is not None:
         return _stopped(cell, outcome, fault)
 

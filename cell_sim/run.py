@@ -9,7 +9,7 @@ import numpy as np
 
 from robocell.cell_sim import VIA_SOURCES
 from robocell.cell_sim.cell import GRASP_HANG, Cell
-from robocell.cell_sim.executor import Execution, Fault, check_path, track_path
+from robocell.cell_sim.executor import Execution, Fault, path_fault, track_path
 from robocell.cell_sim.recovery import (
     QUERY_POINTS,
     PlannedPath,
@@ -69,7 +69,7 @@ def nominal_run(cell: Cell, planner: Planner, method: str, duration: float) -> N
     if isinstance(path, Fault):
         cell.hold()
         return Nominal(None, None, fault=path)
-    fault = check_path(cell, path.times, path.mean)
+    fault = path_fault(cell, path.times, path.mean)
     if fault is not None:
         cell.hold()
         return Nominal(path, None, fault=fault)

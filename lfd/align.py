@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import dtw  # dtw-python
 import numpy as np
 
-from robocell.lfd.demos import Demo, check_demos
+from robocell.lfd.demos import Demo, checked_demos
 from robocell.lfd.errors import InputError
 from robocell.lfd.orientation import exp_map, log_map, mean_orientation
 
@@ -132,7 +132,7 @@ def align_demos(
     AlignedDemos with positions of shape (M, n_points, D) and, when the demos carry them, orientations
     (M, n_points, 4) warped along the positions' DTW paths (in the tangent space at their mean orientation).
     """
-    demos = check_demos(demos)
+    demos = checked_demos(demos)
     ref = median_duration_index(demos) if reference is None else int(reference)
     if not 0 <= ref < len(demos):
         raise InputError(
@@ -165,7 +165,7 @@ def _on_grid(grid: np.ndarray, phase: np.ndarray, values: np.ndarray) -> np.ndar
 
 def resample_demos(demos: list[Demo], n_points: int = 100, duration: float | None = None) -> AlignedDemos:
     """Linear resampling of every demo onto ``n_points`` over its own span (no DTW), for comparison."""
-    demos = check_demos(demos)
+    demos = checked_demos(demos)
     duration = float(np.median([d.duration for d in demos])) if duration is None else float(duration)
     grid = time_grid(duration, n_points)
     tangents = orientation_tangents(demos)

@@ -1,5 +1,10 @@
 """Shared input checks: arrays of a given shape with finite values and positive numbers, raising InputError that
-names the field."""
+names the field.
+
+Names across the project: ``checked_<thing>(...)`` validates and returns the value (converted, e.g. to an
+array); ``check_<thing>(...)`` validates and returns nothing; a function that reports a finding instead of
+raising is named after the finding (cell_sim.executor.path_fault).
+"""
 
 from __future__ import annotations
 

@@ -47,7 +47,7 @@ class Demo:
         return float(self.times[-1] - self.times[0])
 
 
-def check_demo(times, positions, name: str = "", orientations=None) -> Demo:
+def checked_demo(times, positions, name: str = "", orientations=None) -> Demo:
     """Validate one demonstration and return it as float64 arrays (orientations unit and sign-continuous).
 
     Raises
@@ -102,7 +102,7 @@ def check_demo(times, positions, name: str = "", orientations=None) -> Demo:
     return Demo(times=times, positions=positions, name=name, orientations=orientations)
 
 
-def check_demos(demos: list[Demo], minimum: int = 2) -> list[Demo]:
+def checked_demos(demos: list[Demo], minimum: int = 2) -> list[Demo]:
     """Check a set of demonstrations: at least ``minimum`` of them, all with the same dimension D."""
     demos = list(demos)
     if len(demos) < minimum:
@@ -133,7 +133,7 @@ def demos_from_arrays(times_list, positions_list, names=None) -> list[Demo]:
             value=len(positions_list),
         )
     names = list(names) if names is not None else [f"demo{i}" for i in range(len(times_list))]
-    return check_demos([check_demo(t, p, n) for t, p, n in zip(times_list, positions_list, names)])
+    return checked_demos([checked_demo(t, p, n) for t, p, n in zip(times_list, positions_list, names)])
 
 
 def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS) -> Demo:
@@ -180,7 +180,7 @@ def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS)
     data = np.array(rows, dtype=float).reshape(-1, len(wanted))
     n_positions = 1 + len(columns)
     orientations = data[:, n_positions:] if with_orientation else None
-    return check_demo(data[:, 0], data[:, 1:n_positions], name=path.stem, orientations=orientations)
+    return checked_demo(data[:, 0], data[:, 1:n_positions], name=path.stem, orientations=orientations)
 
 
 def load_demo_dir(directory: str | Path, limit: int | None = None) -> list[Demo]:

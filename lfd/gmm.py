@@ -48,12 +48,12 @@ class GMM:
 
     @classmethod
     def from_dict(cls, data: dict) -> GMM:
-        return check_gmm(
+        return checked_gmm(
             np.asarray(data["weights"], float), np.asarray(data["means"], float), np.asarray(data["covariances"], float)
         )
 
 
-def check_gmm(weights, means, covariances) -> GMM:
+def checked_gmm(weights, means, covariances) -> GMM:
     """Validate GMM parameters (shapes, finiteness, weights, positive definite covariances)."""
     weights, means, covariances = (np.asarray(a, dtype=float) for a in (weights, means, covariances))
     k = weights.shape[0] if weights.ndim == 1 else -1
@@ -218,7 +218,7 @@ def fit_gmm(
         if mean_ll - previous < tol:
             break
         previous = mean_ll
-    return check_gmm(gmm.weights, gmm.means, gmm.covariances)
+    return checked_gmm(gmm.weights, gmm.means, gmm.covariances)
 
 
 def gmm_log_likelihood(gmm: GMM, data: np.ndarray) -> float:

@@ -27,10 +27,10 @@ Caveat: with raw seconds the correlation length is ~0.22 s, so on a grid coarser
 (s = phase on [0, 1], the same smoothness for every duration). The via-point replacement threshold
 (0.0005) is applied in the same scaled units as the kernel (seconds by default).
 
-Via-points. :func:`kmp_insert_via_point` is the FAITHFUL reference procedure and the timing baseline: a
+Via-points. :func:`insert_kmp_via_point` is the FAITHFUL reference procedure and the timing baseline: a
 via-point replaces the first database point whose scaled time is within 0.0005 of it (else it is
-appended), then BOTH matrices are rebuilt from scratch and inverted explicitly. :func:`kmp_condition`
-inserts via-points one at a time that way. :func:`kmp_condition_batch` is a faster variant (same
+appended), then BOTH matrices are rebuilt from scratch and inverted explicitly. :func:`condition_kmp`
+inserts via-points one at a time that way. :func:`condition_kmp_batch` is a faster variant (same
 database edits, one rebuild and Cholesky solves at the end); it gives the same result.
 
 Units: times in seconds, positions in metres, covariances in m^2.
@@ -45,17 +45,17 @@ from scipy.linalg import cho_factor, cho_solve
 
 from robocell.lfd.checks import checked_array, checked_increasing, checked_positive
 from robocell.lfd.errors import ModelError
-from robocell.lfd.viapoints import check_via_points
+from robocell.lfd.viapoints import checked_via_points
 
 __all__ = [
     "REPLACE_THRESHOLD",
     "KMPModel",
     "kmp_kernel",
-    "kmp_fit",
-    "kmp_insert_via_point",
-    "kmp_condition",
-    "kmp_condition_batch",
-    "kmp_predict",
+    "fit_kmp",
+    "insert_kmp_via_point",
+    "condition_kmp",
+    "condition_kmp_batch",
+    "predict_kmp",
 ]
 
 #: A via-point replaces a database point closer than this in scaled time (reference implementation).
@@ -153,7 +153,7 @@ def _rebuild_inverted(model: KMPModel) -> KMPModel:
     return replace(model, mean_inverse=mean_inverse, cov_inverse=cov_inverse)
 
 
-def kmp_fit(
+def fit_kmp(
     times: np.ndarray,
     means: np.ndarray,
     covariances: np.ndarray,
@@ -225,7 +225,7 @@ def _with_via_point(model: KMPModel, time: float, position: np.ndarray, covarian
     return replace(model, times=times, means=means, covariances=covariances)
 
 
-def kmp_insert_via_point(
+def insert_kmp_via_point(
     model: KMPModel, time: float, position: np.ndarray, covariance: np.ndarray | None = None
 ) -> KMPModel:
     """Insert one via-point the faithful way: replace or append, then rebuild and invert both matrices.
@@ -241,7 +241,7 @@ def kmp_insert_via_point(
     -------
     New KMPModel (``model`` is unchanged).
     """
-    times, positions, covariances = check_via_points(
+    times, positions, covariances = checked_via_points(
         np.atleast_1d(np.asarray(time, dtype=np.float64)),
         np.asarray(position, dtype=np.float64)[None],
         None if covariance is None else np.asarray(covariance, dtype=np.float64)[None],
@@ -250,13 +250,13 @@ def kmp_insert_via_point(
     return _rebuild_inverted(_with_via_point(model, float(times[0]), positions[0], covariances[0]))
 
 
-def kmp_condition(
+def condition_kmp(
     model: KMPModel,
     via_times: np.ndarray,
     via_positions: np.ndarray,
     via_covariances: np.ndarray | None = None,
 ) -> KMPModel:
-    """Insert via-points one at a time with :func:`kmp_insert_via_point` (faithful, O(N^3) per via-point).
+    """Insert via-points one at a time with :func:`insert_kmp_via_point` (faithful, O(N^3) per via-point).
 
     Parameters
     ----------
@@ -264,27 +264,27 @@ def kmp_condition(
     via_positions : (n, D) array, metres
     via_covariances : (n, D, D) array, m^2, optional (default ``DEFAULT_VIA_VARIANCE`` * I each)
     """
-    via_times, via_positions, via_covariances = check_via_points(
+    via_times, via_positions, via_covariances = checked_via_points(
         via_times, via_positions, via_covariances, n_dims=model.n_dims
     )
     for time, position, covariance in zip(via_times, via_positions, via_covariances):
-        # kmp_insert_via_point without checking each point again.
+        # insert_kmp_via_point without checking each point again.
         model = _rebuild_inverted(_with_via_point(model, float(time), position, covariance))
     return model
 
 
-def kmp_condition_batch(
+def condition_kmp_batch(
     model: KMPModel,
     via_times: np.ndarray,
     via_positions: np.ndarray,
     via_covariances: np.ndarray | None = None,
 ) -> KMPModel:
-    """Faster variant of :func:`kmp_condition`: the same database edits, then a single rebuild.
+    """Faster variant of :func:`condition_kmp`: the same database edits, then a single rebuild.
 
     The returned model holds the same inverses (computed once, from Cholesky factors), so predictions
-    equal those of :func:`kmp_condition` up to round-off. NOT the timing baseline.
+    equal those of :func:`condition_kmp` up to round-off. NOT the timing baseline.
     """
-    via_times, via_positions, via_covariances = check_via_points(
+    via_times, via_positions, via_covariances = checked_via_points(
         via_times, via_positions, via_covariances, n_dims=model.n_dims
     )
     if via_times.size == 0:
@@ -305,7 +305,7 @@ def kmp_condition_batch(
     return replace(model, mean_inverse=inverses[0], cov_inverse=inverses[1])
 
 
-def kmp_predict(model: KMPModel, query_times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def predict_kmp(model: KMPModel, query_times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """KMP mean and covariance at ``query_times``.
 
     Parameters

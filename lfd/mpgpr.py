@@ -27,7 +27,7 @@ from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError, RobocellError, ViaPointError, describe
 from robocell.lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
 from robocell.lfd.kernels import kernel, kernel_and_derivative, parse_kernel
-from robocell.lfd.viapoints import block_diagonal, check_via_points
+from robocell.lfd.viapoints import block_diagonal, checked_via_points
 
 LOG_2PI = np.log(2.0 * np.pi)
 
@@ -131,7 +131,7 @@ def _marginal_blocks(prior: MPGPRPrior, responsibilities: np.ndarray) -> np.ndar
     return np.einsum("nk,kab->nab", responsibilities**2, prior.conditional)
 
 
-def _check_training(times, positions, n_outputs: int) -> tuple[np.ndarray, np.ndarray]:
+def _checked_training(times, positions, n_outputs: int) -> tuple[np.ndarray, np.ndarray]:
     times = np.asarray(times, float).reshape(-1)
     positions = np.asarray(positions, float)
     if positions.ndim != 3 or positions.shape[1:] != (times.size, n_outputs):
@@ -238,7 +238,7 @@ def log_marginal_likelihood(prior: MPGPRPrior, times: np.ndarray, positions: np.
     -------
     value : float (nats), and gradient : ndarray, shape (K + D,) if asked.
     """
-    times, positions = _check_training(times, positions, prior.n_outputs)
+    times, positions = _checked_training(times, positions, prior.n_outputs)
     return _likelihood(prior, _Training.of(prior, times, positions), with_gradient)
 
 
@@ -268,7 +268,7 @@ def hyperparameter_bounds(prior: MPGPRPrior, times: np.ndarray, positions: np.nd
 def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray, max_iter: int = 200) -> FitResult:
     """Maximise the log marginal likelihood over the K lengthscales and D noise variances (L-BFGS-B in log
     space, analytic gradient). The GMM stays fixed. Starts from l_k = duration / (2K), noise = 1e-2 x scale."""
-    times, positions = _check_training(times, positions, prior.n_outputs)
+    times, positions = _checked_training(times, positions, prior.n_outputs)
     ell_bounds, noise_bounds, scale = hyperparameter_bounds(prior, times, positions)
     k = prior.gmm.n_components
     start_ell = np.clip(np.full(k, prior.duration / (2.0 * k)), *ell_bounds[0])
@@ -298,9 +298,9 @@ def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndar
     )
 
 
-def check_model_via_points(prior: MPGPRPrior, times, positions, covariances=None, require: bool = True):
-    """Validate via-points against the model's dimension and time range (lfd.viapoints.check_via_points)."""
-    return check_via_points(
+def checked_model_via_points(prior: MPGPRPrior, times, positions, covariances=None, require: bool = True):
+    """Validate via-points against the model's dimension and time range (lfd.viapoints.checked_via_points)."""
+    return checked_via_points(
         times, positions, covariances, n_dims=prior.n_outputs, time_range=(0.0, prior.duration), require=require
     )
 
@@ -378,7 +378,7 @@ class MPGPRPosterior:
     def add_via_point(self, t: float, position, covariance=None) -> MPGPRPosterior:
         """Condition on one more via-point at time ``t`` (s) with ``position`` (D,) m and ``covariance``
         (D, D) m^2 (None: DEFAULT_VIA_VARIANCE). Costs O(n^2 D^2 + N n D^2). Returns self."""
-        t_arr, y, cov = check_model_via_points(
+        t_arr, y, cov = checked_model_via_points(
             self.prior,
             [t],
             np.reshape(position, (1, -1)),
@@ -391,7 +391,7 @@ class MPGPRPosterior:
         return self._add_checked(t_arr, y, cov)
 
     def _add_checked(self, t_arr: np.ndarray, y: np.ndarray, cov: np.ndarray) -> MPGPRPosterior:
-        """:meth:`add_via_point` on one via-point checked by check_model_via_points: t_arr (1,), y (1, D),
+        """:meth:`add_via_point` on one via-point checked by checked_model_via_points: t_arr (1,), y (1, D),
         cov (1, D, D). Only its time against the earlier via-points is checked here."""
         if self.n_via and np.min(np.abs(self.via_times - t_arr[0])) <= 1e-9 * max(1.0, self.prior.duration):
             j = int(np.argmin(np.abs(self.via_times - t_arr[0])))
@@ -460,7 +460,7 @@ class MPGPRPosterior:
 
         All or nothing: when one of them is refused (a time already taken, a singular covariance) the
         posterior is left as it was before the call."""
-        times, positions, covs = check_model_via_points(self.prior, times, positions, covariances, require=False)
+        times, positions, covs = checked_model_via_points(self.prior, times, positions, covariances, require=False)
         # The factor buffers past n_via are never read, so restoring these undoes the additions.
         before = (self._mean.copy(), self._blocks.copy(), self.via_times, self.via_positions, self.via_covariances)
         try:
@@ -517,12 +517,12 @@ def condition_batch(prior: MPGPRPrior, query_times, via_times, via_positions, vi
 
     Only the per-time blocks are formed (never the N D x N D covariance), so a one-shot request costs
     O(n^3 D^3 + N n^2 D^2). The reference against which the incremental update is tested and timed ("refit")."""
-    t_v, y_v, s_v = check_model_via_points(prior, via_times, via_positions, via_covariances)
+    t_v, y_v, s_v = checked_model_via_points(prior, via_times, via_positions, via_covariances)
     return condition_checked(prior, np.asarray(query_times, float).reshape(-1), t_v, y_v, s_v)
 
 
 def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
-    """:func:`condition_batch` on via-points already checked by :func:`check_model_via_points` (t_v (n,),
+    """:func:`condition_batch` on via-points already checked by :func:`checked_model_via_points` (t_v (n,),
     y_v (n, D), s_v (n, D, D)), for callers that validated them once already."""
     d = prior.n_outputs
     h_v = gmr_responsibilities(prior.gmm, t_v)

@@ -22,7 +22,7 @@ Conventions chosen here (the paper leaves them loose):
 - Via-points condition the weight distribution with an explicit observation covariance per via-point
   (default ``lfd.viapoints.DEFAULT_VIA_VARIANCE`` * I, m^2), in Joseph form so the posterior stays symmetric PSD, and
   the result is checked for finiteness.
-- :func:`promp_predict` returns the covariance of the trajectory distribution Phi Sigma_w Phi^T, WITHOUT
+- :func:`predict_promp` returns the covariance of the trajectory distribution Phi Sigma_w Phi^T, WITHOUT
   the observation noise unless ``include_noise=True`` (then + noise * I).
 
 Units: times in seconds, positions in metres, ``noise`` and covariances in m^2.
@@ -38,14 +38,14 @@ from scipy.linalg import cho_factor, cho_solve
 
 from robocell.lfd.checks import checked_array, checked_increasing, checked_positive
 from robocell.lfd.errors import DemonstrationError, InputError, ModelError, describe
-from robocell.lfd.viapoints import block_diagonal, check_via_points
+from robocell.lfd.viapoints import block_diagonal, checked_via_points
 
 __all__ = [
     "ProMPModel",
     "promp_basis",
     "fit_promp",
-    "promp_predict",
-    "promp_condition",
+    "predict_promp",
+    "condition_promp",
 ]
 
 
@@ -173,7 +173,7 @@ def fit_promp(
     width : float
         Basis standard deviation in phase units (paper: 0.05).
     noise : float, m^2
-        Observation noise variance of the model (paper: 0.01); used by ``promp_predict(include_noise=True)``.
+        Observation noise variance of the model (paper: 0.01); used by ``predict_promp(include_noise=True)``.
     ridge : float
         Ridge term added to Phi^T Phi (dimensionless).
     cov_regulariser : float
@@ -231,7 +231,7 @@ def fit_promp(
     )
 
 
-def promp_predict(
+def predict_promp(
     model: ProMPModel, times: np.ndarray, *, include_noise: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean and covariance of the ProMP trajectory distribution at ``times``.
@@ -268,7 +268,7 @@ def _observation_matrix(model: ProMPModel, via_times: np.ndarray) -> np.ndarray:
     return np.einsum("jb,de->jdeb", basis, eye).reshape(via_times.size * model.n_dims, model.n_dims * model.n_basis)
 
 
-def promp_condition(
+def condition_promp(
     model: ProMPModel,
     via_times: np.ndarray,
     via_positions: np.ndarray,
@@ -296,7 +296,7 @@ def promp_condition(
     ------
     ViaPointError on malformed via-points; ModelError if the solve fails or gives non-finite values.
     """
-    via_times, via_positions, via_covariances = check_via_points(
+    via_times, via_positions, via_covariances = checked_via_points(
         via_times, via_positions, via_covariances, n_dims=model.n_dims
     )
     if via_times.size == 0:

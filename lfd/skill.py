@@ -21,10 +21,10 @@ from robocell.lfd.checks import checked_query_times
 from robocell.lfd.demos import Demo
 from robocell.lfd.errors import InputError, ViaPointError
 from robocell.lfd.gmm import GMM, fit_gmm, gmr
-from robocell.lfd.kmp import KMPModel, kmp_condition_batch, kmp_fit, kmp_predict
+from robocell.lfd.kmp import KMPModel, condition_kmp_batch, fit_kmp, predict_kmp
 from robocell.lfd.mpgpr import (
     MPGPRPrior,
-    check_model_via_points,
+    checked_model_via_points,
     condition_checked,
     fit_hyperparameters,
     make_prior,
@@ -38,8 +38,8 @@ from robocell.lfd.orientation import (
     log_map,
     mean_orientation,
 )
-from robocell.lfd.promp import ProMPModel, fit_promp, promp_condition, promp_predict
-from robocell.lfd.viapoints import check_via_points
+from robocell.lfd.promp import ProMPModel, condition_promp, fit_promp, predict_promp
+from robocell.lfd.viapoints import checked_via_points
 
 SKILL_FORMAT = 1
 
@@ -82,7 +82,7 @@ class Skill:
         first use and kept (two inversions of an N D x N D matrix that every KMP plan would repeat)."""
         grid = self.grid()
         reference = gmr(self.prior.gmm, grid)
-        return kmp_fit(grid, reference.mean, reference.covariance)
+        return fit_kmp(grid, reference.mean, reference.covariance)
 
     def to_dict(self) -> dict:
         """Plain JSON types only; inverse of :meth:`from_dict`. The key "orientation" only when there is one."""
@@ -246,14 +246,14 @@ def plan_mpgpr(skill: Skill, query, via_times, via_positions, via_covariances):
 
 def plan_promp(skill: Skill, query, via_times, via_positions, via_covariances):
     """ProMP: the weight distribution conditioned on the via-points, then projected on the query times."""
-    model = promp_condition(skill.promp, via_times, via_positions, via_covariances) if via_times.size else skill.promp
-    return promp_predict(model, query)
+    model = condition_promp(skill.promp, via_times, via_positions, via_covariances) if via_times.size else skill.promp
+    return predict_promp(model, query)
 
 
 def plan_kmp(skill: Skill, query, via_times, via_positions, via_covariances):
     """KMP: the reference database with the via-points inserted (batch variant, same result as one by one)."""
-    model = kmp_condition_batch(skill.kmp, via_times, via_positions, via_covariances) if via_times.size else skill.kmp
-    return kmp_predict(model, query)
+    model = condition_kmp_batch(skill.kmp, via_times, via_positions, via_covariances) if via_times.size else skill.kmp
+    return predict_kmp(model, query)
 
 
 def plan_gmr(skill: Skill, query, via_times, via_positions, via_covariances):
@@ -305,8 +305,8 @@ def plan(
     """
     planner = PLANNERS[checked_method(method)]
     query = checked_query_times(query_times)
-    t_v, y_v, s_v = check_model_via_points(skill.prior, via_times, via_positions, via_covariances, require=False)
-    t_o, r_o, s_o = check_via_orientations(skill, orientation_times, via_orientations, orientation_covariances)
+    t_v, y_v, s_v = checked_model_via_points(skill.prior, via_times, via_positions, via_covariances, require=False)
+    t_o, r_o, s_o = checked_via_orientations(skill, orientation_times, via_orientations, orientation_covariances)
     mean, cov = planner(skill, query, t_v, y_v, s_v)
     if skill.orientation is None:
         return Plan(query, mean, cov, method)
@@ -323,7 +323,7 @@ def plan(
 MAX_TANGENT_ANGLE = np.pi - 1e-2
 
 
-def check_via_orientations(skill: Skill, times, orientations, covariances=None):
+def checked_via_orientations(skill: Skill, times, orientations, covariances=None):
     """Via-orientations as tangent targets at the skill's reference: times (k,), rotation vectors (k, 3) rad and
     covariances (k, 3, 3) rad^2 carried there from each via-orientation's own tangent space.
 
@@ -343,7 +343,7 @@ def check_via_orientations(skill: Skill, times, orientations, covariances=None):
         )
     try:
         quaternions = checked_quaternions("via_orientations.orientation", quaternions, n=times.size)
-        t_o, _, s_o = check_via_points(
+        t_o, _, s_o = checked_via_points(
             times, np.zeros((times.size, 3)), covariances, n_dims=3, time_range=skill.time_range
         )
     except InputError as exc:

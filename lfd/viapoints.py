@@ -17,7 +17,7 @@ DEFAULT_VIA_VARIANCE = 1e-6
 TIME_RANGE_TOLERANCE = 0.05
 
 
-def check_via_points(
+def checked_via_points(
     via_times,
     via_positions,
     via_covariances=None,

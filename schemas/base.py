@@ -68,7 +68,7 @@ def check_increasing(times: list[float], field: str) -> None:
             )
 
 
-def check_rows(rows: list[list[float]], n_rows: int, field: str, width: int | None = None) -> int:
+def checked_row_width(rows: list[list[float]], n_rows: int, field: str, width: int | None = None) -> int:
     """Check a (n_rows, D) nested list has n_rows rows of one width; return that width D."""
     if len(rows) != n_rows:
         raise InputError(

@@ -28,7 +28,7 @@ from robocell.schemas.base import (
     Vector,
     check_finite_tree,
     check_increasing,
-    check_rows,
+    checked_row_width,
 )
 
 Method = Literal["mpgpr", "promp", "kmp", "gmr"]
@@ -49,7 +49,7 @@ def check_quaternions(rows: list[list[float]], field: str) -> None:
 def check_covariance(value: list[list[float]], field: str, dim: int | None = None) -> None:
     """Raise ViaPointError unless ``value`` is a square (dim x dim when given) symmetric PSD matrix."""
     size = len(value)
-    check_rows(value, size, field, width=size)
+    checked_row_width(value, size, field, width=size)
     if dim is not None and size != dim:
         raise ViaPointError(f"{field} is {size}x{size}, expected {dim}x{dim}", field=field, value=size)
     matrix = np.asarray(value)
@@ -92,9 +92,9 @@ class Demonstration(Message):
                 field="times",
                 value=span,
             )
-        check_rows(self.positions, len(self.times), "positions")
+        checked_row_width(self.positions, len(self.times), "positions")
         if self.orientations is not None:
-            check_rows(self.orientations, len(self.times), "orientations", width=4)
+            checked_row_width(self.orientations, len(self.times), "orientations", width=4)
             check_quaternions(self.orientations, "orientations")
         return self
 
@@ -393,7 +393,7 @@ class RecoveryPath(Message):
     @model_validator(mode="after")
     def _shapes(self) -> RecoveryPath:
         check_increasing(self.times, "times")
-        dim = check_rows(self.mean, len(self.times), "mean")
+        dim = checked_row_width(self.mean, len(self.times), "mean")
         if len(self.covariance) != len(self.times):
             raise InputError(
                 f"covariance has {len(self.covariance)} matrices for {len(self.times)} times",
@@ -402,7 +402,7 @@ class RecoveryPath(Message):
             )
         if set(map(len, self.covariance)) != {dim} or {len(row) for m in self.covariance for row in m} != {dim}:
             for i, matrix in enumerate(self.covariance):
-                check_rows(matrix, dim, f"covariance[{i}]", width=dim)
+                checked_row_width(matrix, dim, f"covariance[{i}]", width=dim)
         if (self.orientations is None) != (self.orientation_covariance is None):
             raise InputError(
                 "orientations and orientation_covariance come together or not at all",
@@ -410,11 +410,11 @@ class RecoveryPath(Message):
                 value=None,
             )
         if self.orientations is not None:
-            check_rows(self.orientations, len(self.times), "orientations", width=4)
+            checked_row_width(self.orientations, len(self.times), "orientations", width=4)
             check_quaternions(self.orientations, "orientations")
-            check_rows(self.orientation_covariance, len(self.times), "orientation_covariance", width=3)
+            checked_row_width(self.orientation_covariance, len(self.times), "orientation_covariance", width=3)
             for i, matrix in enumerate(self.orientation_covariance):
-                check_rows(matrix, 3, f"orientation_covariance[{i}]", width=3)
+                checked_row_width(matrix, 3, f"orientation_covariance[{i}]", width=3)
         return self
 
     def orientations_array(self) -> np.ndarray | None:

@@ -154,7 +154,7 @@ def access_control(cell: str = DEFAULT_CELL) -> dict:
         deny of ``delete`` on stored demonstrations for every subject (an explicit deny wins over
         any allow), and one subject per identity matching its username *and* certificate name.
     """
-    check_cell(cell)
+    checked_cell(cell)
     prefix = f"robocell/{cell}/"
     rules, policies = [], []
     for identity, identity_grants in grants().items():
@@ -187,7 +187,7 @@ def access_control(cell: str = DEFAULT_CELL) -> dict:
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
-def check_cell(cell: str) -> str:
+def checked_cell(cell: str) -> str:
     """Raise InputError unless ``cell`` is one plain key-expression chunk."""
     if not isinstance(cell, str) or not cell or any(c in cell for c in "/*$?#"):
         raise InputError(

@@ -73,7 +73,7 @@ def run(args) -> int:
     return 1 if any("error" in figures for figures in results.values()) else 0
 
 
-def _check(figures: dict) -> str:
+def _in_words(figures: dict) -> str:
     """The scenario-specific figures, in words."""
     name = figures["scenario"]
     no_yes = {False: "no", True: "yes"}
@@ -120,7 +120,7 @@ def format_table(report: dict) -> str:
         serve = "-" if seconds is None else f"{seconds:.2f}"
         lines.append(
             f"{name:<26} {figures['acknowledged']:>12} {figures['found_after_restart']:>6} "
-            f"{figures['lost']:>5} {figures['intact']:>6} {serve:>13}  {_check(figures)}"
+            f"{figures['lost']:>5} {figures['intact']:>6} {serve:>13}  {_in_words(figures)}"
         )
     lines.append(
         "acknowledged: demos and model versions the cell acknowledged around the fault; found / intact: "

@@ -8,7 +8,7 @@ import pytest
 from robocell.bench.paper import variability_conventions
 from robocell.cli import main
 from robocell.lfd.demos import load_demo_dir
-from robocell.lfd.gmm import check_gmm
+from robocell.lfd.gmm import checked_gmm
 from robocell.lfd.metrics import variability
 from robocell.lfd.skill import learn_skill, plan
 
@@ -69,7 +69,7 @@ def test_variability_conventions_of_one_component_agree_in_closed_form():
     # One component: h = 1 everywhere, so sum h^2 C = sum h C = C and the means have no spread: V = sqrt(trace C).
     c = np.array([[0.04, 0.01], [0.01, 0.09]])  # conditional covariance of y given t, m^2
     joint = np.block([[np.array([[2.0]]), np.zeros((1, 2))], [np.zeros((2, 1)), c]])
-    gmm = check_gmm([1.0], [[1.0, 0.2, -0.1]], [joint])
+    gmm = checked_gmm([1.0], [[1.0, 0.2, -0.1]], [joint])
     v = variability_conventions(gmm, np.linspace(0.0, 2.0, 7), promp_variability=0.25)
     expected = np.sqrt(np.trace(c))
     for name in ("gmr_total", "gmr_within", "squared_responsibilities"):

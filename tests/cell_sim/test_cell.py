@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from robocell.cell_sim.cell import Cell
 from robocell.cell_sim.demonstrator import scripted_demonstrations
-from robocell.cell_sim.executor import WORKSPACE_Z, check_path
+from robocell.cell_sim.executor import WORKSPACE_Z, path_fault
 from robocell.cell_sim.recovery import ViaPoints, obstacle_window, recover, safe_height
 from robocell.cell_sim.run import nominal_run, via_factory
 from robocell.cell_sim.scenario import (
@@ -312,7 +312,7 @@ def test_path_beyond_the_joint_speed_limits_is_refused(stopped, planner):
 def test_check_path_names_the_failed_check(empty_cell, point, code):
     times = np.linspace(0.0, 4.0, 5)
     positions = np.array([[0.4, -0.2, 0.1], [0.4, -0.1, 0.15], point, [0.35, 0.1, 0.15], [0.3, 0.28, 0.14]])
-    fault = check_path(empty_cell, times, positions)
+    fault = path_fault(empty_cell, times, positions)
     assert fault is not None and fault.code == code, fault
     if code != "outside_workspace" or not math.isnan(point[2]):
         assert fault.time == pytest.approx(2.0)
@@ -320,7 +320,7 @@ def test_check_path_names_the_failed_check(empty_cell, point, code):
 
 def test_check_path_accepts_the_learned_path(empty_cell, planner):
     path = planner("mpgpr", np.linspace(0.0, DURATION, 100), np.zeros(0), np.zeros((0, 3)))
-    assert check_path(empty_cell, path.times, path.mean) is None
+    assert path_fault(empty_cell, path.times, path.mean) is None
 
 
 @pytest.fixture()

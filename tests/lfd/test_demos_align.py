@@ -5,7 +5,7 @@ import pytest
 
 from robocell.data import RAIL_P01_DIR
 from robocell.lfd.align import align_demos, resample_demos, time_grid, warp_onto
-from robocell.lfd.demos import check_demo, check_demos, demos_from_arrays, load_demo_csv, load_demo_dir, task_dirs
+from robocell.lfd.demos import checked_demo, checked_demos, demos_from_arrays, load_demo_csv, load_demo_dir, task_dirs
 from robocell.lfd.errors import DemonstrationError, InputError, RobocellError
 
 
@@ -42,18 +42,18 @@ def test_csv_round_trip(tmp_path):
 )
 def test_bad_demo_names_field_and_value(times, positions, field, fragment):
     with pytest.raises(DemonstrationError) as info:
-        check_demo(times, positions, "bad")
+        checked_demo(times, positions, "bad")
     assert info.value.field == field
     assert fragment in str(info.value) and "'bad'" in str(info.value)
     assert isinstance(info.value, RobocellError) and isinstance(info.value, ValueError)
 
 
 def test_too_few_and_mismatched_demos():
-    one = check_demo([0, 1], [[0, 0], [1, 1]])
+    one = checked_demo([0, 1], [[0, 0], [1, 1]])
     with pytest.raises(DemonstrationError, match="at least 2 demonstrations, got 1"):
-        check_demos([one])
+        checked_demos([one])
     with pytest.raises(DemonstrationError, match="mismatched dimensions"):
-        check_demos([one, check_demo([0, 1], [[0, 0, 0], [1, 1, 1]])])
+        checked_demos([one, checked_demo([0, 1], [[0, 0, 0], [1, 1, 1]])])
     with pytest.raises(DemonstrationError, match="2 time arrays but 1 position"):
         demos_from_arrays([[0, 1], [0, 1]], [[[0], [1]]])
 
@@ -90,7 +90,7 @@ def test_dtw_undoes_a_known_time_warp():
     for m, (amplitude, duration) in enumerate(((0.0, 4.0), (0.4, 5.0), (-0.4, 3.0), (0.25, 4.5))):
         t = np.linspace(0.0, duration, 400)
         s = t / duration
-        demos.append(check_demo(t, _curve(s + amplitude * np.sin(2 * np.pi * s) / (2 * np.pi)), f"d{m}"))
+        demos.append(checked_demo(t, _curve(s + amplitude * np.sin(2 * np.pi * s) / (2 * np.pi)), f"d{m}"))
     aligned = align_demos(demos, n_points=60, reference=0)
     assert aligned.positions.shape == (4, 60, 3)
     assert aligned.duration == pytest.approx(4.0)
@@ -106,6 +106,6 @@ def test_warp_of_identical_signals_is_identity():
 
 
 def test_reference_index_is_checked():
-    demos = [check_demo([0, 1, 2], [[0], [1], [2]]), check_demo([0, 1, 2], [[0], [1], [3]])]
+    demos = [checked_demo([0, 1, 2], [[0], [1], [2]]), checked_demo([0, 1, 2], [[0], [1], [3]])]
     with pytest.raises(InputError, match="reference"):
         align_demos(demos, reference=5)

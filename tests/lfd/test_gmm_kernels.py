@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robocell.lfd.errors import DegenerateGMMError, InputError
-from robocell.lfd.gmm import GMM, check_gmm, fit_gmm, gmm_log_likelihood, gmr, gmr_mean, sample_gmm
+from robocell.lfd.gmm import GMM, checked_gmm, fit_gmm, gmm_log_likelihood, gmr, gmr_mean, sample_gmm
 from robocell.lfd.kernels import kernel, kernel_and_derivative, matern_bessel
 
 
@@ -36,7 +36,7 @@ def test_gmr_total_covariance_matches_mixture_moments_by_sampling():
     # For a mixture, the conditional covariance of y given t is the law of total covariance; check it against
     # a Monte Carlo estimate from joint samples in a thin slab around t0.
     rng = np.random.default_rng(2)
-    gmm = check_gmm(
+    gmm = checked_gmm(
         [0.5, 0.5], [[0.0, 0.0, 1.0], [0.2, 1.0, -1.0]], [np.diag([0.1, 0.05, 0.02]), np.diag([0.1, 0.03, 0.04])]
     )
     samples = sample_gmm(gmm, 400_000, rng)
@@ -49,7 +49,7 @@ def test_gmr_total_covariance_matches_mixture_moments_by_sampling():
 
 def test_em_recovers_known_parameters_from_samples():
     rng = np.random.default_rng(3)
-    truth = check_gmm(
+    truth = checked_gmm(
         [0.3, 0.7],
         [[1.0, 0.0, 2.0], [4.0, 1.0, -1.0]],
         [[[0.2, 0.05, 0.0], [0.05, 0.1, 0.0], [0.0, 0.0, 0.3]], [[0.3, 0.0, 0.1], [0.0, 0.2, 0.0], [0.1, 0.0, 0.2]]],
@@ -65,7 +65,7 @@ def test_em_recovers_known_parameters_from_samples():
 
 def test_kmeans_initialisation_also_fits():
     rng = np.random.default_rng(4)
-    truth = check_gmm([0.5, 0.5], [[0.0, 0.0], [5.0, 3.0]], [np.eye(2) * 0.1, np.eye(2) * 0.1])
+    truth = checked_gmm([0.5, 0.5], [[0.0, 0.0], [5.0, 3.0]], [np.eye(2) * 0.1, np.eye(2) * 0.1])
     fitted = fit_gmm(sample_gmm(truth, 4000, rng), 2, init="kmeans++", rng=rng)
     np.testing.assert_allclose(np.sort(fitted.means[:, 0]), [0.0, 5.0], atol=0.05)
 
@@ -81,13 +81,13 @@ def test_degenerate_gmm_inputs_raise_specific_errors():
     with pytest.raises(InputError, match="non-finite"):
         fit_gmm(np.array([[0.0, np.nan], [1.0, 1.0]] * 10), 1)
     with pytest.raises(DegenerateGMMError, match="not positive definite"):
-        check_gmm([1.0], [[0.0, 0.0]], [[[1.0, 2.0], [2.0, 1.0]]])
+        checked_gmm([1.0], [[0.0, 0.0]], [[[1.0, 2.0], [2.0, 1.0]]])
     with pytest.raises(DegenerateGMMError, match="sum to 1"):
-        check_gmm([0.5, 0.2], [[0.0, 0.0], [1.0, 1.0]], [np.eye(2), np.eye(2)])
+        checked_gmm([0.5, 0.2], [[0.0, 0.0], [1.0, 1.0]], [np.eye(2), np.eye(2)])
 
 
 def test_gmm_dict_round_trip():
-    gmm = check_gmm([0.4, 0.6], [[0.0, 1.0], [2.0, 3.0]], [np.eye(2), 2 * np.eye(2)])
+    gmm = checked_gmm([0.4, 0.6], [[0.0, 1.0], [2.0, 3.0]], [np.eye(2), 2 * np.eye(2)])
     again = GMM.from_dict(gmm.to_dict())
     for name in ("weights", "means", "covariances"):
         np.testing.assert_array_equal(getattr(again, name), getattr(gmm, name))
@@ -100,7 +100,7 @@ def test_gmr_covariance_is_symmetric_psd_and_responsibilities_sum_to_one(k, d, s
     weights = rng.dirichlet(np.ones(k))
     means = rng.standard_normal((k, 1 + d))
     covs = np.array([random_spd(rng, 1 + d) for _ in range(k)])
-    result = gmr(check_gmm(weights, means, covs), rng.uniform(-3, 3, 25))
+    result = gmr(checked_gmm(weights, means, covs), rng.uniform(-3, 3, 25))
     np.testing.assert_allclose(result.responsibilities.sum(1), 1.0)
     np.testing.assert_allclose(result.covariance, result.covariance.transpose(0, 2, 1), atol=1e-12)
     assert np.linalg.eigvalsh(result.covariance).min() > -1e-10

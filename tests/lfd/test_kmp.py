@@ -10,11 +10,11 @@ from hypothesis import strategies as st
 from robocell.lfd.errors import InputError, ViaPointError
 from robocell.lfd.kmp import (
     REPLACE_THRESHOLD,
-    kmp_condition,
-    kmp_condition_batch,
-    kmp_fit,
-    kmp_insert_via_point,
-    kmp_predict,
+    condition_kmp,
+    condition_kmp_batch,
+    fit_kmp,
+    insert_kmp_via_point,
+    predict_kmp,
 )
 
 
@@ -50,7 +50,7 @@ def dense_kmp(times, means, covariances, query, *, sigma, ell, lam, lam_c, scale
 
 
 def assert_predicts(model, query, expected_mean, expected_cov):
-    mean, cov = kmp_predict(model, query)
+    mean, cov = predict_kmp(model, query)
     np.testing.assert_allclose(mean, expected_mean, rtol=1e-7, atol=1e-9)
     np.testing.assert_allclose(cov, expected_cov, rtol=1e-6, atol=1e-9)
 
@@ -59,7 +59,7 @@ def assert_predicts(model, query, expected_mean, expected_cov):
 def test_mean_and_covariance_equal_a_dense_solve(time_scale):
     rng = np.random.default_rng(0)
     times, means, covariances = reference_database(rng)
-    model = kmp_fit(times, means, covariances, time_scale=time_scale)
+    model = fit_kmp(times, means, covariances, time_scale=time_scale)
     query = np.linspace(-0.2, 4.3, 17)
     scale = times[-1] - times[0] if time_scale is None else time_scale
     expected_mean, expected_cov = dense_kmp(
@@ -71,9 +71,9 @@ def test_mean_and_covariance_equal_a_dense_solve(time_scale):
 def test_dense_solve_after_via_points_uses_the_grown_database():
     rng = np.random.default_rng(1)
     times, means, covariances = reference_database(rng, n_points=20)
-    model = kmp_fit(times, means, covariances, lambda_mean=0.3, lambda_cov=0.7, kernel_sigma=0.2, lengthscale=0.4)
+    model = fit_kmp(times, means, covariances, lambda_mean=0.3, lambda_cov=0.7, kernel_sigma=0.2, lengthscale=0.4)
     via_time, via_position, via_cov = 1.37, np.array([0.5, 0.1, 0.0]), 1e-5 * np.eye(3)
-    grown = kmp_insert_via_point(model, via_time, via_position, via_cov)
+    grown = insert_kmp_via_point(model, via_time, via_position, via_cov)
     assert grown.size == 21 and model.size == 20
     query = np.linspace(0.0, 4.0, 9)
     expected_mean, expected_cov = dense_kmp(
@@ -93,23 +93,23 @@ def test_dense_solve_after_via_points_uses_the_grown_database():
 def test_insertion_replaces_within_the_threshold_and_appends_beyond():
     rng = np.random.default_rng(2)
     times, means, covariances = reference_database(rng, n_points=10)
-    model = kmp_fit(times, means, covariances)
+    model = fit_kmp(times, means, covariances)
     target = times[4]
     position = np.array([1.0, 2.0, 3.0])
-    near = kmp_insert_via_point(model, target + 0.9 * REPLACE_THRESHOLD, position)
+    near = insert_kmp_via_point(model, target + 0.9 * REPLACE_THRESHOLD, position)
     assert near.size == model.size
     assert near.times[4] == pytest.approx(target + 0.9 * REPLACE_THRESHOLD)
     np.testing.assert_array_equal(near.means[4], position)
     np.testing.assert_allclose(near.covariances[4], 1e-6 * np.eye(3))
-    far = kmp_insert_via_point(model, target - 1.1 * REPLACE_THRESHOLD, position)
+    far = insert_kmp_via_point(model, target - 1.1 * REPLACE_THRESHOLD, position)
     assert far.size == model.size + 1
     np.testing.assert_array_equal(far.means[-1], position)
     np.testing.assert_array_equal(far.means[:-1], means)
     # The threshold is in scaled time: with a phase (time_scale = span = 4 s) it is 4x wider in seconds.
-    phased = kmp_fit(times, means, covariances, time_scale=None)
-    assert kmp_insert_via_point(phased, target + 3.0 * REPLACE_THRESHOLD, position).size == phased.size
+    phased = fit_kmp(times, means, covariances, time_scale=None)
+    assert insert_kmp_via_point(phased, target + 3.0 * REPLACE_THRESHOLD, position).size == phased.size
     # A second via-point near an appended one replaces the appended one.
-    again = kmp_insert_via_point(far, target - 1.2 * REPLACE_THRESHOLD, 2 * position)
+    again = insert_kmp_via_point(far, target - 1.2 * REPLACE_THRESHOLD, 2 * position)
     assert again.size == far.size
     np.testing.assert_array_equal(again.means[-1], 2 * position)
 
@@ -117,27 +117,27 @@ def test_insertion_replaces_within_the_threshold_and_appends_beyond():
 def test_posterior_passes_near_a_via_point_with_tiny_covariance():
     rng = np.random.default_rng(3)
     times, means, covariances = reference_database(rng, n_points=40, duration=8.0)
-    model = kmp_fit(times, means, covariances)
+    model = fit_kmp(times, means, covariances)
     via_times = np.array([2.1, 5.0])
-    via_positions = kmp_predict(model, via_times)[0] + 0.035
-    posterior = kmp_condition(model, via_times, via_positions, np.stack([1e-8 * np.eye(3)] * 2))
-    mean, cov = kmp_predict(posterior, via_times)
+    via_positions = predict_kmp(model, via_times)[0] + 0.035
+    posterior = condition_kmp(model, via_times, via_positions, np.stack([1e-8 * np.eye(3)] * 2))
+    mean, cov = predict_kmp(posterior, via_times)
     assert np.max(np.linalg.norm(mean - via_positions, axis=1)) < 1e-3
-    _, prior_cov = kmp_predict(model, via_times)
+    _, prior_cov = predict_kmp(model, via_times)
     assert np.all(np.trace(cov, axis1=1, axis2=2) < np.trace(prior_cov, axis1=1, axis2=2))
 
 
 def test_batch_variant_equals_the_faithful_one():
     rng = np.random.default_rng(4)
     times, means, covariances = reference_database(rng, n_points=25)
-    model = kmp_fit(times, means, covariances)
+    model = fit_kmp(times, means, covariances)
     via_times = np.array([0.55, times[7] + 1e-4, 3.3])
     via_positions = rng.normal(scale=0.1, size=(3, 3))
-    faithful = kmp_condition(model, via_times, via_positions)
-    batch = kmp_condition_batch(model, via_times, via_positions)
+    faithful = condition_kmp(model, via_times, via_positions)
+    batch = condition_kmp_batch(model, via_times, via_positions)
     np.testing.assert_array_equal(faithful.times, batch.times)
     query = np.linspace(0.0, 4.0, 31)
-    for a, b in zip(kmp_predict(faithful, query), kmp_predict(batch, query)):
+    for a, b in zip(predict_kmp(faithful, query), predict_kmp(batch, query)):
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
     assert faithful.size == 25 + 2  # one of the three replaced a grid point
 
@@ -146,27 +146,27 @@ def test_bad_inputs_raise_named_errors():
     rng = np.random.default_rng(5)
     times, means, covariances = reference_database(rng, n_points=8)
     with pytest.raises(InputError) as info:
-        kmp_fit(times, means[:-1], covariances)
+        fit_kmp(times, means[:-1], covariances)
     assert info.value.field == "means"
     with pytest.raises(InputError) as info:
-        kmp_fit(times[::-1], means, covariances)
+        fit_kmp(times[::-1], means, covariances)
     assert info.value.field == "times"
     with pytest.raises(InputError) as info:
-        kmp_fit(times, means, covariances, lengthscale=0.0)
+        fit_kmp(times, means, covariances, lengthscale=0.0)
     assert info.value.field == "lengthscale"
-    model = kmp_fit(times, means, covariances)
+    model = fit_kmp(times, means, covariances)
     with pytest.raises(ViaPointError) as info:
-        kmp_insert_via_point(model, 1.0, np.zeros(2))
+        insert_kmp_via_point(model, 1.0, np.zeros(2))
     assert info.value.field == "via_points.position"
     with pytest.raises(ViaPointError) as info:
-        kmp_condition(model, [1.0, 1.0], np.zeros((2, 3)))
+        condition_kmp(model, [1.0, 1.0], np.zeros((2, 3)))
     assert info.value.field == "via_points[1].t"
     with pytest.raises(ViaPointError):
-        kmp_insert_via_point(model, np.nan, np.zeros(3))
+        insert_kmp_via_point(model, np.nan, np.zeros(3))
     with pytest.raises(InputError) as info:
-        kmp_predict(model, np.array([[0.0]]))
+        predict_kmp(model, np.array([[0.0]]))
     assert info.value.field == "query_times"
-    assert kmp_condition(model, [], np.zeros((0, 3))) is model
+    assert condition_kmp(model, [], np.zeros((0, 3))) is model
 
 
 @settings(max_examples=20, deadline=None)
@@ -180,17 +180,17 @@ def test_bad_inputs_raise_named_errors():
 def test_covariance_is_symmetric_psd(n_points, n_dims, n_via, lengthscale, seed):
     rng = np.random.default_rng(seed)
     times, means, covariances = reference_database(rng, n_points=n_points, n_dims=n_dims, duration=3.0)
-    model = kmp_fit(times, means, covariances, lengthscale=lengthscale, kernel_sigma=0.1)
+    model = fit_kmp(times, means, covariances, lengthscale=lengthscale, kernel_sigma=0.1)
     via_times = rng.uniform(0.0, 3.0, size=n_via)
     query = np.linspace(-0.5, 3.5, 21)
     if np.unique(via_times).size == n_via:
         via_positions = rng.normal(scale=0.1, size=(n_via, n_dims))
-        batch = kmp_condition_batch(model, via_times, via_positions)
-        model = kmp_condition(model, via_times, via_positions)
+        batch = condition_kmp_batch(model, via_times, via_positions)
+        model = condition_kmp(model, via_times, via_positions)
         # One rebuild at the end equals rebuilding after every insertion.
-        for a, b in zip(kmp_predict(model, query), kmp_predict(batch, query)):
+        for a, b in zip(predict_kmp(model, query), predict_kmp(batch, query)):
             np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8 * model.size / model.lambda_cov)
-    _, cov = kmp_predict(model, query)
+    _, cov = predict_kmp(model, query)
     np.testing.assert_allclose(cov, cov.transpose(0, 2, 1), atol=1e-14)
     scale = model.size / model.lambda_cov * model.kernel_sigma**2
     assert np.min(np.linalg.eigvalsh(cov)) > -1e-8 * scale

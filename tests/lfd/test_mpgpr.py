@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from robocell.data import RAIL_P01_DIR
 from robocell.lfd.demos import load_demo_dir
 from robocell.lfd.errors import InputError, ViaPointError
-from robocell.lfd.gmm import check_gmm
+from robocell.lfd.gmm import checked_gmm
 from robocell.lfd.kernels import kernel
 from robocell.lfd.mpgpr import (
     MPGPRPosterior,
@@ -34,14 +34,14 @@ def random_prior(seed, k=3, d=2, duration=5.0, kernels="matern52"):
     for _ in range(k):
         a = rng.standard_normal((1 + d, 1 + d)) * 0.3
         covs.append(a @ a.T + np.diag([0.5] + [0.05] * d))
-    gmm = check_gmm(rng.dirichlet(np.ones(k) * 5), means, covs)
+    gmm = checked_gmm(rng.dirichlet(np.ones(k) * 5), means, covs)
     return make_prior(gmm, duration, kernels, lengthscales=rng.uniform(0.3, 1.5, k), noise=np.full(d, 1e-3))
 
 
 def constant_mean_prior(variance, lengthscale, kernel_name="matern52"):
     """One component with no time-output correlation: constant mean mu^y, kernel C kappa(t, t')."""
     cov = np.diag([4.0, *variance])
-    gmm = check_gmm([1.0], [[1.0, 0.3, -0.2][: 1 + len(variance)]], [cov])
+    gmm = checked_gmm([1.0], [[1.0, 0.3, -0.2][: 1 + len(variance)]], [cov])
     return make_prior(gmm, 3.0, kernel_name, lengthscales=[lengthscale], noise=np.full(len(variance), 1e-3))
 
 

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from robocell.data import RAIL_P01_DIR
-from robocell.lfd.demos import check_demo, check_demos, load_demo_csv
+from robocell.lfd.demos import checked_demo, checked_demos, load_demo_csv
 from robocell.lfd.errors import DemonstrationError, ViaPointError
 from robocell.lfd.gmm import conditional_covariances
 from robocell.lfd.kernels import kernel
@@ -114,9 +114,9 @@ def test_orientations_on_some_samples_or_demos_only_are_refused(tmp_path):
     with pytest.raises(DemonstrationError) as caught:
         load_demo_csv(path)
     assert caught.value.field == "orientations[1]" and caught.value.value == [0.0, 0.0, 0.0, 2.0]
-    with_q = check_demo([0, 1], [[0.0], [1.0]], "a", orientations=[[0, 0, 0, 1], [0, 0, 0, 1]])
+    with_q = checked_demo([0, 1], [[0.0], [1.0]], "a", orientations=[[0, 0, 0, 1], [0, 0, 0, 1]])
     with pytest.raises(DemonstrationError) as caught:
-        check_demos([with_q, check_demo([0, 1], [[0.0], [1.0]], "b")])
+        checked_demos([with_q, checked_demo([0, 1], [[0.0], [1.0]], "b")])
     assert caught.value.field == "orientations" and caught.value.value == ["b"]
 
 
@@ -133,7 +133,7 @@ def rotating_demos(n_demos=4, n=40, constant=None):
             orientations = (Rotation.from_quat([1.0, 0.0, 0.0, 0.0]) * Rotation.from_rotvec(rotvec)).as_quat()
         else:
             orientations = np.tile(constant, (n, 1))
-        demos.append(check_demo(t, positions, f"d{m}", orientations=orientations))
+        demos.append(checked_demo(t, positions, f"d{m}", orientations=orientations))
     return demos
 
 

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robocell.lfd.errors import DemonstrationError, InputError, ModelError, ViaPointError
-from robocell.lfd.promp import ProMPModel, fit_promp, promp_basis, promp_condition, promp_predict
+from robocell.lfd.promp import ProMPModel, condition_promp, fit_promp, predict_promp, promp_basis
 
 
 def reference_basis(phase, n_basis, width):
@@ -79,7 +79,7 @@ def test_conditioning_equals_a_dense_joint_gaussian_solve():
     expected_mean = mean_w + cov_wv @ np.linalg.solve(cov_vv, via_positions.reshape(-1) - observation @ mean_w)
     expected_cov = cov_w - cov_wv @ np.linalg.solve(cov_vv, cov_wv.T)
 
-    posterior = promp_condition(model, via_times, via_positions, via_covariances)
+    posterior = condition_promp(model, via_times, via_positions, via_covariances)
     np.testing.assert_allclose(posterior.weight_mean, expected_mean, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(posterior.weight_cov, expected_cov, rtol=1e-8, atol=1e-10)
     # The original model is untouched (operations return new objects).
@@ -94,9 +94,9 @@ def test_posterior_passes_near_via_points_on_demo_data():
     # noise the posterior mean must pass through them.
     index = np.array([25, 68])
     via_times, via_positions = times[index], demos[0, index]
-    _, prior_cov = promp_predict(model, via_times)
-    posterior = promp_condition(model, via_times, via_positions, np.stack([1e-8 * np.eye(3)] * 2))
-    mean_at_via, cov_at_via = promp_predict(posterior, via_times)
+    _, prior_cov = predict_promp(model, via_times)
+    posterior = condition_promp(model, via_times, via_positions, np.stack([1e-8 * np.eye(3)] * 2))
+    mean_at_via, cov_at_via = predict_promp(posterior, via_times)
     assert np.max(np.linalg.norm(mean_at_via - via_positions, axis=1)) < 1e-3
     # Variance shrinks at the via-points.
     assert np.all(np.trace(cov_at_via, axis1=1, axis2=2) < 0.05 * np.trace(prior_cov, axis1=1, axis2=2))
@@ -106,8 +106,8 @@ def test_posterior_passes_near_via_points_on_demo_data():
     misses = []
     for regulariser in (1e-3, 1e-1):
         loose = fit_promp(times, demos, cov_regulariser=regulariser)
-        offset_via = promp_predict(loose, via_times)[0] + 0.035
-        mean_at_via, _ = promp_predict(promp_condition(loose, via_times, offset_via), via_times)
+        offset_via = predict_promp(loose, via_times)[0] + 0.035
+        mean_at_via, _ = predict_promp(condition_promp(loose, via_times, offset_via), via_times)
         misses.append(np.max(np.linalg.norm(mean_at_via - offset_via, axis=1)))
     assert misses[1] < 0.5 * misses[0]
     assert misses[1] < 0.01
@@ -120,9 +120,9 @@ def test_regularised_conditioning_stays_finite_far_outside_the_demos():
     times, demos = demo_set(rng)
     model = fit_promp(times, demos, n_basis=10)
     via_times = np.array([1.0, 4.0, 7.0])
-    via_positions = promp_predict(model, via_times)[0] + 1.0
-    posterior = promp_condition(model, via_times, via_positions)
-    mean, cov = promp_predict(posterior, times)
+    via_positions = predict_promp(model, via_times)[0] + 1.0
+    posterior = condition_promp(model, via_times, via_positions)
+    mean, cov = predict_promp(posterior, times)
     assert np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))
     assert np.max(np.abs(mean)) < 100.0
 
@@ -151,13 +151,13 @@ def test_prediction_is_the_pushforward_of_the_weight_distribution():
     rng = np.random.default_rng(5)
     model = random_model(rng, 7, 3)
     times = np.array([0.0, 0.4, 1.9])
-    mean, cov = promp_predict(model, times)
+    mean, cov = predict_promp(model, times)
     basis = reference_basis(times / model.duration, 7, model.width)
     for i in range(times.size):
         observation = np.kron(np.eye(3), basis[i][None, :])  # (3, 21), dimension-major weights
         np.testing.assert_allclose(mean[i], observation @ model.weight_mean, rtol=1e-12)
         np.testing.assert_allclose(cov[i], observation @ model.weight_cov @ observation.T, rtol=1e-10)
-    _, noisy = promp_predict(model, times, include_noise=True)
+    _, noisy = predict_promp(model, times, include_noise=True)
     np.testing.assert_allclose(noisy - cov, np.broadcast_to(0.01 * np.eye(3), cov.shape), atol=1e-14)
 
 
@@ -205,9 +205,9 @@ def test_bad_inputs_raise_named_errors():
     assert "finite" in info.value.message
     model = fit_promp(times, demos, n_basis=10)
     with pytest.raises(ViaPointError):
-        promp_condition(model, [1.0, 1.0], np.zeros((2, 3)))
+        condition_promp(model, [1.0, 1.0], np.zeros((2, 3)))
     with pytest.raises(ViaPointError):
-        promp_condition(model, [1.0], np.zeros((1, 2)))
+        condition_promp(model, [1.0], np.zeros((1, 2)))
     with pytest.raises(ModelError):
         # Zero via covariance on a model whose weight covariance was forced singular.
         singular = ProMPModel(
@@ -219,8 +219,8 @@ def test_bad_inputs_raise_named_errors():
             duration=model.duration,
             noise=model.noise,
         )
-        promp_condition(singular, [1.0], np.zeros((1, 3)), np.zeros((1, 3, 3)))
-    assert promp_condition(model, [], np.zeros((0, 3))) is model
+        condition_promp(singular, [1.0], np.zeros((1, 3)), np.zeros((1, 3, 3)))
+    assert condition_promp(model, [], np.zeros((0, 3))) is model
 
 
 @settings(max_examples=25, deadline=None)
@@ -235,10 +235,10 @@ def test_posterior_covariances_are_symmetric_psd_and_shrink(n_basis, n_dims, n_v
     model = random_model(rng, n_basis, n_dims)
     via_times = np.sort(rng.choice(np.linspace(0.0, model.duration, 50), size=n_via, replace=False))
     via_positions = rng.normal(size=(n_via, n_dims))
-    posterior = promp_condition(model, via_times, via_positions, np.stack([1e-2 * np.eye(n_dims)] * n_via))
+    posterior = condition_promp(model, via_times, via_positions, np.stack([1e-2 * np.eye(n_dims)] * n_via))
     query = np.linspace(0.0, model.duration, 23)
-    _, prior_cov = promp_predict(model, query)
-    _, cov = promp_predict(posterior, query)
+    _, prior_cov = predict_promp(model, query)
+    _, cov = predict_promp(posterior, query)
     for covariance in (posterior.weight_cov, *cov):
         np.testing.assert_allclose(covariance, covariance.T, atol=1e-12)
         assert np.linalg.eigvalsh(covariance)[0] > -1e-9
@@ -247,7 +247,7 @@ def test_posterior_covariances_are_symmetric_psd_and_shrink(n_basis, n_dims, n_v
     # Conditioning on the via-points one at a time equals conditioning on all at once.
     sequential = model
     for j in range(n_via):
-        sequential = promp_condition(
+        sequential = condition_promp(
             sequential, via_times[j : j + 1], via_positions[j : j + 1], 1e-2 * np.eye(n_dims)[None]
         )
     np.testing.assert_allclose(sequential.weight_mean, posterior.weight_mean, rtol=1e-7, atol=1e-8)

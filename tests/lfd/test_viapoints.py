@@ -6,16 +6,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robocell.lfd.errors import ViaPointError
-from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal, check_via_points
+from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal, checked_via_points
 
 
 def test_defaults_and_covariance_forms():
-    t, y, s = check_via_points([0.1, 0.2], np.zeros((2, 3)), None, n_dims=3)
+    t, y, s = checked_via_points([0.1, 0.2], np.zeros((2, 3)), None, n_dims=3)
     np.testing.assert_array_equal(s, np.stack([DEFAULT_VIA_VARIANCE * np.eye(3)] * 2))
     for form in (1e-4, [1e-4, 1e-4], [[1e-4] * 3] * 2, np.stack([1e-4 * np.eye(3)] * 2)):
-        _, _, s = check_via_points([0.1, 0.2], np.zeros((2, 3)), form, n_dims=3)
+        _, _, s = checked_via_points([0.1, 0.2], np.zeros((2, 3)), form, n_dims=3)
         np.testing.assert_allclose(s, np.stack([1e-4 * np.eye(3)] * 2))
-    t, y, s = check_via_points([], [], None, n_dims=3)
+    t, y, s = checked_via_points([], [], None, n_dims=3)
     assert t.shape == (0,) and y.shape == (0, 3) and s.shape == (0, 3, 3)
 
 
@@ -42,13 +42,13 @@ def test_defaults_and_covariance_forms():
 )
 def test_bad_via_points_name_field_and_value(times, positions, cov, kwargs, field, fragment):
     with pytest.raises(ViaPointError) as info:
-        check_via_points(times, positions, cov, n_dims=3, **kwargs)
+        checked_via_points(times, positions, cov, n_dims=3, **kwargs)
     assert info.value.field == field
     assert fragment in str(info.value)
 
 
 def test_small_excursion_beyond_time_range_is_tolerated():
-    check_via_points([-0.2, 10.4], np.zeros((2, 3)), n_dims=3, time_range=(0.0, 10.0))
+    checked_via_points([-0.2, 10.4], np.zeros((2, 3)), n_dims=3, time_range=(0.0, 10.0))
 
 
 @settings(max_examples=60, deadline=None)
@@ -56,7 +56,7 @@ def test_small_excursion_beyond_time_range_is_tolerated():
 def test_valid_points_pass_and_come_back_unchanged(milliseconds):
     times = [m / 1000.0 for m in milliseconds]
     positions = np.arange(3 * len(times), dtype=float).reshape(-1, 3)
-    t, y, s = check_via_points(times, positions, n_dims=3)
+    t, y, s = checked_via_points(times, positions, n_dims=3)
     np.testing.assert_array_equal(t, times)
     np.testing.assert_array_equal(y, positions)
 
