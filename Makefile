@@ -13,7 +13,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e ".[sim,test,kinematics,ros2]"
+	$(BIN)/python -m pip install --quiet -e ".[sim,test,kinematics,ros2,foxglove]"
 	@touch $(STAMP)
 
 install: $(STAMP)

@@ -35,8 +35,23 @@ GRASP_HANG = 0.025  # object centre below the tool when held
 GRASP_TOOL_Z = OBJECT_HALF + GRASP_HANG  # tool height when grasping an object on the table
 CONTAINER_INNER = 0.16  # inner side of the square container
 CONTAINER_WALL = (0.01, 0.08)  # thickness, height
+TABLE_SIZE, TABLE_CENTRE = (0.6, 0.8, 0.05), (0.25, 0.0, -0.025)  # m; the table top is z = 0
+PEDESTAL_SIZE = (0.16, 0.16, PEDESTAL_HEIGHT)
 IK_POSITION_TOL = 2e-3  # a target counts as reached by IK within this distance
 IK_AXIS_WEIGHT = 0.3  # weight of the tool-down axis error against the position error (per metre)
+
+
+def container_parts() -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
+    """(half extents, offset from the container's floor centre) of its floor and four walls, m."""
+    thick, height = CONTAINER_WALL
+    inner = CONTAINER_INNER
+    outer = inner + 2 * thick
+    parts = [((outer / 2, outer / 2, thick / 2), (0, 0, thick / 2))]  # floor
+    for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        half = (thick / 2, outer / 2, height / 2) if sx else (outer / 2, thick / 2, height / 2)
+        offset = ((inner + thick) / 2 * sx, (inner + thick) / 2 * sy, height / 2)
+        parts.append((half, offset))
+    return parts
 
 
 class Cell:
@@ -51,10 +66,8 @@ class Cell:
         self._pb.setPhysicsEngineParameter(numSubSteps=1, numSolverIterations=30)
         self.dt = 1.0 / PHYSICS_HZ
         self.time = 0.0
-        self.table = self._box((0.6, 0.8, 0.05), (0.25, 0.0, -0.025), mass=0.0, color=(0.6, 0.45, 0.3, 1))
-        self.pedestal = self._box(
-            (0.16, 0.16, PEDESTAL_HEIGHT), (0.0, 0.0, PEDESTAL_HEIGHT / 2), mass=0.0, color=(0.3, 0.3, 0.3, 1)
-        )
+        self.table = self._box(TABLE_SIZE, TABLE_CENTRE, mass=0.0, color=(0.6, 0.45, 0.3, 1))
+        self.pedestal = self._box(PEDESTAL_SIZE, (0.0, 0.0, PEDESTAL_HEIGHT / 2), mass=0.0, color=(0.3, 0.3, 0.3, 1))
         self.robot = self._pb.loadURDF(
             str(ROBOT_URDF), [0, 0, PEDESTAL_HEIGHT], useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE
         )
@@ -84,14 +97,7 @@ class Cell:
         return self._pb.createMultiBody(mass, shape, visual, list(position), pb.getQuaternionFromEuler([0, 0, yaw]))
 
     def _container(self, centre) -> int:
-        thick, height = CONTAINER_WALL
-        inner = CONTAINER_INNER
-        outer = inner + 2 * thick
-        parts = [((outer / 2, outer / 2, thick / 2), (0, 0, thick / 2))]  # floor
-        for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            half = (thick / 2, outer / 2, height / 2) if sx else (outer / 2, thick / 2, height / 2)
-            offset = ((inner + thick) / 2 * sx, (inner + thick) / 2 * sy, height / 2)
-            parts.append((half, offset))
+        parts = container_parts()
         shapes = [self._pb.createCollisionShape(pb.GEOM_BOX, halfExtents=h, collisionFramePosition=o) for h, o in parts]
         visuals = [
             self._pb.createVisualShape(pb.GEOM_BOX, halfExtents=h, visualFramePosition=o, rgbaColor=(0.2, 0.4, 0.8, 1))
@@ -155,6 +161,23 @@ class Cell:
     def tool_position(self) -> np.ndarray:
         """Measured tool position, shape (3,), m."""
         return np.array(self._pb.getLinkState(self.robot, TOOL_LINK, computeForwardKinematics=True)[4])
+
+    @property
+    def link_names(self) -> tuple[str, ...]:
+        """The arm's URDF link names: the base link, then the child link of every joint."""
+        base = self._pb.getBodyInfo(self.robot)[0].decode()
+        return (
+            base,
+            *(self._pb.getJointInfo(self.robot, j)[12].decode() for j in range(self._pb.getNumJoints(self.robot))),
+        )
+
+    def link_poses(self) -> np.ndarray:
+        """World pose of every link of ``link_names``: (L, 7) position m, quaternion x, y, z, w."""
+        base = self._pb.getBasePositionAndOrientation(self.robot)
+        states = self._pb.getLinkStates(
+            self.robot, list(range(self._pb.getNumJoints(self.robot))), computeForwardKinematics=True
+        )
+        return np.array([[*base[0], *base[1]], *([*s[4], *s[5]] for s in states)])
 
     def set_joints(self, joints) -> None:
         """Teleport the arm (no dynamics); used to set up, and by IK to evaluate candidate joints."""

@@ -47,6 +47,8 @@ class Execution:
     times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (M,) skill time, s
     commanded: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (M, 3) targets, m
     actual: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (M, 3) measured tool, m
+    link_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 7)))  # (M, L, 7) Cell.link_poses()
+    link_names: tuple[str, ...] = ()  # the L links of link_poses (Cell.link_names)
     contacts: list[dict] = field(default_factory=list)  # first contacts: {"time", "what", "point"}
     contact_steps: int = 0  # physics steps with at least one obstacle contact
     max_tracking_error: float = 0.0  # m
@@ -142,7 +144,7 @@ def track_path(
     positions = np.asarray(positions, float)
     steps = int(math.ceil((times[-1] - times[0]) / cell.dt))
     joints = cell.joints()
-    rec_t, rec_cmd, rec_act = [], [], []
+    rec_t, rec_cmd, rec_act, rec_links = [], [], [], []
     result = Execution(status="completed")
     for k in range(steps + 1):
         t = times[0] + k * cell.dt
@@ -167,6 +169,7 @@ def track_path(
             rec_t.append(t)
             rec_cmd.append(target)
             rec_act.append(actual)
+            rec_links.append(cell.link_poses())
         if stop:
             cell.hold()
             result.status = "anomaly"
@@ -182,4 +185,6 @@ def track_path(
     result.times = np.array(rec_t)
     result.commanded = np.array(rec_cmd)
     result.actual = np.array(rec_act)
+    result.link_poses = np.array(rec_links)
+    result.link_names = cell.link_names
     return result

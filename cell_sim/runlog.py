@@ -1,6 +1,16 @@
 """The MCAP log of a cell run: everything the cell sends and receives (demonstrations, the training
-request and reply, the plan requests and paths, the anomaly) and the executed paths. Every channel has a
-JSON schema, so Foxglove opens the file and plots the samples."""
+request and reply, the plan requests and paths, the anomaly) and the executed paths. Every robocell
+channel has a JSON schema, so Foxglove opens the file and plots the samples.
+
+With the foxglove extra the log also holds Foxglove's well-known schemas for the 3D panel: the cell as a
+``foxglove.SceneUpdate`` on /cell/scene (table, pedestal, objects, container, obstacles, the learned and
+recovered paths with their band, via-points, contacts) and ``foxglove.FrameTransforms`` of the arm's
+URDF links on /tf while it moves. A ``live`` view (services.foxglove_view.LiveView) serves every channel
+over Foxglove's WebSocket protocol as it is written.
+
+Log times are wall-clock nanoseconds (channel metadata ``clock: wall``): an event at the time it is
+logged, the samples of a demonstration or an execution at the wall time their phase was logged plus
+their skill time, so that playback runs at the cell's pace."""
 
 from __future__ import annotations
 
@@ -23,6 +33,26 @@ TOPIC_TRAIN_REPLY = "/cell/train/reply"
 #: Topics of the plan requests and paths per story phase (the learned mean path, the recovery path).
 PLAN_TOPICS = {"nominal": (TOPIC_NOMINAL_REQUEST, TOPIC_NOMINAL_PATH), "recovery": (TOPIC_REQUEST, TOPIC_PATH)}
 TOPIC_EXECUTED = "/cell/executed"
+TOPIC_SCENE = "/cell/scene"
+TOPIC_TF = "/tf"
+#: What every channel's metadata says about its log times.
+CLOCK_METADATA = {
+    "clock": "wall",
+    "log_time": "unix ns when logged; demonstration and execution samples: their phase's log time + skill time",
+}
+#: Colours (rgba) of the scene's parts.
+SCENE_COLORS = {
+    "table": (0.6, 0.45, 0.3, 1.0),
+    "pedestal": (0.3, 0.3, 0.3, 1.0),
+    "objects": (0.2, 0.7, 0.3, 1.0),
+    "container": (0.2, 0.4, 0.8, 1.0),
+    "obstacles": (0.95, 0.75, 0.1, 1.0),
+    "nominal": (0.1, 0.5, 1.0, 1.0),
+    "recovery": (0.9, 0.2, 0.6, 1.0),
+    "via_points": (0.0, 0.0, 0.0, 1.0),
+    "contacts": (1.0, 0.0, 0.0, 1.0),
+    "executed": (0.4, 0.4, 0.4, 1.0),
+}
 
 EXECUTED_SCHEMA = {
     "title": "ExecutedSample",
@@ -35,22 +65,58 @@ EXECUTED_SCHEMA = {
     },
     "required": ["phase", "t", "commanded", "actual"],
 }
+_XY = {
+    "type": "array",
+    "items": {"type": "number"},
+    "minItems": 2,
+    "maxItems": 2,
+    "description": "x, y on the table, m",
+}
 SCENARIO_SCHEMA = {
     "title": "Scenario",
     "type": "object",
-    "description": "robocell.cell_sim.scenario.Scenario.to_dict(): objects, container, obstacle (m, rad)",
+    "description": "robocell.cell_sim.scenario.Scenario.to_dict()",
+    "properties": {
+        "name": {"type": "string"},
+        "objects": {"type": "array", "items": _XY, "description": "object centres on the table"},
+        "container": {**_XY, "description": "container centre, m"},
+        "obstacles": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "position": {**_XY, "description": "centre on the table, m"},
+                    "size": {"type": "array", "items": {"type": "number"}, "description": "length, width, height, m"},
+                    "yaw": {"type": "number", "description": "rad"},
+                },
+            },
+        },
+        "pick_index": {"type": "integer", "description": "the object the story picks"},
+        "cameras": {"type": "array", "items": {"type": "object"}, "description": "depth cameras"},
+        "sensor": {"type": "object", "description": "depth sensor model"},
+    },
+    "required": ["objects", "container", "obstacles"],
 }
 
 
 class RunLog:
     """Open an MCAP file and log the story's messages in the order they happen."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, *, live=None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._stream = self.path.open("wb")
-        self._log = McapLog(self._stream)
+        self._log = McapLog(self._stream, metadata=CLOCK_METADATA, mirror=live)
         self._clock = time.time_ns()
+        self._scene = _foxglove_available()
+        self._entities: dict[str, object] = {}  # scene entity id -> entity, re-sent whole on each change
+
+    def _update_scene(self, entities: dict[str, object], stamp_ns: int) -> None:
+        """Add or replace scene entities (by id) and log the whole scene (a late viewer sees everything)."""
+        from robocell.services.foxglove_view import scene_update
+
+        self._entities.update(entities)
+        self._log.log_foxglove(TOPIC_SCENE, scene_update(list(self._entities.values())), stamp_ns)
 
     def _now(self) -> int:
         # Strictly increasing log times, even for messages logged within one clock tick.
@@ -58,14 +124,23 @@ class RunLog:
         return self._clock
 
     def scenario(self, scenario_dict: dict) -> None:
-        self._log.log_json(TOPIC_SCENARIO, "robocell.Scenario", SCENARIO_SCHEMA, scenario_dict, self._now())
+        stamp = self._now()
+        self._log.log_json(TOPIC_SCENARIO, "robocell.Scenario", SCENARIO_SCHEMA, scenario_dict, stamp)
+        if self._scene:
+            self._update_scene(cell_entities(scenario_dict, stamp), stamp)
 
     def demonstration(self, demo: Demonstration, topic: str = TOPIC_DEMO) -> None:
         """The whole message, then one sample message per time step (the skill store's file layout)."""
         self._clock = self._log.demonstration(demo, self._now(), topic)
 
     def anomaly(self, event: AnomalyEvent) -> None:
-        self._log.log(TOPIC_ANOMALY, event, self._now())
+        stamp = self._now()
+        self._log.log(TOPIC_ANOMALY, event, stamp)
+        if self._scene and event.contact_points:
+            from robocell.services.foxglove_view import points_entity
+
+            contacts = points_entity("contacts", event.contact_points, stamp, SCENE_COLORS["contacts"])
+            self._update_scene({"contacts": contacts}, stamp)
 
     def train(self, request: TrainRequest, reply: TrainReply) -> None:
         self._log.log(TOPIC_TRAIN_REQUEST, request, self._now())
@@ -75,8 +150,21 @@ class RunLog:
         """A plan request of ``phase`` (a key of PLAN_TOPICS) and its answer (None: it got none)."""
         request_topic, path_topic = PLAN_TOPICS[phase]
         self._log.log(request_topic, request, self._now())
-        if path is not None:
-            self._log.log(path_topic, path, self._now())
+        if path is None:
+            return
+        stamp = self._now()
+        self._log.log(path_topic, path, stamp)
+        if self._scene:
+            from robocell.services.foxglove_view import path_entity, points_entity
+
+            path_id, via_id = f"{phase}_path", f"{phase}_via_points"
+            entities = {
+                path_id: path_entity(path_id, path.mean_array(), path.covariance_array(), stamp, SCENE_COLORS[phase]),
+                via_id: points_entity(
+                    via_id, [v.position for v in request.via_points], stamp, SCENE_COLORS["via_points"]
+                ),
+            }
+            self._update_scene(entities, stamp)
 
     def executed(self, phase: str, execution) -> None:
         """The commanded and measured tool positions of a cell_sim Execution (None: nothing ran)."""
@@ -99,6 +187,24 @@ class RunLog:
                 start + int(round((t - times[0]) * 1e9)),
             )
         self._clock = start + int(round((times[-1] - times[0]) * 1e9))
+        if self._scene:
+            self._arm_transforms(execution, start)
+            from robocell.services.foxglove_view import path_entity
+
+            name = f"executed_{phase}"
+            executed = path_entity(name, execution.actual, None, self._clock, SCENE_COLORS["executed"])
+            self._update_scene({name: executed}, self._clock)
+
+    def _arm_transforms(self, execution, start_ns: int) -> None:
+        """FrameTransforms world -> each URDF link at every recorded sample of an execution."""
+        from robocell.services.foxglove_view import WORLD, frame_transforms
+
+        if len(execution.link_poses) == 0:
+            return
+        for t, poses in zip(execution.times, execution.link_poses):
+            edges = [(WORLD, name, pose[:3], pose[3:]) for name, pose in zip(execution.link_names, poses)]
+            stamp = start_ns + int(round((t - execution.times[0]) * 1e9))
+            self._log.log_foxglove(TOPIC_TF, frame_transforms(edges, stamp), stamp)
 
     def metadata(self, name: str, data: dict) -> None:
         self._log.metadata(name, {k: str(v) for k, v in data.items()})
@@ -111,3 +217,43 @@ class RunLog:
         if not self._stream.closed:
             self._log.finish()
             self._stream.close()
+
+
+def _foxglove_available() -> bool:
+    try:
+        import foxglove.messages  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def cell_entities(scenario_dict: dict, stamp_ns: int) -> dict[str, object]:
+    """Scene entities of the cell's fixed parts: table, pedestal, objects, container, obstacles."""
+    from robocell.cell_sim.cell import (
+        OBJECT_HALF,
+        PEDESTAL_HEIGHT,
+        PEDESTAL_SIZE,
+        TABLE_CENTRE,
+        TABLE_SIZE,
+        container_parts,
+    )
+    from robocell.services.foxglove_view import box_entity
+
+    c = SCENE_COLORS
+    cx, cy = scenario_dict["container"]
+    container = [
+        (tuple(2 * h for h in half), (cx + off[0], cy + off[1], off[2]), 0.0, c["container"])
+        for half, off in container_parts()
+    ]
+    cube = (2 * OBJECT_HALF,) * 3
+    boxes = {
+        "table": [(TABLE_SIZE, TABLE_CENTRE, 0.0, c["table"])],
+        "pedestal": [(PEDESTAL_SIZE, (0.0, 0.0, PEDESTAL_HEIGHT / 2), 0.0, c["pedestal"])],
+        "objects": [(cube, (x, y, OBJECT_HALF), 0.0, c["objects"]) for x, y in scenario_dict["objects"]],
+        "container": container,
+        "obstacles": [
+            (o["size"], (o["position"][0], o["position"][1], o["size"][2] / 2), o["yaw"], c["obstacles"])
+            for o in scenario_dict["obstacles"]
+        ],
+    }
+    return {name: box_entity(name, parts, stamp_ns) for name, parts in boxes.items()}

@@ -52,37 +52,49 @@ def _schema_bytes(cls: type[Message]) -> bytes:
 
 
 class McapLog:
-    """An MCAP writer that registers one JSON-schema channel per topic on first use.
+    """An MCAP writer that registers one channel per topic on first use.
 
-    ``log(topic, message)`` accepts a robocell Message (typed channel) or raw bytes (schemaless channel,
-    message encoding given by ``encoding``).
+    ``log(topic, message)`` accepts a robocell Message (typed JSON-schema channel) or raw bytes
+    (schemaless channel, message encoding given by ``encoding``); ``log_json`` a record with a JSON
+    schema; ``log_foxglove`` a foxglove-sdk message (protobuf channel of Foxglove's well-known schema).
+    ``metadata`` goes on every channel (e.g. which clock the log times are). A ``mirror`` (e.g.
+    services.foxglove_view.LiveView) is called with every message and its channel's description.
     """
 
-    def __init__(self, stream: IO[bytes]):
-        self._writer = Writer(stream, enable_data_crcs=True)
+    def __init__(self, stream: IO[bytes], *, metadata: dict[str, str] | None = None, mirror: Callable | None = None):
+        self._writer = Writer(stream)
         self._writer.start(profile=PROFILE, library="robocell")
-        self._schemas: dict[str, int] = {}
+        self._schemas: dict[str, tuple[int, bytes]] = {}
         self._channels: dict[str, int] = {}
+        self._described: dict[int, tuple] = {}  # channel id -> (topic, schema name, encoding, data, msg enc)
+        self._metadata = dict(metadata or {})
+        self._mirror = mirror
         self._sequence = 0
         self.count = 0
 
     def _channel_id(
-        self, topic: str, encoding: str, schema_name: str | None = None, schema_data: Callable[[], bytes] | None = None
+        self,
+        topic: str,
+        encoding: str,
+        schema_name: str | None = None,
+        schema_data: Callable[[], bytes] | None = None,
+        schema_encoding: str = "jsonschema",
     ) -> int:
         """The topic's channel, registered (with its schema) on first use; ``schema_data`` is called
         only then, so that a message or sample on a known topic costs no schema serialisation."""
         channel = self._channels.get(topic)
         if channel is None:
-            schema_id = 0
+            schema_id, data = 0, b""
             if schema_name is not None:
                 if schema_name not in self._schemas:
-                    self._schemas[schema_name] = self._writer.register_schema(
-                        name=schema_name, encoding="jsonschema", data=schema_data()
-                    )
-                schema_id = self._schemas[schema_name]
+                    data = schema_data()
+                    schema_id = self._writer.register_schema(name=schema_name, encoding=schema_encoding, data=data)
+                    self._schemas[schema_name] = (schema_id, data)
+                schema_id, data = self._schemas[schema_name]
             channel = self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding=encoding, schema_id=schema_id
+                topic=topic, message_encoding=encoding, schema_id=schema_id, metadata=self._metadata
             )
+            self._described[channel] = (topic, schema_name, schema_encoding, data, encoding)
         return channel
 
     def log(
@@ -101,6 +113,12 @@ class McapLog:
         channel = self._channel_id(topic, "json", schema_name, lambda: json.dumps(schema).encode())
         self.log_raw(channel, json.dumps(record).encode(), log_time_ns)
 
+    def log_foxglove(self, topic: str, message, log_time_ns: int) -> None:
+        """A foxglove-sdk message (``foxglove.messages.*``) on a protobuf channel of its schema."""
+        schema = type(message).get_schema()
+        channel = self._channel_id(topic, schema.encoding, schema.name, lambda: bytes(schema.data), schema.encoding)
+        self.log_raw(channel, bytes(message.encode()), log_time_ns)
+
     def log_raw(self, channel: int, data: bytes, log_time_ns: int | None) -> None:
         stamp = time.time_ns() if log_time_ns is None else log_time_ns
         self._writer.add_message(
@@ -108,6 +126,9 @@ class McapLog:
         )
         self._sequence += 1
         self.count += 1
+        if self._mirror is not None:
+            topic, schema_name, schema_encoding, schema_data, encoding = self._described[channel]
+            self._mirror(topic, schema_name, schema_encoding, schema_data, encoding, data, stamp, self._metadata)
 
     def demonstration(self, demo: Demonstration, start_ns: int, topic: str = DEMO_TOPIC) -> int:
         """Log a whole demonstration at ``start_ns`` and one sample message per time step after it

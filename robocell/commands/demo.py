@@ -66,6 +66,16 @@ def register(sub) -> None:
         help=f"directory for the MCAP log, the figure and the embedded stack's data (default {DEFAULT_OUT_DIR})",
     )
     parser.add_argument("--gui", action="store_true", help="open the PyBullet GUI (needs a display)")
+    parser.add_argument(
+        "--live",
+        nargs="?",
+        type=int,
+        const=8765,
+        default=None,
+        metavar="PORT",
+        help="serve the run log's channels over the Foxglove WebSocket protocol while it runs (default port 8765; "
+        "extra foxglove)",
+    )
     parser.add_argument("--method", choices=METHOD_NAMES, default="mpgpr")
     parser.add_argument(
         "--via",
@@ -115,7 +125,13 @@ def run(args) -> int:
     scenario = scenario_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    log = RunLog(out / "run.mcap")
+    live = None
+    if args.live is not None:
+        from robocell.services.foxglove_view import LiveView
+
+        live = LiveView(port=args.live)
+        print(f"robocell: Foxglove live view at {live.url} (open connection in Foxglove)", file=sys.stderr, flush=True)
+    log = RunLog(out / "run.mcap", live=live)
     progress = _printer(started)
     try:
         if args.in_process:
@@ -136,6 +152,8 @@ def run(args) -> int:
             story, stack_note = _run_on_embedded_stack(scenario, args, _fresh_dir(out / "stack"), log, progress)
     finally:
         log.close()
+        if live is not None:
+            live.close()
     figure = story_figure(story, out / "figure7.png") if story.nominal is not None and story.nominal.path else None
     report = story.summary()
     report["outputs"] = {

@@ -59,7 +59,7 @@ def read_run_log(path) -> tuple[dict[str, list[bytes]], dict[str, dict]]:
         reader = make_reader(stream, validate_crcs=True)
         summary = reader.get_summary()
         assert summary is not None
-        assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
+        assert {s.encoding for s in summary.schemas.values()} == {"jsonschema", "protobuf"}
         for _schema, channel, message in reader.iter_messages():
             by_topic.setdefault(channel.topic, []).append(message.data)
         metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
