@@ -227,8 +227,10 @@ def _foxglove_available() -> bool:
     return True
 
 
-def cell_entities(scenario_dict: dict, stamp_ns: int) -> dict[str, object]:
-    """Scene entities of the cell's fixed parts: table, pedestal, objects, container, obstacles."""
+def cell_boxes(scenario_dict: dict) -> dict[str, list[tuple]]:
+    """The cell's fixed parts as boxes ``(size (3,) m, centre (3,) m, yaw rad, rgba)`` by part name:
+    table, pedestal, objects, container (floor and walls), obstacles. One source for the Foxglove scene
+    and the scene figure (cell_sim.scene_figure)."""
     from robocell.cell_sim.cell import (
         OBJECT_HALF,
         PEDESTAL_HEIGHT,
@@ -237,7 +239,6 @@ def cell_entities(scenario_dict: dict, stamp_ns: int) -> dict[str, object]:
         TABLE_SIZE,
         container_parts,
     )
-    from robocell.services.foxglove_view import box_entity
 
     c = SCENE_COLORS
     cx, cy = scenario_dict["container"]
@@ -246,7 +247,7 @@ def cell_entities(scenario_dict: dict, stamp_ns: int) -> dict[str, object]:
         for half, off in container_parts()
     ]
     cube = (2 * OBJECT_HALF,) * 3
-    boxes = {
+    return {
         "table": [(TABLE_SIZE, TABLE_CENTRE, 0.0, c["table"])],
         "pedestal": [(PEDESTAL_SIZE, (0.0, 0.0, PEDESTAL_HEIGHT / 2), 0.0, c["pedestal"])],
         "objects": [(cube, (x, y, OBJECT_HALF), 0.0, c["objects"]) for x, y in scenario_dict["objects"]],
@@ -256,4 +257,10 @@ def cell_entities(scenario_dict: dict, stamp_ns: int) -> dict[str, object]:
             for o in scenario_dict["obstacles"]
         ],
     }
-    return {name: box_entity(name, parts, stamp_ns) for name, parts in boxes.items()}
+
+
+def cell_entities(scenario_dict: dict, stamp_ns: int) -> dict[str, object]:
+    """Scene entities (foxglove.SceneEntity) of the cell's fixed parts, by id."""
+    from robocell.services.foxglove_view import box_entity
+
+    return {name: box_entity(name, parts, stamp_ns) for name, parts in cell_boxes(scenario_dict).items()}

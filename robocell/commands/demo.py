@@ -155,11 +155,15 @@ def run(args) -> int:
         if live is not None:
             live.close()
     figure = story_figure(story, out / "figure7.png") if story.nominal is not None and story.nominal.path else None
+    from robocell.cell_sim.scene_figure import scene_figure
+
+    scene = scene_figure(out / "run.mcap", out / "scene.png")
     report = story.summary()
     report["outputs"] = {
         "mcap": str(out / "run.mcap"),
         "mcap_messages": log.count,
         "figure": str(figure) if figure else None,
+        "scene": str(scene),
         "stack": stack_note,
     }
     report["wall_time_s"] = round(time.perf_counter() - started, 3)

@@ -150,3 +150,15 @@ def test_live_view_serves_the_run_log_channels(tmp_path, execution):
         assert json.loads(payload)["container"] == list(scenario.container)
     finally:
         live.close()
+
+
+def test_scene_figure_draws_the_logged_scene(tmp_path, execution):
+    from robocell.cell_sim.scene_figure import read_scene, scene_figure
+
+    scenario, run = execution
+    write_run(tmp_path / "run.mcap", scenario, run)
+    scene = read_scene(tmp_path / "run.mcap")
+    assert scene["scenario"]["container"] == list(scenario.container) and "recovery" in scene["paths"]
+    assert scene["via_points"] == [[0.35, 0.02, 0.3]] and scene["contacts"] == [[0.31, 0.0, 0.2]]
+    out = scene_figure(tmp_path / "run.mcap", tmp_path / "scene.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
