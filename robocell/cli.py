@@ -12,10 +12,12 @@ import importlib
 import sys
 
 from robocell import __version__
+from robocell.commands.exits import exit_code_of
+from robocell.commands.output import stdout_carries_json
 from robocell.lfd.errors import RobocellError
 
 # Modules under robocell.commands, each registering its subcommands (`robocell --help` lists them).
-COMMAND_MODULES = ("up", "serve", "import_", "record", "train", "recover", "bench", "demo", "ros2")
+COMMAND_MODULES = ("up", "serve", "import_", "record", "train", "recover", "skills", "health", "bench", "demo", "ros2")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,10 +36,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with stdout_carries_json(args):
+            return int(args.func(args) or 0)
     except RobocellError as exc:
         print(f"robocell: error: {exc}", file=sys.stderr)
-        return 2
+        return exit_code_of(exc)
     except KeyboardInterrupt:
         return 130
 

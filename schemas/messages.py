@@ -477,6 +477,23 @@ class ModelIndex(Message):
     versions: list[Version]
 
 
+class SkillSummary(Message):
+    """One skill the store holds: how many demonstrations, which model versions."""
+
+    skill: Name
+    demos: Annotated[int, Field(ge=0, le=limits.MAX_DEMOS_PER_SKILL)]
+    versions: list[Version]
+    latest_version: Version | None = None
+
+
+class SkillIndex(Message):
+    """Every skill of a cell's store (the answer to ``robocell/<cell>/skills``), sorted by name."""
+
+    max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
+
+    skills: list[SkillSummary]
+
+
 #: Every schema exported to schemas/json/, by file stem.
 ALL_MESSAGES: dict[str, type[Message]] = {
     cls.__name__: cls
@@ -493,5 +510,7 @@ ALL_MESSAGES: dict[str, type[Message]] = {
         AnomalyEvent,
         ErrorReply,
         ModelIndex,
+        SkillSummary,
+        SkillIndex,
     )
 }

@@ -23,13 +23,14 @@ from robocell.schemas import (
     ModelIndex,
     RecoveryPath,
     RecoveryRequest,
+    SkillIndex,
     SkillModel,
     StoreAck,
     TrainReply,
     TrainRequest,
 )
 from robocell.schemas.errors import ServiceError, ServiceUnavailableError, UntrustedReplyError
-from robocell.services.runtime import JSON, RESPONDER_FIELD
+from robocell.services.runtime import JSON, RESPONDER_FIELD, put_message
 from robocell.services.zenoh_session import DEFAULT_CELL, SERVICE_NAMES, Keys
 
 M = TypeVar("M", bound=Message)
@@ -175,7 +176,7 @@ class RobocellClient:
     def put_demo(self, demo: Demonstration, ack: bool = True) -> StoreAck | None:
         """Send a demonstration; with ``ack`` wait until the store has it on disk and return its StoreAck."""
         if not ack:
-            self.session.put(self.keys.demo(demo.skill, demo.demo_id), demo.to_payload(), encoding=JSON)
+            put_message(self.session, self.keys.demo(demo.skill, demo.demo_id), demo)
             return None
         return self.query_one(self.keys.demo_ingest(demo.skill, demo.demo_id), StoreAck, demo, service="skill_store")
 
@@ -183,6 +184,23 @@ class RobocellClient:
         """Summaries of a skill's demonstrations, oldest first ([] when the skill has none)."""
         summaries = self.query(self.keys.demos(skill), DemoSummary, service="skill_store")
         return sorted(summaries, key=lambda s: (s.stored_unix, s.demo_id))
+
+    def confirm_demos(self, skill: str, demo_ids, timeout: float | None = None) -> set[str]:
+        """The ids of ``demo_ids`` that the store lists, waiting up to ``timeout`` s for all of them.
+
+        Plain puts (``put_demo(..., ack=False)``) are delivered in order but not acknowledged: this is
+        how a sender learns what landed. A store that does not answer counts as having none.
+        """
+        wanted = set(demo_ids)
+        deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
+        while True:
+            try:
+                stored = {summary.demo_id for summary in self.list_demos(skill)}
+            except ServiceUnavailableError:
+                stored = set()
+            if wanted <= stored or time.monotonic() >= deadline:
+                return wanted & stored
+            time.sleep(0.05)
 
     def demos(self, skill: str) -> list[Demonstration]:
         """Every demonstration of a skill, whole, in one query (the store's ``?full`` listing)."""
@@ -200,6 +218,10 @@ class RobocellClient:
         selector = self.keys.model(skill) + ("" if version is None else f"?version={int(version)}")
         return self.query_one(selector, SkillModel, service="skill_store")
 
+    def skills(self) -> SkillIndex:
+        """Every skill of the store with its demonstration count and model versions."""
+        return self.query_one(self.keys.skills, SkillIndex, service="skill_store")
+
     def model_versions(self, skill: str) -> list[int]:
         return self.query_one(self.keys.model(skill) + "?versions", ModelIndex, service="skill_store").versions
 
@@ -211,7 +233,7 @@ class RobocellClient:
         return self.query_one(self.keys.recovery, RecoveryPath, request, timeout=timeout, service="recovery")
 
     def publish_anomaly(self, event: AnomalyEvent) -> None:
-        self.session.put(self.keys.anomaly(event.robot), event.to_payload(), encoding=JSON)
+        put_message(self.session, self.keys.anomaly(event.robot), event)
 
     # -- liveliness -------------------------------------------------------------------------------
     def alive_services(self, timeout: float = 2.0) -> set[str]:

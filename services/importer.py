@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from robocell.lfd.demos import load_demo_dir
+from robocell.lfd.demos import load_demo_csv, load_demo_dir
 from robocell.lfd.errors import InputError
 from robocell.schemas import Demonstration
 from robocell.services.convert import demonstration_of
@@ -19,7 +19,8 @@ def demonstrations_from_path(
 ) -> list[Demonstration]:
     """Every demonstration in ``path`` as a message of ``skill``.
 
-    A directory: its ``*.csv`` files (columns t,x,y,z[,...]), demo id = file stem. An ``.mcap`` file of
+    A directory: its ``*.csv`` files (columns t,x,y,z[,...]), demo id = file stem; one ``.csv`` file: that
+    demonstration. An ``.mcap`` file of
     robocell's: every robocell.Demonstration message in it (a store file or a recording), renamed to
     ``skill``. A ROS bag (rosbag2 directory, ``.mcap`` or ``.db3``, ROS 1 ``.bag``): the motion on
     ``topic``, split as services.bags.demonstrations_from_bag does with ``bag_options``.
@@ -34,6 +35,8 @@ def demonstrations_from_path(
     if path.is_dir():
         demos = load_demo_dir(path)
         return [demonstration_of(demo, skill, source=f"csv:{Path(demo.name).name or path.name}") for demo in demos]
+    if path.suffix == ".csv" and path.is_file():
+        return [demonstration_of(load_demo_csv(path), skill, source=f"csv:{path.name}")]
     if path.suffix == ".mcap" and path.is_file():
         found = []
         for _topic, schema, data, _stamp in iter_bag(path):
@@ -44,7 +47,7 @@ def demonstrations_from_path(
             raise InputError(f"{path} holds no {DEMO_SCHEMA} message", field="path", value=str(path))
         return found
     raise InputError(
-        f"{path} is neither a directory of CSV demonstrations, an .mcap file nor a ROS bag",
+        f"{path} is neither a CSV file or a directory of them, an .mcap file nor a ROS bag",
         field="path",
         value=str(path),
     )

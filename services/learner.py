@@ -19,7 +19,7 @@ from robocell.schemas import Demonstration, SkillModel, TrainReply, TrainRequest
 from robocell.schemas.errors import ConflictError, NotFoundError, ServiceError
 from robocell.schemas.limits import MAX_TRAIN_DEMOS
 from robocell.services.client import RobocellClient
-from robocell.services.runtime import JSON, Replies, Service, query_payload
+from robocell.services.runtime import Replies, Service, put_message, query_payload
 from robocell.services.training import train_model
 from robocell.services.zenoh_session import DEFAULT_CELL
 
@@ -78,7 +78,7 @@ class LearnerService(Service):
                     field="version",
                     value=model.version,
                 )
-            self.session.put(self.keys.model(request.skill), model.to_payload(), encoding=JSON)
+            put_message(self.session, self.keys.model(request.skill), model)
             log.info("trained %s version %d on %d demos", request.skill, model.version, len(model.demo_ids))
             return reply
 

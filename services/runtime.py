@@ -26,6 +26,18 @@ log = logging.getLogger("robocell.services")
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
+
+def put_message(session: zenoh.Session, key: str, message: Message) -> None:
+    """Publish ``message`` on ``key`` so that it is not dropped under load.
+
+    Zenoh's default congestion control for puts drops a message when the transmission queue is full
+    (a burst of demonstrations, a session closed right after its puts). BLOCK makes the put wait for
+    room instead, so every put reaches the link in order; a reader that must know it landed asks for
+    it afterwards (RobocellClient.confirm_demos).
+    """
+    session.put(key, message.to_payload(), encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 #: A query handler returns the replies to send: (key expression, message) pairs.
 Replies = Iterable[tuple[str, Message]]
 QueryHandler = Callable[[zenoh.Query], Replies]

@@ -90,9 +90,10 @@ def grants() -> dict[str, list[Grant]]:
 
     - cell: put demonstrations (plain on ``demos/<skill>/<id>``, or acknowledged as a get with payload
       on ``ingest/demos/<skill>/<id>``) and anomalies, read demonstrations, watch its anomalies (a
-      monitor shows an event crossed the router), ask for training and recovery; the importer runs as
-      the cell;
-    - store: subscribe to and serve demonstrations and skill models, serve both ingest keys;
+      monitor shows an event crossed the router), ask for training and recovery and for the store's
+      index of skills; the importer runs as the cell;
+    - store: subscribe to and serve demonstrations and skill models, serve both ingest keys and the index
+      of skills;
     - learner: serve training, read demonstrations and models, put models (plain on
       ``skills/<skill>/model``, or acknowledged on ``ingest/models/<skill>``): the only one that may;
     - recovery: serve recovery plans, read and subscribe to models;
@@ -109,15 +110,16 @@ def grants() -> dict[str, list[Grant]]:
     demo_ingest, model_ingest = (keys.relative(keys.demo_ingest()),), (keys.relative(keys.model_ingest()),)
     anomalies = (keys.relative(keys.anomaly("**")),)
     train, plan = (keys.relative(keys.train),), (keys.relative(keys.recovery),)
+    skills = (keys.relative(keys.skills),)
     return {
         "cell": (
             _publish(demos + anomalies)
             + _subscribe(anomalies)
-            + _ask(demos + demo_ingest + plan + train)
+            + _ask(demos + demo_ingest + plan + train + skills)
             + _liveliness("cell")
         ),
         "store": _subscribe(demos + models)
-        + _serve(demos + models + demo_ingest + model_ingest)
+        + _serve(demos + models + demo_ingest + model_ingest + skills)
         + _liveliness("store"),
         "learner": _serve(train) + _ask(demos + models + model_ingest) + _publish(models) + _liveliness("learner"),
         "recovery": _serve(plan) + _ask(models) + _subscribe(models) + _liveliness("recovery"),

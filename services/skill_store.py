@@ -69,6 +69,7 @@ class SkillStoreService(Service):
         self.queryable(self.keys.model(), self._on_model_query)
         self.subscriber(self.keys.model(), self._on_model_put)
         self.queryable(self.keys.model_ingest(), self._on_model_ingest)
+        self.queryable(self.keys.skills, self._on_skills_query)
 
     # -- demonstrations -------------------------------------------------------------------------
     @staticmethod
@@ -146,6 +147,10 @@ class SkillStoreService(Service):
                 )
             return [(key, ModelIndex(skill=skill, versions=versions))]
         return [(key, self.repository.model(skill, parse_version(query.parameters.get("version"))))]
+
+    def _on_skills_query(self, query: zenoh.Query) -> Replies:
+        read_only(query, self.keys.demo_ingest("<skill>", "<demo_id>"))
+        return [(self.keys.skills, self.repository.skill_index())]
 
 
 def parse_version(text: str | None) -> int | None:

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from robocell.lfd.errors import InputError
-from robocell.schemas import Demonstration, DemoSummary, SkillModel, StoreAck
+from robocell.schemas import Demonstration, DemoSummary, SkillIndex, SkillModel, SkillSummary, StoreAck
 from robocell.schemas.errors import ConflictError, CorruptRecordError, LimitExceededError, NotFoundError
 from robocell.schemas.limits import MAX_DEMOS_PER_SKILL
 from robocell.services.mcap_files import read_demo_mcap, write_demo_mcap
@@ -303,6 +303,22 @@ class SkillRepository:
         """Skills with at least one demonstration or model."""
         with self._lock:
             return sorted(set(self._demos) | set(self._models))
+
+    def skill_index(self) -> SkillIndex:
+        """Every skill with its demonstration count and model versions."""
+        with self._lock:
+            entries = []
+            for skill in sorted(set(self._demos) | set(self._models)):
+                versions = sorted(self._models.get(skill, {}))
+                entries.append(
+                    SkillSummary(
+                        skill=skill,
+                        demos=len(self._demos.get(skill, {})),
+                        versions=versions,
+                        latest_version=versions[-1] if versions else None,
+                    )
+                )
+        return SkillIndex(skills=entries)
 
     def _require_skill(self, skill: str, table: dict, what: str) -> None:
         if skill not in table:

@@ -234,6 +234,11 @@ class Keys:
     def anomaly(self, robot: str = "*") -> str:
         return f"{self.root}/anomalies/{robot}"
 
+    @property
+    def skills(self) -> str:
+        """The store's index of skills: get (no payload) -> SkillIndex."""
+        return f"{self.root}/skills"
+
     def alive(self, service: str = "*") -> str:
         """Liveliness token of a service."""
         return f"{self.root}/alive/{service}"

@@ -53,6 +53,7 @@ def test_every_key_expression_is_in_the_protocol_doc():
         keys.train,
         keys.recovery,
         keys.anomaly("<robot>"),
+        keys.skills,
         keys.alive("<service>"),
     ]
     text = PROTOCOL.read_text()

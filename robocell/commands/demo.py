@@ -76,7 +76,12 @@ def register(sub) -> None:
         help="serve the run log's channels over the Foxglove WebSocket protocol while it runs (default port 8765; "
         "extra foxglove)",
     )
-    parser.add_argument("--method", choices=METHOD_NAMES, default="mpgpr")
+    parser.add_argument(
+        "--method",
+        choices=METHOD_NAMES,
+        default="mpgpr",
+        help="planner of the learned and recovery paths (default mpgpr)",
+    )
     parser.add_argument(
         "--via",
         choices=VIA_SOURCES,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from robocell.commands.exits import EXIT_UNAVAILABLE
+from robocell.commands.output import write_json
 from robocell.commands.session import command_session, progress
 
 
@@ -11,7 +13,7 @@ def register(sub) -> None:
 
     imp = sub.add_parser("import", help="send demonstrations (CSV directory, MCAP file or ROS bag) to the skill store")
     imp.add_argument("path", help="directory of t,x,y,z CSV files, an .mcap file, or a ROS bag (rosbag2 or ROS 1)")
-    imp.add_argument("--skill", required=True)
+    imp.add_argument("--skill", required=True, help="skill the demonstrations belong to")
     bag = imp.add_argument_group("ROS bags (extra ros2; rule in docs/ros2.md)")
     bag.add_argument("--topic", default=None, help="the PoseStamped, TFMessage or JointState topic to read")
     bag.add_argument("--frames", nargs=2, metavar=("PARENT", "CHILD"), help="TFMessage: the transform to follow")
@@ -32,7 +34,19 @@ def register(sub) -> None:
         help=f"moving less than M is still ({DEFAULT_STILL_M:g})",
     )
     bag.add_argument("--no-split", action="store_true", help="the whole topic is one demonstration")
-    imp.add_argument("--no-ack", action="store_true", help="plain puts, no acknowledgement")
+    imp.add_argument(
+        "--no-ack",
+        action="store_true",
+        help="plain puts instead of one acknowledged write each; the store's listing confirms them at the end",
+    )
+    imp.add_argument(
+        "--confirm-timeout",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="--no-ack: seconds to wait for the store to list every sent demonstration (default 30)",
+    )
+    imp.add_argument("--json", default=None, metavar="OUT", help="write the outcome as JSON here ('-': stdout)")
     add_zenoh_arguments(imp)
     imp.set_defaults(func=cmd_import)
 
@@ -49,9 +63,34 @@ def cmd_import(args) -> int:
             ack = client.put_demo(demo, ack=not args.no_ack)
             duplicates += bool(ack and ack.duplicate)
             progress(i, len(demos), f"importing into {args.skill}")
+        sent = [demo.demo_id for demo in demos]
+        # Acknowledged writes are confirmed one by one; plain puts only by the store's listing afterwards.
+        stored = set(sent) if not args.no_ack else client.confirm_demos(args.skill, sent, args.confirm_timeout)
+    missing = sorted(set(sent) - stored)
     note = f" ({duplicates} already stored)" if duplicates else ""
-    print(f"imported {len(demos)} demonstrations of {args.skill}{note}; {orientation_note(demos, args.path)}")
-    return 0
+    if missing:
+        print(
+            f"sent {len(sent)} demonstrations of {args.skill}; the store lists {len(stored)} of them after "
+            f"{args.confirm_timeout:g} s; missing: {', '.join(missing[:10])}{' ...' if len(missing) > 10 else ''}"
+        )
+    else:
+        print(
+            f"imported {len(sent)} demonstrations of {args.skill}{note}"
+            + (" (plain puts, all listed by the store)" if args.no_ack else "")
+            + f"; {orientation_note(demos, args.path)}"
+        )
+    write_json(
+        args.json,
+        {
+            "skill": args.skill,
+            "sent": len(sent),
+            "stored": len(stored),
+            "missing": missing,
+            "duplicates": duplicates,
+            "acknowledged": not args.no_ack,
+        },
+    )
+    return EXIT_UNAVAILABLE if missing else 0
 
 
 def bag_options_of(args) -> dict:

@@ -12,16 +12,20 @@ def register(sub) -> None:
     from robocell.services.zenoh_session import add_zenoh_arguments
 
     recover = sub.add_parser("recover", help="ask the recovery service for a path through via-points")
-    recover.add_argument("skill")
+    recover.add_argument("skill", help="skill whose model plans the path")
     recover.add_argument("--via", action="append", default=[], metavar="T,X,Y,Z", help="a via-point (repeatable)")
     defaults = {name: field.default for name, field in RecoveryRequest.model_fields.items()}
-    recover.add_argument("--method", choices=methods, default=defaults["method"])
+    recover.add_argument(
+        "--method", choices=methods, default=defaults["method"], help=f"planner (default {defaults['method']})"
+    )
     recover.add_argument(
         "--n-points", type=int, default=defaults["n_points"], help=f"query grid length (default {defaults['n_points']})"
     )
     recover.add_argument("--version", type=int, default=None, help="model version (default latest)")
-    recover.add_argument("--plot", default=None, metavar="OUT.png")
-    recover.add_argument("--json", default=None, metavar="OUT.json")
+    recover.add_argument("--plot", default=None, metavar="OUT.png", help="plot the path and its band here")
+    recover.add_argument(
+        "--json", default=None, metavar="OUT.json", help="write the RecoveryPath as JSON here ('-': stdout)"
+    )
     add_zenoh_arguments(recover)
     recover.set_defaults(func=cmd_recover)
 

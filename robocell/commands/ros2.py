@@ -51,5 +51,5 @@ def register(sub) -> None:
     add_zenoh_arguments(bridge)
     bridge.set_defaults(func=cmd_bridge)
     types = commands.add_parser("types", help="print the topics, services, types and Zenoh keys of the bridge")
-    types.add_argument("--domain", type=int, default=0)
+    types.add_argument("--domain", type=int, default=0, help="ROS_DOMAIN_ID (default 0)")
     types.set_defaults(func=cmd_types)

@@ -11,7 +11,7 @@ def register(sub) -> None:
     from robocell.services.zenoh_session import SERVICE_NAMES, add_zenoh_arguments
 
     serve = sub.add_parser("serve", help="run one service until SIGINT/SIGTERM")
-    serve.add_argument("service", choices=SERVICE_NAMES)
+    serve.add_argument("service", choices=SERVICE_NAMES, help="the service to run")
     serve.add_argument("--data-dir", default=str(Path(DEFAULT_DATA_DIR) / "store"), help="skill store data directory")
     serve.add_argument(
         "--retrain-interval",

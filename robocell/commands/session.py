@@ -29,6 +29,9 @@ def command_session(args):
 
 
 def progress(done: int, total: int, what: str) -> None:
-    """``what: done/total`` on stderr, one line when done."""
+    """``what: done/total`` updated in place on a terminal's stderr; nothing when stderr is a file or a
+    pipe (a log gets no carriage returns)."""
+    if not sys.stderr.isatty():
+        return
     end = "\n" if done == total else ""
     print(f"\r{what}: {done}/{total}", end=end, file=sys.stderr, flush=True)

@@ -13,7 +13,7 @@ def register(sub) -> None:
     from robocell.services.zenoh_session import add_zenoh_arguments
 
     train = sub.add_parser("train", help="train a new model version of a skill from its stored demonstrations")
-    train.add_argument("skill")
+    train.add_argument("skill", help="skill to train")
     defaults = {name: field.default for name, field in TrainRequest.model_fields.items()}  # one place: the schema
     train.add_argument(
         "--components",
@@ -39,7 +39,12 @@ def register(sub) -> None:
     train.add_argument(
         "--no-orientation", action="store_true", help="positions only, even when demos have orientations"
     )
-    train.add_argument("--seed", type=int, default=defaults["seed"])
+    train.add_argument(
+        "--seed",
+        type=int,
+        default=defaults["seed"],
+        help=f"seed of the GMM initialisation (default {defaults['seed']})",
+    )
     train.add_argument(
         "--timeout",
         type=float,

@@ -7,6 +7,7 @@ import pytest
 
 from robocell.bench.paper import variability_conventions
 from robocell.cli import main
+from robocell.commands.exits import EXIT_BAD_INPUT
 from robocell.lfd.demos import load_demo_dir
 from robocell.lfd.gmm import checked_gmm
 from robocell.lfd.metrics import variability
@@ -109,5 +110,5 @@ def test_viapoints_benchmark_json_shape(tmp_path):
 
 
 def test_table1_on_missing_directory_fails_cleanly(tmp_path, capsys):
-    assert main(["bench", "table1", "--data", str(tmp_path / "nothing")]) == 2
+    assert main(["bench", "table1", "--data", str(tmp_path / "nothing")]) == EXIT_BAD_INPUT
     assert "does not exist" in capsys.readouterr().err

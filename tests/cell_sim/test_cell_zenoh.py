@@ -16,6 +16,7 @@ from mcap.reader import make_reader
 
 from robocell.cell_sim import runlog
 from robocell.cli import main
+from robocell.commands.exits import EXIT_UNAVAILABLE
 from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
 from robocell.services.launcher import start_stack
 from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, open_router
@@ -172,7 +173,7 @@ def test_demo_says_which_services_are_missing_on_an_external_router(tmp_path, ca
     finally:
         router.close()
     error = capsys.readouterr().err
-    assert code == 2 and report is None
+    assert code == EXIT_UNAVAILABLE and report is None
     for service in ("skill_store", "learner", "recovery"):
         assert f"robocell/cell1/alive/{service}" in error
     assert endpoint in error
@@ -181,7 +182,7 @@ def test_demo_says_which_services_are_missing_on_an_external_router(tmp_path, ca
 def test_demo_says_when_the_external_router_is_unreachable(tmp_path, capsys):
     endpoint = loopback_endpoint(free_tcp_port())
     code, report = run_demo(tmp_path, "--connect", endpoint, "--wait", "0.5")
-    assert code == 2 and report is None
+    assert code == EXIT_UNAVAILABLE and report is None
     assert f"could not reach the Zenoh router at {endpoint}" in capsys.readouterr().err
 
 

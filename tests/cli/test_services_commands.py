@@ -14,6 +14,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from robocell.cli import main
+from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_NOT_FOUND
 from robocell.data import RAIL_P01_DIR
 from robocell.schemas import AnomalyEvent, RecoveryPath
 from robocell.services.client import RobocellClient
@@ -102,9 +103,9 @@ def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
             assert (path.skill, path.model_version, len(path.times)) == ("reaching", 1, 100)
             assert out_png.stat().st_size > 10_000
 
-            assert main(["recover", "no-such-skill", *connect]) == 2
+            assert main(["recover", "no-such-skill", *connect]) == EXIT_NOT_FOUND
             assert "unknown skill 'no-such-skill'" in capsys.readouterr().err
-            assert main(["recover", "reaching", "--via", "99,0,0,0", *connect]) == 2
+            assert main(["recover", "reaching", "--via", "99,0,0,0", *connect]) == EXIT_BAD_INPUT
             assert "outside the model's time range" in capsys.readouterr().err
 
             time.sleep(0.5)
@@ -185,7 +186,7 @@ def test_zenoh_config_file_option(tmp_path, router):
                 session.close()
         finally:
             assert stop_process(serve, signal.SIGTERM) == 0
-    assert main(["serve", "skill_store", "--zenoh-config", str(tmp_path / "missing.json5")]) == 2
+    assert main(["serve", "skill_store", "--zenoh-config", str(tmp_path / "missing.json5")]) == EXIT_BAD_INPUT
 
 
 def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):

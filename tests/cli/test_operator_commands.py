@@ -1,0 +1,129 @@
+"""The operator's commands against a real stack on loopback Zenoh: import without acknowledgement loses
+nothing, one CSV file imports, skills and health report (also as JSON on stdout), exit codes differ by
+kind of failure, progress stays off logs, every option explains itself."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from robocell.cli import build_parser, main
+from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_NOT_FOUND, EXIT_UNAVAILABLE, EXIT_USAGE
+from robocell.data import RAIL_P01_DIR
+from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, open_router
+from tests.helpers import running_stack
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    """The three services in this process on a fresh router: yields (stack, client, connect options)."""
+    with running_stack(tmp_path_factory.mktemp("cell"), processes=False) as (stack, client):
+        yield stack, client, ["--connect", stack.endpoint]
+
+
+def write_csv_demos(folder, count: int, n: int = 12):
+    """``count`` small CSV demonstrations t,x,y,z in ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    t = np.linspace(0.0, 1.0, n)
+    for i in range(count):
+        rows = np.column_stack([t, 0.1 * t + 1e-3 * i, 0.2 * np.sin(t) + 1e-4 * i, 0.3 + 0 * t])
+        np.savetxt(folder / f"demo{i:04d}.csv", rows, delimiter=",", header="t,x,y,z", comments="")
+    return folder
+
+
+def test_import_without_ack_delivers_a_thousand_demonstrations(cell, tmp_path, capsys):
+    _, client, connect = cell
+    folder = write_csv_demos(tmp_path / "many", 1000)
+    code = main(["import", str(folder), "--skill", "bulk", "--no-ack", "--json", "-", *connect])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    outcome = json.loads(out.out)  # stdout is exactly one JSON document
+    assert outcome["sent"] == outcome["stored"] == 1000 and outcome["missing"] == []
+    assert "all listed by the store" in out.err
+    stored = {summary.demo_id for summary in client.list_demos("bulk")}
+    assert stored == {f"demo{i:04d}" for i in range(1000)}
+
+
+def test_import_takes_a_single_csv_file(cell, capsys):
+    _, client, connect = cell
+    csv_file = RAIL_P01_DIR / "pushing" / "p01_d01.csv"
+    assert main(["import", str(csv_file), "--skill", "single", *connect]) == 0
+    assert "imported 1 demonstrations of single" in capsys.readouterr().out
+    (summary,) = client.list_demos("single")
+    assert summary.demo_id == "p01_d01"
+
+
+def test_skills_lists_demo_counts_and_versions(cell, tmp_path, capsys):
+    _, client, connect = cell
+    write_csv_demos(tmp_path / "few", 3)
+    assert main(["import", str(tmp_path / "few"), "--skill", "listed", *connect]) == 0
+    assert main(["train", "listed", "--no-fit", *connect]) == 0
+    capsys.readouterr()
+    assert main(["skills", "--json", "-", *connect]) == 0
+    out = capsys.readouterr()
+    entries = {entry["skill"]: entry for entry in json.loads(out.out)["skills"]}
+    listed = {key: entries["listed"][key] for key in ("demos", "versions", "latest_version")}
+    assert listed == {"demos": 3, "versions": [1], "latest_version": 1}
+    assert "listed" in out.err  # the table went to stderr while stdout carried JSON
+    assert main(["skills", *connect]) == 0
+    table = capsys.readouterr().out
+    assert any(line.split()[:3] == ["listed", "3", "1"] for line in table.splitlines())
+
+
+def test_health_is_zero_with_every_service_and_unavailable_without(cell, capsys):
+    _, _, connect = cell
+    assert main(["health", "--json", "-", *connect]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["healthy"] and set(report["services"]) == {"skill_store", "learner", "recovery"}
+    assert all(check["alive"] and check["answers"] for check in report["services"].values())
+
+    endpoint = loopback_endpoint(free_tcp_port())
+    router = open_router(endpoint)  # a router, and no service behind it
+    try:
+        assert main(["health", "--timeout", "0.5", "--connect", endpoint]) == EXIT_UNAVAILABLE
+    finally:
+        router.close()
+    out = capsys.readouterr().out
+    assert "skill_store  not alive" in out and "UNHEALTHY" in out
+
+
+def test_exit_codes_tell_usage_bad_input_not_found_and_unavailable(cell, tmp_path, capsys):
+    _, _, connect = cell
+    assert main(["recover", "no-such-skill", "--via", "1,0,0,0", *connect]) == EXIT_NOT_FOUND
+    assert main(["import", str(tmp_path / "absent"), "--skill", "x", *connect]) == EXIT_BAD_INPUT
+    assert main(["recover", "listed", "--via", "1,0,zero", *connect]) == EXIT_BAD_INPUT
+    assert main(["bench", "cell", "--seeds", "0"]) == EXIT_USAGE
+    with pytest.raises(SystemExit) as usage:
+        main(["skills", "--no-such-option"])
+    assert usage.value.code == EXIT_USAGE
+    nobody = loopback_endpoint(free_tcp_port())
+    assert main(["skills", "--connect", nobody]) == EXIT_UNAVAILABLE
+    capsys.readouterr()
+
+
+def test_progress_stays_off_logs(cell, tmp_path, capsys):
+    _, _, connect = cell
+    write_csv_demos(tmp_path / "logged", 3)
+    assert main(["import", str(tmp_path / "logged"), "--skill", "logged", *connect]) == 0
+    assert "\r" not in capsys.readouterr().err  # stderr is not a terminal here
+
+
+def all_parsers(parser: argparse.ArgumentParser, prefix: str = "robocell"):
+    yield prefix, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, child in action.choices.items():
+                yield from all_parsers(child, f"{prefix} {name}")
+
+
+def test_every_option_and_argument_of_every_command_has_help_text():
+    missing = [
+        f"{name} {'/'.join(action.option_strings) or action.dest}"
+        for name, parser in all_parsers(build_parser())
+        for action in parser._actions
+        if not action.help and not isinstance(action, (argparse._HelpAction, argparse._SubParsersAction))
+    ]
+    assert missing == []
