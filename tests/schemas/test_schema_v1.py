@@ -25,14 +25,19 @@ def v1_payloads() -> dict[str, bytes]:
     return files
 
 
+#: Messages version 2 added: version 1 had none of them to write.
+MESSAGES_NEW_IN_2 = {"SkillIndex", "SkillSummary"}
+V1_MESSAGES = sorted(set(ALL_MESSAGES) - MESSAGES_NEW_IN_2)
+
+
 def test_the_fixture_is_version_1_and_covers_every_message():
     assert SCHEMA_VERSION == 2
     payloads = v1_payloads()
-    assert set(payloads) == set(ALL_MESSAGES)
+    assert set(payloads) == set(V1_MESSAGES)
     assert all(json.loads(data)["schema_version"] == 1 for data in payloads.values())
 
 
-@pytest.mark.parametrize("name", sorted(ALL_MESSAGES))
+@pytest.mark.parametrize("name", V1_MESSAGES)
 def test_every_version_1_message_is_read_with_its_values(name):
     data = v1_payloads()[name]
     message = ALL_MESSAGES[name].from_payload(data)
