@@ -29,6 +29,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/robocell bench table1 --json out/table1.json --plots out/table1
 	$(BIN)/robocell bench viapoints --json out/viapoints.json
+	$(BIN)/robocell bench alignment --json out/alignment.json
 
 clean:
 	rm -rf $(VENV) out

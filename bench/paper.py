@@ -2,6 +2,7 @@
 
 - :func:`table1`: RMSE and variability of MP-GPR, ProMP, KMP and GMR on every task folder of a data set.
 - :func:`viapoint_timing`: milliseconds per added via-point, MP-GPR incremental vs refit vs faithful KMP.
+- :func:`alignment_floors`: the RMSE no mean trajectory can beat, per alignment, on every task folder.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robocell.lfd.align import align_demos
+from robocell.lfd.align import align_demos, resample_demos
 from robocell.lfd.demos import load_demo_dir, task_dirs
 from robocell.lfd.gmm import gmr
 from robocell.lfd.kmp import fit_kmp, insert_kmp_via_point, predict_kmp
@@ -114,6 +115,36 @@ def table1(data_dir: str | Path, max_demos: int = 5, progress=None, **kwargs) ->
         if progress:
             progress(folder.name, i, len(tasks))
         out[folder.name] = evaluate_task(load_demo_dir(folder, limit=max_demos), **kwargs)
+    return {"tasks": out}
+
+
+#: Alignments compared by :func:`alignment_floors`: linear resampling, then dtw-python step patterns.
+ALIGNMENTS = ("linear", "symmetric2", "symmetricP1", "symmetricP2")
+
+
+def alignment_floors(data_dir: str | Path, max_demos: int = 5, n_points: int = 100, alignments=ALIGNMENTS) -> dict:
+    """RMSE (paper eq. 9) of the per-point mean of the aligned demos, per alignment and task folder.
+
+    The per-point mean minimises eq. 9 over all trajectories on a grid, so this is the floor every method's
+    RMSE lies on or above for that alignment. ``"linear"`` resamples each demo over its own span (no DTW);
+    every other name is a dtw-python step pattern for :func:`robocell.lfd.align.align_demos`.
+
+    Returns
+    -------
+    {"tasks": {task: {"M": int, "floor": {alignment: float, metres}}}}
+    """
+    out = {}
+    for folder in task_dirs(data_dir):
+        demos = load_demo_dir(folder, limit=max_demos)
+        floors = {}
+        for name in alignments:
+            aligned = (
+                resample_demos(demos, n_points=n_points)
+                if name == "linear"
+                else align_demos(demos, n_points=n_points, step_pattern=name)
+            )
+            floors[name] = rmse(aligned.positions, aligned.positions.mean(axis=0))
+        out[folder.name] = {"M": len(demos), "floor": floors}
     return {"tasks": out}
 
 

@@ -1,4 +1,4 @@
-"""`robocell bench table1` and `robocell bench viapoints`: the paper's benchmarks."""
+"""`robocell bench table1`, `bench viapoints` and `bench alignment`: the paper's benchmarks."""
 
 from __future__ import annotations
 
@@ -30,6 +30,17 @@ def register_bench(sub) -> None:
     v.add_argument("--points", type=int, default=100, help="query grid length")
     v.add_argument("--repeats", type=int, default=5, help="runs of each method; the best is reported")
     v.set_defaults(func=run_viapoints)
+    a = sub.add_parser("alignment", help="RMSE floor (per-point mean of the aligned demos) per alignment and task")
+    a.add_argument(
+        "--data",
+        type=Path,
+        default=RAIL_P01_DIR,
+        help="folder of task folders of CSV demos; default: vendored RAIL p01",
+    )
+    a.add_argument("--json", type=Path, help="write the figures as JSON here")
+    a.add_argument("--max-demos", type=int, default=5, help="use the first min(N, available) demos per task")
+    a.add_argument("--points", type=int, default=100, help="aligned samples per demo (N of eq. 9)")
+    a.set_defaults(func=run_alignment)
 
 
 def run_table1(args) -> int:
@@ -163,4 +174,19 @@ def run_viapoints(args) -> int:
         + ", ".join(f"{v} m^2: {mm:.3f} mm" for v, mm in r["mpgpr_max_error_mm_by_via_variance"].items())
     )
     write_json(args.json, r)
+    return 0
+
+
+def run_alignment(args) -> int:
+    from robocell.bench.paper import ALIGNMENTS, alignment_floors
+    from robocell.lfd.align import DEFAULT_STEP_PATTERN
+
+    result = alignment_floors(args.data, max_demos=args.max_demos, n_points=args.points)
+    print(f"RMSE floor (eq. 9 of the per-point mean of the aligned demos) by alignment; used: {DEFAULT_STEP_PATTERN}")
+    header = f"{'task':<10}{'M':>3} | " + " ".join(f"{name:>12}" for name in ALIGNMENTS)
+    print(header)
+    print("-" * len(header))
+    for name, r in result["tasks"].items():
+        print(f"{name:<10}{r['M']:>3} | " + " ".join(f"{r['floor'][a]:>12.3f}" for a in ALIGNMENTS))
+    write_json(args.json, result)
     return 0

@@ -5,12 +5,13 @@ import json
 import numpy as np
 import pytest
 
-from robocell.bench.paper import variability_conventions
+from robocell.bench.paper import ALIGNMENTS, variability_conventions
 from robocell.cli import main
 from robocell.commands.exits import EXIT_BAD_INPUT
+from robocell.lfd.align import align_demos
 from robocell.lfd.demos import load_demo_dir
 from robocell.lfd.gmm import checked_gmm
-from robocell.lfd.metrics import variability
+from robocell.lfd.metrics import rmse, variability
 from robocell.lfd.skill import learn_skill, plan
 
 
@@ -112,3 +113,20 @@ def test_viapoints_benchmark_json_shape(tmp_path):
 def test_table1_on_missing_directory_fails_cleanly(tmp_path, capsys):
     assert main(["bench", "table1", "--data", str(tmp_path / "nothing")]) == EXIT_BAD_INPUT
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_alignment_floors_are_the_least_rmse_on_their_alignment(tmp_path, capsys):
+    # The per-point mean minimises eq. 9: any other trajectory on the same aligned demos scores at least the floor.
+    rng = np.random.default_rng(4)
+    write_task(tmp_path / "data" / "wiping", 4, rng)
+    out = tmp_path / "a.json"
+    assert main(["bench", "alignment", "--data", str(tmp_path / "data"), "--points", "40", "--json", str(out)]) == 0
+    floors = json.loads(out.read_text())["tasks"]["wiping"]["floor"]
+    assert set(floors) == set(ALIGNMENTS) and "wiping" in capsys.readouterr().out
+    aligned = align_demos(load_demo_dir(tmp_path / "data" / "wiping"), n_points=40, step_pattern="symmetricP2")
+    mean = aligned.positions.mean(axis=0)
+    assert floors["symmetricP2"] == pytest.approx(rmse(aligned.positions, mean), rel=1e-12)
+    for _ in range(20):
+        other = mean + 0.01 * rng.standard_normal(mean.shape)
+        assert rmse(aligned.positions, other) > floors["symmetricP2"]
+    assert all(0 < value < 1 for value in floors.values())
