@@ -118,6 +118,29 @@ def pose_timing(skill: Skill, demo_positions, demo_orientations, n_points: int =
     return out
 
 
+def joint_timing(robot: str = "kinova_gen3_lite", n_points: int = 100, repeats: int = 10) -> dict:
+    """Milliseconds for the joint trajectory of a ``n_points``-pose path (tool poses of a joint-space curve from
+    the robot's home, so every pose is reachable): inverse kinematics alone and with time scaling, best of
+    ``repeats``."""
+    from robocell.lfd.kinematics import joint_path, joint_trajectory, tool_pose
+    from robocell.services.robots import robot_arm
+
+    arm = robot_arm(robot)[0]
+    s = np.linspace(0.0, 1.0, n_points)[:, None]
+    poses = [tool_pose(arm, q) for q in arm.home + s * np.array([0.3, -0.2, 0.25, 0.2, -0.3, 0.4])]
+    positions, orientations = np.array([p for p, _ in poses]), np.array([q for _, q in poses])
+    best_ik = best_total = np.inf
+    for _ in range(repeats):
+        started = time.perf_counter()
+        joint_path(arm, positions, orientations)
+        middle = time.perf_counter()
+        trajectory = joint_trajectory(arm, positions, orientations)
+        best_ik = min(best_ik, middle - started)
+        best_total = min(best_total, time.perf_counter() - middle)
+    return {"robot": robot, "n_points": n_points, "ik_ms": 1e3 * best_ik, "trajectory_ms": 1e3 * best_total,
+            "duration_s": trajectory.duration}  # fmt: skip
+
+
 def pose_benchmark(data_dir: str | Path, max_demos: int = 5, n_points: int = 100, progress=None) -> dict:
     """:func:`evaluate_pose_task` on every task folder, then :func:`pose_timing` on the first task's skill."""
     tasks = task_dirs(data_dir)
@@ -129,4 +152,4 @@ def pose_benchmark(data_dir: str | Path, max_demos: int = 5, n_points: int = 100
     first = next(iter(results.values()))
     aligned = first["aligned"]
     timing = pose_timing(first["skill"], aligned.positions[0], aligned.orientations[0], n_points=n_points)
-    return {"tasks": results, "timing": timing}
+    return {"tasks": results, "timing": timing, "joint_timing": joint_timing(n_points=n_points)}

@@ -18,13 +18,13 @@ COPY cell_sim ./cell_sim
 COPY bench ./bench
 COPY ros2 ./ros2
 COPY robocell ./robocell
-RUN pip wheel --wheel-dir /wheels ".[sim]"
+RUN pip wheel --wheel-dir /wheels ".[sim,kinematics]"
 
 FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 MPLBACKEND=Agg MPLCONFIGDIR=/tmp/matplotlib
 COPY --from=builder /wheels /tmp/wheels
-RUN pip install --no-index --find-links /tmp/wheels "robocell[sim]" \
+RUN pip install --no-index --find-links /tmp/wheels "robocell[sim,kinematics]" \
  && rm -rf /tmp/wheels \
  && useradd --system --uid 10001 --home-dir /var/lib/robocell --shell /usr/sbin/nologin robocell \
  && mkdir -p /var/lib/robocell/store /var/lib/robocell/out /etc/robocell/certs \

@@ -39,6 +39,12 @@ class ViaPointError(InputError):
     code = "invalid_via_point"
 
 
+class UnreachableError(InputError):
+    """A pose of a path is out of the robot's reach within its joint limits."""
+
+    code = "unreachable"
+
+
 class ModelError(RobocellError):
     """A model could not be built or used (degenerate GMM, failed factorisation)."""
 

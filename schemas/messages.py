@@ -15,6 +15,7 @@ from robocell.lfd.errors import InputError, RobocellError, ViaPointError, descri
 from robocell.lfd.orientation import checked_quaternions
 from robocell.schemas import limits
 from robocell.schemas.base import (
+    Coordinate,
     Covariance,
     InputTimes,
     Matrix,
@@ -311,6 +312,12 @@ class RecoveryRequest(Message):
     method: Method = "mpgpr"
     model_version: Version | None = None
     request_id: Annotated[str, StringConstraints(max_length=128)] | None = None
+    #: A robot model name (services.robots): the answer then carries the path's joint trajectory for it.
+    robot: Name | None = None
+    #: Where the robot's base is in the path's frame (m; the frames are parallel). Default the origin.
+    robot_base: Annotated[list[Coordinate], Field(min_length=3, max_length=3)] | None = None
+    #: The robot's joint positions now (rad): inverse kinematics starts there. Default the model's home.
+    initial_joints: Annotated[list[Coordinate], Field(min_length=1, max_length=limits.MAX_DIM)] | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> RecoveryRequest:
@@ -367,12 +374,40 @@ class RecoveryRequest(Message):
         return times, values, np.array([getattr(v, covariance_name) for _, v in chosen], dtype=float)
 
 
+class JointTrajectory(Message):
+    """A robot's joint trajectory along a recovery path (since schema version 2).
+
+    times : (N,) s from the start, non-decreasing (time-scaled to the joints' velocity and acceleration
+    limits, from rest to rest). positions : (N, J) rad, one row per path point. velocities : (N, J) rad/s.
+    """
+
+    robot: Name
+    joint_names: Annotated[list[Name], Field(min_length=1, max_length=limits.MAX_DIM)]
+    times: Annotated[Times, Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
+    positions: Annotated[list[Vector], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
+    velocities: Annotated[list[Vector], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
+
+    @model_validator(mode="after")
+    def _shapes(self) -> JointTrajectory:
+        for i in range(1, len(self.times)):
+            if self.times[i] < self.times[i - 1]:
+                raise InputError(
+                    f"times must not decrease: times[{i}] = {self.times[i]!r} < {self.times[i - 1]!r}",
+                    field=f"times[{i}]",
+                    value=self.times[i],
+                )
+        for name in ("positions", "velocities"):
+            check_rows(getattr(self, name), len(self.times), name, width=len(self.joint_names))
+        return self
+
+
 class RecoveryPath(Message):
     """The answer to a RecoveryRequest.
 
     times : (N,) s. mean : (N, D) m. covariance : (N, D, D) m^2. When the skill has an orientation model
     (since schema version 2): orientations (N, 4) unit quaternions (x, y, z, w) and orientation_covariance
     (N, 3, 3) rad^2 of the rotation vector d of the orientation error at each (the orientation is q Exp(d)).
+    joint_trajectory : when the request named a robot, the path's joint trajectory for it.
     """
 
     max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
@@ -389,6 +424,7 @@ class RecoveryPath(Message):
     orientation_covariance: Annotated[list[Matrix], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)] | None = (
         None
     )
+    joint_trajectory: JointTrajectory | None = None
 
     @model_validator(mode="after")
     def _shapes(self) -> RecoveryPath:
@@ -507,6 +543,7 @@ ALL_MESSAGES: dict[str, type[Message]] = {
         ViaPoint,
         RecoveryRequest,
         RecoveryPath,
+        JointTrajectory,
         AnomalyEvent,
         ErrorReply,
         ModelIndex,

@@ -20,9 +20,9 @@ from collections import OrderedDict
 import numpy as np
 import zenoh
 
-from robocell.lfd.errors import ViaPointError
-from robocell.lfd.skill import Skill, plan
-from robocell.schemas import RecoveryPath, RecoveryRequest, SkillModel
+from robocell.lfd.errors import InputError, ViaPointError
+from robocell.lfd.skill import Plan, Skill, plan
+from robocell.schemas import JointTrajectory, RecoveryPath, RecoveryRequest, SkillModel
 from robocell.services.client import RobocellClient
 from robocell.services.convert import recovery_path_of, skill_of
 from robocell.services.runtime import Replies, Service, query_payload
@@ -64,13 +64,52 @@ def plan_recovery(request: RecoveryRequest, model: SkillModel, skill: Skill) -> 
         via_orientations=orientations,
         orientation_covariances=orientation_covariances,
     )
+    trajectory = None if request.robot is None else joint_trajectory_of(request, result)
     elapsed_ms = (time.perf_counter() - started) * 1e3
-    return recovery_path_of(
+    path = recovery_path_of(
         result,
         skill=model.skill,
         model_version=model.version,
         compute_time_ms=elapsed_ms,
         request_id=request.request_id,
+    )
+    return path if trajectory is None else path.model_copy(update={"joint_trajectory": trajectory})
+
+
+def joint_trajectory_of(request: RecoveryRequest, result: Plan) -> JointTrajectory:
+    """The joint trajectory of the planned path for ``request.robot`` (services.robots): inverse kinematics
+    along the mean poses (positions only when the plan has no orientations), then time scaling.
+
+    Raises
+    ------
+    InputError for an unknown robot or a path that is not 3-D; UnreachableError naming the first pose out
+    of reach; ModelError when the kinematics extra is missing.
+    """
+    from robocell.lfd.kinematics import joint_trajectory
+    from robocell.services.robots import robot_arm
+
+    arm, lock = robot_arm(request.robot)
+    if result.mean.shape[1] != 3:
+        raise InputError(
+            f"a joint trajectory needs a 3-D path, the skill's is {result.mean.shape[1]}-D",
+            field="robot",
+            value=request.robot,
+        )
+    if request.initial_joints is not None and len(request.initial_joints) != arm.n_joints:
+        raise InputError(
+            f"initial_joints has {len(request.initial_joints)} values, {arm.name} has {arm.n_joints} joints",
+            field="initial_joints",
+            value=len(request.initial_joints),
+        )
+    base = np.zeros(3) if request.robot_base is None else np.asarray(request.robot_base, dtype=float)
+    with lock:
+        timed = joint_trajectory(arm, result.mean - base, result.orientations, request.initial_joints)
+    return JointTrajectory.model_construct(
+        robot=arm.name,
+        joint_names=list(arm.joint_names),
+        times=timed.times.tolist(),
+        positions=timed.positions.tolist(),
+        velocities=timed.velocities.tolist(),
     )
 
 

@@ -56,7 +56,12 @@ def to_json(result: dict) -> dict:
         name: {"M": r["M"], "fit_s": r["fit_s"], **{key: r[key] for key, _, _ in FIGURES}}
         for name, r in result["tasks"].items()
     }
-    return {"tasks": tasks, "timing": result["timing"], "load_average": list(os.getloadavg())}
+    return {
+        "tasks": tasks,
+        "timing": result["timing"],
+        "joint_timing": result["joint_timing"],
+        "load_average": list(os.getloadavg()),
+    }
 
 
 def format_table(result: dict) -> str:
@@ -73,6 +78,12 @@ def format_table(result: dict) -> str:
     lines.append(f"  {'':<26}" + "".join(f"{m:>10}" for m in methods))
     lines.append(f"  {'position and orientation':<26}" + "".join(f"{timing['pose_ms'][m]:>10.2f}" for m in methods))
     lines.append(f"  {'positions only':<26}" + "".join(f"{timing['position_ms'][m]:>10.2f}" for m in methods))
+    joints = result["joint_timing"]
+    lines.append(
+        f"joint trajectory of a {joints['n_points']}-pose path for {joints['robot']}: inverse kinematics "
+        f"{joints['ik_ms']:.1f} ms, with time scaling {joints['trajectory_ms']:.1f} ms "
+        f"(a {joints['duration_s']:.2f} s trajectory)"
+    )
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     lines.append(f"load average {load} (a shared machine: compare the two rows, not absolute times)")
     return "\n".join(lines)

@@ -50,3 +50,4 @@ def test_bench_pose_writes_every_figure_per_task_and_method(tmp_path, capsys):
     assert task["via_orientation_miss_deg"]["gmr"] > 1.0
     assert task["orientation_rmse_rad_3via"]["mpgpr"] < task["orientation_rmse_rad"]["mpgpr"]
     assert set(figures["timing"]["pose_ms"]) == set(METHODS)
+    assert figures["joint_timing"]["trajectory_ms"] > 0

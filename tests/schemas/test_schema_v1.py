@@ -19,6 +19,11 @@ V1 = Path(__file__).resolve().parents[1] / "data" / "schema_v1"
 MODEL_FILE = V1 / "store" / "models" / "reaching" / "v000001.json"
 
 
+#: Messages version 1 did not have.
+NEW_MESSAGES_IN_2 = {"JointTrajectory"}
+V1_MESSAGES = sorted(set(ALL_MESSAGES) - NEW_MESSAGES_IN_2)
+
+
 def v1_payloads() -> dict[str, bytes]:
     files = {p.stem: p.read_bytes() for p in (V1 / "messages").glob("*.json")}
     files["SkillModel"] = MODEL_FILE.read_bytes()  # the store's model file is the message's payload
@@ -52,6 +57,10 @@ NEW_IN_2 = {
     "orientations": None,  # RecoveryPath (Demonstration had them in version 1)
     "orientation_reference": None,  # SkillModel
     "has_orientations": False,  # DemoSummary
+    "joint_trajectory": None,  # RecoveryPath
+    "robot": None,  # RecoveryRequest
+    "robot_base": None,  # RecoveryRequest
+    "initial_joints": None,  # RecoveryRequest
 }
 NEW_IN_2_TRAIN_REQUEST = {"orientation": True}
 

@@ -112,3 +112,50 @@ def test_import_keeps_orientations_and_says_when_a_source_has_none(tmp_path):
     plain = demonstrations_from_path(tmp_path, "plain")
     assert plain[0].orientations is None
     assert orientation_note(plain, tmp_path) == f"{tmp_path} has no orientations: positions only"
+
+
+def arm_demonstration(arm, index: int, n: int = 30) -> Demonstration:
+    """A demonstration the Gen3 lite can follow: tool poses of a joint-space curve from its home."""
+    from robocell.lfd.kinematics import tool_pose
+
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    joints = arm.home + s * np.array([0.3, -0.2, 0.25, 0.2, -0.3, 0.4]) * (1.0 + 0.1 * index)
+    poses = [tool_pose(arm, q) for q in joints]
+    return Demonstration(
+        skill="reach_pose",
+        demo_id=f"a{index}",
+        times=np.linspace(0.0, 2.0 + 0.1 * index, n),
+        positions=[p for p, _ in poses],
+        orientations=[q for _, q in poses],
+    )
+
+
+def test_recovery_answers_with_a_joint_trajectory_for_a_named_robot(pose_stack):
+    pytest.importorskip("pinocchio")
+    from robocell.lfd.kinematics import tool_pose
+    from robocell.services.robots import robot_arm
+
+    client, _reply = pose_stack
+    arm = robot_arm("kinova_gen3_lite")[0]
+    for i in range(3):
+        client.put_demo(arm_demonstration(arm, i))
+    client.train(TrainRequest(skill="reach_pose", n_components=2, n_points=30, fit_hyperparameters=False), timeout=60)
+    request = RecoveryRequest(skill="reach_pose", n_points=40, robot="kinova_gen3_lite")
+    path = client.recover(request)
+    trajectory = path.joint_trajectory
+    assert trajectory.joint_names == list(arm.joint_names) and len(trajectory.times) == 40
+    joints = np.asarray(trajectory.positions)
+    assert np.all(joints >= arm.lower) and np.all(joints <= arm.upper)
+    reached = [tool_pose(arm, q) for q in joints]
+    assert max(np.linalg.norm(p - m) for (p, _), m in zip(reached, path.mean_array())) < 5e-4
+    assert max(float(geodesic_distance(q, o)) for (_, q), o in zip(reached, path.orientations_array())) < 2e-3
+    assert np.all(np.abs(np.asarray(trajectory.velocities)) <= arm.velocity_limits * (1 + 1e-6))
+    for changes, code, field in [
+        ({"robot": "ur5"}, "invalid_input", "robot"),
+        ({"robot_base": [3.0, 0.0, 0.0]}, "unreachable", "path[0]"),
+        ({"initial_joints": [0.0, 0.0]}, "invalid_input", "initial_joints"),
+    ]:
+        with pytest.raises(ServiceError) as caught:
+            client.recover(request.model_copy(update=changes))
+        assert (caught.value.code, caught.value.field) == (code, field)
+    assert client.recover(request).joint_trajectory is not None  # still serving
