@@ -397,7 +397,7 @@ class JointTrajectory(Message):
                     value=self.times[i],
                 )
         for name in ("positions", "velocities"):
-            check_rows(getattr(self, name), len(self.times), name, width=len(self.joint_names))
+            checked_row_width(getattr(self, name), len(self.times), name, width=len(self.joint_names))
         return self
 
 
