@@ -19,11 +19,6 @@ V1 = Path(__file__).resolve().parents[1] / "data" / "schema_v1"
 MODEL_FILE = V1 / "store" / "models" / "reaching" / "v000001.json"
 
 
-#: Messages version 1 did not have.
-NEW_MESSAGES_IN_2 = {"JointTrajectory"}
-V1_MESSAGES = sorted(set(ALL_MESSAGES) - NEW_MESSAGES_IN_2)
-
-
 def v1_payloads() -> dict[str, bytes]:
     files = {p.stem: p.read_bytes() for p in (V1 / "messages").glob("*.json")}
     files["SkillModel"] = MODEL_FILE.read_bytes()  # the store's model file is the message's payload
@@ -31,7 +26,7 @@ def v1_payloads() -> dict[str, bytes]:
 
 
 #: Messages version 2 added: version 1 had none of them to write.
-MESSAGES_NEW_IN_2 = {"SkillIndex", "SkillSummary"}
+MESSAGES_NEW_IN_2 = {"SkillIndex", "SkillSummary", "JointTrajectory"}
 V1_MESSAGES = sorted(set(ALL_MESSAGES) - MESSAGES_NEW_IN_2)
 
 
