@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import re
 import subprocess
 import sys
@@ -42,20 +43,28 @@ def test_the_readme_is_a_front_door_of_at_most_10_kb():
     assert size <= README_MAX_BYTES, f"README.md is {size} bytes; move depth into docs/ (limit {README_MAX_BYTES})"
 
 
-def test_every_key_expression_is_in_the_protocol_doc():
+#: Members of Keys that are not key expressions of their own: the prefix, subscription patterns, parsers.
+NOT_KEYS = {"root", "all_demos", "everything", "relative", "chunks"}
+
+
+def key_expressions() -> list[str]:
+    """Every key expression Keys builds, with ``<parameter>`` placeholders (``<cell>`` for the cell id)."""
     keys = Keys("<cell>")
-    expressions = [
-        keys.demo("<skill>", "<demo_id>"),
-        keys.demos("<skill>"),
-        keys.demo_ingest("<skill>", "<demo_id>"),
-        keys.model("<skill>"),
-        keys.model_ingest("<skill>"),
-        keys.train,
-        keys.recovery,
-        keys.anomaly("<robot>"),
-        keys.skills,
-        keys.alive("<service>"),
-    ]
+    expressions = []
+    for name, member in vars(Keys).items():
+        if name.startswith("_") or name.startswith("parse_") or name in NOT_KEYS:
+            continue
+        if isinstance(member, property):
+            expressions.append(getattr(keys, name))
+        elif inspect.isfunction(member):
+            parameters = list(inspect.signature(member).parameters)[1:]
+            expressions.append(member(keys, *(f"<{p}>" for p in parameters)))
+    return expressions
+
+
+def test_every_key_expression_is_in_the_protocol_doc():
+    expressions = key_expressions()
+    assert "robocell/<cell>/recovery/plan" in expressions and "robocell/<cell>/demos/<skill>/<demo_id>" in expressions
     text = PROTOCOL.read_text()
     for expression in expressions:
         assert f"`{expression}`" in text, f"docs/protocol.md does not list the key expression {expression}"
@@ -124,3 +133,11 @@ def test_the_plain_zenoh_example_gets_a_path_from_a_real_stack(tmp_path):
     assert start == pytest.approx(expected.mean[0], abs=1e-3) and end == pytest.approx(expected.mean[-1], abs=1e-3)
     assert refused.returncode == 1
     assert '"code":"not_found"' in refused.stderr and '"field":"skill"' in refused.stderr, refused.stderr
+
+
+def test_every_message_is_in_the_protocol_doc():
+    text = PROTOCOL.read_text()
+    names = sorted(path.stem for path in (ROOT / "schemas" / "json").glob("*.json"))
+    assert "RecoveryRequest" in names
+    missing = [name for name in names if f"`{name}`" not in text]
+    assert not missing, f"docs/protocol.md Messages table lacks {missing}"

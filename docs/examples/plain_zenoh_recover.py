@@ -23,7 +23,7 @@ config.insert_json5("scouting/multicast/enabled", "false")
 # A RecoveryRequest (schemas/json/RecoveryRequest.json): times in seconds on the skill's aligned time
 # axis, positions in metres; a via-point without "covariance" gets 1e-6 m^2 on the diagonal.
 request = {
-    "schema_version": 1,
+    "schema_version": 2,
     "skill": skill,
     "via_points": [{"t": 2.0, "position": [0.62, 0.05, 0.25]}],
     "n_points": 50,
