@@ -1,14 +1,15 @@
-# Every target creates .venv when missing and installs the project into it first.
-# Python 3.10-3.12; the PyBullet cell (extra "sim") installs on 3.10 and 3.11 only.
+# Every target creates the virtual environment $(VENV) (default .venv) when missing and installs the project
+# into it first. Python 3.10-3.12; the PyBullet cell (extra "sim") installs on 3.10 and 3.11 only, elsewhere its
+# tests are skipped. Another interpreter beside the default one: make test PYTHON=python3.12 VENV=.venv312
 PYTHON ?= python3.11
-VENV := .venv
+VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: demo test install clean bench
 
 $(BIN)/python:
-	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) (Python 3.11) on PATH, or run make PYTHON=/path/to/python3.11"; exit 1; }
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (Python 3.10-3.12), or run make PYTHON=/path/to/python3.11"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 

@@ -3,3 +3,21 @@ detection and recovery. Kept light: importing the package does not load pybullet
 
 #: Where recovery via-points come from: a corrective demonstration (as in the paper) or the obstacle's geometry.
 VIA_SOURCES = ("corrective", "geometry")
+
+#: What to do when pybullet is missing (it ships wheels for CPython 3.10 and 3.11 only).
+SIM_EXTRA_HINT = "install robocell[sim] (Python 3.10/3.11): pip install 'robocell[sim]'"
+
+
+def require_pybullet():
+    """The pybullet module, or a RobocellError saying how to install it (field ``extra``, value ``sim``)."""
+    try:
+        import pybullet
+    except ImportError as exc:
+        from robocell.lfd.errors import RobocellError
+
+        raise RobocellError(
+            f"the PyBullet cell needs pybullet, which is not installed ({exc}); {SIM_EXTRA_HINT}",
+            field="extra",
+            value="sim",
+        ) from None
+    return pybullet

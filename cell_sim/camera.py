@@ -217,8 +217,9 @@ def render(client: int, camera: Camera, noise: SensorNoise | None, rng: np.rando
     """Render ``camera`` in the PyBullet world ``client`` (the CPU TINY renderer: works in DIRECT mode)."""
     import time
 
-    import pybullet as pb
+    from robocell.cell_sim import require_pybullet
 
+    pb = require_pybullet()
     started = time.perf_counter()
     view = pb.computeViewMatrix(list(camera.position), list(camera.target), list(camera.up))
     projection = pb.computeProjectionMatrixFOV(camera.fov_deg, camera.width / camera.height, camera.near, camera.far)

@@ -12,9 +12,11 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
 
+from robocell.cell_sim import require_pybullet
 from robocell.cell_sim.scenario import Obstacle, Scenario
+
+pb = require_pybullet()  # a clear error naming the sim extra when it is missing
 
 ASSET_DIR = Path(__file__).resolve().parent / "assets" / "kinova_gen3_lite"
 ROBOT_URDF = ASSET_DIR / "gen3_lite_gen3_lite_2f.urdf"

@@ -7,6 +7,7 @@ for the Zenoh ones).
 from __future__ import annotations
 
 import contextlib
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,18 @@ from robocell.services.importer import demonstrations_from_path
 from robocell.services.launcher import start_stack
 from robocell.services.zenoh_session import open_session, zenoh_config
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser as a package (test extra)
+    import tomli as tomllib
+
 RAIL_SKILL = "reaching"
+REPO = Path(__file__).resolve().parents[1]
+
+
+def pyproject() -> dict:
+    """The repository's pyproject.toml, parsed."""
+    return tomllib.loads((REPO / "pyproject.toml").read_text())
 
 
 def rail_demonstrations(skill: str = RAIL_SKILL, limit: int = 5, orientations: bool = False) -> list[Demonstration]:
@@ -71,3 +83,24 @@ def synthetic_demonstration(index: int, skill: str = "pick", n: int = 40) -> Dem
     positions = np.stack([0.4 * s, 0.1 * np.sin(np.pi * s) * (1 + 0.1 * index), 0.2 + 0.05 * s], axis=1)
     positions += rng.normal(0.0, 1e-3, positions.shape)
     return Demonstration(skill=skill, demo_id=f"d{index:04d}", times=t, positions=positions, source="test")
+
+
+def reference_gmr_mean(gmm, times) -> np.ndarray:
+    """GMR mean (N, D) written out per time and component, independent of lfd.gmm's vectorised code:
+    h_k(t) = pi_k N(t; mu_k^t, S_k^tt) / sum_j (...), m_k(t) = mu_k^y + S_k^yt (S_k^tt)^-1 (t - mu_k^t)."""
+    from scipy.stats import norm
+
+    out = []
+    for t in np.asarray(times, float).reshape(-1):
+        weights = np.array(
+            [
+                pi * norm.pdf(t, mu[0], np.sqrt(cov[0, 0]))
+                for pi, mu, cov in zip(gmm.weights, gmm.means, gmm.covariances)
+            ]
+        )
+        means = [
+            mu[1:] + np.linalg.solve(cov[:1, :1], cov[:1, 1:]).ravel() * (t - mu[0])
+            for mu, cov in zip(gmm.means, gmm.covariances)
+        ]
+        out.append(sum(w * m for w, m in zip(weights / weights.sum(), means)))
+    return np.array(out)

@@ -6,22 +6,16 @@ from __future__ import annotations
 
 import ast
 import functools
-import sys
 from pathlib import Path
 
-import pytest
+from tests.helpers import REPO, pyproject
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    tomllib = pytest.importorskip("tomli", reason="reading pyproject.toml on Python 3.10 needs tomli")
-
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = REPO
 
 
 def module_files() -> dict[str, Path]:
     """Module name -> source file of every robocell module, from pyproject's package-dir mapping."""
-    package_dirs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    package_dirs = pyproject()["tool"]["setuptools"]["package-dir"]
     modules = {}
     for package, folder in package_dirs.items():
         for path in sorted((ROOT / folder).rglob("*.py")):
