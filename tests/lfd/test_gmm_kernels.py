@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from robocell.lfd.errors import DegenerateGMMError, InputError
 from robocell.lfd.gmm import GMM, checked_gmm, fit_gmm, gmm_log_likelihood, gmr, gmr_mean, sample_gmm
 from robocell.lfd.kernels import kernel, kernel_and_derivative, matern_bessel
+from tests.helpers import reference_gmr_mean
 
 
 def random_spd(rng, n, scale=1.0):
@@ -30,6 +31,17 @@ def test_gmr_of_one_gaussian_is_gaussian_conditioning():
         np.testing.assert_allclose(result.mean[i], expected_mean, atol=1e-12)
         np.testing.assert_allclose(result.covariance[i], expected_cov, atol=1e-12)
     np.testing.assert_allclose(gmr_mean(gmm, t), result.mean)
+
+
+def test_gmr_mean_of_a_mixture_matches_the_written_out_sum():
+    rng = np.random.default_rng(5)
+    means = np.column_stack([[0.5, 2.0, 3.5], rng.standard_normal((3, 2))])
+    gmm = checked_gmm([0.2, 0.5, 0.3], means, [random_spd(rng, 3, 0.3) for _ in range(3)])
+    t = np.linspace(-0.5, 4.5, 23)
+    expected = reference_gmr_mean(gmm, t)
+    assert np.ptp(expected, axis=0).min() > 0.1  # the components' means differ: a wrong mix would show
+    np.testing.assert_allclose(gmr_mean(gmm, t), expected, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(gmr(gmm, t).mean, expected, rtol=1e-10, atol=1e-12)
 
 
 def test_gmr_total_covariance_matches_mixture_moments_by_sampling():

@@ -25,6 +25,7 @@ from robocell.lfd.mpgpr import (
     tracking_covariances,
 )
 from robocell.lfd.skill import METHODS, Skill, learn_skill, plan
+from tests.helpers import reference_gmr_mean
 
 
 def random_prior(seed, k=3, d=2, duration=5.0, kernels="matern52"):
@@ -248,4 +249,7 @@ def test_skill_round_trips_through_json_and_plans_every_method(pressing_skill):
 def test_mpgpr_plan_without_via_points_is_gmr_mean(pressing_skill):
     skill, _ = pressing_skill
     grid = skill.grid()
-    np.testing.assert_allclose(plan(skill, "mpgpr", grid).mean, plan(skill, "gmr", grid).mean, atol=1e-12)
+    # Against a GMR mean written out per time and component (not lfd.gmm's code that both plans share).
+    expected = reference_gmr_mean(skill.prior.gmm, grid)
+    np.testing.assert_allclose(plan(skill, "mpgpr", grid).mean, expected, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(plan(skill, "gmr", grid).mean, expected, rtol=1e-9, atol=1e-12)

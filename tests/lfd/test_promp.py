@@ -124,7 +124,12 @@ def test_regularised_conditioning_stays_finite_far_outside_the_demos():
     posterior = condition_promp(model, via_times, via_positions)
     mean, cov = predict_promp(posterior, times)
     assert np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))
-    assert np.max(np.abs(mean)) < 100.0
+    # A compromise between the demos and the via-points: it moves towards them (every coordinate at every
+    # via-point), never past them, and nowhere further from the prior mean than the 1 m they ask for.
+    prior_mean = predict_promp(model, times)[0]
+    moved = predict_promp(posterior, via_times)[0] - predict_promp(model, via_times)[0]
+    assert np.all(moved > 0.05) and np.all(moved <= 1.0)
+    assert np.max(np.abs(mean - prior_mean)) <= 1.0
 
 
 def test_fit_recovers_a_known_weight_distribution():
