@@ -64,7 +64,7 @@ class Execution:
 
 
 def interpolate_path(times: np.ndarray, positions: np.ndarray, query: float) -> np.ndarray:
-    """Linear interpolation of a path (N,), (N, 3) at one time; clamps outside the range."""
+    """Linear interpolation of a path (N,), (N, C) (positions or joints) at one time; clamps outside the range."""
     return np.array([np.interp(query, times, positions[:, d]) for d in range(positions.shape[1])])
 
 
@@ -134,11 +134,15 @@ def track_path(
     *,
     detect: bool = True,
     tracking_threshold: float = TRACKING_THRESHOLD,
+    joint_targets: np.ndarray | None = None,
 ) -> Execution:
     """Follow ``positions`` (N, 3) at ``times`` (N,) (skill time, s) with the tool; see module doc.
 
     With ``detect`` the arm stops at the first obstacle contact or tracking error above the threshold and
     the result has status "anomaly"; otherwise the path runs to its end and contacts are only counted.
+    ``joint_targets`` (N, 6) rad, e.g. a recovery answer's JointTrajectory at its own ``times``: the arm
+    is commanded those joints (interpolated) instead of the cell's own IK of ``positions``, which remain
+    the tool targets the tracking error is measured against.
     """
     times = np.asarray(times, float)
     positions = np.asarray(positions, float)
@@ -150,7 +154,10 @@ def track_path(
         t = times[0] + k * cell.dt
         target = interpolate_path(times, positions, t)
         if k % CONTROL_EVERY == 0:
-            joints, _ = cell.solve_ik(target, joints, iterations=15)
+            if joint_targets is None:
+                joints, _ = cell.solve_ik(target, joints, iterations=15)
+            else:
+                joints = interpolate_path(times, joint_targets, t)
             cell.command_joints(joints)
         cell.step()
         actual = cell.tool_position()
