@@ -1,8 +1,12 @@
 """cell_sim: the PyBullet bin-picking cell (Kinova Gen3 lite), its scripted demonstrator, collision anomaly
 detection and recovery. Kept light: importing the package does not load pybullet."""
 
-#: Where recovery via-points come from: a corrective demonstration (as in the paper) or the obstacle's geometry.
-VIA_SOURCES = ("corrective", "geometry")
+#: Where recovery via-points come from: a corrective demonstration (as in the paper), the obstacles the
+#: cameras estimate (perception), or the scenario's true obstacles (geometry: an oracle, for comparison).
+VIA_SOURCES = ("corrective", "geometry", "perception")
+#: How the cell notices the obstacle: by touching it (as in the paper), or by seeing that the path's swept
+#: volume meets it, before and while the path runs (precontact).
+DETECT_MODES = ("contact", "precontact")
 
 #: What to do when pybullet is missing (it ships wheels for CPython 3.10 and 3.11 only).
 SIM_EXTRA_HINT = "install robocell[sim] (Python 3.10/3.11): pip install 'robocell[sim]'"

@@ -30,6 +30,8 @@ FINGER_OPEN = (0.0, 0.0, 0.0, 0.0)
 FINGER_CLOSED = (0.55, -0.3, 0.55, -0.3)
 ARM_EFFORT = (10.0, 14.0, 10.0, 7.0, 7.0, 7.0)  # N m, from the URDF
 ARM_VELOCITY = (1.6, 1.6, 1.6, 1.6, 1.6, 3.2)  # rad/s, from the URDF
+# rad/s^2: the URDF gives none; a moderate figure the position controller follows without lagging.
+ARM_ACCELERATION = (4.0, 4.0, 4.0, 4.0, 4.0, 8.0)
 HOME_JOINTS = (-0.66, -1.0, 0.9, 1.5708, 1.25, -0.95)  # tool down above the picking area
 OBJECT_HALF = 0.02  # objects are 4 cm cubes
 OBJECT_MASS = 0.05

@@ -2,19 +2,23 @@
 
 The executor turns a Cartesian path (skill time, positions) into joint targets by IK at the control rate
 and stops the arm (holds the measured joints) the moment the arm or its load touches the obstacle or the
-tool lags its target by more than the tracking threshold. Before moving it checks the whole path: inside
-the workspace, reachable by IK within the joint limits, and within the joint velocity limits; a path that
-fails stays unexecuted and the result says why.
+tool lags its target by more than the tracking threshold, or when a monitor (the pre-contact check of what
+the cameras see) says so. Before moving it checks the whole path: inside the workspace and reachable by IK
+within the joint limits; a path faster than the joints can follow is slowed down to their velocity and
+acceleration limits (lfd.timescaling, toppra) where it needs to be, and keeps its timing elsewhere. A path
+that fails stays unexecuted and the result says why.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from robocell.cell_sim.cell import ARM_VELOCITY, IK_POSITION_TOL, PEDESTAL_HEIGHT, Cell
+from robocell.cell_sim.cell import ARM_ACCELERATION, ARM_VELOCITY, IK_POSITION_TOL, PEDESTAL_HEIGHT, Cell
+from robocell.lfd.errors import RobocellError
 
 CONTROL_EVERY = 4  # physics steps per IK update (240 Hz physics, 60 Hz IK)
 TRACKING_THRESHOLD = 0.03  # m; a larger lag of the tool behind its target is an anomaly
@@ -28,7 +32,8 @@ CHECK_SAMPLES = 60  # path points checked by IK before execution
 @dataclass
 class Fault:
     """Why a path was refused. code: outside_workspace | unreachable | joint_velocity_limit |
-    unreachable_via_point | recovery_timeout | recovery_error."""
+    unreachable_via_point | no_way_past | unseen_region | path_meets_seen_obstacle | perception_failed |
+    recovery_timeout | recovery_error."""
 
     code: str
     message: str
@@ -57,6 +62,7 @@ class Execution:
     stop_position: np.ndarray | None = None
     reason: str = ""
     fault: Fault | None = None
+    detected_by: str | None = None  # what stopped the arm: contact | tracking | precontact
 
     @property
     def collided(self) -> bool:
@@ -71,15 +77,50 @@ def interpolate_path(times: np.ndarray, positions: np.ndarray, query: float) -> 
 def path_fault(cell: Cell, times: np.ndarray, positions: np.ndarray) -> Fault | None:
     """Refuse a path that leaves the workspace, that IK cannot reach within the joint limits, or that
     needs faster joints than the arm has. Returns None when the path is fine."""
+    fault, samples = _check_reach(cell, times, positions)
+    return fault if fault is not None else _speed_fault(np.asarray(times, float), positions, *samples)
+
+
+def fit_to_joint_limits(cell: Cell, times: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, Fault | None]:
+    """The path's times (N,), s, slowed down where its joints would exceed their velocity or acceleration
+    limits, and the Fault that refuses it (None: executable).
+
+    The workspace and reach checks of path_fault come first. The IK joints of the checked samples are
+    time-scaled by lfd.timescaling.time_scale (toppra, rest to rest); each segment between samples takes the
+    longer of its planned and its time-scaled duration, so the path keeps its taught timing where the joints
+    can follow it. Positions are unchanged: only the clock of the path stretches.
+    """
+    times = np.asarray(times, float)
+    fault, samples = _check_reach(cell, times, positions)
+    if fault is not None:
+        return times, fault
+    indices, joints = samples
+    if _speed_fault(times, positions, indices, joints) is None:
+        return times, None
+    from robocell.lfd.timescaling import time_scale
+
+    try:
+        scaled = time_scale(joints, ARM_VELOCITY, ARM_ACCELERATION)
+    except RobocellError as exc:
+        return times, Fault("joint_velocity_limit", f"the path is too fast for the joints and cannot be slowed: {exc}")
+    sample_times = times[indices]
+    durations = np.maximum(np.diff(sample_times), np.diff(scaled.times))
+    stretched = np.concatenate([[sample_times[0]], sample_times[0] + np.cumsum(durations)])
+    new_times = np.interp(times, sample_times, stretched)
+    return new_times, _speed_fault(new_times, positions, indices, joints, slack=1.05)
+
+
+def _check_reach(cell: Cell, times, positions) -> tuple[Fault | None, tuple[np.ndarray, np.ndarray] | None]:
+    """Workspace and IK checks of a path: (the Fault, None) or (None, (sample indices (S,), joints (S, 6)))."""
     times = np.asarray(times, float)
     positions = np.asarray(positions, float)
     if positions.ndim != 2 or positions.shape[1] != 3 or len(times) != len(positions) or len(times) < 2:
         return Fault(
             "unreachable",
             f"a path needs (N,) times and (N, 3) positions with N >= 2, got {times.shape} and {positions.shape}",
-        )
+        ), None
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(positions))):
-        return Fault("outside_workspace", "the path holds NaN or infinite values")
+        return Fault("outside_workspace", "the path holds NaN or infinite values"), None
     radius = np.hypot(positions[:, 0], positions[:, 1])
     outside = (
         (radius < WORKSPACE_RADIUS[0])
@@ -96,10 +137,10 @@ def path_fault(cell: Cell, times: np.ndarray, positions: np.ndarray) -> Fault | 
             f"{WORKSPACE_Z[1]} m)",
             float(times[i]),
             positions[i].tolist(),
-        )
+        ), None
     indices = np.unique(np.linspace(0, len(times) - 1, min(CHECK_SAMPLES, len(times))).round().astype(int))
     joints = cell.joints()
-    previous = None
+    solved = []
     for i in indices:
         joints, residual = cell.solve_ik(positions[i], joints)
         if residual > IK_POSITION_TOL:
@@ -109,22 +150,27 @@ def path_fault(cell: Cell, times: np.ndarray, positions: np.ndarray) -> Fault | 
                 f"the arm's reach within its joint limits (IK residual {residual * 1000:.1f} mm)",
                 float(times[i]),
                 positions[i].tolist(),
-            )
-        if previous is not None:
-            t_prev, q_prev = previous
-            speed = np.abs(joints - q_prev) / max(times[i] - t_prev, 1e-9)
-            too_fast = speed > np.asarray(ARM_VELOCITY)
-            if np.any(too_fast):
-                j = int(np.argmax(too_fast))
-                return Fault(
-                    "joint_velocity_limit",
-                    f"joint_{j + 1} would need {speed[j]:.2f} rad/s near t={times[i]:.2f} s, above "
-                    f"its limit {ARM_VELOCITY[j]} rad/s",
-                    float(times[i]),
-                    positions[i].tolist(),
-                )
-        previous = (times[i], joints)
-    return None
+            ), None
+        solved.append(joints)
+    return None, (indices, np.array(solved))
+
+
+def _speed_fault(times, positions, indices, joints, slack: float = 1.0) -> Fault | None:
+    """The first sample pair whose joints move faster than their limits (times ``slack``), as a Fault."""
+    dt = np.maximum(np.diff(times[indices]), 1e-9)
+    speed = np.abs(np.diff(joints, axis=0)) / dt[:, None]
+    too_fast = speed > slack * np.asarray(ARM_VELOCITY)
+    if not np.any(too_fast):
+        return None
+    k, j = np.argwhere(too_fast)[0]
+    i = indices[k + 1]
+    return Fault(
+        "joint_velocity_limit",
+        f"joint_{j + 1} would need {speed[k, j]:.2f} rad/s near t={times[i]:.2f} s, above its limit "
+        f"{ARM_VELOCITY[j]} rad/s",
+        float(times[i]),
+        np.asarray(positions[i], float).tolist(),
+    )
 
 
 def track_path(
@@ -135,6 +181,7 @@ def track_path(
     detect: bool = True,
     tracking_threshold: float = TRACKING_THRESHOLD,
     joint_targets: np.ndarray | None = None,
+    monitor: Callable[[float], str | None] | None = None,
 ) -> Execution:
     """Follow ``positions`` (N, 3) at ``times`` (N,) (skill time, s) with the tool; see module doc.
 
@@ -143,6 +190,8 @@ def track_path(
     ``joint_targets`` (N, 6) rad, e.g. a recovery answer's JointTrajectory at its own ``times``: the arm
     is commanded those joints (interpolated) instead of the cell's own IK of ``positions``, which remain
     the tool targets the tracking error is measured against.
+    ``monitor(t)``, called before every control update, returns a reason to stop before touching anything
+    (detected_by "precontact") or None.
     """
     times = np.asarray(times, float)
     positions = np.asarray(positions, float)
@@ -153,6 +202,17 @@ def track_path(
     for k in range(steps + 1):
         t = times[0] + k * cell.dt
         target = interpolate_path(times, positions, t)
+        warning = monitor(t) if monitor is not None and k % CONTROL_EVERY == 0 else None
+        if warning is not None:
+            cell.hold()
+            result.status, result.stop_time, result.stop_position = "anomaly", t, cell.tool_position()
+            result.reason, result.detected_by = warning, "precontact"
+            rec_t.append(t)
+            rec_cmd.append(target)
+            rec_act.append(result.stop_position)
+            rec_links.append(cell.link_poses())
+            cell.step(int(0.25 / cell.dt))
+            break
         if k % CONTROL_EVERY == 0:
             if joint_targets is None:
                 joints, _ = cell.solve_ik(target, joints, iterations=15)
@@ -187,6 +247,7 @@ def track_path(
                 if contacts
                 else f"tracking error {error * 1000:.0f} mm above {tracking_threshold * 1000:.0f} mm"
             )
+            result.detected_by = "contact" if contacts else "tracking"
             cell.step(int(0.25 / cell.dt))  # let the stopped arm settle
             break
     result.times = np.array(rec_t)
@@ -195,3 +256,15 @@ def track_path(
     result.link_poses = np.array(rec_links)
     result.link_names = cell.link_names
     return result
+
+
+def in_skill_time(execution: Execution, run_times: np.ndarray, skill_times: np.ndarray) -> Execution:
+    """``execution`` (run on the clock ``run_times``) with its times mapped back to ``skill_times``."""
+    if np.array_equal(run_times, skill_times):
+        return execution
+    execution.times = np.interp(execution.times, run_times, skill_times)
+    if execution.stop_time is not None:
+        execution.stop_time = float(np.interp(execution.stop_time, run_times, skill_times))
+    for contact in execution.contacts:
+        contact["time"] = round(float(np.interp(contact["time"], run_times, skill_times)), 4)
+    return execution

@@ -26,6 +26,9 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from robocell.cell_sim.camera import Camera, Frame, SensorNoise, depth_to_world, world_to_pixels
 from robocell.cell_sim.scenario import Obstacle
@@ -184,8 +187,6 @@ def unexpected_points(frame: Frame, expected: np.ndarray, masked_bodies, noise: 
 def cluster_footprint(points: np.ndarray, grid: float = GRID) -> np.ndarray:
     """Cluster label (M,) of each point (M, 3) by 8-connected cells of a ``grid`` m footprint grid (one
     closing step bridges dropout holes); labels count from 1."""
-    from scipy import ndimage
-
     if len(points) == 0:
         return np.zeros(0, int)
     cells = np.floor(points[:, :2] / grid).astype(int)
@@ -206,8 +207,6 @@ def fit_box(points: np.ndarray, ground_pixel: float = 0.0) -> Obstacle | None:
     pixel samples on the object, m): half of it per side. Height: median of the top-face points. The size
     is (length >= width, height), yaw in (-pi/2, pi/2].
     """
-    from scipy.spatial import ConvexHull, QhullError
-
     xy = points[:, :2]
     top = np.percentile(points[:, 2], 100 - TRIM)
     height = float(np.median(points[points[:, 2] >= top - TOP_BAND, 2]))
@@ -258,8 +257,6 @@ def estimate_errors(estimates: list[Obstacle], truths: list[Obstacle], max_match
     Returns {"matched": [per truth: {"centre_mm", "length_mm", "width_mm", "height_mm", "yaw_deg"} or None],
     "missed": truths without an estimate, "spurious": estimates without a truth}. Errors are absolute.
     """
-    from scipy.optimize import linear_sum_assignment
-
     matched: list[dict | None] = [None] * len(truths)
     if estimates and truths:
         cost = np.array([[np.hypot(*np.subtract(e.position, t.position)) for e in estimates] for t in truths])
@@ -309,8 +306,6 @@ def swept_conflict(
     """
     if len(points) == 0 or len(positions) == 0:
         return None
-    from scipy.spatial import cKDTree
-
     tree = cKDTree(points[:, :2])
     for i, near in enumerate(tree.query_ball_point(positions[:, :2], radius)):
         if near and np.any(points[near, 2] > positions[i, 2] - drop):
@@ -331,8 +326,6 @@ def _ground_pixel(points: np.ndarray, frames: list[Frame]) -> float:
 
 
 def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
-    from scipy import ndimage
-
     return ndimage.binary_dilation(mask, structure=np.ones((2 * radius + 1, 2 * radius + 1)))
 
 

@@ -1,11 +1,12 @@
 """Recovering from a collision: safe via-points, asking a planner for a path, executing it.
 
 Via-points come either (a) from a corrective demonstration over the obstacle, as in the paper, or (b) from
-the obstacle's geometry and the contact point with a clearance margin. The planner is any callable that
-turns via-points into a path; cell_sim.story.link_planner makes one of a Link (the services in this process
-or over Zenoh). Whatever goes wrong
-(unreachable via-points, no answer, a path out of the workspace or joint limits, a second contact), the
-arm holds still and the outcome says why.
+an obstacle model (the boxes the cameras estimated, or the scenario's true boxes as an oracle) and the
+contact point with a clearance margin: over the obstacles when the arm reaches that high, else around
+their footprint. The planner is any callable that turns via-points into a path; cell_sim.story.link_planner makes one of
+a Link (the services in this process or over Zenoh). A path faster than the joints is slowed to their limits. Whatever goes wrong
+(no way past, unreachable via-points, no answer, a path out of the workspace, into what the cameras do not
+see or through what they see, a second contact), the arm holds still and the outcome says why.
 """
 
 from __future__ import annotations
@@ -17,9 +18,18 @@ from typing import Protocol
 
 import numpy as np
 
-from robocell.cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, Cell
+from robocell.cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, Cell, smoothstep
 from robocell.cell_sim.demonstrator import RecordedDemo, corrective_path
-from robocell.cell_sim.executor import Execution, Fault, interpolate_path, path_fault, track_path
+from robocell.cell_sim.executor import (
+    WORKSPACE_RADIUS,
+    WORKSPACE_Z,
+    Execution,
+    Fault,
+    fit_to_joint_limits,
+    in_skill_time,
+    interpolate_path,
+    track_path,
+)
 from robocell.cell_sim.scenario import Obstacle
 from robocell.lfd.errors import RobocellError
 from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
@@ -33,6 +43,9 @@ RETREAT_LEAD = RAMP + 0.6  # s of skill time before the obstacle window the arm 
 OVER_OBSTACLE_POINTS = 5  # via-points across the obstacle
 RAMP_POINTS = 2  # via-points on the climb, so the climb is spread over RAMP (joint speed)
 QUERY_POINTS = 100
+TOOL_RADIUS = 0.05  # m, horizontal reach of the gripper and its load about the tool (swept-volume checks)
+AROUND_STEP = 0.005  # m, resolution of the sideways shift that clears the footprints
+AROUND_MAX = 0.45  # m, largest sideways shift tried
 
 
 @dataclass
@@ -106,21 +119,30 @@ class Recovery:
     execution: Execution | None = None
     placed: bool = False
     timings: dict = field(default_factory=dict)
+    planned_duration_s: float | None = None  # the recovered path's duration as planned, s
+    stretched_duration_s: float | None = None  # ... after slowing it to the joint limits, s
+    route: str | None = None  # how the via-points pass the obstacles: over | around_inside | around_outside
 
 
-def safe_height(obstacle: Obstacle, contact_z: float | None = None, margin: float = CLEARANCE_MARGIN) -> float:
-    """Tool height that keeps the held load ``margin`` m above the obstacle top (or above the highest
-    contact point, if that was higher), m."""
-    top = obstacle.height if contact_z is None else max(obstacle.height, contact_z)
-    return top + LOAD_DROP + margin
+def _as_list(obstacles) -> list[Obstacle]:
+    if obstacles is None:
+        return []
+    return [obstacles] if isinstance(obstacles, Obstacle) else list(obstacles)
 
 
-def obstacle_window(
-    times: np.ndarray, path: np.ndarray, obstacle: Obstacle, xy_margin: float = XY_MARGIN
-) -> tuple[float, float] | None:
-    """First and last time (s) at which the path's (N, 3) horizontal position lies over the obstacle
-    footprint grown by ``xy_margin``; None when it never does."""
-    inside = obstacle.contains_xy(path[:, :2], xy_margin)
+def safe_height(obstacles, contact_z: float | None = None, margin: float = CLEARANCE_MARGIN) -> float:
+    """Tool height that keeps the held load ``margin`` m above the tallest of ``obstacles`` (one Obstacle or
+    several; or above the highest contact point, if that was higher), m."""
+    heights = [o.height for o in _as_list(obstacles)] + ([contact_z] if contact_z is not None else [])
+    return max(heights, default=0.0) + LOAD_DROP + margin
+
+
+def obstacle_window(times: np.ndarray, path: np.ndarray, obstacles, xy_margin: float = XY_MARGIN):
+    """First and last time (s) at which the path's (N, 3) horizontal position lies over the footprint of any
+    of ``obstacles`` (one Obstacle or several) grown by ``xy_margin``; None when it never does."""
+    inside = np.zeros(len(path), bool)
+    for obstacle in _as_list(obstacles):
+        inside |= obstacle.contains_xy(path[:, :2], xy_margin)
     if not np.any(inside):
         return None
     idx = np.flatnonzero(inside)
@@ -141,17 +163,93 @@ def via_times_over(window: tuple[float, float]) -> np.ndarray:
 def geometric_via_points(
     times: np.ndarray,
     mean: np.ndarray,
-    obstacle: Obstacle,
+    obstacles,
     window,
     *,
     contact_z: float | None = None,
     margin: float = CLEARANCE_MARGIN,
+    source: str = "geometry",
 ) -> ViaPoints:
-    """(b) Via-points over the obstacle: the skill's path lifted smoothly (over RAMP s) to the safe height
-    and kept there while it crosses the grown footprint."""
+    """(b) Via-points over the obstacles: the skill's path lifted smoothly (over RAMP s) to the safe height
+    of the obstacles the path crosses and kept there while it crosses the grown footprints."""
+    crossed = [o for o in _as_list(obstacles) if obstacle_window(times, mean, o) is not None] or _as_list(obstacles)
     via_t = via_times_over(window)
-    lifted = corrective_path(times, mean, window, safe_height(obstacle, contact_z, margin), ramp=RAMP)
-    return ViaPoints(via_t, np.array([interpolate_path(times, lifted, t) for t in via_t]), "geometry")
+    lifted = corrective_path(times, mean, window, safe_height(crossed, contact_z, margin), ramp=RAMP)
+    return ViaPoints(via_t, np.array([interpolate_path(times, lifted, t) for t in via_t]), source)
+
+
+def around_via_points(
+    times: np.ndarray, mean: np.ndarray, obstacles, window, *, side: int, source: str = "geometry"
+) -> ViaPoints | None:
+    """Via-points beside the obstacles at the path's own height: across the window the path is shifted
+    radially (about the robot base; ``side`` -1 towards it, +1 away) by the smallest shift, ramped in and
+    out over RAMP s, that keeps the tool XY_MARGIN m outside every footprint. None when no shift up to
+    AROUND_MAX m does."""
+    obstacles = _as_list(obstacles)
+    up = smoothstep((times - (window[0] - RAMP)) / RAMP)
+    down = 1.0 - smoothstep((times - window[1]) / RAMP)
+    weight = np.minimum(up, down)[:, None]
+    radial = mean[:, :2] / np.maximum(np.linalg.norm(mean[:, :2], axis=1, keepdims=True), 1e-9)
+    for shift in np.arange(AROUND_STEP, AROUND_MAX + 1e-9, AROUND_STEP):
+        moved = mean.copy()
+        moved[:, :2] += side * shift * weight * radial
+        if not any(o.contains_xy(moved[:, :2], XY_MARGIN).any() for o in obstacles):
+            via_t = via_times_over(window)
+            return ViaPoints(via_t, np.array([interpolate_path(times, moved, t) for t in via_t]), source)
+    return None
+
+
+def plan_via_points(
+    cell: Cell,
+    times: np.ndarray,
+    mean: np.ndarray,
+    obstacles,
+    window,
+    *,
+    contact_z: float | None = None,
+    source: str = "geometry",
+) -> tuple[ViaPoints | None, str | Fault]:
+    """Via-points past ``obstacles``: over them when the arm reaches the safe height there, else around
+    them (towards the base first: the arm's links then stay clear of a tall obstacle), else none.
+
+    Returns (via-points, route "over" | "around_inside" | "around_outside") or (None, the Fault that says
+    why each way failed)."""
+    reasons = []
+    over = geometric_via_points(times, mean, obstacles, window, contact_z=contact_z, source=source)
+    fault = _via_fault(cell, over)
+    if fault is None:
+        return over, "over"
+    reasons.append(f"over: {fault.message}")
+    for side, route in ((-1, "around_inside"), (1, "around_outside")):
+        around = around_via_points(times, mean, obstacles, window, side=side, source=source)
+        if around is None:
+            reasons.append(f"{route}: no shift up to {AROUND_MAX} m clears the footprints")
+            continue
+        fault = _via_fault(cell, around)
+        if fault is None:
+            return around, route
+        reasons.append(f"{route}: {fault.message}")
+    return None, Fault("no_way_past", "no way past the obstacles: " + "; ".join(reasons), float(window[0]))
+
+
+def _via_fault(cell: Cell, via: ViaPoints) -> Fault | None:
+    """Via-points outside the workspace or out of reach, as a Fault."""
+    radius = np.hypot(via.positions[:, 0], via.positions[:, 1])
+    bad = (
+        (radius < WORKSPACE_RADIUS[0])
+        | (radius > WORKSPACE_RADIUS[1])
+        | (via.positions[:, 2] > WORKSPACE_Z[1])
+        | (via.positions[:, 2] < WORKSPACE_Z[0])
+    )
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        return Fault(
+            "unreachable_via_point",
+            f"via-point at t={via.times[i]:.2f} s, {np.round(via.positions[i], 3).tolist()} m, leaves the workspace",
+            float(via.times[i]),
+            via.positions[i].tolist(),
+        )
+    return unreachable_via_point(cell, via)
 
 
 def corrective_via_points(
@@ -204,15 +302,23 @@ def recover(
     nominal_times: np.ndarray,
     nominal_mean: np.ndarray,
     anomaly: Execution,
-    via_factory: Callable[[tuple[float, float], float | None], ViaPoints],
+    via_factory: Callable[[tuple[float, float], float | None], ViaPoints | tuple[ViaPoints | None, str | Fault]],
     duration: float,
+    *,
+    obstacles=None,
+    perception=None,
 ) -> Recovery:
     """Back off, get via-points, ask the planner, check and execute the path from the back-off point, drop
-    the object and check that it lies in the container. The arm holds still on any fault."""
-    obstacle = cell.scenario.obstacle
+    the object and check that it lies in the container. The arm holds still on any fault.
+
+    ``obstacles``: the obstacle model the window is computed from (the estimates of ``perception``, or the
+    scenario's boxes as an oracle; None: the scenario's). With ``perception`` the via-points and the path
+    must lie where a camera sees, and the path's swept volume must miss every point the cameras saw.
+    """
+    obstacles = cell.scenario.obstacles if obstacles is None else obstacles
     timings: dict[str, float] = {}
     contact_z = max((c["point"][2] for c in anomaly.contacts), default=None)
-    window = obstacle_window(nominal_times, nominal_mean, obstacle) if obstacle is not None else None
+    window = obstacle_window(nominal_times, nominal_mean, obstacles)
     if window is None:  # stopped by tracking error away from the obstacle: clear the stop point
         window = (anomaly.stop_time, anomaly.stop_time)
     window = (max(window[0], RAMP), window[1])  # leave room for the climb
@@ -224,8 +330,12 @@ def recover(
     outcome = Recovery(status="fault", retreat_time=t_back, retreat_position=cell.tool_position(), timings=timings)
 
     started = time.perf_counter()
-    over = via_factory(window, contact_z)
+    made = via_factory(window, contact_z)
     timings["via_points_s"] = time.perf_counter() - started
+    over, route = made if isinstance(made, tuple) else (made, "over")
+    if over is None:
+        return _stopped(cell, outcome, route)
+    outcome.route = route
     # The path must start where the arm now is: the back-off position is the first via-point.
     via = ViaPoints(
         np.concatenate([[t_back], over.times]),
@@ -234,7 +344,7 @@ def recover(
         over.corrective,
     )
     outcome.via = via
-    fault = unreachable_via_point(cell, via)
+    fault = unreachable_via_point(cell, via) or _perception_fault(perception, via.times, via.positions, "via-point")
     if fault is not None:
         return _stopped(cell, outcome, fault)
 
@@ -245,12 +355,17 @@ def recover(
         return _stopped(cell, outcome, path)
     timings["plan_s"] = time.perf_counter() - started
     outcome.path = path
-    fault = path_fault(cell, path.times, path.mean)
+    fault = _perception_fault(perception, path.times, path.mean, "path point")
+    if fault is not None:
+        return _stopped(cell, outcome, fault)
+    run_times, fault = fit_to_joint_limits(cell, path.times, path.mean)
+    outcome.planned_duration_s = float(path.times[-1] - path.times[0])
+    outcome.stretched_duration_s = float(run_times[-1] - run_times[0])
     if fault is not None:
         return _stopped(cell, outcome, fault)
 
     started = time.perf_counter()
-    execution = track_path(cell, path.times, path.mean)
+    execution = in_skill_time(track_path(cell, run_times, path.mean), run_times, path.times)
     timings["execute_s"] = time.perf_counter() - started
     outcome.execution = execution
     if execution.status == "anomaly":
@@ -263,6 +378,34 @@ def recover(
     outcome.status = "recovered" if outcome.placed else "not_placed"
     outcome.reason = "object in the container" if outcome.placed else "object missed the container"
     return outcome
+
+
+def _perception_fault(perception, times: np.ndarray, positions: np.ndarray, what: str) -> Fault | None:
+    """A point no camera sees, or a swept volume through what the cameras saw, as a Fault (None: fine)."""
+    if perception is None:
+        return None
+    from robocell.cell_sim.perception import swept_conflict, unseen_point
+
+    column = np.vstack([positions, positions - (0.0, 0.0, LOAD_DROP)])
+    unseen = unseen_point(perception, column)
+    if unseen is not None:
+        i = unseen % len(positions)
+        return Fault(
+            "unseen_region",
+            f"{what} at t={times[i]:.2f} s, {np.round(positions[i], 3).tolist()} m, lies where no camera sees",
+            float(times[i]),
+            np.asarray(positions[i], float).tolist(),
+        )
+    hit = swept_conflict(times, positions, perception.points, radius=TOOL_RADIUS, drop=LOAD_DROP)
+    if hit is not None:
+        return Fault(
+            "path_meets_seen_obstacle",
+            f"{what} at t={times[hit]:.2f} s, {np.round(positions[hit], 3).tolist()} m: the tool and its load "
+            "would sweep through points the cameras see",
+            float(times[hit]),
+            np.asarray(positions[hit], float).tolist(),
+        )
+    return None
 
 
 def _stopped(cell: Cell, outcome: Recovery, fault: Fault) -> Recovery:

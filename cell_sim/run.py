@@ -1,5 +1,6 @@
 """One pick-and-place run in a scenario: nominal execution of the learned skill, and recovery when the
-obstacle stops it. Transport-agnostic: the planner decides whether lfd runs in-process or over Zenoh."""
+obstacle stops it (by contact, or before contact when the cameras see the path's swept volume meet
+something). Transport-agnostic: the planner decides whether lfd runs in-process or over Zenoh."""
 
 from __future__ import annotations
 
@@ -7,21 +8,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robocell.cell_sim import VIA_SOURCES
+from robocell.cell_sim import DETECT_MODES, VIA_SOURCES
 from robocell.cell_sim.cell import GRASP_HANG, Cell
-from robocell.cell_sim.executor import Execution, Fault, path_fault, track_path
+from robocell.cell_sim.executor import Execution, Fault, fit_to_joint_limits, in_skill_time, track_path
 from robocell.cell_sim.recovery import (
+    LOAD_DROP,
     QUERY_POINTS,
     PlannedPath,
     Planner,
     Recovery,
     ask_planner,
     corrective_via_points,
-    geometric_via_points,
+    plan_via_points,
     recover,
 )
 from robocell.cell_sim.scenario import Scenario
 from robocell.lfd.errors import InputError
+
+PRECONTACT_RADIUS = 0.06  # m about the tool: what the cameras see closer than this stops the arm ...
+PRECONTACT_DROP = LOAD_DROP + 0.02  # ... from this far below the tool upwards ...
+PRECONTACT_LEAD = 0.3  # ... this much path time before it would get there, s
+LOOK_EVERY_S = 1.0  # s of path time between looks while the path runs (pre-contact mode)
 
 
 @dataclass
@@ -33,10 +40,36 @@ class Nominal:
     execution: Execution | None
     placed: bool = False
     fault: Fault | None = None
+    perception: object | None = None  # the look taken after the grasp (cell_sim.perception.Perception)
+    stretched_duration_s: float | None = None  # the path's duration once fitted to the joint limits, s
 
     @property
     def collided(self) -> bool:
         return self.execution is not None and self.execution.collided
+
+
+class Sensing:
+    """The cell's cameras: the background of the empty workspace learned once, looks taken on demand, every
+    look kept (for the report's timings)."""
+
+    def __init__(self, scenario: Scenario, rng: np.random.Generator):
+        from robocell.cell_sim.perception import learn_background
+
+        self.rng = rng
+        with Cell(scenario.without_obstacle()) as empty:  # the workspace before anything unexpected came
+            self.background = learn_background(empty, scenario.cameras, scenario.sensor, rng)
+        self.looks: list = []
+
+    def look(self, cell: Cell):
+        from robocell.cell_sim.perception import look
+
+        perception = look(cell, self.background, self.rng)
+        self.looks.append(perception)
+        return perception
+
+    @property
+    def frame_ms(self) -> list[float]:
+        return [p.frame_ms for p in self.looks]
 
 
 @dataclass
@@ -46,6 +79,8 @@ class RunResult:
     via_source: str
     nominal: Nominal
     recovery: Recovery | None
+    detect: str = "contact"
+    sensing: Sensing | None = None
 
 
 def pick(cell: Cell, index: int) -> np.ndarray:
@@ -60,43 +95,146 @@ def pick(cell: Cell, index: int) -> np.ndarray:
     return cell.tool_position()
 
 
-def nominal_run(cell: Cell, planner: Planner, method: str, duration: float) -> Nominal:
+def nominal_run(
+    cell: Cell,
+    planner: Planner,
+    method: str,
+    duration: float,
+    *,
+    detect: str = "contact",
+    sensing: Sensing | None = None,
+) -> Nominal:
     """Pick the scenario's object, carry it to the start of the learned mean path (the method's prior, no
-    via-points) and execute that path."""
+    via-points) and execute that path, slowed to the joint limits where it needs to be.
+
+    With ``sensing`` the cameras look once the object is held. With ``detect`` "precontact" (needs
+    ``sensing``) the arm does not start, or stops, PRECONTACT_LEAD s of path time before the tool and its
+    load would come within PRECONTACT_RADIUS of a point the cameras see or enter what no camera sees; it
+    looks again every LOOK_EVERY_S s while it moves. Execution times are skill times.
+    """
+    if detect not in DETECT_MODES:
+        raise InputError(
+            f"detect must be one of {', '.join(DETECT_MODES)}; got {detect!r}", field="detect", value=detect
+        )
+    if detect == "precontact" and sensing is None:
+        raise InputError("pre-contact detection needs the cameras (sensing)", field="detect", value=detect)
     start = pick(cell, cell.scenario.pick_index)
+    perception = None
+    if sensing is not None:
+        try:
+            perception = sensing.look(cell)
+        except InputError as exc:
+            cell.hold()
+            return Nominal(None, None, fault=Fault("perception_failed", str(exc)))
     query = np.linspace(0.0, duration, QUERY_POINTS)
     path = ask_planner(planner, method, query, np.zeros(0), np.zeros((0, 3)))
     if isinstance(path, Fault):
         cell.hold()
-        return Nominal(None, None, fault=path)
-    fault = path_fault(cell, path.times, path.mean)
+        return Nominal(None, None, fault=path, perception=perception)
+    run_times, fault = fit_to_joint_limits(cell, path.times, path.mean)
     if fault is not None:
         cell.hold()
-        return Nominal(path, None, fault=fault)
+        return Nominal(path, None, fault=fault, perception=perception)
     if np.linalg.norm(path.mean[0] - start) > 0.002:  # the object lies a little off the taught start
         cell.move_to(path.mean[0], seconds=0.5)
-    execution = track_path(cell, path.times, path.mean)
+    monitor = None
+    if detect == "precontact":
+        monitor = precontact_monitor(cell, sensing, run_times, path.mean, perception)
+    execution = in_skill_time(track_path(cell, run_times, path.mean, monitor=monitor), run_times, path.times)
     placed = False
     if execution.status == "completed":
         held = cell.held
         cell.release()
         cell.step(int(0.8 / cell.dt))
         placed = held is not None and cell.in_container(held)
-    return Nominal(path, execution, placed)
+    return Nominal(path, execution, placed, perception=perception, stretched_duration_s=float(run_times[-1]))
+
+
+def precontact_stop(perception, times: np.ndarray, positions: np.ndarray, after: float):
+    """(time to stop, reason) for the part of the path after ``after`` s, or None when it is clear: the
+    first sample whose swept column meets a seen point, or that no camera sees, minus PRECONTACT_LEAD."""
+    from robocell.cell_sim.perception import swept_conflict, unseen_point
+
+    rest = np.flatnonzero(times >= after)
+    if len(rest) == 0:
+        return None
+    t, p = times[rest], positions[rest]
+    hit = swept_conflict(t, p, perception.points, radius=PRECONTACT_RADIUS, drop=PRECONTACT_DROP)
+    unseen = unseen_point(perception, np.vstack([p, p - (0.0, 0.0, LOAD_DROP)]))
+    unseen = None if unseen is None else unseen % len(p)
+    found = [(i, what) for i, what in ((hit, "meet what the cameras see"), (unseen, "enter what no camera sees"))]
+    found = [(i, what) for i, what in found if i is not None]
+    if not found:
+        return None
+    i, what = min(found)
+    return (
+        max(float(t[i]) - PRECONTACT_LEAD, after),
+        f"pre-contact: at t={t[i]:.2f} s the tool and its load at {np.round(p[i], 3).tolist()} m would {what}",
+    )
+
+
+def precontact_monitor(cell: Cell, sensing: Sensing, times: np.ndarray, positions: np.ndarray, first):
+    """A track_path monitor: stop before the path meets what the cameras see (looks again every LOOK_EVERY_S
+    s of path time; a look that fails stops the arm too)."""
+    state = {"stop": precontact_stop(first, times, positions, times[0]), "next": times[0] + LOOK_EVERY_S}
+
+    def monitor(t: float) -> str | None:
+        if t >= state["next"]:
+            state["next"] += LOOK_EVERY_S
+            try:
+                seen = precontact_stop(sensing.look(cell), times, positions, t)
+            except InputError as exc:
+                return f"pre-contact: the cameras failed ({exc})"
+            if seen is not None and (state["stop"] is None or seen[0] < state["stop"][0]):
+                state["stop"] = seen
+        if state["stop"] is not None and t >= state["stop"][0]:
+            return state["stop"][1]
+        return None
+
+    return monitor
 
 
 def via_factory(source: str, cell: Cell, nominal: Nominal, rng: np.random.Generator):
-    """The via-point source for ``recover``: 'corrective' (a) or 'geometry' (b)."""
-    obstacle = cell.scenario.obstacle
+    """The via-point source for ``recover``: 'corrective' (a), 'perception' (b, the estimated obstacles of
+    the look after the grasp) or 'geometry' (b, the scenario's true obstacles: an oracle)."""
     times, mean = nominal.path.times, nominal.path.mean
-    if source == "geometry":
-        return lambda window, contact_z: geometric_via_points(times, mean, obstacle, window, contact_z=contact_z)
+    if source in ("geometry", "perception"):
+        obstacles = planning_obstacles(source, cell, nominal)
+        return lambda window, contact_z: plan_via_points(
+            cell, times, mean, obstacles, window, contact_z=contact_z, source=source
+        )
     if source == "corrective":
+        obstacle = cell.scenario.obstacle  # the person giving the demonstration sees the real obstacle
         return lambda window, contact_z: corrective_via_points(
             cell.scenario, cell.scenario.pick_index, times, mean, obstacle, window, contact_z=contact_z, rng=rng
         )
     raise InputError(
         f"via-point source must be one of {', '.join(VIA_SOURCES)}; got {source!r}", field="via_source", value=source
+    )
+
+
+def planning_obstacles(source: str, cell: Cell, nominal: Nominal) -> list:
+    """The obstacle model a recovery plans with: the estimates for 'perception', the truth otherwise."""
+    if source == "perception":
+        if nominal.perception is None:
+            raise InputError("via-points from perception need the cameras (sensing)", field="via_source", value=source)
+        return list(nominal.perception.estimates)
+    return list(cell.scenario.obstacles)
+
+
+def recover_run(cell: Cell, planner: Planner, method: str, nominal: Nominal, source: str, rng, duration: float):
+    """recover() after ``nominal`` stopped, with the obstacle model and perception checks of ``source``."""
+    return recover(
+        cell,
+        planner,
+        method,
+        nominal.path.times,
+        nominal.path.mean,
+        nominal.execution,
+        via_factory(source, cell, nominal, rng),
+        duration,
+        obstacles=planning_obstacles(source, cell, nominal) if source != "corrective" else None,
+        perception=nominal.perception,
     )
 
 
@@ -107,22 +245,18 @@ def run_scenario(
     duration: float,
     *,
     via_source: str = "geometry",
+    detect: str = "contact",
     seed: int = 0,
     gui: bool = False,
+    sensing: Sensing | None = None,
 ) -> RunResult:
-    """The learned skill in ``scenario``: nominal run; if it stops on the obstacle, recovery."""
+    """The learned skill in ``scenario``: nominal run; if the obstacle stops it, recovery. The cameras are
+    used (``sensing``, learned here unless given) for via-points from perception and pre-contact detection."""
+    if sensing is None and (via_source == "perception" or detect == "precontact"):
+        sensing = Sensing(scenario, np.random.default_rng(seed + 7))
     with Cell(scenario, gui=gui) as cell:
-        nominal = nominal_run(cell, planner, method, duration)
+        nominal = nominal_run(cell, planner, method, duration, detect=detect, sensing=sensing)
         recovery = None
         if nominal.execution is not None and nominal.execution.status == "anomaly":
-            recovery = recover(
-                cell,
-                planner,
-                method,
-                nominal.path.times,
-                nominal.path.mean,
-                nominal.execution,
-                via_factory(via_source, cell, nominal, np.random.default_rng(seed)),
-                duration,
-            )
-    return RunResult(scenario, method, via_source, nominal, recovery)
+            recovery = recover_run(cell, planner, method, nominal, via_source, np.random.default_rng(seed), duration)
+    return RunResult(scenario, method, via_source, nominal, recovery, detect, sensing)

@@ -53,6 +53,13 @@ SCENE_COLORS = {
     "contacts": (1.0, 0.0, 0.0, 1.0),
     "executed": (0.4, 0.4, 0.4, 1.0),
 }
+TOPIC_PERCEPTION = "/cell/perception/obstacles"
+PERCEPTION_SCHEMA = {
+    "title": "PerceivedObstacles",
+    "type": "object",
+    "description": "the obstacles the cameras estimated (oriented boxes: position m, size m, yaw rad), their "
+    "error against the scenario (scoring only), the time per frame (ms)",
+}
 
 EXECUTED_SCHEMA = {
     "title": "ExecutedSample",
@@ -205,6 +212,12 @@ class RunLog:
             edges = [(WORLD, name, pose[:3], pose[3:]) for name, pose in zip(execution.link_names, poses)]
             stamp = start_ns + int(round((t - execution.times[0]) * 1e9))
             self._log.log_foxglove(TOPIC_TF, frame_transforms(edges, stamp), stamp)
+
+    def perception(self, phase: str, summary: dict) -> None:
+        """What the cameras estimated in ``phase`` (Story.perception_summary())."""
+        self._log.log_json(
+            TOPIC_PERCEPTION, "robocell.PerceivedObstacles", PERCEPTION_SCHEMA, {"phase": phase, **summary}, self._now()
+        )
 
     def metadata(self, name: str, data: dict) -> None:
         self._log.metadata(name, {k: str(v) for k, v in data.items()})

@@ -22,8 +22,8 @@ import numpy as np
 from robocell.cell_sim.cell import Cell
 from robocell.cell_sim.demonstrator import RecordedDemo, scripted_demonstrations
 from robocell.cell_sim.executor import Execution
-from robocell.cell_sim.recovery import Link, PlannedPath, Planner, Recovery, obstacle_window, recover
-from robocell.cell_sim.run import Nominal, nominal_run, via_factory
+from robocell.cell_sim.recovery import Link, PlannedPath, Planner, Recovery, obstacle_window
+from robocell.cell_sim.run import Nominal, Sensing, nominal_run, recover_run
 from robocell.cell_sim.runlog import TOPIC_CORRECTIVE, RunLog
 from robocell.cell_sim.scenario import Scenario
 from robocell.lfd.errors import RobocellError
@@ -55,8 +55,13 @@ def demo_id(demo: RecordedDemo) -> str:
     return f"{demo.name}-{digest.hexdigest()[:12]}"
 
 
+#: metadata["role"] of a demonstration: an ordinary one (learned from), or the corrective one given after
+#: an anomaly (its via-points steer one recovery; importing a run log leaves it out unless asked).
+DEMO_ROLES = ("demonstration", "corrective")
+
+
 def demonstration_message(
-    demo: RecordedDemo, skill: str = SKILL, source: str = "scripted_kinesthetic"
+    demo: RecordedDemo, skill: str = SKILL, source: str = "scripted_kinesthetic", role: str = "demonstration"
 ) -> Demonstration:
     return Demonstration(
         skill=skill,
@@ -64,7 +69,7 @@ def demonstration_message(
         times=demo.times,
         positions=demo.positions,
         source=source,
-        metadata={"name": demo.name, "object_index": demo.object_index, "placed": demo.placed},
+        metadata={"name": demo.name, "object_index": demo.object_index, "placed": demo.placed, "role": role},
     )
 
 
@@ -84,16 +89,20 @@ def recovery_request(
 
 def anomaly_event(execution: Execution, skill: str = SKILL, robot: str = ROBOT) -> AnomalyEvent:
     points = [c["point"] for c in execution.contacts]
+    kind = "collision" if points else ("other" if execution.detected_by == "precontact" else "tracking_error")
     return AnomalyEvent(
         robot=robot,
-        kind="collision" if points else "tracking_error",
+        kind=kind,
         skill=skill,
         t=float(execution.stop_time),
         stamp_unix=time.time(),
         position=[float(v) for v in execution.stop_position],
         contact_points=points,
         message=execution.reason,
-        metadata={"max_tracking_error_m": round(execution.max_tracking_error, 5)},
+        metadata={
+            "max_tracking_error_m": round(execution.max_tracking_error, 5),
+            "detected_by": execution.detected_by,
+        },
     )
 
 
@@ -229,6 +238,7 @@ class Story:
     method: str
     via_source: str
     link: str
+    detect: str = "contact"
     demos: list[RecordedDemo] = field(default_factory=list)
     train: TrainReply | None = None
     obstacle_free: Nominal | None = None
@@ -236,6 +246,7 @@ class Story:
     anomaly: AnomalyEvent | None = None
     recovery: Recovery | None = None
     steps: dict[str, float] = field(default_factory=dict)
+    sensing: Sensing | None = None
 
     def summary(self) -> dict:
         """The JSON report: {"method", "nominal": {"collided", ...}, "recovered": {"collided", "placed",
@@ -246,6 +257,8 @@ class Story:
         return {
             "method": self.method,
             "via_source": self.via_source,
+            "via_source_note": VIA_NOTES[self.via_source],
+            "detect": self.detect,
             "link": self.link,
             "scenario": self.scenario.to_dict(),
             "demonstrations": [
@@ -275,6 +288,9 @@ class Story:
                 "stop_time_s": None if nominal is None else _round(nominal.stop_time),
                 "contact_points": [] if nominal is None else nominal.contacts,
                 "detection": None if nominal is None else nominal.reason,
+                "detected_by": None if nominal is None else nominal.detected_by,
+                "placed": bool(self.nominal is not None and self.nominal.placed),
+                "stretched_duration_s": None if self.nominal is None else _round(self.nominal.stretched_duration_s),
                 "anomaly_published": self.anomaly is not None,
                 "fault": None if self.nominal is None or self.nominal.fault is None else self.nominal.fault.to_dict(),
             },
@@ -287,6 +303,9 @@ class Story:
                 "min_clearance_m": None if executed is None else _round(executed.min_clearance),
                 "max_tracking_error_m": None if executed is None else _round(executed.max_tracking_error),
                 "retreat_time_s": None if recovery is None else _round(recovery.retreat_time),
+                "route": None if recovery is None else recovery.route,
+                "planned_duration_s": None if recovery is None else _round(recovery.planned_duration_s),
+                "stretched_duration_s": None if recovery is None else _round(recovery.stretched_duration_s),
                 "via_points": None
                 if recovery is None or recovery.via is None
                 else {
@@ -295,8 +314,41 @@ class Story:
                 },
                 "fault": None if recovery is None or recovery.fault is None else recovery.fault.to_dict(),
             },
+            "perception": self.perception_summary(),
             "steps_s": {k: round(v, 3) for k, v in self.steps.items()},
         }
+
+    def perception_summary(self) -> dict | None:
+        """What the cameras estimated after the grasp, its error against the scenario (scoring only), and
+        the time per frame of every look."""
+        if self.sensing is None:
+            return None
+        from robocell.cell_sim.perception import estimate_errors
+
+        seen = self.nominal.perception if self.nominal is not None else None
+        return {
+            "cameras": [c.name for c in self.scenario.cameras],
+            "estimates": [] if seen is None else [obstacle_dict(o) for o in seen.estimates],
+            "estimate_errors": None if seen is None else estimate_errors(seen.estimates, list(self.scenario.obstacles)),
+            "looks": len(self.sensing.looks),
+            "frame_ms": [round(ms, 1) for ms in self.sensing.frame_ms],
+        }
+
+
+#: How the report names each via-point source.
+VIA_NOTES = {
+    "corrective": "a corrective demonstration over the obstacle, as in the paper",
+    "perception": "the obstacles the cameras estimated",
+    "geometry": "oracle: the scenario's true obstacles (for comparison; a real cell does not know them)",
+}
+
+
+def obstacle_dict(obstacle) -> dict:
+    return {
+        "position": [round(v, 4) for v in obstacle.position],
+        "size": [round(v, 4) for v in obstacle.size],
+        "yaw": round(obstacle.yaw, 4),
+    }
 
 
 def run_story(
@@ -306,13 +358,15 @@ def run_story(
     log: RunLog,
     method: str = "mpgpr",
     via_source: str = "corrective",
+    detect: str = "contact",
     seed: int = 0,
     gui: bool = False,
     progress: Callable[[str], None] = lambda text: None,
     recovery_timeout: float = RECOVERY_TIMEOUT_S,
 ) -> Story:
-    """Run the story through ``link``; ``log`` records the messages and executed paths."""
-    story = Story(scenario, method, via_source, link.name)
+    """Run the story through ``link``; ``log`` records the messages and executed paths. The cameras are
+    used for via-points from perception and for pre-contact detection."""
+    story = Story(scenario, method, via_source, link.name, detect)
     log.scenario(scenario.to_dict())
 
     def step(name):
@@ -338,12 +392,19 @@ def run_story(
         with Cell(scenario.without_obstacle(), gui=gui) as cell:
             story.obstacle_free = nominal_run(cell, nominal_planner, method, SKILL_DURATION)
         log.executed("obstacle_free", story.obstacle_free.execution)
-    if scenario.obstacle is None:
+    if not scenario.obstacles:
         return story
+    if via_source == "perception" or detect == "precontact":
+        with step("background"):
+            story.sensing = Sensing(scenario, np.random.default_rng(seed + 2))
     with Cell(scenario, gui=gui) as cell:
         with step("nominal_run"):
-            story.nominal = nominal_run(cell, nominal_planner, method, SKILL_DURATION)
+            story.nominal = nominal_run(
+                cell, nominal_planner, method, SKILL_DURATION, detect=detect, sensing=story.sensing
+            )
         execution = story.nominal.execution
+        if story.sensing is not None:
+            log.perception("nominal", story.perception_summary())
         log.executed("nominal", execution)
         if execution is None or execution.status != "anomaly":
             return story
@@ -358,19 +419,15 @@ def run_story(
                 model_version=version,
                 on_exchange=partial(log.plan_exchange, "recovery"),
             )
-            story.recovery = recover(
-                cell,
-                planner,
-                method,
-                story.nominal.path.times,
-                story.nominal.path.mean,
-                execution,
-                via_factory(via_source, cell, story.nominal, np.random.default_rng(seed + 1)),
-                SKILL_DURATION,
+            story.recovery = recover_run(
+                cell, planner, method, story.nominal, via_source, np.random.default_rng(seed + 1), SKILL_DURATION
             )
         via = story.recovery.via
         if via is not None and via.corrective is not None:
-            log.demonstration(demonstration_message(via.corrective, source="scripted_corrective"), TOPIC_CORRECTIVE)
+            log.demonstration(
+                demonstration_message(via.corrective, source="scripted_corrective", role="corrective"),
+                TOPIC_CORRECTIVE,
+            )
         log.executed("recovery", story.recovery.execution)
         for name, seconds in story.recovery.timings.items():
             story.steps[f"recovery.{name}"] = seconds

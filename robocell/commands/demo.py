@@ -52,7 +52,7 @@ def scenario_from_args(args):
 
 
 def register(sub) -> None:
-    from robocell.cell_sim import VIA_SOURCES
+    from robocell.cell_sim import DETECT_MODES, VIA_SOURCES
     from robocell.schemas.messages import METHOD_NAMES
     from robocell.services.zenoh_session import add_zenoh_arguments
 
@@ -86,7 +86,15 @@ def register(sub) -> None:
         "--via",
         choices=VIA_SOURCES,
         default="corrective",
-        help="via-points from a corrective demonstration (as in the paper) or from the obstacle's geometry",
+        help="via-points from a corrective demonstration (as in the paper), from the obstacles the cameras "
+        "estimate (perception), or from the scenario's true obstacles (geometry: an oracle, for comparison)",
+    )
+    parser.add_argument(
+        "--detect",
+        choices=DETECT_MODES,
+        default="contact",
+        help="notice the obstacle by touching it (contact, as in the paper) or by seeing the path's swept "
+        "volume meet it before and while the path runs (precontact)",
     )
     parser.add_argument("--in-process", action="store_true", help="call lfd directly instead of the services")
     parser.add_argument("--seed", type=int, default=0, help="seed of the demonstrator's variability")
@@ -145,6 +153,7 @@ def run(args) -> int:
                 InProcessLink(),
                 method=args.method,
                 via_source=args.via,
+                detect=args.detect,
                 seed=args.seed,
                 gui=args.gui,
                 log=log,
@@ -174,9 +183,18 @@ def run(args) -> int:
     report["wall_time_s"] = round(time.perf_counter() - started, 3)
     print_report(report)
     write_json(args.json, report, label="report:")
-    recovered = report["recovered"]
-    ok = report["nominal"]["collided"] and recovered["placed"] and not recovered["collided"]
-    return 0 if ok or scenario.obstacle is None else 1
+    return 0 if story_succeeded(report) else 1
+
+
+def story_succeeded(report: dict) -> bool:
+    """The object ended in the container without a contact after the anomaly: placed by the learned path
+    (the obstacle did not block it) or by the recovery; without obstacles, by the obstacle-free run."""
+    nominal, recovered = report["nominal"], report["recovered"]
+    if not report["scenario"]["obstacles"]:
+        return bool(report["obstacle_free"] and report["obstacle_free"]["placed"])
+    if recovered["status"] is None:
+        return nominal["placed"] and not nominal["collided"]
+    return recovered["placed"] and not recovered["collided"]
 
 
 def _run_on_embedded_stack(scenario, args, stack_dir, log, progress):
@@ -228,6 +246,7 @@ def _run_through_services(scenario, args, make_config, cell, log, progress, *, r
             ZenohLink(client),
             method=args.method,
             via_source=args.via,
+            detect=args.detect,
             seed=args.seed,
             gui=args.gui,
             log=log,
@@ -300,7 +319,10 @@ def _router_description(args) -> str:
 def print_report(report: dict) -> None:
     nominal, recovered, steps = report["nominal"], report["recovered"], report["steps_s"]
     print()
-    print(f"method {report['method']}, via-points from {report['via_source']}, link {report['link']}")
+    print(
+        f"method {report['method']}, via-points from {report['via_source']} ({report['via_source_note']}), "
+        f"detection {report['detect']}, link {report['link']}"
+    )
     demos = report["demonstrations"]
     print(
         f"demonstrations: {len(demos)}, durations "
@@ -312,18 +334,35 @@ def print_report(report: dict) -> None:
             f"without obstacle: placed {free['placed']}, contact {free['collided']}, "
             f"max tracking error {1000 * (free['max_tracking_error_m'] or 0):.1f} mm"
         )
+    perception = report.get("perception")
+    if perception:
+        ms = perception["frame_ms"]
+        print(
+            f"cameras {', '.join(perception['cameras'])}: {len(perception['estimates'])} obstacle(s) estimated, "
+            f"{perception['looks']} looks, median {sorted(ms)[len(ms) // 2] if ms else 0:.0f} ms per frame"
+        )
+        for estimate, error in zip(perception["estimates"], (perception["estimate_errors"] or {}).get("matched", [])):
+            print(f"  estimate {estimate}; error against the scenario (scoring only): {error}")
     if not report["scenario"]["obstacles"]:
         print("no obstacle in this scenario: nothing to recover from")
+    elif nominal["status"] == "completed":
+        print(
+            f"with obstacle, learned path: not in the way; collided {nominal['collided']}, placed {nominal['placed']}"
+        )
     else:
         print(
             f"with obstacle, learned path: collided {nominal['collided']} "
-            f"(stopped at t = {nominal['stop_time_s']} s: {nominal['detection']}); "
+            f"(stopped at t = {nominal['stop_time_s']} s by {nominal['detected_by']}: {nominal['detection']}); "
             f"AnomalyEvent published {nominal['anomaly_published']}"
         )
     if recovered["status"] is not None:
         clearance = recovered["min_clearance_m"]
         print(
-            f"recovery: {recovered['status']} ({recovered['reason']}); contact {recovered['collided']} "
+            f"recovery: {recovered['status']} ({recovered['reason']}); route {recovered['route']}, duration "
+            f"{recovered['planned_duration_s']} s planned, {recovered['stretched_duration_s']} s fitted to the joints"
+        )
+        print(
+            f"recovery: contact {recovered['collided']} "
             f"({recovered['contact_steps']} steps), placed {recovered['placed']}, min clearance "
             f"{'n/a' if clearance is None else f'{1000 * clearance:.1f} mm'}"
         )

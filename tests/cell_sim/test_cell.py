@@ -1,7 +1,7 @@
 """The PyBullet cell in DIRECT mode: scenarios, nominal run, collision detection, recovery, faults.
 
-One trained skill (five scripted demonstrations, trained and planned in-process by InProcessLink) is shared by
-the whole module.
+One trained skill (five scripted demonstrations, trained and planned in-process by InProcessLink,
+conftest.py) is shared by the tests.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from robocell.cell_sim.cell import Cell
-from robocell.cell_sim.demonstrator import scripted_demonstrations
 from robocell.cell_sim.executor import WORKSPACE_Z, path_fault
 from robocell.cell_sim.recovery import ViaPoints, obstacle_window, recover, safe_height
 from robocell.cell_sim.run import nominal_run, via_factory
@@ -29,32 +28,12 @@ from robocell.cell_sim.scenario import (
     route_point,
     with_overrides,
 )
-from robocell.cell_sim.story import SKILL_DURATION, InProcessLink, demonstration_message, link_planner
+from robocell.cell_sim.story import SKILL_DURATION, demonstration_message
 from robocell.lfd.errors import InputError
 from robocell.schemas import RecoveryPath, RecoveryRequest, TrainRequest
 from robocell.schemas.errors import NotFoundError
 
 DURATION = SKILL_DURATION
-
-
-@pytest.fixture(scope="module")
-def demos():
-    return scripted_demonstrations(Scenario())
-
-
-@pytest.fixture(scope="module")
-def link(demos):
-    """The services' training and planning in this process, trained on the scripted demos."""
-    link = InProcessLink()
-    for demo in demos:
-        link.put_demo(demonstration_message(demo))
-    link.train(TrainRequest(skill="bin_picking", duration=DURATION))
-    return link
-
-
-@pytest.fixture(scope="module")
-def planner(link):
-    return link_planner(link)
 
 
 def test_the_in_process_link_answers_with_the_services_messages(link, demos):
