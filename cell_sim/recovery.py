@@ -3,10 +3,11 @@
 Via-points come either (a) from a corrective demonstration over the obstacle, as in the paper, or (b) from
 an obstacle model (the boxes the cameras estimated, or the scenario's true boxes as an oracle) and the
 contact point with a clearance margin: over the obstacles when the arm reaches that high, else around
-their footprint. The planner is any callable that turns via-points into a path; cell_sim.story.link_planner makes one of
-a Link (the services in this process or over Zenoh). A path faster than the joints is slowed to their limits. Whatever goes wrong
-(no way past, unreachable via-points, no answer, a path out of the workspace, into what the cameras do not
-see or through what they see, a second contact), the arm holds still and the outcome says why.
+their footprint. The planner is any callable that turns via-points into a path; cell_sim.story.link_planner
+makes one of a Link (the services in this process or over Zenoh). A path faster than the joints is slowed
+to their limits. Whatever goes wrong (no way past, unreachable via-points, no answer, a path out of the
+workspace, into what the cameras do not see or through what they see, a second contact), the arm holds
+still and the outcome says why.
 """
 
 from __future__ import annotations
