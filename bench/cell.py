@@ -3,6 +3,9 @@
 Per method: success rate (the object placed and no contact after recovery), smallest clearance to the
 obstacle, and how far the recovered path strays from the demonstrations away from the obstacle (where
 it should keep their shape). Scenarios come from seeds the code was not tuned on (a fresh range).
+With the cameras (via-points from perception, or pre-contact detection) also: the estimate's error
+against the scenario, the time per frame, pre-contact stops, contacts at all in blocking scenarios, and
+the recovered paths' durations once fitted to the joint limits.
 """
 
 from __future__ import annotations
@@ -15,8 +18,8 @@ import numpy as np
 
 from robocell.cell_sim.demonstrator import scripted_demonstrations
 from robocell.cell_sim.recovery import RAMP, obstacle_window
-from robocell.cell_sim.run import run_scenario
-from robocell.cell_sim.scenario import Scenario, generate_scenario
+from robocell.cell_sim.run import Sensing, run_scenario
+from robocell.cell_sim.scenario import SCENARIO_KINDS, Scenario, generate_scenario
 from robocell.cell_sim.story import SKILL, SKILL_DURATION, InProcessLink, demonstration_message, link_planner
 from robocell.lfd.skill import METHODS as BENCH_METHODS
 from robocell.schemas import TrainRequest
@@ -77,17 +80,36 @@ def deviation_away_from_obstacle(
     return mean_distance, band_deviation(demos, path[away])
 
 
-def run_one(trained: TrainedCell, scenario: Scenario, method: str, via_source: str, seed: int) -> dict:
+def run_one(
+    trained: TrainedCell,
+    scenario: Scenario,
+    method: str,
+    via_source: str,
+    seed: int,
+    *,
+    detect: str = "contact",
+    kind: str = "blocking",
+    background=None,
+) -> dict:
     planner = link_planner(trained.link, model_version=trained.link.model.version)
+    sensing = None if background is None else Sensing(scenario, np.random.default_rng(seed + 7), background)
     started = time.perf_counter()
-    result = run_scenario(scenario, planner, method, SKILL_DURATION, via_source=via_source, seed=seed)
+    result = run_scenario(
+        scenario, planner, method, SKILL_DURATION, via_source=via_source, detect=detect, seed=seed, sensing=sensing
+    )
+    nominal_execution = result.nominal.execution
     row = {
         "seed": seed,
         "method": method,
+        "kind": kind,
+        "blocking": kind != "non_blocking",
         "scenario": scenario.to_dict(),
         "wall_s": time.perf_counter() - started,
         "nominal_collided": result.nominal.collided,
+        "detected_by": None if nominal_execution is None else nominal_execution.detected_by,
+        "precontact_stop": bool(nominal_execution is not None and nominal_execution.detected_by == "precontact"),
     }
+    row.update(perception_row(result))
     recovery = result.recovery
     if recovery is None:  # the obstacle did not stop the learned path (or a fault kept the arm still)
         nominal = result.nominal
@@ -107,7 +129,11 @@ def run_one(trained: TrainedCell, scenario: Scenario, method: str, via_source: s
         fault=None if fault is None else fault.code,
         min_clearance_m=clearance if clearance is not None and np.isfinite(clearance) else None,
         success=bool(placed and not collided),
+        any_contact=bool(collided or result.nominal.collided),
         plan_ms=None if recovery is None or recovery.path is None else recovery.path.info["compute_time_ms"],
+        route=None if recovery is None else recovery.route,
+        planned_duration_s=None if recovery is None else recovery.planned_duration_s,
+        stretched_duration_s=None if recovery is None else recovery.stretched_duration_s,
     )
     if path is not None and scenario.obstacle is not None:
         window = obstacle_window(result.nominal.path.times, result.nominal.path.mean, scenario.obstacle)
@@ -117,6 +143,26 @@ def run_one(trained: TrainedCell, scenario: Scenario, method: str, via_source: s
     else:
         row["deviation_away_m"] = row["band_excess_away_m"] = None
     return row
+
+
+def perception_row(result) -> dict:
+    """The estimate's errors against the scenario (scoring only) and the time per frame of a run."""
+    from robocell.cell_sim.perception import estimate_errors
+
+    seen = result.nominal.perception
+    if seen is None:
+        return {"estimate_errors": None, "frame_ms": []}
+    return {
+        "estimate_errors": estimate_errors(seen.estimates, list(result.scenario.obstacles)),
+        "frame_ms": [round(ms, 2) for ms in result.sensing.frame_ms],
+    }
+
+
+def _median_p95(values) -> dict | None:
+    values = [v for v in values if v is not None]
+    if not values:
+        return None
+    return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95)), "n": len(values)}
 
 
 def summarise(rows: list[dict], methods=BENCH_METHODS) -> dict[str, dict]:
@@ -152,7 +198,42 @@ def summarise(rows: list[dict], methods=BENCH_METHODS) -> dict[str, dict]:
             "statuses": dict(Counter(r["status"] for r in mine)),
             "faults": dict(Counter(r["fault"] for r in mine if r["fault"])),
         }
+        out[method].update(sensed_summary(mine))
     return out
+
+
+def sensed_summary(rows: list[dict]) -> dict:
+    """The figures that need the cameras, and those per scenario kind."""
+    matched = [m for r in rows if r.get("estimate_errors") for m in r["estimate_errors"]["matched"]]
+    sensed = [r for r in rows if r.get("estimate_errors") is not None]
+    blocking = [r for r in rows if r.get("blocking", True)]
+    frames = [ms for r in rows for ms in r.get("frame_ms", [])]
+    stretched = [r for r in rows if r.get("stretched_duration_s") is not None]
+    return {
+        "estimate_error_mm": None
+        if not sensed
+        else {
+            key: _median_p95([m[key] for m in matched if m is not None])
+            for key in ("centre_mm", "length_mm", "width_mm", "height_mm", "yaw_deg")
+        },
+        "missed_obstacles": sum(r["estimate_errors"]["missed"] for r in sensed) if sensed else None,
+        "spurious_estimates": sum(r["estimate_errors"]["spurious"] for r in sensed) if sensed else None,
+        "perception_ms": None if not frames else {"median": float(np.median(frames)), "frames": len(frames)},
+        "precontact_stop_rate": sum(r.get("precontact_stop", False) for r in rows) / len(rows),
+        "no_contact_rate_blocking": None
+        if not blocking
+        else sum(not r.get("any_contact", r["collided"]) for r in blocking) / len(blocking),
+        "stretched_runs": sum(r["stretched_duration_s"] > r["planned_duration_s"] + 1e-6 for r in stretched),
+        "median_stretched_duration_s": float(np.median([r["stretched_duration_s"] for r in stretched]))
+        if stretched
+        else None,
+        "routes": dict(Counter(r["route"] for r in rows if r.get("route"))),
+        "success_by_kind": {
+            kind: sum(r["success"] for r in rows if r.get("kind") == kind) / n
+            for kind in SCENARIO_KINDS
+            if (n := sum(r.get("kind") == kind for r in rows))
+        },
+    }
 
 
 def run_bench(
@@ -161,26 +242,78 @@ def run_bench(
     seed_start: int = DEFAULT_SEED_START,
     methods=BENCH_METHODS,
     via_source: str = "geometry",
+    detect: str = "contact",
+    kinds=("blocking",),
     trained: TrainedCell | None = None,
     progress=lambda text: None,
+    on_row=lambda row: None,
 ) -> dict:
     """Every method on the scenarios of seeds seed_start .. seed_start + seeds - 1 (trains first unless
-    ``trained`` is given)."""
+    ``trained`` is given); the kind of each scenario cycles with the seed through ``kinds``. With the
+    cameras the background is learned once per scenario and shared by its methods. ``on_row`` gets each
+    run's row as it finishes."""
     started = time.perf_counter()
     trained = train_cell_skill() if trained is None else trained
     train_s = time.perf_counter() - started
     rows = []
+    sensed = via_source == "perception" or detect == "precontact"
     for seed in range(seed_start, seed_start + seeds):
-        scenario = generate_scenario(seed)
+        kind = kinds[seed % len(kinds)]
+        scenario = generate_scenario(seed, kind)
+        background = Sensing(scenario, np.random.default_rng(seed)).background if sensed else None
         for method in methods:
-            rows.append(run_one(trained, scenario, method, via_source, seed))
+            rows.append(
+                run_one(trained, scenario, method, via_source, seed, detect=detect, kind=kind, background=background)
+            )
             r = rows[-1]
-            progress(f"seed {seed} {method}: {r['status']}, success {r['success']}")
+            on_row(r)
+            progress(f"seed {seed} ({kind}) {method}: {r['status']}, success {r['success']}, route {r['route']}")
     return {
         "seeds": list(range(seed_start, seed_start + seeds)),
         "via_source": via_source,
+        "detect": detect,
+        "kinds": list(kinds),
         "methods": summarise(rows, methods),
         "runs": rows,
         "train_s": train_s,
         "wall_s": time.perf_counter() - started,
     }
+
+
+def summary_plot(result: dict, path) -> str:
+    """One PNG: success and no-contact rates per method and scenario kind, and the estimate's errors."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = list(result["methods"])
+    kinds = [k for k in SCENARIO_KINDS if any(r.get("kind") == k for r in result["runs"])]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    width = 0.8 / max(len(kinds), 1)
+    for i, kind in enumerate(kinds):
+        rates = [result["methods"][m]["success_by_kind"].get(kind, 0.0) for m in methods]
+        left.bar(np.arange(len(methods)) + i * width, rates, width, label=kind)
+    left.set_xticks(np.arange(len(methods)) + 0.4 - width / 2, methods)
+    left.set_ylim(0, 1.05)
+    left.set_ylabel("success rate")
+    left.set_title(f"success per kind ({len(result['seeds'])} scenarios, via {result['via_source']})")
+    left.legend(fontsize=8)
+    errors = [m for r in result["runs"] if r.get("estimate_errors") for m in r["estimate_errors"]["matched"] if m]
+    if errors:
+        keys = ("centre_mm", "length_mm", "width_mm", "height_mm")
+        right.boxplot([[e[k] for e in errors] for k in keys], tick_labels=[k[:-3] for k in keys])
+        right.axhline(15, color="tab:red", ls=":", lw=1, label="15 mm target (extents, height)")
+        right.set_ylabel("|estimate - truth| [mm]")
+        right.set_title(f"obstacle estimates ({len(errors)} matched boxes)")
+        right.legend(fontsize=8)
+    else:
+        right.set_axis_off()
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)

@@ -52,12 +52,14 @@ class Sensing:
     """The cell's cameras: the background of the empty workspace learned once, looks taken on demand, every
     look kept (for the report's timings)."""
 
-    def __init__(self, scenario: Scenario, rng: np.random.Generator):
+    def __init__(self, scenario: Scenario, rng: np.random.Generator, background=None):
         from robocell.cell_sim.perception import learn_background
 
         self.rng = rng
-        with Cell(scenario.without_obstacle()) as empty:  # the workspace before anything unexpected came
-            self.background = learn_background(empty, scenario.cameras, scenario.sensor, rng)
+        if background is None:
+            with Cell(scenario.without_obstacle()) as empty:  # the workspace before anything unexpected came
+                background = learn_background(empty, scenario.cameras, scenario.sensor, rng)
+        self.background = background
         self.looks: list = []
 
     def look(self, cell: Cell):

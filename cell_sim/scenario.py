@@ -232,26 +232,89 @@ def route_point(
     return (radius * math.cos(angle), radius * math.sin(angle)), angle
 
 
-def generate_scenario(seed: int) -> Scenario:
-    """A scenario with a random obstacle across the taught route, from ``seed`` (reproducible).
+def generate_scenario(seed: int, kind: str = "blocking") -> Scenario:
+    """A scenario of ``kind`` (one of SCENARIO_KINDS) from ``seed`` (reproducible).
 
-    Size, position along the route, radial offset and yaw are drawn so that the obstacle blocks the route
-    between the picking area and the container, without covering either of them.
+    blocking: a box across the taught route between the picking area and the container, turned to it
+    within +-0.35 rad (size, place along the route and radial offset drawn); rotated: the same box turned
+    0.6..1.2 rad away from the route's radial direction; tall_thin: a post too tall to pass over (0.42..0.55
+    m) and thin enough to pass beside; multiple: a low box across the route and a second box on or beside
+    it; non_blocking: a box off the route. All but blocking also draw the sensor noise (0.5..4 mm at 1 m,
+    0..5 % dropout). Nothing covers the objects, the container or the pedestal.
     """
-    rng = np.random.default_rng(seed)
-    for _ in range(100):
-        size = (rng.uniform(*GENERATED_LENGTH), rng.uniform(*GENERATED_WIDTH), rng.uniform(*GENERATED_HEIGHT))
-        xy, radial_yaw = route_point(rng.uniform(0.42, 0.58), rng.uniform(-0.03, 0.03))
-        obstacle = Obstacle(
+    if kind not in SCENARIO_KINDS:
+        raise InputError(f"kind must be one of {', '.join(SCENARIO_KINDS)}; got {kind!r}", field="kind", value=kind)
+    rng = np.random.default_rng(seed if kind == "blocking" else (seed, SCENARIO_KINDS.index(kind)))
+    for _ in range(200):
+        obstacles = _draw_obstacles(kind, rng)
+        if all(_clear_of_cell_furniture(o) for o in obstacles) and not _any_overlap(obstacles):
+            break
+    else:
+        raise InputError(f"could not place the obstacles for seed {seed}", field="seed", value=seed)
+    pick_index = int(rng.integers(len(DEFAULT_OBJECTS)))
+    if kind == "blocking":
+        return Scenario(name=f"seed{seed}", obstacles=obstacles, pick_index=pick_index)
+    sensor = SensorNoise(depth_noise_m=round(rng.uniform(0.0005, 0.004), 5), dropout=round(rng.uniform(0.0, 0.05), 4))
+    return Scenario(name=f"{kind}-seed{seed}", obstacles=obstacles, pick_index=pick_index, sensor=sensor)
+
+
+def mixed_scenario(seed: int) -> Scenario:
+    """The benchmark's mix: the kind cycles with the seed through SCENARIO_KINDS."""
+    return generate_scenario(seed, SCENARIO_KINDS[seed % len(SCENARIO_KINDS)])
+
+
+def _draw_obstacles(kind: str, rng: np.random.Generator) -> tuple[Obstacle, ...]:
+    def box(size, fraction, offset, turn):
+        xy, radial_yaw = route_point(fraction, offset)
+        return Obstacle(
             position=(round(xy[0], 4), round(xy[1], 4)),
-            size=tuple(round(s, 4) for s in size),
-            yaw=round(radial_yaw + rng.uniform(-0.35, 0.35), 4),
+            size=tuple(round(float(v), 4) for v in size),
+            yaw=round(float(radial_yaw + turn), 4),
         )
-        if _clear_of_cell_furniture(obstacle):
-            return Scenario(
-                name=f"seed{seed}", obstacles=(obstacle,), pick_index=int(rng.integers(len(DEFAULT_OBJECTS)))
-            )
-    raise InputError(f"could not place an obstacle for seed {seed}", field="seed", value=seed)
+
+    def blocking_size():
+        return (rng.uniform(*GENERATED_LENGTH), rng.uniform(*GENERATED_WIDTH), rng.uniform(*GENERATED_HEIGHT))
+
+    if kind == "blocking":
+        size = blocking_size()
+        return (box(size, rng.uniform(0.42, 0.58), rng.uniform(-0.03, 0.03), rng.uniform(-0.35, 0.35)),)
+    if kind == "rotated":
+        turn = rng.choice([-1.0, 1.0]) * rng.uniform(0.6, 1.2)
+        return (box(blocking_size(), rng.uniform(0.42, 0.58), rng.uniform(-0.03, 0.03), turn),)
+    if kind == "tall_thin":
+        size = (rng.uniform(0.05, 0.09), rng.uniform(0.04, 0.07), rng.uniform(0.42, 0.55))
+        return (box(size, rng.uniform(0.4, 0.6), rng.uniform(-0.02, 0.02), rng.uniform(-1.5, 1.5)),)
+    if kind == "multiple":
+        first = box(
+            (rng.uniform(0.15, 0.30), rng.uniform(0.06, 0.10), rng.uniform(0.12, 0.22)),
+            rng.uniform(0.30, 0.42),
+            rng.uniform(-0.02, 0.02),
+            rng.uniform(-0.3, 0.3),
+        )
+        second = box(
+            (rng.uniform(0.10, 0.25), rng.uniform(0.06, 0.10), rng.uniform(0.12, 0.25)),
+            rng.uniform(0.58, 0.72),
+            rng.uniform(-0.08, 0.08),
+            rng.uniform(-0.8, 0.8),
+        )
+        return (first, second)
+    # non_blocking: beside the base, well inside the route's arc, clear of the arm's sweep.
+    side = float(rng.choice([-1.0, 1.0]))
+    position = (rng.uniform(0.10, 0.16), side * rng.uniform(0.30, 0.36))
+    size = (rng.uniform(0.06, 0.10), rng.uniform(0.06, 0.10), rng.uniform(0.08, 0.20))
+    return (
+        Obstacle(
+            (round(position[0], 4), round(position[1], 4)),
+            tuple(round(float(v), 4) for v in size),
+            round(rng.uniform(-0.5, 0.5), 4),
+        ),
+    )
+
+
+def _any_overlap(obstacles) -> bool:
+    return any(
+        convex_overlap(a.footprint(0.02), b.footprint(0.02)) for i, a in enumerate(obstacles) for b in obstacles[:i]
+    )
 
 
 def _clear_of_cell_furniture(obstacle: Obstacle, margin: float = 0.05) -> bool:

@@ -1,15 +1,19 @@
 """`robocell bench cell --seeds N`: generated obstacle scenarios recovered with every method in the
-PyBullet cell; prints success rate, smallest clearance and deviation from the demos away from the obstacle."""
+PyBullet cell; prints success rate, smallest clearance and deviation from the demos away from the obstacle,
+and with the cameras (--via perception, --detect precontact) the estimate's error, the time per frame and
+the pre-contact stops."""
 
 from __future__ import annotations
 
+import json
 import sys
 
 from robocell.commands.output import write_json
 
 
 def register_bench(bench_sub) -> None:
-    from robocell.cell_sim import VIA_SOURCES
+    from robocell.cell_sim import DETECT_MODES, VIA_SOURCES
+    from robocell.cell_sim.scenario import SCENARIO_KINDS
     from robocell.schemas import METHOD_NAMES
 
     parser = bench_sub.add_parser("cell", help="recovery success in generated cell scenarios, per method")
@@ -26,7 +30,18 @@ def register_bench(bench_sub) -> None:
     parser.add_argument(
         "--methods", default=",".join(METHOD_NAMES), help="comma-separated methods (default %(default)s)"
     )
+    parser.add_argument(
+        "--detect", choices=DETECT_MODES, default="contact", help="how the cell notices the obstacle (default contact)"
+    )
+    parser.add_argument(
+        "--kinds",
+        default=None,
+        help=f"comma-separated scenario kinds, cycled with the seed (of {', '.join(SCENARIO_KINDS)}; default: "
+        "all of them with the cameras, blocking only without)",
+    )
     parser.add_argument("--json", default=None, metavar="OUT", help="write the figures and every run as JSON")
+    parser.add_argument("--rows", default=None, metavar="OUT", help="append each run's row to this JSON-lines file")
+    parser.add_argument("--plot", default=None, metavar="PNG", help="write the summary plot")
     parser.set_defaults(func=run)
 
 
@@ -45,16 +60,48 @@ def run(args) -> int:
     if args.seeds < 1:
         raise InputError(f"--seeds must be at least 1, got {args.seeds}", field="--seeds", value=args.seeds)
     start = DEFAULT_SEED_START if args.seed_start is None else args.seed_start
-    result = run_bench(
-        args.seeds,
-        seed_start=start,
-        methods=methods,
-        via_source=args.via,
-        progress=lambda text: print(text, file=sys.stderr, flush=True),
-    )
+    kinds = _kinds(args)
+    rows_file = open(args.rows, "a") if args.rows else None  # noqa: SIM115 (closed below)
+    try:
+        result = run_bench(
+            args.seeds,
+            seed_start=start,
+            methods=methods,
+            via_source=args.via,
+            detect=args.detect,
+            kinds=kinds,
+            progress=lambda text: print(text, file=sys.stderr, flush=True),
+            on_row=(lambda row: print(json.dumps(row, default=float), file=rows_file, flush=True))
+            if rows_file
+            else (lambda row: None),
+        )
+    finally:
+        if rows_file:
+            rows_file.close()
     print(format_table(result))
     write_json(args.json, result, label="figures:")
+    if args.plot:
+        from robocell.bench.cell import summary_plot
+
+        print(f"plot: {summary_plot(result, args.plot)}")
     return 0
+
+
+def _kinds(args) -> tuple[str, ...]:
+    from robocell.cell_sim.scenario import SCENARIO_KINDS
+    from robocell.lfd.errors import InputError
+
+    if args.kinds is None:
+        sensed = args.via == "perception" or args.detect == "precontact"
+        return SCENARIO_KINDS if sensed else ("blocking",)
+    kinds = tuple(k.strip() for k in args.kinds.split(",") if k.strip())
+    if not kinds or any(k not in SCENARIO_KINDS for k in kinds):
+        raise InputError(
+            f"--kinds must name some of {', '.join(SCENARIO_KINDS)}; got {args.kinds!r}",
+            field="--kinds",
+            value=args.kinds,
+        )
+    return kinds
 
 
 def format_table(result: dict) -> str:
@@ -78,5 +125,30 @@ def format_table(result: dict) -> str:
             f"{mm(m['median_clearance_m']):>10} {mm(m['mean_deviation_away_m']):>11} "
             f"{mm(m['max_band_excess_away_m']):>11} {plan:>8}  {faults}"
         )
+    sensed = [(method, m) for method, m in result["methods"].items() if m.get("estimate_error_mm")]
+    if sensed or result.get("detect") == "precontact":
+        lines.append(
+            f"with the cameras (detection {result.get('detect')}, kinds {', '.join(result.get('kinds', []))}): "
+            "estimate error median/p95 mm; no contact at all in blocking scenarios"
+        )
+        lines.append(
+            f"{'method':<7} {'centre':>11} {'length':>11} {'width':>11} {'height':>11} {'frame ms':>9} "
+            f"{'pre-stop':>8} {'no contact':>10} {'stretched':>9}  routes"
+        )
+        for method, m in result["methods"].items():
+            errors = m.get("estimate_error_mm") or {}
+
+            def both(key, errors=errors):
+                e = errors.get(key)
+                return "-" if e is None else f"{e['median']:.1f}/{e['p95']:.1f}"
+
+            frame = "-" if m.get("perception_ms") is None else f"{m['perception_ms']['median']:.0f}"
+            no_contact = m.get("no_contact_rate_blocking")
+            routes = ", ".join(f"{k} {v}" for k, v in m.get("routes", {}).items()) or "-"
+            lines.append(
+                f"{method:<7} {both('centre_mm'):>11} {both('length_mm'):>11} {both('width_mm'):>11} "
+                f"{both('height_mm'):>11} {frame:>9} {m['precontact_stop_rate']:>8.0%} "
+                f"{'-' if no_contact is None else format(no_contact, '.0%'):>10} {m['stretched_runs']:>9}  {routes}"
+            )
     lines.append(f"training {result['train_s']:.1f} s, total {result['wall_s']:.1f} s")
     return "\n".join(lines)

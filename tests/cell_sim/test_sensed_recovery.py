@@ -98,3 +98,33 @@ def test_a_path_too_fast_for_the_joints_is_slowed_not_refused():
         # A slow path keeps its timing.
         slow, fault = fit_to_joint_limits(cell, times * 20, path)
         assert fault is None and np.array_equal(slow, times * 20)
+
+
+def test_bench_cell_with_the_cameras_reports_the_estimates(link, demos):
+    import json
+
+    from robocell.bench.cell import run_bench, trained_cell
+    from robocell.commands.bench_cell import format_table
+
+    # Seed 1004 of the mix is a non-blocking scenario: the cheapest run that still looks with the cameras.
+    result = run_bench(
+        1,
+        seed_start=1004,
+        methods=("mpgpr",),
+        via_source="perception",
+        detect="precontact",
+        kinds=("blocking", "rotated", "tall_thin", "multiple", "non_blocking"),
+        trained=trained_cell(link, demos),
+    )
+    result = json.loads(json.dumps(result, default=float))
+    mpgpr = result["methods"]["mpgpr"]
+    assert result["runs"][0]["kind"] == "non_blocking" and mpgpr["success_rate"] == 1.0
+    assert mpgpr["estimate_error_mm"]["height_mm"]["median"] < 5
+    assert mpgpr["perception_ms"]["median"] > 0 and mpgpr["precontact_stop_rate"] == 0.0
+    assert "frame ms" in format_table(result)
+
+
+def test_bench_cell_rejects_unknown_kinds():
+    from robocell.cli import main
+
+    assert main(["bench", "cell", "--kinds", "blocking,floating"]) == 2
