@@ -308,7 +308,7 @@ def router_restart(data_dir: str | Path, down_seconds: float = 1.0, progress: Pr
     False) and ``version_served_after_restart`` (the recovery service's model version).
     """
     with trained_stack(Path(data_dir), progress) as (stack, client, acked):
-        request = RecoveryRequest(skill=QUICK_SKILL)
+        request = RecoveryRequest(skill=QUICK_SKILL, learned_path=True)
         progress(f"router: closed for {down_seconds:g} s, then reopened ...")
         stack.router.close()
         served_while_down = answered(lambda: client.recover(request))
@@ -373,7 +373,7 @@ def learner_kill_mid_training(data_dir: str | Path, busy_cpu_seconds: float = 1.
         killed_mid_training = bool(outcome) and isinstance(outcome[0], ServiceUnavailableError)
         model_files = list((stack.data_dir / "store" / "models").glob(f"{RAIL_SKILL}/*"))
         models_served = answered_not_found(lambda: client.get_model(RAIL_SKILL))
-        paths_served = answered_not_found(lambda: client.recover(RecoveryRequest(skill=RAIL_SKILL)))
+        paths_served = answered_not_found(lambda: client.recover(RecoveryRequest(skill=RAIL_SKILL, learned_path=True)))
         progress("learner: restart, train again ...")
         stack.start_service("learner")
         retrain = TrainRequest(skill=RAIL_SKILL, fit_hyperparameters=False)

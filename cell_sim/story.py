@@ -84,6 +84,7 @@ def recovery_request(
         query_times=[float(t) for t in query_times],
         model_version=model_version,
         request_id=request_id,
+        learned_path=not vias,
     )
 
 

@@ -302,7 +302,9 @@ class RecoveryRequest(Message):
     """Ask for a recovery path through via-points.
 
     query_times : (N,) s, strictly increasing; when omitted, ``n_points`` evenly spaced times over the
-    model's time range. ``model_version`` None means the latest model of the skill.
+    model's time range. ``model_version`` None means the latest model of the skill. A request without
+    via-points is refused unless it says ``learned_path: true`` (the learned path is a request of its own,
+    never what an empty list silently turns into).
     """
 
     skill: Name
@@ -318,9 +320,24 @@ class RecoveryRequest(Message):
     robot_base: Annotated[list[Coordinate], Field(min_length=3, max_length=3)] | None = None
     #: The robot's joint positions now (rad): inverse kinematics starts there. Default the model's home.
     initial_joints: Annotated[list[Coordinate], Field(min_length=1, max_length=limits.MAX_DIM)] | None = None
+    learned_path: bool = False
 
     @model_validator(mode="after")
     def _consistent(self) -> RecoveryRequest:
+        # Version 1 had no learned_path: its empty via-point list asked for the learned path.
+        if not self.via_points and not self.learned_path and self.schema_version >= 2:
+            raise ViaPointError(
+                "a recovery request needs at least one via-point; to ask for the learned path without "
+                "via-points, send learned_path: true",
+                field="via_points",
+                value=[],
+            )
+        if self.via_points and self.learned_path:
+            raise ViaPointError(
+                f"learned_path: true asks for the path without via-points, but {len(self.via_points)} are given",
+                field="learned_path",
+                value=True,
+            )
         if self.query_times is not None:
             check_increasing(self.query_times, "query_times")
         seen: dict[float, int] = {}
@@ -425,6 +442,9 @@ class RecoveryPath(Message):
         None
     )
     joint_trajectory: JointTrajectory | None = None
+    #: How far outside the model's time range [0, duration] a via-point's time may lie and still be
+    #: accepted (seconds, a fixed fraction of the duration; farther is invalid_via_point).
+    via_time_tolerance_s: float | None = None
 
     @model_validator(mode="after")
     def _shapes(self) -> RecoveryPath:

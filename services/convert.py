@@ -93,7 +93,13 @@ def skill_of(model: SkillModel) -> Skill:
 
 
 def recovery_path_of(
-    plan: Plan, *, skill: str, model_version: int, compute_time_ms: float, request_id: str | None = None
+    plan: Plan,
+    *,
+    skill: str,
+    model_version: int,
+    compute_time_ms: float,
+    request_id: str | None = None,
+    via_time_tolerance_s: float | None = None,
 ) -> RecoveryPath:
     """The RecoveryPath message of an lfd Plan.
 
@@ -119,4 +125,5 @@ def recovery_path_of(
         request_id=request_id,
         orientations=None if plan.orientations is None else plan.orientations.tolist(),
         orientation_covariance=None if plan.orientation_covariance is None else plan.orientation_covariance.tolist(),
+        via_time_tolerance_s=via_time_tolerance_s,
     )

@@ -22,6 +22,7 @@ import zenoh
 
 from robocell.lfd.errors import InputError, ViaPointError
 from robocell.lfd.skill import Plan, Skill, plan
+from robocell.lfd.viapoints import TIME_RANGE_TOLERANCE
 from robocell.schemas import JointTrajectory, RecoveryPath, RecoveryRequest, SkillModel
 from robocell.services.client import RobocellClient
 from robocell.services.convert import recovery_path_of, skill_of
@@ -72,6 +73,7 @@ def plan_recovery(request: RecoveryRequest, model: SkillModel, skill: Skill) -> 
         model_version=model.version,
         compute_time_ms=elapsed_ms,
         request_id=request.request_id,
+        via_time_tolerance_s=TIME_RANGE_TOLERANCE * skill.duration,
     )
     return path if trajectory is None else path.model_copy(update={"joint_trajectory": trajectory})
 

@@ -183,7 +183,7 @@ def test_via_arrays_shapes():
     )
     times, positions, covariances = request.via_arrays()
     assert times.shape == (2,) and positions.shape == (2, 3) and covariances is None
-    empty = RecoveryRequest(skill="r").via_arrays()
+    empty = RecoveryRequest(skill="r", learned_path=True).via_arrays()
     assert empty[0].shape == (0,) and empty[2] is None
 
 
@@ -319,3 +319,15 @@ def test_generated_junk_raises_input_errors_only(payload):
         except InputError as exc:
             assert exc.field is not None
             assert ErrorReply.from_exception(exc).code != "internal_error"
+
+
+def test_an_empty_via_point_list_is_refused_unless_the_learned_path_is_asked_for():
+    with pytest.raises(ViaPointError) as caught:
+        RecoveryRequest.from_data({"skill": "reach"})
+    assert caught.value.field == "via_points" and "learned_path" in caught.value.message
+    assert RecoveryRequest.from_data({"skill": "reach", "learned_path": True}).via_points == []
+    with pytest.raises(ViaPointError) as caught:
+        RecoveryRequest.from_data({"skill": "reach", "learned_path": True, "via_points": [{"t": 1, "position": [0]}]})
+    assert caught.value.field == "learned_path"
+    # Version 1 had no learned_path: its empty list asked for the learned path, and still reads so.
+    assert RecoveryRequest.from_data({"skill": "reach", "schema_version": 1}).via_points == []

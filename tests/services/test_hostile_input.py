@@ -108,4 +108,4 @@ def test_storing_and_training_on_generated_demonstrations_never_fails_internally
             TrainReply.from_payload(data)
         else:
             assert ErrorReply.from_payload(data).code != "internal_error", data
-    assert cell.recover(RecoveryRequest(skill="pick", n_points=5)).model_version == 1
+    assert cell.recover(RecoveryRequest(skill="pick", n_points=5, learned_path=True)).model_version == 1

@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from robocell.lfd.skill import METHODS, learn_skill, plan
+from robocell.lfd.viapoints import TIME_RANGE_TOLERANCE
 from robocell.schemas import (
     Demonstration,
     ErrorReply,
@@ -122,14 +123,17 @@ def test_recovery_with_query_times_covariances_and_pinned_version(trained):
     )
     path = client.recover(request)
     assert path.times == [0.0, 1.0, 2.0] and path.request_id == "abc"
+    model = client.get_model(RAIL_SKILL, 1)
+    assert path.via_time_tolerance_s == pytest.approx(TIME_RANGE_TOLERANCE * model.time_range[1])
     assert np.all(np.linalg.eigvalsh(path.covariance_array()) > -1e-12)
 
 
 BAD_RECOVERY = [
     (b'{"skill": "reaching", "via_points": [', "malformed_json", "payload"),
     (b'{"schema_version": 3, "skill": "reaching"}', "schema_version", "schema_version"),
-    (b'{"skill": "no-such-skill"}', "not_found", "skill"),
-    (b'{"skill": "reaching", "model_version": 42}', "not_found", "version"),
+    (b'{"skill": "no-such-skill", "learned_path": true}', "not_found", "skill"),
+    (b'{"skill": "reaching", "model_version": 42, "learned_path": true}', "not_found", "version"),
+    (b'{"skill": "reaching"}', "invalid_via_point", "via_points"),
     (
         b'{"skill": "reaching", "via_points": [{"t": 1.0, "position": [0.5, NaN, 0.3]}]}',
         "invalid_input",
@@ -303,7 +307,7 @@ def test_restarted_store_finds_every_demo_and_model(tmp_path):
         assert client.model_versions("pick") == [1, 2]
         assert client.get_model("pick") == models[2]
         assert client.get_model("pick", 1) == models[1]
-        assert client.recover(RecoveryRequest(skill="pick")).model_version == 2
+        assert client.recover(RecoveryRequest(skill="pick", learned_path=True)).model_version == 2
 
 
 def test_recovery_follows_new_versions_and_learner_retrains_on_new_demos(tmp_path):
@@ -335,7 +339,7 @@ def test_client_reports_a_missing_service(router):
     try:
         client = RobocellClient(session, timeout=0.5)
         with pytest.raises(ServiceUnavailableError) as caught:
-            client.recover(RecoveryRequest(skill="pick"))
+            client.recover(RecoveryRequest(skill="pick", learned_path=True))
         assert caught.value.code == "unavailable"
     finally:
         session.close()
@@ -356,7 +360,10 @@ def test_a_service_that_does_not_answer_in_time_is_unavailable(router):
             # Until the router knows the queryables a get ends at once with no reply at all.
             for key in (client.keys.recovery, client.keys.demos("pick")):
                 wait_until(lambda key=key: list(session.get(key, timeout=0.2)))
-            for call in (lambda: client.recover(RecoveryRequest(skill="pick")), lambda: client.list_demos("pick")):
+            for call in (
+                lambda: client.recover(RecoveryRequest(skill="pick", learned_path=True)),
+                lambda: client.list_demos("pick"),
+            ):
                 with pytest.raises(ServiceUnavailableError) as caught:
                     call()
                 assert (caught.value.code, caught.value.field, caught.value.value) == ("unavailable", "timeout", 0.3)

@@ -83,7 +83,7 @@ def test_bad_via_orientations_are_refused_by_field_and_the_service_keeps_serving
 
     error = ErrorReply.from_payload(replies[0].err.payload.to_bytes())
     assert error.field == field, error
-    assert client.recover(RecoveryRequest(skill=SKILL, n_points=10)).orientations is not None
+    assert client.recover(RecoveryRequest(skill=SKILL, n_points=10, learned_path=True)).orientations is not None
 
 
 def test_a_via_orientation_for_a_positions_only_skill_is_refused(pose_stack):
@@ -98,7 +98,10 @@ def test_a_via_orientation_for_a_positions_only_skill_is_refused(pose_stack):
     with pytest.raises(ServiceError) as caught:
         client.recover(request)
     assert caught.value.field == "via_orientations"
-    assert client.recover(RecoveryRequest(skill=SKILL, model_version=version, n_points=10)).orientations is None
+    assert (
+        client.recover(RecoveryRequest(skill=SKILL, model_version=version, n_points=10, learned_path=True)).orientations
+        is None
+    )
 
 
 def test_import_keeps_orientations_and_says_when_a_source_has_none(tmp_path):

@@ -15,7 +15,7 @@ from robocell.services.client import RobocellClient
 from robocell.services.runtime import JSON
 from tests.helpers import client_session, trained_stack
 
-REQUEST = RecoveryRequest(skill="pick", n_points=20)
+REQUEST = RecoveryRequest(skill="pick", n_points=20, learned_path=True)
 
 
 @pytest.fixture(scope="module")
