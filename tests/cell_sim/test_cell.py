@@ -39,10 +39,10 @@ DURATION = SKILL_DURATION
 def test_the_in_process_link_answers_with_the_services_messages(link, demos):
     assert link.model.version == 1 and link.model.train_request.duration == DURATION
     assert link.model.demo_ids == [demonstration_message(d).demo_id for d in demos]
-    path = link.recover(RecoveryRequest(skill="bin_picking", n_points=20), timeout=1.0)
+    path = link.recover(RecoveryRequest(skill="bin_picking", n_points=20, learned_path=True), timeout=1.0)
     assert isinstance(path, RecoveryPath) and path.model_version == 1 and len(path.times) == 20
     with pytest.raises(NotFoundError) as error:
-        link.recover(RecoveryRequest(skill="bin_picking", model_version=2), timeout=1.0)
+        link.recover(RecoveryRequest(skill="bin_picking", model_version=2, learned_path=True), timeout=1.0)
     assert error.value.field == "model_version"
     with pytest.raises(NotFoundError):
         link.train(TrainRequest(skill="bin_picking", demo_ids=["nope", "neither"]))

@@ -143,7 +143,7 @@ def test_recovery_answers_with_a_joint_trajectory_for_a_named_robot(pose_stack):
     for i in range(3):
         client.put_demo(arm_demonstration(arm, i))
     client.train(TrainRequest(skill="reach_pose", n_components=2, n_points=30, fit_hyperparameters=False), timeout=60)
-    request = RecoveryRequest(skill="reach_pose", n_points=40, robot="kinova_gen3_lite")
+    request = RecoveryRequest(skill="reach_pose", n_points=40, robot="kinova_gen3_lite", learned_path=True)
     path = client.recover(request)
     trajectory = path.joint_trajectory
     assert trajectory.joint_names == list(arm.joint_names) and len(trajectory.times) == 40
