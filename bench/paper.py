@@ -18,6 +18,7 @@ from robocell.lfd.gmm import gmr
 from robocell.lfd.kmp import fit_kmp, insert_kmp_via_point, predict_kmp
 from robocell.lfd.metrics import rmse, variability, via_point_error
 from robocell.lfd.mpgpr import MPGPRPosterior, condition_batch, prior_mean
+from robocell.lfd.mpgpr_pc import PCPosterior, PCPrior, condition_dense
 from robocell.lfd.skill import METHODS, learn_skill, plan
 
 # Wu et al. 2021, Table 1 (participant 1, first five demos; M = 5 in the paper for every task).
@@ -190,7 +191,19 @@ def viapoint_timing(
             predict_kmp(model, grid)
         return model
 
-    runs = {"mpgpr": mpgpr_incremental, "mpgpr_refit": mpgpr_refit, "kmp": kmp_faithful}
+    def mpgpr_pc_incremental():
+        posterior = PCPosterior(PCPrior(skill.prior, skill.pc), grid)
+        for j in range(n_via):
+            posterior.add_via_point(via_t[j], via_y[j], via_cov[j])
+            _ = posterior.mean, posterior.covariance
+        return posterior
+
+    runs = {
+        "mpgpr": mpgpr_incremental,
+        "mpgpr_pc": mpgpr_pc_incremental,
+        "mpgpr_refit": mpgpr_refit,
+        "kmp": kmp_faithful,
+    }
     best = {name: np.inf for name in runs}
     for _ in range(repeats):
         for name, run in runs.items():
@@ -202,6 +215,7 @@ def viapoint_timing(
     at_via, _ = posterior.predict(via_t)
     misses = via_point_error(via_y, at_via)
     kmp_at_via, _ = predict_kmp(kmp_faithful(), via_t)
+    pc_at_via, _ = condition_dense(PCPrior(skill.prior, skill.pc), via_t, via_t, via_y, via_cov)
     # How the miss depends on the via-point noise: the posterior trades the noise against the prior variance.
     by_variance = {}
     for variance in (1e-6, 1e-7, 1e-8):
@@ -213,11 +227,16 @@ def viapoint_timing(
         "offset_m": offset_m,
         "via_variance_m2": via_variance,
         "ms_per_via": ms,
-        "ratio": {"kmp_over_mpgpr": ms["kmp"] / ms["mpgpr"], "refit_over_mpgpr": ms["mpgpr_refit"] / ms["mpgpr"]},
+        "ratio": {
+            "kmp_over_mpgpr": ms["kmp"] / ms["mpgpr"],
+            "refit_over_mpgpr": ms["mpgpr_refit"] / ms["mpgpr"],
+            "mpgpr_pc_over_mpgpr": ms["mpgpr_pc"] / ms["mpgpr"],
+        },
         "via_error_mm": {
             "mpgpr_max": 1e3 * misses.max,
             "mpgpr_mean": 1e3 * misses.mean,
             "kmp_max": 1e3 * via_point_error(via_y, kmp_at_via).max,
+            "mpgpr_pc_max": 1e3 * via_point_error(via_y, pc_at_via).max,
         },
         "mpgpr_max_error_mm_by_via_variance": by_variance,
     }

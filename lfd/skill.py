@@ -19,7 +19,7 @@ import numpy as np
 from robocell.lfd.align import AlignedDemos, align_demos, time_grid
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.demos import Demo
-from robocell.lfd.errors import InputError, ViaPointError
+from robocell.lfd.errors import InputError, ModelError, ViaPointError
 from robocell.lfd.gmm import GMM, fit_gmm, gmr
 from robocell.lfd.kmp import KMPModel, condition_kmp_batch, fit_kmp, predict_kmp
 from robocell.lfd.mpgpr import (
@@ -31,6 +31,7 @@ from robocell.lfd.mpgpr import (
     prior_marginal_covariances,
     prior_mean,
 )
+from robocell.lfd.mpgpr_pc import PCPrior, PCTerm, condition_dense, demo_pc_term, fit_pc_term
 from robocell.lfd.orientation import (
     checked_quaternions,
     exp_map,
@@ -54,12 +55,15 @@ class Skill:
     promp : ProMP weight distribution fitted on the same aligned demos.
     n_points : length of the alignment grid (the KMP reference database is sampled on it).
     orientation : the orientation model, when the demonstrations carried orientations.
+    pc : the demos' mean residual and principal components for the "mpgpr_pc" planner (lfd.mpgpr_pc); None in
+        skills stored before that planner existed.
     """
 
     prior: MPGPRPrior
     promp: ProMPModel
     n_points: int
     orientation: OrientationSkill | None = None
+    pc: PCTerm | None = None
 
     @property
     def duration(self) -> float:
@@ -96,6 +100,8 @@ class Skill:
             "noise": self.prior.noise.tolist(),
             "promp": self.promp.to_dict(),
         }
+        if self.pc is not None:
+            data["pc"] = self.pc.to_dict()
         if self.orientation is not None:
             data["orientation"] = {
                 "reference": self.orientation.reference.tolist(),
@@ -122,7 +128,8 @@ class Skill:
                 )
             reference = checked_quaternions("orientation.reference", part["reference"], n=1)[0]
             orientation = OrientationSkill(reference, Skill.from_dict(part["tangent"]))
-        return cls(prior, ProMPModel.from_dict(data["promp"]), int(data["n_points"]), orientation)
+        pc = None if data.get("pc") is None else PCTerm.from_dict(data["pc"])
+        return cls(prior, ProMPModel.from_dict(data["promp"]), int(data["n_points"]), orientation, pc)
 
 
 @dataclass(frozen=True)
@@ -207,9 +214,17 @@ def fit_aligned(
         stats.update(log_likelihood=fit.log_likelihood, iterations=fit.iterations, converged=fit.converged)
     t_hyper = time.perf_counter()
     promp = fit_promp(aligned.times, aligned.positions, duration=aligned.duration)
+    t_promp = time.perf_counter()
+    if optimise_hyperparameters:
+        pc, pc_log_likelihood = fit_pc_term(prior, aligned.times, aligned.positions)
+        stats.update(pc_log_likelihood=pc_log_likelihood)
+    else:
+        pc = demo_pc_term(prior, aligned.times, aligned.positions)
     finished = time.perf_counter()
-    stats.update(gmm_s=t_gmm - started, hyperparameters_s=t_hyper - t_gmm, promp_s=finished - t_hyper)
-    return Skill(prior, promp, int(aligned.times.size)), stats
+    stats.update(
+        gmm_s=t_gmm - started, hyperparameters_s=t_hyper - t_gmm, promp_s=t_promp - t_hyper, pc_s=finished - t_promp
+    )
+    return Skill(prior, promp, int(aligned.times.size), pc=pc), stats
 
 
 @dataclass(frozen=True)
@@ -244,6 +259,19 @@ def plan_mpgpr(skill: Skill, query, via_times, via_positions, via_covariances):
     return prior_mean(skill.prior, query), prior_marginal_covariances(skill.prior, query)
 
 
+def plan_mpgpr_pc(skill: Skill, query, via_times, via_positions, via_covariances):
+    """MP-GPR plus the demos' principal components (lfd.mpgpr_pc): one dense solve; PCPosterior adds
+    via-points one at a time."""
+    if skill.pc is None:
+        raise ModelError(
+            "this skill was learned before the mpgpr_pc planner existed and has no principal components; "
+            "learn it again or plan with mpgpr",
+            field="method",
+            value="mpgpr_pc",
+        )
+    return condition_dense(PCPrior(skill.prior, skill.pc), query, via_times, via_positions, via_covariances)
+
+
 def plan_promp(skill: Skill, query, via_times, via_positions, via_covariances):
     """ProMP: the weight distribution conditioned on the via-points, then projected on the query times."""
     model = condition_promp(skill.promp, via_times, via_positions, via_covariances) if via_times.size else skill.promp
@@ -264,7 +292,7 @@ def plan_gmr(skill: Skill, query, via_times, via_positions, via_covariances):
 
 #: Planning methods by name. Each takes (skill, query times (N,), via times (n,), positions (n, D),
 #: covariances (n, D, D)), all checked, and returns the mean (N, D) and per-time covariance (N, D, D).
-PLANNERS = {"mpgpr": plan_mpgpr, "promp": plan_promp, "kmp": plan_kmp, "gmr": plan_gmr}
+PLANNERS = {"mpgpr": plan_mpgpr, "mpgpr_pc": plan_mpgpr_pc, "promp": plan_promp, "kmp": plan_kmp, "gmr": plan_gmr}
 METHODS = tuple(PLANNERS)
 
 

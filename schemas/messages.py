@@ -32,7 +32,7 @@ from robocell.schemas.base import (
     checked_row_width,
 )
 
-Method = Literal["mpgpr", "promp", "kmp", "gmr"]
+Method = Literal["mpgpr", "mpgpr_pc", "promp", "kmp", "gmr"]
 #: The planning methods, as lfd.skill.METHODS lists them (a test keeps the two equal).
 METHOD_NAMES: tuple[str, ...] = get_args(Method)
 KernelName = Annotated[str, StringConstraints(pattern=r"^(se|matern12|matern32|matern52|matern:[0-9.eE+\-]+)$")]

@@ -8,6 +8,7 @@ import importlib
 BENCH_MODULES = [
     "bench_lfd",
     "bench_adapt",
+    "bench_reach",
     "bench_services",
     "bench_cell",
     "bench_faults",

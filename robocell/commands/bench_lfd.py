@@ -162,7 +162,8 @@ def run_viapoints(args) -> int:
         print(f"  {name:<12} {ms:9.3f} ms per via-point" + (f"   (paper: {paper:.0f} ms)" if paper else ""))
     print(
         f"  KMP / MP-GPR incremental: {r['ratio']['kmp_over_mpgpr']:.1f}x;  refit / incremental: "
-        f"{r['ratio']['refit_over_mpgpr']:.1f}x"
+        f"{r['ratio']['refit_over_mpgpr']:.1f}x;  MP-GPR-PC / MP-GPR incremental: "
+        f"{r['ratio']['mpgpr_pc_over_mpgpr']:.2f}x"
     )
     e = r["via_error_mm"]
     print(

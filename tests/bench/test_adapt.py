@@ -63,3 +63,18 @@ def test_adapt_benchmark_json_shape(tmp_path, capsys):
 def test_adapt_rejects_bad_via_counts(tmp_path, capsys):
     assert main(["bench", "adapt", "--data", str(tmp_path), "--via", "0,x"]) == 2
     assert "--via" in capsys.readouterr().err
+
+
+def test_reach_sweep_json_shape_without_the_cell(tmp_path, capsys):
+    write_task(tmp_path / "data" / "wiping", 3, np.random.default_rng(4))
+    out = tmp_path / "r.json"
+    args = ["bench", "reach", "--data", str(tmp_path / "data"), "--fractions", "0.2,inf", "--seeds", "0"]
+    assert main([*args, "--json", str(out), "--plot", str(tmp_path / "reach.png")]) == 0
+    result = json.loads(out.read_text())
+    assert result["fractions"] == [0.2, None] and result["cell"] is None
+    wiping = result["adapt"]["wiping"]
+    assert wiping["M"] == 3 and len(wiping["mpgpr_pc"]) == 2
+    assert all(np.isfinite(v) and v >= 0 for v in [*wiping["mpgpr_pc"], wiping["mpgpr"]])
+    assert (tmp_path / "reach.png").stat().st_size > 5_000
+    assert main([*args[:-4], "--fractions", "0,-1"]) == 2
+    assert "--fractions" in capsys.readouterr().err

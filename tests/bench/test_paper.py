@@ -12,7 +12,7 @@ from robocell.lfd.align import align_demos
 from robocell.lfd.demos import load_demo_dir
 from robocell.lfd.gmm import checked_gmm
 from robocell.lfd.metrics import rmse, variability
-from robocell.lfd.skill import learn_skill, plan
+from robocell.lfd.skill import METHODS, learn_skill, plan
 
 
 def write_task(folder, n_demos, rng, d=3):
@@ -58,7 +58,7 @@ def test_table1_runs_on_another_data_set(tmp_path, capsys):
     assert result["tasks"]["wiping"]["M"] == 5 and result["tasks"]["stacking"]["M"] == 2
     for task in result["tasks"].values():
         for metric in ("rmse", "variability"):
-            assert set(task[metric]) == {"mpgpr", "promp", "kmp", "gmr"}
+            assert set(task[metric]) == set(METHODS)
             assert all(np.isfinite(v) and v >= 0 for v in task[metric].values())
         conventions = task["variability_conventions"]
         assert conventions["promp_two_sd"] == pytest.approx(2 * task["variability"]["promp"])
@@ -106,7 +106,7 @@ def test_viapoints_benchmark_json_shape(tmp_path):
     )
     result = json.loads(out.read_text())
     assert result["n_points"] == 100 and result["n_via"] == 6
-    assert set(result["ms_per_via"]) == {"mpgpr", "mpgpr_refit", "kmp"}
+    assert set(result["ms_per_via"]) == {"mpgpr", "mpgpr_pc", "mpgpr_refit", "kmp"}
     assert all(v > 0 for v in result["ms_per_via"].values())
 
 

@@ -1,0 +1,115 @@
+"""MP-GPR-PC's one trade-off parameter, ``reach``, swept: adaptation to left-out demos against the cell's
+deviation from the demonstrations away from the obstacle.
+
+``reach`` is given here as a fraction of each skill's duration (inf: the component term correlates the whole
+motion). The weights a, b, c are fitted once per skill (with reach = inf) and kept along the sweep: reach
+changes only how far a via-point's pull travels along the demos' components, never the prior band.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from robocell.bench.adapt import leave_one_out, rms_distance, via_points_from
+from robocell.lfd.demos import load_demo_dir, task_dirs
+from robocell.lfd.mpgpr_pc import with_reach
+from robocell.lfd.skill import learn_skill, plan
+
+
+def with_skill_reach(skill, fraction: float):
+    """``skill`` whose component term has reach = ``fraction`` x its duration."""
+    return replace(skill, pc=with_reach(skill.pc, fraction * skill.duration))
+
+
+def adapt_along_reach(data_dir: str | Path, fractions, n_via: int = 3, max_demos: int = 6, progress=None) -> dict:
+    """Leave-one-out RMSE (cm) of mpgpr_pc per task and reach fraction, as `robocell bench adapt` measures it,
+    with MP-GPR's for reference: {task: {"M": int, "mpgpr": float, "mpgpr_pc": [float per fraction]}}."""
+    out = {}
+    for folder in task_dirs(data_dir):
+        demos = load_demo_dir(folder, limit=max_demos)
+        errors, baseline = np.zeros((len(demos), len(fractions))), np.zeros(len(demos))
+        for m in range(len(demos)):
+            if progress:
+                progress(f"{folder.name}: leaving out demo {m + 1}/{len(demos)}")
+            fold = leave_one_out(demos, m)
+            skill, _ = learn_skill([], aligned=fold.training)
+            times = fold.training.times
+            via_t, via_y = via_points_from(times, fold.left_out, n_via)
+            baseline[m] = 100.0 * rms_distance(plan(skill, "mpgpr", times, via_t, via_y).mean, fold.left_out)
+            for j, fraction in enumerate(fractions):
+                p = plan(with_skill_reach(skill, fraction), "mpgpr_pc", times, via_t, via_y)
+                errors[m, j] = 100.0 * rms_distance(p.mean, fold.left_out)
+        out[folder.name] = {"M": len(demos), "mpgpr": float(baseline.mean()), "mpgpr_pc": errors.mean(0).tolist()}
+    return out
+
+
+class ReachLink:
+    """An in-process link (cell_sim.story.InProcessLink) whose recovery plans use the trained skill with another
+    reach; everything else is the wrapped link's."""
+
+    name = "in-process"
+
+    def __init__(self, link, fraction: float):
+        self.link, self.fraction = link, fraction
+
+    @property
+    def model(self):
+        return self.link.model
+
+    def recover(self, request, timeout: float):
+        from robocell.services.recovery import plan_recovery
+
+        return plan_recovery(request, self.link.model, with_skill_reach(self.link.skill, self.fraction))
+
+
+def cell_along_reach(fractions, seeds: int = 10, progress=None) -> dict:
+    """The cell benchmark (bench.cell.run_bench, via-points from geometry) of mpgpr_pc per reach fraction,
+    trained once: {"fractions": [...], "mpgpr_pc": [summary per fraction], "mpgpr": summary}."""
+    from robocell.bench.cell import run_bench, train_cell_skill
+
+    trained = train_cell_skill()
+    say = progress or (lambda text: None)
+    reference = run_bench(seeds, methods=("mpgpr",), trained=trained, progress=say)["methods"]["mpgpr"]
+    rows = []
+    for fraction in fractions:
+        swept = replace(trained, link=ReachLink(trained.link, fraction))
+        rows.append(run_bench(seeds, methods=("mpgpr_pc",), trained=swept, progress=say)["methods"]["mpgpr_pc"])
+    return {"fractions": list(fractions), "mpgpr_pc": rows, "mpgpr": reference}
+
+
+def plot_reach(path: str | Path, fractions, adapt: dict, cell: dict | None) -> Path:
+    """LOO error per task (left axis) and the cell's mean deviation away from the obstacle (right axis) along
+    reach / duration (inf drawn at the right end). Writes a PNG and returns its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    finite = [f for f in fractions if np.isfinite(f)]
+    end = 2.0 * max(finite) if finite else 1.0
+    x = [f if np.isfinite(f) else end for f in fractions]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for task, r in adapt.items():
+        line = ax.plot(x, r["mpgpr_pc"], "o-", label=f"{task}: mpgpr_pc LOO")[0]
+        ax.axhline(r["mpgpr"], color=line.get_color(), ls=":", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("reach / duration (rightmost point: inf)")
+    ax.set_ylabel("LOO RMSE, 3 via-points [cm] (dotted: mpgpr)")
+    if cell is not None:
+        right = ax.twinx()
+        dev = [1000.0 * (r["mean_deviation_away_m"] or np.nan) for r in cell["mpgpr_pc"]]
+        right.plot(x, dev, "ks--", label="cell deviation away (mpgpr_pc)")
+        right.axhline(1000.0 * cell["mpgpr"]["mean_deviation_away_m"], color="k", ls=":", lw=1)
+        right.axhline(45.0, color="r", ls=":", lw=1)
+        right.set_ylabel("cell mean deviation away from obstacle [mm] (dotted: mpgpr; red: 45 mm)")
+        right.legend(loc="upper right", fontsize=7)
+    ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -1,0 +1,541 @@
+"""MP-GPR-PC: MP-GPR plus the cross-time covariance the demonstrations show (their principal components).
+
+MP-GPR's kernel correlates two times only within its lengthscales, around a fixed GMR mean, so a few
+via-points move the path only near them; the demos, though, vary as whole motions (went left early, ends
+left). This prior adds that variation as a low-rank term learned from the aligned demos:
+
+    mu(t)     = m(t)                                          (the GMR mean, as MP-GPR)
+    mu(t)     = m(t) + rbar(t)                                  (GMR mean + the demos' mean residual)
+    k(t, t')  = a k_MP,c(t, t') + b rho(|t - t'|) F(t) F(t')^T   (a D x D block per pair of times)
+
+- k_MP,c is the MP-GPR kernel sum_k h_k(t) h_k(t') C_k kappa_k (lfd.mpgpr.prior_kernel) with the MP-GPR
+  lengthscales multiplied by c >= 1;
+- rbar and F(t) (D, r) are the mean and the r <= M - 1 principal components of the demos' residuals
+  r_m = y_m - m about the GMR mean, F scaled so that F F^T over the grid is their unbiased sample
+  covariance: the cross-time and cross-output covariance the demos show. Between grid times both are
+  interpolated linearly;
+- rho is a squared-exponential taper of lengthscale ``reach`` (seconds; inf: rho = 1). It is the ONE
+  trade-off parameter between global adaptation (inf: a via-point moves the whole motion along the demos'
+  modes) and local shape preservation (small: the term only acts near the via-points). rho(0) = 1, so the
+  prior variance does not depend on it; the Schur product keeps the kernel positive semi-definite;
+- a, b and c are fitted by the demo-level leave-one-out predictive likelihood: for every demo m the mean
+  residual and the components are recomputed from the OTHER demos and demo m's log density under the
+  resulting prior (plus the MP-GPR noise) is summed. The in-sample marginal likelihood is useless here:
+  the demos lie in the span of their own components, so it rewards b -> large and a -> 0.
+
+Via-points condition this prior exactly like MP-GPR (lfd.mpgpr): posterior covariances exclude the
+via-points' observation noise, and :class:`PCPosterior` adds a via-point by a block Cholesky update at
+MP-GPR's cost plus the low-rank term's O(r (n + N) D^2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.linalg import cho_solve, solve_triangular
+from scipy.linalg.lapack import dtrtrs
+from scipy.optimize import minimize
+
+from robocell.lfd.checks import checked_query_times
+from robocell.lfd.errors import InputError, ModelError, RobocellError, ViaPointError
+from robocell.lfd.mpgpr import (
+    MPGPRPrior,
+    checked_model_via_points,
+    prior_kernel,
+    prior_marginal_covariances,
+    prior_mean,
+)
+from robocell.lfd.viapoints import block_diagonal
+
+LOG_2PI = np.log(2.0 * np.pi)
+#: Default of ``reach`` (seconds): global (rho = 1). Chosen with the cell benchmark; see docs/method.md.
+DEFAULT_REACH = float("inf")
+# Components whose singular value is below this fraction of the largest one are dropped (rank deficiency).
+RANK_TOLERANCE = 1e-8
+SCALE_BOUNDS = (1e-3, 1e3)
+# The local term is never rougher than MP-GPR's own likelihood fit (c >= 1).
+LENGTHSCALE_FACTOR_BOUNDS = (1.0, 50.0)
+#: Grid times the scale fit uses at most (see fit_pc_term).
+FIT_POINTS = 50
+
+
+@dataclass(frozen=True, eq=False)
+class PCTerm:
+    """The demos' principal components and the weights of the two kernel terms.
+
+    Attributes
+    ----------
+    grid : ndarray, shape (N,), seconds: where the components are tabulated (increasing).
+    offset : ndarray, shape (N, D), metres: the demos' mean residual about the GMR mean (prior mean m + offset).
+    factors : ndarray, shape (r, N, D), metres: F(t_i)[:, j] = factors[j, i].
+    local_scale : a, the weight of the MP-GPR kernel (dimensionless).
+    pc_scale : b, the weight of the component term (dimensionless).
+    reach : seconds, the taper's lengthscale (inf: no taper).
+    lengthscale_factor : c, multiplies the MP-GPR lengthscales in the local term.
+    """
+
+    grid: np.ndarray
+    offset: np.ndarray
+    factors: np.ndarray
+    local_scale: float = 1.0
+    pc_scale: float = 1.0
+    reach: float = DEFAULT_REACH
+    lengthscale_factor: float = 1.0
+
+    @property
+    def rank(self) -> int:
+        return self.factors.shape[0]
+
+    def to_dict(self) -> dict:
+        """Plain JSON types only (an infinite reach is written as None)."""
+        return {
+            "grid": self.grid.tolist(),
+            "offset": self.offset.tolist(),
+            "factors": self.factors.tolist(),
+            "local_scale": float(self.local_scale),
+            "pc_scale": float(self.pc_scale),
+            "reach": None if not np.isfinite(self.reach) else float(self.reach),
+            "lengthscale_factor": float(self.lengthscale_factor),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> PCTerm:
+        fields = ("grid", "offset", "factors", "local_scale", "pc_scale", "reach", "lengthscale_factor")
+        missing = [k for k in fields if k not in data]
+        if missing:
+            raise InputError(f"PC term record lacks field {missing[0]!r}", field=f"pc.{missing[0]}", value=None)
+        reach = np.inf if data["reach"] is None else float(data["reach"])
+        return checked_pc_term(
+            np.asarray(data["grid"], float),
+            np.asarray(data["offset"], float),
+            np.asarray(data["factors"], float),
+            float(data["local_scale"]),
+            float(data["pc_scale"]),
+            reach,
+            float(data["lengthscale_factor"]),
+        )
+
+
+def checked_pc_term(
+    grid, offset, factors, local_scale: float, pc_scale: float, reach: float, lengthscale_factor: float = 1.0
+) -> PCTerm:
+    """Validate the fields of a :class:`PCTerm` (shapes, finiteness, positive scales and reach)."""
+    grid, offset, factors = np.asarray(grid, float), np.asarray(offset, float), np.asarray(factors, float)
+    if grid.ndim != 1 or grid.size < 2 or np.any(np.diff(grid) <= 0) or not np.all(np.isfinite(grid)):
+        raise InputError("pc.grid must be at least 2 increasing finite times", field="pc.grid", value=grid.shape)
+    if factors.ndim != 3 or factors.shape[1] != grid.size or not np.all(np.isfinite(factors)):
+        raise InputError(
+            f"pc.factors must be finite with shape (r, {grid.size}, D), got {factors.shape}",
+            field="pc.factors",
+            value=factors.shape,
+        )
+    if offset.shape != (grid.size, factors.shape[2]) or not np.all(np.isfinite(offset)):
+        raise InputError(
+            f"pc.offset must be finite with shape ({grid.size}, {factors.shape[2]}), got {offset.shape}",
+            field="pc.offset",
+            value=offset.shape,
+        )
+    scales = (("local_scale", local_scale), ("pc_scale", pc_scale), ("lengthscale_factor", lengthscale_factor))
+    for name, value in scales:
+        if not np.isfinite(value) or value <= 0:
+            raise InputError(f"pc.{name} must be a positive number, got {value!r}", field=f"pc.{name}", value=value)
+    if np.isnan(reach) or reach <= 0:
+        raise InputError(f"pc.reach must be positive seconds (or inf), got {reach!r}", field="pc.reach", value=reach)
+    return PCTerm(grid, offset, factors, float(local_scale), float(pc_scale), float(reach), float(lengthscale_factor))
+
+
+@dataclass(frozen=True, eq=False)
+class PCPrior:
+    """The MP-GPR-PC prior: an MP-GPR prior (its GMM gives the mean) and the component term.
+
+    ``local`` is ``base`` with its lengthscales multiplied by the term's factor c (the local kernel)."""
+
+    base: MPGPRPrior
+    pc: PCTerm
+    local: MPGPRPrior = field(init=False, repr=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "local", stretched(self.base, self.pc.lengthscale_factor))
+
+    @property
+    def n_outputs(self) -> int:
+        return self.base.n_outputs
+
+    @property
+    def duration(self) -> float:
+        return self.base.duration
+
+
+def demo_components(residuals: np.ndarray, coupled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and principal components of the demos' residuals (M, N, D) about the GMR mean.
+
+    Returns the mean residual (N, D) and the components (r, N, D), metres, scaled so that
+    sum_j f_j f_j^T = 1/(M - 1) sum_m (r_m - rbar)(r_m - rbar)^T, the unbiased sample covariance.
+    ``coupled=False`` decomposes each output dimension on its own (components that leave the other outputs
+    at zero: no correlation between outputs), for comparison."""
+    residuals = np.asarray(residuals, float)
+    m, n, d = residuals.shape
+    offset = residuals.mean(axis=0)
+    centred = (residuals - offset[None]) / np.sqrt(max(m - 1, 1))
+    blocks = [centred.reshape(m, n * d)] if coupled else [centred[:, :, j] for j in range(d)]
+    out = []
+    for j, block in enumerate(blocks):
+        _, s, vt = np.linalg.svd(block, full_matrices=False)
+        keep = s > RANK_TOLERANCE * max(float(s[0]), 1e-300)
+        comps = s[keep, None] * vt[keep]
+        if coupled:
+            out.append(comps.reshape(-1, n, d))
+        else:
+            full = np.zeros((comps.shape[0], n, d))
+            full[:, :, j] = comps
+            out.append(full)
+    return offset, np.concatenate(out)
+
+
+def interpolate(grid: np.ndarray, table: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``table`` (N, ...) tabulated on ``grid`` (N,) at ``times`` (n,) (held constant
+    outside the grid), shape (n, ...)."""
+    t = np.asarray(times, float).reshape(-1)
+    n = grid.size
+    idx = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, n - 2)
+    w = np.clip((t - grid[idx]) / (grid[idx + 1] - grid[idx]), 0.0, 1.0).reshape(-1, *([1] * (table.ndim - 1)))
+    return (1.0 - w) * table[idx] + w * table[idx + 1]
+
+
+def factors_at(pc: PCTerm, times: np.ndarray) -> np.ndarray:
+    """The components at ``times`` (n,), shape (r, n, D), metres."""
+    return interpolate(pc.grid, pc.factors.transpose(1, 0, 2), times).transpose(1, 0, 2)
+
+
+def pc_mean(prior: PCPrior, times: np.ndarray) -> np.ndarray:
+    """Prior mean m(t) + offset(t) at ``times`` (n,), shape (n, D), metres."""
+    return prior_mean(prior.base, times) + interpolate(prior.pc.grid, prior.pc.offset, times)
+
+
+def taper(reach: float, times_a: np.ndarray, times_b: np.ndarray) -> np.ndarray:
+    """rho(|t_a - t_b|) = exp(-(t_a - t_b)^2 / (2 reach^2)), shape (Na, Nb); ones for an infinite reach."""
+    if not np.isfinite(reach):
+        return np.ones((times_a.size, times_b.size))
+    lag = times_a[:, None] - times_b[None, :]
+    return np.exp(-0.5 * (lag / reach) ** 2)
+
+
+def pc_kernel(pc: PCTerm, times_a: np.ndarray, times_b: np.ndarray) -> np.ndarray:
+    """The component term rho(|t - t'|) F(t) F(t')^T (unweighted), shape (Na D, Nb D), time-major, m^2."""
+    t_a, t_b = np.asarray(times_a, float).reshape(-1), np.asarray(times_b, float).reshape(-1)
+    f_a, f_b = factors_at(pc, t_a), factors_at(pc, t_b)
+    d = f_a.shape[2]
+    blocks = np.tensordot(f_a, f_b, axes=([0], [0]))  # (Na, D, Nb, D)
+    blocks = blocks * taper(pc.reach, t_a, t_b)[:, None, :, None]
+    return blocks.reshape(t_a.size * d, t_b.size * d)
+
+
+def kernel_matrix(prior: PCPrior, times_a: np.ndarray, times_b: np.ndarray | None = None) -> np.ndarray:
+    """Prior covariance a k_MP + b rho F F^T between ``times_a`` (Na,) and ``times_b`` (Nb,), (Na D, Nb D), m^2."""
+    t_a = np.asarray(times_a, float).reshape(-1)
+    t_b = t_a if times_b is None else np.asarray(times_b, float).reshape(-1)
+    pc = prior.pc
+    return pc.local_scale * prior_kernel(prior.local, t_a, t_b) + pc.pc_scale * pc_kernel(pc, t_a, t_b)
+
+
+def marginal_covariances(prior: PCPrior, times: np.ndarray) -> np.ndarray:
+    """k(t, t) = a sum_k h_k^2 C_k + b F(t) F(t)^T, shape (N, D, D), m^2."""
+    t = np.asarray(times, float).reshape(-1)
+    f = factors_at(prior.pc, t)
+    low_rank = np.einsum("rna,rnb->nab", f, f)
+    return prior.pc.local_scale * prior_marginal_covariances(prior.local, t) + prior.pc.pc_scale * low_rank
+
+
+def stretched(base: MPGPRPrior, factor: float) -> MPGPRPrior:
+    """``base`` with its lengthscales multiplied by ``factor``."""
+    return base if factor == 1.0 else replace(base, lengthscales=base.lengthscales * factor)
+
+
+def _folds(base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, reach: float, coupled: bool, leave_out: bool):
+    """Per fold, the component term on the grid (from the demos other than the held-out one if ``leave_out``,
+    else from all of them) and the residuals it must explain, (N D, n_held) time-major."""
+    m, n, d = positions.shape
+    residuals = positions - prior_mean(base, grid)[None]
+    folds = []
+    for held in range(m) if leave_out else [None]:
+        train = residuals if held is None else np.delete(residuals, held, axis=0)
+        offset, factors = demo_components(train, coupled)
+        term = PCTerm(grid, offset, factors, reach=reach)
+        target = residuals - offset[None] if held is None else (residuals[held] - offset)[None]
+        folds.append((pc_kernel(term, grid, grid), target.reshape(-1, n * d).T))
+    return folds
+
+
+def scale_objective(
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    reach: float = DEFAULT_REACH,
+    coupled: bool = True,
+    leave_out: bool = True,
+):
+    """The log likelihood (nats) of (a, b, c) as a function of (log a, log b, log c), with its gradient.
+
+    ``leave_out=True``: sum over demos m of log N(r_m - rbar_{-m} | 0, a K_MP,c + b L_{-m} + noise), with
+    rbar_{-m} and L_{-m} the mean residual and component term of the demos other than m (the demo-level
+    leave-one-out predictive likelihood). ``leave_out=False``: the in-sample marginal likelihood of all
+    demos with rbar and L from all of them. ``noise`` is the MP-GPR per-output noise of ``base``.
+
+    Returns ``value(log_params, with_gradient=False)``: the log likelihood, and with ``with_gradient`` also
+    its gradient (3,), from dL/dtheta = 1/2 tr((alpha alpha^T - A^-1) dA/dtheta); dK_MP,c / dlog c by a
+    central difference of the kernel matrix (step 1e-4: error ~1e-8 relative)."""
+    folds = _folds(base, grid, positions, reach, coupled, leave_out)
+    noise = np.kron(np.eye(grid.size), np.diag(base.noise))
+    step = 1e-4
+
+    def value(log_params, with_gradient: bool = False):
+        a, b, c = np.exp(log_params)
+        local = prior_kernel(stretched(base, c), grid)
+        total, grad = 0.0, np.zeros(3)
+        if with_gradient:
+            d_local = (
+                prior_kernel(stretched(base, c * np.exp(step)), grid)
+                - prior_kernel(stretched(base, c * np.exp(-step)), grid)
+            ) / (2.0 * step)
+        for low_rank, target in folds:
+            cov = a * local + b * low_rank + noise
+            try:
+                chol = np.linalg.cholesky(cov)
+            except np.linalg.LinAlgError:
+                return (-np.inf, grad) if with_gradient else -np.inf
+            alpha = cho_solve((chol, True), target)
+            n_cols = target.shape[1]
+            total += float(
+                -0.5 * np.sum(target * alpha)
+                - n_cols * np.sum(np.log(np.diag(chol)))
+                - 0.5 * n_cols * target.shape[0] * LOG_2PI
+            )
+            if with_gradient:
+                weights = alpha @ alpha.T - n_cols * cho_solve((chol, True), np.eye(cov.shape[0]))
+                grad += 0.5 * np.array(
+                    [np.sum(weights * local) * a, np.sum(weights * low_rank) * b, np.sum(weights * d_local) * a]
+                )
+        return (total, grad) if with_gradient else total
+
+    return value
+
+
+def fit_pc_term(
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    reach: float = DEFAULT_REACH,
+    coupled: bool = True,
+    leave_out: bool = True,
+) -> tuple[PCTerm, float]:
+    """Learn the component term from demos (M, N, D) aligned on ``grid`` (N,) and fit (a, b, c) by
+    :func:`scale_objective` (L-BFGS-B in log space; a, b in SCALE_BOUNDS, c in LENGTHSCALE_FACTOR_BOUNDS).
+    Returns the term and the objective at the optimum, nats."""
+    grid = checked_query_times(grid)
+    positions = np.asarray(positions, float)
+    if positions.ndim != 3 or positions.shape[1:] != (grid.size, base.n_outputs) or positions.shape[0] < 2:
+        raise InputError(
+            f"need at least 2 demos of shape ({grid.size}, {base.n_outputs}), got {positions.shape}",
+            field="positions",
+            value=positions.shape,
+        )
+    if np.isnan(reach) or reach <= 0:
+        raise InputError(f"reach must be positive seconds (or inf), got {reach!r}", field="reach", value=reach)
+    # The likelihood on at most FIT_POINTS evenly spaced grid times: the same model at an eighth of the cost
+    # of 100 points (the Cholesky factors are N D x N D); the components kept are those of the full grid.
+    keep = np.unique(np.round(np.linspace(0, grid.size - 1, min(grid.size, FIT_POINTS))).astype(int))
+    objective = scale_objective(base, grid[keep], positions[:, keep], reach, coupled, leave_out)
+    bounds = [tuple(np.log(SCALE_BOUNDS))] * 2 + [tuple(np.log(LENGTHSCALE_FACTOR_BOUNDS))]
+
+    def loss(x):
+        value, grad = objective(x, with_gradient=True)
+        if not np.isfinite(value):
+            return 1e10, np.zeros(3)
+        return -value / positions.size, -grad / positions.size
+
+    result = minimize(loss, np.zeros(3), jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 100})
+    a, b, c = np.exp(result.x)
+    return demo_pc_term(base, grid, positions, a, b, reach, c, coupled), float(-result.fun * positions.size)
+
+
+def demo_pc_term(
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    local_scale: float = 1.0,
+    pc_scale: float = 1.0,
+    reach: float = DEFAULT_REACH,
+    lengthscale_factor: float = 1.0,
+    coupled: bool = True,
+) -> PCTerm:
+    """The component term of demos (M, N, D) aligned on ``grid`` (N,) with given weights (no fit)."""
+    offset, factors = demo_components(np.asarray(positions, float) - prior_mean(base, grid)[None], coupled)
+    return checked_pc_term(grid, offset, factors, local_scale, pc_scale, reach, lengthscale_factor)
+
+
+def with_reach(pc: PCTerm, reach: float) -> PCTerm:
+    """The same component term with another taper lengthscale ``reach`` (s); the fitted weights are kept."""
+    return checked_pc_term(pc.grid, pc.offset, pc.factors, pc.local_scale, pc.pc_scale, reach, pc.lengthscale_factor)
+
+
+def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
+    """Posterior mean (N, D) and per-time covariance (N, D, D) by one dense solve, on via-points already
+    checked (t_v (n,), y_v (n, D), s_v (n, D, D))."""
+    d = prior.n_outputs
+    mean_q = pc_mean(prior, t_q)
+    cov_q = marginal_covariances(prior, t_q)
+    if t_v.size == 0:
+        return mean_q, cov_q
+    a = kernel_matrix(prior, t_v) + block_diagonal(s_v)
+    k_vq = kernel_matrix(prior, t_v, t_q)
+    try:
+        chol = np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:
+        raise ModelError(
+            "the via-point covariance is singular; give the via-points larger covariances",
+            field="via_points.covariance",
+            value=t_v.tolist(),
+        ) from None
+    residual = (y_v - pc_mean(prior, t_v)).reshape(-1)
+    v = solve_triangular(chol, k_vq, lower=True)
+    mean = mean_q + (v.T @ solve_triangular(chol, residual, lower=True)).reshape(-1, d)
+    vv = v.reshape(v.shape[0], t_q.size, d)
+    return mean, cov_q - np.einsum("sna,snb->nab", vv, vv)
+
+
+class PCPosterior:
+    """MP-GPR-PC conditioned on via-points on a fixed query grid, one via-point at a time.
+
+    As lfd.mpgpr.MPGPRPosterior: the factor L of K_vv + S_v grows by one block row per via-point, and so do
+    W = L^-1 K_vq and alpha = L^-1 (v - mu_v); the query mean and per-time covariance blocks get a rank-D
+    correction. Cost per via-point O(n^2 D^2 + N n D^2) plus the kernel row (MP-GPR's plus O(r (n + N) D^2));
+    the components at the query times are interpolated once.
+    """
+
+    def __init__(self, prior: PCPrior, query_times: np.ndarray):
+        self.prior = prior
+        self.query_times = checked_query_times(query_times)
+        d = prior.n_outputs
+        self._d = d
+        self._mean = pc_mean(prior, self.query_times).reshape(-1)
+        self._blocks = marginal_covariances(prior, self.query_times)
+        self._f_q = factors_at(prior.pc, self.query_times)  # (r, N, D)
+        self.via_times = np.empty(0)
+        self.via_positions = np.empty((0, d))
+        self.via_covariances = np.empty((0, d, d))
+        self._f_v = np.empty((prior.pc.rank, 0, d))
+        self._chol = np.empty((0, 0))
+        self._w = np.empty((0, self._mean.size))
+        self._alpha = np.empty(0)
+
+    @property
+    def n_via(self) -> int:
+        return self.via_times.size
+
+    @property
+    def mean(self) -> np.ndarray:
+        """Posterior mean at the query times, shape (N, D), metres."""
+        return self._mean.reshape(-1, self._d)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Per-time posterior covariance blocks, shape (N, D, D), m^2 (without observation noise)."""
+        return self._blocks.copy()
+
+    def add_via_point(self, t: float, position, covariance=None) -> PCPosterior:
+        """Condition on one more via-point (t s, position (D,) m, covariance (D, D) m^2 or None). Returns self."""
+        cov = None if covariance is None else np.reshape(covariance, (1, self._d, self._d))
+        t_arr, y, s = checked_model_via_points(self.prior.base, [t], np.reshape(position, (1, -1)), cov)
+        return self._add_checked(t_arr, y, s)
+
+    def add_via_points(self, times, positions, covariances=None) -> PCPosterior:
+        """Add several via-points one after the other; all or nothing. Returns self."""
+        times, positions, covs = checked_model_via_points(self.prior.base, times, positions, covariances, require=False)
+        # The buffers past n_via are never read, so restoring these undoes the additions.
+        before = (self._mean.copy(), self._blocks.copy(), self.via_times, self.via_positions, self.via_covariances)
+        try:
+            for j in range(times.size):
+                self._add_checked(times[j : j + 1], positions[j : j + 1], covs[j : j + 1])
+        except RobocellError:
+            self._mean, self._blocks, self.via_times, self.via_positions, self.via_covariances = before
+            raise
+        return self
+
+    def _kernel_row(self, t_arr: np.ndarray) -> np.ndarray:
+        """k(t_new, [earlier via times, t_new, query times]), shape (D, (n + 1 + N) D)."""
+        pc, n = self.prior.pc, self.n_via
+        others = np.concatenate([self.via_times, t_arr, self.query_times])
+        f_new = factors_at(pc, t_arr)  # (r, 1, D)
+        self._store_factors(f_new)
+        f_all = np.concatenate([self._f_v[:, : n + 1], self._f_q], axis=1)  # (r, n + 1 + N, D)
+        low_rank = np.tensordot(f_new, f_all, axes=([0], [0]))[0]  # (D, n + 1 + N, D)
+        low_rank = (low_rank * taper(pc.reach, t_arr, others)[0][None, :, None]).reshape(self._d, -1)
+        return pc.local_scale * prior_kernel(self.prior.local, t_arr, others) + pc.pc_scale * low_rank
+
+    def _store_factors(self, f_new: np.ndarray) -> None:
+        n = self.n_via
+        if self._f_v.shape[1] <= n:  # geometric growth: amortised O(1) copies per via-point
+            grown = np.zeros((self._f_v.shape[0], max(8, 2 * self._f_v.shape[1]), self._d))
+            grown[:, :n] = self._f_v[:, :n]
+            self._f_v = grown
+        self._f_v[:, n] = f_new[:, 0]
+
+    def _reserve(self, rows: int) -> None:
+        """Grow the factor buffers geometrically (amortised O(n^2) per addition, not a copy each)."""
+        capacity = self._alpha.size
+        if rows <= capacity:
+            return
+        new = max(rows, 2 * capacity, 8 * self._d)
+        chol = np.zeros((new, new))
+        chol[:capacity, :capacity] = self._chol
+        w = np.zeros((new, self._w.shape[1]))
+        w[:capacity] = self._w
+        alpha = np.zeros(new)
+        alpha[:capacity] = self._alpha
+        self._chol, self._w, self._alpha = chol, w, alpha
+
+    def _add_checked(self, t_arr: np.ndarray, y: np.ndarray, cov: np.ndarray) -> PCPosterior:
+        if self.n_via and np.min(np.abs(self.via_times - t_arr[0])) <= 1e-9 * max(1.0, self.prior.duration):
+            raise ViaPointError(
+                f"via-point {self.n_via} repeats the time t = {float(t_arr[0])!r} s of an earlier one",
+                field=f"via_points[{self.n_via}].t",
+                value=float(t_arr[0]),
+            )
+        d, n = self._d, self.n_via * self._d
+        row = self._kernel_row(t_arr)
+        k_new_old, k_new_new, k_new_q = row[:, :n], row[:, n : n + d] + cov[0], row[:, n + d :]
+        chol, w, alpha = self._chol[:n, :n], self._w[:n], self._alpha[:n]
+        l21 = _lower_solve(chol, k_new_old.T).T if n else np.empty((d, 0))
+        schur = k_new_new - l21 @ l21.T
+        try:
+            l22 = np.linalg.cholesky(0.5 * (schur + schur.T))
+        except np.linalg.LinAlgError:
+            raise ModelError(
+                f"via-point at t = {t_arr[0]!r} s makes the via-point covariance singular; give it a larger covariance",
+                field="via_points.covariance",
+                value=cov[0].tolist(),
+            ) from None
+        w2 = _lower_solve(l22, k_new_q - l21 @ w)
+        alpha2 = _lower_solve(l22, y[0] - pc_mean(self.prior, t_arr)[0] - l21 @ alpha)
+        self._reserve(n + d)
+        self._chol[n : n + d, :n] = l21
+        self._chol[n : n + d, n : n + d] = l22
+        self._w[n : n + d] = w2
+        self._alpha[n : n + d] = alpha2
+        self._mean = self._mean + w2.T @ alpha2
+        w2_blocks = w2.reshape(d, -1, d)
+        self._blocks = self._blocks - np.einsum("sna,snb->nab", w2_blocks, w2_blocks)
+        self.via_times = np.append(self.via_times, t_arr)
+        self.via_positions = np.vstack([self.via_positions, y])
+        self.via_covariances = np.concatenate([self.via_covariances, cov])
+        return self
+
+
+def _lower_solve(lower: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """L^-1 rhs for lower-triangular L straight through LAPACK (the scipy wrapper's checks cost more than
+    the solve at these sizes)."""
+    x, info = dtrtrs(lower, rhs, lower=1)
+    if info != 0:
+        raise ModelError("singular triangular factor in the via-point update", field="via_points", value=int(info))
+    return x

@@ -1,0 +1,70 @@
+"""`robocell bench reach`: mpgpr_pc's reach swept, leave-one-out error against the cell's deviation."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from robocell.commands.output import write_json
+from robocell.data import RAIL_P01_DIR
+
+
+def register_bench(sub) -> None:
+    p = sub.add_parser("reach", help="mpgpr_pc's reach swept: leave-one-out error and the cell's deviation")
+    p.add_argument("--data", type=Path, default=RAIL_P01_DIR, help="folder of task folders (default RAIL p01)")
+    p.add_argument(
+        "--fractions", default="0.05,0.1,0.2,0.5,inf", help="reach as fractions of the duration (default %(default)s)"
+    )
+    p.add_argument("--seeds", type=int, default=10, help="cell scenarios per reach (0: no cell runs)")
+    p.add_argument("--json", type=Path, help="write the figures as JSON here")
+    p.add_argument("--plot", type=Path, help="write the figure (PNG) here")
+    p.set_defaults(func=run)
+
+
+def parse_fractions(text: str) -> tuple[float, ...]:
+    from robocell.lfd.errors import InputError
+
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        values = ()
+    if not values or any(not v > 0 for v in values):
+        raise InputError(
+            f"--fractions must be positive numbers or inf separated by commas, got {text!r}",
+            field="--fractions",
+            value=text,
+        )
+    return values
+
+
+def run(args) -> int:
+    from threadpoolctl import threadpool_limits
+
+    from robocell.bench.reach import adapt_along_reach, cell_along_reach, plot_reach
+
+    fractions = parse_fractions(args.fractions)
+    say = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
+    with threadpool_limits(limits=1):
+        adapt = adapt_along_reach(args.data, fractions, progress=say)
+        cell = cell_along_reach(fractions, seeds=args.seeds, progress=say) if args.seeds > 0 else None
+    print("reach / duration      " + "".join(f"{f:>9g}" for f in fractions) + "     mpgpr")
+    for task, r in adapt.items():
+        print(f"LOO cm {task:<14} " + "".join(f"{v:>9.2f}" for v in r["mpgpr_pc"]) + f"{r['mpgpr']:>10.2f}")
+    if cell is not None:
+        rows = cell["mpgpr_pc"]
+        ref = cell["mpgpr"]
+        print(
+            f"{'cell dev away mm':<22}"
+            + "".join(f"{1000 * r['mean_deviation_away_m']:>9.1f}" for r in rows)
+            + f"{1000 * ref['mean_deviation_away_m']:>10.1f}"
+        )
+        print(
+            f"{'cell success':<22}"
+            + "".join(f"{r['success_rate']:>9.0%}" for r in rows)
+            + f"{ref['success_rate']:>10.0%}"
+        )
+    if args.plot:
+        print(f"wrote {plot_reach(args.plot, fractions, adapt, cell)}")
+    finite = [f if f != float("inf") else None for f in fractions]  # JSON has no inf: None is reach = inf
+    write_json(args.json, {"fractions": finite, "adapt": adapt, "cell": cell})
+    return 0

@@ -1,0 +1,195 @@
+"""MP-GPR-PC against independent references: the kernel assembled pair by pair, a dense joint Gaussian
+solve, the sample covariance, scipy's Gaussian density; the incremental update against the batch solve."""
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from robocell.lfd.demos import demos_from_arrays
+from robocell.lfd.errors import ModelError, ViaPointError
+from robocell.lfd.gmm import gmr_responsibilities
+from robocell.lfd.kernels import kernel
+from robocell.lfd.mpgpr import checked_model_via_points, prior_mean
+from robocell.lfd.mpgpr_pc import (
+    PCPosterior,
+    PCPrior,
+    checked_pc_term,
+    condition_dense,
+    demo_components,
+    kernel_matrix,
+    marginal_covariances,
+    pc_mean,
+    scale_objective,
+    with_reach,
+)
+from robocell.lfd.skill import Skill, learn_skill, plan
+
+
+def synthetic_demos(n_demos: int, n: int, seed: int):
+    """Demos of one 2-D motion whose amplitude and end point vary together (a shared whole-motion mode)."""
+    rng = np.random.default_rng(seed)
+    times, positions = [], []
+    for _ in range(n_demos):
+        t = np.linspace(0.0, 3.0, n)
+        phase, gain = t / 3.0, rng.normal(1.0, 0.2)
+        y = np.column_stack([0.3 * gain * np.sin(np.pi * phase), 0.2 * phase * gain])
+        times.append(t)
+        positions.append(y + 0.003 * rng.standard_normal(y.shape))
+    return demos_from_arrays(times, positions)
+
+
+@pytest.fixture(scope="module")
+def learned():
+    demos = synthetic_demos(n_demos=4, n=40, seed=5)
+    skill, _ = learn_skill(demos, n_components=2, n_points=30)
+    return skill
+
+
+@pytest.fixture(scope="module")
+def prior(learned):
+    # A finite reach and c != 1 so that every part of the kernel is exercised.
+    pc = learned.pc
+    term = checked_pc_term(pc.grid, pc.offset, pc.factors, 0.7, 1.3, 0.4 * learned.duration, 1.6)
+    return PCPrior(learned.prior, term)
+
+
+def reference_kernel(prior: PCPrior, t_a, t_b):
+    """Block (i, j) = a sum_k h_k h_k' C_k kappa_k(|t_i - t_j|; c l_k) + b rho F(t_i) F(t_j)^T, pair by pair."""
+    base, pc = prior.base, prior.pc
+    d = base.n_outputs
+    h_a, h_b = gmr_responsibilities(base.gmm, t_a), gmr_responsibilities(base.gmm, t_b)
+
+    def f(t):  # (r, D) by np.interp per component and output
+        return np.array([[np.interp(t, pc.grid, pc.factors[j, :, e]) for e in range(d)] for j in range(pc.rank)])
+
+    out = np.zeros((t_a.size * d, t_b.size * d))
+    for i, ta in enumerate(t_a):
+        for j, tb in enumerate(t_b):
+            lag = abs(ta - tb)
+            local = sum(
+                h_a[i, k] * h_b[j, k] * base.conditional[k] * kernel(name, lag, pc.lengthscale_factor * ell)
+                for k, (name, ell) in enumerate(zip(base.kernels, base.lengthscales))
+            )
+            rho = np.exp(-0.5 * (lag / pc.reach) ** 2)
+            out[i * d : (i + 1) * d, j * d : (j + 1) * d] = pc.local_scale * local + pc.pc_scale * rho * f(ta).T @ f(tb)
+    return out
+
+
+def via_points(skill, n=3, offset=0.05):
+    t = np.linspace(0.1, 0.9, n) * skill.duration
+    return checked_model_via_points(skill.prior, t, prior_mean(skill.prior, t) + offset)
+
+
+def test_kernel_matches_the_pair_by_pair_assembly(prior):
+    t_a = np.array([0.0, 0.37, 1.21, 2.9])
+    t_b = np.array([0.05, 1.0, 2.2])
+    assert np.allclose(kernel_matrix(prior, t_a, t_b), reference_kernel(prior, t_a, t_b))
+    blocks = marginal_covariances(prior, t_a)
+    full = reference_kernel(prior, t_a, t_a)
+    for i in range(t_a.size):
+        assert np.allclose(blocks[i], full[2 * i : 2 * i + 2, 2 * i : 2 * i + 2])
+    assert np.linalg.eigvalsh(kernel_matrix(prior, prior.pc.grid)).min() > -1e-12
+
+
+def test_components_are_the_sample_covariance():
+    rng = np.random.default_rng(0)
+    residuals = rng.standard_normal((5, 7, 2))
+    offset, factors = demo_components(residuals)
+    assert np.allclose(offset, residuals.mean(0))
+    flat = residuals.reshape(5, -1)
+    assert np.allclose(np.tensordot(factors, factors, axes=([0], [0])).reshape(14, 14), np.cov(flat, rowvar=False))
+    _, per_axis = demo_components(residuals, coupled=False)
+    low_rank = np.tensordot(per_axis, per_axis, axes=([0], [0]))  # (N, D, N, D)
+    assert np.allclose(low_rank[:, 0, :, 1], 0.0)
+    assert np.allclose(low_rank[:, 1, :, 1], np.cov(residuals[:, :, 1], rowvar=False))
+
+
+def test_posterior_matches_a_dense_joint_solve(learned, prior):
+    t_v, y_v, s_v = via_points(learned)
+    query = np.linspace(0.0, learned.duration, 17)
+    mean, cov = condition_dense(prior, query, t_v, y_v, s_v)
+    k_vv = reference_kernel(prior, t_v, t_v) + np.kron(np.eye(t_v.size), s_v[0])
+    k_qv = reference_kernel(prior, query, t_v)
+    k_qq = reference_kernel(prior, query, query)
+    gain = np.linalg.solve(k_vv, k_qv.T).T
+    dense_mean = pc_mean(prior, query).reshape(-1) + gain @ (y_v - pc_mean(prior, t_v)).reshape(-1)
+    dense_cov = k_qq - gain @ k_qv.T
+    assert np.allclose(mean.reshape(-1), dense_mean, atol=1e-9)
+    for i in range(query.size):
+        assert np.allclose(cov[i], dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], atol=1e-12)
+
+
+def test_incremental_update_equals_the_batch_solve(learned, prior):
+    t_v, y_v, s_v = via_points(learned, n=4)
+    query = np.linspace(0.0, learned.duration, 23)
+    posterior = PCPosterior(prior, query)
+    for j in range(t_v.size):
+        posterior.add_via_point(t_v[j], y_v[j], s_v[j])
+        mean, cov = condition_dense(prior, query, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
+        assert np.allclose(posterior.mean, mean, atol=1e-10)
+        assert np.allclose(posterior.covariance, cov, atol=1e-12)
+    before = posterior.mean.copy()
+    with pytest.raises(ViaPointError) as err:
+        posterior.add_via_points([0.5 * learned.duration, t_v[1]], y_v[:2])
+    assert err.value.field.startswith("via_points[")
+    assert np.array_equal(posterior.mean, before) and posterior.n_via == 4
+
+
+def test_leave_one_out_objective_is_the_held_out_gaussian_density(learned):
+    grid = learned.pc.grid
+    demos = synthetic_demos(n_demos=4, n=40, seed=5)
+    from robocell.lfd.align import align_demos
+
+    aligned = align_demos(demos, n_points=30)
+    assert np.allclose(aligned.times, grid)
+    log_params = np.log([0.8, 1.5, 1.2])
+    value = scale_objective(learned.prior, grid, aligned.positions, reach=np.inf)(log_params)
+    residuals = aligned.positions - prior_mean(learned.prior, grid)[None]
+    expected = 0.0
+    for m in range(4):
+        others = np.delete(residuals, m, axis=0)
+        offset, factors = demo_components(others)
+        term = checked_pc_term(grid, offset, factors, 0.8, 1.5, np.inf, 1.2)
+        cov = kernel_matrix(PCPrior(learned.prior, term), grid) + np.kron(np.eye(30), np.diag(learned.prior.noise))
+        expected += multivariate_normal(np.zeros(60), cov).logpdf((residuals[m] - offset).reshape(-1))
+    assert value == pytest.approx(expected, rel=1e-9)
+
+
+def test_reach_leaves_the_prior_band_and_localises_the_adaptation(learned, prior):
+    grid = prior.pc.grid
+    wide = PCPrior(prior.base, with_reach(prior.pc, np.inf))
+    narrow = PCPrior(prior.base, with_reach(prior.pc, 0.02 * learned.duration))
+    assert np.allclose(marginal_covariances(wide, grid), marginal_covariances(narrow, grid))
+    # One via-point: with a short reach the component term no longer carries it far away.
+    t_v, y_v, s_v = via_points(learned, n=1, offset=0.1)
+    far = grid < 0.2 * learned.duration
+    shift_wide = np.abs(condition_dense(wide, grid, t_v, y_v, s_v)[0] - pc_mean(wide, grid))[far].max()
+    shift_narrow = np.abs(condition_dense(narrow, grid, t_v, y_v, s_v)[0] - pc_mean(narrow, grid))[far].max()
+    assert shift_narrow < shift_wide
+
+
+def test_skill_round_trip_and_skills_without_components(learned):
+    query = np.linspace(0.0, learned.duration, 11)
+    t_v, y_v, _ = via_points(learned)
+    again = Skill.from_dict(learned.to_dict())
+    a, b = plan(learned, "mpgpr_pc", query, t_v, y_v), plan(again, "mpgpr_pc", query, t_v, y_v)
+    assert np.allclose(a.mean, b.mean) and np.allclose(a.covariance, b.covariance)
+    old = learned.to_dict()
+    del old["pc"]
+    stored_before = Skill.from_dict(old)
+    with pytest.raises(ModelError) as err:
+        plan(stored_before, "mpgpr_pc", query, t_v, y_v)
+    assert err.value.field == "method"
+    assert np.allclose(plan(stored_before, "mpgpr", query, t_v, y_v).mean, plan(learned, "mpgpr", query, t_v, y_v).mean)
+
+
+def test_objective_gradient_matches_finite_differences(learned):
+    from robocell.lfd.align import align_demos
+
+    aligned = align_demos(synthetic_demos(n_demos=4, n=40, seed=5), n_points=12)
+    objective = scale_objective(learned.prior, aligned.times, aligned.positions, reach=2.0)
+    x = np.log([0.8, 1.5, 1.2])
+    _, grad = objective(x, with_gradient=True)
+    eps = 1e-5
+    numeric = [(objective(x + eps * e) - objective(x - eps * e)) / (2 * eps) for e in np.eye(3)]
+    assert np.allclose(grad, numeric, rtol=1e-4, atol=1e-6)
