@@ -51,8 +51,9 @@ QUICK_SKILL = "pick"
 REQUEST_TIMEOUT_S = 2.0
 #: Liveness bound (s): a service that has not answered again by then is reported as unavailable.
 SERVE_AGAIN_TIMEOUT_S = 60.0
-#: A training slow enough to be killed in the middle: a 1000-point grid and a hyperparameter fit.
-SLOW_TRAINING = TrainRequest(skill=RAIL_SKILL, n_points=1000)
+#: A training slow enough to be killed in the middle: the largest grid the training bounds allow for
+#: 3-D demos (schemas.limits.MAX_TRAIN_GRID_X_DIM) and a hyperparameter fit.
+SLOW_TRAINING = TrainRequest(skill=RAIL_SKILL, n_points=200)
 QUICK_TRAINING = TrainRequest(skill=QUICK_SKILL, n_components=2, fit_hyperparameters=False)
 
 

@@ -46,6 +46,12 @@ class SchemaVersionError(InputError):
     code = "schema_version"
 
 
+class BusyError(RobocellError):
+    """A service's queue for this kind of request is full, or holds the requester's share: retry later."""
+
+    code = "busy"
+
+
 class CorruptRecordError(RobocellError):
     """A stored file failed its integrity check when read (CRC, truncation); the store quarantined it."""
 

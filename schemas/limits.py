@@ -15,6 +15,8 @@ READABLE_SCHEMA_VERSIONS = (1, 2)
 
 #: Largest payload (bytes) any queryable or subscriber parses. Checked before JSON decoding.
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
+#: Largest Zenoh message (bytes) a session or router reassembles (rx max_message_size): payload bound + 1 MiB.
+MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES + 1024 * 1024
 #: Largest request payload (bytes) for small requests (TrainRequest, RecoveryRequest, queries).
 MAX_REQUEST_BYTES = 1024 * 1024
 
@@ -50,6 +52,25 @@ MAX_METADATA_ENTRIES = 64
 MAX_TEXT_CHARS = 2_000
 #: Nesting depth of the lfd skill parameters embedded in a SkillModel.
 MAX_NESTING_DEPTH = 8
+
+#: Worker threads of each queryable's queue (requests run there, never on Zenoh's threads).
+QUERY_LANE_WORKERS = 2
+#: Requests one queryable holds waiting or running, all requesters together; beyond: `busy`.
+QUERY_LANE_PENDING = 256
+#: Requests one queryable holds waiting or running for one requester; beyond: `busy`.
+QUERY_LANE_PER_REQUESTER = 16
+#: Heavy requests (full demonstration listings) waiting or running, all requesters, on one worker.
+HEAVY_LANE_PENDING = 4
+#: Heavy requests waiting or running for one requester.
+HEAVY_LANE_PER_REQUESTER = 1
+#: Trainings the learner holds waiting or running (one runs at a time).
+TRAIN_LANE_PENDING = 4
+#: Trainings the learner holds waiting or running for one requester.
+TRAIN_LANE_PER_REQUESTER = 1
+#: Largest training grid x output dimension (n_points x D): the size of the matrices training and KMP factorise.
+MAX_TRAIN_GRID_X_DIM = 600
+#: Largest training work: alignment grid points x demonstrations x output dimension.
+MAX_TRAIN_WORK = 30_000
 
 #: Skill names, demo ids, robot names and service names: safe as a Zenoh key chunk and a file name.
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"

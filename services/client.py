@@ -29,7 +29,8 @@ from robocell.schemas import (
     TrainReply,
     TrainRequest,
 )
-from robocell.schemas.errors import ServiceError, ServiceUnavailableError, UntrustedReplyError
+from robocell.schemas.errors import BusyError, ServiceError, ServiceUnavailableError, UntrustedReplyError
+from robocell.services.admission import request_attachment
 from robocell.services.runtime import JSON, RESPONDER_FIELD, put_message
 from robocell.services.zenoh_session import DEFAULT_CELL, SERVICE_NAMES, Keys
 
@@ -38,6 +39,9 @@ M = TypeVar("M", bound=Message)
 #: Default timeouts in seconds: store and recovery answer in milliseconds, training takes seconds.
 QUERY_TIMEOUT_S = 10.0
 TRAIN_TIMEOUT_S = 300.0
+#: First and longest wait before asking again after a ``busy`` answer.
+BUSY_BACKOFF_S = 0.005
+MAX_BUSY_BACKOFF_S = 0.2
 #: The text of the error reply Zenoh itself gives a query that no queryable answered in time.
 ZENOH_TIMEOUT_REPLY = "Timeout"
 
@@ -90,12 +94,14 @@ class RobocellClient:
         self.session = session
         self.keys = Keys(cell)
         self.timeout = timeout
+        #: Who asks, in every request's attachment: the services queue requests per requester.
+        self.requester = str(session.info.zid())
 
     # -- plumbing ---------------------------------------------------------------------------------
     def _replies(self, selector: str, data: bytes | None, timeout: float) -> zenoh.Handler:
         # Every matching queryable gets the query (not only the "best" one, which may be an
         # impostor) and every reply comes back unconsolidated, so that a good answer is never
-        # hidden behind a bad one.
+        # hidden behind a bad one. The attachment tells the services who asks and until when.
         return self.session.get(
             selector,
             payload=data,
@@ -103,6 +109,7 @@ class RobocellClient:
             timeout=timeout,
             target=zenoh.QueryTarget.ALL,
             consolidation=zenoh.ConsolidationMode.NONE,
+            attachment=request_attachment(self.requester, time.time() + timeout),
         )
 
     def query(
@@ -120,12 +127,30 @@ class RobocellClient:
         Replies are collected until the query ends (every replier done, or ``timeout`` s); with
         ``first`` the first good one ends it. A reply is good when it parses as ``reply_type`` and,
         with ``service`` given, its responder attachment names that service (:func:`responder_of`).
-        Error replies and bad ones count only when no good reply came: then the first ErrorReply
-        raises (ServiceError), else UntrustedReplyError for replies from another responder, else
+        Error replies and bad ones count only when no good reply came: a ``busy`` answer is retried
+        (backing off) while the timeout leaves time; otherwise the first ErrorReply raises
+        (ServiceError), else UntrustedReplyError for replies from another responder, else
         ServiceUnavailableError when a queryable did not answer in time. No reply at all is [].
         """
         data = payload.to_payload() if isinstance(payload, Message) else payload
         timeout = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
+        backoff = BUSY_BACKOFF_S
+        while True:
+            results, errors = self._collect(selector, reply_type, data, timeout, service, first)
+            if results or not errors:
+                return results
+            error = min(errors, key=error_rank)
+            left = deadline - time.monotonic()
+            if getattr(error, "code", None) != BusyError.code or left <= backoff:
+                raise error
+            time.sleep(backoff)
+            backoff = min(2 * backoff, MAX_BUSY_BACKOFF_S)
+            timeout = deadline - time.monotonic()
+
+    def _collect(
+        self, selector: str, reply_type: type[M], data: bytes | None, timeout: float, service: str | None, first: bool
+    ) -> tuple[list[M], list[RobocellError]]:
         results: list[M] = []
         errors: list[RobocellError] = []
         for reply in self._replies(selector, data, timeout):
@@ -149,9 +174,7 @@ class RobocellClient:
                 continue
             if first:
                 break
-        if results or not errors:
-            return results
-        raise min(errors, key=error_rank)
+        return results, errors
 
     def query_one(
         self,
@@ -204,7 +227,7 @@ class RobocellClient:
 
     def demos(self, skill: str) -> list[Demonstration]:
         """Every demonstration of a skill, whole, in one query (the store's ``?full`` listing)."""
-        return self.query(self.keys.demos(skill) + "?full", Demonstration)
+        return self.query(self.keys.demos(skill) + "?full", Demonstration, service="skill_store")
 
     def get_demo(self, skill: str, demo_id: str) -> Demonstration:
         return self.query_one(self.keys.demo(skill, demo_id), Demonstration, service="skill_store")

@@ -17,7 +17,8 @@ import zenoh
 from robocell.lfd.errors import DemonstrationError
 from robocell.schemas import Demonstration, SkillModel, TrainReply, TrainRequest
 from robocell.schemas.errors import ConflictError, NotFoundError, ServiceError
-from robocell.schemas.limits import MAX_TRAIN_DEMOS
+from robocell.schemas.limits import MAX_TRAIN_DEMOS, TRAIN_LANE_PENDING, TRAIN_LANE_PER_REQUESTER
+from robocell.services.admission import Lane
 from robocell.services.client import RobocellClient
 from robocell.services.runtime import Replies, Service, put_message, query_payload
 from robocell.services.training import train_model
@@ -25,6 +26,8 @@ from robocell.services.zenoh_session import DEFAULT_CELL
 
 log = logging.getLogger("robocell.learner")
 
+#: One training runs at a time; a few more may wait (bounds: schemas.limits).
+TRAIN_LANE = Lane(1, TRAIN_LANE_PENDING, TRAIN_LANE_PER_REQUESTER)
 #: How often a version conflict (another learner stored the same version first) is retried.
 VERSION_RETRIES = 5
 
@@ -41,7 +44,7 @@ class LearnerService(Service):
         self._poller: threading.Thread | None = None
 
     def declare(self) -> None:
-        self.queryable(self.keys.train, self._on_train, offload=True)
+        self.queryable(self.keys.train, self._on_train, TRAIN_LANE)
         if self.retrain_interval:
             self._poller = threading.Thread(target=self._poll_for_new_demos, name="learner-retrain", daemon=True)
             self._poller.start()

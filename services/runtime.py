@@ -9,13 +9,25 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 
 import zenoh
 
 from robocell.lfd.errors import RobocellError
 from robocell.schemas import ErrorReply, Message
+from robocell.schemas.errors import BusyError
+from robocell.schemas.limits import (
+    HEAVY_LANE_PENDING,
+    HEAVY_LANE_PER_REQUESTER,
+    QUERY_LANE_PENDING,
+    QUERY_LANE_PER_REQUESTER,
+    QUERY_LANE_WORKERS,
+)
+from robocell.services.admission import FairQueue, Lane, expired, request_meta
 from robocell.services.zenoh_session import DEFAULT_CELL, Keys, open_session
+
+#: The queues of a queryable (bounds: schemas.limits): ordinary requests, and heavy ones apart.
+QUERY_LANE = Lane(QUERY_LANE_WORKERS, QUERY_LANE_PENDING, QUERY_LANE_PER_REQUESTER)
+HEAVY_LANE = Lane(1, HEAVY_LANE_PENDING, HEAVY_LANE_PER_REQUESTER)
 
 #: The attachment field naming the service that sent a reply.
 RESPONDER_FIELD = "service"
@@ -94,6 +106,15 @@ def _reply_err(query: zenoh.Query, reply: ErrorReply) -> None:
         log.exception("could not send an error reply to %s", log_safe(query.key_expr))
 
 
+def busy_error(queue: FairQueue, requester: str) -> BusyError:
+    return BusyError(
+        f"{queue.name} is busy: {queue.pending()} requests waiting or running (at most "
+        f"{queue.lane.max_pending}, {queue.lane.max_per_requester} per requester); retry later",
+        field="requester",
+        value=requester,
+    )
+
+
 def guarded(handler: SampleHandler, what: str) -> SampleHandler:
     """Wrap a subscriber callback so that bad samples are logged, never raised into Zenoh."""
 
@@ -117,9 +138,10 @@ def guarded(handler: SampleHandler, what: str) -> SampleHandler:
 class Service:
     """Base of the three services: declares queryables and subscribers, then the liveliness token.
 
-    Subclasses implement ``declare()`` using ``self.queryable`` and ``self.subscriber``. Handlers that
-    take long (training) pass ``offload=True`` and run on the service's worker thread so that Zenoh's
-    threads stay free.
+    Subclasses implement ``declare()`` using ``self.queryable`` and ``self.subscriber``. Every query
+    runs on the workers of a bounded, fair queue (services.admission) of its lane, never on Zenoh's
+    threads: a requester's flood waits behind its own requests, a full queue answers ``busy`` at once,
+    and a request whose deadline passed while it waited is dropped before any work.
     """
 
     name = "service"
@@ -129,24 +151,48 @@ class Service:
         self.keys = Keys(cell)
         self._declared: list = []
         self._token = None
-        self._workers: ThreadPoolExecutor | None = None
+        self._queues: list[FairQueue] = []
 
     def declare(self) -> None:  # pragma: no cover - every service overrides
         raise NotImplementedError
 
-    def queryable(self, key: str, handler: QueryHandler, *, offload: bool = False) -> None:
-        if offload and self._workers is None:
-            self._workers = ThreadPoolExecutor(max_workers=1, thread_name_prefix=self.name)
-
+    def queryable(
+        self,
+        key: str,
+        handler: QueryHandler,
+        lane: Lane = QUERY_LANE,
+        *,
+        heavy: Callable[[zenoh.Query], bool] | None = None,
+    ) -> None:
+        """Serve ``key`` with ``handler`` on a queue of ``lane``; queries for which ``heavy`` is true
+        go to a queue of their own (HEAVY_LANE), so that they never hold up the light ones."""
         attachment = responder_attachment(self.name)
+        queue = self._queue(key, lane)
+        heavy_queue = self._queue(key + " (heavy)", HEAVY_LANE) if heavy is not None else None
 
         def callback(query: zenoh.Query) -> None:
-            if offload:
-                self._workers.submit(answer, query, handler, attachment)
-            else:
-                answer(query, handler, attachment)
+            requester, deadline = request_meta(query)
+            target = heavy_queue if heavy_queue is not None and heavy(query) else queue
+            if expired(deadline):
+                query.drop()
+                return
+
+            def job() -> None:
+                if expired(deadline):  # the requester stopped waiting while this waited: skip the work
+                    query.drop()
+                else:
+                    answer(query, handler, attachment)
+
+            if not target.submit(requester, job):
+                _reply_err(query, ErrorReply.from_exception(busy_error(target, requester)))
+                query.drop()
 
         self._declared.append(self.session.declare_queryable(key, callback))
+
+    def _queue(self, name: str, lane: Lane) -> FairQueue:
+        queue = FairQueue(f"{self.name} {name}", lane)
+        self._queues.append(queue)
+        return queue
 
     def subscriber(self, key: str, handler: SampleHandler) -> None:
         self._declared.append(self.session.declare_subscriber(key, guarded(handler, self.name)))
@@ -163,9 +209,9 @@ class Service:
         if self._token is not None:
             self._token.undeclare()
             self._token = None
-        if self._workers is not None:
-            self._workers.shutdown(wait=True)
-            self._workers = None
+        for queue in self._queues:
+            queue.close()
+        self._queues.clear()
         for entity in reversed(self._declared):
             try:
                 entity.undeclare()

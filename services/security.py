@@ -33,6 +33,7 @@ from pathlib import Path
 import zenoh
 
 from robocell.lfd.errors import InputError, RobocellError, describe
+from robocell.schemas.limits import MAX_MESSAGE_BYTES
 from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, PASSWORD_FILE_PREFIX, Keys, load_zenoh_config
 
 #: Client identities, each a username, a certificate common name and a config file name.
@@ -202,12 +203,15 @@ def checked_cell(cell: str) -> str:
 
 def _tls_node(mode: str, endpoints: dict, tls: dict, usrpwd: dict) -> dict:
     """A config that speaks TLS only and never scouts: every endpoint is explicit, so nothing
-    unplanned is discovered or joins."""
+    unplanned is discovered or joins. No message above MAX_MESSAGE_BYTES is reassembled."""
     return {
         "mode": mode,
         **endpoints,
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"protocols": ["tls"], "tls": tls}, "auth": {"usrpwd": usrpwd}},
+        "transport": {
+            "link": {"protocols": ["tls"], "tls": tls, "rx": {"max_message_size": MAX_MESSAGE_BYTES}},
+            "auth": {"usrpwd": usrpwd},
+        },
     }
 
 

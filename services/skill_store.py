@@ -63,7 +63,7 @@ class SkillStoreService(Service):
         self.repository = SkillRepository(data_dir)
 
     def declare(self) -> None:
-        self.queryable(self.keys.all_demos, self._on_demo_query)
+        self.queryable(self.keys.all_demos, self._on_demo_query, heavy=is_full_listing)
         self.subscriber(self.keys.all_demos, self._on_demo_put)
         self.queryable(self.keys.demo_ingest(), self._on_demo_ingest)
         self.queryable(self.keys.model(), self._on_model_query)
@@ -99,15 +99,15 @@ class SkillStoreService(Service):
         return self._list_demos(query, key)
 
     def _list_demos(self, query: zenoh.Query, key: str) -> Replies:
+        """One reply per matching demonstration, each read when it is sent (a full listing holds one
+        demonstration in memory at a time, not all of them)."""
         wanted = zenoh.KeyExpr(key)
         full = query.parameters.get("full") is not None
-        replies = []
         for skill in self.repository.skills():
             for summary in self.repository.demo_summaries(skill):
                 demo_key = self.keys.demo(skill, summary.demo_id)
                 if wanted.intersects(zenoh.KeyExpr(demo_key)):
-                    replies.append((demo_key, self.repository.demo(skill, summary.demo_id) if full else summary))
-        return replies
+                    yield demo_key, (self.repository.demo(skill, summary.demo_id) if full else summary)
 
     # -- models -------------------------------------------------------------------------------
     @staticmethod
@@ -151,6 +151,11 @@ class SkillStoreService(Service):
     def _on_skills_query(self, query: zenoh.Query) -> Replies:
         read_only(query, self.keys.demo_ingest("<skill>", "<demo_id>"))
         return [(self.keys.skills, self.repository.skill_index())]
+
+
+def is_full_listing(query: zenoh.Query) -> bool:
+    """A ``?full`` listing of demonstrations: heavy work, queued apart from the light reads."""
+    return is_wild(str(query.key_expr)) and query.parameters.get("full") is not None
 
 
 def parse_version(text: str | None) -> int | None:

@@ -14,7 +14,31 @@ import numpy as np
 from robocell.lfd.errors import InputError, ModelError, RobocellError
 from robocell.lfd.skill import learn_skill
 from robocell.schemas import Demonstration, SkillModel, TrainReply, TrainRequest
+from robocell.schemas.errors import LimitExceededError
+from robocell.schemas.limits import MAX_TRAIN_GRID_X_DIM, MAX_TRAIN_WORK
 from robocell.services.convert import demo_of, learn_options, skill_model_of
+
+
+def check_training_budget(request: TrainRequest, demos: Sequence[Demonstration]) -> None:
+    """Raise LimitExceededError when a training would take more than the bounds of schemas.limits
+    allow: time grows with the cube of n_points x D (factorisations) and linearly with the demos."""
+    dim = demos[0].dim if demos else 0
+    grid_x_dim, work = request.n_points * dim, request.n_points * len(demos) * dim
+    if grid_x_dim > MAX_TRAIN_GRID_X_DIM:
+        raise LimitExceededError(
+            f"n_points {request.n_points} x {dim} dimensions = {grid_x_dim} exceeds the training bound "
+            f"MAX_TRAIN_GRID_X_DIM = {MAX_TRAIN_GRID_X_DIM}",
+            field="n_points",
+            value=request.n_points,
+        )
+    if work > MAX_TRAIN_WORK:
+        raise LimitExceededError(
+            f"n_points {request.n_points} x {len(demos)} demonstrations x {dim} dimensions = {work} exceeds "
+            f"the training bound MAX_TRAIN_WORK = {MAX_TRAIN_WORK}; train on fewer demonstrations (demo_ids) "
+            "or a coarser grid",
+            field="n_points",
+            value=request.n_points,
+        )
 
 
 def train_model(
@@ -27,6 +51,7 @@ def train_model(
     failed factorisation or warping) and a learned model that does not validate (parameters that
     overflowed on extreme demonstrations) raise ModelError, not an internal error.
     """
+    check_training_budget(request, demos)
     started = time.perf_counter()
     demo_ids = [demo.demo_id for demo in demos]
     try:

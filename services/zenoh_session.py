@@ -16,6 +16,7 @@ import zenoh
 
 from robocell.lfd.errors import InputError
 from robocell.schemas.errors import ServiceUnavailableError
+from robocell.schemas.limits import MAX_MESSAGE_BYTES
 
 #: How a client config refers to its password instead of containing it.
 PASSWORD_FILE_PREFIX = "file:"
@@ -36,6 +37,10 @@ def free_tcp_port() -> int:
         return sock.getsockname()[1]
 
 
+#: The Zenoh setting that caps the size of a message a session reassembles from fragments.
+MAX_MESSAGE_SIZE_KEY = "transport/link/rx/max_message_size"
+
+
 def zenoh_config(
     config_file: str | Path | None = None,
     connect: Iterable[str] = (),
@@ -46,7 +51,9 @@ def zenoh_config(
 
     A file is loaded with :func:`load_zenoh_config` (password references resolved).
     Without a file, multicast scouting is off so that sessions only meet the routers they are told
-    about (several cells or test runs on one machine must not discover each other); the mode defaults
+    about (several cells or test runs on one machine must not discover each other), and no message
+    larger than MAX_MESSAGE_BYTES is reassembled (a larger one is dropped by the transport before any
+    service buffers or parses it); the mode defaults
     to ``client`` when ``connect`` is given, else ``peer``. A client session needs its router at
     open time: use :func:`open_session` to wait for it.
     """
@@ -57,6 +64,7 @@ def zenoh_config(
         config = zenoh.Config()
         config.insert_json5("scouting/multicast/enabled", "false")
         mode = mode or ("client" if connect else "peer")
+        config.insert_json5(MAX_MESSAGE_SIZE_KEY, str(MAX_MESSAGE_BYTES))
         # Reconnect within a second when the router comes back (default backoff grows to 4 s).
         config.insert_json5(
             "connect/retry", '{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}'
