@@ -165,6 +165,7 @@ def start_stack(
     cell: str = DEFAULT_CELL,
     port: int | None = None,
     secure: bool = False,
+    cert_dir: str | Path | None = None,
     processes: bool = True,
     services=SERVICE_NAMES,
     service_options: dict[str, list[str]] | None = None,
@@ -174,9 +175,11 @@ def start_stack(
     Parameters
     ----------
     data_dir : the store's data lives in ``data_dir/store``, service logs in ``data_dir/logs``, the
-        secure layout's certificates in ``data_dir/certs``.
+        secure layout's certificates in ``data_dir/certs`` unless ``cert_dir`` is given.
     port : router port on 127.0.0.1 (default: a free one).
     secure : TLS + user/password + access control (services.security), as `robocell up --secure`.
+    cert_dir : where the secure layout's certificates, keys and passwords are (made there when
+        missing): keeps the secrets out of the data directory.
     processes : services as subprocesses (default) or as sessions in this process.
     services : which services to start.
     service_options : extra `robocell serve` options per service (subprocesses only).
@@ -186,6 +189,7 @@ def start_stack(
         cell=cell,
         port=port,
         secure=secure,
+        cert_dir=cert_dir,
         processes=processes,
         services=services,
         service_options=service_options,
@@ -202,6 +206,7 @@ def launch_stack(
     cell: str = DEFAULT_CELL,
     port: int | None = None,
     secure: bool = False,
+    cert_dir: str | Path | None = None,
     processes: bool = True,
     services=SERVICE_NAMES,
     service_options: dict[str, list[str]] | None = None,
@@ -214,7 +219,7 @@ def launch_stack(
     if secure:
         from robocell.services.security import make_dev_credentials, open_secure_router
 
-        cert_dir = data_dir / "certs"
+        cert_dir = data_dir / "certs" if cert_dir is None else Path(cert_dir)
         if not (cert_dir / "ca.pem").exists():
             make_dev_credentials(cert_dir)
         router, secure_paths = open_secure_router(cert_dir, port, cell=cell)

@@ -14,6 +14,7 @@ BENCH_MODULES = [
     "bench_faults",
     "bench_pose",
     "bench_scaling",
+    "bench_abuse",
 ]
 
 

@@ -17,6 +17,13 @@ def register(sub) -> None:
     up.add_argument("--cell", default=DEFAULT_CELL, help=f"cell id in every key expression (default {DEFAULT_CELL})")
     up.add_argument("--secure", action="store_true", help="TLS, user/password and access control (services.security)")
     up.add_argument(
+        "--cert-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="with --secure: certificates, keys and passwords here (made when missing), not in DATA_DIR/certs",
+    )
+    up.add_argument(
         "--retrain-interval",
         type=float,
         default=None,
@@ -36,7 +43,12 @@ def cmd_up(args) -> int:
         f"robocell: starting router on port {args.port} and {', '.join(SERVICE_NAMES)}...", file=sys.stderr, flush=True
     )
     stack = launch_stack(
-        args.data_dir, cell=args.cell, port=args.port, secure=args.secure, service_options=service_options
+        args.data_dir,
+        cell=args.cell,
+        port=args.port,
+        secure=args.secure,
+        cert_dir=args.cert_dir,
+        service_options=service_options,
     )
     try:
         print(

@@ -26,7 +26,8 @@ SKILL = "pick"
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     """`robocell up --secure`: the embedded secure router and the services as subprocesses."""
-    with start_stack(tmp_path_factory.mktemp("cell"), secure=True) as running:
+    secrets = tmp_path_factory.mktemp("secrets")
+    with start_stack(tmp_path_factory.mktemp("cell"), secure=True, cert_dir=secrets) as running:
         sessions = {}
         try:
             for identity in ("cell", "learner", "recovery"):
@@ -50,6 +51,15 @@ def test_the_services_run_as_processes_with_the_secure_configs(stack):
         args = running.service_args(name)
         assert args[args.index("--zenoh-config") + 1] == str(running.secure_configs[identity])
         assert running.processes[name].poll() is None
+
+
+def test_the_secrets_stay_out_of_the_data_directory(stack):
+    running = stack["stack"]
+    data_files = [p for p in running.data_dir.rglob("*") if p.suffix in (".key", ".password", ".pem")]
+    assert data_files == [] and not (running.data_dir / "certs").exists()
+    for identity in SECURE_IDENTITY.values():
+        config = running.secure_configs[identity].read_text()
+        assert f"{identity}.key" in config and str(running.data_dir) not in config
 
 
 def test_a_plain_client_cannot_reach_the_secure_stack(stack):
