@@ -52,7 +52,7 @@ def _attacker(endpoint: str, attack: str, outstanding: int, started, stop, count
     keys = Keys()
     session = zenoh.open(zenoh_config(connect=[endpoint]))
     if attack == "plan_flood":
-        key, payload = keys.recovery, RecoveryRequest(skill=SKILL, n_points=100).to_payload()
+        key, payload = keys.recovery, RecoveryRequest(skill=SKILL, n_points=100, learned_path=True).to_payload()
     elif attack == "full_listing_flood":
         key, payload = keys.demos(BULK_SKILL) + "?full", None
     elif attack == "train_flood":

@@ -16,7 +16,7 @@ from robocell.services.client import ZENOH_TIMEOUT_REPLY
 from robocell.services.runtime import JSON
 from tests.helpers import client_session, trained_stack
 
-REQUEST = RecoveryRequest(skill="pick", n_points=50, method="kmp")
+REQUEST = RecoveryRequest(skill="pick", n_points=50, method="kmp", learned_path=True)
 
 
 @pytest.fixture(scope="module")
