@@ -141,3 +141,13 @@ def test_every_message_is_in_the_protocol_doc():
     assert "RecoveryRequest" in names
     missing = [name for name in names if f"`{name}`" not in text]
     assert not missing, f"docs/protocol.md Messages table lacks {missing}"
+
+
+def test_every_installed_folder_is_in_the_docs_layout_table():
+    # pyproject.toml maps robocell.<name> to a folder of the repository; each one has a row in docs/README.md.
+    mapping = (ROOT / "pyproject.toml").read_text().split("[tool.setuptools.package-dir]")[1].split("\n[")[0]
+    folders = re.findall(r'^"robocell(?:\.\w+)?" = "(\w+)"', mapping, re.M)
+    assert "lfd" in folders and "services" in folders
+    layout = (DOCS / "README.md").read_text()
+    missing = [folder for folder in folders if f"| `{folder}/` |" not in layout]
+    assert not missing, f"docs/README.md 'Where things are' lacks {missing}"
