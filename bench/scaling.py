@@ -10,7 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
+from robocell.lfd.align import align_demos
 from robocell.lfd.demos import Demo, checked_demo
+from robocell.lfd.gmm import fit_gmm
+from robocell.lfd.mpgpr import fit_hyperparameters, make_prior
 from robocell.lfd.skill import Skill, learn_skill, plan
 
 #: The sizes of the issue's table: demos, grid lengths, dimensions, via-point counts.
@@ -144,3 +147,22 @@ def plot_scaling(path: str | Path, figures: dict) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def compare_likelihood_methods(n_demos: int, n_samples: int, n_dims: int, seed: int = 0) -> dict:
+    """Fit the hyperparameters of one size twice, through the dense factor and through the Kalman filter
+    (same demos, GMM and start): seconds, optimum and log-likelihood of each."""
+    demos = synthetic_demos(n_demos, n_samples, n_dims, np.random.default_rng(seed))
+    aligned = align_demos(demos, n_points=n_samples)
+    prior = make_prior(fit_gmm(aligned.stacked(), 4), aligned.duration)
+    out = {"M": n_demos, "N": n_samples, "D": n_dims}
+    for method in ("dense", "filter"):
+        fit = fit_hyperparameters(prior, aligned.times, aligned.positions, method=method)
+        out[method] = {
+            "seconds": fit.seconds,
+            "log_likelihood": fit.log_likelihood,
+            "iterations": fit.iterations,
+            "lengthscales": fit.prior.lengthscales.tolist(),
+            "noise": fit.prior.noise.tolist(),
+        }
+    return out

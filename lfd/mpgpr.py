@@ -17,19 +17,23 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
 from scipy.linalg.lapack import dpotrf, dpotri, dtrtrs
 from scipy.optimize import minimize
 
+from robocell.lfd import statespace
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError, RobocellError, ViaPointError, describe
 from robocell.lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
-from robocell.lfd.kernels import kernel, kernel_and_derivative, parse_kernel
-from robocell.lfd.viapoints import block_diagonal, checked_via_points
+from robocell.lfd.kernels import KERNEL_NAMES, kernel, kernel_and_derivative, parse_kernel
+from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, TIME_RANGE_TOLERANCE, block_diagonal, checked_via_points
 
 LOG_2PI = np.log(2.0 * np.pi)
+#: Kernels whose closed form broadcasts over an array of lengthscales.
+CLOSED_FORMS = frozenset(KERNEL_NAMES)
 
 
 @dataclass(frozen=True)
@@ -100,6 +104,8 @@ def _component_scalars(prior: MPGPRPrior, h_a, t_a, h_b, t_b) -> np.ndarray:
     """S_k[i, j] = h_k(t_i) h_k(t_j) kappa_k(|t_i - t_j|), shape (K, Na, Nb)."""
     lag = np.abs(t_a[:, None] - t_b[None, :])
     outer = h_a.T[:, :, None] * h_b.T[:, None, :]  # (K, Na, Nb)
+    if len(set(prior.kernels)) == 1 and prior.kernels[0] in CLOSED_FORMS:  # one call for all K lengthscales
+        return outer * kernel(prior.kernels[0], lag[None], prior.lengthscales[:, None, None])
     return outer * np.array([kernel(name, lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)])
 
 
@@ -145,24 +151,43 @@ def _checked_training(times, positions, n_outputs: int) -> tuple[np.ndarray, np.
     return times, positions
 
 
+#: Above this N D the training likelihood of state-space kernels (lfd.statespace) runs as a Kalman filter,
+#: O(N), instead of one dense factor, O((N D)^3); below it the dense factor is faster.
+STATE_SPACE_SIZE = 2000
+
+
 @dataclass(frozen=True)
 class _Training:
     """What the likelihood needs of aligned demos that does not change while the hyperparameters do: the
-    lags, the products h_k(t_i) h_k(t_j) (K, N, N) and the residuals about the GMR mean (N D, M)."""
+    responsibilities h (N, K), the residuals about the GMR mean (M, N, D) and, for the dense path, the lags
+    and the products h_k(t_i) h_k(t_j) (K, N, N)."""
 
     times: np.ndarray
-    lag: np.ndarray
-    outer: np.ndarray
+    responsibilities: np.ndarray
     residuals: np.ndarray
-    n_demos: int
 
     @classmethod
     def of(cls, prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray) -> _Training:
-        m, n, d = positions.shape
-        h = gmr_responsibilities(prior.gmm, times)
-        residuals = (positions - prior_mean(prior, times)[None]).reshape(m, n * d).T
-        lag = np.abs(times[:, None] - times[None, :])
-        return cls(times, lag, h.T[:, :, None] * h.T[:, None, :], np.ascontiguousarray(residuals), m)
+        return cls(times, gmr_responsibilities(prior.gmm, times), positions - prior_mean(prior, times)[None])
+
+    @property
+    def n_demos(self) -> int:
+        return self.residuals.shape[0]
+
+    @cached_property
+    def lag(self) -> np.ndarray:
+        return np.abs(self.times[:, None] - self.times[None, :])
+
+    @cached_property
+    def outer(self) -> np.ndarray:
+        h = self.responsibilities.T
+        return h[:, :, None] * h[:, None, :]
+
+    @cached_property
+    def stacked_residuals(self) -> np.ndarray:
+        """(N D, M), time-major rows."""
+        m, n, d = self.residuals.shape
+        return np.ascontiguousarray(self.residuals.reshape(m, n * d).T)
 
 
 def _training_covariance(prior: MPGPRPrior, data: _Training, scalars: np.ndarray) -> np.ndarray:
@@ -182,9 +207,38 @@ def _training_covariance(prior: MPGPRPrior, data: _Training, scalars: np.ndarray
     return cov
 
 
-def _likelihood(prior: MPGPRPrior, data: _Training, with_gradient: bool):
-    """:func:`log_marginal_likelihood` on precomputed training data."""
+def likelihood_method(prior: MPGPRPrior, n_times: int, method: str = "auto") -> str:
+    """ "filter" or "dense": how the training likelihood is computed. "auto" takes the Kalman filter for
+    state-space kernels when N D exceeds STATE_SPACE_SIZE; "filter" requires such kernels."""
+    if method not in ("auto", "dense", "filter"):
+        raise InputError(f"method must be auto, dense or filter, got {method!r}", field="method", value=method)
+    if method == "filter" and not statespace.supports(prior.kernels):
+        raise InputError(
+            f"kernels {list(prior.kernels)} have no state-space form; use one of {sorted(statespace.STATE_ORDER)}",
+            field="kernels",
+            value=list(prior.kernels),
+        )
+    if method == "auto":
+        large = n_times * prior.n_outputs > STATE_SPACE_SIZE
+        return "filter" if large and statespace.supports(prior.kernels) else "dense"
+    return method
+
+
+def _likelihood(prior: MPGPRPrior, data: _Training, with_gradient: bool, method: str = "dense"):
+    """:func:`log_marginal_likelihood` on precomputed training data: the Kalman filter of lfd.statespace
+    (``method`` "filter") or one dense factor."""
     n, d, m = data.times.size, prior.n_outputs, data.n_demos
+    if method == "filter":
+        return statespace.log_likelihood(
+            prior.kernels,
+            prior.lengthscales,
+            prior.noise,
+            prior.conditional,
+            data.responsibilities,
+            data.times,
+            data.residuals,
+            with_gradient,
+        )
     kernels = [kernel_and_derivative(name, data.lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)]
     scalars = data.outer * np.array([value for value, _ in kernels])
     cov = _training_covariance(prior, data, scalars)
@@ -197,8 +251,10 @@ def _likelihood(prior: MPGPRPrior, data: _Training, with_gradient: bool):
             field="lengthscales",
             value=prior.lengthscales.tolist(),
         )
-    alpha = cho_solve((chol, True), data.residuals)
-    value = -0.5 * np.sum(data.residuals * alpha) - m * np.sum(np.log(np.diag(chol))) - 0.5 * m * n * d * LOG_2PI
+    alpha = cho_solve((chol, True), data.stacked_residuals)
+    value = (
+        -0.5 * np.sum(data.stacked_residuals * alpha) - m * np.sum(np.log(np.diag(chol))) - 0.5 * m * n * d * LOG_2PI
+    )
     if not with_gradient:
         return value
     # dL/dtheta = 1/2 tr(W dA/dtheta), W = alpha alpha^T - M A^-1, with dA/dl_k = dS_k (x) C_k:
@@ -225,7 +281,9 @@ def _likelihood(prior: MPGPRPrior, data: _Training, with_gradient: bool):
     return value, np.concatenate([grad_ell, grad_noise])
 
 
-def log_marginal_likelihood(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray, with_gradient: bool = False):
+def log_marginal_likelihood(
+    prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray, with_gradient: bool = False, method: str = "auto"
+):
     """Exact log marginal likelihood of M aligned demos as independent draws of the prior plus noise.
 
     Parameters
@@ -233,13 +291,15 @@ def log_marginal_likelihood(prior: MPGPRPrior, times: np.ndarray, positions: np.
     times : ndarray, shape (N,), seconds.
     positions : ndarray, shape (M, N, D), metres.
     with_gradient : also return the gradient in (log l_1..log l_K, log noise_1..log noise_D).
+    method : "auto", "dense" or "filter" (:func:`likelihood_method`); the same value either way.
 
     Returns
     -------
     value : float (nats), and gradient : ndarray, shape (K + D,) if asked.
     """
     times, positions = _checked_training(times, positions, prior.n_outputs)
-    return _likelihood(prior, _Training.of(prior, times, positions), with_gradient)
+    how = likelihood_method(prior, times.size, method)
+    return _likelihood(prior, _Training.of(prior, times, positions), with_gradient, how)
 
 
 @dataclass(frozen=True)
@@ -265,9 +325,12 @@ def hyperparameter_bounds(prior: MPGPRPrior, times: np.ndarray, positions: np.nd
     return ell_bounds, noise_bounds, scale
 
 
-def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray, max_iter: int = 200) -> FitResult:
+def fit_hyperparameters(
+    prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray, max_iter: int = 200, method: str = "auto"
+) -> FitResult:
     """Maximise the log marginal likelihood over the K lengthscales and D noise variances (L-BFGS-B in log
-    space, analytic gradient). The GMM stays fixed. Starts from l_k = duration / (2K), noise = 1e-2 x scale."""
+    space, analytic gradient). The GMM stays fixed. Starts from l_k = duration / (2K), noise = 1e-2 x scale.
+    ``method`` picks how each likelihood is computed (:func:`likelihood_method`): the optimum is the same."""
     times, positions = _checked_training(times, positions, prior.n_outputs)
     ell_bounds, noise_bounds, scale = hyperparameter_bounds(prior, times, positions)
     k = prior.gmm.n_components
@@ -276,11 +339,12 @@ def fit_hyperparameters(prior: MPGPRPrior, times: np.ndarray, positions: np.ndar
     log_bounds = [(np.log(lo), np.log(hi)) for lo, hi in (*ell_bounds, *noise_bounds)]
     n_values = positions.size
     data = _Training.of(prior, times, positions)  # what every evaluation shares
+    how = likelihood_method(prior, times.size, method)
 
     def objective(x):
         candidate = replace(prior, lengthscales=np.exp(x[:k]), noise=np.exp(x[k:]))
         try:
-            value, grad = _likelihood(candidate, data, with_gradient=True)
+            value, grad = _likelihood(candidate, data, True, how)
         except ModelError:
             return 1e10, np.zeros_like(x)
         return -value / n_values, -grad / n_values  # per-value scaling keeps L-BFGS-B's tolerances meaningful
@@ -344,7 +408,9 @@ class MPGPRPosterior:
         self.via_times = np.empty(0)
         self.via_positions = np.empty((0, d))
         self.via_covariances = np.empty((0, d, d))
-        self._h_v = np.empty((0, prior.gmm.n_components))
+        # Responsibilities and times of the query grid, then of the via-points as they come (buffer).
+        self._h_all = self._h_q.copy()
+        self._t_all = self.query_times.copy()
         self._chol = np.empty((0, 0))
         self._w = np.empty((0, self._mean.size))
         self._alpha = np.empty(0)
@@ -378,17 +444,43 @@ class MPGPRPosterior:
     def add_via_point(self, t: float, position, covariance=None) -> MPGPRPosterior:
         """Condition on one more via-point at time ``t`` (s) with ``position`` (D,) m and ``covariance``
         (D, D) m^2 (None: DEFAULT_VIA_VARIANCE). Costs O(n^2 D^2 + N n D^2). Returns self."""
-        t_arr, y, cov = checked_model_via_points(
-            self.prior,
-            [t],
-            np.reshape(position, (1, -1)),
-            None
-            if covariance is None
-            else np.reshape(covariance, (1, self._d, self._d))
-            if np.ndim(covariance) >= 2
-            else covariance,
-        )
-        return self._add_checked(t_arr, y, cov)
+        checked = self._plainly_valid(t, position, covariance)
+        if checked is None:  # anything unusual goes through the one validation, which names the problem
+            checked = checked_model_via_points(
+                self.prior,
+                [t],
+                np.reshape(position, (1, -1)),
+                None
+                if covariance is None
+                else np.reshape(covariance, (1, self._d, self._d))
+                if np.ndim(covariance) >= 2 and np.size(covariance) == self._d**2
+                else covariance,
+            )
+        return self._add_checked(*checked)
+
+    def _plainly_valid(self, t, position, covariance):
+        """The common via-point, as checked_model_via_points returns it, without its general machinery: a
+        number t inside the time range (with its tolerance), D finite coordinates and no covariance or a
+        finite, symmetric, positive semi-definite (D, D) one by the same tolerances. None for anything else.
+        (The general check costs more than the rank-D update it guards.)"""
+        if not isinstance(t, (int, float, np.integer, np.floating)):
+            return None
+        t, d, duration = float(t), self._d, self.prior.duration
+        margin = TIME_RANGE_TOLERANCE * duration
+        if not -margin <= t <= duration + margin:  # also refuses NaN
+            return None
+        try:
+            y = np.array(position, dtype=float)
+            cov = DEFAULT_VIA_VARIANCE * np.eye(d) if covariance is None else np.array(covariance, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        if y.shape != (d,) or cov.shape != (d, d) or not (np.isfinite(y).all() and np.isfinite(cov).all()):
+            return None
+        if covariance is not None:
+            scale = max(1.0, float(np.abs(cov).max()))
+            if np.abs(cov - cov.T).max() > 1e-12 * scale or np.linalg.eigvalsh(cov)[0] < -1e-12 * scale:
+                return None
+        return np.array([t]), y[None], cov[None]
 
     def _add_checked(self, t_arr: np.ndarray, y: np.ndarray, cov: np.ndarray) -> MPGPRPosterior:
         """:meth:`add_via_point` on one via-point checked by checked_model_via_points: t_arr (1,), y (1, D),
@@ -405,13 +497,9 @@ class MPGPRPosterior:
         k_new_new = _marginal_blocks(self.prior, h_new)[0] + cov[0]
         chol, w, alpha = self._chol[:n, :n], self._w[:n], self._alpha[:n]
         # One kernel evaluation against the earlier via-points and the query grid together.
-        k_new_all = self._cross(
-            h_new,
-            t_arr,
-            np.vstack([self._h_v[: self.n_via], self._h_q]),
-            np.concatenate([self.via_times, self.query_times]),
-        )
-        k_new_old, k_new_q = k_new_all[:, :n], k_new_all[:, n:]  # (D, n D), (D, N D)
+        seen = self.query_times.size + self.n_via
+        k_new_all = self._cross(h_new, t_arr, self._h_all[:seen], self._t_all[:seen])
+        k_new_q, k_new_old = k_new_all[:, : self._mean.size], k_new_all[:, self._mean.size :]  # (D, N D), (D, n D)
         l21 = _lower_solve(chol, k_new_old.T).T if n else np.empty((d, 0))
         schur = k_new_new - l21 @ l21.T
         try:
@@ -430,7 +518,7 @@ class MPGPRPosterior:
         self._chol[n : n + d, n : n + d] = l22
         self._w[n : n + d] = w2
         self._alpha[n : n + d] = alpha2
-        self._h_v[self.n_via] = h_new[0]
+        self._h_all[seen], self._t_all[seen] = h_new[0], t_arr[0]
         self._mean += w2.T @ alpha2
         w2_blocks = w2.reshape(d, -1, d)
         self._blocks -= np.einsum("sna,snb->nab", w2_blocks, w2_blocks)
@@ -451,9 +539,11 @@ class MPGPRPosterior:
         w[:capacity] = self._w
         alpha = np.zeros(new)
         alpha[:capacity] = self._alpha
-        h_v = np.zeros((new // self._d + 1, self._h_v.shape[1]))
-        h_v[: self._h_v.shape[0]] = self._h_v
-        self._chol, self._w, self._alpha, self._h_v = chol, w, alpha, h_v
+        h_all = np.zeros((self.query_times.size + new // self._d + 1, self._h_all.shape[1]))
+        h_all[: self._h_all.shape[0]] = self._h_all
+        t_all = np.zeros(h_all.shape[0])
+        t_all[: self._t_all.size] = self._t_all
+        self._chol, self._w, self._alpha, self._h_all, self._t_all = chol, w, alpha, h_all, t_all
 
     def add_via_points(self, times, positions, covariances=None) -> MPGPRPosterior:
         """Add several via-points one after the other (validated together, once). Returns self.
@@ -479,7 +569,8 @@ class MPGPRPosterior:
         cov = _marginal_blocks(self.prior, h)
         if self.n_via:
             n = self.n_via * self._d
-            k_vt = self._cross(self._h_v[: self.n_via], self.via_times, h, t)  # (n D, N D)
+            h_v = self._h_all[self.query_times.size : self.query_times.size + self.n_via]
+            k_vt = self._cross(h_v, self.via_times, h, t)  # (n D, N D)
             v = solve_triangular(self._chol[:n, :n], k_vt, lower=True)
             mean = mean + (v.T @ self._alpha[:n]).reshape(-1, self._d)
             vv = v.reshape(v.shape[0], t.size, self._d)

@@ -17,6 +17,13 @@ def register_bench(sub) -> None:
     p.add_argument("--dims", type=int, nargs="+", help="dimensions D (default 3 6)")
     p.add_argument("--via", type=int, nargs="+", help="via-point counts (default 1 10 100)")
     p.add_argument("--repeats", type=int, default=20, help="plans per size; the best is reported")
+    p.add_argument(
+        "--compare",
+        type=int,
+        nargs=3,
+        metavar=("M", "N", "D"),
+        help="instead: fit one size's hyperparameters through the dense factor and the Kalman filter, side by side",
+    )
     p.set_defaults(func=run_scaling)
 
 
@@ -40,6 +47,9 @@ def run_scaling(args) -> int:
     }
     with threadpool_limits(limits=1):
         progress("BLAS threads: " + ", ".join(f"{i['internal_api']}={i['num_threads']}" for i in threadpool_info()))
+        if args.compare:
+            progress("fitting through the dense factor, then through the Kalman filter ...")
+            return print_comparison(bench.compare_likelihood_methods(*args.compare), args.json)
         figures = bench.scaling(repeats=args.repeats, progress=progress, **options)
     print(f"{'M':>4} {'N':>6} {'D':>3} | {'fit s':>8} | {'hyperparameters s':>17}")
     for row in figures["fit"]:
@@ -52,4 +62,25 @@ def run_scaling(args) -> int:
     if args.plot:
         print(f"wrote {bench.plot_scaling(args.plot, figures)}")
     write_json(args.json, figures)
+    return 0
+
+
+def print_comparison(result: dict, json_path) -> int:
+    print(f"hyperparameters of M = {result['M']}, N = {result['N']}, D = {result['D']}, one BLAS thread")
+    for method in ("dense", "filter"):
+        r = result[method]
+        print(
+            f"  {method:<6} {r['seconds']:8.2f} s  {r['iterations']:3d} iterations  log-likelihood "
+            f"{r['log_likelihood']:.6f}  lengthscales {', '.join(f'{v:.5g}' for v in r['lengthscales'])} s"
+        )
+    dense, filtered = result["dense"], result["filter"]
+    import numpy as np
+
+    gap = max(np.max(np.abs(np.log(filtered[k]) - np.log(dense[k]))) for k in ("lengthscales", "noise"))
+    print(
+        f"  dense / filter time: {dense['seconds'] / filtered['seconds']:.2f}x;  log-likelihood difference "
+        f"{filtered['log_likelihood'] - dense['log_likelihood']:.3g} nats;  largest relative hyperparameter "
+        f"difference {np.expm1(gap):.2g}"
+    )
+    write_json(json_path, result)
     return 0

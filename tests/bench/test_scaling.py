@@ -43,3 +43,11 @@ def test_synthetic_demos_are_seeded_and_shaped():
     assert len(a) == 3 and a[0].positions.shape == (50, 4) and a[0].duration == pytest.approx(10.0)
     np.testing.assert_array_equal(a[2].positions, b[2].positions)
     assert not np.allclose(a[0].positions, a[1].positions)
+
+
+def test_compare_prints_both_likelihood_paths_and_their_common_optimum(tmp_path, capsys):
+    out = tmp_path / "compare.json"
+    assert main(["bench", "scaling", "--compare", "2", "30", "2", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["filter"]["log_likelihood"] == pytest.approx(result["dense"]["log_likelihood"], rel=1e-8)
+    assert "dense / filter time" in capsys.readouterr().out

@@ -222,6 +222,42 @@ def test_via_point_errors():
         make_prior(prior.gmm, 5.0, ["se"])
 
 
+@pytest.mark.parametrize(
+    ("t", "position", "covariance", "field"),
+    [
+        (float("nan"), [0.0, 0.0], None, "via_points.t"),
+        (5.3, [0.0, 0.0], None, "via_points[0].t"),
+        (1.0, [0.0, float("inf")], None, "via_points.position"),
+        (1.0, [0.0, 0.0, 0.0], None, "via_points.position"),
+        (1.0, [0.0, 0.0], [[1e-6, 1e-7], [0.0, 1e-6]], "via_points[0].covariance"),
+        (1.0, [0.0, 0.0], [[1e-6, 0.0], [0.0, -1e-3]], "via_points[0].covariance"),
+        (1.0, [0.0, 0.0], np.eye(3), "via_points.covariance"),
+    ],
+)
+def test_add_via_point_refuses_what_the_general_check_refuses(t, position, covariance, field):
+    posterior = MPGPRPosterior(random_prior(17), np.linspace(0, 5, 10))
+    with pytest.raises(ViaPointError) as info:
+        posterior.add_via_point(t, position, covariance)
+    assert info.value.field == field
+    assert posterior.n_via == 0
+
+
+@pytest.mark.parametrize("covariance", [None, 2e-6, [[2e-6, 1e-7], [1e-7, 1e-6]], np.zeros((2, 2))])
+def test_add_via_point_equals_the_generally_checked_batch(covariance):
+    prior = random_prior(17)
+    grid = np.linspace(0, 5, 10)
+    one = (
+        MPGPRPosterior(prior, grid)
+        .add_via_point(1.5, [0.1, -0.2], covariance)
+        .add_via_point(np.float64(5.1), np.array([0.0, 0.3]), covariance)
+    )
+    covs = covariance if covariance is None or np.ndim(covariance) == 0 else np.broadcast_to(covariance, (2, 2, 2))
+    batch = MPGPRPosterior(prior, grid).add_via_points([1.5, 5.1], [[0.1, -0.2], [0.0, 0.3]], covs)
+    np.testing.assert_allclose(one.mean, batch.mean, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(one.covariance, batch.covariance, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(one.via_covariances, batch.via_covariances)
+
+
 @pytest.fixture(scope="module")
 def pressing_skill():
     return learn_skill(load_demo_dir(RAIL_P01_DIR / "pressing", limit=5), learn_orientation=False)
