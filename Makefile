@@ -14,7 +14,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e ".[sim,test,kinematics,ros2,foxglove]"
+	$(BIN)/python -m pip install --quiet -e ".[sim,test,kinematics,ros2,foxglove,peers]"
 	@touch $(STAMP)
 
 install: $(STAMP)

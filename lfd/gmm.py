@@ -98,11 +98,13 @@ def gaussian_log_density(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np
 
 
 def component_log_densities(gmm: GMM, data: np.ndarray) -> np.ndarray:
-    """log(pi_k N(x_n | mu_k, S_k)), shape (N, K)."""
-    out = np.empty((data.shape[0], gmm.n_components))
-    for k, (w, m, c) in enumerate(zip(gmm.weights, gmm.means, gmm.covariances)):
-        out[:, k] = np.log(w) + gaussian_log_density(data, m, c)
-    return out
+    """log(pi_k N(x_n | mu_k, S_k)), shape (N, K): all components in batched calls (K small Cholesky factors,
+    one triangular inverse each, one contraction)."""
+    chol = np.linalg.cholesky(gmm.covariances)  # (K, E, E)
+    inverse = np.linalg.inv(chol)
+    z = np.einsum("kab,knb->kna", inverse, data[None] - gmm.means[:, None, :])
+    log_det = np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
+    return np.log(gmm.weights) - log_det - 0.5 * data.shape[1] * LOG_2PI - 0.5 * np.einsum("kna,kna->nk", z, z)
 
 
 def _log_normaliser(log_joint: np.ndarray) -> np.ndarray:

@@ -253,7 +253,9 @@ def predict_promp(
     n_dims, n_basis = model.n_dims, model.n_basis
     mean = basis @ model.weight_mean.reshape(n_dims, n_basis).T
     blocks = model.weight_cov.reshape(n_dims, n_basis, n_dims, n_basis)
-    covariance = np.einsum("nb,dbec,nc->nde", basis, blocks, basis)
+    # Two contractions instead of one four-operand einsum (which loops over all five indices at once).
+    per_time = np.tensordot(basis, blocks, axes=([1], [3]))  # (N, D, B, D): sum_c basis[n, c] W[d, b, e, c]
+    covariance = np.einsum("nb,ndbe->nde", basis, per_time)
     covariance = 0.5 * (covariance + covariance.transpose(0, 2, 1))
     if include_noise:
         covariance = covariance + model.noise * np.eye(n_dims)[None]

@@ -15,6 +15,7 @@ BENCH_MODULES = [
     "bench_pose",
     "bench_scaling",
     "bench_abuse",
+    "bench_peers",
 ]
 
 
