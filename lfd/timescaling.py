@@ -9,6 +9,7 @@ starts and ends at rest. toppra is in the ``kinematics`` extra (``pip install "r
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,6 +62,19 @@ def _checked_limits(field: str, value, n_joints: int) -> np.ndarray:
     return limits
 
 
+@functools.lru_cache(maxsize=32)
+def _constraints(velocity_limits: tuple[float, ...], acceleration_limits: tuple[float, ...]) -> list:
+    """toppra's joint velocity and acceleration constraints, kept per limits: building them formats their
+    arrays into log messages, a quarter of a 100-point time scaling."""
+    import toppra.constraint
+
+    vmax, amax = np.array(velocity_limits), np.array(acceleration_limits)
+    return [
+        toppra.constraint.JointVelocityConstraint(np.column_stack([-vmax, vmax])),
+        toppra.constraint.JointAccelerationConstraint(np.column_stack([-amax, amax])),
+    ]
+
+
 def time_scale(waypoints, velocity_limits, acceleration_limits) -> TimedTrajectory:
     """Fastest timing of a joint path within velocity and acceleration limits, from rest to rest.
 
@@ -82,7 +96,6 @@ def time_scale(waypoints, velocity_limits, acceleration_limits) -> TimedTrajecto
     try:
         import toppra
         import toppra.algorithm
-        import toppra.constraint
     except ImportError as exc:
         raise missing_extra("toppra", exc) from None
     points = checked_array("waypoints", waypoints, (None, None), min_sizes=(2, 1))
@@ -96,11 +109,9 @@ def time_scale(waypoints, velocity_limits, acceleration_limits) -> TimedTrajecto
         return TimedTrajectory(np.zeros(points.shape[0]), points, np.zeros_like(points))
     progress = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(distinct, axis=0), axis=1))])
     path = toppra.SplineInterpolator(progress, distinct)
-    constraints = [
-        toppra.constraint.JointVelocityConstraint(np.column_stack([-vmax, vmax])),
-        toppra.constraint.JointAccelerationConstraint(np.column_stack([-amax, amax])),
-    ]
-    solver = toppra.algorithm.TOPPRA(constraints, path, gridpoints=progress)
+    constraints = _constraints(tuple(vmax), tuple(amax))
+    # seidel: toppra's own LP solver (no search among optional solvers on every call).
+    solver = toppra.algorithm.TOPPRA(constraints, path, gridpoints=progress, solver_wrapper="seidel")
     _, speed, _ = solver.compute_parameterization(0.0, 0.0)
     if speed is None or not np.all(np.isfinite(speed)):
         raise ModelError(
