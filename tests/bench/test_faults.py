@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from robocell.bench import faults
 from robocell.cli import main
 from robocell.commands import bench_faults
@@ -28,6 +30,7 @@ def test_varied_demonstrations_are_distinct_and_reproducible():
     assert demos == faults.varied_demonstrations(12, "stream")
 
 
+@pytest.mark.slow
 def test_kill_9_store_during_acknowledged_stream_loses_nothing(tmp_path):
     figures = faults.store_kill_during_stream(tmp_path, n_demos=N_DEMOS, kill_after=300)
     nothing_lost(figures)
@@ -37,6 +40,7 @@ def test_kill_9_store_during_acknowledged_stream_loses_nothing(tmp_path):
     assert figures["unexpected"] == 0 and figures["temp_files_left"] == 0
 
 
+@pytest.mark.slow
 def test_killed_recovery_service_serves_the_latest_model_after_restart(tmp_path):
     figures = faults.recovery_restart(tmp_path)
     nothing_lost(figures)
@@ -44,6 +48,7 @@ def test_killed_recovery_service_serves_the_latest_model_after_restart(tmp_path)
     assert figures["version_served_after_restart"] == figures["latest_version"] == 2
 
 
+@pytest.mark.slow
 def test_services_reconnect_after_a_router_restart(tmp_path):
     figures = faults.router_restart(tmp_path)
     nothing_lost(figures)
@@ -51,6 +56,7 @@ def test_services_reconnect_after_a_router_restart(tmp_path):
     assert figures["version_served_after_restart"] == 2
 
 
+@pytest.mark.slow
 def test_killing_the_learner_mid_training_leaves_no_partial_model(tmp_path):
     figures = faults.learner_kill_mid_training(tmp_path)
     nothing_lost(figures)
@@ -63,6 +69,7 @@ def test_bench_faults_names_every_scenario():
     assert tuple(faults.SCENARIOS) == bench_faults.SCENARIO_NAMES
 
 
+@pytest.mark.slow
 def test_bench_faults_prints_a_table_and_writes_json(tmp_path, capsys):
     out = tmp_path / "faults.json"
     assert main(["bench", "faults", "--demos", "30", "--only", "store_kill_during_stream", "--json", str(out)]) == 0

@@ -350,6 +350,7 @@ def test_recovery_service_that_does_not_answer_leaves_the_arm_stopped(stopped, s
 
 
 # -- the benchmark --------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_bench_cell_on_an_unseen_scenario(link, demos):
     from robocell.bench.cell import run_bench, trained_cell
     from robocell.commands.bench_cell import format_table

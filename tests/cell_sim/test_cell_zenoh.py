@@ -21,6 +21,8 @@ from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, Recovery
 from robocell.services.launcher import start_stack
 from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, open_router
 
+pytestmark = pytest.mark.slow  # every test here runs `robocell demo` end to end
+
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):

@@ -34,6 +34,7 @@ def write_csv_demos(folder, count: int, n: int = 12):
     return folder
 
 
+@pytest.mark.slow
 def test_import_without_ack_delivers_a_thousand_demonstrations(cell, tmp_path, capsys):
     _, client, connect = cell
     folder = write_csv_demos(tmp_path / "many", 1000)

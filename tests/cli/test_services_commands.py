@@ -40,6 +40,7 @@ def stop_process(process: subprocess.Popen, sig=signal.SIGINT, timeout: float = 
         raise
 
 
+@pytest.mark.slow
 def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
     port = free_tcp_port()
     endpoint = loopback_endpoint(port)
@@ -189,6 +190,7 @@ def test_zenoh_config_file_option(tmp_path, router):
     assert main(["serve", "skill_store", "--zenoh-config", str(tmp_path / "missing.json5")]) == EXIT_BAD_INPUT
 
 
+@pytest.mark.slow
 def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
     """Smoke test of the benchmarks on tiny runs (the figures themselves are never asserted)."""
     out = tmp_path / "latency.json"

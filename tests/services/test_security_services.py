@@ -44,6 +44,7 @@ def stack(tmp_path_factory):
                 session.close()
 
 
+@pytest.mark.slow
 def test_the_services_run_as_processes_with_the_secure_configs(stack):
     running = stack["stack"]
     assert running.endpoint.startswith("tls/")

@@ -143,6 +143,7 @@ ENDPOINTS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("send, endpoint, key", [e[:3] for e in ENDPOINTS], ids=[e[3] for e in ENDPOINTS])
 def test_generated_payloads_to_every_endpoint(cell, send, endpoint, key):
     _stack, client, _before = cell
