@@ -58,7 +58,7 @@ QUERY_LANE_WORKERS = 2
 #: Requests one queryable holds waiting or running, all requesters together; beyond: `busy`.
 QUERY_LANE_PENDING = 256
 #: Requests one queryable holds waiting or running for one requester; beyond: `busy`.
-QUERY_LANE_PER_REQUESTER = 16
+QUERY_LANE_PER_REQUESTER = 4
 #: Heavy requests (full demonstration listings) waiting or running, all requesters, on one worker.
 HEAVY_LANE_PENDING = 4
 #: Heavy requests waiting or running for one requester.

@@ -99,20 +99,22 @@ def answer(query: zenoh.Query, handler: QueryHandler, attachment: bytes | None =
         query.drop()
 
 
-def _reply_err(query: zenoh.Query, reply: ErrorReply) -> None:
+def _reply_err(query: zenoh.Query, reply: ErrorReply | bytes) -> None:
     try:
-        query.reply_err(reply.to_payload(), encoding=JSON)
+        query.reply_err(reply if isinstance(reply, bytes) else reply.to_payload(), encoding=JSON)
     except Exception:  # the querier may be gone; nothing else to tell
         log.exception("could not send an error reply to %s", log_safe(query.key_expr))
 
 
-def busy_error(queue: FairQueue, requester: str) -> BusyError:
-    return BusyError(
-        f"{queue.name} is busy: {queue.pending()} requests waiting or running (at most "
-        f"{queue.lane.max_pending}, {queue.lane.max_per_requester} per requester); retry later",
+def busy_payload(queue: FairQueue) -> bytes:
+    """The ErrorReply a full ``queue`` answers, serialised once: a flood gets thousands of them, and
+    each must cost the service as little as possible."""
+    error = BusyError(
+        f"{queue.name} is busy: it holds at most {queue.lane.max_pending} requests waiting or running, "
+        f"{queue.lane.max_per_requester} per requester; retry later",
         field="requester",
-        value=requester,
     )
+    return ErrorReply.from_exception(error).to_payload()
 
 
 def guarded(handler: SampleHandler, what: str) -> SampleHandler:
@@ -169,6 +171,7 @@ class Service:
         attachment = responder_attachment(self.name)
         queue = self._queue(key, lane)
         heavy_queue = self._queue(key + " (heavy)", HEAVY_LANE) if heavy is not None else None
+        busy = {queue: busy_payload(queue)} | ({heavy_queue: busy_payload(heavy_queue)} if heavy_queue else {})
 
         def callback(query: zenoh.Query) -> None:
             requester, deadline = request_meta(query)
@@ -184,7 +187,7 @@ class Service:
                     answer(query, handler, attachment)
 
             if not target.submit(requester, job):
-                _reply_err(query, ErrorReply.from_exception(busy_error(target, requester)))
+                _reply_err(query, busy[target])
                 query.drop()
 
         self._declared.append(self.session.declare_queryable(key, callback))
