@@ -49,8 +49,12 @@ from robocell.lfd.mpgpr import (
 from robocell.lfd.viapoints import block_diagonal
 
 LOG_2PI = np.log(2.0 * np.pi)
-#: Default of ``reach`` (seconds): global (rho = 1). Chosen with the cell benchmark; see docs/method.md.
+#: ``reach`` (seconds) of the fit and of a PCTerm built without one: global (rho = 1).
 DEFAULT_REACH = float("inf")
+#: The reach learn_skill gives a skill, as a fraction of its duration (the weights are fitted with reach = inf).
+#: Chosen with `robocell bench reach`: the largest swept value at which the cell's deviation from the demos
+#: away from the obstacle is no worse than MP-GPR's (docs/method.md, docs/benchmarks.md).
+DEFAULT_REACH_FRACTION = 0.1
 # Components whose singular value is below this fraction of the largest one are dropped (rank deficiency).
 RANK_TOLERANCE = 1e-8
 SCALE_BOUNDS = (1e-3, 1e3)

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-METHOD_COLOURS = {"mpgpr": "tab:blue", "promp": "goldenrod", "kmp": "m", "gmr": "tab:green"}
-METHOD_LABELS = {"mpgpr": "MP-GPR", "promp": "ProMP", "kmp": "KMP", "gmr": "GMR"}
+METHOD_COLOURS = {"mpgpr": "tab:blue", "mpgpr_pc": "tab:red", "promp": "goldenrod", "kmp": "m", "gmr": "tab:green"}
+METHOD_LABELS = {"mpgpr": "MP-GPR", "mpgpr_pc": "MP-GPR-PC", "promp": "ProMP", "kmp": "KMP", "gmr": "GMR"}
 AXIS_LABELS = ("x [m]", "y [m]", "z [m]")
 
 

@@ -31,7 +31,15 @@ from robocell.lfd.mpgpr import (
     prior_marginal_covariances,
     prior_mean,
 )
-from robocell.lfd.mpgpr_pc import PCPrior, PCTerm, condition_dense, demo_pc_term, fit_pc_term
+from robocell.lfd.mpgpr_pc import (
+    DEFAULT_REACH_FRACTION,
+    PCPrior,
+    PCTerm,
+    condition_dense,
+    demo_pc_term,
+    fit_pc_term,
+    with_reach,
+)
 from robocell.lfd.orientation import (
     checked_quaternions,
     exp_map,
@@ -220,6 +228,7 @@ def fit_aligned(
         stats.update(pc_log_likelihood=pc_log_likelihood)
     else:
         pc = demo_pc_term(prior, aligned.times, aligned.positions)
+    pc = with_reach(pc, DEFAULT_REACH_FRACTION * aligned.duration)
     finished = time.perf_counter()
     stats.update(
         gmm_s=t_gmm - started, hyperparameters_s=t_hyper - t_gmm, promp_s=t_promp - t_hyper, pc_s=finished - t_promp

@@ -11,6 +11,7 @@ from robocell.lfd.gmm import gmr_responsibilities
 from robocell.lfd.kernels import kernel
 from robocell.lfd.mpgpr import checked_model_via_points, prior_mean
 from robocell.lfd.mpgpr_pc import (
+    DEFAULT_REACH_FRACTION,
     PCPosterior,
     PCPrior,
     checked_pc_term,
@@ -169,6 +170,7 @@ def test_reach_leaves_the_prior_band_and_localises_the_adaptation(learned, prior
 
 
 def test_skill_round_trip_and_skills_without_components(learned):
+    assert learned.pc.reach == pytest.approx(DEFAULT_REACH_FRACTION * learned.duration)
     query = np.linspace(0.0, learned.duration, 11)
     t_v, y_v, _ = via_points(learned)
     again = Skill.from_dict(learned.to_dict())
