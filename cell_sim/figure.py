@@ -24,18 +24,28 @@ def plot_recovery(
     executed: list[tuple[str, np.ndarray, np.ndarray]],
     stop_time: float | None = None,
     title: str = "",
+    footprints: list[tuple[str, np.ndarray, float]] | None = None,
 ) -> Path:
     """Write the figure as PNG and return its path.
 
     demos: (times (N_m,), positions (N_m, 3)) per demonstration, s and m, on the skill's time axis.
     executed: (label, times (M,), positions (M, 3)) per executed segment. Bands are +- 2 standard deviations.
+    footprints: (label, corners (4, 2) m, height m) of obstacle boxes, e.g. the true ones and the cameras'
+    estimates ("estimated" in the label draws dashed): a top view beside the time plots.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    if footprints:
+        fig = plt.figure(figsize=(13, 8))
+        grid = fig.add_gridspec(3, 2, width_ratios=(1.6, 1))
+        axes = [fig.add_subplot(grid[0, 0])]
+        axes += [fig.add_subplot(grid[i, 0], sharex=axes[0]) for i in (1, 2)]
+        _top_view(fig.add_subplot(grid[:, 1]), footprints, nominal_mean, recovered_mean, executed)
+    else:
+        fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     for d, (axis, label) in enumerate(zip(axes, ("x [m]", "y [m]", "z [m]"))):
         for i, (t, p) in enumerate(demos):
             axis.plot(t, p[:, d], color="0.7", lw=1, label="demonstrations" if i == 0 else None)
@@ -68,7 +78,7 @@ def plot_recovery(
         if via_times is not None:
             axis.plot(via_times, via_positions[:, d], "o", ms=5, mfc="none", mec="tab:purple", label="via-points")
         if stop_time is not None:
-            axis.axvline(stop_time, color="tab:red", ls=":", lw=1, label="collision detected")
+            axis.axvline(stop_time, color="tab:red", ls=":", lw=1, label="arm stopped (anomaly detected)")
         axis.set_ylabel(label)
         axis.grid(alpha=0.3)
     axes[-1].set_xlabel("t [s]")
@@ -81,3 +91,30 @@ def plot_recovery(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _top_view(axis, footprints, nominal_mean, recovered_mean, executed) -> None:
+    """The obstacles' footprints (true solid, estimated dashed) and the paths seen from above."""
+    for label, corners, height in footprints:
+        estimated = "estimated" in label
+        ring = np.vstack([corners, corners[:1]])
+        axis.plot(
+            ring[:, 0],
+            ring[:, 1],
+            ls="--" if estimated else "-",
+            color="tab:green" if estimated else "tab:orange",
+            lw=1.5,
+            label=f"{label}, h {1000 * height:.0f} mm",
+        )
+    axis.plot(nominal_mean[:, 0], nominal_mean[:, 1], color="tab:blue", ls="--", lw=1.2, label="learned mean")
+    if recovered_mean is not None:
+        axis.plot(recovered_mean[:, 0], recovered_mean[:, 1], color="tab:green", lw=1.5, label="recovered mean")
+    for label, _t, p in executed:
+        axis.plot(p[:, 0], p[:, 1], lw=1, color="black", alpha=0.6, label=label)
+    axis.plot(0, 0, "ks", ms=8, label="robot base")
+    axis.set_aspect("equal")
+    axis.set_xlabel("x [m]")
+    axis.set_ylabel("y [m]")
+    axis.grid(alpha=0.3)
+    axis.set_title("from above: true boxes and the cameras' estimates", fontsize=9)
+    axis.legend(fontsize=7, loc="upper left")

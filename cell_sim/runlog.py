@@ -18,12 +18,12 @@ import time
 from pathlib import Path
 
 from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
-from robocell.services.mcap_files import DEMO_TOPIC, McapLog
+from robocell.services.mcap_files import CORRECTIVE_DEMO_TOPIC, DEMO_TOPIC, McapLog
 
 TOPIC_DEMO = DEMO_TOPIC
 TOPIC_SCENARIO = "/cell/scenario"
 TOPIC_ANOMALY = "/cell/anomaly"
-TOPIC_CORRECTIVE = "/cell/recovery/corrective_demonstration"
+TOPIC_CORRECTIVE = CORRECTIVE_DEMO_TOPIC
 TOPIC_REQUEST = "/cell/recovery/request"
 TOPIC_PATH = "/cell/recovery/path"
 TOPIC_NOMINAL_REQUEST = "/cell/nominal/request"

@@ -484,8 +484,23 @@ def story_figure(story: Story, path: str | Path) -> Path:
         recovered_covariance=path_recovered.covariance if path_recovered else None,
         executed=executed,
         stop_time=nominal.execution.stop_time if nominal.execution is not None else None,
-        title=f"{story.method}: recovery over the obstacle ({story.via_source} via-points)",
+        title=f"{story.method}: recovery ({story.via_source} via-points, {story.detect} detection)",
+        footprints=_footprints(story),
     )
+
+
+def _footprints(story: Story) -> list | None:
+    """The true obstacles and the cameras' estimates for the figure's top view (None: no cameras)."""
+    if story.sensing is None:
+        return None
+    true = [(f"true box {i + 1}", o.footprint(), o.height) for i, o in enumerate(story.scenario.obstacles)]
+    seen = story.nominal.perception if story.nominal is not None else None
+    estimated = (
+        []
+        if seen is None
+        else [(f"estimated box {i + 1}", o.footprint(), o.height) for i, o in enumerate(seen.estimates)]
+    )
+    return true + estimated
 
 
 def _round(value, digits: int = 5):

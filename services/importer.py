@@ -9,21 +9,32 @@ from robocell.lfd.demos import load_demo_csv, load_demo_dir
 from robocell.lfd.errors import InputError
 from robocell.schemas import Demonstration
 from robocell.services.convert import demonstration_of
-from robocell.services.mcap_files import iter_bag, schema_name_of
+from robocell.services.mcap_files import CORRECTIVE_DEMO_TOPIC, iter_bag, schema_name_of
 
 DEMO_SCHEMA = schema_name_of(Demonstration)
 
 
+def demo_role(demo: Demonstration, topic: str | None = None) -> str:
+    """``metadata["role"]`` of a demonstration ("demonstration" | "corrective"); a run log written before
+    roles were tagged marks its corrective demonstration by topic."""
+    role = (demo.metadata or {}).get("role")
+    if role:
+        return str(role)
+    return "corrective" if topic == CORRECTIVE_DEMO_TOPIC else "demonstration"
+
+
 def demonstrations_from_path(
-    path: str | Path, skill: str, topic: str | None = None, **bag_options
+    path: str | Path, skill: str, topic: str | None = None, *, with_corrective: bool = False, **bag_options
 ) -> list[Demonstration]:
     """Every demonstration in ``path`` as a message of ``skill``.
 
     A directory: its ``*.csv`` files (columns t,x,y,z[,...]), demo id = file stem; one ``.csv`` file: that
     demonstration. An ``.mcap`` file of
     robocell's: every robocell.Demonstration message in it (a store file or a recording), renamed to
-    ``skill``. A ROS bag (rosbag2 directory, ``.mcap`` or ``.db3``, ROS 1 ``.bag``): the motion on
-    ``topic``, split as services.bags.demonstrations_from_bag does with ``bag_options``.
+    ``skill``; a cell run log's corrective demonstration (role "corrective": it steered one recovery and is
+    no example of the task) only ``with_corrective``. A ROS bag (rosbag2 directory, ``.mcap`` or ``.db3``,
+    ROS 1 ``.bag``): the motion on ``topic``, split as services.bags.demonstrations_from_bag does with
+    ``bag_options``.
     """
     path = Path(path)
     from robocell.services.bags import demonstrations_from_bag, is_ros_bag
@@ -39,10 +50,12 @@ def demonstrations_from_path(
         return [demonstration_of(load_demo_csv(path), skill, source=f"csv:{path.name}")]
     if path.suffix == ".mcap" and path.is_file():
         found = []
-        for _topic, schema, data, _stamp in iter_bag(path):
+        for channel, schema, data, _stamp in iter_bag(path):
             if schema == DEMO_SCHEMA:
-                record = Demonstration.from_payload(data).model_dump()
-                found.append(Demonstration.from_data({**record, "skill": skill}))
+                demo = Demonstration.from_payload(data)
+                if demo_role(demo, channel) == "corrective" and not with_corrective:
+                    continue
+                found.append(Demonstration.from_data({**demo.model_dump(), "skill": skill}))
         if not found:
             raise InputError(f"{path} holds no {DEMO_SCHEMA} message", field="path", value=str(path))
         return found

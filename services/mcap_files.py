@@ -25,6 +25,8 @@ from robocell.schemas.limits import SCHEMA_VERSION
 
 DEMO_TOPIC = "/robocell/demonstration"
 SAMPLE_TOPIC = DEMO_TOPIC + "/samples"
+#: Where a cell run log keeps its corrective demonstration (apart from the ordinary ones on DEMO_TOPIC).
+CORRECTIVE_DEMO_TOPIC = "/cell/recovery/corrective_demonstration"
 PROFILE = "robocell"
 
 #: One sample of a demonstration, as its own message so that Foxglove plots positions over time.

@@ -35,6 +35,11 @@ def register(sub) -> None:
     )
     bag.add_argument("--no-split", action="store_true", help="the whole topic is one demonstration")
     imp.add_argument(
+        "--with-corrective",
+        action="store_true",
+        help="a cell run log: also import its corrective demonstration (role corrective; left out by default)",
+    )
+    imp.add_argument(
         "--no-ack",
         action="store_true",
         help="plain puts instead of one acknowledged write each; the store's listing confirms them at the end",
@@ -55,7 +60,9 @@ def cmd_import(args) -> int:
     from robocell.services.client import RobocellClient
     from robocell.services.importer import demonstrations_from_path, orientation_note
 
-    demos = demonstrations_from_path(args.path, args.skill, **bag_options_of(args))
+    demos = demonstrations_from_path(
+        args.path, args.skill, with_corrective=args.with_corrective, **bag_options_of(args)
+    )
     duplicates = 0
     with command_session(args) as session:
         client = RobocellClient(session, args.cell)

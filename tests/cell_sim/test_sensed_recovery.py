@@ -128,3 +128,21 @@ def test_bench_cell_rejects_unknown_kinds():
     from robocell.cli import main
 
     assert main(["bench", "cell", "--kinds", "blocking,floating"]) == 2
+
+
+def test_importing_a_run_log_leaves_the_corrective_demonstration_out_unless_asked(tmp_path, demos):
+    from robocell.cell_sim.runlog import TOPIC_CORRECTIVE, RunLog
+    from robocell.cell_sim.story import demonstration_message
+    from robocell.services.importer import demonstrations_from_path
+
+    path = tmp_path / "run.mcap"
+    log = RunLog(path)
+    log.demonstration(demonstration_message(demos[0]))
+    log.demonstration(
+        demonstration_message(demos[1], source="scripted_corrective", role="corrective"), TOPIC_CORRECTIVE
+    )
+    log.close()
+    ordinary = demonstrations_from_path(path, "copied")
+    assert [d.metadata["role"] for d in ordinary] == ["demonstration"] and ordinary[0].skill == "copied"
+    both = demonstrations_from_path(path, "copied", with_corrective=True)
+    assert sorted(d.metadata["role"] for d in both) == ["corrective", "demonstration"]
