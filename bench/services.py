@@ -9,6 +9,7 @@ to an echo queryable in another process: what the transport alone costs.
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
 import sys
@@ -19,6 +20,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from robocell.lfd.errors import RobocellError
+from robocell.services.zenoh_session import DEFAULT_CELL
 
 #: Targets printed beside the figures, never asserted.
 TARGETS = {"p50_ms_1_client": 2.0, "p99_ms_1_client": 10.0, "qps_4_clients": 500.0}
@@ -62,8 +66,10 @@ class Phase:
 
 def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], int, float, float]:
     from robocell.schemas import RecoveryPath
+    from robocell.services.client import RobocellClient
 
     key = ECHO_KEY if phase.kind == "echo" else keys.recovery
+    client = RobocellClient(session, keys.cell, timeout=10.0)
     latencies, plan_ms, errors = [], [], 0
     first = time.perf_counter()
     stop_at = None if phase.seconds is None else first + phase.seconds
@@ -72,7 +78,16 @@ def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], i
         stop_at is not None and time.perf_counter() < stop_at
     ):
         started = time.perf_counter()
-        replies = list(session.get(key, payload=phase.payloads[i % len(phase.payloads)], timeout=10))
+        payload = phase.payloads[i % len(phase.payloads)]
+        if phase.kind == "client":  # RobocellClient: every replica asked, the first good reply taken
+            try:
+                plan_ms.append(client.query_one(key, RecoveryPath, payload, service="recovery").compute_time_ms)
+            except RobocellError:
+                errors += 1
+            latencies.append(time.perf_counter() - started)
+            i += 1
+            continue
+        replies = list(session.get(key, payload=payload, timeout=10))
         if phase.kind == "recovery":  # a real client decodes and validates the path
             if len(replies) != 1 or replies[0].ok is None:
                 errors += 1
@@ -85,50 +100,82 @@ def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], i
     return latencies, plan_ms, errors, first, time.perf_counter()
 
 
-def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out) -> None:
-    """One client process: for each phase, warm up, report ready, wait for the common start, measure,
-    put (latencies s, server plan times ms, errors, t_first, t_last) on ``out``."""
+def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out, cell: str, prepare) -> None:
+    """One client process of ``cell``: ``prepare(session, cell)`` (when given) returns the payloads of
+    every phase; then for each phase, warm up, report ready, wait for the common start, measure,
+    put (latencies s, server plan times ms, errors, t_first, t_last, cell) on ``out``."""
     import zenoh
 
     from robocell.services.zenoh_session import Keys, zenoh_config
 
     session = zenoh.open(zenoh_config(connect=[endpoint]))
-    keys = Keys()
+    keys = Keys(cell)
+    if prepare is not None:
+        payloads = prepare(session, cell)
+        phases = [dataclasses.replace(phase, payloads=payloads) for phase in phases]
     for phase, start in zip(phases, starts):
         _run_phase(session, keys, Phase(phase.kind, phase.payloads, n_requests=20))  # warm up routes, caches
         ready.put(True)
         start.wait()
-        out.put(_run_phase(session, keys, phase))
+        out.put((*_run_phase(session, keys, phase), cell))
     session.close()
 
 
 class ClientProcesses:
     """``n_clients`` client processes that run the given phases together; ``next_phase()`` runs one and
-    returns its figures (the caller may measure the services between phases)."""
+    returns its figures (the caller may measure the services between phases), ``last_results`` the raw
+    results of each client (see ``_client_worker``).
 
-    def __init__(self, endpoint: str, n_clients: int, phases: list[Phase]):
+    ``endpoint`` is one router for every client or a list with one per client; ``cells`` the cell of
+    each client (default: the default cell); ``prepare`` a picklable ``(session, cell) -> payloads``
+    each client runs first (e.g. import and train), replacing the phases' payloads.
+    """
+
+    def __init__(
+        self,
+        endpoint: str | list[str],
+        n_clients: int,
+        phases: list[Phase],
+        cells: list[str] | None = None,
+        prepare: Callable | None = None,
+        ready_timeout: float = 120.0,
+    ):
         context = multiprocessing.get_context("spawn")
         self.n_clients = n_clients
+        self.last_results: list = []
+        self._ready_timeout = ready_timeout
         self._ready, self._out = context.Queue(), context.Queue()
         self._starts = [context.Event() for _ in phases]
         self._phase = 0
+        endpoints = [endpoint] * n_clients if isinstance(endpoint, str) else list(endpoint)
+        cells = cells or [DEFAULT_CELL] * n_clients
         self._workers = [
-            context.Process(target=_client_worker, args=(endpoint, phases, self._ready, self._starts, self._out))
-            for _ in range(n_clients)
+            context.Process(
+                target=_client_worker,
+                args=(endpoints[i], phases, self._ready, self._starts, self._out, cells[i], prepare),
+            )
+            for i in range(n_clients)
         ]
         for worker in self._workers:
             worker.start()
 
     def next_phase(self) -> dict:
         for _ in self._workers:  # all clients start together, after their warm-up
-            self._ready.get(timeout=120)
+            self._ready.get(timeout=self._ready_timeout)
         self._starts[self._phase].set()
         self._phase += 1
-        results = [self._out.get(timeout=900) for _ in self._workers]
+        self.last_results = [self._out.get(timeout=900) for _ in self._workers]
         if self._phase == len(self._starts):
             for worker in self._workers:
                 worker.join(30)
-        return summarize(results, self.n_clients)
+        return summarize(self.last_results, self.n_clients)
+
+    def terminate(self) -> None:
+        """Stop every client still running (after a failure)."""
+        for worker in self._workers:
+            if worker.is_alive():
+                worker.terminate()
+                worker.join(10)
 
 
 def summarize(results: list, n_clients: int) -> dict:

@@ -16,6 +16,7 @@ BENCH_MODULES = [
     "bench_scaling",
     "bench_abuse",
     "bench_peers",
+    "bench_fleet",
 ]
 
 
