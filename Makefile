@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test install clean bench
 
 $(BIN)/python:
-	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (Python 3.10-3.12), or run make PYTHON=/path/to/python3.11"; exit 1; }
+	@$(PYTHON) -c "" >/dev/null 2>&1 || { echo "cannot run $(PYTHON) (Python 3.10-3.12 needed; with pyenv, e.g. PYTHON=$$(pyenv root)/versions/3.12.1/bin/python3.12)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
