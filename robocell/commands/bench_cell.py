@@ -46,8 +46,8 @@ def register_bench(bench_sub) -> None:
 
 
 def run(args) -> int:
-    from robocell.bench.cell import BENCH_METHODS, DEFAULT_SEED_START, run_bench
     from robocell.lfd.errors import InputError
+    from robocell.lfd.skill import METHODS as BENCH_METHODS  # the harness's; it needs pybullet (checked after)
 
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     unknown = [m for m in methods if m not in BENCH_METHODS]
@@ -59,8 +59,10 @@ def run(args) -> int:
         )
     if args.seeds < 1:
         raise InputError(f"--seeds must be at least 1, got {args.seeds}", field="--seeds", value=args.seeds)
-    start = DEFAULT_SEED_START if args.seed_start is None else args.seed_start
     kinds = _kinds(args)
+    from robocell.bench.cell import DEFAULT_SEED_START, run_bench  # after the checks: it needs pybullet
+
+    start = DEFAULT_SEED_START if args.seed_start is None else args.seed_start
     rows_file = open(args.rows, "a") if args.rows else None  # noqa: SIM115 (closed below)
     try:
         result = run_bench(
