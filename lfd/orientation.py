@@ -116,9 +116,18 @@ def inverse_right_jacobian(r: np.ndarray) -> np.ndarray:
     It carries a covariance given in the tangent space at q = exp_q0(r) into the tangent space at q0:
     S0 = J S J^T.
     """
-    angle = float(np.linalg.norm(r))
-    k = skew(r)
-    if angle < 1e-6:
-        return np.eye(3) + 0.5 * k + k @ k / 12.0
-    coefficient = 1.0 / angle**2 - (1.0 + np.cos(angle)) / (2.0 * angle * np.sin(angle))
-    return np.eye(3) + 0.5 * k + coefficient * (k @ k)
+    return inverse_right_jacobians(np.reshape(r, (1, 3)))[0]
+
+
+def inverse_right_jacobians(r: np.ndarray) -> np.ndarray:
+    """:func:`inverse_right_jacobian` of each rotation vector of r (N, 3), shape (N, 3, 3), in array calls
+    (a plan needs one per query time)."""
+    r = np.asarray(r, dtype=float)
+    angle = np.linalg.norm(r, axis=1)
+    k = np.zeros((r.shape[0], 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -r[:, 2], r[:, 1], -r[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = r[:, 2], -r[:, 1], r[:, 0]
+    small = angle < 1e-6
+    safe = np.where(small, 1.0, angle)
+    coefficient = np.where(small, 1.0 / 12.0, 1.0 / safe**2 - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)))
+    return np.eye(3) + 0.5 * k + coefficient[:, None, None] * (k @ k)

@@ -43,7 +43,7 @@ from robocell.lfd.mpgpr_pc import (
 from robocell.lfd.orientation import (
     checked_quaternions,
     exp_map,
-    inverse_right_jacobian,
+    inverse_right_jacobians,
     log_map,
     mean_orientation,
 )
@@ -350,7 +350,7 @@ def plan(
     tangent_mean, tangent_cov = planner(skill.orientation.tangent, query, t_o, r_o, s_o)
     orientations = exp_map(tangent_mean, skill.orientation.reference)
     # The covariance of r at the reference, carried to the rotation vector at each mean: d = J_r(r) (r - mean).
-    to_local = np.linalg.inv(np.stack([inverse_right_jacobian(r) for r in tangent_mean]))
+    to_local = np.linalg.inv(inverse_right_jacobians(tangent_mean))
     local = to_local @ tangent_cov @ to_local.transpose(0, 2, 1)
     return Plan(query, mean, cov, method, orientations, 0.5 * (local + local.transpose(0, 2, 1)))
 
@@ -398,5 +398,5 @@ def checked_via_orientations(skill: Skill, times, orientations, covariances=None
             field=f"via_orientations[{j}].orientation",
             value=quaternions[j].tolist(),
         )
-    jacobians = np.stack([inverse_right_jacobian(r) for r in tangents])
+    jacobians = inverse_right_jacobians(tangents)
     return t_o, tangents, jacobians @ s_o @ jacobians.transpose(0, 2, 1)

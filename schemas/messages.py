@@ -469,8 +469,9 @@ class RecoveryPath(Message):
             checked_row_width(self.orientations, len(self.times), "orientations", width=4)
             check_quaternions(self.orientations, "orientations")
             checked_row_width(self.orientation_covariance, len(self.times), "orientation_covariance", width=3)
-            for i, matrix in enumerate(self.orientation_covariance):
-                checked_row_width(matrix, 3, f"orientation_covariance[{i}]", width=3)
+            if {len(row) for m in self.orientation_covariance for row in m} != {3}:  # else no per-matrix loop
+                for i, matrix in enumerate(self.orientation_covariance):
+                    checked_row_width(matrix, 3, f"orientation_covariance[{i}]", width=3)
         return self
 
     def orientations_array(self) -> np.ndarray | None:

@@ -20,6 +20,7 @@ from robocell.lfd.orientation import (
     exp_map,
     geodesic_distance,
     inverse_right_jacobian,
+    inverse_right_jacobians,
     log_map,
     mean_orientation,
 )
@@ -63,6 +64,13 @@ def test_inverse_right_jacobian_matches_finite_differences():
             minus = (Rotation.from_quat(base) * Rotation.from_rotvec(-step)).as_quat()
             columns.append((log_map(plus, reference)[0] - log_map(minus, reference)[0]) / (2 * eps))
         np.testing.assert_allclose(inverse_right_jacobian(r), np.column_stack(columns), atol=1e-6)
+    rows = [np.zeros(3), 1e-8 * np.ones(3), 0.8 * unit(rng.normal(size=3)), 2.5 * unit(rng.normal(size=3))]
+    batch = inverse_right_jacobians(np.array(rows))
+    for r, jacobian in zip(rows, batch):  # the batch is the per-vector closed form, row by row
+        angle = np.linalg.norm(r)
+        k = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+        c = 1 / 12 if angle < 1e-6 else 1 / angle**2 - (1 + np.cos(angle)) / (2 * angle * np.sin(angle))
+        np.testing.assert_allclose(jacobian, np.eye(3) + 0.5 * k + c * k @ k, rtol=1e-14, atol=1e-15)
 
 
 def test_continuity_and_mean_ignore_quaternion_signs():
