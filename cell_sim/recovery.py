@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from pydantic import ValidationError
 
 from robocell.cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, Cell, smoothstep
 from robocell.cell_sim.demonstrator import RecordedDemo, corrective_path
@@ -94,6 +95,8 @@ def ask_planner(
         return Fault("recovery_timeout", str(exc))
     except RobocellError as exc:
         return Fault("recovery_error", f"{exc.code}: {exc}")
+    except ValidationError as exc:  # the request itself did not validate: nothing was sent
+        return Fault("recovery_error", f"the recovery request is invalid: {exc.errors()[0]['msg']}")
 
 
 @dataclass
@@ -322,7 +325,8 @@ def recover(
     window = obstacle_window(nominal_times, nominal_mean, obstacles)
     if window is None:  # stopped by tracking error away from the obstacle: clear the stop point
         window = (anomaly.stop_time, anomaly.stop_time)
-    window = (max(window[0], RAMP), window[1])  # leave room for the climb
+    start = max(window[0], RAMP)  # leave room for the climb
+    window = (start, max(window[1], start))
     t_back = retreat_time(window, anomaly.stop_time)
     back = interpolate_path(nominal_times, nominal_mean, t_back)
     started = time.perf_counter()
@@ -337,10 +341,13 @@ def recover(
     if over is None:
         return _stopped(cell, outcome, route)
     outcome.route = route
-    # The path must start where the arm now is: the back-off position is the first via-point.
+    # The path must start where the arm now is: the back-off position is the first via-point; later ones
+    # keep strictly increasing times (a window at the very start leaves none before it).
+    keep = np.flatnonzero(over.times > t_back)
+    keep = keep[np.concatenate([[True], np.diff(over.times[keep]) > 1e-6])] if len(keep) else keep
     via = ViaPoints(
-        np.concatenate([[t_back], over.times]),
-        np.vstack([outcome.retreat_position, over.positions]),
+        np.concatenate([[t_back], over.times[keep]]),
+        np.vstack([outcome.retreat_position, over.positions[keep]]),
         over.source,
         over.corrective,
     )

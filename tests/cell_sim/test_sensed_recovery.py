@@ -146,3 +146,11 @@ def test_importing_a_run_log_leaves_the_corrective_demonstration_out_unless_aske
     assert [d.metadata["role"] for d in ordinary] == ["demonstration"] and ordinary[0].skill == "copied"
     both = demonstrations_from_path(path, "copied", with_corrective=True)
     assert sorted(d.metadata["role"] for d in both) == ["corrective", "demonstration"]
+
+
+def test_a_request_that_does_not_validate_is_a_fault_not_a_crash(planner):
+    from robocell.cell_sim.recovery import ask_planner
+
+    twice = np.array([[0.4, 0.0, 0.2], [0.4, 0.0, 0.25]])
+    fault = ask_planner(planner, "mpgpr", np.linspace(0.0, 10.0, 20), np.array([1.0, 1.0]), twice)
+    assert fault.code == "recovery_error" and "both at t" in fault.message
