@@ -162,10 +162,13 @@ def stack_with_client(data_dir: Path, **options) -> Iterator[tuple[Stack, Roboce
 
 
 @contextlib.contextmanager
-def trained_stack(data_dir: Path, progress: Progress = _quiet) -> Iterator[tuple[Stack, RobocellClient, Acknowledged]]:
-    """All three services; skill ``pick`` from 3 demos, trained twice (versions 1 and 2)."""
+def trained_stack(
+    data_dir: Path, progress: Progress = _quiet, **options
+) -> Iterator[tuple[Stack, RobocellClient, Acknowledged]]:
+    """All three services (``options`` of start_stack); skill ``pick`` from 3 demos, trained twice
+    (versions 1 and 2)."""
     progress("starting the router and the three services ...")
-    with stack_with_client(data_dir) as (stack, client):
+    with stack_with_client(data_dir, **options) as (stack, client):
         acked = Acknowledged()
         for demo in varied_demonstrations(3, QUICK_SKILL, n_samples=40):
             acked.put_demo(client, demo)
@@ -299,6 +302,88 @@ def recovery_restart(data_dir: str | Path, progress: Progress = _quiet) -> dict:
     return figures
 
 
+def recover_until_answered(client: RobocellClient, request: RecoveryRequest, deadline_s: float) -> float | None:
+    """Ask until a path comes back or ``deadline_s`` s have passed (the same request id each time: a retry
+    is harmless); the seconds it took, or None when it stayed unanswered."""
+    started = time.monotonic()
+    while True:
+        remaining = deadline_s - (time.monotonic() - started)
+        if remaining <= 0:
+            return None
+        try:
+            client.recover(request, timeout=remaining)
+            return time.monotonic() - started
+        except ServiceUnavailableError:
+            time.sleep(0.01)
+
+
+def recovery_replica_kill(
+    data_dir: str | Path,
+    n_requests: int = 1000,
+    clients: int = 4,
+    replicas: int = 2,
+    deadline_s: float = REQUEST_TIMEOUT_S,
+    progress: Progress = _quiet,
+) -> dict:
+    """kill -9 one of ``replicas`` recovery processes while ``clients`` clients (own sessions, threads)
+    send ``n_requests`` recovery requests between them, each asked until answered within ``deadline_s``.
+
+    Returns the :class:`Acknowledged` figures plus ``unanswered`` (requests with no path by their
+    deadline: must be 0), ``killed_after`` (answers before the kill), latency percentiles over all
+    requests and over those started within a second of the kill (``p99_during_fault_ms``), and whether
+    the surviving replicas still answer afterwards.
+    """
+    with trained_stack(Path(data_dir), progress, recovery_replicas=replicas) as (stack, client, acked):
+        via = [ViaPoint(t=1.0, position=[0.5, -0.2, 0.3])]
+        latencies: list[tuple[float, float | None]] = []  # (start, seconds or None)
+        lock = threading.Lock()
+        sessions = [zenoh.open(stack.client_config()) for _ in range(clients)]
+
+        def ask(k: int) -> None:
+            own = RobocellClient(sessions[k], stack.cell, timeout=deadline_s)
+            for i in range(k, n_requests, clients):
+                request = RecoveryRequest(skill=QUICK_SKILL, via_points=via, n_points=50, request_id=f"c{k}-r{i}")
+                started = time.monotonic()
+                seconds = recover_until_answered(own, request, deadline_s)
+                with lock:
+                    latencies.append((started, seconds))
+
+        progress(f"recovery: {n_requests} requests from {clients} clients, kill -9 of one of {replicas} replicas ...")
+        threads = [threading.Thread(target=ask, args=(k,), name=f"recovery-client-{k}") for k in range(clients)]
+        try:
+            for thread in threads:
+                thread.start()
+            while len(latencies) < n_requests // 2 and any(thread.is_alive() for thread in threads):
+                time.sleep(0.002)
+            killed_after = len(latencies)
+            killed_at = time.monotonic()
+            stack.kill_service("recovery", signal.SIGKILL)
+            for thread in threads:
+                thread.join(timeout=SERVE_AGAIN_TIMEOUT_S * 2)
+        finally:
+            for session in sessions:
+                session.close()
+        answered_after = answered(lambda: client.recover(RecoveryRequest(skill=QUICK_SKILL, via_points=via)))
+        figures = acked.check(client)
+    answered_ms = np.array([1e3 * s for _, s in latencies if s is not None])
+    during = np.array([1e3 * s for t, s in latencies if s is not None and abs(t - killed_at) <= 1.0])
+    figures.update(
+        scenario="recovery_replica_kill",
+        replicas=replicas,
+        clients=clients,
+        requests=n_requests,
+        killed_after=killed_after,
+        unanswered=sum(s is None for _, s in latencies) + (n_requests - len(latencies)),
+        p50_ms=float(np.percentile(answered_ms, 50)) if answered_ms.size else None,
+        p99_ms=float(np.percentile(answered_ms, 99)) if answered_ms.size else None,
+        requests_during_fault=int(during.size),
+        p99_during_fault_ms=float(np.percentile(during, 99)) if during.size else None,
+        answered_after_kill=answered_after,
+        seconds_to_serve_again=0.0,  # the survivors answered throughout: nothing had to come back
+    )
+    return figures
+
+
 def router_restart(data_dir: str | Path, down_seconds: float = 1.0, progress: Progress = _quiet) -> dict:
     """Close the embedded router for ``down_seconds``, reopen it on the same endpoint, and wait until
     every service answers again by itself (nothing is restarted but the router).
@@ -409,6 +494,7 @@ def answered_not_found(call: Callable[[], object]) -> int:
 SCENARIOS = {
     "store_kill_during_stream": store_kill_during_stream,
     "recovery_restart": recovery_restart,
+    "recovery_replica_kill": recovery_replica_kill,
     "router_restart": router_restart,
     "learner_kill_mid_training": learner_kill_mid_training,
 }

@@ -39,6 +39,18 @@ STOP_TIMEOUT_S = 10.0
 START_TIMEOUT_S = 60.0
 
 
+def instance_names(service: str, replicas: int = 1) -> list[str]:
+    """Names of ``replicas`` processes of one service: ``recovery``, ``recovery-2``, ... (logs, restarts)."""
+    if int(replicas) != replicas or replicas < 1:
+        raise InputError(f"replicas must be an integer >= 1, got {replicas!r}", field="replicas", value=replicas)
+    return [service if i == 1 else f"{service}-{i}" for i in range(1, int(replicas) + 1)]
+
+
+def service_of(instance: str) -> str:
+    """The service an instance name of :func:`instance_names` runs."""
+    return instance.split("-", 1)[0]
+
+
 @dataclass
 class Stack:
     """A running embedded cell. ``endpoint`` is where clients connect (``tcp/127.0.0.1:PORT``)."""
@@ -61,8 +73,9 @@ class Stack:
             return load_zenoh_config(self.secure_configs[identity])
         return zenoh_config(connect=[self.endpoint])
 
-    def service_args(self, name: str) -> list[str]:
-        """Command-line of ``robocell serve NAME`` for this stack."""
+    def service_args(self, instance: str) -> list[str]:
+        """Command-line of ``robocell serve SERVICE`` for one instance (:func:`instance_names`) of this stack."""
+        name = service_of(instance)
         if self.secure_configs is not None:
             zenoh_args = ["--zenoh-config", str(self.secure_configs[SECURE_IDENTITY[name]])]
         else:
@@ -72,14 +85,15 @@ class Stack:
             args += ["--data-dir", str(self.data_dir / "store")]
         return args + self.service_options.get(name, [])
 
-    def start_service(self, name: str) -> subprocess.Popen:
-        """Start (or restart) one service as a subprocess; its stderr goes to ``log_dir/NAME.log``."""
+    def start_service(self, instance: str) -> subprocess.Popen:
+        """Start (or restart) one service instance (a service name, or a replica's name of
+        :func:`instance_names`) as a subprocess; its stderr goes to ``log_dir/INSTANCE.log``."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = (self.log_dir / f"{name}.log").open("ab")
+        log = (self.log_dir / f"{instance}.log").open("ab")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        process = subprocess.Popen(self.service_args(name), stdout=log, stderr=subprocess.STDOUT, env=env)
+        process = subprocess.Popen(self.service_args(instance), stdout=log, stderr=subprocess.STDOUT, env=env)
         log.close()
-        self.processes[name] = process
+        self.processes[instance] = process
         return process
 
     def kill_service(self, name: str, sig: int = signal.SIGKILL) -> None:
@@ -169,6 +183,7 @@ def start_stack(
     processes: bool = True,
     services=SERVICE_NAMES,
     service_options: dict[str, list[str]] | None = None,
+    recovery_replicas: int = 1,
 ) -> Iterator[Stack]:
     """Run the embedded cell while the context is open; stops everything on exit (even on error).
 
@@ -183,6 +198,8 @@ def start_stack(
     processes : services as subprocesses (default) or as sessions in this process.
     services : which services to start.
     service_options : extra `robocell serve` options per service (subprocesses only).
+    recovery_replicas : recovery service processes; clients get an answer while one lives (each request
+        goes to every replica and the first good answer wins: services.client).
     """
     stack = launch_stack(
         data_dir,
@@ -193,6 +210,7 @@ def start_stack(
         processes=processes,
         services=services,
         service_options=service_options,
+        recovery_replicas=recovery_replicas,
     )
     try:
         yield stack
@@ -210,6 +228,7 @@ def launch_stack(
     processes: bool = True,
     services=SERVICE_NAMES,
     service_options: dict[str, list[str]] | None = None,
+    recovery_replicas: int = 1,
 ) -> Stack:
     """Start the embedded cell and return it; the caller must call ``stop()`` (prefer start_stack)."""
     data_dir = Path(data_dir)
@@ -239,12 +258,13 @@ def launch_stack(
     )
     try:
         for name in services:
-            if processes:
-                stack.start_service(name)
-            else:
-                session = zenoh.open(stack.client_config(SECURE_IDENTITY[name]))
-                service = make_service(name, session, cell, data_dir / "store")
-                stack.in_process[name] = (session, service.start())
+            for instance in instance_names(name, recovery_replicas if name == "recovery" else 1):
+                if processes:
+                    stack.start_service(instance)
+                else:
+                    session = zenoh.open(stack.client_config(SECURE_IDENTITY[name]))
+                    service = make_service(name, session, cell, data_dir / "store")
+                    stack.in_process[instance] = (session, service.start())
         stack.wait_ready(services)
     except BaseException:
         stack.stop()

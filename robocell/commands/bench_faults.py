@@ -19,7 +19,13 @@ from robocell.commands.output import write_json
 RECOVERY_SERVE_AGAIN_TARGET_S = 2.0
 #: The names of bench.faults.SCENARIOS, in its order (a test keeps them equal). Importing bench.faults
 #: to build the parser would load lfd and scipy for every `robocell` command and service process (~0.3 s).
-SCENARIO_NAMES = ("store_kill_during_stream", "recovery_restart", "router_restart", "learner_kill_mid_training")
+SCENARIO_NAMES = (
+    "store_kill_during_stream",
+    "recovery_restart",
+    "recovery_replica_kill",
+    "router_restart",
+    "learner_kill_mid_training",
+)
 
 
 def register_bench(sub) -> None:
@@ -89,6 +95,14 @@ def _in_words(figures: dict) -> str:
             f"serves v{figures['version_served_after_restart']} (latest v{figures['latest_version']}); "
             f"answered while killed: {no_yes[figures['served_while_down']]}; "
             f"target <= {RECOVERY_SERVE_AGAIN_TARGET_S:g} s"
+        )
+    if name == "recovery_replica_kill":
+        p99 = figures["p99_during_fault_ms"]
+        return (
+            f"{figures['requests']} requests from {figures['clients']} clients, 1 of {figures['replicas']} replicas "
+            f"killed after {figures['killed_after']} answers; unanswered {figures['unanswered']}; p50 "
+            f"{figures['p50_ms']:.1f} ms, p99 {figures['p99_ms']:.1f} ms, p99 within 1 s of the kill "
+            f"{'-' if p99 is None else f'{p99:.1f}'} ms ({figures['requests_during_fault']} requests)"
         )
     if name == "router_restart":
         return (

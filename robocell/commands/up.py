@@ -30,6 +30,13 @@ def register(sub) -> None:
         metavar="S",
         help="learner retrains skills with new demonstrations every S seconds",
     )
+    up.add_argument(
+        "--recovery-replicas",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run N recovery service processes: requests are answered while any of them lives (default 1)",
+    )
     up.set_defaults(func=cmd_up)
 
 
@@ -49,6 +56,7 @@ def cmd_up(args) -> int:
         secure=args.secure,
         cert_dir=args.cert_dir,
         service_options=service_options,
+        recovery_replicas=args.recovery_replicas,
     )
     try:
         print(

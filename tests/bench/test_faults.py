@@ -49,6 +49,15 @@ def test_killed_recovery_service_serves_the_latest_model_after_restart(tmp_path)
 
 
 @pytest.mark.slow
+def test_killing_one_of_two_recovery_replicas_leaves_no_request_unanswered(tmp_path):
+    figures = faults.recovery_replica_kill(tmp_path, n_requests=200, clients=2)
+    nothing_lost(figures)
+    assert figures["unanswered"] == 0 and figures["requests"] == 200
+    assert 0 < figures["killed_after"] < 200  # the kill fell in the middle of the requests
+    assert figures["answered_after_kill"] is True
+
+
+@pytest.mark.slow
 def test_services_reconnect_after_a_router_restart(tmp_path):
     figures = faults.router_restart(tmp_path)
     nothing_lost(figures)
