@@ -14,6 +14,9 @@ def register(sub) -> None:
     recover = sub.add_parser("recover", help="ask the recovery service for a path through via-points")
     recover.add_argument("skill", help="skill whose model plans the path")
     recover.add_argument("--via", action="append", default=[], metavar="T,X,Y,Z", help="a via-point (repeatable)")
+    recover.add_argument(
+        "--learned-path", action="store_true", help="ask for the learned path itself, without via-points"
+    )
     defaults = {name: field.default for name, field in RecoveryRequest.model_fields.items()}
     recover.add_argument(
         "--method", choices=methods, default=defaults["method"], help=f"planner (default {defaults['method']})"
@@ -54,6 +57,7 @@ def cmd_recover(args) -> int:
             "n_points": args.n_points,
             "method": args.method,
             "model_version": args.version,
+            "learned_path": args.learned_path,
         }
     )
     with command_session(args) as session:

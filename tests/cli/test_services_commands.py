@@ -104,7 +104,7 @@ def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
             assert (path.skill, path.model_version, len(path.times)) == ("reaching", 1, 100)
             assert out_png.stat().st_size > 10_000
 
-            assert main(["recover", "no-such-skill", *connect]) == EXIT_NOT_FOUND
+            assert main(["recover", "no-such-skill", "--learned-path", *connect]) == EXIT_NOT_FOUND
             assert "unknown skill 'no-such-skill'" in capsys.readouterr().err
             assert main(["recover", "reaching", "--via", "99,0,0,0", *connect]) == EXIT_BAD_INPUT
             assert "outside the model's time range" in capsys.readouterr().err
