@@ -38,7 +38,9 @@ def write_csv_demos(folder, count: int, n: int = 12):
 def test_import_without_ack_delivers_a_thousand_demonstrations(cell, tmp_path, capsys):
     _, client, connect = cell
     folder = write_csv_demos(tmp_path / "many", 1000)
-    code = main(["import", str(folder), "--skill", "bulk", "--no-ack", "--json", "-", *connect])
+    code = main(
+        ["import", str(folder), "--skill", "bulk", "--no-ack", "--confirm-timeout", "300", "--json", "-", *connect]
+    )
     out = capsys.readouterr()
     assert code == 0, out.err
     outcome = json.loads(out.out)  # stdout is exactly one JSON document

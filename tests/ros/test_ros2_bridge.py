@@ -124,8 +124,10 @@ def test_peer_calls_the_recovery_service_and_its_subscriber_receives_the_path(ce
             [[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in received[0].poses], positions
         )
         # a bad request is an answer naming robocell's error, and the service goes on serving
-        unknown = caller.call(skill="nothing", via_points=[], n_points=0, method="", model_version=-1)
+        unknown = caller.call(skill="nothing", via_points=via, n_points=0, method="", model_version=-1)
         assert not unknown.ok and unknown.error_code == "not_found" and "nothing" in unknown.message
+        empty = caller.call(skill=SKILL, via_points=[], n_points=25, method="", model_version=-1)
+        assert not empty.ok and empty.error_code == "invalid_via_point" and "via-point" in empty.message
         bad = caller.call(skill=SKILL, via_points=via, n_points=1, method="", model_version=-1)
         assert not bad.ok and "n_points" in bad.message
         again = caller.call(skill=SKILL, via_points=via, n_points=25, method="", model_version=-1)
