@@ -31,7 +31,7 @@ def demonstrations_from_path(
     A directory: its ``*.csv`` files (columns t,x,y,z[,...]), demo id = file stem; one ``.csv`` file: that
     demonstration. An ``.mcap`` file of
     robocell's: every robocell.Demonstration message in it (a store file or a recording), renamed to
-    ``skill``; a cell run log's corrective demonstration (role "corrective": it steered one recovery and is
+    ``skill``, once per demo id; a cell run log's corrective demonstration (role "corrective": it steered one recovery and is
     no example of the task) only ``with_corrective``. A ROS bag (rosbag2 directory, ``.mcap`` or ``.db3``,
     ROS 1 ``.bag``): the motion on ``topic``, split as services.bags.demonstrations_from_bag does with
     ``bag_options``.
@@ -49,16 +49,18 @@ def demonstrations_from_path(
     if path.suffix == ".csv" and path.is_file():
         return [demonstration_of(load_demo_csv(path), skill, source=f"csv:{path.name}")]
     if path.suffix == ".mcap" and path.is_file():
-        found = []
+        # A recording holds a demonstration as the put or query that sent it and as every reply that read
+        # it back (the services' tap copies): each demo id is imported once, the first kept.
+        found: dict[str, Demonstration] = {}
         for channel, schema, data, _stamp in iter_bag(path):
             if schema == DEMO_SCHEMA:
                 demo = Demonstration.from_payload(data)
                 if demo_role(demo, channel) == "corrective" and not with_corrective:
                     continue
-                found.append(Demonstration.from_data({**demo.model_dump(), "skill": skill}))
+                found.setdefault(demo.demo_id, Demonstration.from_data({**demo.model_dump(), "skill": skill}))
         if not found:
             raise InputError(f"{path} holds no {DEMO_SCHEMA} message", field="path", value=str(path))
-        return found
+        return list(found.values())
     raise InputError(
         f"{path} is neither a CSV file or a directory of them, an .mcap file nor a ROS bag",
         field="path",

@@ -20,7 +20,15 @@ from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import Writer
 
 from robocell.lfd.errors import InputError
-from robocell.schemas import AnomalyEvent, Demonstration, Message, SkillModel
+from robocell.schemas import (
+    ALL_MESSAGES,
+    AnomalyEvent,
+    Demonstration,
+    Message,
+    RecoveryRequest,
+    SkillModel,
+    TrainRequest,
+)
 from robocell.schemas.limits import SCHEMA_VERSION
 
 DEMO_TOPIC = "/robocell/demonstration"
@@ -208,6 +216,25 @@ MESSAGE_OF_KEY_KIND: dict[str, type[Message]] = {
     "skills": SkillModel,
     "anomalies": AnomalyEvent,
 }
+#: Message class of a query's payload, by the first two chunks of the key it asks (tap copies of queries).
+MESSAGE_OF_QUERY_KEY: dict[tuple[str, str], type[Message]] = {
+    ("ingest", "demos"): Demonstration,
+    ("ingest", "models"): SkillModel,
+    ("learner", "train"): TrainRequest,
+    ("recovery", "plan"): RecoveryRequest,
+}
+
+
+def message_class_of(chunks: list[str], encoding: str = "") -> type[Message] | None:
+    """The robocell message class of a sample: named by its encoding's schema
+    (``application/json;robocell.<Class>``), else by its key's chunks after ``robocell/<cell>/``:
+    a tap copy of a query (``tap/<service>/query/<key>``) by the key asked, anything else by its kind."""
+    _, _, schema = encoding.partition(";")
+    if schema.startswith("robocell.") and schema[len("robocell.") :] in ALL_MESSAGES:
+        return ALL_MESSAGES[schema[len("robocell.") :]]
+    if len(chunks) >= 5 and chunks[0] == "tap" and chunks[2] == "query":
+        return MESSAGE_OF_QUERY_KEY.get((chunks[3], chunks[4]))
+    return MESSAGE_OF_KEY_KIND.get(chunks[0]) if chunks else None
 
 
 def iter_bag(path: str | Path) -> Iterator[tuple[str, str | None, bytes, int]]:

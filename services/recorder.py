@@ -2,6 +2,10 @@
 
 Samples of robocell messages (demonstrations, models, anomalies) go to a typed JSON-schema channel
 named by their key; anything else, or a payload that fails validation, to a raw channel ``<key>#raw``.
+
+The conversation is recorded too: every service copies what it received and answered onto its tap
+keys (services.runtime.Tap, ``robocell/<cell>/tap/<service>/query|reply|error/<key>``), under the
+default ``robocell/<cell>/**``, so queries and replies land on typed channels like the rest.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from pathlib import Path
 import zenoh
 
 from robocell.lfd.errors import RobocellError
-from robocell.services.mcap_files import MESSAGE_OF_KEY_KIND, McapLog
+from robocell.services.mcap_files import McapLog, message_class_of
 from robocell.services.zenoh_session import Keys
 
 
@@ -34,15 +38,15 @@ class Recorder:
     def count(self) -> int:
         return self._log.count
 
-    def _message_class(self, key: str):
+    def _message_class(self, key: str, encoding: str = ""):
         try:
-            return MESSAGE_OF_KEY_KIND.get(self.keys.chunks(key)[0])
+            return message_class_of(self.keys.chunks(key), encoding)
         except RobocellError:
             return None
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key, data, stamp = str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()
-        message_class = self._message_class(key)
+        message_class = self._message_class(key, str(sample.encoding))
         message = None
         if message_class is not None:
             try:

@@ -80,30 +80,69 @@ def responder_attachment(service: str) -> bytes:
     return json.dumps({RESPONDER_FIELD: service}).encode()
 
 
-def answer(query: zenoh.Query, handler: QueryHandler, attachment: bytes | None = None) -> None:
+class Tap:
+    """What a service received and answered, published on ``robocell/<cell>/tap/<service>/...``.
+
+    Queries are not samples: a subscriber (the recorder) never sees them. So every service puts a
+    copy of each query's payload on ``tap/<service>/query/<key>``, of each reply on
+    ``tap/<service>/reply/<reply key>`` and of an error reply on ``tap/<service>/error/<key>``
+    (Keys.tap), the encoding naming the message's schema. A wildcard chunk of a query key becomes
+    ``~any`` (``*``) or ``~all`` (``**``): a put key has none. A copy that cannot be sent is dropped
+    (the service's answer never depends on it).
+    """
+
+    def __init__(self, session: zenoh.Session, keys: Keys, service: str):
+        self.session, self.keys, self.service = session, keys, service
+
+    def _put(self, direction: str, key: str, payload: bytes, schema: str | None) -> None:
+        try:
+            encoding = JSON.with_schema(schema) if schema else JSON
+            self.session.put(self.keys.tap(self.service, direction, str(key)), payload, encoding=encoding)
+        except Exception:  # a tap must never break an answer
+            log.debug("tap %s of %s dropped", direction, log_safe(key))
+
+    def query(self, query: zenoh.Query) -> None:
+        self._put("query", query.key_expr, query_payload(query) or b"", None)
+
+    def reply(self, key: str, message: Message, payload: bytes) -> None:
+        self._put("reply", key, payload, f"robocell.{type(message).__name__}")
+
+    def error(self, query: zenoh.Query, payload: bytes) -> None:
+        self._put("error", query.key_expr, payload, "robocell.ErrorReply")
+
+
+def answer(query: zenoh.Query, handler: QueryHandler, attachment: bytes | None = None, tap: Tap | None = None) -> None:
     """Run ``handler`` and send its replies (each with ``attachment``); any failure becomes one
-    ``reply_err`` with an ErrorReply.
+    ``reply_err`` with an ErrorReply. A ``tap`` gets a copy of the query and of every reply.
 
     Never raises: a service survives any input.
     """
+    if tap is not None:
+        tap.query(query)
     try:
         for key, message in handler(query):
-            query.reply(key, message.to_payload(), encoding=JSON, attachment=attachment)
+            payload = message.to_payload()
+            query.reply(key, payload, encoding=JSON, attachment=attachment)
+            if tap is not None:
+                tap.reply(key, message, payload)
     except RobocellError as exc:
         log.info("%s: %s (field %s)", log_safe(query.key_expr), log_safe(exc.message), log_safe(exc.field))
-        _reply_err(query, ErrorReply.from_exception(exc))
+        _reply_err(query, ErrorReply.from_exception(exc), tap)
     except Exception as exc:  # a bug, not bad input: log it loudly, answer, keep serving
         log.exception("internal error answering %s", log_safe(query.key_expr))
-        _reply_err(query, ErrorReply.from_exception(exc))
+        _reply_err(query, ErrorReply.from_exception(exc), tap)
     finally:
         query.drop()
 
 
-def _reply_err(query: zenoh.Query, reply: ErrorReply | bytes) -> None:
+def _reply_err(query: zenoh.Query, reply: ErrorReply | bytes, tap: Tap | None = None) -> None:
+    payload = reply if isinstance(reply, bytes) else reply.to_payload()
     try:
-        query.reply_err(reply if isinstance(reply, bytes) else reply.to_payload(), encoding=JSON)
+        query.reply_err(payload, encoding=JSON)
     except Exception:  # the querier may be gone; nothing else to tell
         log.exception("could not send an error reply to %s", log_safe(query.key_expr))
+    if tap is not None:
+        tap.error(query, payload)
 
 
 def busy_payload(queue: FairQueue) -> bytes:
@@ -169,6 +208,7 @@ class Service:
         """Serve ``key`` with ``handler`` on a queue of ``lane``; queries for which ``heavy`` is true
         go to a queue of their own (HEAVY_LANE), so that they never hold up the light ones."""
         attachment = responder_attachment(self.name)
+        tap = Tap(self.session, self.keys, self.name)
         queue = self._queue(key, lane)
         heavy_queue = self._queue(key + " (heavy)", HEAVY_LANE) if heavy is not None else None
         busy = {queue: busy_payload(queue)} | ({heavy_queue: busy_payload(heavy_queue)} if heavy_queue else {})
@@ -184,10 +224,10 @@ class Service:
                 if expired(deadline):  # the requester stopped waiting while this waited: skip the work
                     query.drop()
                 else:
-                    answer(query, handler, attachment)
+                    answer(query, handler, attachment, tap)
 
             if not target.submit(requester, job):
-                _reply_err(query, busy[target])
+                _reply_err(query, busy[target])  # not tapped: a flood of refusals must stay cheap
                 query.drop()
 
         self._declared.append(self.session.declare_queryable(key, callback))

@@ -252,6 +252,14 @@ class Keys:
         """Liveliness token of a service."""
         return f"{self.root}/alive/{service}"
 
+    def tap(self, service: str = "*", direction: str = "*", key: str | None = None) -> str:
+        """Where ``service`` copies what it received and answered (runtime.Tap): ``direction`` is
+        query | reply | error, ``key`` the query or reply key (its wildcard chunks spelt ``~any``/``~all``)."""
+        if key is None:
+            return f"{self.root}/tap/{service}/{direction}/**"
+        chunks = ["~all" if c == "**" else "~any" if is_wild(c) else c for c in self.chunks(key)]
+        return f"{self.root}/tap/{service}/{direction}/{'/'.join(chunks)}"
+
     @property
     def everything(self) -> str:
         """All of this cell's traffic (what `robocell record` records by default)."""

@@ -18,6 +18,7 @@ from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_NOT_FOUND
 from robocell.data import RAIL_P01_DIR
 from robocell.schemas import AnomalyEvent, RecoveryPath
 from robocell.services.client import RobocellClient
+from robocell.services.importer import demonstrations_from_path
 from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, zenoh_config
 from tests.helpers import client_session, synthetic_demonstration
 
@@ -121,12 +122,19 @@ def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
             topics = {topic: name for name, topic, _m in messages}
             assert topics["robocell/cell1/skills/reaching/model"] == "robocell.SkillModel"
             assert topics["robocell/cell1/anomalies/arm1"] == "robocell.AnomalyEvent"
-            assert sorted(t for t, n in topics.items() if n == "robocell.Demonstration") == [
-                f"robocell/cell1/demos/pick/d000{i}" for i in range(3)
-            ]
+            demo_channels = {t for t, n in topics.items() if n == "robocell.Demonstration"}
+            assert {f"robocell/cell1/demos/pick/d000{i}" for i in range(3)} <= demo_channels  # the plain puts
+            # the acknowledged imports were queries: the store's tap copies hold them, and the conversation
+            reaching = [d.demo_id for d in demonstrations_from_path(RAIL_P01_DIR / "reaching", "reaching")]
+            assert {
+                f"robocell/cell1/tap/skill_store/query/ingest/demos/reaching/{d}" for d in reaching
+            } <= demo_channels
+            assert topics["robocell/cell1/tap/learner/reply/learner/train"] == "robocell.TrainReply"
+            assert topics["robocell/cell1/tap/recovery/error/recovery/plan"] == "robocell.ErrorReply"
 
             assert main(["import", str(bag), "--skill", "copied", *connect]) == 0
-            assert [s.demo_id for s in client.list_demos("copied")] == ["d0000", "d0001", "d0002"]
+            copied = [s.demo_id for s in client.list_demos("copied")]
+            assert sorted(copied) == sorted([*reaching, "d0000", "d0001", "d0002"])  # each demonstration once
             assert sorted(s.demo_id for s in client.list_demos("pick")) == ["d0000", "d0001", "d0002"]
 
             # `robocell up` restarts a service that dies, and it serves the latest model again.

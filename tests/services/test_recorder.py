@@ -1,0 +1,79 @@
+"""`robocell record` records the conversation: the services' tap copies of every query and reply, over
+real Zenoh, read back with the mcap reader, and demonstrations imported back from the recording by role."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from robocell.schemas import ErrorReply, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
+from robocell.schemas.errors import ServiceError
+from robocell.services.importer import demonstrations_from_path
+from robocell.services.mcap_files import CORRECTIVE_DEMO_TOPIC, McapLog
+from robocell.services.recorder import Recorder
+from tests.helpers import synthetic_demonstration
+
+
+def channels_of(path) -> dict[str, tuple[str | None, list[bytes]]]:
+    """topic -> (schema name, payloads) of an MCAP file."""
+    out: dict[str, tuple[str | None, list[bytes]]] = {}
+    with path.open("rb") as stream:
+        for schema, channel, message in make_reader(stream).iter_messages():
+            out.setdefault(channel.topic, (schema.name if schema else None, []))[1].append(message.data)
+    return out
+
+
+def test_recorder_captures_queries_and_replies_and_the_demos_import_back(stack, tmp_path):
+    stack_, client = stack
+    keys = client.keys
+    recorder = Recorder(client.session, tmp_path / "rec.mcap", keys.everything, keys)
+    time.sleep(0.3)  # the recorder's subscriber reaches the router
+    demos = [synthetic_demonstration(i, "pick", n=25) for i in range(3)]
+    for demo in demos:
+        client.put_demo(demo)
+    client.list_demos("pick")
+    client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False, n_points=30))
+    path = client.recover(RecoveryRequest(skill="pick", n_points=20))
+    with pytest.raises(ServiceError):
+        client.recover(RecoveryRequest(skill="nothing"))
+    time.sleep(0.5)  # the last tap copies arrive
+    recorder.close()
+
+    channels = channels_of(tmp_path / "rec.mcap")
+    root = keys.root
+    ingest = f"{root}/tap/skill_store/query/ingest/demos/pick/{demos[0].demo_id}"
+    assert channels[ingest][0] == "robocell.Demonstration"
+    assert channels[f"{root}/tap/skill_store/reply/ingest/demos/pick/{demos[0].demo_id}"][0] == "robocell.StoreAck"
+    listing = [t for t in channels if t.startswith(f"{root}/tap/skill_store/query/demos/pick/~any")]
+    assert listing, sorted(channels)
+    assert channels[f"{root}/tap/learner/query/learner/train"][0] == "robocell.TrainRequest"
+    (reply,) = channels[f"{root}/tap/learner/reply/learner/train"][1]
+    assert TrainReply.from_payload(reply).demo_ids == [d.demo_id for d in demos]
+    requests = channels[f"{root}/tap/recovery/query/recovery/plan"][1]
+    assert [RecoveryRequest.from_payload(r).skill for r in requests] == ["pick", "nothing"]
+    (answered,) = channels[f"{root}/tap/recovery/reply/recovery/plan"][1]
+    assert RecoveryPath.from_payload(answered).mean == path.mean
+    (error,) = channels[f"{root}/tap/recovery/error/recovery/plan"][1]
+    assert ErrorReply.from_payload(error).code == "not_found"
+
+    imported = demonstrations_from_path(tmp_path / "rec.mcap", "again")
+    assert [d.demo_id for d in imported] == [d.demo_id for d in demos]  # once each, in the order sent
+    assert [d.positions for d in imported] == [d.positions for d in demos] and {d.skill for d in imported} == {"again"}
+
+
+def test_a_run_log_imports_its_ordinary_demonstrations_once_and_correctives_when_asked(tmp_path):
+    ordinary, corrective = synthetic_demonstration(1), synthetic_demonstration(2)
+    marked = synthetic_demonstration(3).model_copy(update={"metadata": {"role": "corrective"}})
+    with (tmp_path / "run.mcap").open("wb") as stream:
+        log = McapLog(stream)
+        log.demonstration(ordinary, 1)
+        log.demonstration(ordinary, 10)  # read back again later in the same file: imported once
+        log.demonstration(corrective, 10**9, CORRECTIVE_DEMO_TOPIC)
+        log.demonstration(marked, 2 * 10**9)  # on the ordinary topic, but its metadata says corrective
+        log.finish()
+    run = tmp_path / "run.mcap"
+    assert [d.demo_id for d in demonstrations_from_path(run, "s")] == [ordinary.demo_id]
+    everything = demonstrations_from_path(run, "s", with_corrective=True)
+    assert [d.demo_id for d in everything] == [ordinary.demo_id, corrective.demo_id, marked.demo_id]
