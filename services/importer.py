@@ -29,10 +29,10 @@ def demonstrations_from_path(
     """Every demonstration in ``path`` as a message of ``skill``.
 
     A directory: its ``*.csv`` files (columns t,x,y,z[,...]), demo id = file stem; one ``.csv`` file: that
-    demonstration. An ``.mcap`` file of
-    robocell's: every robocell.Demonstration message in it (a store file or a recording), renamed to
-    ``skill``, once per demo id; a cell run log's corrective demonstration (role "corrective": it steered one recovery and is
-    no example of the task) only ``with_corrective``. A ROS bag (rosbag2 directory, ``.mcap`` or ``.db3``,
+    demonstration. An ``.mcap`` file of robocell's: every robocell.Demonstration message in it (a store
+    file, a run log or a recording), renamed to ``skill``, once per demo id; a cell run log's corrective
+    demonstration (role "corrective": it steered one recovery and is no example of the task) only
+    ``with_corrective``. A ROS bag (rosbag2 directory, ``.mcap`` or ``.db3``,
     ROS 1 ``.bag``): the motion on ``topic``, split as services.bags.demonstrations_from_bag does with
     ``bag_options``.
     """
