@@ -47,9 +47,11 @@ PATH = "nav_msgs/msg/Path"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 ANOMALY = "robocell_msgs/msg/Anomaly"
 PLAN_RECOVERY = "robocell_msgs/srv/PlanRecovery"
+JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 #: Topic and service names (relative to the namespace) and their types.
 TOPICS = {
     "recovery_path": ("robocell/recovery_path", PATH),
+    "recovery_joint_trajectory": ("robocell/recovery_joint_trajectory", JOINT_TRAJECTORY),
     "anomalies": ("robocell/anomalies", ANOMALY),
     "demo_pose": ("robocell/demo_pose", POSE_STAMPED),
     "demo_marker": ("robocell/demo_marker", STRING),
@@ -147,6 +149,7 @@ class Ros2Bridge(Service):
         )
         kinds = {
             "recovery_path": "MP",
+            "recovery_joint_trajectory": "MP",
             "anomalies": "MP",
             "demo_pose": "MS",
             "demo_marker": "MS",
@@ -168,7 +171,7 @@ class Ros2Bridge(Service):
     # -- declaration ------------------------------------------------------------------------------
     def declare(self) -> None:
         self._workers = ThreadPoolExecutor(max_workers=1, thread_name_prefix=self.name)
-        for role in ("recovery_path", "anomalies"):
+        for role in ("recovery_path", "recovery_joint_trajectory", "anomalies"):
             publisher = self.session.declare_publisher(self.endpoints[role].key(self.domain))
             self._publishers[role] = publisher
             self._declared.append(publisher)
@@ -212,18 +215,45 @@ class Ros2Bridge(Service):
         return self.types["std_msgs/msg/Header"](stamp=stamp_of(self.types, seconds), frame_id=self.frame)
 
     def path_message(self, path: RecoveryPath, start_s: float):
-        """nav_msgs/Path of a RecoveryPath: the mean's first three coordinates, stamps start_s + skill time."""
+        """nav_msgs/Path of a RecoveryPath: the mean's first three coordinates with the path's orientations
+        (identity when the skill has none), stamps start_s + skill time."""
         t = self.types
-        identity = t["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0)
+        quaternions = path.orientations or [[0.0, 0.0, 0.0, 1.0]] * len(path.times)
         t0 = path.times[0]
         poses = [
             t[POSE_STAMPED](
                 header=self._header(start_s + (ti - t0)),
-                pose=t["geometry_msgs/msg/Pose"](position=self._point(mean), orientation=identity),
+                pose=t["geometry_msgs/msg/Pose"](
+                    position=self._point(mean), orientation=t["geometry_msgs/msg/Quaternion"](*map(float, q))
+                ),
             )
-            for ti, mean in zip(path.times, path.mean)
+            for ti, mean, q in zip(path.times, path.mean, quaternions)
         ]
         return t[PATH](header=self._header(start_s), poses=poses)
+
+    def joint_trajectory_message(self, path: RecoveryPath | None, start_s: float):
+        """trajectory_msgs/JointTrajectory of a path's joint trajectory (no points when it has none)."""
+        t = self.types
+        trajectory = None if path is None else path.joint_trajectory
+        if trajectory is None:
+            return t[JOINT_TRAJECTORY](header=self._header(start_s), joint_names=[], points=[])
+        points = []
+        for ti, q, dq in zip(trajectory.times, trajectory.positions, trajectory.velocities):
+            sec = int(np.floor(ti))
+            points.append(
+                t["trajectory_msgs/msg/JointTrajectoryPoint"](
+                    positions=np.asarray(q, dtype=np.float64),
+                    velocities=np.asarray(dq, dtype=np.float64),
+                    accelerations=np.zeros(0),
+                    effort=np.zeros(0),
+                    time_from_start=t["builtin_interfaces/msg/Duration"](
+                        sec=sec, nanosec=min(int(round((ti - sec) * 1e9)), 999_999_999)
+                    ),
+                )
+            )
+        return t[JOINT_TRAJECTORY](
+            header=self._header(start_s), joint_names=list(trajectory.joint_names), points=points
+        )
 
     def anomaly_message(self, event: AnomalyEvent):
         return self.types[ANOMALY](
@@ -251,6 +281,7 @@ class Ros2Bridge(Service):
                 model_version=-1,
                 method="",
                 compute_time_ms=0.0,
+                joint_trajectory=self.joint_trajectory_message(None, start_s),
             )
         return ros2_types.message_class(f"{PLAN_RECOVERY}_Response")(
             ok=True,
@@ -263,6 +294,7 @@ class Ros2Bridge(Service):
             model_version=path.model_version,
             method=path.method,
             compute_time_ms=float(path.compute_time_ms),
+            joint_trajectory=self.joint_trajectory_message(path, start_s),
         )
 
     def recovery_request(self, request) -> RecoveryRequest:
@@ -273,7 +305,12 @@ class Ros2Bridge(Service):
                 {"t": v.t, "position": [v.position.x, v.position.y, v.position.z]} for v in request.via_points
             ],
             "method": request.method or "mpgpr",
+            "learned_path": bool(request.learned_path),
         }
+        if request.robot:
+            data["robot"] = request.robot
+        if len(request.initial_joints):
+            data["initial_joints"] = [float(q) for q in request.initial_joints]
         if request.n_points:
             data["n_points"] = int(request.n_points)
         if request.model_version >= 0:
@@ -312,6 +349,8 @@ class Ros2Bridge(Service):
             query.reply(query.key_expr, data, attachment=attachment(sequence, time.time_ns(), gid))
             if path is not None:
                 self.publish("recovery_path", response.path)
+                if path.joint_trajectory is not None:
+                    self.publish("recovery_joint_trajectory", response.joint_trajectory)
         finally:
             query.drop()
 

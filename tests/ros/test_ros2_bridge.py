@@ -17,13 +17,23 @@ import pytest
 from robocell.ros2 import ROBOCELL_MSGS_DIR
 from robocell.schemas import AnomalyEvent, RecoveryRequest, TrainRequest
 from robocell.services import ros2_types
-from robocell.services.ros2_bridge import ANOMALY, PATH, PLAN_RECOVERY, POSE_STAMPED, TOPICS, Ros2Bridge
+from robocell.services.ros2_bridge import (
+    ANOMALY,
+    JOINT_TRAJECTORY,
+    PATH,
+    PLAN_RECOVERY,
+    POSE_STAMPED,
+    TOPICS,
+    Ros2Bridge,
+)
 from robocell.services.zenoh_session import open_session, zenoh_config
 from tests.helpers import running_stack, synthetic_demonstration
 
 SKILL = "pick"
 #: The standard types the peer needs as .msg files (their dependencies follow).
-STANDARD_TYPES = (PATH, POSE_STAMPED, "std_msgs/msg/String", "service_msgs/msg/ServiceEventInfo")
+STANDARD_TYPES = (PATH, POSE_STAMPED, JOINT_TRAJECTORY, "std_msgs/msg/String", "service_msgs/msg/ServiceEventInfo")
+#: The PlanRecovery fields a call leaves at their defaults.
+DEFAULTS = {"learned_path": False, "method": "", "model_version": -1, "robot": "", "initial_joints": np.zeros(0)}
 SEPARATOR = "=" * 80 + "\n"
 
 
@@ -108,7 +118,7 @@ def test_peer_calls_the_recovery_service_and_its_subscriber_receives_the_path(ce
     try:
         time.sleep(0.5)  # the subscriber's declaration reaches the bridge's publisher
         via = [via_point(sdk, 0.8, (0.2, 0.12, 0.22))]
-        response = caller.call(skill=SKILL, via_points=via, n_points=25, method="", model_version=-1)
+        response = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": via, "n_points": 25})
         assert response is not None and response.ok, getattr(response, "message", None)
         expected = client.recover(
             RecoveryRequest(skill=SKILL, via_points=[{"t": 0.8, "position": [0.2, 0.12, 0.22]}], n_points=25)
@@ -124,14 +134,14 @@ def test_peer_calls_the_recovery_service_and_its_subscriber_receives_the_path(ce
             [[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in received[0].poses], positions
         )
         # a bad request is an answer naming robocell's error, and the service goes on serving
-        unknown = caller.call(skill="nothing", via_points=via, n_points=0, method="", model_version=-1)
+        unknown = caller.call(**{**DEFAULTS, "skill": "nothing", "via_points": via, "n_points": 0})
         assert not unknown.ok and unknown.error_code == "not_found" and "nothing" in unknown.message
-        empty = caller.call(skill=SKILL, via_points=[], n_points=25, method="", model_version=-1)
+        empty = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": [], "n_points": 25})
         assert not empty.ok and empty.error_code == "invalid_via_point" and "via-point" in empty.message
-        bad = caller.call(skill=SKILL, via_points=via, n_points=1, method="", model_version=-1)
+        bad = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": via, "n_points": 1})
         assert not bad.ok and "n_points" in bad.message
-        again = caller.call(skill=SKILL, via_points=via, n_points=25, method="", model_version=-1)
-        assert again.ok
+        again = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": [], "learned_path": True, "n_points": 25})
+        assert again.ok and len(again.path.poses) == 25 and len(again.joint_trajectory.points) == 0
     finally:
         subscriber.close()
         caller.close()
@@ -217,3 +227,42 @@ def test_a_malformed_request_is_answered_and_the_service_keeps_serving(cell):
         assert not response.ok and response.error_code == "invalid_input" and "payload" in response.message
     finally:
         session.close()
+
+
+def test_joint_trajectory_for_a_named_robot_reaches_the_caller_and_a_subscriber(cell):
+    _stack, client, _bridge, sdk, port = cell
+    received, got = [], threading.Event()
+    subscriber = sdk.ROS2Subscriber(
+        "/robocell/recovery_joint_trajectory",
+        JOINT_TRAJECTORY,
+        lambda m: (received.append(m), got.set()),
+        router_port=port,
+    )
+    caller = sdk.ROS2ServiceClient("/robocell/plan_recovery", PLAN_RECOVERY, router_port=port, timeout=30.0)
+    try:
+        time.sleep(0.5)
+        via = [via_point(sdk, 0.8, (0.2, 0.12, 0.22))]
+        response = caller.call(
+            **{**DEFAULTS, "skill": SKILL, "via_points": via, "n_points": 25, "robot": "kinova_gen3_lite"}
+        )
+        assert response.ok, response.message
+        expected = client.recover(
+            RecoveryRequest(
+                skill=SKILL,
+                via_points=[{"t": 0.8, "position": [0.2, 0.12, 0.22]}],
+                n_points=25,
+                robot="kinova_gen3_lite",
+            )
+        ).joint_trajectory
+        trajectory = response.joint_trajectory
+        assert list(trajectory.joint_names) == expected.joint_names
+        np.testing.assert_allclose([p.positions for p in trajectory.points], expected.positions, atol=1e-9)
+        np.testing.assert_allclose([p.velocities for p in trajectory.points], expected.velocities, atol=1e-9)
+        stamps = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in trajectory.points]
+        np.testing.assert_allclose(stamps, expected.times, atol=1e-8)
+        assert got.wait(10.0) and len(received[0].points) == len(expected.times)
+        unknown = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": via, "n_points": 25, "robot": "r2d2"})
+        assert not unknown.ok and "r2d2" in unknown.message
+    finally:
+        subscriber.close()
+        caller.close()

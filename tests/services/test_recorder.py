@@ -35,9 +35,9 @@ def test_recorder_captures_queries_and_replies_and_the_demos_import_back(stack, 
         client.put_demo(demo)
     client.list_demos("pick")
     client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False, n_points=30))
-    path = client.recover(RecoveryRequest(skill="pick", n_points=20))
+    path = client.recover(RecoveryRequest(skill="pick", n_points=20, learned_path=True))
     with pytest.raises(ServiceError):
-        client.recover(RecoveryRequest(skill="nothing"))
+        client.recover(RecoveryRequest(skill="nothing", learned_path=True))
     time.sleep(0.5)  # the last tap copies arrive
     recorder.close()
 
