@@ -163,6 +163,7 @@ class Ros2Bridge(Service):
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._recording: tuple[str, list] | None = None  # (skill, [(stamp s, position, quaternion)])
         self._lock = threading.Lock()
+        self._workers: ThreadPoolExecutor | None = None
         self.stored: list[str] = []  # demo ids the store acknowledged, oldest first
 
     def qualified(self, name: str) -> str:
@@ -196,9 +197,13 @@ class Ros2Bridge(Service):
             self._tokens.append(liveliness.declare_token(key))
 
     def close(self) -> None:
+        """Tokens first (ROS nodes stop seeing the endpoints), then the queued calls, then the rest."""
         for token in self._tokens:
             token.undeclare()
         self._tokens.clear()
+        if self._workers is not None:
+            self._workers.shutdown(wait=True)
+            self._workers = None
         super().close()
 
     def publish(self, role: str, message) -> None:
