@@ -97,7 +97,8 @@ class Tap:
     def _put(self, direction: str, key: str, payload: bytes, schema: str | None) -> None:
         try:
             encoding = JSON.with_schema(schema) if schema else JSON
-            self.session.put(self.keys.tap(self.service, direction, str(key)), payload, encoding=encoding)
+            tap_key = self.keys.tap(self.service, direction, self.keys.relative(str(key)))
+            self.session.put(tap_key, payload, encoding=encoding)
         except Exception:  # a tap must never break an answer
             log.debug("tap %s of %s dropped", direction, log_safe(key))
 

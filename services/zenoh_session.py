@@ -252,12 +252,13 @@ class Keys:
         """Liveliness token of a service."""
         return f"{self.root}/alive/{service}"
 
-    def tap(self, service: str = "*", direction: str = "*", key: str | None = None) -> str:
+    def tap(self, service: str = "*", direction: str = "*", key: str = "**") -> str:
         """Where ``service`` copies what it received and answered (runtime.Tap): ``direction`` is
-        query | reply | error, ``key`` the query or reply key (its wildcard chunks spelt ``~any``/``~all``)."""
-        if key is None:
-            return f"{self.root}/tap/{service}/{direction}/**"
-        chunks = ["~all" if c == "**" else "~any" if is_wild(c) else c for c in self.chunks(key)]
+        query | reply | error, ``key`` the query or reply key relative to ``robocell/<cell>/`` (its
+        wildcard chunks spelt ``~any``/``~all``, since a put key has none)."""
+        if service == "*" and direction == "*" and key == "**":
+            return f"{self.root}/tap/**"
+        chunks = ["~all" if c == "**" else "~any" if is_wild(c) else c for c in key.split("/")]
         return f"{self.root}/tap/{service}/{direction}/{'/'.join(chunks)}"
 
     @property
