@@ -113,14 +113,14 @@ def _log_normaliser(log_joint: np.ndarray) -> np.ndarray:
     return top + np.log(np.exp(log_joint - top[:, None]).sum(axis=1))
 
 
-def time_bin_init(data: np.ndarray, n_components: int) -> np.ndarray:
+def init_time_bins(data: np.ndarray, n_components: int) -> np.ndarray:
     """Hard assignment of rows to ``n_components`` equal bins of the input column, shape (N,) of ints."""
     t = data[:, 0]
     edges = np.linspace(t.min(), t.max(), n_components + 1)
     return np.clip(np.searchsorted(edges, t, side="right") - 1, 0, n_components - 1)
 
 
-def kmeans_pp_init(data: np.ndarray, n_components: int, rng: np.random.Generator, n_iter: int = 20) -> np.ndarray:
+def init_kmeans_pp(data: np.ndarray, n_components: int, rng: np.random.Generator, n_iter: int = 20) -> np.ndarray:
     """Hard assignment by k-means with k-means++ seeding on standardised data, shape (N,) of ints."""
     z = (data - data.mean(0)) / np.maximum(data.std(0), 1e-12)
     centres = [z[rng.integers(len(z))]]
@@ -198,9 +198,9 @@ def fit_gmm(
         )
     regulariser = np.diag(regularisation * np.var(data, axis=0) + 1e-12)
     if init == "time_bins":
-        labels = time_bin_init(data, n_components)
+        labels = init_time_bins(data, n_components)
     elif init == "kmeans++":
-        labels = kmeans_pp_init(data, n_components, rng if rng is not None else np.random.default_rng(0))
+        labels = init_kmeans_pp(data, n_components, rng if rng is not None else np.random.default_rng(0))
     else:
         raise InputError(f"init must be 'time_bins' or 'kmeans++', got {init!r}", field="init", value=init)
     resp = np.eye(n_components)[labels]
