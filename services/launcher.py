@@ -173,45 +173,10 @@ def make_service(
 
 
 @contextlib.contextmanager
-def start_stack(
-    data_dir: str | Path,
-    *,
-    cell: str = DEFAULT_CELL,
-    port: int | None = None,
-    secure: bool = False,
-    cert_dir: str | Path | None = None,
-    processes: bool = True,
-    services=SERVICE_NAMES,
-    service_options: dict[str, list[str]] | None = None,
-    recovery_replicas: int = 1,
-) -> Iterator[Stack]:
-    """Run the embedded cell while the context is open; stops everything on exit (even on error).
-
-    Parameters
-    ----------
-    data_dir : the store's data lives in ``data_dir/store``, service logs in ``data_dir/logs``, the
-        secure layout's certificates in ``data_dir/certs`` unless ``cert_dir`` is given.
-    port : router port on 127.0.0.1 (default: a free one).
-    secure : TLS + user/password + access control (services.security), as `robocell up --secure`.
-    cert_dir : where the secure layout's certificates, keys and passwords are (made there when
-        missing): keeps the secrets out of the data directory.
-    processes : services as subprocesses (default) or as sessions in this process.
-    services : which services to start.
-    service_options : extra `robocell serve` options per service (subprocesses only).
-    recovery_replicas : recovery service processes; clients get an answer while one lives (each request
-        goes to every replica and the first good answer wins: services.client).
-    """
-    stack = launch_stack(
-        data_dir,
-        cell=cell,
-        port=port,
-        secure=secure,
-        cert_dir=cert_dir,
-        processes=processes,
-        services=services,
-        service_options=service_options,
-        recovery_replicas=recovery_replicas,
-    )
+def start_stack(data_dir: str | Path, **options) -> Iterator[Stack]:
+    """Run the embedded cell while the context is open (``options`` of :func:`launch_stack`); stops
+    everything on exit (even on error)."""
+    stack = launch_stack(data_dir, **options)
     try:
         yield stack
     finally:
@@ -230,7 +195,22 @@ def launch_stack(
     service_options: dict[str, list[str]] | None = None,
     recovery_replicas: int = 1,
 ) -> Stack:
-    """Start the embedded cell and return it; the caller must call ``stop()`` (prefer start_stack)."""
+    """Start the embedded cell and return it; the caller must call ``stop()`` (prefer start_stack).
+
+    Parameters
+    ----------
+    data_dir : the store's data lives in ``data_dir/store``, service logs in ``data_dir/logs``, the
+        secure layout's certificates in ``data_dir/certs`` unless ``cert_dir`` is given.
+    port : router port on 127.0.0.1 (default: a free one).
+    secure : TLS + user/password + access control (services.security), as `robocell up --secure`.
+    cert_dir : where the secure layout's certificates, keys and passwords are (made there when
+        missing): keeps the secrets out of the data directory.
+    processes : services as subprocesses (default) or as sessions in this process.
+    services : which services to start.
+    service_options : extra `robocell serve` options per service (subprocesses only).
+    recovery_replicas : recovery service processes; clients get an answer while one lives (each request
+        goes to every replica and the first good answer wins: services.client).
+    """
     data_dir = Path(data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
     port = port or free_tcp_port()
