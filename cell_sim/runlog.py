@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
+from robocell.services.foxglove_view import SCENE_COLORS, SCENE_TOPIC, Scene, foxglove_available
 from robocell.services.mcap_files import CORRECTIVE_DEMO_TOPIC, DEMO_TOPIC, McapLog
 
 TOPIC_DEMO = DEMO_TOPIC
@@ -33,25 +34,12 @@ TOPIC_TRAIN_REPLY = "/cell/train/reply"
 #: Topics of the plan requests and paths per story phase (the learned mean path, the recovery path).
 PLAN_TOPICS = {"nominal": (TOPIC_NOMINAL_REQUEST, TOPIC_NOMINAL_PATH), "recovery": (TOPIC_REQUEST, TOPIC_PATH)}
 TOPIC_EXECUTED = "/cell/executed"
-TOPIC_SCENE = "/cell/scene"
+TOPIC_SCENE = SCENE_TOPIC
 TOPIC_TF = "/tf"
 #: What every channel's metadata says about its log times.
 CLOCK_METADATA = {
     "clock": "wall",
     "log_time": "unix ns when logged; demonstration and execution samples: their phase's log time + skill time",
-}
-#: Colours (rgba) of the scene's parts.
-SCENE_COLORS = {
-    "table": (0.6, 0.45, 0.3, 1.0),
-    "pedestal": (0.3, 0.3, 0.3, 1.0),
-    "objects": (0.2, 0.7, 0.3, 1.0),
-    "container": (0.2, 0.4, 0.8, 1.0),
-    "obstacles": (0.95, 0.75, 0.1, 1.0),
-    "nominal": (0.1, 0.5, 1.0, 1.0),
-    "recovery": (0.9, 0.2, 0.6, 1.0),
-    "via_points": (0.0, 0.0, 0.0, 1.0),
-    "contacts": (1.0, 0.0, 0.0, 1.0),
-    "executed": (0.4, 0.4, 0.4, 1.0),
 }
 TOPIC_PERCEPTION = "/cell/perception/obstacles"
 PERCEPTION_SCHEMA = {
@@ -115,15 +103,11 @@ class RunLog:
         self._stream = self.path.open("wb")
         self._log = McapLog(self._stream, metadata=CLOCK_METADATA, mirror=live)
         self._clock = time.time_ns()
-        self._scene = _foxglove_available()
-        self._entities: dict[str, object] = {}  # scene entity id -> entity, re-sent whole on each change
+        self._scene = foxglove_available()
+        self._scene_state = Scene(self._log)
 
     def _update_scene(self, entities: dict[str, object], stamp_ns: int) -> None:
-        """Add or replace scene entities (by id) and log the whole scene (a late viewer sees everything)."""
-        from robocell.services.foxglove_view import scene_update
-
-        self._entities.update(entities)
-        self._log.log_foxglove(TOPIC_SCENE, scene_update(list(self._entities.values())), stamp_ns)
+        self._scene_state.update(entities, stamp_ns)
 
     def _now(self) -> int:
         # Strictly increasing log times, even for messages logged within one clock tick.
@@ -168,7 +152,10 @@ class RunLog:
             entities = {
                 path_id: path_entity(path_id, path.mean_array(), path.covariance_array(), stamp, SCENE_COLORS[phase]),
                 via_id: points_entity(
-                    via_id, [v.position for v in request.via_points], stamp, SCENE_COLORS["via_points"]
+                    via_id,
+                    [v.position for v in request.via_points if v.position is not None],
+                    stamp,
+                    SCENE_COLORS["via_points"],
                 ),
             }
             self._update_scene(entities, stamp)
@@ -230,14 +217,6 @@ class RunLog:
         if not self._stream.closed:
             self._log.finish()
             self._stream.close()
-
-
-def _foxglove_available() -> bool:
-    try:
-        import foxglove.messages  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def cell_boxes(scenario_dict: dict) -> dict[str, list[tuple]]:

@@ -19,8 +19,32 @@ FOXGLOVE_MISSING = (
     "Foxglove output needs the foxglove extra: pip install 'robocell[foxglove]' (the foxglove-sdk package)"
 )
 WORLD = "world"
+#: The channel of the whole scene (foxglove.SceneUpdate), in run logs and recordings alike.
+SCENE_TOPIC = "/cell/scene"
 #: How many standard deviations the band spheres span on each side of the mean.
 BAND_SIGMAS = 2.0
+#: Colours (rgba) of the scene's parts.
+SCENE_COLORS = {
+    "table": (0.6, 0.45, 0.3, 1.0),
+    "pedestal": (0.3, 0.3, 0.3, 1.0),
+    "objects": (0.2, 0.7, 0.3, 1.0),
+    "container": (0.2, 0.4, 0.8, 1.0),
+    "obstacles": (0.95, 0.75, 0.1, 1.0),
+    "nominal": (0.1, 0.5, 1.0, 1.0),
+    "recovery": (0.9, 0.2, 0.6, 1.0),
+    "via_points": (0.0, 0.0, 0.0, 1.0),
+    "contacts": (1.0, 0.0, 0.0, 1.0),
+    "executed": (0.4, 0.4, 0.4, 1.0),
+    "demonstrations": (0.55, 0.55, 0.55, 0.8),
+}
+
+
+def foxglove_available() -> bool:
+    try:
+        import foxglove.messages  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def require_foxglove():
@@ -41,10 +65,17 @@ def _color(rgba: Sequence[float]):
     return require_foxglove().Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
 
 
+def xyz(point: Sequence[float]) -> tuple[float, float, float]:
+    """The first three coordinates of a point (m), zeros for the axes a lower-dimensional skill lacks."""
+    values = [float(v) for v in list(point)[:3]]
+    return (*values, *[0.0] * (3 - len(values)))
+
+
 def _pose(position: Sequence[float], yaw: float = 0.0):
     fm = require_foxglove()
+    x, y, z = xyz(position)
     return fm.Pose(
-        position=fm.Vector3(x=float(position[0]), y=float(position[1]), z=float(position[2])),
+        position=fm.Vector3(x=x, y=y, z=z),
         orientation=fm.Quaternion(x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2))),
     )
 
@@ -71,7 +102,7 @@ def path_entity(
     """A path: mean (N, >=3) m as a line strip, and when ``covariance`` (N, D, D) m^2 is given its band,
     one sphere per ``band_every`` points with diameter 2 * BAND_SIGMAS * std on each axis."""
     fm = require_foxglove()
-    points = [fm.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in np.asarray(mean)[:, :3]]
+    points = [fm.Point3(x=x, y=y, z=z) for x, y, z in map(xyz, np.asarray(mean))]
     line = fm.LinePrimitive(
         type=fm.LinePrimitiveLineType.LineStrip,
         pose=_pose((0, 0, 0)),
@@ -81,10 +112,10 @@ def path_entity(
     )
     spheres = []
     if covariance is not None:
-        std = np.sqrt(np.maximum(np.diagonal(np.asarray(covariance), axis1=1, axis2=2), 0.0))[:, :3]
+        std = np.sqrt(np.maximum(np.diagonal(np.asarray(covariance), axis1=1, axis2=2), 0.0))
         band = (*rgba[:3], 0.15)
         for i in range(0, len(points), max(1, band_every)):
-            size = 2 * BAND_SIGMAS * std[i]
+            size = 2 * BAND_SIGMAS * np.array(xyz(std[i]))
             spheres.append(
                 fm.SpherePrimitive(
                     pose=_pose(mean[i][:3]), size=fm.Vector3(x=size[0], y=size[1], z=size[2]), color=_color(band)
@@ -105,8 +136,56 @@ def points_entity(
     return fm.SceneEntity(timestamp=timestamp(stamp_ns), frame_id=frame, id=entity_id, spheres=spheres)
 
 
+def recording_entities(message, stamp_ns: int) -> dict[str, object]:
+    """Scene entities (by id) that show a robocell message seen on the wire in the 3D panel.
+
+    A demonstration is a grey line, a recovery request its via-point positions, a recovery path its mean
+    and band, an anomaly its detection point and contacts; other messages show nothing. Ids name the
+    skill (and demo or robot), so a later message of the same thing replaces the earlier one.
+    """
+    from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest
+
+    c = SCENE_COLORS
+    if isinstance(message, Demonstration):
+        entity_id = f"demonstration/{message.skill}/{message.demo_id}"
+        return {entity_id: path_entity(entity_id, np.asarray(message.positions), None, stamp_ns, c["demonstrations"])}
+    if isinstance(message, RecoveryRequest):
+        entity_id = f"via_points/{message.skill}"
+        positions = [v.position for v in message.via_points if v.position is not None]
+        return {entity_id: points_entity(entity_id, positions, stamp_ns, c["via_points"])}
+    if isinstance(message, RecoveryPath):
+        entity_id = f"recovery_path/{message.skill}"
+        return {
+            entity_id: path_entity(
+                entity_id, message.mean_array(), message.covariance_array(), stamp_ns, c["recovery"], band_every=5
+            )
+        }
+    if isinstance(message, AnomalyEvent):
+        detected, contacts = f"anomaly/{message.robot}", f"contacts/{message.robot}"
+        return {
+            detected: points_entity(detected, [message.position], stamp_ns, c["obstacles"], diameter=0.03),
+            contacts: points_entity(contacts, message.contact_points, stamp_ns, c["contacts"]),
+        }
+    return {}
+
+
 def scene_update(entities: Sequence) -> object:
     return require_foxglove().SceneUpdate(entities=list(entities))
+
+
+class Scene:
+    """The entities shown so far, by id; each update logs the whole scene, so a late viewer sees all."""
+
+    def __init__(self, log):
+        self._log = log  # a services.mcap_files.McapLog
+        self._entities: dict[str, object] = {}
+
+    def update(self, entities: dict[str, object], stamp_ns: int) -> None:
+        """Add or replace ``entities`` (by id) and log the scene on SCENE_TOPIC at ``stamp_ns``."""
+        if not entities:
+            return
+        self._entities.update(entities)
+        self._log.log_foxglove(SCENE_TOPIC, scene_update(list(self._entities.values())), stamp_ns)
 
 
 def frame_transforms(edges: Iterable[tuple[str, str, Sequence[float], Sequence[float]]], stamp_ns: int):

@@ -6,6 +6,11 @@ named by their key; anything else, or a payload that fails validation, to a raw 
 The conversation is recorded too: every service copies what it received and answered onto its tap
 keys (services.runtime.Tap, ``robocell/<cell>/tap/<service>/query|reply|error/<key>``), under the
 default ``robocell/<cell>/**``, so queries and replies land on typed channels like the rest.
+
+With the foxglove extra the recording also carries a ``foxglove.SceneUpdate`` on /cell/scene built from
+what went over the wire (demonstrations, via-points, recovery paths with their band, anomalies; see
+services.foxglove_view.recording_entities), so Foxglove's 3D panel shows the conversation. The cell's
+fixed geometry is not on the wire; a cell run log (cell_sim.runlog) has it.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from pathlib import Path
 import zenoh
 
 from robocell.lfd.errors import RobocellError
+from robocell.services.foxglove_view import Scene, foxglove_available, recording_entities
 from robocell.services.mcap_files import McapLog, message_class_of
 from robocell.services.zenoh_session import Keys
 
@@ -30,6 +36,7 @@ class Recorder:
         self._stream = self.out.open("wb")
         self._log = McapLog(self._stream)
         self._log.metadata("robocell", {"kind": "recording", "key": key, "started_unix": repr(time.time())})
+        self._scene = Scene(self._log) if foxglove_available() else None
         self._lock = threading.Lock()
         self._closed = False
         self._subscriber = session.declare_subscriber(key, self._on_sample)
@@ -58,6 +65,8 @@ class Recorder:
                 return
             if message is not None:
                 self._log.log(key, message, stamp)
+                if self._scene is not None:
+                    self._scene.update(recording_entities(message, stamp), stamp)
             else:
                 self._log.log(f"{key}#raw", data, stamp, encoding="application/octet-stream")
 

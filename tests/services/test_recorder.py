@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from robocell.schemas import ErrorReply, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
 from robocell.schemas.errors import ServiceError
+from robocell.services.foxglove_view import SCENE_TOPIC
 from robocell.services.importer import demonstrations_from_path
 from robocell.services.mcap_files import CORRECTIVE_DEMO_TOPIC, McapLog
 from robocell.services.recorder import Recorder
@@ -57,6 +60,18 @@ def test_recorder_captures_queries_and_replies_and_the_demos_import_back(stack, 
     assert RecoveryPath.from_payload(answered).mean == path.mean
     (error,) = channels[f"{root}/tap/recovery/error/recovery/plan"][1]
     assert ErrorReply.from_payload(error).code == "not_found"
+
+    # The 3D panel's view of the conversation: the last scene holds every demo, the path and its band.
+    with (tmp_path / "rec.mcap").open("rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        scenes = [proto for *_, proto in reader.iter_decoded_messages(topics=[SCENE_TOPIC])]
+    entities = {e.id: e for e in scenes[-1].entities}
+    for demo in demos:
+        (line,) = entities[f"demonstration/pick/{demo.demo_id}"].lines
+        np.testing.assert_allclose([(p.x, p.y, p.z) for p in line.points], demo.positions)
+    shown = entities["recovery_path/pick"]
+    np.testing.assert_allclose([(p.x, p.y, p.z) for p in shown.lines[0].points], path.mean)
+    assert len(shown.spheres) == len(range(0, len(path.mean), 5))  # the band, every fifth point
 
     imported = demonstrations_from_path(tmp_path / "rec.mcap", "again")
     assert [d.demo_id for d in imported] == [d.demo_id for d in demos]  # once each, in the order sent
