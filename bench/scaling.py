@@ -26,6 +26,10 @@ PLAN_GRID = 100
 PLAN_VIA = 10
 #: Demos last this long: N = 1000 is a skill sampled at 100 Hz.
 DURATION_S = 10.0
+#: The targets the bench checks when its sizes include them: fitting (M, N, D) within seconds, planning
+#: (query points, via-points) within milliseconds.
+FIT_TARGET = {"M": 50, "N": 1000, "D": 6, "limit_s": 30.0}
+PLAN_TARGET = {"N": 1000, "n_via": 10, "limit_ms": 20.0}
 
 
 def synthetic_demos(n_demos: int, n_samples: int, n_dims: int, rng: np.random.Generator) -> list[Demo]:
@@ -102,7 +106,8 @@ def scaling(
 
     Returns
     -------
-    {"fit": [...], "plan": [...], "exponents": {"N", "M", "D"}}, the shape `robocell bench scaling` writes.
+    {"fit": [...], "plan": [...], "exponents": {"N", "M", "D"}, "targets": [...]} (:func:`targets_met`), the
+    shape `robocell bench scaling` writes.
     """
     fits = []
     sizes = [(m, n, d) for d in dimensions for m in demo_counts for n in grid_lengths]
@@ -115,7 +120,28 @@ def scaling(
     _, skill = time_fit(min(demo_counts), 100, min(dimensions))
     plans = [time_plan(skill, n, PLAN_VIA, repeats) for n in sorted({PLAN_GRID, *grid_lengths})]
     plans += [time_plan(skill, PLAN_GRID, v, repeats) for v in sorted(set(via_counts) - {PLAN_VIA})]
-    return {"fit": fits, "plan": plans, "exponents": fitted_exponents(fits)}
+    figures = {"fit": fits, "plan": plans, "exponents": fitted_exponents(fits)}
+    figures["targets"] = targets_met(figures)
+    return figures
+
+
+def targets_met(figures: dict) -> list[dict]:
+    """FIT_TARGET and PLAN_TARGET against the rows of ``figures`` that have their sizes: per target its text,
+    the measured value, the limit and whether it is met (a target whose size was not run is left out)."""
+    out = []
+    for row in figures["fit"]:
+        if all(row[k] == FIT_TARGET[k] for k in "MND"):
+            text = f"fit M = {row['M']}, N = {row['N']}, D = {row['D']} within {FIT_TARGET['limit_s']:g} s"
+            out.append({"target": text, "value": row["fit_s"], "limit": FIT_TARGET["limit_s"], "unit": "s"})
+    for row in figures["plan"]:
+        if row["N"] == PLAN_TARGET["N"] and row["n_via"] == PLAN_TARGET["n_via"]:
+            text = (
+                f"plan {row['N']} query points through {row['n_via']} via-points within {PLAN_TARGET['limit_ms']:g} ms"
+            )
+            out.append({"target": text, "value": row["plan_ms"], "limit": PLAN_TARGET["limit_ms"], "unit": "ms"})
+    for target in out:
+        target["met"] = bool(target["value"] <= target["limit"])
+    return out
 
 
 def plot_scaling(path: str | Path, figures: dict) -> Path:

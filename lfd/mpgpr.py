@@ -153,7 +153,7 @@ def _checked_training(times, positions, n_outputs: int) -> tuple[np.ndarray, np.
 
 #: Above this N D the training likelihood of state-space kernels (lfd.statespace) runs as a Kalman filter,
 #: O(N), instead of one dense factor, O((N D)^3); below it the dense factor is faster.
-STATE_SPACE_SIZE = 2000
+STATE_SPACE_SIZE = 700
 
 
 @dataclass(frozen=True)

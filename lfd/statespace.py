@@ -14,7 +14,8 @@ State layout: index ((k * D) + c) * p + r is derivative r of process c of compon
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve, expm_frechet
+from scipy.linalg import expm_frechet
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 from robocell.lfd.errors import ModelError
 
@@ -85,9 +86,10 @@ def log_likelihood(
 ):
     """Log marginal likelihood of M residual sequences under the MP-GPR prior plus white noise, O(N).
 
-    The gradient comes from the filter's own derivative (the sensitivities of its means and covariances,
-    carried along with them), which needs no inverse of the transition noise: that inverse is hopeless for
-    lengthscales much longer than the time step.
+    The gradient is the filter's reverse-mode derivative: one backward sweep over the stored filter states
+    carries the adjoints of the predicted means and covariances (S x M and S x S, whatever the number of
+    hyperparameters), and the transition, its noise and the observation noise collect their adjoints on the
+    way. It needs no inverse of the transition noise (hopeless for lengthscales much longer than the step).
 
     Parameters
     ----------
@@ -116,80 +118,107 @@ def log_likelihood(
     steps = np.diff(times)
     uniform = steps.size == 0 or np.ptp(steps) <= 1e-9 * steps.mean()
     step_of = np.zeros(max(n - 1, 0), dtype=int) if uniform else np.arange(n - 1)
-    n_params = k_count + d if with_gradient else 0
     diagonal = np.arange(blocks)
     own = np.arange(k_count).repeat(d)  # the component of each block
-
     transitions = []
     for step in steps[:1] if uniform else steps:
         parts = [discrete_transition(p, ell, step) for ell in lengthscales]
-        a, q = (np.array([part[i] for part in parts])[own] for i in (0, 1))
-        da, dq = np.zeros((2, k_count, blocks, p, p))
-        for k, part in enumerate(parts):
-            da[k, own == k], dq[k, own == k] = part[2], part[3]
-        transitions.append((a, q, da, dq))
-    stationary = [matern_state_space(p, ell) for ell in lengthscales]
+        a, q, da, dq = (np.array([part[i] for part in parts]) for i in range(4))  # (K, p, p) each
+        transitions.append((a[own], q[own], da, dq))  # A and Q per block (B, p, p), derivatives per component
+    stationary = np.array([matern_state_space(p, ell)[1] for ell in lengthscales])
     y = residuals.transpose(1, 2, 0)  # (N, D, M)
+    identity = np.eye(d)
 
     value = -0.5 * m * n * d * LOG_2PI
-    grad = np.zeros(n_params)
     mean = np.zeros((size, m))
     cov = np.zeros((size, size))
-    cov.reshape(blocks, p, blocks, p)[diagonal, :, diagonal, :] = np.array([s[1] for s in stationary])[own]
-    dmean = np.zeros((n_params, size, m))
-    dcov = np.zeros((n_params, size, size))
-    noise_derivative = np.zeros((n_params, d, d))  # d R / d log noise_a = noise_a e_a e_a^T
-    if n_params:
-        for k in range(k_count):
-            dcov[k].reshape(blocks, p, blocks, p)[diagonal, :, diagonal, :] = np.where(
-                (own == k)[:, None, None], stationary[k][3], 0.0
-            )
-        noise_derivative[k_count + np.arange(d), np.arange(d), np.arange(d)] = noise
+    cov.reshape(blocks, p, blocks, p)[diagonal, :, diagonal, :] = stationary[own]
+    if with_gradient:  # what the backward sweep reads: updated states, gains, weighted innovations, S_y^-1
+        kept_mean, kept_cov = np.empty((n, size, m)), np.empty((n, size, size))
+        kept_gain, kept_weighted, kept_inverse = np.empty((n, d, size)), np.empty((n, d, m)), np.empty((n, d, d))
     for i in range(n):
         if i:
-            a, q, da, dq = transitions[step_of[i - 1]]
-            if n_params:
-                a_cov = _apply_blocks(a, cov)
-                dmean = _apply_blocks(a, dmean)
-                dmean[:k_count] += np.matmul(da, mean.reshape(blocks, p, m)).reshape(k_count, size, m)
-                dcov = _sandwich(a, dcov)
-                cross = np.matmul(da, np.swapaxes(a_cov, 0, 1).reshape(blocks, p, size)).reshape(k_count, size, size)
-                dcov[:k_count] += cross + np.swapaxes(cross, 1, 2)
-                dcov[:k_count].reshape(k_count, blocks, p, blocks, p)[:, diagonal, :, diagonal, :] += np.moveaxis(
-                    dq, 0, 1
-                )
+            a, q = transitions[step_of[i - 1]][:2]
             mean = _apply_blocks(a, mean)
             cov = _sandwich(a, cov)
             cov.reshape(blocks, p, blocks, p)[diagonal, :, diagonal, :] += q
         obs = observations[i]
-        gain_t = obs @ cov  # H P^-, (D, S)
-        innovation_cov = gain_t @ obs.T
+        projected = obs @ cov  # H P^-, (D, S)
+        innovation_cov = projected @ obs.T
         innovation_cov.flat[:: d + 1] += noise
-        try:
-            factor = cho_factor(innovation_cov, lower=True)
-        except np.linalg.LinAlgError:
-            raise ModelError("innovation covariance is not positive definite", field="noise", value=None) from None
+        factor, info = dpotrf(innovation_cov, lower=1, clean=1)
+        if info != 0:
+            raise ModelError("innovation covariance is not positive definite", field="noise", value=None)
         innovation = y[i] - obs @ mean  # (D, M)
-        weighted = cho_solve(factor, innovation)  # S_y^-1 v
-        value -= m * np.sum(np.log(np.diag(factor[0]))) + 0.5 * np.sum(innovation * weighted)
-        solved = cho_solve(factor, gain_t)  # S_y^-1 H P^-, (D, S)
-        if n_params:
-            dgain_t = np.matmul(obs, dcov)  # (J, D, S)
-            dinnov_cov = np.matmul(dgain_t, obs.T) + noise_derivative
-            dinnovation = -np.matmul(obs, dmean)  # (J, D, M)
-            inverse = cho_solve(factor, np.eye(d))
-            grad += (
-                -0.5 * m * np.einsum("ab,jba->j", inverse, dinnov_cov)
-                - np.einsum("jam,am->j", dinnovation, weighted)
-                + 0.5 * np.einsum("jab,am,bm->j", dinnov_cov, weighted, weighted)
-            )
-            dsolved = np.matmul(inverse, dgain_t - np.matmul(dinnov_cov, solved))
-            dmean = dmean + np.matmul(np.swapaxes(dsolved, 1, 2), innovation) + np.matmul(solved.T, dinnovation)
-            correction = np.matmul(np.swapaxes(dgain_t, 1, 2), solved)
-            dcov = dcov - correction - np.swapaxes(correction, 1, 2)
-            dcov += np.matmul(solved.T, np.matmul(dinnov_cov, solved))
-            dcov = 0.5 * (dcov + np.swapaxes(dcov, 1, 2))  # an antisymmetric rounding part would grow
-        mean = mean + solved.T @ innovation
-        cov = cov - gain_t.T @ solved
+        solved, info = dpotrs(factor, np.hstack([projected, innovation, identity]), lower=1)
+        gain, weighted, inverse = solved[:, :size], solved[:, size : size + m], solved[:, size + m :]
+        value -= m * np.sum(np.log(np.diag(factor))) + 0.5 * np.sum(innovation * weighted)
+        mean = mean + gain.T @ innovation
+        cov = cov - projected.T @ gain
         cov = 0.5 * (cov + cov.T)
-    return (value, grad) if with_gradient else value
+        if with_gradient:
+            kept_mean[i], kept_cov[i], kept_gain[i], kept_weighted[i], kept_inverse[i] = (
+                mean,
+                cov,
+                gain,
+                weighted,
+                inverse,
+            )
+    if not with_gradient:
+        return value
+    kept = (kept_mean, kept_cov, kept_gain, kept_weighted, kept_inverse)
+    stationary_derivatives = np.array([matern_state_space(p, ell)[3] for ell in lengthscales])
+    return value, _gradient(observations, transitions, step_of, stationary_derivatives, noise, kept)
+
+
+def _gradient(observations, transitions, step_of, stationary_derivatives, noise, kept) -> np.ndarray:
+    """The backward sweep of :func:`log_likelihood`: its gradient (K + D,) in (log l, log noise).
+
+    With G = S_y^-1 H P^- and w = S_y^-1 v (v the innovations), the adjoints of one update are
+    S_y: -M/2 S_y^-1 + w w^T / 2 - G m+ w^T + G P+ G^T (with m+, P+ the adjoints of the updated state),
+    the predicted mean: m+ + H^T (w - G m+), the predicted covariance: P+ + H^T Z + Z^T H with
+    Z = S_y H / 2 - G P+ + w m+^T / 2; a prediction x' = A x, P' = A P A^T + Q hands A^T m' and A^T P' A
+    back and adds m' x^T + 2 P' A P to the adjoint of A and P' to that of Q (their diagonal blocks only)."""
+    kept_mean, kept_cov, kept_gain, kept_weighted, kept_inverse = kept
+    n, d, size = observations.shape
+    m = kept_mean.shape[2]
+    k_count, p = stationary_derivatives.shape[:2]
+    blocks = k_count * d
+    diagonal = np.arange(blocks)
+    mean_bar, cov_bar = np.zeros((size, m)), np.zeros((size, size))  # adjoints of the next predicted state
+    noise_bar = np.zeros((d, d))
+    grad_ell = np.zeros(k_count)
+    a_bar_sum, q_bar_sum = np.zeros((k_count, p, p)), np.zeros((k_count, p, p))
+    uniform = len(transitions) == 1
+    for i in range(n - 1, -1, -1):
+        if i < n - 1:
+            a, _, da, dq = transitions[step_of[i]]
+            a_cov = _apply_blocks(a, kept_cov[i])  # A P, (S, S)
+            a_bar = 2.0 * np.matmul(cov_bar.reshape(blocks, p, size), a_cov.reshape(size, blocks, p).transpose(1, 0, 2))
+            a_bar += np.matmul(mean_bar.reshape(blocks, p, m), kept_mean[i].reshape(blocks, p, m).transpose(0, 2, 1))
+            q_bar = cov_bar.reshape(blocks, p, blocks, p)[diagonal, :, diagonal, :]
+            a_bar_sum += a_bar.reshape(k_count, d, p, p).sum(axis=1)
+            q_bar_sum += q_bar.reshape(k_count, d, p, p).sum(axis=1)
+            if not uniform:
+                grad_ell += np.einsum("kij,kij->k", a_bar_sum, da) + np.einsum("kij,kij->k", q_bar_sum, dq)
+                a_bar_sum[:], q_bar_sum[:] = 0.0, 0.0
+            a_t = a.transpose(0, 2, 1)
+            mean_plus, cov_plus = _apply_blocks(a_t, mean_bar), _sandwich(a_t, cov_bar)
+        else:
+            mean_plus, cov_plus = mean_bar, cov_bar
+        obs, gain, weighted = observations[i], kept_gain[i], kept_weighted[i]
+        gain_mean = gain @ mean_plus  # (D, M)
+        gain_cov = gain @ cov_plus  # (D, S)
+        s_bar = 0.5 * weighted @ weighted.T - 0.5 * m * kept_inverse[i] - gain_mean @ weighted.T + gain_cov @ gain.T
+        s_bar = 0.5 * (s_bar + s_bar.T)
+        noise_bar += s_bar
+        mean_bar = mean_plus + obs.T @ (weighted - gain_mean)
+        z = 0.5 * s_bar @ obs - gain_cov + 0.5 * weighted @ mean_plus.T
+        spread = obs.T @ z
+        cov_bar = cov_plus + spread + spread.T
+    if uniform and n > 1:
+        _, _, da, dq = transitions[0]
+        grad_ell += np.einsum("kij,kij->k", a_bar_sum, da) + np.einsum("kij,kij->k", q_bar_sum, dq)
+    p0_bar = cov_bar.reshape(blocks, p, blocks, p)[diagonal, :, diagonal, :].reshape(k_count, d, p, p).sum(axis=1)
+    grad_ell += np.einsum("kij,kij->k", p0_bar, stationary_derivatives)
+    return np.concatenate([grad_ell, np.diag(noise_bar) * noise])

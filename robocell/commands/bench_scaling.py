@@ -59,6 +59,11 @@ def run_scaling(args) -> int:
         print(f"{row['N']:>12} {row['n_via']:>10} | {row['plan_ms']:>14.3f}")
     e = figures["exponents"]
     print(f"fitted exponents of fit time: N^{e['N']:.2f} M^{e['M']:.2f} D^{e['D']:.2f} (least squares, log-log)")
+    for target in figures["targets"]:
+        verdict = "met" if target["met"] else "NOT met"
+        print(f"target: {target['target']}: {target['value']:.3f} {target['unit']}, {verdict}")
+    if not figures["targets"]:
+        print("targets: not checked (their sizes were not run)")
     if args.plot:
         print(f"wrote {bench.plot_scaling(args.plot, figures)}")
     write_json(args.json, figures)

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from robocell.bench.scaling import fitted_exponents, synthetic_demos
+from robocell.bench.scaling import fitted_exponents, synthetic_demos, targets_met
 from robocell.cli import main
 
 
@@ -14,7 +14,8 @@ def test_scaling_writes_the_issue_json_shape_and_a_plot(tmp_path, capsys):
     argv = ["bench", "scaling", "--json", str(out), "--plot", str(plot), "--demos", "2", "3", "--points", "20", "30"]
     assert main([*argv, "--dims", "2", "--via", "1", "3", "--repeats", "2"]) == 0
     figures = json.loads(out.read_text())
-    assert set(figures) == {"fit", "plan", "exponents"}
+    assert set(figures) == {"fit", "plan", "exponents", "targets"}
+    assert figures["targets"] == []  # neither target's size was run
     assert {(r["M"], r["N"], r["D"]) for r in figures["fit"]} == {(2, 20, 2), (2, 30, 2), (3, 20, 2), (3, 30, 2)}
     for row in figures["fit"]:
         assert set(row) == {"M", "N", "D", "fit_s", "hyperparameters_s"}
@@ -24,7 +25,19 @@ def test_scaling_writes_the_issue_json_shape_and_a_plot(tmp_path, capsys):
     assert all(set(r) == {"N", "n_via", "plan_ms"} and r["plan_ms"] > 0 for r in figures["plan"])
     assert set(figures["exponents"]) == {"N", "M", "D"} and figures["exponents"]["D"] == 0.0
     assert plot.stat().st_size > 0
-    assert "fitted exponents" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "fitted exponents" in printed and "targets: not checked" in printed
+
+
+def test_targets_are_judged_on_the_rows_of_their_sizes():
+    figures = {
+        "fit": [{"M": 50, "N": 1000, "D": 6, "fit_s": 31.0}, {"M": 5, "N": 1000, "D": 6, "fit_s": 1.0}],
+        "plan": [{"N": 1000, "n_via": 10, "plan_ms": 2.5}, {"N": 1000, "n_via": 100, "plan_ms": 99.0}],
+    }
+    fit, plan = targets_met(figures)
+    assert (fit["value"], fit["limit"], fit["met"]) == (31.0, 30.0, False)
+    assert (plan["value"], plan["limit"], plan["met"]) == (2.5, 20.0, True)
+    assert "M = 50, N = 1000, D = 6" in fit["target"] and "1000 query points" in plan["target"]
 
 
 def test_fitted_exponents_recover_a_known_power_law():

@@ -93,3 +93,17 @@ def test_only_half_integer_matern_kernels_have_a_state_space_form():
     with pytest.raises(InputError, match="no state-space form") as info:
         log_marginal_likelihood(prior, np.linspace(0, 5, 4), np.zeros((2, 4, 2)), method="filter")
     assert info.value.field == "kernels"
+
+
+@pytest.mark.parametrize("name", ["matern32", "matern52"])
+def test_reverse_mode_gradient_matches_the_dense_one_with_more_components_and_outputs(name):
+    """Four components, three outputs, five demos, an irregular grid: every hyperparameter's adjoint path."""
+    prior = random_prior(11, k=4, d=3, kernels=name)
+    rng = np.random.default_rng(12)
+    times = np.sort(rng.uniform(0, 5, 35))
+    samples = sample_prior(prior, times, 5, rng) + 0.02 * rng.standard_normal((5, 35, 3))
+    value, grad = state_space_terms(prior, times, samples)
+    dense_value, dense_grad = log_marginal_likelihood(prior, times, samples, with_gradient=True, method="dense")
+    assert value == pytest.approx(dense_value, rel=1e-11)
+    np.testing.assert_allclose(grad, dense_grad, rtol=1e-7, atol=1e-7 * np.abs(dense_grad).max())
+    assert np.all(np.abs(grad) > 1e-6 * np.abs(grad).max())  # every entry takes part
