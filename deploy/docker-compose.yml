@@ -1,12 +1,15 @@
 # The multi-machine layout in miniature: a zenohd router and one container per robocell process,
 # each connecting to the router over mutual TLS with its own certificate and password, under the
-# router's access control (services/security.py writes the configs in zenoh/).
+# router's access control (services/security.py writes the configs).
 #
-#   deploy/make-certs.sh            # once: local CA, certificates, passwords into deploy/certs/
+#   python -m robocell.services.security setup-deploy   # once: secrets, client configs, data and out dirs
+#   export ROBOCELL_UID=$(id -u) ROBOCELL_GID=$(id -g)  # the containers run as the owner of those files
 #   docker compose -f deploy/docker-compose.yml up --build
+#   robocell health --zenoh-config deploy/certs/cell1/cell/host.json5   # the CLI from the host
 #
-# Each container sees only its own files: the CA certificate, its certificate, key and password
-# (mounted read-only, one bind per file; a missing file is an error, not an empty directory).
+# Each container sees only its own identity's secrets directory (certs/<cell>/<role>/, mode 700,
+# files 600: the CA certificate, its certificate, key, password and Zenoh config), mounted read-only;
+# a missing source is an error (create_host_path: false), never an empty directory.
 name: robocell
 
 x-robocell: &robocell
@@ -15,7 +18,9 @@ x-robocell: &robocell
     context: ..
     dockerfile: deploy/Dockerfile
   restart: unless-stopped
-  depends_on: [router]
+  user: "${ROBOCELL_UID:-10001}:${ROBOCELL_GID:-10001}"
+  depends_on:
+    router: {condition: service_started}
   read_only: true
   tmpfs: [/tmp]
 
@@ -28,59 +33,64 @@ services:
     ports: ["7447:7447"]
     volumes:
       - {type: bind, source: ./zenoh/router.json5, target: /etc/robocell/router.json5, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/ca.pem, target: /etc/robocell/certs/ca.pem, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/router.pem, target: /etc/robocell/certs/router.pem, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/router.key, target: /etc/robocell/certs/router.key, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/credentials.txt, target: /etc/robocell/certs/credentials.txt, read_only: true, bind: {create_host_path: false}}
+      - {type: bind, source: ./certs/router, target: /etc/robocell/secrets, read_only: true, bind: {create_host_path: false}}
 
   store:
     <<: *robocell
-    command: ["robocell", "serve", "skill_store", "--zenoh-config", "/etc/robocell/store.json5",
+    command: ["robocell", "serve", "skill_store", "--zenoh-config", "/etc/robocell/secrets/store.json5",
               "--data-dir", "/var/lib/robocell/store"]
+    healthcheck:
+      # robocell health as the service's own identity (its grants let it ask the key it serves).
+      test: ["CMD", "robocell", "health", "--service", "skill_store", "--timeout", "3",
+             "--zenoh-config", "/etc/robocell/secrets/store.json5"]
+      interval: 15s
+      timeout: 20s
+      retries: 4
+      start_period: 60s
     volumes:
-      - {type: volume, source: store-data, target: /var/lib/robocell/store}
-      - {type: bind, source: ./zenoh/store.json5, target: /etc/robocell/store.json5, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/ca.pem, target: /etc/robocell/certs/ca.pem, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/store.pem, target: /etc/robocell/certs/store.pem, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/store.key, target: /etc/robocell/certs/store.key, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/store.password, target: /etc/robocell/certs/store.password, read_only: true, bind: {create_host_path: false}}
+      - {type: bind, source: ./data/store, target: /var/lib/robocell/store, bind: {create_host_path: false}}
+      - {type: bind, source: ./certs/cell1/store, target: /etc/robocell/secrets, read_only: true, bind: {create_host_path: false}}
 
   learner:
     <<: *robocell
-    command: ["robocell", "serve", "learner", "--zenoh-config", "/etc/robocell/learner.json5"]
+    command: ["robocell", "serve", "learner", "--zenoh-config", "/etc/robocell/secrets/learner.json5"]
+    healthcheck:
+      # robocell health as the service's own identity (its grants let it ask the key it serves).
+      test: ["CMD", "robocell", "health", "--service", "learner", "--timeout", "3",
+             "--zenoh-config", "/etc/robocell/secrets/learner.json5"]
+      interval: 15s
+      timeout: 20s
+      retries: 4
+      start_period: 60s
     volumes:
-      - {type: bind, source: ./zenoh/learner.json5, target: /etc/robocell/learner.json5, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/ca.pem, target: /etc/robocell/certs/ca.pem, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/learner.pem, target: /etc/robocell/certs/learner.pem, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/learner.key, target: /etc/robocell/certs/learner.key, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/learner.password, target: /etc/robocell/certs/learner.password, read_only: true, bind: {create_host_path: false}}
+      - {type: bind, source: ./certs/cell1/learner, target: /etc/robocell/secrets, read_only: true, bind: {create_host_path: false}}
 
   recovery:
     <<: *robocell
-    command: ["robocell", "serve", "recovery", "--zenoh-config", "/etc/robocell/recovery.json5"]
+    command: ["robocell", "serve", "recovery", "--zenoh-config", "/etc/robocell/secrets/recovery.json5"]
+    healthcheck:
+      # robocell health as the service's own identity (its grants let it ask the key it serves).
+      test: ["CMD", "robocell", "health", "--service", "recovery", "--timeout", "3",
+             "--zenoh-config", "/etc/robocell/secrets/recovery.json5"]
+      interval: 15s
+      timeout: 20s
+      retries: 4
+      start_period: 60s
     volumes:
-      - {type: bind, source: ./zenoh/recovery.json5, target: /etc/robocell/recovery.json5, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/ca.pem, target: /etc/robocell/certs/ca.pem, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/recovery.pem, target: /etc/robocell/certs/recovery.pem, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/recovery.key, target: /etc/robocell/certs/recovery.key, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/recovery.password, target: /etc/robocell/certs/recovery.password, read_only: true, bind: {create_host_path: false}}
+      - {type: bind, source: ./certs/cell1/recovery, target: /etc/robocell/secrets, read_only: true, bind: {create_host_path: false}}
 
   sim:
-    # The cell: runs the whole demo headless once against the services above, writes its report,
-    # MCAP log and figure to the sim-out volume, and exits.
+    # The cell: runs the whole demo headless once against the services above (once they answer),
+    # writes its report, MCAP log and figure to deploy/out on the host, and exits.
     <<: *robocell
     restart: "no"
-    depends_on: [router, store, learner, recovery]
-    command: ["robocell", "demo", "--zenoh-config", "/etc/robocell/cell.json5",
+    depends_on:
+      router: {condition: service_started}
+      store: {condition: service_healthy}
+      learner: {condition: service_healthy}
+      recovery: {condition: service_healthy}
+    command: ["robocell", "demo", "--zenoh-config", "/etc/robocell/secrets/cell.json5",
               "--out", "/var/lib/robocell/out", "--json", "/var/lib/robocell/out/demo.json"]
     volumes:
-      - {type: volume, source: sim-out, target: /var/lib/robocell/out}
-      - {type: bind, source: ./zenoh/cell.json5, target: /etc/robocell/cell.json5, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/ca.pem, target: /etc/robocell/certs/ca.pem, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/cell.pem, target: /etc/robocell/certs/cell.pem, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/cell.key, target: /etc/robocell/certs/cell.key, read_only: true, bind: {create_host_path: false}}
-      - {type: bind, source: ./certs/cell.password, target: /etc/robocell/certs/cell.password, read_only: true, bind: {create_host_path: false}}
-
-volumes:
-  store-data:
-  sim-out:
+      - {type: bind, source: ./out, target: /var/lib/robocell/out, bind: {create_host_path: false}}
+      - {type: bind, source: ./certs/cell1/cell, target: /etc/robocell/secrets, read_only: true, bind: {create_host_path: false}}

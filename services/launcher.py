@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +22,7 @@ import zenoh
 from robocell.lfd.errors import InputError
 from robocell.schemas.errors import ServiceUnavailableError
 from robocell.services.client import RobocellClient
-from robocell.services.security import SERVICE_OF_IDENTITY
+from robocell.services.security import SERVICE_OF_IDENTITY, Share
 from robocell.services.zenoh_session import (
     DEFAULT_CELL,
     SERVICE_NAMES,
@@ -53,7 +53,8 @@ def service_of(instance: str) -> str:
 
 @dataclass
 class Stack:
-    """A running embedded cell. ``endpoint`` is where clients connect (``tcp/127.0.0.1:PORT``)."""
+    """A running embedded cell. ``endpoint`` is where clients on this host connect (``tcp/127.0.0.1:PORT``
+    by default, ``tls/...`` when secure)."""
 
     data_dir: Path
     cell: str
@@ -153,6 +154,13 @@ class Stack:
             self.router.close()
 
 
+def listen_hosts(listen: Sequence[str]) -> list[str]:
+    """The host names and addresses of listen endpoints, wildcards left out (the router's
+    certificate must name what clients dial)."""
+    hosts = [endpoint.partition("/")[2].rpartition(":")[0].strip("[]") for endpoint in listen]
+    return [host for host in hosts if host and host not in ("0.0.0.0", "::")]
+
+
 def make_service(
     name: str, session: zenoh.Session, cell: str, data_dir: Path | None = None, retrain_interval: float | None = None
 ):
@@ -188,8 +196,10 @@ def launch_stack(
     *,
     cell: str = DEFAULT_CELL,
     port: int | None = None,
+    listen: Sequence[str] = (),
     secure: bool = False,
-    cert_dir: str | Path | None = None,
+    secrets_dir: str | Path | None = None,
+    shares: Sequence[Share] = (),
     processes: bool = True,
     services=SERVICE_NAMES,
     service_options: dict[str, list[str]] | None = None,
@@ -200,32 +210,41 @@ def launch_stack(
     Parameters
     ----------
     data_dir : the store's data lives in ``data_dir/store``, service logs in ``data_dir/logs``, the
-        secure layout's certificates in ``data_dir/certs`` unless ``cert_dir`` is given.
-    port : router port on 127.0.0.1 (default: a free one).
+        secure layout's secrets in ``data_dir/secrets`` unless ``secrets_dir`` is given.
+    port : router port on 127.0.0.1 (default: a free one), when ``listen`` is empty.
+    listen : the router's endpoints (default ``tcp/127.0.0.1:PORT``, ``tls/...`` when secure); the
+        services dial the first one (a wildcard address as loopback: security.dial_endpoint).
     secure : TLS + user/password + access control (services.security), as `robocell up --secure`.
-    cert_dir : where the secure layout's certificates, keys and passwords are (made there when
-        missing): keeps the secrets out of the data directory.
+    secrets_dir : where the secure layout's certificates, keys, passwords and client configs are, one
+        directory per identity (made there when missing): keeps the secrets out of the data directory.
+    shares : skills this cell lets other cells plan with (security.Share); their identities are
+        made and admitted too.
     processes : services as subprocesses (default) or as sessions in this process.
     services : which services to start.
     service_options : extra `robocell serve` options per service (subprocesses only).
     recovery_replicas : recovery service processes; clients get an answer while one lives (each request
         goes to every replica and the first good answer wins: services.client).
     """
+    from robocell.services.security import dial_endpoint
+
     data_dir = Path(data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
     port = port or free_tcp_port()
     secure_paths = None
     if secure:
-        from robocell.services.security import make_dev_credentials, open_secure_router
+        from robocell.services.security import layout_cells, make_dev_credentials, missing_secrets, open_secure_router
 
-        cert_dir = data_dir / "certs" if cert_dir is None else Path(cert_dir)
-        if not (cert_dir / "ca.pem").exists():
-            make_dev_credentials(cert_dir)
-        router, secure_paths = open_secure_router(cert_dir, port, cell=cell)
-        endpoint = f"tls/127.0.0.1:{port}"
+        listen = list(listen) or [f"tls/127.0.0.1:{port}"]
+        secrets_dir = data_dir / "secrets" if secrets_dir is None else Path(secrets_dir)
+        cells = layout_cells(cell, shares)
+        if missing_secrets(secrets_dir, cells):
+            make_dev_credentials(secrets_dir, cells, names=listen_hosts(listen))
+        router, secure_paths = open_secure_router(secrets_dir, listen, cell=cell, shares=shares)
     else:
-        endpoint = loopback_endpoint(port)
-        router = open_router(endpoint)
+        listen = list(listen) or [loopback_endpoint(port)]
+        router = open_router(listen)
+    endpoint = dial_endpoint(listen[0])
+    port = int(endpoint.rsplit(":", 1)[1])
     stack = Stack(
         data_dir=data_dir,
         cell=cell,

@@ -1,32 +1,34 @@
 """Zenoh authentication, TLS and access control for the robocell processes.
 
 One place defines who may do what on the bus: :func:`grants`, which :func:`access_control` renders
-into the router's ACL, with the router/client configs built around it. The same builders render
-
-* the committed files in ``deploy/zenoh/`` (the docker-compose layout: router host ``router``, certs
-  mounted at ``/etc/robocell/certs``), kept in sync by a test and by ``python -m robocell.services.security
-  write-deploy``;
-* the embedded loopback layout of ``robocell up --secure`` (:func:`secure_configs`): the same files
-  with the cert directory and the port substituted.
+into the router's ACL for every cell of a layout, with the router/client configs built around it.
 
 Every process authenticates twice to the router: a client certificate signed by the local CA (mTLS,
 its common name is the identity) and a user/password (``transport.auth.usrpwd``). The access control
 matches both (a subject lists the username *and* the certificate common name), so a stolen password
 without the key, or a key without the password, gets nothing through.
 
-Passwords never sit in a config file: a client config names where to read it, as
-``password: "file:/path/to/<identity>.password"`` or ``password: "env:VARIABLE"``, and
-services.zenoh_session.load_zenoh_config resolves the reference (the session module loads every config
-file; this module only writes them). A config loaded with plain ``zenoh.Config.from_file``
-still parses, but its password is the reference string itself, which the router rejects.
+An identity is one role (:data:`IDENTITIES`) of one cell, named ``<cell>.<role>`` (:func:`identity_name`).
+Its secrets live in a directory of their own, ``<secrets>/<cell>/<role>/`` (mode 700, files 600,
+made by ``deploy/make-certs.sh``): ``ca.pem``, ``<role>.pem``, ``<role>.key``, ``<role>.password`` and
+its Zenoh config ``<role>.json5``, written here. Only the process running that identity is given the
+directory. The router's files are in ``<secrets>/router/``, the CA's in ``<secrets>/ca/``.
+
+The client configs are plain Zenoh configs (the password is in the file, which is why the file is a
+secret and lives only in the identity's directory): zenohd, the zenoh CLI and every binding load them
+as they are. The router's config holds no secret (it names its dictionary file); the compose layout's
+is committed in ``deploy/zenoh/router.json5``, kept in sync by a test and by
+``python -m robocell.services.security write-deploy``.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
 import sys
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,20 +36,24 @@ import zenoh
 
 from robocell.lfd.errors import InputError, RobocellError, describe
 from robocell.schemas.limits import MAX_MESSAGE_BYTES
-from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, PASSWORD_FILE_PREFIX, Keys, load_zenoh_config
+from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, Keys, load_zenoh_config
 
-#: Client identities, each a username, a certificate common name and a config file name.
-IDENTITIES = ("store", "learner", "recovery", "cell")
-#: The service each service identity runs (the name of its liveliness token); the cell runs none.
+#: The roles of a cell; each cell has one identity per role (:func:`identity_name`).
+IDENTITIES = ("store", "learner", "recovery", "cell", "recorder")
+#: The service each service role runs (the name of its liveliness token and tap); the cell and the
+#: recorder run none.
 SERVICE_OF_IDENTITY = {"store": "skill_store", "learner": "learner", "recovery": "recovery"}
-#: Every config file the layouts use: the router's plus one per identity.
+#: Every config file of one cell's layout: the router's plus one per role.
 CONFIG_NAMES = ("router",) + IDENTITIES
-#: The docker-compose layout (deploy/docker-compose.yml mounts the certs and configs here).
-DEPLOY_CERT_DIR = "/etc/robocell/certs"
+#: The docker-compose layout: each container mounts its own secrets directory here.
+DEPLOY_SECRETS_DIR = "/etc/robocell/secrets"
 DEPLOY_ROUTER_HOST = "router"
 DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
 DEPLOY_CONFIG_DIR = DEPLOY_DIR / "zenoh"
+#: The config that lets the CLI on the compose host talk to the cell (as the cell identity).
+HOST_CONFIG_NAME = "host.json5"
 MAKE_CERTS_SCRIPT = DEPLOY_DIR / "make-certs.sh"
+ROUTER_DIR, CA_DIR = "router", "ca"
 
 INGRESS, EGRESS = "ingress", "egress"
 LIVELINESS_WATCH_MESSAGES = ("declare_liveliness_subscriber", "liveliness_query")
@@ -58,12 +64,37 @@ class Grant:
     """One allowed flow through the router for one identity.
 
     ``flow`` is seen from the router: ``ingress`` is what the identity sends, ``egress`` what the
-    router delivers to it. Key expressions are relative to ``robocell/<cell>/``.
+    router delivers to it. Key expressions are absolute.
     """
 
     flow: str
     messages: tuple[str, ...]
     keys: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Share:
+    """Cell ``owner`` lets cell ``reader`` plan with its skill ``skill``: the reader's recovery
+    service may read that skill's models from the owner's store (and nothing else of the owner's)."""
+
+    owner: str
+    skill: str
+    reader: str
+
+    @classmethod
+    def parse(cls, text: str, owner: str) -> Share:
+        """``SKILL:READER`` (as ``robocell up --share-skill`` takes it), shared by ``owner``."""
+        skill, sep, reader = str(text).partition(":")
+        if not sep:
+            raise InputError(
+                f"a shared skill is SKILL:CELL (the cell that may plan with it), got {describe(text)}",
+                field="share_skill",
+                value=text,
+            )
+        share = cls(checked_cell(owner), checked_chunk(skill, "share_skill"), checked_cell(reader))
+        if share.reader == share.owner:
+            raise InputError(f"cell {owner!r} shares {skill!r} with itself", field="share_skill", value=text)
+        return share
 
 
 def _publish(keys: tuple[str, ...]) -> list[Grant]:
@@ -86,8 +117,8 @@ def _serve(keys: tuple[str, ...]) -> list[Grant]:
     return [Grant(INGRESS, ("declare_queryable", "reply"), keys), Grant(EGRESS, ("query",), keys)]
 
 
-def grants() -> dict[str, list[Grant]]:
-    """What each identity may do; anything not granted here is denied (``default_permission: deny``).
+def grants(cell: str = DEFAULT_CELL, shares: Iterable[Share] = ()) -> dict[str, list[Grant]]:
+    """What each role of ``cell`` may do; anything not granted here is denied (``default_permission: deny``).
 
     - cell: put demonstrations (plain on ``demos/<skill>/<id>``, or acknowledged as a get with payload
       on ``ingest/demos/<skill>/<id>``) and anomalies, read demonstrations, watch its anomalies (a
@@ -97,58 +128,95 @@ def grants() -> dict[str, list[Grant]]:
       of skills;
     - learner: serve training, read demonstrations and models, put models (plain on
       ``skills/<skill>/model``, or acknowledged on ``ingest/models/<skill>``): the only one that may;
-    - recovery: serve recovery plans, read and subscribe to models;
-    - everyone: watch and query the liveliness tokens under ``alive/**``; each service identity
-      declares only its own token (``alive/<service>``, :data:`SERVICE_OF_IDENTITY`).
+    - recovery: serve recovery plans, read and subscribe to models; read the models of another cell's
+      skill that cell shares with this one (``shares``);
+    - recorder: subscribe to the tap keys (``tap/**``) and nothing else;
+    - every service: put on its own tap keys (``tap/<service>/**``), and ask the key its health probe
+      asks (`robocell health` inside its container runs as the service's identity);
+    - everyone but the recorder: watch and query the liveliness tokens under ``alive/**``; each service
+      identity declares only its own token (``alive/<service>``, :data:`SERVICE_OF_IDENTITY`).
 
     Access control matches key expressions and message kinds, never payloads, so an acknowledged
     write is a query on an ingest key of its own: "may read a key" never implies "may write there".
     The store refuses a payload on a read key, which closes the last path (a read query with a
-    payload). The keys come from services.zenoh_session.Keys, relative to ``robocell/<cell>/``.
+    payload). The keys come from services.zenoh_session.Keys.
     """
-    keys = Keys()
-    demos, models = (keys.relative(keys.all_demos),), (keys.relative(keys.model()),)
-    demo_ingest, model_ingest = (keys.relative(keys.demo_ingest()),), (keys.relative(keys.model_ingest()),)
-    anomalies = (keys.relative(keys.anomaly("**")),)
-    train, plan = (keys.relative(keys.train),), (keys.relative(keys.recovery),)
-    skills = (keys.relative(keys.skills),)
+    keys = Keys(checked_cell(cell))
+    demos, models = (keys.all_demos,), (keys.model(),)
+    demo_ingest, model_ingest = (keys.demo_ingest(),), (keys.model_ingest(),)
+    anomalies = (keys.anomaly("**"),)
+    train, plan, skills = (keys.train,), (keys.recovery,), (keys.skills,)
+    shared_models = tuple(sorted(Keys(s.owner).model(s.skill) for s in shares if s.reader == cell))
     return {
         "cell": (
             _publish(demos + anomalies)
             + _subscribe(anomalies)
             + _ask(demos + demo_ingest + plan + train + skills)
-            + _liveliness("cell")
+            + _liveliness(keys, "cell")
         ),
         "store": _subscribe(demos + models)
         + _serve(demos + models + demo_ingest + model_ingest + skills)
-        + _liveliness("store"),
-        "learner": _serve(train) + _ask(demos + models + model_ingest) + _publish(models) + _liveliness("learner"),
-        "recovery": _serve(plan) + _ask(models) + _subscribe(models) + _liveliness("recovery"),
+        + _ask(skills)
+        + _tap(keys, "store")
+        + _liveliness(keys, "store"),
+        "learner": _serve(train)
+        + _ask(demos + models + model_ingest + train)
+        + _publish(models)
+        + _tap(keys, "learner")
+        + _liveliness(keys, "learner"),
+        "recovery": _serve(plan)
+        + _ask(models + plan + shared_models)
+        + _subscribe(models)
+        + _tap(keys, "recovery")
+        + _liveliness(keys, "recovery"),
+        "recorder": _subscribe((keys.tap(),)),
     }
 
 
-def _liveliness(identity: str) -> list[Grant]:
-    """Everyone watches and queries the tokens under ``alive/**``; a service's identity declares only
-    its own token (``alive/<service>``), so no identity can pose as another service."""
-    keys = Keys()
-    everyone = (keys.relative(keys.alive("**")),)
+def _tap(keys: Keys, role: str) -> list[Grant]:
+    """A service puts copies of what it received and answered on its own tap keys (runtime.Tap)."""
+    return _publish((f"{keys.root}/tap/{SERVICE_OF_IDENTITY[role]}/**",))
+
+
+def _liveliness(keys: Keys, role: str) -> list[Grant]:
+    """Watch and query the tokens under ``alive/**``; a service's identity declares only its own
+    token (``alive/<service>``), so no identity can pose as another service."""
+    everyone = (keys.alive("**"),)
     watch = [
         Grant(INGRESS, LIVELINESS_WATCH_MESSAGES, everyone),
         Grant(EGRESS, ("liveliness_token", "reply"), everyone),
     ]
-    service = SERVICE_OF_IDENTITY.get(identity)
+    service = SERVICE_OF_IDENTITY.get(role)
     if service is None:
         return watch
-    return [Grant(INGRESS, ("liveliness_token",), (keys.relative(keys.alive(service)),))] + watch
+    return [Grant(INGRESS, ("liveliness_token",), (keys.alive(service),))] + watch
 
 
-def access_control(cell: str = DEFAULT_CELL) -> dict:
+def identity_name(cell: str, role: str) -> str:
+    """An identity's certificate common name and Zenoh username: ``<cell>.<role>``."""
+    if role not in IDENTITIES:
+        raise InputError(f"role must be one of {IDENTITIES}, got {describe(role)}", field="identity", value=role)
+    return f"{checked_cell(cell)}.{role}"
+
+
+def layout_cells(cell: str = DEFAULT_CELL, shares: Iterable[Share] = ()) -> list[str]:
+    """Every cell a router's access control and secrets cover: ``cell`` first, then the others the
+    shares name."""
+    cells = [checked_cell(cell)]
+    for share in shares:
+        cells += [c for c in (share.owner, share.reader) if c not in cells]
+    return cells
+
+
+def access_control(cells: str | Sequence[str] = DEFAULT_CELL, shares: Iterable[Share] = ()) -> dict:
     """The router's ``access_control`` block (Zenoh 1.x ACL: rules, subjects, policies).
 
     Parameters
     ----------
-    cell : str
-        Cell id, the second segment of every robocell key expression.
+    cells : str or sequence of str
+        Cell ids whose identities (:func:`identity_name`, one per role) the router admits.
+    shares : Share
+        Skills a cell lets another cell plan with.
 
     Returns
     -------
@@ -157,47 +225,61 @@ def access_control(cell: str = DEFAULT_CELL) -> dict:
         deny of ``delete`` on stored demonstrations for every subject (an explicit deny wins over
         any allow), and one subject per identity matching its username *and* certificate name.
     """
-    checked_cell(cell)
-    prefix = f"robocell/{cell}/"
-    rules, policies = [], []
-    for identity, identity_grants in grants().items():
-        rule_ids = []
-        for index, grant in enumerate(identity_grants):
-            rule_id = f"{identity}-{grant.flow}-{index}"
-            rules.append(
-                {
-                    "id": rule_id,
-                    "permission": "allow",
-                    "flows": [grant.flow],
-                    "messages": list(grant.messages),
-                    "key_exprs": [prefix + key for key in grant.keys],
-                }
-            )
-            rule_ids.append(rule_id)
-        policies.append({"id": identity, "rules": rule_ids, "subjects": [identity]})
+    cells = [checked_cell(c) for c in ([cells] if isinstance(cells, str) or cells is None else cells)]
+    shares = tuple(shares)
+    unknown = sorted({c for s in shares for c in (s.owner, s.reader)} - set(cells))
+    if unknown:
+        raise InputError(f"shares name cells {unknown} outside the layout {cells}", field="share_skill", value=unknown)
+    rules, policies, subjects = [], [], []
+    for cell in cells:
+        for role, role_grants in grants(cell, shares).items():
+            name = identity_name(cell, role)
+            rule_ids = []
+            for index, grant in enumerate(role_grants):
+                rule_id = f"{name}-{grant.flow}-{index}"
+                rules.append(
+                    {
+                        "id": rule_id,
+                        "permission": "allow",
+                        "flows": [grant.flow],
+                        "messages": list(grant.messages),
+                        "key_exprs": list(grant.keys),
+                    }
+                )
+                rule_ids.append(rule_id)
+            policies.append({"id": name, "rules": rule_ids, "subjects": [name]})
+            subjects.append({"id": name, "usernames": [name], "cert_common_names": [name]})
     rules.append(
         {
             "id": "no-demo-delete",
             "permission": "deny",
             "flows": [INGRESS, EGRESS],
             "messages": ["delete"],
-            "key_exprs": [prefix + "demos/**"],
+            "key_exprs": [Keys(cell).all_demos for cell in cells],
         }
     )
     policies.append({"id": "no-demo-delete", "rules": ["no-demo-delete"], "subjects": ["anyone"]})
-    subjects = [{"id": identity, "usernames": [identity], "cert_common_names": [identity]} for identity in IDENTITIES]
     subjects.append({"id": "anyone"})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
-def checked_cell(cell: str) -> str:
-    """Raise InputError unless ``cell`` is one plain key-expression chunk."""
-    if not isinstance(cell, str) or not cell or any(c in cell for c in "/*$?#"):
+def checked_chunk(value: str, field: str) -> str:
+    """Raise InputError unless ``value`` is one plain key-expression chunk."""
+    if not isinstance(value, str) or not value or any(c in value for c in "/*$?#"):
         raise InputError(
-            f"cell id must be a non-empty key-expression chunk without / * $ ? #, got {describe(cell)}",
-            field="cell",
-            value=cell,
+            f"{field} must be a non-empty key-expression chunk without / * $ ? #, got {describe(value)}",
+            field=field,
+            value=value,
         )
+    return value
+
+
+def checked_cell(cell: str) -> str:
+    """Raise InputError unless ``cell`` is one plain key-expression chunk (and not a directory name
+    the secrets layout uses for itself)."""
+    checked_chunk(cell, "cell")
+    if cell in (ROUTER_DIR, CA_DIR) or ":" in cell:
+        raise InputError(f"cell id must not be {ROUTER_DIR!r}, {CA_DIR!r} or hold ':', got {cell!r}", "cell", cell)
     return cell
 
 
@@ -215,145 +297,199 @@ def _tls_node(mode: str, endpoints: dict, tls: dict, usrpwd: dict) -> dict:
     }
 
 
-def router_config(cert_dir: str, listen_endpoint: str, cell: str = DEFAULT_CELL) -> dict:
+def router_config(
+    router_dir: str, listen: Sequence[str], cells: str | Sequence[str] = DEFAULT_CELL, shares: Iterable[Share] = ()
+) -> dict:
     """The router's config: TLS only, mutual TLS, user/password dictionary, access control.
 
     Parameters
     ----------
-    cert_dir : str
-        Directory made by ``deploy/make-certs.sh`` (ca.pem, router.pem, router.key, credentials.txt)
-        as seen by the router process.
-    listen_endpoint : str
-        e.g. ``tls/[::]:7447`` or ``tls/127.0.0.1:7447``.
-    cell : str
-        Cell id the access control is written for.
+    router_dir : str
+        The router's secrets directory (``<secrets>/router`` of ``deploy/make-certs.sh``: ca.pem,
+        router.pem, router.key, credentials.txt) as seen by the router process.
+    listen : sequence of str
+        Endpoints, e.g. ``["tls/0.0.0.0:7447"]``.
+    cells, shares : see :func:`access_control`.
     """
     tls = {
-        "root_ca_certificate": f"{cert_dir}/ca.pem",
-        "listen_certificate": f"{cert_dir}/router.pem",
-        "listen_private_key": f"{cert_dir}/router.key",
+        "root_ca_certificate": f"{router_dir}/ca.pem",
+        "listen_certificate": f"{router_dir}/router.pem",
+        "listen_private_key": f"{router_dir}/router.key",
         "enable_mtls": True,
     }
     config = _tls_node(
-        "router", {"listen": {"endpoints": [listen_endpoint]}}, tls, {"dictionary_file": f"{cert_dir}/credentials.txt"}
+        "router", {"listen": {"endpoints": list(listen)}}, tls, {"dictionary_file": f"{router_dir}/credentials.txt"}
     )
-    return config | {"access_control": access_control(cell)}
+    return config | {"access_control": access_control(cells, shares)}
 
 
-def client_config(identity: str, cert_dir: str, connect_endpoint: str) -> dict:
-    """One identity's client config: TLS to the router with its certificate and its password.
+def client_config(cell: str, role: str, identity_dir: str, connect: Sequence[str], password: str) -> dict:
+    """One identity's client config: TLS to the router with its certificate, its username and its
+    password (literally: the config is a plain Zenoh config, and a secret).
 
-    The password is a ``file:`` reference to ``<cert_dir>/<identity>.password``, resolved by
-    services.zenoh_session.load_zenoh_config.
+    ``identity_dir`` is the identity's secrets directory as seen by the process that runs it.
     """
-    if identity not in IDENTITIES:
-        raise InputError(
-            f"identity must be one of {IDENTITIES}, got {describe(identity)}", field="identity", value=identity
-        )
+    name = identity_name(cell, role)
     tls = {
-        "root_ca_certificate": f"{cert_dir}/ca.pem",
-        "connect_certificate": f"{cert_dir}/{identity}.pem",
-        "connect_private_key": f"{cert_dir}/{identity}.key",
+        "root_ca_certificate": f"{identity_dir}/ca.pem",
+        "connect_certificate": f"{identity_dir}/{role}.pem",
+        "connect_private_key": f"{identity_dir}/{role}.key",
         "enable_mtls": True,
         "verify_name_on_connect": True,
     }
     return _tls_node(
-        "client",
-        {"connect": {"endpoints": [connect_endpoint]}},
-        tls,
-        {"user": identity, "password": f"{PASSWORD_FILE_PREFIX}{cert_dir}/{identity}.password"},
+        "client", {"connect": {"endpoints": list(connect)}}, tls, {"user": name, "password": str(password)}
     )
 
 
-def layout_configs(
-    cert_dir: str, host: str, port: int, cell: str = DEFAULT_CELL, listen_host: str | None = None
-) -> dict[str, dict]:
-    """Every config of one layout, name -> config dict (names: :data:`CONFIG_NAMES`).
-
-    ``listen_host`` is where the router binds (default ``host``); clients dial ``host``.
-    """
-    if not isinstance(port, int) or isinstance(port, bool) or not 0 < port < 65536:
-        raise InputError(f"port must be an integer in 1..65535, got {describe(port)}", field="port", value=port)
-    listen = listen_host if listen_host is not None else host
-    configs = {"router": router_config(cert_dir, f"tls/{_endpoint_host(listen)}:{port}", cell)}
-    for identity in IDENTITIES:
-        configs[identity] = client_config(identity, cert_dir, f"tls/{_endpoint_host(host)}:{port}")
-    return configs
-
-
-def _endpoint_host(host: str) -> str:
+def endpoint_host(host: str) -> str:
+    """``host`` as an endpoint writes it (an IPv6 address in brackets)."""
     return f"[{host}]" if ":" in host and not host.startswith("[") else host
 
 
-def deploy_configs() -> dict[str, dict]:
-    """The docker-compose layout: router listens on all interfaces, clients dial ``router``."""
-    return layout_configs(DEPLOY_CERT_DIR, DEPLOY_ROUTER_HOST, DEFAULT_PORT, DEFAULT_CELL, listen_host="0.0.0.0")
+def dial_endpoint(listen: str) -> str:
+    """Where a process on the router's host dials a listen endpoint: a wildcard address becomes the
+    loopback one (``tls/0.0.0.0:P`` -> ``tls/127.0.0.1:P``, ``[::]`` -> ``[::1]``)."""
+    protocol, sep, address = listen.partition("/")
+    host, colon, port = address.rpartition(":")
+    if not sep or not colon or not port.isdigit():
+        raise InputError(f"endpoint must be PROTOCOL/HOST:PORT, got {describe(listen)}", field="listen", value=listen)
+    host = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}.get(host, host)
+    return f"{protocol}/{host}:{port}"
 
 
 def render_json5(name: str, config: dict) -> str:
     """A config as the text of a JSON5 file (JSON is valid JSON5), with a header saying its origin."""
     header = (
-        f"// robocell Zenoh config: {name}. Generated by services/security.py "
-        f"(python -m robocell.services.security write-deploy); edit the generator, not this file.\n"
+        f"// robocell Zenoh config: {name}. Generated by services/security.py; edit the generator, not this file.\n"
     )
     return header + json.dumps(config, indent=2) + "\n"
 
 
-def write_configs(configs: dict[str, dict], out_dir: str | Path) -> dict[str, Path]:
-    """Write ``<name>.json5`` for each config into ``out_dir``; return name -> path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def write_private(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically, readable by its owner only (mode 600)."""
+    temp = path.with_name(path.name + ".tmp")
+    fd = os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as stream:
+        stream.write(text)
+    os.chmod(temp, 0o600)
+    os.replace(temp, path)
+    return path
+
+
+def identity_dir(secrets_dir: str | Path, cell: str, role: str) -> Path:
+    """The secrets directory of ``cell``'s identity ``role``: ``<secrets>/<cell>/<role>``."""
+    identity_name(cell, role)
+    return Path(secrets_dir) / cell / role
+
+
+def identity_config_path(secrets_dir: str | Path, cell: str, role: str) -> Path:
+    """The identity's Zenoh config in its secrets directory: ``<secrets>/<cell>/<role>/<role>.json5``."""
+    return identity_dir(secrets_dir, cell, role) / f"{role}.json5"
+
+
+def read_password(secrets_dir: str | Path, cell: str, role: str) -> str:
+    path = identity_dir(secrets_dir, cell, role) / f"{role}.password"
+    try:
+        return path.read_text().strip()
+    except OSError as exc:
+        raise InputError(f"cannot read the password {str(path)!r}: {exc.strerror}", "secrets_dir", str(path)) from exc
+
+
+def write_client_configs(
+    secrets_dir: str | Path,
+    cells: Sequence[str],
+    connect: Sequence[str],
+    *,
+    seen_as: str | None = None,
+    name: str | None = None,
+    roles: Sequence[str] = IDENTITIES,
+) -> dict[tuple[str, str], Path]:
+    """Write each identity's client config into its secrets directory; (cell, role) -> path.
+
+    ``seen_as`` is the identity directory's path inside the process's container (the compose
+    layout); None: the real path. ``name`` is the file name (default ``<role>.json5``).
+    """
     paths = {}
-    for name, config in configs.items():
-        path = out / f"{name}.json5"
-        temp = path.with_suffix(".json5.tmp")
-        temp.write_text(render_json5(name, config))
-        os.replace(temp, path)
-        paths[name] = path
+    for cell in cells:
+        for role in roles:
+            directory = identity_dir(secrets_dir, cell, role)
+            path = directory / (name or f"{role}.json5")
+            seen = seen_as or directory.resolve().as_posix()
+            config = client_config(cell, role, seen, connect, read_password(secrets_dir, cell, role))
+            paths[(cell, role)] = write_private(path, render_json5(identity_name(cell, role), config))
     return paths
 
 
-def secure_configs(
-    cert_dir: str | Path, port: int, *, cell: str = DEFAULT_CELL, host: str = "127.0.0.1"
-) -> dict[str, Path]:
-    """Config files for the embedded secure layout on loopback, identity -> path.
+def deploy_router_config() -> dict:
+    """The docker-compose layout's router: listens on all interfaces, admits the default cell."""
+    return router_config(DEPLOY_SECRETS_DIR, [f"tls/0.0.0.0:{DEFAULT_PORT}"], [DEFAULT_CELL])
 
-    The same configs as ``deploy/zenoh/`` with ``cert_dir`` and ``port`` substituted, written to
-    ``<cert_dir>/zenoh/<name>.json5``. Keys: ``router``, ``store``, ``learner``, ``recovery``,
-    ``cell``. Load the client ones with services.zenoh_session.load_zenoh_config.
+
+def missing_secrets(secrets_dir: str | Path, cells: Sequence[str]) -> list[str]:
+    """Files ``deploy/make-certs.sh`` makes that ``secrets_dir`` lacks for ``cells`` (relative paths)."""
+    root = Path(secrets_dir)
+    files = [f"{ROUTER_DIR}/{n}" for n in ("ca.pem", "router.pem", "router.key", "credentials.txt")]
+    for cell in cells:
+        for role in IDENTITIES:
+            files += [f"{cell}/{role}/{n}" for n in ("ca.pem", f"{role}.pem", f"{role}.key", f"{role}.password")]
+    return [name for name in files if not (root / name).is_file()]
+
+
+def secure_configs(
+    secrets_dir: str | Path,
+    listen: int | Sequence[str],
+    *,
+    cell: str = DEFAULT_CELL,
+    shares: Iterable[Share] = (),
+) -> dict[str, Path]:
+    """Config files for the embedded secure layout, name -> path (``router`` and each role of ``cell``).
+
+    Writes ``<secrets>/router/router.json5`` (listening on ``listen``: endpoints, or a port on
+    127.0.0.1) and every identity's plain client config ``<secrets>/<cell>/<role>/<role>.json5``, for
+    ``cell`` and the cells ``shares`` name (:func:`identity_config_path`), dialling the first listen
+    endpoint (:func:`dial_endpoint`).
 
     Parameters
     ----------
-    cert_dir : str or Path
-        Directory made by :func:`make_dev_credentials` (or ``deploy/make-certs.sh``).
-    port : int
-        TCP port of the router's TLS listener.
+    secrets_dir : str or Path
+        Directory made by :func:`make_dev_credentials` (``deploy/make-certs.sh``).
+    listen : int or sequence of str
+        The router's TLS port on 127.0.0.1, or its listen endpoints.
     """
-    cert_path = Path(cert_dir).resolve()
-    missing = [name for name in _required_cert_files() if not (cert_path / name).is_file()]
+    if isinstance(listen, int) and not isinstance(listen, bool):
+        if not 0 < listen < 65536:
+            raise InputError(f"port must be an integer in 1..65535, got {listen!r}", field="port", value=listen)
+        listen = [f"tls/127.0.0.1:{listen}"]
+    listen = list(listen)
+    if not listen or any(not str(e).startswith("tls/") for e in listen):
+        raise InputError(f"the secure router listens on tls/ endpoints only, got {listen}", "listen", listen)
+    shares = tuple(shares)
+    cells = layout_cells(cell, shares)
+    root = Path(secrets_dir).resolve()
+    missing = missing_secrets(root, cells)
     if missing:
         raise InputError(
-            f"cert_dir {str(cert_path)!r} lacks {missing}; run "
-            f"deploy/make-certs.sh {cert_path} (or make_dev_credentials)",
-            field="cert_dir",
-            value=str(cert_path),
+            f"secrets_dir {str(root)!r} lacks {missing[:6]}{' ...' if len(missing) > 6 else ''}; run "
+            f"deploy/make-certs.sh {' '.join(f'-c {c}' for c in cells)} {root} (or make_dev_credentials)",
+            field="secrets_dir",
+            value=str(root),
         )
-    configs = layout_configs(cert_path.as_posix(), host, port, cell)
-    return write_configs(configs, cert_path / "zenoh")
+    router_dir = (root / ROUTER_DIR).as_posix()
+    paths = {"router": root / ROUTER_DIR / "router.json5"}
+    write_private(paths["router"], render_json5("router", router_config(router_dir, listen, cells, shares)))
+    written = write_client_configs(root, cells, [dial_endpoint(listen[0])])
+    return paths | {role: written[(cell, role)] for role in IDENTITIES}
 
 
-def _required_cert_files() -> list[str]:
-    files = ["ca.pem", "router.pem", "router.key", "credentials.txt"]
-    for identity in IDENTITIES:
-        files += [f"{identity}.pem", f"{identity}.key", f"{identity}.password"]
-    return files
+def make_dev_credentials(
+    directory: str | Path, cells: Sequence[str] = (DEFAULT_CELL,), names: Sequence[str] = ()
+) -> Path:
+    """Make (or extend) a local CA, certificates and passwords in ``directory`` by running
+    deploy/make-certs.sh for ``cells``, with ``names`` added to the router certificate.
 
-
-def make_dev_credentials(directory: str | Path) -> Path:
-    """Make a local CA, certificates and passwords in ``directory`` by running deploy/make-certs.sh.
-
-    Existing passwords are kept. Returns the directory. Needs ``openssl`` and the source tree's
-    ``deploy/`` (raises RobocellError naming what is missing).
+    An existing CA and existing passwords are kept. Returns the directory. Needs ``openssl`` and the
+    source tree's ``deploy/`` (raises RobocellError naming what is missing).
     """
     if not MAKE_CERTS_SCRIPT.is_file():
         raise RobocellError(
@@ -362,35 +498,74 @@ def make_dev_credentials(directory: str | Path) -> Path:
             value=str(MAKE_CERTS_SCRIPT),
         )
     out = Path(directory)
-    result = subprocess.run(["sh", str(MAKE_CERTS_SCRIPT), str(out)], capture_output=True, text=True, check=False)
+    options = [arg for cell in cells for arg in ("-c", checked_cell(cell))]
+    options += [arg for name in names for arg in ("-n", name)]
+    result = subprocess.run(
+        ["sh", str(MAKE_CERTS_SCRIPT), *options, str(out)], capture_output=True, text=True, check=False
+    )
     if result.returncode != 0:
         raise RobocellError(
-            f"make-certs.sh failed ({result.returncode}): {result.stderr.strip()}", field="cert_dir", value=str(out)
+            f"make-certs.sh failed ({result.returncode}): {result.stderr.strip()}", field="secrets_dir", value=str(out)
         )
     return out
 
 
 def open_secure_router(
-    cert_dir: str | Path, port: int, *, cell: str = DEFAULT_CELL
+    secrets_dir: str | Path, listen: int | Sequence[str], *, cell: str = DEFAULT_CELL, shares: Iterable[Share] = ()
 ) -> tuple[zenoh.Session, dict[str, Path]]:
     """Open the embedded router (a Python Zenoh session in router mode) with the secure config.
 
     Writes the layout's configs (see :func:`secure_configs`) and returns ``(session, paths)``; the
     caller closes the session.
     """
-    paths = secure_configs(cert_dir, port, cell=cell)
+    paths = secure_configs(secrets_dir, listen, cell=cell, shares=shares)
     return zenoh.open(load_zenoh_config(paths["router"])), paths
 
 
+def setup_deploy(deploy_dir: str | Path = DEPLOY_DIR, names: Sequence[str] = ()) -> dict[str, Path]:
+    """The compose layout's set-up step, in ``deploy_dir`` (the folder of docker-compose.yml): the
+    secrets (``certs/``, by deploy/make-certs.sh), every container's client config in its identity's
+    directory, the host's CLI config (``certs/<cell>/cell/host.json5``), the store's data directory
+    (``data/store``) and the sim's outputs (``out``). Returns what it made, by name."""
+    root = Path(deploy_dir)
+    certs = make_dev_credentials(root / "certs", [DEFAULT_CELL], names)
+    write_client_configs(
+        certs, [DEFAULT_CELL], [f"tls/{DEPLOY_ROUTER_HOST}:{DEFAULT_PORT}"], seen_as=DEPLOY_SECRETS_DIR
+    )
+    # The host dials the port compose publishes, by a name the router's certificate holds.
+    host = write_client_configs(
+        certs, [DEFAULT_CELL], [f"tls/localhost:{DEFAULT_PORT}"], name=HOST_CONFIG_NAME, roles=("cell",)
+    )
+    made = {"certs": certs, "host_config": host[(DEFAULT_CELL, "cell")], "data": root / "data" / "store"}
+    made["out"] = root / "out"
+    for directory in (made["data"], made["out"]):
+        directory.mkdir(parents=True, exist_ok=True)
+    return made
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m robocell.services.security write-deploy [DIR]``: regenerate deploy/zenoh/*.json5."""
-    args = sys.argv[1:] if argv is None else argv
-    if not args or args[0] != "write-deploy" or len(args) > 2:
-        print("usage: python -m robocell.services.security write-deploy [DIR]", file=sys.stderr)
-        return 2
-    out = Path(args[1]) if len(args) == 2 else DEPLOY_CONFIG_DIR
-    for name, path in write_configs(deploy_configs(), out).items():
-        print(f"{name}: {path}")
+    """``python -m robocell.services.security write-deploy [DIR]`` regenerates deploy/zenoh/router.json5;
+    ``... setup-deploy [--certs DIR] [-n HOST]...`` is the compose layout's set-up step."""
+    parser = argparse.ArgumentParser(prog="python -m robocell.services.security")
+    sub = parser.add_subparsers(dest="command", required=True)
+    write = sub.add_parser("write-deploy", help="regenerate the committed router config of deploy/zenoh/")
+    write.add_argument("dir", nargs="?", type=Path, default=DEPLOY_CONFIG_DIR, help="output directory")
+    setup = sub.add_parser("setup-deploy", help="secrets, client configs and the data and output dirs of compose")
+    setup.add_argument(
+        "--deploy-dir", type=Path, default=DEPLOY_DIR, help="folder of docker-compose.yml (default deploy/)"
+    )
+    setup.add_argument(
+        "-n", "--name", action="append", default=[], metavar="HOST_OR_IP", help="another name of the router host"
+    )
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.command == "write-deploy":
+        args.dir.mkdir(parents=True, exist_ok=True)
+        path = args.dir / "router.json5"
+        path.write_text(render_json5("router", deploy_router_config()))
+        print(f"router: {path}")
+        return 0
+    for what, path in setup_deploy(args.deploy_dir, args.name).items():
+        print(f"{what}: {path}")
     return 0
 
 

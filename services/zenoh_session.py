@@ -138,14 +138,15 @@ def open_session(config: zenoh.Config, timeout: float = 30.0) -> zenoh.Session:
             time.sleep(0.1)
 
 
-def open_router(listen_endpoint: str, connect: Iterable[str] = ()) -> zenoh.Session:
-    """Open a Zenoh session in router mode listening on ``listen_endpoint`` only (e.g. ``tcp/127.0.0.1:7447``),
-    linked to the routers at ``connect`` (a fleet's routers form one network).
+def open_router(listen_endpoint: str | Iterable[str], connect: Iterable[str] = ()) -> zenoh.Session:
+    """Open a Zenoh session in router mode listening on ``listen_endpoint`` only (e.g. ``tcp/127.0.0.1:7447``,
+    or a list of endpoints), linked to the routers at ``connect`` (a fleet's routers form one network).
 
     This is the embedded router of tests, `robocell up` and the cell demo (the secure one is
     services.security.open_secure_router).
     """
-    config = zenoh_config(connect=connect, listen=[listen_endpoint], mode="router")
+    listen = [listen_endpoint] if isinstance(listen_endpoint, str) else list(listen_endpoint)
+    config = zenoh_config(connect=connect, listen=listen, mode="router")
     config.insert_json5("scouting/gossip/enabled", "false")
     return zenoh.open(config)
 

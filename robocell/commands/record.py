@@ -14,6 +14,12 @@ def register(sub) -> None:
     rec = sub.add_parser("record", help="record matching Zenoh traffic to MCAP until stopped")
     rec.add_argument("--out", required=True, help="output .mcap file")
     rec.add_argument("--key", default=None, help="key expression (default robocell/<cell>/**)")
+    rec.add_argument(
+        "--taps",
+        action="store_true",
+        help="record only the services' copies of what they received and answered (robocell/<cell>/tap/**): "
+        "all the recorder identity may read under --secure",
+    )
     rec.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     add_zenoh_arguments(rec)
     rec.set_defaults(func=cmd_record)
@@ -25,7 +31,7 @@ def cmd_record(args) -> int:
     from robocell.services.zenoh_session import Keys
 
     keys = Keys(args.cell)
-    key = args.key or keys.everything
+    key = args.key or (keys.tap() if args.taps else keys.everything)
     with command_session(args) as session, stop_on_signals() as stop:
         recorder = Recorder(session, args.out, key, keys)
         print(f"recording {key} to {args.out} (Ctrl-C to stop)", file=sys.stderr, flush=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from robocell.commands.exits import EXIT_USAGE
 from robocell.commands.session import DEFAULT_DATA_DIR
 
 
@@ -17,11 +18,30 @@ def register(sub) -> None:
     up.add_argument("--cell", default=DEFAULT_CELL, help=f"cell id in every key expression (default {DEFAULT_CELL})")
     up.add_argument("--secure", action="store_true", help="TLS, user/password and access control (services.security)")
     up.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="router endpoint, e.g. tls/0.0.0.0:7447 or tcp/192.168.1.5:7447 (repeatable; default "
+        "127.0.0.1:PORT); the services dial the first one",
+    )
+    up.add_argument(
+        "--secrets-dir",
         "--cert-dir",
+        dest="secrets_dir",
         type=Path,
         default=None,
         metavar="DIR",
-        help="with --secure: certificates, keys and passwords here (made when missing), not in DATA_DIR/certs",
+        help="with --secure: certificates, keys, passwords and client configs here, one directory per "
+        "identity (made when missing), not in DATA_DIR/secrets",
+    )
+    up.add_argument(
+        "--share-skill",
+        action="append",
+        default=[],
+        metavar="SKILL:CELL",
+        help="with --secure: cell CELL may plan with this cell's skill SKILL (its recovery service reads "
+        "the skill's models); CELL's identities are made and admitted (repeatable)",
     )
     up.add_argument(
         "--retrain-interval",
@@ -43,18 +63,30 @@ def register(sub) -> None:
 def cmd_up(args) -> int:
     from robocell.services.launcher import launch_stack
     from robocell.services.runtime import stop_on_signals
+    from robocell.services.security import Share
     from robocell.services.zenoh_session import SERVICE_NAMES
 
+    shares = [Share.parse(text, args.cell) for text in args.share_skill]
+    if shares and not args.secure:
+        print("robocell: --share-skill needs --secure (the open bus shares everything)", file=sys.stderr)
+        return EXIT_USAGE
+    if not args.secure and any(not e.startswith("tcp/127.") for e in args.listen):
+        print("robocell: warning: an open bus (no --secure) reachable from other hosts", file=sys.stderr)
     service_options = {"learner": ["--retrain-interval", str(args.retrain_interval)]} if args.retrain_interval else {}
+    where = ", ".join(args.listen) or f"port {args.port}"
     print(
-        f"robocell: starting router on port {args.port} and {', '.join(SERVICE_NAMES)}...", file=sys.stderr, flush=True
+        f"robocell: starting router on {where} and {', '.join(SERVICE_NAMES)}...",
+        file=sys.stderr,
+        flush=True,
     )
     stack = launch_stack(
         args.data_dir,
         cell=args.cell,
         port=args.port,
         secure=args.secure,
-        cert_dir=args.cert_dir,
+        secrets_dir=args.secrets_dir,
+        listen=args.listen,
+        shares=shares,
         service_options=service_options,
         recovery_replicas=args.recovery_replicas,
     )

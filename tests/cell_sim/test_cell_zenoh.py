@@ -161,7 +161,8 @@ def test_demo_runs_as_the_cell_identity_under_access_control(tmp_path):
     """TLS, user/password and the router's access control: the cell identity has every right the demo uses."""
     with start_stack(tmp_path / "stack", secure=True, processes=False) as stack:
         cell_config = stack.secure_configs["cell"]
-        assert "password" in cell_config.read_text() and "file:" in cell_config.read_text()
+        password = (cell_config.parent / "cell.password").read_text().strip()
+        assert f'"password": "{password}"' in cell_config.read_text()  # a plain Zenoh config
         code, report = run_demo(tmp_path / "out", "--zenoh-config", str(cell_config))
         assert code == 0
         check_recovered_through(report, tmp_path / "out", stack.endpoint)

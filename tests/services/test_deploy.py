@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +16,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from robocell.services import security, zenoh_session
+from robocell.services import security
 from tests.helpers import pyproject
 
 REPO = Path(__file__).resolve().parents[2]
@@ -33,12 +34,12 @@ def compose_cli() -> Path:
     return path
 
 
-def compose(*args: str) -> subprocess.CompletedProcess:
+def compose(*args: str, compose_file: Path = COMPOSE_FILE) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [str(compose_cli()), "-f", str(COMPOSE_FILE), *args],
+        [str(compose_cli()), "-f", str(compose_file), *args],
         capture_output=True,
         text=True,
-        cwd=DEPLOY,
+        cwd=compose_file.parent,
         timeout=60,
         check=False,
     )
@@ -51,9 +52,28 @@ def resolved() -> dict:
     return json.loads(result.stdout)
 
 
+SETUP_COMMAND = "python -m robocell.services.security setup-deploy"
+
+
 @pytest.fixture(scope="module")
-def dev_certs(tmp_path_factory) -> Path:
-    return security.make_dev_credentials(tmp_path_factory.mktemp("certs"))
+def deployed(tmp_path_factory) -> Path:
+    """A copy of deploy/ (the compose file and the committed router config) after the documented
+    set-up step ran in it."""
+    root = tmp_path_factory.mktemp("deploy")
+    (root / "zenoh").mkdir()
+    shutil.copy(COMPOSE_FILE, root / COMPOSE_FILE.name)
+    shutil.copy(security.DEPLOY_CONFIG_DIR / "router.json5", root / "zenoh" / "router.json5")
+    command = [sys.executable, "-m", *SETUP_COMMAND.split()[2:], "--deploy-dir", str(root)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+    assert result.returncode == 0, result.stderr
+    return root
+
+
+@pytest.fixture(scope="module")
+def deployed_resolved(deployed) -> dict:
+    result = compose("config", "--format", "json", compose_file=deployed / COMPOSE_FILE.name)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)
 
 
 def bind_mounts(service: dict) -> dict[str, Path]:
@@ -71,80 +91,153 @@ def test_compose_file_validates():
 def test_compose_validation_can_fail(tmp_path):
     broken = tmp_path / "docker-compose.yml"
     broken.write_text(COMPOSE_FILE.read_text().replace("restart: unless-stopped", "restart_policy: unless-stopped", 1))
-    result = subprocess.run(
-        [str(compose_cli()), "-f", str(broken), "config", "-q"],
-        capture_output=True,
-        text=True,
-        cwd=DEPLOY,
-        timeout=60,
-        check=False,
-    )
+    result = compose("config", "-q", compose_file=broken)
     assert result.returncode != 0 and "restart_policy" in result.stderr
+
+
+def test_the_set_up_step_is_the_documented_one():
+    assert SETUP_COMMAND in COMPOSE_FILE.read_text()
+    assert SETUP_COMMAND in (REPO / "docs" / "deployment.md").read_text()
+
+
+def test_every_bind_mount_source_exists_after_the_set_up_step(deployed, deployed_resolved):
+    sources = [
+        (name, source) for name, spec in deployed_resolved["services"].items() for source in bind_mounts(spec).values()
+    ]
+    assert {name for name, _ in sources} == set(SERVICE_IDENTITY)
+    for name, source in sources:
+        assert source.exists(), f"{name} mounts {source}, which the set-up step did not make"
+        assert source.is_relative_to(deployed), source
 
 
 def test_compose_has_the_router_the_three_services_and_the_sim(resolved):
     services = resolved["services"]
     assert set(services) == set(SERVICE_IDENTITY)
     assert services["router"]["image"].startswith("eclipse/zenoh:")
-    assert any(v["type"] == "volume" and v["target"] == "/var/lib/robocell/store" for v in services["store"]["volumes"])
     for name in ("store", "learner", "recovery", "sim"):
         assert services[name]["build"]["dockerfile"] == "deploy/Dockerfile"
+    store, sim = bind_mounts(services["store"]), bind_mounts(services["sim"])
+    assert store["/var/lib/robocell/store"] == DEPLOY / "data" / "store"
+    assert sim["/var/lib/robocell/out"] == DEPLOY / "out"  # the outputs land on the host
 
 
-@pytest.mark.parametrize("service", list(SERVICE_IDENTITY))
-def test_each_service_runs_with_its_mounted_config(resolved, service):
-    identity = SERVICE_IDENTITY[service]
-    spec = resolved["services"][service]
-    mounts = bind_mounts(spec)
-    target = f"/etc/robocell/{identity}.json5"
+def test_the_sim_waits_for_healthy_services_which_check_themselves(resolved):
+    from robocell.cli import build_parser
+
+    services = resolved["services"]
+    assert {name: dep["condition"] for name, dep in services["sim"]["depends_on"].items()} == {
+        "router": "service_started",
+        "store": "service_healthy",
+        "learner": "service_healthy",
+        "recovery": "service_healthy",
+    }
+    for name in ("store", "learner", "recovery"):
+        test = services[name]["healthcheck"]["test"]
+        assert test[:3] == ["CMD", "robocell", "health"]
+        args = build_parser().parse_args(test[2:])
+        assert args.zenoh_config == f"{security.DEPLOY_SECRETS_DIR}/{SERVICE_IDENTITY[name]}.json5"
+        assert args.service == [security.SERVICE_OF_IDENTITY[SERVICE_IDENTITY[name]]]
+
+
+def config_of(spec: dict, service: str, root: Path) -> Path:
+    """The host file of the config the compose service runs with (from the set-up copy in ``root``)."""
     command = spec["command"]
-    flag = "-c" if service == "router" else "--zenoh-config"
-    assert command[command.index(flag) + 1] == target
-    assert mounts[target] == security.DEPLOY_CONFIG_DIR / f"{identity}.json5"
-    assert mounts[target].is_file()
-    zenoh.Config.from_file(str(mounts[target]))  # raises if Zenoh cannot load it
+    target = command[command.index("-c" if service == "router" else "--zenoh-config") + 1]
+    for mount_target, source in bind_mounts(spec).items():
+        if target == mount_target:
+            return source
+        if target.startswith(mount_target + "/"):
+            return source / target[len(mount_target) + 1 :]
+    raise AssertionError(f"{service} runs with {target}, which no bind mount provides")
 
 
 @pytest.mark.parametrize("service", list(SERVICE_IDENTITY))
-def test_every_file_a_config_names_is_mounted_and_made_by_make_certs(resolved, dev_certs, service):
+def test_each_service_runs_with_its_own_secrets_only(deployed, deployed_resolved, service):
+    """The config a container runs with loads with plain zenoh.Config.from_file, every file it names
+    is in the container's mounts, and the container is given one identity's secrets only."""
     identity = SERVICE_IDENTITY[service]
-    mounts = bind_mounts(resolved["services"][service])
-    text = (security.DEPLOY_CONFIG_DIR / f"{identity}.json5").read_text()
-    named = set(re.findall(re.escape(security.DEPLOY_CERT_DIR) + r"/[\w.]+", text))
+    spec = deployed_resolved["services"][service]
+    path = config_of(spec, service, deployed)
+    zenoh.Config.from_file(str(path))  # raises if Zenoh cannot load it
+    mounts = bind_mounts(spec)
+    secrets = mounts[security.DEPLOY_SECRETS_DIR]
+    expected = deployed / "certs" / ("router" if identity == "router" else f"{security.DEFAULT_CELL}/{identity}")
+    assert secrets == expected
+    named = set(re.findall(re.escape(security.DEPLOY_SECRETS_DIR) + r"/[\w.]+", path.read_text()))
     assert named, "the config names no certificate file"
     for target in named:
-        assert target in mounts, f"{service} config names {target} but compose does not mount it"
-        source = mounts[target]
-        assert source.parent == DEPLOY / "certs" and source.name == Path(target).name
-        assert (dev_certs / source.name).is_file(), f"make-certs.sh does not write {source.name}"
-    # Each container gets only its own secrets: no other identity's key or password is mounted.
-    others = {f"{other}.{ext}" for other in security.CONFIG_NAMES if other != identity for ext in ("key", "password")}
-    assert not others & {Path(target).name for target in mounts}
+        assert (secrets / Path(target).name).is_file(), f"{service} config names {target}, not in its mounts"
+    key_files = {p.name for p in secrets.iterdir() if p.suffix in (".key", ".password")}
+    assert key_files <= {f"{identity}.key", f"{identity}.password"}
 
 
-def test_deploy_configs_are_what_the_generator_writes():
-    for name, config in security.deploy_configs().items():
-        path = security.DEPLOY_CONFIG_DIR / f"{name}.json5"
-        assert path.read_text() == security.render_json5(name, config), (
-            f"{path} is stale: run python -m robocell.services.security write-deploy"
-        )
+def test_the_committed_router_config_is_what_the_generator_writes():
+    path = security.DEPLOY_CONFIG_DIR / "router.json5"
+    assert path.read_text() == security.render_json5("router", security.deploy_router_config()), (
+        f"{path} is stale: run python -m robocell.services.security write-deploy"
+    )
+    assert sorted(p.name for p in security.DEPLOY_CONFIG_DIR.iterdir()) == ["router.json5"]  # no secret committed
 
 
-def test_embedded_secure_configs_are_the_deploy_files_with_cert_dir_and_port_substituted(dev_certs):
+def test_embedded_secure_configs_are_the_deploy_ones_with_directories_and_endpoints_substituted(deployed):
+    certs = (deployed / "certs").resolve()
+    compose_texts = {
+        role: security.identity_config_path(certs, security.DEFAULT_CELL, role).read_text()
+        for role in security.IDENTITIES
+    }
     port = 17447
-    paths = security.secure_configs(dev_certs, port)
-    assert set(paths) == set(security.CONFIG_NAMES)
-    cert_dir = dev_certs.resolve().as_posix()
-    for name, path in paths.items():
-        deployed = (security.DEPLOY_CONFIG_DIR / f"{name}.json5").read_text()
+    paths = security.secure_configs(certs, port)
+    router_dir = (certs / "router").as_posix()
+    deployed_router = (security.DEPLOY_CONFIG_DIR / "router.json5").read_text()
+    expected = deployed_router.replace(security.DEPLOY_SECRETS_DIR, router_dir).replace(
+        f"tls/0.0.0.0:{security.DEFAULT_PORT}", f"tls/127.0.0.1:{port}"
+    )
+    assert paths["router"].read_text() == expected
+    for role in security.IDENTITIES:
+        seen = security.identity_dir(certs, security.DEFAULT_CELL, role).as_posix()
         expected = (
-            deployed.replace(security.DEPLOY_CERT_DIR, cert_dir)
+            compose_texts[role]
+            .replace(security.DEPLOY_SECRETS_DIR, seen)
             .replace(f"tls/{security.DEPLOY_ROUTER_HOST}:{security.DEFAULT_PORT}", f"tls/127.0.0.1:{port}")
-            .replace(f"tls/0.0.0.0:{security.DEFAULT_PORT}", f"tls/127.0.0.1:{port}")
         )
-        assert path.read_text() == expected
-        zenoh.Config.from_file(str(path))
-        zenoh_session.load_zenoh_config(path)  # and the password reference resolves
+        assert paths[role].read_text() == expected
+
+
+def san_of(certificate: Path) -> str:
+    result = subprocess.run(
+        ["openssl", "x509", "-in", str(certificate), "-noout", "-ext", "subjectAltName"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return result.stdout
+
+
+def test_make_certs_reuses_the_ca_and_names_the_router_hosts(tmp_path):
+    """Run twice: the CA stays the same, a certificate of the first run still verifies, the passwords
+    are kept, and the second run's host names and addresses are in the router's certificate."""
+    script, out = str(security.MAKE_CERTS_SCRIPT), tmp_path / "secrets"
+    subprocess.run(["sh", script, out], capture_output=True, check=True)
+    ca = (out / "ca" / "ca.pem").read_bytes(), (out / "ca" / "ca.key").read_bytes()
+    handed_out = tmp_path / "cell.pem"
+    shutil.copy(out / security.DEFAULT_CELL / "cell" / "cell.pem", handed_out)
+    password = (out / security.DEFAULT_CELL / "cell" / "cell.password").read_text()
+    names = ["-n", "robot-host.example", "-n", "192.0.2.7", "-n", "2001:db8::7", "-c", "cell2"]
+    subprocess.run(["sh", script, *names, out], capture_output=True, check=True)
+    assert ((out / "ca" / "ca.pem").read_bytes(), (out / "ca" / "ca.key").read_bytes()) == ca
+    verify = ["openssl", "verify", "-CAfile", str(out / "ca" / "ca.pem")]
+    assert subprocess.run([*verify, str(handed_out)], capture_output=True, check=False).returncode == 0
+    assert (out / security.DEFAULT_CELL / "cell" / "cell.password").read_text() == password
+    san = san_of(out / "router" / "router.pem")
+    for name in ("DNS:robot-host.example", "IP Address:192.0.2.7", "IP Address:2001:DB8:0:0:0:0:0:7", "DNS:localhost"):
+        assert name in san, san
+    users = [line.split(":", 1)[0] for line in (out / "router" / "credentials.txt").read_text().splitlines()]
+    assert users == sorted(
+        f"{cell}.{role}" for cell in (security.DEFAULT_CELL, "cell2") for role in security.IDENTITIES
+    )
+    subprocess.run(["sh", script, str(tmp_path / "fresh")], capture_output=True, check=True)
+    fresh = [*verify[:2], str(tmp_path / "fresh" / "ca" / "ca.pem"), str(handed_out)]
+    assert subprocess.run(fresh, capture_output=True, check=False).returncode != 0  # a new CA would not do
 
 
 def test_dockerfile_copies_every_package_and_keeps_secrets_out():
@@ -172,8 +265,21 @@ def test_compose_command_lines_parse_with_the_robocell_cli(resolved, service):
     parser = build_parser()
     assert command[1] in subcommands(parser), f"compose runs `robocell {command[1]}`, which the CLI does not have"
     args = parser.parse_args(command[1:])
-    assert args.zenoh_config == f"/etc/robocell/{SERVICE_IDENTITY[service]}.json5"
+    assert args.zenoh_config == f"{security.DEPLOY_SECRETS_DIR}/{SERVICE_IDENTITY[service]}.json5"
     if service == "sim":  # the demo joins the compose router, it starts no stack of its own
         from robocell.commands.demo import joins_router
 
         assert joins_router(args) and args.cell == security.DEFAULT_CELL
+
+
+def test_up_listens_on_every_endpoint_it_is_given(tmp_path):
+    """`robocell up --listen A --listen B`: the router takes clients on both; the services dial the first."""
+    from robocell.services.client import RobocellClient
+    from robocell.services.launcher import start_stack
+    from robocell.services.zenoh_session import free_tcp_port, open_session, zenoh_config
+
+    first, second = f"tcp/127.0.0.1:{free_tcp_port()}", f"tcp/127.0.0.2:{free_tcp_port()}"
+    with start_stack(tmp_path, listen=[first, second], processes=False, services=("skill_store",)) as stack:
+        assert stack.endpoint == first
+        with open_session(zenoh_config(connect=[second]), timeout=5.0) as session:
+            assert RobocellClient(session, stack.cell).alive_services(timeout=2.0) == {"skill_store"}

@@ -114,7 +114,7 @@ def ok_payloads(replies) -> list[bytes]:
 
 def client_session_with(layout, tmp_path, identity: str, change) -> zenoh.Session:
     """Open a client session with ``identity``'s config altered by ``change(config_dict)``."""
-    config = security.client_config(identity, str(layout["cert_dir"]), f"tls/127.0.0.1:{layout['port']}")
+    config = json.loads(security.identity_config_path(layout["cert_dir"], CELL, identity).read_text().split("\n", 1)[1])
     config = copy.deepcopy(config)
     change(config)
     path = tmp_path / f"{identity}-altered.json5"
@@ -228,9 +228,10 @@ def test_a_session_without_valid_credentials_cannot_connect(layout, listeners, t
 def test_the_cell_password_does_not_work_with_another_certificate(layout, listeners, tmp_path):
     """A session that opens with the learner's password but the cell's certificate matches no
     subject: neither the cell's nor the learner's rights apply."""
-    password = (layout["cert_dir"] / "learner.password").read_text().strip()
+    password = security.read_password(layout["cert_dir"], CELL, "learner")
+    learner = security.identity_name(CELL, "learner")
     session = client_session_with(
-        layout, tmp_path, "cell", lambda c: c["transport"]["auth"]["usrpwd"].update(user="learner", password=password)
+        layout, tmp_path, "cell", lambda c: c["transport"]["auth"]["usrpwd"].update(user=learner, password=password)
     )
     try:
         demo, model = f"{ROOT}/demos/pick/mixed-identity", f"{ROOT}/skills/mixed/model"
@@ -396,8 +397,8 @@ def test_access_control_references_are_consistent_and_default_deny():
 def sent_by(identity: str) -> set[tuple[str, str]]:
     """(message, relative key) pairs ``identity`` may send to the router."""
     return {
-        (message, key)
-        for grant in security.grants()[identity]
+        (message, KEYS.relative(key))
+        for grant in security.grants(CELL)[identity]
         if grant.flow == security.INGRESS
         for message in grant.messages
         for key in grant.keys
@@ -448,4 +449,4 @@ def test_a_missing_password_is_a_clear_error(reference, monkeypatch):
 def test_secure_configs_refuse_an_incomplete_cert_dir(tmp_path):
     with pytest.raises(InputError) as error:
         security.secure_configs(tmp_path, 7447)
-    assert error.value.field == "cert_dir"
+    assert error.value.field == "secrets_dir"

@@ -10,14 +10,21 @@ the skill store, learner and recovery service as subprocesses, each with its own
 
 from __future__ import annotations
 
+import stat
+import time
+
 import pytest
 import zenoh
+from mcap.reader import make_reader
 
 from robocell.schemas import ErrorReply, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
 from robocell.schemas.errors import ServiceUnavailableError
+from robocell.services import security
 from robocell.services.client import RobocellClient
 from robocell.services.launcher import SECURE_IDENTITY, start_stack
-from robocell.services.zenoh_session import zenoh_config
+from robocell.services.recorder import Recorder
+from robocell.services.zenoh_session import DEFAULT_CELL as CELL
+from robocell.services.zenoh_session import Keys, zenoh_config
 from tests.helpers import synthetic_demonstration
 
 SKILL = "pick"
@@ -27,7 +34,7 @@ SKILL = "pick"
 def stack(tmp_path_factory):
     """`robocell up --secure`: the embedded secure router and the services as subprocesses."""
     secrets = tmp_path_factory.mktemp("secrets")
-    with start_stack(tmp_path_factory.mktemp("cell"), secure=True, cert_dir=secrets) as running:
+    with start_stack(tmp_path_factory.mktemp("cell"), secure=True, secrets_dir=secrets) as running:
         sessions = {}
         try:
             for identity in ("cell", "learner", "recovery"):
@@ -38,6 +45,7 @@ def stack(tmp_path_factory):
                 "sessions": sessions,
                 "learner_client": RobocellClient(sessions["learner"], timeout=5.0),
                 "recovery_client": RobocellClient(sessions["recovery"], timeout=5.0),
+                "secrets": secrets,
             }
         finally:
             for session in sessions.values():
@@ -57,10 +65,68 @@ def test_the_services_run_as_processes_with_the_secure_configs(stack):
 def test_the_secrets_stay_out_of_the_data_directory(stack):
     running = stack["stack"]
     data_files = [p for p in running.data_dir.rglob("*") if p.suffix in (".key", ".password", ".pem")]
-    assert data_files == [] and not (running.data_dir / "certs").exists()
+    assert data_files == [] and not (running.data_dir / "secrets").exists()
     for identity in SECURE_IDENTITY.values():
         config = running.secure_configs[identity].read_text()
         assert f"{identity}.key" in config and str(running.data_dir) not in config
+
+
+def test_each_identity_has_a_private_directory_of_its_own_secrets(stack):
+    """Directories 700, files 600, and an identity's directory holds its own files only (what the
+    process running it is given)."""
+    secrets = stack["secrets"]
+    for path in [secrets, *secrets.rglob("*")]:
+        mode = stat.S_IMODE(path.stat().st_mode)
+        assert mode == (0o700 if path.is_dir() else 0o600), (path, oct(mode))
+    for role in security.IDENTITIES:
+        files = {p.name for p in security.identity_dir(secrets, CELL, role).iterdir()}
+        assert files == {"ca.pem", f"{role}.pem", f"{role}.key", f"{role}.password", f"{role}.json5"}, role
+    assert {p.name for p in (secrets / "router").iterdir()} == {
+        "ca.pem",
+        "router.pem",
+        "router.key",
+        "credentials.txt",
+        "router.json5",
+    }
+    assert (secrets / "ca" / "ca.key").read_text() not in "".join(
+        p.read_text() for p in secrets.rglob("*") if p.is_file() and p.parent.name != "ca"
+    )
+
+
+@pytest.mark.parametrize("role", security.IDENTITIES)
+def test_every_client_config_opens_a_session_with_the_plain_zenoh_loader(stack, role):
+    """zenoh.Config.from_file, no robocell code: the generated configs are plain Zenoh configs."""
+    config = zenoh.Config.from_file(str(stack["stack"].secure_configs[role]))
+    with zenoh.open(config) as session:
+        if role != "recorder":  # the recorder may read the tap keys and nothing else
+            tokens = list(session.liveliness().get(Keys(CELL).alive("*"), timeout=5.0))
+            assert {str(t.ok.key_expr).rsplit("/", 1)[1] for t in tokens if t.ok is not None} >= {"recovery"}
+
+
+def test_the_recorder_identity_records_the_taps_and_nothing_else(stack, tmp_path):
+    """Under --secure `robocell record --taps` runs as the recorder identity: the services' tap copies
+    reach it; a subscription to the demonstrations themselves gets nothing."""
+    keys, cell = Keys(CELL), stack["cell"]
+    with zenoh.open(zenoh.Config.from_file(str(stack["stack"].secure_configs["recorder"]))) as session:
+        taps = Recorder(session, tmp_path / "taps.mcap", keys.tap(), keys)
+        demos = Recorder(session, tmp_path / "demos.mcap", keys.all_demos, keys)
+        time.sleep(0.3)  # the subscribers reach the router
+        demo, plain = synthetic_demonstration(40, "recorded"), synthetic_demonstration(41, "recorded")
+        cell.put_demo(demo)
+        stack["sessions"]["cell"].put(keys.demo("recorded", plain.demo_id), plain.to_payload())
+        cell.skills()
+        deadline = time.monotonic() + 5.0
+        while taps.count < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        assert demos.close() == 0
+        taps.close()
+    with (tmp_path / "taps.mcap").open("rb") as stream:
+        topics = {channel.topic for _, channel, _ in make_reader(stream).iter_messages()}
+    assert f"{keys.root}/tap/skill_store/query/ingest/demos/recorded/{demo.demo_id}" in topics
+    assert f"{keys.root}/tap/skill_store/reply/skills" in topics
+    received = {topic for topic in topics if topic.startswith("robocell/")}  # not the recorder's own scene
+    assert received and all(topic.startswith(f"{keys.root}/tap/") for topic in received), sorted(received)
 
 
 def test_a_plain_client_cannot_reach_the_secure_stack(stack):
