@@ -35,6 +35,7 @@ class TrainedCell:
     link: InProcessLink
     demo_times: np.ndarray  # (N,) s
     demo_positions: np.ndarray  # (M, N, 3) m, aligned
+    recorded: tuple = ()  # the RecordedDemos themselves
 
 
 def trained_cell(link: InProcessLink, recorded) -> TrainedCell:
@@ -45,7 +46,7 @@ def trained_cell(link: InProcessLink, recorded) -> TrainedCell:
     aligned = align_demos(
         [checked_demo(d.times, d.positions, d.name) for d in recorded], n_points=200, duration=SKILL_DURATION
     )
-    return TrainedCell(link, aligned.times, aligned.positions)
+    return TrainedCell(link, aligned.times, aligned.positions, tuple(recorded))
 
 
 def train_cell_skill(seed: int = 0) -> TrainedCell:

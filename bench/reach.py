@@ -2,8 +2,8 @@
 deviation from the demonstrations away from the obstacle.
 
 ``reach`` is given here as a fraction of each skill's duration (inf: the component term correlates the whole
-motion). The weights a, b, c are fitted once per skill (with reach = inf) and kept along the sweep: reach
-changes only how far a via-point's pull travels along the demos' components, never the prior band.
+motion). The skill is learned again at every swept value (``learn_skill(pc_reach_fraction=...)``: the
+component term's weights are fitted at that reach); everything but the component term is the same.
 """
 
 from __future__ import annotations
@@ -15,13 +15,7 @@ import numpy as np
 
 from robocell.bench.adapt import leave_one_out, rms_distance, via_points_from
 from robocell.lfd.demos import load_demo_dir, task_dirs
-from robocell.lfd.mpgpr_pc import with_reach
 from robocell.lfd.skill import learn_skill, plan
-
-
-def with_skill_reach(skill, fraction: float):
-    """``skill`` whose component term has reach = ``fraction`` x its duration."""
-    return replace(skill, pc=with_reach(skill.pc, fraction * skill.duration))
 
 
 def adapt_along_reach(data_dir: str | Path, fractions, n_via: int = 3, max_demos: int = 6, progress=None) -> dict:
@@ -35,25 +29,26 @@ def adapt_along_reach(data_dir: str | Path, fractions, n_via: int = 3, max_demos
             if progress:
                 progress(f"{folder.name}: leaving out demo {m + 1}/{len(demos)}")
             fold = leave_one_out(demos, m)
-            skill, _ = learn_skill([], aligned=fold.training)
             times = fold.training.times
             via_t, via_y = via_points_from(times, fold.left_out, n_via)
-            baseline[m] = 100.0 * rms_distance(plan(skill, "mpgpr", times, via_t, via_y).mean, fold.left_out)
             for j, fraction in enumerate(fractions):
-                p = plan(with_skill_reach(skill, fraction), "mpgpr_pc", times, via_t, via_y)
+                skill, _ = learn_skill([], aligned=fold.training, pc_reach_fraction=fraction)
+                if j == 0:
+                    baseline[m] = 100.0 * rms_distance(plan(skill, "mpgpr", times, via_t, via_y).mean, fold.left_out)
+                p = plan(skill, "mpgpr_pc", times, via_t, via_y)
                 errors[m, j] = 100.0 * rms_distance(p.mean, fold.left_out)
         out[folder.name] = {"M": len(demos), "mpgpr": float(baseline.mean()), "mpgpr_pc": errors.mean(0).tolist()}
     return out
 
 
 class ReachLink:
-    """An in-process link (cell_sim.story.InProcessLink) whose recovery plans use the trained skill with another
-    reach; everything else is the wrapped link's."""
+    """An in-process link (cell_sim.story.InProcessLink) whose recovery plans use ``skill`` (the trained skill
+    learned again with another reach); everything else is the wrapped link's."""
 
     name = "in-process"
 
-    def __init__(self, link, fraction: float):
-        self.link, self.fraction = link, fraction
+    def __init__(self, link, skill):
+        self.link, self.skill = link, skill
 
     @property
     def model(self):
@@ -62,12 +57,25 @@ class ReachLink:
     def recover(self, request, timeout: float):
         from robocell.services.recovery import plan_recovery
 
-        return plan_recovery(request, self.link.model, with_skill_reach(self.link.skill, self.fraction))
+        return plan_recovery(request, self.link.model, self.skill)
+
+
+def relearned_cell_skill(recorded, fraction: float):
+    """The cell's skill learned from its recorded demos as the learner learns it (the same TrainRequest),
+    with the mpgpr_pc reach ``fraction`` x duration."""
+    from robocell.cell_sim.story import SKILL, SKILL_DURATION, demonstration_message
+    from robocell.schemas import TrainRequest
+    from robocell.services.convert import demo_of, learn_options
+
+    options = learn_options(TrainRequest(skill=SKILL, duration=SKILL_DURATION, seed=0))
+    demos = [demo_of(demonstration_message(d)) for d in recorded]
+    return learn_skill(demos, **options, pc_reach_fraction=fraction)[0]
 
 
 def cell_along_reach(fractions, seeds: int = 10, progress=None) -> dict:
     """The cell benchmark (bench.cell.run_bench, via-points from geometry) of mpgpr_pc per reach fraction,
-    trained once: {"fractions": [...], "mpgpr_pc": [summary per fraction], "mpgpr": summary}."""
+    learned again per fraction from the same recorded demos: {"fractions": [...], "mpgpr_pc": [summary per
+    fraction], "mpgpr": summary}."""
     from robocell.bench.cell import run_bench, train_cell_skill
 
     trained = train_cell_skill()
@@ -75,7 +83,7 @@ def cell_along_reach(fractions, seeds: int = 10, progress=None) -> dict:
     reference = run_bench(seeds, methods=("mpgpr",), trained=trained, progress=say)["methods"]["mpgpr"]
     rows = []
     for fraction in fractions:
-        swept = replace(trained, link=ReachLink(trained.link, fraction))
+        swept = replace(trained, link=ReachLink(trained.link, relearned_cell_skill(trained.recorded, fraction)))
         rows.append(run_bench(seeds, methods=("mpgpr_pc",), trained=swept, progress=say)["methods"]["mpgpr_pc"])
     return {"fractions": list(fractions), "mpgpr_pc": rows, "mpgpr": reference}
 

@@ -46,7 +46,7 @@ from robocell.lfd.mpgpr import (
     prior_marginal_covariances,
     prior_mean,
 )
-from robocell.lfd.viapoints import block_diagonal
+from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal
 
 LOG_2PI = np.log(2.0 * np.pi)
 #: ``reach`` (seconds) of the fit and of a PCTerm built without one: global (rho = 1).
@@ -62,6 +62,12 @@ SCALE_BOUNDS = (1e-3, 1e3)
 LENGTHSCALE_FACTOR_BOUNDS = (1.0, 50.0)
 #: Grid times the scale fit uses at most (see fit_pc_term).
 FIT_POINTS = 50
+#: The prior shapes the adaptation criterion of fit_pc_term chooses from: a / b, c and lambda.
+SHAPE_RATIOS = tuple(float(v) for v in np.logspace(-3, 2, 16))
+SHAPE_LENGTHSCALE_FACTORS = (1.0, 2.0, 4.0)
+SHAPE_COUPLINGS = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: Via-point counts of the inner leave-one-out (evenly spaced fractions k / (n + 1) of the duration).
+INNER_VIA_COUNTS = (1, 2, 3, 4, 5)
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,6 +83,8 @@ class PCTerm:
     pc_scale : b, the weight of the component term (dimensionless).
     reach : seconds, the taper's lengthscale (inf: no taper).
     lengthscale_factor : c, multiplies the MP-GPR lengthscales in the local term.
+    coupling : lambda in [0, 1], how much of the components' covariance BETWEEN output dimensions is kept
+        (1: all of it; 0: none, each output varies on its own along the components).
     """
 
     grid: np.ndarray
@@ -86,6 +94,7 @@ class PCTerm:
     pc_scale: float = 1.0
     reach: float = DEFAULT_REACH
     lengthscale_factor: float = 1.0
+    coupling: float = 1.0
 
     @property
     def rank(self) -> int:
@@ -101,6 +110,7 @@ class PCTerm:
             "pc_scale": float(self.pc_scale),
             "reach": None if not np.isfinite(self.reach) else float(self.reach),
             "lengthscale_factor": float(self.lengthscale_factor),
+            "coupling": float(self.coupling),
         }
 
     @classmethod
@@ -118,13 +128,22 @@ class PCTerm:
             float(data["pc_scale"]),
             reach,
             float(data["lengthscale_factor"]),
+            float(data.get("coupling", 1.0)),  # skills stored before the coupling existed: fully coupled
         )
 
 
 def checked_pc_term(
-    grid, offset, factors, local_scale: float, pc_scale: float, reach: float, lengthscale_factor: float = 1.0
+    grid,
+    offset,
+    factors,
+    local_scale: float,
+    pc_scale: float,
+    reach: float,
+    lengthscale_factor: float = 1.0,
+    coupling: float = 1.0,
 ) -> PCTerm:
-    """Validate the fields of a :class:`PCTerm` (shapes, finiteness, positive scales and reach)."""
+    """Validate the fields of a :class:`PCTerm` (shapes, finiteness, positive scales and reach, coupling in
+    [0, 1])."""
     grid, offset, factors = np.asarray(grid, float), np.asarray(offset, float), np.asarray(factors, float)
     if grid.ndim != 1 or grid.size < 2 or np.any(np.diff(grid) <= 0) or not np.all(np.isfinite(grid)):
         raise InputError("pc.grid must be at least 2 increasing finite times", field="pc.grid", value=grid.shape)
@@ -146,7 +165,18 @@ def checked_pc_term(
             raise InputError(f"pc.{name} must be a positive number, got {value!r}", field=f"pc.{name}", value=value)
     if np.isnan(reach) or reach <= 0:
         raise InputError(f"pc.reach must be positive seconds (or inf), got {reach!r}", field="pc.reach", value=reach)
-    return PCTerm(grid, offset, factors, float(local_scale), float(pc_scale), float(reach), float(lengthscale_factor))
+    if not 0.0 <= coupling <= 1.0:
+        raise InputError(f"pc.coupling must be in [0, 1], got {coupling!r}", field="pc.coupling", value=coupling)
+    return PCTerm(
+        grid,
+        offset,
+        factors,
+        float(local_scale),
+        float(pc_scale),
+        float(reach),
+        float(lengthscale_factor),
+        float(coupling),
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,30 +201,27 @@ class PCPrior:
         return self.base.duration
 
 
-def demo_components(residuals: np.ndarray, coupled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def demo_components(residuals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean and principal components of the demos' residuals (M, N, D) about the GMR mean.
 
     Returns the mean residual (N, D) and the components (r, N, D), metres, scaled so that
-    sum_j f_j f_j^T = 1/(M - 1) sum_m (r_m - rbar)(r_m - rbar)^T, the unbiased sample covariance.
-    ``coupled=False`` decomposes each output dimension on its own (components that leave the other outputs
-    at zero: no correlation between outputs), for comparison."""
+    sum_j f_j f_j^T = 1/(M - 1) sum_m (r_m - rbar)(r_m - rbar)^T, the unbiased sample covariance (over time
+    AND output dimensions; :func:`coupling_matrix` keeps part of the latter)."""
     residuals = np.asarray(residuals, float)
     m, n, d = residuals.shape
     offset = residuals.mean(axis=0)
     centred = (residuals - offset[None]) / np.sqrt(max(m - 1, 1))
-    blocks = [centred.reshape(m, n * d)] if coupled else [centred[:, :, j] for j in range(d)]
-    out = []
-    for j, block in enumerate(blocks):
-        _, s, vt = np.linalg.svd(block, full_matrices=False)
-        keep = s > RANK_TOLERANCE * max(float(s[0]), 1e-300)
-        comps = s[keep, None] * vt[keep]
-        if coupled:
-            out.append(comps.reshape(-1, n, d))
-        else:
-            full = np.zeros((comps.shape[0], n, d))
-            full[:, :, j] = comps
-            out.append(full)
-    return offset, np.concatenate(out)
+    _, s, vt = np.linalg.svd(centred.reshape(m, n * d), full_matrices=False)
+    keep = s > RANK_TOLERANCE * max(float(s[0]), 1e-300)
+    return offset, (s[keep, None] * vt[keep]).reshape(-1, n, d)
+
+
+def coupling_matrix(coupling: float, n_outputs: int) -> np.ndarray:
+    """G = lambda 1 1^T + (1 - lambda) I, (D, D): the Schur factor on the component term's D x D blocks.
+
+    lambda = 1 keeps the demos' covariance between output dimensions, lambda = 0 keeps only each output's own
+    (the block diagonal of the sample covariance). G is PSD for lambda in [0, 1], so the term stays PSD."""
+    return coupling + (1.0 - coupling) * np.eye(n_outputs)
 
 
 def interpolate(grid: np.ndarray, table: np.ndarray, times: np.ndarray) -> np.ndarray:
@@ -226,12 +253,12 @@ def taper(reach: float, times_a: np.ndarray, times_b: np.ndarray) -> np.ndarray:
 
 
 def pc_kernel(pc: PCTerm, times_a: np.ndarray, times_b: np.ndarray) -> np.ndarray:
-    """The component term rho(|t - t'|) F(t) F(t')^T (unweighted), shape (Na D, Nb D), time-major, m^2."""
+    """The component term rho(|t - t'|) F(t) F(t')^T o G (unweighted), shape (Na D, Nb D), time-major, m^2."""
     t_a, t_b = np.asarray(times_a, float).reshape(-1), np.asarray(times_b, float).reshape(-1)
     f_a, f_b = factors_at(pc, t_a), factors_at(pc, t_b)
     d = f_a.shape[2]
     blocks = np.tensordot(f_a, f_b, axes=([0], [0]))  # (Na, D, Nb, D)
-    blocks = blocks * taper(pc.reach, t_a, t_b)[:, None, :, None]
+    blocks = blocks * taper(pc.reach, t_a, t_b)[:, None, :, None] * coupling_matrix(pc.coupling, d)[None, :, None]
     return blocks.reshape(t_a.size * d, t_b.size * d)
 
 
@@ -244,10 +271,10 @@ def kernel_matrix(prior: PCPrior, times_a: np.ndarray, times_b: np.ndarray | Non
 
 
 def marginal_covariances(prior: PCPrior, times: np.ndarray) -> np.ndarray:
-    """k(t, t) = a sum_k h_k^2 C_k + b F(t) F(t)^T, shape (N, D, D), m^2."""
+    """k(t, t) = a sum_k h_k^2 C_k + b F(t) F(t)^T o G, shape (N, D, D), m^2."""
     t = np.asarray(times, float).reshape(-1)
     f = factors_at(prior.pc, t)
-    low_rank = np.einsum("rna,rnb->nab", f, f)
+    low_rank = np.einsum("rna,rnb->nab", f, f) * coupling_matrix(prior.pc.coupling, prior.n_outputs)
     return prior.pc.local_scale * prior_marginal_covariances(prior.local, t) + prior.pc.pc_scale * low_rank
 
 
@@ -256,7 +283,7 @@ def stretched(base: MPGPRPrior, factor: float) -> MPGPRPrior:
     return base if factor == 1.0 else replace(base, lengthscales=base.lengthscales * factor)
 
 
-def _folds(base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, reach: float, coupled: bool, leave_out: bool):
+def _folds(base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, reach: float, coupling: float, leave_out: bool):
     """Per fold, the component term on the grid (from the demos other than the held-out one if ``leave_out``,
     else from all of them) and the residuals it must explain, (N D, n_held) time-major."""
     m, n, d = positions.shape
@@ -264,8 +291,8 @@ def _folds(base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, reach: flo
     folds = []
     for held in range(m) if leave_out else [None]:
         train = residuals if held is None else np.delete(residuals, held, axis=0)
-        offset, factors = demo_components(train, coupled)
-        term = PCTerm(grid, offset, factors, reach=reach)
+        offset, factors = demo_components(train)
+        term = PCTerm(grid, offset, factors, reach=reach, coupling=coupling)
         target = residuals - offset[None] if held is None else (residuals[held] - offset)[None]
         folds.append((pc_kernel(term, grid, grid), target.reshape(-1, n * d).T))
     return folds
@@ -276,7 +303,7 @@ def scale_objective(
     grid: np.ndarray,
     positions: np.ndarray,
     reach: float = DEFAULT_REACH,
-    coupled: bool = True,
+    coupling: float = 1.0,
     leave_out: bool = True,
 ):
     """The log likelihood (nats) of (a, b, c) as a function of (log a, log b, log c), with its gradient.
@@ -289,7 +316,7 @@ def scale_objective(
     Returns ``value(log_params, with_gradient=False)``: the log likelihood, and with ``with_gradient`` also
     its gradient (3,), from dL/dtheta = 1/2 tr((alpha alpha^T - A^-1) dA/dtheta); dK_MP,c / dlog c by a
     central difference of the kernel matrix (step 1e-4: error ~1e-8 relative)."""
-    folds = _folds(base, grid, positions, reach, coupled, leave_out)
+    folds = _folds(base, grid, positions, reach, coupling, leave_out)
     noise = np.kron(np.eye(grid.size), np.diag(base.noise))
     step = 1e-4
 
@@ -325,17 +352,7 @@ def scale_objective(
     return value
 
 
-def fit_pc_term(
-    base: MPGPRPrior,
-    grid: np.ndarray,
-    positions: np.ndarray,
-    reach: float = DEFAULT_REACH,
-    coupled: bool = True,
-    leave_out: bool = True,
-) -> tuple[PCTerm, float]:
-    """Learn the component term from demos (M, N, D) aligned on ``grid`` (N,) and fit (a, b, c) by
-    :func:`scale_objective` (L-BFGS-B in log space; a, b in SCALE_BOUNDS, c in LENGTHSCALE_FACTOR_BOUNDS).
-    Returns the term and the objective at the optimum, nats."""
+def _checked_demos(base: MPGPRPrior, grid: np.ndarray, positions, reach: float) -> tuple[np.ndarray, np.ndarray]:
     grid = checked_query_times(grid)
     positions = np.asarray(positions, float)
     if positions.ndim != 3 or positions.shape[1:] != (grid.size, base.n_outputs) or positions.shape[0] < 2:
@@ -346,10 +363,20 @@ def fit_pc_term(
         )
     if np.isnan(reach) or reach <= 0:
         raise InputError(f"reach must be positive seconds (or inf), got {reach!r}", field="reach", value=reach)
-    # The likelihood on at most FIT_POINTS evenly spaced grid times: the same model at an eighth of the cost
-    # of 100 points (the Cholesky factors are N D x N D); the components kept are those of the full grid.
-    keep = np.unique(np.round(np.linspace(0, grid.size - 1, min(grid.size, FIT_POINTS))).astype(int))
-    objective = scale_objective(base, grid[keep], positions[:, keep], reach, coupled, leave_out)
+    return grid, positions
+
+
+def _fit_points(grid: np.ndarray) -> np.ndarray:
+    """At most FIT_POINTS evenly spaced grid indices: the likelihood's Cholesky factors are N D x N D, and 50 of
+    100 points give the same model at an eighth of the cost."""
+    return np.unique(np.round(np.linspace(0, grid.size - 1, min(grid.size, FIT_POINTS))).astype(int))
+
+
+def fit_scales_by_likelihood(base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, reach: float, coupling: float):
+    """(a, b, c) maximising :func:`scale_objective` (L-BFGS-B in log space; a, b in SCALE_BOUNDS, c in
+    LENGTHSCALE_FACTOR_BOUNDS) and the objective there, nats."""
+    keep = _fit_points(grid)
+    objective = scale_objective(base, grid[keep], positions[:, keep], reach, coupling)
     bounds = [tuple(np.log(SCALE_BOUNDS))] * 2 + [tuple(np.log(LENGTHSCALE_FACTOR_BOUNDS))]
 
     def loss(x):
@@ -359,8 +386,132 @@ def fit_pc_term(
         return -value / positions.size, -grad / positions.size
 
     result = minimize(loss, np.zeros(3), jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 100})
-    a, b, c = np.exp(result.x)
-    return demo_pc_term(base, grid, positions, a, b, reach, c, coupled), float(-result.fun * positions.size)
+    return (*np.exp(result.x), float(-result.fun * positions.size))
+
+
+def adaptation_errors(
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    ratios,
+    lengthscale_factors,
+    couplings,
+    reach: float = DEFAULT_REACH,
+    via_counts=INNER_VIA_COUNTS,
+) -> np.ndarray:
+    """Inner leave-one-out adaptation error of the prior shapes (c, a / b, lambda), m^2.
+
+    For every demo j of ``positions`` (M, N, D) on ``grid`` (N,): the mean residual and the components are
+    taken from the OTHER demos (b = 1), the prior is conditioned on via-points read off demo j at the
+    fractions k / (n + 1) of the duration (linear interpolation, default via-point covariance, n in
+    ``via_counts``), and the squared distance between the posterior mean and demo j is averaged over the
+    grid. Returns the average over demos and via-point counts, shape (len(lengthscale_factors), len(ratios),
+    len(couplings)). Needs M >= 3 (a single training demo has no components)."""
+    m, n, d = positions.shape
+    via_sets = [np.arange(1, k + 1) / (k + 1) * grid[-1] for k in via_counts]
+    t_v = np.concatenate(via_sets)
+    subsets = np.split(np.arange(t_v.size), np.cumsum([v.size for v in via_sets])[:-1])
+    residuals = positions - prior_mean(base, grid)[None]
+    mean_v = prior_mean(base, t_v)
+    errors = np.zeros((len(lengthscale_factors), len(ratios), len(couplings)))
+    noise = DEFAULT_VIA_VARIANCE * np.eye(t_v.size * d)
+    # Per demo the component term's blocks with and without the coupling between outputs (G is linear in lambda).
+    folds = []
+    for held in range(m):
+        offset, factors = demo_components(np.delete(residuals, held, axis=0))
+        term = PCTerm(grid, offset, factors, reach=reach)
+        uncoupled = replace(term, coupling=0.0)
+        target = residuals[held] - offset  # (N, D): what the posterior correction should reach
+        via_y = np.column_stack([np.interp(t_v, grid, positions[held, :, e]) for e in range(d)])
+        via_r = (via_y - mean_v - interpolate(grid, offset, t_v)).reshape(-1)
+        low = [(pc_kernel(t, t_v, t_v), pc_kernel(t, grid, t_v)) for t in (term, uncoupled)]
+        folds.append((target.reshape(-1), via_r, low))
+    ratios, lams = np.asarray(ratios, float), np.asarray(couplings, float)
+    for i, factor in enumerate(lengthscale_factors):
+        local = stretched(base, factor)
+        k_vv, k_qv = prior_kernel(local, t_v), prior_kernel(local, grid, t_v)
+        for target, via_r, ((c_vv, c_qv), (u_vv, u_qv)) in folds:
+            for subset in subsets:
+                idx = (subset[:, None] * d + np.arange(d)).reshape(-1)
+                sub = np.ix_(idx, idx)
+                # Every (ratio, lambda) at once: (R, L, n D, n D) systems, one batched solve.
+                a_vv = (
+                    ratios[:, None, None, None] * k_vv[sub]
+                    + lams[None, :, None, None] * c_vv[sub]
+                    + (1.0 - lams)[None, :, None, None] * u_vv[sub]
+                    + noise[: idx.size, : idx.size]
+                )
+                gain = np.linalg.solve(a_vv, np.broadcast_to(via_r[idx], a_vv.shape[:-1])[..., None])[..., 0]
+                local_part = np.einsum("qv,rlv->rlq", k_qv[:, idx], gain * ratios[:, None, None])
+                coupled_part = np.einsum("qv,rlv->rlq", c_qv[:, idx], gain * lams[None, :, None])
+                own_part = np.einsum("qv,rlv->rlq", u_qv[:, idx], gain * (1.0 - lams)[None, :, None])
+                correction = local_part + coupled_part + own_part
+                errors[i] += np.mean((correction - target) ** 2, axis=-1) * d
+    return errors / (m * len(via_counts))
+
+
+def pointwise_amplitude(
+    base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, ratio: float, lengthscale_factor: float, coupling: float
+) -> float:
+    """The amplitude s of the prior s (ratio K_MP,c + F F^T o G) that maximises the demo-level leave-one-out
+    likelihood of the demos' values one time at a time, closed form (dimensionless):
+
+        s = 1 / (M N D) sum_m sum_i e_mi^T B_mi^-1 e_mi,   e_mi = r_m(t_i) - rbar_{-m}(t_i),
+
+    B_mi the shape's D x D prior covariance at t_i with the components of the demos other than m. It
+    calibrates the band (what a per-time coverage measures); the joint likelihood over all times is
+    dominated by the directions the smoothest shapes leave nearly empty and grows without bound there."""
+    m, n, d = positions.shape
+    residuals = positions - prior_mean(base, grid)[None]
+    local = ratio * prior_marginal_covariances(stretched(base, lengthscale_factor), grid)
+    g = coupling_matrix(coupling, d)
+    total = 0.0
+    for held in range(m):
+        offset, factors = demo_components(np.delete(residuals, held, axis=0))
+        blocks = local + np.einsum("rna,rnb->nab", factors, factors) * g
+        e = residuals[held] - offset
+        total += float(np.sum(e * np.linalg.solve(blocks, e[:, :, None])[:, :, 0]))
+    return max(total / (m * n * d), SCALE_BOUNDS[0] ** 2)  # demos without spread still give a valid term
+
+
+def fit_pc_term(
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    reach: float = DEFAULT_REACH,
+    criterion: str = "adaptation",
+) -> tuple[PCTerm, dict]:
+    """Learn the component term from demos (M, N, D) aligned on ``grid`` (N,) and fit its weights.
+
+    ``criterion="adaptation"`` (M >= 3): the shape of the prior, a / b, c and lambda, minimises the inner
+    leave-one-out adaptation error (:func:`adaptation_errors` over SHAPE_RATIOS, SHAPE_LENGTHSCALE_FACTORS,
+    SHAPE_COUPLINGS); its amplitude (a and b scaled together) then maximises the demo-level leave-one-out
+    likelihood (:func:`scale_objective`). ``criterion="likelihood"`` (and any M = 2): a, b and c all by that
+    likelihood, lambda = 1. Returns the term and the fit's figures: {"criterion", "log_likelihood" (nats),
+    "adaptation_rmse" (m, or None)}."""
+    grid, positions = _checked_demos(base, grid, positions, reach)
+    if criterion not in ("adaptation", "likelihood"):
+        raise InputError(
+            f"criterion must be 'adaptation' or 'likelihood', got {criterion!r}", field="criterion", value=criterion
+        )
+    if criterion == "likelihood" or positions.shape[0] < 3:
+        a, b, c, log_likelihood = fit_scales_by_likelihood(base, grid, positions, reach, 1.0)
+        term = demo_pc_term(base, grid, positions, a, b, reach, c)
+        return term, {"criterion": "likelihood", "log_likelihood": log_likelihood, "adaptation_rmse": None}
+    errors = adaptation_errors(base, grid, positions, SHAPE_RATIOS, SHAPE_LENGTHSCALE_FACTORS, SHAPE_COUPLINGS, reach)
+    i, j, k = np.unravel_index(int(np.argmin(errors)), errors.shape)
+    c, ratio, lam = SHAPE_LENGTHSCALE_FACTORS[i], SHAPE_RATIOS[j], SHAPE_COUPLINGS[k]
+    keep = _fit_points(grid)
+    amplitude = pointwise_amplitude(base, grid, positions, ratio, c, lam)
+    term = demo_pc_term(base, grid, positions, ratio * amplitude, amplitude, reach, c, lam)
+    figures = {
+        "criterion": "adaptation",
+        "log_likelihood": float(
+            scale_objective(base, grid[keep], positions[:, keep], reach, lam)(np.log([ratio * amplitude, amplitude, c]))
+        ),
+        "adaptation_rmse": float(np.sqrt(errors[i, j, k])),
+    }
+    return term, figures
 
 
 def demo_pc_term(
@@ -371,16 +522,18 @@ def demo_pc_term(
     pc_scale: float = 1.0,
     reach: float = DEFAULT_REACH,
     lengthscale_factor: float = 1.0,
-    coupled: bool = True,
+    coupling: float = 1.0,
 ) -> PCTerm:
     """The component term of demos (M, N, D) aligned on ``grid`` (N,) with given weights (no fit)."""
-    offset, factors = demo_components(np.asarray(positions, float) - prior_mean(base, grid)[None], coupled)
-    return checked_pc_term(grid, offset, factors, local_scale, pc_scale, reach, lengthscale_factor)
+    offset, factors = demo_components(np.asarray(positions, float) - prior_mean(base, grid)[None])
+    return checked_pc_term(grid, offset, factors, local_scale, pc_scale, reach, lengthscale_factor, coupling)
 
 
 def with_reach(pc: PCTerm, reach: float) -> PCTerm:
     """The same component term with another taper lengthscale ``reach`` (s); the fitted weights are kept."""
-    return checked_pc_term(pc.grid, pc.offset, pc.factors, pc.local_scale, pc.pc_scale, reach, pc.lengthscale_factor)
+    return checked_pc_term(
+        pc.grid, pc.offset, pc.factors, pc.local_scale, pc.pc_scale, reach, pc.lengthscale_factor, pc.coupling
+    )
 
 
 def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
@@ -425,6 +578,7 @@ class PCPosterior:
         self._mean = pc_mean(prior, self.query_times).reshape(-1)
         self._blocks = marginal_covariances(prior, self.query_times)
         self._f_q = factors_at(prior.pc, self.query_times)  # (r, N, D)
+        self._coupling = coupling_matrix(prior.pc.coupling, d)
         self.via_times = np.empty(0)
         self.via_positions = np.empty((0, d))
         self.via_covariances = np.empty((0, d, d))
@@ -474,7 +628,8 @@ class PCPosterior:
         self._store_factors(f_new)
         f_all = np.concatenate([self._f_v[:, : n + 1], self._f_q], axis=1)  # (r, n + 1 + N, D)
         low_rank = np.tensordot(f_new, f_all, axes=([0], [0]))[0]  # (D, n + 1 + N, D)
-        low_rank = (low_rank * taper(pc.reach, t_arr, others)[0][None, :, None]).reshape(self._d, -1)
+        low_rank = low_rank * taper(pc.reach, t_arr, others)[0][None, :, None] * self._coupling[:, None, :]
+        low_rank = low_rank.reshape(self._d, -1)
         return pc.local_scale * prior_kernel(self.prior.local, t_arr, others) + pc.pc_scale * low_rank
 
     def _store_factors(self, f_new: np.ndarray) -> None:

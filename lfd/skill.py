@@ -38,7 +38,6 @@ from robocell.lfd.mpgpr_pc import (
     condition_dense,
     demo_pc_term,
     fit_pc_term,
-    with_reach,
 )
 from robocell.lfd.orientation import (
     checked_quaternions,
@@ -165,6 +164,7 @@ def learn_skill(
     seed: int = 0,
     aligned: AlignedDemos | None = None,
     learn_orientation: bool = True,
+    pc_reach_fraction: float = DEFAULT_REACH_FRACTION,
 ) -> tuple[Skill, dict]:
     """Learn a skill from demonstrations.
 
@@ -179,6 +179,8 @@ def learn_skill(
     seed : seeds the k-means++ fallback of the GMM initialisation.
     aligned : already aligned demos (skips the DTW step).
     learn_orientation : fit the orientation model when the demos carry orientations.
+    pc_reach_fraction : the "mpgpr_pc" planner's reach as a fraction of the duration (lfd.mpgpr_pc; inf: the
+        component term correlates the whole motion). Its weights are fitted at that reach.
 
     Returns
     -------
@@ -189,13 +191,15 @@ def learn_skill(
     if aligned is None:
         aligned = align_demos(demos, n_points=n_points, duration=duration)  # checks the demos
     t_align = time.perf_counter()
-    skill, stats = fit_aligned(aligned, n_components, kernels, optimise_hyperparameters, seed)
+    skill, stats = fit_aligned(aligned, n_components, kernels, optimise_hyperparameters, seed, pc_reach_fraction)
     stats.update(align_s=t_align - started)
     if learn_orientation and aligned.orientations is not None:
         reference = mean_orientation(aligned.orientations.reshape(-1, 4))
         tangents = np.stack([log_map(q, reference) for q in aligned.orientations])
         tangent_aligned = AlignedDemos(times=aligned.times, positions=tangents, reference=aligned.reference)
-        tangent, tangent_stats = fit_aligned(tangent_aligned, n_components, kernels, optimise_hyperparameters, seed)
+        tangent, tangent_stats = fit_aligned(
+            tangent_aligned, n_components, kernels, optimise_hyperparameters, seed, pc_reach_fraction
+        )
         skill = replace(skill, orientation=OrientationSkill(reference, tangent))
         stats.update({f"orientation_{k}": v for k, v in tangent_stats.items() if not k.startswith("n_")})
     stats.update(total_s=time.perf_counter() - started)
@@ -203,7 +207,12 @@ def learn_skill(
 
 
 def fit_aligned(
-    aligned: AlignedDemos, n_components: int, kernels: str | list[str], optimise_hyperparameters: bool, seed: int
+    aligned: AlignedDemos,
+    n_components: int,
+    kernels: str | list[str],
+    optimise_hyperparameters: bool,
+    seed: int,
+    pc_reach_fraction: float = DEFAULT_REACH_FRACTION,
 ) -> tuple[Skill, dict]:
     """The Skill (GMM, MP-GPR prior and hyperparameters, ProMP) of aligned demos, and fit statistics."""
     started = time.perf_counter()
@@ -223,12 +232,12 @@ def fit_aligned(
     t_hyper = time.perf_counter()
     promp = fit_promp(aligned.times, aligned.positions, duration=aligned.duration)
     t_promp = time.perf_counter()
+    reach = pc_reach_fraction * aligned.duration
     if optimise_hyperparameters:
-        pc, pc_log_likelihood = fit_pc_term(prior, aligned.times, aligned.positions)
-        stats.update(pc_log_likelihood=pc_log_likelihood)
+        pc, pc_fit = fit_pc_term(prior, aligned.times, aligned.positions, reach)
+        stats.update({f"pc_{k}": v for k, v in pc_fit.items()})
     else:
-        pc = demo_pc_term(prior, aligned.times, aligned.positions)
-    pc = with_reach(pc, DEFAULT_REACH_FRACTION * aligned.duration)
+        pc = demo_pc_term(prior, aligned.times, aligned.positions, reach=reach)
     finished = time.perf_counter()
     stats.update(
         gmm_s=t_gmm - started, hyperparameters_s=t_hyper - t_gmm, promp_s=t_promp - t_hyper, pc_s=finished - t_promp

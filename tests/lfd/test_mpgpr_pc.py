@@ -14,12 +14,16 @@ from robocell.lfd.mpgpr_pc import (
     DEFAULT_REACH_FRACTION,
     PCPosterior,
     PCPrior,
+    adaptation_errors,
     checked_pc_term,
     condition_dense,
     demo_components,
+    fit_pc_term,
     kernel_matrix,
     marginal_covariances,
+    pc_kernel,
     pc_mean,
+    pointwise_amplitude,
     scale_objective,
     with_reach,
 )
@@ -48,14 +52,15 @@ def learned():
 
 @pytest.fixture(scope="module")
 def prior(learned):
-    # A finite reach and c != 1 so that every part of the kernel is exercised.
+    # A finite reach, c != 1 and a partial coupling so that every part of the kernel is exercised.
     pc = learned.pc
-    term = checked_pc_term(pc.grid, pc.offset, pc.factors, 0.7, 1.3, 0.4 * learned.duration, 1.6)
+    term = checked_pc_term(pc.grid, pc.offset, pc.factors, 0.7, 1.3, 0.4 * learned.duration, 1.6, 0.35)
     return PCPrior(learned.prior, term)
 
 
 def reference_kernel(prior: PCPrior, t_a, t_b):
-    """Block (i, j) = a sum_k h_k h_k' C_k kappa_k(|t_i - t_j|; c l_k) + b rho F(t_i) F(t_j)^T, pair by pair."""
+    """Block (i, j) = a sum_k h_k h_k' C_k kappa_k(|t_i - t_j|; c l_k) + b rho F(t_i) F(t_j)^T o G, pair by pair,
+    G with lambda on and off the diagonal written out."""
     base, pc = prior.base, prior.pc
     d = base.n_outputs
     h_a, h_b = gmr_responsibilities(base.gmm, t_a), gmr_responsibilities(base.gmm, t_b)
@@ -63,6 +68,8 @@ def reference_kernel(prior: PCPrior, t_a, t_b):
     def f(t):  # (r, D) by np.interp per component and output
         return np.array([[np.interp(t, pc.grid, pc.factors[j, :, e]) for e in range(d)] for j in range(pc.rank)])
 
+    g = np.full((d, d), pc.coupling)
+    np.fill_diagonal(g, 1.0)
     out = np.zeros((t_a.size * d, t_b.size * d))
     for i, ta in enumerate(t_a):
         for j, tb in enumerate(t_b):
@@ -72,7 +79,9 @@ def reference_kernel(prior: PCPrior, t_a, t_b):
                 for k, (name, ell) in enumerate(zip(base.kernels, base.lengthscales))
             )
             rho = np.exp(-0.5 * (lag / pc.reach) ** 2)
-            out[i * d : (i + 1) * d, j * d : (j + 1) * d] = pc.local_scale * local + pc.pc_scale * rho * f(ta).T @ f(tb)
+            out[i * d : (i + 1) * d, j * d : (j + 1) * d] = pc.local_scale * local + pc.pc_scale * rho * g * (
+                f(ta).T @ f(tb)
+            )
     return out
 
 
@@ -99,8 +108,9 @@ def test_components_are_the_sample_covariance():
     assert np.allclose(offset, residuals.mean(0))
     flat = residuals.reshape(5, -1)
     assert np.allclose(np.tensordot(factors, factors, axes=([0], [0])).reshape(14, 14), np.cov(flat, rowvar=False))
-    _, per_axis = demo_components(residuals, coupled=False)
-    low_rank = np.tensordot(per_axis, per_axis, axes=([0], [0]))  # (N, D, N, D)
+    # Coupling 0: each output's own sample covariance, nothing between outputs.
+    term = checked_pc_term(np.arange(7.0), offset, factors, 1.0, 1.0, np.inf, 1.0, 0.0)
+    low_rank = pc_kernel(term, term.grid, term.grid).reshape(7, 2, 7, 2)
     assert np.allclose(low_rank[:, 0, :, 1], 0.0)
     assert np.allclose(low_rank[:, 1, :, 1], np.cov(residuals[:, :, 1], rowvar=False))
 
@@ -195,3 +205,81 @@ def test_objective_gradient_matches_finite_differences(learned):
     eps = 1e-5
     numeric = [(objective(x + eps * e) - objective(x - eps * e)) / (2 * eps) for e in np.eye(3)]
     assert np.allclose(grad, numeric, rtol=1e-4, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def five_demos(learned):
+    from robocell.lfd.align import align_demos
+
+    return align_demos(synthetic_demos(n_demos=5, n=40, seed=7), n_points=30)
+
+
+def test_adaptation_errors_match_a_dense_solve_per_shape(learned, five_demos):
+    """Each entry against the posterior mean of a PCPrior built for that shape and held-out demo."""
+    grid, positions = five_demos.times, five_demos.positions
+    base, reach = learned.prior, 0.5 * learned.duration
+    ratios, factors, couplings, counts = (0.05, 2.0), (1.0, 3.0), (0.0, 0.6), (1, 3)
+    errors = adaptation_errors(base, grid, positions, ratios, factors, couplings, reach, counts)
+    residuals = positions - prior_mean(base, grid)[None]
+    for i, c in enumerate(factors):
+        for j, ratio in enumerate(ratios):
+            for k, lam in enumerate(couplings):
+                total = 0.0
+                for held in range(5):
+                    offset, comps = demo_components(np.delete(residuals, held, axis=0))
+                    shaped = PCPrior(base, checked_pc_term(grid, offset, comps, ratio, 1.0, reach, c, lam))
+                    for n in counts:
+                        t_v = np.arange(1, n + 1) / (n + 1) * grid[-1]
+                        y_v = np.column_stack([np.interp(t_v, grid, positions[held, :, e]) for e in range(2)])
+                        s_v = np.repeat(1e-6 * np.eye(2)[None], n, axis=0)
+                        mean, _ = condition_dense(shaped, grid, t_v, y_v, s_v)
+                        total += np.mean(np.sum((mean - positions[held]) ** 2, axis=1))
+                assert errors[i, j, k] == pytest.approx(total / (5 * len(counts)), rel=1e-8)
+
+
+def test_pointwise_amplitude_maximises_the_per_time_likelihood(learned, five_demos):
+    grid, positions = five_demos.times, five_demos.positions
+    base, ratio, c, lam = learned.prior, 0.3, 2.0, 0.5
+    residuals = positions - prior_mean(base, grid)[None]
+
+    def log_likelihood(s):
+        total = 0.0
+        for held in range(5):
+            offset, comps = demo_components(np.delete(residuals, held, axis=0))
+            shaped = PCPrior(base, checked_pc_term(grid, offset, comps, s * ratio, s, np.inf, c, lam))
+            blocks = marginal_covariances(shaped, grid)
+            e = residuals[held] - offset
+            total += sum(multivariate_normal(np.zeros(2), blocks[i]).logpdf(e[i]) for i in range(grid.size))
+        return total
+
+    best = pointwise_amplitude(base, grid, positions, ratio, c, lam)
+    assert log_likelihood(best) > max(log_likelihood(0.9 * best), log_likelihood(1.1 * best))
+    eps = 1e-4
+    assert (log_likelihood(best * (1 + eps)) - log_likelihood(best * (1 - eps))) / (2 * eps) == pytest.approx(
+        0, abs=1e-3
+    )
+
+
+def test_fit_takes_the_shape_of_least_adaptation_error(learned, five_demos):
+    from robocell.lfd import mpgpr_pc
+
+    grid, positions = five_demos.times, five_demos.positions
+    term, figures = fit_pc_term(learned.prior, grid, positions, reach=np.inf)
+    assert figures["criterion"] == "adaptation"
+    errors = adaptation_errors(
+        learned.prior,
+        grid,
+        positions,
+        mpgpr_pc.SHAPE_RATIOS,
+        mpgpr_pc.SHAPE_LENGTHSCALE_FACTORS,
+        mpgpr_pc.SHAPE_COUPLINGS,
+        np.inf,
+    )
+    assert figures["adaptation_rmse"] == pytest.approx(np.sqrt(errors.min()))
+    assert (
+        term.local_scale / term.pc_scale in mpgpr_pc.SHAPE_RATIOS
+        or np.isclose(term.local_scale / term.pc_scale, mpgpr_pc.SHAPE_RATIOS).any()
+    )
+    # Two demos: no held-out spread to adapt to, the likelihood fits the weights.
+    _, two = fit_pc_term(learned.prior, grid, positions[:2], reach=np.inf)
+    assert two["criterion"] == "likelihood" and two["adaptation_rmse"] is None
