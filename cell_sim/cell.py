@@ -2,8 +2,10 @@
 obstacles (none, one or more) and depth cameras.
 
 The arm is driven by inverse kinematics (damped least squares on pybullet's Jacobian, tool pointing
-down, joints clamped to the URDF limits) and joint position control with the URDF effort limits. A grasp
-attaches the object to the tool with a fixed constraint. Units: metres, radians, seconds.
+down, at a given yaw or at whatever yaw is nearest, joints clamped to the URDF limits) and joint position
+control with the URDF effort limits. A grasp attaches the object to the tool with a fixed constraint.
+Objects lie at a yaw; the container has a slot yaw the placed object must match (modulo a quarter turn:
+the objects are cubes). Units: metres, radians, seconds.
 """
 
 from __future__ import annotations
@@ -43,6 +45,24 @@ TABLE_SIZE, TABLE_CENTRE = (0.6, 0.8, 0.05), (0.25, 0.0, -0.025)  # m; the table
 PEDESTAL_SIZE = (0.16, 0.16, PEDESTAL_HEIGHT)
 IK_POSITION_TOL = 2e-3  # a target counts as reached by IK within this distance
 IK_AXIS_WEIGHT = 0.3  # weight of the tool-down axis error against the position error (per metre)
+#: A placed object counts as turned to the container's slot within this (its yaw modulo a quarter turn).
+SLOT_YAW_TOLERANCE = math.radians(10.0)
+
+
+def tool_down(yaw: float) -> np.ndarray:
+    """Quaternion (x, y, z, w), shape (4,), of the tool pointing down (its z axis along world -z) with its
+    x axis turned ``yaw`` rad about +z: Rz(yaw) Rx(pi)."""
+    return np.array([math.cos(yaw / 2), math.sin(yaw / 2), 0.0, 0.0])
+
+
+def quarter_turn_error(yaw: float, target: float) -> float:
+    """Signed yaw difference (rad) of a cube's ``yaw`` from ``target``, modulo a quarter turn: in [-pi/4, pi/4)."""
+    return float((yaw - target + math.pi / 4) % (math.pi / 2) - math.pi / 4)
+
+
+def aligned_yaw(yaw: float, near: float) -> float:
+    """The yaw (rad) equal to a cube's ``yaw`` modulo a quarter turn that lies nearest ``near``."""
+    return near + quarter_turn_error(yaw, near)
 
 
 def container_parts() -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
@@ -78,8 +98,10 @@ class Cell:
         self.lower = np.array([self._pb.getJointInfo(self.robot, j)[8] for j in ARM_JOINTS])
         self.upper = np.array([self._pb.getJointInfo(self.robot, j)[9] for j in ARM_JOINTS])
         self.objects = [
-            self._box((2 * OBJECT_HALF,) * 3, (x, y, OBJECT_HALF), mass=OBJECT_MASS, color=(0.85, 0.2, 0.15, 1))
-            for x, y in scenario.objects
+            self._box(
+                (2 * OBJECT_HALF,) * 3, (x, y, OBJECT_HALF), mass=OBJECT_MASS, color=(0.85, 0.2, 0.15, 1), yaw=yaw
+            )
+            for (x, y), yaw in zip(scenario.objects, scenario.object_yaws)
         ]
         for body in self.objects:
             for link in range(-1, self._pb.getNumJoints(self.robot)):
@@ -166,6 +188,15 @@ class Cell:
         """Measured tool position, shape (3,), m."""
         return np.array(self._pb.getLinkState(self.robot, TOOL_LINK, computeForwardKinematics=True)[4])
 
+    def tool_orientation(self) -> np.ndarray:
+        """Measured tool orientation, a unit quaternion (x, y, z, w), shape (4,)."""
+        return np.array(self._pb.getLinkState(self.robot, TOOL_LINK, computeForwardKinematics=True)[5])
+
+    def tool_yaw(self) -> float:
+        """Yaw of the tool's x axis about +z, rad (meaningful with the tool pointing down)."""
+        rotation = np.array(pb.getMatrixFromQuaternion(self.tool_orientation())).reshape(3, 3)
+        return math.atan2(rotation[1, 0], rotation[0, 0])
+
     @property
     def link_names(self) -> tuple[str, ...]:
         """The arm's URDF link names: the base link, then the child link of every joint."""
@@ -194,21 +225,26 @@ class Cell:
         state = self._pb.getLinkState(self.robot, TOOL_LINK, computeForwardKinematics=True)
         return np.array(state[4]), np.array(self._pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
 
-    def solve_ik(self, target, seed, *, iterations: int = 60) -> tuple[np.ndarray, float]:
+    def solve_ik(self, target, seed, *, iterations: int = 60, yaw: float | None = None) -> tuple[np.ndarray, float]:
         """Joint angles (6,) putting the tool at ``target`` (3,) pointing down, and the residual distance (m).
 
-        Damped least squares on the 5 constrained directions (position and tool axis), started from ``seed``
-        and clamped to the joint limits at every step, so the answer never leaves the limits: a target the
-        arm cannot reach shows up as a residual above IK_POSITION_TOL. The arm's state is restored.
+        Damped least squares on the constrained directions (position and tool axis; with ``yaw`` (rad) the
+        whole orientation tool_down(yaw)), started from ``seed`` and clamped to the joint limits at every step,
+        so the answer never leaves the limits: a target the arm cannot reach shows up as a residual above
+        IK_POSITION_TOL. The arm's state is restored.
         """
         saved = self._saved_joint_states()
         target = np.asarray(target, float)
+        goal = None if yaw is None else np.array(pb.getMatrixFromQuaternion(tool_down(yaw))).reshape(3, 3)
         q = np.clip(np.asarray(seed, float), self.lower, self.upper)
         residual = np.inf
         for _ in range(iterations):
             position, rotation = self.tool_pose_at(q)
             position_error = target - position
-            axis_error = np.cross(rotation[:, 2], (0.0, 0.0, -1.0))
+            if goal is None:
+                axis_error = np.cross(rotation[:, 2], (0.0, 0.0, -1.0))
+            else:  # small-angle rotation vector from the tool's axes to the goal's
+                axis_error = 0.5 * np.sum(np.cross(rotation.T, goal.T), axis=0)
             residual = float(np.linalg.norm(position_error))
             if residual < 1e-4 and np.linalg.norm(axis_error) < 1e-3:
                 break
@@ -261,22 +297,35 @@ class Cell:
             self._pb.stepSimulation()
             self.time += self.dt
 
-    def move_to(self, target, *, seconds: float = 1.5) -> float:
-        """Move the tool in a straight line to ``target`` over ``seconds`` (not recorded; set-up moves).
+    def move_to(self, target, *, seconds: float = 1.5, yaw: float | None = None) -> float:
+        """Move the tool in a straight line to ``target`` over ``seconds`` (not recorded; set-up moves), turning
+        it to ``yaw`` rad on the way (None: the tool's yaw is left free).
 
         Returns the final distance to the target, m.
         """
         start = self.tool_position()
+        start_yaw = self.tool_yaw()
         q = self.joints()
         steps = max(1, int(round(seconds / self.dt)))
         for i in range(1, steps + 1):
             s = smoothstep(i / steps)
             if i % 4 == 1 or i == steps:
-                q, _ = self.solve_ik(start + s * (np.asarray(target) - start), q, iterations=20)
+                along = None if yaw is None else start_yaw + s * (yaw - start_yaw)
+                q, _ = self.solve_ik(start + s * (np.asarray(target) - start), q, iterations=20, yaw=along)
                 self.command_joints(q)
             self.step()
         self.step(int(0.3 / self.dt))
         return float(np.linalg.norm(self.tool_position() - target))
+
+    def move_joints(self, joints, *, seconds: float = 0.5) -> None:
+        """Move the arm to ``joints`` (6,) rad along a smooth joint-space line over ``seconds`` (set-up moves)."""
+        start, goal = self.joints(), np.asarray(joints, float)
+        steps = max(1, int(round(seconds / self.dt)))
+        for i in range(1, steps + 1):
+            if i % 4 == 1 or i == steps:
+                self.command_joints(start + smoothstep(i / steps) * (goal - start))
+            self.step()
+        self.step(int(0.2 / self.dt))
 
     # -- grasping -------------------------------------------------------------------------------------
     def grasp_nearest(self, max_distance: float = 0.05) -> int | None:
@@ -314,8 +363,17 @@ class Cell:
     def object_position(self, index: int) -> np.ndarray:
         return np.array(self._pb.getBasePositionAndOrientation(self.objects[index])[0])
 
-    def reset_object(self, index: int, xy) -> None:
-        self._pb.resetBasePositionAndOrientation(self.objects[index], [xy[0], xy[1], OBJECT_HALF], [0, 0, 0, 1])
+    def object_yaw(self, index: int) -> float:
+        """Yaw of object ``index`` about +z, rad."""
+        orientation = self._pb.getBasePositionAndOrientation(self.objects[index])[1]
+        return float(pb.getEulerFromQuaternion(orientation)[2])
+
+    def reset_object(self, index: int, xy, yaw: float | None = None) -> None:
+        """Put object ``index`` back on the table at ``xy``, at ``yaw`` rad (None: the scenario's yaw)."""
+        yaw = self.scenario.object_yaws[index] if yaw is None else yaw
+        self._pb.resetBasePositionAndOrientation(
+            self.objects[index], [xy[0], xy[1], OBJECT_HALF], pb.getQuaternionFromEuler([0, 0, yaw])
+        )
         self._pb.resetBaseVelocity(self.objects[index], [0, 0, 0], [0, 0, 0])
 
     def in_container(self, index: int) -> bool:
@@ -323,6 +381,10 @@ class Cell:
         position = self.object_position(index)
         inside = np.all(np.abs(position[:2] - np.asarray(self.scenario.container)) <= CONTAINER_INNER / 2)
         return bool(inside and position[2] < CONTAINER_WALL[1])
+
+    def slot_yaw_error(self, index: int) -> float:
+        """How far object ``index`` is turned from the container's slot yaw, rad (modulo a quarter turn)."""
+        return quarter_turn_error(self.object_yaw(index), self.scenario.slot_yaw)
 
     # -- contact and clearance ------------------------------------------------------------------------
     def obstacle_contacts(self) -> list[tuple[str, np.ndarray]]:

@@ -2,8 +2,10 @@
 
 Each demonstration picks one of the objects, carries it along the arc about the robot base to the
 container and drops it in, with human-like variability: its own duration, lift height, bulge of the path,
-drop point and a warp of the timing. The arm executes the scripted tool path in the cell and the
-*measured* tool position is recorded, as a person guiding the arm would be.
+drop point and a warp of the timing. The gripper takes the object square to its sides (the tool's yaw
+the object's, modulo a quarter turn, nearest the slot's) and turns it on the way to the container's slot
+yaw. The arm executes the scripted tool path in the cell and the *measured* tool pose (position and
+orientation) is recorded, as a person guiding the arm would be.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robocell.cell_sim.cell import GRASP_TOOL_Z, HOME_JOINTS, Cell, smoothstep
+from robocell.cell_sim.cell import GRASP_TOOL_Z, HOME_JOINTS, Cell, aligned_yaw, smoothstep
 from robocell.cell_sim.executor import track_path
 from robocell.cell_sim.scenario import Scenario
 from robocell.lfd.errors import InputError
@@ -22,17 +24,20 @@ RELEASE_TOOL_Z = 0.14  # tool height over the container when the object is let g
 DEMO_DURATION = (8.0, 10.5)  # s
 LIFT_HEIGHT = (0.15, 0.185)  # cruise height of the tool, m (the taught path stays low)
 SAMPLE_HZ = 60.0
+RELEASE_YAW_SPREAD = 0.03  # rad: how far a person's release yaw strays from the slot's
 
 
 @dataclass(frozen=True)
 class RecordedDemo:
-    """A recorded demonstration: times (N,) s from the grasp, tool positions (N, 3) m, which object."""
+    """A recorded demonstration: times (N,) s from the grasp, tool positions (N, 3) m, which object, and the
+    tool orientations (N, 4) (x, y, z, w)."""
 
     name: str
     times: np.ndarray
     positions: np.ndarray
     object_index: int
     placed: bool
+    orientations: np.ndarray | None = None
 
 
 def carry_path(
@@ -67,14 +72,37 @@ def carry_path(
     return times, np.column_stack([radius * np.cos(angle), radius * np.sin(angle), z])
 
 
+def carry_yaws(times: np.ndarray, start_yaw: float, end_yaw: float) -> np.ndarray:
+    """The tool's yaw (N,) rad along a carry of ``times`` (N,) s: ``start_yaw`` at the grasp, turning to
+    ``end_yaw`` while the object travels (as carry_path's horizontal motion, without its warp)."""
+    s = (times - times[0]) / (times[-1] - times[0])
+    return start_yaw + (end_yaw - start_yaw) * smoothstep((s - 0.12) / 0.76)
+
+
 def demonstrate(
-    cell: Cell, times: np.ndarray, path: np.ndarray, object_index: int, name: str, sample_hz: float = SAMPLE_HZ
+    cell: Cell,
+    times: np.ndarray,
+    path: np.ndarray,
+    object_index: int,
+    name: str,
+    sample_hz: float = SAMPLE_HZ,
+    *,
+    release_yaw: float | None = None,
 ) -> RecordedDemo:
-    """Guide the arm to the object, grasp it, carry it along ``path`` and drop it; record the tool."""
+    """Guide the arm to the object, grasp it, carry it along ``path`` and drop it; record the tool. With
+    ``release_yaw`` (rad) the tool takes the object square to its sides, as it lies now, and turns to that
+    yaw on the way (carry_yaws); None leaves the tool's yaw free."""
     cell.set_joints(HOME_JOINTS)
     cell.command_joints(HOME_JOINTS)
-    cell.move_to(path[0] + (0, 0, 0.06), seconds=0.6)
-    cell.move_to(path[0], seconds=0.5)
+    yaws = None
+
+    def grasp_yaw():  # read the object as it lies when the hand comes to it (others may have pushed it)
+        return None if release_yaw is None else aligned_yaw(cell.object_yaw(object_index), release_yaw)
+
+    cell.move_to(path[0] + (0, 0, 0.06), seconds=0.6, yaw=grasp_yaw())
+    if release_yaw is not None:
+        yaws = carry_yaws(times, grasp_yaw(), release_yaw)
+    cell.move_to(path[0], seconds=0.5, yaw=None if yaws is None else float(yaws[0]))
     grasped = cell.grasp_nearest()
     if grasped is None:
         raise InputError(
@@ -82,7 +110,7 @@ def demonstrate(
             field="object_index",
             value=object_index,
         )
-    run = track_path(cell, times, path, detect=False)
+    run = track_path(cell, times, path, detect=False, yaws=yaws)
     cell.release()
     cell.step(int(0.6 / cell.dt))
     keep = _resample_indices(run.times, sample_hz)
@@ -92,11 +120,13 @@ def demonstrate(
         positions=run.actual[keep],
         object_index=grasped,
         placed=cell.in_container(grasped),
+        orientations=run.orientations[keep],
     )
 
 
 def scripted_demonstrations(scenario: Scenario, count: int = 5, seed: int = 0) -> list[RecordedDemo]:
-    """``count`` demonstrations in the obstacle-free cell, each with another object (cycling)."""
+    """``count`` demonstrations in the obstacle-free cell, each with another object (cycling), each taking it
+    square to its sides and turning it to the slot's yaw."""
     rng = np.random.default_rng(seed)
     demos = []
     with Cell(scenario.without_obstacle()) as cell:
@@ -113,7 +143,8 @@ def scripted_demonstrations(scenario: Scenario, count: int = 5, seed: int = 0) -
                 warp=rng.uniform(-0.25, 0.25),
                 start_z=GRASP_TOOL_Z + rng.uniform(0.0, 0.004),
             )
-            demos.append(demonstrate(cell, times, path, index, name=f"demo{i + 1:02d}"))
+            release_yaw = scenario.slot_yaw + rng.uniform(-RELEASE_YAW_SPREAD, RELEASE_YAW_SPREAD)
+            demos.append(demonstrate(cell, times, path, index, name=f"demo{i + 1:02d}", release_yaw=release_yaw))
             for j, xy in enumerate(scenario.objects):
                 cell.reset_object(j, xy)
     return demos

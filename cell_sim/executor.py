@@ -19,6 +19,7 @@ import numpy as np
 
 from robocell.cell_sim.cell import ARM_ACCELERATION, ARM_VELOCITY, IK_POSITION_TOL, PEDESTAL_HEIGHT, Cell
 from robocell.lfd.errors import RobocellError
+from robocell.lfd.orientation import continuous
 
 CONTROL_EVERY = 4  # physics steps per IK update (240 Hz physics, 60 Hz IK)
 TRACKING_THRESHOLD = 0.03  # m; a larger lag of the tool behind its target is an anomaly
@@ -52,6 +53,7 @@ class Execution:
     times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (M,) skill time, s
     commanded: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (M, 3) targets, m
     actual: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (M, 3) measured tool, m
+    orientations: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (M, 4) measured tool, x y z w
     link_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 7)))  # (M, L, 7) Cell.link_poses()
     link_names: tuple[str, ...] = ()  # the L links of link_poses (Cell.link_names)
     contacts: list[dict] = field(default_factory=list)  # first contacts: {"time", "what", "point"}
@@ -181,6 +183,7 @@ def track_path(
     detect: bool = True,
     tracking_threshold: float = TRACKING_THRESHOLD,
     joint_targets: np.ndarray | None = None,
+    yaws: np.ndarray | None = None,
     monitor: Callable[[float], str | None] | None = None,
 ) -> Execution:
     """Follow ``positions`` (N, 3) at ``times`` (N,) (skill time, s) with the tool; see module doc.
@@ -190,6 +193,7 @@ def track_path(
     ``joint_targets`` (N, 6) rad, e.g. a recovery answer's JointTrajectory at its own ``times``: the arm
     is commanded those joints (interpolated) instead of the cell's own IK of ``positions``, which remain
     the tool targets the tracking error is measured against.
+    ``yaws`` (N,) rad: the cell's IK also turns the tool to these (pointing down); None leaves its yaw free.
     ``monitor(t)``, called before every control update, returns a reason to stop before touching anything
     (detected_by "precontact") or None.
     """
@@ -197,7 +201,7 @@ def track_path(
     positions = np.asarray(positions, float)
     steps = int(math.ceil((times[-1] - times[0]) / cell.dt))
     joints = cell.joints()
-    rec_t, rec_cmd, rec_act, rec_links = [], [], [], []
+    rec_t, rec_cmd, rec_act, rec_links, rec_q = [], [], [], [], []
     result = Execution(status="completed")
     for k in range(steps + 1):
         t = times[0] + k * cell.dt
@@ -210,12 +214,14 @@ def track_path(
             rec_t.append(t)
             rec_cmd.append(target)
             rec_act.append(result.stop_position)
+            rec_q.append(cell.tool_orientation())
             rec_links.append(cell.link_poses())
             cell.step(int(0.25 / cell.dt))
             break
         if k % CONTROL_EVERY == 0:
             if joint_targets is None:
-                joints, _ = cell.solve_ik(target, joints, iterations=15)
+                yaw = None if yaws is None else float(np.interp(t, times, yaws))
+                joints, _ = cell.solve_ik(target, joints, iterations=15, yaw=yaw)
             else:
                 joints = interpolate_path(times, joint_targets, t)
             cell.command_joints(joints)
@@ -236,6 +242,7 @@ def track_path(
             rec_t.append(t)
             rec_cmd.append(target)
             rec_act.append(actual)
+            rec_q.append(cell.tool_orientation())
             rec_links.append(cell.link_poses())
         if stop:
             cell.hold()
@@ -253,6 +260,7 @@ def track_path(
     result.times = np.array(rec_t)
     result.commanded = np.array(rec_cmd)
     result.actual = np.array(rec_act)
+    result.orientations = continuous(np.array(rec_q))
     result.link_poses = np.array(rec_links)
     result.link_names = cell.link_names
     return result

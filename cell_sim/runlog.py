@@ -74,7 +74,9 @@ SCENARIO_SCHEMA = {
     "properties": {
         "name": {"type": "string"},
         "objects": {"type": "array", "items": _XY, "description": "object centres on the table"},
+        "object_yaws": {"type": "array", "items": {"type": "number"}, "description": "object yaws about +z, rad"},
         "container": {**_XY, "description": "container centre, m"},
+        "slot_yaw": {"type": "number", "description": "yaw the placed object must lie at (modulo a quarter turn), rad"},
         "obstacles": {
             "type": "array",
             "items": {

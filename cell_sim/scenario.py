@@ -26,6 +26,11 @@ DEFAULT_OBSTACLE_SIZE = (0.35, 0.17, 0.27)  # length x width x height, the paper
 PICK_CENTRE = (0.40, -0.22)
 CONTAINER_CENTRE = (0.30, 0.28)
 DEFAULT_OBJECTS = ((0.40, -0.22), (0.37, -0.19), (0.43, -0.25), (0.38, -0.25), (0.42, -0.19))
+#: rad about +z, cycled over the objects when a scenario gives none (an older file, or more objects).
+DEFAULT_OBJECT_YAWS = (0.35, -0.25, 0.6, -0.5, 0.15)
+#: rad: the tool's yaw when it lets the object go into the container's slot (the object must lie there at this
+#: yaw modulo a quarter turn).
+DEFAULT_SLOT_YAW = 1.2
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_SCENARIO_FILE = SCENARIO_DIR / "default.json"
 # Obstacle placements the generator may produce (kept inside the arm's reach with the via-points on top).
@@ -82,14 +87,18 @@ class Obstacle:
 class Scenario:
     """One cell layout: pickable objects, the container, obstacles (none, one or more) and the cameras.
 
-    objects: (x, y) of each object on the table; pick_index: which one the robot picks when it runs the
-    learned skill; container: (x, y) of the container centre; cameras: the depth cameras; sensor: their
-    noise. The file format takes ``"obstacle": {...} | null`` (one) or ``"obstacles": [...]`` (a list).
+    objects: (x, y) of each object on the table; object_yaws: the yaw of each (rad; None: DEFAULT_OBJECT_YAWS
+    cycled); pick_index: which one the robot picks when it runs the learned skill; container: (x, y) of the
+    container centre; slot_yaw: the yaw (rad) the tool lets an object go at and the placed object must lie
+    at (modulo a quarter turn); cameras: the depth cameras; sensor: their noise. The file format takes
+    ``"obstacle": {...} | null`` (one) or ``"obstacles": [...]`` (a list).
     """
 
     name: str = "default"
     objects: tuple[tuple[float, float], ...] = DEFAULT_OBJECTS
+    object_yaws: tuple[float, ...] | None = None
     container: tuple[float, float] = CONTAINER_CENTRE
+    slot_yaw: float = DEFAULT_SLOT_YAW
     obstacles: tuple[Obstacle, ...] = field(default_factory=lambda: (default_obstacle(),))
     pick_index: int = 0
     cameras: tuple[Camera, ...] = (Camera(),)
@@ -100,7 +109,12 @@ class Scenario:
             raise InputError("scenario.objects must hold at least one object", field="objects", value=[])
         for i, xy in enumerate(self.objects):
             _check_vector(f"objects[{i}]", xy, 2)
+        if self.object_yaws is None:
+            yaws = tuple(DEFAULT_OBJECT_YAWS[i % len(DEFAULT_OBJECT_YAWS)] for i in range(len(self.objects)))
+            object.__setattr__(self, "object_yaws", yaws)
+        _check_vector("object_yaws", self.object_yaws, len(self.objects))
         _check_vector("container", self.container, 2)
+        _check_finite("slot_yaw", self.slot_yaw)
         if not 0 <= self.pick_index < len(self.objects):
             raise InputError(
                 f"pick_index must index objects (0..{len(self.objects) - 1}), got {self.pick_index}",
@@ -126,7 +140,9 @@ class Scenario:
         return {
             "name": self.name,
             "objects": [list(xy) for xy in self.objects],
+            "object_yaws": list(self.object_yaws),
             "container": list(self.container),
+            "slot_yaw": self.slot_yaw,
             "obstacles": [{"position": list(o.position), "size": list(o.size), "yaw": o.yaw} for o in self.obstacles],
             "pick_index": self.pick_index,
             "cameras": [c.to_dict() for c in self.cameras],
@@ -148,8 +164,12 @@ class Scenario:
             kwargs["name"] = str(data["name"])
         if "objects" in data:
             kwargs["objects"] = tuple(_as_tuple(f"objects[{i}]", xy) for i, xy in enumerate(data["objects"]))
+        if "object_yaws" in data:
+            kwargs["object_yaws"] = _as_tuple("object_yaws", data["object_yaws"])
         if "container" in data:
             kwargs["container"] = _as_tuple("container", data["container"])
+        if "slot_yaw" in data:
+            kwargs["slot_yaw"] = _as_number("slot_yaw", data["slot_yaw"])
         if "pick_index" in data:
             kwargs["pick_index"] = _as_index("pick_index", data["pick_index"])
         if "obstacle" in data and "obstacles" in data:
@@ -240,7 +260,8 @@ def generate_scenario(seed: int, kind: str = "blocking") -> Scenario:
     0.6..1.2 rad away from the route's radial direction; tall_thin: a post too tall to pass over (0.42..0.55
     m) and thin enough to pass beside; multiple: a low box across the route and a second box on or beside
     it; non_blocking: a box off the route. All but blocking also draw the sensor noise (0.5..4 mm at 1 m,
-    0..5 % dropout). Nothing covers the objects, the container or the pedestal.
+    0..5 % dropout). Every kind draws the objects' yaws (-0.75..0.75 rad). Nothing covers the objects, the
+    container or the pedestal.
     """
     if kind not in SCENARIO_KINDS:
         raise InputError(f"kind must be one of {', '.join(SCENARIO_KINDS)}; got {kind!r}", field="kind", value=kind)
@@ -252,10 +273,16 @@ def generate_scenario(seed: int, kind: str = "blocking") -> Scenario:
     else:
         raise InputError(f"could not place the obstacles for seed {seed}", field="seed", value=seed)
     pick_index = int(rng.integers(len(DEFAULT_OBJECTS)))
+    # The objects' yaws from a stream of their own, so the layouts drawn above stay those of earlier versions.
+    yaws = tuple(
+        round(float(v), 4) for v in np.random.default_rng((seed, 7919)).uniform(-0.75, 0.75, len(DEFAULT_OBJECTS))
+    )
     if kind == "blocking":
-        return Scenario(name=f"seed{seed}", obstacles=obstacles, pick_index=pick_index)
+        return Scenario(name=f"seed{seed}", obstacles=obstacles, pick_index=pick_index, object_yaws=yaws)
     sensor = SensorNoise(depth_noise_m=round(rng.uniform(0.0005, 0.004), 5), dropout=round(rng.uniform(0.0, 0.05), 4))
-    return Scenario(name=f"{kind}-seed{seed}", obstacles=obstacles, pick_index=pick_index, sensor=sensor)
+    return Scenario(
+        name=f"{kind}-seed{seed}", obstacles=obstacles, pick_index=pick_index, sensor=sensor, object_yaws=yaws
+    )
 
 
 def mixed_scenario(seed: int) -> Scenario:

@@ -50,7 +50,7 @@ def demo_id(demo: RecordedDemo) -> str:
     """``<name>-<digest>``: the id names the content, so a re-run against a store that keeps its data is
     acknowledged as duplicates, and a run with other demonstrations never collides with stored ones."""
     digest = hashlib.sha256()
-    for array in (demo.times, demo.positions):
+    for array in (demo.times, demo.positions) + (() if demo.orientations is None else (demo.orientations,)):
         digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
     return f"{demo.name}-{digest.hexdigest()[:12]}"
 
@@ -68,6 +68,7 @@ def demonstration_message(
         demo_id=demo_id(demo),
         times=demo.times,
         positions=demo.positions,
+        orientations=demo.orientations,
         source=source,
         metadata={"name": demo.name, "object_index": demo.object_index, "placed": demo.placed, "role": role},
     )

@@ -13,14 +13,18 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
-from robocell.cell_sim.cell import Cell
+from robocell.cell_sim.cell import SLOT_YAW_TOLERANCE, Cell, quarter_turn_error
+from robocell.cell_sim.demonstrator import carry_path, demonstrate
 from robocell.cell_sim.executor import WORKSPACE_Z, path_fault
 from robocell.cell_sim.recovery import ViaPoints, obstacle_window, recover, safe_height
 from robocell.cell_sim.run import nominal_run, via_factory
 from robocell.cell_sim.scenario import (
+    DEFAULT_OBJECT_YAWS,
     DEFAULT_OBJECTS,
     DEFAULT_SCENARIO_FILE,
+    DEFAULT_SLOT_YAW,
     Obstacle,
     Scenario,
     generate_scenario,
@@ -85,6 +89,8 @@ def test_scenario_round_trips_through_json(tmp_path):
         ({"pick_index": 1.5}, "pick_index"),
         ({"obstacle": {"position": [0.4, 0.0], "yaw": "north"}}, "obstacle.yaw"),
         ({"container": [0.3]}, "container"),
+        ({"object_yaws": [0.1, 0.2]}, "object_yaws"),
+        ({"slot_yaw": "turned"}, "slot_yaw"),
         ({"wheels": 4}, "wheels"),
     ],
 )
@@ -92,6 +98,15 @@ def test_bad_scenario_names_the_field(data, field):
     with pytest.raises(InputError) as info:
         Scenario.from_dict(data)
     assert info.value.field == field
+
+
+def test_a_scenario_file_without_yaws_still_loads(tmp_path):
+    old = {"name": "old", "objects": [[0.4, -0.22], [0.37, -0.19], [0.43, -0.25]], "obstacle": None}
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(old))
+    scenario = load_scenario(path)
+    assert scenario.object_yaws == DEFAULT_OBJECT_YAWS[:3] and scenario.slot_yaw == DEFAULT_SLOT_YAW
+    assert Scenario.from_dict(scenario.to_dict()) == scenario
 
 
 def test_missing_scenario_file_is_a_clear_error(tmp_path):
@@ -139,6 +154,26 @@ def test_demonstrations_vary_and_place_their_objects(demos):
     assert max(durations) - min(durations) > 0.5
     assert len({d.object_index for d in demos}) == 5
     assert len({round(float(d.positions[:, 2].max()), 3) for d in demos}) == 5
+
+
+def test_demonstrations_take_each_object_square_and_turn_it_to_the_slot(demos):
+    scenario = Scenario()
+    for demo in demos:
+        yaw = Rotation.from_quat(demo.orientations).as_euler("xyz")[:, 2]
+        down = Rotation.from_quat(demo.orientations).apply([0.0, 0.0, 1.0])
+        assert np.all(down[:, 2] < -0.999)  # the tool points down throughout
+        # At the grasp the tool is square to the object as it lay (within what the neighbours pushed it).
+        assert abs(quarter_turn_error(yaw[0], scenario.object_yaws[demo.object_index])) < np.radians(15)
+        assert abs(yaw[-1] - scenario.slot_yaw) < np.radians(3)  # ... and lets it go at the slot's yaw
+    assert np.ptp([Rotation.from_quat(d.orientations[0]).as_euler("xyz")[2] for d in demos]) > 0.3
+
+
+def test_a_demonstrated_object_lies_in_the_slot_within_the_tolerance():
+    scenario = Scenario().without_obstacle()
+    with Cell(scenario) as cell:
+        times, path = carry_path(scenario.objects[2], scenario.container, 8.0, lift=0.17, bulge=0.0, warp=0.0)
+        demo = demonstrate(cell, times, path, 2, "one", release_yaw=scenario.slot_yaw)
+        assert demo.placed and abs(cell.slot_yaw_error(2)) < SLOT_YAW_TOLERANCE
 
 
 def test_learned_path_places_the_object_without_obstacle(planner):
