@@ -24,8 +24,9 @@ import numpy as np
 from robocell.lfd.errors import RobocellError
 from robocell.services.zenoh_session import DEFAULT_CELL
 
-#: Targets printed beside the figures, never asserted.
-TARGETS = {"p50_ms_1_client": 2.0, "p99_ms_1_client": 10.0, "qps_4_clients": 500.0}
+#: The latency targets printed beside the figures (met or not), never asserted: one client's round trip
+#: p50 and p99, and the recovery answers per second of four clients together.
+TARGETS = {"p50_ms_1_client": 1.0, "p99_ms_1_client": 3.0, "qps_4_clients": 1500.0}
 ECHO_KEY = "robocell/bench/echo"
 SKILL = "reaching"
 
@@ -64,13 +65,15 @@ class Phase:
     seconds: float | None = None
 
 
-def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], int, float, float]:
+def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], int, float, float, dict[str, int]]:
+    """Run ``phase``: (latencies s, server plan times ms, errors, t_first, t_last, errors by code)."""
     from robocell.schemas import RecoveryPath
-    from robocell.services.client import RobocellClient
+    from robocell.services.admission import request_attachment
+    from robocell.services.client import RobocellClient, error_of
 
     key = ECHO_KEY if phase.kind == "echo" else keys.recovery
     client = RobocellClient(session, keys.cell, timeout=10.0)
-    latencies, plan_ms, errors = [], [], 0
+    latencies, plan_ms, codes = [], [], {}
     first = time.perf_counter()
     stop_at = None if phase.seconds is None else first + phase.seconds
     i = 0
@@ -79,31 +82,34 @@ def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], i
     ):
         started = time.perf_counter()
         payload = phase.payloads[i % len(phase.payloads)]
+        error = None
         if phase.kind == "client":  # RobocellClient: every replica asked, the first good reply taken
             try:
                 plan_ms.append(client.query_one(key, RecoveryPath, payload, service="recovery").compute_time_ms)
-            except RobocellError:
-                errors += 1
-            latencies.append(time.perf_counter() - started)
-            i += 1
-            continue
-        replies = list(session.get(key, payload=payload, timeout=10))
-        if phase.kind == "recovery":  # a real client decodes and validates the path
-            if len(replies) != 1 or replies[0].ok is None:
-                errors += 1
-            else:
+            except RobocellError as exc:
+                error = exc.code
+        elif phase.kind == "recovery":  # a plain Zenoh get that says who asks, as an honest client does
+            attachment = request_attachment(client.requester, time.time() + 10.0)
+            replies = list(session.get(key, payload=payload, timeout=10, attachment=attachment))
+            if len(replies) != 1:
+                error = "replies" if replies else "no_reply"
+            elif replies[0].ok is None:
+                error = error_of(replies[0].err, key, 10.0).code
+            else:  # a real client decodes and validates the path
                 plan_ms.append(RecoveryPath.from_payload(replies[0].ok.payload.to_bytes()).compute_time_ms)
-        elif len(replies) != 1:
-            errors += 1
+        elif len(list(session.get(key, payload=payload, timeout=10))) != 1:
+            error = "no_reply"
         latencies.append(time.perf_counter() - started)
+        if error is not None:
+            codes[error] = codes.get(error, 0) + 1
         i += 1
-    return latencies, plan_ms, errors, first, time.perf_counter()
+    return latencies, plan_ms, sum(codes.values()), first, time.perf_counter(), codes
 
 
 def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out, cell: str, prepare) -> None:
     """One client process of ``cell``: ``prepare(session, cell)`` (when given) returns the payloads of
     every phase; then for each phase, warm up, report ready, wait for the common start, measure,
-    put (latencies s, server plan times ms, errors, t_first, t_last, cell) on ``out``."""
+    put (latencies s, server plan times ms, errors, t_first, t_last, cell, errors by code) on ``out``."""
     import zenoh
 
     from robocell.services.zenoh_session import Keys, zenoh_config
@@ -117,7 +123,8 @@ def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out, cell:
         _run_phase(session, keys, Phase(phase.kind, phase.payloads, n_requests=20))  # warm up routes, caches
         ready.put(True)
         start.wait()
-        out.put((*_run_phase(session, keys, phase), cell))
+        *figures, codes = _run_phase(session, keys, phase)
+        out.put((*figures, cell, codes))
     session.close()
 
 
@@ -186,6 +193,9 @@ def summarize(results: list, n_clients: int) -> dict:
         "clients": n_clients,
         "requests": int(latencies.size),
         "errors": int(sum(r[2] for r in results)),
+        "error_codes": {
+            code: sum(r[6].get(code, 0) for r in results) for code in sorted({c for r in results for c in r[6]})
+        },
         "p50_ms": float(np.percentile(latencies, 50)),
         "p99_ms": float(np.percentile(latencies, 99)),
         "mean_ms": float(latencies.mean()),
@@ -252,7 +262,9 @@ def latency(
     progress: Callable[[str], None] = _stderr,
 ) -> dict:
     """Empty-query and RecoveryRequest round trips, ``n_requests`` per client, for each of ``client_counts``
-    concurrent client processes. Returns the figures: ``empty_query`` and ``recovery`` by client count."""
+    concurrent client processes, in one run. Returns the figures by client count: ``empty_query``,
+    ``recovery`` (a plain Zenoh get with the request attachment, the path parsed and validated) and
+    ``robocell_client`` (RobocellClient.query_one: every replica asked, the reply's responder checked)."""
     with tempfile.TemporaryDirectory(prefix="robocell-bench-") as tmp:
         stack, session, client = prepared_stack(Path(tmp), progress)
         context = multiprocessing.get_context("spawn")
@@ -271,23 +283,47 @@ def latency(
                 "cpu_count": os.cpu_count(),
                 "empty_query": {},
                 "recovery": {},
+                "robocell_client": {},
             }
             phases = [
                 Phase("echo", (None,), n_requests=n_requests),
                 Phase("recovery", (payload,), n_requests=n_requests),
+                Phase("client", (payload,), n_requests=n_requests),
             ]
             for n in client_counts:
                 clients = ClientProcesses(stack.endpoint, n, phases)
                 progress(f"{n} client(s): empty query x {n_requests} each ...")
                 figures["empty_query"][str(n)] = clients.next_phase()
-                progress(f"{n} client(s): RecoveryRequest x {n_requests} each ...")
+                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get ...")
                 figures["recovery"][str(n)] = clients.next_phase()
+                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, RobocellClient ...")
+                figures["robocell_client"][str(n)] = clients.next_phase()
         finally:
             stop.set()
             echo.join(10)
             session.close()
             stack.stop()
+    figures["targets"] = targets_met(figures)
     return figures
+
+
+def targets_met(figures: dict) -> dict:
+    """Each latency target (TARGETS) with the measured figure and whether it was met, for the plain get
+    and the RobocellClient; a target whose client count was not run is left out."""
+    out = {}
+    for kind in ("recovery", "robocell_client"):
+        one, four = figures[kind].get("1"), figures[kind].get("4")
+        rows = {}
+        if one is not None:
+            rows["p50_ms_1_client"] = (one["p50_ms"], one["p50_ms"] <= TARGETS["p50_ms_1_client"])
+            rows["p99_ms_1_client"] = (one["p99_ms"], one["p99_ms"] <= TARGETS["p99_ms_1_client"])
+        if four is not None:
+            met = four["qps"] >= TARGETS["qps_4_clients"] and four["errors"] == 0
+            rows["qps_4_clients"] = (four["qps"], met)
+        out[kind] = {
+            name: {"target": TARGETS[name], "measured": value, "met": ok} for name, (value, ok) in rows.items()
+        }
+    return out
 
 
 def resident_mb(stack) -> dict[str, float]:

@@ -11,7 +11,7 @@ exactly the one learned without orientations, and a plan maps the tangent plan b
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -151,6 +151,36 @@ class OrientationSkill:
 
     reference: np.ndarray
     tangent: Skill
+    #: The learned orientations (no via-orientations) by (method, query times): a positions-only request
+    #: would recompute the same orientation prior every time.
+    _learned: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def plan(self, method: str, query: np.ndarray, times, rotations, covariances) -> tuple[np.ndarray, np.ndarray]:
+        """Orientations (N, 4) and their covariances (N, 3, 3) rad^2 at ``query`` (N,) through the checked
+        tangent via-orientations (k,), (k, 3), (k, 3, 3) with ``method``; without via-orientations from a
+        small cache (fresh copies each call)."""
+        if times.size:
+            return self._plan(method, query, times, rotations, covariances)
+        key = (method, query.tobytes())
+        cached = self._learned.get(key)  # single dict operations: safe from concurrent request threads
+        if cached is None:
+            cached = self._plan(method, query, times, rotations, covariances)
+            if len(self._learned) >= LEARNED_ORIENTATIONS_KEPT:
+                self._learned.clear()
+            self._learned[key] = cached
+        return cached[0].copy(), cached[1].copy()
+
+    def _plan(self, method, query, times, rotations, covariances) -> tuple[np.ndarray, np.ndarray]:
+        tangent_mean, tangent_cov = PLANNERS[method](self.tangent, query, times, rotations, covariances)
+        orientations = exp_map(tangent_mean, self.reference)
+        # The covariance of r at the reference, carried to the rotation vector at each mean: d = J_r(r) (r - mean).
+        to_local = np.linalg.inv(inverse_right_jacobians(tangent_mean))
+        local = to_local @ tangent_cov @ to_local.transpose(0, 2, 1)
+        return orientations, 0.5 * (local + local.transpose(0, 2, 1))
+
+
+#: Learned orientation plans an OrientationSkill keeps (distinct query grids and methods).
+LEARNED_ORIENTATIONS_KEPT = 8
 
 
 def learn_skill(
@@ -356,12 +386,8 @@ def plan(
     mean, cov = planner(skill, query, t_v, y_v, s_v)
     if skill.orientation is None:
         return Plan(query, mean, cov, method)
-    tangent_mean, tangent_cov = planner(skill.orientation.tangent, query, t_o, r_o, s_o)
-    orientations = exp_map(tangent_mean, skill.orientation.reference)
-    # The covariance of r at the reference, carried to the rotation vector at each mean: d = J_r(r) (r - mean).
-    to_local = np.linalg.inv(inverse_right_jacobians(tangent_mean))
-    local = to_local @ tangent_cov @ to_local.transpose(0, 2, 1)
-    return Plan(query, mean, cov, method, orientations, 0.5 * (local + local.transpose(0, 2, 1)))
+    orientations, orientation_covariance = skill.orientation.plan(method, query, t_o, r_o, s_o)
+    return Plan(query, mean, cov, method, orientations, orientation_covariance)
 
 
 #: Via-orientations farther than this from the skill's reference orientation (rad) are refused: the tangent

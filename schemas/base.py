@@ -6,7 +6,7 @@ import math
 from typing import Annotated, Any, ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, field_validator
 
 from robocell.lfd.errors import InputError, describe
 from robocell.schemas import limits
@@ -14,12 +14,15 @@ from robocell.schemas.errors import MalformedPayloadError, PayloadTooLargeError,
 
 
 def _plain(value: Any) -> Any:
-    """Numpy arrays and scalars (also inside a list) as plain Python lists and numbers."""
+    """Numpy arrays and scalars as plain Python lists and numbers: top-level values, items of a list
+    whose first item is an array, a number or a mapping (nested messages given as dicts), mapping values."""
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
-    if isinstance(value, list) and value and isinstance(value[0], (np.ndarray, np.generic)):
+    if isinstance(value, dict):
+        return {key: _plain(item) for key, item in value.items()}
+    if isinstance(value, list) and value and isinstance(value[0], (np.ndarray, np.generic, dict)):
         return [_plain(item) for item in value]
     return value
 
@@ -112,12 +115,14 @@ class Message(BaseModel):
 
     schema_version: int = limits.SCHEMA_VERSION
 
-    @model_validator(mode="before")
-    @classmethod
-    def _numpy_to_lists(cls, data: Any) -> Any:
-        if isinstance(data, dict) and any(isinstance(v, (np.ndarray, np.generic, list)) for v in data.values()):
-            return {key: _plain(value) for key, value in data.items()}
-        return data
+    def __init__(self, /, **data: Any) -> None:
+        # Numpy input becomes lists here, in the Python constructor only: a "before" model validator (or a
+        # constructor pydantic calls while validating) would make every JSON payload be decoded into Python
+        # objects first and validated twice, a third of a RecoveryPath's parse. The marker is how pydantic's
+        # own BaseModel and RootModel say that validation need not call this constructor.
+        super().__init__(**_plain(data))
+
+    __init__.__pydantic_base_init__ = True  # type: ignore[attr-defined]
 
     @field_validator("schema_version")
     @classmethod
@@ -154,7 +159,7 @@ class Message(BaseModel):
     def from_data(cls, data: dict):
         """Validate an already-decoded mapping, with errors in lfd's hierarchy."""
         try:
-            return cls.model_validate(data)
+            return cls.model_validate(_plain(data))
         except ValidationError as exc:
             raise input_error_from_validation(cls.__name__, exc) from None
 

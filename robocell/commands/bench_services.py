@@ -59,30 +59,38 @@ def run_load(args) -> int:
 
 
 def print_latency(figures: dict) -> None:
-    from robocell.bench.services import TARGETS
-
     print(
         f"RecoveryRequest over loopback Zenoh: {figures['n_points']}-point grid, {figures['n_via']} via-points, "
         f"{figures['method']}; services and clients in separate processes on {figures['cpu_count']} cores"
     )
     header = (
-        f"{'clients':>7} | {'what':<16} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
+        f"{'clients':>7} | {'what':<22} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
         f"{'plan p50 ms':>11}"
     )
     print(header)
     print("-" * len(header))
+    kinds = (("empty query", "empty_query"), ("plain get", "recovery"), ("RobocellClient", "robocell_client"))
     for n in figures["recovery"]:
-        for what, row in (("empty query", figures["empty_query"][n]), ("RecoveryRequest", figures["recovery"][n])):
+        for what, kind in kinds:
+            row = figures[kind][n]
             plan = f"{row['server_plan_p50_ms']:>11.3f}" if "server_plan_p50_ms" in row else f"{'':>11}"
+            codes = ", ".join(f"{code} {count}" for code, count in row.get("error_codes", {}).items())
             print(
-                f"{n:>7} | {what:<16} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | {row['qps']:>7.0f} | "
-                f"{row['errors']:>6} | {plan}"
+                f"{n:>7} | {what:<22} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | {row['qps']:>7.0f} | "
+                f"{row['errors']:>6} | {plan}" + (f"  ({codes})" if codes else "")
             )
     print(
         "plan p50 ms: time inside lfd.skill.plan on the service (RecoveryPath.compute_time_ms); the rest of a "
-        "round trip is validation, JSON and Zenoh"
+        "round trip is validation, JSON and Zenoh; the empty query is the same run's transport alone"
     )
-    print(
-        f"targets: p50 <= {TARGETS['p50_ms_1_client']} ms and p99 <= {TARGETS['p99_ms_1_client']} ms from one "
-        f"client, >= {TARGETS['qps_4_clients']:.0f} qps from four"
-    )
+    labels = {
+        "p50_ms_1_client": ("p50 from one client", "ms", "<="),
+        "p99_ms_1_client": ("p99 from one client", "ms", "<="),
+        "qps_4_clients": ("answers per second from four clients, no errors", "/s", ">="),
+    }
+    for kind, rows in figures["targets"].items():
+        what = dict((k, w) for w, k in kinds)[kind]
+        for name, row in rows.items():
+            label, unit, sign = labels[name]
+            verdict = "met" if row["met"] else "NOT met"
+            print(f"target ({what}): {label} {sign} {row['target']:g} {unit}: {row['measured']:.3g} {unit}, {verdict}")

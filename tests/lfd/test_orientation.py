@@ -219,6 +219,24 @@ def test_one_component_conditioning_is_a_dense_gaussian_solve_in_the_tangent_spa
     )
 
 
+def test_learned_orientations_are_the_tangent_prior_every_time_and_callers_get_their_own_arrays():
+    skill, _ = learn_skill(rotating_demos(), n_components=1, n_points=30, optimise_hyperparameters=False)
+    tangent, reference = skill.orientation.tangent, skill.orientation.reference
+    mu, sigma = tangent.prior.gmm.means[0], tangent.prior.gmm.covariances[0]
+    conditional = conditional_covariances(tangent.prior.gmm)[0]
+    for n in (20, 21):  # two grids: each its own cached entry
+        query = np.linspace(0.0, skill.duration, n)
+        prior_mean = mu[1:] + np.outer(query - mu[0], sigma[1:, 0] / sigma[0, 0])
+        to_local = np.linalg.inv(np.stack([inverse_right_jacobian(r) for r in prior_mean]))
+        expected_cov = to_local @ conditional @ to_local.transpose(0, 2, 1)
+        first = plan(skill, "mpgpr", query)
+        first.orientations[:] = 0.0  # a caller's change must not reach the next plan
+        first.orientation_covariance[:] = 0.0
+        for result in (plan(skill, "mpgpr", query), plan(skill, "mpgpr", query)):
+            assert geodesic_distance(result.orientations, exp_map(prior_mean, reference)).max() < 1e-8
+            np.testing.assert_allclose(result.orientation_covariance, expected_cov, atol=1e-12, rtol=1e-9)
+
+
 def test_the_orientation_model_round_trips_through_its_dict(turning_skill):
     again = Skill.from_dict(turning_skill.to_dict())
     query = np.linspace(0.0, turning_skill.duration, 10)
