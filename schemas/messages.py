@@ -321,6 +321,9 @@ class RecoveryRequest(Message):
     #: The robot's joint positions now (rad): inverse kinematics starts there. Default the model's home.
     initial_joints: Annotated[list[Coordinate], Field(min_length=1, max_length=limits.MAX_DIM)] | None = None
     learned_path: bool = False
+    #: The cell whose skill to plan with (default the cell asked). Under --secure another cell's skill
+    #: is readable only when that cell shares it with this one (services.security.Share).
+    skill_cell: Name | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> RecoveryRequest:

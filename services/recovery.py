@@ -24,6 +24,7 @@ from robocell.lfd.errors import InputError, ViaPointError
 from robocell.lfd.skill import Plan, Skill, plan
 from robocell.lfd.viapoints import TIME_RANGE_TOLERANCE
 from robocell.schemas import JointTrajectory, RecoveryPath, RecoveryRequest, SkillModel
+from robocell.schemas.errors import ServiceUnavailableError
 from robocell.services.client import RobocellClient
 from robocell.services.convert import recovery_path_of, skill_of
 from robocell.services.runtime import Replies, Service, query_payload
@@ -33,6 +34,8 @@ log = logging.getLogger("robocell.recovery")
 
 #: Explicitly requested older versions kept in memory.
 PINNED_CACHE_SIZE = 16
+#: How long the recovery service waits for another cell's store (a query the router denies is never answered).
+SHARED_MODEL_TIMEOUT_S = 2.0
 
 
 def query_times_of(request: RecoveryRequest, skill: Skill) -> np.ndarray:
@@ -170,7 +173,29 @@ class RecoveryService(Service):
                 self._pinned.popitem(last=False)
         return entry
 
+    def shared_model(self, cell: str, skill: str, version: int | None = None) -> tuple[SkillModel, Skill]:
+        """Another cell's model of ``skill``, from that cell's store, asked at every request (no model
+        announcement of another cell reaches this service to say a cached one went stale).
+
+        Under --secure the router lets the query through only when ``cell`` shares the skill with
+        this cell; a denied query is never answered, so no answer within SHARED_MODEL_TIMEOUT_S is
+        reported as such.
+        """
+        try:
+            model = RobocellClient(self.session, cell, timeout=SHARED_MODEL_TIMEOUT_S).get_model(skill, version)
+        except ServiceUnavailableError as exc:
+            raise ServiceUnavailableError(
+                f"no answer from cell {cell!r}'s store for skill {skill!r} within {SHARED_MODEL_TIMEOUT_S} s: "
+                f"that cell does not share the skill with cell {self.keys.cell!r}, or its store is down",
+                field="skill_cell",
+                value=cell,
+            ) from exc
+        return model, skill_of(model)
+
     def _on_plan(self, query: zenoh.Query) -> Replies:
         request = RecoveryRequest.from_payload(query_payload(query))
+        if request.skill_cell not in (None, self.keys.cell):
+            model, skill = self.shared_model(request.skill_cell, request.skill, request.model_version)
+            return [(str(query.key_expr), plan_recovery(request, model, skill))]
         model, skill = self.model_for(request.skill, request.model_version)
         return [(str(query.key_expr), plan_recovery(request, model, skill))]

@@ -57,6 +57,7 @@ NEW_IN_2 = {
     "robot_base": None,  # RecoveryRequest
     "initial_joints": None,  # RecoveryRequest
     "learned_path": False,  # RecoveryRequest (version 1 read an empty via-point list as the learned path)
+    "skill_cell": None,  # RecoveryRequest
     "via_time_tolerance_s": None,  # RecoveryPath
 }
 NEW_IN_2_TRAIN_REQUEST = {"orientation": True}
