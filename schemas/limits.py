@@ -67,6 +67,22 @@ HEAVY_LANE_PER_REQUESTER = 1
 TRAIN_LANE_PENDING = 4
 #: Trainings the learner holds waiting or running for one requester.
 TRAIN_LANE_PER_REQUESTER = 1
+#: Requests per second one requester may start on one queryable (token bucket refill); beyond: `busy`.
+QUERY_RATE_PER_S = 500.0
+#: Requests one requester may start at once on one queryable after being idle (token bucket size).
+QUERY_BURST = 200
+#: Heavy requests (full demonstration listings) per second one requester may start.
+HEAVY_RATE_PER_S = 2.0
+#: Heavy requests one requester may start at once after being idle.
+HEAVY_BURST = 4
+#: Trainings per second one requester may start.
+TRAIN_RATE_PER_S = 0.5
+#: Trainings one requester may start at once after being idle.
+TRAIN_BURST = 4
+#: Requesters per second a queue starts to tell apart; beyond, a new name shares the `anonymous` one.
+NEW_REQUESTERS_PER_S = 20.0
+#: Requesters a queue tells apart at once (the longest idle are forgotten first).
+MAX_TRACKED_REQUESTERS = 1024
 #: Largest training grid x output dimension (n_points x D): the size of the matrices training and KMP factorise.
 MAX_TRAIN_GRID_X_DIM = 600
 #: Largest training work: alignment grid points x demonstrations x output dimension.

@@ -3,12 +3,16 @@
 Every request a RobocellClient sends carries an attachment naming its requester (the Zenoh session id)
 and its deadline (unix seconds); a service queues each request per requester and its workers take the
 requesters in turn, so one requester's flood waits behind its own requests, not in front of others'.
-When a requester already has its share waiting, or the queue is full, the request is answered ``busy``
-at once instead of growing a queue; a request whose deadline has passed is dropped unanswered before
-any work (nobody waits for it any more).
+Each requester also has a token bucket per queue (a rate and a burst, schemas.limits): when a
+requester already has its share waiting, has used up its rate, or the queue is full, the request is
+answered ``busy`` at once instead of growing a queue; a request whose deadline has passed is dropped
+unanswered before any work (nobody waits for it any more).
 
-The requester name is what the requester says: a peer that invents a new name per request is bounded
-by the queue as a whole (``busy`` for everyone while it is full), not by its share.
+The requester name is what the requester says: Zenoh 1.10 tells a queryable nothing about who sent a
+query (``Query.source_info`` is empty unless the querier fills it in, with whatever it likes; the
+authenticated user of a ``--secure`` session stays in the router). A peer that invents a new name
+per request gets only ``NEW_REQUESTERS_PER_S`` new names a second told apart; beyond that its names
+share the ``anonymous`` requester's share and bucket, and the queue as a whole bounds the rest.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import zenoh
+
+from robocell.schemas.limits import MAX_TRACKED_REQUESTERS, NEW_REQUESTERS_PER_S
 
 log = logging.getLogger("robocell.services")
 
@@ -43,7 +49,7 @@ def request_meta(query: zenoh.Query) -> tuple[str, float | None]:
     """(requester, deadline in unix seconds or None) of a query, from its attachment."""
     attachment = query.attachment
     if attachment is None:
-        return ANONYMOUS, None
+        return _source_of(query), None
     try:
         meta = json.loads(attachment.to_bytes())
         requester = meta.get(REQUESTER_FIELD)
@@ -55,29 +61,64 @@ def request_meta(query: zenoh.Query) -> tuple[str, float | None]:
     return requester, float(deadline) if ok else None
 
 
+def _source_of(query: zenoh.Query) -> str:
+    """The session id a query without attachment says it comes from (its source info), else anonymous."""
+    info = query.source_info
+    return ANONYMOUS if info is None else str(info.source_id.zid)[:MAX_REQUESTER_CHARS]
+
+
 def expired(deadline: float | None) -> bool:
     return deadline is not None and time.time() > deadline
 
 
 @dataclass(frozen=True)
 class Lane:
-    """How much of one kind of work may wait and run at once (bounds: schemas.limits).
+    """How much of one kind of work may wait and run at once, and how fast (bounds: schemas.limits).
 
     workers : threads running the work. max_pending : requests waiting or running, all requesters.
-    max_per_requester : requests waiting or running of one requester.
+    max_per_requester : requests waiting or running of one requester. rate_per_s, burst : the token
+    bucket of each requester (requests started per second, and at once after being idle).
     """
 
     workers: int
     max_pending: int
     max_per_requester: int
+    rate_per_s: float
+    burst: int
+
+
+class TokenBucket:
+    """``burst`` tokens, refilled at ``rate_per_s``; each admitted request takes one."""
+
+    def __init__(self, rate_per_s: float, burst: int, now: float):
+        self.rate_per_s, self.burst = rate_per_s, burst
+        self.tokens, self.stamp = float(burst), now
+
+    def take(self, now: float) -> bool:
+        """Take a token at time ``now`` (s, monotonic); False when none is left."""
+        self.tokens = min(float(self.burst), self.tokens + max(0.0, now - self.stamp) * self.rate_per_s)
+        self.stamp = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
+    def full(self, now: float) -> bool:
+        return self.tokens + max(0.0, now - self.stamp) * self.rate_per_s >= self.burst
 
 
 class FairQueue:
-    """A bounded queue of jobs, per requester, taken round-robin by ``lane.workers`` threads."""
+    """A bounded queue of jobs, per requester, taken round-robin by ``lane.workers`` threads.
 
-    def __init__(self, name: str, lane: Lane):
+    ``clock`` (monotonic seconds) drives the token buckets.
+    """
+
+    def __init__(self, name: str, lane: Lane, clock: Callable[[], float] = time.monotonic):
         self.name = name
         self.lane = lane
+        self._clock = clock
+        self._buckets: OrderedDict[str, TokenBucket] = OrderedDict()  # least recently seen first
+        self._newcomers = TokenBucket(NEW_REQUESTERS_PER_S, int(NEW_REQUESTERS_PER_S), clock())
         self._cond = threading.Condition()
         self._waiting: OrderedDict[str, deque[Callable[[], None]]] = OrderedDict()
         self._count: dict[str, int] = {}
@@ -90,19 +131,51 @@ class FairQueue:
             thread.start()
 
     def submit(self, requester: str, job: Callable[[], None]) -> bool:
-        """Queue ``job`` for ``requester``; False (nothing queued) when there is no room."""
+        """Queue ``job`` for ``requester``; False (nothing queued) when there is no room or the
+        requester has used up its rate."""
         with self._cond:
-            if (
-                self._closed
-                or self._pending >= self.lane.max_pending
-                or self._count.get(requester, 0) >= self.lane.max_per_requester
-            ):
+            if self._closed or self._pending >= self.lane.max_pending:
+                return False
+            now = self._clock()
+            requester = self._told_apart(requester, now)
+            if self._count.get(requester, 0) >= self.lane.max_per_requester:
+                return False
+            if not self._buckets[requester].take(now):
                 return False
             self._waiting.setdefault(requester, deque()).append(job)
             self._count[requester] = self._count.get(requester, 0) + 1
             self._pending += 1
             self._cond.notify()
         return True
+
+    def _told_apart(self, requester: str, now: float) -> str:
+        """The requester whose share and bucket a request of ``requester`` uses (lock held): its own
+        when known or while new names are allowed in, else the anonymous one."""
+        if requester in self._buckets:
+            self._buckets.move_to_end(requester)
+            return requester
+        if requester != ANONYMOUS and not self._newcomers.take(now):
+            requester = ANONYMOUS
+            if requester in self._buckets:
+                self._buckets.move_to_end(requester)
+                return requester
+        if len(self._buckets) >= MAX_TRACKED_REQUESTERS:
+            self._forget_idle(now)
+        self._buckets[requester] = TokenBucket(self.lane.rate_per_s, self.lane.burst, now)
+        return requester
+
+    def _forget_idle(self, now: float) -> None:
+        """Forget the least recently seen requester that has nothing queued and a full bucket (one
+        always exists: fewer requesters have work queued than are told apart); a forgotten
+        requester that comes back is a new name again."""
+        for name, bucket in self._buckets.items():
+            if name not in self._count and bucket.full(now):
+                del self._buckets[name]
+                return
+        for name in self._buckets:  # every idle bucket refilling: the oldest idle one goes
+            if name not in self._count:
+                del self._buckets[name]
+                return
 
     def _take(self) -> tuple[str, Callable[[], None]] | None:
         with self._cond:

@@ -17,7 +17,13 @@ import zenoh
 from robocell.lfd.errors import DemonstrationError
 from robocell.schemas import Demonstration, SkillModel, TrainReply, TrainRequest
 from robocell.schemas.errors import ConflictError, NotFoundError, ServiceError
-from robocell.schemas.limits import MAX_TRAIN_DEMOS, TRAIN_LANE_PENDING, TRAIN_LANE_PER_REQUESTER
+from robocell.schemas.limits import (
+    MAX_TRAIN_DEMOS,
+    TRAIN_BURST,
+    TRAIN_LANE_PENDING,
+    TRAIN_LANE_PER_REQUESTER,
+    TRAIN_RATE_PER_S,
+)
 from robocell.services.admission import Lane
 from robocell.services.client import RobocellClient
 from robocell.services.runtime import Replies, Service, put_message, query_payload
@@ -26,8 +32,8 @@ from robocell.services.zenoh_session import DEFAULT_CELL
 
 log = logging.getLogger("robocell.learner")
 
-#: One training runs at a time; a few more may wait (bounds: schemas.limits).
-TRAIN_LANE = Lane(1, TRAIN_LANE_PENDING, TRAIN_LANE_PER_REQUESTER)
+#: One training runs at a time; a few more may wait, and each requester's are paced (bounds: schemas.limits).
+TRAIN_LANE = Lane(1, TRAIN_LANE_PENDING, TRAIN_LANE_PER_REQUESTER, TRAIN_RATE_PER_S, TRAIN_BURST)
 #: How often a version conflict (another learner stored the same version first) is retried.
 VERSION_RETRIES = 5
 

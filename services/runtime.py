@@ -16,18 +16,22 @@ from robocell.lfd.errors import RobocellError
 from robocell.schemas import ErrorReply, Message
 from robocell.schemas.errors import BusyError
 from robocell.schemas.limits import (
+    HEAVY_BURST,
     HEAVY_LANE_PENDING,
     HEAVY_LANE_PER_REQUESTER,
+    HEAVY_RATE_PER_S,
+    QUERY_BURST,
     QUERY_LANE_PENDING,
     QUERY_LANE_PER_REQUESTER,
     QUERY_LANE_WORKERS,
+    QUERY_RATE_PER_S,
 )
 from robocell.services.admission import FairQueue, Lane, expired, request_meta
 from robocell.services.zenoh_session import DEFAULT_CELL, Keys, open_session
 
 #: The queues of a queryable (bounds: schemas.limits): ordinary requests, and heavy ones apart.
-QUERY_LANE = Lane(QUERY_LANE_WORKERS, QUERY_LANE_PENDING, QUERY_LANE_PER_REQUESTER)
-HEAVY_LANE = Lane(1, HEAVY_LANE_PENDING, HEAVY_LANE_PER_REQUESTER)
+QUERY_LANE = Lane(QUERY_LANE_WORKERS, QUERY_LANE_PENDING, QUERY_LANE_PER_REQUESTER, QUERY_RATE_PER_S, QUERY_BURST)
+HEAVY_LANE = Lane(1, HEAVY_LANE_PENDING, HEAVY_LANE_PER_REQUESTER, HEAVY_RATE_PER_S, HEAVY_BURST)
 
 #: The attachment field naming the service that sent a reply.
 RESPONDER_FIELD = "service"
@@ -151,7 +155,8 @@ def busy_payload(queue: FairQueue) -> bytes:
     each must cost the service as little as possible."""
     error = BusyError(
         f"{queue.name} is busy: it holds at most {queue.lane.max_pending} requests waiting or running, "
-        f"{queue.lane.max_per_requester} per requester; retry later",
+        f"{queue.lane.max_per_requester} per requester, and starts at most {queue.lane.rate_per_s:g} a second "
+        f"of one requester (bursts of {queue.lane.burst}); retry later",
         field="requester",
     )
     return ErrorReply.from_exception(error).to_payload()

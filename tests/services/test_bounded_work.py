@@ -96,3 +96,20 @@ def test_a_message_above_the_transport_cap_never_reaches_a_service(cell):
     # Dropped by the router: only Zenoh's own timeout comes back (below the cap the service answers too_large).
     assert [(r.ok, r.err.payload.to_bytes()) for r in replies] == [(None, ZENOH_TIMEOUT_REPLY.encode())]
     assert client.recover(REQUEST).model_version == 1
+
+
+def test_a_requester_asking_faster_than_its_rate_is_answered_busy(cell):
+    stack, client = cell
+    with client_session(stack.endpoint) as session:
+        codes = []
+        attachment = request_attachment("eager", time.time() + 30)
+        for _ in range(limits.HEAVY_BURST + 8):  # one after the other: never more than its share at once
+            replies = list(session.get(client.keys.demos("pick") + "?full", attachment=attachment, timeout=10))
+            codes.append(
+                "ok"
+                if replies and replies[0].ok is not None
+                else ErrorReply.from_payload(replies[0].err.payload.to_bytes()).code
+            )
+    assert codes[: limits.HEAVY_BURST] == ["ok"] * limits.HEAVY_BURST and "busy" in codes, codes
+    assert set(codes) == {"ok", "busy"}
+    assert client.get_demo("pick", "d0000").demo_id == "d0000"  # others are not held back

@@ -1,0 +1,104 @@
+"""The admission rules on their own (token buckets, shares, telling requesters apart), on a clock the
+test moves; over real Zenoh in test_bounded_work."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from robocell.schemas import limits
+from robocell.services.admission import ANONYMOUS, FairQueue, Lane, TokenBucket
+from robocell.services.learner import TRAIN_LANE
+from robocell.services.runtime import HEAVY_LANE, QUERY_LANE
+
+
+class Clock:
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+@pytest.fixture
+def held():
+    """An Event the queued jobs wait on (so that they stay pending), set at the end."""
+    release = threading.Event()
+    yield release
+    release.set()
+
+
+def queue_of(lane: Lane, clock: Clock) -> FairQueue:
+    return FairQueue("test", lane, clock=clock)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    rate=st.floats(0.1, 1000.0),
+    burst=st.integers(1, 50),
+    gaps=st.lists(st.floats(0.0, 2.0), min_size=1, max_size=60),
+)
+def test_a_bucket_never_admits_more_than_its_burst_plus_its_refill(rate, burst, gaps):
+    bucket, now, admitted = TokenBucket(rate, burst, 0.0), 0.0, 0
+    for gap in gaps:
+        now += gap
+        admitted += bucket.take(now)
+    assert admitted <= burst + rate * now + 1e-9
+    # Idle long enough, it is full again: a whole burst is admitted.
+    now += burst / rate + 1.0
+    assert all(bucket.take(now) for _ in range(burst))
+    assert not bucket.take(now)
+
+
+def test_a_requester_beyond_its_rate_is_refused_until_its_bucket_refills(held):
+    clock = Clock()
+    queue = queue_of(Lane(workers=1, max_pending=100, max_per_requester=100, rate_per_s=2.0, burst=3), clock)
+    try:
+        assert [queue.submit("a", held.wait) for _ in range(4)] == [True, True, True, False]
+        assert queue.submit("b", held.wait)  # another requester has its own bucket
+        clock.now += 0.5  # one token back
+        assert [queue.submit("a", held.wait) for _ in range(2)] == [True, False]
+    finally:
+        held.set()
+        queue.close()
+
+
+def test_new_names_beyond_the_newcomer_rate_share_the_anonymous_requester(held):
+    clock = Clock()
+    per_requester = 2
+    queue = queue_of(
+        Lane(workers=1, max_pending=1000, max_per_requester=per_requester, rate_per_s=1e3, burst=1000), clock
+    )
+    try:
+        told_apart = int(limits.NEW_REQUESTERS_PER_S)
+        admitted = [queue.submit(f"sybil-{i}", held.wait) for i in range(told_apart + 10)]
+        # The first names get their own share; the rest fall into the anonymous one, which fills up.
+        assert admitted == [True] * (told_apart + per_requester) + [False] * (10 - per_requester)
+        assert not queue.submit(ANONYMOUS, held.wait)
+        assert queue.submit("sybil-0", held.wait)  # a name told apart keeps its own share
+        clock.now += 1.0
+        assert queue.submit("latecomer", held.wait)  # a second later new names are told apart again
+    finally:
+        held.set()
+        queue.close()
+
+
+def test_a_queue_tells_apart_a_bounded_number_of_requesters(monkeypatch):
+    monkeypatch.setattr("robocell.services.admission.MAX_TRACKED_REQUESTERS", 8)
+    monkeypatch.setattr("robocell.services.admission.NEW_REQUESTERS_PER_S", 1e6)
+    clock = Clock()
+    queue = queue_of(Lane(workers=2, max_pending=100, max_per_requester=4, rate_per_s=10.0, burst=5), clock)
+    done = threading.Semaphore(0)
+    try:
+        for i in range(50):
+            assert queue.submit(f"r{i}", done.release)
+            assert done.acquire(timeout=10)
+            clock.now += 0.01
+            assert len(queue._buckets) <= 8
+    finally:
+        queue.close()
+    # One requester always has nothing queued when a new one comes: fewer wait than are told apart.
+    assert all(lane.max_pending < limits.MAX_TRACKED_REQUESTERS for lane in (QUERY_LANE, HEAVY_LANE, TRAIN_LANE))
