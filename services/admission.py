@@ -40,6 +40,10 @@ ANONYMOUS = "anonymous"
 MAX_REQUESTER_CHARS = 64
 
 
+#: A queued job: runs on a worker, may return what to do once its slot is free again.
+Job = Callable[[], Callable[[], None] | None]
+
+
 def request_attachment(requester: str, deadline_unix: float) -> bytes:
     """What a client attaches to a request: who asks, and until when it waits."""
     return json.dumps({REQUESTER_FIELD: requester, DEADLINE_FIELD: deadline_unix}).encode()
@@ -120,7 +124,7 @@ class FairQueue:
         self._buckets: OrderedDict[str, TokenBucket] = OrderedDict()  # least recently seen first
         self._newcomers = TokenBucket(NEW_REQUESTERS_PER_S, int(NEW_REQUESTERS_PER_S), clock())
         self._cond = threading.Condition()
-        self._waiting: OrderedDict[str, deque[Callable[[], None]]] = OrderedDict()
+        self._waiting: OrderedDict[str, deque[Job]] = OrderedDict()
         self._count: dict[str, int] = {}
         self._pending = 0
         self._closed = False
@@ -130,9 +134,10 @@ class FairQueue:
         for thread in self._threads:
             thread.start()
 
-    def submit(self, requester: str, job: Callable[[], None]) -> bool:
+    def submit(self, requester: str, job: Job) -> bool:
         """Queue ``job`` for ``requester``; False (nothing queued) when there is no room or the
-        requester has used up its rate."""
+        requester has used up its rate. What the job returns (a callable or None) runs once the
+        job's slot is free again (the query's final answer: services.runtime)."""
         with self._cond:
             if self._closed or self._pending >= self.lane.max_pending:
                 return False
@@ -177,7 +182,7 @@ class FairQueue:
                 del self._buckets[name]
                 return
 
-    def _take(self) -> tuple[str, Callable[[], None]] | None:
+    def _take(self) -> tuple[str, Job] | None:
         with self._cond:
             while not self._waiting and not self._closed:
                 self._cond.wait()
@@ -194,8 +199,9 @@ class FairQueue:
     def _work(self) -> None:
         while (item := self._take()) is not None:
             requester, job = item
+            then = None
             try:
-                job()
+                then = job()
             except Exception:  # jobs answer their own errors; this is a bug
                 log.exception("%s: job failed", self.name)
             finally:
@@ -206,6 +212,11 @@ class FairQueue:
                         self._count[requester] = left
                     else:
                         del self._count[requester]
+            if then is not None:  # after the slot is free: a requester told "done" may ask again at once
+                try:
+                    then()
+                except Exception:
+                    log.exception("%s: job's last step failed", self.name)
 
     def pending(self) -> int:
         with self._cond:

@@ -116,9 +116,17 @@ class Tap:
         self._put("error", query.key_expr, payload, "robocell.ErrorReply")
 
 
-def answer(query: zenoh.Query, handler: QueryHandler, attachment: bytes | None = None, tap: Tap | None = None) -> None:
+def answer(
+    query: zenoh.Query,
+    handler: QueryHandler,
+    attachment: bytes | None = None,
+    tap: Tap | None = None,
+    *,
+    drop: bool = True,
+) -> None:
     """Run ``handler`` and send its replies (each with ``attachment``); any failure becomes one
-    ``reply_err`` with an ErrorReply. A ``tap`` gets a copy of the query and of every reply.
+    ``reply_err`` with an ErrorReply. A ``tap`` gets a copy of the query and of every reply. With
+    ``drop`` the query is dropped at the end (Zenoh's final answer), else the caller drops it.
 
     Never raises: a service survives any input.
     """
@@ -137,7 +145,8 @@ def answer(query: zenoh.Query, handler: QueryHandler, attachment: bytes | None =
         log.exception("internal error answering %s", log_safe(query.key_expr))
         _reply_err(query, ErrorReply.from_exception(exc), tap)
     finally:
-        query.drop()
+        if drop:
+            query.drop()
 
 
 def _reply_err(query: zenoh.Query, reply: ErrorReply | bytes, tap: Tap | None = None) -> None:
@@ -226,11 +235,10 @@ class Service:
                 query.drop()
                 return
 
-            def job() -> None:
-                if expired(deadline):  # the requester stopped waiting while this waited: skip the work
-                    query.drop()
-                else:
-                    answer(query, handler, attachment, tap)
+            def job() -> Callable[[], None]:
+                if not expired(deadline):  # else the requester stopped waiting while this waited: no work
+                    answer(query, handler, attachment, tap, drop=False)
+                return query.drop  # the final answer once the slot is free (the requester may ask again)
 
             if not target.submit(requester, job):
                 _reply_err(query, busy[target])  # not tapped: a flood of refusals must stay cheap
