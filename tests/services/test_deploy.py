@@ -283,3 +283,37 @@ def test_up_listens_on_every_endpoint_it_is_given(tmp_path):
         assert stack.endpoint == first
         with open_session(zenoh_config(connect=[second]), timeout=5.0) as session:
             assert RobocellClient(session, stack.cell).alive_services(timeout=2.0) == {"skill_store"}
+
+
+def test_a_secure_up_names_its_listen_address_in_the_router_certificate(tmp_path):
+    """`robocell up --secure --listen tls/127.0.0.2:P`: the secrets made name 127.0.0.2, which the
+    services dial and verify (verify_name_on_connect)."""
+    from robocell.services.client import RobocellClient
+    from robocell.services.launcher import start_stack
+    from robocell.services.zenoh_session import free_tcp_port
+
+    listen = f"tls/127.0.0.2:{free_tcp_port()}"
+    with start_stack(tmp_path, secure=True, listen=[listen], processes=False, services=("skill_store",)) as stack:
+        assert stack.endpoint == listen
+        assert "IP Address:127.0.0.2" in san_of(tmp_path / "secrets" / "router" / "router.pem")
+        with zenoh.open(zenoh.Config.from_file(str(stack.secure_configs["cell"]))) as session:
+            assert RobocellClient(session, stack.cell).alive_services(timeout=2.0) == {"skill_store"}
+
+
+def test_the_host_config_dials_localhost_which_the_router_certificate_names(deployed):
+    """The compose host's CLI config (set-up step) against a router with the compose secrets, on a
+    free port instead of the published 7447."""
+    from robocell.services.zenoh_session import free_tcp_port
+
+    certs = deployed / "certs"
+    host = security.identity_dir(certs, security.DEFAULT_CELL, "cell") / security.HOST_CONFIG_NAME
+    config = zenoh.Config.from_file(str(host))
+    assert json.loads(config.get_json("connect/endpoints")) == [f"tls/localhost:{security.DEFAULT_PORT}"]
+    port = free_tcp_port()
+    router_dir = (certs / "router").resolve().as_posix()
+    router_config = security.router_config(router_dir, [f"tls/127.0.0.1:{port}"])
+    router_path = deployed / "router-test.json5"
+    router_path.write_text(json.dumps(router_config))
+    config.insert_json5("connect/endpoints", json.dumps([f"tls/localhost:{port}"]))
+    with zenoh.open(zenoh.Config.from_file(str(router_path))), zenoh.open(config) as session:
+        assert session.info.zid() is not None

@@ -129,6 +129,18 @@ def test_the_recorder_identity_records_the_taps_and_nothing_else(stack, tmp_path
     assert received and all(topic.startswith(f"{keys.root}/tap/") for topic in received), sorted(received)
 
 
+@pytest.mark.parametrize("role", ["store", "learner", "recovery"])
+def test_each_service_identity_can_run_its_own_healthcheck(stack, role, capsys):
+    """What compose's healthchecks run: `robocell health --service S` as S's own identity (its grants
+    let it ask the key it serves), and the cell identity for all three."""
+    from robocell.cli import main
+
+    service = security.SERVICE_OF_IDENTITY[role]
+    config = str(stack["stack"].secure_configs[role])
+    assert main(["health", "--service", service, "--zenoh-config", config]) == 0, capsys.readouterr().out
+    assert main(["health", "--zenoh-config", str(stack["stack"].secure_configs["cell"])]) == 0
+
+
 def test_a_plain_client_cannot_reach_the_secure_stack(stack):
     with pytest.raises(zenoh.ZError):
         zenoh.open(zenoh_config(connect=[stack["stack"].endpoint.replace("tls/", "tcp/")])).close()
