@@ -91,3 +91,15 @@ def test_a_share_names_a_skill_and_another_cell():
     for text in ("pick", "pick:cell1", "pi*ck:cell2", "pick:a/b"):
         with pytest.raises(security.InputError):
             Share.parse(text, "cell1")
+
+
+def test_up_refuses_a_share_without_secure_or_a_malformed_one(tmp_path, capsys):
+    from robocell.cli import main
+    from robocell.commands.exits import EXIT_USAGE
+
+    data = ["--data-dir", str(tmp_path)]
+    assert main(["up", *data, "--share-skill", "pick:cell2"]) == EXIT_USAGE  # the open bus shares everything
+    assert "--share-skill needs --secure" in capsys.readouterr().err
+    assert main(["up", *data, "--secure", "--share-skill", "pick"]) != 0
+    assert "SKILL:CELL" in capsys.readouterr().err
+    assert not (tmp_path / "secrets").exists()  # refused before anything was made
