@@ -99,12 +99,13 @@ def gaussian_log_density(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np
 
 def component_log_densities(gmm: GMM, data: np.ndarray) -> np.ndarray:
     """log(pi_k N(x_n | mu_k, S_k)), shape (N, K): all components in batched calls (K small Cholesky factors,
-    one triangular inverse each, one contraction)."""
+    one triangular inverse each, one batched product; a matmul, which is many times faster here than the
+    equivalent einsum)."""
     chol = np.linalg.cholesky(gmm.covariances)  # (K, E, E)
     inverse = np.linalg.inv(chol)
-    z = np.einsum("kab,knb->kna", inverse, data[None] - gmm.means[:, None, :])
+    z = np.matmul(data[None] - gmm.means[:, None, :], inverse.transpose(0, 2, 1))  # (K, N, E): L_k^-1 (x - mu_k)
     log_det = np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-    return np.log(gmm.weights) - log_det - 0.5 * data.shape[1] * LOG_2PI - 0.5 * np.einsum("kna,kna->nk", z, z)
+    return np.log(gmm.weights) - log_det - 0.5 * data.shape[1] * LOG_2PI - 0.5 * (z * z).sum(axis=2).T
 
 
 def _log_normaliser(log_joint: np.ndarray) -> np.ndarray:

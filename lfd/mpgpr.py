@@ -387,8 +387,9 @@ class MPGPRPosterior:
 
     The factor L of A = K_vv + S_v (the prior covariance between the via-point times plus the via-points' own
     covariances) grows by one block row per via-point (block Cholesky), and so do W = L^-1 K_vq and
-    alpha = L^-1 (v - mu_v); the query mean and the per-time covariance blocks are then updated by a rank-D
-    correction, never recomputed.
+    alpha = L^-1 (v - mu_v) (kept as one more column of W); the query mean and the per-time covariance blocks
+    are then updated by a rank-D correction, never recomputed. Everything that depends on the prior alone is
+    computed once here, so that an addition costs the update itself.
 
     Parameters
     ----------
@@ -405,19 +406,47 @@ class MPGPRPosterior:
         self._mean = prior_mean(prior, self.query_times).reshape(-1)
         self._prior_cov = None  # the N D x N D prior covariance, formed only if the full posterior is asked for
         self._blocks = _marginal_blocks(prior, self._h_q)
-        self.via_times = np.empty(0)
-        self.via_positions = np.empty((0, d))
-        self.via_covariances = np.empty((0, d, d))
-        # Responsibilities and times of the query grid, then of the via-points as they come (buffer).
-        self._h_all = self._h_q.copy()
+        self._n_via = 0
+        # One time's responsibilities and GMR mean (gmr_responsibilities, component_means) without their
+        # array handling: the parts that do not depend on the time.
+        gmm = prior.gmm
+        self._time_var = gmm.covariances[:, 0, 0]
+        self._time_mean = gmm.means[:, 0]
+        self._log_scale = np.log(gmm.weights) - 0.5 * (LOG_2PI + np.log(self._time_var))
+        self._mean_gain = gmm.covariances[:, 1:, 0] / self._time_var[:, None]  # (K, D)
+        self._output_mean = gmm.means[:, 1:]  # (K, D)
+        self._conditional_t = np.ascontiguousarray(prior.conditional.reshape(-1, d * d).T)  # (D^2, K)
+        self._one_kernel = len(set(prior.kernels)) == 1 and prior.kernels[0] in CLOSED_FORMS
+        self._lengthscales = prior.lengthscales[:, None]
+        # Buffers that grow with the via-points (see _reserve): times and transposed responsibilities of the
+        # query grid then of the via-points, the via-points themselves, the factor, and [W | alpha].
+        n_q = self.query_times.size
         self._t_all = self.query_times.copy()
+        self._h_all_t = np.ascontiguousarray(self._h_q.T)  # (K, N + capacity)
+        self._via_y = np.empty((0, d))
+        self._via_cov = np.empty((0, d, d))
         self._chol = np.empty((0, 0))
-        self._w = np.empty((0, self._mean.size))
-        self._alpha = np.empty(0)
+        self._w = np.empty((0, n_q * d + 1))
 
     @property
     def n_via(self) -> int:
-        return self.via_times.size
+        return self._n_via
+
+    @property
+    def via_times(self) -> np.ndarray:
+        """Times of the via-points so far, shape (n,), seconds."""
+        n_q = self.query_times.size
+        return self._t_all[n_q : n_q + self._n_via].copy()
+
+    @property
+    def via_positions(self) -> np.ndarray:
+        """Positions of the via-points so far, shape (n, D), metres."""
+        return self._via_y[: self._n_via].copy()
+
+    @property
+    def via_covariances(self) -> np.ndarray:
+        """Covariances of the via-points so far, shape (n, D, D), m^2."""
+        return self._via_cov[: self._n_via].copy()
 
     @property
     def mean(self) -> np.ndarray:
@@ -430,7 +459,7 @@ class MPGPRPosterior:
         K_qq - W^T W, formed on demand (only sampling needs it)."""
         if self._prior_cov is None:
             self._prior_cov = self._cross(self._h_q, self.query_times, self._h_q, self.query_times)
-        w = self._w[: self.n_via * self._d]
+        w = self._w[: self.n_via * self._d, :-1]
         return self._prior_cov - w.T @ w
 
     @property
@@ -456,13 +485,15 @@ class MPGPRPosterior:
                 if np.ndim(covariance) >= 2 and np.size(covariance) == self._d**2
                 else covariance,
             )
+            return self._add_checked(float(checked[0][0]), checked[1][0], checked[2][0])
         return self._add_checked(*checked)
 
     def _plainly_valid(self, t, position, covariance):
-        """The common via-point, as checked_model_via_points returns it, without its general machinery: a
+        """The common via-point as checked_model_via_points would pass it, without its general machinery: a
         number t inside the time range (with its tolerance), D finite coordinates and no covariance or a
-        finite, symmetric, positive semi-definite (D, D) one by the same tolerances. None for anything else.
-        (The general check costs more than the rank-D update it guards.)"""
+        finite, symmetric (D, D) one that is positive semi-definite by the same tolerance (here: a Cholesky
+        factor of it plus that tolerance exists). Returns (t, position (D,), covariance (D, D)), or None for
+        anything else, which the general check then judges. (It costs more than the rank-D update it guards.)"""
         if not isinstance(t, (int, float, np.integer, np.floating)):
             return None
         t, d, duration = float(t), self._d, self.prior.duration
@@ -478,72 +509,96 @@ class MPGPRPosterior:
             return None
         if covariance is not None:
             scale = max(1.0, float(np.abs(cov).max()))
-            if np.abs(cov - cov.T).max() > 1e-12 * scale or np.linalg.eigvalsh(cov)[0] < -1e-12 * scale:
+            if np.abs(cov - cov.T).max() > 1e-12 * scale:
                 return None
-        return np.array([t]), y[None], cov[None]
+            shifted = cov + 1e-12 * scale * np.eye(d)
+            if dpotrf(shifted, lower=1)[1] != 0:
+                return None
+        return t, y, cov
 
-    def _add_checked(self, t_arr: np.ndarray, y: np.ndarray, cov: np.ndarray) -> MPGPRPosterior:
-        """:meth:`add_via_point` on one via-point checked by checked_model_via_points: t_arr (1,), y (1, D),
-        cov (1, D, D). Only its time against the earlier via-points is checked here."""
-        if self.n_via and np.min(np.abs(self.via_times - t_arr[0])) <= 1e-9 * max(1.0, self.prior.duration):
-            j = int(np.argmin(np.abs(self.via_times - t_arr[0])))
-            raise ViaPointError(
-                f"via-points {j} and {self.n_via} are at the same time t = {float(t_arr[0])!r} s",
-                field=f"via_points[{self.n_via}].t",
-                value=float(t_arr[0]),
-            )
-        h_new = gmr_responsibilities(self.prior.gmm, t_arr)
-        d, n = self._d, self.n_via * self._d
-        k_new_new = _marginal_blocks(self.prior, h_new)[0] + cov[0]
-        chol, w, alpha = self._chol[:n, :n], self._w[:n], self._alpha[:n]
-        # One kernel evaluation against the earlier via-points and the query grid together.
-        seen = self.query_times.size + self.n_via
-        k_new_all = self._cross(h_new, t_arr, self._h_all[:seen], self._t_all[:seen])
-        k_new_q, k_new_old = k_new_all[:, : self._mean.size], k_new_all[:, self._mean.size :]  # (D, N D), (D, n D)
-        l21 = _lower_solve(chol, k_new_old.T).T if n else np.empty((d, 0))
-        schur = k_new_new - l21 @ l21.T
-        try:
-            l22 = np.linalg.cholesky(0.5 * (schur + schur.T))
-        except np.linalg.LinAlgError:
+    def _responsibilities_at(self, t: float) -> np.ndarray:
+        """gmr_responsibilities at one time, shape (K,)."""
+        log_p = self._log_scale - 0.5 * (t - self._time_mean) ** 2 / self._time_var
+        p = np.exp(log_p - log_p.max())
+        return p / p.sum()
+
+    def _add_checked(self, t: float, y: np.ndarray, cov: np.ndarray) -> MPGPRPosterior:
+        """:meth:`add_via_point` on one via-point checked by checked_model_via_points: t (s), y (D,),
+        cov (D, D). Only its time against the earlier via-points is checked here."""
+        d, n_q, n_via = self._d, self.query_times.size, self._n_via
+        n, seen, size = n_via * d, n_q + n_via, self._mean.size
+        if n_via:
+            gaps = np.abs(self._t_all[n_q:seen] - t)
+            j = int(np.argmin(gaps))
+            if gaps[j] <= 1e-9 * max(1.0, self.prior.duration):
+                raise ViaPointError(
+                    f"via-points {j} and {n_via} are at the same time t = {t!r} s",
+                    field=f"via_points[{n_via}].t",
+                    value=t,
+                )
+        h_new = self._responsibilities_at(t)
+        # The kernel against the query grid and the earlier via-points in one evaluation: (D, (N + n) D).
+        lag = np.abs(self._t_all[:seen] - t)
+        if self._one_kernel:
+            kappa = kernel(self.prior.kernels[0], lag[None], self._lengthscales)
+        else:
+            kappa = np.array([kernel(name, lag, ell) for name, ell in zip(self.prior.kernels, self.prior.lengthscales)])
+        scalars = h_new[:, None] * self._h_all_t[:, :seen] * kappa  # (K, N + n)
+        k_new_all = (self._conditional_t @ scalars).reshape(d, d, seen).transpose(0, 2, 1).reshape(d, seen * d)
+        k_new_new = (self._conditional_t @ (h_new * h_new)).reshape(d, d) + cov
+        residual = y - h_new @ (self._output_mean + self._mean_gain * (t - self._time_mean[:, None]))
+        # [k_new_q | residual] - l21 [W | alpha], then one triangular solve by the new diagonal block.
+        rhs = np.empty((d, size + 1))
+        rhs[:, :size] = k_new_all[:, :size]
+        rhs[:, size] = residual
+        if n:
+            l21 = _lower_solve(self._chol[:n, :n], k_new_all[:, size:].T).T
+            schur = k_new_new - l21 @ l21.T
+            rhs -= l21 @ self._w[:n]
+        else:
+            l21, schur = None, k_new_new
+        l22, info = dpotrf(0.5 * (schur + schur.T), lower=1, clean=1)
+        if info != 0:
             raise ModelError(
-                f"via-point at t = {t_arr[0]!r} s makes the via-point covariance singular; give it a larger covariance",
+                f"via-point at t = {t!r} s makes the via-point covariance singular; give it a larger covariance",
                 field="via_points.covariance",
-                value=cov[0].tolist(),
-            ) from None
-        w2 = _lower_solve(l22, k_new_q - l21 @ w)
-        residual = y[0] - gmr_mean(self.prior.gmm, t_arr, h_new)[0]
-        alpha2 = _lower_solve(l22, residual - l21 @ alpha)
-        self._reserve(n + d)
-        self._chol[n : n + d, :n] = l21
+                value=cov.tolist(),
+            )
+        w2 = _lower_solve(l22, rhs)  # [W_new | alpha_new], (D, N D + 1)
+        self._reserve(n_via + 1)
+        if n:
+            self._chol[n : n + d, :n] = l21
         self._chol[n : n + d, n : n + d] = l22
         self._w[n : n + d] = w2
-        self._alpha[n : n + d] = alpha2
-        self._h_all[seen], self._t_all[seen] = h_new[0], t_arr[0]
-        self._mean += w2.T @ alpha2
-        w2_blocks = w2.reshape(d, -1, d)
-        self._blocks -= np.einsum("sna,snb->nab", w2_blocks, w2_blocks)
-        self.via_times = np.append(self.via_times, t_arr)
-        self.via_positions = np.vstack([self.via_positions, y])
-        self.via_covariances = np.concatenate([self.via_covariances, cov])
+        self._t_all[seen], self._h_all_t[:, seen] = t, h_new
+        self._via_y[n_via], self._via_cov[n_via] = y, cov
+        self._n_via = n_via + 1
+        self._mean += w2[:, :size].T @ w2[:, size]
+        w2_blocks = w2[:, :size].reshape(d, -1, d)
+        self._blocks -= (w2_blocks[:, :, :, None] * w2_blocks[:, :, None, :]).sum(axis=0)  # faster than einsum
         return self
 
-    def _reserve(self, rows: int) -> None:
-        """Grow the factor buffers geometrically, so that additions cost amortised O(n^2), not a copy each."""
-        capacity = self._alpha.size
-        if rows <= capacity:
+    def _reserve(self, n_via: int) -> None:
+        """Room for ``n_via`` via-points in the buffers, grown geometrically so that additions cost amortised
+        O(n^2), not a copy each."""
+        capacity = self._via_y.shape[0]
+        if n_via <= capacity:
             return
-        new = max(rows, 2 * capacity, 8 * self._d)
-        chol = np.zeros((new, new))
-        chol[:capacity, :capacity] = self._chol
-        w = np.zeros((new, self._w.shape[1]))
-        w[:capacity] = self._w
-        alpha = np.zeros(new)
-        alpha[:capacity] = self._alpha
-        h_all = np.zeros((self.query_times.size + new // self._d + 1, self._h_all.shape[1]))
-        h_all[: self._h_all.shape[0]] = self._h_all
-        t_all = np.zeros(h_all.shape[0])
+        d, n_q = self._d, self.query_times.size
+        new = max(n_via, 2 * capacity, 8)
+        rows, old_rows = new * d, capacity * d
+        chol = np.zeros((rows, rows))
+        chol[:old_rows, :old_rows] = self._chol
+        w = np.zeros((rows, self._w.shape[1]))
+        w[:old_rows] = self._w
+        t_all = np.zeros(n_q + new)
         t_all[: self._t_all.size] = self._t_all
-        self._chol, self._w, self._alpha, self._h_all, self._t_all = chol, w, alpha, h_all, t_all
+        h_all_t = np.zeros((self._h_all_t.shape[0], n_q + new))
+        h_all_t[:, : self._h_all_t.shape[1]] = self._h_all_t
+        via_y, via_cov = np.zeros((new, d)), np.zeros((new, d, d))
+        via_y[:capacity], via_cov[:capacity] = self._via_y, self._via_cov
+        self._chol, self._w, self._t_all, self._h_all_t = chol, w, t_all, h_all_t
+        self._via_y, self._via_cov = via_y, via_cov
 
     def add_via_points(self, times, positions, covariances=None) -> MPGPRPosterior:
         """Add several via-points one after the other (validated together, once). Returns self.
@@ -551,13 +606,13 @@ class MPGPRPosterior:
         All or nothing: when one of them is refused (a time already taken, a singular covariance) the
         posterior is left as it was before the call."""
         times, positions, covs = checked_model_via_points(self.prior, times, positions, covariances, require=False)
-        # The factor buffers past n_via are never read, so restoring these undoes the additions.
-        before = (self._mean.copy(), self._blocks.copy(), self.via_times, self.via_positions, self.via_covariances)
+        # The buffers past n_via are never read, so restoring these undoes the additions.
+        before = (self._mean.copy(), self._blocks.copy(), self._n_via)
         try:
             for j in range(times.size):
-                self._add_checked(times[j : j + 1], positions[j : j + 1], covs[j : j + 1])
+                self._add_checked(float(times[j]), positions[j], covs[j])
         except RobocellError:
-            self._mean, self._blocks, self.via_times, self.via_positions, self.via_covariances = before
+            self._mean, self._blocks, self._n_via = before
             raise
         return self
 
@@ -568,11 +623,11 @@ class MPGPRPosterior:
         mean = prior_mean(self.prior, t)
         cov = _marginal_blocks(self.prior, h)
         if self.n_via:
-            n = self.n_via * self._d
-            h_v = self._h_all[self.query_times.size : self.query_times.size + self.n_via]
+            n, n_q = self.n_via * self._d, self.query_times.size
+            h_v = self._h_all_t[:, n_q : n_q + self.n_via].T
             k_vt = self._cross(h_v, self.via_times, h, t)  # (n D, N D)
             v = solve_triangular(self._chol[:n, :n], k_vt, lower=True)
-            mean = mean + (v.T @ self._alpha[:n]).reshape(-1, self._d)
+            mean = mean + (v.T @ self._w[:n, -1]).reshape(-1, self._d)
             vv = v.reshape(v.shape[0], t.size, self._d)
             cov = cov - np.einsum("sna,snb->nab", vv, vv)
         return mean, cov

@@ -6,7 +6,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robocell.lfd.errors import DegenerateGMMError, InputError
-from robocell.lfd.gmm import GMM, checked_gmm, fit_gmm, gmm_log_likelihood, gmr, gmr_mean, sample_gmm
+from robocell.lfd.gmm import (
+    GMM,
+    checked_gmm,
+    component_log_densities,
+    fit_gmm,
+    gmm_log_likelihood,
+    gmr,
+    gmr_mean,
+    sample_gmm,
+)
 from robocell.lfd.kernels import kernel, kernel_and_derivative, matern_bessel
 from tests.helpers import reference_gmr_mean
 
@@ -57,6 +66,19 @@ def test_gmr_total_covariance_matches_mixture_moments_by_sampling():
     result = gmr(gmm, [t0])
     np.testing.assert_allclose(result.mean[0], slab.mean(0), atol=0.02)
     np.testing.assert_allclose(result.covariance[0], np.cov(slab.T), atol=0.02)
+
+
+def test_component_log_densities_equal_scipy_per_component():
+    from scipy.stats import multivariate_normal
+
+    rng = np.random.default_rng(21)
+    k, e = 3, 4
+    gmm = checked_gmm(rng.dirichlet(np.ones(k)), rng.standard_normal((k, e)), [random_spd(rng, e) for _ in range(k)])
+    data = rng.standard_normal((50, e)) * 2.0
+    expected = np.column_stack(
+        [np.log(gmm.weights[j]) + multivariate_normal(gmm.means[j], gmm.covariances[j]).logpdf(data) for j in range(k)]
+    )
+    np.testing.assert_allclose(component_log_densities(gmm, data), expected, rtol=1e-12, atol=1e-10)
 
 
 def test_em_recovers_known_parameters_from_samples():
