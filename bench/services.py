@@ -276,6 +276,8 @@ def latency(
             request = bench_request(client, n_via, n_points, method)
             payload = request.to_payload()
             client.recover(request)  # the service caches the model
+            progress("the budget of one answer, in this process ...")
+            steps = budget(client.get_model(SKILL), request)
             figures = {
                 "n_points": n_points,
                 "n_via": n_via,
@@ -304,7 +306,56 @@ def latency(
             session.close()
             stack.stop()
     figures["targets"] = targets_met(figures)
+    figures["budget_ms"] = steps
     return figures
+
+
+def budget(model, request, repeats: int = 300) -> dict[str, float]:
+    """Where one answer's CPU time goes, measured in this process with BLAS on one thread: the median ms of
+    each step the service and the client do for ``request`` on ``model`` (a SkillModel), the steps timed in
+    turn within each of ``repeats`` rounds so that load changes hit them alike.
+
+    ``request_decode``, ``plan`` (services.recovery.planned: via-point arrays, lfd.skill.plan), ``reply_encode``
+    (the service's payload) and ``reply_decode`` (RecoveryPath.from_payload, the client) are the path's steps;
+    ``reply_json_floats`` is the JSON decoding alone inside ``reply_decode``; ``reply_encode_lists`` writes the
+    same reply through the message's lists and ``orientation_uncached`` plans the learned orientations afresh,
+    as the service did before, for the ratios.
+    """
+    import pydantic_core
+    from threadpoolctl import threadpool_limits
+
+    from robocell.lfd.checks import checked_query_times
+    from robocell.schemas import RecoveryPath, RecoveryRequest
+    from robocell.services.convert import recovery_path_of, recovery_path_payload, skill_of
+    from robocell.services.recovery import planned, query_times_of
+
+    skill = skill_of(model)
+    payload = request.to_payload()
+    decoded = RecoveryRequest.from_payload(payload)
+    result, fields = planned(decoded, model, skill)
+    reply = recovery_path_payload(result, **fields).payload
+    query = checked_query_times(query_times_of(decoded, skill))
+    no_via = (np.empty(0), np.empty((0, 3)), np.empty((0, 3, 3)))
+    steps = {
+        "request_decode": lambda: RecoveryRequest.from_payload(payload),
+        "plan": lambda: planned(decoded, model, skill),
+        "reply_encode": lambda: recovery_path_payload(result, **fields),
+        "reply_decode": lambda: RecoveryPath.from_payload(reply),
+        "reply_json_floats": lambda: pydantic_core.from_json(reply),
+        "reply_encode_lists": lambda: recovery_path_of(result, **fields).to_payload(),
+    }
+    if skill.orientation is not None:
+        steps["orientation_uncached"] = lambda: skill.orientation.compute(decoded.method, query, *no_via)
+    times = {name: [] for name in steps}
+    with threadpool_limits(limits=1):
+        for _ in range(repeats):
+            for name, step in steps.items():
+                started = time.perf_counter()
+                step()
+                times[name].append(time.perf_counter() - started)
+    out = {name: float(np.median(values) * 1e3) for name, values in times.items()}
+    out["reply_bytes"] = float(len(reply))
+    return out
 
 
 def targets_met(figures: dict) -> dict:

@@ -160,17 +160,18 @@ class OrientationSkill:
         tangent via-orientations (k,), (k, 3), (k, 3, 3) with ``method``; without via-orientations from a
         small cache (fresh copies each call)."""
         if times.size:
-            return self._plan(method, query, times, rotations, covariances)
+            return self.compute(method, query, times, rotations, covariances)
         key = (method, query.tobytes())
         cached = self._learned.get(key)  # single dict operations: safe from concurrent request threads
         if cached is None:
-            cached = self._plan(method, query, times, rotations, covariances)
+            cached = self.compute(method, query, times, rotations, covariances)
             if len(self._learned) >= LEARNED_ORIENTATIONS_KEPT:
                 self._learned.clear()
             self._learned[key] = cached
         return cached[0].copy(), cached[1].copy()
 
-    def _plan(self, method, query, times, rotations, covariances) -> tuple[np.ndarray, np.ndarray]:
+    def compute(self, method, query, times, rotations, covariances) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`plan` computed every time (no cache)."""
         tangent_mean, tangent_cov = PLANNERS[method](self.tangent, query, times, rotations, covariances)
         orientations = exp_map(tangent_mean, self.reference)
         # The covariance of r at the reference, carried to the rotation vector at each mean: d = J_r(r) (r - mean).

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Annotated, Any, ClassVar
 
 import numpy as np
@@ -166,6 +167,18 @@ class Message(BaseModel):
     def to_payload(self) -> bytes:
         """The message as UTF-8 JSON bytes."""
         return self.model_dump_json(exclude_none=False).encode()
+
+
+@dataclass(frozen=True)
+class Encoded:
+    """A message already serialised: its schema (a Message class) and its JSON payload. For replies
+    written straight from arrays (services.convert.recovery_path_payload); sent like a message."""
+
+    schema: type[Message]
+    payload: bytes
+
+    def to_payload(self) -> bytes:
+        return self.payload
 
 
 def input_error_from_validation(model_name: str, exc: ValidationError) -> InputError:

@@ -6,13 +6,14 @@ never sees a ragged or non-finite array. Each class accepts numpy arrays for its
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, ClassVar, Literal, get_args
 
 import numpy as np
 from pydantic import Field, StringConstraints, field_validator, model_validator
 
 from robocell.lfd.errors import InputError, RobocellError, ViaPointError, describe
-from robocell.lfd.orientation import checked_quaternions
+from robocell.lfd.orientation import UNIT_TOLERANCE, checked_quaternions
 from robocell.schemas import limits
 from robocell.schemas.base import (
     Coordinate,
@@ -44,6 +45,10 @@ Quaternion = Annotated[list[float], Field(min_length=4, max_length=4)]
 
 def check_quaternions(rows: list[list[float]], field: str) -> None:
     """Raise InputError naming ``field[i]`` unless every row is a finite unit quaternion."""
+    # The common case, rows of 4 finite floats (pydantic refused non-finite ones), without building an
+    # array: a path's 100 rows in half the time; anything else gets lfd's check and its error.
+    if all(len(row) == 4 and abs(math.hypot(*row) - 1.0) <= UNIT_TOLERANCE for row in rows):
+        return
     checked_quaternions(field, rows)
 
 

@@ -6,12 +6,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 from robocell.lfd.demos import Demo
 from robocell.lfd.errors import ModelError
 from robocell.lfd.orientation import continuous
 from robocell.lfd.skill import Plan, Skill
-from robocell.schemas import Demonstration, RecoveryPath, SkillModel, TrainRequest
+from robocell.schemas import Demonstration, JointTrajectory, Message, RecoveryPath, SkillModel, TrainRequest
+from robocell.schemas.base import Encoded
 
 
 def demo_of(message: Demonstration) -> Demo:
@@ -92,20 +94,13 @@ def skill_of(model: SkillModel) -> Skill:
     return Skill.from_dict(model.parameters)
 
 
-def recovery_path_of(
-    plan: Plan,
-    *,
-    skill: str,
-    model_version: int,
-    compute_time_ms: float,
-    request_id: str | None = None,
-    via_time_tolerance_s: float | None = None,
-) -> RecoveryPath:
-    """The RecoveryPath message of an lfd Plan.
+def _recovery_path_fields(plan: Plan, **meta) -> dict:
+    """The RecoveryPath fields of ``plan`` as C-contiguous arrays plus ``meta`` (the other fields).
 
     lfd's Plan contract fixes the shapes, so only finiteness is checked here (a numerical failure must
-    not leave as a path); full validation of ~1,300 floats would cost a fifth of a round trip.
+    not leave as a path); full validation of ~2,600 floats would cost a fifth of a round trip.
     """
+    fields = dict(meta)
     for name in ("times", "mean", "covariance", "orientations", "orientation_covariance"):
         values = getattr(plan, name)
         if values is not None and not np.all(np.isfinite(values)):
@@ -114,16 +109,68 @@ def recovery_path_of(
                 field=name,
                 value=int(np.count_nonzero(~np.isfinite(values))),
             )
-    return RecoveryPath.model_construct(
+        fields[name] = None if values is None else np.ascontiguousarray(values, dtype=float)
+    fields.update(method=plan.method, compute_time_ms=float(meta["compute_time_ms"]))
+    return fields
+
+
+def recovery_path_of(
+    plan: Plan,
+    *,
+    skill: str,
+    model_version: int,
+    compute_time_ms: float,
+    request_id: str | None = None,
+    via_time_tolerance_s: float | None = None,
+    joint_trajectory: JointTrajectory | None = None,
+) -> RecoveryPath:
+    """The RecoveryPath message of an lfd Plan (its arrays as lists)."""
+    fields = _recovery_path_fields(
+        plan,
         skill=skill,
-        method=plan.method,
         model_version=model_version,
-        times=plan.times.tolist(),
-        mean=plan.mean.tolist(),
-        covariance=plan.covariance.tolist(),
-        compute_time_ms=float(compute_time_ms),
+        compute_time_ms=compute_time_ms,
         request_id=request_id,
-        orientations=None if plan.orientations is None else plan.orientations.tolist(),
-        orientation_covariance=None if plan.orientation_covariance is None else plan.orientation_covariance.tolist(),
         via_time_tolerance_s=via_time_tolerance_s,
+        joint_trajectory=joint_trajectory,
     )
+    return RecoveryPath.model_construct(
+        **{name: value.tolist() if isinstance(value, np.ndarray) else value for name, value in fields.items()}
+    )
+
+
+def recovery_path_payload(
+    plan: Plan,
+    *,
+    skill: str,
+    model_version: int,
+    compute_time_ms: float,
+    request_id: str | None = None,
+    via_time_tolerance_s: float | None = None,
+    joint_trajectory: JointTrajectory | None = None,
+) -> Encoded:
+    """The JSON payload of :func:`recovery_path_of` written straight from the plan's arrays.
+
+    The same fields (the RecoveryPath model's, with its defaults) and the same values: orjson writes each
+    float of an array as its shortest round-trip text without making a Python float of it, which the
+    message's lists (``tolist`` and pydantic's writer) cost three times over.
+    """
+    fields = _recovery_path_fields(
+        plan,
+        skill=skill,
+        model_version=model_version,
+        compute_time_ms=compute_time_ms,
+        request_id=request_id,
+        via_time_tolerance_s=via_time_tolerance_s,
+        joint_trajectory=joint_trajectory,
+    )
+    path = RecoveryPath.model_construct(**fields)  # never leaves here: it only orders and completes the fields
+    payload = orjson.dumps(path.__dict__, default=_nested_message, option=orjson.OPT_SERIALIZE_NUMPY)
+    return Encoded(RecoveryPath, payload)
+
+
+def _nested_message(value):
+    """orjson's fallback: a nested message (the joint trajectory) as its JSON-ready mapping."""
+    if isinstance(value, Message):
+        return value.model_dump(mode="json")
+    raise TypeError(f"cannot write {type(value).__name__} into a RecoveryPath payload")

@@ -26,7 +26,7 @@ from robocell.lfd.viapoints import TIME_RANGE_TOLERANCE
 from robocell.schemas import JointTrajectory, RecoveryPath, RecoveryRequest, SkillModel
 from robocell.schemas.errors import ServiceUnavailableError
 from robocell.services.client import RobocellClient
-from robocell.services.convert import recovery_path_of, skill_of
+from robocell.services.convert import recovery_path_of, recovery_path_payload, skill_of
 from robocell.services.runtime import Replies, Service, query_payload
 from robocell.services.zenoh_session import DEFAULT_CELL, check_key_matches
 
@@ -48,6 +48,12 @@ def query_times_of(request: RecoveryRequest, skill: Skill) -> np.ndarray:
 
 def plan_recovery(request: RecoveryRequest, model: SkillModel, skill: Skill) -> RecoveryPath:
     """The RecoveryPath answering ``request`` with ``skill`` (the lfd Skill of ``model``)."""
+    result, fields = planned(request, model, skill)
+    return recovery_path_of(result, **fields)
+
+
+def planned(request: RecoveryRequest, model: SkillModel, skill: Skill) -> tuple[Plan, dict]:
+    """The lfd Plan answering ``request`` and the RecoveryPath's other fields (recovery_path_of's keywords)."""
     started = time.perf_counter()
     via_times, via_positions, via_covariances = request.via_arrays(dim=model.dim)
     if via_positions.size and via_positions.shape[1] != model.dim:
@@ -69,16 +75,14 @@ def plan_recovery(request: RecoveryRequest, model: SkillModel, skill: Skill) -> 
         orientation_covariances=orientation_covariances,
     )
     trajectory = None if request.robot is None else joint_trajectory_of(request, result)
-    elapsed_ms = (time.perf_counter() - started) * 1e3
-    path = recovery_path_of(
-        result,
+    return result, dict(
         skill=model.skill,
         model_version=model.version,
-        compute_time_ms=elapsed_ms,
+        compute_time_ms=(time.perf_counter() - started) * 1e3,
         request_id=request.request_id,
         via_time_tolerance_s=TIME_RANGE_TOLERANCE * skill.duration,
+        joint_trajectory=trajectory,
     )
-    return path if trajectory is None else path.model_copy(update={"joint_trajectory": trajectory})
 
 
 def joint_trajectory_of(request: RecoveryRequest, result: Plan) -> JointTrajectory:
@@ -198,4 +202,5 @@ class RecoveryService(Service):
             model, skill = self.shared_model(request.skill_cell, request.skill, request.model_version)
             return [(str(query.key_expr), plan_recovery(request, model, skill))]
         model, skill = self.model_for(request.skill, request.model_version)
-        return [(str(query.key_expr), plan_recovery(request, model, skill))]
+        result, fields = planned(request, model, skill)
+        return [(str(query.key_expr), recovery_path_payload(result, **fields))]

@@ -14,6 +14,7 @@ import zenoh
 
 from robocell.lfd.errors import RobocellError
 from robocell.schemas import ErrorReply, Message
+from robocell.schemas.base import Encoded
 from robocell.schemas.errors import BusyError
 from robocell.schemas.limits import (
     HEAVY_BURST,
@@ -54,8 +55,9 @@ def put_message(session: zenoh.Session, key: str, message: Message) -> None:
     session.put(key, message.to_payload(), encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-#: A query handler returns the replies to send: (key expression, message) pairs.
-Replies = Iterable[tuple[str, Message]]
+#: A query handler returns the replies to send: (key expression, message) pairs; a message may come
+#: already serialised (Encoded).
+Replies = Iterable[tuple[str, Message | Encoded]]
 QueryHandler = Callable[[zenoh.Query], Replies]
 SampleHandler = Callable[[zenoh.Sample], None]
 
@@ -109,8 +111,9 @@ class Tap:
     def query(self, query: zenoh.Query) -> None:
         self._put("query", query.key_expr, query_payload(query) or b"", None)
 
-    def reply(self, key: str, message: Message, payload: bytes) -> None:
-        self._put("reply", key, payload, f"robocell.{type(message).__name__}")
+    def reply(self, key: str, message: Message | Encoded, payload: bytes) -> None:
+        schema = message.schema if isinstance(message, Encoded) else type(message)
+        self._put("reply", key, payload, f"robocell.{schema.__name__}")
 
     def error(self, query: zenoh.Query, payload: bytes) -> None:
         self._put("error", query.key_expr, payload, "robocell.ErrorReply")

@@ -83,6 +83,18 @@ def print_latency(figures: dict) -> None:
         "plan p50 ms: time inside lfd.skill.plan on the service (RecoveryPath.compute_time_ms); the rest of a "
         "round trip is validation, JSON and Zenoh; the empty query is the same run's transport alone"
     )
+    steps = figures["budget_ms"]
+    print(f"budget of one answer ({steps['reply_bytes']:.0f}-byte reply), median ms in one process, BLAS 1 thread:")
+    service = steps["request_decode"] + steps["plan"] + steps["reply_encode"]
+    print(
+        f"  service: request decode {steps['request_decode']:.3f} + plan {steps['plan']:.3f} + reply encode "
+        f"{steps['reply_encode']:.3f} = {service:.3f}; client: reply decode {steps['reply_decode']:.3f} "
+        f"(of which JSON floats {steps['reply_json_floats']:.3f})"
+    )
+    before = f"reply through the message's lists {steps['reply_encode_lists']:.3f}"
+    if "orientation_uncached" in steps:
+        before += f", learned orientations planned afresh {steps['orientation_uncached']:.3f}"
+    print(f"  as before: {before}")
     labels = {
         "p50_ms_1_client": ("p50 from one client", "ms", "<="),
         "p99_ms_1_client": ("p99 from one client", "ms", "<="),
