@@ -24,10 +24,17 @@ set -eu
 
 CELLS=""
 NAMES=""
+bad() { echo "make-certs.sh: bad $1 '$2' ($3)" >&2; exit 2; }
 while getopts "c:n:" option; do
     case "$option" in
-        c) CELLS="$CELLS $OPTARG" ;;
-        n) NAMES="$NAMES $OPTARG" ;;
+        c) case "$OPTARG" in
+               "" | *[!A-Za-z0-9._-]* | ca | router) bad "cell id" "$OPTARG" "letters, digits, . _ -; not ca or router" ;;
+           esac
+           CELLS="$CELLS $OPTARG" ;;
+        n) case "$OPTARG" in
+               "" | *[!A-Za-z0-9.:-]*) bad "host name or address" "$OPTARG" "letters, digits, . : -" ;;
+           esac
+           NAMES="$NAMES $OPTARG" ;;
         *) echo "usage: make-certs.sh [-c CELL]... [-n HOST_OR_IP]... [DIR]" >&2; exit 2 ;;
     esac
 done
@@ -37,13 +44,14 @@ DAYS=${ROBOCELL_CERT_DAYS:-825}
 CELLS=${CELLS:-cell1}
 ROLES="store learner recovery cell recorder"
 
-for cell in $CELLS; do
-    case "$cell" in
-        */* | *'*'* | *'$'* | *'?'* | *'#'* | *:* | ca | router)
-            echo "make-certs.sh: bad cell id '$cell' (a key-expression chunk, not ca or router)" >&2; exit 2 ;;
+# The router certificate's names: the ones clients dial.
+SAN="DNS:localhost, DNS:router, IP:127.0.0.1, IP:::1"
+for name in $NAMES; do
+    case "$name" in
+        *:* | *[!0-9.]*) case "$name" in *:*) SAN="$SAN, IP:$name" ;; *) SAN="$SAN, DNS:$name" ;; esac ;;
+        *) SAN="$SAN, IP:$name" ;;
     esac
 done
-
 command -v openssl >/dev/null 2>&1 || { echo "make-certs.sh: openssl not found on PATH" >&2; exit 1; }
 umask 077
 mkdir -p "$DIR/ca" "$DIR/router"
@@ -81,14 +89,7 @@ sign() {
     cp "$DIR/ca/ca.pem" "$1/ca.pem"
 }
 
-# Router: a TLS server; the names are the ones clients dial.
-SAN="DNS:localhost, DNS:router, IP:127.0.0.1, IP:::1"
-for name in $NAMES; do
-    case "$name" in
-        *:* | *[!0-9.]*) case "$name" in *:*) SAN="$SAN, IP:$name" ;; *) SAN="$SAN, DNS:$name" ;; esac ;;
-        *) SAN="$SAN, IP:$name" ;;
-    esac
-done
+# Router: a TLS server.
 cat >"$WORK/router.ext" <<SRVEXT
 basicConstraints = critical, CA:FALSE
 keyUsage = critical, digitalSignature

@@ -235,6 +235,9 @@ def test_make_certs_reuses_the_ca_and_names_the_router_hosts(tmp_path):
     assert users == sorted(
         f"{cell}.{role}" for cell in (security.DEFAULT_CELL, "cell2") for role in security.IDENTITIES
     )
+    for bad in (["-n", "host,DNS:forged"], ["-c", "cell 2"], ["-c", "router"]):
+        refused = subprocess.run(["sh", script, *bad, tmp_path / "bad"], capture_output=True, text=True, check=False)
+        assert refused.returncode == 2 and "bad" in refused.stderr and not (tmp_path / "bad").exists()
     subprocess.run(["sh", script, str(tmp_path / "fresh")], capture_output=True, check=True)
     fresh = [*verify[:2], str(tmp_path / "fresh" / "ca" / "ca.pem"), str(handed_out)]
     assert subprocess.run(fresh, capture_output=True, check=False).returncode != 0  # a new CA would not do
