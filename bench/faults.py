@@ -329,7 +329,8 @@ def recovery_replica_kill(
     send ``n_requests`` recovery requests between them, each asked until answered within ``deadline_s``.
 
     Returns the :class:`Acknowledged` figures plus ``unanswered`` (requests with no path by their
-    deadline: must be 0), ``killed_after`` (answers before the kill), latency percentiles over all
+    deadline: must be 0), ``failovers`` (tries a replica left without a path, so that the client asked
+    another: RobocellClient.failovers), ``killed_after`` (answers before the kill), latency percentiles over all
     requests and over those started within a second of the kill (``p99_during_fault_ms``), and whether
     the surviving replicas still answer afterwards.
     """
@@ -338,9 +339,10 @@ def recovery_replica_kill(
         latencies: list[tuple[float, float | None]] = []  # (start, seconds or None)
         lock = threading.Lock()
         sessions = [zenoh.open(stack.client_config()) for _ in range(clients)]
+        own_clients = [RobocellClient(session, stack.cell, timeout=deadline_s) for session in sessions]
 
         def ask(k: int) -> None:
-            own = RobocellClient(sessions[k], stack.cell, timeout=deadline_s)
+            own = own_clients[k]
             for i in range(k, n_requests, clients):
                 request = RecoveryRequest(skill=QUICK_SKILL, via_points=via, n_points=50, request_id=f"c{k}-r{i}")
                 started = time.monotonic()
@@ -374,6 +376,7 @@ def recovery_replica_kill(
         requests=n_requests,
         killed_after=killed_after,
         unanswered=sum(s is None for _, s in latencies) + (n_requests - len(latencies)),
+        failovers=sum(own.failovers for own in own_clients),
         p50_ms=float(np.percentile(answered_ms, 50)) if answered_ms.size else None,
         p99_ms=float(np.percentile(answered_ms, 99)) if answered_ms.size else None,
         requests_during_fault=int(during.size),

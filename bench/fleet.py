@@ -12,20 +12,27 @@ Layout of one run (``cells`` cells, ``routers`` routers, ``replicas`` recovery r
   requests also cross the link between routers;
 - one client process per cell connects to its group's router, stores a few small demonstrations
   (bench.faults.varied_demonstrations), trains once (two components, no hyperparameter fit), then asks
-  its own cell's recovery key for paths in a loop with the robocell client (which asks every replica
-  and takes the first good reply), all clients together for ``seconds``.
+  its own cell for recovery paths in a loop with RobocellClient.recover (each request to one live
+  replica, taken in turn: services.replicas), all clients together for ``seconds``; the baseline
+  ``ask="every"`` sends each request to every replica at once and takes the first good reply.
 
 Services of several cells share a process to keep the fleet light (the machine has few cores):
-``cells`` client processes plus ``routers x replicas`` service processes per run.
+``cells`` client processes plus ``routers x replicas`` service processes per run. Each run also
+reports the CPU seconds the service processes, the client processes and the routers (this process)
+spent while measured (psutil and the clients' own process time) and the machine's load average,
+which say whether the cores, not the replicas, bound the throughput.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+
+import psutil
 
 from robocell.bench.services import SKILL, ClientProcesses, Phase, bench_request, summarize
 
@@ -81,11 +88,29 @@ def prepare_cell(session, cell: str) -> tuple[bytes, ...]:
     return tuple(bench_request(client, 5, 50, "mpgpr", offset=0.002 * (k - 4)).to_payload() for k in range(8))
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process so far (every thread)."""
+    times = psutil.Process(pid).cpu_times()
+    return times.user + times.system
+
+
 # -- one run ------------------------------------------------------------------------------------------
+#: How a client asks the replicas: ``one`` live replica per request (RobocellClient.recover), or
+#: ``every`` replica at once on the shared key, the first good reply taken (the baseline).
+ASK_PHASE = {"one": "client", "every": "client_every"}
+
+
 def run_fleet(
-    n_cells: int, n_routers: int, n_replicas: int, seconds: float, data_dir: Path, progress: Callable[[str], None]
+    n_cells: int,
+    n_routers: int,
+    n_replicas: int,
+    seconds: float,
+    data_dir: Path,
+    progress: Callable[[str], None],
+    ask: str = "one",
 ) -> dict:
-    """One measured run; returns its figures (the ``runs`` entry of :func:`fleet`)."""
+    """One measured run (``ask``: a key of :data:`ASK_PHASE`); returns its figures (the ``runs``
+    entry of :func:`fleet`)."""
     from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, open_router
 
     endpoints = [loopback_endpoint(free_tcp_port()) for _ in range(n_routers)]
@@ -120,14 +145,22 @@ def run_fleet(
         clients = ClientProcesses(
             client_endpoints,
             n_cells,
-            [Phase("client", (b"",), seconds=seconds)],
+            [Phase(ASK_PHASE[ask], (b"",), seconds=seconds)],
             cells=cells,
             prepare=prepare_cell,
             ready_timeout=START_TIMEOUT_S,
         )
+        clients.wait_ready()
         progress(f"  {n_cells} cells ask for recovery paths for {seconds:g} s ...")
+        cpu_before = [_cpu_seconds(process.pid) for process, _ready in hosts]
+        router_cpu = _cpu_seconds(os.getpid())  # the routers run in this process, which only waits meanwhile
         total = clients.next_phase()
+        router_cpu = _cpu_seconds(os.getpid()) - router_cpu
+        host_cpu = [_cpu_seconds(process.pid) - before for (process, _ready), before in zip(hosts, cpu_before)]
+        service_cpu = sum(host_cpu)
+        load = os.getloadavg()[0]
         per_cell = {r[5]: summarize([r], 1) for r in clients.last_results}
+        client_cpu = sum(r[7] for r in clients.last_results)
     finally:
         if clients is not None:
             clients.terminate()
@@ -143,6 +176,7 @@ def run_fleet(
         "cells": n_cells,
         "routers": n_routers,
         "replicas": n_replicas,
+        "ask": ask,
         "qps": total["qps"],
         "p50_ms": total["p50_ms"],
         "p99_ms": total["p99_ms"],
@@ -150,6 +184,16 @@ def run_fleet(
         "requests": total["requests"],
         "seconds": total["seconds"],
         "service_processes": len(hosts),
+        "cpu": {
+            "service_processes_s": service_cpu,
+            "per_service_process_s": host_cpu,
+            "client_processes_s": client_cpu,
+            "routers_s": router_cpu,
+            "cores_busy": (service_cpu + client_cpu + router_cpu) / total["seconds"],
+            "service_ms_per_request": 1e3 * service_cpu / max(total["requests"], 1),
+            "cores": os.cpu_count(),
+            "load_average_1min": load,
+        },
         "per_cell": {
             cell: {key: figures[key] for key in ("qps", "p50_ms", "p99_ms", "errors", "requests")}
             for cell, figures in sorted(per_cell.items())
@@ -163,15 +207,22 @@ def fleet(
     replica_counts: tuple[int, ...] = (1, 2, 4),
     seconds: float = 20.0,
     progress: Callable[[str], None] = _stderr,
+    asks: tuple[str, ...] = ("one",),
 ) -> dict:
-    """One run per entry of ``replica_counts``, each on a fresh fleet: ``{"runs": [...]}``."""
+    """One run per entry of ``replica_counts`` and of ``asks`` (keys of :data:`ASK_PHASE`), each on a
+    fresh fleet: ``{"runs": [...]}``."""
     runs = []
     for n_replicas in replica_counts:
-        progress(f"fleet: {n_cells} cells, {n_routers} routers, {n_replicas} recovery replica(s) per cell ...")
-        with tempfile.TemporaryDirectory(prefix="robocell-fleet-") as tmp:
-            runs.append(run_fleet(n_cells, n_routers, n_replicas, seconds, Path(tmp), progress))
-        run = runs[-1]
-        progress(
-            f"  {run['qps']:.0f} qps, p50 {run['p50_ms']:.1f} ms, p99 {run['p99_ms']:.1f} ms, errors {run['errors']}"
-        )
+        for ask in asks:
+            progress(
+                f"fleet: {n_cells} cells, {n_routers} routers, {n_replicas} recovery replica(s) per cell, "
+                f"{ask} asked per request ..."
+            )
+            with tempfile.TemporaryDirectory(prefix="robocell-fleet-") as tmp:
+                runs.append(run_fleet(n_cells, n_routers, n_replicas, seconds, Path(tmp), progress, ask))
+            run = runs[-1]
+            progress(
+                f"  {run['qps']:.0f} qps, p50 {run['p50_ms']:.1f} ms, p99 {run['p99_ms']:.1f} ms, "
+                f"errors {run['errors']}"
+            )
     return {"runs": runs}

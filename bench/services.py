@@ -65,6 +65,11 @@ class Phase:
     seconds: float | None = None
 
 
+#: Phase kinds that ask through RobocellClient: ``client`` (recover: one replica per request) and
+#: ``client_every`` (every replica asked, the first good reply taken).
+CLIENT_KINDS = ("client", "client_every")
+
+
 def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], int, float, float, dict[str, int]]:
     """Run ``phase``: (latencies s, server plan times ms, errors, t_first, t_last, errors by code)."""
     from robocell.schemas import RecoveryPath
@@ -83,9 +88,13 @@ def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], i
         started = time.perf_counter()
         payload = phase.payloads[i % len(phase.payloads)]
         error = None
-        if phase.kind == "client":  # RobocellClient: every replica asked, the first good reply taken
+        if phase.kind in CLIENT_KINDS:
             try:
-                plan_ms.append(client.query_one(key, RecoveryPath, payload, service="recovery").compute_time_ms)
+                if phase.kind == "client":  # RobocellClient.recover: one live replica asked, another if it fails
+                    path = client.recover(payload)
+                else:  # every replica asked on the shared key, the first good reply taken
+                    path = client.query_one(key, RecoveryPath, payload, service="recovery")
+                plan_ms.append(path.compute_time_ms)
             except RobocellError as exc:
                 error = exc.code
         elif phase.kind == "recovery":  # a plain Zenoh get that says who asks, as an honest client does
@@ -109,7 +118,8 @@ def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], i
 def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out, cell: str, prepare) -> None:
     """One client process of ``cell``: ``prepare(session, cell)`` (when given) returns the payloads of
     every phase; then for each phase, warm up, report ready, wait for the common start, measure,
-    put (latencies s, server plan times ms, errors, t_first, t_last, cell, errors by code) on ``out``."""
+    put (latencies s, server plan times ms, errors, t_first, t_last, cell, errors by code, CPU s of this
+    process while measuring) on ``out``."""
     import zenoh
 
     from robocell.services.zenoh_session import Keys, zenoh_config
@@ -123,8 +133,9 @@ def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out, cell:
         _run_phase(session, keys, Phase(phase.kind, phase.payloads, n_requests=20))  # warm up routes, caches
         ready.put(True)
         start.wait()
+        cpu = time.process_time()
         *figures, codes = _run_phase(session, keys, phase)
-        out.put((*figures, cell, codes))
+        out.put((*figures, cell, codes, time.process_time() - cpu))
     session.close()
 
 
@@ -154,6 +165,7 @@ class ClientProcesses:
         self._ready, self._out = context.Queue(), context.Queue()
         self._starts = [context.Event() for _ in phases]
         self._phase = 0
+        self._ready_for = -1  # the last phase every client reported ready for
         endpoints = [endpoint] * n_clients if isinstance(endpoint, str) else list(endpoint)
         cells = cells or [DEFAULT_CELL] * n_clients
         self._workers = [
@@ -166,9 +178,15 @@ class ClientProcesses:
         for worker in self._workers:
             worker.start()
 
+    def wait_ready(self) -> None:
+        """Block until every client is ready for the next phase (prepared and warmed up)."""
+        if self._ready_for < self._phase:
+            for _ in self._workers:
+                self._ready.get(timeout=self._ready_timeout)
+            self._ready_for = self._phase
+
     def next_phase(self) -> dict:
-        for _ in self._workers:  # all clients start together, after their warm-up
-            self._ready.get(timeout=self._ready_timeout)
+        self.wait_ready()  # all clients start together, after their warm-up
         self._starts[self._phase].set()
         self._phase += 1
         self.last_results = [self._out.get(timeout=900) for _ in self._workers]

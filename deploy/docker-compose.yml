@@ -67,6 +67,8 @@ services:
 
   recovery:
     <<: *robocell
+    # Replicas need nothing of each other: each request goes to one live replica (docs/deployment.md).
+    deploy: {replicas: 2}
     command: ["robocell", "serve", "recovery", "--zenoh-config", "/etc/robocell/secrets/recovery.json5"]
     healthcheck:
       # robocell health as the service's own identity (its grants let it ask the key it serves).

@@ -8,6 +8,8 @@ ServiceUnavailableError when no service answered within the timeout.
 from __future__ import annotations
 
 import json
+import random
+import threading
 import time
 from typing import TypeVar
 
@@ -31,6 +33,7 @@ from robocell.schemas import (
 )
 from robocell.schemas.errors import BusyError, ServiceError, ServiceUnavailableError, UntrustedReplyError
 from robocell.services.admission import request_attachment
+from robocell.services.replicas import LiveReplicas
 from robocell.services.runtime import JSON, RESPONDER_FIELD, put_message
 from robocell.services.zenoh_session import DEFAULT_CELL, SERVICE_NAMES, Keys
 
@@ -96,6 +99,10 @@ class RobocellClient:
         self.timeout = timeout
         #: Who asks, in every request's attachment: the services queue requests per requester.
         self.requester = str(session.info.zid())
+        self._replicas: LiveReplicas | None = None
+        self._replicas_lock = threading.Lock()
+        #: Tries of :meth:`recover` that a replica left without a path, so another was asked.
+        self.failovers = 0
 
     # -- plumbing ---------------------------------------------------------------------------------
     def _replies(self, selector: str, data: bytes | None, timeout: float) -> zenoh.Handler:
@@ -252,8 +259,45 @@ class RobocellClient:
     def train(self, request: TrainRequest, timeout: float = TRAIN_TIMEOUT_S) -> TrainReply:
         return self.query_one(self.keys.train, TrainReply, request, timeout=timeout, service="learner")
 
-    def recover(self, request: RecoveryRequest, timeout: float | None = None) -> RecoveryPath:
-        return self.query_one(self.keys.recovery, RecoveryPath, request, timeout=timeout, service="recovery")
+    def recover(self, request: RecoveryRequest | bytes, timeout: float | None = None) -> RecoveryPath:
+        """A path from one live recovery replica (services.replicas): the next in turn gets the request
+        with half of the time left, the next one when it gave no path (it died: the router ends a
+        query whose queryable went away; it did not answer in time; it answered ``busy``), and when
+        none gave one, or one answered with an error, every replica at once on the shared key
+        (:meth:`query_one`, which ranks errors) with the rest of ``timeout``. Every try carries the
+        same request, request id included: planning changes nothing, so asking twice is harmless.
+
+        Only replies naming the recovery service count, as for :meth:`query`; a replica that answers
+        as something else is not asked again while its token lives.
+        """
+        timeout = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
+        data = request.to_payload() if isinstance(request, Message) else request
+        tried = False
+        for replica in self.recovery_replicas().order():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            tried = True
+            results, errors = self._collect(
+                self.keys.recovery_replica(replica), RecoveryPath, data, left / 2, "recovery", True
+            )
+            if results:
+                return results[0]
+            self.failovers += 1
+            if any(isinstance(e, UntrustedReplyError) or getattr(e, "code", None) == "bad_reply" for e in errors):
+                self.recovery_replicas().shun(replica)
+            elif any(isinstance(e, ServiceError) and e.code != BusyError.code for e in errors):
+                break  # an answer, but an error reply names no responder: let every replica's answer decide
+        left = max(deadline - time.monotonic(), 1e-3) if tried else timeout
+        return self.query_one(self.keys.recovery, RecoveryPath, data, timeout=left, service="recovery")
+
+    def recovery_replicas(self) -> LiveReplicas:
+        """The live recovery replicas (a liveliness subscriber, declared on first use)."""
+        with self._replicas_lock:
+            if self._replicas is None:
+                self._replicas = LiveReplicas(self.session, self.keys, "recovery", random.Random(self.requester))
+            return self._replicas
 
     def publish_anomaly(self, event: AnomalyEvent) -> None:
         put_message(self.session, self.keys.anomaly(event.robot), event)

@@ -222,8 +222,8 @@ def launch_stack(
     processes : services as subprocesses (default) or as sessions in this process.
     services : which services to start.
     service_options : extra `robocell serve` options per service (subprocesses only).
-    recovery_replicas : recovery service processes; clients get an answer while one lives (each request
-        goes to every replica and the first good answer wins: services.client).
+    recovery_replicas : recovery service processes; each request goes to one live replica and to
+        another when it fails, so clients get an answer while one lives (services.replicas).
     """
     from robocell.services.security import dial_endpoint
 

@@ -133,7 +133,11 @@ class RecoveryService(Service):
         self._pinned: OrderedDict[tuple[str, int], tuple[SkillModel, Skill]] = OrderedDict()
 
     def declare(self) -> None:
-        self.queryable(self.keys.recovery, self._on_plan)
+        # One replica among any number: the shared key (asked by everyone at once) and a key of its
+        # own with a token naming it, so that a client sends each request to one live replica.
+        replica = str(self.session.info.zid())
+        self.queryable(self.keys.recovery, self._on_plan, also=(self.keys.recovery_replica(replica),))
+        self.token(self.keys.replica_alive(self.name, replica))
         self.subscriber(self.keys.model("*"), self._on_model_put)
 
     def _on_model_put(self, sample: zenoh.Sample) -> None:

@@ -209,7 +209,8 @@ class Service:
         self.session = session
         self.keys = Keys(cell)
         self._declared: list = []
-        self._token = None
+        self._alive_tokens: list = []
+        self._alive_keys: list[str] = []
         self._queues: list[FairQueue] = []
 
     def declare(self) -> None:  # pragma: no cover - every service overrides
@@ -222,9 +223,11 @@ class Service:
         lane: Lane = QUERY_LANE,
         *,
         heavy: Callable[[zenoh.Query], bool] | None = None,
+        also: tuple[str, ...] = (),
     ) -> None:
         """Serve ``key`` with ``handler`` on a queue of ``lane``; queries for which ``heavy`` is true
-        go to a queue of their own (HEAVY_LANE), so that they never hold up the light ones."""
+        go to a queue of their own (HEAVY_LANE), so that they never hold up the light ones. The keys
+        ``also`` are served the same way on the same queues (a replica's own key beside the shared one)."""
         attachment = responder_attachment(self.name)
         tap = Tap(self.session, self.keys, self.name)
         queue = self._queue(key, lane)
@@ -247,7 +250,8 @@ class Service:
                 _reply_err(query, busy[target])  # not tapped: a flood of refusals must stay cheap
                 query.drop()
 
-        self._declared.append(self.session.declare_queryable(key, callback))
+        for served in (key, *also):
+            self._declared.append(self.session.declare_queryable(served, callback))
 
     def _queue(self, name: str, lane: Lane) -> FairQueue:
         queue = FairQueue(f"{self.name} {name}", lane)
@@ -257,18 +261,23 @@ class Service:
     def subscriber(self, key: str, handler: SampleHandler) -> None:
         self._declared.append(self.session.declare_subscriber(key, guarded(handler, self.name)))
 
+    def token(self, key: str) -> None:
+        """Declare the liveliness token ``key`` with the service's own one, once everything is declared."""
+        self._alive_keys.append(key)
+
     def start(self) -> Service:
-        """Declare everything, then the liveliness token that tells others this service is ready."""
+        """Declare everything, then the liveliness tokens that tell others this service is ready."""
         self.declare()
-        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+        liveliness = self.session.liveliness()
+        self._alive_tokens = [liveliness.declare_token(key) for key in (*self._alive_keys, self.keys.alive(self.name))]
         log.info("%s ready on %s", self.name, self.keys.root)
         return self
 
     def close(self) -> None:
-        """Undeclare the token first (others stop sending), finish queued work, then undeclare the rest."""
-        if self._token is not None:
-            self._token.undeclare()
-            self._token = None
+        """Undeclare the tokens first (others stop sending), finish queued work, then undeclare the rest."""
+        for token in self._alive_tokens:
+            token.undeclare()
+        self._alive_tokens.clear()
         for queue in self._queues:
             queue.close()
         self._queues.clear()

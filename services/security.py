@@ -128,13 +128,15 @@ def grants(cell: str = DEFAULT_CELL, shares: Iterable[Share] = ()) -> dict[str, 
       of skills;
     - learner: serve training, read demonstrations and models, put models (plain on
       ``skills/<skill>/model``, or acknowledged on ``ingest/models/<skill>``): the only one that may;
-    - recovery: serve recovery plans, read and subscribe to models; read the models of another cell's
+    - recovery: serve recovery plans (the shared key and each replica's own), read and subscribe to
+      models; read the models of another cell's
       skill that cell shares with this one (``shares``);
     - recorder: subscribe to the tap keys (``tap/**``) and nothing else;
     - every service: put on its own tap keys (``tap/<service>/**``), and ask the key its health probe
       asks (`robocell health` inside its container runs as the service's identity);
     - everyone but the recorder: watch and query the liveliness tokens under ``alive/**``; each service
-      identity declares only its own token (``alive/<service>``, :data:`SERVICE_OF_IDENTITY`).
+      identity declares only its own tokens (``alive/<service>`` and its replicas'
+      ``alive/<service>/<replica>``, :data:`SERVICE_OF_IDENTITY`).
 
     Access control matches key expressions and message kinds, never payloads, so an acknowledged
     write is a query on an ingest key of its own: "may read a key" never implies "may write there".
@@ -145,7 +147,7 @@ def grants(cell: str = DEFAULT_CELL, shares: Iterable[Share] = ()) -> dict[str, 
     demos, models = (keys.all_demos,), (keys.model(),)
     demo_ingest, model_ingest = (keys.demo_ingest(),), (keys.model_ingest(),)
     anomalies = (keys.anomaly("**"),)
-    train, plan, skills = (keys.train,), (keys.recovery,), (keys.skills,)
+    train, plan, skills = (keys.train,), (keys.recovery, keys.recovery_replica()), (keys.skills,)
     shared_models = tuple(sorted(Keys(s.owner).model(s.skill) for s in shares if s.reader == cell))
     return {
         "cell": (
@@ -180,7 +182,8 @@ def _tap(keys: Keys, role: str) -> list[Grant]:
 
 def _liveliness(keys: Keys, role: str) -> list[Grant]:
     """Watch and query the tokens under ``alive/**``; a service's identity declares only its own
-    token (``alive/<service>``), so no identity can pose as another service."""
+    tokens (``alive/<service>``, ``alive/<service>/<replica>``), so no identity can pose as another
+    service or one of its replicas."""
     everyone = (keys.alive("**"),)
     watch = [
         Grant(INGRESS, LIVELINESS_WATCH_MESSAGES, everyone),
@@ -189,7 +192,7 @@ def _liveliness(keys: Keys, role: str) -> list[Grant]:
     service = SERVICE_OF_IDENTITY.get(role)
     if service is None:
         return watch
-    return [Grant(INGRESS, ("liveliness_token",), (keys.alive(service),))] + watch
+    return [Grant(INGRESS, ("liveliness_token",), (keys.alive(service), keys.replica_alive(service)))] + watch
 
 
 def identity_name(cell: str, role: str) -> str:

@@ -241,6 +241,11 @@ class Keys:
     def recovery(self) -> str:
         return f"{self.root}/recovery/plan"
 
+    def recovery_replica(self, replica: str = "*") -> str:
+        """One recovery replica's own plan key (services.replicas): the client sends each request to
+        one live replica here, and to the shared ``recovery/plan`` only when none answered."""
+        return f"{self.root}/recovery/plan/{replica}"
+
     def anomaly(self, robot: str = "*") -> str:
         return f"{self.root}/anomalies/{robot}"
 
@@ -252,6 +257,11 @@ class Keys:
     def alive(self, service: str = "*") -> str:
         """Liveliness token of a service."""
         return f"{self.root}/alive/{service}"
+
+    def replica_alive(self, service: str = "*", replica: str = "*") -> str:
+        """Liveliness token of one replica of a service (its session id), beside the service's own
+        ``alive/<service>``: who is alive to take a request of its own."""
+        return f"{self.root}/alive/{service}/{replica}"
 
     def tap(self, service: str = "*", direction: str = "*", key: str = "**") -> str:
         """Where ``service`` copies what it received and answered (runtime.Tap): ``direction`` is

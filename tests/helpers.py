@@ -63,12 +63,13 @@ def running_stack(data_dir: Path, **options):
 
 
 @contextlib.contextmanager
-def trained_stack(data_dir: Path, n_demos: int = 3):
-    """running_stack in this process with ``n_demos`` synthetic 'pick' demos stored and trained once
-    (version 1, two components, default hyperparameters): yields (stack, RobocellClient)."""
+def trained_stack(data_dir: Path, n_demos: int = 3, **options):
+    """running_stack (in this process unless ``options`` say ``processes=True``) with ``n_demos``
+    synthetic 'pick' demos stored and trained once (version 1, two components, default
+    hyperparameters): yields (stack, RobocellClient)."""
     from robocell.schemas import TrainRequest
 
-    with running_stack(data_dir, processes=False) as (stack, client):
+    with running_stack(data_dir, **{"processes": False, **options}) as (stack, client):
         for i in range(n_demos):
             client.put_demo(synthetic_demonstration(i))
         client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False))

@@ -100,7 +100,8 @@ def _in_words(figures: dict) -> str:
         p99 = figures["p99_during_fault_ms"]
         return (
             f"{figures['requests']} requests from {figures['clients']} clients, 1 of {figures['replicas']} replicas "
-            f"killed after {figures['killed_after']} answers; unanswered {figures['unanswered']}; p50 "
+            f"killed after {figures['killed_after']} answers; unanswered {figures['unanswered']}; "
+            f"failovers {figures['failovers']}; p50 "
             f"{figures['p50_ms']:.1f} ms, p99 {figures['p99_ms']:.1f} ms, p99 within 1 s of the kill "
             f"{'-' if p99 is None else f'{p99:.1f}'} ms ({figures['requests_during_fault']} requests)"
         )

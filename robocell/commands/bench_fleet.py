@@ -22,6 +22,14 @@ def register_bench(sub) -> None:
         default=[1, 2, 4],
         help="recovery replicas per cell, one run for each count (default 1 2 4)",
     )
+    p.add_argument(
+        "--ask",
+        choices=("one", "every"),
+        nargs="+",
+        default=["one"],
+        help="how a client asks the replicas, one run for each: one live replica per request (default), or "
+        "every replica at once, the first good reply taken (the baseline)",
+    )
     p.add_argument("--seconds", type=float, default=20.0, help="measured duration of each run (default 20)")
     p.add_argument("--json", type=Path, metavar="OUT", help="write the figures as JSON here (- for stdout)")
     p.set_defaults(func=run)
@@ -41,17 +49,24 @@ def run(args) -> int:
         )
     if not args.seconds > 0:
         raise InputError(f"--seconds must be positive, got {args.seconds}", field="--seconds", value=args.seconds)
-    figures = fleet(args.cells, args.routers, tuple(args.replicas), args.seconds)
+    figures = fleet(args.cells, args.routers, tuple(args.replicas), args.seconds, asks=tuple(args.ask))
     print(f"fleet: {args.cells} cells over {args.routers} linked routers, {args.seconds:g} s per run")
-    header = f"{'replicas':>8} | {'qps':>7} | {'p50 ms':>7} | {'p99 ms':>7} | {'errors':>6} | {'qps/cell min..max':>17}"
+    header = (
+        f"{'replicas':>8} | {'ask':>5} | {'qps':>7} | {'p50 ms':>7} | {'p99 ms':>7} | {'errors':>6} | "
+        f"{'qps/cell min..max':>17} | {'ratio':>5} | {'cores busy':>10} | {'service CPU ms/req':>18} | load"
+    )
     print(header)
     print("-" * len(header))
-    base = figures["runs"][0]["qps"]
+    base = {}  # the first run of each way of asking: the ratios' reference
     for row in figures["runs"]:
         per_cell = [cell["qps"] for cell in row["per_cell"].values()]
+        cpu = row["cpu"]
+        base.setdefault(row["ask"], row["qps"])
         print(
-            f"{row['replicas']:>8} | {row['qps']:>7.0f} | {row['p50_ms']:>7.1f} | {row['p99_ms']:>7.1f} | "
-            f"{row['errors']:>6} | {min(per_cell):>8.1f}..{max(per_cell):<8.1f} x{row['qps'] / base:.2f}"
+            f"{row['replicas']:>8} | {row['ask']:>5} | {row['qps']:>7.0f} | {row['p50_ms']:>7.1f} | "
+            f"{row['p99_ms']:>7.1f} | {row['errors']:>6} | {min(per_cell):>8.1f}..{max(per_cell):<8.1f} | "
+            f"{row['qps'] / base[row['ask']]:>5.2f} | "
+            f"{cpu['cores_busy']:>10.2f} | {cpu['service_ms_per_request']:>18.2f} | {cpu['load_average_1min']:.1f}"
         )
     write_json(args.json, figures)
     return 0

@@ -55,7 +55,8 @@ def register(sub) -> None:
         type=int,
         default=1,
         metavar="N",
-        help="run N recovery service processes: requests are answered while any of them lives (default 1)",
+        help="run N recovery service processes: each request goes to one live replica, another when it "
+        "fails, so requests are answered while any of them lives (default 1)",
     )
     up.set_defaults(func=cmd_up)
 

@@ -32,7 +32,8 @@ def test_fleet_of_two_cells_on_two_routers_answers_every_request(tmp_path):
         "errors": int,
     }
     assert {key: type(run[key]) for key in shape} == shape
-    assert (run["cells"], run["routers"], run["replicas"], run["errors"]) == (2, 2, 1, 0)
+    assert (run["cells"], run["routers"], run["replicas"], run["errors"], run["ask"]) == (2, 2, 1, 0, "one")
+    assert run["cpu"]["service_processes_s"] > 0 and run["cpu"]["client_processes_s"] > 0
     assert run["qps"] > 0 and 0 < run["p50_ms"] <= run["p99_ms"]
     # Each cell asked its own services, through its own router.
     assert sorted(run["per_cell"]) == ["cell01", "cell02"]

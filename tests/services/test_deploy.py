@@ -119,6 +119,7 @@ def test_compose_has_the_router_the_three_services_and_the_sim(resolved):
     store, sim = bind_mounts(services["store"]), bind_mounts(services["sim"])
     assert store["/var/lib/robocell/store"] == DEPLOY / "data" / "store"
     assert sim["/var/lib/robocell/out"] == DEPLOY / "out"  # the outputs land on the host
+    assert services["recovery"]["deploy"]["replicas"] >= 2  # recovery survives a replica's death
 
 
 def test_the_sim_waits_for_healthy_services_which_check_themselves(resolved):

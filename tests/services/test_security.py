@@ -96,6 +96,7 @@ def listeners(layout):
         store.declare_subscriber(MODELS, inboxes["store_models"]),
         recovery.declare_subscriber(MODELS, inboxes["recovery_models"]),
         recovery.declare_queryable(PLAN, answer_plan),
+        recovery.declare_queryable(f"{PLAN}/replica1", answer_plan),  # a replica's own key
     ]
     # Declarations travel to the router asynchronously: wait until an allowed put gets through.
     warmup = f"{ROOT}/demos/warmup/0"
@@ -131,10 +132,11 @@ def test_cell_demo_reaches_the_store(layout, listeners):
     assert listeners["store_demos"].wait_for(key)
 
 
-def test_cell_query_for_a_recovery_plan_is_answered_by_the_recovery_identity(layout, listeners):
-    replies = list(layout["sessions"]["cell"].get(PLAN, timeout=ARRIVE_S))
+@pytest.mark.parametrize("key", [PLAN, f"{PLAN}/replica1"], ids=["shared", "replica"])
+def test_cell_query_for_a_recovery_plan_is_answered_by_the_recovery_identity(layout, listeners, key):
+    replies = list(layout["sessions"]["cell"].get(key, timeout=ARRIVE_S))
     assert ok_payloads(replies) == [b"recovery-path"]
-    assert PLAN in listeners["plan_queries"]
+    assert key in listeners["plan_queries"]
 
 
 def test_a_cell_monitor_sees_the_cells_anomaly_events(layout, listeners):
@@ -294,15 +296,18 @@ def test_liveliness_tokens_are_seen_through_the_router(layout, listeners):
 
 
 def test_an_identity_cannot_declare_another_services_liveliness_token(layout, listeners):
-    """Only the recovery identity may say the recovery service is alive; the learner and the cell
-    declaring that token, or the store declaring the learner's, are not seen by anyone."""
+    """Only the recovery identity may say the recovery service (or one of its replicas) is alive; the
+    learner and the cell declaring those tokens, or the store declaring the learner's, are not seen by
+    anyone."""
     sessions = layout["sessions"]
     forged = [
         sessions["learner"].liveliness().declare_token(f"{ROOT}/alive/recovery"),
         sessions["cell"].liveliness().declare_token(f"{ROOT}/alive/recovery"),
+        sessions["cell"].liveliness().declare_token(f"{ROOT}/alive/recovery/forged"),
         sessions["store"].liveliness().declare_token(f"{ROOT}/alive/learner"),
     ]
     honest = sessions["recovery"].liveliness().declare_token(f"{ROOT}/alive/recovery")
+    replica = sessions["recovery"].liveliness().declare_token(f"{ROOT}/alive/recovery/honest")
 
     def alive(querier: str, service: str) -> list[str]:
         # A session sees its own tokens locally: each querier asks for a token it did not declare.
@@ -313,10 +318,13 @@ def test_an_identity_cannot_declare_another_services_liveliness_token(layout, li
         deadline, seen = time.monotonic() + ARRIVE_S, []
         while not seen and time.monotonic() < deadline:
             seen = alive("store", "recovery")
+        assert alive("store", "recovery/*") == [f"{ROOT}/alive/recovery/honest"]
         honest.undeclare()
+        replica.undeclare()
         time.sleep(QUIET_S)
         assert seen == [f"{ROOT}/alive/recovery"]
         assert alive("store", "recovery") == [] and alive("cell", "learner") == []
+        assert alive("store", "recovery/*") == []
     finally:
         for token in forged:
             token.undeclare()

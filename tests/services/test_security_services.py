@@ -154,10 +154,14 @@ def test_demos_training_and_recovery_work_through_the_access_control(stack):
     assert [summary.demo_id for summary in cell.list_demos(SKILL)] == [demo.demo_id for demo in demos]
     reply = cell.train(TrainRequest(skill=SKILL, n_components=2, n_points=20, fit_hyperparameters=False), timeout=120.0)
     assert reply.version == 1
-    path = cell.recover(
-        RecoveryRequest(skill=SKILL, n_points=20, via_points=[ViaPoint(t=1.0, position=[0.2, 0.25, 0.22])])
-    )
+    request = RecoveryRequest(skill=SKILL, n_points=20, via_points=[ViaPoint(t=1.0, position=[0.2, 0.25, 0.22])])
+    path = cell.recover(request)
     assert path.model_version == 1 and len(path.mean) == 20
+    # The recovery identity may declare its replica token and serve its replica key, the cell may ask
+    # there: a path comes from the replica asked, not from the fallback on the shared key.
+    assert len(cell.recovery_replicas().alive()) == 1
+    before = cell.failovers
+    assert cell.recover(request).mean == path.mean and cell.failovers == before
 
 
 def test_the_cell_cannot_store_a_model_by_put_or_by_acknowledged_write(stack):

@@ -48,16 +48,17 @@ def impostor(session: zenoh.Session, key: str, answer):
     return session.declare_queryable(key, callback)
 
 
-@pytest.mark.parametrize(
-    "answer",
-    [
-        lambda q: q.reply_err(ErrorReply(code="not_found", message="no such skill").to_payload(), encoding=JSON),
-        lambda q: q.reply(q.key_expr, fake_path(), encoding=JSON),
-        lambda q: q.reply(q.key_expr, b"not json", encoding=JSON, attachment=b'{"service": "recovery"}'),
-        lambda q: q.reply(q.key_expr, fake_path(), encoding=JSON, attachment=b'{"service": "learner"}'),
-    ],
-    ids=["errors", "unsigned-path", "junk", "other-service"],
-)
+#: What an impostor answers: an error, a path without the responder attachment, junk signed as the
+#: recovery service, a path signed as another service; as a replica also nothing at all.
+IMPOSTOR_ANSWERS = {
+    "errors": lambda q: q.reply_err(ErrorReply(code="not_found", message="no such skill").to_payload(), encoding=JSON),
+    "unsigned-path": lambda q: q.reply(q.key_expr, fake_path(), encoding=JSON),
+    "junk": lambda q: q.reply(q.key_expr, b"not json", encoding=JSON, attachment=b'{"service": "recovery"}'),
+    "other-service": lambda q: q.reply(q.key_expr, fake_path(), encoding=JSON, attachment=b'{"service": "learner"}'),
+}
+
+
+@pytest.mark.parametrize("answer", IMPOSTOR_ANSWERS.values(), ids=IMPOSTOR_ANSWERS.keys())
 def test_an_impostor_next_to_the_recovery_service_never_decides_the_answer(cell, answer):
     stack, client = cell
     real = client.recover(REQUEST)
@@ -69,6 +70,30 @@ def test_an_impostor_next_to_the_recovery_service_never_decides_the_answer(cell,
                 path = client.recover(REQUEST)
                 assert path.model_version == 1 and path.mean == real.mean
         finally:
+            queryable.undeclare()
+
+
+@pytest.mark.parametrize(
+    "answer", [*IMPOSTOR_ANSWERS.values(), lambda q: None], ids=[*IMPOSTOR_ANSWERS.keys(), "silent"]
+)
+def test_an_impostor_posing_as_a_recovery_replica_never_decides_the_answer(cell, answer):
+    """A token under alive/recovery/ and a queryable on the replica key it names: the client asks it in
+    its turn, and still returns only the real service's paths."""
+    stack, client = cell
+    real = client.recover(REQUEST)
+    with client_session(stack.endpoint) as fake:
+        queryable = impostor(fake, client.keys.recovery_replica("impostor"), answer)
+        token = fake.liveliness().declare_token(client.keys.replica_alive("recovery", "impostor"))
+        try:
+            deadline = time.monotonic() + 5
+            while "impostor" not in client.recovery_replicas().alive() and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert "impostor" in client.recovery_replicas().alive()
+            for _ in range(10):
+                path = client.recover(REQUEST)
+                assert path.model_version == 1 and path.mean == real.mean
+        finally:
+            token.undeclare()
             queryable.undeclare()
 
 
