@@ -9,8 +9,10 @@ on a quiet cell, then while an attacker process floods one endpoint:
 * ``train_flood``: TrainRequests, many outstanding, each within the training bounds;
 * ``oversized_request``: RecoveryRequests far above the transport's message cap.
 
-For each it reports the honest client's p99 latency and errors, and the peak resident memory of the
-service under attack.
+For each it reports the honest client's p99 latency and errors, the peak resident memory of the
+service under attack, and whether the attack met the targets (:func:`verdict`): honest p99 within
+``P99_FACTOR_TARGET`` x the quiet p99, no honest error, and the target's peak memory within
+``FLAT_MEMORY_MB`` of its quiet peak.
 """
 
 from __future__ import annotations
@@ -36,6 +38,23 @@ TARGET = {
     "train_flood": "learner",
     "oversized_request": "recovery",
 }
+
+
+#: Targets per attack: honest p99 within this factor of the quiet p99 ...
+P99_FACTOR_TARGET = 3.0
+#: ... and the service's peak resident memory within this many MB of its quiet peak ("flat").
+FLAT_MEMORY_MB = 50.0
+
+
+def verdict(quiet_p99_ms: float, quiet_rss_mb: float, attack: dict) -> dict:
+    """The targets of one attack's figures and whether each is met (p99, errors, memory, all)."""
+    p99_target, rss_target = P99_FACTOR_TARGET * quiet_p99_ms, quiet_rss_mb + FLAT_MEMORY_MB
+    met = {
+        "p99": attack["honest_p99_ms"] <= p99_target,
+        "errors": attack["honest_errors"] == 0,
+        "memory": attack["service_rss_mb"] <= rss_target,
+    }
+    return {"target_p99_ms": p99_target, "target_rss_mb": rss_target, "met": met | {"all": all(met.values())}}
 
 
 def _stderr(text: str) -> None:
@@ -170,6 +189,7 @@ def abuse(
                 "quiet_requests": len(latencies),
                 "quiet_errors": errors,
                 "quiet_rss_mb": memory.peak,
+                "targets": {"p99_factor": P99_FACTOR_TARGET, "flat_memory_mb": FLAT_MEMORY_MB},
                 "attacks": {},
             }
             context = multiprocessing.get_context("spawn")
@@ -191,7 +211,7 @@ def abuse(
                     attacker.join(60)
                     if attacker.is_alive():
                         attacker.kill()
-                figures["attacks"][attack] = {
+                figures["attacks"][attack] = result = {
                     "target": TARGET[attack],
                     "honest_p99_ms": _percentile_ms(latencies, 99),
                     "honest_p50_ms": _percentile_ms(latencies, 50),
@@ -200,6 +220,7 @@ def abuse(
                     "service_rss_mb": memory.peak[TARGET[attack]],
                     "attacker": dict(counts),
                 }
+                result |= verdict(figures["quiet_p99_ms"], figures["quiet_rss_mb"][TARGET[attack]], result)
                 time.sleep(1.0)  # let the queues drain before the next attack
         finally:
             session.close()

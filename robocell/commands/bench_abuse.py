@@ -10,8 +10,6 @@ from robocell.commands.output import write_json
 #: The attack names of bench.abuse.ATTACKS (importing bench.abuse for the parser would load numpy into
 #: every `robocell` command).
 ATTACK_NAMES = ("plan_flood", "full_listing_flood", "train_flood", "oversized_request")
-#: Target printed beside the figures (never asserted): honest p99 within this factor of the quiet one.
-P99_FACTOR_TARGET = 3.0
 
 
 def register_bench(sub) -> None:
@@ -48,18 +46,22 @@ def format_table(figures: dict) -> str:
         f"{figures['cpu_count']} cores, load average {figures['load_average'][0]:.1f}",
         f"quiet: p50 {figures['quiet_p50_ms']:.2f} ms, p99 {quiet:.2f} ms ({figures['quiet_requests']} requests, "
         f"{figures['quiet_errors']} errors)",
-        f"{'attack':<20} {'target':<12} {'p99 ms':>8} {'x quiet':>8} {'errors':>6} {'rss MB':>7}  attacker sent/ok/err",
+        f"{'attack':<20} {'target':<12} {'p99 ms':>8} {'x quiet':>8} {'<= ms':>7} {'errors':>6} {'rss MB':>7} "
+        f"{'<= MB':>6}  {'met':<4} attacker sent/ok/err",
     ]
     for name, attack in figures["attacks"].items():
-        counts = attack["attacker"]
+        counts, met = attack["attacker"], attack["met"]
+        missed = [what for what in ("p99", "errors", "memory") if not met[what]]
         lines.append(
             f"{name:<20} {attack['target']:<12} {attack['honest_p99_ms']:>8.2f} "
-            f"{attack['honest_p99_ms'] / quiet:>8.2f} {attack['honest_errors']:>6} {attack['service_rss_mb']:>7.0f}  "
-            f"{counts.get('sent', 0)}/{counts.get('ok', 0)}/{counts.get('err', 0)}"
+            f"{attack['honest_p99_ms'] / quiet:>8.2f} {attack['target_p99_ms']:>7.1f} {attack['honest_errors']:>6} "
+            f"{attack['service_rss_mb']:>7.0f} {attack['target_rss_mb']:>6.0f}  "
+            f"{'yes' if met['all'] else 'NO':<4} {counts.get('sent', 0)}/{counts.get('ok', 0)}/{counts.get('err', 0)}"
+            + (f"  (missed: {', '.join(missed)})" if missed else "")
         )
     lines.append(
-        f"target: honest p99 within {P99_FACTOR_TARGET:g}x quiet, 0 honest errors, flat memory (quiet rss MB: "
-        + ", ".join(f"{k} {v:.0f}" for k, v in figures["quiet_rss_mb"].items())
-        + ")"
+        f"targets per attack: honest p99 <= {figures['targets']['p99_factor']:g}x quiet, 0 honest errors, service "
+        f"rss <= its quiet peak + {figures['targets']['flat_memory_mb']:g} MB "
+        "(quiet rss MB: " + ", ".join(f"{k} {v:.0f}" for k, v in figures["quiet_rss_mb"].items()) + ")"
     )
     return "\n".join(lines)
