@@ -121,13 +121,20 @@ def _honest_run(client, request, seconds: float) -> tuple[list[float], int]:
 
 
 class PeakMemory:
-    """Samples the resident memory (MB) of the stack's service processes every 0.1 s."""
+    """Samples the resident memory (MB) of the stack's service processes every 0.1 s, and counts the
+    CPU seconds they, this process (router and honest client) and ``others`` (the attacker) use."""
 
-    def __init__(self, stack):
+    def __init__(self, stack, others: dict[str, int] | None = None):
+        import os
+
         import psutil
 
         self._processes = {name: psutil.Process(p.pid) for name, p in stack.processes.items()}
+        self._cpu_of = self._processes | {"bench": psutil.Process(os.getpid())}
+        self._cpu_of |= {name: psutil.Process(pid) for name, pid in (others or {}).items()}
         self.peak = {name: 0.0 for name in self._processes}
+        self.cpu_s: dict[str, float] = {}
+        self._cpu_start = {name: self._cpu(name) for name in self._cpu_of}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._sample, daemon=True)
 
@@ -143,9 +150,17 @@ class PeakMemory:
         self._thread.start()
         return self
 
+    def _cpu(self, name: str) -> float:
+        try:
+            times = self._cpu_of[name].cpu_times()
+            return times.user + times.system
+        except Exception:  # gone
+            return float("nan")
+
     def __exit__(self, *exc) -> None:
         self._stop.set()
         self._thread.join()
+        self.cpu_s = {name: self._cpu(name) - start for name, start in self._cpu_start.items()}
 
 
 def bulk_demonstrations(n_demos: int, n_samples: int, dim: int = 16):
@@ -189,6 +204,7 @@ def abuse(
                 "quiet_requests": len(latencies),
                 "quiet_errors": errors,
                 "quiet_rss_mb": memory.peak,
+                "quiet_cpu_s": memory.cpu_s,
                 "targets": {"p99_factor": P99_FACTOR_TARGET, "flat_memory_mb": FLAT_MEMORY_MB},
                 "attacks": {},
             }
@@ -204,7 +220,7 @@ def abuse(
                 try:
                     started.wait(30)
                     time.sleep(0.5)  # the flood builds up
-                    with PeakMemory(stack) as memory:
+                    with PeakMemory(stack, {"attacker": attacker.pid}) as memory:
                         latencies, errors = _honest_run(client, request, seconds)
                 finally:
                     stop.set()
@@ -219,6 +235,7 @@ def abuse(
                     "honest_errors": errors,
                     "service_rss_mb": memory.peak[TARGET[attack]],
                     "attacker": dict(counts),
+                    "cpu_s": memory.cpu_s,
                 }
                 result |= verdict(figures["quiet_p99_ms"], figures["quiet_rss_mb"][TARGET[attack]], result)
                 time.sleep(1.0)  # let the queues drain before the next attack
