@@ -16,6 +16,7 @@ posterior covariances are those of the latent trajectory: they exclude the via-p
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -326,11 +327,17 @@ def hyperparameter_bounds(prior: MPGPRPrior, times: np.ndarray, positions: np.nd
 
 
 def fit_hyperparameters(
-    prior: MPGPRPrior, times: np.ndarray, positions: np.ndarray, max_iter: int = 200, method: str = "auto"
+    prior: MPGPRPrior,
+    times: np.ndarray,
+    positions: np.ndarray,
+    max_iter: int = 200,
+    method: str = "auto",
+    check: Callable[[], None] | None = None,
 ) -> FitResult:
     """Maximise the log marginal likelihood over the K lengthscales and D noise variances (L-BFGS-B in log
     space, analytic gradient). The GMM stays fixed. Starts from l_k = duration / (2K), noise = 1e-2 x scale.
-    ``method`` picks how each likelihood is computed (:func:`likelihood_method`): the optimum is the same."""
+    ``method`` picks how each likelihood is computed (:func:`likelihood_method`): the optimum is the same.
+    ``check`` runs before every likelihood evaluation; what it raises ends the search."""
     times, positions = _checked_training(times, positions, prior.n_outputs)
     ell_bounds, noise_bounds, scale = hyperparameter_bounds(prior, times, positions)
     k = prior.gmm.n_components
@@ -342,6 +349,8 @@ def fit_hyperparameters(
     how = likelihood_method(prior, times.size, method)
 
     def objective(x):
+        if check is not None:
+            check()
         candidate = replace(prior, lengthscales=np.exp(x[:k]), noise=np.exp(x[k:]))
         try:
             value, grad = _likelihood(candidate, data, True, how)

@@ -11,6 +11,7 @@ exactly the one learned without orientations, and a plan maps the tangent plan b
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -196,6 +197,7 @@ def learn_skill(
     aligned: AlignedDemos | None = None,
     learn_orientation: bool = True,
     pc_reach_fraction: float = DEFAULT_REACH_FRACTION,
+    check: Callable[[], None] | None = None,
 ) -> tuple[Skill, dict]:
     """Learn a skill from demonstrations.
 
@@ -212,6 +214,8 @@ def learn_skill(
     learn_orientation : fit the orientation model when the demos carry orientations.
     pc_reach_fraction : the "mpgpr_pc" planner's reach as a fraction of the duration (lfd.mpgpr_pc; inf: the
         component term correlates the whole motion). Its weights are fitted at that reach.
+    check : called between the fit's steps and before every likelihood evaluation of the hyperparameter
+        search; whatever it raises ends the learning there (a caller that stopped waiting gives the work up).
 
     Returns
     -------
@@ -222,19 +226,25 @@ def learn_skill(
     if aligned is None:
         aligned = align_demos(demos, n_points=n_points, duration=duration)  # checks the demos
     t_align = time.perf_counter()
-    skill, stats = fit_aligned(aligned, n_components, kernels, optimise_hyperparameters, seed, pc_reach_fraction)
+    skill, stats = fit_aligned(
+        aligned, n_components, kernels, optimise_hyperparameters, seed, pc_reach_fraction, check=check
+    )
     stats.update(align_s=t_align - started)
     if learn_orientation and aligned.orientations is not None:
         reference = mean_orientation(aligned.orientations.reshape(-1, 4))
         tangents = np.stack([log_map(q, reference) for q in aligned.orientations])
         tangent_aligned = AlignedDemos(times=aligned.times, positions=tangents, reference=aligned.reference)
         tangent, tangent_stats = fit_aligned(
-            tangent_aligned, n_components, kernels, optimise_hyperparameters, seed, pc_reach_fraction
+            tangent_aligned, n_components, kernels, optimise_hyperparameters, seed, pc_reach_fraction, check=check
         )
         skill = replace(skill, orientation=OrientationSkill(reference, tangent))
         stats.update({f"orientation_{k}": v for k, v in tangent_stats.items() if not k.startswith("n_")})
     stats.update(total_s=time.perf_counter() - started)
     return skill, stats
+
+
+def _no_check() -> None:
+    pass
 
 
 def fit_aligned(
@@ -244,11 +254,17 @@ def fit_aligned(
     optimise_hyperparameters: bool,
     seed: int,
     pc_reach_fraction: float = DEFAULT_REACH_FRACTION,
+    *,
+    check: Callable[[], None] | None = None,
 ) -> tuple[Skill, dict]:
-    """The Skill (GMM, MP-GPR prior and hyperparameters, ProMP) of aligned demos, and fit statistics."""
+    """The Skill (GMM, MP-GPR prior and hyperparameters, ProMP) of aligned demos, and fit statistics.
+    ``check`` runs between the steps and at every likelihood evaluation (see :func:`learn_skill`)."""
+    check = check or _no_check
     started = time.perf_counter()
     data = aligned.stacked()
+    check()
     gmm = fit_gmm(data, n_components, rng=np.random.default_rng(seed))
+    check()
     t_gmm = time.perf_counter()
     prior = make_prior(gmm, aligned.duration, kernels)
     stats = {
@@ -257,11 +273,13 @@ def fit_aligned(
         "duration_s": aligned.duration,
     }
     if optimise_hyperparameters:
-        fit = fit_hyperparameters(prior, aligned.times, aligned.positions)
+        fit = fit_hyperparameters(prior, aligned.times, aligned.positions, check=check)
         prior = fit.prior
         stats.update(log_likelihood=fit.log_likelihood, iterations=fit.iterations, converged=fit.converged)
     t_hyper = time.perf_counter()
+    check()
     promp = fit_promp(aligned.times, aligned.positions, duration=aligned.duration)
+    check()
     t_promp = time.perf_counter()
     reach = pc_reach_fraction * aligned.duration
     if optimise_hyperparameters:

@@ -52,6 +52,12 @@ class BusyError(RobocellError):
     code = "busy"
 
 
+class DeadlineExceededError(RobocellError):
+    """The requester's deadline passed while its request was being worked on: the work was given up."""
+
+    code = "deadline_exceeded"
+
+
 class CorruptRecordError(RobocellError):
     """A stored file failed its integrity check when read (CRC, truncation); the store quarantined it."""
 

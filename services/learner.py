@@ -16,7 +16,7 @@ import zenoh
 
 from robocell.lfd.errors import DemonstrationError
 from robocell.schemas import Demonstration, SkillModel, TrainReply, TrainRequest
-from robocell.schemas.errors import ConflictError, NotFoundError, ServiceError
+from robocell.schemas.errors import ConflictError, DeadlineExceededError, NotFoundError, ServiceError
 from robocell.schemas.limits import (
     MAX_TRAIN_DEMOS,
     TRAIN_BURST,
@@ -24,7 +24,7 @@ from robocell.schemas.limits import (
     TRAIN_LANE_PER_REQUESTER,
     TRAIN_RATE_PER_S,
 )
-from robocell.services.admission import Lane
+from robocell.services.admission import Lane, expired, request_meta
 from robocell.services.client import RobocellClient
 from robocell.services.runtime import Replies, Service, put_message, query_payload
 from robocell.services.training import train_model
@@ -63,12 +63,29 @@ class LearnerService(Service):
 
     def _on_train(self, query: zenoh.Query) -> Replies:
         request = TrainRequest.from_payload(query_payload(query))
-        return [(str(query.key_expr), self.train(request))]
+        _requester, deadline = request_meta(query)
+        return [(str(query.key_expr), self.train(request, deadline))]
 
-    def train(self, request: TrainRequest) -> TrainReply:
-        """Fetch the demonstrations, learn, store the new version; returns its summary."""
+    def train(self, request: TrainRequest, deadline_unix: float | None = None) -> TrainReply:
+        """Fetch the demonstrations, learn, store the new version; returns its summary.
+
+        When ``deadline_unix`` (the requester's deadline) passes while the model is being learned, the
+        training is given up at its next cancellation point (lfd.skill.learn_skill's ``check``) with
+        DeadlineExceededError: nothing is stored, and the learner takes the next request.
+        """
+
+        def check() -> None:
+            if expired(deadline_unix):
+                raise DeadlineExceededError(
+                    f"the requester's deadline passed while training {request.skill!r}: training given up",
+                    field="deadline_unix",
+                    value=deadline_unix,
+                )
+
         with self._train_lock:
-            model, reply = train_model(request, self._fetch_demos(request), self._next_version(request.skill))
+            demos = self._fetch_demos(request)
+            check()
+            model, reply = train_model(request, demos, self._next_version(request.skill), check)
             for _attempt in range(VERSION_RETRIES):
                 try:
                     self.client.put_model(model)

@@ -7,7 +7,7 @@ The learner service calls it on the demonstrations it fetched from the store; th
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -42,9 +42,13 @@ def check_training_budget(request: TrainRequest, demos: Sequence[Demonstration])
 
 
 def train_model(
-    request: TrainRequest, demos: Sequence[Demonstration], version: int = 1
+    request: TrainRequest,
+    demos: Sequence[Demonstration],
+    version: int = 1,
+    check: Callable[[], None] | None = None,
 ) -> tuple[SkillModel, TrainReply]:
     """Learn ``request.skill`` from ``demos`` with the request's settings, as model version ``version``.
+    ``check`` runs at lfd.skill.learn_skill's cancellation points: what it raises ends the training.
 
     Returns the SkillModel (``demo_ids`` in the order of ``demos``) and its TrainReply, whose
     ``train_time_s`` is the time spent learning. A numerical failure on the demonstrations (overflow, a
@@ -55,7 +59,7 @@ def train_model(
     started = time.perf_counter()
     demo_ids = [demo.demo_id for demo in demos]
     try:
-        skill, stats = learn_skill([demo_of(demo) for demo in demos], **learn_options(request))
+        skill, stats = learn_skill([demo_of(demo) for demo in demos], **learn_options(request), check=check)
     except RobocellError:
         raise
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:

@@ -15,6 +15,7 @@ _CODE_EXITS = {
     "not_found": EXIT_NOT_FOUND,
     "unavailable": EXIT_UNAVAILABLE,
     "busy": EXIT_UNAVAILABLE,
+    "deadline_exceeded": EXIT_UNAVAILABLE,
     "internal_error": EXIT_INTERNAL,
     "remote_error": EXIT_INTERNAL,
 }

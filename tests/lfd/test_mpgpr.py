@@ -130,6 +130,30 @@ def test_fit_recovers_lengthscale_from_samples():
     assert fit.log_likelihood >= log_marginal_likelihood(prior, times, samples) - 1.0
 
 
+def test_the_hyperparameter_search_stops_where_its_check_raises():
+    prior = constant_mean_prior([0.04], 0.5)
+    times = np.linspace(0, 3, 20)
+    rng = np.random.default_rng(11)
+    samples = sample_prior(prior, times, 5, rng) + np.sqrt(1e-3) * rng.standard_normal((5, 20, 1))
+    start = make_prior(prior.gmm, prior.duration, "matern52", lengthscales=[2.0], noise=[1e-2])
+    calls = []
+
+    class GiveUp(Exception):
+        pass
+
+    def check():
+        calls.append(1)
+        if len(calls) == 3:
+            raise GiveUp
+
+    with pytest.raises(GiveUp):
+        fit_hyperparameters(start, times, samples, check=check)
+    assert len(calls) == 3
+    calls.clear()
+    fit = fit_hyperparameters(start, times, samples, check=lambda: calls.append(1))
+    assert len(calls) >= fit.iterations > 0  # checked at every evaluation of a search run to its end
+
+
 def test_incremental_update_equals_dense_refit():
     prior = random_prior(12)
     rng = np.random.default_rng(13)

@@ -4,6 +4,7 @@ the transport."""
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 
@@ -113,3 +114,19 @@ def test_a_requester_asking_faster_than_its_rate_is_answered_busy(cell):
     assert codes[: limits.HEAVY_BURST] == ["ok"] * limits.HEAVY_BURST and "busy" in codes, codes
     assert set(codes) == {"ok", "busy"}
     assert client.get_demo("pick", "d0000").demo_id == "d0000"  # others are not held back
+
+
+def test_a_training_whose_requester_gave_up_is_cancelled_and_the_learner_serves_on(cell, caplog):
+    _stack, client = cell
+    before = client.model_versions("pick")
+    slow = TrainRequest(skill="pick", n_components=2, n_points=150)  # hyperparameter search: tens of seconds
+    gone = request_attachment(client.requester, time.time() + 1.0)
+    with caplog.at_level(logging.INFO, logger="robocell.services"):
+        replies = list(client.session.get(client.keys.train, payload=slow.to_payload(), attachment=gone, timeout=1.0))
+        assert [r.err.payload.to_bytes() for r in replies] == [ZENOH_TIMEOUT_REPLY.encode()]
+        # The learner gives the search up at its next likelihood evaluation and takes the next request:
+        # a quick training becomes the next version, and the cancelled one never becomes any.
+        quick = client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False))
+    assert quick.version == before[-1] + 1
+    assert client.model_versions("pick") == [*before, quick.version]
+    assert any("deadline passed while training" in record.getMessage() for record in caplog.records)
