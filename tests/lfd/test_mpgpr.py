@@ -118,12 +118,18 @@ def test_likelihood_equals_dense_multivariate_normal():
     assert log_marginal_likelihood(prior, times, y) == pytest.approx(expected, rel=1e-10)
 
 
-def test_fit_recovers_lengthscale_from_samples():
+def lengthscale_problem(n_samples: int, n_times: int):
+    """(true prior, times, noisy samples of it, a start far from it): lengthscale 0.5, noise 1e-3."""
     prior = constant_mean_prior([0.04], 0.5)
-    times = np.linspace(0, 3, 40)
+    times = np.linspace(0, 3, n_times)
     rng = np.random.default_rng(11)
-    samples = sample_prior(prior, times, 30, rng) + np.sqrt(1e-3) * rng.standard_normal((30, 40, 1))
-    start = make_prior(prior.gmm, prior.duration, "matern52", lengthscales=[2.0], noise=[1e-2])
+    samples = sample_prior(prior, times, n_samples, rng)
+    samples = samples + np.sqrt(1e-3) * rng.standard_normal((n_samples, n_times, 1))
+    return prior, times, samples, make_prior(prior.gmm, prior.duration, "matern52", lengthscales=[2.0], noise=[1e-2])
+
+
+def test_fit_recovers_lengthscale_from_samples():
+    prior, times, samples, start = lengthscale_problem(30, 40)
     fit = fit_hyperparameters(start, times, samples)
     assert fit.prior.lengthscales[0] == pytest.approx(0.5, rel=0.15)
     assert fit.prior.noise[0] == pytest.approx(1e-3, rel=0.3)
@@ -131,11 +137,7 @@ def test_fit_recovers_lengthscale_from_samples():
 
 
 def test_the_hyperparameter_search_stops_where_its_check_raises():
-    prior = constant_mean_prior([0.04], 0.5)
-    times = np.linspace(0, 3, 20)
-    rng = np.random.default_rng(11)
-    samples = sample_prior(prior, times, 5, rng) + np.sqrt(1e-3) * rng.standard_normal((5, 20, 1))
-    start = make_prior(prior.gmm, prior.duration, "matern52", lengthscales=[2.0], noise=[1e-2])
+    _prior, times, samples, start = lengthscale_problem(5, 20)
     calls = []
 
     class GiveUp(Exception):
