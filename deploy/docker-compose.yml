@@ -2,8 +2,8 @@
 # each connecting to the router over mutual TLS with its own certificate and password, under the
 # router's access control (services/security.py writes the configs).
 #
-#   python -m robocell.services.security setup-deploy   # once: secrets, client configs, data and out dirs
-#   export ROBOCELL_UID=$(id -u) ROBOCELL_GID=$(id -g)  # the containers run as the owner of those files
+#   python -m robocell.services.security setup-deploy   # once: secrets, client configs, data and out dirs,
+#                                                       # .env (the containers run as the owner of those files)
 #   docker compose -f deploy/docker-compose.yml up --build
 #   robocell health --zenoh-config deploy/certs/cell1/cell/host.json5   # the CLI from the host
 #

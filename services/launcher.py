@@ -239,6 +239,12 @@ def launch_stack(
         cells = layout_cells(cell, shares)
         if missing_secrets(secrets_dir, cells):
             make_dev_credentials(secrets_dir, cells, names=listen_hosts(listen))
+        flat = sorted(p.name for p in secrets_dir.glob("*") if p.suffix in (".key", ".password"))
+        if flat:  # the layout before one directory per identity: those files are readable and unused
+            print(
+                f"robocell: {secrets_dir} still holds {flat} of the old flat layout, unused: remove them",
+                file=sys.stderr,
+            )
         router, secure_paths = open_secure_router(secrets_dir, listen, cell=cell, shares=shares)
     else:
         listen = list(listen) or [loopback_endpoint(port)]

@@ -529,7 +529,8 @@ def setup_deploy(deploy_dir: str | Path = DEPLOY_DIR, names: Sequence[str] = ())
     """The compose layout's set-up step, in ``deploy_dir`` (the folder of docker-compose.yml): the
     secrets (``certs/``, by deploy/make-certs.sh), every container's client config in its identity's
     directory, the host's CLI config (``certs/<cell>/cell/host.json5``), the store's data directory
-    (``data/store``) and the sim's outputs (``out``). Returns what it made, by name."""
+    (``data/store``), the sim's outputs (``out``) and ``.env`` (the user id the containers run as:
+    the owner of those files). Returns what it made, by name."""
     root = Path(deploy_dir)
     certs = make_dev_credentials(root / "certs", [DEFAULT_CELL], names)
     write_client_configs(
@@ -543,6 +544,9 @@ def setup_deploy(deploy_dir: str | Path = DEPLOY_DIR, names: Sequence[str] = ())
     made["out"] = root / "out"
     for directory in (made["data"], made["out"]):
         directory.mkdir(parents=True, exist_ok=True)
+    # Compose reads .env next to the compose file: the containers run as the owner of the secrets.
+    made["env"] = root / ".env"
+    made["env"].write_text(f"ROBOCELL_UID={os.getuid()}\nROBOCELL_GID={os.getgid()}\n")
     return made
 
 

@@ -110,6 +110,12 @@ def test_every_bind_mount_source_exists_after_the_set_up_step(deployed, deployed
         assert source.is_relative_to(deployed), source
 
 
+def test_the_containers_run_as_the_owner_of_the_secrets(deployed, deployed_resolved):
+    owner = (deployed / "certs" / "router" / "router.key").stat()
+    for name in ("store", "learner", "recovery", "sim"):
+        assert deployed_resolved["services"][name]["user"] == f"{owner.st_uid}:{owner.st_gid}"
+
+
 def test_compose_has_the_router_the_three_services_and_the_sim(resolved):
     services = resolved["services"]
     assert set(services) == set(SERVICE_IDENTITY)
