@@ -22,7 +22,7 @@ from functools import cached_property
 
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
-from scipy.linalg.lapack import dpotrf, dpotri, dtrtrs
+from scipy.linalg.lapack import dpotrf, dpotri, dtrtri, dtrtrs
 from scipy.optimize import minimize
 
 from robocell.lfd import statespace
@@ -573,7 +573,8 @@ class MPGPRPosterior:
                 field="via_points.covariance",
                 value=cov.tolist(),
             )
-        w2 = _lower_solve(l22, rhs)  # [W_new | alpha_new], (D, N D + 1)
+        l22_inverse = dtrtri(l22, lower=1)[0]
+        w2 = l22_inverse @ rhs  # [W_new | alpha_new], (D, N D + 1)
         self._reserve(n_via + 1)
         if n:
             self._chol[n : n + d, :n] = l21
@@ -584,7 +585,8 @@ class MPGPRPosterior:
         self._n_via = n_via + 1
         self._mean += w2[:, :size].T @ w2[:, size]
         w2_blocks = w2[:, :size].reshape(d, -1, d)
-        self._blocks -= (w2_blocks[:, :, :, None] * w2_blocks[:, :, None, :]).sum(axis=0)  # faster than einsum
+        for row in w2_blocks:  # D outer products per time: cheaper than one einsum or a reduction over rows
+            self._blocks -= row[:, :, None] * row[:, None, :]
         return self
 
     def _reserve(self, n_via: int) -> None:

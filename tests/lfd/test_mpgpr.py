@@ -176,6 +176,27 @@ def test_incremental_update_equals_dense_refit():
     np.testing.assert_allclose(cov, dense_cov, atol=1e-11)
 
 
+def test_many_tight_via_points_incrementally_equal_the_dense_solve():
+    """40 via-points of 1e-8 m^2 in 3-D (an ill-conditioned factor grown past several buffer sizes), a refused
+    one in between: the kept mean and per-time covariance equal one dense solve on the accepted via-points."""
+    prior = random_prior(31, k=4, d=3)
+    rng = np.random.default_rng(32)
+    query = np.linspace(0, 5, 50)
+    via_t = np.sort(rng.choice(np.linspace(0.05, 4.95, 400), 40, replace=False))
+    via_y = prior_mean(prior, via_t) + 0.02 * rng.standard_normal((40, 3))
+    posterior = MPGPRPosterior(prior, query)
+    for j in range(40):
+        posterior.add_via_point(via_t[j], via_y[j], 1e-8 * np.eye(3))
+        if j == 20:
+            with pytest.raises(ViaPointError, match="same time"):
+                posterior.add_via_points([4.99, via_t[3]], np.zeros((2, 3)))
+    mean, cov = condition_batch(prior, query, via_t, via_y, np.broadcast_to(1e-8 * np.eye(3), (40, 3, 3)))
+    scale = np.abs(prior_marginal_covariances(prior, query)).max()
+    np.testing.assert_allclose(posterior.mean, mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(posterior.covariance, cov, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_array_equal(posterior.via_times, via_t)
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 10_000), st.integers(1, 12))
 def test_posterior_passes_plausible_via_points_within_noise_and_stays_psd(seed, n_via):
