@@ -160,6 +160,9 @@ class TrainRequest(Message):
     demo_ids: Annotated[list[Name], Field(min_length=2, max_length=limits.MAX_TRAIN_DEMOS)] | None = None
     #: Learn an orientation model too when every demonstration has orientations.
     orientation: bool = True
+    #: Names the request (RobocellClient.train gives every call its own): the store keeps one version per
+    #: id, so learners that all receive the request, or a retry, never train it into two versions.
+    request_id: Annotated[str, StringConstraints(max_length=128)] | None = None
 
     @model_validator(mode="after")
     def _kernels_per_component(self) -> TrainRequest:

@@ -11,6 +11,7 @@ import json
 import random
 import threading
 import time
+import uuid
 from typing import TypeVar
 
 import zenoh
@@ -257,6 +258,10 @@ class RobocellClient:
 
     # -- learner and recovery ---------------------------------------------------------------------
     def train(self, request: TrainRequest, timeout: float = TRAIN_TIMEOUT_S) -> TrainReply:
+        """Train a new version; a request without ``request_id`` gets one of its own (every learner that
+        receives it, and any retry, then stores at most one version for it)."""
+        if request.request_id is None:
+            request = request.model_copy(update={"request_id": uuid.uuid4().hex})
         return self.query_one(self.keys.train, TrainReply, request, timeout=timeout, service="learner")
 
     def recover(self, request: RecoveryRequest | bytes, timeout: float | None = None) -> RecoveryPath:

@@ -27,7 +27,7 @@ from robocell.schemas.limits import (
 from robocell.services.admission import Lane, expired, request_meta
 from robocell.services.client import RobocellClient
 from robocell.services.runtime import Replies, Service, put_message, query_payload
-from robocell.services.training import train_model
+from robocell.services.training import train_model, train_reply_of
 from robocell.services.zenoh_session import DEFAULT_CELL
 
 log = logging.getLogger("robocell.learner")
@@ -88,7 +88,12 @@ class LearnerService(Service):
             model, reply = train_model(request, demos, self._next_version(request.skill), check)
             for _attempt in range(VERSION_RETRIES):
                 try:
-                    self.client.put_model(model)
+                    ack = self.client.put_model(model)
+                    # Trained already (by another learner, or a retry): the stored version stands and the
+                    # answer describes it.
+                    if ack.duplicate:
+                        model = self.client.get_model(request.skill, ack.version)
+                        reply = train_reply_of(model, reply.train_time_s)
                     break
                 except ServiceError as exc:
                     if exc.code != ConflictError.code:
@@ -165,8 +170,9 @@ class LearnerService(Service):
         for model in self.client.query(self.keys.model("*"), SkillModel, service="skill_store"):
             stored = {s.demo_id for s in self.client.list_demos(model.skill)}
             if stored - set(model.demo_ids) and len(stored) >= 2:
+                # One id per stale version: learners that all find it stale train it into one version.
                 settings = (model.train_request or TrainRequest(skill=model.skill)).model_copy(
-                    update={"demo_ids": None}
+                    update={"demo_ids": None, "request_id": f"retrain-after-v{model.version}"}
                 )
                 replies.append(self.train(settings))
         return replies

@@ -123,6 +123,10 @@ class RebuildReport:
     seconds: float = 0.0
 
 
+def _request_id_of(model: SkillModel) -> str | None:
+    return None if model.train_request is None else model.train_request.request_id
+
+
 class SkillRepository:
     """Demonstrations and model versions on disk, with an in-memory index. Thread-safe."""
 
@@ -135,6 +139,8 @@ class SkillRepository:
         self._demos: dict[str, dict[str, DemoSummary]] = {}
         self._models: dict[str, dict[int, Path]] = {}
         self._latest: dict[str, SkillModel] = {}
+        #: (skill, TrainRequest.request_id) -> the version trained for that request.
+        self._trained: dict[tuple[str, str], int] = {}
         self.report = self.rebuild()
 
     # -- start-up ---------------------------------------------------------------------------------
@@ -146,6 +152,7 @@ class SkillRepository:
             self._demos.clear()
             self._models.clear()
             self._latest.clear()
+            self._trained.clear()
             for directory in (self.demo_dir, self.model_dir):
                 directory.mkdir(parents=True, exist_ok=True)
             for temp in unfinished_writes(self.root):
@@ -327,6 +334,9 @@ class SkillRepository:
     # -- models -----------------------------------------------------------------------------------
     def _remember_model(self, model: SkillModel, path: Path) -> None:
         self._models.setdefault(model.skill, {})[model.version] = path
+        request_id = _request_id_of(model)
+        if request_id is not None:
+            self._trained.setdefault((model.skill, request_id), model.version)
         latest = self._latest.get(model.skill)
         if latest is None or model.version > latest.version:
             self._latest[model.skill] = model
@@ -340,9 +350,16 @@ class SkillRepository:
         """Store a model version durably; identical re-sends are duplicates, different ones conflicts.
 
         The store assigns versions: a new model must carry :meth:`next_model_version`, anything else
-        is a conflict (field ``version``), so versions count up by one and nobody can jump ahead.
+        is a conflict (field ``version``), so versions count up by one and nobody can jump ahead. A
+        request is trained into one version only: a model whose TrainRequest's ``request_id`` already
+        has a stored version is not stored; the ack names that version (``duplicate``), so every
+        learner that trained the request (or a retry of it) answers with the same version.
         """
         with self._lock:
+            request_id = _request_id_of(model)
+            trained = self._trained.get((model.skill, request_id)) if request_id is not None else None
+            if trained is not None:
+                return StoreAck(kind="model", skill=model.skill, version=trained, duplicate=True)
             known = model.version in self._models.get(model.skill, {})
             expected = self.next_model_version(model.skill)
             if not known and model.version != expected:

@@ -60,7 +60,7 @@ NEW_IN_2 = {
     "skill_cell": None,  # RecoveryRequest
     "via_time_tolerance_s": None,  # RecoveryPath
 }
-NEW_IN_2_TRAIN_REQUEST = {"orientation": True}
+NEW_IN_2_TRAIN_REQUEST = {"orientation": True, "request_id": None}
 
 
 def assert_kept(written, read, where="message"):

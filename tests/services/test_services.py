@@ -102,7 +102,7 @@ def test_the_learner_trains_through_train_model_on_one_full_listing(trained):
     for demo in demos:
         client.put_demo(demo)
     assert sorted(client.demos("one_path"), key=lambda d: d.demo_id) == demos  # whole messages, one query
-    request = TrainRequest(skill="one_path", n_components=2, fit_hyperparameters=False)
+    request = TrainRequest(skill="one_path", n_components=2, fit_hyperparameters=False, request_id="one-listing")
     reply = client.train(request)
     served = client.get_model("one_path")
     model, direct_reply = train_model(request, demos, version=1)

@@ -1,0 +1,46 @@
+"""Two learners for one cell over real Zenoh: a training request is trained into one version only."""
+
+from __future__ import annotations
+
+import pytest
+
+from robocell.schemas import TrainReply, TrainRequest
+from robocell.services.client import TRAIN_TIMEOUT_S
+from robocell.services.learner import LearnerService
+from tests.helpers import client_session, running_stack, synthetic_demonstration
+
+QUICK = {"skill": "pick", "n_components": 2, "fit_hyperparameters": False}
+
+
+@pytest.fixture(scope="module")
+def two_learners(tmp_path_factory):
+    """The stack (with its learner) and a second learner on its own session: yields (stack, client)."""
+    with (
+        running_stack(tmp_path_factory.mktemp("learners"), processes=False) as (stack, client),
+        client_session(stack.endpoint) as session,
+        LearnerService(session, stack.cell),
+    ):
+        for i in range(3):
+            client.put_demo(synthetic_demonstration(i))
+        yield stack, client
+
+
+def test_a_request_both_learners_train_becomes_one_version(two_learners):
+    _stack, client = two_learners
+    request = TrainRequest(**QUICK, request_id="train-once")
+    # Both learners answer (every queryable gets the query); each answer names the one stored version.
+    replies = client.query(client.keys.train, TrainReply, request, timeout=TRAIN_TIMEOUT_S, service="learner")
+    assert len(replies) == 2
+    assert {reply.version for reply in replies} == {1}
+    assert client.model_versions("pick") == [1]
+    # Asked again with the same id (a retry), the request is not trained into another version either.
+    assert client.train(request).version == 1
+    assert client.model_versions("pick") == [1]
+
+
+def test_every_training_call_is_its_own_request(two_learners):
+    _stack, client = two_learners
+    before = client.model_versions("pick")
+    first, second = client.train(TrainRequest(**QUICK)), client.train(TrainRequest(**QUICK))
+    assert (first.version, second.version) == (before[-1] + 1, before[-1] + 2)
+    assert client.model_versions("pick") == [*before, first.version, second.version]
