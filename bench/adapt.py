@@ -86,14 +86,15 @@ def band_width(p: Plan, n_sd: float = 2.0) -> float:
     return float(np.mean(2.0 * n_sd * np.sqrt(np.maximum(np.diagonal(p.covariance, axis1=1, axis2=2), 0.0))))
 
 
-def evaluate_fold(fold: LeftOut, n_vias, methods=METHODS, skill=None) -> dict:
+def evaluate_fold(fold: LeftOut, n_vias, methods=METHODS, skill=None, learn_options: dict | None = None) -> dict:
     """Every method on one fold: prior coverage and width, and per via-point count RMSE and via miss.
 
     Returns {"coverage_hits": {m: int}, "coverage_total": int, "band_width_cm": {m}, "n_via": {n: {"rmse_cm":
-    {m}, "via_miss_mm": {m}}}, "plans": {n: {m: Plan}}, "via": {n: (t, y)}}."""
+    {m}, "via_miss_mm": {m}}}, "plans": {n: {m: Plan}}, "via": {n: (t, y)}}. ``learn_options``: keyword
+    arguments of learn_skill (e.g. the mpgpr_pc reach) when the skill is learned here."""
     times = fold.training.times
     if skill is None:
-        skill, _ = learn_skill([], aligned=fold.training)
+        skill, _ = learn_skill([], aligned=fold.training, **(learn_options or {}))
     out = {"coverage_hits": {}, "coverage_total": int(fold.left_out.size), "band_width_cm": {}, "n_via": {}}
     out["plans"], out["via"] = {}, {}
     for method in methods:
@@ -115,7 +116,13 @@ def evaluate_fold(fold: LeftOut, n_vias, methods=METHODS, skill=None) -> dict:
 
 
 def evaluate_task(
-    demos: list[Demo], n_vias=(1, 3, 5), n_points: int = 100, methods=METHODS, joint: bool = False, progress=None
+    demos: list[Demo],
+    n_vias=(1, 3, 5),
+    n_points: int = 100,
+    methods=METHODS,
+    joint: bool = False,
+    progress=None,
+    learn_options: dict | None = None,
 ) -> dict:
     """Leave-one-out over ``demos``; figures averaged over the folds (coverage pooled).
 
@@ -126,7 +133,7 @@ def evaluate_task(
         if progress:
             progress(m, len(demos))
         fold = leave_one_out(demos, m, n_points, joint)
-        folds.append((fold, evaluate_fold(fold, n_vias, methods)))
+        folds.append((fold, evaluate_fold(fold, n_vias, methods, learn_options=learn_options)))
     hits = {k: sum(r["coverage_hits"][k] for _, r in folds) for k in methods}
     total = sum(r["coverage_total"] for _, r in folds)
     coverage = {k: hits[k] / total for k in methods}

@@ -13,31 +13,40 @@ from pathlib import Path
 
 import numpy as np
 
-from robocell.bench.adapt import leave_one_out, rms_distance, via_points_from
+from robocell.bench.adapt import inside_band, leave_one_out, rms_distance, via_points_from
 from robocell.lfd.demos import load_demo_dir, task_dirs
 from robocell.lfd.skill import learn_skill, plan
 
 
 def adapt_along_reach(data_dir: str | Path, fractions, n_via: int = 3, max_demos: int = 6, progress=None) -> dict:
-    """Leave-one-out RMSE (cm) of mpgpr_pc per task and reach fraction, as `robocell bench adapt` measures it,
-    with MP-GPR's for reference: {task: {"M": int, "mpgpr": float, "mpgpr_pc": [float per fraction]}}."""
+    """Leave-one-out RMSE (cm) and prior 2-sd coverage of mpgpr_pc per task and reach fraction, as `robocell
+    bench adapt` measures them, with MP-GPR's RMSE for reference: {task: {"M": int, "mpgpr": float,
+    "mpgpr_pc": [float per fraction], "coverage_2sd": [float per fraction]}}."""
     out = {}
     for folder in task_dirs(data_dir):
         demos = load_demo_dir(folder, limit=max_demos)
         errors, baseline = np.zeros((len(demos), len(fractions))), np.zeros(len(demos))
+        hits, total = np.zeros(len(fractions)), 0
         for m in range(len(demos)):
             if progress:
                 progress(f"{folder.name}: leaving out demo {m + 1}/{len(demos)}")
             fold = leave_one_out(demos, m)
             times = fold.training.times
+            total += fold.left_out.size
             via_t, via_y = via_points_from(times, fold.left_out, n_via)
             for j, fraction in enumerate(fractions):
                 skill, _ = learn_skill([], aligned=fold.training, pc_reach_fraction=fraction)
                 if j == 0:
                     baseline[m] = 100.0 * rms_distance(plan(skill, "mpgpr", times, via_t, via_y).mean, fold.left_out)
+                hits[j] += np.sum(inside_band(plan(skill, "mpgpr_pc", times), fold.left_out))
                 p = plan(skill, "mpgpr_pc", times, via_t, via_y)
                 errors[m, j] = 100.0 * rms_distance(p.mean, fold.left_out)
-        out[folder.name] = {"M": len(demos), "mpgpr": float(baseline.mean()), "mpgpr_pc": errors.mean(0).tolist()}
+        out[folder.name] = {
+            "M": len(demos),
+            "mpgpr": float(baseline.mean()),
+            "mpgpr_pc": errors.mean(0).tolist(),
+            "coverage_2sd": (hits / total).tolist(),
+        }
     return out
 
 

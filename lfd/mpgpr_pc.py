@@ -34,13 +34,17 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
-from scipy.linalg.lapack import dtrtrs
+from scipy.linalg.lapack import dpotrf, dtrtrs
 from scipy.optimize import minimize
 
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError, RobocellError, ViaPointError
+from robocell.lfd.gmm import gmr_mean, gmr_responsibilities
 from robocell.lfd.mpgpr import (
+    MPGPRPosterior,
     MPGPRPrior,
+    _blocks,
+    _component_scalars,
     checked_model_via_points,
     prior_kernel,
     prior_marginal_covariances,
@@ -229,6 +233,10 @@ def interpolate(grid: np.ndarray, table: np.ndarray, times: np.ndarray) -> np.nd
     outside the grid), shape (n, ...)."""
     t = np.asarray(times, float).reshape(-1)
     n = grid.size
+    if t.size == 1:  # one via-point at a time: scalar arithmetic instead of array machinery
+        i = min(max(int(np.searchsorted(grid, t[0], side="right")) - 1, 0), n - 2)
+        w = min(max((float(t[0]) - grid[i]) / (grid[i + 1] - grid[i]), 0.0), 1.0)
+        return ((1.0 - w) * table[i] + w * table[i + 1])[None]
     idx = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, n - 2)
     w = np.clip((t - grid[idx]) / (grid[idx + 1] - grid[idx]), 0.0, 1.0).reshape(-1, *([1] * (table.ndim - 1)))
     return (1.0 - w) * table[idx] + w * table[idx + 1]
@@ -566,30 +574,53 @@ class PCPosterior:
 
     As lfd.mpgpr.MPGPRPosterior: the factor L of K_vv + S_v grows by one block row per via-point, and so do
     W = L^-1 K_vq and alpha = L^-1 (v - mu_v); the query mean and per-time covariance blocks get a rank-D
-    correction. Cost per via-point O(n^2 D^2 + N n D^2) plus the kernel row (MP-GPR's plus O(r (n + N) D^2));
-    the components at the query times are interpolated once.
+    correction. Cost per via-point O(n^2 D^2 + N n D^2) plus the kernel row, which is MP-GPR's (from the
+    responsibilities kept for the query and via times, with a C_k folded in) plus one (r x D)^T (r x (N + n) D)
+    product for the component term (the components at the query times are interpolated once).
     """
 
     def __init__(self, prior: PCPrior, query_times: np.ndarray):
         self.prior = prior
         self.query_times = checked_query_times(query_times)
-        d = prior.n_outputs
+        pc, d = prior.pc, prior.n_outputs
         self._d = d
+        self._local_conditional = pc.local_scale * prior.local.conditional  # (K, D, D): a C_k
+        # b G as one (D, 1, D) factor on the component row.
+        self._pc_weight = (pc.pc_scale * coupling_matrix(pc.coupling, d))[:, None, :]
         self._mean = pc_mean(prior, self.query_times).reshape(-1)
         self._blocks = marginal_covariances(prior, self.query_times)
-        self._f_q = factors_at(prior.pc, self.query_times)  # (r, N, D)
-        self._coupling = coupling_matrix(prior.pc.coupling, d)
-        self.via_times = np.empty(0)
-        self.via_positions = np.empty((0, d))
-        self.via_covariances = np.empty((0, d, d))
-        self._f_v = np.empty((prior.pc.rank, 0, d))
+        self._n_via = 0
+        # Responsibilities, times, components (r, (N + capacity) D), positions and covariances of the query
+        # grid, then of the via-points as they come (buffers; nothing past N + n_via is read).
+        self._h_all = gmr_responsibilities(prior.base.gmm, self.query_times)
+        self._t_all = self.query_times.copy()
+        self._f_all = factors_at(pc, self.query_times).reshape(pc.rank, -1)
+        self._y_all = np.zeros((self._t_all.size, d))
+        self._s_all = np.zeros((self._t_all.size, d, d))
+        # The components and the mean residual side by side, (N_grid, r D + D): one interpolation per via-point.
+        self._table = np.concatenate([pc.factors.transpose(1, 0, 2).reshape(pc.grid.size, -1), pc.offset], axis=1)
         self._chol = np.empty((0, 0))
         self._w = np.empty((0, self._mean.size))
         self._alpha = np.empty(0)
 
     @property
     def n_via(self) -> int:
-        return self.via_times.size
+        return self._n_via
+
+    @property
+    def via_times(self) -> np.ndarray:
+        """The via-points' times so far, (n,) s."""
+        return self._t_all[self.query_times.size : self.query_times.size + self._n_via].copy()
+
+    @property
+    def via_positions(self) -> np.ndarray:
+        """The via-points' positions so far, (n, D) m."""
+        return self._y_all[self.query_times.size : self.query_times.size + self._n_via].copy()
+
+    @property
+    def via_covariances(self) -> np.ndarray:
+        """The via-points' covariances so far, (n, D, D) m^2."""
+        return self._s_all[self.query_times.size : self.query_times.size + self._n_via].copy()
 
     @property
     def mean(self) -> np.ndarray:
@@ -603,45 +634,39 @@ class PCPosterior:
 
     def add_via_point(self, t: float, position, covariance=None) -> PCPosterior:
         """Condition on one more via-point (t s, position (D,) m, covariance (D, D) m^2 or None). Returns self."""
-        cov = None if covariance is None else np.reshape(covariance, (1, self._d, self._d))
-        t_arr, y, s = checked_model_via_points(self.prior.base, [t], np.reshape(position, (1, -1)), cov)
-        return self._add_checked(t_arr, y, s)
+        # The same quick check as MP-GPR's (it only reads the duration and the dimension), else the full one.
+        checked = MPGPRPosterior._plainly_valid(self, t, position, covariance)
+        if checked is None:
+            cov = None if covariance is None else np.reshape(covariance, (1, self._d, self._d))
+            checked = checked_model_via_points(self.prior.base, [t], np.reshape(position, (1, -1)), cov)
+        return self._add_checked(*checked)
 
     def add_via_points(self, times, positions, covariances=None) -> PCPosterior:
         """Add several via-points one after the other; all or nothing. Returns self."""
         times, positions, covs = checked_model_via_points(self.prior.base, times, positions, covariances, require=False)
         # The buffers past n_via are never read, so restoring these undoes the additions.
-        before = (self._mean.copy(), self._blocks.copy(), self.via_times, self.via_positions, self.via_covariances)
+        before = (self._mean.copy(), self._blocks.copy(), self._n_via)
         try:
             for j in range(times.size):
                 self._add_checked(times[j : j + 1], positions[j : j + 1], covs[j : j + 1])
         except RobocellError:
-            self._mean, self._blocks, self.via_times, self.via_positions, self.via_covariances = before
+            self._mean, self._blocks, self._n_via = before
             raise
         return self
 
-    def _kernel_row(self, t_arr: np.ndarray) -> np.ndarray:
-        """k(t_new, [earlier via times, t_new, query times]), shape (D, (n + 1 + N) D)."""
-        pc, n = self.prior.pc, self.n_via
-        others = np.concatenate([self.via_times, t_arr, self.query_times])
-        f_new = factors_at(pc, t_arr)  # (r, 1, D)
-        self._store_factors(f_new)
-        f_all = np.concatenate([self._f_v[:, : n + 1], self._f_q], axis=1)  # (r, n + 1 + N, D)
-        low_rank = np.tensordot(f_new, f_all, axes=([0], [0]))[0]  # (D, n + 1 + N, D)
-        low_rank = low_rank * taper(pc.reach, t_arr, others)[0][None, :, None] * self._coupling[:, None, :]
-        low_rank = low_rank.reshape(self._d, -1)
-        return pc.local_scale * prior_kernel(self.prior.local, t_arr, others) + pc.pc_scale * low_rank
-
-    def _store_factors(self, f_new: np.ndarray) -> None:
-        n = self.n_via
-        if self._f_v.shape[1] <= n:  # geometric growth: amortised O(1) copies per via-point
-            grown = np.zeros((self._f_v.shape[0], max(8, 2 * self._f_v.shape[1]), self._d))
-            grown[:, :n] = self._f_v[:, :n]
-            self._f_v = grown
-        self._f_v[:, n] = f_new[:, 0]
+    def _kernel_row(self, h_new: np.ndarray, t_arr: np.ndarray, f_new: np.ndarray, seen: int) -> np.ndarray:
+        # f_new: the components at t_new, (r, D).
+        """k(t_new, [query times, earlier via times]), shape (D, seen D): a K_MP,c + b rho F F^T o G."""
+        pc = self.prior.pc
+        scalars = _component_scalars(self.prior.local, h_new, t_arr, self._h_all[:seen], self._t_all[:seen])
+        local = _blocks(scalars, self._local_conditional)
+        low_rank = (f_new.T @ self._f_all[:, : seen * self._d]).reshape(self._d, seen, self._d)
+        if np.isfinite(pc.reach):
+            low_rank = low_rank * taper(pc.reach, t_arr, self._t_all[:seen])[0][None, :, None]
+        return local + (low_rank * self._pc_weight).reshape(self._d, -1)
 
     def _reserve(self, rows: int) -> None:
-        """Grow the factor buffers geometrically (amortised O(n^2) per addition, not a copy each)."""
+        """Grow the buffers geometrically (amortised O(n^2) per addition, not a copy each)."""
         capacity = self._alpha.size
         if rows <= capacity:
             return
@@ -652,42 +677,62 @@ class PCPosterior:
         w[:capacity] = self._w
         alpha = np.zeros(new)
         alpha[:capacity] = self._alpha
+        size = self.query_times.size + new // self._d + 1
+        h_all = np.zeros((size, self._h_all.shape[1]))
+        h_all[: self._h_all.shape[0]] = self._h_all
+        t_all = np.zeros(size)
+        t_all[: self._t_all.size] = self._t_all
+        f_all = np.zeros((self._f_all.shape[0], size * self._d))
+        f_all[:, : self._f_all.shape[1]] = self._f_all
+        y_all, s_all = np.zeros((size, self._d)), np.zeros((size, self._d, self._d))
+        y_all[: self._y_all.shape[0]], s_all[: self._s_all.shape[0]] = self._y_all, self._s_all
         self._chol, self._w, self._alpha = chol, w, alpha
+        self._h_all, self._t_all, self._f_all, self._y_all, self._s_all = h_all, t_all, f_all, y_all, s_all
 
     def _add_checked(self, t_arr: np.ndarray, y: np.ndarray, cov: np.ndarray) -> PCPosterior:
-        if self.n_via and np.min(np.abs(self.via_times - t_arr[0])) <= 1e-9 * max(1.0, self.prior.duration):
+        n_q = self.query_times.size
+        earlier = self._t_all[n_q : n_q + self._n_via]
+        if self._n_via and np.min(np.abs(earlier - t_arr[0])) <= 1e-9 * max(1.0, self.prior.duration):
             raise ViaPointError(
                 f"via-point {self.n_via} repeats the time t = {float(t_arr[0])!r} s of an earlier one",
                 field=f"via_points[{self.n_via}].t",
                 value=float(t_arr[0]),
             )
-        d, n = self._d, self.n_via * self._d
-        row = self._kernel_row(t_arr)
-        k_new_old, k_new_new, k_new_q = row[:, :n], row[:, n : n + d] + cov[0], row[:, n + d :]
+        d, n = self._d, self._n_via * self._d
+        pc = self.prior.pc
+        h_new = gmr_responsibilities(self.prior.base.gmm, t_arr)
+        at_new = interpolate(pc.grid, self._table, t_arr)[0]
+        f_new, offset_new = at_new[: pc.rank * d].reshape(pc.rank, d), at_new[pc.rank * d :]
+        seen = n_q + self._n_via
+        row = self._kernel_row(h_new, t_arr, f_new, seen)
+        k_new_q, k_new_old = row[:, : n_q * d], row[:, n_q * d :]
+        low_rank_new = (f_new.T @ f_new) * self._pc_weight[:, 0]
+        local_new = ((h_new[0] ** 2) @ self._local_conditional.reshape(h_new.shape[1], -1)).reshape(d, d)
+        k_new_new = local_new + low_rank_new + cov[0]
         chol, w, alpha = self._chol[:n, :n], self._w[:n], self._alpha[:n]
         l21 = _lower_solve(chol, k_new_old.T).T if n else np.empty((d, 0))
         schur = k_new_new - l21 @ l21.T
-        try:
-            l22 = np.linalg.cholesky(0.5 * (schur + schur.T))
-        except np.linalg.LinAlgError:
+        l22, info = dpotrf(0.5 * (schur + schur.T), lower=1, clean=1)
+        if info != 0:
             raise ModelError(
                 f"via-point at t = {t_arr[0]!r} s makes the via-point covariance singular; give it a larger covariance",
                 field="via_points.covariance",
                 value=cov[0].tolist(),
-            ) from None
+            )
         w2 = _lower_solve(l22, k_new_q - l21 @ w)
-        alpha2 = _lower_solve(l22, y[0] - pc_mean(self.prior, t_arr)[0] - l21 @ alpha)
+        prior_at = gmr_mean(self.prior.base.gmm, t_arr, h_new)[0] + offset_new
+        alpha2 = _lower_solve(l22, y[0] - prior_at - l21 @ alpha)
         self._reserve(n + d)
         self._chol[n : n + d, :n] = l21
         self._chol[n : n + d, n : n + d] = l22
         self._w[n : n + d] = w2
         self._alpha[n : n + d] = alpha2
-        self._mean = self._mean + w2.T @ alpha2
+        self._h_all[seen], self._t_all[seen], self._f_all[:, seen * d : (seen + 1) * d] = h_new[0], t_arr[0], f_new
+        self._y_all[seen], self._s_all[seen] = y[0], cov[0]
+        self._mean += w2.T @ alpha2
         w2_blocks = w2.reshape(d, -1, d)
-        self._blocks = self._blocks - np.einsum("sna,snb->nab", w2_blocks, w2_blocks)
-        self.via_times = np.append(self.via_times, t_arr)
-        self.via_positions = np.vstack([self.via_positions, y])
-        self.via_covariances = np.concatenate([self.via_covariances, cov])
+        self._blocks -= np.einsum("sna,snb->nab", w2_blocks, w2_blocks)
+        self._n_via += 1
         return self
 
 

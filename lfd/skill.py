@@ -198,6 +198,7 @@ def learn_skill(
     learn_orientation: bool = True,
     pc_reach_fraction: float = DEFAULT_REACH_FRACTION,
     check: Callable[[], None] | None = None,
+    pc_criterion: str = "adaptation",
 ) -> tuple[Skill, dict]:
     """Learn a skill from demonstrations.
 
@@ -216,6 +217,7 @@ def learn_skill(
         component term correlates the whole motion). Its weights are fitted at that reach.
     check : called between the fit's steps and before every likelihood evaluation of the hyperparameter
         search; whatever it raises ends the learning there (a caller that stopped waiting gives the work up).
+    pc_criterion : how the component term's weights are fitted ("adaptation" or "likelihood", lfd.mpgpr_pc.fit_pc_term).
 
     Returns
     -------
@@ -226,16 +228,15 @@ def learn_skill(
     if aligned is None:
         aligned = align_demos(demos, n_points=n_points, duration=duration)  # checks the demos
     t_align = time.perf_counter()
-    skill, stats = fit_aligned(
-        aligned, n_components, kernels, optimise_hyperparameters, seed, pc_reach_fraction, check=check
-    )
+    pc = dict(pc_reach_fraction=pc_reach_fraction, pc_criterion=pc_criterion)
+    skill, stats = fit_aligned(aligned, n_components, kernels, optimise_hyperparameters, seed, **pc, check=check)
     stats.update(align_s=t_align - started)
     if learn_orientation and aligned.orientations is not None:
         reference = mean_orientation(aligned.orientations.reshape(-1, 4))
         tangents = np.stack([log_map(q, reference) for q in aligned.orientations])
         tangent_aligned = AlignedDemos(times=aligned.times, positions=tangents, reference=aligned.reference)
         tangent, tangent_stats = fit_aligned(
-            tangent_aligned, n_components, kernels, optimise_hyperparameters, seed, pc_reach_fraction, check=check
+            tangent_aligned, n_components, kernels, optimise_hyperparameters, seed, **pc, check=check
         )
         skill = replace(skill, orientation=OrientationSkill(reference, tangent))
         stats.update({f"orientation_{k}": v for k, v in tangent_stats.items() if not k.startswith("n_")})
@@ -254,6 +255,7 @@ def fit_aligned(
     optimise_hyperparameters: bool,
     seed: int,
     pc_reach_fraction: float = DEFAULT_REACH_FRACTION,
+    pc_criterion: str = "adaptation",
     *,
     check: Callable[[], None] | None = None,
 ) -> tuple[Skill, dict]:
@@ -283,7 +285,7 @@ def fit_aligned(
     t_promp = time.perf_counter()
     reach = pc_reach_fraction * aligned.duration
     if optimise_hyperparameters:
-        pc, pc_fit = fit_pc_term(prior, aligned.times, aligned.positions, reach)
+        pc, pc_fit = fit_pc_term(prior, aligned.times, aligned.positions, reach, pc_criterion)
         stats.update({f"pc_{k}": v for k, v in pc_fit.items()})
     else:
         pc = demo_pc_term(prior, aligned.times, aligned.positions, reach=reach)

@@ -28,6 +28,17 @@ def register_bench(sub) -> None:
         help="align all demos together before leaving one out (the left-out demo leaks into the training "
         "alignment; only to compare with figures measured that way)",
     )
+    p.add_argument(
+        "--pc-reach",
+        type=float,
+        help="mpgpr_pc reach as a fraction of the duration (default lfd.mpgpr_pc.DEFAULT_REACH_FRACTION)",
+    )
+    p.add_argument(
+        "--pc-criterion",
+        choices=("adaptation", "likelihood"),
+        default="adaptation",
+        help="how mpgpr_pc's weights are fitted (default %(default)s)",
+    )
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
     p.add_argument("--plots", type=Path, help="folder for one PNG per task (first fold, 3 via-points or the first)")
     p.set_defaults(func=run)
@@ -60,6 +71,7 @@ def run(args) -> int:
             max_demos=args.max_demos,
             n_points=args.points,
             joint=args.joint_alignment,
+            learn_options=learn_options(args),
             progress=lambda text: print(text, file=sys.stderr, flush=True),
         )
     print(format_table(result))
@@ -72,6 +84,20 @@ def run(args) -> int:
             print(f"wrote {path}")
     write_json(args.json, to_json(result))
     return 0
+
+
+def learn_options(args) -> dict:
+    """The learn_skill keyword arguments the mpgpr_pc options ask for."""
+    from robocell.lfd.errors import InputError
+
+    options = {"pc_criterion": args.pc_criterion}
+    if args.pc_reach is not None:
+        if not args.pc_reach > 0:
+            raise InputError(
+                f"--pc-reach must be positive (or inf), got {args.pc_reach!r}", field="--pc-reach", value=args.pc_reach
+            )
+        options["pc_reach_fraction"] = args.pc_reach
+    return options
 
 
 def to_json(result: dict) -> dict:

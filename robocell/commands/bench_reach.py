@@ -50,6 +50,7 @@ def run(args) -> int:
     print("reach / duration      " + "".join(f"{f:>9g}" for f in fractions) + "     mpgpr")
     for task, r in adapt.items():
         print(f"LOO cm {task:<14} " + "".join(f"{v:>9.2f}" for v in r["mpgpr_pc"]) + f"{r['mpgpr']:>10.2f}")
+        print(f"coverage {task:<12} " + "".join(f"{v:>9.0%}" for v in r["coverage_2sd"]))
     if cell is not None:
         rows = cell["mpgpr_pc"]
         ref = cell["mpgpr"]

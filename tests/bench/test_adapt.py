@@ -63,6 +63,17 @@ def test_adapt_benchmark_json_shape(tmp_path, capsys):
 def test_adapt_rejects_bad_via_counts(tmp_path, capsys):
     assert main(["bench", "adapt", "--data", str(tmp_path), "--via", "0,x"]) == 2
     assert "--via" in capsys.readouterr().err
+    assert main(["bench", "adapt", "--data", str(tmp_path), "--pc-reach", "0"]) == 2
+    assert "--pc-reach" in capsys.readouterr().err
+
+
+def test_adapt_with_the_likelihood_fit_and_another_reach(tmp_path):
+    write_task(tmp_path / "data" / "wiping", 3, np.random.default_rng(1))
+    out = tmp_path / "a.json"
+    args = ["bench", "adapt", "--data", str(tmp_path / "data"), "--via", "1", "--points", "30", "--json", str(out)]
+    assert main([*args, "--pc-criterion", "likelihood", "--pc-reach", "inf"]) == 0
+    row = json.loads(out.read_text())["tasks"]["wiping"]["n_via"]["1"]
+    assert np.isfinite(row["rmse_cm"]["mpgpr_pc"]) and row["via_miss_mm"]["mpgpr_pc"] < 5
 
 
 def test_reach_sweep_json_shape_without_the_cell(tmp_path, capsys):
@@ -73,7 +84,8 @@ def test_reach_sweep_json_shape_without_the_cell(tmp_path, capsys):
     result = json.loads(out.read_text())
     assert result["fractions"] == [0.2, None] and result["cell"] is None
     wiping = result["adapt"]["wiping"]
-    assert wiping["M"] == 3 and len(wiping["mpgpr_pc"]) == 2
+    assert wiping["M"] == 3 and len(wiping["mpgpr_pc"]) == 2 == len(wiping["coverage_2sd"])
+    assert all(0 <= v <= 1 for v in wiping["coverage_2sd"])
     assert all(np.isfinite(v) and v >= 0 for v in [*wiping["mpgpr_pc"], wiping["mpgpr"]])
     assert (tmp_path / "reach.png").stat().st_size > 5_000
     assert main([*args[:-4], "--fractions", "0,-1"]) == 2
