@@ -531,6 +531,22 @@ class MPGPRPosterior:
         p = np.exp(log_p - log_p.max())
         return p / p.sum()
 
+    def _new_row(self, t: float, h_new: np.ndarray, y: np.ndarray, cov: np.ndarray):
+        """What a new via-point (t s, responsibilities h_new (K,), y (D,) m, cov (D, D) m^2) adds: its prior
+        covariance with the query grid and the earlier via-points (D, (N + n) D) in one evaluation, with
+        itself plus cov (D, D), and its residual y - mu(t) (D,). (lfd.mpgpr_pc adds its component term here.)"""
+        d, seen = self._d, self.query_times.size + self._n_via
+        lag = np.abs(self._t_all[:seen] - t)
+        if self._one_kernel:
+            kappa = kernel(self.prior.kernels[0], lag[None], self._lengthscales)
+        else:
+            kappa = np.array([kernel(name, lag, ell) for name, ell in zip(self.prior.kernels, self.prior.lengthscales)])
+        scalars = h_new[:, None] * self._h_all_t[:, :seen] * kappa  # (K, N + n)
+        k_new_all = (self._conditional_t @ scalars).reshape(d, d, seen).transpose(0, 2, 1).reshape(d, seen * d)
+        k_new_new = (self._conditional_t @ (h_new * h_new)).reshape(d, d) + cov
+        residual = y - h_new @ (self._output_mean + self._mean_gain * (t - self._time_mean[:, None]))
+        return k_new_all, k_new_new, residual
+
     def _add_checked(self, t: float, y: np.ndarray, cov: np.ndarray) -> MPGPRPosterior:
         """:meth:`add_via_point` on one via-point checked by checked_model_via_points: t (s), y (D,),
         cov (D, D). Only its time against the earlier via-points is checked here."""
@@ -546,16 +562,7 @@ class MPGPRPosterior:
                     value=t,
                 )
         h_new = self._responsibilities_at(t)
-        # The kernel against the query grid and the earlier via-points in one evaluation: (D, (N + n) D).
-        lag = np.abs(self._t_all[:seen] - t)
-        if self._one_kernel:
-            kappa = kernel(self.prior.kernels[0], lag[None], self._lengthscales)
-        else:
-            kappa = np.array([kernel(name, lag, ell) for name, ell in zip(self.prior.kernels, self.prior.lengthscales)])
-        scalars = h_new[:, None] * self._h_all_t[:, :seen] * kappa  # (K, N + n)
-        k_new_all = (self._conditional_t @ scalars).reshape(d, d, seen).transpose(0, 2, 1).reshape(d, seen * d)
-        k_new_new = (self._conditional_t @ (h_new * h_new)).reshape(d, d) + cov
-        residual = y - h_new @ (self._output_mean + self._mean_gain * (t - self._time_mean[:, None]))
+        k_new_all, k_new_new, residual = self._new_row(t, h_new, y, cov)
         # [k_new_q | residual] - l21 [W | alpha], then one triangular solve by the new diagonal block.
         rhs = np.empty((d, size + 1))
         rhs[:, :size] = k_new_all[:, :size]

@@ -34,18 +34,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
-from scipy.linalg.lapack import dpotrf, dtrtrs
 from scipy.optimize import minimize
 
 from robocell.lfd.checks import checked_query_times
-from robocell.lfd.errors import InputError, ModelError, RobocellError, ViaPointError
-from robocell.lfd.gmm import gmr_mean, gmr_responsibilities
+from robocell.lfd.errors import InputError, ModelError
 from robocell.lfd.mpgpr import (
     MPGPRPosterior,
     MPGPRPrior,
-    _blocks,
-    _component_scalars,
-    checked_model_via_points,
     prior_kernel,
     prior_marginal_covariances,
     prior_mean,
@@ -569,177 +564,85 @@ def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.nd
     return mean, cov_q - np.einsum("sna,snb->nab", vv, vv)
 
 
-class PCPosterior:
+def weighted_factors(pc: PCTerm) -> np.ndarray:
+    """E (q, N, D) on the term's grid with sum_j e_j(t) e_j(t')^T = b F(t) F(t')^T o G, metres: the components
+    scaled by sqrt(b lambda), then for each output d the components kept on d alone scaled by
+    sqrt(b (1 - lambda)) (each part only when its weight is not 0)."""
+    d = pc.factors.shape[2]
+    parts = [np.sqrt(pc.pc_scale * pc.coupling) * pc.factors] if pc.coupling > 0 else []
+    if pc.coupling < 1:
+        for out in range(d):
+            own = np.zeros_like(pc.factors)
+            own[:, :, out] = pc.factors[:, :, out]
+            parts.append(np.sqrt(pc.pc_scale * (1.0 - pc.coupling)) * own)
+    return np.concatenate(parts)
+
+
+def weighted_local(prior: PCPrior) -> MPGPRPrior:
+    """The local term a K_MP,c as an MPGPRPrior: lengthscales c l_k and conditional covariances a C_k (the GMM,
+    so the GMR mean and responsibilities, unchanged)."""
+    local = replace(prior.local)
+    object.__setattr__(local, "conditional", prior.pc.local_scale * prior.local.conditional)
+    return local
+
+
+class PCPosterior(MPGPRPosterior):
     """MP-GPR-PC conditioned on via-points on a fixed query grid, one via-point at a time.
 
-    As lfd.mpgpr.MPGPRPosterior: the factor L of K_vv + S_v grows by one block row per via-point, and so do
-    W = L^-1 K_vq and alpha = L^-1 (v - mu_v); the query mean and per-time covariance blocks get a rank-D
-    correction. Cost per via-point O(n^2 D^2 + N n D^2) plus the kernel row, which is MP-GPR's (from the
-    responsibilities kept for the query and via times, with a C_k folded in) plus one (r x D)^T (r x (N + n) D)
-    product for the component term (the components at the query times are interpolated once).
+    lfd.mpgpr.MPGPRPosterior on the local term a K_MP,c (:func:`weighted_local`), whose block Cholesky update
+    it keeps as it is; each new via-point's kernel row, its diagonal block and its residual get the component
+    term and the mean residual (:meth:`_new_row`): one (r x D)^T (r x (N + n) D) product and one
+    interpolation more than MP-GPR per via-point. ``prior`` is the local MPGPRPrior, ``pc_prior`` the
+    PCPrior.
     """
 
     def __init__(self, prior: PCPrior, query_times: np.ndarray):
-        self.prior = prior
-        self.query_times = checked_query_times(query_times)
-        pc, d = prior.pc, prior.n_outputs
-        self._d = d
-        self._local_conditional = pc.local_scale * prior.local.conditional  # (K, D, D): a C_k
-        # b G as one (D, 1, D) factor on the component row.
-        self._pc_weight = (pc.pc_scale * coupling_matrix(pc.coupling, d))[:, None, :]
-        self._mean = pc_mean(prior, self.query_times).reshape(-1)
-        self._blocks = marginal_covariances(prior, self.query_times)
-        self._n_via = 0
-        # Responsibilities, times, components (r, (N + capacity) D), positions and covariances of the query
-        # grid, then of the via-points as they come (buffers; nothing past N + n_via is read).
-        self._h_all = gmr_responsibilities(prior.base.gmm, self.query_times)
-        self._t_all = self.query_times.copy()
-        self._f_all = factors_at(pc, self.query_times).reshape(pc.rank, -1)
-        self._y_all = np.zeros((self._t_all.size, d))
-        self._s_all = np.zeros((self._t_all.size, d, d))
-        # The components and the mean residual side by side, (N_grid, r D + D): one interpolation per via-point.
-        self._table = np.concatenate([pc.factors.transpose(1, 0, 2).reshape(pc.grid.size, -1), pc.offset], axis=1)
-        self._chol = np.empty((0, 0))
-        self._w = np.empty((0, self._mean.size))
-        self._alpha = np.empty(0)
+        super().__init__(weighted_local(prior), query_times)
+        self.pc_prior = prior
+        pc = prior.pc
+        self._mean += interpolate(pc.grid, pc.offset, self.query_times).reshape(-1)
+        # b F F^T o G as E E^T with E = [sqrt(b lambda) F, sqrt(b (1 - lambda)) F masked to each output]: the
+        # term's kernel row is then one product E(t)^T E_all, with no Schur factor to apply.
+        self._low_rank = weighted_factors(pc)  # (q, N_grid, D)
+        self._q = self._low_rank.shape[0]
+        e_q = interpolate(pc.grid, self._low_rank.transpose(1, 0, 2), self.query_times)  # (N, q, D)
+        self._blocks += np.einsum("nqa,nqb->nab", e_q, e_q)
+        # E at the query times then at the via-points, (q, (N + capacity) D); E and the mean residual side by
+        # side on the grid, with their differences to the next grid time (one interpolation per via-point).
+        self._e_all = np.ascontiguousarray(e_q.transpose(1, 0, 2).reshape(self._q, -1))
+        table = np.concatenate([self._low_rank.transpose(1, 0, 2).reshape(pc.grid.size, -1), pc.offset], axis=1)
+        self._table, self._table_step = table, np.diff(table, axis=0)
+        self._grid = pc.grid
+        self._inverse_reach = 1.0 / pc.reach if np.isfinite(pc.reach) else 0.0
 
-    @property
-    def n_via(self) -> int:
-        return self._n_via
+    def _new_row(self, t: float, h_new: np.ndarray, y: np.ndarray, cov: np.ndarray):
+        k_new_all, k_new_new, residual = super()._new_row(t, h_new, y, cov)
+        d, q, grid = self._d, self._q, self._grid
+        seen = self.query_times.size + self._n_via
+        i = min(max(int(np.searchsorted(grid, t, side="right")) - 1, 0), grid.size - 2)
+        w = min(max((t - grid[i]) / (grid[i + 1] - grid[i]), 0.0), 1.0)
+        at = self._table[i] + w * self._table_step[i]
+        e_new = at[: q * d].reshape(q, d)
+        low_rank = e_new.T @ self._e_all[:, : seen * d]  # (D, seen D)
+        if self._inverse_reach:
+            rho = np.exp(-0.5 * ((self._t_all[:seen] - t) * self._inverse_reach) ** 2)
+            low_rank = (low_rank.reshape(d, seen, d) * rho[None, :, None]).reshape(d, -1)
+        if self._e_all.shape[1] < (seen + 1) * d:  # geometric growth; the columns past N + n are never read
+            grown = np.zeros((q, 2 * self._e_all.shape[1]))
+            grown[:, : self._e_all.shape[1]] = self._e_all
+            self._e_all = grown
+        self._e_all[:, seen * d : (seen + 1) * d] = e_new
+        return k_new_all + low_rank, k_new_new + e_new.T @ e_new, residual - at[q * d :]
 
-    @property
-    def via_times(self) -> np.ndarray:
-        """The via-points' times so far, (n,) s."""
-        return self._t_all[self.query_times.size : self.query_times.size + self._n_via].copy()
+    def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
+        local = super()._cross(h_new, t_new, h_other, t_other)
+        return local + self.pc_prior.pc.pc_scale * pc_kernel(self.pc_prior.pc, t_new, t_other)
 
-    @property
-    def via_positions(self) -> np.ndarray:
-        """The via-points' positions so far, (n, D) m."""
-        return self._y_all[self.query_times.size : self.query_times.size + self._n_via].copy()
-
-    @property
-    def via_covariances(self) -> np.ndarray:
-        """The via-points' covariances so far, (n, D, D) m^2."""
-        return self._s_all[self.query_times.size : self.query_times.size + self._n_via].copy()
-
-    @property
-    def mean(self) -> np.ndarray:
-        """Posterior mean at the query times, shape (N, D), metres."""
-        return self._mean.reshape(-1, self._d)
-
-    @property
-    def covariance(self) -> np.ndarray:
-        """Per-time posterior covariance blocks, shape (N, D, D), m^2 (without observation noise)."""
-        return self._blocks.copy()
-
-    def add_via_point(self, t: float, position, covariance=None) -> PCPosterior:
-        """Condition on one more via-point (t s, position (D,) m, covariance (D, D) m^2 or None). Returns self."""
-        # The same quick check as MP-GPR's (it only reads the duration and the dimension), else the full one.
-        checked = MPGPRPosterior._plainly_valid(self, t, position, covariance)
-        if checked is None:
-            cov = None if covariance is None else np.reshape(covariance, (1, self._d, self._d))
-            checked = checked_model_via_points(self.prior.base, [t], np.reshape(position, (1, -1)), cov)
-        return self._add_checked(*checked)
-
-    def add_via_points(self, times, positions, covariances=None) -> PCPosterior:
-        """Add several via-points one after the other; all or nothing. Returns self."""
-        times, positions, covs = checked_model_via_points(self.prior.base, times, positions, covariances, require=False)
-        # The buffers past n_via are never read, so restoring these undoes the additions.
-        before = (self._mean.copy(), self._blocks.copy(), self._n_via)
-        try:
-            for j in range(times.size):
-                self._add_checked(times[j : j + 1], positions[j : j + 1], covs[j : j + 1])
-        except RobocellError:
-            self._mean, self._blocks, self._n_via = before
-            raise
-        return self
-
-    def _kernel_row(self, h_new: np.ndarray, t_arr: np.ndarray, f_new: np.ndarray, seen: int) -> np.ndarray:
-        # f_new: the components at t_new, (r, D).
-        """k(t_new, [query times, earlier via times]), shape (D, seen D): a K_MP,c + b rho F F^T o G."""
-        pc = self.prior.pc
-        scalars = _component_scalars(self.prior.local, h_new, t_arr, self._h_all[:seen], self._t_all[:seen])
-        local = _blocks(scalars, self._local_conditional)
-        low_rank = (f_new.T @ self._f_all[:, : seen * self._d]).reshape(self._d, seen, self._d)
-        if np.isfinite(pc.reach):
-            low_rank = low_rank * taper(pc.reach, t_arr, self._t_all[:seen])[0][None, :, None]
-        return local + (low_rank * self._pc_weight).reshape(self._d, -1)
-
-    def _reserve(self, rows: int) -> None:
-        """Grow the buffers geometrically (amortised O(n^2) per addition, not a copy each)."""
-        capacity = self._alpha.size
-        if rows <= capacity:
-            return
-        new = max(rows, 2 * capacity, 8 * self._d)
-        chol = np.zeros((new, new))
-        chol[:capacity, :capacity] = self._chol
-        w = np.zeros((new, self._w.shape[1]))
-        w[:capacity] = self._w
-        alpha = np.zeros(new)
-        alpha[:capacity] = self._alpha
-        size = self.query_times.size + new // self._d + 1
-        h_all = np.zeros((size, self._h_all.shape[1]))
-        h_all[: self._h_all.shape[0]] = self._h_all
-        t_all = np.zeros(size)
-        t_all[: self._t_all.size] = self._t_all
-        f_all = np.zeros((self._f_all.shape[0], size * self._d))
-        f_all[:, : self._f_all.shape[1]] = self._f_all
-        y_all, s_all = np.zeros((size, self._d)), np.zeros((size, self._d, self._d))
-        y_all[: self._y_all.shape[0]], s_all[: self._s_all.shape[0]] = self._y_all, self._s_all
-        self._chol, self._w, self._alpha = chol, w, alpha
-        self._h_all, self._t_all, self._f_all, self._y_all, self._s_all = h_all, t_all, f_all, y_all, s_all
-
-    def _add_checked(self, t_arr: np.ndarray, y: np.ndarray, cov: np.ndarray) -> PCPosterior:
-        n_q = self.query_times.size
-        earlier = self._t_all[n_q : n_q + self._n_via]
-        if self._n_via and np.min(np.abs(earlier - t_arr[0])) <= 1e-9 * max(1.0, self.prior.duration):
-            raise ViaPointError(
-                f"via-point {self.n_via} repeats the time t = {float(t_arr[0])!r} s of an earlier one",
-                field=f"via_points[{self.n_via}].t",
-                value=float(t_arr[0]),
-            )
-        d, n = self._d, self._n_via * self._d
-        pc = self.prior.pc
-        h_new = gmr_responsibilities(self.prior.base.gmm, t_arr)
-        at_new = interpolate(pc.grid, self._table, t_arr)[0]
-        f_new, offset_new = at_new[: pc.rank * d].reshape(pc.rank, d), at_new[pc.rank * d :]
-        seen = n_q + self._n_via
-        row = self._kernel_row(h_new, t_arr, f_new, seen)
-        k_new_q, k_new_old = row[:, : n_q * d], row[:, n_q * d :]
-        low_rank_new = (f_new.T @ f_new) * self._pc_weight[:, 0]
-        local_new = ((h_new[0] ** 2) @ self._local_conditional.reshape(h_new.shape[1], -1)).reshape(d, d)
-        k_new_new = local_new + low_rank_new + cov[0]
-        chol, w, alpha = self._chol[:n, :n], self._w[:n], self._alpha[:n]
-        l21 = _lower_solve(chol, k_new_old.T).T if n else np.empty((d, 0))
-        schur = k_new_new - l21 @ l21.T
-        l22, info = dpotrf(0.5 * (schur + schur.T), lower=1, clean=1)
-        if info != 0:
-            raise ModelError(
-                f"via-point at t = {t_arr[0]!r} s makes the via-point covariance singular; give it a larger covariance",
-                field="via_points.covariance",
-                value=cov[0].tolist(),
-            )
-        w2 = _lower_solve(l22, k_new_q - l21 @ w)
-        prior_at = gmr_mean(self.prior.base.gmm, t_arr, h_new)[0] + offset_new
-        alpha2 = _lower_solve(l22, y[0] - prior_at - l21 @ alpha)
-        self._reserve(n + d)
-        self._chol[n : n + d, :n] = l21
-        self._chol[n : n + d, n : n + d] = l22
-        self._w[n : n + d] = w2
-        self._alpha[n : n + d] = alpha2
-        self._h_all[seen], self._t_all[seen], self._f_all[:, seen * d : (seen + 1) * d] = h_new[0], t_arr[0], f_new
-        self._y_all[seen], self._s_all[seen] = y[0], cov[0]
-        self._mean += w2.T @ alpha2
-        w2_blocks = w2.reshape(d, -1, d)
-        self._blocks -= np.einsum("sna,snb->nab", w2_blocks, w2_blocks)
-        self._n_via += 1
-        return self
-
-
-def _lower_solve(lower: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """L^-1 rhs for lower-triangular L straight through LAPACK (the scipy wrapper's checks cost more than
-    the solve at these sizes)."""
-    x, info = dtrtrs(lower, rhs, lower=1)
-    if info != 0:
-        raise ModelError("singular triangular factor in the via-point update", field="via_points", value=int(info))
-    return x
+    def predict(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean (N, D) and per-time covariance (N, D, D) at any ``times`` (N,)."""
+        t = np.asarray(times, float).reshape(-1)
+        mean, cov = super().predict(t)  # the correction through _cross includes the component term
+        e = interpolate(self.pc_prior.pc.grid, self._low_rank.transpose(1, 0, 2), t)  # (N, q, D)
+        return mean + interpolate(self.pc_prior.pc.grid, self.pc_prior.pc.offset, t), cov + np.einsum(
+            "nqa,nqb->nab", e, e
+        )

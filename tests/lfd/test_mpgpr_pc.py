@@ -139,6 +139,14 @@ def test_incremental_update_equals_the_batch_solve(learned, prior):
         mean, cov = condition_dense(prior, query, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
         assert np.allclose(posterior.mean, mean, atol=1e-10)
         assert np.allclose(posterior.covariance, cov, atol=1e-12)
+    # Anywhere else and as one joint covariance: the same dense solve.
+    elsewhere = np.array([0.11, 0.6, 1.7]) * learned.duration / 2
+    mean, cov = condition_dense(prior, elsewhere, t_v, y_v, s_v)
+    assert np.allclose(posterior.predict(elsewhere)[0], mean, atol=1e-10)
+    assert np.allclose(posterior.predict(elsewhere)[1], cov, atol=1e-12)
+    k_qv = reference_kernel(prior, query, t_v)
+    gain = np.linalg.solve(reference_kernel(prior, t_v, t_v) + np.kron(np.eye(4), s_v[0]), k_qv.T).T
+    assert np.allclose(posterior.full_covariance, reference_kernel(prior, query, query) - gain @ k_qv.T, atol=1e-12)
     before = posterior.mean.copy()
     with pytest.raises(ViaPointError) as err:
         posterior.add_via_points([0.5 * learned.duration, t_v[1]], y_v[:2])
