@@ -7,8 +7,9 @@ Pipeline (see docs/perception.md for the choices):
    in two poses; a pixel where the arm is seen in one pose takes its depth from the other, and the median
    over a few noisy frames is kept per pixel.
 2. Unexpected points: in a new frame, pixels showing the arm or the object it holds (the segmentation
-   buffer) are masked; a valid pixel nearer than its background by more than a noise-aware tolerance
-   becomes a world point (cell_sim.camera.depth_to_world).
+   buffer) are masked, and so are those of the other parts near their known places (a grasp nudges its
+   neighbours); a valid pixel nearer than its background by more than a noise-aware tolerance becomes a
+   world point (cell_sim.camera.depth_to_world).
 3. Obstacles: the points of all cameras are binned on a 1 cm grid over the table, connected cells form a
    cluster (scipy.ndimage.label), small clusters are dropped as speckle. Each cluster gives an oriented
    box: yaw from the minimum-area rectangle of the footprint's convex hull (scipy.spatial.ConvexHull),
@@ -48,6 +49,9 @@ MIN_OBSTACLE_HEIGHT = 0.02  # m
 TRIM = 0.5  # percent of points trimmed at each end of the footprint ranges (noise outliers)
 TOP_BAND = 0.015  # m below the highest points that still count as the top face
 SEEN_NEIGHBOURHOOD = 3  # pixels: a point counts as seen when a valid pixel lies this close to its image
+#: m beyond the circle about its known footprint that a point of a part of the picking area may lie and still
+#: be that part (a grasp nudges its neighbours by about a centimetre); farther away it is an obstacle.
+PART_NUDGE = 0.03
 
 
 @dataclass
@@ -125,14 +129,20 @@ def look(cell, background: Background, rng: np.random.Generator) -> Perception:
 
     Raises InputError (field ``depth``) when a frame holds too few valid depth pixels to vouch for anything.
     """
+    from robocell.cell_sim.cell import OBJECT_HALF
+
     frames = [cell.render(camera, background.noise, rng) for camera in background.cameras]
     masked = [cell.robot] + ([cell.objects[cell.held]] if cell.held is not None else [])
-    return perceive(frames, background, masked)
+    parts = {body: xy for i, (body, xy) in enumerate(zip(cell.objects, cell.scenario.objects)) if i != cell.held}
+    return perceive(frames, background, masked, parts, 2 * OBJECT_HALF)
 
 
-def perceive(frames: list[Frame], background: Background, masked_bodies) -> Perception:
+def perceive(
+    frames: list[Frame], background: Background, masked_bodies, parts: dict | None = None, part_size: float = 0.0
+) -> Perception:
     """Estimate the obstacles from ``frames`` (one per background camera); ``masked_bodies``: the body ids
-    of the arm and its load, whose pixels are ignored."""
+    of the arm and its load, whose pixels are ignored; ``parts``: body id -> known (x, y), m, of the parts
+    in the workspace (square, ``part_size`` m wide), whose pixels are ignored near that place."""
     started = time.perf_counter()
     points, seen = [], []
     for index, (frame, expected) in enumerate(zip(frames, background.depth)):
@@ -145,7 +155,7 @@ def perceive(frames: list[Frame], background: Background, masked_bodies) -> Perc
                 value=index,
             )
         seen.append(_dilate(valid | np.isin(frame.body, masked_bodies), SEEN_NEIGHBOURHOOD))
-        points.append(unexpected_points(frame, expected, masked_bodies, background.noise))
+        points.append(unexpected_points(frame, expected, masked_bodies, background.noise, parts or {}, part_size))
     cloud = np.concatenate(points) if points else np.zeros((0, 3))
     labels = cluster_footprint(cloud)
     estimates, kept, counts = [], [], []
@@ -171,9 +181,18 @@ def perceive(frames: list[Frame], background: Background, masked_bodies) -> Perc
     )
 
 
-def unexpected_points(frame: Frame, expected: np.ndarray, masked_bodies, noise: SensorNoise | None) -> np.ndarray:
+def unexpected_points(
+    frame: Frame,
+    expected: np.ndarray,
+    masked_bodies,
+    noise: SensorNoise | None,
+    parts: dict | None = None,
+    part_size: float = 0.0,
+) -> np.ndarray:
     """World points (M, 3), m, of the pixels of ``frame`` nearer than the background ``expected`` (H, W)
-    by more than the tolerance, the masked bodies' pixels left out, only points above the table."""
+    by more than the tolerance, only points above the table. Left out: the masked bodies' pixels, and a
+    part's (``parts``: body id -> known (x, y), m) within PART_NUDGE of the circle about its ``part_size``
+    m wide square (at any yaw)."""
     depth = frame.depth
     sigma = 0.0 if noise is None else noise.depth_noise_m * np.nan_to_num(depth, nan=0.0) ** 2
     tolerance = BASE_TOLERANCE + NOISE_TOLERANCE * sigma
@@ -181,7 +200,12 @@ def unexpected_points(frame: Frame, expected: np.ndarray, masked_bodies, noise: 
         nearer = np.isnan(expected) | (expected - depth > tolerance)
     pick = np.isfinite(depth) & nearer & ~np.isin(frame.body, masked_bodies)
     world = depth_to_world(np.where(pick, depth, np.nan), frame.camera)[pick]
-    return world[world[:, 2] > MIN_POINT_HEIGHT]
+    keep = world[:, 2] > MIN_POINT_HEIGHT
+    bodies = frame.body[pick]
+    for body, xy in (parts or {}).items():
+        near = np.hypot(*(world[:, :2] - xy).T) <= part_size / math.sqrt(2) + PART_NUDGE  # any yaw
+        keep &= ~((bodies == body) & near)
+    return world[keep]
 
 
 def cluster_footprint(points: np.ndarray, grid: float = GRID) -> np.ndarray:

@@ -4,7 +4,8 @@ channel has a JSON schema, so Foxglove opens the file and plots the samples.
 
 With the foxglove extra the log also holds Foxglove's well-known schemas for the 3D panel: the cell as a
 ``foxglove.SceneUpdate`` on /cell/scene (table, pedestal, objects, container, obstacles, the learned and
-recovered paths with their band, via-points, contacts) and ``foxglove.FrameTransforms`` of the arm's
+recovered paths with their band, via-points, contacts; once the cameras have looked, the estimated
+obstacles beside the true ones) and ``foxglove.FrameTransforms`` of the arm's
 URDF links on /tf while it moves. A ``live`` view (services.foxglove_view.LiveView) serves every channel
 over Foxglove's WebSocket protocol as it is written.
 
@@ -203,10 +204,22 @@ class RunLog:
             self._log.log_foxglove(TOPIC_TF, frame_transforms(edges, stamp), stamp)
 
     def perception(self, phase: str, summary: dict) -> None:
-        """What the cameras estimated in ``phase`` (Story.perception_summary())."""
+        """What the cameras estimated in ``phase`` (Story.perception_summary()); the scene gets the estimated
+        boxes as the entity ``estimated_obstacles``, beside the true ``obstacles``."""
+        stamp = self._now()
         self._log.log_json(
-            TOPIC_PERCEPTION, "robocell.PerceivedObstacles", PERCEPTION_SCHEMA, {"phase": phase, **summary}, self._now()
+            TOPIC_PERCEPTION, "robocell.PerceivedObstacles", PERCEPTION_SCHEMA, {"phase": phase, **summary}, stamp
         )
+        if self._scene:
+            from robocell.services.foxglove_view import box_entity
+
+            entity = box_entity(
+                "estimated_obstacles",
+                estimated_boxes(summary["estimates"]),
+                stamp,
+                metadata={"source": f"the cameras' estimate ({phase})", "boxes": str(len(summary["estimates"]))},
+            )
+            self._update_scene({"estimated_obstacles": entity}, stamp)
 
     def metadata(self, name: str, data: dict) -> None:
         self._log.metadata(name, {k: str(v) for k, v in data.items()})
@@ -253,8 +266,19 @@ def cell_boxes(scenario_dict: dict) -> dict[str, list[tuple]]:
     }
 
 
+def estimated_boxes(estimates: list[dict]) -> list[tuple]:
+    """Boxes ``(size, centre, yaw, rgba)`` of the cameras' estimates (story.obstacle_dict records)."""
+    rgba = SCENE_COLORS["estimated_obstacles"]
+    return [(e["size"], (e["position"][0], e["position"][1], e["size"][2] / 2), e["yaw"], rgba) for e in estimates]
+
+
 def cell_entities(scenario_dict: dict, stamp_ns: int) -> dict[str, object]:
-    """Scene entities (foxglove.SceneEntity) of the cell's fixed parts, by id."""
+    """Scene entities (foxglove.SceneEntity) of the cell's fixed parts, by id; the obstacles are marked as
+    the scenario's ground truth."""
     from robocell.services.foxglove_view import box_entity
 
-    return {name: box_entity(name, parts, stamp_ns) for name, parts in cell_boxes(scenario_dict).items()}
+    truth = {"obstacles": {"source": "the scenario (ground truth)"}}
+    return {
+        name: box_entity(name, parts, stamp_ns, metadata=truth.get(name))
+        for name, parts in cell_boxes(scenario_dict).items()
+    }

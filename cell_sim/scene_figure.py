@@ -1,8 +1,9 @@
 """A picture of a run's 3D scene, drawn with matplotlib from the run log's own channels.
 
 It shows what Foxglove's 3D panel shows for the same file (cell_sim.runlog): the cell's boxes
-(runlog.cell_boxes of the logged scenario), the learned and the recovered paths with their 2-sigma band,
-the via-points, the contacts and the executed tool path. `robocell demo` writes it as scene.png.
+(runlog.cell_boxes of the logged scenario), the cameras' estimated obstacles as outlines, the learned and
+the recovered paths with their 2-sigma band, the via-points, the contacts and the executed tool path.
+`robocell demo` writes it as scene.png.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def _box_faces(size, centre, yaw) -> list[np.ndarray]:
 
 def read_scene(run_mcap: str | Path) -> dict:
     """What the scene is built from, read back from a run log's JSON channels."""
-    scene: dict = {"paths": {}, "via_points": [], "contacts": [], "executed": {}}
+    scene: dict = {"paths": {}, "via_points": [], "contacts": [], "executed": {}, "estimates": []}
     for topic, _schema, data, _stamp in iter_bag(run_mcap):
         if topic == runlog.TOPIC_SCENARIO:
             scene["scenario"] = json.loads(data)
@@ -41,6 +42,8 @@ def read_scene(run_mcap: str | Path) -> dict:
             scene["paths"]["recovery" if topic == runlog.TOPIC_PATH else "nominal"] = RecoveryPath.from_payload(data)
         elif topic == runlog.TOPIC_REQUEST:
             scene["via_points"] = [v.position for v in RecoveryRequest.from_payload(data).via_points]
+        elif topic == runlog.TOPIC_PERCEPTION:
+            scene["estimates"] = json.loads(data)["estimates"]
         elif topic == runlog.TOPIC_ANOMALY:
             scene["contacts"] = AnomalyEvent.from_payload(data).contact_points
         elif topic == runlog.TOPIC_EXECUTED:
@@ -67,6 +70,12 @@ def scene_figure(run_mcap: str | Path, out: str | Path) -> Path:
             ax.add_collection3d(
                 Poly3DCollection(_box_faces(size, centre, yaw), facecolor=(*rgba[:3], alpha), edgecolor=(0, 0, 0, 0.2))
             )
+    for size, centre, yaw, rgba in runlog.estimated_boxes(scene["estimates"]):  # outlines over the true boxes
+        ax.add_collection3d(
+            Poly3DCollection(_box_faces(size, centre, yaw), facecolor=(0, 0, 0, 0), edgecolor=rgba[:3], linewidths=1.2)
+        )
+    if scene["estimates"]:
+        ax.plot([], [], color=runlog.SCENE_COLORS["estimated_obstacles"][:3], label="estimated obstacles (cameras)")
     for phase, path in scene["paths"].items():
         mean = path.mean_array()[:, :3]
         std = np.sqrt(np.maximum(np.diagonal(path.covariance_array(), axis1=1, axis2=2), 0.0))[:, :3]

@@ -30,6 +30,7 @@ SCENE_COLORS = {
     "objects": (0.2, 0.7, 0.3, 1.0),
     "container": (0.2, 0.4, 0.8, 1.0),
     "obstacles": (0.95, 0.75, 0.1, 1.0),
+    "estimated_obstacles": (0.0, 0.8, 0.9, 0.45),  # translucent cyan: the true box shows through
     "nominal": (0.1, 0.5, 1.0, 1.0),
     "recovery": (0.9, 0.2, 0.6, 1.0),
     "via_points": (0.0, 0.0, 0.0, 1.0),
@@ -80,14 +81,18 @@ def _pose(position: Sequence[float], yaw: float = 0.0):
     )
 
 
-def box_entity(entity_id: str, boxes: Iterable[tuple], stamp_ns: int, frame: str = WORLD):
-    """A SceneEntity of boxes ``(size (3,) m, centre (3,) m, yaw rad, rgba (4,))``."""
+def box_entity(
+    entity_id: str, boxes: Iterable[tuple], stamp_ns: int, frame: str = WORLD, metadata: dict[str, str] | None = None
+):
+    """A SceneEntity of boxes ``(size (3,) m, centre (3,) m, yaw rad, rgba (4,))``; ``metadata`` becomes the
+    entity's key-value pairs (shown by Foxglove's 3D panel when an entity is picked)."""
     fm = require_foxglove()
     cubes = [
         fm.CubePrimitive(pose=_pose(centre, yaw), size=fm.Vector3(x=size[0], y=size[1], z=size[2]), color=_color(rgba))
         for size, centre, yaw, rgba in boxes
     ]
-    return fm.SceneEntity(timestamp=timestamp(stamp_ns), frame_id=frame, id=entity_id, cubes=cubes)
+    pairs = [fm.KeyValuePair(key=k, value=v) for k, v in (metadata or {}).items()]
+    return fm.SceneEntity(timestamp=timestamp(stamp_ns), frame_id=frame, id=entity_id, cubes=cubes, metadata=pairs)
 
 
 def path_entity(

@@ -1,9 +1,10 @@
 """`robocell demo` end to end over real Zenoh on loopback, the services as processes or sessions, PyBullet DIRECT.
 
-Embedded: one run of the command (its own router and services) is shared by the module; the tests read
-back what it wrote: the JSON report, the MCAP log of the run (with the mcap reader), the figure, and the
-skill store's demonstration files. External: the command joins a stack the test starts (--connect, and
---zenoh-config with the cell identity under TLS and access control).
+Embedded: one run of the command on perception alone (``--via perception --detect precontact``: its own
+router and services) is shared by the module; the tests read back what it wrote: the JSON report, the MCAP
+log of the run (with the mcap reader), the figure, and the skill store's demonstration files. The paper's
+story (a contact, a corrective demonstration) runs in the external-router tests. External: the command joins
+a stack the test starts (--connect, and --zenoh-config with the cell identity under TLS and access control).
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ pytestmark = pytest.mark.slow  # every test here runs `robocell demo` end to end
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    code = main(["demo", "--out", str(out), "--json", str(out / "demo.json")])
+    options = ["--via", "perception", "--detect", "precontact"]
+    code = main(["demo", *options, "--out", str(out), "--json", str(out / "demo.json")])
     return code, out, json.loads((out / "demo.json").read_text())
 
 
@@ -35,14 +37,25 @@ def test_demo_succeeds_and_reports_the_story(demo_run):
     code, _, report = demo_run
     assert code == 0
     assert report["method"] == "mpgpr" and report["link"] == "zenoh"
+    assert report["via_source"] == "perception" and report["detect"] == "precontact"
+    assert "cameras" in report["via_source_note"] and "oracle" not in report["via_source_note"]
     assert report["obstacle_free"]["placed"] and not report["obstacle_free"]["collided"]
-    assert report["nominal"]["collided"] is True
-    assert report["nominal"]["contact_points"]
+    # Seen before touching: the arm stopped short of the obstacle, and the AnomalyEvent went out.
+    nominal = report["nominal"]
+    assert nominal["detected_by"] == "precontact" and "pre-contact" in nominal["detection"]
+    assert nominal["collided"] is False and nominal["contact_points"] == [] and nominal["anomaly_published"]
+    assert 0.0 < nominal["stop_time_s"] < 10.0
     recovered = report["recovered"]
     assert recovered["collided"] is False and recovered["contact_steps"] == 0
-    assert recovered["placed"] is True
-    assert recovered["min_clearance_m"] > 0.0
-    for step in ("demonstrations", "store", "train", "nominal_run", "recovery"):
+    assert recovered["placed"] is True and recovered["fault"] is None
+    assert recovered["min_clearance_m"] > 0.0 and recovered["route"] in ("over", "around_inside", "around_outside")
+    assert recovered["stretched_duration_s"] >= recovered["planned_duration_s"] > 0.0
+    perception = report["perception"]
+    (estimate,) = perception["estimates"]
+    (error,) = perception["estimate_errors"]["matched"]
+    assert error["centre_mm"] < 10 and error["height_mm"] < 15, error
+    assert perception["looks"] >= 2 and len(perception["frame_ms"]) == perception["looks"]
+    for step in ("demonstrations", "store", "train", "background", "nominal_run", "recovery"):
         assert report["steps_s"][step] >= 0.0
 
 
@@ -75,12 +88,12 @@ def test_run_log_reads_back_with_mcap(demo_run):
     demos = [Demonstration.from_payload(d) for d in by_topic[runlog.TOPIC_DEMO]]
     assert [d.demo_id for d in demos] == [d["demo_id"] for d in report["demonstrations"]]
     assert [d.metadata["name"] for d in demos] == [d["name"] for d in report["demonstrations"]]
-    (corrective,) = [Demonstration.from_payload(d) for d in by_topic[runlog.TOPIC_CORRECTIVE]]
-    assert max(p[2] for p in corrective.positions) > report["scenario"]["obstacles"][0]["size"][2]
+    assert runlog.TOPIC_CORRECTIVE not in by_topic, "via-points from perception: no corrective demonstration"
     assert len(by_topic[runlog.TOPIC_DEMO + "/samples"]) == sum(d["samples"] for d in report["demonstrations"])
     (anomaly,) = [AnomalyEvent.from_payload(d) for d in by_topic[runlog.TOPIC_ANOMALY]]
-    assert anomaly.kind == "collision"
-    assert anomaly.contact_points == [c["point"] for c in report["nominal"]["contact_points"]]
+    assert anomaly.kind == "other" and anomaly.metadata["detected_by"] == "precontact" and anomaly.contact_points == []
+    (seen,) = [json.loads(d) for d in by_topic[runlog.TOPIC_PERCEPTION]]
+    assert seen["estimates"] == report["perception"]["estimates"]
     (request,) = [RecoveryRequest.from_payload(d) for d in by_topic[runlog.TOPIC_REQUEST]]
     (path,) = [RecoveryPath.from_payload(d) for d in by_topic[runlog.TOPIC_PATH]]
     assert request.request_id == path.request_id
@@ -90,6 +103,23 @@ def test_run_log_reads_back_with_mcap(demo_run):
     assert {e["phase"] for e in executed} == {"obstacle_free", "nominal", "recovery"}
     recovery_z = [e["actual"][2] for e in executed if e["phase"] == "recovery"]
     assert max(recovery_z) > report["scenario"]["obstacles"][0]["size"][2]
+
+
+def test_run_log_scene_shows_the_true_and_the_estimated_obstacles(demo_run):
+    from mcap_protobuf.decoder import DecoderFactory
+
+    _, out, report = demo_run
+    with (out / "run.mcap").open("rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        scenes = [proto for *_, proto in reader.iter_decoded_messages(topics=[runlog.TOPIC_SCENE])]
+    last = {entity.id: entity for entity in scenes[-1].entities}
+    (true,) = last["obstacles"].cubes
+    (estimated,) = last["estimated_obstacles"].cubes
+    (logged,) = report["perception"]["estimates"]
+    assert [estimated.size.x, estimated.size.y, estimated.size.z] == pytest.approx(logged["size"])
+    assert [estimated.pose.position.x, estimated.pose.position.y] == pytest.approx(logged["position"])
+    assert true.size.z == pytest.approx(report["scenario"]["obstacles"][0]["size"][2])
+    assert (estimated.color.r, estimated.color.g, estimated.color.b) != (true.color.r, true.color.g, true.color.b)
 
 
 def test_figure_is_a_png(demo_run):
@@ -137,6 +167,9 @@ def check_recovered_through(report: dict, out, endpoint: str) -> None:
     (path,) = [RecoveryPath.from_payload(d) for d in by_topic[runlog.TOPIC_PATH]]
     assert path.request_id == request.request_id and path.model_version == version
     assert len(by_topic[runlog.TOPIC_ANOMALY]) == 1
+    (corrective,) = [Demonstration.from_payload(d) for d in by_topic[runlog.TOPIC_CORRECTIVE]]
+    assert corrective.metadata["role"] == "corrective"
+    assert max(p[2] for p in corrective.positions) > report["scenario"]["obstacles"][0]["size"][2]
 
 
 def test_demo_joins_an_external_router_with_connect_and_reruns_on_its_store(tmp_path):

@@ -29,6 +29,10 @@ def small_path(n: int = 12) -> RecoveryPath:
     )
 
 
+#: An estimated box as Story.perception_summary() records it (a little off the default obstacle).
+ESTIMATE = {"position": [0.452, 0.018], "size": [0.205, 0.106, 0.198], "yaw": 0.03}
+
+
 @pytest.fixture(scope="module")
 def execution():
     scenario = Scenario()
@@ -42,6 +46,7 @@ def execution():
 def write_run(path, scenario, execution, live=None):
     log = runlog.RunLog(path, live=live)
     log.scenario(scenario.to_dict())
+    log.perception("nominal", {"estimates": [ESTIMATE], "estimate_errors": None, "frame_ms": [40.0]})
     request = RecoveryRequest(skill="pick", via_points=[{"t": 0.5, "position": [0.35, 0.02, 0.3]}])
     log.plan_exchange("recovery", request, small_path())
     log.anomaly(
@@ -75,6 +80,7 @@ def test_run_log_scene_and_link_transforms_read_back(tmp_path, execution):
         "objects",
         "container",
         "obstacles",
+        "estimated_obstacles",
         "recovery_path",
         "recovery_via_points",
         "contacts",
@@ -84,6 +90,17 @@ def test_run_log_scene_and_link_transforms_read_back(tmp_path, execution):
     obstacle = last["obstacles"].cubes[0]
     assert obstacle.size.z == pytest.approx(scenario.obstacles[0].size[2])
     assert obstacle.pose.position.z == pytest.approx(scenario.obstacles[0].size[2] / 2)
+    # The cameras' estimate beside the truth: its own entity, colour and label.
+    (estimated,) = last["estimated_obstacles"].cubes
+    assert [estimated.size.x, estimated.size.y, estimated.size.z] == pytest.approx(ESTIMATE["size"])
+    assert [estimated.pose.position.x, estimated.pose.position.y] == pytest.approx(ESTIMATE["position"])
+    assert estimated.pose.position.z == pytest.approx(ESTIMATE["size"][2] / 2)
+    assert estimated.pose.orientation.z == pytest.approx(np.sin(ESTIMATE["yaw"] / 2))
+    assert (estimated.color.g, estimated.color.a) != (obstacle.color.g, obstacle.color.a)
+    labels = {e: {kv.key: kv.value for kv in last[e].metadata} for e in ("obstacles", "estimated_obstacles")}
+    assert "ground truth" in labels["obstacles"]["source"] and "estimate" in labels["estimated_obstacles"]["source"]
+    before = {entity.id for entity in scenes[0].entities}
+    assert "obstacles" in before and "estimated_obstacles" not in before, "estimated once sensed, not before"
     band = last["recovery_path"].spheres
     # the band: a sphere per path point, 2 * 2 std across on each axis
     assert (
@@ -106,8 +123,9 @@ def test_scenario_schema_describes_every_field_of_the_record():
     assert set(runlog.SCENARIO_SCHEMA["properties"]) >= set(Scenario().to_dict())
 
 
-async def _subscribe_and_receive(url: str, topic: str, timeout: float = 20.0) -> tuple[dict, bytes]:
-    """As a Foxglove WebSocket client: wait for ``topic``'s advertisement, subscribe, get one message."""
+async def _subscribe_and_receive(url: str, topic: str, until=lambda payload: True, timeout: float = 20.0):
+    """As a Foxglove WebSocket client: wait for ``topic``'s advertisement, subscribe, and return (channel,
+    payload) of the first message whose payload satisfies ``until``."""
     import websockets
 
     async with websockets.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
@@ -127,7 +145,8 @@ async def _subscribe_and_receive(url: str, topic: str, timeout: float = 20.0) ->
                 elif frame[0] == 1 and channel is not None:  # message data: opcode, subscription id, log time, payload
                     subscription, log_time = struct.unpack_from("<IQ", frame, 1)
                     assert subscription == 1 and log_time > 0
-                    return channel, frame[13:]
+                    if until(frame[13:]):
+                        return channel, frame[13:]
 
 
 def test_live_view_serves_the_run_log_channels(tmp_path, execution):
@@ -136,18 +155,24 @@ def test_live_view_serves_the_run_log_channels(tmp_path, execution):
     try:
         received = {}
 
-        async def client_then_run():
-            task = asyncio.create_task(_subscribe_and_receive(live.url, runlog.TOPIC_SCENARIO))
+        async def clients_then_run():
+            scenario_task = asyncio.create_task(_subscribe_and_receive(live.url, runlog.TOPIC_SCENARIO))
+            # The scene as the cameras' estimate joins it (the entity id is in the protobuf payload).
+            scene_task = asyncio.create_task(
+                _subscribe_and_receive(live.url, runlog.TOPIC_SCENE, lambda payload: b"estimated_obstacles" in payload)
+            )
+            tasks = [scenario_task, scene_task]
             await asyncio.sleep(0.3)
-            while not task.done():  # advertised channels are only those logged after the client joined
+            while not all(t.done() for t in tasks):  # advertised channels are only those logged after joining
                 write_run(tmp_path / f"run{len(received)}.mcap", scenario, run, live=live)
                 received[len(received)] = True
-                await asyncio.wait([task], timeout=1.0)
-            return await task
+                await asyncio.wait(tasks, timeout=1.0, return_when=asyncio.ALL_COMPLETED)
+            return await scenario_task, await scene_task
 
-        channel, payload = asyncio.run(client_then_run())
+        (channel, payload), (scene_channel, _) = asyncio.run(clients_then_run())
         assert channel["schemaName"] == "robocell.Scenario" and channel["encoding"] == "json"
         assert json.loads(payload)["container"] == list(scenario.container)
+        assert scene_channel["schemaName"] == "foxglove.SceneUpdate" and scene_channel["encoding"] == "protobuf"
     finally:
         live.close()
 
@@ -160,5 +185,6 @@ def test_scene_figure_draws_the_logged_scene(tmp_path, execution):
     scene = read_scene(tmp_path / "run.mcap")
     assert scene["scenario"]["container"] == list(scenario.container) and "recovery" in scene["paths"]
     assert scene["via_points"] == [[0.35, 0.02, 0.3]] and scene["contacts"] == [[0.31, 0.0, 0.2]]
+    assert scene["estimates"] == [ESTIMATE]
     out = scene_figure(tmp_path / "run.mcap", tmp_path / "scene.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

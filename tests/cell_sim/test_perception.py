@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robocell.cell_sim.camera import Camera, Frame, SensorNoise, depth_to_world, linear_depth, world_to_pixels
-from robocell.cell_sim.cell import HOME_JOINTS, Cell
+from robocell.cell_sim.cell import HOME_JOINTS, OBJECT_HALF, Cell
 from robocell.cell_sim.perception import (
     estimate_errors,
     fit_box,
@@ -20,6 +20,7 @@ from robocell.cell_sim.perception import (
     look,
     perceive,
     swept_conflict,
+    unexpected_points,
     unseen_point,
 )
 from robocell.cell_sim.scenario import Obstacle, Scenario
@@ -114,6 +115,34 @@ def test_the_arm_is_not_an_obstacle_and_a_moved_object_is_small(background):
         cell.reset_object(0, (0.40, 0.0))  # an object where nothing stood is seen, as what it is
         (moved,) = look(cell, background, np.random.default_rng(4)).estimates
     assert np.hypot(*np.subtract(moved.position, (0.40, 0.0))) < 0.01 and abs(moved.height - 0.04) < 0.005
+
+
+def test_parts_a_grasp_nudges_are_not_unexpected():
+    """Grasping a part moves its neighbours by millimetres; their shifted edges are those parts, not
+    obstacles (they stopped pre-contact runs the obstacle did not block). A part far from its place still
+    is an obstacle (the test above)."""
+    from robocell.cell_sim.run import pick
+
+    quiet = SensorNoise(depth_noise_m=0.0005, dropout=0.0)  # little noise: the nudged edges stand out most
+    scenario = dataclasses.replace(Scenario().without_obstacle(), sensor=quiet, pick_index=3)
+    with Cell(scenario) as cell:
+        background = learn_background(cell, scenario.cameras, quiet, np.random.default_rng(0))
+        pick(cell, 3)
+        cell.move_to(cell.tool_position() + (0.0, 0.0, 0.1), seconds=0.5)
+        places = np.array(scenario.objects)
+        nudged = max(np.hypot(*(cell.object_position(i)[:2] - places[i])) for i in range(len(places)) if i != 3)
+        frame = cell.render(scenario.cameras[0], quiet, np.random.default_rng(1))
+        held = [cell.robot, cell.objects[3]]
+        parts = {body: xy for i, (body, xy) in enumerate(zip(cell.objects, scenario.objects)) if i != 3}
+    assert nudged > 0.005, "the grasp nudged a neighbour (else this test shows nothing)"
+
+    def in_picking_area(points):
+        return np.max(np.abs(points[:, None, :2] - places[None]), axis=2).min(axis=1) < 0.05
+
+    blind = unexpected_points(frame, background.depth[0], held, quiet)
+    assert in_picking_area(blind).sum() >= 5, "without knowing the parts, their nudged edges are unexpected"
+    known = unexpected_points(frame, background.depth[0], held, quiet, parts, 2 * OBJECT_HALF)
+    assert not in_picking_area(known).any()
 
 
 def test_fit_box_recovers_a_sampled_box():

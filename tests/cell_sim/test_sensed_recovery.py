@@ -42,11 +42,27 @@ def test_precontact_stops_before_a_tall_obstacle_and_goes_around_it(planner):
 
 
 def test_an_obstacle_off_the_route_lets_the_learned_path_place_the_object(planner):
-    scenario = with_obstacles(Obstacle((0.15, 0.35), (0.10, 0.10, 0.20), 0.0))
+    """Pre-contact mode on a generated non-blocking scenario that stopped before the parts a grasp nudges
+    were told from obstacles: the grasp moves the neighbouring parts by up to a centimetre, and the next
+    look saw their shifted edges under the path's first second."""
+    from robocell.cell_sim.scenario import generate_scenario
+    from robocell.cell_sim.story import Story
+    from robocell.commands.demo import story_succeeded
+
+    scenario = generate_scenario(1014, "non_blocking")
     result = run_scenario(scenario, planner, "mpgpr", SKILL_DURATION, via_source="perception", detect="precontact")
-    assert result.nominal.execution.status == "completed" and result.nominal.placed
-    assert not result.nominal.collided and result.recovery is None
-    assert len(result.nominal.perception.estimates) == 1, "seen, and judged not in the way"
+    execution = result.nominal.execution
+    assert execution.status == "completed" and execution.detected_by is None, execution.reason
+    assert len(result.sensing.looks) >= 5, "it looked again while the path ran"
+    assert not result.nominal.collided and result.nominal.placed and result.recovery is None
+    assert all(len(look.estimates) == 1 for look in result.sensing.looks), "seen, and judged not in the way"
+    # The report robocell demo prints for such a run, and its exit rule: 0.
+    story = Story(scenario, "mpgpr", "perception", "in-process", "precontact", nominal=result.nominal)
+    story.sensing = result.sensing
+    report = story.summary()
+    assert report["nominal"]["placed"] is True and report["nominal"]["collided"] is False
+    assert report["nominal"]["detected_by"] is None and report["recovered"]["status"] is None
+    assert story_succeeded(report)
 
 
 def test_no_way_past_stops_cleanly_with_the_reason(planner):
