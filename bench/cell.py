@@ -208,6 +208,7 @@ def sensed_summary(rows: list[dict]) -> dict:
     matched = [m for r in rows if r.get("estimate_errors") for m in r["estimate_errors"]["matched"]]
     sensed = [r for r in rows if r.get("estimate_errors") is not None]
     blocking = [r for r in rows if r.get("blocking", True)]
+    open_route = [r for r in rows if not r.get("blocking", True)]
     frames = [ms for r in rows for ms in r.get("frame_ms", [])]
     stretched = [r for r in rows if r.get("stretched_duration_s") is not None]
     return {
@@ -221,6 +222,10 @@ def sensed_summary(rows: list[dict]) -> dict:
         "spurious_estimates": sum(r["estimate_errors"]["spurious"] for r in sensed) if sensed else None,
         "perception_ms": None if not frames else {"median": float(np.median(frames)), "frames": len(frames)},
         "precontact_stop_rate": sum(r.get("precontact_stop", False) for r in rows) / len(rows),
+        # Stops where the obstacle does not block the route: false alarms.
+        "precontact_stop_rate_non_blocking": None
+        if not open_route
+        else sum(r.get("precontact_stop", False) for r in open_route) / len(open_route),
         "no_contact_rate_blocking": None
         if not blocking
         else sum(not r.get("any_contact", r["collided"]) for r in blocking) / len(blocking),

@@ -135,7 +135,7 @@ def format_table(result: dict) -> str:
         )
         lines.append(
             f"{'method':<7} {'centre':>11} {'length':>11} {'width':>11} {'height':>11} {'frame ms':>9} "
-            f"{'pre-stop':>8} {'no contact':>10} {'stretched':>9}  routes"
+            f"{'pre-stop':>8} {'false stop':>10} {'no contact':>10} {'stretched':>9} {'med dur s':>9}  routes"
         )
         for method, m in result["methods"].items():
             errors = m.get("estimate_error_mm") or {}
@@ -146,11 +146,15 @@ def format_table(result: dict) -> str:
 
             frame = "-" if m.get("perception_ms") is None else f"{m['perception_ms']['median']:.0f}"
             no_contact = m.get("no_contact_rate_blocking")
+            false_stop = m.get("precontact_stop_rate_non_blocking")
+            duration = m.get("median_stretched_duration_s")
             routes = ", ".join(f"{k} {v}" for k, v in m.get("routes", {}).items()) or "-"
             lines.append(
                 f"{method:<7} {both('centre_mm'):>11} {both('length_mm'):>11} {both('width_mm'):>11} "
                 f"{both('height_mm'):>11} {frame:>9} {m['precontact_stop_rate']:>8.0%} "
-                f"{'-' if no_contact is None else format(no_contact, '.0%'):>10} {m['stretched_runs']:>9}  {routes}"
+                f"{'-' if false_stop is None else format(false_stop, '.0%'):>10} "
+                f"{'-' if no_contact is None else format(no_contact, '.0%'):>10} {m['stretched_runs']:>9} "
+                f"{'-' if duration is None else format(duration, '.2f'):>9}  {routes}"
             )
     lines.append(f"training {result['train_s']:.1f} s, total {result['wall_s']:.1f} s")
     return "\n".join(lines)

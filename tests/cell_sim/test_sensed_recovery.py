@@ -137,7 +137,8 @@ def test_bench_cell_with_the_cameras_reports_the_estimates(link, demos):
     assert result["runs"][0]["kind"] == "non_blocking" and mpgpr["success_rate"] == 1.0
     assert mpgpr["estimate_error_mm"]["height_mm"]["median"] < 5
     assert mpgpr["perception_ms"]["median"] > 0 and mpgpr["precontact_stop_rate"] == 0.0
-    assert "frame ms" in format_table(result)
+    assert mpgpr["precontact_stop_rate_non_blocking"] == 0.0 and mpgpr["median_stretched_duration_s"] is None
+    assert "frame ms" in format_table(result) and "false stop" in format_table(result)
 
 
 def test_bench_cell_rejects_unknown_kinds():
