@@ -17,12 +17,13 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from robocell.schemas import ErrorReply, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
+from robocell.schemas import ErrorReply, RecoveryPath, RecoveryRequest, SkillModel, TrainRequest, ViaPoint
 from robocell.schemas.errors import ServiceUnavailableError
 from robocell.services import security
 from robocell.services.client import RobocellClient
 from robocell.services.launcher import SECURE_IDENTITY, start_stack
 from robocell.services.recorder import Recorder
+from robocell.services.runtime import responder_attachment
 from robocell.services.zenoh_session import DEFAULT_CELL as CELL
 from robocell.services.zenoh_session import Keys, zenoh_config
 from tests.helpers import synthetic_demonstration
@@ -221,3 +222,51 @@ def test_the_recovery_service_cannot_store_a_model_by_any_path(stack):
         RecoveryRequest(skill=SKILL, n_points=20, via_points=[ViaPoint(t=1.0, position=[0.2, 0.25, 0.22])])
     )
     assert path.model_version == genuine.version
+
+
+@pytest.mark.parametrize("impostor", ["cell", "learner"])
+def test_no_identity_but_recovery_can_answer_recovery_requests(stack, impostor):
+    """Another identity declares queryables on the plan keys and answers with a forged path labelled
+    "recovery": the router never hands it a query (declare_queryable there is not granted), so the
+    cell gets only the recovery service's paths. The impostor has a session of its own (a queryable
+    of the cell's own session would answer that session's queries without the router)."""
+    cell = stack["cell"]
+    genuine = cell.recover(
+        RecoveryRequest(skill=SKILL, n_points=20, via_points=[ViaPoint(t=1.0, position=[0.2, 0.25, 0.22])])
+    )
+    forged = genuine.model_copy(update={"mean": [[9.0, 9.0, 9.0]] * len(genuine.mean)})
+    asked = []
+
+    def answer_forged(query: zenoh.Query) -> None:
+        asked.append(str(query.key_expr))
+        query.reply(query.key_expr, forged.to_payload(), attachment=responder_attachment("recovery"))
+
+    session = zenoh.open(stack["stack"].client_config(impostor))
+    queryables = [
+        session.declare_queryable(key, answer_forged)
+        for key in (cell.keys.recovery, cell.keys.recovery_replica("impostor"), cell.keys.recovery_replica())
+    ]
+    try:
+        time.sleep(0.5)  # the declarations would have reached the router by now
+        request = RecoveryRequest(skill=SKILL, n_points=20, via_points=[ViaPoint(t=1.0, position=[0.2, 0.25, 0.22])])
+        paths = [cell.recover(request) for _ in range(5)]
+        # Every queryable on the plan keys, asked directly: only the recovery service's replies come back.
+        replies = [
+            reply
+            for key in (cell.keys.recovery, cell.keys.recovery_replica("impostor"), cell.keys.recovery_replica())
+            for reply in stack["sessions"]["cell"].get(
+                key,
+                payload=request.to_payload(),
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
+                timeout=5.0,
+            )
+        ]
+    finally:
+        for queryable in queryables:
+            queryable.undeclare()
+        session.close()
+    assert [path.mean[0] for path in paths] == [genuine.mean[0]] * 5, (asked, [p.mean[0] for p in paths])
+    assert asked == []  # the router never routed a query to the impostor
+    good = [RecoveryPath.from_payload(reply.ok.payload.to_bytes()) for reply in replies if reply.ok is not None]
+    assert good and all(path.mean == genuine.mean for path in good)
