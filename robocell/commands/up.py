@@ -98,6 +98,13 @@ def cmd_up(args) -> int:
             file=sys.stderr,
             flush=True,
         )
+        if stack.secure_configs is not None:
+            print(
+                f"robocell: as the cell, commands take --zenoh-config {stack.secure_configs['cell']} "
+                f"(record: --taps --zenoh-config {stack.secure_configs['recorder']})",
+                file=sys.stderr,
+                flush=True,
+            )
         with stop_on_signals() as stop:
             while not stop.wait(0.5):
                 for name, process in list(stack.processes.items()):
