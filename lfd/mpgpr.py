@@ -568,7 +568,7 @@ class MPGPRPosterior:
         rhs[:, :size] = k_new_all[:, :size]
         rhs[:, size] = residual
         if n:
-            l21 = _lower_solve(self._chol[:n, :n], k_new_all[:, size:].T).T
+            l21 = _corner_lower_solve(self._chol, n, k_new_all[:, size:].T).T
             schur = k_new_new - l21 @ l21.T
             rhs -= l21 @ self._w[:n]
         else:
@@ -592,8 +592,8 @@ class MPGPRPosterior:
         self._n_via = n_via + 1
         self._mean += w2[:, :size].T @ w2[:, size]
         w2_blocks = w2[:, :size].reshape(d, -1, d)
-        for row in w2_blocks:  # D outer products per time: cheaper than one einsum or a reduction over rows
-            self._blocks -= row[:, :, None] * row[:, None, :]
+        per_time = w2_blocks.transpose(1, 0, 2)  # (N, D, D): one small product per time, cheaper than einsum
+        self._blocks -= np.matmul(per_time.transpose(0, 2, 1), per_time)
         return self
 
     def _reserve(self, n_via: int) -> None:
@@ -653,6 +653,16 @@ class MPGPRPosterior:
     def sample(self, n_samples: int, rng: np.random.Generator) -> np.ndarray:
         """Draw trajectories from the posterior at the query times, shape (n_samples, N, D)."""
         return sample_gaussian(self._mean, self.full_covariance, n_samples, rng).reshape(n_samples, -1, self._d)
+
+
+def _corner_lower_solve(buffer: np.ndarray, n: int, rhs: np.ndarray) -> np.ndarray:
+    """L^-1 rhs for the lower-triangular corner L = buffer[:n, :n] of a C-ordered buffer. L is handed to LAPACK
+    as its transpose (upper triangular, solved transposed): the wrapper then copies it column by column in
+    contiguous runs instead of element by element."""
+    x, info = dtrtrs(buffer[:n, :n].T, rhs, lower=0, trans=1)
+    if info != 0:
+        raise ModelError("singular triangular factor in the via-point update", field="via_points", value=int(info))
+    return x
 
 
 def _lower_solve(lower: np.ndarray, rhs: np.ndarray) -> np.ndarray:
