@@ -42,6 +42,8 @@ PAPER_TABLE1 = {
 }
 # Paper section 4.3.2: milliseconds per added via-point, 100-point trajectory, 42 via-points.
 PAPER_MS_PER_VIA = {"kmp": 373.0, "mpgpr": 97.0}
+#: The project's own target for an incremental MP-GPR via-point (mean and per-time covariance kept), ms.
+MPGPR_TARGET_MS_PER_VIA = 0.1
 
 
 def variability_conventions(gmm, times: np.ndarray, promp_variability: float) -> dict:
@@ -227,6 +229,10 @@ def viapoint_timing(
         "offset_m": offset_m,
         "via_variance_m2": via_variance,
         "ms_per_via": ms,
+        "target": {
+            "mpgpr_ms_per_via": MPGPR_TARGET_MS_PER_VIA,
+            "met": bool(ms["mpgpr"] <= MPGPR_TARGET_MS_PER_VIA),
+        },
         "ratio": {
             "kmp_over_mpgpr": ms["kmp"] / ms["mpgpr"],
             "refit_over_mpgpr": ms["mpgpr_refit"] / ms["mpgpr"],

@@ -44,8 +44,8 @@ def interleaved(runs: dict, repeats: int) -> dict[str, float]:
 
 
 def peers(data_dir: str | Path, n_demos: int = 5, n_points: int = 100, n_components: int = 4, repeats: int = 20):
-    """Time every step a peer also does; returns {"steps": {step: {"robocell": ms, peer: ms, ...}}, "missing":
-    [peer, ...], "rows": M N}."""
+    """Time every step a peer also does; returns {"steps": {step: {"robocell": ms, peer: ms, ...}}, "ratios":
+    {step: robocell / fastest peer}, "target_met": every ratio <= 1, "missing": [peer, ...], "rows": M N}."""
     aligned = align_demos(load_demo_dir(data_dir, limit=n_demos), n_points=n_points)
     data, times, demos = aligned.stacked(), aligned.times, aligned.positions
     available = installed_peers()
@@ -83,8 +83,22 @@ def peers(data_dir: str | Path, n_demos: int = 5, n_points: int = 100, n_compone
 
         promp_runs["movement_primitives"] = peer_condition
     steps[f"ProMP conditioning on 1 via-point + trajectory at {times.size} times"] = interleaved(promp_runs, repeats)
+    ratios = peer_ratios(steps)
     return {
         "rows": int(data.shape[0]),
         "steps": steps,
+        "ratios": ratios,
+        "target_met": bool(ratios) and all(r <= 1.0 for r in ratios.values()),
         "missing": [PEERS[name] for name, ok in available.items() if not ok],
     }
+
+
+def peer_ratios(steps: dict) -> dict[str, float]:
+    """robocell's time over the fastest peer's, per step that a peer also timed (the entry named exactly
+    "robocell"; the target is every ratio <= 1)."""
+    out = {}
+    for step, times in steps.items():
+        peer_times = [ms for name, ms in times.items() if not name.startswith("robocell")]
+        if peer_times:
+            out[step] = times["robocell"] / min(peer_times)
+    return out

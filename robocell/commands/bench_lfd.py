@@ -160,6 +160,11 @@ def run_viapoints(args) -> int:
     for name, ms in r["ms_per_via"].items():
         paper = PAPER_MS_PER_VIA.get(name)
         print(f"  {name:<12} {ms:9.3f} ms per via-point" + (f"   (paper: {paper:.0f} ms)" if paper else ""))
+    target = r["target"]
+    print(
+        f"  target: MP-GPR incremental <= {target['mpgpr_ms_per_via']:g} ms per via-point: "
+        + ("met" if target["met"] else "NOT met")
+    )
     print(
         f"  KMP / MP-GPR incremental: {r['ratio']['kmp_over_mpgpr']:.1f}x;  refit / incremental: "
         f"{r['ratio']['refit_over_mpgpr']:.1f}x;  MP-GPR-PC / MP-GPR incremental: "

@@ -31,6 +31,13 @@ def run_peers(args) -> int:
         for name, ms in times.items():
             ratio = "" if fastest_peer is None else f"   {ms / fastest_peer:5.2f}x the fastest peer"
             print(f"  {name:<30} {ms:9.3f} ms{ratio}")
+    if result["ratios"]:
+        worst = max(result["ratios"].values())
+        verdict = "met" if result["target_met"] else "NOT met"
+        print(
+            f"target: robocell at least as fast as the fastest peer on every step: {verdict} "
+            f"(largest ratio {worst:.2f}x)"
+        )
     if result["missing"]:
         print(f"not installed, not timed: {', '.join(result['missing'])} (pip install 'robocell[peers]')")
     write_json(args.json, result)

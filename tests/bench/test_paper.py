@@ -108,6 +108,7 @@ def test_viapoints_benchmark_json_shape(tmp_path):
     assert result["n_points"] == 100 and result["n_via"] == 6
     assert set(result["ms_per_via"]) == {"mpgpr", "mpgpr_pc", "mpgpr_refit", "kmp"}
     assert all(v > 0 for v in result["ms_per_via"].values())
+    assert result["target"] == {"mpgpr_ms_per_via": 0.1, "met": result["ms_per_via"]["mpgpr"] <= 0.1}
 
 
 def test_table1_on_missing_directory_fails_cleanly(tmp_path, capsys):

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from robocell.bench.peers import peer_ratios
 from robocell.cli import main
 from robocell.data import RAIL_P01_DIR
 from robocell.lfd.align import align_demos
@@ -23,7 +24,15 @@ def test_peers_times_every_step_beside_the_installed_peers(tmp_path, capsys):
     named = {name for times in result["steps"].values() for name in times}
     assert ("gmr" in named) == ("gmr" in installed)
     assert ("movement_primitives" in named) == ("movement-primitives" in installed)
+    with_peer = {step for step, times in result["steps"].items() if any(not n.startswith("robocell") for n in times)}
+    assert set(result["ratios"]) == with_peer
+    assert result["target_met"] == (bool(result["ratios"]) and max(result["ratios"].values()) <= 1.0)
     assert "GMM fit" in capsys.readouterr().out
+
+
+def test_peer_ratios_take_the_fastest_peer_and_skip_steps_without_one():
+    steps = {"a": {"robocell": 2.0, "robocell (more)": 9.0, "p": 4.0, "q": 1.0}, "b": {"robocell": 1.0}}
+    assert peer_ratios(steps) == {"a": 2.0}
 
 
 def test_gmr_mean_equals_the_gmr_package_on_the_same_mixture():
