@@ -4,9 +4,8 @@ MP-GPR's kernel correlates two times only within its lengthscales, around a fixe
 via-points move the path only near them; the demos, though, vary as whole motions (went left early, ends
 left). This prior adds that variation as a low-rank term learned from the aligned demos:
 
-    mu(t)     = m(t)                                          (the GMR mean, as MP-GPR)
-    mu(t)     = m(t) + rbar(t)                                  (GMR mean + the demos' mean residual)
-    k(t, t')  = a k_MP,c(t, t') + b rho(|t - t'|) F(t) F(t')^T   (a D x D block per pair of times)
+    mu(t)     = m(t) + rbar(t)                                    (GMR mean + the demos' mean residual)
+    k(t, t')  = a k_MP,c(t, t') + b rho(|t - t'|) F(t) F(t')^T o G   (a D x D block per pair of times)
 
 - k_MP,c is the MP-GPR kernel sum_k h_k(t) h_k(t') C_k kappa_k (lfd.mpgpr.prior_kernel) with the MP-GPR
   lengthscales multiplied by c >= 1;
@@ -14,18 +13,21 @@ left). This prior adds that variation as a low-rank term learned from the aligne
   r_m = y_m - m about the GMR mean, F scaled so that F F^T over the grid is their unbiased sample
   covariance: the cross-time and cross-output covariance the demos show. Between grid times both are
   interpolated linearly;
+- G = lambda 1 1^T + (1 - lambda) I (``coupling`` lambda in [0, 1]) keeps that fraction of the
+  covariance between output dimensions;
 - rho is a squared-exponential taper of lengthscale ``reach`` (seconds; inf: rho = 1). It is the ONE
   trade-off parameter between global adaptation (inf: a via-point moves the whole motion along the demos'
-  modes) and local shape preservation (small: the term only acts near the via-points). rho(0) = 1, so the
-  prior variance does not depend on it; the Schur product keeps the kernel positive semi-definite;
-- a, b and c are fitted by the demo-level leave-one-out predictive likelihood: for every demo m the mean
-  residual and the components are recomputed from the OTHER demos and demo m's log density under the
-  resulting prior (plus the MP-GPR noise) is summed. The in-sample marginal likelihood is useless here:
-  the demos lie in the span of their own components, so it rewards b -> large and a -> 0.
+  modes) and local shape preservation (small: the term only acts near the via-points). rho(0) = 1; the
+  Schur products keep the kernel positive semi-definite;
+- the shape (a / b, c, lambda) minimises an inner leave-one-out adaptation error over the training demos
+  (via-points read off each demo, the components from the others: :func:`adaptation_errors`), and the
+  amplitude (a and b scaled together) is the closed-form maximiser of the demo-level leave-one-out
+  likelihood of the values one time at a time (:func:`pointwise_amplitude`); see :func:`fit_pc_term`,
+  which also keeps the earlier fit of a, b, c by the joint leave-one-out likelihood (:func:`scale_objective`).
 
 Via-points condition this prior exactly like MP-GPR (lfd.mpgpr): posterior covariances exclude the
-via-points' observation noise, and :class:`PCPosterior` adds a via-point by a block Cholesky update at
-MP-GPR's cost plus the low-rank term's O(r (n + N) D^2).
+via-points' observation noise, and :class:`PCPosterior` is lfd.mpgpr.MPGPRPosterior on the local term with
+the component term added to each new via-point's kernel row.
 """
 
 from __future__ import annotations
@@ -612,6 +614,9 @@ class PCPosterior(MPGPRPosterior):
         self._e_all = np.ascontiguousarray(e_q.transpose(1, 0, 2).reshape(self._q, -1))
         table = np.concatenate([self._low_rank.transpose(1, 0, 2).reshape(pc.grid.size, -1), pc.offset], axis=1)
         self._table, self._table_step = table, np.diff(table, axis=0)
+        # The grid is evenly spaced when learn_skill made it: the interval of a time by arithmetic, else a search.
+        spacing = np.diff(pc.grid)
+        self._even = (float(pc.grid[0]), float(spacing.mean())) if np.allclose(spacing, spacing[0]) else None
         self._grid = pc.grid
         self._inverse_reach = 1.0 / pc.reach if np.isfinite(pc.reach) else 0.0
 
@@ -619,8 +624,13 @@ class PCPosterior(MPGPRPosterior):
         k_new_all, k_new_new, residual = super()._new_row(t, h_new, y, cov)
         d, q, grid = self._d, self._q, self._grid
         seen = self.query_times.size + self._n_via
-        i = min(max(int(np.searchsorted(grid, t, side="right")) - 1, 0), grid.size - 2)
-        w = min(max((t - grid[i]) / (grid[i + 1] - grid[i]), 0.0), 1.0)
+        if self._even is not None:
+            x = (t - self._even[0]) / self._even[1]
+            i = min(max(int(x), 0), grid.size - 2)
+            w = min(max(x - i, 0.0), 1.0)
+        else:
+            i = min(max(int(np.searchsorted(grid, t, side="right")) - 1, 0), grid.size - 2)
+            w = min(max((t - grid[i]) / (grid[i + 1] - grid[i]), 0.0), 1.0)
         at = self._table[i] + w * self._table_step[i]
         e_new = at[: q * d].reshape(q, d)
         low_rank = e_new.T @ self._e_all[:, : seen * d]  # (D, seen D)
