@@ -56,6 +56,8 @@ class MPGPRPrior:
     noise: np.ndarray
     duration: float
     conditional: np.ndarray = field(init=False, repr=False, compare=False)
+    #: Prior terms at query grids already planned on (see query_terms); a new prior starts empty.
+    _query_terms: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "conditional", conditional_covariances(self.gmm))
@@ -695,12 +697,32 @@ def condition_batch(prior: MPGPRPrior, query_times, via_times, via_positions, vi
     return condition_checked(prior, np.asarray(query_times, float).reshape(-1), t_v, y_v, s_v)
 
 
+#: Query grids whose prior terms one prior keeps (a recovery service plans on a few grids, over and over).
+QUERY_TERMS_KEPT = 8
+
+
+def query_terms(prior: MPGPRPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The prior at query times t_q (N,): responsibilities (N, K), GMR mean (N, D) and marginal covariances
+    (N, D, D), kept per grid (read-only arrays: every request with the same grid reuses them)."""
+    key = t_q.tobytes()
+    terms = prior._query_terms.get(key)  # single dict operations: safe from concurrent request threads
+    if terms is None:
+        h_q = gmr_responsibilities(prior.gmm, t_q)
+        terms = (h_q, gmr_mean(prior.gmm, t_q, h_q), _marginal_blocks(prior, h_q))
+        for array in terms:
+            array.flags.writeable = False
+        if len(prior._query_terms) >= QUERY_TERMS_KEPT:
+            prior._query_terms.clear()
+        prior._query_terms[key] = terms
+    return terms
+
+
 def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
     """:func:`condition_batch` on via-points already checked by :func:`checked_model_via_points` (t_v (n,),
     y_v (n, D), s_v (n, D, D)), for callers that validated them once already."""
     d = prior.n_outputs
     h_v = gmr_responsibilities(prior.gmm, t_v)
-    h_q = gmr_responsibilities(prior.gmm, t_q)
+    h_q, mean_q, marginal_q = query_terms(prior, t_q)
     a = _blocks(_component_scalars(prior, h_v, t_v, h_v, t_v), prior.conditional) + block_diagonal(s_v)
     k_vq = _blocks(_component_scalars(prior, h_v, t_v, h_q, t_q), prior.conditional)
     try:
@@ -713,7 +735,7 @@ def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: 
         ) from None
     residual = (y_v - gmr_mean(prior.gmm, t_v, h_v)).reshape(-1)
     v = _lower_solve(chol, k_vq)  # (n D, N D)
-    mean = gmr_mean(prior.gmm, t_q, h_q) + (v.T @ _lower_solve(chol, residual)).reshape(-1, d)
+    mean = mean_q + (v.T @ _lower_solve(chol, residual)).reshape(-1, d)
     vv = v.reshape(v.shape[0], t_q.size, d)
-    cov = _marginal_blocks(prior, h_q) - np.einsum("sna,snb->nab", vv, vv)
+    cov = marginal_q - np.einsum("sna,snb->nab", vv, vv)
     return mean, cov

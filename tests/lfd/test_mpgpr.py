@@ -197,6 +197,19 @@ def test_many_tight_via_points_incrementally_equal_the_dense_solve():
     np.testing.assert_array_equal(posterior.via_times, via_t)
 
 
+def test_repeated_query_grids_plan_as_a_fresh_prior_does():
+    via_t, via_y = np.array([1.0, 3.5]), np.array([[0.2, -0.1], [0.4, 0.3]])
+    prior = random_prior(5)
+    for query in (np.linspace(0, 5, 30), np.linspace(0, 5, 31), np.linspace(0, 5, 30)):
+        mean, cov = condition_batch(prior, query, via_t, via_y)
+        fresh_mean, fresh_cov = condition_batch(random_prior(5), query, via_t, via_y)  # nothing kept yet
+        np.testing.assert_array_equal(mean, fresh_mean)
+        np.testing.assert_array_equal(cov, fresh_cov)
+        mean[:] = 0.0  # the caller's arrays are its own
+        cov[:] = 0.0
+    np.testing.assert_array_equal(condition_batch(prior, query, via_t, via_y)[0], fresh_mean)
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 10_000), st.integers(1, 12))
 def test_posterior_passes_plausible_via_points_within_noise_and_stays_psd(seed, n_via):
