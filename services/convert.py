@@ -139,31 +139,15 @@ def recovery_path_of(
     )
 
 
-def recovery_path_payload(
-    plan: Plan,
-    *,
-    skill: str,
-    model_version: int,
-    compute_time_ms: float,
-    request_id: str | None = None,
-    via_time_tolerance_s: float | None = None,
-    joint_trajectory: JointTrajectory | None = None,
-) -> Encoded:
-    """The JSON payload of :func:`recovery_path_of` written straight from the plan's arrays.
+def recovery_path_payload(plan: Plan, **meta) -> Encoded:
+    """The JSON payload of :func:`recovery_path_of` (``meta``: its keywords) written straight from the plan's
+    arrays.
 
     The same fields (the RecoveryPath model's, with its defaults) and the same values: orjson writes each
     float of an array as its shortest round-trip text without making a Python float of it, which the
-    message's lists (``tolist`` and pydantic's writer) cost three times over.
+    message's lists (``tolist`` and pydantic's writer) cost about twice over.
     """
-    fields = _recovery_path_fields(
-        plan,
-        skill=skill,
-        model_version=model_version,
-        compute_time_ms=compute_time_ms,
-        request_id=request_id,
-        via_time_tolerance_s=via_time_tolerance_s,
-        joint_trajectory=joint_trajectory,
-    )
+    fields = _recovery_path_fields(plan, **meta)
     path = RecoveryPath.model_construct(**fields)  # never leaves here: it only orders and completes the fields
     payload = orjson.dumps(path.__dict__, default=_nested_message, option=orjson.OPT_SERIALIZE_NUMPY)
     return Encoded(RecoveryPath, payload)
