@@ -114,7 +114,9 @@ def test_replies_from_another_responder_alone_are_refused(router):
 def test_only_the_store_assigns_model_versions(cell):
     stack, client = cell
     model = client.get_model("pick")
-    jump = model.model_copy(update={"version": 999_999_999})
+    # Without the stored version's training request: a model for that request is acknowledged as
+    # the version already stored for it, whatever version it carries.
+    jump = model.model_copy(update={"version": 999_999_999, "train_request": None})
     with pytest.raises(ServiceError) as caught:
         client.put_model(jump)
     assert (caught.value.code, caught.value.field, caught.value.value) == ("conflict", "version", "999999999")
