@@ -5,7 +5,10 @@ obstacle, and how far the recovered path strays from the demonstrations away fro
 it should keep their shape). Scenarios come from seeds the code was not tuned on (a fresh range).
 With the cameras (via-points from perception, or pre-contact detection) also: the estimate's error
 against the scenario, the time per frame, pre-contact stops, contacts at all in blocking scenarios, and
-the recovered paths' durations once fitted to the joint limits.
+the recovered paths' durations once fitted to the joint limits. With several pose modes (cell_sim.POSE_MODES:
+the full pose with the received joint trajectory, or positions only) every mode runs on the same scenarios,
+and each is summarised on its own (``by_pose``); success counts the object placed in the container, and
+``oriented_success_rate`` also asks it to lie at the slot's yaw within cell_sim.cell.SLOT_YAW_TOLERANCE.
 """
 
 from __future__ import annotations
@@ -91,17 +94,27 @@ def run_one(
     detect: str = "contact",
     kind: str = "blocking",
     background=None,
+    pose: str = "full",
 ) -> dict:
     planner = link_planner(trained.link, model_version=trained.link.model.version)
     sensing = None if background is None else Sensing(scenario, np.random.default_rng(seed + 7), background)
     started = time.perf_counter()
     result = run_scenario(
-        scenario, planner, method, SKILL_DURATION, via_source=via_source, detect=detect, seed=seed, sensing=sensing
+        scenario,
+        planner,
+        method,
+        SKILL_DURATION,
+        via_source=via_source,
+        detect=detect,
+        seed=seed,
+        sensing=sensing,
+        pose=pose,
     )
     nominal_execution = result.nominal.execution
     row = {
         "seed": seed,
         "method": method,
+        "pose": pose,
         "kind": kind,
         "blocking": kind != "non_blocking",
         "scenario": scenario.to_dict(),
@@ -117,9 +130,11 @@ def run_one(
         execution, path, fault, placed = nominal.execution, nominal.path, nominal.fault, nominal.placed
         status = "no_anomaly" if execution is not None else "fault"
         reason = None if fault is None else fault.message
+        placed_at = nominal
     else:
         execution, path, fault, placed = recovery.execution, recovery.path, recovery.fault, recovery.placed
         status, reason = recovery.status, recovery.reason
+        placed_at = recovery
     clearance = None if execution is None else execution.min_clearance
     collided = bool(execution is not None and execution.collided)
     row.update(
@@ -130,6 +145,8 @@ def run_one(
         fault=None if fault is None else fault.code,
         min_clearance_m=clearance if clearance is not None and np.isfinite(clearance) else None,
         success=bool(placed and not collided),
+        yaw_error_deg=None if placed_at.yaw_error_rad is None else float(np.degrees(placed_at.yaw_error_rad)),
+        oriented_success=bool(placed_at.oriented and not collided),
         any_contact=bool(collided or result.nominal.collided),
         plan_ms=None if recovery is None or recovery.path is None else recovery.path.info["compute_time_ms"],
         route=None if recovery is None else recovery.route,
@@ -166,6 +183,11 @@ def _median_p95(values) -> dict | None:
     return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95)), "n": len(values)}
 
 
+def _median_abs(values) -> float | None:
+    values = [abs(v) for v in values if v is not None]
+    return float(np.median(values)) if values else None
+
+
 def summarise(rows: list[dict], methods=BENCH_METHODS) -> dict[str, dict]:
     """Per-method figures over the rows."""
     out = {}
@@ -188,6 +210,8 @@ def summarise(rows: list[dict], methods=BENCH_METHODS) -> dict[str, dict]:
         out[method] = {
             "runs": len(mine),
             "success_rate": sum(r["success"] for r in mine) / len(mine),
+            "oriented_success_rate": sum(r.get("oriented_success", False) for r in mine) / len(mine),
+            "median_abs_yaw_error_deg": _median_abs([r.get("yaw_error_deg") for r in mine]),
             "nominal_collided_rate": sum(r["nominal_collided"] for r in mine) / len(mine),
             "placed_rate": sum(r["placed"] for r in mine) / len(mine),
             "contact_rate": sum(r["collided"] for r in mine) / len(mine),
@@ -250,14 +274,16 @@ def run_bench(
     via_source: str = "geometry",
     detect: str = "contact",
     kinds=("blocking",),
+    poses=("full",),
     trained: TrainedCell | None = None,
     progress=lambda text: None,
     on_row=lambda row: None,
 ) -> dict:
-    """Every method on the scenarios of seeds seed_start .. seed_start + seeds - 1 (trains first unless
-    ``trained`` is given); the kind of each scenario cycles with the seed through ``kinds``. With the
-    cameras the background is learned once per scenario and shared by its methods. ``on_row`` gets each
-    run's row as it finishes."""
+    """Every method in every pose mode of ``poses`` on the scenarios of seeds seed_start .. seed_start +
+    seeds - 1 (trains first unless ``trained`` is given); the kind of each scenario cycles with the seed
+    through ``kinds``. With the cameras the background is learned once per scenario and shared by its runs.
+    ``on_row`` gets each run's row as it finishes. ``methods`` summarises the first pose mode, ``by_pose``
+    each."""
     started = time.perf_counter()
     trained = train_cell_skill() if trained is None else trained
     train_s = time.perf_counter() - started
@@ -267,19 +293,34 @@ def run_bench(
         kind = kinds[seed % len(kinds)]
         scenario = generate_scenario(seed, kind)
         background = Sensing(scenario, np.random.default_rng(seed)).background if sensed else None
-        for method in methods:
-            rows.append(
-                run_one(trained, scenario, method, via_source, seed, detect=detect, kind=kind, background=background)
-            )
-            r = rows[-1]
-            on_row(r)
-            progress(f"seed {seed} ({kind}) {method}: {r['status']}, success {r['success']}, route {r['route']}")
+        for pose in poses:
+            for method in methods:
+                r = run_one(
+                    trained,
+                    scenario,
+                    method,
+                    via_source,
+                    seed,
+                    detect=detect,
+                    kind=kind,
+                    background=background,
+                    pose=pose,
+                )
+                rows.append(r)
+                on_row(r)
+                progress(
+                    f"seed {seed} ({kind}) {method} {pose}: {r['status']}, success {r['success']}, oriented "
+                    f"{r['oriented_success']}, route {r['route']}"
+                )
+    by_pose = {pose: summarise([r for r in rows if r["pose"] == pose], methods) for pose in poses}
     return {
         "seeds": list(range(seed_start, seed_start + seeds)),
         "via_source": via_source,
         "detect": detect,
         "kinds": list(kinds),
-        "methods": summarise(rows, methods),
+        "poses": list(poses),
+        "methods": by_pose[poses[0]],
+        "by_pose": by_pose,
         "runs": rows,
         "train_s": train_s,
         "wall_s": time.perf_counter() - started,

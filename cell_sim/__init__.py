@@ -7,6 +7,10 @@ VIA_SOURCES = ("corrective", "geometry", "perception")
 #: How the cell notices the obstacle: by touching it (as in the paper), or by seeing that the path's swept
 #: volume meets it, before and while the path runs (precontact).
 DETECT_MODES = ("contact", "precontact")
+#: What the cell asks the recovery service for and executes: the full pose (the skill's orientations and the
+#: answer's joint trajectory for the cell's robot model, Pinocchio IK in the service) or positions only (the
+#: cell's own IK along the position path, tool pointing down, yaw left free).
+POSE_MODES = ("full", "position")
 
 #: What to do when pybullet is missing (it ships wheels for CPython 3.10 and 3.11 only).
 SIM_EXTRA_HINT = "install robocell[sim] (Python 3.10/3.11): pip install 'robocell[sim]'"

@@ -25,6 +25,9 @@ ROBOT_URDF = ASSET_DIR / "gen3_lite_gen3_lite_2f.urdf"
 
 PHYSICS_HZ = 240.0
 PEDESTAL_HEIGHT = 0.12  # the arm stands on a pedestal so the obstacle top is within reach
+#: The recovery service's name of this arm's model (services.robots) and where its base is in the world, m.
+ROBOT_MODEL = "kinova_gen3_lite"
+ROBOT_BASE = (0.0, 0.0, PEDESTAL_HEIGHT)
 TOOL_LINK = 7  # tool_frame, between the fingertips
 ARM_JOINTS = (0, 1, 2, 3, 4, 5)
 FINGER_JOINTS = (9, 10, 11, 12)
@@ -224,6 +227,14 @@ class Cell:
         self.set_joints(joints)
         state = self._pb.getLinkState(self.robot, TOOL_LINK, computeForwardKinematics=True)
         return np.array(state[4]), np.array(self._pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+
+    def tool_positions_at(self, joints) -> np.ndarray:
+        """Forward kinematics of several joint vectors (K, 6): tool positions (K, 3), m. The arm's state is
+        restored."""
+        saved = self._saved_joint_states()
+        positions = np.array([self.tool_pose_at(q)[0] for q in np.asarray(joints, float)])
+        self._restore_joint_states(saved)
+        return positions
 
     def solve_ik(self, target, seed, *, iterations: int = 60, yaw: float | None = None) -> tuple[np.ndarray, float]:
         """Joint angles (6,) putting the tool at ``target`` (3,) pointing down, and the residual distance (m).

@@ -116,13 +116,35 @@ def _check_reach(cell: Cell, times, positions) -> tuple[Fault | None, tuple[np.n
     """Workspace and IK checks of a path: (the Fault, None) or (None, (sample indices (S,), joints (S, 6)))."""
     times = np.asarray(times, float)
     positions = np.asarray(positions, float)
+    fault = _workspace_fault(times, positions)
+    if fault is not None:
+        return fault, None
+    indices = np.unique(np.linspace(0, len(times) - 1, min(CHECK_SAMPLES, len(times))).round().astype(int))
+    joints = cell.joints()
+    solved = []
+    for i in indices:
+        joints, residual = cell.solve_ik(positions[i], joints)
+        if residual > IK_POSITION_TOL:
+            return Fault(
+                "unreachable",
+                f"path point at t={times[i]:.2f} s, {np.round(positions[i], 3).tolist()} m, is out of "
+                f"the arm's reach within its joint limits (IK residual {residual * 1000:.1f} mm)",
+                float(times[i]),
+                positions[i].tolist(),
+            ), None
+        solved.append(joints)
+    return None, (indices, np.array(solved))
+
+
+def _workspace_fault(times: np.ndarray, positions: np.ndarray) -> Fault | None:
+    """A path of the wrong shape, with non-finite values or leaving the workspace, as a Fault."""
     if positions.ndim != 2 or positions.shape[1] != 3 or len(times) != len(positions) or len(times) < 2:
         return Fault(
             "unreachable",
             f"a path needs (N,) times and (N, 3) positions with N >= 2, got {times.shape} and {positions.shape}",
-        ), None
+        )
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(positions))):
-        return Fault("outside_workspace", "the path holds NaN or infinite values"), None
+        return Fault("outside_workspace", "the path holds NaN or infinite values")
     radius = np.hypot(positions[:, 0], positions[:, 1])
     outside = (
         (radius < WORKSPACE_RADIUS[0])
@@ -139,22 +161,61 @@ def _check_reach(cell: Cell, times, positions) -> tuple[Fault | None, tuple[np.n
             f"{WORKSPACE_Z[1]} m)",
             float(times[i]),
             positions[i].tolist(),
-        ), None
+        )
+    return None
+
+
+def fit_joint_trajectory(
+    cell: Cell, times: np.ndarray, positions: np.ndarray, joint_times: np.ndarray, joints: np.ndarray
+) -> tuple[np.ndarray, Fault | None]:
+    """The run times (N,), s, of a received joint trajectory ``joints`` (N, 6) rad, timed ``joint_times``
+    (N,) s, along the path ``positions`` (N, 3) m at skill ``times`` (N,) s; and the Fault that refuses it
+    (None: executable).
+
+    The checks of path_fault, on the cell's own model of the arm: the path inside the workspace, the
+    joints within the cell's limits, the cell's forward kinematics of the joints on the path within
+    IK_POSITION_TOL (so the service's robot model and base agree with the cell), and no joint faster
+    than its limit. The trajectory comes timed by lfd.timescaling (the fastest within the robot model's
+    limits); each segment takes the longer of that and its planned duration, so the path keeps its taught
+    timing where the joints can follow it (as fit_to_joint_limits).
+    """
+    times = np.asarray(times, float)
+    positions = np.asarray(positions, float)
+    joints = np.asarray(joints, float)
+    joint_times = np.asarray(joint_times, float)
+    fault = _workspace_fault(times, positions)
+    if fault is not None:
+        return times, fault
+    if joints.shape != (len(times), len(cell.lower)) or joint_times.shape != times.shape:
+        return times, Fault(
+            "unreachable",
+            f"the joint trajectory has {joints.shape} joints at {joint_times.shape} times for a path of "
+            f"{len(times)} points and an arm of {len(cell.lower)} joints",
+        )
+    outside = np.flatnonzero(np.any((joints < cell.lower - 1e-6) | (joints > cell.upper + 1e-6), axis=1))
+    if outside.size:
+        i = int(outside[0])
+        return times, Fault(
+            "unreachable",
+            f"the joint trajectory leaves the joint limits at t={times[i]:.2f} s: {np.round(joints[i], 3).tolist()}",
+            float(times[i]),
+            positions[i].tolist(),
+        )
     indices = np.unique(np.linspace(0, len(times) - 1, min(CHECK_SAMPLES, len(times))).round().astype(int))
-    joints = cell.joints()
-    solved = []
-    for i in indices:
-        joints, residual = cell.solve_ik(positions[i], joints)
-        if residual > IK_POSITION_TOL:
-            return Fault(
-                "unreachable",
-                f"path point at t={times[i]:.2f} s, {np.round(positions[i], 3).tolist()} m, is out of "
-                f"the arm's reach within its joint limits (IK residual {residual * 1000:.1f} mm)",
-                float(times[i]),
-                positions[i].tolist(),
-            ), None
-        solved.append(joints)
-    return None, (indices, np.array(solved))
+    misses = np.linalg.norm(cell.tool_positions_at(joints[indices]) - positions[indices], axis=1)
+    worst = int(np.argmax(misses))
+    if misses[worst] > IK_POSITION_TOL:
+        i = int(indices[worst])
+        return times, Fault(
+            "unreachable",
+            f"the joint trajectory puts the tool {misses[worst] * 1000:.1f} mm from the path point at "
+            f"t={times[i]:.2f} s, {np.round(positions[i], 3).tolist()} m",
+            float(times[i]),
+            positions[i].tolist(),
+        )
+    durations = np.maximum(np.diff(times), np.diff(joint_times))
+    run_times = np.concatenate([[times[0]], times[0] + np.cumsum(durations)])
+    return run_times, _speed_fault(run_times, positions, np.arange(len(times)), joints, slack=1.05)
 
 
 def _speed_fault(times, positions, indices, joints, slack: float = 1.0) -> Fault | None:

@@ -4,10 +4,13 @@ Via-points come either (a) from a corrective demonstration over the obstacle, as
 an obstacle model (the boxes the cameras estimated, or the scenario's true boxes as an oracle) and the
 contact point with a clearance margin: over the obstacles when the arm reaches that high, else around
 their footprint. The planner is any callable that turns via-points into a path; cell_sim.story.link_planner
-makes one of a Link (the services in this process or over Zenoh). A path faster than the joints is slowed
-to their limits. Whatever goes wrong (no way past, unreachable via-points, no answer, a path out of the
-workspace, into what the cameras do not see or through what they see, a second contact), the arm holds
-still and the outcome says why.
+makes one of a Link (the services in this process or over Zenoh). With the full pose the cell asks for the
+skill's orientations and a joint trajectory for its robot model (the recovery service's Pinocchio IK along
+the pose path, timed by lfd.timescaling) and executes that, checked on its own model of the arm
+(executor.fit_joint_trajectory); with positions only it runs its own IK along the position path, slowed to
+the joint limits where it is faster than they allow. Whatever goes wrong (no way past, unreachable
+via-points, no answer, a path out of the workspace, into what the cameras do not see or through what they
+see, a second contact), the arm holds still and the outcome says why.
 """
 
 from __future__ import annotations
@@ -20,13 +23,14 @@ from typing import Protocol
 import numpy as np
 from pydantic import ValidationError
 
-from robocell.cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, Cell, smoothstep
+from robocell.cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, SLOT_YAW_TOLERANCE, Cell, smoothstep
 from robocell.cell_sim.demonstrator import RecordedDemo, corrective_path
 from robocell.cell_sim.executor import (
     WORKSPACE_RADIUS,
     WORKSPACE_Z,
     Execution,
     Fault,
+    fit_joint_trajectory,
     fit_to_joint_limits,
     in_skill_time,
     interpolate_path,
@@ -52,7 +56,9 @@ AROUND_MAX = 0.45  # m, largest sideways shift tried
 
 @dataclass
 class PlannedPath:
-    """A planner's answer: times (N,) s, mean (N, 3) m, covariance (N, 3, 3) m^2, and where it came from."""
+    """A planner's answer: times (N,) s, mean (N, 3) m, covariance (N, 3, 3) m^2, and where it came from;
+    with the full pose also orientations (N, 4) (x, y, z, w) and the joint trajectory: joint_times (N,) s
+    from its start and joint_positions (N, 6) rad."""
 
     times: np.ndarray
     mean: np.ndarray
@@ -60,11 +66,25 @@ class PlannedPath:
     method: str
     compute_time_s: float = 0.0
     info: dict = field(default_factory=dict)
+    orientations: np.ndarray | None = None
+    joint_times: np.ndarray | None = None
+    joint_positions: np.ndarray | None = None
 
 
 class Planner(Protocol):
+    """Turns via-points into a path. With ``joints`` (6,) rad, the arm's joints now, the answer carries a joint
+    trajectory for the cell's robot model starting there; ``orientation`` (4,) (x, y, z, w) is the tool's
+    orientation at the first query time, a via-orientation the path must start with."""
+
     def __call__(
-        self, method: str, query_times: np.ndarray, via_times: np.ndarray, via_positions: np.ndarray
+        self,
+        method: str,
+        query_times: np.ndarray,
+        via_times: np.ndarray,
+        via_positions: np.ndarray,
+        *,
+        joints: np.ndarray | None = None,
+        orientation: np.ndarray | None = None,
     ) -> PlannedPath: ...
 
 
@@ -85,12 +105,27 @@ class Link(Protocol):
 
 
 def ask_planner(
-    planner: Planner, method: str, query_times: np.ndarray, via_times: np.ndarray, via_positions: np.ndarray
+    planner: Planner,
+    method: str,
+    query_times: np.ndarray,
+    via_times: np.ndarray,
+    via_positions: np.ndarray,
+    *,
+    pose: str = "position",
+    cell: Cell | None = None,
 ) -> PlannedPath | Fault:
     """The planner's path, or the Fault its failure is: no answer in time (recovery_timeout) or an
-    error reply (recovery_error)."""
+    error reply (recovery_error). With ``pose`` "full" the request carries ``cell``'s joints and tool
+    orientation now, and an answer without a joint trajectory is a recovery_error."""
     try:
-        return planner(method, query_times, via_times, via_positions)
+        if pose != "full":
+            return planner(method, query_times, via_times, via_positions)
+        path = planner(
+            method, query_times, via_times, via_positions, joints=cell.joints(), orientation=cell.tool_orientation()
+        )
+        if path.joint_positions is None:
+            return Fault("recovery_error", "the recovery answer carries no joint trajectory for the cell's robot")
+        return path
     except ServiceUnavailableError as exc:
         return Fault("recovery_timeout", str(exc))
     except RobocellError as exc:
@@ -126,6 +161,12 @@ class Recovery:
     planned_duration_s: float | None = None  # the recovered path's duration as planned, s
     stretched_duration_s: float | None = None  # ... after slowing it to the joint limits, s
     route: str | None = None  # how the via-points pass the obstacles: over | around_inside | around_outside
+    yaw_error_rad: float | None = None  # the placed object's yaw from the slot's (Cell.slot_yaw_error)
+
+    @property
+    def oriented(self) -> bool:
+        """Placed and turned to the slot within SLOT_YAW_TOLERANCE."""
+        return self.placed and self.yaw_error_rad is not None and abs(self.yaw_error_rad) <= SLOT_YAW_TOLERANCE
 
 
 def _as_list(obstacles) -> list[Obstacle]:
@@ -311,9 +352,12 @@ def recover(
     *,
     obstacles=None,
     perception=None,
+    pose: str = "full",
 ) -> Recovery:
     """Back off, get via-points, ask the planner, check and execute the path from the back-off point, drop
-    the object and check that it lies in the container. The arm holds still on any fault.
+    the object and check that it lies in the container (and how far it is turned from the slot). The arm
+    holds still on any fault. ``pose`` "full": the arm keeps its tool's yaw while it backs off, and asks
+    for and executes the path's joint trajectory (see ask_planner).
 
     ``obstacles``: the obstacle model the window is computed from (the estimates of ``perception``, or the
     scenario's boxes as an oracle; None: the scenario's). With ``perception`` the via-points and the path
@@ -330,7 +374,7 @@ def recover(
     t_back = retreat_time(window, anomaly.stop_time)
     back = interpolate_path(nominal_times, nominal_mean, t_back)
     started = time.perf_counter()
-    cell.move_to(back, seconds=1.0)
+    cell.move_to(back, seconds=1.0, yaw=cell.tool_yaw() if pose == "full" else None)
     timings["retreat_s"] = time.perf_counter() - started
     outcome = Recovery(status="fault", retreat_time=t_back, retreat_position=cell.tool_position(), timings=timings)
 
@@ -358,7 +402,7 @@ def recover(
 
     query = np.linspace(t_back, duration, QUERY_POINTS)
     started = time.perf_counter()
-    path = ask_planner(planner, method, query, via.times, via.positions)
+    path = ask_planner(planner, method, query, via.times, via.positions, pose=pose, cell=cell)
     if isinstance(path, Fault):
         return _stopped(cell, outcome, path)
     timings["plan_s"] = time.perf_counter() - started
@@ -366,26 +410,51 @@ def recover(
     fault = _perception_fault(perception, path.times, path.mean, "path point")
     if fault is not None:
         return _stopped(cell, outcome, fault)
-    run_times, fault = fit_to_joint_limits(cell, path.times, path.mean)
+    run_times, fault = fit_path(cell, path)
     outcome.planned_duration_s = float(path.times[-1] - path.times[0])
     outcome.stretched_duration_s = float(run_times[-1] - run_times[0])
     if fault is not None:
         return _stopped(cell, outcome, fault)
 
     started = time.perf_counter()
-    execution = in_skill_time(track_path(cell, run_times, path.mean), run_times, path.times)
+    execution = execute_path(cell, path, run_times)
     timings["execute_s"] = time.perf_counter() - started
     outcome.execution = execution
     if execution.status == "anomaly":
         outcome.status, outcome.reason = "anomaly", f"recovered path touched again: {execution.reason}"
         return outcome
-    held = cell.held
-    cell.release()
-    cell.step(int(0.8 / cell.dt))
-    outcome.placed = held is not None and cell.in_container(held)
+    outcome.placed, outcome.yaw_error_rad = release_and_score(cell)
     outcome.status = "recovered" if outcome.placed else "not_placed"
     outcome.reason = "object in the container" if outcome.placed else "object missed the container"
     return outcome
+
+
+def fit_path(cell: Cell, path: PlannedPath) -> tuple[np.ndarray, Fault | None]:
+    """The run times (N,) s of ``path`` and the Fault that refuses it: its joint trajectory checked and timed
+    by executor.fit_joint_trajectory when it has one, else its positions by executor.fit_to_joint_limits."""
+    if path.joint_positions is None:
+        return fit_to_joint_limits(cell, path.times, path.mean)
+    return fit_joint_trajectory(cell, path.times, path.mean, path.joint_times, path.joint_positions)
+
+
+def execute_path(cell: Cell, path: PlannedPath, run_times: np.ndarray, monitor=None) -> Execution:
+    """Follow ``path`` on the clock ``run_times`` (from fit_path): its joint trajectory when it has one (the arm
+    first moves to the trajectory's start), else the cell's IK of its positions. Times of the result are
+    skill times."""
+    if path.joint_positions is not None and np.max(np.abs(cell.joints() - path.joint_positions[0])) > 1e-3:
+        cell.move_joints(path.joint_positions[0], seconds=0.5)
+    execution = track_path(cell, run_times, path.mean, joint_targets=path.joint_positions, monitor=monitor)
+    return in_skill_time(execution, run_times, path.times)
+
+
+def release_and_score(cell: Cell) -> tuple[bool, float | None]:
+    """Let the held object go and let it settle: (it lies in the container, its yaw from the slot's, rad)."""
+    held = cell.held
+    cell.release()
+    cell.step(int(0.8 / cell.dt))
+    if held is None:
+        return False, None
+    return cell.in_container(held), cell.slot_yaw_error(held)
 
 
 def _perception_fault(perception, times: np.ndarray, positions: np.ndarray, what: str) -> Fault | None:

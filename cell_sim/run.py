@@ -8,9 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robocell.cell_sim import DETECT_MODES, VIA_SOURCES
-from robocell.cell_sim.cell import GRASP_HANG, Cell
-from robocell.cell_sim.executor import Execution, Fault, fit_to_joint_limits, in_skill_time, track_path
+from robocell.cell_sim import DETECT_MODES, POSE_MODES, VIA_SOURCES
+from robocell.cell_sim.cell import GRASP_HANG, SLOT_YAW_TOLERANCE, Cell, aligned_yaw
+from robocell.cell_sim.executor import Execution, Fault
 from robocell.cell_sim.recovery import (
     LOAD_DROP,
     QUERY_POINTS,
@@ -19,8 +19,11 @@ from robocell.cell_sim.recovery import (
     Recovery,
     ask_planner,
     corrective_via_points,
+    execute_path,
+    fit_path,
     plan_via_points,
     recover,
+    release_and_score,
 )
 from robocell.cell_sim.scenario import Scenario
 from robocell.lfd.errors import InputError
@@ -42,10 +45,16 @@ class Nominal:
     fault: Fault | None = None
     perception: object | None = None  # the look taken after the grasp (cell_sim.perception.Perception)
     stretched_duration_s: float | None = None  # the path's duration once fitted to the joint limits, s
+    yaw_error_rad: float | None = None  # the placed object's yaw from the slot's (Cell.slot_yaw_error)
 
     @property
     def collided(self) -> bool:
         return self.execution is not None and self.execution.collided
+
+    @property
+    def oriented(self) -> bool:
+        """Placed and turned to the slot within SLOT_YAW_TOLERANCE."""
+        return self.placed and self.yaw_error_rad is not None and abs(self.yaw_error_rad) <= SLOT_YAW_TOLERANCE
 
 
 class Sensing:
@@ -83,13 +92,20 @@ class RunResult:
     recovery: Recovery | None
     detect: str = "contact"
     sensing: Sensing | None = None
+    pose: str = "full"
 
 
-def pick(cell: Cell, index: int) -> np.ndarray:
-    """Move above object ``index``, down to it and grasp it; the grasp position (3,) of the tool."""
+def pick(cell: Cell, index: int, *, square: bool = False) -> np.ndarray:
+    """Move above object ``index``, down to it and grasp it; the grasp position (3,) of the tool. ``square``:
+    the tool turns square to the object's sides as it lies (its yaw modulo a quarter turn nearest the
+    slot's), else its yaw is left free."""
     grasp = cell.object_position(index) + (0.0, 0.0, GRASP_HANG)
-    cell.move_to(grasp + (0.0, 0.0, 0.06), seconds=0.6)
-    cell.move_to(grasp, seconds=0.5)
+
+    def yaw():
+        return aligned_yaw(cell.object_yaw(index), cell.scenario.slot_yaw) if square else None
+
+    cell.move_to(grasp + (0.0, 0.0, 0.06), seconds=0.6, yaw=yaw())
+    cell.move_to(grasp, seconds=0.5, yaw=yaw())
     if cell.grasp_nearest() is None:
         raise InputError(
             f"could not grasp object {index} at {np.round(grasp, 3).tolist()}", field="pick_index", value=index
@@ -105,9 +121,14 @@ def nominal_run(
     *,
     detect: str = "contact",
     sensing: Sensing | None = None,
+    pose: str = "full",
 ) -> Nominal:
     """Pick the scenario's object, carry it to the start of the learned mean path (the method's prior, no
     via-points) and execute that path, slowed to the joint limits where it needs to be.
+
+    ``pose`` "full": the tool takes the object square to its sides, the path is asked with the tool's
+    orientation at the grasp as its first via-orientation and with a joint trajectory, which the arm
+    executes; "position": the learned position path by the cell's IK, tool yaw free (see POSE_MODES).
 
     With ``sensing`` the cameras look once the object is held. With ``detect`` "precontact" (needs
     ``sensing``) the arm does not start, or stops, PRECONTACT_LEAD s of path time before the tool and its
@@ -120,7 +141,8 @@ def nominal_run(
         )
     if detect == "precontact" and sensing is None:
         raise InputError("pre-contact detection needs the cameras (sensing)", field="detect", value=detect)
-    start = pick(cell, cell.scenario.pick_index)
+    check_pose(pose)
+    start = pick(cell, cell.scenario.pick_index, square=pose == "full")
     perception = None
     if sensing is not None:
         try:
@@ -129,27 +151,36 @@ def nominal_run(
             cell.hold()
             return Nominal(None, None, fault=Fault("perception_failed", str(exc)))
     query = np.linspace(0.0, duration, QUERY_POINTS)
-    path = ask_planner(planner, method, query, np.zeros(0), np.zeros((0, 3)))
+    path = ask_planner(planner, method, query, np.zeros(0), np.zeros((0, 3)), pose=pose, cell=cell)
     if isinstance(path, Fault):
         cell.hold()
         return Nominal(None, None, fault=path, perception=perception)
-    run_times, fault = fit_to_joint_limits(cell, path.times, path.mean)
+    run_times, fault = fit_path(cell, path)
     if fault is not None:
         cell.hold()
         return Nominal(path, None, fault=fault, perception=perception)
-    if np.linalg.norm(path.mean[0] - start) > 0.002:  # the object lies a little off the taught start
-        cell.move_to(path.mean[0], seconds=0.5)
+    if path.joint_positions is None and np.linalg.norm(path.mean[0] - start) > 0.002:  # the object lies off the
+        cell.move_to(path.mean[0], seconds=0.5)  # taught start (a joint trajectory starts where the arm is)
     monitor = None
     if detect == "precontact":
         monitor = precontact_monitor(cell, sensing, run_times, path.mean, perception)
-    execution = in_skill_time(track_path(cell, run_times, path.mean, monitor=monitor), run_times, path.times)
-    placed = False
+    execution = execute_path(cell, path, run_times, monitor)
+    placed, yaw_error = False, None
     if execution.status == "completed":
-        held = cell.held
-        cell.release()
-        cell.step(int(0.8 / cell.dt))
-        placed = held is not None and cell.in_container(held)
-    return Nominal(path, execution, placed, perception=perception, stretched_duration_s=float(run_times[-1]))
+        placed, yaw_error = release_and_score(cell)
+    return Nominal(
+        path,
+        execution,
+        placed,
+        perception=perception,
+        stretched_duration_s=float(run_times[-1]),
+        yaw_error_rad=yaw_error,
+    )
+
+
+def check_pose(pose: str) -> None:
+    if pose not in POSE_MODES:
+        raise InputError(f"pose must be one of {', '.join(POSE_MODES)}; got {pose!r}", field="pose", value=pose)
 
 
 def precontact_stop(perception, times: np.ndarray, positions: np.ndarray, after: float):
@@ -224,7 +255,16 @@ def planning_obstacles(source: str, cell: Cell, nominal: Nominal) -> list:
     return list(cell.scenario.obstacles)
 
 
-def recover_run(cell: Cell, planner: Planner, method: str, nominal: Nominal, source: str, rng, duration: float):
+def recover_run(
+    cell: Cell,
+    planner: Planner,
+    method: str,
+    nominal: Nominal,
+    source: str,
+    rng,
+    duration: float,
+    pose: str = "full",
+):
     """recover() after ``nominal`` stopped, with the obstacle model and perception checks of ``source``."""
     return recover(
         cell,
@@ -237,6 +277,7 @@ def recover_run(cell: Cell, planner: Planner, method: str, nominal: Nominal, sou
         duration,
         obstacles=planning_obstacles(source, cell, nominal) if source != "corrective" else None,
         perception=nominal.perception,
+        pose=pose,
     )
 
 
@@ -251,14 +292,16 @@ def run_scenario(
     seed: int = 0,
     gui: bool = False,
     sensing: Sensing | None = None,
+    pose: str = "full",
 ) -> RunResult:
     """The learned skill in ``scenario``: nominal run; if the obstacle stops it, recovery. The cameras are
     used (``sensing``, learned here unless given) for via-points from perception and pre-contact detection."""
     if sensing is None and (via_source == "perception" or detect == "precontact"):
         sensing = Sensing(scenario, np.random.default_rng(seed + 7))
     with Cell(scenario, gui=gui) as cell:
-        nominal = nominal_run(cell, planner, method, duration, detect=detect, sensing=sensing)
+        nominal = nominal_run(cell, planner, method, duration, detect=detect, sensing=sensing, pose=pose)
         recovery = None
         if nominal.execution is not None and nominal.execution.status == "anomaly":
-            recovery = recover_run(cell, planner, method, nominal, via_source, np.random.default_rng(seed), duration)
-    return RunResult(scenario, method, via_source, nominal, recovery, detect, sensing)
+            rng = np.random.default_rng(seed)
+            recovery = recover_run(cell, planner, method, nominal, via_source, rng, duration, pose)
+    return RunResult(scenario, method, via_source, nominal, recovery, detect, sensing, pose)

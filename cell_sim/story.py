@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robocell.cell_sim.cell import Cell
+from robocell.cell_sim.cell import ROBOT_BASE, ROBOT_MODEL, Cell
 from robocell.cell_sim.demonstrator import RecordedDemo, scripted_demonstrations
 from robocell.cell_sim.executor import Execution
 from robocell.cell_sim.recovery import Link, PlannedPath, Planner, Recovery, obstacle_window
@@ -75,9 +75,29 @@ def demonstration_message(
 
 
 def recovery_request(
-    skill: str, method: str, query_times, via_times, via_positions, request_id: str, model_version: int | None = None
+    skill: str,
+    method: str,
+    query_times,
+    via_times,
+    via_positions,
+    request_id: str,
+    model_version: int | None = None,
+    *,
+    joints=None,
+    orientation=None,
 ) -> RecoveryRequest:
+    """The RecoveryRequest of a planner call. With ``joints`` (6,) rad it asks for the joint trajectory of the
+    cell's robot model (ROBOT_MODEL at ROBOT_BASE) from there; ``orientation`` (4,) (x, y, z, w) becomes the
+    via-orientation at the first query time (on the via-point there, or one of its own)."""
     vias = [ViaPoint(t=float(t), position=[float(v) for v in p]) for t, p in zip(via_times, via_positions)]
+    if orientation is not None:
+        start = float(query_times[0])
+        quaternion = [float(v) for v in orientation]
+        at_start = [i for i, v in enumerate(vias) if abs(v.t - start) < 1e-9]
+        if at_start:
+            vias[at_start[0]] = vias[at_start[0]].model_copy(update={"orientation": quaternion})
+        else:
+            vias.insert(0, ViaPoint(t=start, orientation=quaternion))
     return RecoveryRequest(
         skill=skill,
         method=method,
@@ -86,6 +106,9 @@ def recovery_request(
         model_version=model_version,
         request_id=request_id,
         learned_path=not vias,
+        robot=None if joints is None else ROBOT_MODEL,
+        robot_base=None if joints is None else list(ROBOT_BASE),
+        initial_joints=None if joints is None else [float(q) for q in joints],
     )
 
 
@@ -207,9 +230,17 @@ def link_planner(
     """
     counter = count(1)
 
-    def planner(method, query_times, via_times, via_positions):
+    def planner(method, query_times, via_times, via_positions, *, joints=None, orientation=None):
         request = recovery_request(
-            skill, method, query_times, via_times, via_positions, f"req{next(counter)}", model_version
+            skill,
+            method,
+            query_times,
+            via_times,
+            via_positions,
+            f"req{next(counter)}",
+            model_version,
+            joints=joints,
+            orientation=orientation,
         )
         started = time.perf_counter()
         try:
@@ -220,6 +251,7 @@ def link_planner(
             raise
         if on_exchange is not None:
             on_exchange(request, answer)
+        trajectory = answer.joint_trajectory
         return PlannedPath(
             answer.times_array(),
             answer.mean_array(),
@@ -227,6 +259,9 @@ def link_planner(
             method,
             time.perf_counter() - started,
             {"model_version": answer.model_version, "compute_time_ms": answer.compute_time_ms},
+            orientations=answer.orientations_array(),
+            joint_times=None if trajectory is None else np.asarray(trajectory.times, float),
+            joint_positions=None if trajectory is None else np.asarray(trajectory.positions, float),
         )
 
     return planner
@@ -292,6 +327,7 @@ class Story:
                 "detection": None if nominal is None else nominal.reason,
                 "detected_by": None if nominal is None else nominal.detected_by,
                 "placed": bool(self.nominal is not None and self.nominal.placed),
+                "yaw_error_deg": None if self.nominal is None else _degrees(self.nominal.yaw_error_rad),
                 "stretched_duration_s": None if self.nominal is None else _round(self.nominal.stretched_duration_s),
                 "anomaly_published": self.anomaly is not None,
                 "fault": None if self.nominal is None or self.nominal.fault is None else self.nominal.fault.to_dict(),
@@ -302,6 +338,11 @@ class Story:
                 "collided": bool(executed is not None and executed.collided),
                 "contact_steps": 0 if executed is None else executed.contact_steps,
                 "placed": bool(recovery is not None and recovery.placed),
+                "oriented": bool(recovery is not None and recovery.oriented),
+                "yaw_error_deg": None if recovery is None else _degrees(recovery.yaw_error_rad),
+                "joint_trajectory": bool(
+                    recovery is not None and recovery.path and recovery.path.joint_positions is not None
+                ),
                 "min_clearance_m": None if executed is None else _round(executed.min_clearance),
                 "max_tracking_error_m": None if executed is None else _round(executed.max_tracking_error),
                 "retreat_time_s": None if recovery is None else _round(recovery.retreat_time),
@@ -502,6 +543,10 @@ def _footprints(story: Story) -> list | None:
         else [(f"estimated box {i + 1}", o.footprint(), o.height) for i, o in enumerate(seen.estimates)]
     )
     return true + estimated
+
+
+def _degrees(radians: float | None):
+    return None if radians is None else round(float(np.degrees(radians)), 3)
 
 
 def _round(value, digits: int = 5):

@@ -133,6 +133,9 @@ class RecoveryService(Service):
         self._pinned: OrderedDict[tuple[str, int], tuple[SkillModel, Skill]] = OrderedDict()
 
     def declare(self) -> None:
+        from robocell.services.robots import load_robot_models
+
+        threading.Thread(target=load_robot_models, name="robocell-robot-models", daemon=True).start()
         # One replica among any number: the shared key (asked by everyone at once) and a key of its
         # own with a token naming it, so that a client sends each request to one live replica.
         replica = str(self.session.info.zid())

@@ -11,7 +11,7 @@ import threading
 from dataclasses import dataclass
 from importlib.resources import files
 
-from robocell.lfd.errors import InputError
+from robocell.lfd.errors import InputError, RobocellError
 from robocell.lfd.kinematics import Arm, load_arm
 
 ASSETS = files("robocell.cell_sim") / "assets"
@@ -69,3 +69,21 @@ def robot_arm(name: str) -> tuple[Arm, threading.Lock]:
             )
             _loaded[name] = (arm, threading.Lock())
         return _loaded[name]
+
+
+def load_robot_models() -> list[str]:
+    """Load every robot model of ROBOT_MODELS and the time scaling's toppra now (a service calls this in a
+    thread of its own at start, so that its first joint trajectory does not pay for the imports and the URDF
+    parsing, seconds on a loaded machine). Returns the names loaded: none without the kinematics extra."""
+    try:
+        import toppra  # noqa: F401 (imported for its import time only)
+    except ImportError:
+        return []
+    loaded = []
+    for name in ROBOT_MODELS:
+        try:
+            robot_arm(name)
+        except RobocellError:  # the kinematics extra is missing: requests naming a robot say so
+            continue
+        loaded.append(name)
+    return loaded

@@ -12,7 +12,7 @@ from robocell.commands.output import write_json
 
 
 def register_bench(bench_sub) -> None:
-    from robocell.cell_sim import DETECT_MODES, VIA_SOURCES
+    from robocell.cell_sim import DETECT_MODES, POSE_MODES, VIA_SOURCES
     from robocell.cell_sim.scenario import SCENARIO_KINDS
     from robocell.schemas import METHOD_NAMES
 
@@ -39,6 +39,12 @@ def register_bench(bench_sub) -> None:
         help=f"comma-separated scenario kinds, cycled with the seed (of {', '.join(SCENARIO_KINDS)}; default: "
         "all of them with the cameras, blocking only without)",
     )
+    parser.add_argument(
+        "--pose",
+        default="full",
+        help=f"comma-separated pose modes, each run on the same scenarios (of {', '.join(POSE_MODES)}; default "
+        "full: the skill's orientations and the received joint trajectory; position: positions only, the cell's IK)",
+    )
     parser.add_argument("--json", default=None, metavar="OUT", help="write the figures and every run as JSON")
     parser.add_argument("--rows", default=None, metavar="OUT", help="append each run's row to this JSON-lines file")
     parser.add_argument("--plot", default=None, metavar="PNG", help="write the summary plot")
@@ -60,6 +66,7 @@ def run(args) -> int:
     if args.seeds < 1:
         raise InputError(f"--seeds must be at least 1, got {args.seeds}", field="--seeds", value=args.seeds)
     kinds = _kinds(args)
+    poses = _poses(args)
     from robocell.bench.cell import DEFAULT_SEED_START, run_bench  # after the checks: it needs pybullet
 
     start = DEFAULT_SEED_START if args.seed_start is None else args.seed_start
@@ -72,6 +79,7 @@ def run(args) -> int:
             via_source=args.via,
             detect=args.detect,
             kinds=kinds,
+            poses=poses,
             progress=lambda text: print(text, file=sys.stderr, flush=True),
             on_row=(lambda row: print(json.dumps(row, default=float), file=rows_file, flush=True))
             if rows_file
@@ -106,28 +114,52 @@ def _kinds(args) -> tuple[str, ...]:
     return kinds
 
 
+def _poses(args) -> tuple[str, ...]:
+    from robocell.cell_sim import POSE_MODES
+    from robocell.lfd.errors import InputError
+
+    poses = tuple(p.strip() for p in args.pose.split(",") if p.strip())
+    if not poses or any(p not in POSE_MODES for p in poses) or len(set(poses)) != len(poses):
+        raise InputError(
+            f"--pose must name some of {', '.join(POSE_MODES)} once each; got {args.pose!r}",
+            field="--pose",
+            value=args.pose,
+        )
+    return poses
+
+
 def format_table(result: dict) -> str:
+    poses = result.get("poses", ["full"])
+    tables = [_format_pose(result, pose, result.get("by_pose", {}).get(pose, result["methods"])) for pose in poses]
+    return "\n".join(tables + [f"training {result['train_s']:.1f} s, total {result['wall_s']:.1f} s"])
+
+
+def _format_pose(result: dict, pose: str, summary: dict) -> str:
     seeds = result["seeds"]
     lines = [
-        f"cell benchmark: {len(seeds)} generated scenarios (seeds {seeds[0]}..{seeds[-1]}), via-points from "
-        f"{result['via_source']}; success = placed in the container and no contact after recovery",
-        f"{'method':<7} {'success':>8} {'nominal hit':>11} {'placed':>7} {'contact':>8} {'min clr mm':>10} "
-        f"{'med clr mm':>10} {'dev away mm':>11} {'band exc mm':>11} {'plan ms':>8}  faults",
+        f"cell benchmark, pose {pose}: {len(seeds)} generated scenarios (seeds {seeds[0]}..{seeds[-1]}), via-points "
+        f"from {result['via_source']}; success = placed in the container and no contact after recovery; "
+        "oriented = also at the slot's yaw within SLOT_YAW_TOLERANCE (10 deg)",
+        f"{'method':<7} {'success':>8} {'oriented':>8} {'|yaw| deg':>9} {'nominal hit':>11} {'placed':>7} "
+        f"{'contact':>8} {'min clr mm':>10} {'med clr mm':>10} {'dev away mm':>11} {'band exc mm':>11} "
+        f"{'plan ms':>8}  faults",
     ]
 
     def mm(value):
         return "-" if value is None else f"{1000 * value:.1f}"
 
-    for method, m in result["methods"].items():
+    for method, m in summary.items():
         faults = ", ".join(f"{k} {v}" for k, v in m["faults"].items()) or "-"
         plan = "-" if m["median_plan_ms"] is None else f"{m['median_plan_ms']:.1f}"
+        yaw = "-" if m.get("median_abs_yaw_error_deg") is None else f"{m['median_abs_yaw_error_deg']:.1f}"
         lines.append(
-            f"{method:<7} {m['success_rate']:>8.0%} {m['nominal_collided_rate']:>11.0%} "
+            f"{method:<7} {m['success_rate']:>8.0%} {m.get('oriented_success_rate', 0.0):>8.0%} {yaw:>9} "
+            f"{m['nominal_collided_rate']:>11.0%} "
             f"{m['placed_rate']:>7.0%} {m['contact_rate']:>8.0%} {mm(m['min_clearance_m']):>10} "
             f"{mm(m['median_clearance_m']):>10} {mm(m['mean_deviation_away_m']):>11} "
             f"{mm(m['max_band_excess_away_m']):>11} {plan:>8}  {faults}"
         )
-    sensed = [(method, m) for method, m in result["methods"].items() if m.get("estimate_error_mm")]
+    sensed = [(method, m) for method, m in summary.items() if m.get("estimate_error_mm")]
     if sensed or result.get("detect") == "precontact":
         lines.append(
             f"with the cameras (detection {result.get('detect')}, kinds {', '.join(result.get('kinds', []))}): "
@@ -137,7 +169,7 @@ def format_table(result: dict) -> str:
             f"{'method':<7} {'centre':>11} {'length':>11} {'width':>11} {'height':>11} {'frame ms':>9} "
             f"{'pre-stop':>8} {'false stop':>10} {'no contact':>10} {'stretched':>9} {'med dur s':>9}  routes"
         )
-        for method, m in result["methods"].items():
+        for method, m in summary.items():
             errors = m.get("estimate_error_mm") or {}
 
             def both(key, errors=errors):
@@ -156,5 +188,4 @@ def format_table(result: dict) -> str:
                 f"{'-' if no_contact is None else format(no_contact, '.0%'):>10} {m['stretched_runs']:>9} "
                 f"{'-' if duration is None else format(duration, '.2f'):>9}  {routes}"
             )
-    lines.append(f"training {result['train_s']:.1f} s, total {result['wall_s']:.1f} s")
     return "\n".join(lines)

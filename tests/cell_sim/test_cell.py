@@ -179,9 +179,17 @@ def test_a_demonstrated_object_lies_in_the_slot_within_the_tolerance():
 def test_learned_path_places_the_object_without_obstacle(planner):
     with Cell(Scenario().without_obstacle()) as cell:
         nominal = nominal_run(cell, planner, "mpgpr", DURATION)
+        final_joints, final_orientation = cell.joints(), cell.tool_orientation()
     assert nominal.execution.status == "completed"
     assert not nominal.collided
     assert nominal.placed
+    # The full pose: the arm ran the joint trajectory it received and turned the object into the slot.
+    path = nominal.path
+    assert path.joint_positions is not None and path.orientations is not None
+    assert np.max(np.abs(final_joints - path.joint_positions[-1])) < 0.02
+    angle = (Rotation.from_quat(final_orientation).inv() * Rotation.from_quat(path.orientations[-1])).magnitude()
+    assert angle < np.radians(2)
+    assert nominal.oriented and abs(nominal.yaw_error_rad) < SLOT_YAW_TOLERANCE
 
 
 def test_learned_path_collides_with_default_obstacle_and_the_arm_stops(stopped):
@@ -216,7 +224,8 @@ def test_recovered_path_avoids_the_obstacle_and_places_the_object(stopped, plann
     )
     assert result.status == "recovered", result.reason
     assert not result.execution.collided
-    assert result.placed
+    assert result.placed and result.oriented, result.yaw_error_rad
+    assert result.path.joint_positions is not None  # executed as the joint trajectory received
     assert 0.0 < result.execution.min_clearance < 0.2
     # The path passed its via-points (the first one is where the arm backed off to).
     reached = np.array([np.interp(result.via.times, result.path.times, result.path.mean[:, d]) for d in range(3)]).T
@@ -293,6 +302,7 @@ def test_path_leaving_the_workspace_is_refused(stopped, planner):
 
 
 def test_path_beyond_the_joint_speed_limits_is_refused(stopped, planner):
+    # Positions only: the cell's IK of a path too fast for the joints (a joint trajectory comes time-scaled).
     cell, nominal = stopped
     t_back = 1.0  # recover backs off to about this time; a 25 cm jump 0.2 s later needs too fast joints
     back = np.interp(t_back, nominal.path.times, nominal.path.mean[:, 2])
@@ -307,6 +317,7 @@ def test_path_beyond_the_joint_speed_limits_is_refused(stopped, planner):
         nominal.execution,
         _fixed_via([t_back + 0.3], [jump]),
         DURATION,
+        pose="position",
     )
     assert result.status == "fault"
     assert result.fault.code in ("joint_velocity_limit", "unreachable")

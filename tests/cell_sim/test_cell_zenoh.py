@@ -16,6 +16,7 @@ import pytest
 from mcap.reader import make_reader
 
 from robocell.cell_sim import runlog
+from robocell.cell_sim.cell import ROBOT_MODEL
 from robocell.cli import main
 from robocell.commands.exits import EXIT_UNAVAILABLE
 from robocell.schemas import AnomalyEvent, Demonstration, RecoveryPath, RecoveryRequest, TrainReply, TrainRequest
@@ -158,14 +159,21 @@ def check_recovered_through(report: dict, out, endpoint: str) -> None:
     (trained,) = [TrainReply.from_payload(d) for d in by_topic[runlog.TOPIC_TRAIN_REPLY]]
     version = trained.version
     # The learned mean path is a plan without via-points (the cell may not read models), pinned to the
-    # version just trained, like the recovery.
+    # version just trained, like the recovery; its only via-point is the tool's orientation at the grasp, and
+    # it asks for the joint trajectory of the cell's arm, as the recovery does.
     nominal = [RecoveryRequest.from_payload(d) for d in by_topic[runlog.TOPIC_NOMINAL_REQUEST]]
-    assert len(nominal) == 2 and all(r.via_points == [] and r.model_version == version for r in nominal)
-    assert [RecoveryPath.from_payload(d).model_version for d in by_topic[runlog.TOPIC_NOMINAL_PATH]] == [version] * 2
+    assert len(nominal) == 2 and all(r.model_version == version and r.robot == ROBOT_MODEL for r in nominal)
+    assert all(len(r.via_points) == 1 and r.via_points[0].position is None for r in nominal)
+    assert all(r.via_points[0].t == 0.0 and r.via_points[0].orientation is not None for r in nominal)
+    nominal_paths = [RecoveryPath.from_payload(d) for d in by_topic[runlog.TOPIC_NOMINAL_PATH]]
+    assert [p.model_version for p in nominal_paths] == [version] * 2
+    assert all(p.joint_trajectory is not None and p.orientations is not None for p in nominal_paths)
     (request,) = [RecoveryRequest.from_payload(d) for d in by_topic[runlog.TOPIC_REQUEST]]
-    assert request.via_points and request.model_version == version
+    assert request.via_points and request.model_version == version and request.robot == ROBOT_MODEL
+    assert request.via_points[0].orientation is not None  # where the arm backed off to, as it is turned there
     (path,) = [RecoveryPath.from_payload(d) for d in by_topic[runlog.TOPIC_PATH]]
     assert path.request_id == request.request_id and path.model_version == version
+    assert path.joint_trajectory is not None and recovered["joint_trajectory"] is True
     assert len(by_topic[runlog.TOPIC_ANOMALY]) == 1
     (corrective,) = [Demonstration.from_payload(d) for d in by_topic[runlog.TOPIC_CORRECTIVE]]
     assert corrective.metadata["role"] == "corrective"

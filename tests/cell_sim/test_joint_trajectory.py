@@ -42,3 +42,29 @@ def test_pinocchio_and_pybullet_agree_on_the_tool_pose_and_the_cell_follows_a_jo
         assert execution.status == "completed"
         assert execution.max_tracking_error < 0.01  # the joint servo lags a little behind the timed targets
         np.testing.assert_allclose(cell.tool_position(), world[-1], atol=5e-3)
+
+
+def test_a_received_joint_trajectory_is_checked_on_the_cells_own_arm():
+    from robocell.cell_sim.executor import fit_joint_trajectory
+
+    arm = robot_arm("kinova_gen3_lite")[0]
+    start, start_q = tool_pose(arm, np.array(HOME_JOINTS))
+    s = np.linspace(0.0, 1.0, 30)[:, None]
+    world = start + BASE + s * np.array([0.0, 0.15, 0.05])
+    times = np.linspace(0.0, 3.0, 30)
+    trajectory = joint_trajectory(arm, world - BASE, np.repeat(start_q[None], 30, axis=0), seed=HOME_JOINTS)
+    with Cell(Scenario().without_obstacle()) as cell:
+        run_times, fault = fit_joint_trajectory(cell, times, world, trajectory.times, trajectory.positions)
+        assert fault is None
+        # Each segment keeps the longer of its planned and its time-scaled duration.
+        assert np.all(np.diff(run_times) >= np.maximum(np.diff(times), np.diff(trajectory.times)) - 1e-12)
+        # Solved for a base 5 cm off the cell's: the cell's forward kinematics misses the path.
+        elsewhere = joint_trajectory(arm, world - BASE - (0.05, 0.0, 0.0), None, seed=HOME_JOINTS)
+        _, fault = fit_joint_trajectory(cell, times, world, elsewhere.times, elsewhere.positions)
+        assert fault.code == "unreachable" and "mm from the path point" in fault.message
+        beyond = trajectory.positions.copy()
+        beyond[10, 0] = cell.upper[0] + 0.1
+        _, fault = fit_joint_trajectory(cell, times, world, trajectory.times, beyond)
+        assert fault.code == "unreachable" and "joint limits" in fault.message and fault.time == times[10]
+        _, fault = fit_joint_trajectory(cell, times, world, trajectory.times[:-1], trajectory.positions[:-1])
+        assert fault.code == "unreachable"

@@ -99,6 +99,7 @@ def test_exit_codes_tell_usage_bad_input_not_found_and_unavailable(cell, tmp_pat
     assert main(["import", str(tmp_path / "absent"), "--skill", "x", *connect]) == EXIT_BAD_INPUT
     assert main(["recover", "listed", "--via", "1,0,zero", *connect]) == EXIT_BAD_INPUT
     assert main(["bench", "cell", "--seeds", "0"]) == EXIT_USAGE
+    assert main(["bench", "cell", "--pose", "sideways"]) == EXIT_USAGE
     with pytest.raises(SystemExit) as usage:
         main(["skills", "--no-such-option"])
     assert usage.value.code == EXIT_USAGE

@@ -162,3 +162,12 @@ def test_recovery_answers_with_a_joint_trajectory_for_a_named_robot(pose_stack):
             client.recover(request.model_copy(update=changes))
         assert (caught.value.code, caught.value.field) == (code, field)
     assert client.recover(request).joint_trajectory is not None  # still serving
+
+
+def test_the_robot_models_load_once_ahead_of_the_first_request():
+    pytest.importorskip("pinocchio")
+    from robocell.services.robots import ROBOT_MODELS, load_robot_models, robot_arm
+
+    assert load_robot_models() == list(ROBOT_MODELS)
+    first = robot_arm("kinova_gen3_lite")
+    assert load_robot_models() == list(ROBOT_MODELS) and robot_arm("kinova_gen3_lite") is first
