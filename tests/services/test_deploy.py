@@ -220,7 +220,7 @@ def san_of(certificate: Path) -> str:
     return result.stdout
 
 
-def test_make_certs_reuses_the_ca_and_names_the_router_hosts(tmp_path):
+def test_make_certs_reuses_the_ca_and_names_the_router_hosts(tmp_path, deployed):
     """Run twice: the CA stays the same, a certificate of the first run still verifies, the passwords
     are kept, and the second run's host names and addresses are in the router's certificate."""
     script, out = str(security.MAKE_CERTS_SCRIPT), tmp_path / "secrets"
@@ -245,9 +245,8 @@ def test_make_certs_reuses_the_ca_and_names_the_router_hosts(tmp_path):
     for bad in (["-n", "host,DNS:forged"], ["-c", "cell 2"], ["-c", "router"]):
         refused = subprocess.run(["sh", script, *bad, tmp_path / "bad"], capture_output=True, text=True, check=False)
         assert refused.returncode == 2 and "bad" in refused.stderr and not (tmp_path / "bad").exists()
-    subprocess.run(["sh", script, str(tmp_path / "fresh")], capture_output=True, check=True)
-    fresh = [*verify[:2], str(tmp_path / "fresh" / "ca" / "ca.pem"), str(handed_out)]
-    assert subprocess.run(fresh, capture_output=True, check=False).returncode != 0  # a new CA would not do
+    other_ca = [*verify[:2], str(deployed / "certs" / "ca" / "ca.pem"), str(handed_out)]
+    assert subprocess.run(other_ca, capture_output=True, check=False).returncode != 0  # a new CA would not do
 
 
 def test_dockerfile_copies_every_package_and_keeps_secrets_out():
