@@ -291,3 +291,15 @@ def test_fit_takes_the_shape_of_least_adaptation_error(learned, five_demos):
     # Two demos: no held-out spread to adapt to, the likelihood fits the weights.
     _, two = fit_pc_term(learned.prior, grid, positions[:2], reach=np.inf)
     assert two["criterion"] == "likelihood" and two["adaptation_rmse"] is None
+
+
+def test_incremental_update_on_an_unevenly_spaced_component_grid(learned, prior):
+    pc = prior.pc
+    keep = np.unique(np.r_[0, np.round(np.geomspace(1, pc.grid.size - 1, 12)).astype(int)])
+    term = checked_pc_term(pc.grid[keep], pc.offset[keep], pc.factors[:, keep], 0.7, 1.3, pc.reach, 1.6, 0.35)
+    uneven = PCPrior(prior.base, term)
+    t_v, y_v, s_v = via_points(learned, n=3)
+    query = np.linspace(0.0, learned.duration, 19)
+    posterior = PCPosterior(uneven, query).add_via_points(t_v, y_v, s_v)
+    mean, cov = condition_dense(uneven, query, t_v, y_v, s_v)
+    assert np.allclose(posterior.mean, mean, atol=1e-10) and np.allclose(posterior.covariance, cov, atol=1e-12)
