@@ -28,6 +28,17 @@ def channels_of(path) -> dict[str, tuple[str | None, list[bytes]]]:
     return out
 
 
+def on_keys_under(path, key: str) -> list[bytes]:
+    """Payloads logged on ``key`` or any key below it, in log order."""
+    with path.open("rb") as stream:
+        found = [
+            (message.log_time, message.data)
+            for _, channel, message in make_reader(stream).iter_messages()
+            if channel.topic == key or channel.topic.startswith(key + "/")
+        ]
+    return [data for _, data in sorted(found, key=lambda item: item[0])]
+
+
 def test_recorder_captures_queries_and_replies_and_the_demos_import_back(stack, tmp_path):
     stack_, client = stack
     keys = client.keys
@@ -54,12 +65,18 @@ def test_recorder_captures_queries_and_replies_and_the_demos_import_back(stack, 
     assert channels[f"{root}/tap/learner/query/learner/train"][0] == "robocell.TrainRequest"
     (reply,) = channels[f"{root}/tap/learner/reply/learner/train"][1]
     assert TrainReply.from_payload(reply).demo_ids == [d.demo_id for d in demos]
-    requests = channels[f"{root}/tap/recovery/query/recovery/plan"][1]
-    assert [RecoveryRequest.from_payload(r).skill for r in requests] == ["pick", "nothing"]
-    (answered,) = channels[f"{root}/tap/recovery/reply/recovery/plan"][1]
+    # A request goes to one replica's own key (recovery/plan/<replica>) or to the shared plan key; after
+    # an error reply the client asks again on the shared key with the same request id.
+    requests = [
+        RecoveryRequest.from_payload(r)
+        for r in on_keys_under(tmp_path / "rec.mcap", f"{root}/tap/recovery/query/recovery/plan")
+    ]
+    asked = list(dict.fromkeys((r.request_id, r.skill) for r in requests))
+    assert [skill for _, skill in asked] == ["pick", "nothing"], requests
+    (answered,) = on_keys_under(tmp_path / "rec.mcap", f"{root}/tap/recovery/reply/recovery/plan")
     assert RecoveryPath.from_payload(answered).mean == path.mean
-    (error,) = channels[f"{root}/tap/recovery/error/recovery/plan"][1]
-    assert ErrorReply.from_payload(error).code == "not_found"
+    errors = on_keys_under(tmp_path / "rec.mcap", f"{root}/tap/recovery/error/recovery/plan")
+    assert errors and {ErrorReply.from_payload(e).code for e in errors} == {"not_found"}
 
     # The 3D panel's view of the conversation: the last scene holds every demo, the path and its band.
     with (tmp_path / "rec.mcap").open("rb") as stream:
