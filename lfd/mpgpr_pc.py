@@ -447,10 +447,14 @@ def adaptation_errors(
                     + noise[: idx.size, : idx.size]
                 )
                 gain = np.linalg.solve(a_vv, np.broadcast_to(via_r[idx], a_vv.shape[:-1])[..., None])[..., 0]
-                local_part = np.einsum("qv,rlv->rlq", k_qv[:, idx], gain * ratios[:, None, None])
-                coupled_part = np.einsum("qv,rlv->rlq", c_qv[:, idx], gain * lams[None, :, None])
-                own_part = np.einsum("qv,rlv->rlq", u_qv[:, idx], gain * (1.0 - lams)[None, :, None])
-                correction = local_part + coupled_part + own_part
+                # The three kernels' corrections as one matrix product (BLAS; an einsum per term was the
+                # fit's largest cost at N D = 6,000 query values).
+                weights = np.concatenate(
+                    [gain * ratios[:, None, None], gain * lams[None, :, None], gain * (1.0 - lams)[None, :, None]],
+                    axis=-1,
+                )
+                kernels = np.concatenate([k_qv[:, idx], c_qv[:, idx], u_qv[:, idx]], axis=1)
+                correction = weights @ kernels.T
                 errors[i] += np.mean((correction - target) ** 2, axis=-1) * d
     return errors / (m * len(via_counts))
 
