@@ -41,6 +41,7 @@ from scipy.optimize import minimize
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError
 from robocell.lfd.mpgpr import (
+    QUERY_TERMS_KEPT,
     MPGPRPosterior,
     MPGPRPrior,
     prior_kernel,
@@ -189,6 +190,8 @@ class PCPrior:
     base: MPGPRPrior
     pc: PCTerm
     local: MPGPRPrior = field(init=False, repr=False)
+    #: Prior mean and marginal covariances at query grids already planned on (see pc_query_terms).
+    _query_terms: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "local", stretched(self.base, self.pc.lengthscale_factor))
@@ -545,14 +548,28 @@ def with_reach(pc: PCTerm, reach: float) -> PCTerm:
     )
 
 
+def pc_query_terms(prior: PCPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Prior mean (N, D) and marginal covariances (N, D, D) at query times t_q (N,), kept per grid like
+    lfd.mpgpr.query_terms (read-only arrays: every plan on the same grid reuses them)."""
+    key = t_q.tobytes()
+    terms = prior._query_terms.get(key)  # single dict operations: safe from concurrent request threads
+    if terms is None:
+        terms = (pc_mean(prior, t_q), marginal_covariances(prior, t_q))
+        for array in terms:
+            array.flags.writeable = False
+        if len(prior._query_terms) >= QUERY_TERMS_KEPT:
+            prior._query_terms.clear()
+        prior._query_terms[key] = terms
+    return terms
+
+
 def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
     """Posterior mean (N, D) and per-time covariance (N, D, D) by one dense solve, on via-points already
     checked (t_v (n,), y_v (n, D), s_v (n, D, D))."""
     d = prior.n_outputs
-    mean_q = pc_mean(prior, t_q)
-    cov_q = marginal_covariances(prior, t_q)
+    mean_q, cov_q = pc_query_terms(prior, t_q)
     if t_v.size == 0:
-        return mean_q, cov_q
+        return mean_q.copy(), cov_q.copy()
     a = kernel_matrix(prior, t_v) + block_diagonal(s_v)
     k_vq = kernel_matrix(prior, t_v, t_q)
     try:

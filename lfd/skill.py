@@ -89,6 +89,11 @@ class Skill:
         return time_grid(self.duration, self.n_points)
 
     @cached_property
+    def pc_prior(self) -> PCPrior:
+        """The mpgpr_pc planner's prior, built once per skill (it keeps its query-grid terms)."""
+        return PCPrior(self.prior, self.pc)
+
+    @cached_property
     def kmp(self) -> KMPModel:
         """The KMP baseline: its reference database is the GMR of the prior's GMM on :meth:`grid`. Built on
         first use and kept (two inversions of an N D x N D matrix that every KMP plan would repeat)."""
@@ -338,7 +343,7 @@ def plan_mpgpr_pc(skill: Skill, query, via_times, via_positions, via_covariances
             field="method",
             value="mpgpr_pc",
         )
-    return condition_dense(PCPrior(skill.prior, skill.pc), query, via_times, via_positions, via_covariances)
+    return condition_dense(skill.pc_prior, query, via_times, via_positions, via_covariances)
 
 
 def plan_promp(skill: Skill, query, via_times, via_positions, via_covariances):

@@ -303,3 +303,19 @@ def test_incremental_update_on_an_unevenly_spaced_component_grid(learned, prior)
     posterior = PCPosterior(uneven, query).add_via_points(t_v, y_v, s_v)
     mean, cov = condition_dense(uneven, query, t_v, y_v, s_v)
     assert np.allclose(posterior.mean, mean, atol=1e-10) and np.allclose(posterior.covariance, cov, atol=1e-12)
+
+
+def test_plans_on_one_grid_reuse_the_prior_terms_and_stay_independent(learned):
+    """The kept query-grid terms give the same plan again, and a caller's changes to one answer (without
+    via-points it is the prior itself) never reach the next one."""
+    t_v, y_v, s_v = via_points(learned)
+    query = np.linspace(0.0, learned.duration, 23)
+    bare = plan(learned, "mpgpr_pc", query)
+    bare.mean[:] += 1.0
+    bare.covariance[:] *= 3.0
+    again = plan(learned, "mpgpr_pc", query)
+    fresh = condition_dense(PCPrior(learned.prior, learned.pc), query, t_v[:0], y_v[:0], s_v[:0])
+    assert np.array_equal(again.mean, fresh[0]) and np.array_equal(again.covariance, fresh[1])
+    through = plan(learned, "mpgpr_pc", query, t_v, y_v, s_v)
+    expected = condition_dense(PCPrior(learned.prior, learned.pc), query, t_v, y_v, s_v)
+    assert np.allclose(through.mean, expected[0], atol=1e-12) and np.allclose(through.covariance, expected[1])
