@@ -116,14 +116,25 @@ def test_a_requester_asking_faster_than_its_rate_is_answered_busy(cell):
     assert client.get_demo("pick", "d0000").demo_id == "d0000"  # others are not held back
 
 
-def test_a_training_whose_requester_gave_up_is_cancelled_and_the_learner_serves_on(cell, caplog):
+def test_a_training_whose_requester_gave_up_is_cancelled_and_the_learner_serves_on(cell, caplog, monkeypatch):
     _stack, client = cell
     before = client.model_versions("pick")
-    slow = TrainRequest(skill="pick", n_components=2, n_points=150)  # hyperparameter search: tens of seconds
-    gone = request_attachment(client.requester, time.time() + 1.0)
+    # The services run in this process: every likelihood evaluation of the hyperparameter search is made
+    # 0.2 s slower, so that the search outlasts the requester's half second on any machine.
+    from robocell.lfd import mpgpr
+
+    likelihood = mpgpr._likelihood
+
+    def slow_likelihood(*args, **kwargs):
+        time.sleep(0.2)
+        return likelihood(*args, **kwargs)
+
+    monkeypatch.setattr(mpgpr, "_likelihood", slow_likelihood)
+    slow = TrainRequest(skill="pick", n_components=2)
+    gone = request_attachment(client.requester, time.time() + 0.5)
     with caplog.at_level(logging.INFO, logger="robocell.services"):
-        replies = list(client.session.get(client.keys.train, payload=slow.to_payload(), attachment=gone, timeout=1.0))
-        assert [r.err.payload.to_bytes() for r in replies] == [ZENOH_TIMEOUT_REPLY.encode()]
+        replies = list(client.session.get(client.keys.train, payload=slow.to_payload(), attachment=gone, timeout=0.5))
+        assert [r.ok is None and r.err.payload.to_bytes() for r in replies] == [ZENOH_TIMEOUT_REPLY.encode()]
         # The learner gives the search up at its next likelihood evaluation and takes the next request:
         # a quick training becomes the next version, and the cancelled one never becomes any.
         quick = client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False))
