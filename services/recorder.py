@@ -26,6 +26,9 @@ from robocell.services.foxglove_view import Scene, foxglove_available, recording
 from robocell.services.mcap_files import McapLog, message_class_of
 from robocell.services.zenoh_session import Keys
 
+#: What every channel's metadata says about a recording's log times.
+RECORDING_CLOCK = {"clock": "wall", "log_time": "unix ns when the recorder received the sample"}
+
 
 class Recorder:
     """Subscribe to ``key`` and log every sample to ``out`` until ``close()``."""
@@ -34,7 +37,7 @@ class Recorder:
         self.out = Path(out)
         self.keys = keys
         self._stream = self.out.open("wb")
-        self._log = McapLog(self._stream)
+        self._log = McapLog(self._stream, metadata=RECORDING_CLOCK)
         self._log.metadata("robocell", {"kind": "recording", "key": key, "started_unix": repr(time.time())})
         self._scene = Scene(self._log) if foxglove_available() else None
         self._lock = threading.Lock()

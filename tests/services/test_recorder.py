@@ -56,6 +56,9 @@ def test_recorder_captures_queries_and_replies_and_the_demos_import_back(stack, 
     recorder.close()
 
     channels = channels_of(tmp_path / "rec.mcap")
+    with (tmp_path / "rec.mcap").open("rb") as stream:
+        described = make_reader(stream).get_summary().channels.values()
+    assert described and all(c.metadata["clock"] == "wall" for c in described)
     root = keys.root
     ingest = f"{root}/tap/skill_store/query/ingest/demos/pick/{demos[0].demo_id}"
     assert channels[ingest][0] == "robocell.Demonstration"
