@@ -701,20 +701,30 @@ def condition_batch(prior: MPGPRPrior, query_times, via_times, via_positions, vi
 QUERY_TERMS_KEPT = 8
 
 
+def kept_per_grid(kept: dict, t_q: np.ndarray, compute) -> tuple[np.ndarray, ...]:
+    """``compute()``'s arrays for the query grid t_q (N,), from ``kept`` (grid bytes -> arrays) when planned
+    on before, else computed, made read-only and kept (at most QUERY_TERMS_KEPT grids)."""
+    key = t_q.tobytes()
+    terms = kept.get(key)  # single dict operations: safe from concurrent request threads
+    if terms is None:
+        terms = compute()
+        for array in terms:
+            array.flags.writeable = False
+        if len(kept) >= QUERY_TERMS_KEPT:
+            kept.clear()
+        kept[key] = terms
+    return terms
+
+
 def query_terms(prior: MPGPRPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The prior at query times t_q (N,): responsibilities (N, K), GMR mean (N, D) and marginal covariances
     (N, D, D), kept per grid (read-only arrays: every request with the same grid reuses them)."""
-    key = t_q.tobytes()
-    terms = prior._query_terms.get(key)  # single dict operations: safe from concurrent request threads
-    if terms is None:
+
+    def compute():
         h_q = gmr_responsibilities(prior.gmm, t_q)
-        terms = (h_q, gmr_mean(prior.gmm, t_q, h_q), _marginal_blocks(prior, h_q))
-        for array in terms:
-            array.flags.writeable = False
-        if len(prior._query_terms) >= QUERY_TERMS_KEPT:
-            prior._query_terms.clear()
-        prior._query_terms[key] = terms
-    return terms
+        return h_q, gmr_mean(prior.gmm, t_q, h_q), _marginal_blocks(prior, h_q)
+
+    return kept_per_grid(prior._query_terms, t_q, compute)
 
 
 def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):

@@ -41,9 +41,9 @@ from scipy.optimize import minimize
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError
 from robocell.lfd.mpgpr import (
-    QUERY_TERMS_KEPT,
     MPGPRPosterior,
     MPGPRPrior,
+    kept_per_grid,
     prior_kernel,
     prior_marginal_covariances,
     prior_mean,
@@ -551,16 +551,7 @@ def with_reach(pc: PCTerm, reach: float) -> PCTerm:
 def pc_query_terms(prior: PCPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Prior mean (N, D) and marginal covariances (N, D, D) at query times t_q (N,), kept per grid like
     lfd.mpgpr.query_terms (read-only arrays: every plan on the same grid reuses them)."""
-    key = t_q.tobytes()
-    terms = prior._query_terms.get(key)  # single dict operations: safe from concurrent request threads
-    if terms is None:
-        terms = (pc_mean(prior, t_q), marginal_covariances(prior, t_q))
-        for array in terms:
-            array.flags.writeable = False
-        if len(prior._query_terms) >= QUERY_TERMS_KEPT:
-            prior._query_terms.clear()
-        prior._query_terms[key] = terms
-    return terms
+    return kept_per_grid(prior._query_terms, t_q, lambda: (pc_mean(prior, t_q), marginal_covariances(prior, t_q)))
 
 
 def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
