@@ -95,10 +95,23 @@ class Tap:
     (Keys.tap), the encoding naming the message's schema. A wildcard chunk of a query key becomes
     ``~any`` (``*``) or ``~all`` (``**``): a put key has none. A copy that cannot be sent is dropped
     (the service's answer never depends on it).
+
+    Copies are made only while some subscriber matches the service's tap keys: ``listening`` is a
+    publisher declared on all of them (never put on), whose matching status Zenoh keeps up to date, so
+    that a service nobody records spends nothing on copies. A recorder that just subscribed may miss the
+    copies of the few milliseconds its subscription takes to reach the service.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, service: str):
         self.session, self.keys, self.service = session, keys, service
+        self.listening = session.declare_publisher(f"{keys.root}/tap/{service}/**")
+
+    def recorded(self) -> bool:
+        """Whether a subscriber matches this service's tap keys now."""
+        try:
+            return self.listening.matching_status.matching
+        except Exception:  # an undeclared publisher (closing): a copy more is harmless
+            return True
 
     def _put(self, direction: str, key: str, payload: bytes, schema: str | None) -> None:
         try:
@@ -109,14 +122,18 @@ class Tap:
             log.debug("tap %s of %s dropped", direction, log_safe(key))
 
     def query(self, query: zenoh.Query) -> None:
-        self._put("query", query.key_expr, query_payload(query) or b"", None)
+        if self.recorded():
+            self._put("query", query.key_expr, query_payload(query) or b"", None)
 
     def reply(self, key: str, message: Message | Encoded, payload: bytes) -> None:
+        if not self.recorded():
+            return
         schema = message.schema if isinstance(message, Encoded) else type(message)
         self._put("reply", key, payload, f"robocell.{schema.__name__}")
 
     def error(self, query: zenoh.Query, payload: bytes) -> None:
-        self._put("error", query.key_expr, payload, "robocell.ErrorReply")
+        if self.recorded():
+            self._put("error", query.key_expr, payload, "robocell.ErrorReply")
 
 
 def answer(
@@ -230,6 +247,7 @@ class Service:
         ``also`` are served the same way on the same queues (a replica's own key beside the shared one)."""
         attachment = responder_attachment(self.name)
         tap = Tap(self.session, self.keys, self.name)
+        self._declared.append(tap.listening)
         queue = self._queue(key, lane)
         heavy_queue = self._queue(key + " (heavy)", HEAVY_LANE) if heavy is not None else None
         busy = {queue: busy_payload(queue)} | ({heavy_queue: busy_payload(heavy_queue)} if heavy_queue else {})

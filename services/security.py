@@ -176,8 +176,12 @@ def grants(cell: str = DEFAULT_CELL, shares: Iterable[Share] = ()) -> dict[str, 
 
 
 def _tap(keys: Keys, role: str) -> list[Grant]:
-    """A service puts copies of what it received and answered on its own tap keys (runtime.Tap)."""
-    return _publish((f"{keys.root}/tap/{SERVICE_OF_IDENTITY[role]}/**",))
+    """A service puts copies of what it received and answered on its own tap keys (runtime.Tap), and
+    learns of the subscribers to every tap key: a recorder's ``tap/**`` is not inside the service's own
+    keys, and a service copies only while a subscriber matches them."""
+    return _publish((f"{keys.root}/tap/{SERVICE_OF_IDENTITY[role]}/**",)) + [
+        Grant(EGRESS, ("declare_subscriber",), (keys.tap(),))
+    ]
 
 
 def _liveliness(keys: Keys, role: str) -> list[Grant]:

@@ -112,3 +112,39 @@ def test_a_run_log_imports_its_ordinary_demonstrations_once_and_correctives_when
     assert [d.demo_id for d in demonstrations_from_path(run, "s")] == [ordinary.demo_id]
     everything = demonstrations_from_path(run, "s", with_corrective=True)
     assert [d.demo_id for d in everything] == [ordinary.demo_id, corrective.demo_id, marked.demo_id]
+
+
+def test_a_service_copies_onto_its_taps_only_while_a_subscriber_matches_them(router):
+    """The tap's matching status over real Zenoh: nobody recording (or a subscriber elsewhere) means no
+    copies; a recorder's ``tap/**`` or a subscription to this service's replies alone turns them on."""
+    import zenoh
+
+    from robocell.services.runtime import Tap
+    from robocell.services.zenoh_session import Keys, zenoh_config
+
+    _router, endpoint = router
+    keys = Keys("cell1")
+
+    def settles(tap: Tap, expected: bool) -> bool:
+        deadline = time.monotonic() + 5.0
+        while tap.recorded() != expected and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return tap.recorded() == expected
+
+    with zenoh.open(zenoh_config(connect=[endpoint])) as service, zenoh.open(zenoh_config(connect=[endpoint])) as other:
+        tap = Tap(service, keys, "recovery")
+        time.sleep(0.2)
+        assert not tap.recorded()
+        elsewhere = other.declare_subscriber(keys.all_demos, lambda sample: None)
+        another_service = other.declare_subscriber(f"{keys.root}/tap/learner/**", lambda sample: None)
+        time.sleep(0.3)
+        assert not tap.recorded()
+        for key in (keys.tap(), f"{keys.root}/tap/recovery/reply/**"):
+            subscriber = other.declare_subscriber(key, lambda sample: None)
+            assert settles(tap, True), key
+            subscriber.undeclare()
+            assert settles(tap, False), key
+        elsewhere.undeclare()
+        another_service.undeclare()
+        tap.listening.undeclare()
+        assert tap.recorded()  # closing: a copy more rather than an error
