@@ -176,7 +176,7 @@ class TrainRequest(Message):
 
 
 class TrainReply(Message):
-    """Summary of a newly stored model version."""
+    """Summary of the model version a TrainRequest resulted in."""
 
     skill: Name
     version: Version
@@ -186,6 +186,9 @@ class TrainReply(Message):
     time_range: tuple[float, float]
     fit_statistics: dict[str, float] = Field(default_factory=dict)
     train_time_s: float
+    #: True when the skill's latest version was trained on the same demonstrations with the same
+    #: settings: nothing was trained (``train_time_s`` 0) and no version was added.
+    already_trained: bool = False
 
 
 class SkillModel(Message):

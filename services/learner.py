@@ -15,7 +15,7 @@ import threading
 import zenoh
 
 from robocell.lfd.errors import DemonstrationError
-from robocell.schemas import Demonstration, SkillModel, TrainReply, TrainRequest
+from robocell.schemas import Demonstration, DemoSummary, SkillModel, TrainReply, TrainRequest
 from robocell.schemas.errors import ConflictError, DeadlineExceededError, NotFoundError, ServiceError
 from robocell.schemas.limits import (
     MAX_TRAIN_DEMOS,
@@ -27,7 +27,7 @@ from robocell.schemas.limits import (
 from robocell.services.admission import Lane, expired, request_meta
 from robocell.services.client import RobocellClient
 from robocell.services.runtime import Replies, Service, put_message, query_payload
-from robocell.services.training import train_model, train_reply_of
+from robocell.services.training import train_model, train_reply_of, training_settings
 from robocell.services.zenoh_session import DEFAULT_CELL
 
 log = logging.getLogger("robocell.learner")
@@ -83,7 +83,12 @@ class LearnerService(Service):
                 )
 
         with self._train_lock:
-            demos = self._fetch_demos(request)
+            summaries = self._select_demos(request)
+            stored = self._trained_already(request, summaries)
+            if stored is not None:
+                log.info("%s: version %d was trained on the same demos and settings", request.skill, stored.version)
+                return train_reply_of(stored, 0.0, already_trained=True)
+            demos = self._fetch_demos(request, [summary.demo_id for summary in summaries])
             check()
             model, reply = train_model(request, demos, self._next_version(request.skill), check)
             for _attempt in range(VERSION_RETRIES):
@@ -113,9 +118,27 @@ class LearnerService(Service):
             log.info("trained %s version %d on %d demos", request.skill, model.version, len(model.demo_ids))
             return reply
 
-    def _fetch_demos(self, request: TrainRequest) -> list[Demonstration]:
-        """The demonstrations to train on, in the order :meth:`_select_demos` gives, from one full listing."""
-        demo_ids = self._select_demos(request)
+    def _trained_already(self, request: TrainRequest, summaries: list[DemoSummary]) -> SkillModel | None:
+        """The skill's latest model when training ``request`` on ``summaries`` would learn it again: the
+        same demonstrations in the same order, none stored after the model was (a demonstration id
+        names one content, but a quarantined file's id may be stored anew), and the same settings
+        (every TrainRequest field but ``request_id`` and ``demo_ids``; the seed makes training
+        deterministic). None when there is no such model."""
+        try:
+            latest = self.client.get_model(request.skill)
+        except ServiceError as exc:
+            if exc.code != NotFoundError.code:
+                raise
+            return None
+        same_demos = latest.demo_ids == [summary.demo_id for summary in summaries] and all(
+            summary.stored_unix <= latest.created_unix for summary in summaries
+        )
+        if latest.train_request is None or not same_demos:
+            return None
+        return latest if training_settings(latest.train_request) == training_settings(request) else None
+
+    def _fetch_demos(self, request: TrainRequest, demo_ids: list[str]) -> list[Demonstration]:
+        """The demonstrations ``demo_ids`` of the request's skill, in that order, from one full listing."""
         stored = {demo.demo_id: demo for demo in self.client.demos(request.skill)}
         missing = [demo_id for demo_id in demo_ids if demo_id not in stored]
         if missing:  # listed a moment ago; demonstrations are never deleted, so the store lost it
@@ -126,15 +149,17 @@ class LearnerService(Service):
             )
         return [stored[demo_id] for demo_id in demo_ids]
 
-    def _select_demos(self, request: TrainRequest) -> list[str]:
-        stored = [s.demo_id for s in self.client.list_demos(request.skill)]
+    def _select_demos(self, request: TrainRequest) -> list[DemoSummary]:
+        """The summaries of the demonstrations to train on, in training order."""
+        listed = {s.demo_id: s for s in self.client.list_demos(request.skill)}
         if request.demo_ids is not None:
-            missing = sorted(set(request.demo_ids) - set(stored))
+            missing = sorted(set(request.demo_ids) - set(listed))
             if missing:
                 raise NotFoundError(
                     f"skill {request.skill!r} has no demonstration {missing[0]!r}", field="demo_ids", value=missing[0]
                 )
-            return list(request.demo_ids)
+            return [listed[demo_id] for demo_id in request.demo_ids]
+        stored = list(listed.values())
         if not stored:
             raise NotFoundError(
                 f"unknown skill {request.skill!r}: the store has no demonstrations for it",

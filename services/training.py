@@ -77,8 +77,15 @@ def train_model(
     return model, train_reply_of(model, time.perf_counter() - started)
 
 
-def train_reply_of(model: SkillModel, train_time_s: float) -> TrainReply:
-    """The TrainReply summarising a stored model version."""
+def training_settings(request: TrainRequest) -> dict:
+    """What of a TrainRequest decides the model learned from given demonstrations: every field but the
+    request's name (``request_id``) and which demonstrations (``demo_ids``, compared as the model's)."""
+    return request.model_dump(exclude={"request_id", "demo_ids"})
+
+
+def train_reply_of(model: SkillModel, train_time_s: float, already_trained: bool = False) -> TrainReply:
+    """The TrainReply summarising a stored model version (``already_trained``: nothing was trained, the
+    version was stored for an identical training before)."""
     return TrainReply(
         skill=model.skill,
         version=model.version,
@@ -88,4 +95,5 @@ def train_reply_of(model: SkillModel, train_time_s: float) -> TrainReply:
         time_range=model.time_range,
         fit_statistics=model.fit_statistics,
         train_time_s=train_time_s,
+        already_trained=already_trained,
     )

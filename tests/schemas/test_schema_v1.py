@@ -59,6 +59,7 @@ NEW_IN_2 = {
     "learned_path": False,  # RecoveryRequest (version 1 read an empty via-point list as the learned path)
     "skill_cell": None,  # RecoveryRequest
     "via_time_tolerance_s": None,  # RecoveryPath
+    "already_trained": False,  # TrainReply
 }
 NEW_IN_2_TRAIN_REQUEST = {"orientation": True, "request_id": None}
 

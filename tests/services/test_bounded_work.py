@@ -136,8 +136,9 @@ def test_a_training_whose_requester_gave_up_is_cancelled_and_the_learner_serves_
         replies = list(client.session.get(client.keys.train, payload=slow.to_payload(), attachment=gone, timeout=0.5))
         assert [r.ok is None and r.err.payload.to_bytes() for r in replies] == [ZENOH_TIMEOUT_REPLY.encode()]
         # The learner gives the search up at its next likelihood evaluation and takes the next request:
-        # a quick training becomes the next version, and the cancelled one never becomes any.
-        quick = client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False))
+        # a quick training (a seed of its own: not the stored one's settings) becomes the next version,
+        # and the cancelled one never becomes any.
+        quick = client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False, seed=1))
     assert quick.version == before[-1] + 1
     assert client.model_versions("pick") == [*before, quick.version]
     assert any("deadline passed while training" in record.getMessage() for record in caplog.records)

@@ -41,6 +41,29 @@ def test_a_request_both_learners_train_becomes_one_version(two_learners):
 def test_every_training_call_is_its_own_request(two_learners):
     _stack, client = two_learners
     before = client.model_versions("pick")
-    first, second = client.train(TrainRequest(**QUICK)), client.train(TrainRequest(**QUICK))
+    # Other seeds (identical settings are answered with the stored version: the next test).
+    first, second = client.train(TrainRequest(**QUICK, seed=1)), client.train(TrainRequest(**QUICK, seed=2))
     assert (first.version, second.version) == (before[-1] + 1, before[-1] + 2)
     assert client.model_versions("pick") == [*before, first.version, second.version]
+
+
+def test_a_training_identical_to_the_latest_version_is_answered_with_it(two_learners):
+    _stack, client = two_learners
+    first = client.train(TrainRequest(**QUICK, seed=7))
+    # Another call (its own request id) with the same settings on the same demonstrations: both
+    # learners answer with the stored version, and nothing is trained or stored.
+    again = client.query(
+        client.keys.train, TrainReply, TrainRequest(**QUICK, seed=7, request_id="same-again"), timeout=TRAIN_TIMEOUT_S
+    )
+    assert not first.already_trained and len(again) == 2
+    assert {(r.version, r.already_trained, r.train_time_s, tuple(r.demo_ids)) for r in again} == {
+        (first.version, True, 0.0, tuple(first.demo_ids))
+    }
+    assert client.model_versions("pick")[-1] == first.version
+    # Other settings, other demonstrations (the same ids in another order, a new one) train anew.
+    other = client.train(TrainRequest(**QUICK, seed=8))
+    reordered = client.train(TrainRequest(**QUICK, seed=8, demo_ids=list(reversed(other.demo_ids))))
+    client.put_demo(synthetic_demonstration(3))
+    more = client.train(TrainRequest(**QUICK, seed=8))
+    assert [r.version for r in (other, reordered, more)] == [first.version + i for i in (1, 2, 3)]
+    assert not any(r.already_trained for r in (other, reordered, more))

@@ -126,7 +126,7 @@ def test_only_the_store_assigns_model_versions(cell):
     time.sleep(0.5)
     assert client.model_versions("pick") == [1]
     assert client.recover(REQUEST).model_version == 1
-    reply = client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False))
+    reply = client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False, seed=1))
     assert reply.version == 2 and client.model_versions("pick") == [1, 2]
     deadline = time.monotonic() + 10
     while client.recover(REQUEST).model_version != 2 and time.monotonic() < deadline:
