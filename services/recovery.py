@@ -1,13 +1,17 @@
 """Recovery service: RecoveryRequest -> lfd.skill.plan on the skill's latest model -> RecoveryPath.
 
-Models come from the skill store on first use and are cached; a model put on
-``robocell/<cell>/skills/<skill>/model`` (the learner announces each new version there) with a newer
-version drops the cached one, and the next request fetches the latest from the store, so requests
-follow new versions without a restart and use only models the store acknowledged.
+Models come from the skill store on first use and are cached. A put on
+``robocell/<cell>/skills/<skill>/model`` (the learner announces each new version there) only says
+"ask the store": a thread of its own asks the store for the skill's newest version and, when it is
+newer than the cached one, fetches and builds it and then swaps it in, while requests go on being
+answered with the cached version. So requests follow new versions without a restart, use only
+models the store acknowledged, and never wait for a version to be fetched and built (tens of
+milliseconds) unless it is the first they ask for.
 
 "Latest" is eventually consistent: the announcement of a new version (a large message) may arrive a
-few milliseconds after the learner's TrainReply. A client that needs the version it just trained asks
-for it by ``model_version``; a requested version newer than the cached one becomes the latest.
+few milliseconds after the learner's TrainReply, and building it takes a few more. A client that needs
+the version it just trained asks for it by ``model_version``; a requested version newer than the cached
+one is fetched at once and becomes the latest.
 """
 
 from __future__ import annotations
@@ -27,8 +31,8 @@ from robocell.schemas import JointTrajectory, RecoveryPath, RecoveryRequest, Ski
 from robocell.schemas.errors import ServiceUnavailableError
 from robocell.services.client import RobocellClient
 from robocell.services.convert import recovery_path_of, recovery_path_payload, skill_of
-from robocell.services.runtime import Replies, Service, query_payload
-from robocell.services.zenoh_session import DEFAULT_CELL, check_key_matches
+from robocell.services.runtime import Replies, Service, log_safe, query_payload
+from robocell.services.zenoh_session import DEFAULT_CELL
 
 log = logging.getLogger("robocell.recovery")
 
@@ -36,6 +40,8 @@ log = logging.getLogger("robocell.recovery")
 PINNED_CACHE_SIZE = 16
 #: How long the recovery service waits for another cell's store (a query the router denies is never answered).
 SHARED_MODEL_TIMEOUT_S = 2.0
+#: How long the refresher waits before asking the store again after a failed refresh (s).
+REFRESH_RETRY_S = 1.0
 
 
 def query_times_of(request: RecoveryRequest, skill: Skill) -> np.ndarray:
@@ -131,6 +137,10 @@ class RecoveryService(Service):
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[SkillModel, Skill]] = {}
         self._pinned: OrderedDict[tuple[str, int], tuple[SkillModel, Skill]] = OrderedDict()
+        self._stale: set[str] = set()  # announced skills the refresher is to ask the store about
+        self._refresh_wanted = threading.Condition(self._lock)
+        self._closing = False
+        self._refresher: threading.Thread | None = None
 
     def declare(self) -> None:
         from robocell.services.robots import load_robot_models
@@ -141,20 +151,49 @@ class RecoveryService(Service):
         replica = str(self.session.info.zid())
         self.queryable(self.keys.recovery, self._on_plan, also=(self.keys.recovery_replica(replica),))
         self.token(self.keys.replica_alive(self.name, replica))
+        self._refresher = threading.Thread(target=self._refresh_announced, name="recovery-refresh", daemon=True)
+        self._refresher.start()
         self.subscriber(self.keys.model("*"), self._on_model_put)
 
+    def close(self) -> None:
+        with self._lock:
+            self._closing = True
+            self._refresh_wanted.notify_all()
+        if self._refresher is not None:
+            self._refresher.join(timeout=10)
+        super().close()
+
     def _on_model_put(self, sample: zenoh.Sample) -> None:
-        """An announced new version only invalidates the cached latest model: the next request takes
-        the latest from the store, which holds only the versions it acknowledged (an announcement
-        may come from anyone allowed to put there, with any version)."""
+        """An announcement marks a cached skill for the refresher; its payload is not even read: the
+        store holds only the versions it acknowledged, and an announcement may come from anyone
+        allowed to put there, with any version (and decoding a model would hold up the requests)."""
         if sample.kind == zenoh.SampleKind.PUT:
-            model = SkillModel.from_payload(sample.payload.to_bytes())
-            check_key_matches(self.keys.parse_model(str(sample.key_expr)), None, model.skill, None, "model")
+            skill = self.keys.parse_model(str(sample.key_expr))
             with self._lock:
-                current = self._latest.get(model.skill)
-                if current is not None and model.version > current[0].version:
-                    del self._latest[model.skill]
-                    log.info("%s version %d announced: the next request asks the store", model.skill, model.version)
+                if skill in self._latest:
+                    self._stale.add(skill)
+                    self._refresh_wanted.notify()
+
+    def _refresh_announced(self) -> None:
+        """The refresher: for each announced skill, the store's newest version replaces the cached one
+        once fetched and built, off the request path; a failed refresh is tried again."""
+        while True:
+            with self._lock:
+                while not self._stale and not self._closing:
+                    self._refresh_wanted.wait()
+                if self._closing:
+                    return
+                skill = self._stale.pop()
+                cached = self._latest[skill][0].version
+            try:
+                newest = max(self.client.model_versions(skill))
+                if newest > cached:
+                    self._remember(self.client.get_model(skill, newest))
+            except Exception as exc:  # the store away or slow: keep serving the cached version, ask again
+                log.warning("could not refresh %s from the store (%s); retrying", skill, log_safe(exc))
+                with self._lock:
+                    self._stale.add(skill)
+                    self._refresh_wanted.wait(REFRESH_RETRY_S)
 
     def _remember(self, model: SkillModel) -> tuple[SkillModel, Skill]:
         entry = (model, skill_of(model))

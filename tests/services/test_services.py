@@ -30,7 +30,7 @@ from robocell.services.convert import demo_of, skill_of
 from robocell.services.learner import LearnerService
 from robocell.services.training import train_model
 from robocell.services.zenoh_session import zenoh_config
-from tests.helpers import RAIL_SKILL, client_session, running_stack, synthetic_demonstration
+from tests.helpers import RAIL_SKILL, client_session, running_stack, synthetic_demonstration, trained_stack
 
 
 def wait_until(predicate, timeout: float = 10.0, interval: float = 0.05):
@@ -308,6 +308,30 @@ def test_restarted_store_finds_every_demo_and_model(tmp_path):
         assert client.get_model("pick") == models[2]
         assert client.get_model("pick", 1) == models[1]
         assert client.recover(RecoveryRequest(skill="pick", learned_path=True)).model_version == 2
+
+
+def test_recovery_keeps_answering_with_its_version_while_an_announced_one_cannot_be_fetched(tmp_path):
+    from robocell.services.launcher import make_service
+
+    with trained_stack(tmp_path) as (stack, client):
+        request = RecoveryRequest(skill="pick", learned_path=True)
+        assert client.recover(request).model_version == 1
+        session, store = stack.in_process["skill_store"]
+        store.close()  # the store goes away; then a version 2 is announced
+        announced = stack.in_process["recovery"][1].model_for("pick")[0].model_copy(update={"version": 2})
+        client.session.put(client.keys.model("pick"), announced.to_payload(), encoding=zenoh.Encoding.APPLICATION_JSON)
+        time.sleep(0.3)
+        # The refresher cannot reach the store: requests go on with version 1 (never waiting for it).
+        assert [client.recover(request).model_version for _ in range(3)] == [1, 1, 1]
+        stack.in_process["skill_store"] = (
+            session,
+            make_service("skill_store", session, stack.cell, tmp_path / "store"),
+        )
+        stack.in_process["skill_store"][1].start()
+        # The store is back (it never stored the announced version 2); a trained version 2 is taken up.
+        trained = client.train(TrainRequest(skill="pick", n_components=3, fit_hyperparameters=False))
+        assert trained.version == 2
+        assert wait_until(lambda: client.recover(request).model_version == 2)
 
 
 def test_recovery_follows_new_versions_and_learner_retrains_on_new_demos(tmp_path):
