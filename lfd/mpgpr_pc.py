@@ -25,6 +25,9 @@ left). This prior adds that variation as a low-rank term learned from the aligne
   likelihood of the values one time at a time (:func:`pointwise_amplitude`); see :func:`fit_pc_term`,
   which also keeps the earlier fit of a, b, c by the joint leave-one-out likelihood (:func:`scale_objective`).
 
+A learned skill's local amplitude is a scale mixture, s a with s in ``local_mixture``: each request
+conditions on the member its via-points make most probable (:func:`chosen_local_scale`), so via-points far
+outside the demos (an obstacle's) are explained by the local term rather than by moving the whole motion.
 Via-points condition this prior exactly like MP-GPR (lfd.mpgpr): posterior covariances exclude the
 via-points' observation noise, and :class:`PCPosterior` is lfd.mpgpr.MPGPRPosterior on the local term with
 the component term added to each new via-point's kernel row.
@@ -70,6 +73,12 @@ SHAPE_LENGTHSCALE_FACTORS = (1.0, 2.0, 4.0)
 SHAPE_COUPLINGS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: Via-point counts of the inner leave-one-out (evenly spaced fractions k / (n + 1) of the duration).
 INNER_VIA_COUNTS = (1, 2, 3, 4, 5)
+#: The local term's scale mixture of a learned skill: a request's via-points choose the multiplier s of the
+#: local amplitude a by their evidence (:func:`chosen_local_scale`). Log-spaced from 1 (the fitted prior) to
+#: 1000 (sd x 31.6) by factors of sqrt(10); set once, before any benchmark figure of it was seen.
+LOCAL_SCALE_MIXTURE = tuple(float(v) for v in np.logspace(0.0, 3.0, 7))
+#: A PCTerm without a mixture: the Gaussian prior with the fitted weights (s = 1 always).
+NO_MIXTURE = (1.0,)
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +96,8 @@ class PCTerm:
     lengthscale_factor : c, multiplies the MP-GPR lengthscales in the local term.
     coupling : lambda in [0, 1], how much of the components' covariance BETWEEN output dimensions is kept
         (1: all of it; 0: none, each output varies on its own along the components).
+    local_mixture : the multipliers s of the local amplitude a among which each request's via-points choose
+        by their evidence (dimensionless, >= 1; NO_MIXTURE: always the fitted a).
     """
 
     grid: np.ndarray
@@ -97,6 +108,7 @@ class PCTerm:
     reach: float = DEFAULT_REACH
     lengthscale_factor: float = 1.0
     coupling: float = 1.0
+    local_mixture: tuple = NO_MIXTURE
 
     @property
     def rank(self) -> int:
@@ -113,6 +125,7 @@ class PCTerm:
             "reach": None if not np.isfinite(self.reach) else float(self.reach),
             "lengthscale_factor": float(self.lengthscale_factor),
             "coupling": float(self.coupling),
+            "local_mixture": [float(v) for v in self.local_mixture],
         }
 
     @classmethod
@@ -131,6 +144,7 @@ class PCTerm:
             reach,
             float(data["lengthscale_factor"]),
             float(data.get("coupling", 1.0)),  # skills stored before the coupling existed: fully coupled
+            tuple(data.get("local_mixture", NO_MIXTURE)),  # stored before the mixture existed: the Gaussian prior
         )
 
 
@@ -143,9 +157,10 @@ def checked_pc_term(
     reach: float,
     lengthscale_factor: float = 1.0,
     coupling: float = 1.0,
+    local_mixture=NO_MIXTURE,
 ) -> PCTerm:
     """Validate the fields of a :class:`PCTerm` (shapes, finiteness, positive scales and reach, coupling in
-    [0, 1])."""
+    [0, 1], mixture multipliers finite and >= 1)."""
     grid, offset, factors = np.asarray(grid, float), np.asarray(offset, float), np.asarray(factors, float)
     if grid.ndim != 1 or grid.size < 2 or np.any(np.diff(grid) <= 0) or not np.all(np.isfinite(grid)):
         raise InputError("pc.grid must be at least 2 increasing finite times", field="pc.grid", value=grid.shape)
@@ -169,6 +184,16 @@ def checked_pc_term(
         raise InputError(f"pc.reach must be positive seconds (or inf), got {reach!r}", field="pc.reach", value=reach)
     if not 0.0 <= coupling <= 1.0:
         raise InputError(f"pc.coupling must be in [0, 1], got {coupling!r}", field="pc.coupling", value=coupling)
+    try:
+        mixture = tuple(sorted(float(v) for v in local_mixture))
+    except (TypeError, ValueError):
+        mixture = ()
+    if not mixture or not all(np.isfinite(v) and v >= 1.0 for v in mixture):
+        raise InputError(
+            f"pc.local_mixture must be a non-empty list of numbers >= 1, got {local_mixture!r}",
+            field="pc.local_mixture",
+            value=local_mixture,
+        )
     return PCTerm(
         grid,
         offset,
@@ -178,6 +203,7 @@ def checked_pc_term(
         float(reach),
         float(lengthscale_factor),
         float(coupling),
+        mixture,
     )
 
 
@@ -543,26 +569,88 @@ def demo_pc_term(
 
 def with_reach(pc: PCTerm, reach: float) -> PCTerm:
     """The same component term with another taper lengthscale ``reach`` (s); the fitted weights are kept."""
-    return checked_pc_term(
-        pc.grid, pc.offset, pc.factors, pc.local_scale, pc.pc_scale, reach, pc.lengthscale_factor, pc.coupling
-    )
+    return _rechecked(pc, reach=reach)
 
 
-def pc_query_terms(prior: PCPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Prior mean (N, D) and marginal covariances (N, D, D) at query times t_q (N,), kept per grid like
-    lfd.mpgpr.query_terms (read-only arrays: every plan on the same grid reuses them)."""
-    return kept_per_grid(prior._query_terms, t_q, lambda: (pc_mean(prior, t_q), marginal_covariances(prior, t_q)))
+def with_local_mixture(pc: PCTerm, local_mixture) -> PCTerm:
+    """The same component term whose requests choose the local amplitude among ``local_mixture`` x a."""
+    return _rechecked(pc, local_mixture=local_mixture)
+
+
+def _rechecked(pc: PCTerm, **changes) -> PCTerm:
+    fields = ("grid", "offset", "factors", "local_scale", "pc_scale", "reach", "lengthscale_factor", "coupling")
+    values = {name: getattr(pc, name) for name in (*fields, "local_mixture")}
+    return checked_pc_term(**{**values, **changes})
+
+
+def gaussian_log_evidences(kernels: np.ndarray, residual: np.ndarray) -> np.ndarray:
+    """log N(residual | 0, A_k) for a stack of covariances ``kernels`` (K, n, n) and one ``residual`` (n,),
+    shape (K,), nats; -inf where A_k is not positive definite."""
+    out = np.full(kernels.shape[0], -np.inf)
+    for k, a in enumerate(kernels):
+        try:
+            chol = np.linalg.cholesky(a)
+        except np.linalg.LinAlgError:
+            continue
+        z = solve_triangular(chol, residual, lower=True)
+        out[k] = -0.5 * float(z @ z) - float(np.sum(np.log(np.diag(chol)))) - 0.5 * residual.size * LOG_2PI
+    return out
+
+
+def via_log_evidences(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray, scales=None) -> np.ndarray:
+    """The evidence of the via-points under each member of the local scale mixture, (len(scales),), nats:
+
+        log p(y_v | s) = log N(y_v - mu(t_v) | 0, s a K_MP,c(t_v, t_v) + b K_F(t_v, t_v) + S_v)
+
+    for the multipliers s of ``scales`` (default the term's ``local_mixture``); t_v (n,), y_v (n, D),
+    s_v (n, D, D) already checked. n D x n D Cholesky factors only: no query-grid work."""
+    pc = prior.pc
+    scales = np.asarray(pc.local_mixture if scales is None else scales, float)
+    local = pc.local_scale * prior_kernel(prior.local, t_v)
+    rest = pc.pc_scale * pc_kernel(pc, t_v, t_v) + block_diagonal(s_v)
+    residual = (y_v - pc_mean(prior, t_v)).reshape(-1)
+    return gaussian_log_evidences(scales[:, None, None] * local[None] + rest[None], residual)
+
+
+def chosen_local_scale(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray) -> float:
+    """The multiplier s of the local amplitude that the via-points make most probable: the mode of the
+    posterior over the term's ``local_mixture`` under a uniform prior on its members (1 for no via-points or no
+    mixture). Via-points the demos' components explain keep s = 1; via-points far outside the demos (an
+    obstacle's) raise it, so the local term, not the whole-motion components, explains them."""
+    mixture = prior.pc.local_mixture
+    if len(mixture) == 1 or t_v.size == 0:
+        return float(mixture[0]) if t_v.size else 1.0
+    evidences = via_log_evidences(prior, t_v, y_v, s_v)
+    if not np.any(np.isfinite(evidences)):
+        return float(mixture[-1])  # the widest member is the best conditioned; the solve reports what fails
+    return float(mixture[int(np.argmax(evidences))])
+
+
+def pc_query_terms(prior: PCPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Prior mean (N, D), marginal covariances (N, D, D) and the local term's part a sum_k h_k^2 C_k of them
+    (N, D, D) at query times t_q (N,), kept per grid like lfd.mpgpr.query_terms (read-only arrays: every plan
+    on the same grid reuses them)."""
+
+    def compute():
+        local = prior.pc.local_scale * prior_marginal_covariances(prior.local, t_q)
+        return pc_mean(prior, t_q), marginal_covariances(prior, t_q), local
+
+    return kept_per_grid(prior._query_terms, t_q, compute)
 
 
 def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
     """Posterior mean (N, D) and per-time covariance (N, D, D) by one dense solve, on via-points already
-    checked (t_v (n,), y_v (n, D), s_v (n, D, D))."""
+    checked (t_v (n,), y_v (n, D), s_v (n, D, D)), under the member s of the local scale mixture the
+    via-points choose (:func:`chosen_local_scale`): prior covariance s a K_MP,c + b K_F."""
     d = prior.n_outputs
-    mean_q, cov_q = pc_query_terms(prior, t_q)
+    mean_q, cov_q, local_q = pc_query_terms(prior, t_q)
     if t_v.size == 0:
         return mean_q.copy(), cov_q.copy()
-    a = kernel_matrix(prior, t_v) + block_diagonal(s_v)
-    k_vq = kernel_matrix(prior, t_v, t_q)
+    pc = prior.pc
+    scale = chosen_local_scale(prior, t_v, y_v, s_v)
+    weight = scale * pc.local_scale
+    a = weight * prior_kernel(prior.local, t_v) + pc.pc_scale * pc_kernel(pc, t_v, t_v) + block_diagonal(s_v)
+    k_vq = weight * prior_kernel(prior.local, t_v, t_q) + pc.pc_scale * pc_kernel(pc, t_v, t_q)
     try:
         chol = np.linalg.cholesky(a)
     except np.linalg.LinAlgError:
@@ -575,7 +663,8 @@ def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.nd
     v = solve_triangular(chol, k_vq, lower=True)
     mean = mean_q + (v.T @ solve_triangular(chol, residual, lower=True)).reshape(-1, d)
     vv = v.reshape(v.shape[0], t_q.size, d)
-    return mean, cov_q - np.einsum("sna,snb->nab", vv, vv)
+    prior_blocks = cov_q if scale == 1.0 else cov_q + (scale - 1.0) * local_q
+    return mean, prior_blocks - np.einsum("sna,snb->nab", vv, vv)
 
 
 def weighted_factors(pc: PCTerm) -> np.ndarray:
@@ -601,7 +690,8 @@ def weighted_local(prior: PCPrior) -> MPGPRPrior:
 
 
 class PCPosterior(MPGPRPosterior):
-    """MP-GPR-PC conditioned on via-points on a fixed query grid, one via-point at a time.
+    """MP-GPR-PC conditioned on via-points on a fixed query grid, one via-point at a time (the fitted member
+    s = 1 of the local scale mixture).
 
     lfd.mpgpr.MPGPRPosterior on the local term a K_MP,c (:func:`weighted_local`), whose block Cholesky update
     it keeps as it is; each new via-point's kernel row, its diagonal block and its residual get the component

@@ -34,11 +34,13 @@ from robocell.lfd.mpgpr import (
 )
 from robocell.lfd.mpgpr_pc import (
     DEFAULT_REACH_FRACTION,
+    LOCAL_SCALE_MIXTURE,
     PCPrior,
     PCTerm,
     condition_dense,
     demo_pc_term,
     fit_pc_term,
+    with_local_mixture,
 )
 from robocell.lfd.orientation import (
     checked_quaternions,
@@ -204,6 +206,7 @@ def learn_skill(
     pc_reach_fraction: float = DEFAULT_REACH_FRACTION,
     check: Callable[[], None] | None = None,
     pc_criterion: str = "adaptation",
+    pc_local_mixture=LOCAL_SCALE_MIXTURE,
 ) -> tuple[Skill, dict]:
     """Learn a skill from demonstrations.
 
@@ -223,6 +226,8 @@ def learn_skill(
     check : called between the fit's steps and before every likelihood evaluation of the hyperparameter
         search; whatever it raises ends the learning there (a caller that stopped waiting gives the work up).
     pc_criterion : how the component term's weights are fitted ("adaptation" or "likelihood", lfd.mpgpr_pc.fit_pc_term).
+    pc_local_mixture : the multipliers of the "mpgpr_pc" local amplitude among which each request's via-points
+        choose by their evidence (lfd.mpgpr_pc.chosen_local_scale; NO_MIXTURE: the Gaussian prior).
 
     Returns
     -------
@@ -233,7 +238,7 @@ def learn_skill(
     if aligned is None:
         aligned = align_demos(demos, n_points=n_points, duration=duration)  # checks the demos
     t_align = time.perf_counter()
-    pc = dict(pc_reach_fraction=pc_reach_fraction, pc_criterion=pc_criterion)
+    pc = dict(pc_reach_fraction=pc_reach_fraction, pc_criterion=pc_criterion, pc_local_mixture=pc_local_mixture)
     skill, stats = fit_aligned(aligned, n_components, kernels, optimise_hyperparameters, seed, **pc, check=check)
     stats.update(align_s=t_align - started)
     if learn_orientation and aligned.orientations is not None:
@@ -261,6 +266,7 @@ def fit_aligned(
     seed: int,
     pc_reach_fraction: float = DEFAULT_REACH_FRACTION,
     pc_criterion: str = "adaptation",
+    pc_local_mixture=LOCAL_SCALE_MIXTURE,
     *,
     check: Callable[[], None] | None = None,
 ) -> tuple[Skill, dict]:
@@ -294,6 +300,7 @@ def fit_aligned(
         stats.update({f"pc_{k}": v for k, v in pc_fit.items()})
     else:
         pc = demo_pc_term(prior, aligned.times, aligned.positions, reach=reach)
+    pc = with_local_mixture(pc, pc_local_mixture)
     finished = time.perf_counter()
     stats.update(
         gmm_s=t_gmm - started, hyperparameters_s=t_hyper - t_gmm, promp_s=t_promp - t_hyper, pc_s=finished - t_promp

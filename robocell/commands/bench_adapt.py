@@ -39,6 +39,13 @@ def register_bench(sub) -> None:
         default="adaptation",
         help="how mpgpr_pc's weights are fitted (default %(default)s)",
     )
+    p.add_argument(
+        "--pc-mixture",
+        choices=("evidence", "none"),
+        default="evidence",
+        help="mpgpr_pc's local scale: chosen per request by the via-points' evidence among "
+        "lfd.mpgpr_pc.LOCAL_SCALE_MIXTURE, or none (the fitted Gaussian prior); default %(default)s",
+    )
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
     p.add_argument("--plots", type=Path, help="folder for one PNG per task (first fold, 3 via-points or the first)")
     p.set_defaults(func=run)
@@ -89,8 +96,10 @@ def run(args) -> int:
 def learn_options(args) -> dict:
     """The learn_skill keyword arguments the mpgpr_pc options ask for."""
     from robocell.lfd.errors import InputError
+    from robocell.lfd.mpgpr_pc import LOCAL_SCALE_MIXTURE, NO_MIXTURE
 
     options = {"pc_criterion": args.pc_criterion}
+    options["pc_local_mixture"] = LOCAL_SCALE_MIXTURE if args.pc_mixture == "evidence" else NO_MIXTURE
     if args.pc_reach is not None:
         if not args.pc_reach > 0:
             raise InputError(

@@ -12,10 +12,13 @@ from robocell.lfd.kernels import kernel
 from robocell.lfd.mpgpr import checked_model_via_points, prior_mean
 from robocell.lfd.mpgpr_pc import (
     DEFAULT_REACH_FRACTION,
+    LOCAL_SCALE_MIXTURE,
+    NO_MIXTURE,
     PCPosterior,
     PCPrior,
     adaptation_errors,
     checked_pc_term,
+    chosen_local_scale,
     condition_dense,
     demo_components,
     fit_pc_term,
@@ -25,6 +28,8 @@ from robocell.lfd.mpgpr_pc import (
     pc_mean,
     pointwise_amplitude,
     scale_objective,
+    via_log_evidences,
+    with_local_mixture,
     with_reach,
 )
 from robocell.lfd.skill import Skill, learn_skill, plan
@@ -115,19 +120,79 @@ def test_components_are_the_sample_covariance():
     assert np.allclose(low_rank[:, 1, :, 1], np.cov(residuals[:, :, 1], rowvar=False))
 
 
-def test_posterior_matches_a_dense_joint_solve(learned, prior):
-    t_v, y_v, s_v = via_points(learned)
-    query = np.linspace(0.0, learned.duration, 17)
-    mean, cov = condition_dense(prior, query, t_v, y_v, s_v)
+def dense_joint_solve(prior: PCPrior, query, t_v, y_v, s_v):
+    """Posterior mean (N D,) and covariance (N D, N D) of the Gaussian prior with the pair-by-pair kernel."""
     k_vv = reference_kernel(prior, t_v, t_v) + np.kron(np.eye(t_v.size), s_v[0])
     k_qv = reference_kernel(prior, query, t_v)
     k_qq = reference_kernel(prior, query, query)
     gain = np.linalg.solve(k_vv, k_qv.T).T
     dense_mean = pc_mean(prior, query).reshape(-1) + gain @ (y_v - pc_mean(prior, t_v)).reshape(-1)
-    dense_cov = k_qq - gain @ k_qv.T
+    return dense_mean, k_qq - gain @ k_qv.T
+
+
+def test_posterior_matches_a_dense_joint_solve(learned, prior):
+    t_v, y_v, s_v = via_points(learned)
+    query = np.linspace(0.0, learned.duration, 17)
+    mean, cov = condition_dense(prior, query, t_v, y_v, s_v)
+    dense_mean, dense_cov = dense_joint_solve(prior, query, t_v, y_v, s_v)
     assert np.allclose(mean.reshape(-1), dense_mean, atol=1e-9)
     for i in range(query.size):
         assert np.allclose(cov[i], dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], atol=1e-12)
+
+
+def scaled_local(prior: PCPrior, scale: float) -> PCPrior:
+    """The Gaussian member of the mixture: local amplitude scale x a, no mixture."""
+    pc = prior.pc
+    term = checked_pc_term(
+        pc.grid,
+        pc.offset,
+        pc.factors,
+        scale * pc.local_scale,
+        pc.pc_scale,
+        pc.reach,
+        pc.lengthscale_factor,
+        pc.coupling,
+    )
+    return PCPrior(prior.base, term)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.02, 0.3])
+def test_mixture_evidence_is_scipys_density_and_the_posterior_that_of_its_mode(learned, prior, offset):
+    mixed = PCPrior(prior.base, with_local_mixture(prior.pc, LOCAL_SCALE_MIXTURE))
+    t_v, y_v, s_v = via_points(learned, n=4, offset=offset)
+    evidences = via_log_evidences(mixed, t_v, y_v, s_v)
+    expected = [
+        multivariate_normal(
+            pc_mean(prior, t_v).reshape(-1),
+            reference_kernel(scaled_local(prior, s), t_v, t_v) + np.kron(np.eye(t_v.size), s_v[0]),
+        ).logpdf((y_v).reshape(-1))
+        for s in LOCAL_SCALE_MIXTURE
+    ]
+    assert np.allclose(evidences, expected, rtol=1e-9, atol=1e-8)
+    mode = LOCAL_SCALE_MIXTURE[int(np.argmax(expected))]
+    assert chosen_local_scale(mixed, t_v, y_v, s_v) == mode
+    query = np.linspace(0.0, learned.duration, 13)
+    mean, cov = condition_dense(mixed, query, t_v, y_v, s_v)
+    dense_mean, dense_cov = dense_joint_solve(scaled_local(prior, mode), query, t_v, y_v, s_v)
+    assert np.allclose(mean.reshape(-1), dense_mean, atol=1e-9)
+    for i in range(query.size):
+        assert np.allclose(cov[i], dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], atol=1e-12)
+
+
+def test_far_via_points_raise_the_local_scale(learned, prior):
+    """Via-points 30 cm outside the demos choose a larger local amplitude, and the band widens with it."""
+    mixed = PCPrior(prior.base, with_local_mixture(prior.pc, LOCAL_SCALE_MIXTURE))
+    t_v = np.array([0.45, 0.5, 0.55]) * learned.duration
+    y_v = pc_mean(prior, t_v) + 0.3
+    s_v = np.repeat(1e-6 * np.eye(2)[None], 3, axis=0)
+    assert chosen_local_scale(mixed, t_v, y_v, s_v) > 1.0
+    grid = prior.pc.grid
+    wide = condition_dense(mixed, grid, t_v, y_v, s_v)[1]
+    assert np.all(
+        np.diagonal(wide, axis1=1, axis2=2)
+        >= np.diagonal(condition_dense(prior, grid, t_v, y_v, s_v)[1], axis1=1, axis2=2) - 1e-15
+    )
+    assert with_local_mixture(prior.pc, NO_MIXTURE).local_mixture == (1.0,)
 
 
 def test_incremental_update_equals_the_batch_solve(learned, prior):
@@ -189,6 +254,8 @@ def test_reach_leaves_the_prior_band_and_localises_the_adaptation(learned, prior
 
 def test_skill_round_trip_and_skills_without_components(learned):
     assert learned.pc.reach == pytest.approx(DEFAULT_REACH_FRACTION * learned.duration)
+    assert learned.pc.local_mixture == LOCAL_SCALE_MIXTURE
+    assert Skill.from_dict(learned.to_dict()).pc.local_mixture == LOCAL_SCALE_MIXTURE
     query = np.linspace(0.0, learned.duration, 11)
     t_v, y_v, _ = via_points(learned)
     again = Skill.from_dict(learned.to_dict())
