@@ -13,13 +13,16 @@ and each is summarised on its own (``by_pose``); success counts the object place
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from collections import Counter
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from robocell.cell_sim.demonstrator import scripted_demonstrations
+from robocell.cell_sim.demonstrator import RecordedDemo, recording_digest, scripted_demonstrations
 from robocell.cell_sim.recovery import RAMP, obstacle_window
 from robocell.cell_sim.run import Sensing, run_scenario
 from robocell.cell_sim.scenario import SCENARIO_KINDS, Scenario, generate_scenario
@@ -28,6 +31,7 @@ from robocell.lfd.skill import METHODS as BENCH_METHODS
 from robocell.schemas import TrainRequest
 
 DEFAULT_SEED_START = 1000
+DEMO_COUNT = 5  # scripted demonstrations the cell's skill is learned from
 
 
 @dataclass(frozen=True)
@@ -39,9 +43,10 @@ class TrainedCell:
     demo_times: np.ndarray  # (N,) s
     demo_positions: np.ndarray  # (M, N, 3) m, aligned
     recorded: tuple = ()  # the RecordedDemos themselves
+    recording: dict | None = None  # where they came from: seed, count, digest, source (record_cell_demos)
 
 
-def trained_cell(link: InProcessLink, recorded) -> TrainedCell:
+def trained_cell(link: InProcessLink, recorded, recording: dict | None = None) -> TrainedCell:
     """A TrainedCell of a trained link and the RecordedDemos its skill was learned from."""
     from robocell.lfd.align import align_demos
     from robocell.lfd.demos import checked_demo
@@ -49,18 +54,92 @@ def trained_cell(link: InProcessLink, recorded) -> TrainedCell:
     aligned = align_demos(
         [checked_demo(d.times, d.positions, d.name) for d in recorded], n_points=200, duration=SKILL_DURATION
     )
-    return TrainedCell(link, aligned.times, aligned.positions, tuple(recorded))
+    if recording is None:
+        recording = {"digest": recording_digest(recorded), "count": len(recorded), "source": "given"}
+    return TrainedCell(link, aligned.times, aligned.positions, tuple(recorded), recording)
 
 
-def train_cell_skill(seed: int = 0) -> TrainedCell:
-    """Record the scripted demonstrations in the default cell and learn the skill from them, as `robocell demo`
-    does (the same TrainRequest)."""
-    recorded = scripted_demonstrations(Scenario(), seed=seed)
+def train_cell_skill(seed: int = 0, demos_cache: str | Path | None = None) -> TrainedCell:
+    """Record the scripted demonstrations in the default cell (or read them from ``demos_cache``, see
+    record_cell_demos) and learn the skill from them, as `robocell demo` does (the same TrainRequest)."""
+    recorded, recording = record_cell_demos(seed, demos_cache)
     link = InProcessLink()
     for demo in recorded:
         link.put_demo(demonstration_message(demo))
     link.train(TrainRequest(skill=SKILL, duration=SKILL_DURATION, seed=seed))
-    return trained_cell(link, recorded)
+    return trained_cell(link, recorded, recording)
+
+
+def recording_path(cache: str | Path, seed: int, scenario: Scenario, count: int = DEMO_COUNT) -> Path:
+    """The file in the directory ``cache`` that holds the recording of ``count`` demos with ``seed`` in
+    ``scenario``: one file per seed, count and scenario (its fields hashed into the name)."""
+    return Path(cache) / f"demos-seed{seed}-n{count}-{scenario_digest(scenario)}.npz"
+
+
+def save_recording(path: str | Path, recorded, meta: dict) -> None:
+    """Write RecordedDemos and ``meta`` (JSON-able; the recording's digest is added) to an .npz file."""
+    arrays = {}
+    for i, demo in enumerate(recorded):
+        arrays[f"times{i}"], arrays[f"positions{i}"] = demo.times, demo.positions
+        arrays[f"orientations{i}"] = np.zeros((0, 4)) if demo.orientations is None else demo.orientations
+    demos = [{"name": d.name, "object_index": d.object_index, "placed": bool(d.placed)} for d in recorded]
+    header = {**meta, "demos": demos, "digest": recording_digest(recorded)}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".partial.npz")
+    np.savez(partial, header=np.array(json.dumps(header)), **arrays)
+    partial.replace(path)  # a reader never sees half a file
+
+
+def load_recording(path: str | Path) -> tuple[list[RecordedDemo], dict]:
+    """The RecordedDemos and header of a file save_recording wrote; InputError (field ``demos_cache``) when
+    it cannot be read or its values do not hash to the digest it was written with."""
+    from robocell.lfd.errors import InputError
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            header = json.loads(str(data["header"]))
+            recorded = [
+                RecordedDemo(
+                    name=d["name"],
+                    times=data[f"times{i}"],
+                    positions=data[f"positions{i}"],
+                    object_index=int(d["object_index"]),
+                    placed=bool(d["placed"]),
+                    orientations=data[f"orientations{i}"] if data[f"orientations{i}"].size else None,
+                )
+                for i, d in enumerate(header["demos"])
+            ]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(
+            f"cannot read the recorded demos in {path}: {exc}", field="demos_cache", value=str(path)
+        ) from None
+    found = recording_digest(recorded)
+    if found != header.get("digest"):
+        raise InputError(
+            f"the recorded demos in {path} do not match their digest ({found[:12]} against "
+            f"{str(header.get('digest'))[:12]}): the file was changed; delete it to record them again",
+            field="demos_cache",
+            value=str(path),
+        )
+    return recorded, header
+
+
+def record_cell_demos(seed: int = 0, cache: str | Path | None = None) -> tuple[list[RecordedDemo], dict]:
+    """The scripted demonstrations of the default cell with ``seed`` (scripted_demonstrations) and where they
+    came from: {"seed", "count", "digest", "source"}. With ``cache`` (a directory) the recording of that seed,
+    count and scenario is read from it when there (its digest checked: load_recording), else recorded and
+    written there, so runs compare on the very same demos even after the cell's code changed."""
+    scenario = Scenario()
+    path = None if cache is None else recording_path(cache, seed, scenario)
+    if path is not None and path.exists():
+        recorded, header = load_recording(path)
+        return recorded, {"seed": seed, "count": len(recorded), "digest": header["digest"], "source": str(path)}
+    recorded = scripted_demonstrations(scenario, count=DEMO_COUNT, seed=seed)
+    if path is not None:
+        save_recording(path, recorded, {"seed": seed, "count": DEMO_COUNT, "scenario": scenario.to_dict()})
+    source = "recorded" if path is None else f"recorded, written to {path}"
+    return recorded, {"seed": seed, "count": len(recorded), "digest": recording_digest(recorded), "source": source}
 
 
 def deviation_away_from_obstacle(
@@ -95,8 +174,12 @@ def run_one(
     kind: str = "blocking",
     background=None,
     pose: str = "full",
+    via_from: str = "demos",
 ) -> dict:
+    """One method in one scenario; ``via_from`` "demos": the via-points (and the back-off point) follow the
+    demos' mean path, the same for every method; "own": the method's own nominal path, as the cell does."""
     planner = link_planner(trained.link, model_version=trained.link.model.version)
+    reference = reference_path(trained, via_from)
     sensing = None if background is None else Sensing(scenario, np.random.default_rng(seed + 7), background)
     started = time.perf_counter()
     result = run_scenario(
@@ -109,12 +192,14 @@ def run_one(
         seed=seed,
         sensing=sensing,
         pose=pose,
+        reference=reference,
     )
     nominal_execution = result.nominal.execution
     row = {
         "seed": seed,
         "method": method,
         "pose": pose,
+        "via_from": via_from,
         "kind": kind,
         "blocking": kind != "non_blocking",
         "scenario": scenario.to_dict(),
@@ -152,15 +237,66 @@ def run_one(
         route=None if recovery is None else recovery.route,
         planned_duration_s=None if recovery is None else recovery.planned_duration_s,
         stretched_duration_s=None if recovery is None else recovery.stretched_duration_s,
+        via_times=None if recovery is None or recovery.via is None else recovery.via.times.tolist(),
+        via_positions=None if recovery is None or recovery.via is None else recovery.via.positions.tolist(),
     )
     if path is not None and scenario.obstacle is not None:
-        window = obstacle_window(result.nominal.path.times, result.nominal.path.mean, scenario.obstacle)
+        along = (result.nominal.path.times, result.nominal.path.mean) if reference is None else reference
+        window = obstacle_window(*along, scenario.obstacle)
         row["deviation_away_m"], row["band_excess_away_m"] = deviation_away_from_obstacle(
             path.times, path.mean, window, trained.demo_times, trained.demo_positions
         )
     else:
         row["deviation_away_m"] = row["band_excess_away_m"] = None
     return row
+
+
+VIA_FROM = ("demos", "own")
+
+
+def reference_path(trained: TrainedCell, via_from: str):
+    """The path a recovery's via-points follow: the demos' mean ((N,) s, (N, 3) m) for "demos", None (the
+    method's own nominal path) for "own"."""
+    check_via_from(via_from)
+    return (trained.demo_times, trained.demo_positions.mean(axis=0)) if via_from == "demos" else None
+
+
+def check_via_from(via_from: str) -> None:
+    from robocell.lfd.errors import InputError
+
+    if via_from not in VIA_FROM:
+        raise InputError(
+            f"via_from must be one of {', '.join(VIA_FROM)}; got {via_from!r}", field="via_from", value=via_from
+        )
+
+
+def via_spread(rows: list[dict]) -> dict:
+    """How far apart the via-points of one scenario's runs (one seed and pose, every method) are: the
+    largest distance (m) between two runs' via-points at the same times, and the scenarios whose runs got
+    via-points at different times (0 when every method was given the same)."""
+    groups: dict = {}
+    for r in rows:
+        if r.get("via_positions") is not None:
+            groups.setdefault((r["seed"], r["pose"]), []).append(r)
+    spread, other_times = None, 0
+    for runs in groups.values():
+        first = runs[0]
+        same = [r for r in runs if _same_times(r["via_times"], first["via_times"])]
+        if len(same) < len(runs):
+            other_times += 1
+        for r in same[1:]:
+            gap = float(np.linalg.norm(np.subtract(r["via_positions"], first["via_positions"]), axis=1).max())
+            spread = gap if spread is None else max(spread, gap)
+    return {"max_m": spread, "scenarios_with_other_times": other_times}
+
+
+def _same_times(a: list, b: list) -> bool:
+    return len(a) == len(b) and np.allclose(a, b, atol=1e-9, rtol=0.0)
+
+
+def scenario_digest(scenario: Scenario) -> str:
+    """SHA-256 (hex, first 16) of a scenario's fields: equal digests, the same layout."""
+    return hashlib.sha256(json.dumps(scenario.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def perception_row(result) -> dict:
@@ -276,42 +412,54 @@ def run_bench(
     kinds=("blocking",),
     poses=("full",),
     trained: TrainedCell | None = None,
+    via_from: str = "demos",
+    demo_seed: int = 0,
+    demos_cache: str | Path | None = None,
     progress=lambda text: None,
     on_row=lambda row: None,
 ) -> dict:
     """Every method in every pose mode of ``poses`` on the scenarios of seeds seed_start .. seed_start +
-    seeds - 1 (trains first unless ``trained`` is given); the kind of each scenario cycles with the seed
-    through ``kinds``. With the cameras the background is learned once per scenario and shared by its runs.
-    ``on_row`` gets each run's row as it finishes. ``methods`` summarises the first pose mode, ``by_pose``
-    each."""
+    seeds - 1 (trains first unless ``trained`` is given: the demos of ``demo_seed``, from ``demos_cache``
+    when there, see record_cell_demos); the kind of each scenario cycles with the seed through ``kinds``.
+    Every method learns from the same demos and, with ``via_from`` "demos", is given the same via-points
+    (see run_one). BLAS runs on one thread, so the fit and plans do not depend on the machine's cores. With
+    the cameras the background is learned once per scenario and shared by its runs. ``on_row`` gets each
+    run's row as it finishes. ``methods`` summarises the first pose mode, ``by_pose`` each."""
+    from threadpoolctl import threadpool_limits
+
+    check_via_from(via_from)
     started = time.perf_counter()
-    trained = train_cell_skill() if trained is None else trained
-    train_s = time.perf_counter() - started
-    rows = []
-    sensed = via_source == "perception" or detect == "precontact"
-    for seed in range(seed_start, seed_start + seeds):
-        kind = kinds[seed % len(kinds)]
-        scenario = generate_scenario(seed, kind)
-        background = Sensing(scenario, np.random.default_rng(seed)).background if sensed else None
-        for pose in poses:
-            for method in methods:
-                r = run_one(
-                    trained,
-                    scenario,
-                    method,
-                    via_source,
-                    seed,
-                    detect=detect,
-                    kind=kind,
-                    background=background,
-                    pose=pose,
-                )
-                rows.append(r)
-                on_row(r)
-                progress(
-                    f"seed {seed} ({kind}) {method} {pose}: {r['status']}, success {r['success']}, oriented "
-                    f"{r['oriented_success']}, route {r['route']}"
-                )
+    with threadpool_limits(limits=1):
+        trained = train_cell_skill(demo_seed, demos_cache) if trained is None else trained
+        train_s = time.perf_counter() - started
+        progress(f"demos: {trained.recording['source']}, digest {trained.recording['digest'][:16]}")
+        rows, layouts = [], {}
+        sensed = via_source == "perception" or detect == "precontact"
+        for seed in range(seed_start, seed_start + seeds):
+            kind = kinds[seed % len(kinds)]
+            scenario = generate_scenario(seed, kind)
+            layouts[seed] = scenario_digest(scenario)
+            background = Sensing(scenario, np.random.default_rng(seed)).background if sensed else None
+            for pose in poses:
+                for method in methods:
+                    r = run_one(
+                        trained,
+                        scenario,
+                        method,
+                        via_source,
+                        seed,
+                        detect=detect,
+                        kind=kind,
+                        background=background,
+                        pose=pose,
+                        via_from=via_from,
+                    )
+                    rows.append(r)
+                    on_row(r)
+                    progress(
+                        f"seed {seed} ({kind}) {method} {pose}: {r['status']}, success {r['success']}, oriented "
+                        f"{r['oriented_success']}, route {r['route']}"
+                    )
     by_pose = {pose: summarise([r for r in rows if r["pose"] == pose], methods) for pose in poses}
     return {
         "seeds": list(range(seed_start, seed_start + seeds)),
@@ -319,6 +467,10 @@ def run_bench(
         "detect": detect,
         "kinds": list(kinds),
         "poses": list(poses),
+        "via_from": via_from,
+        "recording": trained.recording,
+        "scenario_digests": layouts,
+        "via_spread": via_spread(rows),
         "methods": by_pose[poses[0]],
         "by_pose": by_pose,
         "runs": rows,

@@ -81,25 +81,40 @@ def relearned_cell_skill(recorded, fraction: float):
     return learn_skill(demos, **options, pc_reach_fraction=fraction)[0]
 
 
-def cell_along_reach(fractions, seeds: int = 10, progress=None) -> dict:
-    """The cell benchmark (bench.cell.run_bench, via-points from geometry) of mpgpr_pc per reach fraction,
-    learned again per fraction from the same recorded demos: {"fractions": [...], "mpgpr_pc": [summary per
-    fraction], "mpgpr": summary}."""
-    from robocell.bench.cell import run_bench, train_cell_skill
+REFERENCE_METHODS = ("mpgpr", "promp")  # planners that do not depend on the reach, run once beside it
 
-    trained = train_cell_skill()
+
+def cell_along_reach(
+    fractions, seeds: int = 10, progress=None, *, demos_cache=None, references=REFERENCE_METHODS
+) -> dict:
+    """The cell benchmark (bench.cell.run_bench, via-points from geometry along the demos' mean, the same for
+    every run) of mpgpr_pc per reach fraction, learned again per fraction from the same recorded demos, and
+    of the ``references`` once: {"fractions": [...], "mpgpr_pc": [summary per fraction], METHOD: summary,
+    "recording": {...}, "via_spread": {...}} (see run_bench)."""
+    from robocell.bench.cell import run_bench, train_cell_skill, via_spread
+
+    trained = train_cell_skill(demos_cache=demos_cache)
     say = progress or (lambda text: None)
-    reference = run_bench(seeds, methods=("mpgpr",), trained=trained, progress=say)["methods"]["mpgpr"]
-    rows = []
+    reference = run_bench(seeds, methods=tuple(references), trained=trained, progress=say)
+    rows, runs = [], list(reference["runs"])
     for fraction in fractions:
         swept = replace(trained, link=ReachLink(trained.link, relearned_cell_skill(trained.recorded, fraction)))
-        rows.append(run_bench(seeds, methods=("mpgpr_pc",), trained=swept, progress=say)["methods"]["mpgpr_pc"])
-    return {"fractions": list(fractions), "mpgpr_pc": rows, "mpgpr": reference}
+        result = run_bench(seeds, methods=("mpgpr_pc",), trained=swept, progress=say)
+        rows.append(result["methods"]["mpgpr_pc"])
+        runs += result["runs"]
+    return {
+        "fractions": list(fractions),
+        "mpgpr_pc": rows,
+        **{method: reference["methods"][method] for method in references},
+        "recording": trained.recording,
+        "via_spread": via_spread(runs),
+    }
 
 
 def plot_reach(path: str | Path, fractions, adapt: dict, cell: dict | None) -> Path:
-    """LOO error per task (left axis) and the cell's mean deviation away from the obstacle (right axis) along
-    reach / duration (inf drawn at the right end). Writes a PNG and returns its path."""
+    """Along reach / duration (inf drawn at the right end): the LOO error per task (left axis) and the cell's
+    mean deviation away from the obstacle (right axis); below, the cell's success rate. mpgpr and the other
+    reference planners of ``cell`` as horizontal lines. Writes a PNG and returns its path."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -108,22 +123,39 @@ def plot_reach(path: str | Path, fractions, adapt: dict, cell: dict | None) -> P
     finite = [f for f in fractions if np.isfinite(f)]
     end = 2.0 * max(finite) if finite else 1.0
     x = [f if np.isfinite(f) else end for f in fractions]
-    fig, ax = plt.subplots(figsize=(7, 4))
+    references = [m for m in REFERENCE_METHODS if cell is not None and m in cell]
+    if cell is None:
+        fig, ax = plt.subplots(figsize=(7.5, 4))
+    else:
+        fig, (ax, below) = plt.subplots(2, 1, figsize=(7.5, 6.5), sharex=True, height_ratios=(2.2, 1))
     for task, r in adapt.items():
         line = ax.plot(x, r["mpgpr_pc"], "o-", label=f"{task}: mpgpr_pc LOO")[0]
         ax.axhline(r["mpgpr"], color=line.get_color(), ls=":", lw=1)
     ax.set_xscale("log")
-    ax.set_xlabel("reach / duration (rightmost point: inf)")
     ax.set_ylabel("LOO RMSE, 3 via-points [cm] (dotted: mpgpr)")
-    if cell is not None:
+    ax.legend(loc="upper left", fontsize=7)
+    if cell is None:
+        ax.set_xlabel("reach / duration (rightmost point: inf)")
+    else:
         right = ax.twinx()
         dev = [1000.0 * (r["mean_deviation_away_m"] or np.nan) for r in cell["mpgpr_pc"]]
         right.plot(x, dev, "ks--", label="cell deviation away (mpgpr_pc)")
-        right.axhline(1000.0 * cell["mpgpr"]["mean_deviation_away_m"], color="k", ls=":", lw=1)
-        right.axhline(45.0, color="r", ls=":", lw=1)
-        right.set_ylabel("cell mean deviation away from obstacle [mm] (dotted: mpgpr; red: 45 mm)")
+        styles = {"mpgpr": ("k", ":"), "promp": ("tab:red", "-.")}
+        for method in references:
+            color, ls = styles.get(method, ("grey", "--"))
+            deviation = cell[method]["mean_deviation_away_m"]
+            if deviation is not None:
+                right.axhline(1000.0 * deviation, color=color, ls=ls, lw=1, label=f"cell deviation away ({method})")
+            below.axhline(cell[method]["success_rate"], color=color, ls=ls, lw=1, label=method)
+        right.set_ylabel("cell mean deviation away from obstacle [mm]")
         right.legend(loc="upper right", fontsize=7)
-    ax.legend(loc="upper left", fontsize=7)
+        below.plot(x, [r["success_rate"] for r in cell["mpgpr_pc"]], "ks--", label="mpgpr_pc")
+        below.set_ylim(-0.05, 1.05)
+        below.set_ylabel("cell success")
+        below.set_xlabel("reach / duration (rightmost point: inf)")
+        below.legend(loc="lower left", fontsize=7)
+        seeds = cell["mpgpr_pc"][0]["runs"] if cell["mpgpr_pc"] else 0
+        ax.set_title(f"mpgpr_pc along reach: leave-one-out error and the cell ({seeds} scenarios)", fontsize=9)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -10,6 +10,7 @@ orientation) is recorded, as a person guiding the arm would be.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 
@@ -167,3 +168,16 @@ def corrective_path(
 def _resample_indices(times: np.ndarray, hz: float) -> np.ndarray:
     grid = np.arange(times[0], times[-1], 1.0 / hz)
     return np.unique(np.append(np.searchsorted(times, grid), len(times) - 1))
+
+
+def recording_digest(recorded) -> str:
+    """SHA-256 (hex) of RecordedDemos: names, objects, placed flags and the bytes of their times, positions and
+    orientations (float64). Two recordings with the same digest hold the very same values."""
+    digest = hashlib.sha256()
+    for demo in recorded:
+        digest.update(f"{demo.name}|{demo.object_index}|{demo.placed}|".encode())
+        for values in (demo.times, demo.positions, demo.orientations):
+            array = np.ascontiguousarray(np.zeros(0) if values is None else values, dtype=np.float64)
+            digest.update(f"{array.shape}".encode())
+            digest.update(array.tobytes())
+    return digest.hexdigest()

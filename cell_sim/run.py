@@ -227,10 +227,11 @@ def precontact_monitor(cell: Cell, sensing: Sensing, times: np.ndarray, position
     return monitor
 
 
-def via_factory(source: str, cell: Cell, nominal: Nominal, rng: np.random.Generator):
+def via_factory(source: str, cell: Cell, nominal: Nominal, rng: np.random.Generator, reference=None):
     """The via-point source for ``recover``: 'corrective' (a), 'perception' (b, the estimated obstacles of
-    the look after the grasp) or 'geometry' (b, the scenario's true obstacles: an oracle)."""
-    times, mean = nominal.path.times, nominal.path.mean
+    the look after the grasp) or 'geometry' (b, the scenario's true obstacles: an oracle). The via-points
+    follow ``reference`` ((N,) times s, (N, 3) positions m) where given, else the nominal path."""
+    times, mean = (nominal.path.times, nominal.path.mean) if reference is None else reference
     if source in ("geometry", "perception"):
         obstacles = planning_obstacles(source, cell, nominal)
         return lambda window, contact_z: plan_via_points(
@@ -264,16 +265,20 @@ def recover_run(
     rng,
     duration: float,
     pose: str = "full",
+    reference=None,
 ):
-    """recover() after ``nominal`` stopped, with the obstacle model and perception checks of ``source``."""
+    """recover() after ``nominal`` stopped, with the obstacle model and perception checks of ``source``.
+    ``reference`` ((N,) times s, (N, 3) positions m): the path the obstacle window, the back-off point and
+    the via-points are taken from instead of the nominal path (the same for every method of a benchmark)."""
+    times, mean = (nominal.path.times, nominal.path.mean) if reference is None else reference
     return recover(
         cell,
         planner,
         method,
-        nominal.path.times,
-        nominal.path.mean,
+        times,
+        mean,
         nominal.execution,
-        via_factory(source, cell, nominal, rng),
+        via_factory(source, cell, nominal, rng, (times, mean)),
         duration,
         obstacles=planning_obstacles(source, cell, nominal) if source != "corrective" else None,
         perception=nominal.perception,
@@ -293,9 +298,11 @@ def run_scenario(
     gui: bool = False,
     sensing: Sensing | None = None,
     pose: str = "full",
+    reference=None,
 ) -> RunResult:
     """The learned skill in ``scenario``: nominal run; if the obstacle stops it, recovery. The cameras are
-    used (``sensing``, learned here unless given) for via-points from perception and pre-contact detection."""
+    used (``sensing``, learned here unless given) for via-points from perception and pre-contact detection.
+    ``reference``: the path the recovery's via-points follow instead of the nominal one (see recover_run)."""
     if sensing is None and (via_source == "perception" or detect == "precontact"):
         sensing = Sensing(scenario, np.random.default_rng(seed + 7))
     with Cell(scenario, gui=gui) as cell:
@@ -303,5 +310,5 @@ def run_scenario(
         recovery = None
         if nominal.execution is not None and nominal.execution.status == "anomaly":
             rng = np.random.default_rng(seed)
-            recovery = recover_run(cell, planner, method, nominal, via_source, rng, duration, pose)
+            recovery = recover_run(cell, planner, method, nominal, via_source, rng, duration, pose, reference)
     return RunResult(scenario, method, via_source, nominal, recovery, detect, sensing, pose)

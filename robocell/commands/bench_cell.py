@@ -45,6 +45,21 @@ def register_bench(bench_sub) -> None:
         help=f"comma-separated pose modes, each run on the same scenarios (of {', '.join(POSE_MODES)}; default "
         "full: the skill's orientations and the received joint trajectory; position: positions only, the cell's IK)",
     )
+    parser.add_argument(
+        "--via-from",
+        choices=("demos", "own"),
+        default="demos",
+        help="the path the via-points and the back-off point follow: demos (the demos' mean, the same for every "
+        "method; default) or own (each method's own learned path, as robocell demo)",
+    )
+    parser.add_argument("--demo-seed", type=int, default=0, help="seed of the recorded demonstrations (default 0)")
+    parser.add_argument(
+        "--demos-cache",
+        default=None,
+        metavar="DIR",
+        help="read the recorded demonstrations from DIR when there (one file per seed and scenario, its digest "
+        "checked), else record them and write them there",
+    )
     parser.add_argument("--json", default=None, metavar="OUT", help="write the figures and every run as JSON")
     parser.add_argument("--rows", default=None, metavar="OUT", help="append each run's row to this JSON-lines file")
     parser.add_argument("--plot", default=None, metavar="PNG", help="write the summary plot")
@@ -80,6 +95,9 @@ def run(args) -> int:
             detect=args.detect,
             kinds=kinds,
             poses=poses,
+            via_from=args.via_from,
+            demo_seed=args.demo_seed,
+            demos_cache=args.demos_cache,
             progress=lambda text: print(text, file=sys.stderr, flush=True),
             on_row=(lambda row: print(json.dumps(row, default=float), file=rows_file, flush=True))
             if rows_file
@@ -131,7 +149,22 @@ def _poses(args) -> tuple[str, ...]:
 def format_table(result: dict) -> str:
     poses = result.get("poses", ["full"])
     tables = [_format_pose(result, pose, result.get("by_pose", {}).get(pose, result["methods"])) for pose in poses]
-    return "\n".join(tables + [f"training {result['train_s']:.1f} s, total {result['wall_s']:.1f} s"])
+    return "\n".join(
+        [_format_inputs(result)] + tables + [f"training {result['train_s']:.1f} s, total {result['wall_s']:.1f} s"]
+    )
+
+
+def _format_inputs(result: dict) -> str:
+    """What every method was given: the demos (digest) and how far apart their via-points were."""
+    recording = result.get("recording") or {}
+    spread = result.get("via_spread") or {}
+    gap = "-" if spread.get("max_m") is None else f"{1000 * spread['max_m']:.2f} mm"
+    along = "the demos' mean path" if result.get("via_from") == "demos" else "each method's own path"
+    return (
+        f"demos: {recording.get('count')} (seed {recording.get('seed', '-')}, {recording.get('source')}), digest "
+        f"{str(recording.get('digest'))[:16]}; via-points along {along}: largest spread between methods {gap}, "
+        f"scenarios with via-points at other times {spread.get('scenarios_with_other_times', '-')}"
+    )
 
 
 def _format_pose(result: dict, pose: str, summary: dict) -> str:

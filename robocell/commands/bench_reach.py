@@ -16,6 +16,12 @@ def register_bench(sub) -> None:
         "--fractions", default="0.05,0.1,0.2,0.5,inf", help="reach as fractions of the duration (default %(default)s)"
     )
     p.add_argument("--seeds", type=int, default=10, help="cell scenarios per reach (0: no cell runs)")
+    p.add_argument(
+        "--demos-cache",
+        default=None,
+        metavar="DIR",
+        help="the cell's recorded demonstrations: read from DIR when there, else recorded and written there",
+    )
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
     p.add_argument("--plot", type=Path, help="write the figure (PNG) here")
     p.set_defaults(func=run)
@@ -46,26 +52,56 @@ def run(args) -> int:
     say = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     with threadpool_limits(limits=1):
         adapt = adapt_along_reach(args.data, fractions, progress=say)
-        cell = cell_along_reach(fractions, seeds=args.seeds, progress=say) if args.seeds > 0 else None
+        cell = (
+            cell_along_reach(fractions, seeds=args.seeds, progress=say, demos_cache=args.demos_cache)
+            if args.seeds > 0
+            else None
+        )
     print("reach / duration      " + "".join(f"{f:>9g}" for f in fractions) + "     mpgpr")
     for task, r in adapt.items():
         print(f"LOO cm {task:<14} " + "".join(f"{v:>9.2f}" for v in r["mpgpr_pc"]) + f"{r['mpgpr']:>10.2f}")
         print(f"coverage {task:<12} " + "".join(f"{v:>9.0%}" for v in r["coverage_2sd"]))
     if cell is not None:
-        rows = cell["mpgpr_pc"]
-        ref = cell["mpgpr"]
-        print(
-            f"{'cell dev away mm':<22}"
-            + "".join(f"{1000 * r['mean_deviation_away_m']:>9.1f}" for r in rows)
-            + f"{1000 * ref['mean_deviation_away_m']:>10.1f}"
-        )
-        print(
-            f"{'cell success':<22}"
-            + "".join(f"{r['success_rate']:>9.0%}" for r in rows)
-            + f"{ref['success_rate']:>10.0%}"
-        )
+        print(format_cell(fractions, cell))
     if args.plot:
         print(f"wrote {plot_reach(args.plot, fractions, adapt, cell)}")
     finite = [f if f != float("inf") else None for f in fractions]  # JSON has no inf: None is reach = inf
     write_json(args.json, {"fractions": finite, "adapt": adapt, "cell": cell})
     return 0
+
+
+def format_cell(fractions, cell: dict) -> str:
+    """The cell's rows of the sweep: mpgpr_pc per reach, then the reference planners (one column each)."""
+    from robocell.bench.reach import REFERENCE_METHODS
+
+    references = [m for m in REFERENCE_METHODS if m in cell]
+    rows = cell["mpgpr_pc"]
+
+    def mm(summary, key):
+        value = summary[key]
+        return "-" if value is None else f"{1000 * value:.1f}"
+
+    lines = [
+        f"cell ({rows[0]['runs'] if rows else 0} scenarios; demos digest {cell['recording']['digest'][:16]}; "
+        f"via-points along the demos' mean, largest spread between runs "
+        f"{'-' if cell['via_spread']['max_m'] is None else format(1000 * cell['via_spread']['max_m'], '.2f')} mm)",
+        f"{'reach / duration':<22}" + "".join(f"{f:>9g}" for f in fractions) + "".join(f"{m:>10}" for m in references),
+    ]
+    for label, key in (("dev away mm", "mean_deviation_away_m"), ("band excess away mm", "max_band_excess_away_m")):
+        lines.append(
+            f"{'cell ' + label:<22}"
+            + "".join(f"{mm(r, key):>9}" for r in rows)
+            + "".join(f"{mm(cell[m], key):>10}" for m in references)
+        )
+    lines.append(
+        f"{'cell success':<22}"
+        + "".join(f"{r['success_rate']:>9.0%}" for r in rows)
+        + "".join(f"{cell[m]['success_rate']:>10.0%}" for m in references)
+    )
+    for name, summary in [
+        *((f"mpgpr_pc {f:g}", r) for f, r in zip(fractions, rows)),
+        *((m, cell[m]) for m in references),
+    ]:
+        if summary["faults"]:
+            lines.append(f"faults {name}: " + ", ".join(f"{k} {v}" for k, v in summary["faults"].items()))
+    return "\n".join(lines)

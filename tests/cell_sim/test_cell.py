@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from robocell.cell_sim.cell import SLOT_YAW_TOLERANCE, Cell, quarter_turn_error
-from robocell.cell_sim.demonstrator import carry_path, demonstrate
+from robocell.cell_sim.demonstrator import carry_path, demonstrate, recording_digest
 from robocell.cell_sim.executor import WORKSPACE_Z, path_fault
 from robocell.cell_sim.recovery import ViaPoints, obstacle_window, recover, safe_height
 from robocell.cell_sim.run import nominal_run, via_factory
@@ -411,6 +411,12 @@ def test_bench_cell_on_an_unseen_scenario(link, demos):
     assert mpgpr["success_rate"] == 1.0 and mpgpr["min_clearance_m"] > 0.0
     assert gmr["success_rate"] == 0.0 and gmr["contact_rate"] == 1.0
     assert mpgpr["mean_deviation_away_m"] is not None
+    # both methods learned from the same demos and were given the same via-points (along the demos' mean;
+    # only the first, where each arm backed off to, is measured)
+    assert result["recording"]["digest"] == recording_digest(demos)
+    assert result["via_spread"]["scenarios_with_other_times"] == 0
+    assert result["via_spread"]["max_m"] < 0.002
+    assert "digest" in table and "largest spread between methods" in table
 
 
 def test_bench_cell_rejects_unknown_methods():
