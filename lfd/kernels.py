@@ -6,6 +6,7 @@ Names: "se" (squared exponential), "matern12", "matern32", "matern52" (closed fo
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
 
 import numpy as np
@@ -86,17 +87,40 @@ def matern_bessel(nu: float, lag: np.ndarray, lengthscale: float) -> tuple[np.nd
     return value, derivative
 
 
-def kernel(name: str, lag: np.ndarray, lengthscale: float) -> np.ndarray:
-    """Kernel value only (the hot path of via-point updates); see :func:`kernel_and_derivative`."""
+def _se(x: np.ndarray) -> np.ndarray:
+    return np.exp(-0.5 * x * x)
+
+
+def _matern12(x: np.ndarray) -> np.ndarray:
+    return np.exp(-x)
+
+
+def _matern32(x: np.ndarray) -> np.ndarray:
+    return (1.0 + x) * np.exp(-x)
+
+
+def _matern52(x: np.ndarray) -> np.ndarray:
+    return (1.0 + x + x * x / 3.0) * np.exp(-x)
+
+
+_CLOSED_FORMS = {0.5: _matern12, 1.5: _matern32, 2.5: _matern52}
+
+
+def closed_form(name: str) -> tuple[float, Callable[[np.ndarray], np.ndarray]] | None:
+    """(c, f) with kappa(r) = f(c r / l) for a kernel with a closed form (c = sqrt(2 nu) for Matern, 1 for "se"),
+    None for the Bessel-function Materns. Lets a caller scale the lags once per lengthscale and call f alone."""
     family, nu = parse_kernel(name)
-    r = np.abs(np.asarray(lag, dtype=float))
     if family == "se":
-        return np.exp(-0.5 * (r / lengthscale) ** 2)
-    x = np.sqrt(2.0 * nu) * r / lengthscale
-    if nu == 0.5:
-        return np.exp(-x)
-    if nu == 1.5:
-        return (1.0 + x) * np.exp(-x)
-    if nu == 2.5:
-        return (1.0 + x + x * x / 3.0) * np.exp(-x)
-    return matern_bessel(nu, r, lengthscale)[0]
+        return 1.0, _se
+    form = _CLOSED_FORMS.get(nu)
+    return None if form is None else (float(np.sqrt(2.0 * nu)), form)
+
+
+def kernel(name: str, lag: np.ndarray, lengthscale: float) -> np.ndarray:
+    """Kernel value only; see :func:`kernel_and_derivative`."""
+    r = np.abs(np.asarray(lag, dtype=float))
+    form = closed_form(name)
+    if form is None:
+        return matern_bessel(parse_kernel(name)[1], r, lengthscale)[0]
+    scale, f = form
+    return f(scale * r / lengthscale)

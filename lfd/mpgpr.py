@@ -15,6 +15,7 @@ posterior covariances are those of the latent trajectory: they exclude the via-p
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -29,7 +30,7 @@ from robocell.lfd import statespace
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError, RobocellError, ViaPointError, describe
 from robocell.lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
-from robocell.lfd.kernels import KERNEL_NAMES, kernel, kernel_and_derivative, parse_kernel
+from robocell.lfd.kernels import KERNEL_NAMES, closed_form, kernel, kernel_and_derivative, parse_kernel
 from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, TIME_RANGE_TOLERANCE, block_diagonal, checked_via_points
 
 LOG_2PI = np.log(2.0 * np.pi)
@@ -413,27 +414,36 @@ class MPGPRPosterior:
         self.query_times = checked_query_times(query_times)
         d = prior.n_outputs
         self._d = d
-        self._h_q = gmr_responsibilities(prior.gmm, self.query_times)
-        self._mean = prior_mean(prior, self.query_times).reshape(-1)
+        # The prior's terms at this grid are kept by the prior (query_terms): a posterior per request is cheap.
+        self._h_q, mean, marginal = query_terms(prior, self.query_times)
+        self._mean = mean.reshape(-1).copy()
         self._prior_cov = None  # the N D x N D prior covariance, formed only if the full posterior is asked for
-        self._blocks = _marginal_blocks(prior, self._h_q)
+        # The per-time covariance blocks output pair first, (D, D, N): the downdate then runs along N.
+        self._blocks_t = marginal.transpose(1, 2, 0).copy()
         self._n_via = 0
         # One time's responsibilities and GMR mean (gmr_responsibilities, component_means) without their
         # array handling: the parts that do not depend on the time.
         gmm = prior.gmm
-        self._time_var = gmm.covariances[:, 0, 0]
+        time_var = gmm.covariances[:, 0, 0]
         self._time_mean = gmm.means[:, 0]
-        self._log_scale = np.log(gmm.weights) - 0.5 * (LOG_2PI + np.log(self._time_var))
-        self._mean_gain = gmm.covariances[:, 1:, 0] / self._time_var[:, None]  # (K, D)
-        self._output_mean = gmm.means[:, 1:]  # (K, D)
+        self._neg_half_precision = -0.5 / time_var
+        self._log_scale = np.log(gmm.weights) - 0.5 * (LOG_2PI + np.log(time_var))
+        self._mean_gain = gmm.covariances[:, 1:, 0] / time_var[:, None]  # (K, D): m_k(t) = base + gain t
+        self._mean_base = gmm.means[:, 1:] - self._mean_gain * self._time_mean[:, None]  # (K, D)
         self._conditional_t = np.ascontiguousarray(prior.conditional.reshape(-1, d * d).T)  # (D^2, K)
-        self._one_kernel = len(set(prior.kernels)) == 1 and prior.kernels[0] in CLOSED_FORMS
-        self._lengthscales = prior.lengthscales[:, None]
+        # One closed form for every component: lags scaled once per component, then one call of it.
+        forms = [closed_form(name) for name in prior.kernels]
+        one_form = all(f is not None and f[1] is forms[0][1] for f in forms)
+        self._unit_kernel = forms[0][1] if one_form else None
+        self._lag_scales = np.array([f[0] for f in forms])[:, None] / prior.lengthscales[:, None] if one_form else None
+        self._default_cov = DEFAULT_VIA_VARIANCE * np.eye(d)
+        self._default_cov.flags.writeable = False
+        self._accepted_cov = b""  # the bytes of the last covariance the quick check passed (often all are one)
         # Buffers that grow with the via-points (see _reserve): times and transposed responsibilities of the
         # query grid then of the via-points, the via-points themselves, the factor, and [W | alpha].
         n_q = self.query_times.size
         self._t_all = self.query_times.copy()
-        self._h_all_t = np.ascontiguousarray(self._h_q.T)  # (K, N + capacity)
+        self._h_all_t = self._h_q.T.copy()  # (K, N + capacity)
         self._via_y = np.empty((0, d))
         self._via_cov = np.empty((0, d, d))
         self._chol = np.empty((0, 0))
@@ -476,7 +486,7 @@ class MPGPRPosterior:
     @property
     def covariance(self) -> np.ndarray:
         """Per-time posterior covariance blocks, shape (N, D, D), m^2 (latent, without observation noise)."""
-        return self._blocks.copy()
+        return self._blocks_t.transpose(2, 0, 1).copy()
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         return _blocks(_component_scalars(self.prior, h_new, t_new, h_other, t_other), self.prior.conditional)
@@ -512,90 +522,104 @@ class MPGPRPosterior:
         if not -margin <= t <= duration + margin:  # also refuses NaN
             return None
         try:
-            y = np.array(position, dtype=float)
-            cov = DEFAULT_VIA_VARIANCE * np.eye(d) if covariance is None else np.array(covariance, dtype=float)
+            y = np.asarray(position, dtype=float)  # only read: the buffers and the residual get copies
+            cov = self._default_cov if covariance is None else np.asarray(covariance, dtype=float)
         except (TypeError, ValueError):
             return None
-        if y.shape != (d,) or cov.shape != (d, d) or not (np.isfinite(y).all() and np.isfinite(cov).all()):
+        # A sum is finite only if every term is (an overflowing sum of finite values goes to the general check).
+        if y.shape != (d,) or cov.shape != (d, d) or not math.isfinite(y.sum()):
             return None
-        if covariance is not None:
-            scale = max(1.0, float(np.abs(cov).max()))
-            if np.abs(cov - cov.T).max() > 1e-12 * scale:
+        if covariance is None:
+            return t, y, cov
+        # Stricter than the general check (exact symmetry, a Cholesky factor without the tolerance's shift): what
+        # passes here passes there, and a matrix failing only here is judged there. The same bytes, the same verdict.
+        key = cov.tobytes()
+        if key != self._accepted_cov:
+            if not (math.isfinite(cov.sum()) and (cov == cov.T).all() and dpotrf(cov, lower=1)[1] == 0):
                 return None
-            shifted = cov + 1e-12 * scale * np.eye(d)
-            if dpotrf(shifted, lower=1)[1] != 0:
-                return None
+            self._accepted_cov = key
         return t, y, cov
 
     def _responsibilities_at(self, t: float) -> np.ndarray:
         """gmr_responsibilities at one time, shape (K,)."""
-        log_p = self._log_scale - 0.5 * (t - self._time_mean) ** 2 / self._time_var
-        p = np.exp(log_p - log_p.max())
-        return p / p.sum()
+        p = t - self._time_mean
+        p *= p
+        p *= self._neg_half_precision
+        p += self._log_scale
+        p -= p.max()
+        np.exp(p, out=p)
+        p /= p.sum()
+        return p
 
-    def _new_row(self, t: float, h_new: np.ndarray, y: np.ndarray, cov: np.ndarray):
+    def _new_row(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray, cov: np.ndarray):
         """What a new via-point (t s, responsibilities h_new (K,), y (D,) m, cov (D, D) m^2) adds: its prior
-        covariance with the query grid and the earlier via-points (D, (N + n) D) in one evaluation, with
-        itself plus cov (D, D), and its residual y - mu(t) (D,). (lfd.mpgpr_pc adds its component term here.)"""
+        covariance with the query grid and the earlier via-points (D, (N + n) D), with itself plus cov (D, D),
+        and its residual y - mu(t) (D,). ``lag`` (N + n + 1,) s is |t - t'| to the query times, the earlier
+        via-points and itself (0), whose times and responsibilities the buffers already hold: one evaluation
+        gives all the blocks. (lfd.mpgpr_pc adds its component term here.)"""
         d, seen = self._d, self.query_times.size + self._n_via
-        lag = np.abs(self._t_all[:seen] - t)
-        if self._one_kernel:
-            kappa = kernel(self.prior.kernels[0], lag[None], self._lengthscales)
+        if self._unit_kernel is not None:
+            scalars = self._unit_kernel(lag * self._lag_scales)
         else:
-            kappa = np.array([kernel(name, lag, ell) for name, ell in zip(self.prior.kernels, self.prior.lengthscales)])
-        scalars = h_new[:, None] * self._h_all_t[:, :seen] * kappa  # (K, N + n)
-        k_new_all = (self._conditional_t @ scalars).reshape(d, d, seen).transpose(0, 2, 1).reshape(d, seen * d)
-        k_new_new = (self._conditional_t @ (h_new * h_new)).reshape(d, d) + cov
-        residual = y - h_new @ (self._output_mean + self._mean_gain * (t - self._time_mean[:, None]))
-        return k_new_all, k_new_new, residual
+            scalars = np.array(
+                [kernel(name, lag, ell) for name, ell in zip(self.prior.kernels, self.prior.lengthscales)]
+            )
+        scalars *= self._h_all_t[:, : seen + 1]
+        scalars *= h_new[:, None]  # (K, N + n + 1)
+        row = (self._conditional_t @ scalars).reshape(d, d, seen + 1).transpose(0, 2, 1).reshape(d, -1)
+        residual = y - h_new @ (self._mean_base + t * self._mean_gain)
+        return row[:, : seen * d], row[:, seen * d :] + cov, residual
 
     def _add_checked(self, t: float, y: np.ndarray, cov: np.ndarray) -> MPGPRPosterior:
         """:meth:`add_via_point` on one via-point checked by checked_model_via_points: t (s), y (D,),
         cov (D, D). Only its time against the earlier via-points is checked here."""
         d, n_q, n_via = self._d, self.query_times.size, self._n_via
         n, seen, size = n_via * d, n_q + n_via, self._mean.size
-        if n_via:
-            gaps = np.abs(self._t_all[n_q:seen] - t)
-            j = int(np.argmin(gaps))
-            if gaps[j] <= 1e-9 * max(1.0, self.prior.duration):
-                raise ViaPointError(
-                    f"via-points {j} and {n_via} are at the same time t = {t!r} s",
-                    field=f"via_points[{n_via}].t",
-                    value=t,
-                )
+        # The new time and responsibilities go into the buffers first (past n_via they are never read, so a
+        # refused via-point leaves nothing behind); the lags to them serve the time check and the kernel row.
+        self._reserve(n_via + 1)
+        self._t_all[seen] = t
+        lag = np.abs(self._t_all[: seen + 1] - t)
+        if n_via and lag[n_q:seen].min() <= 1e-9 * max(1.0, self.prior.duration):
+            j = int(np.argmin(lag[n_q:seen]))
+            raise ViaPointError(
+                f"via-points {j} and {n_via} are at the same time t = {t!r} s",
+                field=f"via_points[{n_via}].t",
+                value=t,
+            )
         h_new = self._responsibilities_at(t)
-        k_new_all, k_new_new, residual = self._new_row(t, h_new, y, cov)
+        self._h_all_t[:, seen] = h_new
+        k_new_all, k_new_new, residual = self._new_row(t, h_new, lag, y, cov)
         # [k_new_q | residual] - l21 [W | alpha], then one triangular solve by the new diagonal block.
-        rhs = np.empty((d, size + 1))
-        rhs[:, :size] = k_new_all[:, :size]
-        rhs[:, size] = residual
         if n:
             l21 = _corner_lower_solve(self._chol, n, k_new_all[:, size:].T).T
             schur = k_new_new - l21 @ l21.T
-            rhs -= l21 @ self._w[:n]
+            rhs = l21 @ self._w[:n]  # what the earlier via-points already explain
+            np.subtract(k_new_all[:, :size], rhs[:, :size], out=rhs[:, :size])
+            np.subtract(residual, rhs[:, size], out=rhs[:, size])
         else:
             l21, schur = None, k_new_new
-        l22, info = dpotrf(0.5 * (schur + schur.T), lower=1, clean=1)
+            rhs = np.empty((d, size + 1))
+            rhs[:, :size] = k_new_all
+            rhs[:, size] = residual
+        l22, info = dpotrf(schur, lower=1, clean=1)  # reads the lower triangle only
         if info != 0:
             raise ModelError(
                 f"via-point at t = {t!r} s makes the via-point covariance singular; give it a larger covariance",
                 field="via_points.covariance",
                 value=cov.tolist(),
             )
-        l22_inverse = dtrtri(l22, lower=1)[0]
-        w2 = l22_inverse @ rhs  # [W_new | alpha_new], (D, N D + 1)
-        self._reserve(n_via + 1)
+        w2 = self._w[n : n + d]  # [W_new | alpha_new], (D, N D + 1), written in place
+        np.matmul(dtrtri(l22, lower=1)[0], rhs, out=w2)
         if n:
             self._chol[n : n + d, :n] = l21
         self._chol[n : n + d, n : n + d] = l22
-        self._w[n : n + d] = w2
-        self._t_all[seen], self._h_all_t[:, seen] = t, h_new
         self._via_y[n_via], self._via_cov[n_via] = y, cov
         self._n_via = n_via + 1
         self._mean += w2[:, :size].T @ w2[:, size]
-        w2_blocks = w2[:, :size].reshape(d, -1, d)
-        per_time = w2_blocks.transpose(1, 0, 2)  # (N, D, D): one small product per time, cheaper than einsum
-        self._blocks -= np.matmul(per_time.transpose(0, 2, 1), per_time)
+        # Per-time downdate sum_c w[c, i, a] w[c, i, b], with the time i innermost (long loops, no 3 x 3 products).
+        w_t = np.ascontiguousarray(w2[:, :size].reshape(d, -1, d).transpose(0, 2, 1))  # (D, D, N)
+        self._blocks_t -= (w_t[:, :, None, :] * w_t[:, None, :, :]).sum(axis=0)
         return self
 
     def _reserve(self, n_via: int) -> None:
@@ -627,12 +651,12 @@ class MPGPRPosterior:
         posterior is left as it was before the call."""
         times, positions, covs = checked_model_via_points(self.prior, times, positions, covariances, require=False)
         # The buffers past n_via are never read, so restoring these undoes the additions.
-        before = (self._mean.copy(), self._blocks.copy(), self._n_via)
+        before = (self._mean.copy(), self._blocks_t.copy(), self._n_via)
         try:
             for j in range(times.size):
                 self._add_checked(float(times[j]), positions[j], covs[j])
         except RobocellError:
-            self._mean, self._blocks, self._n_via = before
+            self._mean, self._blocks_t, self._n_via = before
             raise
         return self
 

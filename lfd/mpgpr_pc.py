@@ -710,7 +710,7 @@ class PCPosterior(MPGPRPosterior):
         self._low_rank = weighted_factors(pc)  # (q, N_grid, D)
         self._q = self._low_rank.shape[0]
         e_q = interpolate(pc.grid, self._low_rank.transpose(1, 0, 2), self.query_times)  # (N, q, D)
-        self._blocks += np.einsum("nqa,nqb->nab", e_q, e_q)
+        self._blocks_t += np.einsum("nqa,nqb->abn", e_q, e_q)
         # E at the query times then at the via-points, (q, (N + capacity) D); E and the mean residual side by
         # side on the grid, with their differences to the next grid time (one interpolation per via-point).
         self._e_all = np.ascontiguousarray(e_q.transpose(1, 0, 2).reshape(self._q, -1))
@@ -722,8 +722,8 @@ class PCPosterior(MPGPRPosterior):
         self._grid = pc.grid
         self._inverse_reach = 1.0 / pc.reach if np.isfinite(pc.reach) else 0.0
 
-    def _new_row(self, t: float, h_new: np.ndarray, y: np.ndarray, cov: np.ndarray):
-        k_new_all, k_new_new, residual = super()._new_row(t, h_new, y, cov)
+    def _new_row(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray, cov: np.ndarray):
+        k_new_all, k_new_new, residual = super()._new_row(t, h_new, lag, y, cov)
         d, q, grid = self._d, self._q, self._grid
         seen = self.query_times.size + self._n_via
         if self._even is not None:
@@ -737,7 +737,7 @@ class PCPosterior(MPGPRPosterior):
         e_new = at[: q * d].reshape(q, d)
         low_rank = e_new.T @ self._e_all[:, : seen * d]  # (D, seen D)
         if self._inverse_reach:
-            rho = np.exp(-0.5 * ((self._t_all[:seen] - t) * self._inverse_reach) ** 2)
+            rho = np.exp(-0.5 * (lag[:seen] * self._inverse_reach) ** 2)
             low_rank = (low_rank.reshape(d, seen, d) * rho[None, :, None]).reshape(d, -1)
         if self._e_all.shape[1] < (seen + 1) * d:  # geometric growth; the columns past N + n are never read
             grown = np.zeros((q, 2 * self._e_all.shape[1]))

@@ -178,7 +178,9 @@ def test_incremental_update_equals_dense_refit():
 
 def test_many_tight_via_points_incrementally_equal_the_dense_solve():
     """40 via-points of 1e-8 m^2 in 3-D (an ill-conditioned factor grown past several buffer sizes), a refused
-    one in between: the kept mean and per-time covariance equal one dense solve on the accepted via-points."""
+    one in between: the kept mean and per-time covariance equal one dense solve on the accepted via-points. The
+    via-point covariance's condition number (3e8) amplifies rounding: orderings of the same sums differ by up to
+    1.3e-9 m in the mean here (the incremental code before and after a rewrite, each against the dense solve)."""
     prior = random_prior(31, k=4, d=3)
     rng = np.random.default_rng(32)
     query = np.linspace(0, 5, 50)
@@ -192,9 +194,46 @@ def test_many_tight_via_points_incrementally_equal_the_dense_solve():
                 posterior.add_via_points([4.99, via_t[3]], np.zeros((2, 3)))
     mean, cov = condition_batch(prior, query, via_t, via_y, np.broadcast_to(1e-8 * np.eye(3), (40, 3, 3)))
     scale = np.abs(prior_marginal_covariances(prior, query)).max()
-    np.testing.assert_allclose(posterior.mean, mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(posterior.mean, mean, rtol=0, atol=3e-9)
     np.testing.assert_allclose(posterior.covariance, cov, rtol=0, atol=1e-9 * scale)
     np.testing.assert_array_equal(posterior.via_times, via_t)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    st.integers(0, 10_000),
+    st.integers(1, 3),
+    st.integers(1, 7),
+    st.sampled_from(["matern52", "se", "matern12", ("matern32", "se", "matern:2")]),
+    st.sampled_from(["default", "scalar", "diagonal", "full"]),
+)
+def test_every_incremental_addition_equals_the_dense_solve(seed, d, n_via, kernels, form):
+    """After each addition the kept mean and per-time covariance equal one dense solve on the via-points so far:
+    closed-form kernels (one call for every component) and mixed ones with a Bessel Matern (one call each), one
+    to three outputs, via-points in any order and up to the time range's tolerance, every covariance form."""
+    prior = random_prior(seed % 50, k=3, d=d, kernels=kernels if isinstance(kernels, str) else list(kernels))
+    rng = np.random.default_rng(seed)
+    query = np.linspace(0, 5, 15)
+    via_t = rng.choice(np.linspace(-0.2, 5.2, 300), n_via, replace=False)
+    via_y = prior_mean(prior, via_t) + 0.05 * rng.standard_normal((n_via, d))
+    covs = np.empty((n_via, d, d))
+    posterior = MPGPRPosterior(prior, query)
+    for j in range(n_via):
+        if form == "default":
+            given_cov, covs[j] = None, 1e-6 * np.eye(d)
+        elif form == "scalar":
+            given_cov = float(rng.uniform(1e-6, 1e-4))
+            covs[j] = given_cov * np.eye(d)
+        elif form == "diagonal":
+            given_cov = covs[j] = np.diag(rng.uniform(1e-6, 1e-4, d))
+        else:
+            a = 1e-2 * rng.standard_normal((d, d))
+            given_cov = covs[j] = a @ a.T + 1e-6 * np.eye(d)
+        posterior.add_via_point(via_t[j], via_y[j], given_cov)
+        mean, cov = condition_batch(prior, query, via_t[: j + 1], via_y[: j + 1], covs[: j + 1])
+        np.testing.assert_allclose(posterior.mean, mean, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(posterior.covariance, cov, rtol=0, atol=1e-11)
+    np.testing.assert_array_equal(posterior.via_covariances, covs)
 
 
 def test_repeated_query_grids_plan_as_a_fresh_prior_does():
@@ -300,6 +339,23 @@ def test_add_via_point_refuses_what_the_general_check_refuses(t, position, covar
         posterior.add_via_point(t, position, covariance)
     assert info.value.field == field
     assert posterior.n_via == 0
+
+
+def test_a_covariance_changed_after_it_was_accepted_is_checked_again():
+    """The quick check remembers the last covariance it passed; the same array changed in place, or another
+    one, is judged afresh."""
+    posterior = MPGPRPosterior(random_prior(17), np.linspace(0, 5, 10))
+    cov = np.diag([2e-6, 1e-6])
+    posterior.add_via_point(1.0, [0.0, 0.0], cov)
+    cov[1, 1] = -1e-3
+    with pytest.raises(ViaPointError) as info:
+        posterior.add_via_point(2.0, [0.0, 0.0], cov)
+    assert info.value.field == "via_points[0].covariance"
+    cov[0, 1] = 1e-7  # not symmetric
+    cov[1, 1] = 1e-6
+    with pytest.raises(ViaPointError):
+        posterior.add_via_point(2.0, [0.0, 0.0], cov)
+    assert posterior.n_via == 1
 
 
 @pytest.mark.parametrize("covariance", [None, 2e-6, [[2e-6, 1e-7], [1e-7, 1e-6]], np.zeros((2, 2))])
