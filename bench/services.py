@@ -225,8 +225,9 @@ def summarize(results: list, n_clients: int) -> dict:
     return figures
 
 
-def bench_request(client, n_via: int, n_points: int, method: str, offset: float = 0.01):
-    """A RecoveryRequest with ``n_via`` via-points ``offset`` m off the prior mean, on an ``n_points`` grid."""
+def bench_request(client, n_via: int, n_points: int, method: str, offset: float = 0.01, reply_encoding: str = "json"):
+    """A RecoveryRequest with ``n_via`` via-points ``offset`` m off the prior mean, on an ``n_points`` grid,
+    asking for its reply in ``reply_encoding``."""
     from robocell.lfd.skill import plan
     from robocell.schemas import RecoveryRequest, ViaPoint
     from robocell.services.convert import skill_of
@@ -236,7 +237,7 @@ def bench_request(client, n_via: int, n_points: int, method: str, offset: float 
     prior = plan(skill_of(model), "gmr", grid).mean
     index = np.linspace(0.05 * (n_points - 1), 0.95 * (n_points - 1), n_via).astype(int)
     via = [ViaPoint(t=grid[i], position=prior[i] + offset) for i in index]
-    return RecoveryRequest(skill=SKILL, via_points=via, n_points=n_points, method=method)
+    return RecoveryRequest(skill=SKILL, via_points=via, n_points=n_points, method=method, reply_encoding=reply_encoding)
 
 
 def prepared_stack(data_dir: Path, progress: Callable[[str], None] = _stderr):
@@ -278,11 +279,13 @@ def latency(
     n_points: int = 100,
     method: str = "mpgpr",
     progress: Callable[[str], None] = _stderr,
+    reply_encoding: str = "packed",
 ) -> dict:
     """Empty-query and RecoveryRequest round trips, ``n_requests`` per client, for each of ``client_counts``
     concurrent client processes, in one run. Returns the figures by client count: ``empty_query``,
-    ``recovery`` (a plain Zenoh get with the request attachment, the path parsed and validated) and
-    ``robocell_client`` (RobocellClient.query_one: every replica asked, the reply's responder checked)."""
+    ``recovery`` (a plain Zenoh get with the request attachment, the path parsed and validated, the reply in
+    ``reply_encoding``), ``recovery_json`` (the same with the default JSON reply) and ``robocell_client``
+    (RobocellClient.recover: one replica asked, the reply's responder checked, in ``reply_encoding``)."""
     with tempfile.TemporaryDirectory(prefix="robocell-bench-") as tmp:
         stack, session, client = prepared_stack(Path(tmp), progress)
         context = multiprocessing.get_context("spawn")
@@ -291,8 +294,9 @@ def latency(
         echo.start()
         try:
             ready.wait(30)
-            request = bench_request(client, n_via, n_points, method)
+            request = bench_request(client, n_via, n_points, method, reply_encoding=reply_encoding)
             payload = request.to_payload()
+            json_payload = request.model_copy(update={"reply_encoding": "json"}).to_payload()
             client.recover(request)  # the service caches the model
             progress("the budget of one answer, in this process ...")
             steps = budget(client.get_model(SKILL), request)
@@ -300,23 +304,28 @@ def latency(
                 "n_points": n_points,
                 "n_via": n_via,
                 "method": method,
+                "reply_encoding": reply_encoding,
                 "cpu_count": os.cpu_count(),
                 "empty_query": {},
                 "recovery": {},
+                "recovery_json": {},
                 "robocell_client": {},
             }
             phases = [
                 Phase("echo", (None,), n_requests=n_requests),
                 Phase("recovery", (payload,), n_requests=n_requests),
+                Phase("recovery", (json_payload,), n_requests=n_requests),
                 Phase("client", (payload,), n_requests=n_requests),
             ]
             for n in client_counts:
                 clients = ClientProcesses(stack.endpoint, n, phases)
                 progress(f"{n} client(s): empty query x {n_requests} each ...")
                 figures["empty_query"][str(n)] = clients.next_phase()
-                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get ...")
+                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, {reply_encoding} ...")
                 figures["recovery"][str(n)] = clients.next_phase()
-                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, RobocellClient ...")
+                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, json ...")
+                figures["recovery_json"][str(n)] = clients.next_phase()
+                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, RobocellClient, {reply_encoding} ...")
                 figures["robocell_client"][str(n)] = clients.next_phase()
         finally:
             stop.set()
@@ -334,7 +343,8 @@ def budget(model, request, repeats: int = 300) -> dict[str, float]:
     turn within each of ``repeats`` rounds so that load changes hit them alike.
 
     ``request_decode``, ``plan`` (services.recovery.planned: via-point arrays, lfd.skill.plan), ``reply_encode``
-    (the service's payload) and ``reply_decode`` (RecoveryPath.from_payload, the client) are the path's steps;
+    (the service's JSON payload) and ``reply_decode`` (RecoveryPath.from_payload, the client) are the path's
+    steps, ``reply_encode_packed`` and ``reply_decode_packed`` the same in the packed encoding;
     ``reply_json_floats`` is the JSON decoding alone inside ``reply_decode``; ``reply_encode_lists`` writes the
     same reply through the message's lists and ``orientation_uncached`` plans the learned orientations afresh,
     as the service did before, for the ratios.
@@ -352,6 +362,7 @@ def budget(model, request, repeats: int = 300) -> dict[str, float]:
     decoded = RecoveryRequest.from_payload(payload)
     result, fields = planned(decoded, model, skill)
     reply = recovery_path_payload(result, **fields).payload
+    packed = recovery_path_payload(result, "packed", **fields).payload
     query = checked_query_times(query_times_of(decoded, skill))
     no_via = (np.empty(0), np.empty((0, 3)), np.empty((0, 3, 3)))
     steps = {
@@ -359,6 +370,8 @@ def budget(model, request, repeats: int = 300) -> dict[str, float]:
         "plan": lambda: planned(decoded, model, skill),
         "reply_encode": lambda: recovery_path_payload(result, **fields),
         "reply_decode": lambda: RecoveryPath.from_payload(reply),
+        "reply_encode_packed": lambda: recovery_path_payload(result, "packed", **fields),
+        "reply_decode_packed": lambda: RecoveryPath.from_payload(packed),
         "reply_json_floats": lambda: pydantic_core.from_json(reply),
         "reply_encode_lists": lambda: recovery_path_of(result, **fields).to_payload(),
     }
@@ -373,6 +386,7 @@ def budget(model, request, repeats: int = 300) -> dict[str, float]:
                 times[name].append(time.perf_counter() - started)
     out = {name: float(np.median(values) * 1e3) for name, values in times.items()}
     out["reply_bytes"] = float(len(reply))
+    out["reply_bytes_packed"] = float(len(packed))
     return out
 
 
@@ -380,7 +394,7 @@ def targets_met(figures: dict) -> dict:
     """Each latency target (TARGETS) with the measured figure and whether it was met, for the plain get
     and the RobocellClient; a target whose client count was not run is left out."""
     out = {}
-    for kind in ("recovery", "robocell_client"):
+    for kind in ("recovery", "recovery_json", "robocell_client"):
         one, four = figures[kind].get("1"), figures[kind].get("4")
         rows = {}
         if one is not None:

@@ -113,6 +113,15 @@ class Message(BaseModel):
 
     #: Largest payload in bytes this message may arrive in.
     max_payload_bytes: ClassVar[int] = limits.MAX_REQUEST_BYTES
+    #: The float array fields this message may also travel with as raw doubles (schemas.packed), each with
+    #: its largest shape; none by default.
+    packed_arrays: ClassVar[dict[str, tuple[int, ...]]] = {}
+
+    @classmethod
+    def check_packed(cls, arrays: dict[str, np.ndarray]) -> None:
+        """Check the arrays of a packed payload (schemas.packed) as the model's validators check the lists:
+        a message with packed arrays defines it."""
+        raise NotImplementedError(f"{cls.__name__} has no packed arrays")
 
     schema_version: int = limits.SCHEMA_VERSION
 
@@ -137,6 +146,8 @@ class Message(BaseModel):
     def from_payload(cls, payload: bytes | bytearray | memoryview | str | None):
         """Parse and validate a wire payload.
 
+        JSON, or the packed encoding (schemas.packed) for a message that has packed arrays.
+
         Raises
         ------
         PayloadTooLargeError, MalformedPayloadError, SchemaVersionError, InputError
@@ -151,6 +162,11 @@ class Message(BaseModel):
                 field="payload",
                 value=size,
             )
+        if cls.packed_arrays:
+            from robocell.schemas.packed import is_packed, unpack
+
+            if is_packed(payload):
+                return unpack(cls, payload)
         try:
             return cls.model_validate_json(payload)
         except ValidationError as exc:
@@ -171,11 +187,13 @@ class Message(BaseModel):
 
 @dataclass(frozen=True)
 class Encoded:
-    """A message already serialised: its schema (a Message class) and its JSON payload. For replies
-    written straight from arrays (services.convert.recovery_path_payload); sent like a message."""
+    """A message already serialised: its schema (a Message class), its payload and the payload's media
+    type (JSON, or ``application/octet-stream`` for the packed encoding). For replies written straight
+    from arrays (services.convert.recovery_path_payload); sent like a message."""
 
     schema: type[Message]
     payload: bytes
+    media_type: str = "application/json"
 
     def to_payload(self) -> bytes:
         return self.payload

@@ -335,6 +335,9 @@ class RecoveryRequest(Message):
     #: The cell whose skill to plan with (default the cell asked). Under --secure another cell's skill
     #: is readable only when that cell shares it with this one (services.security.Share).
     skill_cell: Name | None = None
+    #: How the RecoveryPath comes back: JSON (default), or ``packed``, its arrays as raw little-endian
+    #: doubles after a JSON header (schemas.packed; a third of the bytes, decoded without a float parser).
+    reply_encoding: Literal["json", "packed"] = "json"
 
     @model_validator(mode="after")
     def _consistent(self) -> RecoveryRequest:
@@ -442,6 +445,14 @@ class RecoveryPath(Message):
     """
 
     max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
+    #: The arrays a ``reply_encoding: "packed"`` request gets as raw doubles (schemas.packed).
+    packed_arrays: ClassVar[dict[str, tuple[int, ...]]] = {
+        "times": (limits.MAX_QUERY_POINTS,),
+        "mean": (limits.MAX_QUERY_POINTS, limits.MAX_DIM),
+        "covariance": (limits.MAX_QUERY_POINTS, limits.MAX_DIM, limits.MAX_DIM),
+        "orientations": (limits.MAX_QUERY_POINTS, 4),
+        "orientation_covariance": (limits.MAX_QUERY_POINTS, limits.MAX_DIM, limits.MAX_DIM),
+    }
 
     skill: Name
     method: Method
@@ -488,6 +499,33 @@ class RecoveryPath(Message):
                     checked_row_width(matrix, 3, f"orientation_covariance[{i}]", width=3)
         return self
 
+    @classmethod
+    def check_packed(cls, arrays: dict[str, np.ndarray]) -> None:
+        """What ``_shapes`` checks, on the arrays of a packed payload (schemas.packed: each array finite, of
+        its rank, within its bounds), with the same errors: rectangular arrays need no per-row loop."""
+        times = arrays.get("times")
+        if times is None:
+            raise InputError("RecoveryPath: times: Field required", field="times")
+        bad = np.flatnonzero(np.diff(times) <= 0)
+        if bad.size:
+            check_increasing(times[: bad[0] + 2].tolist(), "times")
+        for name in ("mean", "covariance"):
+            if name not in arrays:
+                raise InputError(f"RecoveryPath: {name}: Field required", field=name)
+        n, dim = times.size, arrays["mean"].shape[1]
+        _check_rows(arrays["mean"], n, "mean")
+        _check_matrices(arrays["covariance"], n, dim, "covariance")
+        if ("orientations" in arrays) != ("orientation_covariance" in arrays):
+            raise InputError(
+                "orientations and orientation_covariance come together or not at all",
+                field="orientation_covariance" if "orientations" in arrays else "orientations",
+                value=None,
+            )
+        if "orientations" in arrays:
+            _check_rows(arrays["orientations"], n, "orientations", width=4)
+            checked_quaternions("orientations", arrays["orientations"], n=n)
+            _check_matrices(arrays["orientation_covariance"], n, 3, "orientation_covariance")
+
     def orientations_array(self) -> np.ndarray | None:
         """(N, 4) quaternions (x, y, z, w), or None."""
         return None if self.orientations is None else np.asarray(self.orientations, dtype=float)
@@ -503,6 +541,24 @@ class RecoveryPath(Message):
     def times_array(self) -> np.ndarray:
         """(N,) seconds."""
         return np.asarray(self.times, dtype=float)
+
+
+def _check_rows(rows: np.ndarray, n: int, field: str, width: int | None = None) -> None:
+    """Raise InputError as ``checked_row_width`` does unless the rectangular ``rows`` has n rows (of
+    ``width`` values when given)."""
+    if len(rows) != n:
+        raise InputError(f"{field} has {len(rows)} rows, expected {n} (one per time)", field=field, value=len(rows))
+    if width is not None and rows.shape[1] != width:
+        raise InputError(
+            f"{field}[0] has {rows.shape[1]} values, expected {width}", field=f"{field}[0]", value=rows.shape[1]
+        )
+
+
+def _check_matrices(matrices: np.ndarray, n: int, dim: int, field: str) -> None:
+    """Raise InputError as RecoveryPath's ``_shapes`` does unless ``matrices`` has shape (n, dim, dim)."""
+    if len(matrices) != n:
+        raise InputError(f"{field} has {len(matrices)} matrices for {n} times", field=field, value=len(matrices))
+    _check_rows(matrices[0], dim, f"{field}[0]", width=dim)
 
 
 class AnomalyEvent(Message):

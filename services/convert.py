@@ -14,6 +14,7 @@ from robocell.lfd.orientation import continuous
 from robocell.lfd.skill import Plan, Skill
 from robocell.schemas import Demonstration, JointTrajectory, Message, RecoveryPath, SkillModel, TrainRequest
 from robocell.schemas.base import Encoded
+from robocell.schemas.packed import PACKED_MEDIA_TYPE, pack
 
 
 def demo_of(message: Demonstration) -> Demo:
@@ -139,9 +140,10 @@ def recovery_path_of(
     )
 
 
-def recovery_path_payload(plan: Plan, **meta) -> Encoded:
-    """The JSON payload of :func:`recovery_path_of` (``meta``: its keywords) written straight from the plan's
-    arrays.
+def recovery_path_payload(plan: Plan, reply_encoding: str = "json", **meta) -> Encoded:
+    """The payload of :func:`recovery_path_of` (``meta``: its keywords) written straight from the plan's
+    arrays: JSON, or with ``reply_encoding="packed"`` the packed encoding (schemas.packed: the arrays as
+    raw doubles after a JSON header of the other fields).
 
     The same fields (the RecoveryPath model's, with its defaults) and the same values: orjson writes each
     float of an array as its shortest round-trip text without making a Python float of it, which the
@@ -149,6 +151,8 @@ def recovery_path_payload(plan: Plan, **meta) -> Encoded:
     """
     fields = _recovery_path_fields(plan, **meta)
     path = RecoveryPath.model_construct(**fields)  # never leaves here: it only orders and completes the fields
+    if reply_encoding == "packed":
+        return Encoded(RecoveryPath, pack(RecoveryPath, path.__dict__, _nested_message), PACKED_MEDIA_TYPE)
     payload = orjson.dumps(path.__dict__, default=_nested_message, option=orjson.OPT_SERIALIZE_NUMPY)
     return Encoded(RecoveryPath, payload)
 

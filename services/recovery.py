@@ -246,7 +246,7 @@ class RecoveryService(Service):
         request = RecoveryRequest.from_payload(query_payload(query))
         if request.skill_cell not in (None, self.keys.cell):
             model, skill = self.shared_model(request.skill_cell, request.skill, request.model_version)
-            return [(str(query.key_expr), plan_recovery(request, model, skill))]
-        model, skill = self.model_for(request.skill, request.model_version)
+        else:
+            model, skill = self.model_for(request.skill, request.model_version)
         result, fields = planned(request, model, skill)
-        return [(str(query.key_expr), recovery_path_payload(result, **fields))]
+        return [(str(query.key_expr), recovery_path_payload(result, request.reply_encoding, **fields))]

@@ -42,6 +42,7 @@ STARTUP_TIMEOUT_S = 60.0
 log = logging.getLogger("robocell.services")
 
 JSON = zenoh.Encoding.APPLICATION_JSON
+JSON_MEDIA_TYPE = str(JSON)
 
 
 def put_message(session: zenoh.Session, key: str, message: Message) -> None:
@@ -60,6 +61,21 @@ def put_message(session: zenoh.Session, key: str, message: Message) -> None:
 Replies = Iterable[tuple[str, Message | Encoded]]
 QueryHandler = Callable[[zenoh.Query], Replies]
 SampleHandler = Callable[[zenoh.Sample], None]
+
+
+def encoding_of(message: Message | Encoded) -> zenoh.Encoding:
+    """A message's encoding naming its schema (``application/json;robocell.StoreAck``,
+    ``application/octet-stream;robocell.RecoveryPath`` for a packed one): what a tap copy carries, so that
+    a recorder knows the message without knowing the key."""
+    schema = message.schema if isinstance(message, Encoded) else type(message)
+    media = message.media_type if isinstance(message, Encoded) else JSON_MEDIA_TYPE
+    return zenoh.Encoding(media).with_schema(f"robocell.{schema.__name__}")
+
+
+def reply_encoding(message: Message | Encoded) -> zenoh.Encoding:
+    """The Zenoh encoding a reply is sent with: JSON, or a packed message's own (:func:`encoding_of`)."""
+    packed = isinstance(message, Encoded) and message.media_type != JSON_MEDIA_TYPE
+    return encoding_of(message) if packed else JSON
 
 
 def log_safe(value: object, limit: int = 300) -> str:
@@ -113,9 +129,8 @@ class Tap:
         except Exception:  # an undeclared publisher (closing): a copy more is harmless
             return True
 
-    def _put(self, direction: str, key: str, payload: bytes, schema: str | None) -> None:
+    def _put(self, direction: str, key: str, payload: bytes, encoding: zenoh.Encoding = JSON) -> None:
         try:
-            encoding = JSON.with_schema(schema) if schema else JSON
             tap_key = self.keys.tap(self.service, direction, self.keys.relative(str(key)))
             self.session.put(tap_key, payload, encoding=encoding)
         except Exception:  # a tap must never break an answer
@@ -123,17 +138,15 @@ class Tap:
 
     def query(self, query: zenoh.Query) -> None:
         if self.recorded():
-            self._put("query", query.key_expr, query_payload(query) or b"", None)
+            self._put("query", query.key_expr, query_payload(query) or b"")
 
     def reply(self, key: str, message: Message | Encoded, payload: bytes) -> None:
-        if not self.recorded():
-            return
-        schema = message.schema if isinstance(message, Encoded) else type(message)
-        self._put("reply", key, payload, f"robocell.{schema.__name__}")
+        if self.recorded():
+            self._put("reply", key, payload, encoding_of(message))
 
     def error(self, query: zenoh.Query, payload: bytes) -> None:
         if self.recorded():
-            self._put("error", query.key_expr, payload, "robocell.ErrorReply")
+            self._put("error", query.key_expr, payload, JSON.with_schema("robocell.ErrorReply"))
 
 
 def answer(
@@ -155,7 +168,7 @@ def answer(
     try:
         for key, message in handler(query):
             payload = message.to_payload()
-            query.reply(key, payload, encoding=JSON, attachment=attachment)
+            query.reply(key, payload, encoding=reply_encoding(message), attachment=attachment)
             if tap is not None:
                 tap.reply(key, message, payload)
     except RobocellError as exc:

@@ -17,6 +17,12 @@ def register_bench(sub) -> None:
     p.add_argument("--via", type=int, default=10, help="via-points per request (default 10)")
     p.add_argument("--points", type=int, default=100, help="query grid length (default 100)")
     p.add_argument("--method", default="mpgpr", choices=METHOD_NAMES, help="planner asked for (default mpgpr)")
+    p.add_argument(
+        "--reply-encoding",
+        default="packed",
+        choices=("packed", "json"),
+        help="reply encoding the measured requests ask for (default packed; plain JSON runs beside it)",
+    )
     p.set_defaults(func=run_latency)
     load = sub.add_parser("load", help="concurrent recovery clients for S seconds: throughput, latency, errors, memory")
     load.add_argument("--clients", type=int, default=4, help="concurrent client processes (default 4)")
@@ -31,7 +37,9 @@ def register_bench(sub) -> None:
 def run_latency(args) -> int:
     from robocell.bench.services import latency
 
-    figures = latency(args.requests, tuple(args.clients), args.via, args.points, args.method)
+    figures = latency(
+        args.requests, tuple(args.clients), args.via, args.points, args.method, reply_encoding=args.reply_encoding
+    )
     print_latency(figures)
     write_json(args.json, figures)
     return 0
@@ -61,36 +69,48 @@ def run_load(args) -> int:
 def print_latency(figures: dict) -> None:
     print(
         f"RecoveryRequest over loopback Zenoh: {figures['n_points']}-point grid, {figures['n_via']} via-points, "
-        f"{figures['method']}; services and clients in separate processes on {figures['cpu_count']} cores"
+        f"{figures['method']}, {figures['reply_encoding']} replies; services and clients in separate processes on "
+        f"{figures['cpu_count']} cores"
     )
     header = (
-        f"{'clients':>7} | {'what':<22} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
+        f"{'clients':>7} | {'what':<24} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
         f"{'plan p50 ms':>11}"
     )
     print(header)
     print("-" * len(header))
-    kinds = (("empty query", "empty_query"), ("plain get", "recovery"), ("RobocellClient", "robocell_client"))
+    encoding = figures["reply_encoding"]
+    kinds = (
+        ("empty query", "empty_query"),
+        (f"plain get, {encoding}", "recovery"),
+        ("plain get, json", "recovery_json"),
+        (f"RobocellClient, {encoding}", "robocell_client"),
+    )
     for n in figures["recovery"]:
         for what, kind in kinds:
             row = figures[kind][n]
             plan = f"{row['server_plan_p50_ms']:>11.3f}" if "server_plan_p50_ms" in row else f"{'':>11}"
             codes = ", ".join(f"{code} {count}" for code, count in row.get("error_codes", {}).items())
             print(
-                f"{n:>7} | {what:<22} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | {row['qps']:>7.0f} | "
+                f"{n:>7} | {what:<24} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | {row['qps']:>7.0f} | "
                 f"{row['errors']:>6} | {plan}" + (f"  ({codes})" if codes else "")
             )
     print(
         "plan p50 ms: time inside lfd.skill.plan on the service (RecoveryPath.compute_time_ms); the rest of a "
-        "round trip is validation, JSON and Zenoh; the empty query is the same run's transport alone"
+        "round trip is validation, encoding and Zenoh; the empty query is the same run's transport alone"
     )
     steps = figures["budget_ms"]
-    print(f"budget of one answer ({steps['reply_bytes']:.0f}-byte reply), median ms in one process, BLAS 1 thread:")
-    service = steps["request_decode"] + steps["plan"] + steps["reply_encode"]
     print(
-        f"  service: request decode {steps['request_decode']:.3f} + plan {steps['plan']:.3f} + reply encode "
-        f"{steps['reply_encode']:.3f} = {service:.3f}; client: reply decode {steps['reply_decode']:.3f} "
-        f"(of which JSON floats {steps['reply_json_floats']:.3f})"
+        f"budget of one answer ({steps['reply_bytes']:.0f}-byte JSON reply, {steps['reply_bytes_packed']:.0f} bytes "
+        "packed), median ms in one process, BLAS 1 thread:"
     )
+    for label, suffix in (("json", ""), ("packed", "_packed")):
+        service = steps["request_decode"] + steps["plan"] + steps["reply_encode" + suffix]
+        floats = f" (of which JSON floats {steps['reply_json_floats']:.3f})" if not suffix else ""
+        print(
+            f"  {label}: service: request decode {steps['request_decode']:.3f} + plan {steps['plan']:.3f} + reply "
+            f"encode {steps['reply_encode' + suffix]:.3f} = {service:.3f}; client: reply decode "
+            f"{steps['reply_decode' + suffix]:.3f}{floats}"
+        )
     before = f"reply through the message's lists {steps['reply_encode_lists']:.3f}"
     if "orientation_uncached" in steps:
         before += f", learned orientations planned afresh {steps['orientation_uncached']:.3f}"

@@ -58,6 +58,7 @@ NEW_IN_2 = {
     "initial_joints": None,  # RecoveryRequest
     "learned_path": False,  # RecoveryRequest (version 1 read an empty via-point list as the learned path)
     "skill_cell": None,  # RecoveryRequest
+    "reply_encoding": "json",  # RecoveryRequest
     "via_time_tolerance_s": None,  # RecoveryPath
     "already_trained": False,  # TrainReply
 }

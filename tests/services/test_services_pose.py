@@ -171,3 +171,32 @@ def test_the_robot_models_load_once_ahead_of_the_first_request():
     assert load_robot_models() == list(ROBOT_MODELS)
     first = robot_arm("kinova_gen3_lite")
     assert load_robot_models() == list(ROBOT_MODELS) and robot_arm("kinova_gen3_lite") is first
+
+
+def test_a_packed_reply_carries_the_same_path_as_json_and_a_plain_get_reads_it(pose_stack):
+    """reply_encoding "packed" over real Zenoh: the same path as the JSON reply (compute time aside), sent
+    with the octet-stream encoding naming the schema; a bad request still gets its ErrorReply."""
+    from robocell.schemas import RecoveryPath
+    from robocell.schemas.packed import is_packed
+
+    client, reply = pose_stack
+    request = RecoveryRequest(
+        skill=SKILL,
+        n_points=40,
+        via_points=[ViaPoint(t=0.6, position=[0.1, 0.02, 0.11])],
+        model_version=reply.version,  # the version with orientations
+    )
+    as_json = client.recover(request)
+    packed_request = request.model_copy(update={"reply_encoding": "packed"})
+    packed = client.recover(packed_request)
+    assert packed.model_copy(update={"compute_time_ms": 0.0}) == as_json.model_copy(update={"compute_time_ms": 0.0})
+    assert packed.orientations is not None
+    replies = list(client.session.get(client.keys.recovery, payload=packed_request.to_payload(), timeout=10))
+    assert len(replies) == 1 and replies[0].ok is not None
+    sample = replies[0].ok
+    assert str(sample.encoding) == "application/octet-stream;robocell.RecoveryPath"
+    assert is_packed(sample.payload.to_bytes())
+    assert RecoveryPath.from_payload(sample.payload.to_bytes()).times == as_json.times
+    with pytest.raises(ServiceError) as caught:
+        client.recover(packed_request.model_copy(update={"skill": "missing"}))
+    assert caught.value.code == "not_found"
