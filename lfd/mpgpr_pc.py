@@ -79,6 +79,9 @@ INNER_VIA_COUNTS = (1, 2, 3, 4, 5)
 LOCAL_SCALE_MIXTURE = tuple(float(v) for v in np.logspace(0.0, 3.0, 7))
 #: A PCTerm without a mixture: the Gaussian prior with the fitted weights (s = 1 always).
 NO_MIXTURE = (1.0,)
+#: nu of the inverse-gamma(nu / 2, nu / 2) prior on the local scale s (the local term a Student-t with nu
+#: degrees of freedom, discretised on the mixture's members): 1, Cauchy tails.
+LOCAL_SCALE_DOF = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -612,18 +615,26 @@ def via_log_evidences(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.
     return gaussian_log_evidences(scales[:, None, None] * local[None] + rest[None], residual)
 
 
+def local_scale_log_prior(scales, dof: float = LOCAL_SCALE_DOF) -> np.ndarray:
+    """log p(s) + const of the inverse-gamma(nu / 2, nu / 2) prior on members s of a log-spaced mixture,
+    (len(scales),), nats: the density times s (the log grid's spacing), -(nu / 2) log s - nu / (2 s)."""
+    s = np.asarray(scales, float)
+    return -0.5 * dof * np.log(s) - 0.5 * dof / s
+
+
 def chosen_local_scale(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray) -> float:
     """The multiplier s of the local amplitude that the via-points make most probable: the mode of the
-    posterior over the term's ``local_mixture`` under a uniform prior on its members (1 for no via-points or no
-    mixture). Via-points the demos' components explain keep s = 1; via-points far outside the demos (an
-    obstacle's) raise it, so the local term, not the whole-motion components, explains them."""
+    posterior p(s | via-points) ~ p(via-points | s) p(s) over the term's ``local_mixture``
+    (:func:`via_log_evidences`, :func:`local_scale_log_prior`; 1 for no via-points or no mixture). Via-points
+    the demos' components explain keep s = 1; via-points far outside the demos (an obstacle's) raise it, so
+    the local term, not the whole-motion components, explains them."""
     mixture = prior.pc.local_mixture
     if len(mixture) == 1 or t_v.size == 0:
         return float(mixture[0]) if t_v.size else 1.0
-    evidences = via_log_evidences(prior, t_v, y_v, s_v)
-    if not np.any(np.isfinite(evidences)):
+    posterior = via_log_evidences(prior, t_v, y_v, s_v) + local_scale_log_prior(mixture)
+    if not np.any(np.isfinite(posterior)):
         return float(mixture[-1])  # the widest member is the best conditioned; the solve reports what fails
-    return float(mixture[int(np.argmax(evidences))])
+    return float(mixture[int(np.argmax(posterior))])
 
 
 def pc_query_terms(prior: PCPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

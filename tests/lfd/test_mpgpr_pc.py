@@ -3,7 +3,7 @@ solve, the sample covariance, scipy's Gaussian density; the incremental update a
 
 import numpy as np
 import pytest
-from scipy.stats import multivariate_normal
+from scipy.stats import invgamma, multivariate_normal
 
 from robocell.lfd.demos import demos_from_arrays
 from robocell.lfd.errors import ModelError, ViaPointError
@@ -12,6 +12,7 @@ from robocell.lfd.kernels import kernel
 from robocell.lfd.mpgpr import checked_model_via_points, prior_mean
 from robocell.lfd.mpgpr_pc import (
     DEFAULT_REACH_FRACTION,
+    LOCAL_SCALE_DOF,
     LOCAL_SCALE_MIXTURE,
     NO_MIXTURE,
     PCPosterior,
@@ -169,7 +170,11 @@ def test_mixture_evidence_is_scipys_density_and_the_posterior_that_of_its_mode(l
         for s in LOCAL_SCALE_MIXTURE
     ]
     assert np.allclose(evidences, expected, rtol=1e-9, atol=1e-8)
-    mode = LOCAL_SCALE_MIXTURE[int(np.argmax(expected))]
+    # The inverse-gamma density of s (times s, the log grid's spacing), written out.
+    log_prior = [
+        np.log(invgamma(0.5 * LOCAL_SCALE_DOF, scale=0.5 * LOCAL_SCALE_DOF).pdf(s) * s) for s in LOCAL_SCALE_MIXTURE
+    ]
+    mode = LOCAL_SCALE_MIXTURE[int(np.argmax(np.add(expected, log_prior)))]
     assert chosen_local_scale(mixed, t_v, y_v, s_v) == mode
     query = np.linspace(0.0, learned.duration, 13)
     mean, cov = condition_dense(mixed, query, t_v, y_v, s_v)
