@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from robocell.cell_sim.demonstrator import RecordedDemo, recording_digest, scripted_demonstrations
+from robocell.cell_sim.executor import workspace_margins
 from robocell.cell_sim.recovery import RAMP, obstacle_window
 from robocell.cell_sim.run import Sensing, run_scenario
 from robocell.cell_sim.scenario import SCENARIO_KINDS, Scenario, generate_scenario
@@ -237,6 +238,10 @@ def run_one(
         route=None if recovery is None else recovery.route,
         planned_duration_s=None if recovery is None else recovery.planned_duration_s,
         stretched_duration_s=None if recovery is None else recovery.stretched_duration_s,
+        # how close the recovered path came to leaving the workspace (negative: it left it), m
+        workspace_margin_m=None
+        if recovery is None or recovery.path is None
+        else float(workspace_margins(recovery.path.mean).min()),
         via_times=None if recovery is None or recovery.via is None else recovery.via.times.tolist(),
         via_positions=None if recovery is None or recovery.via is None else recovery.via.positions.tolist(),
     )
@@ -343,6 +348,7 @@ def summarise(rows: list[dict], methods=BENCH_METHODS) -> dict[str, dict]:
             if r["band_excess_away_m"] is not None and np.isfinite(r["band_excess_away_m"])
         ]
         plans = [r["plan_ms"] for r in mine if r["plan_ms"] is not None]
+        margins = [r["workspace_margin_m"] for r in mine if r.get("workspace_margin_m") is not None]
         out[method] = {
             "runs": len(mine),
             "success_rate": sum(r["success"] for r in mine) / len(mine),
@@ -356,6 +362,7 @@ def summarise(rows: list[dict], methods=BENCH_METHODS) -> dict[str, dict]:
             "mean_deviation_away_m": float(np.mean(deviations)) if deviations else None,
             "max_band_excess_away_m": float(np.max(excess)) if excess else None,
             "median_plan_ms": float(np.median(plans)) if plans else None,
+            "min_workspace_margin_m": min(margins) if margins else None,
             "statuses": dict(Counter(r["status"] for r in mine)),
             "faults": dict(Counter(r["fault"] for r in mine if r["fault"])),
         }

@@ -145,24 +145,47 @@ def _workspace_fault(times: np.ndarray, positions: np.ndarray) -> Fault | None:
         )
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(positions))):
         return Fault("outside_workspace", "the path holds NaN or infinite values")
-    radius = np.hypot(positions[:, 0], positions[:, 1])
-    outside = (
-        (radius < WORKSPACE_RADIUS[0])
-        | (radius > WORKSPACE_RADIUS[1])
-        | (positions[:, 2] < WORKSPACE_Z[0])
-        | (positions[:, 2] > WORKSPACE_Z[1])
-    )
+    margins = workspace_margins(positions)
+    outside = margins.min(axis=1) < 0.0
     if np.any(outside):
         i = int(np.argmax(outside))
+        crossed = int(margins[i].argmin())
+        deepest = int(np.argmin(margins[:, crossed]))  # where the path is farthest past that bound
+        bound = WORKSPACE_BOUNDS[crossed]
         return Fault(
             "outside_workspace",
             f"path point at t={times[i]:.2f} s, {np.round(positions[i], 3).tolist()} m, leaves the "
             f"workspace (radius {WORKSPACE_RADIUS[0]}..{WORKSPACE_RADIUS[1]} m, z {WORKSPACE_Z[0]}.."
-            f"{WORKSPACE_Z[1]} m)",
+            f"{WORKSPACE_Z[1]} m): {bound}, farthest past it by {-margins[deepest, crossed] * 1000:.0f} mm at "
+            f"t={times[deepest]:.2f} s",
             float(times[i]),
             positions[i].tolist(),
         )
     return None
+
+
+#: The workspace's bounds, in the column order of workspace_margins.
+WORKSPACE_BOUNDS = (
+    f"radius below {WORKSPACE_RADIUS[0]} m (the pedestal's column)",
+    f"radius beyond {WORKSPACE_RADIUS[1]} m (out of reach)",
+    f"below z {WORKSPACE_Z[0]} m (the held object in the table top at z 0)",
+    f"above z {WORKSPACE_Z[1]} m",
+)
+
+
+def workspace_margins(positions: np.ndarray) -> np.ndarray:
+    """How far each tool position (N, 3) m lies inside each bound of the workspace (N, 4) m, in the order of
+    WORKSPACE_BOUNDS: negative past that bound."""
+    positions = np.asarray(positions, float).reshape(-1, 3)
+    radius = np.hypot(positions[:, 0], positions[:, 1])
+    return np.column_stack(
+        [
+            radius - WORKSPACE_RADIUS[0],
+            WORKSPACE_RADIUS[1] - radius,
+            positions[:, 2] - WORKSPACE_Z[0],
+            WORKSPACE_Z[1] - positions[:, 2],
+        ]
+    )
 
 
 def fit_joint_trajectory(

@@ -26,8 +26,6 @@ from pydantic import ValidationError
 from robocell.cell_sim.cell import GRASP_HANG, IK_POSITION_TOL, OBJECT_HALF, SLOT_YAW_TOLERANCE, Cell, smoothstep
 from robocell.cell_sim.demonstrator import RecordedDemo, corrective_path
 from robocell.cell_sim.executor import (
-    WORKSPACE_RADIUS,
-    WORKSPACE_Z,
     Execution,
     Fault,
     fit_joint_trajectory,
@@ -35,6 +33,7 @@ from robocell.cell_sim.executor import (
     in_skill_time,
     interpolate_path,
     track_path,
+    workspace_margins,
 )
 from robocell.cell_sim.scenario import Obstacle
 from robocell.lfd.errors import RobocellError
@@ -279,13 +278,7 @@ def plan_via_points(
 
 def _via_fault(cell: Cell, via: ViaPoints) -> Fault | None:
     """Via-points outside the workspace or out of reach, as a Fault."""
-    radius = np.hypot(via.positions[:, 0], via.positions[:, 1])
-    bad = (
-        (radius < WORKSPACE_RADIUS[0])
-        | (radius > WORKSPACE_RADIUS[1])
-        | (via.positions[:, 2] > WORKSPACE_Z[1])
-        | (via.positions[:, 2] < WORKSPACE_Z[0])
-    )
+    bad = workspace_margins(via.positions).min(axis=1) < 0.0
     if np.any(bad):
         i = int(np.argmax(bad))
         return Fault(
@@ -414,7 +407,7 @@ def recover(
     outcome.planned_duration_s = float(path.times[-1] - path.times[0])
     outcome.stretched_duration_s = float(run_times[-1] - run_times[0])
     if fault is not None:
-        return _stopped(cell, outcome, fault)
+        return _stopped(cell, outcome, between_via_points(fault, via))
 
     started = time.perf_counter()
     execution = execute_path(cell, path, run_times)
@@ -483,6 +476,27 @@ def _perception_fault(perception, times: np.ndarray, positions: np.ndarray, what
             np.asarray(positions[hit], float).tolist(),
         )
     return None
+
+
+def between_via_points(fault: Fault, via: ViaPoints) -> Fault:
+    """A path fault at a time between two via-points, told with them: how far the path point lies from the
+    straight line between them (the planner moved the path away from its via-points there, the via-points
+    themselves were inside the workspace). Other faults come back as they are."""
+    if fault.code != "outside_workspace" or fault.time is None or fault.position is None or len(via.times) < 2:
+        return fault
+    k = int(np.searchsorted(via.times, fault.time))
+    if not 0 < k < len(via.times):
+        return fault
+    (t0, t1), (p0, p1) = via.times[k - 1 : k + 1], via.positions[k - 1 : k + 1]
+    line = p0 + (p1 - p0) * (fault.time - t0) / (t1 - t0)
+    away = float(np.linalg.norm(np.asarray(fault.position) - line))
+    return Fault(
+        fault.code,
+        f"{fault.message}; between the via-points at t={t0:.2f} s, {np.round(p0, 3).tolist()} m and "
+        f"t={t1:.2f} s, {np.round(p1, 3).tolist()} m, {away * 1000:.0f} mm from the straight line between them",
+        fault.time,
+        fault.position,
+    )
 
 
 def _stopped(cell: Cell, outcome: Recovery, fault: Fault) -> Recovery:

@@ -22,6 +22,12 @@ def register_bench(sub) -> None:
         metavar="DIR",
         help="the cell's recorded demonstrations: read from DIR when there, else recorded and written there",
     )
+    p.add_argument(
+        "--variants",
+        default="default",
+        help="comma-separated mpgpr_pc variants run side by side (of bench.reach.VARIANTS: default = learn_skill's "
+        "defaults, gaussian = no local scale mixture; default %(default)s)",
+    )
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
     p.add_argument("--plot", type=Path, help="write the figure (PNG) here")
     p.set_defaults(func=run)
@@ -43,24 +49,40 @@ def parse_fractions(text: str) -> tuple[float, ...]:
     return values
 
 
+def parse_variants(text: str) -> dict[str, dict]:
+    from robocell.bench.reach import VARIANTS
+    from robocell.lfd.errors import InputError
+
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    if not names or any(n not in VARIANTS for n in names) or len(set(names)) != len(names):
+        raise InputError(
+            f"--variants must name some of {', '.join(VARIANTS)} once each, got {text!r}",
+            field="--variants",
+            value=text,
+        )
+    return {name: VARIANTS[name] for name in names}
+
+
 def run(args) -> int:
     from threadpoolctl import threadpool_limits
 
     from robocell.bench.reach import adapt_along_reach, cell_along_reach, plot_reach
 
     fractions = parse_fractions(args.fractions)
+    variants = parse_variants(args.variants)
     say = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     with threadpool_limits(limits=1):
-        adapt = adapt_along_reach(args.data, fractions, progress=say)
+        adapt = {name: adapt_along_reach(args.data, fractions, progress=say, options=o) for name, o in variants.items()}
         cell = (
-            cell_along_reach(fractions, seeds=args.seeds, progress=say, demos_cache=args.demos_cache)
+            cell_along_reach(fractions, seeds=args.seeds, progress=say, demos_cache=args.demos_cache, variants=variants)
             if args.seeds > 0
             else None
         )
-    print("reach / duration      " + "".join(f"{f:>9g}" for f in fractions) + "     mpgpr")
-    for task, r in adapt.items():
-        print(f"LOO cm {task:<14} " + "".join(f"{v:>9.2f}" for v in r["mpgpr_pc"]) + f"{r['mpgpr']:>10.2f}")
-        print(f"coverage {task:<12} " + "".join(f"{v:>9.0%}" for v in r["coverage_2sd"]))
+    for name, tasks in adapt.items():
+        print(f"mpgpr_pc {name}: reach / duration" + "".join(f"{f:>9g}" for f in fractions) + "     mpgpr")
+        for task, r in tasks.items():
+            print(f"LOO cm {task:<14} " + "".join(f"{v:>9.2f}" for v in r["mpgpr_pc"]) + f"{r['mpgpr']:>10.2f}")
+            print(f"coverage {task:<12} " + "".join(f"{v:>9.0%}" for v in r["coverage_2sd"]))
     if cell is not None:
         print(format_cell(fractions, cell))
     if args.plot:
@@ -71,37 +93,48 @@ def run(args) -> int:
 
 
 def format_cell(fractions, cell: dict) -> str:
-    """The cell's rows of the sweep: mpgpr_pc per reach, then the reference planners (one column each)."""
+    """The cell's rows of the sweep: each mpgpr_pc variant per reach, then the reference planners (a column
+    each)."""
     from robocell.bench.reach import REFERENCE_METHODS
 
     references = [m for m in REFERENCE_METHODS if m in cell]
-    rows = cell["mpgpr_pc"]
+    first = next(iter(cell["variants"].values()), [])
+    spread = cell["via_spread"]["max_m"]
+    lines = [
+        f"cell ({first[0]['runs'] if first else 0} scenarios; demos digest {cell['recording']['digest'][:16]}; "
+        f"via-points along the demos' mean, largest spread between runs "
+        f"{'-' if spread is None else format(1000 * spread, '.2f')} mm)"
+    ]
 
     def mm(summary, key):
         value = summary[key]
         return "-" if value is None else f"{1000 * value:.1f}"
 
-    lines = [
-        f"cell ({rows[0]['runs'] if rows else 0} scenarios; demos digest {cell['recording']['digest'][:16]}; "
-        f"via-points along the demos' mean, largest spread between runs "
-        f"{'-' if cell['via_spread']['max_m'] is None else format(1000 * cell['via_spread']['max_m'], '.2f')} mm)",
-        f"{'reach / duration':<22}" + "".join(f"{f:>9g}" for f in fractions) + "".join(f"{m:>10}" for m in references),
-    ]
-    for label, key in (("dev away mm", "mean_deviation_away_m"), ("band excess away mm", "max_band_excess_away_m")):
+    for name, rows in cell["variants"].items():
         lines.append(
-            f"{'cell ' + label:<22}"
-            + "".join(f"{mm(r, key):>9}" for r in rows)
-            + "".join(f"{mm(cell[m], key):>10}" for m in references)
+            f"{'mpgpr_pc ' + name:<22}"
+            + "".join(f"{f:>9g}" for f in fractions)
+            + "".join(f"{m:>10}" for m in references)
         )
-    lines.append(
-        f"{'cell success':<22}"
-        + "".join(f"{r['success_rate']:>9.0%}" for r in rows)
-        + "".join(f"{cell[m]['success_rate']:>10.0%}" for m in references)
-    )
-    for name, summary in [
-        *((f"mpgpr_pc {f:g}", r) for f, r in zip(fractions, rows)),
-        *((m, cell[m]) for m in references),
-    ]:
-        if summary["faults"]:
-            lines.append(f"faults {name}: " + ", ".join(f"{k} {v}" for k, v in summary["faults"].items()))
+        for label, key in (
+            ("dev away mm", "mean_deviation_away_m"),
+            ("band excess away mm", "max_band_excess_away_m"),
+            ("workspace margin mm", "min_workspace_margin_m"),
+        ):
+            lines.append(
+                f"{'cell ' + label:<22}"
+                + "".join(f"{mm(r, key):>9}" for r in rows)
+                + "".join(f"{mm(cell[m], key):>10}" for m in references)
+            )
+        lines.append(
+            f"{'cell success':<22}"
+            + "".join(f"{r['success_rate']:>9.0%}" for r in rows)
+            + "".join(f"{cell[m]['success_rate']:>10.0%}" for m in references)
+        )
+        for f, r in zip(fractions, rows):
+            if r["faults"]:
+                lines.append(f"faults mpgpr_pc {name} {f:g}: " + ", ".join(f"{k} {v}" for k, v in r["faults"].items()))
+    for m in references:
+        if cell[m]["faults"]:
+            lines.append(f"faults {m}: " + ", ".join(f"{k} {v}" for k, v in cell[m]["faults"].items()))
     return "\n".join(lines)

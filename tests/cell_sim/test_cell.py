@@ -17,8 +17,8 @@ from scipy.spatial.transform import Rotation
 
 from robocell.cell_sim.cell import SLOT_YAW_TOLERANCE, Cell, quarter_turn_error
 from robocell.cell_sim.demonstrator import carry_path, demonstrate, recording_digest
-from robocell.cell_sim.executor import WORKSPACE_Z, path_fault
-from robocell.cell_sim.recovery import ViaPoints, obstacle_window, recover, safe_height
+from robocell.cell_sim.executor import WORKSPACE_BOUNDS, WORKSPACE_Z, _workspace_fault, path_fault, workspace_margins
+from robocell.cell_sim.recovery import ViaPoints, between_via_points, obstacle_window, recover, safe_height
 from robocell.cell_sim.run import nominal_run, via_factory
 from robocell.cell_sim.scenario import (
     DEFAULT_OBJECT_YAWS,
@@ -297,8 +297,26 @@ def test_path_leaving_the_workspace_is_refused(stopped, planner):
     )
     assert result.status == "fault"
     assert result.fault.code == "outside_workspace"
-    assert "workspace" in result.reason
+    assert "workspace" in result.reason and f"below z {WORKSPACE_Z[0]} m" in result.reason
+    assert "between the via-points at t=" in result.reason and "from the straight line between them" in result.reason
     _assert_safe_stop(cell)
+
+
+def test_a_path_that_sinks_between_its_via_points_is_told_with_them():
+    times = np.linspace(0.0, 2.0, 21)
+    path = np.column_stack([np.full(21, 0.4), np.zeros(21), 0.10 - 0.12 * np.sin(np.pi * times / 2.0)])
+    fault = _workspace_fault(times, path)
+    assert fault.code == "outside_workspace" and fault.time == pytest.approx(0.4)
+    assert f"below z {WORKSPACE_Z[0]} m" in fault.message and "farthest past it by 50 mm at t=1.00 s" in fault.message
+    margins = workspace_margins(path)
+    assert margins.shape == (21, len(WORKSPACE_BOUNDS)) and margins[10, 2] == pytest.approx(-0.05)
+    via = ViaPoints(np.array([0.0, 2.0]), path[[0, -1]], "geometry")
+    told = between_via_points(fault, via)
+    # the line between the via-points is at z 0.10; the first point outside is at 0.10 - 0.12 sin(0.2 pi), 0.0295 m
+    expected = 120 * np.sin(0.2 * np.pi)
+    assert f"{expected:.0f} mm from the straight line between them" in told.message
+    assert told.message.startswith(fault.message) and (told.time, told.position) == (fault.time, fault.position)
+    assert between_via_points(fault, ViaPoints(np.array([1.0]), path[[10]], "geometry")) is fault
 
 
 def test_path_beyond_the_joint_speed_limits_is_refused(stopped, planner):
