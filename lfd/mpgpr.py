@@ -691,12 +691,14 @@ def _corner_lower_solve(buffer: np.ndarray, n: int, rhs: np.ndarray) -> np.ndarr
     return x
 
 
-def _lower_solve(lower: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """L^-1 rhs for lower-triangular L, straight through LAPACK (the scipy wrapper costs more than the solve)."""
-    x, info = dtrtrs(lower, rhs, lower=1)
+def _lower_inverse(lower: np.ndarray) -> np.ndarray:
+    """L^-1 of a small lower-triangular L (n D x n D), straight through LAPACK. A one-shot plan multiplies it
+    into the (n D, N D) cross-covariance as one GEMM on C-ordered arrays: a quarter of the time of a
+    triangular solve, which copies its right-hand side into Fortran order first."""
+    inverse, info = dtrtri(lower, lower=1)
     if info != 0:
         raise ModelError("singular triangular factor in the via-point update", field="via_points", value=int(info))
-    return x
+    return inverse
 
 
 def sample_gaussian(mean: np.ndarray, cov: np.ndarray, n_samples: int, rng: np.random.Generator) -> np.ndarray:
@@ -768,8 +770,9 @@ def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: 
             value=t_v.tolist(),
         ) from None
     residual = (y_v - gmr_mean(prior.gmm, t_v, h_v)).reshape(-1)
-    v = _lower_solve(chol, k_vq)  # (n D, N D)
-    mean = mean_q + (v.T @ _lower_solve(chol, residual)).reshape(-1, d)
-    vv = v.reshape(v.shape[0], t_q.size, d)
-    cov = marginal_q - np.einsum("sna,snb->nab", vv, vv)
+    inverse = _lower_inverse(chol)
+    v = inverse @ k_vq  # L^-1 K_vq, (n D, N D)
+    mean = mean_q + ((inverse @ residual) @ v).reshape(-1, d)
+    per_time = v.reshape(v.shape[0], t_q.size, d).transpose(1, 2, 0)  # (N, D, n D)
+    cov = marginal_q - per_time @ per_time.transpose(0, 2, 1)  # batched GEMM: 3x a 3-index einsum
     return mean, cov
