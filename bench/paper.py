@@ -18,7 +18,7 @@ from robocell.lfd.gmm import gmr
 from robocell.lfd.kmp import fit_kmp, insert_kmp_via_point, predict_kmp
 from robocell.lfd.metrics import rmse, variability, via_point_error
 from robocell.lfd.mpgpr import MPGPRPosterior, condition_batch, prior_mean
-from robocell.lfd.mpgpr_pc import PCPosterior, PCPrior, condition_dense
+from robocell.lfd.mpgpr_pc import MixturePosterior, PCPosterior, PCPrior, condition_dense
 from robocell.lfd.skill import METHODS, learn_skill, plan
 
 # Wu et al. 2021, Table 1 (participant 1, first five demos; M = 5 in the paper for every task).
@@ -194,7 +194,10 @@ def viapoint_timing(
         return model
 
     def mpgpr_pc_incremental():
-        posterior = PCPosterior(PCPrior(skill.prior, skill.pc), grid)
+        # The planner's own update: the local scale mixture's member follows the via-points' evidence
+        # (one member, PCPosterior, when the skill has no mixture).
+        pc_prior = PCPrior(skill.prior, skill.pc)
+        posterior = (MixturePosterior if len(skill.pc.local_mixture) > 1 else PCPosterior)(pc_prior, grid)
         for j in range(n_via):
             posterior.add_via_point(via_t[j], via_y[j], via_cov[j])
             _ = posterior.mean, posterior.covariance

@@ -35,6 +35,7 @@ the component term added to each new via-point's kernel row.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -42,10 +43,11 @@ from scipy.linalg import cho_solve, solve_triangular
 from scipy.optimize import minimize
 
 from robocell.lfd.checks import checked_query_times
-from robocell.lfd.errors import InputError, ModelError
+from robocell.lfd.errors import InputError, ModelError, RobocellError
 from robocell.lfd.mpgpr import (
     MPGPRPosterior,
     MPGPRPrior,
+    checked_model_via_points,
     kept_per_grid,
     prior_kernel,
     prior_marginal_covariances,
@@ -692,17 +694,18 @@ def weighted_factors(pc: PCTerm) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def weighted_local(prior: PCPrior) -> MPGPRPrior:
-    """The local term a K_MP,c as an MPGPRPrior: lengthscales c l_k and conditional covariances a C_k (the GMM,
-    so the GMR mean and responsibilities, unchanged)."""
+def weighted_local(prior: PCPrior, scale: float = 1.0) -> MPGPRPrior:
+    """The local term s a K_MP,c as an MPGPRPrior: lengthscales c l_k and conditional covariances s a C_k (the
+    GMM, so the GMR mean and responsibilities, unchanged); ``scale`` is the mixture member s."""
     local = replace(prior.local)
-    object.__setattr__(local, "conditional", prior.pc.local_scale * prior.local.conditional)
+    object.__setattr__(local, "conditional", scale * prior.pc.local_scale * prior.local.conditional)
     return local
 
 
 class PCPosterior(MPGPRPosterior):
-    """MP-GPR-PC conditioned on via-points on a fixed query grid, one via-point at a time (the fitted member
-    s = 1 of the local scale mixture).
+    """MP-GPR-PC conditioned on via-points on a fixed query grid, one via-point at a time, under one member
+    ``local_scale`` = s of the local scale mixture (default 1, the fitted prior; :class:`MixturePosterior`
+    follows the member the via-points choose).
 
     lfd.mpgpr.MPGPRPosterior on the local term a K_MP,c (:func:`weighted_local`), whose block Cholesky update
     it keeps as it is; each new via-point's kernel row, its diagonal block and its residual get the component
@@ -711,8 +714,8 @@ class PCPosterior(MPGPRPosterior):
     PCPrior.
     """
 
-    def __init__(self, prior: PCPrior, query_times: np.ndarray):
-        super().__init__(weighted_local(prior), query_times)
+    def __init__(self, prior: PCPrior, query_times: np.ndarray, local_scale: float = 1.0):
+        super().__init__(weighted_local(prior, local_scale), query_times)
         self.pc_prior = prior
         pc = prior.pc
         self._mean += interpolate(pc.grid, pc.offset, self.query_times).reshape(-1)
@@ -755,7 +758,11 @@ class PCPosterior(MPGPRPosterior):
             grown[:, : self._e_all.shape[1]] = self._e_all
             self._e_all = grown
         self._e_all[:, seen * d : (seen + 1) * d] = e_new
-        return k_new_all + low_rank, k_new_new + e_new.T @ e_new, residual - at[q * d :]
+        pc_block, residual = e_new.T @ e_new, residual - at[q * d :]
+        # The two terms apart with the earlier via-points and itself, for MixturePosterior's member evidence.
+        n_q = self.query_times.size * d
+        self._last_row = (k_new_all[:, n_q:], low_rank[:, n_q:], k_new_new - cov, pc_block, residual)
+        return k_new_all + low_rank, k_new_new + pc_block, residual
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         local = super()._cross(h_new, t_new, h_other, t_other)
@@ -769,3 +776,129 @@ class PCPosterior(MPGPRPosterior):
         return mean + interpolate(self.pc_prior.pc.grid, self.pc_prior.pc.offset, t), cov + np.einsum(
             "nqa,nqb->nab", e, e
         )
+
+
+class MemberEvidence:
+    """log p(via-points | s) for every member s of a local scale mixture, kept up to date one via-point at a
+    time by the block Cholesky update of each member's n D x n D factor (batched over the members; no
+    query-grid work). Keeps the inverse factors, so that a new block row costs products only.
+
+    ``add(local_row, pc_row, local_block, pc_block, cov, residual)``: the new via-point's local (unscaled by
+    s, weighted by a) and component covariances with the earlier via-points (D, n D) and with itself (D, D),
+    its covariance (D, D) and its residual y - mu(t) (D,)."""
+
+    def __init__(self, scales, n_outputs: int):
+        self.scales = np.asarray(scales, float)
+        self._d = n_outputs
+        k = self.scales.size
+        self._inverse = np.zeros((k, 0, 0))  # (K, n D, n D) inverse lower factors, grown geometrically
+        self._z = np.zeros((k, 0))  # L_k^-1 r
+        self._log_det = np.zeros(k)
+        self._failed = np.zeros(k, bool)  # members whose covariance stopped being positive definite
+        self._size = 0
+
+    @property
+    def log_evidences(self) -> np.ndarray:
+        """(K,) nats; -inf for a member whose covariance stopped being positive definite."""
+        n = self._size
+        z = self._z[:, :n]
+        evidences = -0.5 * np.sum(z * z, axis=1) - 0.5 * self._log_det - 0.5 * n * LOG_2PI
+        return np.where(self._failed, -np.inf, evidences)
+
+    def add(self, local_row, pc_row, local_block, pc_block, cov, residual) -> None:
+        s, n, d = self.scales[:, None, None], self._size, self._d
+        rows = s * local_row[None] + pc_row[None]  # (K, D, n)
+        diagonal = s * local_block[None] + pc_block[None] + cov[None]
+        inverse, z = self._inverse[:, :n, :n], self._z[:, :n]
+        l21 = rows @ inverse.transpose(0, 2, 1)  # (K, D, n): rows L^-T
+        schur = diagonal - l21 @ l21.transpose(0, 2, 1)
+        try:
+            l22 = np.linalg.cholesky(0.5 * (schur + schur.transpose(0, 2, 1)))
+        except np.linalg.LinAlgError:  # one member at a time, to find which (the failed ones carry on as I)
+            l22 = np.empty_like(schur)
+            for k in range(schur.shape[0]):
+                try:
+                    l22[k] = np.linalg.cholesky(0.5 * (schur[k] + schur[k].T))
+                except np.linalg.LinAlgError:
+                    l22[k], self._failed[k] = np.eye(d), True
+        l22_inverse = np.linalg.inv(l22)
+        if self._inverse.shape[1] < n + d:
+            grown = np.zeros((s.size, 2 * (n + d), 2 * (n + d)))
+            grown[:, :n, :n] = inverse
+            z_grown = np.zeros((s.size, 2 * (n + d)))
+            z_grown[:, :n] = z
+            self._inverse, self._z = grown, z_grown
+        self._inverse[:, n : n + d, :n] = -l22_inverse @ l21 @ self._inverse[:, :n, :n]
+        self._inverse[:, n : n + d, n : n + d] = l22_inverse
+        self._z[:, n : n + d] = (l22_inverse @ (residual[None, :, None] - l21 @ self._z[:, :n, None]))[..., 0]
+        self._log_det += 2.0 * np.sum(np.log(np.diagonal(l22, axis1=1, axis2=2)), axis=1)
+        self._size = n + d
+
+
+class MixturePosterior:
+    """MP-GPR-PC with its local scale mixture conditioned one via-point at a time on a fixed query grid: the
+    evidence of every member is kept up to date (:class:`MemberEvidence`), and the mean and covariance are
+    those of a :class:`PCPosterior` under the posterior mode of s (:func:`chosen_local_scale`), the same
+    answer as :func:`condition_dense` after every addition. When a via-point moves the mode, that
+    PCPosterior is built again from all via-points so far (the mode moves rarely: via-points from one
+    situation keep it)."""
+
+    def __init__(self, prior: PCPrior, query_times: np.ndarray):
+        self.pc_prior = prior
+        mixture = prior.pc.local_mixture
+        self._evidence = MemberEvidence(mixture, prior.n_outputs)
+        self._log_prior = local_scale_log_prior(mixture)
+        self._scale = 1.0
+        self._posterior = PCPosterior(prior, query_times, 1.0)
+        self.query_times = self._posterior.query_times
+
+    @property
+    def local_scale(self) -> float:
+        """The member s the via-points so far choose."""
+        return self._scale
+
+    @property
+    def n_via(self) -> int:
+        return self._posterior.n_via
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self._posterior.mean
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self._posterior.covariance
+
+    def predict(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._posterior.predict(times)
+
+    def add_via_point(self, t: float, position, covariance=None) -> MixturePosterior:
+        """Condition on one more via-point (as PCPosterior.add_via_point validates it). Returns self."""
+        self._posterior.add_via_point(t, position, covariance)
+        local_row, pc_row, local_block, pc_block, residual = self._posterior._last_row
+        cov = self._posterior.via_covariances[-1]
+        # The PCPosterior's local term carries the current member's s: the evidence takes it unscaled.
+        unscale = 1.0 / self._scale
+        self._evidence.add(unscale * local_row, pc_row, unscale * local_block, pc_block, cov, residual)
+        posterior = self._evidence.log_evidences + self._log_prior
+        scale = float(self._evidence.scales[int(np.argmax(posterior))]) if np.any(np.isfinite(posterior)) else 1.0
+        if scale != self._scale:
+            via = (self._posterior.via_times, self._posterior.via_positions, self._posterior.via_covariances)
+            self._posterior = PCPosterior(self.pc_prior, self.query_times, scale).add_via_points(*via)
+            self._scale = scale
+        return self
+
+    def add_via_points(self, times, positions, covariances=None) -> MixturePosterior:
+        """Add several via-points one after the other (validated together, once). Returns self. All or
+        nothing, as PCPosterior.add_via_points: when one is refused, the posterior is left as it was."""
+        times, positions, covs = checked_model_via_points(
+            self.pc_prior.base, times, positions, covariances, require=False
+        )
+        before = (copy.deepcopy(self._posterior), copy.deepcopy(self._evidence), self._scale)
+        try:
+            for j in range(times.size):
+                self.add_via_point(float(times[j]), positions[j], covs[j])
+        except RobocellError:
+            self._posterior, self._evidence, self._scale = before
+            raise
+        return self

@@ -15,6 +15,7 @@ from robocell.lfd.mpgpr_pc import (
     LOCAL_SCALE_DOF,
     LOCAL_SCALE_MIXTURE,
     NO_MIXTURE,
+    MixturePosterior,
     PCPosterior,
     PCPrior,
     adaptation_errors,
@@ -182,6 +183,35 @@ def test_mixture_evidence_is_scipys_density_and_the_posterior_that_of_its_mode(l
     assert np.allclose(mean.reshape(-1), dense_mean, atol=1e-9)
     for i in range(query.size):
         assert np.allclose(cov[i], dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], atol=1e-12)
+
+
+def test_mixture_posterior_follows_the_mode_one_via_point_at_a_time(learned, prior):
+    """After every addition: each member's evidence equals the batch evidence, and mean and covariance equal the
+    dense solve of the mode, also when far via-points move the mode (the posterior is then built again)."""
+    mixed = PCPrior(prior.base, with_local_mixture(prior.pc, LOCAL_SCALE_MIXTURE))
+    t_v = np.array([0.2, 0.35, 0.5, 0.6, 0.8]) * learned.duration
+    y_v = pc_mean(prior, t_v) + np.array([[0.0], [0.01], [0.3], [0.3], [0.0]])
+    s_v = np.repeat(1e-6 * np.eye(2)[None], t_v.size, axis=0)
+    query = np.linspace(0.0, learned.duration, 11)
+    posterior = MixturePosterior(mixed, query)
+    scales = []
+    for j in range(t_v.size):
+        posterior.add_via_point(t_v[j], y_v[j])
+        assert np.allclose(
+            posterior._evidence.log_evidences, via_log_evidences(mixed, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
+        )
+        scales.append(posterior.local_scale)
+        assert posterior.local_scale == chosen_local_scale(mixed, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
+        mean, cov = condition_dense(mixed, query, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
+        assert np.allclose(posterior.mean, mean, atol=1e-9)
+        assert np.allclose(posterior.covariance, cov, atol=1e-12)
+    assert len(set(scales)) > 1  # the mode moved on the way
+    batch = MixturePosterior(mixed, query).add_via_points(t_v, y_v, s_v)
+    assert np.allclose(batch.mean, posterior.mean) and batch.local_scale == posterior.local_scale
+    # All or nothing: a batch with a time already taken leaves the posterior as it was.
+    with pytest.raises(ViaPointError):
+        batch.add_via_points([0.1 * learned.duration, t_v[0]], y_v[:2])
+    assert batch.n_via == t_v.size and np.allclose(batch.mean, posterior.mean)
 
 
 def test_far_via_points_raise_the_local_scale(learned, prior):
