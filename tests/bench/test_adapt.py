@@ -83,7 +83,7 @@ def test_reach_sweep_json_shape_without_the_cell(tmp_path, capsys):
     assert main([*args, "--json", str(out), "--plot", str(tmp_path / "reach.png")]) == 0
     result = json.loads(out.read_text())
     assert result["fractions"] == [0.2, None] and result["cell"] is None
-    wiping = result["adapt"]["wiping"]
+    wiping = result["adapt"]["default"]["wiping"]
     assert wiping["M"] == 3 and len(wiping["mpgpr_pc"]) == 2 == len(wiping["coverage_2sd"])
     assert all(0 <= v <= 1 for v in wiping["coverage_2sd"])
     assert all(np.isfinite(v) and v >= 0 for v in [*wiping["mpgpr_pc"], wiping["mpgpr"]])
