@@ -107,12 +107,22 @@ class TokenBucket:
         self.tokens -= 1.0
         return True
 
+    def level(self, now: float) -> float:
+        """The tokens at time ``now``, without taking one."""
+        return min(float(self.burst), self.tokens + max(0.0, now - self.stamp) * self.rate_per_s)
+
     def full(self, now: float) -> bool:
-        return self.tokens + max(0.0, now - self.stamp) * self.rate_per_s >= self.burst
+        return self.level(now) >= self.burst
 
 
 class FairQueue:
     """A bounded queue of jobs, per requester, taken round-robin by ``lane.workers`` threads.
+
+    One job of a requester runs at a time, so a flood never holds every worker. A requester using its
+    rate up (its bucket less than half full: "heavy") starts a job only while no light requester's job
+    runs: the services' Python code shares one interpreter lock, so a flood's job running beside an
+    honest request slows it down as much as waiting would. An honest request (light) thus waits for at
+    most the one job of a flood already running when it came, and then runs alone.
 
     ``clock`` (monotonic seconds) drives the token buckets.
     """
@@ -126,6 +136,7 @@ class FairQueue:
         self._cond = threading.Condition()
         self._waiting: OrderedDict[str, deque[Job]] = OrderedDict()
         self._count: dict[str, int] = {}
+        self._running: set[str] = set()  # requesters with a job on a worker
         self._pending = 0
         self._closed = False
         self._threads = [
@@ -182,18 +193,35 @@ class FairQueue:
                 del self._buckets[name]
                 return
 
+    def _light(self, requester: str, now: float) -> bool:
+        """Whether ``requester`` uses less than its rate: its bucket is at least half full (lock held)."""
+        bucket = self._buckets.get(requester)
+        return bucket is None or bucket.level(now) >= bucket.burst / 2
+
+    def _next_requester(self) -> str | None:
+        """The requester whose job a free worker starts (lock held): the first in turn with a job waiting
+        and none running, a light one (:meth:`_light`) first; a heavy one only while no light one's job
+        runs, so that an honest request runs beside no flood's job started after it."""
+        now = self._clock()
+        free = [requester for requester in self._waiting if requester not in self._running]
+        light = next((requester for requester in free if self._light(requester, now)), None)
+        if light is not None or not free:
+            return light
+        return None if any(self._light(requester, now) for requester in self._running) else free[0]
+
     def _take(self) -> tuple[str, Job] | None:
         with self._cond:
-            while not self._waiting and not self._closed:
+            while (requester := self._next_requester()) is None and not self._closed:
                 self._cond.wait()
-            if not self._waiting:
+            if requester is None:
                 return None
-            requester, jobs = next(iter(self._waiting.items()))
+            jobs = self._waiting[requester]
             job = jobs.popleft()
             if jobs:
                 self._waiting.move_to_end(requester)  # the next requester goes first next time
             else:
                 del self._waiting[requester]
+            self._running.add(requester)
             return requester, job
 
     def _work(self) -> None:
@@ -206,6 +234,9 @@ class FairQueue:
                 log.exception("%s: job failed", self.name)
             finally:
                 with self._cond:
+                    self._running.discard(requester)
+                    if self._waiting:
+                        self._cond.notify_all()  # its next job, or a heavy requester's, may run now
                     self._pending -= 1
                     left = self._count[requester] - 1
                     if left:

@@ -102,3 +102,59 @@ def test_a_queue_tells_apart_a_bounded_number_of_requesters(monkeypatch):
         queue.close()
     # One requester always has nothing queued when a new one comes: fewer wait than are told apart.
     assert all(lane.max_pending < limits.MAX_TRACKED_REQUESTERS for lane in (QUERY_LANE, HEAVY_LANE, TRAIN_LANE))
+
+
+def test_a_requester_never_holds_every_worker():
+    """Two workers, a flood of one requester: its jobs run one at a time, and another requester's job
+    starts while one of the flood's runs."""
+    queue = queue_of(Lane(workers=2, max_pending=100, max_per_requester=10, rate_per_s=1e3, burst=100), Clock())
+    running, most, lock = set(), {"flood": 0}, threading.Lock()
+    release, honest_ran = threading.Event(), threading.Event()
+
+    def flood_job():
+        with lock:
+            running.add(threading.get_ident())
+            most["flood"] = max(most["flood"], len(running))
+        release.wait(10)
+        with lock:
+            running.discard(threading.get_ident())
+
+    try:
+        assert all(queue.submit("flood", flood_job) for _ in range(5))
+        assert queue.submit("honest", honest_ran.set)
+        assert honest_ran.wait(5), "the other requester waited for the flood"
+        release.set()
+    finally:
+        release.set()
+        queue.close()
+    assert most["flood"] == 1 and queue.pending() == 0
+
+
+def test_a_heavy_requester_waits_while_a_light_one_runs():
+    """A requester that used up its bucket (heavy) starts nothing beside a light requester's job; the
+    light one's job starts at once beside the heavy one's (two workers)."""
+    queue = queue_of(Lane(workers=2, max_pending=100, max_per_requester=10, rate_per_s=1.0, burst=4), Clock())
+    started = {name: threading.Event() for name in ("flood0", "flood1", "honest")}
+    release = {name: threading.Event() for name in started}
+
+    def job(name):
+        def run():
+            started[name].set()
+            release[name].wait(10)
+
+        return run
+
+    try:
+        assert queue.submit("flood", job("flood0")) and queue.submit("flood", job("flood1"))
+        assert all(queue.submit("flood", lambda: None) for _ in range(2))  # its bucket is empty now
+        assert started["flood0"].wait(5)
+        assert queue.submit("honest", job("honest")) and started["honest"].wait(5)
+        release["flood0"].set()
+        assert not started["flood1"].wait(0.3), "the heavy requester's next job ran beside the light one's"
+        release["honest"].set()
+        assert started["flood1"].wait(5)
+    finally:
+        for event in release.values():
+            event.set()
+        queue.close()
+    assert queue.pending() == 0
