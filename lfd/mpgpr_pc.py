@@ -58,10 +58,11 @@ from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal
 LOG_2PI = np.log(2.0 * np.pi)
 #: ``reach`` (seconds) of the fit and of a PCTerm built without one: global (rho = 1).
 DEFAULT_REACH = float("inf")
-#: The reach learn_skill gives a skill, as a fraction of its duration (the weights are fitted with reach = inf).
-#: Chosen with `robocell bench reach`: the largest swept value at which the cell's deviation from the demos
-#: away from the obstacle is no worse than MP-GPR's (docs/method.md, docs/benchmarks.md).
-DEFAULT_REACH_FRACTION = 0.1
+#: The reach learn_skill gives a skill, as a fraction of its duration (the weights are fitted at that reach).
+#: Chosen with `robocell bench reach` knowing its figures: with the local scale mixture, the swept value at
+#: which the leave-one-out targets are met; the cell's deviation there stays far below ProMP's but above
+#: MP-GPR's (docs/method.md, docs/benchmarks.md).
+DEFAULT_REACH_FRACTION = 0.3
 # Components whose singular value is below this fraction of the largest one are dropped (rank deficiency).
 RANK_TOLERANCE = 1e-8
 SCALE_BOUNDS = (1e-3, 1e3)
@@ -588,18 +589,35 @@ def _rechecked(pc: PCTerm, **changes) -> PCTerm:
     return checked_pc_term(**{**values, **changes})
 
 
-def gaussian_log_evidences(kernels: np.ndarray, residual: np.ndarray) -> np.ndarray:
-    """log N(residual | 0, A_k) for a stack of covariances ``kernels`` (K, n, n) and one ``residual`` (n,),
-    shape (K,), nats; -inf where A_k is not positive definite."""
+def gaussian_log_evidences(kernels: np.ndarray, residual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """log N(residual | 0, A_k) for a stack of covariances ``kernels`` (K, n, n) and one ``residual`` (n,):
+    the log densities (K,), nats (-inf where A_k is not positive definite), and the Cholesky factors
+    (K, n, n) (NaN where it is not). One batched factorisation."""
+    try:
+        chol = np.linalg.cholesky(kernels)
+    except np.linalg.LinAlgError:  # one member at a time, to find which
+        chol = np.full_like(kernels, np.nan)
+        for k, a in enumerate(kernels):
+            try:
+                chol[k] = np.linalg.cholesky(a)
+            except np.linalg.LinAlgError:
+                continue
+    good = np.all(np.isfinite(chol), axis=(1, 2))
     out = np.full(kernels.shape[0], -np.inf)
-    for k, a in enumerate(kernels):
-        try:
-            chol = np.linalg.cholesky(a)
-        except np.linalg.LinAlgError:
-            continue
-        z = solve_triangular(chol, residual, lower=True)
-        out[k] = -0.5 * float(z @ z) - float(np.sum(np.log(np.diag(chol)))) - 0.5 * residual.size * LOG_2PI
-    return out
+    if np.any(good):
+        z = np.linalg.solve(chol[good], np.broadcast_to(residual, (int(good.sum()), residual.size))[..., None])
+        log_det = np.sum(np.log(np.diagonal(chol[good], axis1=1, axis2=2)), axis=1)
+        out[good] = -0.5 * np.sum(z[..., 0] ** 2, axis=1) - log_det - 0.5 * residual.size * LOG_2PI
+    return out, chol
+
+
+def _via_terms(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
+    """The via-points' local covariance a K_MP,c, the rest b K_F + S_v (both (n D, n D)) and their residual
+    y_v - mu(t_v) (n D,)."""
+    pc = prior.pc
+    local = pc.local_scale * prior_kernel(prior.local, t_v)
+    rest = pc.pc_scale * pc_kernel(pc, t_v, t_v) + block_diagonal(s_v)
+    return local, rest, (y_v - pc_mean(prior, t_v)).reshape(-1)
 
 
 def via_log_evidences(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray, scales=None) -> np.ndarray:
@@ -609,12 +627,9 @@ def via_log_evidences(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.
 
     for the multipliers s of ``scales`` (default the term's ``local_mixture``); t_v (n,), y_v (n, D),
     s_v (n, D, D) already checked. n D x n D Cholesky factors only: no query-grid work."""
-    pc = prior.pc
-    scales = np.asarray(pc.local_mixture if scales is None else scales, float)
-    local = pc.local_scale * prior_kernel(prior.local, t_v)
-    rest = pc.pc_scale * pc_kernel(pc, t_v, t_v) + block_diagonal(s_v)
-    residual = (y_v - pc_mean(prior, t_v)).reshape(-1)
-    return gaussian_log_evidences(scales[:, None, None] * local[None] + rest[None], residual)
+    scales = np.asarray(prior.pc.local_mixture if scales is None else scales, float)
+    local, rest, residual = _via_terms(prior, t_v, y_v, s_v)
+    return gaussian_log_evidences(scales[:, None, None] * local[None] + rest[None], residual)[0]
 
 
 def local_scale_log_prior(scales, dof: float = LOCAL_SCALE_DOF) -> np.ndarray:
@@ -624,19 +639,34 @@ def local_scale_log_prior(scales, dof: float = LOCAL_SCALE_DOF) -> np.ndarray:
     return -0.5 * dof * np.log(s) - 0.5 * dof / s
 
 
+def _mode(mixture, local: np.ndarray, rest: np.ndarray, residual: np.ndarray) -> tuple[float, np.ndarray | None]:
+    """The posterior mode of s over ``mixture`` given the via-points' terms (see :func:`_via_terms`) and the
+    Cholesky factor of its covariance (None when no member's covariance is positive definite)."""
+    scales = np.asarray(mixture, float)
+    if scales.size == 1:  # no choice to make: the factor alone
+        try:
+            return float(scales[0]), np.linalg.cholesky(scales[0] * local + rest)
+        except np.linalg.LinAlgError:
+            return float(scales[0]), None
+    evidences, chol = gaussian_log_evidences(scales[:, None, None] * local[None] + rest[None], residual)
+    posterior = evidences + local_scale_log_prior(scales)
+    if not np.any(np.isfinite(posterior)):
+        return float(scales[-1]), None
+    best = int(np.argmax(posterior))
+    return float(scales[best]), chol[best]
+
+
 def chosen_local_scale(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray) -> float:
     """The multiplier s of the local amplitude that the via-points make most probable: the mode of the
     posterior p(s | via-points) ~ p(via-points | s) p(s) over the term's ``local_mixture``
     (:func:`via_log_evidences`, :func:`local_scale_log_prior`; 1 for no via-points or no mixture). Via-points
     the demos' components explain keep s = 1; via-points far outside the demos (an obstacle's) raise it, so
-    the local term, not the whole-motion components, explains them."""
+    the local term, not the whole-motion components, explains them. With no member positive definite, the
+    widest (the best conditioned; the solve then reports what fails)."""
     mixture = prior.pc.local_mixture
     if len(mixture) == 1 or t_v.size == 0:
         return float(mixture[0]) if t_v.size else 1.0
-    posterior = via_log_evidences(prior, t_v, y_v, s_v) + local_scale_log_prior(mixture)
-    if not np.any(np.isfinite(posterior)):
-        return float(mixture[-1])  # the widest member is the best conditioned; the solve reports what fails
-    return float(mixture[int(np.argmax(posterior))])
+    return _mode(mixture, *_via_terms(prior, t_v, y_v, s_v))[0]
 
 
 def pc_query_terms(prior: PCPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -660,19 +690,15 @@ def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.nd
     if t_v.size == 0:
         return mean_q.copy(), cov_q.copy()
     pc = prior.pc
-    scale = chosen_local_scale(prior, t_v, y_v, s_v)
-    weight = scale * pc.local_scale
-    a = weight * prior_kernel(prior.local, t_v) + pc.pc_scale * pc_kernel(pc, t_v, t_v) + block_diagonal(s_v)
-    k_vq = weight * prior_kernel(prior.local, t_v, t_q) + pc.pc_scale * pc_kernel(pc, t_v, t_q)
-    try:
-        chol = np.linalg.cholesky(a)
-    except np.linalg.LinAlgError:
+    local, rest, residual = _via_terms(prior, t_v, y_v, s_v)
+    scale, chol = _mode(pc.local_mixture, local, rest, residual)  # one factor per member, batched
+    if chol is None:
         raise ModelError(
             "the via-point covariance is singular; give the via-points larger covariances",
             field="via_points.covariance",
             value=t_v.tolist(),
-        ) from None
-    residual = (y_v - pc_mean(prior, t_v)).reshape(-1)
+        )
+    k_vq = scale * pc.local_scale * prior_kernel(prior.local, t_v, t_q) + pc.pc_scale * pc_kernel(pc, t_v, t_q)
     v = solve_triangular(chol, k_vq, lower=True)
     mean = mean_q + (v.T @ solve_triangular(chol, residual, lower=True)).reshape(-1, d)
     vv = v.reshape(v.shape[0], t_q.size, d)
@@ -839,9 +865,9 @@ class MixturePosterior:
     """MP-GPR-PC with its local scale mixture conditioned one via-point at a time on a fixed query grid: the
     evidence of every member is kept up to date (:class:`MemberEvidence`), and the mean and covariance are
     those of a :class:`PCPosterior` under the posterior mode of s (:func:`chosen_local_scale`), the same
-    answer as :func:`condition_dense` after every addition. When a via-point moves the mode, that
-    PCPosterior is built again from all via-points so far (the mode moves rarely: via-points from one
-    situation keep it)."""
+    answer as :func:`condition_dense` after every addition. A member's PCPosterior is kept once built: when a
+    via-point moves the mode to it, it is brought up to date with the via-points it has not seen yet (so a
+    mode that moves back and forth costs each member's additions once)."""
 
     def __init__(self, prior: PCPrior, query_times: np.ndarray):
         self.pc_prior = prior
@@ -850,6 +876,7 @@ class MixturePosterior:
         self._log_prior = local_scale_log_prior(mixture)
         self._scale = 1.0
         self._posterior = PCPosterior(prior, query_times, 1.0)
+        self._members = {1.0: self._posterior}  # s -> its PCPosterior (possibly behind on via-points)
         self.query_times = self._posterior.query_times
 
     @property
@@ -883,9 +910,14 @@ class MixturePosterior:
         posterior = self._evidence.log_evidences + self._log_prior
         scale = float(self._evidence.scales[int(np.argmax(posterior))]) if np.any(np.isfinite(posterior)) else 1.0
         if scale != self._scale:
-            via = (self._posterior.via_times, self._posterior.via_positions, self._posterior.via_covariances)
-            self._posterior = PCPosterior(self.pc_prior, self.query_times, scale).add_via_points(*via)
-            self._scale = scale
+            current = self._posterior
+            member = self._members.setdefault(scale, PCPosterior(self.pc_prior, self.query_times, scale))
+            seen = member.n_via
+            if seen < current.n_via:
+                member.add_via_points(
+                    current.via_times[seen:], current.via_positions[seen:], current.via_covariances[seen:]
+                )
+            self._posterior, self._scale = member, scale
         return self
 
     def add_via_points(self, times, positions, covariances=None) -> MixturePosterior:
@@ -894,11 +926,12 @@ class MixturePosterior:
         times, positions, covs = checked_model_via_points(
             self.pc_prior.base, times, positions, covariances, require=False
         )
-        before = (copy.deepcopy(self._posterior), copy.deepcopy(self._evidence), self._scale)
+        before = copy.deepcopy((self._members, self._evidence, self._scale))
         try:
             for j in range(times.size):
                 self.add_via_point(float(times[j]), positions[j], covs[j])
         except RobocellError:
-            self._posterior, self._evidence, self._scale = before
+            self._members, self._evidence, self._scale = before
+            self._posterior = self._members[self._scale]
             raise
         return self

@@ -167,7 +167,7 @@ def test_mixture_evidence_is_scipys_density_and_the_posterior_that_of_its_mode(l
         multivariate_normal(
             pc_mean(prior, t_v).reshape(-1),
             reference_kernel(scaled_local(prior, s), t_v, t_v) + np.kron(np.eye(t_v.size), s_v[0]),
-        ).logpdf((y_v).reshape(-1))
+        ).logpdf(y_v.reshape(-1))
         for s in LOCAL_SCALE_MIXTURE
     ]
     assert np.allclose(evidences, expected, rtol=1e-9, atol=1e-8)
