@@ -428,20 +428,36 @@ def _cpu_seconds(process: subprocess.Popen) -> float:
     return times.user + times.system
 
 
-def learner_kill_mid_training(data_dir: str | Path, busy_cpu_seconds: float = 1.0, progress: Progress = _quiet) -> dict:
+def learner_kill_mid_training(data_dir: str | Path, busy_cpu_seconds: float = 0.3, progress: Progress = _quiet) -> dict:
     """kill -9 the learner while it trains on the RAIL demos, then restart it.
 
-    The kill comes once the learner has spent ``busy_cpu_seconds`` of CPU on the request (it is
-    training, not waiting). Returns the :class:`Acknowledged` figures plus ``killed_mid_training``
-    (the training got no reply: must be True), ``training_seconds_before_kill``, the places a partial
-    model would show (``models_served_by_store``, ``paths_served_by_recovery``, ``model_files``, each
-    must be 0) and ``version_after_retrain`` (the first training after the restart: must be 1).
+    The store's taps show when the learner has fetched the demonstrations (the last Demonstration of
+    its full listing) and whether it asked the store to take a model (a query on
+    ``ingest/models/<skill>``). Once the learner has spent ``busy_cpu_seconds`` of CPU after the
+    listing (it is training), it is stopped (SIGSTOP: it cannot get any further), and killed with
+    SIGKILL. Returns the :class:`Acknowledged` figures plus ``killed_mid_training`` (the training got
+    no reply and the learner never offered the store a model: must be True),
+    ``training_seconds_before_kill`` (from the listing to the stop), the places a partial model would
+    show (``models_served_by_store``, ``paths_served_by_recovery``, ``model_files``, each must be 0)
+    and ``version_after_retrain`` (the first training after the restart: must be 1).
     """
     with trained_stack(Path(data_dir), progress) as (stack, client, acked):
-        for demo in demonstrations_from_path(RAIL_P01_DIR / RAIL_SKILL, RAIL_SKILL)[:5]:
+        rail = demonstrations_from_path(RAIL_P01_DIR / RAIL_SKILL, RAIL_SKILL)[:5]
+        for demo in rail:
             acked.put_demo(client, demo)
         learner = stack.processes["learner"]
-        idle_cpu = _cpu_seconds(learner)
+        fetched, offered = threading.Semaphore(0), threading.Event()
+        tap = f"{client.keys.root}/tap/skill_store"
+
+        def on_listed(sample: zenoh.Sample) -> None:
+            if str(sample.encoding).endswith("robocell.Demonstration"):
+                fetched.release()
+
+        taps = [
+            client.session.declare_subscriber(f"{tap}/reply/demos/{RAIL_SKILL}/*", on_listed),
+            client.session.declare_subscriber(f"{tap}/query/ingest/models/{RAIL_SKILL}", lambda _s: offered.set()),
+        ]
+        time.sleep(0.5)  # the store sees the subscribers (it copies only while someone listens)
         outcome: list = []
 
         def train():
@@ -452,14 +468,22 @@ def learner_kill_mid_training(data_dir: str | Path, busy_cpu_seconds: float = 1.
 
         progress("learner: slow training, kill -9 in the middle ...")
         pending = threading.Thread(target=train, name="slow-training")
-        started = time.monotonic()
         pending.start()
-        while pending.is_alive() and _cpu_seconds(learner) - idle_cpu < busy_cpu_seconds:
+        listed = all(fetched.acquire(timeout=SERVE_AGAIN_TIMEOUT_S) for _ in rail)
+        started, listed_cpu = time.monotonic(), _cpu_seconds(learner)
+        while listed and pending.is_alive() and _cpu_seconds(learner) - listed_cpu < busy_cpu_seconds:
             time.sleep(0.01)
+        learner.send_signal(signal.SIGSTOP)
         training_seconds = time.monotonic() - started
+        time.sleep(0.3)  # a model offered just before the stop would be on the store's tap by now
+        offered_before_kill = offered.is_set()
         stack.kill_service("learner", signal.SIGKILL)
         pending.join(SERVE_AGAIN_TIMEOUT_S + 10)
-        killed_mid_training = bool(outcome) and isinstance(outcome[0], ServiceUnavailableError)
+        for subscriber in taps:
+            subscriber.undeclare()
+        killed_mid_training = (
+            listed and not offered_before_kill and bool(outcome) and isinstance(outcome[0], ServiceUnavailableError)
+        )
         model_files = list((stack.data_dir / "store" / "models").glob(f"{RAIL_SKILL}/*"))
         models_served = answered_not_found(lambda: client.get_model(RAIL_SKILL))
         paths_served = answered_not_found(lambda: client.recover(RecoveryRequest(skill=RAIL_SKILL, learned_path=True)))
