@@ -114,7 +114,8 @@ def _in_words(figures: dict) -> str:
     if name == "learner_kill_mid_training":
         return (
             f"killed mid-training: {no_yes[figures['killed_mid_training']]} ("
-            f"{figures['training_seconds_before_kill']:.1f} s after its demos were listed); partial model visible in store "
+            f"{figures['training_seconds_before_kill']:.1f} s after its demos were listed); "
+            f"partial model visible in store "
             f"{figures['models_served_by_store']}, recovery {figures['paths_served_by_recovery']}, files "
             f"{figures['model_files']}; retrained as v{figures['version_after_retrain']}"
         )
