@@ -240,8 +240,9 @@ def bench_request(client, n_via: int, n_points: int, method: str, offset: float 
     return RecoveryRequest(skill=SKILL, via_points=via, n_points=n_points, method=method, reply_encoding=reply_encoding)
 
 
-def prepared_stack(data_dir: Path, progress: Callable[[str], None] = _stderr):
-    """An embedded stack (services as processes) with the RAIL 'reaching' demos imported and trained.
+def prepared_stack(data_dir: Path, progress: Callable[[str], None] = _stderr, services=None, orientation: bool = True):
+    """An embedded stack (``services`` as processes, default all three) with the RAIL 'reaching' demos
+    imported and trained (with its orientation model unless ``orientation`` is false: positions only).
 
     The caller closes the session and stops the stack; when preparing fails, both are done here.
     """
@@ -253,8 +254,8 @@ def prepared_stack(data_dir: Path, progress: Callable[[str], None] = _stderr):
     from robocell.services.importer import demonstrations_from_path
     from robocell.services.launcher import launch_stack
 
-    progress("starting the router and the three services ...")
-    stack = launch_stack(data_dir)
+    progress("starting the router and the services ...")
+    stack = launch_stack(data_dir) if services is None else launch_stack(data_dir, services=services)
     session = None
     try:
         session = zenoh.open(stack.client_config())
@@ -263,7 +264,7 @@ def prepared_stack(data_dir: Path, progress: Callable[[str], None] = _stderr):
         for demo in demos:
             client.put_demo(demo)
         progress(f"imported {len(demos)} RAIL demos; training {SKILL} ...")
-        client.train(TrainRequest(skill=SKILL))
+        client.train(TrainRequest(skill=SKILL, orientation=orientation))
     except BaseException:  # the service processes must not outlive a failed benchmark
         if session is not None:
             session.close()
@@ -280,14 +281,16 @@ def latency(
     method: str = "mpgpr",
     progress: Callable[[str], None] = _stderr,
     reply_encoding: str = "packed",
+    positions_only: bool = False,
 ) -> dict:
     """Empty-query and RecoveryRequest round trips, ``n_requests`` per client, for each of ``client_counts``
     concurrent client processes, in one run. Returns the figures by client count: ``empty_query``,
     ``recovery`` (a plain Zenoh get with the request attachment, the path parsed and validated, the reply in
     ``reply_encoding``), ``recovery_json`` (the same with the default JSON reply) and ``robocell_client``
-    (RobocellClient.recover: one replica asked, the reply's responder checked, in ``reply_encoding``)."""
+    (RobocellClient.recover: one replica asked, the reply's responder checked, in ``reply_encoding``).
+    With ``positions_only`` the skill is learned without its orientation model (paths of positions only)."""
     with tempfile.TemporaryDirectory(prefix="robocell-bench-") as tmp:
-        stack, session, client = prepared_stack(Path(tmp), progress)
+        stack, session, client = prepared_stack(Path(tmp), progress, orientation=not positions_only)
         context = multiprocessing.get_context("spawn")
         ready, stop = context.Event(), context.Event()
         echo = context.Process(target=_echo_server, args=(stack.endpoint, ready, stop))
@@ -305,6 +308,7 @@ def latency(
                 "n_via": n_via,
                 "method": method,
                 "reply_encoding": reply_encoding,
+                "positions_only": positions_only,
                 "cpu_count": os.cpu_count(),
                 "empty_query": {},
                 "recovery": {},

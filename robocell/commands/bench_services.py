@@ -1,5 +1,5 @@
-"""`robocell bench latency` and `robocell bench load`: RecoveryRequest round trips over real loopback Zenoh
-(the harness is robocell.bench.services)."""
+"""`robocell bench latency`, `robocell bench steps` and `robocell bench load`: RecoveryRequest round trips over
+real loopback Zenoh (the harnesses are robocell.bench.services and robocell.bench.answer_steps)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,21 @@ def register_bench(sub) -> None:
         choices=("packed", "json"),
         help="reply encoding the measured requests ask for (default packed; plain JSON runs beside it)",
     )
+    p.add_argument(
+        "--positions-only", action="store_true", help="learn the skill without its orientations (positions only)"
+    )
     p.set_defaults(func=run_latency)
+    steps = sub.add_parser(
+        "steps",
+        help="where one recovery answer's time goes: each step of the service and the client, and the transport",
+    )
+    steps.add_argument("--requests", type=int, default=1000, help="requests of the one client (default 1000)")
+    steps.add_argument("--via", type=int, default=10, help="via-points per request (default 10)")
+    steps.add_argument("--points", type=int, default=100, help="query grid length (default 100)")
+    steps.add_argument("--method", default="mpgpr", choices=METHOD_NAMES, help="planner asked for (default mpgpr)")
+    steps.add_argument("--reply-encoding", default="packed", choices=("packed", "json"), help="default packed")
+    steps.add_argument("--json", type=Path, help="write the figures as JSON here")
+    steps.set_defaults(func=run_steps)
     load = sub.add_parser("load", help="concurrent recovery clients for S seconds: throughput, latency, errors, memory")
     load.add_argument("--clients", type=int, default=4, help="concurrent client processes (default 4)")
     load.add_argument("--seconds", type=float, default=10.0, help="measured duration (default 10)")
@@ -38,9 +52,37 @@ def run_latency(args) -> int:
     from robocell.bench.services import latency
 
     figures = latency(
-        args.requests, tuple(args.clients), args.via, args.points, args.method, reply_encoding=args.reply_encoding
+        args.requests,
+        tuple(args.clients),
+        args.via,
+        args.points,
+        args.method,
+        reply_encoding=args.reply_encoding,
+        positions_only=args.positions_only,
     )
     print_latency(figures)
+    write_json(args.json, figures)
+    return 0
+
+
+def run_steps(args) -> int:
+    from robocell.bench.answer_steps import answer_steps
+
+    figures = answer_steps(args.requests, args.via, args.points, args.method, args.reply_encoding)
+    sizes = figures["reply_bytes"]
+    print(
+        f"one recovery answer, step by step: {args.points}-point grid, {args.via} via-points, {args.method}, "
+        f"{figures['reply_encoding']} replies ({sizes[figures['reply_encoding']]} bytes), one client, "
+        f"median ms of {args.requests}; load average {figures['load_average'][0]:.1f}"
+    )
+    service = figures["service_ms"]
+    for step, ms in service.items():
+        print(f"  service  {step:<40} {ms:>7.3f}")
+    print(f"  service  {'sum of the steps':<40} {sum(service.values()):>7.3f}")
+    for step, ms in figures["client_ms"].items():
+        print(f"  client   {step:<40} {ms:>7.3f}")
+    for name, ms in figures["transport_ms"].items():
+        print(f"  transport: round trip of a bare {name} reply ({sizes[name]} bytes) {ms:.3f}")
     write_json(args.json, figures)
     return 0
 
@@ -69,7 +111,8 @@ def run_load(args) -> int:
 def print_latency(figures: dict) -> None:
     print(
         f"RecoveryRequest over loopback Zenoh: {figures['n_points']}-point grid, {figures['n_via']} via-points, "
-        f"{figures['method']}, {figures['reply_encoding']} replies; services and clients in separate processes on "
+        f"{figures['method']}, {'positions only' if figures['positions_only'] else 'full poses'}, "
+        f"{figures['reply_encoding']} replies; services and clients in separate processes on "
         f"{figures['cpu_count']} cores"
     )
     header = (

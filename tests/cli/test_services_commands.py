@@ -13,6 +13,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
+from robocell.bench.answer_steps import SERVICE_STEPS
 from robocell.cli import main
 from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_NOT_FOUND
 from robocell.data import RAIL_P01_DIR
@@ -207,7 +208,14 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
     for n in ("1", "2"):
         assert figures["recovery"][n]["requests"] == 20 * int(n) and figures["recovery"][n]["errors"] == 0
         assert figures["empty_query"][n]["errors"] == 0 and figures["recovery"][n]["server_plan_p50_ms"] > 0
+        assert figures["recovery_json"][n]["errors"] == 0 and figures["robocell_client"][n]["errors"] == 0
+    assert figures["budget_ms"]["reply_bytes_packed"] < figures["budget_ms"]["reply_bytes"]
     assert "RecoveryRequest" in capsys.readouterr().out
+    out = tmp_path / "steps.json"
+    assert main(["bench", "steps", "--requests", "10", "--json", str(out)]) == 0
+    steps = json.loads(out.read_text())
+    assert set(steps["service_ms"]) == set(SERVICE_STEPS) and set(steps["transport_ms"]) == {"empty", "json", "packed"}
+    assert "step by step" in capsys.readouterr().out
     out = tmp_path / "load.json"
     assert main(["bench", "load", "--clients", "1", "--seconds", "0.5", "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
