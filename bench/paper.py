@@ -18,7 +18,7 @@ from robocell.lfd.gmm import gmr
 from robocell.lfd.kmp import fit_kmp, insert_kmp_via_point, predict_kmp
 from robocell.lfd.metrics import rmse, variability, via_point_error
 from robocell.lfd.mpgpr import MPGPRPosterior, condition_batch, prior_mean
-from robocell.lfd.mpgpr_pc import MixturePosterior, PCPosterior, PCPrior, condition_dense
+from robocell.lfd.mpgpr_pc import MixturePosterior, PCPosterior, condition_dense
 from robocell.lfd.skill import METHODS, learn_skill, plan
 
 # Wu et al. 2021, Table 1 (participant 1, first five demos; M = 5 in the paper for every task).
@@ -159,16 +159,63 @@ def offset_via_points(skill, n_via: int, offset_m: float) -> tuple[np.ndarray, n
     return times, prior_mean(skill.prior, times) + offset_m * direction
 
 
+#: MPGPRPosterior.add_via_point's phases, each a method of the posterior, by the name the benchmark prints.
+ADDITION_PHASES = {
+    "check": "_plainly_valid",
+    "responsibilities": "_responsibilities_at",
+    "kernel_row": "_new_row",
+    "factor_row": "_extend_factor",
+    "downdate": "_downdate",
+}
+#: Runs of each incremental update per round of the interleaved timing: 50 times cheaper than the refit and KMP
+#: runs, their best of a few rounds alone would mostly measure what ran before them (caches, the scheduler).
+INCREMENTAL_RUNS_PER_ROUND = 10
+
+
+def addition_phases(make_posterior, via_t, via_y, via_cov, repeats: int = 5) -> dict:
+    """Microseconds per addition in each phase of an incremental posterior's ``add_via_point`` (ADDITION_PHASES,
+    timers around the instance's methods), "other" the rest of each addition and of reading mean and covariance
+    after it (buffers, the time check, copies), "total" all of it with the timers: the run of the ``len(via_t)``
+    additions with the least total of ``repeats``."""
+    best = {"total": np.inf}
+    for _ in range(repeats):
+        posterior = make_posterior()
+        spent = dict.fromkeys(ADDITION_PHASES, 0.0)
+        for phase, method_name in ADDITION_PHASES.items():
+            method = getattr(posterior, method_name)
+
+            def timed(*args, _method=method, _phase=phase, _spent=spent):
+                started = time.perf_counter()
+                try:
+                    return _method(*args)
+                finally:
+                    _spent[_phase] += time.perf_counter() - started
+
+            setattr(posterior, method_name, timed)  # the instance's attribute: super() calls stay untimed
+        started = time.perf_counter()
+        for j in range(len(via_t)):
+            posterior.add_via_point(via_t[j], via_y[j], via_cov[j])
+            _ = posterior.mean, posterior.covariance
+        spent["total"] = time.perf_counter() - started
+        spent["other"] = spent["total"] - sum(spent[phase] for phase in ADDITION_PHASES)
+        if spent["total"] < best["total"]:
+            best = dict(spent)
+    return {phase: 1e6 * best[phase] / len(via_t) for phase in (*ADDITION_PHASES, "other", "total")}
+
+
 def viapoint_timing(
     skill, n_points: int = 100, n_via: int = 42, offset_m: float = 0.035, via_variance: float = 1e-6, repeats: int = 5
 ) -> dict:
     """Time adding ``n_via`` via-points one at a time, each followed by the posterior mean and covariance at
     ``n_points`` times, for MP-GPR incremental, MP-GPR refit from scratch and faithful KMP (rebuild and invert
-    after every insertion), interleaved in one run; the best of ``repeats`` runs of each.
+    after every insertion), interleaved in one run: ``repeats`` rounds, each running the incremental updates
+    INCREMENTAL_RUNS_PER_ROUND times and the others once; the best run of each. The incremental updates start
+    from the skill's priors as a planner keeps them (``skill.prior``, ``skill.pc_prior``).
 
     Returns
     -------
-    dict with ms_per_via per method, ratios, and the via-point errors (mm) of the final MP-GPR posterior.
+    dict with ms_per_via per method, ratios, the phases of an incremental addition (us, :func:`addition_phases`)
+    and the via-point errors (mm) of the final MP-GPR posterior.
     """
     grid = np.linspace(0.0, skill.duration, n_points)
     via_t, via_y = offset_via_points(skill, n_via, offset_m)
@@ -196,8 +243,7 @@ def viapoint_timing(
     def mpgpr_pc_incremental():
         # The planner's own update: the local scale mixture's member follows the via-points' evidence
         # (one member, PCPosterior, when the skill has no mixture).
-        pc_prior = PCPrior(skill.prior, skill.pc)
-        posterior = (MixturePosterior if len(skill.pc.local_mixture) > 1 else PCPosterior)(pc_prior, grid)
+        posterior = (MixturePosterior if len(skill.pc.local_mixture) > 1 else PCPosterior)(skill.pc_prior, grid)
         for j in range(n_via):
             posterior.add_via_point(via_t[j], via_y[j], via_cov[j])
             _ = posterior.mean, posterior.covariance
@@ -209,18 +255,29 @@ def viapoint_timing(
         "mpgpr_refit": mpgpr_refit,
         "kmp": kmp_faithful,
     }
+    incremental = ("mpgpr", "mpgpr_pc")
     best = {name: np.inf for name in runs}
     for _ in range(repeats):
         for name, run in runs.items():
-            started = time.perf_counter()
-            run()
-            best[name] = min(best[name], time.perf_counter() - started)
+            for _ in range(INCREMENTAL_RUNS_PER_ROUND if name in incremental else 1):
+                started = time.perf_counter()
+                run()
+                best[name] = min(best[name], time.perf_counter() - started)
     ms = {name: 1e3 * seconds / n_via for name, seconds in best.items()}
+    # MP-GPR-PC's phases are those of one member (PCPosterior, s = 1); the mixture's evidence update comes on top.
+    makers = {
+        "mpgpr": lambda: MPGPRPosterior(skill.prior, grid),
+        "mpgpr_pc_member": lambda: PCPosterior(skill.pc_prior, grid),
+    }
+    phases = {
+        name: addition_phases(make, via_t, via_y, via_cov, repeats * INCREMENTAL_RUNS_PER_ROUND)
+        for name, make in makers.items()
+    }
     posterior = mpgpr_incremental()
     at_via, _ = posterior.predict(via_t)
     misses = via_point_error(via_y, at_via)
     kmp_at_via, _ = predict_kmp(kmp_faithful(), via_t)
-    pc_at_via, _ = condition_dense(PCPrior(skill.prior, skill.pc), via_t, via_t, via_y, via_cov)
+    pc_at_via, _ = condition_dense(skill.pc_prior, via_t, via_t, via_y, via_cov)
     # How the miss depends on the via-point noise: the posterior trades the noise against the prior variance.
     by_variance = {}
     for variance in (1e-6, 1e-7, 1e-8):
@@ -232,6 +289,8 @@ def viapoint_timing(
         "offset_m": offset_m,
         "via_variance_m2": via_variance,
         "ms_per_via": ms,
+        "runs": {name: repeats * (INCREMENTAL_RUNS_PER_ROUND if name in incremental else 1) for name in runs},
+        "addition_phases_us": phases,
         "target": {
             "mpgpr_ms_per_via": MPGPR_TARGET_MS_PER_VIA,
             "met": bool(ms["mpgpr"] <= MPGPR_TARGET_MS_PER_VIA),

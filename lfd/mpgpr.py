@@ -551,12 +551,11 @@ class MPGPRPosterior:
         p /= p.sum()
         return p
 
-    def _new_row(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray, cov: np.ndarray):
-        """What a new via-point (t s, responsibilities h_new (K,), y (D,) m, cov (D, D) m^2) adds: its prior
-        covariance with the query grid and the earlier via-points (D, (N + n) D), with itself plus cov (D, D),
-        and its residual y - mu(t) (D,). ``lag`` (N + n + 1,) s is |t - t'| to the query times, the earlier
-        via-points and itself (0), whose times and responsibilities the buffers already hold: one evaluation
-        gives all the blocks. (lfd.mpgpr_pc adds its component term here.)"""
+    def _new_row(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray):
+        """What a new via-point (t s, responsibilities h_new (K,), y (D,) m) adds: its prior covariance with the
+        query grid, the earlier via-points and itself, (D, (N + n + 1) D) (a new array), and its residual
+        y - mu(t) (D,). ``lag`` (N + n + 1,) s is |t - t'| to those times, whose responsibilities the buffers
+        already hold: one evaluation gives all the blocks. (lfd.mpgpr_pc adds its component term here.)"""
         d, seen = self._d, self.query_times.size + self._n_via
         if self._unit_kernel is not None:
             scalars = self._unit_kernel(lag * self._lag_scales)
@@ -567,14 +566,14 @@ class MPGPRPosterior:
         scalars *= self._h_all_t[:, : seen + 1]
         scalars *= h_new[:, None]  # (K, N + n + 1)
         row = (self._conditional_t @ scalars).reshape(d, d, seen + 1).transpose(0, 2, 1).reshape(d, -1)
-        residual = y - h_new @ (self._mean_base + t * self._mean_gain)
-        return row[:, : seen * d], row[:, seen * d :] + cov, residual
+        return row, y - h_new @ (self._mean_base + t * self._mean_gain)
 
     def _add_checked(self, t: float, y: np.ndarray, cov: np.ndarray) -> MPGPRPosterior:
         """:meth:`add_via_point` on one via-point checked by checked_model_via_points: t (s), y (D,),
-        cov (D, D). Only its time against the earlier via-points is checked here."""
-        d, n_q, n_via = self._d, self.query_times.size, self._n_via
-        n, seen, size = n_via * d, n_q + n_via, self._mean.size
+        cov (D, D). Only its time against the earlier via-points is checked here. The phases, each a method
+        (``robocell bench viapoints`` times them): the kernel row, the factor's new block row, the downdate."""
+        n_q, n_via = self.query_times.size, self._n_via
+        seen = n_q + n_via
         # The new time and responsibilities go into the buffers first (past n_via they are never read, so a
         # refused via-point leaves nothing behind); the lags to them serve the time check and the kernel row.
         self._reserve(n_via + 1)
@@ -589,8 +588,21 @@ class MPGPRPosterior:
             )
         h_new = self._responsibilities_at(t)
         self._h_all_t[:, seen] = h_new
-        k_new_all, k_new_new, residual = self._new_row(t, h_new, lag, y, cov)
-        # [k_new_q | residual] - l21 [W | alpha], then one triangular solve by the new diagonal block.
+        row, residual = self._new_row(t, h_new, lag, y)
+        w_new = self._extend_factor(t, row, residual, cov)
+        self._via_y[n_via], self._via_cov[n_via] = y, cov
+        self._n_via = n_via + 1
+        self._downdate(w_new)
+        return self
+
+    def _extend_factor(self, t: float, row: np.ndarray, residual: np.ndarray, cov: np.ndarray) -> np.ndarray:
+        """The block Cholesky step for a via-point at t (s) whose prior row (D, (N + n + 1) D) and residual (D,)
+        :meth:`_new_row` gave, with covariance cov (D, D): the factor's new block row [l21 l22] and the new rows
+        [W_new | alpha_new] = l22^-1 ([k_new_q | residual] - l21 [W | alpha]), (D, N D + 1), written into the
+        buffers and returned (a view). Raises ModelError, changing nothing read, when the Schur complement is
+        not positive definite."""
+        d, n, size = self._d, self._n_via * self._d, self._mean.size
+        k_new_all, k_new_new = row[:, : size + n], row[:, size + n :] + cov
         if n:
             l21 = _corner_lower_solve(self._chol, n, k_new_all[:, size:].T).T
             schur = k_new_new - l21 @ l21.T
@@ -609,18 +621,21 @@ class MPGPRPosterior:
                 field="via_points.covariance",
                 value=cov.tolist(),
             )
-        w2 = self._w[n : n + d]  # [W_new | alpha_new], (D, N D + 1), written in place
-        np.matmul(dtrtri(l22, lower=1)[0], rhs, out=w2)
+        w_new = self._w[n : n + d]
+        np.matmul(dtrtri(l22, lower=1)[0], rhs, out=w_new)
         if n:
             self._chol[n : n + d, :n] = l21
         self._chol[n : n + d, n : n + d] = l22
-        self._via_y[n_via], self._via_cov[n_via] = y, cov
-        self._n_via = n_via + 1
-        self._mean += w2[:, :size].T @ w2[:, size]
-        # Per-time downdate sum_c w[c, i, a] w[c, i, b], with the time i innermost (long loops, no 3 x 3 products).
-        w_t = np.ascontiguousarray(w2[:, :size].reshape(d, -1, d).transpose(0, 2, 1))  # (D, D, N)
+        return w_new
+
+    def _downdate(self, w_new: np.ndarray) -> None:
+        """The rank-D correction of the kept mean and per-time covariance blocks by the new rows of [W | alpha]
+        (D, N D + 1): mean += W_new^T alpha_new, block_i -= W_new[:, i]^T W_new[:, i]."""
+        d, size = self._d, self._mean.size
+        self._mean += w_new[:, :size].T @ w_new[:, size]
+        # sum_c w[c, i, a] w[c, i, b] with the time i innermost (long loops, no 3 x 3 products).
+        w_t = np.ascontiguousarray(w_new[:, :size].reshape(d, -1, d).transpose(0, 2, 1))  # (D, D, N)
         self._blocks_t -= (w_t[:, :, None, :] * w_t[:, None, :, :]).sum(axis=0)
-        return self
 
     def _reserve(self, n_via: int) -> None:
         """Room for ``n_via`` via-points in the buffers, grown geometrically so that additions cost amortised

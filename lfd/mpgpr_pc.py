@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
@@ -235,6 +236,56 @@ class PCPrior:
     @property
     def duration(self) -> float:
         return self.base.duration
+
+    @cached_property
+    def incremental(self) -> IncrementalTerms:
+        """What :class:`PCPosterior` needs of this prior that no request changes, built on first use and kept."""
+        return IncrementalTerms.of(self)
+
+
+@dataclass(frozen=True, eq=False)
+class IncrementalTerms:
+    """The parts of :class:`PCPosterior` that depend on the prior alone (one per PCPrior, see PCPrior.incremental).
+
+    A new via-point's row of the component term is b (F(t)^T F(t')) o G rho(t - t'), (D, D) per earlier time
+    t': the r components' product, then the coupling G and the taper rho as one factor per block (fewer
+    products than through E of :func:`weighted_factors`, whose rows repeat F per output).
+
+    Attributes
+    ----------
+    low_rank : E, (q, N_grid, D), m: :func:`weighted_factors` (for predictions at any times).
+    table : (N_grid, r D + D): sqrt(b) F and the mean residual side by side on the term's grid, m;
+        ``table_step`` its differences to the next grid time (one interpolation per via-point).
+    coupling : G as (D, 1, D). taper_rate : -1 / (2 reach^2), 1/s^2 (0 for an infinite reach).
+    even : (first time, spacing) s of an evenly spaced grid (the interval of a time by arithmetic), else None.
+    query_factors : per query grid, sqrt(b) F at its times as (r, N D), time-major (kept like query_terms).
+    local_priors : per member s of the local scale mixture, the local term s a K_MP,c (:func:`weighted_local`).
+    """
+
+    low_rank: np.ndarray
+    table: np.ndarray
+    table_step: np.ndarray
+    coupling: np.ndarray
+    taper_rate: float
+    even: tuple[float, float] | None
+    query_factors: dict = field(default_factory=dict, repr=False)
+    local_priors: dict = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def of(cls, prior: PCPrior) -> IncrementalTerms:
+        pc = prior.pc
+        root_b = np.sqrt(pc.pc_scale)
+        table = np.concatenate([root_b * pc.factors.transpose(1, 0, 2).reshape(pc.grid.size, -1), pc.offset], axis=1)
+        spacing = np.diff(pc.grid)
+        even = (float(pc.grid[0]), float(spacing.mean())) if np.allclose(spacing, spacing[0]) else None
+        return cls(
+            weighted_factors(pc),
+            table,
+            np.diff(table, axis=0),
+            coupling_matrix(pc.coupling, prior.n_outputs)[:, None, :],
+            -0.5 / pc.reach**2 if np.isfinite(pc.reach) else 0.0,
+            even,
+        )
 
 
 def demo_components(residuals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -741,30 +792,33 @@ class PCPosterior(MPGPRPosterior):
     """
 
     def __init__(self, prior: PCPrior, query_times: np.ndarray, local_scale: float = 1.0):
-        super().__init__(weighted_local(prior, local_scale), query_times)
+        terms = prior.incremental
+        local = terms.local_priors.get(local_scale)
+        if local is None:  # each member's local prior kept too: it keeps its own query-grid terms
+            local = terms.local_priors.setdefault(local_scale, weighted_local(prior, local_scale))
+        super().__init__(local, query_times)
         self.pc_prior = prior
         pc = prior.pc
-        self._mean += interpolate(pc.grid, pc.offset, self.query_times).reshape(-1)
-        # b F F^T o G as E E^T with E = [sqrt(b lambda) F, sqrt(b (1 - lambda)) F masked to each output]: the
-        # term's kernel row is then one product E(t)^T E_all, with no Schur factor to apply.
-        self._low_rank = weighted_factors(pc)  # (q, N_grid, D)
-        self._q = self._low_rank.shape[0]
-        e_q = interpolate(pc.grid, self._low_rank.transpose(1, 0, 2), self.query_times)  # (N, q, D)
-        self._blocks_t += np.einsum("nqa,nqb->abn", e_q, e_q)
-        # E at the query times then at the via-points, (q, (N + capacity) D); E and the mean residual side by
-        # side on the grid, with their differences to the next grid time (one interpolation per via-point).
-        self._e_all = np.ascontiguousarray(e_q.transpose(1, 0, 2).reshape(self._q, -1))
-        table = np.concatenate([self._low_rank.transpose(1, 0, 2).reshape(pc.grid.size, -1), pc.offset], axis=1)
-        self._table, self._table_step = table, np.diff(table, axis=0)
-        # The grid is evenly spaced when learn_skill made it: the interval of a time by arithmetic, else a search.
-        spacing = np.diff(pc.grid)
-        self._even = (float(pc.grid[0]), float(spacing.mean())) if np.allclose(spacing, spacing[0]) else None
-        self._grid = pc.grid
-        self._inverse_reach = 1.0 / pc.reach if np.isfinite(pc.reach) else 0.0
+        # The whole prior's mean and marginal covariances at the grid, kept per grid by the prior.
+        mean_q, cov_q, local_q = pc_query_terms(prior, self.query_times)
+        self._mean = mean_q.reshape(-1).copy()
+        blocks = cov_q if local_scale == 1.0 else cov_q + (local_scale - 1.0) * local_q
+        self._blocks_t = blocks.transpose(1, 2, 0).copy()
+        self._low_rank = terms.low_rank
+        self._table, self._table_step, self._coupling = terms.table, terms.table_step, terms.coupling
+        self._even, self._grid, self._taper_rate = terms.even, pc.grid, terms.taper_rate
+        self._r = pc.factors.shape[0]
 
-    def _new_row(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray, cov: np.ndarray):
-        k_new_all, k_new_new, residual = super()._new_row(t, h_new, lag, y, cov)
-        d, q, grid = self._d, self._q, self._grid
+        def query_factors():
+            f_q = np.sqrt(pc.pc_scale) * interpolate(pc.grid, pc.factors.transpose(1, 0, 2), self.query_times)
+            return (np.ascontiguousarray(f_q.transpose(1, 0, 2).reshape(self._r, -1)),)
+
+        # sqrt(b) F at the query times then at the via-points, (r, (N + capacity) D).
+        self._f_all = kept_per_grid(terms.query_factors, self.query_times, query_factors)[0].copy()
+
+    def _new_row(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray):
+        row, residual = super()._new_row(t, h_new, lag, y)
+        d, r, grid = self._d, self._r, self._grid
         seen = self.query_times.size + self._n_via
         if self._even is not None:
             x = (t - self._even[0]) / self._even[1]
@@ -774,21 +828,32 @@ class PCPosterior(MPGPRPosterior):
             i = min(max(int(np.searchsorted(grid, t, side="right")) - 1, 0), grid.size - 2)
             w = min(max((t - grid[i]) / (grid[i + 1] - grid[i]), 0.0), 1.0)
         at = self._table[i] + w * self._table_step[i]
-        e_new = at[: q * d].reshape(q, d)
-        low_rank = e_new.T @ self._e_all[:, : seen * d]  # (D, seen D)
-        if self._inverse_reach:
-            rho = np.exp(-0.5 * (lag[:seen] * self._inverse_reach) ** 2)
-            low_rank = (low_rank.reshape(d, seen, d) * rho[None, :, None]).reshape(d, -1)
-        if self._e_all.shape[1] < (seen + 1) * d:  # geometric growth; the columns past N + n are never read
-            grown = np.zeros((q, 2 * self._e_all.shape[1]))
-            grown[:, : self._e_all.shape[1]] = self._e_all
-            self._e_all = grown
-        self._e_all[:, seen * d : (seen + 1) * d] = e_new
-        pc_block, residual = e_new.T @ e_new, residual - at[q * d :]
+        f_new = at[: r * d].reshape(r, d)
+        if self._f_all.shape[1] < (seen + 1) * d:  # geometric growth; the columns past N + n + 1 are never read
+            grown = np.zeros((r, 2 * self._f_all.shape[1]))
+            grown[:, : self._f_all.shape[1]] = self._f_all
+            self._f_all = grown
+        self._f_all[:, seen * d : (seen + 1) * d] = f_new
+        term = (f_new.T @ self._f_all[:, : (seen + 1) * d]).reshape(d, seen + 1, d)  # itself last
+        if self._taper_rate:
+            rho = lag * lag
+            rho *= self._taper_rate
+            np.exp(rho, out=rho)
+            term *= self._coupling * rho[:, None]
+        else:
+            term *= self._coupling
+        residual = residual - at[r * d :]
         # The two terms apart with the earlier via-points and itself, for MixturePosterior's member evidence.
-        n_q = self.query_times.size * d
-        self._last_row = (k_new_all[:, n_q:], low_rank[:, n_q:], k_new_new - cov, pc_block, residual)
-        return k_new_all + low_rank, k_new_new + pc_block, residual
+        n_q = self.query_times.size
+        self._last_row = (
+            row[:, n_q * d : seen * d].copy(),
+            term[:, n_q:seen].reshape(d, -1),
+            row[:, seen * d :].copy(),
+            term[:, seen],
+            residual,
+        )
+        row += term.reshape(d, -1)
+        return row, residual
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         local = super()._cross(h_new, t_new, h_other, t_other)

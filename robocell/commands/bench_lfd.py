@@ -159,7 +159,13 @@ def run_viapoints(args) -> int:
     print(f"{r['n_via']} via-points added one at a time, mean and covariance at {r['n_points']} points after each")
     for name, ms in r["ms_per_via"].items():
         paper = PAPER_MS_PER_VIA.get(name)
-        print(f"  {name:<12} {ms:9.3f} ms per via-point" + (f"   (paper: {paper:.0f} ms)" if paper else ""))
+        print(
+            f"  {name:<12} {ms:9.3f} ms per via-point, best of {r['runs'][name]}"
+            + (f"   (paper: {paper:.0f} ms)" if paper else "")
+        )
+    print("  where an incremental addition goes, us (timers around each phase; other: buffers, time check, reads):")
+    for name, phases in r["addition_phases_us"].items():
+        print(f"    {name:<10} " + ", ".join(f"{phase} {us:.1f}" for phase, us in phases.items()))
     target = r["target"]
     print(
         f"  target: MP-GPR incremental <= {target['mpgpr_ms_per_via']:g} ms per via-point: "

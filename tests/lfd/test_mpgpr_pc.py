@@ -254,6 +254,23 @@ def test_incremental_update_equals_the_batch_solve(learned, prior):
     assert np.array_equal(posterior.mean, before) and posterior.n_via == 4
 
 
+@pytest.mark.parametrize(("coupling", "reach"), [(0.0, np.inf), (1.0, np.inf), (0.6, 0.2)])
+def test_every_addition_equals_the_batch_solve_at_any_coupling_and_reach(learned, coupling, reach):
+    """The component term's row as b (F^T F) o G rho per block: uncoupled, fully coupled, tapered, each addition
+    against the dense solve on the via-points so far."""
+    pc = learned.pc
+    term = checked_pc_term(pc.grid, pc.offset, pc.factors, 0.7, 1.3, reach * learned.duration, 1.0, coupling)
+    prior = PCPrior(learned.prior, term)
+    t_v, y_v, s_v = via_points(learned, n=3)
+    query = np.linspace(0.0, learned.duration, 11)
+    posterior = PCPosterior(prior, query)
+    for j in range(t_v.size):
+        posterior.add_via_point(t_v[j], y_v[j], s_v[j])
+        mean, cov = condition_dense(prior, query, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
+        assert np.allclose(posterior.mean, mean, rtol=0, atol=1e-10)
+        assert np.allclose(posterior.covariance, cov, rtol=0, atol=1e-12)
+
+
 def test_leave_one_out_objective_is_the_held_out_gaussian_density(learned):
     grid = learned.pc.grid
     demos = synthetic_demos(n_demos=4, n=40, seed=5)
