@@ -395,15 +395,17 @@ def budget(model, request, repeats: int = 300) -> dict[str, float]:
 
 
 def targets_met(figures: dict) -> dict:
-    """Each latency target (TARGETS) with the measured figure and whether it was met, for the plain get
-    and the RobocellClient; a target whose client count was not run is left out."""
+    """Each latency target (TARGETS) with the measured figure and whether it was met (never with an error
+    reply among the requests), for the plain gets and the RobocellClient; a target whose client count was
+    not run is left out."""
     out = {}
     for kind in ("recovery", "recovery_json", "robocell_client"):
         one, four = figures[kind].get("1"), figures[kind].get("4")
         rows = {}
-        if one is not None:
-            rows["p50_ms_1_client"] = (one["p50_ms"], one["p50_ms"] <= TARGETS["p50_ms_1_client"])
-            rows["p99_ms_1_client"] = (one["p99_ms"], one["p99_ms"] <= TARGETS["p99_ms_1_client"])
+        if one is not None:  # an error reply (busy) is quick: latencies count only when none came
+            clean = one["errors"] == 0
+            rows["p50_ms_1_client"] = (one["p50_ms"], clean and one["p50_ms"] <= TARGETS["p50_ms_1_client"])
+            rows["p99_ms_1_client"] = (one["p99_ms"], clean and one["p99_ms"] <= TARGETS["p99_ms_1_client"])
         if four is not None:
             met = four["qps"] >= TARGETS["qps_4_clients"] and four["errors"] == 0
             rows["qps_4_clients"] = (four["qps"], met)
