@@ -976,12 +976,14 @@ class MixturePosterior:
         scale = float(self._evidence.scales[int(np.argmax(posterior))]) if np.any(np.isfinite(posterior)) else 1.0
         if scale != self._scale:
             current = self._posterior
-            member = self._members.setdefault(scale, PCPosterior(self.pc_prior, self.query_times, scale))
+            if scale not in self._members:
+                self._members[scale] = PCPosterior(self.pc_prior, self.query_times, scale)
+            member = self._members[scale]
             seen = member.n_via
-            if seen < current.n_via:
-                member.add_via_points(
-                    current.via_times[seen:], current.via_positions[seen:], current.via_covariances[seen:]
-                )
+            for t_j, y_j, cov_j in zip(
+                current.via_times[seen:], current.via_positions[seen:], current.via_covariances[seen:]
+            ):
+                member._add_checked(float(t_j), y_j, cov_j)  # accepted once already: no second validation
             self._posterior, self._scale = member, scale
         return self
 
