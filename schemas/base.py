@@ -143,6 +143,12 @@ class Message(BaseModel):
         return value
 
     @classmethod
+    def from_other_encoding(cls, payload: bytes | bytearray | memoryview | str) -> Message | None:
+        """The message decoded from a non-JSON encoding it also travels in (a size-checked payload), or
+        None when the payload is JSON. Only JSON by default; a message with packed arrays overrides it."""
+        return None
+
+    @classmethod
     def from_payload(cls, payload: bytes | bytearray | memoryview | str | None):
         """Parse and validate a wire payload.
 
@@ -162,11 +168,9 @@ class Message(BaseModel):
                 field="payload",
                 value=size,
             )
-        if cls.packed_arrays:
-            from robocell.schemas.packed import is_packed, unpack
-
-            if is_packed(payload):
-                return unpack(cls, payload)
+        other = cls.from_other_encoding(payload)
+        if other is not None:
+            return other
         try:
             return cls.model_validate_json(payload)
         except ValidationError as exc:

@@ -32,6 +32,7 @@ from robocell.schemas.base import (
     check_increasing,
     checked_row_width,
 )
+from robocell.schemas.packed import is_packed, unpack
 
 Method = Literal["mpgpr", "mpgpr_pc", "promp", "kmp", "gmr"]
 #: The planning methods, as lfd.skill.METHODS lists them (a test keeps the two equal).
@@ -498,6 +499,11 @@ class RecoveryPath(Message):
                 for i, matrix in enumerate(self.orientation_covariance):
                     checked_row_width(matrix, 3, f"orientation_covariance[{i}]", width=3)
         return self
+
+    @classmethod
+    def from_other_encoding(cls, payload: bytes | bytearray | memoryview | str) -> RecoveryPath | None:
+        """The packed encoding (schemas.packed), recognised by its leading bytes; None for JSON."""
+        return unpack(cls, payload) if is_packed(payload) else None
 
     @classmethod
     def check_packed(cls, arrays: dict[str, np.ndarray]) -> None:
