@@ -3,10 +3,12 @@ solve, the sample covariance, scipy's Gaussian density; the incremental update a
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.stats import invgamma, multivariate_normal
 
 from robocell.lfd.demos import demos_from_arrays
-from robocell.lfd.errors import ModelError, ViaPointError
+from robocell.lfd.errors import InputError, ModelError, ViaPointError
 from robocell.lfd.gmm import gmr_responsibilities
 from robocell.lfd.kernels import kernel
 from robocell.lfd.mpgpr import checked_model_via_points, prior_mean
@@ -18,6 +20,7 @@ from robocell.lfd.mpgpr_pc import (
     MixturePosterior,
     PCPosterior,
     PCPrior,
+    PCTerm,
     adaptation_errors,
     checked_pc_term,
     chosen_local_scale,
@@ -438,3 +441,36 @@ def test_plans_on_one_grid_reuse_the_prior_terms_and_stay_independent(learned):
     through = plan(learned, "mpgpr_pc", query, t_v, y_v, s_v)
     expected = condition_dense(PCPrior(learned.prior, learned.pc), query, t_v, y_v, s_v)
     assert np.allclose(through.mean, expected[0], atol=1e-12) and np.allclose(through.covariance, expected[1])
+
+
+@pytest.mark.parametrize("mixture", [[], [0.5, 1.0], [1.0, float("nan")], "wide", [1.0, None]])
+def test_a_bad_local_mixture_is_refused_by_name(prior, mixture):
+    with pytest.raises(InputError) as err:
+        with_local_mixture(prior.pc, mixture)
+    assert err.value.field == "pc.local_mixture"
+    record = with_local_mixture(prior.pc, LOCAL_SCALE_MIXTURE).to_dict()
+    record["local_mixture"] = mixture
+    with pytest.raises(InputError):
+        PCTerm.from_dict(record)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    fractions=st.lists(st.floats(0.02, 0.98), min_size=1, max_size=5, unique=True),
+    offsets=st.lists(st.floats(-0.4, 0.4), min_size=5, max_size=5),
+)
+def test_mixture_posterior_equals_the_dense_solve_on_generated_via_points(learned, prior, fractions, offsets):
+    mixed = PCPrior(prior.base, with_local_mixture(prior.pc, LOCAL_SCALE_MIXTURE))
+    t_v = np.sort(np.asarray(fractions)) * learned.duration
+    if t_v.size > 1 and np.min(np.diff(t_v)) < 1e-3:
+        return
+    y_v = pc_mean(prior, t_v) + np.asarray(offsets[: t_v.size])[:, None]
+    s_v = np.repeat(1e-6 * np.eye(2)[None], t_v.size, axis=0)
+    query = np.linspace(0.0, learned.duration, 7)
+    posterior = MixturePosterior(mixed, query)
+    for j in range(t_v.size):
+        posterior.add_via_point(t_v[j], y_v[j])
+    mean, cov = condition_dense(mixed, query, t_v, y_v, s_v)
+    assert posterior.local_scale == chosen_local_scale(mixed, t_v, y_v, s_v)
+    assert np.allclose(posterior.mean, mean, atol=1e-8)
+    assert np.allclose(posterior.covariance, cov, atol=1e-11)
