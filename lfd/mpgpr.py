@@ -67,6 +67,53 @@ class MPGPRPrior:
     def n_outputs(self) -> int:
         return self.gmm.n_outputs
 
+    @cached_property
+    def posterior_terms(self) -> PosteriorTerms:
+        """What MPGPRPosterior's additions need of this prior alone, built on first use and kept."""
+        return PosteriorTerms.of(self)
+
+
+@dataclass(frozen=True)
+class PosteriorTerms:
+    """The parts of a via-point addition (MPGPRPosterior) that depend on the prior alone: one time's
+    responsibilities and GMR mean (gmr_responsibilities, component_means) without their array handling, and
+    the kernel row's constants.
+
+    Attributes
+    ----------
+    responsibility_terms : per component (log scale, -1 / (2 var_t), mean_t), Python floats: log h_k(t) up to
+        the normalisation is log scale + (-1 / (2 var_t)) (t - mean_t)^2.
+    mean_base, mean_gain : (K, D), m and m/s: m_k(t) = base + gain t.
+    conditional_by_output : (D, K, D), m^2: C_k[a, b] at [a, k, b] (the kernel row in time-major order by one
+        product).
+    unit_kernel, lag_scales : when every component has the same closed form (kernels.closed_form), f and
+        (K, 1) c / l_k in 1/s; else None (each kernel called on its own).
+    """
+
+    responsibility_terms: tuple[tuple[float, float, float], ...]
+    mean_base: np.ndarray
+    mean_gain: np.ndarray
+    conditional_by_output: np.ndarray
+    unit_kernel: Callable[[np.ndarray], np.ndarray] | None
+    lag_scales: np.ndarray | None
+
+    @classmethod
+    def of(cls, prior: MPGPRPrior) -> PosteriorTerms:
+        gmm = prior.gmm
+        time_var, time_mean = gmm.covariances[:, 0, 0], gmm.means[:, 0]
+        log_scale = np.log(gmm.weights) - 0.5 * (LOG_2PI + np.log(time_var))
+        gain = gmm.covariances[:, 1:, 0] / time_var[:, None]
+        forms = [closed_form(name) for name in prior.kernels]
+        one_form = all(f is not None and f[1] is forms[0][1] for f in forms)
+        return cls(
+            tuple(zip(log_scale.tolist(), (-0.5 / time_var).tolist(), time_mean.tolist())),
+            gmm.means[:, 1:] - gain * time_mean[:, None],
+            gain,
+            np.ascontiguousarray(prior.conditional.transpose(1, 0, 2)),
+            forms[0][1] if one_form else None,
+            np.array([f[0] for f in forms])[:, None] / prior.lengthscales[:, None] if one_form else None,
+        )
+
 
 def make_prior(
     gmm: GMM, duration: float, kernels: str | list[str] | tuple[str, ...] = "matern52", lengthscales=None, noise=None
@@ -421,21 +468,17 @@ class MPGPRPosterior:
         # The per-time covariance blocks output pair first, (D, D, N): the downdate then runs along N.
         self._blocks_t = marginal.transpose(1, 2, 0).copy()
         self._n_via = 0
-        # One time's responsibilities and GMR mean (gmr_responsibilities, component_means) without their
-        # array handling: the parts that do not depend on the time.
-        gmm = prior.gmm
-        time_var = gmm.covariances[:, 0, 0]
-        self._time_mean = gmm.means[:, 0]
-        self._neg_half_precision = -0.5 / time_var
-        self._log_scale = np.log(gmm.weights) - 0.5 * (LOG_2PI + np.log(time_var))
-        self._mean_gain = gmm.covariances[:, 1:, 0] / time_var[:, None]  # (K, D): m_k(t) = base + gain t
-        self._mean_base = gmm.means[:, 1:] - self._mean_gain * self._time_mean[:, None]  # (K, D)
-        self._conditional_t = np.ascontiguousarray(prior.conditional.reshape(-1, d * d).T)  # (D^2, K)
-        # One closed form for every component: lags scaled once per component, then one call of it.
-        forms = [closed_form(name) for name in prior.kernels]
-        one_form = all(f is not None and f[1] is forms[0][1] for f in forms)
-        self._unit_kernel = forms[0][1] if one_form else None
-        self._lag_scales = np.array([f[0] for f in forms])[:, None] / prior.lengthscales[:, None] if one_form else None
+        terms = prior.posterior_terms
+        self._responsibility_terms, self._mean_base, self._mean_gain = (
+            terms.responsibility_terms,
+            terms.mean_base,
+            terms.mean_gain,
+        )
+        self._conditional_by_output, self._unit_kernel, self._lag_scales = (
+            terms.conditional_by_output,
+            terms.unit_kernel,
+            terms.lag_scales,
+        )
         self._default_cov = DEFAULT_VIA_VARIANCE * np.eye(d)
         self._default_cov.flags.writeable = False
         self._accepted_cov = b""  # the bytes of the last covariance the quick check passed (often all are one)
@@ -541,13 +584,10 @@ class MPGPRPosterior:
         return t, y, cov
 
     def _responsibilities_at(self, t: float) -> np.ndarray:
-        """gmr_responsibilities at one time, shape (K,)."""
-        p = t - self._time_mean
-        p *= p
-        p *= self._neg_half_precision
-        p += self._log_scale
-        p -= p.max()
-        np.exp(p, out=p)
+        """gmr_responsibilities at one time, shape (K,): K Python floats cost less than numpy's calls on them."""
+        log_p = [log_scale + rate * (t - mean) ** 2 for log_scale, rate, mean in self._responsibility_terms]
+        top = max(log_p)
+        p = np.array([math.exp(value - top) for value in log_p])
         p /= p.sum()
         return p
 
@@ -565,7 +605,8 @@ class MPGPRPosterior:
             )
         scalars *= self._h_all_t[:, : seen + 1]
         scalars *= h_new[:, None]  # (K, N + n + 1)
-        row = (self._conditional_t @ scalars).reshape(d, d, seen + 1).transpose(0, 2, 1).reshape(d, -1)
+        # sum_k scalars[k, s] C_k[a, b] at [a, s, b]: the row already time-major, (D, N + n + 1, D).
+        row = np.matmul(scalars.T, self._conditional_by_output).reshape(d, -1)
         return row, y - h_new @ (self._mean_base + t * self._mean_gain)
 
     def _add_checked(self, t: float, y: np.ndarray, cov: np.ndarray) -> MPGPRPosterior:
@@ -576,7 +617,8 @@ class MPGPRPosterior:
         seen = n_q + n_via
         # The new time and responsibilities go into the buffers first (past n_via they are never read, so a
         # refused via-point leaves nothing behind); the lags to them serve the time check and the kernel row.
-        self._reserve(n_via + 1)
+        if n_via == self._via_y.shape[0]:
+            self._reserve(n_via + 1)
         self._t_all[seen] = t
         lag = np.abs(self._t_all[: seen + 1] - t)
         if n_via and lag[n_q:seen].min() <= 1e-9 * max(1.0, self.prior.duration):

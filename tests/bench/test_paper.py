@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from robocell.bench.paper import ALIGNMENTS, variability_conventions
+from robocell.bench.paper import ADDITION_PHASES, ALIGNMENTS, variability_conventions
 from robocell.cli import main
 from robocell.commands.exits import EXIT_BAD_INPUT
 from robocell.lfd.align import align_demos
@@ -109,6 +109,13 @@ def test_viapoints_benchmark_json_shape(tmp_path):
     assert set(result["ms_per_via"]) == {"mpgpr", "mpgpr_pc", "mpgpr_refit", "kmp"}
     assert all(v > 0 for v in result["ms_per_via"].values())
     assert result["target"] == {"mpgpr_ms_per_via": 0.1, "met": result["ms_per_via"]["mpgpr"] <= 0.1}
+    # Every phase method of an addition was timed, and the phases and the rest add up to the total.
+    phases = result["addition_phases_us"]
+    assert set(phases) == {"mpgpr", "mpgpr_pc_member"}
+    for split in phases.values():
+        assert set(split) == {*ADDITION_PHASES, "other", "total"}
+        assert all(split[phase] > 0 for phase in ADDITION_PHASES)
+        assert sum(split[phase] for phase in ADDITION_PHASES) + split["other"] == pytest.approx(split["total"])
 
 
 def test_table1_on_missing_directory_fails_cleanly(tmp_path, capsys):
