@@ -529,7 +529,8 @@ class RecoveryPath(Message):
             )
         if "orientations" in arrays:
             _check_rows(arrays["orientations"], n, "orientations", width=4)
-            checked_quaternions("orientations", arrays["orientations"], n=n)
+            if not (np.abs(np.linalg.norm(arrays["orientations"], axis=1) - 1.0) <= UNIT_TOLERANCE).all():
+                checked_quaternions("orientations", arrays["orientations"], n=n)  # names the first bad row
             _check_matrices(arrays["orientation_covariance"], n, 3, "orientation_covariance")
 
     def orientations_array(self) -> np.ndarray | None:

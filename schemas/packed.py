@@ -164,7 +164,7 @@ def _checked_layout(cls: type[Message], layout: Any) -> list[tuple[str, tuple[in
 
 
 def _arrays(cls, data: bytes, start: int, layout: list[tuple[str, tuple[int, ...]]]) -> dict[str, np.ndarray]:
-    """The arrays of ``layout`` read from ``data`` from ``start``, each checked finite."""
+    """The arrays of ``layout`` read from ``data`` from ``start`` (views, no copy), each checked finite."""
     needed = sum(int(np.prod(shape)) for _, shape in layout) * _DOUBLE.itemsize
     if len(data) - start != needed:
         raise MalformedPayloadError(
@@ -172,19 +172,21 @@ def _arrays(cls, data: bytes, start: int, layout: list[tuple[str, tuple[int, ...
             field=ARRAYS_KEY,
             value=len(data) - start,
         )
-    out, offset = {}, start
+    values = np.frombuffer(data, dtype=_DOUBLE, offset=start)
+    out, offset = {}, 0
     for name, shape in layout:
         count = int(np.prod(shape))
-        array = np.frombuffer(data, dtype=_DOUBLE, count=count, offset=offset).reshape(shape)
-        offset += count * _DOUBLE.itemsize
-        finite = np.isfinite(array)
-        if not finite.all():
-            index = tuple(int(i) for i in np.argwhere(~finite)[0])
-            where = name + "".join(f"[{i}]" for i in index)
-            raise InputError(
-                f"{cls.__name__}: {where} must be finite, got {float(array[index])!r}",
-                field=where,
-                value=float(array[index]),
-            )
-        out[name] = array
+        out[name] = values[offset : offset + count].reshape(shape)
+        offset += count
+    if not np.isfinite(values).all():  # one pass over every double; the first bad one named below
+        for name, array in out.items():
+            bad = np.argwhere(~np.isfinite(array))
+            if bad.size:
+                index = tuple(int(i) for i in bad[0])
+                where = name + "".join(f"[{i}]" for i in index)
+                raise InputError(
+                    f"{cls.__name__}: {where} must be finite, got {float(array[index])!r}",
+                    field=where,
+                    value=float(array[index]),
+                )
     return out
