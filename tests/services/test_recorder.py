@@ -50,6 +50,7 @@ def test_recorder_captures_queries_and_replies_and_the_demos_import_back(stack, 
     client.list_demos("pick")
     client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False, n_points=30))
     path = client.recover(RecoveryRequest(skill="pick", n_points=20, learned_path=True))
+    packed = client.recover(RecoveryRequest(skill="pick", n_points=20, learned_path=True, reply_encoding="packed"))
     with pytest.raises(ServiceError):
         client.recover(RecoveryRequest(skill="nothing", learned_path=True))
     time.sleep(0.5)  # the last tap copies arrive
@@ -76,8 +77,10 @@ def test_recorder_captures_queries_and_replies_and_the_demos_import_back(stack, 
     ]
     asked = list(dict.fromkeys((r.request_id, r.skill) for r in requests))
     assert [skill for _, skill in asked] == ["pick", "nothing"], requests
-    (answered,) = on_keys_under(tmp_path / "rec.mcap", f"{root}/tap/recovery/reply/recovery/plan")
+    # The packed reply's tap copy names its schema: the recorder logs it as the same RecoveryPath.
+    answered, answered_packed = on_keys_under(tmp_path / "rec.mcap", f"{root}/tap/recovery/reply/recovery/plan")
     assert RecoveryPath.from_payload(answered).mean == path.mean
+    assert RecoveryPath.from_payload(answered_packed).mean == packed.mean == path.mean
     errors = on_keys_under(tmp_path / "rec.mcap", f"{root}/tap/recovery/error/recovery/plan")
     assert errors and {ErrorReply.from_payload(e).code for e in errors} == {"not_found"}
 
