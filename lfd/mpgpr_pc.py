@@ -843,17 +843,17 @@ class PCPosterior(MPGPRPosterior):
         else:
             term *= self._coupling
         residual = residual - at[r * d :]
-        # The two terms apart with the earlier via-points and itself, for MixturePosterior's member evidence.
+        # The two terms apart with the earlier via-points and itself, for MixturePosterior's member evidence
+        # (views: neither array is written again).
         n_q = self.query_times.size
         self._last_row = (
-            row[:, n_q * d : seen * d].copy(),
+            row[:, n_q * d : seen * d],
             term[:, n_q:seen].reshape(d, -1),
-            row[:, seen * d :].copy(),
+            row[:, seen * d :],
             term[:, seen],
             residual,
         )
-        row += term.reshape(d, -1)
-        return row, residual
+        return row + term.reshape(d, -1), residual
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         local = super()._cross(h_new, t_new, h_other, t_other)
