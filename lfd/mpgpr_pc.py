@@ -21,8 +21,8 @@ left). This prior adds that variation as a low-rank term learned from the aligne
   Schur products keep the kernel positive semi-definite;
 - the shape (a / b, c, lambda) minimises an inner leave-one-out adaptation error over the training demos
   (via-points read off each demo, the components from the others: :func:`adaptation_errors`), and the
-  amplitude (a and b scaled together) is the closed-form maximiser of the demo-level leave-one-out
-  likelihood of the values one time at a time (:func:`pointwise_amplitude`); see :func:`fit_pc_term`,
+  amplitude (a and b scaled together) maximises the demo-level leave-one-out Student-t likelihood of the
+  values one time and output at a time (:func:`student_amplitude`); see :func:`fit_pc_term`,
   which also keeps the earlier fit of a, b, c by the joint leave-one-out likelihood (:func:`scale_objective`).
 
 A learned skill's local amplitude is a scale mixture, s a with s in ``local_mixture``: each request
@@ -545,28 +545,89 @@ def adaptation_errors(
     return errors / (m * len(via_counts))
 
 
-def pointwise_amplitude(
+def _held_out_terms(
     base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, ratio: float, lengthscale_factor: float, coupling: float
-) -> float:
-    """The amplitude s of the prior s (ratio K_MP,c + F F^T o G) that maximises the demo-level leave-one-out
-    likelihood of the demos' values one time at a time, closed form (dimensionless):
-
-        s = 1 / (M N D) sum_m sum_i e_mi^T B_mi^-1 e_mi,   e_mi = r_m(t_i) - rbar_{-m}(t_i),
-
-    B_mi the shape's D x D prior covariance at t_i with the components of the demos other than m. It
-    calibrates the band (what a per-time coverage measures); the joint likelihood over all times is
-    dominated by the directions the smoothest shapes leave nearly empty and grows without bound there."""
+):
+    """Per demo m, its residual about the other demos' mean residual e_m (N, D) and the shape's prior blocks
+    B_m (N, D, D) with the components of the demos other than m (m^2; b = 1, a = ratio)."""
     m, n, d = positions.shape
     residuals = positions - prior_mean(base, grid)[None]
     local = ratio * prior_marginal_covariances(stretched(base, lengthscale_factor), grid)
     g = coupling_matrix(coupling, d)
-    total = 0.0
     for held in range(m):
         offset, factors = demo_components(np.delete(residuals, held, axis=0))
-        blocks = local + np.einsum("rna,rnb->nab", factors, factors) * g
-        e = residuals[held] - offset
+        yield residuals[held] - offset, local + np.einsum("rna,rnb->nab", factors, factors) * g
+
+
+def pointwise_amplitude(
+    base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, ratio: float, lengthscale_factor: float, coupling: float
+) -> float:
+    """The amplitude s of the prior s (ratio K_MP,c + F F^T o G) that maximises the demo-level leave-one-out
+    GAUSSIAN likelihood of the demos' values one time at a time, closed form (dimensionless):
+
+        s = 1 / (M N D) sum_m sum_i e_mi^T B_mi^-1 e_mi,   e_mi = r_m(t_i) - rbar_{-m}(t_i),
+
+    B_mi the shape's D x D prior covariance at t_i with the components of the demos other than m. The joint
+    likelihood over all times is dominated by the directions the smoothest shapes leave nearly empty and grows
+    without bound there. B_mi's component part is a sample covariance of M - 1 demos: 1 / B_mi is biased up
+    (Jensen), so this s is larger than the scale of the demos' spread (:func:`student_amplitude`)."""
+    m, n, d = positions.shape
+    total = 0.0
+    for e, blocks in _held_out_terms(base, grid, positions, ratio, lengthscale_factor, coupling):
         total += float(np.sum(e * np.linalg.solve(blocks, e[:, :, None])[:, :, 0]))
     return max(total / (m * n * d), SCALE_BOUNDS[0] ** 2)  # demos without spread still give a valid term
+
+
+def student_log_likelihood(squared: np.ndarray, scale: float, dof: float) -> float:
+    """sum_j log t_nu(e_j | 0, scale v_j) + const over standardised squares ``squared`` = e_j^2 / v_j (any
+    shape), nats: the Student-t density with nu = ``dof`` degrees of freedom and variance-scale s v_j, less
+    the terms that do not depend on s (sum_j log v_j / 2 and the normaliser)."""
+    q = np.asarray(squared, float)
+    return float(-0.5 * q.size * np.log(scale) - 0.5 * (dof + 1.0) * np.sum(np.log1p(q / (dof * scale))))
+
+
+def student_amplitude(
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    ratio: float,
+    lengthscale_factor: float,
+    coupling: float,
+    tolerance: float = 1e-10,
+) -> float:
+    """The amplitude s of the prior s (ratio K_MP,c + F F^T o G) that maximises the demo-level leave-one-out
+    STUDENT-t likelihood of the demos' values, one time and one output at a time (dimensionless):
+
+        s = argmax sum_m sum_i sum_d log t_nu(e_mid | 0, s B_mi,dd),   nu = M - 2,
+
+    e_mi and B_mi as in :func:`pointwise_amplitude`. A new value's residual about the mean of n Gaussian
+    samples, scaled by their sample variance (n - 1 degrees of freedom), is Student-t with n - 1 degrees of
+    freedom: here n = M - 1 other demos give the components. So the t, unlike the Gaussian, does not read the
+    spread of the estimated variance as spread of the demos (the local term in B makes it approximate: it is
+    exact where the component term dominates). Fixed point of the EM iteration s <- mean(w q), w = (nu + 1) /
+    (nu + q / s), q = e^2 / B_dd, from the Gaussian s (each step raises the likelihood); M >= 3."""
+    m = positions.shape[0]
+    if m < 3:
+        raise InputError(f"the Student-t amplitude needs at least 3 demos, got {m}", field="positions", value=m)
+    squared = np.concatenate(
+        [
+            (e * e / np.diagonal(blocks, axis1=1, axis2=2)).reshape(-1)
+            for e, blocks in _held_out_terms(base, grid, positions, ratio, lengthscale_factor, coupling)
+        ]
+    )
+    dof, scale = m - 2.0, max(float(np.mean(squared)), SCALE_BOUNDS[0] ** 2)
+    for _ in range(1000):
+        new = max(float(np.mean((dof + 1.0) / (dof + squared / scale) * squared)), SCALE_BOUNDS[0] ** 2)
+        if abs(new - scale) <= tolerance * scale:
+            return new
+        scale = new
+    return scale
+
+
+#: How fit_pc_term scales the fitted shape (a and b together): the demo-level leave-one-out likelihood of one
+#: value at a time under a Student-t (default) or a Gaussian predictive.
+AMPLITUDES = {"student": student_amplitude, "gaussian": pointwise_amplitude}
+DEFAULT_AMPLITUDE = "student"
 
 
 def fit_pc_term(
@@ -575,34 +636,43 @@ def fit_pc_term(
     positions: np.ndarray,
     reach: float = DEFAULT_REACH,
     criterion: str = "adaptation",
+    amplitude: str = DEFAULT_AMPLITUDE,
 ) -> tuple[PCTerm, dict]:
     """Learn the component term from demos (M, N, D) aligned on ``grid`` (N,) and fit its weights.
 
     ``criterion="adaptation"`` (M >= 3): the shape of the prior, a / b, c and lambda, minimises the inner
     leave-one-out adaptation error (:func:`adaptation_errors` over SHAPE_RATIOS, SHAPE_LENGTHSCALE_FACTORS,
     SHAPE_COUPLINGS); its amplitude (a and b scaled together) then maximises the demo-level leave-one-out
-    likelihood (:func:`scale_objective`). ``criterion="likelihood"`` (and any M = 2): a, b and c all by that
-    likelihood, lambda = 1. Returns the term and the fit's figures: {"criterion", "log_likelihood" (nats),
-    "adaptation_rmse" (m, or None)}."""
+    likelihood of one value at a time under the predictive ``amplitude`` names (AMPLITUDES: "student",
+    :func:`student_amplitude`, or "gaussian", :func:`pointwise_amplitude`). ``criterion="likelihood"`` (and any
+    M = 2): a, b and c all by the joint leave-one-out likelihood (:func:`scale_objective`), lambda = 1.
+    Returns the term and the fit's figures: {"criterion", "amplitude" (None for the likelihood criterion),
+    "log_likelihood" (nats), "adaptation_rmse" (m, or None)}."""
     grid, positions = _checked_demos(base, grid, positions, reach)
     if criterion not in ("adaptation", "likelihood"):
         raise InputError(
             f"criterion must be 'adaptation' or 'likelihood', got {criterion!r}", field="criterion", value=criterion
         )
+    if amplitude not in AMPLITUDES:
+        raise InputError(
+            f"amplitude must be one of {sorted(AMPLITUDES)}, got {amplitude!r}", field="amplitude", value=amplitude
+        )
     if criterion == "likelihood" or positions.shape[0] < 3:
         a, b, c, log_likelihood = fit_scales_by_likelihood(base, grid, positions, reach, 1.0)
         term = demo_pc_term(base, grid, positions, a, b, reach, c)
-        return term, {"criterion": "likelihood", "log_likelihood": log_likelihood, "adaptation_rmse": None}
+        figures = {"criterion": "likelihood", "amplitude": None, "log_likelihood": log_likelihood}
+        return term, {**figures, "adaptation_rmse": None}
     errors = adaptation_errors(base, grid, positions, SHAPE_RATIOS, SHAPE_LENGTHSCALE_FACTORS, SHAPE_COUPLINGS, reach)
     i, j, k = np.unravel_index(int(np.argmin(errors)), errors.shape)
     c, ratio, lam = SHAPE_LENGTHSCALE_FACTORS[i], SHAPE_RATIOS[j], SHAPE_COUPLINGS[k]
     keep = _fit_points(grid)
-    amplitude = pointwise_amplitude(base, grid, positions, ratio, c, lam)
-    term = demo_pc_term(base, grid, positions, ratio * amplitude, amplitude, reach, c, lam)
+    scale = AMPLITUDES[amplitude](base, grid, positions, ratio, c, lam)
+    term = demo_pc_term(base, grid, positions, ratio * scale, scale, reach, c, lam)
     figures = {
         "criterion": "adaptation",
+        "amplitude": amplitude,
         "log_likelihood": float(
-            scale_objective(base, grid[keep], positions[:, keep], reach, lam)(np.log([ratio * amplitude, amplitude, c]))
+            scale_objective(base, grid[keep], positions[:, keep], reach, lam)(np.log([ratio * scale, scale, c]))
         ),
         "adaptation_rmse": float(np.sqrt(errors[i, j, k])),
     }

@@ -33,6 +33,7 @@ from robocell.lfd.mpgpr import (
     prior_mean,
 )
 from robocell.lfd.mpgpr_pc import (
+    DEFAULT_AMPLITUDE,
     DEFAULT_REACH_FRACTION,
     LOCAL_SCALE_MIXTURE,
     PCPrior,
@@ -207,6 +208,7 @@ def learn_skill(
     check: Callable[[], None] | None = None,
     pc_criterion: str = "adaptation",
     pc_local_mixture=LOCAL_SCALE_MIXTURE,
+    pc_amplitude: str = DEFAULT_AMPLITUDE,
 ) -> tuple[Skill, dict]:
     """Learn a skill from demonstrations.
 
@@ -228,6 +230,8 @@ def learn_skill(
     pc_criterion : how the component term's weights are fitted ("adaptation" or "likelihood", lfd.mpgpr_pc.fit_pc_term).
     pc_local_mixture : the multipliers of the "mpgpr_pc" local amplitude among which each request's via-points
         choose by their evidence (lfd.mpgpr_pc.chosen_local_scale; NO_MIXTURE: the Gaussian prior).
+    pc_amplitude : the leave-one-out predictive that scales the "mpgpr_pc" band ("student" or "gaussian",
+        lfd.mpgpr_pc.AMPLITUDES).
 
     Returns
     -------
@@ -238,7 +242,12 @@ def learn_skill(
     if aligned is None:
         aligned = align_demos(demos, n_points=n_points, duration=duration)  # checks the demos
     t_align = time.perf_counter()
-    pc = dict(pc_reach_fraction=pc_reach_fraction, pc_criterion=pc_criterion, pc_local_mixture=pc_local_mixture)
+    pc = dict(
+        pc_reach_fraction=pc_reach_fraction,
+        pc_criterion=pc_criterion,
+        pc_local_mixture=pc_local_mixture,
+        pc_amplitude=pc_amplitude,
+    )
     skill, stats = fit_aligned(aligned, n_components, kernels, optimise_hyperparameters, seed, **pc, check=check)
     stats.update(align_s=t_align - started)
     if learn_orientation and aligned.orientations is not None:
@@ -267,6 +276,7 @@ def fit_aligned(
     pc_reach_fraction: float = DEFAULT_REACH_FRACTION,
     pc_criterion: str = "adaptation",
     pc_local_mixture=LOCAL_SCALE_MIXTURE,
+    pc_amplitude: str = DEFAULT_AMPLITUDE,
     *,
     check: Callable[[], None] | None = None,
 ) -> tuple[Skill, dict]:
@@ -296,7 +306,7 @@ def fit_aligned(
     t_promp = time.perf_counter()
     reach = pc_reach_fraction * aligned.duration
     if optimise_hyperparameters:
-        pc, pc_fit = fit_pc_term(prior, aligned.times, aligned.positions, reach, pc_criterion)
+        pc, pc_fit = fit_pc_term(prior, aligned.times, aligned.positions, reach, pc_criterion, pc_amplitude)
         stats.update({f"pc_{k}": v for k, v in pc_fit.items()})
     else:
         pc = demo_pc_term(prior, aligned.times, aligned.positions, reach=reach)

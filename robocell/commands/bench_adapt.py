@@ -46,6 +46,12 @@ def register_bench(sub) -> None:
         help="mpgpr_pc's local scale: chosen per request by the via-points' evidence among "
         "lfd.mpgpr_pc.LOCAL_SCALE_MIXTURE, or none (the fitted Gaussian prior); default %(default)s",
     )
+    p.add_argument(
+        "--pc-amplitude",
+        choices=("student", "gaussian"),
+        default="student",
+        help="the leave-one-out predictive that scales mpgpr_pc's band (lfd.mpgpr_pc.AMPLITUDES; default %(default)s)",
+    )
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
     p.add_argument("--plots", type=Path, help="folder for one PNG per task (first fold, 3 via-points or the first)")
     p.set_defaults(func=run)
@@ -98,7 +104,7 @@ def learn_options(args) -> dict:
     from robocell.lfd.errors import InputError
     from robocell.lfd.mpgpr_pc import LOCAL_SCALE_MIXTURE, NO_MIXTURE
 
-    options = {"pc_criterion": args.pc_criterion}
+    options = {"pc_criterion": args.pc_criterion, "pc_amplitude": args.pc_amplitude}
     options["pc_local_mixture"] = LOCAL_SCALE_MIXTURE if args.pc_mixture == "evidence" else NO_MIXTURE
     if args.pc_reach is not None:
         if not args.pc_reach > 0:

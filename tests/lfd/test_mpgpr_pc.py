@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.optimize import minimize_scalar
 from scipy.stats import invgamma, multivariate_normal
+from scipy.stats import t as student_t
 
 from robocell.lfd.demos import demos_from_arrays
 from robocell.lfd.errors import InputError, ModelError, ViaPointError
@@ -33,6 +35,7 @@ from robocell.lfd.mpgpr_pc import (
     pc_mean,
     pointwise_amplitude,
     scale_objective,
+    student_amplitude,
     via_log_evidences,
     with_local_mixture,
     with_reach,
@@ -390,6 +393,34 @@ def test_pointwise_amplitude_maximises_the_per_time_likelihood(learned, five_dem
     )
 
 
+def test_student_amplitude_maximises_the_per_value_student_likelihood(learned, five_demos):
+    """Against scipy's Student-t density per held-out value, its maximiser found by a bounded scalar search
+    (independent of the EM fixed point), and its relation to the Gaussian amplitude (smaller: the t does not
+    read the large standardised residuals of a noisy variance estimate as spread)."""
+    grid, positions = five_demos.times, five_demos.positions
+    base, ratio, c, lam = learned.prior, 0.3, 2.0, 0.5
+    residuals = positions - prior_mean(base, grid)[None]
+    dof = positions.shape[0] - 2
+    held_out = []
+    for held in range(positions.shape[0]):
+        offset, comps = demo_components(np.delete(residuals, held, axis=0))
+        shaped = PCPrior(base, checked_pc_term(grid, offset, comps, ratio, 1.0, np.inf, c, lam))
+        variances = np.diagonal(marginal_covariances(shaped, grid), axis1=1, axis2=2)
+        held_out.append((residuals[held] - offset, variances))
+
+    def log_likelihood(s):
+        return sum(float(np.sum(student_t(dof, scale=np.sqrt(s * v)).logpdf(e))) for e, v in held_out)
+
+    best = student_amplitude(base, grid, positions, ratio, c, lam)
+    search = minimize_scalar(lambda x: -log_likelihood(np.exp(x)), bounds=(-12, 6), method="bounded")
+    assert best == pytest.approx(np.exp(search.x), rel=1e-3)
+    assert log_likelihood(best) >= log_likelihood(np.exp(search.x)) - 1e-6
+    assert best < pointwise_amplitude(base, grid, positions, ratio, c, lam)
+    with pytest.raises(InputError) as caught:
+        student_amplitude(base, grid, positions[:2], ratio, c, lam)
+    assert caught.value.field == "positions"
+
+
 def test_fit_takes_the_shape_of_least_adaptation_error(learned, five_demos):
     from robocell.lfd import mpgpr_pc
 
@@ -410,6 +441,17 @@ def test_fit_takes_the_shape_of_least_adaptation_error(learned, five_demos):
         term.local_scale / term.pc_scale in mpgpr_pc.SHAPE_RATIOS
         or np.isclose(term.local_scale / term.pc_scale, mpgpr_pc.SHAPE_RATIOS).any()
     )
+    # The amplitude scales the chosen shape: the Student-t one by default, the Gaussian one on request.
+    ratio = term.local_scale / term.pc_scale
+    shape = (ratio, term.lengthscale_factor, term.coupling)
+    assert figures["amplitude"] == "student"
+    assert term.pc_scale == pytest.approx(student_amplitude(learned.prior, grid, positions, *shape))
+    gaussian, _ = fit_pc_term(learned.prior, grid, positions, reach=np.inf, amplitude="gaussian")
+    assert gaussian.pc_scale == pytest.approx(pointwise_amplitude(learned.prior, grid, positions, *shape))
+    assert gaussian.local_scale / gaussian.pc_scale == pytest.approx(ratio)
+    with pytest.raises(InputError) as caught:
+        fit_pc_term(learned.prior, grid, positions, reach=np.inf, amplitude="median")
+    assert caught.value.field == "amplitude" and caught.value.value == "median"
     # Two demos: no held-out spread to adapt to, the likelihood fits the weights.
     _, two = fit_pc_term(learned.prior, grid, positions[:2], reach=np.inf)
     assert two["criterion"] == "likelihood" and two["adaptation_rmse"] is None
