@@ -13,6 +13,11 @@ For each it reports the honest client's p99 latency and errors, the peak residen
 service under attack, and whether the attack met the targets (:func:`verdict`): honest p99 within
 ``P99_FACTOR_TARGET`` x the quiet p99, no honest error, and the target's peak memory within
 ``FLAT_MEMORY_MB`` of its quiet peak.
+
+A quiet phase follows every attack too, and the quiet p99 is that of all quiet phases' requests
+together: on a machine shared with other work the load drifts over the run, and consecutive quiet
+phases of one run gave p99 from 3.3 to 30 ms, so a single quiet phase made every ratio depend on that
+one phase's luck. The first phase's p99 alone and each quiet phase's are reported beside it.
 """
 
 from __future__ import annotations
@@ -195,14 +200,12 @@ def abuse(
             client.recover(request)
             progress(f"quiet: honest RecoveryRequests for {seconds:g} s ...")
             with PeakMemory(stack) as memory:
-                latencies, errors = _honest_run(client, request, seconds)
+                latencies, quiet_errors = _honest_run(client, request, seconds)
+            quiet_phases = [latencies]
             figures = {
                 "seconds": seconds,
                 "outstanding": outstanding,
-                "quiet_p99_ms": _percentile_ms(latencies, 99),
-                "quiet_p50_ms": _percentile_ms(latencies, 50),
-                "quiet_requests": len(latencies),
-                "quiet_errors": errors,
+                "quiet_p99_first_ms": _percentile_ms(latencies, 99),
                 "quiet_rss_mb": memory.peak,
                 "quiet_cpu_s": memory.cpu_s,
                 "targets": {"p99_factor": P99_FACTOR_TARGET, "flat_memory_mb": FLAT_MEMORY_MB},
@@ -237,8 +240,21 @@ def abuse(
                     "attacker": dict(counts),
                     "cpu_s": memory.cpu_s,
                 }
+                time.sleep(1.0)  # let the queues drain before the quiet phase
+                progress(f"quiet again: honest RecoveryRequests for {seconds:g} s ...")
+                latencies, errors = _honest_run(client, request, seconds)
+                quiet_phases.append(latencies)
+                quiet_errors += errors
+            pooled = [latency for phase in quiet_phases for latency in phase]
+            figures |= {
+                "quiet_p99_ms": _percentile_ms(pooled, 99),
+                "quiet_p50_ms": _percentile_ms(pooled, 50),
+                "quiet_requests": len(pooled),
+                "quiet_errors": quiet_errors,
+                "quiet_p99_per_phase_ms": [_percentile_ms(phase, 99) for phase in quiet_phases],
+            }
+            for attack, result in figures["attacks"].items():
                 result |= verdict(figures["quiet_p99_ms"], figures["quiet_rss_mb"][TARGET[attack]], result)
-                time.sleep(1.0)  # let the queues drain before the next attack
         finally:
             session.close()
             stack.stop()

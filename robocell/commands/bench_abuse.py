@@ -45,7 +45,10 @@ def format_table(figures: dict) -> str:
         f"honest RecoveryRequests, one at a time, {figures['seconds']:g} s per phase; services as processes on "
         f"{figures['cpu_count']} cores, load average {figures['load_average'][0]:.1f}",
         f"quiet: p50 {figures['quiet_p50_ms']:.2f} ms, p99 {quiet:.2f} ms ({figures['quiet_requests']} requests, "
-        f"{figures['quiet_errors']} errors)",
+        f"{figures['quiet_errors']} errors, {len(figures['quiet_p99_per_phase_ms'])} quiet phases, one before and "
+        f"one after each attack; p99 per phase "
+        + ", ".join(f"{p:.1f}" for p in figures["quiet_p99_per_phase_ms"])
+        + " ms)",
         f"{'attack':<20} {'target':<12} {'p99 ms':>8} {'x quiet':>8} {'<= ms':>7} {'errors':>6} {'rss MB':>7} "
         f"{'<= MB':>6}  {'met':<4} attacker sent/ok/err",
     ]
