@@ -191,6 +191,12 @@ def read_demo_mcap(path: str | Path) -> Demonstration:
     InputError
         When the file is not a complete robocell demonstration MCAP (truncated, corrupt, other content).
     """
+    return Demonstration.from_payload(read_demo_payload(path))
+
+
+def read_demo_payload(path: str | Path) -> bytes:
+    """The Demonstration payload (JSON) a file of write_demo_mcap holds, every CRC of the file checked
+    first, not parsed. Raises InputError as :func:`read_demo_mcap`."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -200,7 +206,7 @@ def read_demo_mcap(path: str | Path) -> Demonstration:
             if reader.get_summary() is None:  # no summary: the writer never finished
                 raise InputError(f"{path.name} is incomplete (no MCAP summary)", field="file", value=str(path))
             for _schema, _channel, message in reader.iter_messages(topics=[DEMO_TOPIC]):
-                return Demonstration.from_payload(message.data)
+                return message.data
     except InputError:
         raise
     except Exception as exc:  # the mcap reader's own errors: truncation, bad magic, CRC mismatch; OSError

@@ -107,7 +107,7 @@ class SkillStoreService(Service):
             for summary in self.repository.demo_summaries(skill):
                 demo_key = self.keys.demo(skill, summary.demo_id)
                 if wanted.intersects(zenoh.KeyExpr(demo_key)):
-                    yield demo_key, (self.repository.demo(skill, summary.demo_id) if full else summary)
+                    yield demo_key, (self.repository.demo_reply(skill, summary.demo_id) if full else summary)
 
     # -- models -------------------------------------------------------------------------------
     @staticmethod

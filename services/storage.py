@@ -21,14 +21,21 @@ import os
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 from robocell.lfd.errors import InputError
 from robocell.schemas import Demonstration, DemoSummary, SkillIndex, SkillModel, SkillSummary, StoreAck
+from robocell.schemas.base import Encoded
 from robocell.schemas.errors import ConflictError, CorruptRecordError, LimitExceededError, NotFoundError
-from robocell.schemas.limits import MAX_DEMOS_PER_SKILL
-from robocell.services.mcap_files import read_demo_mcap, write_demo_mcap
+from robocell.schemas.limits import MAX_DEMOS_PER_SKILL, SCHEMA_VERSION
+from robocell.services.mcap_files import read_demo_mcap, read_demo_payload, write_demo_mcap
+
+T = TypeVar("T")
+#: How a payload of this build's schema version starts (Message.to_payload writes schema_version first).
+CURRENT_PAYLOAD_START = b'{"schema_version":%d,' % SCHEMA_VERSION
 
 log = logging.getLogger("robocell.store")
 
@@ -285,12 +292,27 @@ class SkillRepository:
 
     def demo(self, skill: str, demo_id: str) -> Demonstration:
         """A stored demonstration; raises NotFoundError."""
+        return self._read_demo(skill, demo_id, read_demo_mcap)
+
+    def demo_reply(self, skill: str, demo_id: str) -> Demonstration | Encoded:
+        """A stored demonstration to send: the stored payload as it is (its file's CRCs checked) when it
+        has this build's schema version, so that a full listing costs no parse and no serialisation of
+        every sample (a 10,000 x 16 demonstration is 3 MB of JSON); else the parsed message (an older
+        record, sent with what it lacks at its defaults)."""
+        payload = self._read_demo(skill, demo_id, read_demo_payload)
+        if payload.startswith(CURRENT_PAYLOAD_START):
+            return Encoded(Demonstration, payload)
+        return self._read_demo(skill, demo_id, read_demo_mcap)
+
+    def _read_demo(self, skill: str, demo_id: str, read: Callable[[Path], T]) -> T:
+        """``read`` of a stored demonstration's file; raises NotFoundError, and CorruptRecordError after
+        quarantining a file that fails its check."""
         if demo_id not in self._demos.get(skill, {}):
             self._require_skill(skill, self._demos, "demonstrations")
             raise NotFoundError(f"skill {skill!r} has no demonstration {demo_id!r}", field="demo_id", value=demo_id)
         path = self.demo_path(skill, demo_id)
         try:
-            return read_demo_mcap(path)
+            return read(path)
         except InputError as exc:
             with self._lock:
                 if self._demos.get(skill, {}).pop(demo_id, None) is not None:

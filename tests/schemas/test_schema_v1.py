@@ -89,6 +89,8 @@ def test_a_version_1_store_directory_is_read_and_its_model_plans(tmp_path):
     summaries = {s.demo_id: s for s in repository.demo_summaries("reaching")}
     assert [s.has_orientations for s in summaries.values()] == [True, False, False]
     demo = repository.demo("reaching", "p01_d01")
+    # A full listing sends a version 1 record parsed (what it lacks at its defaults), not as stored.
+    assert repository.demo_reply("reaching", "p01_d01") == demo
     assert np.asarray(demo.orientations).shape == (len(demo.times), 4)
     assert demo_of(demo).orientations is not None
     model = repository.model("reaching")

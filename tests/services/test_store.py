@@ -8,6 +8,7 @@ import pytest
 from mcap.reader import make_reader
 
 from robocell.schemas import Demonstration, SkillModel
+from robocell.schemas.base import Encoded
 from robocell.schemas.errors import ConflictError, NotFoundError
 from robocell.services.mcap_files import DEMO_TOPIC, SAMPLE_TOPIC, read_demo_mcap
 from robocell.services.storage import SkillRepository, demo_bytes, model_file_name
@@ -29,6 +30,15 @@ def model_record(version: int, skill: str = "pick", lengthscale: float = 0.1) ->
         n_points=100,
         parameters={"duration": 2.0, "kernels": ["se"], "lengthscales": [lengthscale], "noise": [1e-6] * 3},
     )
+
+
+def test_a_stored_demo_is_sent_as_its_stored_payload(tmp_path):
+    repo = SkillRepository(tmp_path)
+    demo = synthetic_demonstration(1)
+    repo.add_demo(demo)
+    reply = repo.demo_reply("pick", demo.demo_id)
+    assert isinstance(reply, Encoded) and reply.schema is Demonstration
+    assert reply.payload == demo.to_payload() and Demonstration.from_payload(reply.payload) == demo
 
 
 def test_demo_file_is_an_mcap_with_json_schema_channels(tmp_path):
