@@ -83,6 +83,9 @@ INNER_VIA_COUNTS = (1, 2, 3, 4, 5)
 LOCAL_SCALE_MIXTURE = tuple(float(v) for v in np.logspace(0.0, 3.0, 7))
 #: A PCTerm without a mixture: the Gaussian prior with the fitted weights (s = 1 always).
 NO_MIXTURE = (1.0,)
+#: A mixture member that missed at least this many via-points catches up in one block step
+#: (PCPosterior._add_block), fewer one at a time: about where the two cost the same (bench viapoints' skill).
+BLOCK_CATCH_UP = 8
 #: nu of the inverse-gamma(nu / 2, nu / 2) prior on the local scale s (the local term a Student-t with nu
 #: degrees of freedom, discretised on the mixture's members): 1, Cauchy tails.
 LOCAL_SCALE_DOF = 1.0
@@ -802,6 +805,15 @@ def pc_query_terms(prior: PCPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndar
     return kept_per_grid(prior._query_terms, t_q, compute)
 
 
+def singular_via_covariance(times: np.ndarray) -> ModelError:
+    """The error of via-points at ``times`` (n,) s whose joint covariance is not positive definite."""
+    return ModelError(
+        "the via-point covariance is singular; give the via-points larger covariances",
+        field="via_points.covariance",
+        value=np.asarray(times).tolist(),
+    )
+
+
 def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
     """Posterior mean (N, D) and per-time covariance (N, D, D) by one dense solve, on via-points already
     checked (t_v (n,), y_v (n, D), s_v (n, D, D)), under the member s of the local scale mixture the
@@ -814,11 +826,7 @@ def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.nd
     local, rest, residual = _via_terms(prior, t_v, y_v, s_v)
     scale, chol = _mode(pc.local_mixture, local, rest, residual)  # one factor per member, batched
     if chol is None:
-        raise ModelError(
-            "the via-point covariance is singular; give the via-points larger covariances",
-            field="via_points.covariance",
-            value=t_v.tolist(),
-        )
+        raise singular_via_covariance(t_v)
     k_vq = scale * pc.local_scale * prior_kernel(prior.local, t_v, t_q) + pc.pc_scale * pc_kernel(pc, t_v, t_q)
     v = solve_triangular(chol, k_vq, lower=True)
     mean = mean_q + (v.T @ solve_triangular(chol, residual, lower=True)).reshape(-1, d)
@@ -924,6 +932,59 @@ class PCPosterior(MPGPRPosterior):
             residual,
         )
         return row + term.reshape(d, -1), residual
+
+    def _add_block(self, times: np.ndarray, positions: np.ndarray, covariances: np.ndarray) -> PCPosterior:
+        """Condition on k via-points at once (already checked: times (k,) s, all different from each other and
+        from the earlier ones, positions (k, D) m, covariances (k, D, D) m^2) by one block Cholesky step of k D
+        rows: L21 = K_new,old L^-T, L22 = chol(K_new,new + S - L21 L21^T), [W_new | alpha_new] = L22^-1
+        ([K_new,q | y - mu] - L21 [W | alpha]), then the mean and per-time blocks get the rank-k D correction.
+        The same posterior as k single additions (rounding aside) with a few large products instead of k rounds
+        of small ones: how :class:`MixturePosterior` brings a member up to date with the via-points it missed.
+        Raises ModelError, changing nothing, when the via-point covariance becomes singular."""
+        k, d = times.size, self._d
+        if k == 0:
+            return self
+        n_q, n_via, size = self.query_times.size, self._n_via, self._mean.size
+        n = n_via * d
+        self._reserve(n_via + k)
+        h_new = np.array([self._responsibilities_at(float(t)) for t in times])  # (k, K)
+        h_all = np.concatenate([self._h_all_t[:, : n_q + n_via].T, h_new])
+        t_all = np.concatenate([self._t_all[: n_q + n_via], times])
+        row = self._cross(h_new, times, h_all, t_all)  # (k D, (N + n_via + k) D), time-major
+        k_new_new = row[:, size + n :] + block_diagonal(covariances)
+        residual = (positions - pc_mean(self.pc_prior, times)).reshape(-1)
+        if n:
+            l21 = solve_triangular(self._chol[:n, :n], row[:, size : size + n].T, lower=True, check_finite=False).T
+            schur = k_new_new - l21 @ l21.T
+            rhs = np.concatenate([row[:, :size], residual[:, None]], axis=1) - l21 @ self._w[:n]
+        else:
+            l21, schur = None, k_new_new
+            rhs = np.concatenate([row[:, :size], residual[:, None]], axis=1)
+        try:
+            l22 = np.linalg.cholesky(0.5 * (schur + schur.T))
+        except np.linalg.LinAlgError:
+            raise singular_via_covariance(times) from None
+        w_new = solve_triangular(l22, rhs, lower=True, check_finite=False)
+        rows = slice(n, n + k * d)
+        if n:
+            self._chol[rows, :n] = l21
+        self._chol[rows, rows] = l22
+        self._w[rows] = w_new
+        self._t_all[n_q + n_via : n_q + n_via + k] = times
+        self._h_all_t[:, n_q + n_via : n_q + n_via + k] = h_new.T
+        self._via_y[n_via : n_via + k], self._via_cov[n_via : n_via + k] = positions, covariances
+        f_new = np.sqrt(self.pc_prior.pc.pc_scale) * factors_at(self.pc_prior.pc, times)  # (r, k, D)
+        needed = (n_q + n_via + k) * d
+        if self._f_all.shape[1] < needed:
+            grown = np.zeros((self._r, 2 * needed))
+            grown[:, : self._f_all.shape[1]] = self._f_all
+            self._f_all = grown
+        self._f_all[:, (n_q + n_via) * d : needed] = f_new.reshape(self._r, -1)
+        self._n_via = n_via + k
+        self._mean += w_new[:, :size].T @ w_new[:, size]
+        w_t = w_new[:, :size].reshape(-1, size // d, d)  # (k D, N, D)
+        self._blocks_t -= np.einsum("cia,cib->abi", w_t, w_t)
+        return self
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         local = super()._cross(h_new, t_new, h_other, t_other)
@@ -1050,10 +1111,14 @@ class MixturePosterior:
                 self._members[scale] = PCPosterior(self.pc_prior, self.query_times, scale)
             member = self._members[scale]
             seen = member.n_via
-            for t_j, y_j, cov_j in zip(
-                current.via_times[seen:], current.via_positions[seen:], current.via_covariances[seen:]
-            ):
-                member._add_checked(float(t_j), y_j, cov_j)  # accepted once already: no second validation
+            # The via-points it missed (accepted once already: no second validation), in one block step when
+            # there are many; a few cost less one at a time (the block's dense kernels carry a fixed cost).
+            missed = (current.via_times[seen:], current.via_positions[seen:], current.via_covariances[seen:])
+            if missed[0].size >= BLOCK_CATCH_UP:
+                member._add_block(*missed)
+            else:
+                for t_j, y_j, cov_j in zip(*missed):
+                    member._add_checked(float(t_j), y_j, cov_j)
             self._posterior, self._scale = member, scale
         return self
 
