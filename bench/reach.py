@@ -23,6 +23,7 @@ from robocell.lfd.skill import learn_skill, plan
 VARIANTS = {
     "default": {},  # whatever learn_skill learns by default
     "gaussian": {"pc_local_mixture": NO_MIXTURE},  # the fitted Gaussian prior, no local scale mixture
+    "gaussian_amplitude": {"pc_amplitude": "gaussian"},  # the band scaled by the Gaussian leave-one-out likelihood
 }
 
 

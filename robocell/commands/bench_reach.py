@@ -26,7 +26,8 @@ def register_bench(sub) -> None:
         "--variants",
         default="default",
         help="comma-separated mpgpr_pc variants run side by side (of bench.reach.VARIANTS: default = learn_skill's "
-        "defaults, gaussian = no local scale mixture; default %(default)s)",
+        "defaults, gaussian = no local scale mixture, gaussian_amplitude = the band scaled by the Gaussian "
+        "leave-one-out likelihood; default %(default)s)",
     )
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
     p.add_argument("--plot", type=Path, help="write the figure (PNG) here")
