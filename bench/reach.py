@@ -148,10 +148,9 @@ def plot_reach(path: str | Path, fractions, adapt: dict, cell: dict | None) -> P
     mean deviation away from the obstacle (right axis) of each mpgpr_pc variant (``adapt``: {variant: {task:
     ...}}, adapt_along_reach per variant; one line style each); below, the cell's success rate. mpgpr and the
     other reference planners of ``cell`` as horizontal lines. Writes a PNG and returns its path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # The Figure API, not pyplot: no backend switch, which races with a thread importing pyplot (toppra
+    # does, in the recovery service's model loading thread).
+    from matplotlib.figure import Figure
 
     finite = [f for f in fractions if np.isfinite(f)]
     end = 2.0 * max(finite) if finite else 1.0
@@ -159,21 +158,27 @@ def plot_reach(path: str | Path, fractions, adapt: dict, cell: dict | None) -> P
     styles = ("-", "--", "-.", ":")
     markers = ("s", "^", "v", "D")
     if cell is None:
-        fig, ax = plt.subplots(figsize=(8, 4.5))
+        fig = Figure(figsize=(8, 4.5))
+        ax = fig.subplots()
     else:
-        fig, (ax, below) = plt.subplots(2, 1, figsize=(8, 7.5), sharex=True, height_ratios=(2.2, 1))
+        fig = Figure(figsize=(8, 7.5))
+        ax, below = fig.subplots(2, 1, sharex=True, height_ratios=(2.2, 1))
+    from matplotlib.lines import Line2D
+
     colours = {}
-    for v, (variant, tasks) in enumerate(adapt.items()):
+    for v, tasks in enumerate(adapt.values()):
         for task, r in tasks.items():
-            line = ax.plot(
-                x, r["mpgpr_pc"], "o" + styles[v % 4], color=colours.get(task), label=f"{task}: LOO ({variant})"
-            )[0]
+            line = ax.plot(x, r["mpgpr_pc"], "o" + styles[v % 4], color=colours.get(task))[0]
             if task not in colours:
                 colours[task] = line.get_color()
                 ax.axhline(r["mpgpr"], color=line.get_color(), ls=":", lw=1)
+    # One legend entry per task (colour) and per variant (line style), not one per line.
+    keys = [Line2D([], [], color=c, marker="o", label=f"LOO {task}") for task, c in colours.items()]
+    keys += [Line2D([], [], color="grey", ls=styles[v % 4], label=name) for v, name in enumerate(adapt)]
     ax.set_xscale("log")
     ax.set_ylabel("LOO RMSE, 3 via-points [cm] (dotted: mpgpr)")
-    ax.legend(loc="upper left", fontsize=6, ncol=2)
+    ax.set_ylim(0.0, 1.35 * ax.get_ylim()[1])  # room for the legends
+    ax.legend(handles=keys, loc="upper left", fontsize=6)
     if cell is None:
         ax.set_xlabel("reach / duration (rightmost point: inf)")
     else:
@@ -181,7 +186,7 @@ def plot_reach(path: str | Path, fractions, adapt: dict, cell: dict | None) -> P
         lines = {"mpgpr": ("k", ":"), "promp": ("tab:red", "-.")}
         for v, (variant, rows) in enumerate(cell["variants"].items()):
             dev = [1000.0 * (r["mean_deviation_away_m"] or np.nan) for r in rows]
-            right.plot(x, dev, "k" + markers[v % 4] + styles[v % 4], label=f"cell deviation away (mpgpr_pc {variant})")
+            right.plot(x, dev, "k" + markers[v % 4] + styles[v % 4], label=f"cell deviation away ({variant})")
             below.plot(
                 x, [r["success_rate"] for r in rows], "k" + markers[v % 4] + styles[v % 4], label=f"mpgpr_pc {variant}"
             )
@@ -204,5 +209,4 @@ def plot_reach(path: str | Path, fractions, adapt: dict, cell: dict | None) -> P
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
