@@ -71,6 +71,8 @@ TRAIN_LANE_PER_REQUESTER = 1
 QUERY_RATE_PER_S = 500.0
 #: Requests one requester may start at once on one queryable after being idle (token bucket size).
 QUERY_BURST = 200
+#: Tokens a query refused as `busy` still costs its requester (down to minus the burst): asking on gets less.
+REFUSED_REQUEST_COST = 0.5
 #: Heavy requests (full demonstration listings) per second one requester may start.
 HEAVY_RATE_PER_S = 2.0
 #: Heavy requests one requester may start at once after being idle.

@@ -82,6 +82,8 @@ class Lane:
     workers : threads running the work. max_pending : requests waiting or running, all requesters.
     max_per_requester : requests waiting or running of one requester. rate_per_s, burst : the token
     bucket of each requester (requests started per second, and at once after being idle).
+    refusal_cost : tokens a refused request costs its requester (TokenBucket); none by default: on a lane
+    whose rate is below a client's busy retries (seconds apart), any cost would keep a retrying client out.
     """
 
     workers: int
@@ -89,23 +91,32 @@ class Lane:
     max_per_requester: int
     rate_per_s: float
     burst: int
+    refusal_cost: float = 0.0
 
 
 class TokenBucket:
-    """``burst`` tokens, refilled at ``rate_per_s``; each admitted request takes one."""
+    """``burst`` tokens, refilled at ``rate_per_s``; each admitted request takes one, and each refused
+    one ``refusal_cost`` (the level never below ``-burst``): a requester that keeps asking while refused
+    is admitted less, not as often as one that waits, and is back to a full bucket ``2 burst / rate_per_s``
+    after it stops."""
 
-    def __init__(self, rate_per_s: float, burst: int, now: float):
-        self.rate_per_s, self.burst = rate_per_s, burst
+    def __init__(self, rate_per_s: float, burst: int, now: float, refusal_cost: float = 0.0):
+        self.rate_per_s, self.burst, self.refusal_cost = rate_per_s, burst, refusal_cost
         self.tokens, self.stamp = float(burst), now
 
     def take(self, now: float) -> bool:
-        """Take a token at time ``now`` (s, monotonic); False when none is left."""
-        self.tokens = min(float(self.burst), self.tokens + max(0.0, now - self.stamp) * self.rate_per_s)
-        self.stamp = now
+        """Take a token at time ``now`` (s, monotonic); False (and the refusal's cost taken) when none
+        is left."""
+        self.tokens, self.stamp = self.level(now), now
         if self.tokens < 1.0:
+            self.refuse(now)
             return False
         self.tokens -= 1.0
         return True
+
+    def refuse(self, now: float) -> None:
+        """Charge a request refused at time ``now`` (for want of tokens or of room)."""
+        self.tokens, self.stamp = max(-float(self.burst), self.level(now) - self.refusal_cost), now
 
     def level(self, now: float) -> float:
         """The tokens at time ``now``, without taking one."""
@@ -155,6 +166,7 @@ class FairQueue:
             now = self._clock()
             requester = self._told_apart(requester, now)
             if self._count.get(requester, 0) >= self.lane.max_per_requester:
+                self._buckets[requester].refuse(now)
                 return False
             if not self._buckets[requester].take(now):
                 return False
@@ -177,7 +189,7 @@ class FairQueue:
                 return requester
         if len(self._buckets) >= MAX_TRACKED_REQUESTERS:
             self._forget_idle(now)
-        self._buckets[requester] = TokenBucket(self.lane.rate_per_s, self.lane.burst, now)
+        self._buckets[requester] = TokenBucket(self.lane.rate_per_s, self.lane.burst, now, self.lane.refusal_cost)
         return requester
 
     def _forget_idle(self, now: float) -> None:

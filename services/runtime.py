@@ -26,12 +26,20 @@ from robocell.schemas.limits import (
     QUERY_LANE_PER_REQUESTER,
     QUERY_LANE_WORKERS,
     QUERY_RATE_PER_S,
+    REFUSED_REQUEST_COST,
 )
 from robocell.services.admission import FairQueue, Lane, expired, request_meta
 from robocell.services.zenoh_session import DEFAULT_CELL, Keys, open_session
 
 #: The queues of a queryable (bounds: schemas.limits): ordinary requests, and heavy ones apart.
-QUERY_LANE = Lane(QUERY_LANE_WORKERS, QUERY_LANE_PENDING, QUERY_LANE_PER_REQUESTER, QUERY_RATE_PER_S, QUERY_BURST)
+QUERY_LANE = Lane(
+    QUERY_LANE_WORKERS,
+    QUERY_LANE_PENDING,
+    QUERY_LANE_PER_REQUESTER,
+    QUERY_RATE_PER_S,
+    QUERY_BURST,
+    REFUSED_REQUEST_COST,
+)
 HEAVY_LANE = Lane(1, HEAVY_LANE_PENDING, HEAVY_LANE_PER_REQUESTER, HEAVY_RATE_PER_S, HEAVY_BURST)
 
 #: The attachment field naming the service that sent a reply.

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from robocell.schemas import limits
 from robocell.services.admission import ANONYMOUS, FairQueue, Lane, TokenBucket
+from robocell.services.client import BUSY_BACKOFF_S
 from robocell.services.learner import TRAIN_LANE
 from robocell.services.runtime import HEAVY_LANE, QUERY_LANE
 
@@ -53,13 +54,46 @@ def test_a_bucket_never_admits_more_than_its_burst_plus_its_refill(rate, burst, 
     assert not bucket.take(now)
 
 
+@settings(max_examples=40, deadline=None)
+@given(
+    rate=st.floats(0.1, 1000.0),
+    burst=st.integers(1, 50),
+    gaps=st.lists(st.floats(0.0, 0.1), min_size=1, max_size=80),
+)
+def test_asking_while_refused_is_admitted_no_more_than_without_the_charge(rate, burst, gaps):
+    charged, free = TokenBucket(rate, burst, 0.0, refusal_cost=0.5), TokenBucket(rate, burst, 0.0)
+    now, admitted_charged, admitted_free = 0.0, 0, 0
+    for gap in gaps:
+        now += gap
+        admitted_charged += charged.take(now)
+        admitted_free += free.take(now)
+        assert charged.level(now) >= -burst
+    assert admitted_charged <= admitted_free
+    # Once it stops asking, twice the burst's refill time gives it a whole burst again.
+    now += 2 * burst / rate + 1e-6
+    assert all(charged.take(now) for _ in range(burst))
+
+
+def test_a_flood_that_asks_on_while_refused_gets_less_than_its_rate():
+    """A requester asking 4x its rate gets far fewer requests in than one asking at its rate."""
+    rate, burst = 100.0, 10
+    flood, steady = TokenBucket(rate, burst, 0.0, 0.5), TokenBucket(rate, burst, 0.0, 0.5)
+    flood_in = sum(flood.take(i / (4 * rate)) for i in range(4 * 1000))  # 10 s at 400/s
+    steady_in = sum(steady.take(i / rate) for i in range(1000))  # 10 s at 100/s
+    assert steady_in == 1000
+    assert flood_in < 0.1 * steady_in
+
+
 def test_a_requester_beyond_its_rate_is_refused_until_its_bucket_refills(held):
     clock = Clock()
-    queue = queue_of(Lane(workers=1, max_pending=100, max_per_requester=100, rate_per_s=2.0, burst=3), clock)
+    lane = Lane(workers=1, max_pending=100, max_per_requester=100, rate_per_s=2.0, burst=3, refusal_cost=0.5)
+    queue = queue_of(lane, clock)
     try:
         assert [queue.submit("a", held.wait) for _ in range(4)] == [True, True, True, False]
         assert queue.submit("b", held.wait)  # another requester has its own bucket
-        clock.now += 0.5  # one token back
+        clock.now += 0.5  # one token back, less what the refusal cost
+        assert not queue.submit("a", held.wait)
+        clock.now += 0.5  # the two refusals' cost back: one token
         assert [queue.submit("a", held.wait) for _ in range(2)] == [True, False]
     finally:
         held.set()
@@ -102,6 +136,14 @@ def test_a_queue_tells_apart_a_bounded_number_of_requesters(monkeypatch):
         queue.close()
     # One requester always has nothing queued when a new one comes: fewer wait than are told apart.
     assert all(lane.max_pending < limits.MAX_TRACKED_REQUESTERS for lane in (QUERY_LANE, HEAVY_LANE, TRAIN_LANE))
+
+
+def test_only_the_ordinary_lane_charges_refusals():
+    """A client retrying `busy` asks a few times a second: above the heavy and training lanes' rates."""
+    assert QUERY_LANE.refusal_cost == limits.REFUSED_REQUEST_COST > 0
+    assert HEAVY_LANE.refusal_cost == TRAIN_LANE.refusal_cost == 0
+    # A client retrying at its shortest back-off still gains tokens while refused.
+    assert QUERY_LANE.refusal_cost / BUSY_BACKOFF_S < QUERY_LANE.rate_per_s
 
 
 def test_a_requester_never_holds_every_worker():
