@@ -48,26 +48,21 @@ def _wrapped(owner, name: str, step: str, spans: dict[str, list[float]]) -> Iter
     """``owner.name`` (a module's function, a class's method or classmethod) timed into ``spans[step]``
     while the context is open."""
     original = inspect.getattr_static(owner, name)
-    call = getattr(owner, name)
-    if isinstance(original, classmethod):  # called on the class: the bound classmethod
 
+    def timing(function):
         def timed(*args, **kwargs):
             started = time.perf_counter()
             try:
-                return call(*args, **kwargs)
+                return function(*args, **kwargs)
             finally:
                 spans[step].append(time.perf_counter() - started)
 
-        replacement = staticmethod(timed)
+        return timed
+
+    if isinstance(original, classmethod):  # called on the class: the bound classmethod
+        replacement = staticmethod(timing(getattr(owner, name)))
     else:  # a function: a method gets its instance as the first argument
-
-        def replacement(*args, **kwargs):
-            started = time.perf_counter()
-            try:
-                return original(*args, **kwargs)
-            finally:
-                spans[step].append(time.perf_counter() - started)
-
+        replacement = timing(original)
     setattr(owner, name, replacement)
     try:
         yield

@@ -269,15 +269,22 @@ def test_far_via_points_raise_the_local_scale(learned, prior):
     assert with_local_mixture(prior.pc, NO_MIXTURE).local_mixture == (1.0,)
 
 
-def test_incremental_update_equals_the_batch_solve(learned, prior):
-    t_v, y_v, s_v = via_points(learned, n=4)
-    query = np.linspace(0.0, learned.duration, 23)
+def added_one_by_one_against_the_dense_solve(prior, query, t_v, y_v, s_v) -> PCPosterior:
+    """A PCPosterior on ``query`` given the via-points one at a time, its mean and per-time covariance
+    checked against the dense solve on the via-points so far after each."""
     posterior = PCPosterior(prior, query)
     for j in range(t_v.size):
         posterior.add_via_point(t_v[j], y_v[j], s_v[j])
         mean, cov = condition_dense(prior, query, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
-        assert np.allclose(posterior.mean, mean, atol=1e-10)
-        assert np.allclose(posterior.covariance, cov, atol=1e-12)
+        assert np.allclose(posterior.mean, mean, rtol=0, atol=1e-10)
+        assert np.allclose(posterior.covariance, cov, rtol=0, atol=1e-12)
+    return posterior
+
+
+def test_incremental_update_equals_the_batch_solve(learned, prior):
+    t_v, y_v, s_v = via_points(learned, n=4)
+    query = np.linspace(0.0, learned.duration, 23)
+    posterior = added_one_by_one_against_the_dense_solve(prior, query, t_v, y_v, s_v)
     # Anywhere else and as one joint covariance: the same dense solve.
     elsewhere = np.array([0.11, 0.6, 1.7]) * learned.duration / 2
     mean, cov = condition_dense(prior, elsewhere, t_v, y_v, s_v)
@@ -302,12 +309,7 @@ def test_every_addition_equals_the_batch_solve_at_any_coupling_and_reach(learned
     prior = PCPrior(learned.prior, term)
     t_v, y_v, s_v = via_points(learned, n=3)
     query = np.linspace(0.0, learned.duration, 11)
-    posterior = PCPosterior(prior, query)
-    for j in range(t_v.size):
-        posterior.add_via_point(t_v[j], y_v[j], s_v[j])
-        mean, cov = condition_dense(prior, query, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
-        assert np.allclose(posterior.mean, mean, rtol=0, atol=1e-10)
-        assert np.allclose(posterior.covariance, cov, rtol=0, atol=1e-12)
+    added_one_by_one_against_the_dense_solve(prior, query, t_v, y_v, s_v)
 
 
 def test_leave_one_out_objective_is_the_held_out_gaussian_density(learned):
