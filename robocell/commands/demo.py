@@ -148,17 +148,7 @@ def run(args) -> int:
     progress = _printer(started)
     try:
         if args.in_process:
-            story = run_story(
-                scenario,
-                InProcessLink(),
-                method=args.method,
-                via_source=args.via,
-                detect=args.detect,
-                seed=args.seed,
-                gui=args.gui,
-                log=log,
-                progress=progress,
-            )
+            story = run_story(scenario, InProcessLink(), **_story_options(args, log, progress))
             stack_note = None
         elif joins_router(args):
             story, stack_note = _run_on_external_router(scenario, args, log, progress)
@@ -195,6 +185,19 @@ def story_succeeded(report: dict) -> bool:
     if recovered["status"] is None:
         return nominal["placed"] and not nominal["collided"]
     return recovered["placed"] and not recovered["collided"]
+
+
+def _story_options(args, log, progress) -> dict:
+    """run_story's options from the command line, the same in process and over Zenoh."""
+    return dict(
+        method=args.method,
+        via_source=args.via,
+        detect=args.detect,
+        seed=args.seed,
+        gui=args.gui,
+        log=log,
+        progress=progress,
+    )
 
 
 def _run_on_embedded_stack(scenario, args, stack_dir, log, progress):
@@ -241,17 +244,7 @@ def _run_through_services(scenario, args, make_config, cell, log, progress, *, r
         subscriber = monitor.declare_subscriber(
             Keys(cell).anomaly("*"), lambda sample: received.append(sample.payload.to_bytes())
         )
-        story = run_story(
-            scenario,
-            ZenohLink(client),
-            method=args.method,
-            via_source=args.via,
-            detect=args.detect,
-            seed=args.seed,
-            gui=args.gui,
-            log=log,
-            progress=progress,
-        )
+        story = run_story(scenario, ZenohLink(client), **_story_options(args, log, progress))
         deadline = time.monotonic() + ANOMALY_ECHO_TIMEOUT_S
         while story.anomaly is not None and not received and time.monotonic() < deadline:
             time.sleep(0.01)
