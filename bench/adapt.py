@@ -19,7 +19,9 @@ Figures per task, method and via-point count (averaged over the left-out demos):
 - ``via_miss_mm``: largest distance between the plan's mean at the via times and the via-points, mm;
 - ``coverage_2sd`` (prior, no via-points): the fraction of the left-out demo's grid values, per axis,
   inside the method's prior mean +- 2 standard deviations, pooled over folds;
-- ``band_width_cm`` (prior): the mean over grid and axes of the full width 4 sd of that band, cm.
+- ``band_width_cm`` (prior): the mean over grid and axes of the full width 4 sd of that band, cm;
+- ``folds``: the RMSE of every fold (which left-out demos a method loses on), and mpgpr_pc's fitted shape
+  per fold (a / b, c, lambda) with the local scale s each fold's via-points chose.
 """
 
 from __future__ import annotations
@@ -32,7 +34,9 @@ import numpy as np
 from robocell.lfd.align import AlignedDemos, align_demos, median_duration_index
 from robocell.lfd.demos import Demo, load_demo_dir, task_dirs
 from robocell.lfd.metrics import via_point_error
+from robocell.lfd.mpgpr_pc import chosen_local_scale
 from robocell.lfd.skill import METHODS, Plan, learn_skill, plan
+from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE
 
 
 @dataclass(frozen=True)
@@ -90,8 +94,9 @@ def evaluate_fold(fold: LeftOut, n_vias, methods=METHODS, skill=None, learn_opti
     """Every method on one fold: prior coverage and width, and per via-point count RMSE and via miss.
 
     Returns {"coverage_hits": {m: int}, "coverage_total": int, "band_width_cm": {m}, "n_via": {n: {"rmse_cm":
-    {m}, "via_miss_mm": {m}}}, "plans": {n: {m: Plan}}, "via": {n: (t, y)}}. ``learn_options``: keyword
-    arguments of learn_skill (e.g. the mpgpr_pc reach) when the skill is learned here."""
+    {m}, "via_miss_mm": {m}}}, "plans": {n: {m: Plan}}, "via": {n: (t, y)}, "pc": the mpgpr_pc shape and the
+    local scale chosen per n (see :func:`pc_figures`; None without a component term)}. ``learn_options``:
+    keyword arguments of learn_skill (e.g. the mpgpr_pc reach) when the skill is learned here."""
     times = fold.training.times
     if skill is None:
         skill, _ = learn_skill([], aligned=fold.training, **(learn_options or {}))
@@ -112,7 +117,20 @@ def evaluate_fold(fold: LeftOut, n_vias, methods=METHODS, skill=None, learn_opti
             row["via_miss_mm"][method] = 1e3 * via_point_error(via_y, at_via).max
             out["plans"][n][method] = p
         out["n_via"][n] = row
+    out["pc"] = pc_figures(skill, out["via"]) if skill.pc is not None else None
     return out
+
+
+def pc_figures(skill, via: dict) -> dict:
+    """mpgpr_pc's fitted shape and, per via-point count n, the local scale s those via-points chose:
+    {"ratio": a / b, "lengthscale_factor": c, "coupling": lambda, "local_scale": {n: s}}."""
+    pc, d = skill.pc, skill.prior.n_outputs
+    scales = {}
+    for n, (t, y) in via.items():
+        s_v = np.broadcast_to(DEFAULT_VIA_VARIANCE * np.eye(d), (t.size, d, d))
+        scales[n] = chosen_local_scale(skill.pc_prior, t, y, s_v)
+    shape = {"ratio": pc.local_scale / pc.pc_scale, "lengthscale_factor": pc.lengthscale_factor}
+    return {**shape, "coupling": pc.coupling, "local_scale": scales}
 
 
 def evaluate_task(
@@ -127,7 +145,8 @@ def evaluate_task(
     """Leave-one-out over ``demos``; figures averaged over the folds (coverage pooled).
 
     Returns {"M": int, "n_via": {n: {"rmse_cm", "coverage_2sd", "via_miss_mm": {method: float}}},
-    "band_width_cm": {method: float}, "figure": the first fold's arrays for the plot}."""
+    "band_width_cm": {method: float}, "folds": {"rmse_cm": {n: {method: [float per fold]}}, "pc": [per fold,
+    :func:`pc_figures` or None]}, "figure": the first fold's arrays for the plot}."""
     folds = []
     for m in range(len(demos)):
         if progress:
@@ -146,6 +165,10 @@ def evaluate_task(
             "coverage_2sd": dict(coverage),
             "via_miss_mm": {k: float(np.mean([r["n_via"][n]["via_miss_mm"][k] for _, r in folds])) for k in methods},
         }
+    result["folds"] = {
+        "rmse_cm": {n: {k: [r["n_via"][n]["rmse_cm"][k] for _, r in folds] for k in methods} for n in n_vias},
+        "pc": [r["pc"] for _, r in folds],
+    }
     first_fold, first = folds[0]
     result["figure"] = {"times": first_fold.training.times, "left_out": first_fold.left_out, **first}
     return result
@@ -206,4 +229,34 @@ def plot_task(path: str | Path, title: str, figure: dict, n_via: int) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
     plt.close(fig)
+    return path
+
+
+def plot_folds(path: str | Path, result: dict, n_via: int) -> Path:
+    """One panel per task: every method's RMSE per left-out demo with ``n_via`` via-points (which folds a
+    method loses on), mpgpr_pc's chosen local scale s written above its points. Writes a PNG, returns its path."""
+    from matplotlib.figure import Figure
+
+    from robocell.lfd.plots import METHOD_COLOURS, METHOD_LABELS
+
+    tasks = result["tasks"]
+    fig = Figure(figsize=(3.4 * len(tasks), 3.2))
+    axes = np.atleast_1d(fig.subplots(1, len(tasks), squeeze=False)[0])
+    for ax, (name, r) in zip(axes, tasks.items(), strict=True):
+        rows = r["folds"]["rmse_cm"][n_via]
+        for method, values in rows.items():
+            folds = np.arange(1, len(values) + 1)
+            ax.plot(folds, values, "o-", color=METHOD_COLOURS.get(method), label=METHOD_LABELS.get(method, method))
+        if "mpgpr_pc" in rows:
+            for i, pc in enumerate(r["folds"]["pc"]):
+                if pc is not None:
+                    ax.annotate(f"s={pc['local_scale'][n_via]:.3g}", (i + 1, rows["mpgpr_pc"][i]), fontsize=6)
+        ax.set_title(f"{name} (M = {r['M']}), {n_via} via-points", fontsize=9)
+        ax.set_xlabel("left-out demo")
+    axes[0].set_ylabel("RMSE [cm]")
+    axes[0].legend(fontsize=6)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
     return path

@@ -492,6 +492,7 @@ def adaptation_errors(
     couplings,
     reach: float = DEFAULT_REACH,
     via_counts=INNER_VIA_COUNTS,
+    per_fold: bool = False,
 ) -> np.ndarray:
     """Inner leave-one-out adaptation error of the prior shapes (c, a / b, lambda), m^2.
 
@@ -500,14 +501,16 @@ def adaptation_errors(
     fractions k / (n + 1) of the duration (linear interpolation, default via-point covariance, n in
     ``via_counts``), and the squared distance between the posterior mean and demo j is averaged over the
     grid. Returns the average over demos and via-point counts, shape (len(lengthscale_factors), len(ratios),
-    len(couplings)). Needs M >= 3 (a single training demo has no components)."""
+    len(couplings)), or with ``per_fold`` every demo's and count's error, shape (M, len(via_counts),
+    len(lengthscale_factors), len(ratios), len(couplings)). Needs M >= 3 (a single training demo has no
+    components)."""
     m, n, d = positions.shape
     via_sets = [np.arange(1, k + 1) / (k + 1) * grid[-1] for k in via_counts]
     t_v = np.concatenate(via_sets)
     subsets = np.split(np.arange(t_v.size), np.cumsum([v.size for v in via_sets])[:-1])
     residuals = positions - prior_mean(base, grid)[None]
     mean_v = prior_mean(base, t_v)
-    errors = np.zeros((len(lengthscale_factors), len(ratios), len(couplings)))
+    errors = np.zeros((m, len(via_counts), len(lengthscale_factors), len(ratios), len(couplings)))
     noise = DEFAULT_VIA_VARIANCE * np.eye(t_v.size * d)
     # Per demo the component term's blocks with and without the coupling between outputs (G is linear in lambda).
     folds = []
@@ -524,8 +527,8 @@ def adaptation_errors(
     for i, factor in enumerate(lengthscale_factors):
         local = stretched(base, factor)
         k_vv, k_qv = prior_kernel(local, t_v), prior_kernel(local, grid, t_v)
-        for target, via_r, ((c_vv, c_qv), (u_vv, u_qv)) in folds:
-            for subset in subsets:
+        for j, (target, via_r, ((c_vv, c_qv), (u_vv, u_qv))) in enumerate(folds):
+            for v, subset in enumerate(subsets):
                 idx = (subset[:, None] * d + np.arange(d)).reshape(-1)
                 sub = np.ix_(idx, idx)
                 # Every (ratio, lambda) at once: (R, L, n D, n D) systems, one batched solve.
@@ -544,8 +547,8 @@ def adaptation_errors(
                 )
                 kernels = np.concatenate([k_qv[:, idx], c_qv[:, idx], u_qv[:, idx]], axis=1)
                 correction = weights @ kernels.T
-                errors[i] += np.mean((correction - target) ** 2, axis=-1) * d
-    return errors / (m * len(via_counts))
+                errors[j, v, i] = np.mean((correction - target) ** 2, axis=-1) * d
+    return errors if per_fold else errors.mean(axis=(0, 1))
 
 
 def _held_out_terms(

@@ -74,7 +74,7 @@ def parse_counts(text: str) -> tuple[int, ...]:
 def run(args) -> int:
     from threadpoolctl import threadpool_limits
 
-    from robocell.bench.adapt import adapt_benchmark, plot_task
+    from robocell.bench.adapt import adapt_benchmark, plot_folds, plot_task
 
     counts = parse_counts(args.via)
     with threadpool_limits(limits=1):
@@ -95,6 +95,7 @@ def run(args) -> int:
                 args.plots / f"adapt_{name}.png", f"{name}: left-out demo 1 of {r['M']}, {n} via-points", r["figure"], n
             )
             print(f"wrote {path}")
+        print(f"wrote {plot_folds(args.plots / 'adapt_folds.png', result, 3 if 3 in counts else counts[0])}")
     write_json(args.json, to_json(result))
     return 0
 
@@ -123,6 +124,13 @@ def to_json(result: dict) -> dict:
                 "alignment": r["alignment"],
                 "n_via": {str(n): row for n, row in r["n_via"].items()},
                 "band_width_cm": r["band_width_cm"],
+                "folds": {
+                    "rmse_cm": {str(n): row for n, row in r["folds"]["rmse_cm"].items()},
+                    "pc": [
+                        None if pc is None else {**pc, "local_scale": {str(n): s for n, s in pc["local_scale"].items()}}
+                        for pc in r["folds"]["pc"]
+                    ],
+                },
             }
             for name, r in result["tasks"].items()
         }

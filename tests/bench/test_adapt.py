@@ -56,7 +56,14 @@ def test_adapt_benchmark_json_shape(tmp_path, capsys):
         # Every method but GMR passes its via-points (1 mm via-point standard deviation).
         assert all(v < 5 for m, v in row["via_miss_mm"].items() if m != "gmr")
     assert set(task["band_width_cm"]) == set(METHODS)
+    # Per fold: the fold RMSEs average to the reported figure; mpgpr_pc's shape and chosen scale per fold.
+    for n, row in task["folds"]["rmse_cm"].items():
+        assert all(np.mean(row[m]) == pytest.approx(task["n_via"][n]["rmse_cm"][m]) for m in METHODS)
+        assert all(len(v) == 4 for v in row.values())
+    assert len(task["folds"]["pc"]) == 4
+    assert all(pc["ratio"] > 0 and set(pc["local_scale"]) == {"1", "3"} for pc in task["folds"]["pc"])
     assert (tmp_path / "plots" / "adapt_wiping.png").stat().st_size > 10_000
+    assert (tmp_path / "plots" / "adapt_folds.png").stat().st_size > 5_000
     assert "wiping" in capsys.readouterr().out
 
 

@@ -383,11 +383,14 @@ def five_demos(learned):
 
 
 def test_adaptation_errors_match_a_dense_solve_per_shape(learned, five_demos):
-    """Each entry against the posterior mean of a PCPrior built for that shape and held-out demo."""
+    """Each entry (per held-out demo and via-point count, and their average) against the posterior mean of a
+    PCPrior built for that shape and held-out demo."""
     grid, positions = five_demos.times, five_demos.positions
     base, reach = learned.prior, 0.5 * learned.duration
     ratios, factors, couplings, counts = (0.05, 2.0), (1.0, 3.0), (0.0, 0.6), (1, 3)
     errors = adaptation_errors(base, grid, positions, ratios, factors, couplings, reach, counts)
+    per_fold = adaptation_errors(base, grid, positions, ratios, factors, couplings, reach, counts, per_fold=True)
+    assert per_fold.shape == (5, len(counts), 2, 2, 2)
     residuals = positions - prior_mean(base, grid)[None]
     for i, c in enumerate(factors):
         for j, ratio in enumerate(ratios):
@@ -396,12 +399,14 @@ def test_adaptation_errors_match_a_dense_solve_per_shape(learned, five_demos):
                 for held in range(5):
                     offset, comps = demo_components(np.delete(residuals, held, axis=0))
                     shaped = PCPrior(base, checked_pc_term(grid, offset, comps, ratio, 1.0, reach, c, lam))
-                    for n in counts:
+                    for v, n in enumerate(counts):
                         t_v = np.arange(1, n + 1) / (n + 1) * grid[-1]
                         y_v = np.column_stack([np.interp(t_v, grid, positions[held, :, e]) for e in range(2)])
                         s_v = np.repeat(1e-6 * np.eye(2)[None], n, axis=0)
                         mean, _ = condition_dense(shaped, grid, t_v, y_v, s_v)
-                        total += np.mean(np.sum((mean - positions[held]) ** 2, axis=1))
+                        error = np.mean(np.sum((mean - positions[held]) ** 2, axis=1))
+                        assert per_fold[held, v, i, j, k] == pytest.approx(error, rel=1e-8)
+                        total += error
                 assert errors[i, j, k] == pytest.approx(total / (5 * len(counts)), rel=1e-8)
 
 
