@@ -31,7 +31,7 @@ from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError, RobocellError, ViaPointError, describe
 from robocell.lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
 from robocell.lfd.kernels import KERNEL_NAMES, closed_form, kernel, kernel_and_derivative, parse_kernel
-from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, TIME_RANGE_TOLERANCE, block_diagonal, checked_via_points
+from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, TIME_RANGE_TOLERANCE, checked_via_points
 
 LOG_2PI = np.log(2.0 * np.pi)
 #: Kernels whose closed form broadcasts over an array of lengthscales.
@@ -71,6 +71,11 @@ class MPGPRPrior:
     def posterior_terms(self) -> PosteriorTerms:
         """What MPGPRPosterior's additions need of this prior alone, built on first use and kept."""
         return PosteriorTerms.of(self)
+
+    @cached_property
+    def plan_terms(self) -> PlanTerms:
+        """What a one-shot plan (condition_checked) needs of this prior alone, built on first use and kept."""
+        return PlanTerms.of(self)
 
 
 @dataclass(frozen=True)
@@ -113,6 +118,48 @@ class PosteriorTerms:
             forms[0][1] if one_form else None,
             np.array([f[0] for f in forms])[:, None] / prior.lengthscales[:, None] if one_form else None,
         )
+
+
+@dataclass(frozen=True)
+class PlanTerms:
+    """What a one-shot plan (:func:`condition_checked`) needs of the prior alone beyond MPGPRPosterior's terms,
+    as arrays.
+
+    Attributes
+    ----------
+    shared : the prior's PosteriorTerms (mean_base, mean_gain, unit_kernel are read from there).
+    log_scale, rate, time_mean : (K,) each: log h_k(t) up to the normalisation is log_scale + rate (t - time_mean)^2.
+    conditional_flat : (K, D D), m^2: C_k row by row (the via-point block matrix by one product).
+    conditional_by_output : (D, K D), m^2: C_k[a, b] at [a, k D + b] (the per-time rows by one product).
+    lag_scales : (K,) c / l_k in 1/s when every component has the same closed form, else None.
+    """
+
+    shared: PosteriorTerms
+    log_scale: np.ndarray
+    rate: np.ndarray
+    time_mean: np.ndarray
+    conditional_flat: np.ndarray
+    conditional_by_output: np.ndarray
+    lag_scales: np.ndarray | None
+
+    @classmethod
+    def of(cls, prior: MPGPRPrior) -> PlanTerms:
+        shared = prior.posterior_terms
+        log_scale, rate, time_mean = np.array(shared.responsibility_terms).T.copy()
+        k, d = prior.gmm.n_components, prior.n_outputs
+        by_output = shared.conditional_by_output.reshape(d, k * d)
+        lag_scales = None if shared.lag_scales is None else shared.lag_scales.reshape(-1).copy()
+        return cls(
+            shared, log_scale, rate, time_mean, prior.conditional.reshape(k, d * d).copy(), by_output, lag_scales
+        )
+
+    def responsibilities(self, times: np.ndarray) -> np.ndarray:
+        """gmr_responsibilities at ``times`` (n,), shape (n, K), from the kept constants."""
+        log_p = self.rate * (times[:, None] - self.time_mean) ** 2
+        log_p += self.log_scale
+        p = np.exp(log_p - log_p.max(axis=1, keepdims=True))
+        p /= p.sum(axis=1, keepdims=True)
+        return p
 
 
 def make_prior(
@@ -812,24 +859,58 @@ def query_terms(prior: MPGPRPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
     """:func:`condition_batch` on via-points already checked by :func:`checked_model_via_points` (t_v (n,),
-    y_v (n, D), s_v (n, D, D)), for callers that validated them once already."""
-    d = prior.n_outputs
-    h_v = gmr_responsibilities(prior.gmm, t_v)
+    y_v (n, D), s_v (n, D, D)), for callers that validated them once already.
+
+    Computed in the components' basis, never forming the (n D, N D) cross-covariance: with the scalars
+    S_k[i, j] = h_k(t_i) h_k(t_j) kappa_k(|t_i - t_j|) of the via-point times and the query times t_i against
+    the via-point times t_j, A = sum_k S_k,vv (x) C_k + S_v = L L^T, the rows (L^-1 K_vq)^T at query time i are
+    sum_kj S_k[i, j] C_k L^-1[:, j D : (j + 1) D]^T: one GEMM of the query scalars (N, K n) with the factor's
+    columns times the C_k (K n, D n D). The prior at the query grid comes from query_terms (kept per grid)."""
+    d, n, k = prior.n_outputs, t_v.size, prior.gmm.n_components
+    terms = prior.plan_terms
     h_q, mean_q, marginal_q = query_terms(prior, t_q)
-    a = _blocks(_component_scalars(prior, h_v, t_v, h_v, t_v), prior.conditional) + block_diagonal(s_v)
-    k_vq = _blocks(_component_scalars(prior, h_v, t_v, h_q, t_q), prior.conditional)
-    try:
-        chol = np.linalg.cholesky(a)
-    except np.linalg.LinAlgError:
+    h_v = terms.responsibilities(t_v)  # (n, K)
+    scalars = _via_scalars(prior, terms, np.concatenate((t_v, t_q)), t_v, np.concatenate((h_v, h_q)), h_v)
+    # A: sum_k S_k[i, j] C_k at [i, :, j, :], (n, D, n, D), then the via-points' own covariances on the diagonal.
+    a = np.matmul(scalars[:n].transpose(0, 2, 1), terms.conditional_flat).reshape(n, n, d, d).transpose(0, 2, 1, 3)
+    a = a.copy()
+    index = np.arange(n)
+    a[index, :, index, :] += s_v
+    chol, info = dpotrf(a.reshape(n * d, n * d), lower=1, clean=1)
+    if info != 0:
         raise ModelError(
             "the via-point covariance is singular; give the via-points larger covariances",
             field="via_points.covariance",
             value=t_v.tolist(),
-        ) from None
-    residual = (y_v - gmr_mean(prior.gmm, t_v, h_v)).reshape(-1)
-    inverse = _lower_inverse(chol)
-    v = inverse @ k_vq  # L^-1 K_vq, (n D, N D)
-    mean = mean_q + ((inverse @ residual) @ v).reshape(-1, d)
-    per_time = v.reshape(v.shape[0], t_q.size, d).transpose(1, 2, 0)  # (N, D, n D)
+        )
+    inverse = _lower_inverse(chol)  # L^-1, (n D, n D): row r, column (j, a)
+    residual = (y_v - h_v @ terms.shared.mean_base - (h_v * t_v[:, None]) @ terms.shared.mean_gain).reshape(-1)
+    # sum_a L^-1[r, (j, a)] C_k[a, b] at [(k, j), (b, r)], (K n, D n D).
+    factor = (inverse.reshape(n * d * n, d) @ terms.conditional_by_output).reshape(n * d, n, k, d)
+    factor = factor.transpose(2, 1, 3, 0).reshape(k * n, d * n * d)
+    per_time = (scalars[n:].reshape(-1, k * n) @ factor).reshape(-1, d, n * d)  # (L^-1 K_vi)^T, (N, D, n D)
+    mean = mean_q + (per_time.reshape(-1, n * d) @ (inverse @ residual)).reshape(-1, d)
     cov = marginal_q - per_time @ per_time.transpose(0, 2, 1)  # batched GEMM: 3x a 3-index einsum
     return mean, cov
+
+
+def _via_scalars(
+    prior: MPGPRPrior, terms: PlanTerms, t_a: np.ndarray, t_v: np.ndarray, h_a: np.ndarray, h_v: np.ndarray
+) -> np.ndarray:
+    """S_k[i, j] = h_k(t_a_i) h_k(t_v_j) kappa_k(|t_a_i - t_v_j|) at [i, k, j], shape (Na, K, n), from the
+    responsibilities h_a (Na, K) and h_v (n, K). Both the lag scaling and the responsibility products are one
+    small GEMM each (a block-diagonal right factor): broadcasting over the short via-point axis costs more."""
+    n, k = t_v.size, h_v.shape[1]
+    lag = np.abs(t_a[:, None] - t_v)  # (Na, n)
+    index, components = np.arange(n), np.arange(k)
+    spread = np.zeros((k, k, n))  # [k, (k', j)] = h_k(t_j) if k = k'
+    spread[components, components] = h_v.T
+    weights = h_a @ spread.reshape(k, k * n)
+    if terms.lag_scales is not None:
+        scale = np.zeros((n, k, n))  # [j, (k, j')] = c / l_k if j = j'
+        scale[index, :, index] = terms.lag_scales
+        scalars = terms.shared.unit_kernel((lag @ scale.reshape(n, k * n)).reshape(-1, k, n))
+    else:
+        scalars = np.stack([kernel(name, lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)], axis=1)
+    scalars *= weights.reshape(-1, k, n)
+    return scalars

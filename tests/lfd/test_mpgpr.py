@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.linalg import block_diag
 
 from robocell.data import RAIL_P01_DIR
 from robocell.lfd.demos import load_demo_dir
-from robocell.lfd.errors import InputError, ViaPointError
+from robocell.lfd.errors import InputError, ModelError, ViaPointError
 from robocell.lfd.gmm import checked_gmm
 from robocell.lfd.kernels import kernel
 from robocell.lfd.mpgpr import (
@@ -26,6 +27,9 @@ from robocell.lfd.mpgpr import (
 )
 from robocell.lfd.skill import METHODS, Skill, learn_skill, plan
 from tests.helpers import reference_gmr_mean
+
+#: Closed-form kernels (one call for every component) and a mix with a Bessel Matern (one call each).
+KERNEL_CHOICES = st.sampled_from(["matern52", "se", "matern12", ("matern32", "se", "matern:2")])
 
 
 def random_prior(seed, k=3, d=2, duration=5.0, kernels="matern52"):
@@ -204,7 +208,7 @@ def test_many_tight_via_points_incrementally_equal_the_dense_solve():
     st.integers(0, 10_000),
     st.integers(1, 3),
     st.integers(1, 7),
-    st.sampled_from(["matern52", "se", "matern12", ("matern32", "se", "matern:2")]),
+    KERNEL_CHOICES,
     st.sampled_from(["default", "scalar", "diagonal", "full"]),
 )
 def test_every_incremental_addition_equals_the_dense_solve(seed, d, n_via, kernels, form):
@@ -234,6 +238,52 @@ def test_every_incremental_addition_equals_the_dense_solve(seed, d, n_via, kerne
         np.testing.assert_allclose(posterior.mean, mean, rtol=0, atol=1e-9)
         np.testing.assert_allclose(posterior.covariance, cov, rtol=0, atol=1e-11)
     np.testing.assert_array_equal(posterior.via_covariances, covs)
+
+
+def dense_posterior(prior, query, via_t, via_y, covs):
+    """Textbook GP conditioning on the whole (N + n) D joint prior covariance (prior_kernel), per-time blocks."""
+    d, n_q = prior.n_outputs, query.size
+    joint = prior_kernel(prior, np.concatenate((query, via_t)))
+    k_qv, k_vv = joint[: n_q * d, n_q * d :], joint[n_q * d :, n_q * d :]
+    k_vv = k_vv + block_diag(*covs)
+    gain = np.linalg.solve(k_vv, k_qv.T).T
+    mean = prior_mean(prior, query).reshape(-1) + gain @ (via_y - prior_mean(prior, via_t)).reshape(-1)
+    cov = joint[: n_q * d, : n_q * d] - gain @ k_qv.T
+    blocks = cov.reshape(n_q, d, n_q, d)[np.arange(n_q), :, np.arange(n_q), :]
+    return mean.reshape(n_q, d), blocks
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.integers(0, 10_000),
+    st.integers(1, 3),
+    st.integers(1, 12),
+    KERNEL_CHOICES,
+    st.booleans(),
+)
+def test_one_shot_plan_equals_the_dense_joint_solve(seed, d, n_via, kernels, kept_grid):
+    """condition_batch (the components' basis, no cross-covariance formed) equals GP conditioning on the dense
+    joint covariance: closed-form and mixed kernels, one to three outputs, full via-point covariances, on a
+    grid the prior keeps terms for and on one it has not seen (planned on twice: the kept terms give the same)."""
+    prior = random_prior(seed % 50, k=3, d=d, kernels=kernels if isinstance(kernels, str) else list(kernels))
+    rng = np.random.default_rng(seed)
+    query = np.linspace(0, 5, 20) if kept_grid else np.sort(rng.uniform(-0.2, 5.2, 13))
+    via_t = rng.choice(np.linspace(-0.2, 5.2, 300), n_via, replace=False)
+    via_y = prior_mean(prior, via_t) + 0.05 * rng.standard_normal((n_via, d))
+    a = 1e-2 * rng.standard_normal((n_via, d, d))
+    covs = a @ a.transpose(0, 2, 1) + 1e-5 * np.eye(d)
+    dense_mean, dense_cov = dense_posterior(prior, query, via_t, via_y, covs)
+    for _ in range(2):
+        mean, cov = condition_batch(prior, query, via_t, via_y, covs)
+        np.testing.assert_allclose(mean, dense_mean, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(cov, dense_cov, rtol=0, atol=1e-10)
+
+
+def test_a_one_shot_plan_with_a_singular_via_point_covariance_is_refused():
+    """Two exact via-points 1e-8 s apart: A = K_vv + S_v is singular in double precision."""
+    with pytest.raises(ModelError, match="singular") as raised:
+        condition_batch(random_prior(3), np.linspace(0, 5, 10), [1.0, 1.0 + 1e-8], np.zeros((2, 2)), 0.0)
+    assert raised.value.field == "via_points.covariance"
 
 
 def test_repeated_query_grids_plan_as_a_fresh_prior_does():
