@@ -240,13 +240,18 @@ def viapoint_timing(
             predict_kmp(model, grid)
         return model
 
-    def mpgpr_pc_incremental():
+    def mpgpr_pc_posterior():
         # The planner's own update: the local scale mixture's member follows the via-points' evidence
         # (one member, PCPosterior, when the skill has no mixture).
-        posterior = (MixturePosterior if len(skill.pc.local_mixture) > 1 else PCPosterior)(skill.pc_prior, grid)
+        return (MixturePosterior if len(skill.pc.local_mixture) > 1 else PCPosterior)(skill.pc_prior, grid)
+
+    def mpgpr_pc_incremental(scales=None):
+        posterior = mpgpr_pc_posterior()
         for j in range(n_via):
             posterior.add_via_point(via_t[j], via_y[j], via_cov[j])
             _ = posterior.mean, posterior.covariance
+            if scales is not None:
+                scales.append(getattr(posterior, "local_scale", 1.0))
         return posterior
 
     runs = {
@@ -264,15 +269,18 @@ def viapoint_timing(
                 run()
                 best[name] = min(best[name], time.perf_counter() - started)
     ms = {name: 1e3 * seconds / n_via for name, seconds in best.items()}
-    # MP-GPR-PC's phases are those of one member (PCPosterior, s = 1); the mixture's evidence update comes on top.
+    # MP-GPR-PC's phases are the planner's own update's: with the mixture, factor_row is every member's evidence
+    # and the mode's new rows, and "other" holds the mode's moves.
     makers = {
         "mpgpr": lambda: MPGPRPosterior(skill.prior, grid),
-        "mpgpr_pc_member": lambda: PCPosterior(skill.pc_prior, grid),
+        "mpgpr_pc": mpgpr_pc_posterior,
     }
     phases = {
         name: addition_phases(make, via_t, via_y, via_cov, repeats * INCREMENTAL_RUNS_PER_ROUND)
         for name, make in makers.items()
     }
+    local_scales = []  # the mixture's mode after each addition: each move forms the mode's posterior anew
+    mpgpr_pc_incremental(local_scales)
     posterior = mpgpr_incremental()
     at_via, _ = posterior.predict(via_t)
     misses = via_point_error(via_y, at_via)
@@ -291,6 +299,7 @@ def viapoint_timing(
         "ms_per_via": ms,
         "runs": {name: repeats * (INCREMENTAL_RUNS_PER_ROUND if name in incremental else 1) for name in runs},
         "addition_phases_us": phases,
+        "mpgpr_pc_local_scales": local_scales,
         "target": {
             "mpgpr_ms_per_via": MPGPR_TARGET_MS_PER_VIA,
             "met": bool(ms["mpgpr"] <= MPGPR_TARGET_MS_PER_VIA),

@@ -35,7 +35,6 @@ the component term added to each new via-point's kernel row.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -45,6 +44,7 @@ from scipy.optimize import minimize
 
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError, RobocellError
+from robocell.lfd.gmm import gmr_responsibilities
 from robocell.lfd.mpgpr import (
     MPGPRPosterior,
     MPGPRPrior,
@@ -83,9 +83,6 @@ INNER_VIA_COUNTS = (1, 2, 3, 4, 5)
 LOCAL_SCALE_MIXTURE = tuple(float(v) for v in np.logspace(0.0, 3.0, 7))
 #: A PCTerm without a mixture: the Gaussian prior with the fitted weights (s = 1 always).
 NO_MIXTURE = (1.0,)
-#: A mixture member that missed at least this many via-points catches up in one block step
-#: (PCPosterior._add_block), fewer one at a time: about where the two cost the same (bench viapoints' skill).
-BLOCK_CATCH_UP = 8
 #: nu of the inverse-gamma(nu / 2, nu / 2) prior on the local scale s (the local term a Student-t with nu
 #: degrees of freedom, discretised on the mixture's members): 1, Cauchy tails.
 LOCAL_SCALE_DOF = 1.0
@@ -898,6 +895,12 @@ class PCPosterior(MPGPRPosterior):
         self._f_all = kept_per_grid(terms.query_factors, self.query_times, query_factors)[0].copy()
 
     def _new_row(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray):
+        row, term, residual = self._row_terms(t, h_new, lag, y)
+        return row + term, residual
+
+    def _row_terms(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray):
+        """:meth:`_new_row`'s two terms apart: the local term's row and the component term's row, both
+        (D, (N + n + 1) D) time-major (new arrays), and the residual y - mu(t) (D,)."""
         row, residual = super()._new_row(t, h_new, lag, y)
         d, r, grid = self._d, self._r, self._grid
         seen = self.query_times.size + self._n_via
@@ -923,71 +926,7 @@ class PCPosterior(MPGPRPosterior):
             term *= self._coupling * rho[:, None]
         else:
             term *= self._coupling
-        residual = residual - at[r * d :]
-        # The two terms apart with the earlier via-points and itself, for MixturePosterior's member evidence
-        # (views: neither array is written again).
-        n_q = self.query_times.size
-        self._last_row = (
-            row[:, n_q * d : seen * d],
-            term[:, n_q:seen].reshape(d, -1),
-            row[:, seen * d :],
-            term[:, seen],
-            residual,
-        )
-        return row + term.reshape(d, -1), residual
-
-    def _add_block(self, times: np.ndarray, positions: np.ndarray, covariances: np.ndarray) -> PCPosterior:
-        """Condition on k via-points at once (already checked: times (k,) s, all different from each other and
-        from the earlier ones, positions (k, D) m, covariances (k, D, D) m^2) by one block Cholesky step of k D
-        rows: L21 = K_new,old L^-T, L22 = chol(K_new,new + S - L21 L21^T), [W_new | alpha_new] = L22^-1
-        ([K_new,q | y - mu] - L21 [W | alpha]), then the mean and per-time blocks get the rank-k D correction.
-        The same posterior as k single additions (rounding aside) with a few large products instead of k rounds
-        of small ones: how :class:`MixturePosterior` brings a member up to date with the via-points it missed.
-        Raises ModelError, changing nothing, when the via-point covariance becomes singular."""
-        k, d = times.size, self._d
-        if k == 0:
-            return self
-        n_q, n_via, size = self.query_times.size, self._n_via, self._mean.size
-        n = n_via * d
-        self._reserve(n_via + k)
-        h_new = np.array([self._responsibilities_at(float(t)) for t in times])  # (k, K)
-        h_all = np.concatenate([self._h_all_t[:, : n_q + n_via].T, h_new])
-        t_all = np.concatenate([self._t_all[: n_q + n_via], times])
-        row = self._cross(h_new, times, h_all, t_all)  # (k D, (N + n_via + k) D), time-major
-        k_new_new = row[:, size + n :] + block_diagonal(covariances)
-        residual = (positions - pc_mean(self.pc_prior, times)).reshape(-1)
-        if n:
-            l21 = solve_triangular(self._chol[:n, :n], row[:, size : size + n].T, lower=True, check_finite=False).T
-            schur = k_new_new - l21 @ l21.T
-            rhs = np.concatenate([row[:, :size], residual[:, None]], axis=1) - l21 @ self._w[:n]
-        else:
-            l21, schur = None, k_new_new
-            rhs = np.concatenate([row[:, :size], residual[:, None]], axis=1)
-        try:
-            l22 = np.linalg.cholesky(0.5 * (schur + schur.T))
-        except np.linalg.LinAlgError:
-            raise singular_via_covariance(times) from None
-        w_new = solve_triangular(l22, rhs, lower=True, check_finite=False)
-        rows = slice(n, n + k * d)
-        if n:
-            self._chol[rows, :n] = l21
-        self._chol[rows, rows] = l22
-        self._w[rows] = w_new
-        self._t_all[n_q + n_via : n_q + n_via + k] = times
-        self._h_all_t[:, n_q + n_via : n_q + n_via + k] = h_new.T
-        self._via_y[n_via : n_via + k], self._via_cov[n_via : n_via + k] = positions, covariances
-        f_new = np.sqrt(self.pc_prior.pc.pc_scale) * factors_at(self.pc_prior.pc, times)  # (r, k, D)
-        needed = (n_q + n_via + k) * d
-        if self._f_all.shape[1] < needed:
-            grown = np.zeros((self._r, 2 * needed))
-            grown[:, : self._f_all.shape[1]] = self._f_all
-            self._f_all = grown
-        self._f_all[:, (n_q + n_via) * d : needed] = f_new.reshape(self._r, -1)
-        self._n_via = n_via + k
-        self._mean += w_new[:, :size].T @ w_new[:, size]
-        w_t = w_new[:, :size].reshape(-1, size // d, d)  # (k D, N, D)
-        self._blocks_t -= np.einsum("cia,cib->abi", w_t, w_t)
-        return self
+        return row, term.reshape(d, -1), residual - at[r * d :]
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         local = super()._cross(h_new, t_new, h_other, t_other)
@@ -1005,125 +944,229 @@ class PCPosterior(MPGPRPosterior):
 
 class MemberEvidence:
     """log p(via-points | s) for every member s of a local scale mixture, kept up to date one via-point at a
-    time by the block Cholesky update of each member's n D x n D factor (batched over the members; no
-    query-grid work). Keeps the inverse factors, so that a new block row costs products only.
+    time by the block Cholesky update of each member's n D x n D factor, batched over the members (stacked
+    arrays: one product serves all of them; no query-grid work).
 
-    ``add(local_row, pc_row, local_block, pc_block, cov, residual)``: the new via-point's local (unscaled by
-    s, weighted by a) and component covariances with the earlier via-points (D, n D) and with itself (D, D),
-    its covariance (D, D) and its residual y - mu(t) (D,)."""
+    Keeps, per member, the inverse factor L^-1 of A_s = s a K_MP,c + b K_F + S_v and z = L^-1 (y - mu) side by
+    side (row i: z_i, then row i of L^-1), so that a new block row costs products only:
+    l21 = k_new L^-T, l22 = chol(k_new,new + S - l21 l21^T), and the new rows
+    [z | L^-1]_new = l22^-1 ([residual | 0] - l21 [z | L^-1]), with [l22^-1] on the new diagonal block.
+    Evidence log N(y - mu | 0, A_s) = -|z|^2 / 2 - sum log diag L - n D log(2 pi) / 2."""
 
     def __init__(self, scales, n_outputs: int):
         self.scales = np.asarray(scales, float)
+        self._scales3 = self.scales[:, None, None]
         self._d = n_outputs
         k = self.scales.size
-        self._inverse = np.zeros((k, 0, 0))  # (K, n D, n D) inverse lower factors, grown geometrically
-        self._z = np.zeros((k, 0))  # L_k^-1 r
-        self._log_det = np.zeros(k)
+        self._buffer = np.zeros((k, 0, 1))  # (K, capacity, 1 + capacity): [z | L^-1], grown geometrically
+        self._half = np.zeros(k)  # -(|z|^2 + log det A) / 2 so far
         self._failed = np.zeros(k, bool)  # members whose covariance stopped being positive definite
         self._size = 0
 
     @property
     def log_evidences(self) -> np.ndarray:
         """(K,) nats; -inf for a member whose covariance stopped being positive definite."""
-        n = self._size
-        z = self._z[:, :n]
-        evidences = -0.5 * np.sum(z * z, axis=1) - 0.5 * self._log_det - 0.5 * n * LOG_2PI
-        return np.where(self._failed, -np.inf, evidences)
+        return np.where(self._failed, -np.inf, self._half - 0.5 * self._size * LOG_2PI)
 
-    def add(self, local_row, pc_row, local_block, pc_block, cov, residual) -> None:
-        s, n, d = self.scales[:, None, None], self._size, self._d
-        rows = s * local_row[None] + pc_row[None]  # (K, D, n)
-        diagonal = s * local_block[None] + pc_block[None] + cov[None]
-        inverse, z = self._inverse[:, :n, :n], self._z[:, :n]
-        l21 = rows @ inverse.transpose(0, 2, 1)  # (K, D, n): rows L^-T
-        schur = diagonal - l21 @ l21.transpose(0, 2, 1)
+    def mode(self, log_prior: np.ndarray) -> int | None:
+        """The member of largest evidence + ``log_prior`` (K,), None when no member is positive definite."""
+        score = np.where(self._failed, -np.inf, self._half + log_prior)
+        best = int(np.argmax(score))
+        return best if np.isfinite(score[best]) else None
+
+    def inverse_factor(self, member: int) -> np.ndarray:
+        """L^-1 of member ``member``, (n D, n D) (a view)."""
+        return self._buffer[member, : self._size, 1 : self._size + 1]
+
+    def whitened(self, member: int) -> np.ndarray:
+        """z = L^-1 (y - mu) of member ``member``, (n D,) (a view)."""
+        return self._buffer[member, : self._size, 0]
+
+    def state(self) -> tuple:
+        """What :meth:`restore` needs to undo later additions (the rows past the size are never read)."""
+        return self._size, self._half.copy(), self._failed.copy()
+
+    def restore(self, state: tuple) -> None:
+        self._size, self._half, self._failed = state[0], state[1].copy(), state[2].copy()
+
+    def add(self, local_row, pc_row, local_block, pc_block, cov, residual, required: int | None):
+        """Add one via-point: its local (weighted by a, not by s) and component covariances with the earlier
+        via-points (D, n D) and with itself (D, D), its covariance (D, D) and its residual y - mu(t) (D,).
+
+        Returns the new block row's l21 (K, D, n D) and l22^-1 (K, D, D) of every member (the mode's posterior
+        reuses its own), or None, changing nothing, when member ``required`` (every member, if None) stops
+        being positive definite; other members that do are marked failed and carry on with l22 = I."""
+        s, n, d = self._scales3, self._size, self._d
+        buffer = self._buffer
+        rows = s * local_row
+        rows += pc_row  # (K, D, n)
+        l21 = rows @ buffer[:, :n, 1 : n + 1].transpose(0, 2, 1)  # rows L^-T
+        schur = s * local_block
+        schur += pc_block + cov
+        schur -= l21 @ l21.transpose(0, 2, 1)
+        failed = None
         try:
-            l22 = np.linalg.cholesky(0.5 * (schur + schur.transpose(0, 2, 1)))
-        except np.linalg.LinAlgError:  # one member at a time, to find which (the failed ones carry on as I)
-            l22 = np.empty_like(schur)
-            for k in range(schur.shape[0]):
+            l22 = np.linalg.cholesky(schur)  # reads the lower triangles only
+        except np.linalg.LinAlgError:  # one member at a time, to find which
+            l22, failed = np.empty_like(schur), np.zeros(s.size, bool)
+            for k in range(s.size):
                 try:
-                    l22[k] = np.linalg.cholesky(0.5 * (schur[k] + schur[k].T))
+                    l22[k] = np.linalg.cholesky(schur[k])
                 except np.linalg.LinAlgError:
-                    l22[k], self._failed[k] = np.eye(d), True
+                    l22[k], failed[k] = np.eye(d), True
+            if failed.all() if required is None else failed[required]:
+                return None
         l22_inverse = np.linalg.inv(l22)
-        if self._inverse.shape[1] < n + d:
-            grown = np.zeros((s.size, 2 * (n + d), 2 * (n + d)))
-            grown[:, :n, :n] = inverse
-            z_grown = np.zeros((s.size, 2 * (n + d)))
-            z_grown[:, :n] = z
-            self._inverse, self._z = grown, z_grown
-        self._inverse[:, n : n + d, :n] = -l22_inverse @ l21 @ self._inverse[:, :n, :n]
-        self._inverse[:, n : n + d, n : n + d] = l22_inverse
-        self._z[:, n : n + d] = (l22_inverse @ (residual[None, :, None] - l21 @ self._z[:, :n, None]))[..., 0]
-        self._log_det += 2.0 * np.sum(np.log(np.diagonal(l22, axis1=1, axis2=2)), axis=1)
+        if buffer.shape[1] < n + d:
+            capacity = 2 * (n + d)
+            grown = np.zeros((s.size, capacity, capacity + 1))
+            grown[:, :n, : n + 1] = buffer[:, :n, : n + 1]
+            self._buffer = buffer = grown
+        product = l21 @ buffer[:, :n, : n + 1]  # [l21 z | l21 L^-1]
+        product[:, :, 0] -= residual
+        np.matmul(-l22_inverse, product, out=buffer[:, n : n + d, : n + 1])
+        buffer[:, n : n + d, n + 1 : n + d + 1] = l22_inverse
+        z_new = buffer[:, n : n + d, 0]
+        self._half -= 0.5 * np.einsum("kd,kd->k", z_new, z_new)
+        self._half -= np.log(np.diagonal(l22, axis1=1, axis2=2)).sum(axis=1)
+        if failed is not None:
+            self._failed |= failed
         self._size = n + d
+        return l21, l22_inverse
 
 
-class MixturePosterior:
+class MixturePosterior(PCPosterior):
     """MP-GPR-PC with its local scale mixture conditioned one via-point at a time on a fixed query grid: the
     evidence of every member is kept up to date (:class:`MemberEvidence`), and the mean and covariance are
-    those of a :class:`PCPosterior` under the posterior mode of s (:func:`chosen_local_scale`), the same
-    answer as :func:`condition_dense` after every addition. A member's PCPosterior is kept once built: when a
-    via-point moves the mode to it, it is brought up to date with the via-points it has not seen yet (so a
-    mode that moves back and forth costs each member's additions once)."""
+    those under the posterior mode of s (:func:`chosen_local_scale`), the same answer as
+    :func:`condition_dense` after every addition.
+
+    One kernel row per via-point serves every member (the members differ by s on the local term only:
+    s local_row + component_row), and the mode's posterior takes its factor's new block row from the
+    members' batched update instead of a factorisation of its own. When the mode moves to another member,
+    its [W | alpha] = L_s^-1 [K_s,vq | y - mu] is formed in one product from that member's inverse factor
+    (kept by the evidence) and the via-points' rows with the query grid (kept per term), and the mean and
+    per-time blocks are formed again from it: no member ever falls behind on via-points.
+    """
 
     def __init__(self, prior: PCPrior, query_times: np.ndarray):
-        self.pc_prior = prior
+        super().__init__(prior, query_times, 1.0)
         mixture = prior.pc.local_mixture
         self._evidence = MemberEvidence(mixture, prior.n_outputs)
         self._log_prior = local_scale_log_prior(mixture)
-        self._scale = 1.0
-        self._posterior = PCPosterior(prior, query_times, 1.0)
-        self._members = {1.0: self._posterior}  # s -> its PCPosterior (possibly behind on via-points)
-        self.query_times = self._posterior.query_times
+        self._scale = 1.0  # no via-points: the fitted prior
+        self._member = mixture.index(1.0) if 1.0 in mixture else None
+        self._prior_terms = pc_query_terms(prior, self.query_times)
+        # The via-points' rows with the query grid, the local term (weighted by a, not by s) and the component
+        # term apart, (capacity D, N D): what a change of mode multiplies by the new member's inverse factor.
+        self._local_q = np.empty((0, self._mean.size))
+        self._pc_q = np.empty((0, self._mean.size))
 
     @property
     def local_scale(self) -> float:
         """The member s the via-points so far choose."""
         return self._scale
 
-    @property
-    def n_via(self) -> int:
-        return self._posterior.n_via
+    def _reserve(self, n_via: int) -> None:
+        super()._reserve(n_via)
+        rows = self._via_y.shape[0] * self._d
+        if self._local_q.shape[0] < rows:
+            kept = self._n_via * self._d
+            for name in ("_local_q", "_pc_q"):
+                grown = np.empty((rows, self._mean.size))
+                grown[:kept] = getattr(self, name)[:kept]
+                setattr(self, name, grown)
 
-    @property
-    def mean(self) -> np.ndarray:
-        return self._posterior.mean
+    def _new_row(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray):
+        row, term, residual = self._row_terms(t, h_new, lag, y)
+        return (row, term), residual
 
-    @property
-    def covariance(self) -> np.ndarray:
-        return self._posterior.covariance
+    def _extend_factor(self, t: float, row, residual: np.ndarray, cov: np.ndarray) -> np.ndarray | None:
+        """Every member's evidence by one batched block row (:meth:`MemberEvidence.add`), then the mode's new
+        rows [W_new | alpha_new] = l22^-1 ([k_new_q | residual] - l21 [W | alpha]) from its l21 and l22 (None
+        before the first via-point when the fitted s = 1 is not a member). Raises ModelError, changing nothing
+        read, when the mode's covariance stops being positive definite."""
+        local, term = row
+        d, n, size = self._d, self._n_via * self._d, self._mean.size
+        rows = slice(size, size + n)
+        added = self._evidence.add(
+            local[:, rows], term[:, rows], local[:, size + n :], term[:, size + n :], cov, residual, self._member
+        )
+        if added is None:
+            raise ModelError(
+                f"via-point at t = {t!r} s makes the via-point covariance singular; give it a larger covariance",
+                field="via_points.covariance",
+                value=cov.tolist(),
+            )
+        self._local_q[n : n + d] = local[:, :size]
+        self._pc_q[n : n + d] = term[:, :size]
+        m = self._member
+        if m is None:
+            return None
+        l21, l22_inverse = added
+        rhs = np.empty((d, size + 1))
+        if self._scale == 1.0:
+            np.add(local[:, :size], term[:, :size], out=rhs[:, :size])
+        else:
+            np.multiply(local[:, :size], self._scale, out=rhs[:, :size])
+            rhs[:, :size] += term[:, :size]
+        rhs[:, size] = residual
+        if n:
+            rhs -= l21[m] @ self._w[:n]
+        w_new = self._w[n : n + d]
+        np.matmul(l22_inverse[m], rhs, out=w_new)
+        return w_new
+
+    def _downdate(self, w_new: np.ndarray | None) -> None:
+        if w_new is not None:
+            super()._downdate(w_new)
+
+    def _add_checked(self, t: float, y: np.ndarray, cov: np.ndarray) -> MixturePosterior:
+        super()._add_checked(t, y, cov)
+        best = self._evidence.mode(self._log_prior)
+        if best is not None and best != self._member:
+            self._move_mode(best)
+        return self
+
+    def _move_mode(self, member: int) -> None:
+        """Make ``member`` the mode: [W | alpha] = L_s^-1 [s K_local,vq + K_F,vq | y - mu] in one product, then
+        the mean mu_q + W^T alpha and the per-time blocks k_s(t, t) - sum of W's columns' outer products."""
+        scale = float(self._evidence.scales[member])
+        d, n, size = self._d, self._n_via * self._d, self._mean.size
+        kernels = scale * self._local_q[:n]
+        kernels += self._pc_q[:n]
+        w = self._w[:n]
+        np.matmul(self._evidence.inverse_factor(member), kernels, out=w[:, :size])
+        w[:, size] = self._evidence.whitened(member)
+        mean_q, cov_q, local_q = self._prior_terms
+        self._mean = mean_q.reshape(-1) + w[:, :size].T @ w[:, size]
+        per_time = w[:, :size].reshape(n, -1, d).transpose(1, 2, 0)  # (N, D, n D)
+        blocks = cov_q + (scale - 1.0) * local_q - per_time @ per_time.transpose(0, 2, 1)
+        self._blocks_t = blocks.transpose(1, 2, 0).copy()
+        self._scale, self._member = scale, member
+        self._prior_cov = None  # full_covariance's prior is the member's
+
+    def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
+        local = MPGPRPosterior._cross(self, h_new, t_new, h_other, t_other)  # a K_MP,c
+        return self._scale * local + self.pc_prior.pc.pc_scale * pc_kernel(self.pc_prior.pc, t_new, t_other)
 
     def predict(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self._posterior.predict(times)
-
-    def add_via_point(self, t: float, position, covariance=None) -> MixturePosterior:
-        """Condition on one more via-point (as PCPosterior.add_via_point validates it). Returns self."""
-        self._posterior.add_via_point(t, position, covariance)
-        local_row, pc_row, local_block, pc_block, residual = self._posterior._last_row
-        cov = self._posterior.via_covariances[-1]
-        # The PCPosterior's local term carries the current member's s: the evidence takes it unscaled.
-        unscale = 1.0 / self._scale
-        self._evidence.add(unscale * local_row, pc_row, unscale * local_block, pc_block, cov, residual)
-        posterior = self._evidence.log_evidences + self._log_prior
-        scale = float(self._evidence.scales[int(np.argmax(posterior))]) if np.any(np.isfinite(posterior)) else 1.0
-        if scale != self._scale:
-            current = self._posterior
-            if scale not in self._members:
-                self._members[scale] = PCPosterior(self.pc_prior, self.query_times, scale)
-            member = self._members[scale]
-            seen = member.n_via
-            # The via-points it missed (accepted once already: no second validation), in one block step when
-            # there are many; a few cost less one at a time (the block's dense kernels carry a fixed cost).
-            missed = (current.via_times[seen:], current.via_positions[seen:], current.via_covariances[seen:])
-            if missed[0].size >= BLOCK_CATCH_UP:
-                member._add_block(*missed)
-            else:
-                for t_j, y_j, cov_j in zip(*missed):
-                    member._add_checked(float(t_j), y_j, cov_j)
-            self._posterior, self._scale = member, scale
-        return self
+        """Posterior mean (N, D) and per-time covariance (N, D, D) of the mode at any ``times`` (N,)."""
+        t = np.asarray(times, float).reshape(-1)
+        prior = self.pc_prior
+        mean = pc_mean(prior, t)
+        cov = marginal_covariances(prior, t)
+        if self._scale != 1.0:
+            cov = cov + (self._scale - 1.0) * prior.pc.local_scale * prior_marginal_covariances(prior.local, t)
+        if self.n_via:
+            n_q = self.query_times.size
+            h_v = self._h_all_t[:, n_q : n_q + self.n_via].T
+            k_vt = self._cross(h_v, self.via_times, gmr_responsibilities(prior.base.gmm, t), t)  # (n D, N D)
+            v = self._evidence.inverse_factor(self._member) @ k_vt
+            mean = mean + (self._evidence.whitened(self._member) @ v).reshape(-1, self._d)
+            vv = v.reshape(v.shape[0], t.size, self._d)
+            cov = cov - np.einsum("sna,snb->nab", vv, vv)
+        return mean, cov
 
     def add_via_points(self, times, positions, covariances=None) -> MixturePosterior:
         """Add several via-points one after the other (validated together, once). Returns self. All or
@@ -1131,12 +1174,17 @@ class MixturePosterior:
         times, positions, covs = checked_model_via_points(
             self.pc_prior.base, times, positions, covariances, require=False
         )
-        before = copy.deepcopy((self._members, self._evidence, self._scale))
+        n = self._n_via * self._d
+        # The buffers past n_via are never read; a change of mode rewrites [W | alpha] up to n_via.
+        before = (self._mean.copy(), self._blocks_t.copy(), self._n_via, self._w[:n].copy(), self._scale, self._member)
+        evidence = self._evidence.state()
         try:
             for j in range(times.size):
-                self.add_via_point(float(times[j]), positions[j], covs[j])
+                self._add_checked(float(times[j]), positions[j], covs[j])
         except RobocellError:
-            self._members, self._evidence, self._scale = before
-            self._posterior = self._members[self._scale]
+            self._mean, self._blocks_t, self._n_via, w, self._scale, self._member = before
+            self._w[:n] = w
+            self._evidence.restore(evidence)
+            self._prior_cov = None
             raise
         return self

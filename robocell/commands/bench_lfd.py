@@ -166,6 +166,13 @@ def run_viapoints(args) -> int:
     print("  where an incremental addition goes, us (timers around each phase; other: buffers, time check, reads):")
     for name, phases in r["addition_phases_us"].items():
         print(f"    {name:<10} " + ", ".join(f"{phase} {us:.1f}" for phase, us in phases.items()))
+    scales = r["mpgpr_pc_local_scales"]
+    moves = [j for j in range(1, len(scales)) if scales[j] != scales[j - 1]]
+    print(
+        f"  mpgpr_pc's local scale s after each via-point: {scales[0]:.3g} at the first, then "
+        + (", ".join(f"{scales[j]:.3g} from the {j + 1}th" for j in moves) if moves else "unchanged")
+        + f" ({len(moves)} moves of the mode)"
+    )
     target = r["target"]
     print(
         f"  target: MP-GPR incremental <= {target['mpgpr_ms_per_via']:g} ms per via-point: "

@@ -111,7 +111,7 @@ def test_viapoints_benchmark_json_shape(tmp_path):
     assert result["target"] == {"mpgpr_ms_per_via": 0.1, "met": result["ms_per_via"]["mpgpr"] <= 0.1}
     # Every phase method of an addition was timed, and the phases and the rest add up to the total.
     phases = result["addition_phases_us"]
-    assert set(phases) == {"mpgpr", "mpgpr_pc_member"}
+    assert set(phases) == {"mpgpr", "mpgpr_pc"}
     for split in phases.values():
         assert set(split) == {*ADDITION_PHASES, "other", "total"}
         assert all(split[phase] > 0 for phase in ADDITION_PHASES)

@@ -191,14 +191,10 @@ def test_mixture_evidence_is_scipys_density_and_the_posterior_that_of_its_mode(l
         assert np.allclose(cov[i], dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], atol=1e-12)
 
 
-@pytest.mark.parametrize("catch_up", [1, 100])
-def test_mixture_posterior_follows_the_mode_one_via_point_at_a_time(learned, prior, catch_up, monkeypatch):
-    """After every addition: each member's evidence equals the batch evidence, and mean and covariance equal the
-    dense solve of the mode, also when far via-points move the mode (the member then catches up: in one block
-    step, or one via-point at a time, by BLOCK_CATCH_UP)."""
-    from robocell.lfd import mpgpr_pc
-
-    monkeypatch.setattr(mpgpr_pc, "BLOCK_CATCH_UP", catch_up)
+def test_mixture_posterior_follows_the_mode_one_via_point_at_a_time(learned, prior):
+    """After every addition: each member's evidence equals the batch evidence, and mean and covariance (on the
+    grid, elsewhere, and the joint one) equal the dense solve of the mode, also when far via-points move the mode
+    (its posterior is then formed anew from that member's factor)."""
     mixed = PCPrior(prior.base, with_local_mixture(prior.pc, LOCAL_SCALE_MIXTURE))
     t_v = np.array([0.2, 0.35, 0.5, 0.6, 0.8]) * learned.duration
     y_v = pc_mean(prior, t_v) + np.array([[0.0], [0.01], [0.3], [0.3], [0.0]])
@@ -216,6 +212,17 @@ def test_mixture_posterior_follows_the_mode_one_via_point_at_a_time(learned, pri
         mean, cov = condition_dense(mixed, query, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
         assert np.allclose(posterior.mean, mean, atol=1e-9)
         assert np.allclose(posterior.covariance, cov, atol=1e-12)
+        elsewhere = np.array([0.13, 0.55, 0.9]) * learned.duration
+        dense_mean, dense_cov = dense_joint_solve(
+            scaled_local(prior, posterior.local_scale), elsewhere, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1]
+        )
+        at, at_cov = posterior.predict(elsewhere)
+        assert np.allclose(at.reshape(-1), dense_mean, atol=1e-9)
+        assert np.allclose(at_cov, [dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] for i in range(3)], atol=1e-12)
+        _, joint = dense_joint_solve(
+            scaled_local(prior, posterior.local_scale), query, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1]
+        )
+        assert np.allclose(posterior.full_covariance, joint, atol=1e-12)
     assert len(set(scales)) > 1  # the mode moved on the way
     batch = MixturePosterior(mixed, query).add_via_points(t_v, y_v, s_v)
     assert np.allclose(batch.mean, posterior.mean) and batch.local_scale == posterior.local_scale
@@ -223,34 +230,17 @@ def test_mixture_posterior_follows_the_mode_one_via_point_at_a_time(learned, pri
     with pytest.raises(ViaPointError):
         batch.add_via_points([0.1 * learned.duration, t_v[0]], y_v[:2])
     assert batch.n_via == t_v.size and np.allclose(batch.mean, posterior.mean)
-
-
-def test_a_block_of_via_points_is_the_dense_solve_of_its_member(learned, prior):
-    """PCPosterior._add_block (how a mixture member catches up): k via-points in one block step, onto none or
-    onto earlier single additions, against the dense solve of that member and the single additions."""
-    scale = float(LOCAL_SCALE_MIXTURE[3])
-    member = PCPrior(prior.base, with_local_mixture(prior.pc, (scale,)))
-    t_v = np.array([0.15, 0.3, 0.45, 0.7, 0.85]) * learned.duration
-    y_v = pc_mean(prior, t_v) + np.array([[0.02, -0.01], [0.0, 0.03], [0.1, 0.1], [-0.02, 0.0], [0.01, 0.05]])
-    s_v = np.stack(
-        [1e-6 * np.eye(2), 4e-6 * np.eye(2), [[2e-6, 1e-6], [1e-6, 3e-6]], 1e-6 * np.eye(2), 1e-5 * np.eye(2)]
-    )
-    query = np.linspace(0.0, learned.duration, 13)
-    mean, cov = condition_dense(member, query, t_v, y_v, s_v)
-    single = PCPosterior(prior, query, scale).add_via_points(t_v, y_v, s_v)
-    block = PCPosterior(prior, query, scale)._add_block(t_v, y_v, s_v)
-    mixed = (
-        PCPosterior(prior, query, scale).add_via_points(t_v[:2], y_v[:2], s_v[:2])._add_block(t_v[2:], y_v[2:], s_v[2:])
-    )
-    for posterior in (single, block, mixed):
-        assert np.allclose(posterior.mean, mean, atol=1e-9) and np.allclose(posterior.covariance, cov, atol=1e-12)
-    # Later single additions read the buffers the block wrote.
-    t_new, y_new = 0.6 * learned.duration, pc_mean(prior, np.array([0.6 * learned.duration]))[0] + 0.01
-    mean, cov = condition_dense(member, query, np.r_[t_v, t_new], np.vstack([y_v, y_new]), np.vstack([s_v, s_v[:1]]))
-    block.add_via_point(t_new, y_new, s_v[0])
-    assert np.allclose(block.mean, mean, atol=1e-9) and np.allclose(block.covariance, cov, atol=1e-12)
-    at, at_cov = block.predict(query)  # predict reads the factor and the via-point buffers the block wrote
-    assert np.allclose(at, mean, atol=1e-9) and np.allclose(at_cov, cov, atol=1e-12)
+    # Also when its first via-point moved the mode before the second was refused.
+    near = MixturePosterior(mixed, query).add_via_points(t_v[:2], y_v[:2], s_v[:2])
+    mean, cov, scale = near.mean.copy(), near.covariance, near.local_scale
+    far = pc_mean(prior, t_v[2:3]) + 0.3
+    assert MixturePosterior(mixed, query).add_via_points(t_v[:3], np.vstack([y_v[:2], far])).local_scale != scale
+    with pytest.raises(ViaPointError):
+        near.add_via_points([t_v[2], t_v[0]], np.vstack([far, y_v[:1]]))
+    assert near.local_scale == scale and np.allclose(near.mean, mean) and np.allclose(near.covariance, cov)
+    near.add_via_point(t_v[3], y_v[3])
+    mean, cov = condition_dense(mixed, query, t_v[[0, 1, 3]], y_v[[0, 1, 3]], s_v[:3])
+    assert np.allclose(near.mean, mean, atol=1e-9) and np.allclose(near.covariance, cov, atol=1e-12)
 
 
 def test_far_via_points_raise_the_local_scale(learned, prior):
