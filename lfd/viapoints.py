@@ -53,29 +53,28 @@ def checked_via_points(
     n = times.size
     if require and n == 0:
         raise ViaPointError("at least one via-point is required, got an empty list", field="via_points", value=[])
-    if time_range is not None:
+    if time_range is not None and n:
         start, end = time_range
         margin = TIME_RANGE_TOLERANCE * (end - start)
-        outside = np.flatnonzero((times < start - margin) | (times > end + margin))
-        if outside.size:
-            j = int(outside[0])
+        # Two reductions (this runs on every recovery request); which via-point only when one is outside.
+        if times.min() < start - margin or times.max() > end + margin:
+            j = int(np.flatnonzero((times < start - margin) | (times > end + margin))[0])
             raise ViaPointError(
                 f"via-point {j} at t = {float(times[j])!r} s is outside the model's time range "
                 f"[{start:.6g}, {end:.6g}] s (tolerance {margin:.3g} s)",
                 field=f"via_points[{j}].t",
                 value=float(times[j]),
             )
-    if n > 1:
+    scale = 1.0 if time_range is None else max(1.0, time_range[1] - time_range[0])
+    if n > 1 and (np.diff(np.sort(times)) <= 1e-9 * scale).any():  # which pair only when there is one
         order = np.argsort(times, kind="stable")
-        scale = 1.0 if time_range is None else max(1.0, time_range[1] - time_range[0])
-        same = np.flatnonzero(np.diff(times[order]) <= 1e-9 * scale)
-        if same.size:
-            a, b = sorted((int(order[same[0]]), int(order[same[0] + 1])))
-            raise ViaPointError(
-                f"via-points {a} and {b} are at the same time t = {float(times[a])!r} s",
-                field=f"via_points[{b}].t",
-                value=float(times[b]),
-            )
+        first = int(np.flatnonzero(np.diff(times[order]) <= 1e-9 * scale)[0])
+        a, b = sorted((int(order[first]), int(order[first + 1])))
+        raise ViaPointError(
+            f"via-points {a} and {b} are at the same time t = {float(times[a])!r} s",
+            field=f"via_points[{b}].t",
+            value=float(times[b]),
+        )
     return times, positions, via_covariance_blocks(via_covariances, n, n_dims, default_variance)
 
 
@@ -92,7 +91,7 @@ def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: fl
     """Expand any accepted covariance form to (n, D, D) blocks and check each is symmetric PSD."""
     eye = np.eye(n_dims)
     if covariances is None:
-        return np.broadcast_to(default_variance * eye, (n, n_dims, n_dims)).copy()
+        return (default_variance * eye)[None].repeat(n, axis=0)
     try:
         cov = np.asarray(covariances, dtype=float)
     except (TypeError, ValueError):

@@ -16,6 +16,7 @@ one is fetched at once and becomes the latest.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -45,11 +46,18 @@ REFRESH_RETRY_S = 1.0
 
 
 def query_times_of(request: RecoveryRequest, skill: Skill) -> np.ndarray:
-    """(N,) seconds: the request's query times, or ``n_points`` evenly spaced over the model's time range."""
+    """(N,) seconds: the request's query times, or ``n_points`` evenly spaced over the model's time range
+    (read-only: the same few grids serve every request)."""
     if request.query_times is not None:
         return np.asarray(request.query_times, dtype=float)
-    start, end = skill.time_range
-    return np.linspace(start, end, request.n_points)
+    return _even_grid(*skill.time_range, request.n_points)
+
+
+@functools.lru_cache(maxsize=32)
+def _even_grid(start: float, end: float, n_points: int) -> np.ndarray:
+    grid = np.linspace(start, end, n_points)
+    grid.flags.writeable = False
+    return grid
 
 
 def plan_recovery(request: RecoveryRequest, model: SkillModel, skill: Skill) -> RecoveryPath:
