@@ -20,6 +20,7 @@ Figures per task, method and via-point count (averaged over the left-out demos):
 - ``coverage_2sd`` (prior, no via-points): the fraction of the left-out demo's grid values, per axis,
   inside the method's prior mean +- 2 standard deviations, pooled over folds;
 - ``band_width_cm`` (prior): the mean over grid and axes of the full width 4 sd of that band, cm;
+- ``rmse_se_cm``: the standard error of that average over the folds;
 - ``folds``: the RMSE of every fold (which left-out demos a method loses on), and mpgpr_pc's fitted shape
   per fold (a / b, c, lambda) with the local scale s each fold's via-points chose.
 """
@@ -164,6 +165,7 @@ def evaluate_task(
             "rmse_cm": {k: float(np.mean([r["n_via"][n]["rmse_cm"][k] for _, r in folds])) for k in methods},
             "coverage_2sd": dict(coverage),
             "via_miss_mm": {k: float(np.mean([r["n_via"][n]["via_miss_mm"][k] for _, r in folds])) for k in methods},
+            "rmse_se_cm": {k: standard_error([r["n_via"][n]["rmse_cm"][k] for _, r in folds]) for k in methods},
         }
     result["folds"] = {
         "rmse_cm": {n: {k: [r["n_via"][n]["rmse_cm"][k] for _, r in folds] for k in methods} for n in n_vias},
@@ -172,6 +174,13 @@ def evaluate_task(
     first_fold, first = folds[0]
     result["figure"] = {"times": first_fold.training.times, "left_out": first_fold.left_out, **first}
     return result
+
+
+def standard_error(values) -> float:
+    """Standard error of the mean of ``values`` over folds (sample sd / sqrt(n); 0 for one value): how far the
+    average over so few left-out demos could move with other demos."""
+    values = np.asarray(values, float)
+    return float(values.std(ddof=1) / np.sqrt(values.size)) if values.size > 1 else 0.0
 
 
 def adapt_benchmark(data_dir: str | Path, n_vias=(1, 3, 5), max_demos: int = 6, progress=None, **kwargs) -> dict:

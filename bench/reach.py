@@ -24,6 +24,8 @@ VARIANTS = {
     "default": {},  # whatever learn_skill learns by default
     "gaussian": {"pc_local_mixture": NO_MIXTURE},  # the fitted Gaussian prior, no local scale mixture
     "gaussian_amplitude": {"pc_amplitude": "gaussian"},  # the band scaled by the Gaussian leave-one-out likelihood
+    # the shape by the inner leave-one-out of the plan used (each shape's amplitude, the mode of the mixture)
+    "mixture_shape": {"pc_criterion": "adaptation_mixture"},
 }
 
 

@@ -490,17 +490,22 @@ def adaptation_errors(
     reach: float = DEFAULT_REACH,
     via_counts=INNER_VIA_COUNTS,
     per_fold: bool = False,
+    amplitudes: np.ndarray | None = None,
+    local_mixture=NO_MIXTURE,
 ) -> np.ndarray:
     """Inner leave-one-out adaptation error of the prior shapes (c, a / b, lambda), m^2.
 
     For every demo j of ``positions`` (M, N, D) on ``grid`` (N,): the mean residual and the components are
-    taken from the OTHER demos (b = 1), the prior is conditioned on via-points read off demo j at the
-    fractions k / (n + 1) of the duration (linear interpolation, default via-point covariance, n in
-    ``via_counts``), and the squared distance between the posterior mean and demo j is averaged over the
-    grid. Returns the average over demos and via-point counts, shape (len(lengthscale_factors), len(ratios),
-    len(couplings)), or with ``per_fold`` every demo's and count's error, shape (M, len(via_counts),
-    len(lengthscale_factors), len(ratios), len(couplings)). Needs M >= 3 (a single training demo has no
-    components)."""
+    taken from the OTHER demos, the prior of each shape, b = s_amp and a = s_amp ratio (``amplitudes``
+    (len(lengthscale_factors), len(ratios), len(couplings)) gives s_amp per shape; None: s_amp = 1), is
+    conditioned on via-points read off demo j at the fractions k / (n + 1) of the duration (linear
+    interpolation, default via-point covariance, n in ``via_counts``) as a plan conditions them: under the
+    member of the local scale mixture ``local_mixture`` those via-points choose (the mode of
+    p(s | via-points), as :func:`chosen_local_scale`; NO_MIXTURE: s = 1), and the squared distance between
+    the posterior mean and demo j is averaged over the grid. Returns the average over demos and via-point
+    counts, shape (len(lengthscale_factors), len(ratios), len(couplings)), or with ``per_fold`` every demo's
+    and count's error, shape (M, len(via_counts), len(lengthscale_factors), len(ratios), len(couplings)).
+    Needs M >= 3 (a single training demo has no components)."""
     m, n, d = positions.shape
     via_sets = [np.arange(1, k + 1) / (k + 1) * grid[-1] for k in via_counts]
     t_v = np.concatenate(via_sets)
@@ -521,25 +526,43 @@ def adaptation_errors(
         low = [(pc_kernel(t, t_v, t_v), pc_kernel(t, grid, t_v)) for t in (term, uncoupled)]
         folds.append((target.reshape(-1), via_r, low))
     ratios, lams = np.asarray(ratios, float), np.asarray(couplings, float)
+    members = np.asarray(local_mixture, float)
+    log_prior = local_scale_log_prior(members)
+    shapes = (len(lengthscale_factors), ratios.size, lams.size)
+    amplitudes = np.ones(shapes) if amplitudes is None else np.asarray(amplitudes, float).reshape(shapes)
     for i, factor in enumerate(lengthscale_factors):
         local = stretched(base, factor)
         k_vv, k_qv = prior_kernel(local, t_v), prior_kernel(local, grid, t_v)
+        amp = amplitudes[i]  # (R, L)
         for j, (target, via_r, ((c_vv, c_qv), (u_vv, u_qv))) in enumerate(folds):
             for v, subset in enumerate(subsets):
                 idx = (subset[:, None] * d + np.arange(d)).reshape(-1)
-                sub = np.ix_(idx, idx)
-                # Every (ratio, lambda) at once: (R, L, n D, n D) systems, one batched solve.
-                a_vv = (
-                    ratios[:, None, None, None] * k_vv[sub]
-                    + lams[None, :, None, None] * c_vv[sub]
-                    + (1.0 - lams)[None, :, None, None] * u_vv[sub]
-                    + noise[: idx.size, : idx.size]
+                sub, k = np.ix_(idx, idx), idx.size
+                # Every (ratio, lambda, member) at once: (R, L, K, n D, n D) systems, batched.
+                rest = amp[:, :, None, None] * (
+                    lams[None, :, None, None] * c_vv[sub] + (1.0 - lams)[None, :, None, None] * u_vv[sub]
                 )
-                gain = np.linalg.solve(a_vv, np.broadcast_to(via_r[idx], a_vv.shape[:-1])[..., None])[..., 0]
+                local_weight = amp * ratios[:, None]  # a of each shape, (R, L)
+                a_vv = (
+                    (local_weight[:, :, None] * members)[..., None, None] * k_vv[sub] + rest[:, :, None] + noise[:k, :k]
+                )
+                y = np.broadcast_to(via_r[idx], a_vv.shape[:-1])[..., None]
+                if members.size > 1:  # the member the via-points choose: the mode of p(s | via-points)
+                    quad = np.sum(y[..., 0] * np.linalg.solve(a_vv, y)[..., 0], axis=-1)
+                    log_evidence = -0.5 * quad - 0.5 * np.linalg.slogdet(a_vv)[1]
+                    best = np.argmax(log_evidence + log_prior, axis=-1)  # (R, L)
+                else:
+                    best = np.zeros(amp.shape, int)
+                chosen = np.take_along_axis(a_vv, best[:, :, None, None, None], axis=2)[:, :, 0]
+                gain = np.linalg.solve(chosen, y[:, :, 0])[..., 0]  # (R, L, n D)
                 # The three kernels' corrections as one matrix product (BLAS; an einsum per term was the
                 # fit's largest cost at N D = 6,000 query values).
                 weights = np.concatenate(
-                    [gain * ratios[:, None, None], gain * lams[None, :, None], gain * (1.0 - lams)[None, :, None]],
+                    [
+                        gain * (local_weight * members[best])[:, :, None],
+                        gain * (amp * lams[None, :])[:, :, None],
+                        gain * (amp * (1.0 - lams)[None, :])[:, :, None],
+                    ],
                     axis=-1,
                 )
                 kernels = np.concatenate([k_qv[:, idx], c_qv[:, idx], u_qv[:, idx]], axis=1)
@@ -618,7 +641,12 @@ def student_amplitude(
             for e, blocks in _held_out_terms(base, grid, positions, ratio, lengthscale_factor, coupling)
         ]
     )
-    dof, scale = m - 2.0, max(float(np.mean(squared)), SCALE_BOUNDS[0] ** 2)
+    return _student_scale(squared, m - 2.0, tolerance)
+
+
+def _student_scale(squared: np.ndarray, dof: float, tolerance: float = 1e-10) -> float:
+    """The EM fixed point of :func:`student_amplitude` for standardised squares ``squared`` (any shape)."""
+    scale = max(float(np.mean(squared)), SCALE_BOUNDS[0] ** 2)
     for _ in range(1000):
         new = max(float(np.mean((dof + 1.0) / (dof + squared / scale) * squared)), SCALE_BOUNDS[0] ** 2)
         if abs(new - scale) <= tolerance * scale:
@@ -627,10 +655,48 @@ def student_amplitude(
     return scale
 
 
+def shape_amplitudes(
+    base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, ratios, lengthscale_factors, couplings, amplitude: str
+) -> np.ndarray:
+    """The amplitude ``amplitude`` (AMPLITUDES) fits to every shape, (len(lengthscale_factors), len(ratios),
+    len(couplings)), dimensionless. The Student-t one reads only the diagonal of each D x D block, where the
+    coupling G has ones, so it is computed once per (c, a / b) from one set of held-out components per demo."""
+    shapes = (len(lengthscale_factors), len(ratios), len(couplings))
+    if amplitude != "student":
+        return np.array(
+            [
+                AMPLITUDES[amplitude](base, grid, positions, r, c, lam)
+                for c in lengthscale_factors
+                for r in ratios
+                for lam in couplings
+            ]
+        ).reshape(shapes)
+    m = positions.shape[0]
+    if m < 3:
+        raise InputError(f"the Student-t amplitude needs at least 3 demos, got {m}", field="positions", value=m)
+    residuals = positions - prior_mean(base, grid)[None]
+    held_out = []  # per demo: its squared residual about the other demos' mean, and their components' variance
+    for held in range(m):
+        offset, factors = demo_components(np.delete(residuals, held, axis=0))
+        held_out.append(((residuals[held] - offset) ** 2, np.sum(factors**2, axis=0)))
+    e2 = np.stack([e for e, _ in held_out])  # (M, N, D)
+    components = np.stack([f for _, f in held_out])
+    out = np.zeros(shapes[:2])
+    for i, c in enumerate(lengthscale_factors):
+        local = np.diagonal(prior_marginal_covariances(stretched(base, c), grid), axis1=1, axis2=2)  # (N, D)
+        for j, ratio in enumerate(ratios):
+            out[i, j] = _student_scale(e2 / (ratio * local[None] + components), m - 2.0)
+    return np.repeat(out[:, :, None], shapes[2], axis=2)
+
+
 #: How fit_pc_term scales the fitted shape (a and b together): the demo-level leave-one-out likelihood of one
 #: value at a time under a Student-t (default) or a Gaussian predictive.
 AMPLITUDES = {"student": student_amplitude, "gaussian": pointwise_amplitude}
 DEFAULT_AMPLITUDE = "student"
+
+
+#: How fit_pc_term chooses the weights (see there).
+CRITERIA = ("adaptation", "adaptation_mixture", "likelihood")
 
 
 def fit_pc_term(
@@ -640,39 +706,53 @@ def fit_pc_term(
     reach: float = DEFAULT_REACH,
     criterion: str = "adaptation",
     amplitude: str = DEFAULT_AMPLITUDE,
+    local_mixture=NO_MIXTURE,
 ) -> tuple[PCTerm, dict]:
     """Learn the component term from demos (M, N, D) aligned on ``grid`` (N,) and fit its weights.
 
     ``criterion="adaptation"`` (M >= 3): the shape of the prior, a / b, c and lambda, minimises the inner
-    leave-one-out adaptation error (:func:`adaptation_errors` over SHAPE_RATIOS, SHAPE_LENGTHSCALE_FACTORS,
-    SHAPE_COUPLINGS); its amplitude (a and b scaled together) then maximises the demo-level leave-one-out
-    likelihood of one value at a time under the predictive ``amplitude`` names (AMPLITUDES: "student",
-    :func:`student_amplitude`, or "gaussian", :func:`pointwise_amplitude`). ``criterion="likelihood"`` (and any
+    leave-one-out adaptation error of the Gaussian prior b = 1, a = a / b (:func:`adaptation_errors` over
+    SHAPE_RATIOS, SHAPE_LENGTHSCALE_FACTORS, SHAPE_COUPLINGS); its amplitude (a and b scaled together) then
+    maximises the demo-level leave-one-out likelihood of one value at a time under the predictive
+    ``amplitude`` names (AMPLITUDES: "student", :func:`student_amplitude`, or "gaussian",
+    :func:`pointwise_amplitude`). ``criterion="adaptation_mixture"``: every shape gets that amplitude first
+    (:func:`shape_amplitudes`), and the shape minimises the inner leave-one-out error of the plan a request
+    gets: that amplitude and the member of ``local_mixture`` the via-points choose (not the default: it
+    leaves the cell's obstacles less to the local term; docs/method.md, fifth round). The term carries
+    ``local_mixture``. ``criterion="likelihood"`` (and any
     M = 2): a, b and c all by the joint leave-one-out likelihood (:func:`scale_objective`), lambda = 1.
     Returns the term and the fit's figures: {"criterion", "amplitude" (None for the likelihood criterion),
     "log_likelihood" (nats), "adaptation_rmse" (m, or None)}."""
     grid, positions = _checked_demos(base, grid, positions, reach)
-    if criterion not in ("adaptation", "likelihood"):
-        raise InputError(
-            f"criterion must be 'adaptation' or 'likelihood', got {criterion!r}", field="criterion", value=criterion
-        )
+    if criterion not in CRITERIA:
+        raise InputError(f"criterion must be one of {CRITERIA}, got {criterion!r}", field="criterion", value=criterion)
     if amplitude not in AMPLITUDES:
         raise InputError(
             f"amplitude must be one of {sorted(AMPLITUDES)}, got {amplitude!r}", field="amplitude", value=amplitude
         )
     if criterion == "likelihood" or positions.shape[0] < 3:
         a, b, c, log_likelihood = fit_scales_by_likelihood(base, grid, positions, reach, 1.0)
-        term = demo_pc_term(base, grid, positions, a, b, reach, c)
+        term = with_local_mixture(demo_pc_term(base, grid, positions, a, b, reach, c), local_mixture)
         figures = {"criterion": "likelihood", "amplitude": None, "log_likelihood": log_likelihood}
         return term, {**figures, "adaptation_rmse": None}
-    errors = adaptation_errors(base, grid, positions, SHAPE_RATIOS, SHAPE_LENGTHSCALE_FACTORS, SHAPE_COUPLINGS, reach)
+    shapes = (SHAPE_RATIOS, SHAPE_LENGTHSCALE_FACTORS, SHAPE_COUPLINGS)
+    if criterion == "adaptation_mixture":
+        amplitudes = shape_amplitudes(base, grid, positions, *shapes, amplitude)
+        errors = adaptation_errors(
+            base, grid, positions, *shapes, reach, amplitudes=amplitudes, local_mixture=local_mixture
+        )
+    else:
+        errors = adaptation_errors(base, grid, positions, *shapes, reach)
     i, j, k = np.unravel_index(int(np.argmin(errors)), errors.shape)
     c, ratio, lam = SHAPE_LENGTHSCALE_FACTORS[i], SHAPE_RATIOS[j], SHAPE_COUPLINGS[k]
     keep = _fit_points(grid)
-    scale = AMPLITUDES[amplitude](base, grid, positions, ratio, c, lam)
-    term = demo_pc_term(base, grid, positions, ratio * scale, scale, reach, c, lam)
+    if criterion == "adaptation_mixture":
+        scale = float(amplitudes[i, j, k])
+    else:
+        scale = AMPLITUDES[amplitude](base, grid, positions, ratio, c, lam)
+    term = with_local_mixture(demo_pc_term(base, grid, positions, ratio * scale, scale, reach, c, lam), local_mixture)
     figures = {
-        "criterion": "adaptation",
+        "criterion": criterion,
         "amplitude": amplitude,
         "log_likelihood": float(
             scale_objective(base, grid[keep], positions[:, keep], reach, lam)(np.log([ratio * scale, scale, c]))

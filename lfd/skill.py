@@ -227,7 +227,7 @@ def learn_skill(
         component term correlates the whole motion). Its weights are fitted at that reach.
     check : called between the fit's steps and before every likelihood evaluation of the hyperparameter
         search; whatever it raises ends the learning there (a caller that stopped waiting gives the work up).
-    pc_criterion : how the component term's weights are fitted ("adaptation" or "likelihood", lfd.mpgpr_pc.fit_pc_term).
+    pc_criterion : how the component term's weights are fitted (lfd.mpgpr_pc.CRITERIA, see lfd.mpgpr_pc.fit_pc_term).
     pc_local_mixture : the multipliers of the "mpgpr_pc" local amplitude among which each request's via-points
         choose by their evidence (lfd.mpgpr_pc.chosen_local_scale; NO_MIXTURE: the Gaussian prior).
     pc_amplitude : the leave-one-out predictive that scales the "mpgpr_pc" band ("student" or "gaussian",
@@ -306,7 +306,9 @@ def fit_aligned(
     t_promp = time.perf_counter()
     reach = pc_reach_fraction * aligned.duration
     if optimise_hyperparameters:
-        pc, pc_fit = fit_pc_term(prior, aligned.times, aligned.positions, reach, pc_criterion, pc_amplitude)
+        pc, pc_fit = fit_pc_term(
+            prior, aligned.times, aligned.positions, reach, pc_criterion, pc_amplitude, pc_local_mixture
+        )
         stats.update({f"pc_{k}": v for k, v in pc_fit.items()})
     else:
         pc = demo_pc_term(prior, aligned.times, aligned.positions, reach=reach)

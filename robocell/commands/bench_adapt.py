@@ -35,7 +35,7 @@ def register_bench(sub) -> None:
     )
     p.add_argument(
         "--pc-criterion",
-        choices=("adaptation", "likelihood"),
+        choices=("adaptation", "adaptation_mixture", "likelihood"),
         default="adaptation",
         help="how mpgpr_pc's weights are fitted (default %(default)s)",
     )
@@ -145,6 +145,7 @@ def format_table(result: dict) -> str:
         lines.append(f"  {'':<22}" + "".join(f"{m:>10}" for m in methods))
         for n, row in r["n_via"].items():
             lines.append(f"  {f'RMSE cm, {n} via':<22}" + "".join(f"{row['rmse_cm'][m]:>10.2f}" for m in methods))
+            lines.append(f"  {'  se over folds':<22}" + "".join(f"{row['rmse_se_cm'][m]:>10.2f}" for m in methods))
             lines.append(
                 f"  {f'via miss mm, {n} via':<22}" + "".join(f"{row['via_miss_mm'][m]:>10.2f}" for m in methods)
             )

@@ -60,6 +60,8 @@ def test_adapt_benchmark_json_shape(tmp_path, capsys):
     for n, row in task["folds"]["rmse_cm"].items():
         assert all(np.mean(row[m]) == pytest.approx(task["n_via"][n]["rmse_cm"][m]) for m in METHODS)
         assert all(len(v) == 4 for v in row.values())
+        spread = {m: np.std(row[m], ddof=1) / 2.0 for m in METHODS}  # sd / sqrt(4 folds)
+        assert task["n_via"][n]["rmse_se_cm"] == pytest.approx(spread)
     assert len(task["folds"]["pc"]) == 4
     assert all(pc["ratio"] > 0 and set(pc["local_scale"]) == {"1", "3"} for pc in task["folds"]["pc"])
     assert (tmp_path / "plots" / "adapt_wiping.png").stat().st_size > 10_000

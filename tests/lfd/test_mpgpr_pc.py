@@ -372,6 +372,22 @@ def five_demos(learned):
     return align_demos(synthetic_demos(n_demos=5, n=40, seed=7), n_points=30)
 
 
+def dense_inner_errors(base, grid, positions, counts, weights):
+    """Per held-out demo and via-point count: the squared error of the dense plan of the prior with the other
+    demos' components and ``weights`` (checked_pc_term's arguments after the factors), through via-points read
+    off the held-out demo, m^2; yields (held, count index, error, prior, (t_v, y_v, s_v))."""
+    residuals = positions - prior_mean(base, grid)[None]
+    for held in range(positions.shape[0]):
+        offset, comps = demo_components(np.delete(residuals, held, axis=0))
+        shaped = PCPrior(base, checked_pc_term(grid, offset, comps, *weights))
+        for v, n in enumerate(counts):
+            t_v = np.arange(1, n + 1) / (n + 1) * grid[-1]
+            y_v = np.column_stack([np.interp(t_v, grid, positions[held, :, e]) for e in range(positions.shape[2])])
+            s_v = np.repeat(1e-6 * np.eye(positions.shape[2])[None], n, axis=0)
+            mean, _ = condition_dense(shaped, grid, t_v, y_v, s_v)
+            yield held, v, np.mean(np.sum((mean - positions[held]) ** 2, axis=1)), shaped, (t_v, y_v, s_v)
+
+
 def test_adaptation_errors_match_a_dense_solve_per_shape(learned, five_demos):
     """Each entry (per held-out demo and via-point count, and their average) against the posterior mean of a
     PCPrior built for that shape and held-out demo."""
@@ -381,22 +397,15 @@ def test_adaptation_errors_match_a_dense_solve_per_shape(learned, five_demos):
     errors = adaptation_errors(base, grid, positions, ratios, factors, couplings, reach, counts)
     per_fold = adaptation_errors(base, grid, positions, ratios, factors, couplings, reach, counts, per_fold=True)
     assert per_fold.shape == (5, len(counts), 2, 2, 2)
-    residuals = positions - prior_mean(base, grid)[None]
     for i, c in enumerate(factors):
         for j, ratio in enumerate(ratios):
             for k, lam in enumerate(couplings):
                 total = 0.0
-                for held in range(5):
-                    offset, comps = demo_components(np.delete(residuals, held, axis=0))
-                    shaped = PCPrior(base, checked_pc_term(grid, offset, comps, ratio, 1.0, reach, c, lam))
-                    for v, n in enumerate(counts):
-                        t_v = np.arange(1, n + 1) / (n + 1) * grid[-1]
-                        y_v = np.column_stack([np.interp(t_v, grid, positions[held, :, e]) for e in range(2)])
-                        s_v = np.repeat(1e-6 * np.eye(2)[None], n, axis=0)
-                        mean, _ = condition_dense(shaped, grid, t_v, y_v, s_v)
-                        error = np.mean(np.sum((mean - positions[held]) ** 2, axis=1))
-                        assert per_fold[held, v, i, j, k] == pytest.approx(error, rel=1e-8)
-                        total += error
+                for held, v, error, _, _ in dense_inner_errors(
+                    base, grid, positions, counts, (ratio, 1.0, reach, c, lam)
+                ):
+                    assert per_fold[held, v, i, j, k] == pytest.approx(error, rel=1e-8)
+                    total += error
                 assert errors[i, j, k] == pytest.approx(total / (5 * len(counts)), rel=1e-8)
 
 
@@ -451,37 +460,79 @@ def test_student_amplitude_maximises_the_per_value_student_likelihood(learned, f
     assert caught.value.field == "positions"
 
 
+def test_adaptation_errors_of_the_plan_used_match_a_dense_solve(learned, five_demos):
+    """With each shape's amplitude and the local scale mixture, each entry against condition_dense of a PCPrior
+    built for that shape, amplitude and mixture (which conditions on the mode of s): the errors of the plan a
+    request gets. The via-points choose s = 1 for some shapes and s > 1 for others."""
+    grid, positions = five_demos.times, five_demos.positions
+    base, reach = learned.prior, 0.5 * learned.duration
+    ratios, factors, couplings, counts = (0.05, 2.0), (1.0, 3.0), (0.0, 0.6), (1, 3)
+    amplitudes = np.random.default_rng(5).uniform(0.05, 2.0, (2, 2, 2))
+    args = (base, grid, positions, ratios, factors, couplings, reach, counts)
+    per_fold = adaptation_errors(*args, per_fold=True, amplitudes=amplitudes, local_mixture=LOCAL_SCALE_MIXTURE)
+    chosen = set()
+    for i, c in enumerate(factors):
+        for j, ratio in enumerate(ratios):
+            for k, lam in enumerate(couplings):
+                amp = amplitudes[i, j, k]
+                weights = (amp * ratio, amp, reach, c, lam, LOCAL_SCALE_MIXTURE)
+                for held, v, error, shaped, via in dense_inner_errors(base, grid, positions, counts, weights):
+                    assert per_fold[held, v, i, j, k] == pytest.approx(error, rel=1e-6)
+                    chosen.add(chosen_local_scale(shaped, *via) > 1.0)
+    assert chosen == {False, True}
+    # One member and unit amplitudes: the Gaussian prior b = 1, a = ratio (the default).
+    unit = adaptation_errors(*args, amplitudes=np.ones((2, 2, 2)), local_mixture=(1.0,))
+    assert np.allclose(unit, adaptation_errors(*args), rtol=1e-12)
+
+
+def test_shape_amplitudes_are_each_shapes_amplitude(learned, five_demos):
+    from robocell.lfd import mpgpr_pc
+
+    grid, positions = five_demos.times, five_demos.positions
+    ratios, factors, couplings = (0.01, 0.3, 5.0), (1.0, 4.0), (0.0, 0.5, 1.0)
+    for name, reference in (("student", student_amplitude), ("gaussian", pointwise_amplitude)):
+        amplitudes = mpgpr_pc.shape_amplitudes(learned.prior, grid, positions, ratios, factors, couplings, name)
+        for i, c in enumerate(factors):
+            for j, ratio in enumerate(ratios):
+                for k, lam in enumerate(couplings):
+                    expected = reference(learned.prior, grid, positions, ratio, c, lam)
+                    assert amplitudes[i, j, k] == pytest.approx(expected, rel=1e-9)
+
+
 def test_fit_takes_the_shape_of_least_adaptation_error(learned, five_demos):
     from robocell.lfd import mpgpr_pc
 
     grid, positions = five_demos.times, five_demos.positions
-    term, figures = fit_pc_term(learned.prior, grid, positions, reach=np.inf)
-    assert figures["criterion"] == "adaptation"
-    errors = adaptation_errors(
-        learned.prior,
-        grid,
-        positions,
-        mpgpr_pc.SHAPE_RATIOS,
-        mpgpr_pc.SHAPE_LENGTHSCALE_FACTORS,
-        mpgpr_pc.SHAPE_COUPLINGS,
-        np.inf,
-    )
+    shapes = (mpgpr_pc.SHAPE_RATIOS, mpgpr_pc.SHAPE_LENGTHSCALE_FACTORS, mpgpr_pc.SHAPE_COUPLINGS)
+    term, figures = fit_pc_term(learned.prior, grid, positions, reach=np.inf, local_mixture=LOCAL_SCALE_MIXTURE)
+    assert figures["criterion"] == "adaptation" and term.local_mixture == LOCAL_SCALE_MIXTURE
+    errors = adaptation_errors(learned.prior, grid, positions, *shapes, np.inf)
     assert figures["adaptation_rmse"] == pytest.approx(np.sqrt(errors.min()))
-    assert (
-        term.local_scale / term.pc_scale in mpgpr_pc.SHAPE_RATIOS
-        or np.isclose(term.local_scale / term.pc_scale, mpgpr_pc.SHAPE_RATIOS).any()
-    )
-    # The amplitude scales the chosen shape: the Student-t one by default, the Gaussian one on request.
     ratio = term.local_scale / term.pc_scale
+    assert np.isclose(ratio, mpgpr_pc.SHAPE_RATIOS).any()
+    # The amplitude scales the chosen shape: the Student-t one by default, the Gaussian one on request.
     shape = (ratio, term.lengthscale_factor, term.coupling)
     assert figures["amplitude"] == "student"
     assert term.pc_scale == pytest.approx(student_amplitude(learned.prior, grid, positions, *shape))
     gaussian, _ = fit_pc_term(learned.prior, grid, positions, reach=np.inf, amplitude="gaussian")
     assert gaussian.pc_scale == pytest.approx(pointwise_amplitude(learned.prior, grid, positions, *shape))
     assert gaussian.local_scale / gaussian.pc_scale == pytest.approx(ratio)
-    with pytest.raises(InputError) as caught:
-        fit_pc_term(learned.prior, grid, positions, reach=np.inf, amplitude="median")
-    assert caught.value.field == "amplitude" and caught.value.value == "median"
+    # The inner error of the plan used (each shape's amplitude, the mode of the mixture) on request.
+    term, figures = fit_pc_term(
+        learned.prior, grid, positions, np.inf, "adaptation_mixture", local_mixture=LOCAL_SCALE_MIXTURE
+    )
+    amplitudes = mpgpr_pc.shape_amplitudes(learned.prior, grid, positions, *shapes, "student")
+    errors = adaptation_errors(
+        learned.prior, grid, positions, *shapes, np.inf, amplitudes=amplitudes, local_mixture=LOCAL_SCALE_MIXTURE
+    )
+    assert figures["criterion"] == "adaptation_mixture" and term.local_mixture == LOCAL_SCALE_MIXTURE
+    assert figures["adaptation_rmse"] == pytest.approx(np.sqrt(errors.min()))
+    shape = (term.local_scale / term.pc_scale, term.lengthscale_factor, term.coupling)
+    assert term.pc_scale == pytest.approx(student_amplitude(learned.prior, grid, positions, *shape))
+    for bad, field in ((dict(amplitude="median"), "amplitude"), (dict(criterion="median"), "criterion")):
+        with pytest.raises(InputError) as caught:
+            fit_pc_term(learned.prior, grid, positions, reach=np.inf, **bad)
+        assert caught.value.field == field and caught.value.value == "median"
     # Two demos: no held-out spread to adapt to, the likelihood fits the weights.
     _, two = fit_pc_term(learned.prior, grid, positions[:2], reach=np.inf)
     assert two["criterion"] == "likelihood" and two["adaptation_rmse"] is None
