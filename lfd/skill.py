@@ -49,6 +49,7 @@ from robocell.lfd.orientation import (
     inverse_right_jacobians,
     log_map,
     mean_orientation,
+    right_jacobians,
 )
 from robocell.lfd.promp import ProMPModel, condition_promp, fit_promp, predict_promp
 from robocell.lfd.viapoints import checked_via_points
@@ -184,7 +185,7 @@ class OrientationSkill:
         tangent_mean, tangent_cov = PLANNERS[method](self.tangent, query, times, rotations, covariances)
         orientations = exp_map(tangent_mean, self.reference)
         # The covariance of r at the reference, carried to the rotation vector at each mean: d = J_r(r) (r - mean).
-        to_local = np.linalg.inv(inverse_right_jacobians(tangent_mean))
+        to_local = right_jacobians(tangent_mean)
         local = to_local @ tangent_cov @ to_local.transpose(0, 2, 1)
         return orientations, 0.5 * (local + local.transpose(0, 2, 1))
 

@@ -23,6 +23,7 @@ from robocell.lfd.orientation import (
     inverse_right_jacobians,
     log_map,
     mean_orientation,
+    right_jacobians,
 )
 from robocell.lfd.skill import METHODS, Skill, learn_skill, plan
 
@@ -48,6 +49,36 @@ def test_log_and_exp_maps_round_trip_and_measure_the_geodesic_angle(q, reference
     assert float(geodesic_distance(q, reference)) == pytest.approx(relative.magnitude(), abs=1e-7)
     if np.linalg.norm(tangent) < np.pi - 1e-3:
         np.testing.assert_allclose(log_map(exp_map(tangent, reference), reference)[0], tangent, atol=1e-9)
+
+
+def test_the_maps_equal_scipys_rotations_at_every_angle_and_sign():
+    """log_map / exp_map written out on arrays against scipy's Rotation composition: angles from 1e-9 rad (the
+    series) to pi (w = 0 exactly, where the sign convention picks the rotation vector), either quaternion sign."""
+    rng = np.random.default_rng(7)
+    axes = rng.normal(size=(60, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([10.0 ** rng.uniform(-9, 0.4, 50), np.pi - 10.0 ** rng.uniform(-8, -1, 9), [np.pi]])
+    tangents = axes * angles[:, None]
+    half_turn = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])  # w = 0: a half turn, and the identity
+    for reference in (unit(rng.normal(size=4)), np.array([0.0, 0.0, 0.0, 1.0])):
+        ours = exp_map(tangents, reference)
+        theirs = continuous((Rotation.from_quat(reference) * Rotation.from_rotvec(tangents)).as_quat())
+        theirs *= 1.0 if theirs[0] @ reference >= 0 else -1.0
+        np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-15)
+        quaternions = np.concatenate([ours * rng.choice([-1.0, 1.0], size=(60, 1)), half_turn])
+        expected = (Rotation.from_quat(reference).inv() * Rotation.from_quat(quaternions)).as_rotvec()
+        np.testing.assert_allclose(log_map(quaternions, reference), expected, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(log_map(half_turn, [0.0, 0.0, 0.0, 1.0])[0], [0.0, np.pi, 0.0], atol=1e-15)
+
+
+def test_right_jacobians_invert_the_inverse_ones():
+    """The closed form (series below 1e-2 rad) against the matrix inverse of the finite-difference-checked
+    inverse_right_jacobians, from 0 to nearly pi."""
+    rng = np.random.default_rng(8)
+    axes = rng.normal(size=(40, 3))
+    angles = np.concatenate([[0.0, 1e-9, 1e-4, 0.0099, 0.0101], np.linspace(0.02, np.pi - 1e-3, 35)])
+    r = axes / np.linalg.norm(axes, axis=1, keepdims=True) * angles[:, None]
+    np.testing.assert_allclose(right_jacobians(r), np.linalg.inv(inverse_right_jacobians(r)), rtol=0, atol=1e-13)
 
 
 def test_inverse_right_jacobian_matches_finite_differences():
