@@ -167,6 +167,9 @@ ADDITION_PHASES = {
     "factor_row": "_extend_factor",
     "downdate": "_downdate",
 }
+#: Parts of a phase timed on their own (not subtracted again from "other"): MixturePosterior's factor_row is
+#: every mixture member's evidence (its MemberEvidence.add) and then the mode's new rows.
+NESTED_PHASES = {"evidence": ("_evidence", "add")}
 #: Runs of each incremental update per round of the interleaved timing: 50 times cheaper than the refit and KMP
 #: runs, their best of a few rounds alone would mostly measure what ran before them (caches, the scheduler).
 INCREMENTAL_RUNS_PER_ROUND = 10
@@ -175,14 +178,20 @@ INCREMENTAL_RUNS_PER_ROUND = 10
 def addition_phases(make_posterior, via_t, via_y, via_cov, repeats: int = 5) -> dict:
     """Microseconds per addition in each phase of an incremental posterior's ``add_via_point`` (ADDITION_PHASES,
     timers around the instance's methods), "other" the rest of each addition and of reading mean and covariance
-    after it (buffers, the time check, copies), "total" all of it with the timers: the run of the ``len(via_t)``
-    additions with the least total of ``repeats``."""
+    after it (buffers, the time check, copies), "total" all of it with the timers, and the NESTED_PHASES the
+    posterior has: the run of the ``len(via_t)`` additions with the least total of ``repeats``."""
     best = {"total": np.inf}
     for _ in range(repeats):
         posterior = make_posterior()
-        spent = dict.fromkeys(ADDITION_PHASES, 0.0)
-        for phase, method_name in ADDITION_PHASES.items():
-            method = getattr(posterior, method_name)
+        nested = {
+            phase: (getattr(posterior, owner), name)
+            for phase, (owner, name) in NESTED_PHASES.items()
+            if hasattr(posterior, owner)
+        }
+        targets = {phase: (posterior, name) for phase, name in ADDITION_PHASES.items()} | nested
+        spent = dict.fromkeys(targets, 0.0)
+        for phase, (owner, method_name) in targets.items():
+            method = getattr(owner, method_name)
 
             def timed(*args, _method=method, _phase=phase, _spent=spent):
                 started = time.perf_counter()
@@ -191,7 +200,7 @@ def addition_phases(make_posterior, via_t, via_y, via_cov, repeats: int = 5) -> 
                 finally:
                     _spent[_phase] += time.perf_counter() - started
 
-            setattr(posterior, method_name, timed)  # the instance's attribute: super() calls stay untimed
+            setattr(owner, method_name, timed)  # the instance's attribute: super() calls stay untimed
         started = time.perf_counter()
         for j in range(len(via_t)):
             posterior.add_via_point(via_t[j], via_y[j], via_cov[j])
@@ -200,7 +209,8 @@ def addition_phases(make_posterior, via_t, via_y, via_cov, repeats: int = 5) -> 
         spent["other"] = spent["total"] - sum(spent[phase] for phase in ADDITION_PHASES)
         if spent["total"] < best["total"]:
             best = dict(spent)
-    return {phase: 1e6 * best[phase] / len(via_t) for phase in (*ADDITION_PHASES, "other", "total")}
+    order = (*ADDITION_PHASES, "other", "total", *(phase for phase in NESTED_PHASES if phase in best))
+    return {phase: 1e6 * best[phase] / len(via_t) for phase in order}
 
 
 def viapoint_timing(

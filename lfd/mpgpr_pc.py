@@ -1069,20 +1069,20 @@ class MemberEvidence:
     def restore(self, state: tuple) -> None:
         self._size, self._half, self._failed = state[0], state[1].copy(), state[2].copy()
 
-    def add(self, local_row, pc_row, local_block, pc_block, cov, residual, required: int | None):
+    def add(self, local_rows, pc_rows, cov, residual, required: int | None):
         """Add one via-point: its local (weighted by a, not by s) and component covariances with the earlier
-        via-points (D, n D) and with itself (D, D), its covariance (D, D) and its residual y - mu(t) (D,).
+        via-points and itself, (D, n D + D) each (itself last), its covariance (D, D) and its residual
+        y - mu(t) (D,).
 
         Returns the new block row's l21 (K, D, n D) and l22^-1 (K, D, D) of every member (the mode's posterior
         reuses its own), or None, changing nothing, when member ``required`` (every member, if None) stops
         being positive definite; other members that do are marked failed and carry on with l22 = I."""
         s, n, d = self._scales3, self._size, self._d
         buffer = self._buffer
-        rows = s * local_row
-        rows += pc_row  # (K, D, n)
-        l21 = rows @ buffer[:, :n, 1 : n + 1].transpose(0, 2, 1)  # rows L^-T
-        schur = s * local_block
-        schur += pc_block + cov
+        rows = s * local_rows
+        rows += pc_rows  # (K, D, n + D): each member's s a k_MP,c + b k_F
+        l21 = rows[:, :, :n] @ buffer[:, :n, 1 : n + 1].transpose(0, 2, 1)  # rows L^-T
+        schur = rows[:, :, n:] + cov
         schur -= l21 @ l21.transpose(0, 2, 1)
         failed = None
         try:
@@ -1168,10 +1168,7 @@ class MixturePosterior(PCPosterior):
         read, when the mode's covariance stops being positive definite."""
         local, term = row
         d, n, size = self._d, self._n_via * self._d, self._mean.size
-        rows = slice(size, size + n)
-        added = self._evidence.add(
-            local[:, rows], term[:, rows], local[:, size + n :], term[:, size + n :], cov, residual, self._member
-        )
+        added = self._evidence.add(local[:, size:], term[:, size:], cov, residual, self._member)
         if added is None:
             raise ModelError(
                 f"via-point at t = {t!r} s makes the via-point covariance singular; give it a larger covariance",

@@ -148,7 +148,7 @@ def print_variability_conventions(tasks: dict, paper_table: dict) -> None:
 def run_viapoints(args) -> int:
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    from robocell.bench.paper import PAPER_MS_PER_VIA, viapoint_timing
+    from robocell.bench.paper import NESTED_PHASES, PAPER_MS_PER_VIA, viapoint_timing
     from robocell.lfd.skill import learn_skill
 
     skill, _ = learn_skill(load_demo_dir(args.data, limit=5), n_points=args.points, learn_orientation=False)
@@ -165,7 +165,15 @@ def run_viapoints(args) -> int:
         )
     print("  where an incremental addition goes, us (timers around each phase; other: buffers, time check, reads):")
     for name, phases in r["addition_phases_us"].items():
-        print(f"    {name:<10} " + ", ".join(f"{phase} {us:.1f}" for phase, us in phases.items()))
+        nested = "".join(f" (of which {phase} {phases[phase]:.1f})" for phase in NESTED_PHASES if phase in phases)
+        print(
+            f"    {name:<10} "
+            + ", ".join(
+                f"{phase} {us:.1f}" + (nested if phase == "factor_row" else "")
+                for phase, us in phases.items()
+                if phase not in NESTED_PHASES
+            )
+        )
     scales = r["mpgpr_pc_local_scales"]
     moves = [j for j in range(1, len(scales)) if scales[j] != scales[j - 1]]
     print(

@@ -112,10 +112,12 @@ def test_viapoints_benchmark_json_shape(tmp_path):
     # Every phase method of an addition was timed, and the phases and the rest add up to the total.
     phases = result["addition_phases_us"]
     assert set(phases) == {"mpgpr", "mpgpr_pc"}
-    for split in phases.values():
-        assert set(split) == {*ADDITION_PHASES, "other", "total"}
+    for name, split in phases.items():
+        # The mixture's evidence is timed inside its factor row; MP-GPR has none.
+        assert set(split) == {*ADDITION_PHASES, "other", "total"} | ({"evidence"} if name == "mpgpr_pc" else set())
         assert all(split[phase] > 0 for phase in ADDITION_PHASES)
         assert sum(split[phase] for phase in ADDITION_PHASES) + split["other"] == pytest.approx(split["total"])
+    assert 0 < phases["mpgpr_pc"]["evidence"] < phases["mpgpr_pc"]["factor_row"]
 
 
 def test_table1_on_missing_directory_fails_cleanly(tmp_path, capsys):
