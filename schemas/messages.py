@@ -16,6 +16,7 @@ from robocell.lfd.errors import InputError, RobocellError, ViaPointError, descri
 from robocell.lfd.orientation import UNIT_TOLERANCE, checked_quaternions
 from robocell.schemas import limits
 from robocell.schemas.base import (
+    AsArray,
     Coordinate,
     Covariance,
     InputTimes,
@@ -436,6 +437,14 @@ class JointTrajectory(Message):
         return self
 
 
+#: RecoveryPath's array types: the nested lists of the wire, held as numpy arrays (AsArray).
+PathTimes = Annotated[Times, Field(min_length=1, max_length=limits.MAX_QUERY_POINTS), AsArray()]
+PathRows = Annotated[list[Vector], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS), AsArray()]
+PathMatrices = Annotated[list[Matrix], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS), AsArray()]
+PathQuaternions = Annotated[list[Quaternion], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS), AsArray()]
+PathOrientationMatrices = Annotated[list[Matrix], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS), AsArray()]
+
+
 class RecoveryPath(Message):
     """The answer to a RecoveryRequest.
 
@@ -445,28 +454,20 @@ class RecoveryPath(Message):
     joint_trajectory : when the request named a robot, the path's joint trajectory for it.
     """
 
+    # The arrays travel as nested JSON lists (or as raw doubles, schemas.packed) and are held as read-only
+    # float64 numpy arrays of those shapes (``path.mean[:, 2]``); ``model_dump`` gives them as lists.
     max_payload_bytes: ClassVar[int] = limits.MAX_PAYLOAD_BYTES
-    #: The arrays a ``reply_encoding: "packed"`` request gets as raw doubles (schemas.packed).
-    packed_arrays: ClassVar[dict[str, tuple[int, ...]]] = {
-        "times": (limits.MAX_QUERY_POINTS,),
-        "mean": (limits.MAX_QUERY_POINTS, limits.MAX_DIM),
-        "covariance": (limits.MAX_QUERY_POINTS, limits.MAX_DIM, limits.MAX_DIM),
-        "orientations": (limits.MAX_QUERY_POINTS, 4),
-        "orientation_covariance": (limits.MAX_QUERY_POINTS, limits.MAX_DIM, limits.MAX_DIM),
-    }
 
     skill: Name
     method: Method
     model_version: Version
-    times: Annotated[Times, Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
-    mean: Annotated[list[Vector], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
-    covariance: Annotated[list[Matrix], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)]
+    times: PathTimes
+    mean: PathRows
+    covariance: PathMatrices
     compute_time_ms: float
     request_id: Annotated[str, StringConstraints(max_length=128)] | None = None
-    orientations: Annotated[list[Quaternion], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)] | None = None
-    orientation_covariance: Annotated[list[Matrix], Field(min_length=1, max_length=limits.MAX_QUERY_POINTS)] | None = (
-        None
-    )
+    orientations: PathQuaternions | None = None
+    orientation_covariance: PathOrientationMatrices | None = None
     joint_trajectory: JointTrajectory | None = None
     #: How far outside the model's time range [0, duration] a via-point's time may lie and still be
     #: accepted (seconds, a fixed fraction of the duration; farther is invalid_via_point).
@@ -474,30 +475,7 @@ class RecoveryPath(Message):
 
     @model_validator(mode="after")
     def _shapes(self) -> RecoveryPath:
-        check_increasing(self.times, "times")
-        dim = checked_row_width(self.mean, len(self.times), "mean")
-        if len(self.covariance) != len(self.times):
-            raise InputError(
-                f"covariance has {len(self.covariance)} matrices for {len(self.times)} times",
-                field="covariance",
-                value=len(self.covariance),
-            )
-        if set(map(len, self.covariance)) != {dim} or {len(row) for m in self.covariance for row in m} != {dim}:
-            for i, matrix in enumerate(self.covariance):
-                checked_row_width(matrix, dim, f"covariance[{i}]", width=dim)
-        if (self.orientations is None) != (self.orientation_covariance is None):
-            raise InputError(
-                "orientations and orientation_covariance come together or not at all",
-                field="orientation_covariance" if self.orientations is not None else "orientations",
-                value=None,
-            )
-        if self.orientations is not None:
-            checked_row_width(self.orientations, len(self.times), "orientations", width=4)
-            check_quaternions(self.orientations, "orientations")
-            checked_row_width(self.orientation_covariance, len(self.times), "orientation_covariance", width=3)
-            if {len(row) for m in self.orientation_covariance for row in m} != {3}:  # else no per-matrix loop
-                for i, matrix in enumerate(self.orientation_covariance):
-                    checked_row_width(matrix, 3, f"orientation_covariance[{i}]", width=3)
+        self.check_arrays({name: getattr(self, name) for name in self.array_fields})
         return self
 
     @classmethod
@@ -506,9 +484,9 @@ class RecoveryPath(Message):
         return unpack(cls, payload) if is_packed(payload) else None
 
     @classmethod
-    def check_packed(cls, arrays: dict[str, np.ndarray]) -> None:
-        """What ``_shapes`` checks, on the arrays of a packed payload (schemas.packed: each array finite, of
-        its rank, within its bounds), with the same errors: rectangular arrays need no per-row loop."""
+    def check_arrays(cls, arrays: dict[str, np.ndarray | None]) -> None:
+        """The times strictly increasing, the shapes (N,), (N, D), (N, D, D), (N, 4), (N, 3, 3) agreeing,
+        the orientations unit quaternions (each array already of its rank, within its bounds, finite)."""
         times = arrays.get("times")
         if times is None:
             raise InputError("RecoveryPath: times: Field required", field="times")
@@ -516,43 +494,43 @@ class RecoveryPath(Message):
         if bad.size:
             check_increasing(times[: bad[0] + 2].tolist(), "times")
         for name in ("mean", "covariance"):
-            if name not in arrays:
+            if arrays.get(name) is None:
                 raise InputError(f"RecoveryPath: {name}: Field required", field=name)
         n, dim = times.size, arrays["mean"].shape[1]
         _check_rows(arrays["mean"], n, "mean")
         _check_matrices(arrays["covariance"], n, dim, "covariance")
-        if ("orientations" in arrays) != ("orientation_covariance" in arrays):
+        orientations, orientation_covariance = arrays.get("orientations"), arrays.get("orientation_covariance")
+        if (orientations is None) != (orientation_covariance is None):
             raise InputError(
                 "orientations and orientation_covariance come together or not at all",
-                field="orientation_covariance" if "orientations" in arrays else "orientations",
+                field="orientation_covariance" if orientations is not None else "orientations",
                 value=None,
             )
-        if "orientations" in arrays:
-            _check_rows(arrays["orientations"], n, "orientations", width=4)
-            if not (np.abs(np.linalg.norm(arrays["orientations"], axis=1) - 1.0) <= UNIT_TOLERANCE).all():
-                checked_quaternions("orientations", arrays["orientations"], n=n)  # names the first bad row
-            _check_matrices(arrays["orientation_covariance"], n, 3, "orientation_covariance")
+        if orientations is not None:
+            _check_rows(orientations, n, "orientations", width=4)
+            if not (np.abs(np.linalg.norm(orientations, axis=1) - 1.0) <= UNIT_TOLERANCE).all():
+                checked_quaternions("orientations", orientations, n=n)  # names the first bad row
+            _check_matrices(orientation_covariance, n, 3, "orientation_covariance")
 
     def orientations_array(self) -> np.ndarray | None:
-        """(N, 4) quaternions (x, y, z, w), or None."""
-        return None if self.orientations is None else np.asarray(self.orientations, dtype=float)
+        """(N, 4) quaternions (x, y, z, w), or None (the field itself, a read-only array)."""
+        return self.orientations
 
     def mean_array(self) -> np.ndarray:
-        """(N, D) metres."""
-        return np.asarray(self.mean, dtype=float)
+        """(N, D) metres (the field itself, a read-only array)."""
+        return self.mean
 
     def covariance_array(self) -> np.ndarray:
-        """(N, D, D) square metres."""
-        return np.asarray(self.covariance, dtype=float)
+        """(N, D, D) square metres (the field itself, a read-only array)."""
+        return self.covariance
 
     def times_array(self) -> np.ndarray:
-        """(N,) seconds."""
-        return np.asarray(self.times, dtype=float)
+        """(N,) seconds (the field itself, a read-only array)."""
+        return self.times
 
 
 def _check_rows(rows: np.ndarray, n: int, field: str, width: int | None = None) -> None:
-    """Raise InputError as ``checked_row_width`` does unless the rectangular ``rows`` has n rows (of
-    ``width`` values when given)."""
+    """Raise InputError unless the rectangular ``rows`` has n rows (of ``width`` values when given)."""
     if len(rows) != n:
         raise InputError(f"{field} has {len(rows)} rows, expected {n} (one per time)", field=field, value=len(rows))
     if width is not None and rows.shape[1] != width:
@@ -562,9 +540,13 @@ def _check_rows(rows: np.ndarray, n: int, field: str, width: int | None = None) 
 
 
 def _check_matrices(matrices: np.ndarray, n: int, dim: int, field: str) -> None:
-    """Raise InputError as RecoveryPath's ``_shapes`` does unless ``matrices`` has shape (n, dim, dim)."""
+    """Raise InputError unless ``matrices`` has shape (n, dim, dim)."""
     if len(matrices) != n:
         raise InputError(f"{field} has {len(matrices)} matrices for {n} times", field=field, value=len(matrices))
+    if matrices.shape[1] != dim:
+        raise InputError(
+            f"{field}[0] has {matrices.shape[1]} rows, expected {dim}", field=f"{field}[0]", value=matrices.shape[1]
+        )
     _check_rows(matrices[0], dim, f"{field}[0]", width=dim)
 
 

@@ -1,7 +1,7 @@
 """The packed encoding of a message: its float arrays as raw little-endian doubles after a JSON header.
 
-A message class opts in by naming its packed array fields (``Message.packed_arrays``: field name -> the
-largest shape of the array, whose length is the array's rank). Layout of a packed payload:
+A message's array fields (``Message.array_fields``, the fields annotated ``AsArray``: field name -> each
+axis's bounds) are what it may travel with packed. Layout of a packed payload:
 
 ========  ========  ==================================================================================
 offset    bytes     content
@@ -15,23 +15,24 @@ offset    bytes     content
                     nothing after the last one
 ========  ========  ==================================================================================
 
-Decoding checks what the message's JSON form checks, with the same model: the header by the message's
-own field definitions (pydantic), each array's rank, size bounds and finiteness here, and then the
-message's ``check_packed`` (what its model validators check across fields, on arrays: shapes, unit
-quaternions, ...). A class with packed arrays must define ``check_packed``.
+Decoding checks what the message's JSON form checks, with the same model: the header (the array list
+included) in one ``model_validate_json`` by the message's own field definitions (pydantic), each array's
+rank and length bounds (the same field definitions) and finiteness here in one pass over the doubles,
+then the message's ``check_arrays`` (what its model validator checks across fields). The message holds the
+arrays as read-only views of the payload: no element becomes a Python object.
 """
 
 from __future__ import annotations
 
 from functools import cache
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import orjson
-from pydantic import ValidationError, create_model
+from pydantic import Field, ValidationError, create_model
 
 from robocell.lfd.errors import InputError
-from robocell.schemas.base import Message, input_error_from_validation
+from robocell.schemas.base import Message, check_finite_array, input_error_from_validation
 from robocell.schemas.errors import MalformedPayloadError
 
 MAGIC = b"RPK1"
@@ -48,14 +49,24 @@ def is_packed(payload: bytes | bytearray | memoryview | str | None) -> bool:
     return isinstance(payload, (bytes, bytearray, memoryview)) and bytes(payload[: len(MAGIC)]) == MAGIC
 
 
+def complete_fields(cls: type[Message], fields: dict[str, Any]) -> dict[str, Any]:
+    """``fields`` of a message of ``cls`` completed with the defaults of those absent, in the model's field
+    order (the order of its JSON form)."""
+    return {
+        name: fields[name] if name in fields else info.get_default(call_default_factory=True)
+        for name, info in cls.model_fields.items()
+    }
+
+
 def pack(cls: type[Message], fields: dict[str, Any], default=None) -> bytes:
-    """The packed payload of a message of ``cls`` given as its ``fields`` (every field, arrays as numpy
-    arrays or nested lists; None for an absent optional array). ``default``: orjson's fallback for other
-    values of the header (a nested message)."""
-    header = {name: value for name, value in fields.items() if name not in cls.packed_arrays}
+    """The packed payload of a message of ``cls`` given as its ``fields`` (absent ones take their defaults;
+    arrays as numpy arrays or nested lists, None for an absent optional array). ``default``: orjson's
+    fallback for other values of the header (a nested message)."""
+    fields = complete_fields(cls, fields)
+    header = {name: value for name, value in fields.items() if name not in cls.array_fields}
     arrays = [
         (name, np.ascontiguousarray(fields[name], dtype=_DOUBLE))
-        for name in cls.packed_arrays
+        for name in cls.array_fields
         if fields.get(name) is not None
     ]
     header[ARRAYS_KEY] = [[name, list(array.shape)] for name, array in arrays]
@@ -66,13 +77,17 @@ def pack(cls: type[Message], fields: dict[str, Any], default=None) -> bytes:
 
 @cache
 def header_model(cls: type[Message]) -> type[Message]:
-    """The pydantic model of ``cls``'s packed header: ``cls``'s fields but the packed arrays, with their
-    own definitions (types, bounds, defaults, the schema version check), extra fields refused."""
-    fields = {
+    """The pydantic model of ``cls``'s packed header: ``cls``'s fields but the arrays, with their own
+    definitions (types, bounds, defaults, the schema version check), plus the array list (each entry
+    an array field's name and its shape), extra fields refused."""
+    fields: dict[str, Any] = {
         name: (info.annotation, info)
         for name, info in cls.model_fields.items()
-        if name not in cls.packed_arrays and name != "schema_version"
+        if name not in cls.array_fields and name != "schema_version"
     }
+    names = Literal[tuple(cls.array_fields)]  # type: ignore[valid-type]
+    shape = Annotated[list[int], Field(max_length=max(map(len, cls.array_fields.values())))]
+    fields[ARRAYS_KEY] = (Annotated[list[tuple[names, shape]], Field(max_length=len(cls.array_fields))], ...)
     return create_model(f"{cls.__name__}Header", __base__=Message, **fields)
 
 
@@ -85,7 +100,9 @@ def unpack(cls: type[Message], payload: bytes | bytearray | memoryview) -> Messa
     list does not match its bytes (field ``arrays``); InputError naming the field (``mean[3][1]``, ...) and
     its value for anything the message's JSON form refuses.
     """
-    data = bytes(payload)
+    if not cls.array_fields:
+        raise MalformedPayloadError(f"{cls.__name__} has no packed encoding", field="payload")
+    data = payload if isinstance(payload, bytes) else bytes(payload)
     if data[: len(MAGIC)] != MAGIC:
         raise MalformedPayloadError(f"{cls.__name__}: not a packed payload (no {MAGIC!r} prefix)", field="payload")
     if len(data) < _PREFIX:
@@ -100,50 +117,29 @@ def unpack(cls: type[Message], payload: bytes | bytearray | memoryview) -> Messa
             value=size,
         )
     try:
-        header = orjson.loads(data[_PREFIX : _PREFIX + size])
-    except orjson.JSONDecodeError as exc:
-        raise MalformedPayloadError(f"{cls.__name__}: malformed packed header: {exc}", field="payload") from None
-    if not isinstance(header, dict):
-        raise MalformedPayloadError(f"{cls.__name__}: the packed header is not a JSON object", field="payload")
-    layout = _checked_layout(cls, header.pop(ARRAYS_KEY, None))
-    arrays = _arrays(cls, data, _PREFIX + size, layout)
-    try:
-        validated = header_model(cls).model_validate(header)
+        header = header_model(cls).model_validate_json(data[_PREFIX : _PREFIX + size])
     except ValidationError as exc:
         raise input_error_from_validation(cls.__name__, exc) from None
-    values = dict(validated.__dict__)
-    for name, array in arrays.items():
-        values[name] = array.tolist()
-    values["schema_version"] = validated.schema_version
+    values = header.__dict__.copy()
+    layout = _checked_layout(cls, values.pop(ARRAYS_KEY))
+    values.update(_arrays(cls, data, _PREFIX + size, layout))
     try:
-        cls.check_packed(arrays)
+        cls.check_arrays(values)
     except InputError as exc:
         raise type(exc)(f"{cls.__name__}: {exc.message}", field=exc.field, value=exc.value) from None
     return cls.model_construct(**values)
 
 
-def _checked_layout(cls: type[Message], layout: Any) -> list[tuple[str, tuple[int, ...]]]:
-    """The header's array list as (name, shape) pairs, each a packed array of ``cls`` once, of its rank
-    and within its bounds."""
-    if not isinstance(layout, list):
-        raise MalformedPayloadError(
-            f"{cls.__name__}: the packed header needs {ARRAYS_KEY!r}, a list of [name, shape]", field=ARRAYS_KEY
-        )
+def _checked_layout(cls: type[Message], layout: list[tuple[str, list[int]]]) -> list[tuple[str, tuple[int, ...]]]:
+    """The header's array list (validated: known names, integer sizes) as (name, shape) pairs, each array
+    once, of its rank and within its bounds."""
     out: list[tuple[str, tuple[int, ...]]] = []
-    for i, entry in enumerate(layout):
-        field = f"{ARRAYS_KEY}[{i}]"
-        ok = isinstance(entry, list) and len(entry) == 2 and isinstance(entry[0], str) and isinstance(entry[1], list)
-        if not ok or not all(isinstance(n, int) and not isinstance(n, bool) for n in entry[1]):
-            raise MalformedPayloadError(
-                f"{cls.__name__}: {field} must be [name, [sizes]], got {str(entry)[:80]}", field=field
-            )
-        name, shape = entry[0], tuple(entry[1])
-        bounds = cls.packed_arrays.get(name)
-        if bounds is None or any(name == seen for seen, _ in out):
+    for i, (name, sizes) in enumerate(layout):
+        shape, bounds = tuple(sizes), cls.array_fields[name]
+        if any(name == seen for seen, _ in out):
             raise InputError(
-                f"{cls.__name__}: {field} names {name!r}: not one of the packed arrays "
-                f"{', '.join(cls.packed_arrays)}, or named twice",
-                field=field,
+                f"{cls.__name__}: {ARRAYS_KEY}[{i}] names {name!r} a second time",
+                field=f"{ARRAYS_KEY}[{i}]",
                 value=name,
             )
         if len(shape) != len(bounds):
@@ -152,10 +148,10 @@ def _checked_layout(cls: type[Message], layout: Any) -> list[tuple[str, tuple[in
                 field=name,
                 value=list(shape),
             )
-        for axis, (n, largest) in enumerate(zip(shape, bounds)):
-            if not 1 <= n <= largest:
+        for axis, (n, (shortest, longest)) in enumerate(zip(shape, bounds)):
+            if not shortest <= n <= longest:
                 raise InputError(
-                    f"{cls.__name__}: {name} has {n} entries along axis {axis}, expected 1 to {largest}",
+                    f"{cls.__name__}: {name} has {n} entries along axis {axis}, expected {shortest} to {longest}",
                     field=name,
                     value=list(shape),
                 )
@@ -164,8 +160,10 @@ def _checked_layout(cls: type[Message], layout: Any) -> list[tuple[str, tuple[in
 
 
 def _arrays(cls, data: bytes, start: int, layout: list[tuple[str, tuple[int, ...]]]) -> dict[str, np.ndarray]:
-    """The arrays of ``layout`` read from ``data`` from ``start`` (views, no copy), each checked finite."""
-    needed = sum(int(np.prod(shape)) for _, shape in layout) * _DOUBLE.itemsize
+    """The arrays of ``layout`` read from ``data`` from ``start`` (read-only views, no copy), checked
+    finite in one pass over every double."""
+    counts = [int(np.prod(shape)) for _, shape in layout]
+    needed = sum(counts) * _DOUBLE.itemsize
     if len(data) - start != needed:
         raise MalformedPayloadError(
             f"{cls.__name__}: the header's arrays take {needed} bytes, the payload has {len(data) - start} after it",
@@ -174,19 +172,10 @@ def _arrays(cls, data: bytes, start: int, layout: list[tuple[str, tuple[int, ...
         )
     values = np.frombuffer(data, dtype=_DOUBLE, offset=start)
     out, offset = {}, 0
-    for name, shape in layout:
-        count = int(np.prod(shape))
+    for (name, shape), count in zip(layout, counts):
         out[name] = values[offset : offset + count].reshape(shape)
         offset += count
-    if not np.isfinite(values).all():  # one pass over every double; the first bad one named below
+    if not np.isfinite(values).all():  # the first bad one named
         for name, array in out.items():
-            bad = np.argwhere(~np.isfinite(array))
-            if bad.size:
-                index = tuple(int(i) for i in bad[0])
-                where = name + "".join(f"[{i}]" for i in index)
-                raise InputError(
-                    f"{cls.__name__}: {where} must be finite, got {float(array[index])!r}",
-                    field=where,
-                    value=float(array[index]),
-                )
+            check_finite_array(array, name)
     return out

@@ -13,8 +13,8 @@ from robocell.lfd.errors import ModelError
 from robocell.lfd.orientation import continuous
 from robocell.lfd.skill import Plan, Skill
 from robocell.schemas import Demonstration, JointTrajectory, Message, RecoveryPath, SkillModel, TrainRequest
-from robocell.schemas.base import Encoded
-from robocell.schemas.packed import PACKED_MEDIA_TYPE, pack
+from robocell.schemas.base import Encoded, frozen_array
+from robocell.schemas.packed import PACKED_MEDIA_TYPE, complete_fields, pack
 
 
 def demo_of(message: Demonstration) -> Demo:
@@ -96,21 +96,22 @@ def skill_of(model: SkillModel) -> Skill:
 
 
 def _recovery_path_fields(plan: Plan, **meta) -> dict:
-    """The RecoveryPath fields of ``plan`` as C-contiguous arrays plus ``meta`` (the other fields).
+    """The RecoveryPath fields of ``plan`` as read-only C-contiguous arrays plus ``meta`` (the other fields).
 
     lfd's Plan contract fixes the shapes, so only finiteness is checked here (a numerical failure must
-    not leave as a path); full validation of ~2,600 floats would cost a fifth of a round trip.
+    not leave as a path); full validation of ~2,600 floats would cost a fifth of a round trip. The
+    arrays are read-only views: the plan's own arrays stay as they are.
     """
     fields = dict(meta)
-    for name in ("times", "mean", "covariance", "orientations", "orientation_covariance"):
+    for name in RecoveryPath.array_fields:
         values = getattr(plan, name)
-        if values is not None and not np.all(np.isfinite(values)):
+        if values is not None and not np.isfinite(values).all():
             raise ModelError(
                 f"the {plan.method} plan has non-finite values in its {name}",
                 field=name,
                 value=int(np.count_nonzero(~np.isfinite(values))),
             )
-        fields[name] = None if values is None else np.ascontiguousarray(values, dtype=float)
+        fields[name] = None if values is None else frozen_array(values)
     fields.update(method=plan.method, compute_time_ms=float(meta["compute_time_ms"]))
     return fields
 
@@ -125,7 +126,7 @@ def recovery_path_of(
     via_time_tolerance_s: float | None = None,
     joint_trajectory: JointTrajectory | None = None,
 ) -> RecoveryPath:
-    """The RecoveryPath message of an lfd Plan (its arrays as lists)."""
+    """The RecoveryPath message of an lfd Plan (its arrays read-only views of the plan's)."""
     fields = _recovery_path_fields(
         plan,
         skill=skill,
@@ -135,9 +136,7 @@ def recovery_path_of(
         via_time_tolerance_s=via_time_tolerance_s,
         joint_trajectory=joint_trajectory,
     )
-    return RecoveryPath.model_construct(
-        **{name: value.tolist() if isinstance(value, np.ndarray) else value for name, value in fields.items()}
-    )
+    return RecoveryPath.model_construct(**fields)
 
 
 def recovery_path_payload(plan: Plan, reply_encoding: str = "json", **meta) -> Encoded:
@@ -147,13 +146,14 @@ def recovery_path_payload(plan: Plan, reply_encoding: str = "json", **meta) -> E
 
     The same fields (the RecoveryPath model's, with its defaults) and the same values: orjson writes each
     float of an array as its shortest round-trip text without making a Python float of it, which the
-    message's lists (``tolist`` and pydantic's writer) cost about twice over.
+    message's own writer (``tolist`` and pydantic's) costs about twice over.
     """
     fields = _recovery_path_fields(plan, **meta)
-    path = RecoveryPath.model_construct(**fields)  # never leaves here: it only orders and completes the fields
     if reply_encoding == "packed":
-        return Encoded(RecoveryPath, pack(RecoveryPath, path.__dict__, _nested_message), PACKED_MEDIA_TYPE)
-    payload = orjson.dumps(path.__dict__, default=_nested_message, option=orjson.OPT_SERIALIZE_NUMPY)
+        return Encoded(RecoveryPath, pack(RecoveryPath, fields, _nested_message), PACKED_MEDIA_TYPE)
+    payload = orjson.dumps(
+        complete_fields(RecoveryPath, fields), default=_nested_message, option=orjson.OPT_SERIALIZE_NUMPY
+    )
     return Encoded(RecoveryPath, payload)
 
 

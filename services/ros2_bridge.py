@@ -223,7 +223,7 @@ class Ros2Bridge(Service):
         """nav_msgs/Path of a RecoveryPath: the mean's first three coordinates with the path's orientations
         (identity when the skill has none), stamps start_s + skill time."""
         t = self.types
-        quaternions = path.orientations or [[0.0, 0.0, 0.0, 1.0]] * len(path.times)
+        quaternions = [[0.0, 0.0, 0.0, 1.0]] * len(path.times) if path.orientations is None else path.orientations
         t0 = path.times[0]
         poses = [
             t[POSE_STAMPED](

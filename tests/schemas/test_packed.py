@@ -169,4 +169,4 @@ def test_a_message_without_packed_arrays_cannot_be_unpacked():
     with pytest.raises(MalformedPayloadError):
         unpack(RecoveryPath, b"{}")
     with pytest.raises(NotImplementedError):
-        JointTrajectory.check_packed({})
+        JointTrajectory.check_arrays({})

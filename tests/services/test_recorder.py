@@ -79,8 +79,8 @@ def test_recorder_captures_queries_and_replies_and_the_demos_import_back(stack, 
     assert [skill for _, skill in asked] == ["pick", "nothing"], requests
     # The packed reply's tap copy names its schema: the recorder logs it as the same RecoveryPath.
     answered, answered_packed = on_keys_under(tmp_path / "rec.mcap", f"{root}/tap/recovery/reply/recovery/plan")
-    assert RecoveryPath.from_payload(answered).mean == path.mean
-    assert RecoveryPath.from_payload(answered_packed).mean == packed.mean == path.mean
+    assert RecoveryPath.from_payload(answered).mean.tolist() == path.mean.tolist()
+    assert RecoveryPath.from_payload(answered_packed).mean.tolist() == packed.mean.tolist() == path.mean.tolist()
     errors = on_keys_under(tmp_path / "rec.mcap", f"{root}/tap/recovery/error/recovery/plan")
     assert errors and {ErrorReply.from_payload(e).code for e in errors} == {"not_found"}
 

@@ -162,7 +162,7 @@ def test_demos_training_and_recovery_work_through_the_access_control(stack):
     # there: a path comes from the replica asked, not from the fallback on the shared key.
     assert len(cell.recovery_replicas().alive()) == 1
     before = cell.failovers
-    assert cell.recover(request).mean == path.mean and cell.failovers == before
+    assert cell.recover(request).mean.tolist() == path.mean.tolist() and cell.failovers == before
 
 
 def test_the_cell_cannot_store_a_model_by_put_or_by_acknowledged_write(stack):
@@ -266,7 +266,7 @@ def test_no_identity_but_recovery_can_answer_recovery_requests(stack, impostor):
         for queryable in queryables:
             queryable.undeclare()
         session.close()
-    assert [path.mean[0] for path in paths] == [genuine.mean[0]] * 5, (asked, [p.mean[0] for p in paths])
+    assert [path.mean[0].tolist() for path in paths] == [genuine.mean[0].tolist()] * 5, (asked, paths)
     assert asked == []  # the router never routed a query to the impostor
     good = [RecoveryPath.from_payload(reply.ok.payload.to_bytes()) for reply in replies if reply.ok is not None]
-    assert good and all(path.mean == genuine.mean for path in good)
+    assert good and all(path.mean.tolist() == genuine.mean.tolist() for path in good)

@@ -122,7 +122,7 @@ def test_recovery_with_query_times_covariances_and_pinned_version(trained):
         skill=RAIL_SKILL, query_times=[0.0, 1.0, 2.0], via_points=via, model_version=1, request_id="abc"
     )
     path = client.recover(request)
-    assert path.times == [0.0, 1.0, 2.0] and path.request_id == "abc"
+    assert path.times.tolist() == [0.0, 1.0, 2.0] and path.request_id == "abc"
     model = client.get_model(RAIL_SKILL, 1)
     assert path.via_time_tolerance_s == pytest.approx(TIME_RANGE_TOLERANCE * model.time_range[1])
     assert np.all(np.linalg.eigvalsh(path.covariance_array()) > -1e-12)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import time
 
+import numpy as np
 import pytest
 import zenoh
 from hypothesis import HealthCheck, given, settings
@@ -169,7 +170,7 @@ def test_every_service_is_alive_and_correct_afterwards(cell):
         log = (stack.log_dir / f"{name}.log").read_text(errors="replace")
         assert "internal error" not in log and "Traceback" not in log, stack.log_tail(name)
     after = client.recover(VALID_REQUEST.model_copy(update={"model_version": 1}))
-    assert after.mean == before.mean and after.covariance == before.covariance
+    assert np.array_equal(after.mean, before.mean) and np.array_equal(after.covariance, before.covariance)
     assert sorted(s.demo_id for s in client.list_demos("pick")) == ["d0000", "d0001", "d0002"]
     assert client.model_versions("pick") == [1]
     for summary in client.list_demos("fuzz"):  # whatever was accepted is readable and what its summary says

@@ -196,7 +196,7 @@ def test_a_packed_reply_carries_the_same_path_as_json_and_a_plain_get_reads_it(p
     sample = replies[0].ok
     assert str(sample.encoding) == "application/octet-stream;robocell.RecoveryPath"
     assert is_packed(sample.payload.to_bytes())
-    assert RecoveryPath.from_payload(sample.payload.to_bytes()).times == as_json.times
+    assert RecoveryPath.from_payload(sample.payload.to_bytes()).times.tolist() == as_json.times.tolist()
     with pytest.raises(ServiceError) as caught:
         client.recover(packed_request.model_copy(update={"skill": "missing"}))
     assert caught.value.code == "not_found"

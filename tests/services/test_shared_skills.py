@@ -71,7 +71,7 @@ def test_the_access_control_is_generated_per_cell():
 def test_a_cell_plans_with_a_skill_another_cell_shares_with_it(fleet):
     path = fleet[READER].recover(shared_request("pick"))
     own = fleet[OWNER].recover(RecoveryRequest(skill="pick", n_points=20, via_points=VIA))
-    assert path.model_version == own.model_version == 1 and path.mean == own.mean
+    assert path.model_version == own.model_version == 1 and path.mean.tolist() == own.mean.tolist()
 
 
 def test_a_cell_the_skill_is_not_shared_with_is_denied(fleet):

@@ -68,7 +68,7 @@ def test_an_impostor_next_to_the_recovery_service_never_decides_the_answer(cell,
             time.sleep(0.3)  # the router learns of the impostor
             for _ in range(20):
                 path = client.recover(REQUEST)
-                assert path.model_version == 1 and path.mean == real.mean
+                assert path.model_version == 1 and path.mean.tolist() == real.mean.tolist()
         finally:
             queryable.undeclare()
 
@@ -91,7 +91,7 @@ def test_an_impostor_posing_as_a_recovery_replica_never_decides_the_answer(cell,
             assert "impostor" in client.recovery_replicas().alive()
             for _ in range(10):
                 path = client.recover(REQUEST)
-                assert path.model_version == 1 and path.mean == real.mean
+                assert path.model_version == 1 and path.mean.tolist() == real.mean.tolist()
         finally:
             token.undeclare()
             queryable.undeclare()
