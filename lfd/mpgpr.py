@@ -865,7 +865,9 @@ def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: 
     S_k[i, j] = h_k(t_i) h_k(t_j) kappa_k(|t_i - t_j|) of the via-point times and the query times t_i against
     the via-point times t_j, A = sum_k S_k,vv (x) C_k + S_v = L L^T, the rows (L^-1 K_vq)^T at query time i are
     sum_kj S_k[i, j] C_k L^-1[:, j D : (j + 1) D]^T: one GEMM of the query scalars (N, K n) with the factor's
-    columns times the C_k (K n, D n D). The prior at the query grid comes from query_terms (kept per grid)."""
+    columns times the C_k (K n, D n D), while K n <= N; with more via-points than that, L^-1 K_vq from the
+    cross-covariance (the smaller operand then). The prior at the query grid comes from query_terms (kept per
+    grid)."""
     d, n, k = prior.n_outputs, t_v.size, prior.gmm.n_components
     terms = prior.plan_terms
     h_q, mean_q, marginal_q = query_terms(prior, t_q)
@@ -885,11 +887,23 @@ def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: 
         )
     inverse = _lower_inverse(chol)  # L^-1, (n D, n D): row r, column (j, a)
     residual = (y_v - h_v @ terms.shared.mean_base - (h_v * t_v[:, None]) @ terms.shared.mean_gain).reshape(-1)
-    # sum_a L^-1[r, (j, a)] C_k[a, b] at [(k, j), (b, r)], (K n, D n D).
-    factor = (inverse.reshape(n * d * n, d) @ terms.conditional_by_output).reshape(n * d, n, k, d)
-    factor = factor.transpose(2, 1, 3, 0).reshape(k * n, d * n * d)
-    per_time = (scalars[n:].reshape(-1, k * n) @ factor).reshape(-1, d, n * d)  # (L^-1 K_vi)^T, (N, D, n D)
-    mean = mean_q + (per_time.reshape(-1, n * d) @ (inverse @ residual)).reshape(-1, d)
+    weights = inverse @ residual  # L^-1 (v - mu_v), (n D,)
+    query_scalars = scalars[n:]  # (N, K, n)
+    if k * n <= t_q.size:
+        # The factor's columns times the C_k, sum_a L^-1[r, (j, a)] C_k[a, b] at [(k, j), (b, r)], (K n, D n D),
+        # then (L^-1 K_vi)^T for every query time i by one GEMM, (N, D, n D).
+        factor = (inverse.reshape(n * d * n, d) @ terms.conditional_by_output).reshape(n * d, n, k, d)
+        factor = factor.transpose(2, 1, 3, 0).reshape(k * n, d * n * d)
+        per_time = (query_scalars.reshape(-1, k * n) @ factor).reshape(-1, d, n * d)
+        correction = per_time.reshape(-1, n * d) @ weights
+    else:
+        # Many via-points on a short grid: the cross-covariance K_vq (n D, N D) is the smaller operand (the
+        # factor above has K n / N times its size).
+        cross = np.tensordot(query_scalars, prior.conditional, axes=([1], [0]))  # [i, j, a, b]
+        v = inverse @ cross.transpose(1, 2, 0, 3).reshape(n * d, -1)  # L^-1 K_vq
+        per_time = v.reshape(n * d, -1, d).transpose(1, 2, 0)
+        correction = weights @ v
+    mean = mean_q + correction.reshape(-1, d)
     cov = marginal_q - per_time @ per_time.transpose(0, 2, 1)  # batched GEMM: 3x a 3-index einsum
     return mean, cov
 

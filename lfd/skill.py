@@ -29,8 +29,7 @@ from robocell.lfd.mpgpr import (
     condition_checked,
     fit_hyperparameters,
     make_prior,
-    prior_marginal_covariances,
-    prior_mean,
+    query_terms,
 )
 from robocell.lfd.mpgpr_pc import (
     DEFAULT_AMPLITUDE,
@@ -347,10 +346,12 @@ class Plan:
 
 
 def plan_mpgpr(skill: Skill, query, via_times, via_positions, via_covariances):
-    """MP-GPR: one dense solve forming only the per-time blocks (MPGPRPosterior adds via-points one at a time)."""
+    """MP-GPR: one solve forming only the per-time blocks (lfd.mpgpr.condition_checked; MPGPRPosterior adds
+    via-points one at a time); without via-points the prior, kept per query grid."""
     if via_times.size:
         return condition_checked(skill.prior, query, via_times, via_positions, via_covariances)
-    return prior_mean(skill.prior, query), prior_marginal_covariances(skill.prior, query)
+    _, mean, cov = query_terms(skill.prior, query)  # kept per grid (read-only): the caller gets copies
+    return mean.copy(), cov.copy()
 
 
 def plan_mpgpr_pc(skill: Skill, query, via_times, via_positions, via_covariances):

@@ -279,6 +279,20 @@ def test_one_shot_plan_equals_the_dense_joint_solve(seed, d, n_via, kernels, kep
         np.testing.assert_allclose(cov, dense_cov, rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("n_via", [2, 12])
+def test_both_one_shot_products_equal_the_dense_joint_solve(n_via):
+    """K n <= N (2 via-points, 3 components, 20 times): the factor times the C_k; K n > N (12): L^-1 K_vq."""
+    prior = random_prior(4, k=3, d=3)
+    rng = np.random.default_rng(n_via)
+    query, via_t = np.linspace(0, 5, 20), rng.uniform(0, 5, n_via)
+    via_y = prior_mean(prior, via_t) + 0.05 * rng.standard_normal((n_via, 3))
+    covs = np.broadcast_to(1e-4 * np.eye(3), (n_via, 3, 3))
+    for got, expected in zip(
+        condition_batch(prior, query, via_t, via_y, covs), dense_posterior(prior, query, via_t, via_y, covs)
+    ):
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-10)
+
+
 def test_a_one_shot_plan_with_a_singular_via_point_covariance_is_refused():
     """Two exact via-points 1e-8 s apart: A = K_vv + S_v is singular in double precision."""
     with pytest.raises(ModelError, match="singular") as raised:
@@ -455,3 +469,10 @@ def test_mpgpr_plan_without_via_points_is_gmr_mean(pressing_skill):
     expected = reference_gmr_mean(skill.prior.gmm, grid)
     np.testing.assert_allclose(plan(skill, "mpgpr", grid).mean, expected, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(plan(skill, "gmr", grid).mean, expected, rtol=1e-9, atol=1e-12)
+    # Kept per grid: a caller writing into its plan changes no later plan.
+    first = plan(skill, "mpgpr", grid)
+    first.mean[:] = 0.0
+    first.covariance[:] = 0.0
+    again = plan(skill, "mpgpr", grid)
+    np.testing.assert_allclose(again.mean, expected, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(again.covariance, prior_marginal_covariances(skill.prior, grid), rtol=0, atol=0)
