@@ -260,6 +260,7 @@ def plot_folds(path: str | Path, result: dict, n_via: int) -> Path:
             for i, pc in enumerate(r["folds"]["pc"]):
                 if pc is not None:
                     ax.annotate(f"s={pc['local_scale'][n_via]:.3g}", (i + 1, rows["mpgpr_pc"][i]), fontsize=6)
+        ax.set_xticks(np.arange(1, r["M"] + 1))
         ax.set_title(f"{name} (M = {r['M']}), {n_via} via-points", fontsize=9)
         ax.set_xlabel("left-out demo")
     axes[0].set_ylabel("RMSE [cm]")
