@@ -93,9 +93,9 @@ class AsArray:
             return None
         array = array.astype(float, copy=False)
         low, high = self.item_range
-        good = (
-            np.isfinite(array).all() and (low is None or array.min() >= low) and (high is None or array.max() <= high)
-        )
+        lowest, highest = array.min(), array.max()  # NaN propagates
+        good = math.isfinite(lowest) and math.isfinite(highest)
+        good = good and (low is None or lowest >= low) and (high is None or highest <= high)
         return array if good else None
 
     def checked(self, array: np.ndarray, field: str) -> np.ndarray:
@@ -157,6 +157,12 @@ def rectangular(rows: list, ndim: int, field: str) -> np.ndarray:
 
     walk(rows, 0, field)
     raise InputError(f"{field} is not rectangular", field=field)  # unreachable for lists of floats
+
+
+def all_finite(values: np.ndarray) -> bool:
+    """Whether every entry of a non-empty float array is finite: its least and largest entries are (two
+    reductions that propagate NaN; no temporary array, no overflow)."""
+    return math.isfinite(values.min()) and math.isfinite(values.max())
 
 
 def check_finite_array(values: np.ndarray, field: str, low: float | None = None, high: float | None = None) -> None:

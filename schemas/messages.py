@@ -490,9 +490,9 @@ class RecoveryPath(Message):
         times = arrays.get("times")
         if times is None:
             raise InputError("RecoveryPath: times: Field required", field="times")
-        bad = np.flatnonzero(np.diff(times) <= 0)
-        if bad.size:
-            check_increasing(times[: bad[0] + 2].tolist(), "times")
+        if times.size > 1 and not (times[1:] > times[:-1]).all():
+            first = int(np.flatnonzero(times[1:] <= times[:-1])[0])
+            check_increasing(times[: first + 2].tolist(), "times")
         for name in ("mean", "covariance"):
             if arrays.get(name) is None:
                 raise InputError(f"RecoveryPath: {name}: Field required", field=name)
@@ -508,7 +508,8 @@ class RecoveryPath(Message):
             )
         if orientations is not None:
             _check_rows(orientations, n, "orientations", width=4)
-            if not (np.abs(np.linalg.norm(orientations, axis=1) - 1.0) <= UNIT_TOLERANCE).all():
+            squared = np.einsum("ij,ij->i", orientations, orientations)  # |q|^2 within (1 -+ tolerance)^2
+            if not (_UNIT_SQUARED[0] <= squared.min() and squared.max() <= _UNIT_SQUARED[1]):
                 checked_quaternions("orientations", orientations, n=n)  # names the first bad row
             _check_matrices(orientation_covariance, n, 3, "orientation_covariance")
 
@@ -527,6 +528,9 @@ class RecoveryPath(Message):
     def times_array(self) -> np.ndarray:
         """(N,) seconds (the field itself, a read-only array)."""
         return self.times
+
+
+_UNIT_SQUARED = ((1.0 - UNIT_TOLERANCE) ** 2, (1.0 + UNIT_TOLERANCE) ** 2)
 
 
 def _check_rows(rows: np.ndarray, n: int, field: str, width: int | None = None) -> None:

@@ -24,6 +24,7 @@ arrays as read-only views of the payload: no element becomes a Python object.
 
 from __future__ import annotations
 
+import math
 from functools import cache
 from typing import Annotated, Any, Literal
 
@@ -32,7 +33,7 @@ import orjson
 from pydantic import Field, ValidationError, create_model
 
 from robocell.lfd.errors import InputError
-from robocell.schemas.base import Message, check_finite_array, input_error_from_validation
+from robocell.schemas.base import Message, all_finite, check_finite_array, input_error_from_validation
 from robocell.schemas.errors import MalformedPayloadError
 
 MAGIC = b"RPK1"
@@ -51,9 +52,25 @@ def is_packed(payload: bytes | bytearray | memoryview | str | None) -> bool:
 
 def complete_fields(cls: type[Message], fields: dict[str, Any]) -> dict[str, Any]:
     """``fields`` of a message of ``cls`` completed with the defaults of those absent, in the model's field
-    order (the order of its JSON form)."""
+    order (the order of its JSON form), to be written. KeyError names a required field that is absent."""
+    complete = _defaults(cls).copy()
+    complete.update(fields)
+    for name, info in cls.model_fields.items():
+        if name not in fields and complete[name] is _REQUIRED:
+            if info.default_factory is None:
+                raise KeyError(f"{cls.__name__} needs {name}")
+            complete[name] = info.get_default(call_default_factory=True)
+    return complete
+
+
+_REQUIRED = object()
+
+
+@cache
+def _defaults(cls: type[Message]) -> dict[str, Any]:
+    """Each field's default (:data:`_REQUIRED` for a required field or a default factory), in field order."""
     return {
-        name: fields[name] if name in fields else info.get_default(call_default_factory=True)
+        name: _REQUIRED if info.is_required() or info.default_factory is not None else info.get_default()
         for name, info in cls.model_fields.items()
     }
 
@@ -121,8 +138,7 @@ def unpack(cls: type[Message], payload: bytes | bytearray | memoryview) -> Messa
     except ValidationError as exc:
         raise input_error_from_validation(cls.__name__, exc) from None
     values = header.__dict__.copy()
-    layout = _checked_layout(cls, values.pop(ARRAYS_KEY))
-    values.update(_arrays(cls, data, _PREFIX + size, layout))
+    values.update(_arrays(cls, data, _PREFIX + size, values.pop(ARRAYS_KEY)))
     try:
         cls.check_arrays(values)
     except InputError as exc:
@@ -130,13 +146,14 @@ def unpack(cls: type[Message], payload: bytes | bytearray | memoryview) -> Messa
     return cls.model_construct(**values)
 
 
-def _checked_layout(cls: type[Message], layout: list[tuple[str, list[int]]]) -> list[tuple[str, tuple[int, ...]]]:
-    """The header's array list (validated: known names, integer sizes) as (name, shape) pairs, each array
-    once, of its rank and within its bounds."""
-    out: list[tuple[str, tuple[int, ...]]] = []
-    for i, (name, sizes) in enumerate(layout):
-        shape, bounds = tuple(sizes), cls.array_fields[name]
-        if any(name == seen for seen, _ in out):
+def _arrays(cls, data: bytes, start: int, layout: list[tuple[str, list[int]]]) -> dict[str, np.ndarray]:
+    """The arrays the header's (validated) ``layout`` lists, read from ``data`` from ``start`` as read-only
+    views (no copy): each named once, of its rank and within its bounds, the bytes exactly theirs, every
+    double finite (one pass over all of them; the first bad one named when one is not)."""
+    shapes: dict[str, list[int]] = {}
+    for i, (name, shape) in enumerate(layout):
+        bounds = cls.array_fields[name]
+        if name in shapes:
             raise InputError(
                 f"{cls.__name__}: {ARRAYS_KEY}[{i}] names {name!r} a second time",
                 field=f"{ARRAYS_KEY}[{i}]",
@@ -144,25 +161,19 @@ def _checked_layout(cls: type[Message], layout: list[tuple[str, list[int]]]) -> 
             )
         if len(shape) != len(bounds):
             raise InputError(
-                f"{cls.__name__}: {name} must have {len(bounds)} dimensions, the header gives {list(shape)}",
+                f"{cls.__name__}: {name} must have {len(bounds)} dimensions, the header gives {shape}",
                 field=name,
-                value=list(shape),
+                value=shape,
             )
         for axis, (n, (shortest, longest)) in enumerate(zip(shape, bounds)):
             if not shortest <= n <= longest:
                 raise InputError(
                     f"{cls.__name__}: {name} has {n} entries along axis {axis}, expected {shortest} to {longest}",
                     field=name,
-                    value=list(shape),
+                    value=shape,
                 )
-        out.append((name, shape))
-    return out
-
-
-def _arrays(cls, data: bytes, start: int, layout: list[tuple[str, tuple[int, ...]]]) -> dict[str, np.ndarray]:
-    """The arrays of ``layout`` read from ``data`` from ``start`` (read-only views, no copy), checked
-    finite in one pass over every double."""
-    counts = [int(np.prod(shape)) for _, shape in layout]
+        shapes[name] = shape
+    counts = [math.prod(shape) for shape in shapes.values()]
     needed = sum(counts) * _DOUBLE.itemsize
     if len(data) - start != needed:
         raise MalformedPayloadError(
@@ -170,12 +181,12 @@ def _arrays(cls, data: bytes, start: int, layout: list[tuple[str, tuple[int, ...
             field=ARRAYS_KEY,
             value=len(data) - start,
         )
-    values = np.frombuffer(data, dtype=_DOUBLE, offset=start)
+    values = np.frombuffer(data, dtype=_DOUBLE, offset=start) if needed else np.empty(0)
     out, offset = {}, 0
-    for (name, shape), count in zip(layout, counts):
+    for (name, shape), count in zip(shapes.items(), counts):
         out[name] = values[offset : offset + count].reshape(shape)
         offset += count
-    if not np.isfinite(values).all():  # the first bad one named
+    if needed and not all_finite(values):  # the first bad one named
         for name, array in out.items():
             check_finite_array(array, name)
     return out

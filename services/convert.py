@@ -13,7 +13,7 @@ from robocell.lfd.errors import ModelError
 from robocell.lfd.orientation import continuous
 from robocell.lfd.skill import Plan, Skill
 from robocell.schemas import Demonstration, JointTrajectory, Message, RecoveryPath, SkillModel, TrainRequest
-from robocell.schemas.base import Encoded, frozen_array
+from robocell.schemas.base import Encoded, all_finite, frozen_array
 from robocell.schemas.packed import PACKED_MEDIA_TYPE, complete_fields, pack
 
 
@@ -95,23 +95,26 @@ def skill_of(model: SkillModel) -> Skill:
     return Skill.from_dict(model.parameters)
 
 
-def _recovery_path_fields(plan: Plan, **meta) -> dict:
-    """The RecoveryPath fields of ``plan`` as read-only C-contiguous arrays plus ``meta`` (the other fields).
+def _recovery_path_fields(plan: Plan, frozen: bool = True, **meta) -> dict:
+    """The RecoveryPath fields of ``plan``: its arrays (read-only views with ``frozen``: the plan's own
+    arrays stay as they are) plus ``meta`` (the other fields).
 
     lfd's Plan contract fixes the shapes, so only finiteness is checked here (a numerical failure must
-    not leave as a path); full validation of ~2,600 floats would cost a fifth of a round trip. The
-    arrays are read-only views: the plan's own arrays stay as they are.
+    not leave as a path), by two reductions per array: full validation of ~2,600 floats would cost a fifth of a
+    round trip.
     """
     fields = dict(meta)
     for name in RecoveryPath.array_fields:
         values = getattr(plan, name)
-        if values is not None and not np.isfinite(values).all():
+        if values is not None and not all_finite(values):
             raise ModelError(
                 f"the {plan.method} plan has non-finite values in its {name}",
                 field=name,
                 value=int(np.count_nonzero(~np.isfinite(values))),
             )
-        fields[name] = None if values is None else frozen_array(values)
+        if values is not None:
+            values = frozen_array(values) if frozen else np.ascontiguousarray(values, dtype=float)
+        fields[name] = values
     fields.update(method=plan.method, compute_time_ms=float(meta["compute_time_ms"]))
     return fields
 
@@ -148,7 +151,7 @@ def recovery_path_payload(plan: Plan, reply_encoding: str = "json", **meta) -> E
     float of an array as its shortest round-trip text without making a Python float of it, which the
     message's own writer (``tolist`` and pydantic's) costs about twice over.
     """
-    fields = _recovery_path_fields(plan, **meta)
+    fields = _recovery_path_fields(plan, frozen=False, **meta)  # the arrays only pass through here
     if reply_encoding == "packed":
         return Encoded(RecoveryPath, pack(RecoveryPath, fields, _nested_message), PACKED_MEDIA_TYPE)
     payload = orjson.dumps(

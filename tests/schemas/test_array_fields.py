@@ -144,3 +144,15 @@ def test_json_and_lists_are_checked_as_the_list_type_checks_them(rows, as_json):
         return
     assert expected_ok
     np.testing.assert_array_equal(path.mean, np.array(expected, dtype=float))
+
+
+def test_the_largest_finite_doubles_are_kept_and_their_neighbours_named():
+    fields = path_fields()
+    mean = fields["mean"].copy()
+    mean[:, 0] = [1.7e308, -1.7e308, 5e-324, -0.0, 1e308, -1e308]
+    for way in (pack, lambda cls, f: json_payload(f)):
+        np.testing.assert_array_equal(RecoveryPath.from_payload(way(RecoveryPath, fields | {"mean": mean})).mean, mean)
+    mean[4, 2] = -np.inf
+    with pytest.raises(InputError) as caught:
+        RecoveryPath.from_payload(pack(RecoveryPath, fields | {"mean": mean}))
+    assert (caught.value.field, caught.value.value) == ("mean[4][2]", -np.inf)
