@@ -243,6 +243,31 @@ def test_mixture_posterior_follows_the_mode_one_via_point_at_a_time(learned, pri
     assert np.allclose(near.mean, mean, atol=1e-9) and np.allclose(near.covariance, cov, atol=1e-12)
 
 
+def test_mixture_refuses_a_singular_via_point_and_keeps_serving(learned, prior):
+    """A via-point 1e-8 s after an exact one, with a covariance just below zero (inside the validation's
+    tolerance): the mode's covariance is no longer positive definite, ModelError names the field, nothing
+    changes, and the next addition is the dense solve again."""
+    mixed = PCPrior(prior.base, with_local_mixture(prior.pc, LOCAL_SCALE_MIXTURE))
+    query = np.linspace(0.0, learned.duration, 11)
+    t_v = np.array([0.4, 0.7]) * learned.duration
+    y_v = pc_mean(prior, t_v) + 0.01
+    posterior = MixturePosterior(mixed, query).add_via_point(t_v[0], y_v[0], np.zeros((2, 2)))
+    mean, cov, scale = posterior.mean.copy(), posterior.covariance, posterior.local_scale
+    evidences = posterior._evidence.log_evidences
+    with pytest.raises(ModelError, match="singular") as raised:
+        posterior.add_via_point(t_v[0] + 1e-8, y_v[0], -1e-13 * np.eye(2))
+    assert raised.value.field == "via_points.covariance"
+    assert posterior.n_via == 1 and posterior.local_scale == scale
+    assert np.array_equal(posterior.mean, mean) and np.array_equal(posterior.covariance, cov)
+    assert np.array_equal(posterior._evidence.log_evidences, evidences)
+    s_v = np.stack([np.zeros((2, 2)), 1e-6 * np.eye(2)])
+    posterior.add_via_point(t_v[1], y_v[1], s_v[1])
+    dense_mean, dense_cov = condition_dense(mixed, query, t_v, y_v, s_v)
+    assert np.allclose(posterior.mean, dense_mean, atol=1e-9) and np.allclose(
+        posterior.covariance, dense_cov, atol=1e-12
+    )
+
+
 def test_far_via_points_raise_the_local_scale(learned, prior):
     """Via-points 30 cm outside the demos choose a larger local amplitude, and the band widens with it."""
     mixed = PCPrior(prior.base, with_local_mixture(prior.pc, LOCAL_SCALE_MIXTURE))
