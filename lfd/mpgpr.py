@@ -503,6 +503,9 @@ class MPGPRPosterior:
     query_times : ndarray, shape (N,), seconds: where mean and covariance are kept up to date.
     """
 
+    #: Whether the factor L is kept in its own buffer (a subclass that takes it from elsewhere says no).
+    _keeps_factor = True
+
     def __init__(self, prior: MPGPRPrior, query_times: np.ndarray):
         self.prior = prior
         self.query_times = checked_query_times(query_times)
@@ -735,8 +738,11 @@ class MPGPRPosterior:
         d, n_q = self._d, self.query_times.size
         new = max(n_via, 2 * capacity, 8)
         rows, old_rows = new * d, capacity * d
-        chol = np.zeros((rows, rows))
-        chol[:old_rows, :old_rows] = self._chol
+        if self._keeps_factor:
+            chol = np.zeros((rows, rows))
+            chol[:old_rows, :old_rows] = self._chol
+        else:
+            chol = self._chol
         w = np.zeros((rows, self._w.shape[1]))
         w[:old_rows] = self._w
         t_all = np.zeros(n_q + new)

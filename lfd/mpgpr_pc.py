@@ -35,6 +35,7 @@ the component term added to each new via-point's kernel row.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -1041,6 +1042,7 @@ class MemberEvidence:
         self._buffer = np.zeros((k, 0, 1))  # (K, capacity, 1 + capacity): [z | L^-1], grown geometrically
         self._half = np.zeros(k)  # -(|z|^2 + log det A) / 2 so far
         self._failed = np.zeros(k, bool)  # members whose covariance stopped being positive definite
+        self._any_failed = False
         self._size = 0
 
     @property
@@ -1050,9 +1052,11 @@ class MemberEvidence:
 
     def mode(self, log_prior: np.ndarray) -> int | None:
         """The member of largest evidence + ``log_prior`` (K,), None when no member is positive definite."""
-        score = np.where(self._failed, -np.inf, self._half + log_prior)
+        score = self._half + log_prior
+        if self._any_failed:  # rare: their (meaningless) sums must not be chosen
+            score[self._failed] = -np.inf
         best = int(np.argmax(score))
-        return best if np.isfinite(score[best]) else None
+        return best if math.isfinite(score[best]) else None
 
     def inverse_factor(self, member: int) -> np.ndarray:
         """L^-1 of member ``member``, (n D, n D) (a view)."""
@@ -1068,6 +1072,7 @@ class MemberEvidence:
 
     def restore(self, state: tuple) -> None:
         self._size, self._half, self._failed = state[0], state[1].copy(), state[2].copy()
+        self._any_failed = bool(self._failed.any())
 
     def add(self, local_rows, pc_rows, cov, residual, required: int | None):
         """Add one via-point: its local (weighted by a, not by s) and component covariances with the earlier
@@ -1111,6 +1116,7 @@ class MemberEvidence:
         self._half -= np.log(np.diagonal(l22, axis1=1, axis2=2)).sum(axis=1)
         if failed is not None:
             self._failed |= failed
+            self._any_failed = bool(self._failed.any())
         self._size = n + d
         return l21, l22_inverse
 
@@ -1128,6 +1134,9 @@ class MixturePosterior(PCPosterior):
     (kept by the evidence) and the via-points' rows with the query grid (kept per term), and the mean and
     per-time blocks are formed again from it: no member ever falls behind on via-points.
     """
+
+    #: The mode's factor is its member's in the evidence: MPGPRPosterior's own factor buffer is not kept.
+    _keeps_factor = False
 
     def __init__(self, prior: PCPrior, query_times: np.ndarray):
         super().__init__(prior, query_times, 1.0)

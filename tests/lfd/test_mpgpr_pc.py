@@ -19,6 +19,7 @@ from robocell.lfd.mpgpr_pc import (
     LOCAL_SCALE_DOF,
     LOCAL_SCALE_MIXTURE,
     NO_MIXTURE,
+    MemberEvidence,
     MixturePosterior,
     PCPosterior,
     PCPrior,
@@ -266,6 +267,22 @@ def test_mixture_refuses_a_singular_via_point_and_keeps_serving(learned, prior):
     assert np.allclose(posterior.mean, dense_mean, atol=1e-9) and np.allclose(
         posterior.covariance, dense_cov, atol=1e-12
     )
+
+
+def test_a_member_that_stops_being_positive_definite_is_never_the_mode():
+    """MemberEvidence on hand-made blocks: with a local covariance of -I the member s = 10 is not positive
+    definite (-10 I + 5 I), s = 1 is (4 I): s = 10 gets -inf evidence and is never chosen, s = 1 keeps
+    scipy's density; when the required member fails, nothing changes."""
+    evidence = MemberEvidence((1.0, 10.0), 2)
+    residual = np.array([0.3, -0.2])
+    no_rows = np.zeros((2, 0))
+    blocks = (-np.eye(2), 5.0 * np.eye(2), np.zeros((2, 2)))
+    assert evidence.add(blocks[0], blocks[1], blocks[2], residual, required=1) is None
+    assert evidence._size == 0 and np.all(np.isfinite(evidence.log_evidences))
+    assert evidence.add(np.hstack([no_rows, blocks[0]]), blocks[1], blocks[2], residual, required=0) is not None
+    expected = multivariate_normal(np.zeros(2), 4.0 * np.eye(2)).logpdf(residual)
+    assert np.allclose(evidence.log_evidences, [expected, -np.inf])
+    assert evidence.mode(np.array([0.0, 1e6])) == 0
 
 
 def test_far_via_points_raise_the_local_scale(learned, prior):
