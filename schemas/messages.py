@@ -378,6 +378,12 @@ class RecoveryRequest(Message):
             seen[via.t] = i
         return self
 
+    def to_payload(self) -> bytes:
+        """The request as UTF-8 JSON without its null fields (every field that may be null defaults to
+        null, so it reads back the same): a third less to parse for the service, most of it the
+        via-points' absent covariances and orientations."""
+        return self.model_dump_json(exclude_none=True).encode()
+
     def via_arrays(self, dim: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Of the via-points with a position: (n,) times, (n, D) positions and (n, D, D) covariances, or None
         when none has one.
