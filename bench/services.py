@@ -3,8 +3,12 @@
 
 The embedded router runs in the benchmark process, the three services as their own processes
 (`robocell serve`), and every client in a process of its own, so that no Python GIL is shared between
-a client and a service. Beside the recovery figures stands the raw Zenoh round trip of an empty query
-to an echo queryable in another process: what the transport alone costs.
+a client and a service. Every session is a Zenoh client of that one router, as under `robocell up`:
+each query and reply crosses the router (two loopback hops each way), and the router's work is counted
+in the benchmark process's CPU. Beside the recovery figures stands the raw Zenoh round trip of an empty
+query to an echo queryable in another process: what the transport alone costs. Each phase also reports
+the CPU ms every process used per answer (``cpu_ms_per_answer``): on two cores, N answers a second leave
+2000 / N CPU ms for each, summed over the clients, the router and the service.
 """
 
 from __future__ import annotations
@@ -324,13 +328,13 @@ def latency(
             for n in client_counts:
                 clients = ClientProcesses(stack.endpoint, n, phases)
                 progress(f"{n} client(s): empty query x {n_requests} each ...")
-                figures["empty_query"][str(n)] = clients.next_phase()
+                figures["empty_query"][str(n)] = cpu_measured(clients, stack, echo.pid)
                 progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, {reply_encoding} ...")
-                figures["recovery"][str(n)] = clients.next_phase()
+                figures["recovery"][str(n)] = cpu_measured(clients, stack, echo.pid)
                 progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, json ...")
-                figures["recovery_json"][str(n)] = clients.next_phase()
+                figures["recovery_json"][str(n)] = cpu_measured(clients, stack, echo.pid)
                 progress(f"{n} client(s): RecoveryRequest x {n_requests} each, RobocellClient, {reply_encoding} ...")
-                figures["robocell_client"][str(n)] = clients.next_phase()
+                figures["robocell_client"][str(n)] = cpu_measured(clients, stack, echo.pid)
         finally:
             stop.set()
             echo.join(10)
@@ -338,6 +342,35 @@ def latency(
             stack.stop()
     figures["targets"] = targets_met(figures)
     figures["budget_ms"] = steps
+    return figures
+
+
+def _cpu_s(pids: dict[str, int]) -> dict[str, float]:
+    """CPU seconds (user + system) each process of ``pids`` has used so far."""
+    import psutil
+
+    out = {}
+    for name, pid in pids.items():
+        times = psutil.Process(pid).cpu_times()
+        out[name] = times.user + times.system
+    return out
+
+
+def cpu_measured(clients: ClientProcesses, stack, echo_pid: int) -> dict:
+    """The figures of ``clients``' next phase, with ``cpu_ms_per_answer``: the CPU ms each process used per
+    request while it ran (the services, ``router``: this process, which runs the embedded router and only
+    waits otherwise, ``echo``: the empty-query server, ``clients``: all client processes together, and
+    ``total``). On two cores, N answers a second need at most 2000 / N CPU ms each, summed over all."""
+    pids = {name: process.pid for name, process in stack.processes.items()} | {"router": os.getpid(), "echo": echo_pid}
+    clients.wait_ready()
+    before = _cpu_s(pids)
+    figures = clients.next_phase()
+    after = _cpu_s(pids)
+    requests = max(figures["requests"], 1)
+    per_answer = {name: (after[name] - before[name]) * 1e3 / requests for name in pids}
+    per_answer["clients"] = sum(result[7] for result in clients.last_results) * 1e3 / requests
+    per_answer["total"] = sum(per_answer.values())
+    figures["cpu_ms_per_answer"] = per_answer
     return figures
 
 

@@ -68,11 +68,15 @@ TRAIN_LANE_PENDING = 4
 #: Trainings the learner holds waiting or running for one requester.
 TRAIN_LANE_PER_REQUESTER = 1
 #: Requests per second one requester may start on one queryable (token bucket refill); beyond: `busy`.
-QUERY_RATE_PER_S = 500.0
+# Twice what a client waiting for each answer sends at 1 ms per answer, so that one never meets it.
+QUERY_RATE_PER_S = 2000.0
 #: Requests one requester may start at once on one queryable after being idle (token bucket size).
 QUERY_BURST = 200
 #: Tokens a query refused as `busy` still costs its requester (down to minus the burst): asking on gets less.
-REFUSED_REQUEST_COST = 0.5
+# A requester refused more than QUERY_RATE_PER_S / 4 = 500 times a second loses tokens (a flood keeping
+# thousands of queries outstanding is refused thousands of times); a client retrying `busy` (at most 200 a
+# second, services.client.BUSY_BACKOFF_S) gains them.
+REFUSED_REQUEST_COST = 4.0
 #: Heavy requests (full demonstration listings) per second one requester may start.
 HEAVY_RATE_PER_S = 2.0
 #: Heavy requests one requester may start at once after being idle.

@@ -121,21 +121,25 @@ class Tap:
     (the service's answer never depends on it).
 
     Copies are made only while some subscriber matches the service's tap keys: ``listening`` is a
-    publisher declared on all of them (never put on), whose matching status Zenoh keeps up to date, so
-    that a service nobody records spends nothing on copies. A recorder that just subscribed may miss the
-    copies of the few milliseconds its subscription takes to reach the service.
+    publisher declared on all of them (never put on), whose matching status Zenoh keeps up to date and
+    tells a listener of, so that a service nobody records spends nothing on copies (not even asking).
+    A recorder that just subscribed may miss the copies of the few milliseconds its subscription takes
+    to reach the service.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, service: str):
         self.session, self.keys, self.service = session, keys, service
         self.listening = session.declare_publisher(f"{keys.root}/tap/{service}/**")
+        self._matching = True  # until the listener or the first status says otherwise
+        self.matching_listener = self.listening.declare_matching_listener(self._on_matching)
+        self._matching = self.listening.matching_status.matching
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+        self._matching = status.matching
 
     def recorded(self) -> bool:
-        """Whether a subscriber matches this service's tap keys now."""
-        try:
-            return self.listening.matching_status.matching
-        except Exception:  # an undeclared publisher (closing): a copy more is harmless
-            return True
+        """Whether a subscriber matches this service's tap keys now (the last status Zenoh told)."""
+        return self._matching
 
     def _put(self, direction: str, key: str, payload: bytes, encoding: zenoh.Encoding = JSON) -> None:
         try:
@@ -268,7 +272,7 @@ class Service:
         ``also`` are served the same way on the same queues (a replica's own key beside the shared one)."""
         attachment = responder_attachment(self.name)
         tap = Tap(self.session, self.keys, self.name)
-        self._declared.append(tap.listening)
+        self._declared += [tap.listening, tap.matching_listener]
         queue = self._queue(key, lane)
         heavy_queue = self._queue(key + " (heavy)", HEAVY_LANE) if heavy is not None else None
         busy = {queue: busy_payload(queue)} | ({heavy_queue: busy_payload(heavy_queue)} if heavy_queue else {})

@@ -141,6 +141,13 @@ def print_latency(figures: dict) -> None:
         "plan p50 ms: time inside lfd.skill.plan on the service (RecoveryPath.compute_time_ms); the rest of a "
         "round trip is validation, encoding and Zenoh; the empty query is the same run's transport alone"
     )
+    print("CPU ms per answer, by process (router: the benchmark process, which runs the embedded router):")
+    for n in figures["recovery"]:
+        for what, kind in kinds:
+            cpu = figures[kind][n].get("cpu_ms_per_answer")
+            if cpu:
+                parts = ", ".join(f"{name} {ms:.3f}" for name, ms in cpu.items() if name != "total")
+                print(f"  {n} client(s), {what:<24}: total {cpu['total']:.3f} ({parts})")
     steps = figures["budget_ms"]
     print(
         f"budget of one answer ({steps['reply_bytes']:.0f}-byte JSON reply, {steps['reply_bytes_packed']:.0f} bytes "

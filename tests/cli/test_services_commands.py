@@ -210,6 +210,8 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
         assert figures["empty_query"][n]["errors"] == 0 and figures["recovery"][n]["server_plan_p50_ms"] > 0
         assert figures["recovery_json"][n]["errors"] == 0 and figures["robocell_client"][n]["errors"] == 0
     assert figures["budget_ms"]["reply_bytes_packed"] < figures["budget_ms"]["reply_bytes"]
+    cpu = figures["recovery"]["2"]["cpu_ms_per_answer"]
+    assert {"recovery", "router", "clients"} <= set(cpu) and cpu["total"] == pytest.approx(sum(cpu.values()) / 2)
     assert "RecoveryRequest" in capsys.readouterr().out
     out = tmp_path / "steps.json"
     assert main(["bench", "steps", "--requests", "10", "--json", str(out)]) == 0

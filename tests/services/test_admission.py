@@ -200,3 +200,27 @@ def test_a_heavy_requester_waits_while_a_light_one_runs():
             event.set()
         queue.close()
     assert queue.pending() == 0
+
+
+@settings(max_examples=30, deadline=None)
+@given(answer_s=st.floats(1.0 / limits.QUERY_RATE_PER_S, 0.05), requests=st.integers(1, 3000))
+def test_a_client_that_waits_for_each_answer_is_never_refused_by_the_ordinary_lane(answer_s, requests):
+    """One request at a time, each answered in ``answer_s`` (at least 1 / QUERY_RATE_PER_S, half the 1 ms
+    latency target): the token bucket never runs out, so such a client never meets `busy` from its rate."""
+    bucket, now = TokenBucket(QUERY_LANE.rate_per_s, QUERY_LANE.burst, 0.0, QUERY_LANE.refusal_cost), 0.0
+    for _ in range(requests):
+        assert bucket.take(now)
+        now += answer_s
+    assert 1.0 / QUERY_LANE.rate_per_s <= 0.5e-3
+
+
+def test_a_flood_refused_on_and_on_loses_tokens_however_fast_it_is_answered():
+    """A requester refused (its share full) more than rate / cost times a second ends at minus the burst
+    and is admitted nothing more until it stops: what keeps a flood of outstanding queries heavy."""
+    lane = QUERY_LANE
+    bucket, now = TokenBucket(lane.rate_per_s, lane.burst, 0.0, lane.refusal_cost), 0.0
+    refusals_per_s = 2 * lane.rate_per_s / lane.refusal_cost
+    for _ in range(int(refusals_per_s)):  # one second of refusals for want of room
+        now += 1.0 / refusals_per_s
+        bucket.refuse(now)
+    assert bucket.level(now) < 0 and not bucket.take(now)

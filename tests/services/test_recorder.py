@@ -149,5 +149,6 @@ def test_a_service_copies_onto_its_taps_only_while_a_subscriber_matches_them(rou
             assert settles(tap, False), key
         elsewhere.undeclare()
         another_service.undeclare()
+        tap.matching_listener.undeclare()
         tap.listening.undeclare()
-        assert tap.recorded()  # closing: a copy more rather than an error
+        assert not tap.recorded()  # closing: the last status Zenoh told, never an error
