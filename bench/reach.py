@@ -26,6 +26,9 @@ VARIANTS = {
     "gaussian_amplitude": {"pc_amplitude": "gaussian"},  # the band scaled by the Gaussian leave-one-out likelihood
     # the shape by the inner leave-one-out of the plan used (each shape's amplitude, the mode of the mixture)
     "mixture_shape": {"pc_criterion": "adaptation_mixture"},
+    # the prior on the local scale's members learned from the training demos (empirical Bayes)
+    "learned_dof": {"pc_scale_prior": "dof"},
+    "learned_weights": {"pc_scale_prior": "weights"},
 }
 
 

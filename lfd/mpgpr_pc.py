@@ -87,6 +87,16 @@ NO_MIXTURE = (1.0,)
 #: nu of the inverse-gamma(nu / 2, nu / 2) prior on the local scale s (the local term a Student-t with nu
 #: degrees of freedom, discretised on the mixture's members): 1, Cauchy tails.
 LOCAL_SCALE_DOF = 1.0
+#: How fit_pc_term sets the prior on the members s (see there): "fixed", the inverse-gamma with nu =
+#: LOCAL_SCALE_DOF; "dof", that family with nu by empirical Bayes on the inner leave-one-out via-points;
+#: "weights", free categorical weights by EM on the same evidences.
+SCALE_PRIORS = ("fixed", "dof", "weights")
+DEFAULT_SCALE_PRIOR = "fixed"
+#: The least prior probability a fitted prior gives each member: an obstacle's via-points (which gain 90-360
+#: nats over s = 1 in the cell) must still be able to move s, whatever the demos' via-points showed.
+SCALE_PRIOR_FLOOR = 1e-3
+#: The range of nu the "dof" prior searches (log-spaced; nu -> 0 is the uniform prior, nu -> inf all on s = 1).
+SCALE_PRIOR_DOF_BOUNDS = (1e-2, 1e3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,6 +116,9 @@ class PCTerm:
         (1: all of it; 0: none, each output varies on its own along the components).
     local_mixture : the multipliers s of the local amplitude a among which each request's via-points choose
         by their evidence (dimensionless, >= 1; NO_MIXTURE: always the fitted a).
+    local_prior : the prior probabilities of the members (same order as ``local_mixture``, summing to 1), as
+        fitted by :func:`fit_local_scale_prior`; None: the inverse-gamma prior with nu = LOCAL_SCALE_DOF
+        (:func:`member_log_prior`).
     """
 
     grid: np.ndarray
@@ -117,6 +130,7 @@ class PCTerm:
     lengthscale_factor: float = 1.0
     coupling: float = 1.0
     local_mixture: tuple = NO_MIXTURE
+    local_prior: tuple | None = None
 
     @property
     def rank(self) -> int:
@@ -134,6 +148,7 @@ class PCTerm:
             "lengthscale_factor": float(self.lengthscale_factor),
             "coupling": float(self.coupling),
             "local_mixture": [float(v) for v in self.local_mixture],
+            "local_prior": None if self.local_prior is None else [float(v) for v in self.local_prior],
         }
 
     @classmethod
@@ -153,6 +168,7 @@ class PCTerm:
             float(data["lengthscale_factor"]),
             float(data.get("coupling", 1.0)),  # skills stored before the coupling existed: fully coupled
             tuple(data.get("local_mixture", NO_MIXTURE)),  # stored before the mixture existed: the Gaussian prior
+            data.get("local_prior"),  # stored before the prior was fitted: the inverse-gamma with nu = 1
         )
 
 
@@ -166,9 +182,11 @@ def checked_pc_term(
     lengthscale_factor: float = 1.0,
     coupling: float = 1.0,
     local_mixture=NO_MIXTURE,
+    local_prior=None,
 ) -> PCTerm:
     """Validate the fields of a :class:`PCTerm` (shapes, finiteness, positive scales and reach, coupling in
-    [0, 1], mixture multipliers finite and >= 1)."""
+    [0, 1], mixture multipliers finite and >= 1, the members' prior (None or one positive probability per
+    member; normalised here) sorted with them)."""
     grid, offset, factors = np.asarray(grid, float), np.asarray(offset, float), np.asarray(factors, float)
     if grid.ndim != 1 or grid.size < 2 or np.any(np.diff(grid) <= 0) or not np.all(np.isfinite(grid)):
         raise InputError("pc.grid must be at least 2 increasing finite times", field="pc.grid", value=grid.shape)
@@ -193,15 +211,30 @@ def checked_pc_term(
     if not 0.0 <= coupling <= 1.0:
         raise InputError(f"pc.coupling must be in [0, 1], got {coupling!r}", field="pc.coupling", value=coupling)
     try:
-        mixture = tuple(sorted(float(v) for v in local_mixture))
+        members = [float(v) for v in local_mixture]
     except (TypeError, ValueError):
-        mixture = ()
-    if not mixture or not all(np.isfinite(v) and v >= 1.0 for v in mixture):
+        members = []
+    if not members or not all(np.isfinite(v) and v >= 1.0 for v in members):
         raise InputError(
             f"pc.local_mixture must be a non-empty list of numbers >= 1, got {local_mixture!r}",
             field="pc.local_mixture",
             value=local_mixture,
         )
+    order = np.argsort(members, kind="stable")
+    mixture = tuple(members[i] for i in order)
+    weights = None
+    if local_prior is not None:
+        try:
+            weights = np.asarray(local_prior, float)
+        except (TypeError, ValueError):
+            weights = np.zeros(0)
+        if weights.shape != (len(members),) or not np.all(np.isfinite(weights)) or np.any(weights <= 0):
+            raise InputError(
+                f"pc.local_prior must be one positive probability per member of pc.local_mixture, got {local_prior!r}",
+                field="pc.local_prior",
+                value=local_prior,
+            )
+        weights = tuple(float(v) for v in weights[order] / weights.sum())
     return PCTerm(
         grid,
         offset,
@@ -212,6 +245,7 @@ def checked_pc_term(
         float(lengthscale_factor),
         float(coupling),
         mixture,
+        weights,
     )
 
 
@@ -493,6 +527,7 @@ def adaptation_errors(
     per_fold: bool = False,
     amplitudes: np.ndarray | None = None,
     local_mixture=NO_MIXTURE,
+    folds=None,
 ) -> np.ndarray:
     """Inner leave-one-out adaptation error of the prior shapes (c, a / b, lambda), m^2.
 
@@ -506,26 +541,12 @@ def adaptation_errors(
     the posterior mean and demo j is averaged over the grid. Returns the average over demos and via-point
     counts, shape (len(lengthscale_factors), len(ratios), len(couplings)), or with ``per_fold`` every demo's
     and count's error, shape (M, len(via_counts), len(lengthscale_factors), len(ratios), len(couplings)).
-    Needs M >= 3 (a single training demo has no components)."""
+    Needs M >= 3 (a single training demo has no components). ``folds``: :func:`inner_folds` of the same
+    arguments, if already computed."""
     m, n, d = positions.shape
-    via_sets = [np.arange(1, k + 1) / (k + 1) * grid[-1] for k in via_counts]
-    t_v = np.concatenate(via_sets)
-    subsets = np.split(np.arange(t_v.size), np.cumsum([v.size for v in via_sets])[:-1])
-    residuals = positions - prior_mean(base, grid)[None]
-    mean_v = prior_mean(base, t_v)
+    t_v, subsets, folds = inner_folds(base, grid, positions, reach, via_counts) if folds is None else folds
     errors = np.zeros((m, len(via_counts), len(lengthscale_factors), len(ratios), len(couplings)))
     noise = DEFAULT_VIA_VARIANCE * np.eye(t_v.size * d)
-    # Per demo the component term's blocks with and without the coupling between outputs (G is linear in lambda).
-    folds = []
-    for held in range(m):
-        offset, factors = demo_components(np.delete(residuals, held, axis=0))
-        term = PCTerm(grid, offset, factors, reach=reach)
-        uncoupled = replace(term, coupling=0.0)
-        target = residuals[held] - offset  # (N, D): what the posterior correction should reach
-        via_y = np.column_stack([np.interp(t_v, grid, positions[held, :, e]) for e in range(d)])
-        via_r = (via_y - mean_v - interpolate(grid, offset, t_v)).reshape(-1)
-        low = [(pc_kernel(t, t_v, t_v), pc_kernel(t, grid, t_v)) for t in (term, uncoupled)]
-        folds.append((target.reshape(-1), via_r, low))
     ratios, lams = np.asarray(ratios, float), np.asarray(couplings, float)
     members = np.asarray(local_mixture, float)
     log_prior = local_scale_log_prior(members)
@@ -570,6 +591,137 @@ def adaptation_errors(
                 correction = weights @ kernels.T
                 errors[j, v, i] = np.mean((correction - target) ** 2, axis=-1) * d
     return errors if per_fold else errors.mean(axis=(0, 1))
+
+
+def inner_folds(base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, reach: float, via_counts=INNER_VIA_COUNTS):
+    """What the inner leave-one-out needs of each held-out demo j of ``positions`` (M, N, D) on ``grid`` (N,),
+    whatever the shape: the via-point times t_v (all counts of ``via_counts`` concatenated, s), the index sets of
+    each count in t_v, and per demo (its target residual (N D,) about the other demos' mean residual, its
+    via-points' residual y_v - m(t_v) - rbar_-j(t_v) (n D,), and the other demos' component term at t_v and
+    between the grid and t_v, fully coupled and uncoupled: ((K_F(t_v, t_v), K_F(grid, t_v)) for lambda = 1,
+    the same for lambda = 0), b = 1). The component term is linear in lambda, so these serve every coupling."""
+    d = positions.shape[2]
+    via_sets = [np.arange(1, k + 1) / (k + 1) * grid[-1] for k in via_counts]
+    t_v = np.concatenate(via_sets)
+    subsets = np.split(np.arange(t_v.size), np.cumsum([v.size for v in via_sets])[:-1])
+    residuals = positions - prior_mean(base, grid)[None]
+    mean_v = prior_mean(base, t_v)
+    folds = []
+    for held in range(positions.shape[0]):
+        offset, factors = demo_components(np.delete(residuals, held, axis=0))
+        term = PCTerm(grid, offset, factors, reach=reach)
+        uncoupled = replace(term, coupling=0.0)
+        target = residuals[held] - offset  # (N, D): what the posterior correction should reach
+        via_y = np.column_stack([np.interp(t_v, grid, positions[held, :, e]) for e in range(d)])
+        via_r = (via_y - mean_v - interpolate(grid, offset, t_v)).reshape(-1)
+        low = [(pc_kernel(t, t_v, t_v), pc_kernel(t, grid, t_v)) for t in (term, uncoupled)]
+        folds.append((target.reshape(-1), via_r, low))
+    return t_v, subsets, folds
+
+
+def inner_log_evidences(
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    local_scale: float,
+    pc_scale: float,
+    lengthscale_factor: float,
+    coupling: float,
+    local_mixture,
+    reach: float = DEFAULT_REACH,
+    via_counts=INNER_VIA_COUNTS,
+    folds=None,
+) -> np.ndarray:
+    """log p(y_v | s) of the inner leave-one-out via-points under each member s of ``local_mixture``, nats,
+    shape (M len(via_counts), len(local_mixture)), demo-major: for every demo j of ``positions`` (M, N, D)
+    and count n, the via-points read off demo j at k / (n + 1) of the duration (default via-point
+    covariance), their residual about m + rbar_-j, under the prior s a K_MP,c + b K_F,-j + S_v of the weights
+    given (a = ``local_scale``, b = ``pc_scale``, c, lambda) with the components of the OTHER demos: the
+    evidences :func:`fit_local_scale_prior` learns the prior on s from. ``folds``: :func:`inner_folds` of the
+    same arguments, if already computed (the fit's own). n D x n D factors only."""
+    d = positions.shape[2]
+    t_v, subsets, folds = inner_folds(base, grid, positions, reach, via_counts) if folds is None else folds
+    members = np.asarray(local_mixture, float)
+    k_vv = local_scale * prior_kernel(stretched(base, lengthscale_factor), t_v)
+    out = []
+    for _, via_r, ((c_vv, _), (u_vv, _)) in folds:
+        rest = pc_scale * (coupling * c_vv + (1.0 - coupling) * u_vv)
+        for subset in subsets:
+            idx = (subset[:, None] * d + np.arange(d)).reshape(-1)
+            sub = np.ix_(idx, idx)
+            covariance = rest[sub] + DEFAULT_VIA_VARIANCE * np.eye(idx.size)
+            out.append(gaussian_log_evidences(members[:, None, None] * k_vv[sub][None] + covariance, via_r[idx])[0])
+    return np.array(out)
+
+
+def _floored(weights: np.ndarray, floor: float) -> np.ndarray:
+    """(1 - K floor) w + floor: every member keeps at least ``floor`` of the prior."""
+    return (1.0 - weights.size * floor) * weights + floor
+
+
+def scale_prior_log_marginal(evidences: np.ndarray, weights: np.ndarray) -> float:
+    """sum_f log sum_s p(s) p(y_f | s), nats: the log marginal evidence of the folds' via-points ``evidences``
+    (F, K) under the members' prior ``weights`` (K,)."""
+    with np.errstate(divide="ignore"):
+        joint = np.asarray(evidences, float) + np.log(np.asarray(weights, float))[None]
+    top = np.max(joint, axis=1, keepdims=True)
+    return float(np.sum(top[:, 0] + np.log(np.sum(np.exp(joint - top), axis=1))))
+
+
+def dof_prior(local_mixture, dof: float, floor: float = SCALE_PRIOR_FLOOR) -> np.ndarray:
+    """The inverse-gamma(nu / 2, nu / 2) prior on the members (:func:`local_scale_log_prior`), normalised over
+    them and floored (each member at least ``floor``), (K,)."""
+    log_p = local_scale_log_prior(local_mixture, dof)
+    p = np.exp(log_p - log_p.max())
+    return _floored(p / p.sum(), floor)
+
+
+def fit_local_scale_prior(
+    evidences: np.ndarray, local_mixture, kind: str = "weights", floor: float = SCALE_PRIOR_FLOOR
+) -> tuple[np.ndarray, dict]:
+    """The prior on the members of ``local_mixture`` (K,) that maximises the log marginal evidence of the
+    folds' via-points (:func:`scale_prior_log_marginal`; ``evidences`` (F, K) nats, :func:`inner_log_evidences`),
+    every member at least ``floor``: empirical Bayes.
+
+    ``kind="weights"``: free weights p = (1 - K floor) q + floor, q by EM (responsibilities of each fold's
+    members under p, q the share of the non-floor part; each step raises the marginal). ``kind="dof"``: the
+    inverse-gamma family, nu in SCALE_PRIOR_DOF_BOUNDS by a bounded search in log nu (:func:`dof_prior`).
+    Returns the probabilities (K,) and {"kind", "dof" (nu, or None), "log_marginal" (nats), "folds" (F)}."""
+    e = np.asarray(evidences, float)
+    e = e[np.all(np.isfinite(e), axis=1)]
+    k = len(local_mixture)
+    if e.shape[0] == 0 or k == 1:
+        p = np.full(k, 1.0 / k)
+        return p, {"kind": kind, "dof": None, "log_marginal": 0.0, "folds": 0}
+    if kind == "dof":
+        from scipy.optimize import minimize_scalar
+
+        def loss(log_nu):
+            return -scale_prior_log_marginal(e, dof_prior(local_mixture, np.exp(log_nu), floor))
+
+        bounds = np.log(SCALE_PRIOR_DOF_BOUNDS)
+        result = minimize_scalar(loss, bounds=tuple(bounds), method="bounded", options={"xatol": 1e-4})
+        # The bounded search does not evaluate the bounds themselves: a marginal that keeps rising takes one.
+        best = min((float(result.x), *bounds), key=loss)
+        dof = float(np.exp(best))
+        p = dof_prior(local_mixture, dof, floor)
+        return p, {"kind": kind, "dof": dof, "log_marginal": -float(loss(best)), "folds": int(e.shape[0])}
+    if kind != "weights":
+        raise InputError(f"kind must be 'weights' or 'dof', got {kind!r}", field="kind", value=kind)
+    likelihood = np.exp(e - e.max(axis=1, keepdims=True))  # per fold, up to a factor that EM does not see
+    q = np.full(k, 1.0 / k)
+    previous = -np.inf
+    for _ in range(10000):
+        p = _floored(q, floor)
+        joint = likelihood * p[None]
+        share = (1.0 - k * floor) * likelihood * q[None] / joint.sum(axis=1, keepdims=True)
+        q = share.sum(axis=0) / share.sum()
+        value = scale_prior_log_marginal(e, _floored(q, floor))
+        if value - previous <= 1e-12 * max(1.0, abs(value)):
+            break
+        previous = value
+    p = _floored(q, floor)
+    return p, {"kind": kind, "dof": None, "log_marginal": scale_prior_log_marginal(e, p), "folds": int(e.shape[0])}
 
 
 def _held_out_terms(
@@ -708,6 +860,7 @@ def fit_pc_term(
     criterion: str = "adaptation",
     amplitude: str = DEFAULT_AMPLITUDE,
     local_mixture=NO_MIXTURE,
+    scale_prior: str = DEFAULT_SCALE_PRIOR,
 ) -> tuple[PCTerm, dict]:
     """Learn the component term from demos (M, N, D) aligned on ``grid`` (N,) and fit its weights.
 
@@ -722,11 +875,20 @@ def fit_pc_term(
     leaves the cell's obstacles less to the local term; docs/method.md, fifth round). The term carries
     ``local_mixture``. ``criterion="likelihood"`` (and any
     M = 2): a, b and c all by the joint leave-one-out likelihood (:func:`scale_objective`), lambda = 1.
-    Returns the term and the fit's figures: {"criterion", "amplitude" (None for the likelihood criterion),
-    "log_likelihood" (nats), "adaptation_rmse" (m, or None)}."""
+    ``scale_prior`` (SCALE_PRIORS) sets the prior on the members of ``local_mixture``: "fixed" keeps the
+    inverse-gamma with nu = LOCAL_SCALE_DOF (the term's ``local_prior`` None); "dof" and "weights" learn it by
+    :func:`fit_local_scale_prior` from the evidences of the inner leave-one-out via-points under the fitted
+    weights (:func:`inner_log_evidences`, the same folds as the shape's; M >= 3 and an adaptation criterion,
+    else fixed). Returns the term and the fit's figures: {"criterion", "amplitude" (None for the likelihood
+    criterion), "log_likelihood" (nats), "adaptation_rmse" (m, or None), "scale_prior" (what was used),
+    "scale_prior_dof" (nu, or None)}."""
     grid, positions = _checked_demos(base, grid, positions, reach)
     if criterion not in CRITERIA:
         raise InputError(f"criterion must be one of {CRITERIA}, got {criterion!r}", field="criterion", value=criterion)
+    if scale_prior not in SCALE_PRIORS:
+        raise InputError(
+            f"scale_prior must be one of {SCALE_PRIORS}, got {scale_prior!r}", field="scale_prior", value=scale_prior
+        )
     if amplitude not in AMPLITUDES:
         raise InputError(
             f"amplitude must be one of {sorted(AMPLITUDES)}, got {amplitude!r}", field="amplitude", value=amplitude
@@ -735,15 +897,16 @@ def fit_pc_term(
         a, b, c, log_likelihood = fit_scales_by_likelihood(base, grid, positions, reach, 1.0)
         term = with_local_mixture(demo_pc_term(base, grid, positions, a, b, reach, c), local_mixture)
         figures = {"criterion": "likelihood", "amplitude": None, "log_likelihood": log_likelihood}
-        return term, {**figures, "adaptation_rmse": None}
+        return term, {**figures, "adaptation_rmse": None, "scale_prior": "fixed", "scale_prior_dof": None}
     shapes = (SHAPE_RATIOS, SHAPE_LENGTHSCALE_FACTORS, SHAPE_COUPLINGS)
+    folds = inner_folds(base, grid, positions, reach)
     if criterion == "adaptation_mixture":
         amplitudes = shape_amplitudes(base, grid, positions, *shapes, amplitude)
         errors = adaptation_errors(
-            base, grid, positions, *shapes, reach, amplitudes=amplitudes, local_mixture=local_mixture
+            base, grid, positions, *shapes, reach, amplitudes=amplitudes, local_mixture=local_mixture, folds=folds
         )
     else:
-        errors = adaptation_errors(base, grid, positions, *shapes, reach)
+        errors = adaptation_errors(base, grid, positions, *shapes, reach, folds=folds)
     i, j, k = np.unravel_index(int(np.argmin(errors)), errors.shape)
     c, ratio, lam = SHAPE_LENGTHSCALE_FACTORS[i], SHAPE_RATIOS[j], SHAPE_COUPLINGS[k]
     keep = _fit_points(grid)
@@ -752,6 +915,13 @@ def fit_pc_term(
     else:
         scale = AMPLITUDES[amplitude](base, grid, positions, ratio, c, lam)
     term = with_local_mixture(demo_pc_term(base, grid, positions, ratio * scale, scale, reach, c, lam), local_mixture)
+    dof = None
+    if scale_prior != "fixed" and len(term.local_mixture) > 1:
+        evidences = inner_log_evidences(
+            base, grid, positions, ratio * scale, scale, c, lam, term.local_mixture, reach, folds=folds
+        )
+        weights, prior_fit = fit_local_scale_prior(evidences, term.local_mixture, scale_prior)
+        term, dof = _rechecked(term, local_prior=weights), prior_fit["dof"]
     figures = {
         "criterion": criterion,
         "amplitude": amplitude,
@@ -759,6 +929,8 @@ def fit_pc_term(
             scale_objective(base, grid[keep], positions[:, keep], reach, lam)(np.log([ratio * scale, scale, c]))
         ),
         "adaptation_rmse": float(np.sqrt(errors[i, j, k])),
+        "scale_prior": scale_prior if term.local_prior is not None else "fixed",
+        "scale_prior_dof": dof,
     }
     return term, figures
 
@@ -784,13 +956,15 @@ def with_reach(pc: PCTerm, reach: float) -> PCTerm:
 
 
 def with_local_mixture(pc: PCTerm, local_mixture) -> PCTerm:
-    """The same component term whose requests choose the local amplitude among ``local_mixture`` x a."""
-    return _rechecked(pc, local_mixture=local_mixture)
+    """The same component term whose requests choose the local amplitude among ``local_mixture`` x a (a fitted
+    prior on the members is kept for the same members, else dropped: the inverse-gamma with nu = 1)."""
+    same = tuple(sorted(float(v) for v in local_mixture)) == pc.local_mixture
+    return _rechecked(pc, local_mixture=local_mixture, local_prior=pc.local_prior if same else None)
 
 
 def _rechecked(pc: PCTerm, **changes) -> PCTerm:
     fields = ("grid", "offset", "factors", "local_scale", "pc_scale", "reach", "lengthscale_factor", "coupling")
-    values = {name: getattr(pc, name) for name in (*fields, "local_mixture")}
+    values = {name: getattr(pc, name) for name in (*fields, "local_mixture", "local_prior")}
     return checked_pc_term(**{**values, **changes})
 
 
@@ -844,9 +1018,20 @@ def local_scale_log_prior(scales, dof: float = LOCAL_SCALE_DOF) -> np.ndarray:
     return -0.5 * dof * np.log(s) - 0.5 * dof / s
 
 
-def _mode(mixture, local: np.ndarray, rest: np.ndarray, residual: np.ndarray) -> tuple[float, np.ndarray | None]:
+def member_log_prior(pc: PCTerm) -> np.ndarray:
+    """log p(s) (+ const) of the members of ``pc.local_mixture``, (K,), nats: the fitted ``pc.local_prior``, or
+    for a term without one the inverse-gamma with nu = LOCAL_SCALE_DOF (:func:`local_scale_log_prior`)."""
+    if pc.local_prior is None:
+        return local_scale_log_prior(pc.local_mixture)
+    return np.log(np.asarray(pc.local_prior, float))
+
+
+def _mode(
+    mixture, local: np.ndarray, rest: np.ndarray, residual: np.ndarray, log_prior: np.ndarray | None = None
+) -> tuple[float, np.ndarray | None]:
     """The posterior mode of s over ``mixture`` given the via-points' terms (see :func:`_via_terms`) and the
-    Cholesky factor of its covariance (None when no member's covariance is positive definite)."""
+    Cholesky factor of its covariance (None when no member's covariance is positive definite). ``log_prior``:
+    the members' log prior (default the inverse-gamma with nu = LOCAL_SCALE_DOF)."""
     scales = np.asarray(mixture, float)
     if scales.size == 1:  # no choice to make: the factor alone
         try:
@@ -854,7 +1039,7 @@ def _mode(mixture, local: np.ndarray, rest: np.ndarray, residual: np.ndarray) ->
         except np.linalg.LinAlgError:
             return float(scales[0]), None
     evidences, chol = gaussian_log_evidences(scales[:, None, None] * local[None] + rest[None], residual)
-    posterior = evidences + local_scale_log_prior(scales)
+    posterior = evidences + (local_scale_log_prior(scales) if log_prior is None else log_prior)
     if not np.any(np.isfinite(posterior)):
         return float(scales[-1]), None
     best = int(np.argmax(posterior))
@@ -864,14 +1049,14 @@ def _mode(mixture, local: np.ndarray, rest: np.ndarray, residual: np.ndarray) ->
 def chosen_local_scale(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray) -> float:
     """The multiplier s of the local amplitude that the via-points make most probable: the mode of the
     posterior p(s | via-points) ~ p(via-points | s) p(s) over the term's ``local_mixture``
-    (:func:`via_log_evidences`, :func:`local_scale_log_prior`; 1 for no via-points or no mixture). Via-points
+    (:func:`via_log_evidences`, :func:`member_log_prior`; 1 for no via-points or no mixture). Via-points
     the demos' components explain keep s = 1; via-points far outside the demos (an obstacle's) raise it, so
     the local term, not the whole-motion components, explains them. With no member positive definite, the
     widest (the best conditioned; the solve then reports what fails)."""
     mixture = prior.pc.local_mixture
     if len(mixture) == 1 or t_v.size == 0:
         return float(mixture[0]) if t_v.size else 1.0
-    return _mode(mixture, *_via_terms(prior, t_v, y_v, s_v))[0]
+    return _mode(mixture, *_via_terms(prior, t_v, y_v, s_v), member_log_prior(prior.pc))[0]
 
 
 def pc_query_terms(prior: PCPrior, t_q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -905,7 +1090,7 @@ def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.nd
         return mean_q.copy(), cov_q.copy()
     pc = prior.pc
     local, rest, residual = _via_terms(prior, t_v, y_v, s_v)
-    scale, chol = _mode(pc.local_mixture, local, rest, residual)  # one factor per member, batched
+    scale, chol = _mode(pc.local_mixture, local, rest, residual, member_log_prior(pc))  # one factor per member
     if chol is None:
         raise singular_via_covariance(t_v)
     k_vq = scale * pc.local_scale * prior_kernel(prior.local, t_v, t_q) + pc.pc_scale * pc_kernel(pc, t_v, t_q)
@@ -1142,7 +1327,7 @@ class MixturePosterior(PCPosterior):
         super().__init__(prior, query_times, 1.0)
         mixture = prior.pc.local_mixture
         self._evidence = MemberEvidence(mixture, prior.n_outputs)
-        self._log_prior = local_scale_log_prior(mixture)
+        self._log_prior = member_log_prior(prior.pc)
         self._scale = 1.0  # no via-points: the fitted prior
         self._member = mixture.index(1.0) if 1.0 in mixture else None
         self._prior_terms = pc_query_terms(prior, self.query_times)

@@ -34,6 +34,7 @@ from robocell.lfd.mpgpr import (
 from robocell.lfd.mpgpr_pc import (
     DEFAULT_AMPLITUDE,
     DEFAULT_REACH_FRACTION,
+    DEFAULT_SCALE_PRIOR,
     LOCAL_SCALE_MIXTURE,
     PCPrior,
     PCTerm,
@@ -209,6 +210,7 @@ def learn_skill(
     pc_criterion: str = "adaptation",
     pc_local_mixture=LOCAL_SCALE_MIXTURE,
     pc_amplitude: str = DEFAULT_AMPLITUDE,
+    pc_scale_prior: str = DEFAULT_SCALE_PRIOR,
 ) -> tuple[Skill, dict]:
     """Learn a skill from demonstrations.
 
@@ -232,6 +234,9 @@ def learn_skill(
         choose by their evidence (lfd.mpgpr_pc.chosen_local_scale; NO_MIXTURE: the Gaussian prior).
     pc_amplitude : the leave-one-out predictive that scales the "mpgpr_pc" band ("student" or "gaussian",
         lfd.mpgpr_pc.AMPLITUDES).
+    pc_scale_prior : the prior on the "mpgpr_pc" local scale mixture's members (lfd.mpgpr_pc.SCALE_PRIORS:
+        "fixed", the inverse-gamma with nu = 1; "dof" or "weights", learned from the demos by empirical Bayes,
+        see lfd.mpgpr_pc.fit_pc_term).
 
     Returns
     -------
@@ -247,6 +252,7 @@ def learn_skill(
         pc_criterion=pc_criterion,
         pc_local_mixture=pc_local_mixture,
         pc_amplitude=pc_amplitude,
+        pc_scale_prior=pc_scale_prior,
     )
     skill, stats = fit_aligned(aligned, n_components, kernels, optimise_hyperparameters, seed, **pc, check=check)
     stats.update(align_s=t_align - started)
@@ -277,6 +283,7 @@ def fit_aligned(
     pc_criterion: str = "adaptation",
     pc_local_mixture=LOCAL_SCALE_MIXTURE,
     pc_amplitude: str = DEFAULT_AMPLITUDE,
+    pc_scale_prior: str = DEFAULT_SCALE_PRIOR,
     *,
     check: Callable[[], None] | None = None,
 ) -> tuple[Skill, dict]:
@@ -307,7 +314,14 @@ def fit_aligned(
     reach = pc_reach_fraction * aligned.duration
     if optimise_hyperparameters:
         pc, pc_fit = fit_pc_term(
-            prior, aligned.times, aligned.positions, reach, pc_criterion, pc_amplitude, pc_local_mixture
+            prior,
+            aligned.times,
+            aligned.positions,
+            reach,
+            pc_criterion,
+            pc_amplitude,
+            pc_local_mixture,
+            pc_scale_prior,
         )
         stats.update({f"pc_{k}": v for k, v in pc_fit.items()})
     else:

@@ -52,6 +52,14 @@ def register_bench(sub) -> None:
         default="student",
         help="the leave-one-out predictive that scales mpgpr_pc's band (lfd.mpgpr_pc.AMPLITUDES; default %(default)s)",
     )
+    p.add_argument(
+        "--pc-scale-prior",
+        choices=("fixed", "dof", "weights"),
+        default="fixed",
+        help="the prior on mpgpr_pc's local scale members: the inverse-gamma with nu = 1 (fixed), or learned from "
+        "each training set's inner leave-one-out via-points (dof: nu; weights: categorical, by EM); "
+        "lfd.mpgpr_pc.SCALE_PRIORS, default %(default)s",
+    )
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
     p.add_argument("--plots", type=Path, help="folder for one PNG per task (first fold, 3 via-points or the first)")
     p.set_defaults(func=run)
@@ -106,6 +114,7 @@ def learn_options(args) -> dict:
     from robocell.lfd.mpgpr_pc import LOCAL_SCALE_MIXTURE, NO_MIXTURE
 
     options = {"pc_criterion": args.pc_criterion, "pc_amplitude": args.pc_amplitude}
+    options["pc_scale_prior"] = args.pc_scale_prior
     options["pc_local_mixture"] = LOCAL_SCALE_MIXTURE if args.pc_mixture == "evidence" else NO_MIXTURE
     if args.pc_reach is not None:
         if not args.pc_reach > 0:

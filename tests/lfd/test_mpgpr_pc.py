@@ -1,6 +1,8 @@
 """MP-GPR-PC against independent references: the kernel assembled pair by pair, a dense joint Gaussian
 solve, the sample covariance, scipy's Gaussian density; the incremental update against the batch solve."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -639,3 +641,94 @@ def test_mixture_posterior_equals_the_dense_solve_on_generated_via_points(learne
     assert posterior.local_scale == chosen_local_scale(mixed, t_v, y_v, s_v)
     assert np.allclose(posterior.mean, mean, atol=1e-8)
     assert np.allclose(posterior.covariance, cov, atol=1e-11)
+
+
+def test_inner_evidences_are_each_held_out_priors_via_point_evidence(learned, five_demos):
+    """Every fold's member evidences against via_log_evidences of the PCPrior built for that held-out demo."""
+    from robocell.lfd.mpgpr_pc import inner_log_evidences
+
+    grid, positions = five_demos.times, five_demos.positions
+    base, reach, counts, mixture = learned.prior, 0.5 * learned.duration, (1, 3), (1.0, 10.0, 100.0)
+    weights = (0.4, 1.7, reach, 2.0, 0.6)  # a, b, reach, c, lambda
+    evidences = inner_log_evidences(base, grid, positions, 0.4, 1.7, 2.0, 0.6, mixture, reach, counts)
+    assert evidences.shape == (5 * len(counts), len(mixture))
+    for held, v, _, shaped, (t_v, y_v, s_v) in dense_inner_errors(base, grid, positions, counts, weights):
+        s_v = np.repeat(1e-6 * np.eye(2)[None], t_v.size, axis=0)  # the default via-point covariance
+        expected = via_log_evidences(shaped, t_v, y_v, s_v, mixture)
+        assert np.allclose(evidences[held * len(counts) + v], expected, rtol=1e-8, atol=1e-6)
+
+
+def synthetic_member_evidences(rng, weights, scales, n_folds):
+    """Folds whose value is drawn from N(0, s) with s drawn from ``weights``: each member's log density."""
+    members = rng.choice(len(scales), size=n_folds, p=weights)
+    x = rng.standard_normal(n_folds) * np.sqrt(np.asarray(scales)[members])
+    s = np.asarray(scales)[None]
+    return -0.5 * x[:, None] ** 2 / s - 0.5 * np.log(2.0 * np.pi * s)
+
+
+def test_learned_member_weights_recover_the_generating_weights_and_beat_a_grid():
+    from robocell.lfd.mpgpr_pc import fit_local_scale_prior, scale_prior_log_marginal
+
+    rng = np.random.default_rng(3)
+    scales, truth = (1.0, 10.0, 100.0), np.array([0.6, 0.3, 0.1])
+    evidences = synthetic_member_evidences(rng, truth, scales, 20000)
+    weights, figures = fit_local_scale_prior(evidences, scales, "weights", floor=1e-4)
+    assert np.allclose(weights, truth, atol=0.03) and weights.sum() == pytest.approx(1.0)
+    # The EM optimum against a brute-force grid on the floored simplex (few folds: a rougher optimum).
+    few = evidences[:40]
+    weights, figures = fit_local_scale_prior(few, scales, "weights", floor=1e-3)
+    assert figures["log_marginal"] == pytest.approx(scale_prior_log_marginal(few, weights))
+    best = -np.inf
+    for p0 in np.linspace(1e-3, 1 - 2e-3, 200):
+        for p1 in np.linspace(1e-3, 1 - p0 - 1e-3, 200):
+            best = max(best, scale_prior_log_marginal(few, np.array([p0, p1, 1.0 - p0 - p1])))
+    assert figures["log_marginal"] >= best - 1e-6 and np.all(weights >= 1e-3 - 1e-12)
+    # Evidences that all prefer s = 1 leave every other member exactly its floor: an obstacle can still move s.
+    weights, _ = fit_local_scale_prior(np.tile([0.0, -5.0, -20.0], (10, 1)), scales, "weights", floor=1e-3)
+    assert weights[1:] == pytest.approx([1e-3, 1e-3], rel=1e-3)
+
+
+def test_learned_dof_is_the_grid_optimum_of_the_marginal_evidence():
+    from robocell.lfd.mpgpr_pc import dof_prior, fit_local_scale_prior, scale_prior_log_marginal
+
+    rng = np.random.default_rng(4)
+    evidences = synthetic_member_evidences(
+        rng, np.array([0.7, 0.2, 0.05, 0.03, 0.01, 0.005, 0.005]), LOCAL_SCALE_MIXTURE, 60
+    )
+    weights, figures = fit_local_scale_prior(evidences, LOCAL_SCALE_MIXTURE, "dof")
+    grid = np.logspace(-2, 3, 2001)
+    values = [scale_prior_log_marginal(evidences, dof_prior(LOCAL_SCALE_MIXTURE, nu)) for nu in grid]
+    assert figures["log_marginal"] >= max(values) - 1e-6
+    assert np.log(figures["dof"]) == pytest.approx(np.log(grid[int(np.argmax(values))]), abs=0.05)
+    assert np.allclose(weights, dof_prior(LOCAL_SCALE_MIXTURE, figures["dof"]))
+    # The family itself: the inverse-gamma(nu / 2, nu / 2) density times s, normalised over the members.
+    s = np.asarray(LOCAL_SCALE_MIXTURE)
+    density = invgamma.pdf(s, a=figures["dof"] / 2, scale=figures["dof"] / 2) * s
+    expected = 0.993 * density / density.sum() + 1e-3
+    assert np.allclose(weights, expected, rtol=1e-8)
+
+
+def test_a_learned_scale_prior_is_stored_used_and_round_trips(five_demos):
+    demos = synthetic_demos(n_demos=5, n=40, seed=7)
+    skill, stats = learn_skill(demos, n_components=2, n_points=30, pc_scale_prior="weights")
+    pc = skill.pc
+    assert stats["pc_scale_prior"] == "weights" and len(pc.local_prior) == len(pc.local_mixture)
+    assert sum(pc.local_prior) == pytest.approx(1.0) and min(pc.local_prior) >= 1e-3 - 1e-12
+    again = Skill.from_dict(skill.to_dict())
+    assert again.pc.local_prior == pytest.approx(pc.local_prior)
+    # A term without the field (stored before it existed) keeps the inverse-gamma with nu = 1.
+    record = skill.to_dict()
+    del record["pc"]["local_prior"]
+    assert Skill.from_dict(record).pc.local_prior is None
+    # The mode of s is taken under the stored prior: a prior all but certain of s = 1000 moves it there.
+    heavy = replace(pc, local_prior=(1e-12,) * 6 + (1.0 - 6e-12,))
+    prior = PCPrior(skill.prior, heavy)
+    t_v, y_v, s_v = via_points(skill, 2, 0.0)
+    assert chosen_local_scale(prior, t_v, y_v, s_v) == 1000.0
+    query = np.linspace(0.0, skill.duration, 9)
+    mean, cov = condition_dense(prior, query, t_v, y_v, s_v)
+    incremental = MixturePosterior(prior, query).add_via_points(t_v, y_v, s_v)
+    assert incremental.local_scale == 1000.0 and np.allclose(incremental.mean, mean, atol=1e-9)
+    with pytest.raises(InputError) as err:
+        checked_pc_term(pc.grid, pc.offset, pc.factors, 1.0, 1.0, 1.0, local_mixture=(1.0, 10.0), local_prior=(1.0,))
+    assert err.value.field == "pc.local_prior"
