@@ -124,14 +124,16 @@ def evaluate_fold(fold: LeftOut, n_vias, methods=METHODS, skill=None, learn_opti
 
 def pc_figures(skill, via: dict) -> dict:
     """mpgpr_pc's fitted shape and, per via-point count n, the local scale s those via-points chose:
-    {"ratio": a / b, "lengthscale_factor": c, "coupling": lambda, "local_scale": {n: s}}."""
+    {"ratio": a / b, "lengthscale_factor": c, "coupling": lambda, "local_scale": {n: s}, "local_prior": the
+    members' prior probabilities (None: the inverse-gamma with nu = 1)}."""
     pc, d = skill.pc, skill.prior.n_outputs
     scales = {}
     for n, (t, y) in via.items():
         s_v = np.broadcast_to(DEFAULT_VIA_VARIANCE * np.eye(d), (t.size, d, d))
         scales[n] = chosen_local_scale(skill.pc_prior, t, y, s_v)
     shape = {"ratio": pc.local_scale / pc.pc_scale, "lengthscale_factor": pc.lengthscale_factor}
-    return {**shape, "coupling": pc.coupling, "local_scale": scales}
+    local_prior = None if pc.local_prior is None else [float(v) for v in pc.local_prior]
+    return {**shape, "coupling": pc.coupling, "local_scale": scales, "local_prior": local_prior}
 
 
 def evaluate_task(
