@@ -958,7 +958,10 @@ def with_reach(pc: PCTerm, reach: float) -> PCTerm:
 def with_local_mixture(pc: PCTerm, local_mixture) -> PCTerm:
     """The same component term whose requests choose the local amplitude among ``local_mixture`` x a (a fitted
     prior on the members is kept for the same members, else dropped: the inverse-gamma with nu = 1)."""
-    same = tuple(sorted(float(v) for v in local_mixture)) == pc.local_mixture
+    try:
+        same = tuple(sorted(float(v) for v in local_mixture)) == pc.local_mixture
+    except (TypeError, ValueError):
+        same = False  # checked_pc_term names what is wrong with it
     return _rechecked(pc, local_mixture=local_mixture, local_prior=pc.local_prior if same else None)
 
 
