@@ -374,6 +374,11 @@ def cpu_measured(clients: ClientProcesses, stack, echo_pid: int) -> dict:
     return figures
 
 
+#: How long the budget's process sleeps before its ``plan_after_idle`` step (s): about the gap between
+#: two requests of one client asking back to back, which the service spends idle.
+IDLE_BEFORE_PLAN_S = 0.001
+
+
 def budget(model, request, repeats: int = 300) -> dict[str, float]:
     """Where one answer's CPU time goes, measured in this process with BLAS on one thread: the median ms of
     each step the service and the client do for ``request`` on ``model`` (a SkillModel), the steps timed in
@@ -384,7 +389,9 @@ def budget(model, request, repeats: int = 300) -> dict[str, float]:
     steps, ``reply_encode_packed`` and ``reply_decode_packed`` the same in the packed encoding;
     ``reply_json_floats`` is the JSON decoding alone inside ``reply_decode``; ``reply_encode_lists`` writes the
     same reply through the message's lists and ``orientation_uncached`` plans the learned orientations afresh,
-    as the service did before, for the ratios.
+    as the service did before, for the ratios. ``plan_after_idle`` is the plan again, timed after this
+    process slept IDLE_BEFORE_PLAN_S (as the service does between one client's requests): what a core
+    left idle costs the same work.
     """
     import pydantic_core
     from threadpoolctl import threadpool_limits
@@ -412,16 +419,20 @@ def budget(model, request, repeats: int = 300) -> dict[str, float]:
         "reply_json_floats": lambda: pydantic_core.from_json(reply),
         "reply_encode_lists": lambda: recovery_path_of(result, **fields).to_payload(),
     }
+    steps["plan_after_idle"] = steps["plan"]
     if skill.orientation is not None:
         steps["orientation_uncached"] = lambda: skill.orientation.compute(decoded.method, query, *no_via)
     times = {name: [] for name in steps}
     with threadpool_limits(limits=1):
         for _ in range(repeats):
             for name, step in steps.items():
+                if name == "plan_after_idle":
+                    time.sleep(IDLE_BEFORE_PLAN_S)
                 started = time.perf_counter()
                 step()
                 times[name].append(time.perf_counter() - started)
     out = {name: float(np.median(values) * 1e3) for name, values in times.items()}
+    out["idle_before_plan_ms"] = IDLE_BEFORE_PLAN_S * 1e3
     out["reply_bytes"] = float(len(reply))
     out["reply_bytes_packed"] = float(len(packed))
     return out

@@ -165,6 +165,11 @@ def print_latency(figures: dict) -> None:
     if "orientation_uncached" in steps:
         before += f", learned orientations planned afresh {steps['orientation_uncached']:.3f}"
     print(f"  as before: {before}")
+    print(
+        f"  plan after the process slept {steps['idle_before_plan_ms']:g} ms (as the service between one client's "
+        "requests): "
+        f"{steps['plan_after_idle']:.3f} ms, {steps['plan_after_idle'] / steps['plan']:.2f}x the plan above"
+    )
     labels = {
         "p50_ms_1_client": ("p50 from one client", "ms", "<="),
         "p99_ms_1_client": ("p99 from one client", "ms", "<="),

@@ -210,6 +210,7 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
         assert figures["empty_query"][n]["errors"] == 0 and figures["recovery"][n]["server_plan_p50_ms"] > 0
         assert figures["recovery_json"][n]["errors"] == 0 and figures["robocell_client"][n]["errors"] == 0
     assert figures["budget_ms"]["reply_bytes_packed"] < figures["budget_ms"]["reply_bytes"]
+    assert figures["budget_ms"]["plan_after_idle"] > 0 and figures["budget_ms"]["idle_before_plan_ms"] == 1.0
     cpu = figures["recovery"]["2"]["cpu_ms_per_answer"]
     assert {"recovery", "router", "clients"} <= set(cpu) and cpu["total"] == pytest.approx(sum(cpu.values()) / 2)
     assert "RecoveryRequest" in capsys.readouterr().out
