@@ -8,7 +8,6 @@ raising is named after the finding (cell_sim.executor.path_fault).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -65,8 +64,8 @@ def checked_array(
                 field=field,
                 value=describe(value),
             )
-    # A sum is finite only if every term is (an overflowing sum of finite values goes to the full check).
-    if not math.isfinite(array.sum()) and not np.isfinite(array).all():
+    # One vectorised pass; a sum would be cheaper by 0.6 us but warns of overflow on large finite values.
+    if not np.isfinite(array).all():
         bad = np.argwhere(~np.isfinite(array))[0]
         raise InputError(
             f"{field} must be finite, got {array[tuple(bad)]} at index {tuple(int(i) for i in bad)}",
@@ -104,7 +103,7 @@ def checked_increasing(field: str, times: np.ndarray) -> np.ndarray:
 def checked_query_times(value: object) -> np.ndarray:
     """Times to evaluate a trajectory at, as a non-empty (N,) float64 array of finite seconds, or InputError."""
     times = np.asarray(value, dtype=float).reshape(-1)
-    if times.size == 0 or not (math.isfinite(times.sum()) or np.isfinite(times).all()):
+    if times.size == 0 or not np.isfinite(times).all():
         raise InputError(
             "query times must be a non-empty array of finite seconds",
             field="query_times",

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robocell.lfd.checks import checked_array
+from robocell.lfd.checks import checked_array, checked_query_times
 from robocell.lfd.errors import InputError
 from robocell.lfd.metrics import (
     band_deviation,
@@ -137,3 +138,13 @@ def test_rmse_properties(n_demos, n_points, n_dims, seed):
     assert rmse(demos, demos.mean(axis=0)) <= value + 1e-12
     # Inside the band by construction.
     assert band_deviation(demos, demos.mean(axis=0)) == 0.0
+
+
+def test_large_finite_values_pass_the_finiteness_checks_without_a_warning():
+    huge = np.array([[1e308, 1e308], [1e308, -1e308]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert checked_array("positions", huge, (None, 2)).shape == (2, 2)
+        assert checked_query_times(huge[0]).shape == (2,)
+    with pytest.raises(InputError, match=r"positions must be finite, got inf at index \(1, 0\)"):
+        checked_array("positions", [[0.0, 1.0], [np.inf, 2.0]], (None, 2))
