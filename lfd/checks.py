@@ -8,11 +8,18 @@ raising is named after the finding (cell_sim.executor.path_fault).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
 
 from robocell.lfd.errors import InputError, describe
+
+
+def all_finite(values: np.ndarray) -> bool:
+    """Whether every entry of a float array is finite: its least and largest entries are (two reductions that
+    propagate NaN; no temporary array, no overflow warning on large finite values). True when empty."""
+    return values.size == 0 or (math.isfinite(values.min()) and math.isfinite(values.max()))
 
 
 def checked_array(
@@ -64,8 +71,7 @@ def checked_array(
                 field=field,
                 value=describe(value),
             )
-    # One vectorised pass; a sum would be cheaper by 0.6 us but warns of overflow on large finite values.
-    if not np.isfinite(array).all():
+    if not all_finite(array):
         bad = np.argwhere(~np.isfinite(array))[0]
         raise InputError(
             f"{field} must be finite, got {array[tuple(bad)]} at index {tuple(int(i) for i in bad)}",
@@ -103,7 +109,7 @@ def checked_increasing(field: str, times: np.ndarray) -> np.ndarray:
 def checked_query_times(value: object) -> np.ndarray:
     """Times to evaluate a trajectory at, as a non-empty (N,) float64 array of finite seconds, or InputError."""
     times = np.asarray(value, dtype=float).reshape(-1)
-    if times.size == 0 or not np.isfinite(times).all():
+    if times.size == 0 or not all_finite(times):
         raise InputError(
             "query times must be a non-empty array of finite seconds",
             field="query_times",

@@ -159,12 +159,6 @@ def rectangular(rows: list, ndim: int, field: str) -> np.ndarray:
     raise InputError(f"{field} is not rectangular", field=field)  # unreachable for lists of floats
 
 
-def all_finite(values: np.ndarray) -> bool:
-    """Whether every entry of a non-empty float array is finite: its least and largest entries are (two
-    reductions that propagate NaN; no temporary array, no overflow)."""
-    return math.isfinite(values.min()) and math.isfinite(values.max())
-
-
 def check_finite_array(values: np.ndarray, field: str, low: float | None = None, high: float | None = None) -> None:
     """Raise InputError naming ``field[i][j]...`` and the value of the first non-finite entry of ``values``
     (or the first outside [low, high]); one vectorised pass when every entry is good."""

@@ -32,8 +32,9 @@ import numpy as np
 import orjson
 from pydantic import Field, ValidationError, create_model
 
+from robocell.lfd.checks import all_finite
 from robocell.lfd.errors import InputError
-from robocell.schemas.base import Message, all_finite, check_finite_array, input_error_from_validation
+from robocell.schemas.base import Message, check_finite_array, input_error_from_validation
 from robocell.schemas.errors import MalformedPayloadError
 
 MAGIC = b"RPK1"

@@ -8,12 +8,13 @@ from pathlib import Path
 import numpy as np
 import orjson
 
+from robocell.lfd.checks import all_finite
 from robocell.lfd.demos import Demo
 from robocell.lfd.errors import ModelError
 from robocell.lfd.orientation import continuous
 from robocell.lfd.skill import Plan, Skill
 from robocell.schemas import Demonstration, JointTrajectory, Message, RecoveryPath, SkillModel, TrainRequest
-from robocell.schemas.base import Encoded, all_finite, frozen_array
+from robocell.schemas.base import Encoded, frozen_array
 from robocell.schemas.packed import PACKED_MEDIA_TYPE, complete_fields, pack
 
 
