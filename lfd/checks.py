@@ -8,7 +8,6 @@ raising is named after the finding (cell_sim.executor.path_fault).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -17,9 +16,17 @@ from robocell.lfd.errors import InputError, describe
 
 
 def all_finite(values: np.ndarray) -> bool:
-    """Whether every entry of a float array is finite: its least and largest entries are (two reductions that
-    propagate NaN; no temporary array, no overflow warning on large finite values). True when empty."""
-    return values.size == 0 or (math.isfinite(values.min()) and math.isfinite(values.max()))
+    """Whether every entry of a float array is finite (no overflow warning on large finite values). True when
+    empty.
+
+    The two ufuncs are called directly: ``np.isfinite(values).all()`` or ``min()`` and ``max()`` go through
+    numpy's Python wrappers, which cost more than the pass itself on the few hundred values of a request.
+    """
+    return bool(_all_true(_isfinite(values), None))
+
+
+_isfinite = np.isfinite
+_all_true = np.logical_and.reduce
 
 
 def checked_array(

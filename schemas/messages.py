@@ -496,7 +496,7 @@ class RecoveryPath(Message):
         times = arrays.get("times")
         if times is None:
             raise InputError("RecoveryPath: times: Field required", field="times")
-        if times.size > 1 and not (times[1:] > times[:-1]).all():
+        if times.size > 1 and not _all_true(_greater(times[1:], times[:-1])):
             first = int(np.flatnonzero(times[1:] <= times[:-1])[0])
             check_increasing(times[: first + 2].tolist(), "times")
         for name in ("mean", "covariance"):
@@ -514,8 +514,8 @@ class RecoveryPath(Message):
             )
         if orientations is not None:
             _check_rows(orientations, n, "orientations", width=4)
-            squared = np.einsum("ij,ij->i", orientations, orientations)  # |q|^2 within (1 -+ tolerance)^2
-            if not (_UNIT_SQUARED[0] <= squared.min() and squared.max() <= _UNIT_SQUARED[1]):
+            squared = _sum_rows(orientations * orientations, 1)  # |q|^2 within (1 -+ tolerance)^2
+            if not (_UNIT_SQUARED[0] <= _least(squared) and _largest(squared) <= _UNIT_SQUARED[1]):
                 checked_quaternions("orientations", orientations, n=n)  # names the first bad row
             _check_matrices(orientation_covariance, n, 3, "orientation_covariance")
 
@@ -537,6 +537,10 @@ class RecoveryPath(Message):
 
 
 _UNIT_SQUARED = ((1.0 - UNIT_TOLERANCE) ** 2, (1.0 + UNIT_TOLERANCE) ** 2)
+# check_arrays runs on every reply a client reads: the ufuncs' own reductions, without numpy's Python
+# wrappers of all(), min(), max() and einsum (they cost more than the passes over a few hundred values).
+_all_true, _greater = np.logical_and.reduce, np.greater
+_sum_rows, _least, _largest = np.add.reduce, np.minimum.reduce, np.maximum.reduce
 
 
 def _check_rows(rows: np.ndarray, n: int, field: str, width: int | None = None) -> None:

@@ -17,8 +17,10 @@ share the ``anonymous`` requester's share and bucket, and the queue as a whole b
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
+import math
 import threading
 import time
 from collections import OrderedDict, deque
@@ -46,8 +48,17 @@ Job = Callable[[], Callable[[], None] | None]
 
 
 def request_attachment(requester: str, deadline_unix: float) -> bytes:
-    """What a client attaches to a request: who asks, and until when it waits."""
+    """What a client attaches to a request: who asks, and until when it waits (a JSON object, as
+    ``json.dumps`` writes it)."""
+    if type(deadline_unix) is float and math.isfinite(deadline_unix):  # float repr is json's text of it
+        return _attachment_head(requester) + repr(deadline_unix).encode() + b"}"
     return json.dumps({REQUESTER_FIELD: requester, DEADLINE_FIELD: deadline_unix}).encode()
+
+
+@functools.lru_cache(maxsize=64)
+def _attachment_head(requester: str) -> bytes:
+    """The attachment's text up to the deadline's value: one client asks under one name."""
+    return (json.dumps({REQUESTER_FIELD: requester, DEADLINE_FIELD: 0.0})[: -len("0.0}")]).encode()
 
 
 def request_meta(query: zenoh.Query) -> tuple[str, float | None]:

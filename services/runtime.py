@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
 import signal
@@ -77,6 +78,12 @@ def encoding_of(message: Message | Encoded) -> zenoh.Encoding:
     a recorder knows the message without knowing the key."""
     schema = message.schema if isinstance(message, Encoded) else type(message)
     media = message.media_type if isinstance(message, Encoded) else JSON_MEDIA_TYPE
+    return _schema_encoding(media, schema)
+
+
+@functools.lru_cache(maxsize=256)
+def _schema_encoding(media: str, schema: type) -> zenoh.Encoding:
+    """One Encoding per media type and message class, built once and reused for every reply, as JSON is."""
     return zenoh.Encoding(media).with_schema(f"robocell.{schema.__name__}")
 
 

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robocell.lfd.checks import checked_array, checked_query_times
+from robocell.lfd.checks import all_finite, checked_array, checked_query_times
 from robocell.lfd.errors import InputError
 from robocell.lfd.metrics import (
     band_deviation,
@@ -148,3 +148,19 @@ def test_large_finite_values_pass_the_finiteness_checks_without_a_warning():
         assert checked_query_times(huge[0]).shape == (2,)
     with pytest.raises(InputError, match=r"positions must be finite, got inf at index \(1, 0\)"):
         checked_array("positions", [[0.0, 1.0], [np.inf, 2.0]], (None, 2))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    shape=st.sampled_from([(0,), (1,), (7,), (3, 0), (4, 3), (5, 3, 3)]),
+    bad=st.sampled_from([None, np.nan, np.inf, -np.inf]),
+    where=st.integers(0, 10**6),
+    scale=st.sampled_from([1.0, 1e308]),
+)
+def test_all_finite_agrees_with_isfinite(shape, bad, where, scale):
+    values = scale * np.linspace(-1.0, 1.0, math.prod(shape)).reshape(shape)
+    if bad is not None and values.size:
+        values.reshape(-1)[where % values.size] = bad
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert all_finite(values) is bool(np.isfinite(values).all())

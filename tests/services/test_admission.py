@@ -3,6 +3,7 @@ test moves; over real Zenoh in test_bounded_work."""
 
 from __future__ import annotations
 
+import json
 import threading
 
 import pytest
@@ -10,7 +11,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robocell.schemas import limits
-from robocell.services.admission import ANONYMOUS, FairQueue, Lane, TokenBucket
+from robocell.services.admission import (
+    ANONYMOUS,
+    DEADLINE_FIELD,
+    REQUESTER_FIELD,
+    FairQueue,
+    Lane,
+    TokenBucket,
+    request_attachment,
+)
 from robocell.services.client import BUSY_BACKOFF_S
 from robocell.services.learner import TRAIN_LANE
 from robocell.services.runtime import HEAVY_LANE, QUERY_LANE
@@ -224,3 +233,13 @@ def test_a_flood_refused_on_and_on_loses_tokens_however_fast_it_is_answered():
         now += 1.0 / refusals_per_s
         bucket.refuse(now)
     assert bucket.level(now) < 0 and not bucket.take(now)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    requester=st.text(max_size=40),
+    deadline=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(), st.booleans()),
+)
+def test_request_attachment_is_the_json_of_requester_and_deadline(requester, deadline):
+    attachment = request_attachment(requester, deadline)
+    assert attachment == json.dumps({REQUESTER_FIELD: requester, DEADLINE_FIELD: deadline}).encode()
