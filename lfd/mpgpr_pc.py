@@ -41,6 +41,7 @@ from functools import cached_property
 
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
+from scipy.linalg.lapack import dpotrf, dtrtri
 from scipy.optimize import minimize
 
 from robocell.lfd.checks import checked_query_times
@@ -1220,18 +1221,30 @@ class MemberEvidence:
     side (row i: z_i, then row i of L^-1), so that a new block row costs products only:
     l21 = k_new L^-T, l22 = chol(k_new,new + S - l21 l21^T), and the new rows
     [z | L^-1]_new = l22^-1 ([residual | 0] - l21 [z | L^-1]), with [l22^-1] on the new diagonal block.
-    Evidence log N(y - mu | 0, A_s) = -|z|^2 / 2 - sum log diag L - n D log(2 pi) / 2."""
+    Evidence log N(y - mu | 0, A_s) = -|z|^2 / 2 - sum log diag L - n D log(2 pi) / 2.
+
+    The members' D x D Schur complements sit on the diagonal of one (K D, K D) Fortran-ordered array, so that
+    one LAPACK call factors all of them and one inverts the factors, in place (the zero blocks between members
+    stay exact zeros: the factor and its inverse of a block-diagonal matrix are its blocks'), instead of
+    numpy's batched Cholesky and inverse (several times the wrapper cost on (K, D, D) arrays). The inverse
+    factors are kept rather than the factors: l21 by one batched product for all members, where triangular
+    solves with the factors take one LAPACK call per member (docs/method.md, "Where an MP-GPR-PC addition's
+    time goes")."""
 
     def __init__(self, scales, n_outputs: int):
         self.scales = np.asarray(scales, float)
         self._scales3 = self.scales[:, None, None]
-        self._d = n_outputs
+        self._d = d = n_outputs
         k = self.scales.size
         self._buffer = np.zeros((k, 0, 1))  # (K, capacity, 1 + capacity): [z | L^-1], grown geometrically
         self._half = np.zeros(k)  # -(|z|^2 + log det A) / 2 so far
         self._failed = np.zeros(k, bool)  # members whose covariance stopped being positive definite
         self._any_failed = False
         self._size = 0
+        # Scratch of every addition: the Schur complements, then their factors l22, then l22^-1, in place.
+        self._blocks = np.zeros((k * d, k * d), order="F")
+        rows, cols = self._blocks.strides
+        self._diagonal = np.lib.stride_tricks.as_strided(self._blocks, (k, d, d), (d * (rows + cols), rows, cols))
 
     @property
     def log_evidences(self) -> np.ndarray:
@@ -1243,7 +1256,7 @@ class MemberEvidence:
         score = self._half + log_prior
         if self._any_failed:  # rare: their (meaningless) sums must not be chosen
             score[self._failed] = -np.inf
-        best = int(np.argmax(score))
+        best = int(score.argmax())
         return best if math.isfinite(score[best]) else None
 
     def inverse_factor(self, member: int) -> np.ndarray:
@@ -1268,31 +1281,35 @@ class MemberEvidence:
         y - mu(t) (D,).
 
         Returns the new block row's l21 (K, D, n D) and l22^-1 (K, D, D) of every member (the mode's posterior
-        reuses its own), or None, changing nothing, when member ``required`` (every member, if None) stops
-        being positive definite; other members that do are marked failed and carry on with l22 = I."""
+        reuses its own; l22^-1 is a view of scratch that the next addition overwrites), or None, changing
+        nothing, when member ``required`` (every member, if None) stops being positive definite; other members
+        that do are marked failed and carry on with l22 = I."""
         s, n, d = self._scales3, self._size, self._d
+        k = s.size
         buffer = self._buffer
         rows = s * local_rows
         rows += pc_rows  # (K, D, n + D): each member's s a k_MP,c + b k_F
         l21 = rows[:, :, :n] @ buffer[:, :n, 1 : n + 1].transpose(0, 2, 1)  # rows L^-T
-        schur = rows[:, :, n:] + cov
+        schur = self._diagonal
+        np.add(rows[:, :, n:], cov, out=schur)
         schur -= l21 @ l21.transpose(0, 2, 1)
         failed = None
-        try:
-            l22 = np.linalg.cholesky(schur)  # reads the lower triangles only
-        except np.linalg.LinAlgError:  # one member at a time, to find which
-            l22, failed = np.empty_like(schur), np.zeros(s.size, bool)
-            for k in range(s.size):
+        if dpotrf(self._blocks, lower=1, clean=1, overwrite_a=1)[1] != 0:  # one member at a time, to find which
+            failed = np.zeros(k, bool)
+            schur[...] = rows[:, :, n:] + cov - l21 @ l21.transpose(0, 2, 1)  # the factorisation overwrote some
+            for j in range(k):
                 try:
-                    l22[k] = np.linalg.cholesky(schur[k])
+                    schur[j] = np.linalg.cholesky(schur[j])
                 except np.linalg.LinAlgError:
-                    l22[k], failed[k] = np.eye(d), True
+                    schur[j], failed[j] = np.eye(d), True
             if failed.all() if required is None else failed[required]:
                 return None
-        l22_inverse = np.linalg.inv(l22)
+        log_det = np.log(np.diagonal(self._blocks)).reshape(k, d).sum(axis=1)  # of l22
+        dtrtri(self._blocks, lower=1, overwrite_c=1)
+        l22_inverse = schur
         if buffer.shape[1] < n + d:
             capacity = 2 * (n + d)
-            grown = np.zeros((s.size, capacity, capacity + 1))
+            grown = np.zeros((k, capacity, capacity + 1))
             grown[:, :n, : n + 1] = buffer[:, :n, : n + 1]
             self._buffer = buffer = grown
         product = l21 @ buffer[:, :n, : n + 1]  # [l21 z | l21 L^-1]
@@ -1300,8 +1317,7 @@ class MemberEvidence:
         np.matmul(-l22_inverse, product, out=buffer[:, n : n + d, : n + 1])
         buffer[:, n : n + d, n + 1 : n + d + 1] = l22_inverse
         z_new = buffer[:, n : n + d, 0]
-        self._half -= 0.5 * np.einsum("kd,kd->k", z_new, z_new)
-        self._half -= np.log(np.diagonal(l22, axis1=1, axis2=2)).sum(axis=1)
+        self._half -= 0.5 * np.einsum("kd,kd->k", z_new, z_new) + log_det
         if failed is not None:
             self._failed |= failed
             self._any_failed = bool(self._failed.any())
@@ -1319,8 +1335,9 @@ class MixturePosterior(PCPosterior):
     s local_row + component_row), and the mode's posterior takes its factor's new block row from the
     members' batched update instead of a factorisation of its own. When the mode moves to another member,
     its [W | alpha] = L_s^-1 [K_s,vq | y - mu] is formed in one product from that member's inverse factor
-    (kept by the evidence) and the via-points' rows with the query grid (kept per term), and the mean and
-    per-time blocks are formed again from it: no member ever falls behind on via-points.
+    (kept by the evidence) and the via-points' covariances with the query grid (the local term's rows kept, the
+    component term's formed again from the components at both), and the mean and per-time blocks are formed
+    again from it: no member ever falls behind on via-points.
     """
 
     #: The mode's factor is its member's in the evidence: MPGPRPosterior's own factor buffer is not kept.
@@ -1334,10 +1351,10 @@ class MixturePosterior(PCPosterior):
         self._scale = 1.0  # no via-points: the fitted prior
         self._member = mixture.index(1.0) if 1.0 in mixture else None
         self._prior_terms = pc_query_terms(prior, self.query_times)
-        # The via-points' rows with the query grid, the local term (weighted by a, not by s) and the component
-        # term apart, (capacity D, N D): what a change of mode multiplies by the new member's inverse factor.
+        # The via-points' rows with the query grid of the local term (weighted by a, not by s), (capacity D, N D):
+        # with the component term's (:meth:`_component_cross`), what a change of mode multiplies by the new
+        # member's inverse factor.
         self._local_q = np.empty((0, self._mean.size))
-        self._pc_q = np.empty((0, self._mean.size))
 
     @property
     def local_scale(self) -> float:
@@ -1349,10 +1366,9 @@ class MixturePosterior(PCPosterior):
         rows = self._via_y.shape[0] * self._d
         if self._local_q.shape[0] < rows:
             kept = self._n_via * self._d
-            for name in ("_local_q", "_pc_q"):
-                grown = np.empty((rows, self._mean.size))
-                grown[:kept] = getattr(self, name)[:kept]
-                setattr(self, name, grown)
+            grown = np.empty((rows, self._mean.size))
+            grown[:kept] = self._local_q[:kept]
+            self._local_q = grown
 
     def _new_row(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray):
         row, term, residual = self._row_terms(t, h_new, lag, y)
@@ -1373,7 +1389,6 @@ class MixturePosterior(PCPosterior):
                 value=cov.tolist(),
             )
         self._local_q[n : n + d] = local[:, :size]
-        self._pc_q[n : n + d] = term[:, :size]
         m = self._member
         if m is None:
             return None
@@ -1408,7 +1423,7 @@ class MixturePosterior(PCPosterior):
         scale = float(self._evidence.scales[member])
         d, n, size = self._d, self._n_via * self._d, self._mean.size
         kernels = scale * self._local_q[:n]
-        kernels += self._pc_q[:n]
+        kernels += self._component_cross()
         w = self._w[:n]
         np.matmul(self._evidence.inverse_factor(member), kernels, out=w[:, :size])
         w[:, size] = self._evidence.whitened(member)
@@ -1419,6 +1434,24 @@ class MixturePosterior(PCPosterior):
         self._blocks_t = blocks.transpose(1, 2, 0).copy()
         self._scale, self._member = scale, member
         self._prior_cov = None  # full_covariance's prior is the member's
+
+    def _component_cross(self) -> np.ndarray:
+        """b K_F between the via-points so far and the query grid, (n D, N D), m^2, from sqrt(b) F at both (kept
+        for the kernel rows): the component rows :meth:`_row_terms` gave, formed again at a change of mode
+        instead of copied into a buffer at every addition."""
+        n_q, n_via, d = self.query_times.size, self._n_via, self._d
+        f_q, f_v = self._f_all[:, : n_q * d], self._f_all[:, n_q * d : (n_q + n_via) * d]
+        term = (f_v.T @ f_q).reshape(n_via, d, n_q, d)
+        coupling = self._coupling.reshape(1, d, 1, d)
+        if self._taper_rate:
+            rho = np.abs(self.query_times[None, :] - self._t_all[n_q : n_q + n_via, None])
+            rho *= rho
+            rho *= self._taper_rate
+            np.exp(rho, out=rho)
+            term *= coupling * rho[:, None, :, None]
+        else:
+            term *= coupling
+        return term.reshape(n_via * d, n_q * d)
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         local = MPGPRPosterior._cross(self, h_new, t_new, h_other, t_other)  # a K_MP,c

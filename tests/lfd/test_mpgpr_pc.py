@@ -5,8 +5,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from scipy.linalg import block_diag
 from scipy.optimize import minimize_scalar
 from scipy.stats import invgamma, multivariate_normal
 from scipy.stats import t as student_t
@@ -32,6 +33,7 @@ from robocell.lfd.mpgpr_pc import (
     condition_dense,
     demo_components,
     fit_pc_term,
+    gaussian_log_evidences,
     kernel_matrix,
     marginal_covariances,
     pc_kernel,
@@ -285,6 +287,42 @@ def test_a_member_that_stops_being_positive_definite_is_never_the_mode():
     expected = multivariate_normal(np.zeros(2), 4.0 * np.eye(2)).logpdf(residual)
     assert np.allclose(evidence.log_evidences, [expected, -np.inf])
     assert evidence.mode(np.array([0.0, 1e6])) == 0
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    d=st.integers(1, 3),
+    n=st.integers(1, 6),
+    tilt=st.one_of(st.just(0.0), st.floats(0.2, 0.4)),
+)
+def test_member_evidences_are_the_dense_densities_after_every_addition(seed, d, n, tilt):
+    """MemberEvidence fed one block row at a time equals gaussian_log_evidences of the dense stacked covariances
+    s local + rest + S_v after every addition (1e-9 relative), members that stop being positive definite
+    included (-inf from then on, never the mode): with ``tilt`` the local covariance has the eigenvalue
+    -tilt, so the large members fail by the last addition at the latest, and s = 1 never does."""
+    rng = np.random.default_rng(seed)
+    size = n * d
+    x = rng.standard_normal((size, size - 1))
+    local = x @ x.T / size - tilt * np.eye(size)
+    y = rng.standard_normal((size, size))
+    rest = y @ y.T / (4 * size)
+    noise = [0.5 * np.eye(d) + 0.1 * np.diag(rng.random(d)) for _ in range(n)]
+    residual = rng.standard_normal(size)
+    scales = np.array([1.0, 10.0, 100.0, 1000.0])
+    evidence = MemberEvidence(scales, d)
+    for j in range(n):
+        m, new = (j + 1) * d, slice(j * d, (j + 1) * d)
+        assert evidence.add(local[new, :m], rest[new, :m], noise[j], residual[new], required=0) is not None
+        stacked = scales[:, None, None] * local[:m, :m] + rest[:m, :m] + block_diag(*noise[: j + 1])
+        assume(np.all(np.abs(np.linalg.eigvalsh(stacked)[:, 0]) > 1e-6))  # no member on the edge of failing
+        expected = gaussian_log_evidences(stacked, residual[:m])[0]
+        got = evidence.log_evidences
+        assert np.array_equal(np.isfinite(got), np.isfinite(expected))
+        assert np.allclose(got[np.isfinite(got)], expected[np.isfinite(expected)], rtol=1e-9, atol=0)
+        assert np.isfinite(got[evidence.mode(np.zeros(scales.size))])
+    if tilt:
+        assert np.isinf(evidence.log_evidences[-1])
 
 
 def test_far_via_points_raise_the_local_scale(learned, prior):
