@@ -141,6 +141,8 @@ class PlanTerms:
     conditional_flat: np.ndarray
     conditional_by_output: np.ndarray
     lag_scales: np.ndarray | None
+    #: Per via-point count n: (arange(n), the lag scaling's block-diagonal factor or None); see :meth:`of_count`.
+    _by_count: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def of(cls, prior: MPGPRPrior) -> PlanTerms:
@@ -154,12 +156,41 @@ class PlanTerms:
         )
 
     def responsibilities(self, times: np.ndarray) -> np.ndarray:
-        """gmr_responsibilities at ``times`` (n,), shape (n, K), from the kept constants."""
-        log_p = self.rate * (times[:, None] - self.time_mean) ** 2
-        log_p += self.log_scale
-        p = np.exp(log_p - log_p.max(axis=1, keepdims=True))
-        p /= p.sum(axis=1, keepdims=True)
+        """gmr_responsibilities at ``times`` (n,), shape (n, K), from the kept constants (in place in one
+        temporary, the ufuncs' reductions called directly: the same operations as rate (t - mean)^2 + log_scale,
+        max-shifted, exponentiated and normalised)."""
+        p = times[:, None] - self.time_mean
+        p *= p
+        p *= self.rate
+        p += self.log_scale
+        p -= np.maximum.reduce(p, axis=1, keepdims=True)
+        np.exp(p, out=p)
+        p /= np.add.reduce(p, axis=1, keepdims=True)
         return p
+
+    def of_count(self, n: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """For n via-points: arange(n) and, with lag_scales, the (n, K n) factor whose entry [j, (k, j)] is
+        c / l_k (the lags times it scale each via-point's lags per component); built once per count and kept
+        (read-only, at most VIA_COUNTS_KEPT counts)."""
+        kept = self._by_count.get(n)  # single dict operations: safe from concurrent request threads
+        if kept is None:
+            index = np.arange(n)
+            scale = None
+            if self.lag_scales is not None:
+                k = self.lag_scales.size
+                scale = np.zeros((n, k, n))
+                scale[index, :, index] = self.lag_scales
+                scale = scale.reshape(n, k * n)
+                scale.flags.writeable = False
+            index.flags.writeable = False
+            if len(self._by_count) >= VIA_COUNTS_KEPT:
+                self._by_count.clear()
+            kept = self._by_count[n] = (index, scale)
+        return kept
+
+
+#: Via-point counts whose constant factors one prior's PlanTerms keep (a client sends a few counts, over and over).
+VIA_COUNTS_KEPT = 16
 
 
 def make_prior(
@@ -882,7 +913,7 @@ def condition_checked(prior: MPGPRPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: 
     # A: sum_k S_k[i, j] C_k at [i, :, j, :], (n, D, n, D), then the via-points' own covariances on the diagonal.
     a = np.matmul(scalars[:n].transpose(0, 2, 1), terms.conditional_flat).reshape(n, n, d, d).transpose(0, 2, 1, 3)
     a = a.copy()
-    index = np.arange(n)
+    index = terms.of_count(n)[0]
     a[index, :, index, :] += s_v
     chol, info = dpotrf(a.reshape(n * d, n * d), lower=1, clean=1)
     if info != 0:
@@ -921,15 +952,15 @@ def _via_scalars(
     responsibilities h_a (Na, K) and h_v (n, K). Both the lag scaling and the responsibility products are one
     small GEMM each (a block-diagonal right factor): broadcasting over the short via-point axis costs more."""
     n, k = t_v.size, h_v.shape[1]
-    lag = np.abs(t_a[:, None] - t_v)  # (Na, n)
-    index, components = np.arange(n), np.arange(k)
+    lag = t_a[:, None] - t_v  # (Na, n)
+    np.abs(lag, out=lag)
+    components = np.arange(k)
     spread = np.zeros((k, k, n))  # [k, (k', j)] = h_k(t_j) if k = k'
     spread[components, components] = h_v.T
     weights = h_a @ spread.reshape(k, k * n)
-    if terms.lag_scales is not None:
-        scale = np.zeros((n, k, n))  # [j, (k, j')] = c / l_k if j = j'
-        scale[index, :, index] = terms.lag_scales
-        scalars = terms.shared.unit_kernel((lag @ scale.reshape(n, k * n)).reshape(-1, k, n))
+    scale = terms.of_count(n)[1]  # [j, (k, j')] = c / l_k if j = j'
+    if scale is not None:
+        scalars = terms.shared.unit_kernel((lag @ scale).reshape(-1, k, n))
     else:
         scalars = np.stack([kernel(name, lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)], axis=1)
     scalars *= weights.reshape(-1, k, n)

@@ -6,6 +6,8 @@ tightly the trajectory must pass through v.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from robocell.lfd.checks import checked_array
@@ -57,7 +59,7 @@ def checked_via_points(
         start, end = time_range
         margin = TIME_RANGE_TOLERANCE * (end - start)
         # Two reductions (this runs on every recovery request); which via-point only when one is outside.
-        if times.min() < start - margin or times.max() > end + margin:
+        if np.minimum.reduce(times) < start - margin or np.maximum.reduce(times) > end + margin:
             j = int(np.flatnonzero((times < start - margin) | (times > end + margin))[0])
             raise ViaPointError(
                 f"via-point {j} at t = {float(times[j])!r} s is outside the model's time range "
@@ -66,15 +68,19 @@ def checked_via_points(
                 value=float(times[j]),
             )
     scale = 1.0 if time_range is None else max(1.0, time_range[1] - time_range[0])
-    if n > 1 and (np.diff(np.sort(times)) <= 1e-9 * scale).any():  # which pair only when there is one
-        order = np.argsort(times, kind="stable")
-        first = int(np.flatnonzero(np.diff(times[order]) <= 1e-9 * scale)[0])
-        a, b = sorted((int(order[first]), int(order[first + 1])))
-        raise ViaPointError(
-            f"via-points {a} and {b} are at the same time t = {float(times[a])!r} s",
-            field=f"via_points[{b}].t",
-            value=float(times[b]),
-        )
+    tolerance = 1e-9 * scale
+    # Times given in increasing order (the usual case) need no sort: their gaps are the sorted times' gaps.
+    if n > 1 and not np.logical_and.reduce(times[1:] - times[:-1] > tolerance):
+        ordered = np.sort(times)
+        if np.logical_or.reduce(ordered[1:] - ordered[:-1] <= tolerance):  # which pair only when there is one
+            order = np.argsort(times, kind="stable")
+            first = int(np.flatnonzero(np.diff(times[order]) <= tolerance)[0])
+            a, b = sorted((int(order[first]), int(order[first + 1])))
+            raise ViaPointError(
+                f"via-points {a} and {b} are at the same time t = {float(times[a])!r} s",
+                field=f"via_points[{b}].t",
+                value=float(times[b]),
+            )
     return times, positions, via_covariance_blocks(via_covariances, n, n_dims, default_variance)
 
 
@@ -89,9 +95,9 @@ def block_diagonal(blocks: np.ndarray) -> np.ndarray:
 
 def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: float = DEFAULT_VIA_VARIANCE):
     """Expand any accepted covariance form to (n, D, D) blocks and check each is symmetric PSD."""
-    eye = np.eye(n_dims)
     if covariances is None:
-        return (default_variance * eye)[None].repeat(n, axis=0)
+        return _default_block(n_dims, default_variance)[None].repeat(n, axis=0)
+    eye = np.eye(n_dims)
     try:
         cov = np.asarray(covariances, dtype=float)
     except (TypeError, ValueError):
@@ -134,3 +140,11 @@ def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: fl
             value=cov[j].tolist(),
         )
     return cov
+
+
+@functools.lru_cache(maxsize=16)
+def _default_block(n_dims: int, variance: float) -> np.ndarray:
+    """variance I (D, D), read-only: the covariance of every via-point given none (built once per D)."""
+    block = variance * np.eye(n_dims)
+    block.flags.writeable = False
+    return block
