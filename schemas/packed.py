@@ -56,8 +56,8 @@ def complete_fields(cls: type[Message], fields: dict[str, Any]) -> dict[str, Any
     order (the order of its JSON form), to be written. KeyError names a required field that is absent."""
     complete = _defaults(cls).copy()
     complete.update(fields)
-    for name, info in cls.model_fields.items():
-        if name not in fields and complete[name] is _REQUIRED:
+    for name, info in _without_default(cls):
+        if name not in fields:
             if info.default_factory is None:
                 raise KeyError(f"{cls.__name__} needs {name}")
             complete[name] = info.get_default(call_default_factory=True)
@@ -76,6 +76,13 @@ def _defaults(cls: type[Message]) -> dict[str, Any]:
     }
 
 
+@cache
+def _without_default(cls: type[Message]) -> tuple[tuple[str, Any], ...]:
+    """(name, field info) of the fields :func:`_defaults` gives no value: the required ones and those with a
+    default factory."""
+    return tuple((name, cls.model_fields[name]) for name, value in _defaults(cls).items() if value is _REQUIRED)
+
+
 def pack(cls: type[Message], fields: dict[str, Any], default=None) -> bytes:
     """The packed payload of a message of ``cls`` given as its ``fields`` (absent ones take their defaults;
     arrays as numpy arrays or nested lists, None for an absent optional array). ``default``: orjson's
@@ -91,6 +98,13 @@ def pack(cls: type[Message], fields: dict[str, Any], default=None) -> bytes:
     text = orjson.dumps(header, default=default, option=orjson.OPT_SERIALIZE_NUMPY)
     text += b" " * (-(_PREFIX + len(text)) % _DOUBLE.itemsize)
     return b"".join((MAGIC, len(text).to_bytes(4, "little"), text, *(array.data for _, array in arrays)))
+
+
+def packed_doubles(payload: bytes) -> np.ndarray:
+    """Every double of a packed ``payload`` (written by :func:`pack`): its arrays one after the other, flat, as
+    a read-only view."""
+    start = _PREFIX + int.from_bytes(payload[len(MAGIC) : _PREFIX], "little")
+    return np.frombuffer(payload, dtype=_DOUBLE, offset=start)
 
 
 @cache

@@ -15,7 +15,7 @@ from robocell.lfd.orientation import continuous
 from robocell.lfd.skill import Plan, Skill
 from robocell.schemas import Demonstration, JointTrajectory, Message, RecoveryPath, SkillModel, TrainRequest
 from robocell.schemas.base import Encoded, frozen_array
-from robocell.schemas.packed import PACKED_MEDIA_TYPE, complete_fields, pack
+from robocell.schemas.packed import PACKED_MEDIA_TYPE, complete_fields, pack, packed_doubles
 
 
 def demo_of(message: Demonstration) -> Demo:
@@ -96,15 +96,27 @@ def skill_of(model: SkillModel) -> Skill:
     return Skill.from_dict(model.parameters)
 
 
-def _recovery_path_fields(plan: Plan, frozen: bool = True, **meta) -> dict:
-    """The RecoveryPath fields of ``plan``: its arrays (read-only views with ``frozen``: the plan's own
-    arrays stay as they are) plus ``meta`` (the other fields).
+def _recovery_path_fields(plan: Plan, arrays=frozen_array, check: bool = True, **meta) -> dict:
+    """The RecoveryPath fields of ``plan``: its arrays, each passed through ``arrays`` (read-only views by
+    default: the plan's own arrays stay as they are), plus ``meta`` (the other fields).
 
     lfd's Plan contract fixes the shapes, so only finiteness is checked here (a numerical failure must
-    not leave as a path), by two reductions per array: full validation of ~2,600 floats would cost a fifth of a
-    round trip.
+    not leave as a path; ``check=False`` for a caller that checks the written arrays itself): full
+    validation of ~2,600 floats would cost a fifth of a round trip.
     """
+    if check:
+        check_plan_finite(plan)
     fields = dict(meta)
+    for name in RecoveryPath.array_fields:
+        values = getattr(plan, name)
+        fields[name] = None if values is None else arrays(values)
+    fields.update(method=plan.method, compute_time_ms=float(meta["compute_time_ms"]))
+    return fields
+
+
+def check_plan_finite(plan: Plan) -> None:
+    """Raise ModelError naming the first of the plan's arrays (a RecoveryPath field) with a non-finite value,
+    and how many it has."""
     for name in RecoveryPath.array_fields:
         values = getattr(plan, name)
         if values is not None and not all_finite(values):
@@ -113,11 +125,6 @@ def _recovery_path_fields(plan: Plan, frozen: bool = True, **meta) -> dict:
                 field=name,
                 value=int(np.count_nonzero(~np.isfinite(values))),
             )
-        if values is not None:
-            values = frozen_array(values) if frozen else np.ascontiguousarray(values, dtype=float)
-        fields[name] = values
-    fields.update(method=plan.method, compute_time_ms=float(meta["compute_time_ms"]))
-    return fields
 
 
 def recovery_path_of(
@@ -152,13 +159,28 @@ def recovery_path_payload(plan: Plan, reply_encoding: str = "json", **meta) -> E
     float of an array as its shortest round-trip text without making a Python float of it, which the
     message's own writer (``tolist`` and pydantic's) costs about twice over.
     """
-    fields = _recovery_path_fields(plan, frozen=False, **meta)  # the arrays only pass through here
     if reply_encoding == "packed":
-        return Encoded(RecoveryPath, pack(RecoveryPath, fields, _nested_message), PACKED_MEDIA_TYPE)
+        # The arrays only pass through here (pack writes them); their doubles are checked once, all together,
+        # in the payload: one pass instead of one per array.
+        fields = _recovery_path_fields(plan, arrays=_as_given, check=False, **meta)
+        payload = pack(RecoveryPath, fields, _nested_message)
+        if not all_finite(packed_doubles(payload)):
+            check_plan_finite(plan)
+        return Encoded(RecoveryPath, payload, PACKED_MEDIA_TYPE)
+    fields = _recovery_path_fields(plan, arrays=_contiguous, **meta)
     payload = orjson.dumps(
         complete_fields(RecoveryPath, fields), default=_nested_message, option=orjson.OPT_SERIALIZE_NUMPY
     )
     return Encoded(RecoveryPath, payload)
+
+
+def _as_given(values: np.ndarray) -> np.ndarray:
+    return values
+
+
+def _contiguous(values: np.ndarray) -> np.ndarray:
+    """A C-ordered float64 array, what orjson writes (a view when the plan's array is one already)."""
+    return np.ascontiguousarray(values, dtype=float)
 
 
 def _nested_message(value):

@@ -71,3 +71,14 @@ def test_a_non_finite_plan_is_refused_naming_the_array(turning_plan):
     with pytest.raises(ModelError) as caught:
         recovery_path_payload(replace(turning_plan, covariance=covariance), **META)
     assert caught.value.field == "covariance" and caught.value.value == 1
+
+
+@pytest.mark.parametrize("name", ["mean", "covariance", "orientations"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_non_finite_plan_is_refused_naming_the_array_in_either_encoding(turning_plan, name, bad):
+    values = getattr(turning_plan, name).copy()
+    values.reshape(-1)[[1, -1]] = bad
+    for encoding in ("json", "packed"):
+        with pytest.raises(ModelError) as caught:
+            recovery_path_payload(replace(turning_plan, **{name: values}), encoding, **META)
+        assert caught.value.field == name and caught.value.value == 2
