@@ -6,7 +6,9 @@ The embedded router runs in the benchmark process, the three services as their o
 a client and a service. Every session is a Zenoh client of that one router, as under `robocell up`:
 each query and reply crosses the router (two loopback hops each way), and the router's work is counted
 in the benchmark process's CPU. Beside the recovery figures stands the raw Zenoh round trip of an empty
-query to an echo queryable in another process: what the transport alone costs. Each phase also reports
+query to an echo queryable in another process: what the transport alone costs, back to back and with
+each client idle 1 ms before each query (on this machine a core left idle wakes slower and cold, which
+back-to-back queries never show and every recovery answer pays). Each phase also reports
 the CPU ms every process used per answer (``cpu_ms_per_answer``): on two cores, N answers a second leave
 2000 / N CPU ms for each, summed over the clients, the router and the service.
 """
@@ -61,12 +63,13 @@ def _echo_server(endpoint: str, ready, stop) -> None:
 @dataclass(frozen=True)
 class Phase:
     """One measured run: ``kind`` "echo" or "recovery", cycling through ``payloads``, for ``n_requests``
-    queries per client or for ``seconds``."""
+    queries per client or for ``seconds``; each client sleeps ``pause_s`` before each query (not timed)."""
 
     kind: str
     payloads: tuple[bytes | None, ...]
     n_requests: int | None = None
     seconds: float | None = None
+    pause_s: float = 0.0
 
 
 #: Phase kinds that ask through RobocellClient: ``client`` (recover: one replica per request) and
@@ -89,6 +92,8 @@ def _run_phase(session, keys, phase: Phase) -> tuple[list[float], list[float], i
     while (phase.n_requests is not None and i < phase.n_requests) or (
         stop_at is not None and time.perf_counter() < stop_at
     ):
+        if phase.pause_s:
+            time.sleep(phase.pause_s)
         started = time.perf_counter()
         payload = phase.payloads[i % len(phase.payloads)]
         error = None
@@ -134,7 +139,7 @@ def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out, cell:
         payloads = prepare(session, cell)
         phases = [dataclasses.replace(phase, payloads=payloads) for phase in phases]
     for phase, start in zip(phases, starts):
-        _run_phase(session, keys, Phase(phase.kind, phase.payloads, n_requests=20))  # warm up routes, caches
+        _run_phase(session, keys, dataclasses.replace(phase, n_requests=20, seconds=None))  # warm up routes, caches
         ready.put(True)
         start.wait()
         cpu = time.process_time()
@@ -288,10 +293,12 @@ def latency(
     positions_only: bool = False,
 ) -> dict:
     """Empty-query and RecoveryRequest round trips, ``n_requests`` per client, for each of ``client_counts``
-    concurrent client processes, in one run. Returns the figures by client count: ``empty_query``,
-    ``recovery`` (a plain Zenoh get with the request attachment, the path parsed and validated, the reply in
-    ``reply_encoding``), ``recovery_json`` (the same with the default JSON reply) and ``robocell_client``
-    (RobocellClient.recover: one replica asked, the reply's responder checked, in ``reply_encoding``).
+    concurrent client processes, in one run. Returns the figures by client count: ``empty_query`` (back to
+    back), ``empty_query_paced`` (each client IDLE_GAP_S idle before each query, as the router and the service
+    are between one client's recovery requests), ``recovery`` (a plain Zenoh get with the request attachment,
+    the path parsed and validated, the reply in ``reply_encoding``), ``recovery_json`` (the same with the default
+    JSON reply) and ``robocell_client`` (RobocellClient.recover: one replica asked, the reply's responder
+    checked, in ``reply_encoding``).
     With ``positions_only`` the skill is learned without its orientation model (paths of positions only)."""
     with tempfile.TemporaryDirectory(prefix="robocell-bench-") as tmp:
         stack, session, client = prepared_stack(Path(tmp), progress, orientation=not positions_only)
@@ -315,12 +322,14 @@ def latency(
                 "positions_only": positions_only,
                 "cpu_count": os.cpu_count(),
                 "empty_query": {},
+                "empty_query_paced": {},
                 "recovery": {},
                 "recovery_json": {},
                 "robocell_client": {},
             }
             phases = [
                 Phase("echo", (None,), n_requests=n_requests),
+                Phase("echo", (None,), n_requests=n_requests, pause_s=IDLE_GAP_S),
                 Phase("recovery", (payload,), n_requests=n_requests),
                 Phase("recovery", (json_payload,), n_requests=n_requests),
                 Phase("client", (payload,), n_requests=n_requests),
@@ -329,6 +338,8 @@ def latency(
                 clients = ClientProcesses(stack.endpoint, n, phases)
                 progress(f"{n} client(s): empty query x {n_requests} each ...")
                 figures["empty_query"][str(n)] = cpu_measured(clients, stack, echo.pid)
+                progress(f"{n} client(s): empty query x {n_requests} each, {IDLE_GAP_S * 1e3:g} ms apart ...")
+                figures["empty_query_paced"][str(n)] = cpu_measured(clients, stack, echo.pid)
                 progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, {reply_encoding} ...")
                 figures["recovery"][str(n)] = cpu_measured(clients, stack, echo.pid)
                 progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, json ...")
@@ -374,9 +385,11 @@ def cpu_measured(clients: ClientProcesses, stack, echo_pid: int) -> dict:
     return figures
 
 
-#: How long the budget's process sleeps before its ``plan_after_idle`` step (s): about the gap between
-#: two requests of one client asking back to back, which the service spends idle.
-IDLE_BEFORE_PLAN_S = 0.001
+#: About the gap between two requests of one client asking back to back, which the service and the router
+#: spend idle (s): the budget's process sleeps this long before its ``plan_after_idle`` step, and the paced
+#: empty queries (``empty_query_paced``) are this far apart. A core left idle that long is slower to wake and
+#: has lost its caches, so the back-to-back empty query understates the transport a recovery answer pays.
+IDLE_GAP_S = 0.001
 
 
 def budget(model, request, repeats: int = 300) -> dict[str, float]:
@@ -390,7 +403,7 @@ def budget(model, request, repeats: int = 300) -> dict[str, float]:
     ``reply_json_floats`` is the JSON decoding alone inside ``reply_decode``; ``reply_encode_lists`` writes the
     same reply through the message's lists and ``orientation_uncached`` plans the learned orientations afresh,
     as the service did before, for the ratios. ``plan_after_idle`` is the plan again, timed after this
-    process slept IDLE_BEFORE_PLAN_S (as the service does between one client's requests): what a core
+    process slept IDLE_GAP_S (as the service does between one client's requests): what a core
     left idle costs the same work.
     """
     import pydantic_core
@@ -427,12 +440,12 @@ def budget(model, request, repeats: int = 300) -> dict[str, float]:
         for _ in range(repeats):
             for name, step in steps.items():
                 if name == "plan_after_idle":
-                    time.sleep(IDLE_BEFORE_PLAN_S)
+                    time.sleep(IDLE_GAP_S)
                 started = time.perf_counter()
                 step()
                 times[name].append(time.perf_counter() - started)
     out = {name: float(np.median(values) * 1e3) for name, values in times.items()}
-    out["idle_before_plan_ms"] = IDLE_BEFORE_PLAN_S * 1e3
+    out["idle_before_plan_ms"] = IDLE_GAP_S * 1e3
     out["reply_bytes"] = float(len(reply))
     out["reply_bytes_packed"] = float(len(packed))
     return out

@@ -124,6 +124,7 @@ def print_latency(figures: dict) -> None:
     encoding = figures["reply_encoding"]
     kinds = (
         ("empty query", "empty_query"),
+        (f"empty query, {figures['budget_ms']['idle_before_plan_ms']:g} ms apart", "empty_query_paced"),
         (f"plain get, {encoding}", "recovery"),
         ("plain get, json", "recovery_json"),
         (f"RobocellClient, {encoding}", "robocell_client"),
@@ -139,7 +140,8 @@ def print_latency(figures: dict) -> None:
             )
     print(
         "plan p50 ms: time inside lfd.skill.plan on the service (RecoveryPath.compute_time_ms); the rest of a "
-        "round trip is validation, encoding and Zenoh; the empty query is the same run's transport alone"
+        "round trip is validation, encoding and Zenoh; the empty query is the same run's transport alone, back to "
+        "back and with each client idle between queries as the services are between one client's requests"
     )
     print("CPU ms per answer, by process (router: the benchmark process, which runs the embedded router):")
     for n in figures["recovery"]:

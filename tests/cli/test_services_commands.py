@@ -208,6 +208,7 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
     for n in ("1", "2"):
         assert figures["recovery"][n]["requests"] == 20 * int(n) and figures["recovery"][n]["errors"] == 0
         assert figures["empty_query"][n]["errors"] == 0 and figures["recovery"][n]["server_plan_p50_ms"] > 0
+        assert figures["empty_query_paced"][n]["requests"] == 20 * int(n)
         assert figures["recovery_json"][n]["errors"] == 0 and figures["robocell_client"][n]["errors"] == 0
     assert figures["budget_ms"]["reply_bytes_packed"] < figures["budget_ms"]["reply_bytes"]
     assert figures["budget_ms"]["plan_after_idle"] > 0 and figures["budget_ms"]["idle_before_plan_ms"] == 1.0
