@@ -283,25 +283,26 @@ class PCPrior:
 class IncrementalTerms:
     """The parts of :class:`PCPosterior` that depend on the prior alone (one per PCPrior, see PCPrior.incremental).
 
-    A new via-point's row of the component term is b (F(t)^T F(t')) o G rho(t - t'), (D, D) per earlier time
-    t': the r components' product, then the coupling G and the taper rho as one factor per block (fewer
-    products than through E of :func:`weighted_factors`, whose rows repeat F per output).
+    A new via-point's row of the component term is rho(t - t') E(t)^T E(t') = b (F(t)^T F(t')) o G rho, (D, D)
+    per earlier time t': one product of the q rows of E (:func:`weighted_factors`, which carry the coupling G),
+    then the taper as one factor per time. (The r rows of F with G and rho as one factor per (D, D) block are
+    fewer flops but cost more: a broadcast product over D-long inner loops costs more than the q / r times
+    larger matrix product.)
 
     Attributes
     ----------
     low_rank : E, (q, N_grid, D), m: :func:`weighted_factors` (for predictions at any times).
-    table : (N_grid, r D + D): sqrt(b) F and the mean residual side by side on the term's grid, m;
+    table : (N_grid, q D + D): E and the mean residual side by side on the term's grid, m;
         ``table_step`` its differences to the next grid time (one interpolation per via-point).
-    coupling : G as (D, 1, D). taper_rate : -1 / (2 reach^2), 1/s^2 (0 for an infinite reach).
+    taper_rate : -1 / (2 reach^2), 1/s^2 (0 for an infinite reach).
     even : (first time, spacing) s of an evenly spaced grid (the interval of a time by arithmetic), else None.
-    query_factors : per query grid, sqrt(b) F at its times as (r, N D), time-major (kept like query_terms).
+    query_factors : per query grid, E at its times as (q, N D), time-major (kept like query_terms).
     local_priors : per member s of the local scale mixture, the local term s a K_MP,c (:func:`weighted_local`).
     """
 
     low_rank: np.ndarray
     table: np.ndarray
     table_step: np.ndarray
-    coupling: np.ndarray
     taper_rate: float
     even: tuple[float, float] | None
     query_factors: dict = field(default_factory=dict, repr=False)
@@ -310,15 +311,14 @@ class IncrementalTerms:
     @classmethod
     def of(cls, prior: PCPrior) -> IncrementalTerms:
         pc = prior.pc
-        root_b = np.sqrt(pc.pc_scale)
-        table = np.concatenate([root_b * pc.factors.transpose(1, 0, 2).reshape(pc.grid.size, -1), pc.offset], axis=1)
+        low_rank = weighted_factors(pc)
+        table = np.concatenate([low_rank.transpose(1, 0, 2).reshape(pc.grid.size, -1), pc.offset], axis=1)
         spacing = np.diff(pc.grid)
         even = (float(pc.grid[0]), float(spacing.mean())) if np.allclose(spacing, spacing[0]) else None
         return cls(
-            weighted_factors(pc),
+            low_rank,
             table,
             np.diff(table, axis=0),
-            coupling_matrix(pc.coupling, prior.n_outputs)[:, None, :],
             -0.5 / pc.reach**2 if np.isfinite(pc.reach) else 0.0,
             even,
         )
@@ -1134,7 +1134,7 @@ class PCPosterior(MPGPRPosterior):
 
     lfd.mpgpr.MPGPRPosterior on the local term a K_MP,c (:func:`weighted_local`), whose block Cholesky update
     it keeps as it is; each new via-point's kernel row, its diagonal block and its residual get the component
-    term and the mean residual (:meth:`_new_row`): one (r x D)^T (r x (N + n) D) product and one
+    term and the mean residual (:meth:`_new_row`): one (q x D)^T (q x (N + n) D) product, the taper and one
     interpolation more than MP-GPR per via-point. ``prior`` is the local MPGPRPrior, ``pc_prior`` the
     PCPrior.
     """
@@ -1153,16 +1153,16 @@ class PCPosterior(MPGPRPosterior):
         blocks = cov_q if local_scale == 1.0 else cov_q + (local_scale - 1.0) * local_q
         self._blocks_t = blocks.transpose(1, 2, 0).copy()
         self._low_rank = terms.low_rank
-        self._table, self._table_step, self._coupling = terms.table, terms.table_step, terms.coupling
+        self._table, self._table_step = terms.table, terms.table_step
         self._even, self._grid, self._taper_rate = terms.even, pc.grid, terms.taper_rate
-        self._r = pc.factors.shape[0]
+        self._q = terms.low_rank.shape[0]
 
         def query_factors():
-            f_q = np.sqrt(pc.pc_scale) * interpolate(pc.grid, pc.factors.transpose(1, 0, 2), self.query_times)
-            return (np.ascontiguousarray(f_q.transpose(1, 0, 2).reshape(self._r, -1)),)
+            e_q = interpolate(pc.grid, terms.low_rank.transpose(1, 0, 2), self.query_times)  # (N, q, D)
+            return (np.ascontiguousarray(e_q.transpose(1, 0, 2).reshape(self._q, -1)),)
 
-        # sqrt(b) F at the query times then at the via-points, (r, (N + capacity) D).
-        self._f_all = kept_per_grid(terms.query_factors, self.query_times, query_factors)[0].copy()
+        # E at the query times then at the via-points, (q, (N + capacity) D).
+        self._e_all = kept_per_grid(terms.query_factors, self.query_times, query_factors)[0].copy()
 
     def _new_row(self, t: float, h_new: np.ndarray, lag: np.ndarray, y: np.ndarray):
         row, term, residual = self._row_terms(t, h_new, lag, y)
@@ -1172,7 +1172,7 @@ class PCPosterior(MPGPRPosterior):
         """:meth:`_new_row`'s two terms apart: the local term's row and the component term's row, both
         (D, (N + n + 1) D) time-major (new arrays), and the residual y - mu(t) (D,)."""
         row, residual = super()._new_row(t, h_new, lag, y)
-        d, r, grid = self._d, self._r, self._grid
+        d, q, grid = self._d, self._q, self._grid
         seen = self.query_times.size + self._n_via
         if self._even is not None:
             x = (t - self._even[0]) / self._even[1]
@@ -1182,21 +1182,19 @@ class PCPosterior(MPGPRPosterior):
             i = min(max(int(np.searchsorted(grid, t, side="right")) - 1, 0), grid.size - 2)
             w = min(max((t - grid[i]) / (grid[i + 1] - grid[i]), 0.0), 1.0)
         at = self._table[i] + w * self._table_step[i]
-        f_new = at[: r * d].reshape(r, d)
-        if self._f_all.shape[1] < (seen + 1) * d:  # geometric growth; the columns past N + n + 1 are never read
-            grown = np.zeros((r, 2 * self._f_all.shape[1]))
-            grown[:, : self._f_all.shape[1]] = self._f_all
-            self._f_all = grown
-        self._f_all[:, seen * d : (seen + 1) * d] = f_new
-        term = (f_new.T @ self._f_all[:, : (seen + 1) * d]).reshape(d, seen + 1, d)  # itself last
+        e_new = at[: q * d].reshape(q, d)
+        if self._e_all.shape[1] < (seen + 1) * d:  # geometric growth; the columns past N + n + 1 are never read
+            grown = np.zeros((q, 2 * self._e_all.shape[1]))
+            grown[:, : self._e_all.shape[1]] = self._e_all
+            self._e_all = grown
+        self._e_all[:, seen * d : (seen + 1) * d] = e_new
+        term = e_new.T @ self._e_all[:, : (seen + 1) * d]  # itself last
         if self._taper_rate:
             rho = lag * lag
             rho *= self._taper_rate
             np.exp(rho, out=rho)
-            term *= self._coupling * rho[:, None]
-        else:
-            term *= self._coupling
-        return row, term.reshape(d, -1), residual - at[r * d :]
+            term.reshape(d, seen + 1, d)[...] *= rho[:, None]
+        return row, term, residual - at[q * d :]
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         local = super()._cross(h_new, t_new, h_other, t_other)
@@ -1436,22 +1434,19 @@ class MixturePosterior(PCPosterior):
         self._prior_cov = None  # full_covariance's prior is the member's
 
     def _component_cross(self) -> np.ndarray:
-        """b K_F between the via-points so far and the query grid, (n D, N D), m^2, from sqrt(b) F at both (kept
-        for the kernel rows): the component rows :meth:`_row_terms` gave, formed again at a change of mode
-        instead of copied into a buffer at every addition."""
+        """b K_F between the via-points so far and the query grid, (n D, N D), m^2, from E at both (kept for the
+        kernel rows): the component rows :meth:`_row_terms` gave, formed again at a change of mode instead of
+        copied into a buffer at every addition."""
         n_q, n_via, d = self.query_times.size, self._n_via, self._d
-        f_q, f_v = self._f_all[:, : n_q * d], self._f_all[:, n_q * d : (n_q + n_via) * d]
-        term = (f_v.T @ f_q).reshape(n_via, d, n_q, d)
-        coupling = self._coupling.reshape(1, d, 1, d)
+        e_q, e_v = self._e_all[:, : n_q * d], self._e_all[:, n_q * d : (n_q + n_via) * d]
+        term = e_v.T @ e_q
         if self._taper_rate:
             rho = np.abs(self.query_times[None, :] - self._t_all[n_q : n_q + n_via, None])
             rho *= rho
             rho *= self._taper_rate
             np.exp(rho, out=rho)
-            term *= coupling * rho[:, None, :, None]
-        else:
-            term *= coupling
-        return term.reshape(n_via * d, n_q * d)
+            term.reshape(n_via, d, n_q, d)[...] *= rho[:, None, :, None]
+        return term
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
         local = MPGPRPosterior._cross(self, h_new, t_new, h_other, t_other)  # a K_MP,c
