@@ -7,6 +7,7 @@ ServiceUnavailableError when no service answered within the timeout.
 
 from __future__ import annotations
 
+import functools
 import json
 import random
 import threading
@@ -53,10 +54,14 @@ ZENOH_TIMEOUT_REPLY = "Timeout"
 def responder_of(sample: zenoh.Sample) -> str | None:
     """The service a reply says it comes from (its attachment, services.runtime.responder_attachment)."""
     attachment = sample.attachment
-    if attachment is None:
-        return None
+    return None if attachment is None else _responder_named(attachment.to_bytes())
+
+
+@functools.lru_cache(maxsize=64)
+def _responder_named(attachment: bytes) -> str | None:
+    """The responder an attachment names: a service sends the same one with every reply, read once here."""
     try:
-        responder = json.loads(attachment.to_bytes()).get(RESPONDER_FIELD)
+        responder = json.loads(attachment).get(RESPONDER_FIELD)
     except (ValueError, AttributeError):
         return None
     return responder if isinstance(responder, str) else None
