@@ -1445,7 +1445,7 @@ class MixturePosterior(PCPosterior):
             rho *= rho
             rho *= self._taper_rate
             np.exp(rho, out=rho)
-            term.reshape(n_via, d, n_q, d)[...] *= rho[:, None, :, None]
+            term.reshape(n_via, d, n_q * d)[...] *= np.repeat(rho, d, axis=1)[:, None, :]  # long inner loops
         return term
 
     def _cross(self, h_new, t_new, h_other, t_other) -> np.ndarray:
