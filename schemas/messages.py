@@ -561,7 +561,12 @@ def _check_matrices(matrices: np.ndarray, n: int, dim: int, field: str) -> None:
         raise InputError(
             f"{field}[0] has {matrices.shape[1]} rows, expected {dim}", field=f"{field}[0]", value=matrices.shape[1]
         )
-    _check_rows(matrices[0], dim, f"{field}[0]", width=dim)
+    if matrices.shape[2] != dim:  # the rows of the first matrix (the array is rectangular)
+        raise InputError(
+            f"{field}[0][0] has {matrices.shape[2]} values, expected {dim}",
+            field=f"{field}[0][0]",
+            value=matrices.shape[2],
+        )
 
 
 class AnomalyEvent(Message):

@@ -25,7 +25,7 @@ arrays as read-only views of the payload: no element becomes a Python object.
 from __future__ import annotations
 
 import math
-from functools import cache
+from functools import cache, lru_cache
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -165,10 +165,30 @@ def _arrays(cls, data: bytes, start: int, layout: list[tuple[str, list[int]]]) -
     """The arrays the header's (validated) ``layout`` lists, read from ``data`` from ``start`` as read-only
     views (no copy): each named once, of its rank and within its bounds, the bytes exactly theirs, every
     double finite (one pass over all of them; the first bad one named when one is not)."""
-    shapes: dict[str, list[int]] = {}
+    placed, needed = _placement(cls, tuple((name, tuple(shape)) for name, shape in layout))
+    if len(data) - start != needed:
+        raise MalformedPayloadError(
+            f"{cls.__name__}: the header's arrays take {needed} bytes, the payload has {len(data) - start} after it",
+            field=ARRAYS_KEY,
+            value=len(data) - start,
+        )
+    # Each array a view of the payload with its shape, made by one call (a replier sends the same few layouts).
+    out = {name: np.ndarray(shape, _DOUBLE, data, start + offset) for name, shape, offset in placed}
+    if needed and not all_finite(np.frombuffer(data, dtype=_DOUBLE, offset=start)):  # the first bad one named
+        for name, array in out.items():
+            check_finite_array(array, name)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _placement(cls, layout: tuple[tuple[str, tuple[int, ...]], ...]) -> tuple[tuple[tuple[str, tuple, int], ...], int]:
+    """Where the arrays of a checked ``layout`` lie after the header: (name, shape, byte offset) of each, in
+    payload order, and the bytes they take. InputError names an array listed twice, of another rank, or with
+    an axis out of its bounds (such a layout is not kept)."""
+    placed, offset = [], 0
     for i, (name, shape) in enumerate(layout):
         bounds = cls.array_fields[name]
-        if name in shapes:
+        if any(name == seen for seen, _, _ in placed):
             raise InputError(
                 f"{cls.__name__}: {ARRAYS_KEY}[{i}] names {name!r} a second time",
                 field=f"{ARRAYS_KEY}[{i}]",
@@ -176,32 +196,17 @@ def _arrays(cls, data: bytes, start: int, layout: list[tuple[str, list[int]]]) -
             )
         if len(shape) != len(bounds):
             raise InputError(
-                f"{cls.__name__}: {name} must have {len(bounds)} dimensions, the header gives {shape}",
+                f"{cls.__name__}: {name} must have {len(bounds)} dimensions, the header gives {list(shape)}",
                 field=name,
-                value=shape,
+                value=list(shape),
             )
         for axis, (n, (shortest, longest)) in enumerate(zip(shape, bounds)):
             if not shortest <= n <= longest:
                 raise InputError(
                     f"{cls.__name__}: {name} has {n} entries along axis {axis}, expected {shortest} to {longest}",
                     field=name,
-                    value=shape,
+                    value=list(shape),
                 )
-        shapes[name] = shape
-    counts = [math.prod(shape) for shape in shapes.values()]
-    needed = sum(counts) * _DOUBLE.itemsize
-    if len(data) - start != needed:
-        raise MalformedPayloadError(
-            f"{cls.__name__}: the header's arrays take {needed} bytes, the payload has {len(data) - start} after it",
-            field=ARRAYS_KEY,
-            value=len(data) - start,
-        )
-    values = np.frombuffer(data, dtype=_DOUBLE, offset=start) if needed else np.empty(0)
-    out, offset = {}, 0
-    for (name, shape), count in zip(shapes.items(), counts):
-        out[name] = values[offset : offset + count].reshape(shape)
-        offset += count
-    if needed and not all_finite(values):  # the first bad one named
-        for name, array in out.items():
-            check_finite_array(array, name)
-    return out
+        placed.append((name, shape, offset))
+        offset += math.prod(shape) * _DOUBLE.itemsize
+    return tuple(placed), offset
