@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf
 
 from robocell.lfd.errors import InputError, describe
 
@@ -27,6 +28,24 @@ def all_finite(values: np.ndarray) -> bool:
 
 _isfinite = np.isfinite
 _all_true = np.logical_and.reduce
+
+
+def cholesky_factorable(matrices: np.ndarray) -> bool:
+    """Whether every finite (D, D) matrix of ``matrices`` ((D, D) or (n, D, D); its lower triangle, as
+    ``np.linalg.eigvalsh`` reads it) has a Cholesky factor in floating point.
+
+    Such a matrix is positive semi-definite far inside the tolerance the project's checks allow: the factorisation
+    succeeds only when the least eigenvalue is above about -D (D + 1) eps max |a_ij| (1e-14 of it for D = 16),
+    against -1e-12 max(1, max |a_ij|) there. So a check may skip the eigenvalues when this holds (a quarter of
+    their cost) and decide by them otherwise, with the same outcome.
+    """
+    if matrices.ndim == 2:
+        return dpotrf(matrices, lower=1)[1] == 0
+    try:
+        np.linalg.cholesky(matrices)
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def checked_array(

@@ -10,7 +10,7 @@ import functools
 
 import numpy as np
 
-from robocell.lfd.checks import checked_array
+from robocell.lfd.checks import all_finite, checked_array, cholesky_factorable
 from robocell.lfd.errors import InputError, ViaPointError, describe
 
 # Via-point variance when a caller gives none: 1e-6 m^2, a 1 mm standard deviation.
@@ -122,7 +122,14 @@ def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: fl
     cov = np.array(cov)
     if n == 0:
         return cov
-    # Vectorised over the via-points: this runs on every recovery request.
+    # Vectorised over the via-points: this runs on every recovery request. The usual case first, in fewer
+    # passes: every block finite, symmetric and Cholesky-factorable (then positive semi-definite, lfd.checks).
+    if all_finite(cov):
+        scale = np.maximum(1.0, np.maximum.reduce(np.abs(cov), axis=(1, 2)))
+        asymmetry = np.maximum.reduce(np.abs(cov - cov.transpose(0, 2, 1)), axis=(1, 2))
+        if np.logical_and.reduce(asymmetry <= 1e-12 * scale) and cholesky_factorable(cov):
+            return cov
+    # Otherwise the full check: semi-definite blocks pass it too, and it names the first bad one.
     finite = np.isfinite(cov).all(axis=(1, 2))
     scale = np.maximum(1.0, np.abs(np.where(np.isfinite(cov), cov, 0.0)).max(axis=(1, 2)))
     symmetric = np.abs(cov - cov.transpose(0, 2, 1)).max(axis=(1, 2), initial=0.0) <= 1e-12 * scale

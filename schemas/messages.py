@@ -12,6 +12,7 @@ from typing import Annotated, Any, ClassVar, Literal, get_args
 import numpy as np
 from pydantic import Field, StringConstraints, field_validator, model_validator
 
+from robocell.lfd.checks import cholesky_factorable
 from robocell.lfd.errors import InputError, RobocellError, ViaPointError, describe
 from robocell.lfd.orientation import UNIT_TOLERANCE, checked_quaternions
 from robocell.schemas import limits
@@ -60,9 +61,14 @@ def check_covariance(value: list[list[float]], field: str, dim: int | None = Non
     checked_row_width(value, size, field, width=size)
     if dim is not None and size != dim:
         raise ViaPointError(f"{field} is {size}x{size}, expected {dim}x{dim}", field=field, value=size)
-    matrix = np.asarray(value)
-    if not np.allclose(matrix, matrix.T, rtol=1e-9, atol=1e-12):
+    matrix = np.asarray(value, dtype=float)
+    # np.allclose(matrix, matrix.T, rtol=1e-9, atol=1e-12) on finite values (pydantic refused others), without
+    # its Python layer: every via-point's covariance is checked so on each request.
+    transposed = matrix.T
+    if not np.logical_and.reduce(np.abs(matrix - transposed) <= 1e-12 + 1e-9 * np.abs(transposed), axis=None):
         raise ViaPointError(f"{field} must be symmetric", field=field, value=value)
+    if cholesky_factorable(matrix):  # positive semi-definite, the eigenvalues need not be computed
+        return
     if np.linalg.eigvalsh(matrix).min() < -1e-12 * max(1.0, float(np.abs(matrix).max())):
         raise ViaPointError(f"{field} must be positive semi-definite", field=field, value=value)
 

@@ -67,3 +67,39 @@ def test_block_diagonal_equals_scipy():
     blocks = np.random.default_rng(0).standard_normal((4, 3, 3))
     np.testing.assert_array_equal(block_diagonal(blocks), block_diag(*blocks))
     assert block_diagonal(np.empty((0, 3, 3))).shape == (0, 0)
+
+
+def _eigenvalue_verdict(matrix: np.ndarray) -> bool:
+    """The PSD rule by the eigenvalues alone: least eigenvalue >= -1e-12 max(1, max |a_ij|)."""
+    return np.linalg.eigvalsh(matrix).min() >= -1e-12 * max(1.0, float(np.abs(matrix).max()))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    dim=st.integers(1, 4),
+    rank=st.integers(0, 4),
+    shift=st.sampled_from([0.0, 1e-14, -1e-14, -1e-13, -1e-11, 1e-6, -1e-6]),
+    scale=st.sampled_from([1e-8, 1.0, 1e4]),
+    seed=st.integers(0, 2**16),
+)
+def test_covariance_checks_decide_as_the_eigenvalues_do(dim, rank, shift, scale, seed):
+    """The Cholesky shortcut (lfd.checks.cholesky_factorable) never changes a verdict: the schema's check of
+    one via-point covariance and the planners' check of all of them accept exactly the matrices whose least
+    eigenvalue the rule accepts, PSD, semi-definite of any rank and slightly indefinite ones alike."""
+    from robocell.schemas.messages import check_covariance
+
+    rng = np.random.default_rng(seed)
+    factor = rng.normal(size=(dim, min(rank, dim)))
+    matrix = scale * (factor @ factor.T + shift * np.eye(dim))
+    matrix = 0.5 * (matrix + matrix.T)
+    expected = _eigenvalue_verdict(matrix)
+    blocks = np.stack([np.eye(dim), matrix])
+    if expected:
+        check_covariance(matrix.tolist(), "covariance")
+        assert np.array_equal(checked_via_points([0.1, 0.2], np.zeros((2, dim)), blocks, n_dims=dim)[2], blocks)
+    else:
+        with pytest.raises(ViaPointError, match="positive semi-definite"):
+            check_covariance(matrix.tolist(), "covariance")
+        with pytest.raises(ViaPointError, match="positive semi-definite") as caught:
+            checked_via_points([0.1, 0.2], np.zeros((2, dim)), blocks, n_dims=dim)
+        assert caught.value.field == "via_points[1].covariance"
