@@ -1441,10 +1441,7 @@ class MixturePosterior(PCPosterior):
         e_q, e_v = self._e_all[:, : n_q * d], self._e_all[:, n_q * d : (n_q + n_via) * d]
         term = e_v.T @ e_q
         if self._taper_rate:
-            rho = np.abs(self.query_times[None, :] - self._t_all[n_q : n_q + n_via, None])
-            rho *= rho
-            rho *= self._taper_rate
-            np.exp(rho, out=rho)
+            rho = taper(self.pc_prior.pc.reach, self._t_all[n_q : n_q + n_via], self.query_times)  # (n, N)
             term.reshape(n_via, d, n_q * d)[...] *= np.repeat(rho, d, axis=1)[:, None, :]  # long inner loops
         return term
 
