@@ -73,6 +73,9 @@ SCALE_BOUNDS = (1e-3, 1e3)
 LENGTHSCALE_FACTOR_BOUNDS = (1.0, 50.0)
 #: Grid times the scale fit uses at most (see fit_pc_term).
 FIT_POINTS = 50
+#: Grid times over which the inner leave-one-out adaptation error is averaged at most (the quadrature of a
+#: smooth error curve over the duration; a skill's default grid of 100 points is used whole).
+ADAPTATION_POINTS = 200
 #: The prior shapes the adaptation criterion of fit_pc_term chooses from: a / b, c and lambda.
 SHAPE_RATIOS = tuple(float(v) for v in np.logspace(-3, 2, 16))
 SHAPE_LENGTHSCALE_FACTORS = (1.0, 2.0, 4.0)
@@ -339,6 +342,14 @@ def demo_components(residuals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return offset, (s[keep, None] * vt[keep]).reshape(-1, n, d)
 
 
+def held_out_components(base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray) -> list[tuple[np.ndarray, ...]]:
+    """Per demo m of ``positions`` (M, N, D) on ``grid`` (N,), the mean residual (N, D) and the components
+    (r, N, D) of the OTHER demos' residuals about the GMR mean (:func:`demo_components`), metres: what every
+    leave-one-out of the fit reads, computed once."""
+    residuals = positions - prior_mean(base, grid)[None]
+    return [demo_components(np.delete(residuals, held, axis=0)) for held in range(positions.shape[0])]
+
+
 def coupling_matrix(coupling: float, n_outputs: int) -> np.ndarray:
     """G = lambda 1 1^T + (1 - lambda) I, (D, D): the Schur factor on the component term's D x D blocks.
 
@@ -493,10 +504,23 @@ def _checked_demos(base: MPGPRPrior, grid: np.ndarray, positions, reach: float) 
     return grid, positions
 
 
+def evenly_spaced(n_points: int, at_most: int) -> np.ndarray:
+    """At most ``at_most`` evenly spaced indices of ``n_points`` grid points, the first and last included
+    (all of them when there are no more)."""
+    return np.unique(np.round(np.linspace(0, n_points - 1, min(n_points, at_most))).astype(int))
+
+
+def adaptation_points(grid: np.ndarray) -> np.ndarray:
+    """The grid indices (at most ADAPTATION_POINTS, evenly spaced) at which the inner leave-one-out compares a
+    posterior mean with the held-out demo: its error is a time average of a smooth curve, and 200 points
+    estimate it as well as 1,000 at a fifth of the cost (the via-points are still read off the whole grid)."""
+    return evenly_spaced(grid.size, ADAPTATION_POINTS)
+
+
 def _fit_points(grid: np.ndarray) -> np.ndarray:
     """At most FIT_POINTS evenly spaced grid indices: the likelihood's Cholesky factors are N D x N D, and 50 of
     100 points give the same model at an eighth of the cost."""
-    return np.unique(np.round(np.linspace(0, grid.size - 1, min(grid.size, FIT_POINTS))).astype(int))
+    return evenly_spaced(grid.size, FIT_POINTS)
 
 
 def fit_scales_by_likelihood(base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, reach: float, coupling: float):
@@ -539,9 +563,10 @@ def adaptation_errors(
     interpolation, default via-point covariance, n in ``via_counts``) as a plan conditions them: under the
     member of the local scale mixture ``local_mixture`` those via-points choose (the mode of
     p(s | via-points), as :func:`chosen_local_scale`; NO_MIXTURE: s = 1), and the squared distance between
-    the posterior mean and demo j is averaged over the grid. Returns the average over demos and via-point
-    counts, shape (len(lengthscale_factors), len(ratios), len(couplings)), or with ``per_fold`` every demo's
-    and count's error, shape (M, len(via_counts), len(lengthscale_factors), len(ratios), len(couplings)).
+    the posterior mean and demo j is averaged over the grid (at most ADAPTATION_POINTS of its times,
+    :func:`adaptation_points`). Returns the average over demos and via-point counts, shape
+    (len(lengthscale_factors), len(ratios), len(couplings)), or with ``per_fold`` every demo's and count's
+    error, shape (M, len(via_counts), len(lengthscale_factors), len(ratios), len(couplings)).
     Needs M >= 3 (a single training demo has no components). ``folds``: :func:`inner_folds` of the same
     arguments, if already computed."""
     m, n, d = positions.shape
@@ -555,7 +580,7 @@ def adaptation_errors(
     amplitudes = np.ones(shapes) if amplitudes is None else np.asarray(amplitudes, float).reshape(shapes)
     for i, factor in enumerate(lengthscale_factors):
         local = stretched(base, factor)
-        k_vv, k_qv = prior_kernel(local, t_v), prior_kernel(local, grid, t_v)
+        k_vv, k_qv = prior_kernel(local, t_v), prior_kernel(local, grid[adaptation_points(grid)], t_v)
         amp = amplitudes[i]  # (R, L)
         for j, (target, via_r, ((c_vv, c_qv), (u_vv, u_qv))) in enumerate(folds):
             for v, subset in enumerate(subsets):
@@ -594,28 +619,38 @@ def adaptation_errors(
     return errors if per_fold else errors.mean(axis=(0, 1))
 
 
-def inner_folds(base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, reach: float, via_counts=INNER_VIA_COUNTS):
+def inner_folds(
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    reach: float,
+    via_counts=INNER_VIA_COUNTS,
+    held_out: list | None = None,
+):
     """What the inner leave-one-out needs of each held-out demo j of ``positions`` (M, N, D) on ``grid`` (N,),
     whatever the shape: the via-point times t_v (all counts of ``via_counts`` concatenated, s), the index sets of
-    each count in t_v, and per demo (its target residual (N D,) about the other demos' mean residual, its
+    each count in t_v, and per demo (its target residual (N' D,) about the other demos' mean residual, its
     via-points' residual y_v - m(t_v) - rbar_-j(t_v) (n D,), and the other demos' component term at t_v and
-    between the grid and t_v, fully coupled and uncoupled: ((K_F(t_v, t_v), K_F(grid, t_v)) for lambda = 1,
-    the same for lambda = 0), b = 1). The component term is linear in lambda, so these serve every coupling."""
+    between the compared grid times and t_v, fully coupled and uncoupled: ((K_F(t_v, t_v), K_F(grid', t_v)) for
+    lambda = 1, the same for lambda = 0), b = 1). The component term is linear in lambda, so these serve every
+    coupling. The compared times grid' are the N' grid points of :func:`adaptation_points`. ``held_out``:
+    :func:`held_out_components` of the same demos, if already computed."""
     d = positions.shape[2]
     via_sets = [np.arange(1, k + 1) / (k + 1) * grid[-1] for k in via_counts]
     t_v = np.concatenate(via_sets)
     subsets = np.split(np.arange(t_v.size), np.cumsum([v.size for v in via_sets])[:-1])
     residuals = positions - prior_mean(base, grid)[None]
     mean_v = prior_mean(base, t_v)
+    keep = adaptation_points(grid)
+    held_out = held_out_components(base, grid, positions) if held_out is None else held_out
     folds = []
-    for held in range(positions.shape[0]):
-        offset, factors = demo_components(np.delete(residuals, held, axis=0))
+    for held, (offset, factors) in enumerate(held_out):
         term = PCTerm(grid, offset, factors, reach=reach)
         uncoupled = replace(term, coupling=0.0)
-        target = residuals[held] - offset  # (N, D): what the posterior correction should reach
+        target = (residuals[held] - offset)[keep]  # (N', D): what the posterior correction should reach
         via_y = np.column_stack([np.interp(t_v, grid, positions[held, :, e]) for e in range(d)])
         via_r = (via_y - mean_v - interpolate(grid, offset, t_v)).reshape(-1)
-        low = [(pc_kernel(t, t_v, t_v), pc_kernel(t, grid, t_v)) for t in (term, uncoupled)]
+        low = [(pc_kernel(t, t_v, t_v), pc_kernel(t, grid[keep], t_v)) for t in (term, uncoupled)]
         folds.append((target.reshape(-1), via_r, low))
     return t_v, subsets, folds
 
@@ -726,21 +761,35 @@ def fit_local_scale_prior(
 
 
 def _held_out_terms(
-    base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, ratio: float, lengthscale_factor: float, coupling: float
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    ratio: float,
+    lengthscale_factor: float,
+    coupling: float,
+    held_out: list | None = None,
 ):
     """Per demo m, its residual about the other demos' mean residual e_m (N, D) and the shape's prior blocks
-    B_m (N, D, D) with the components of the demos other than m (m^2; b = 1, a = ratio)."""
-    m, n, d = positions.shape
+    B_m (N, D, D) with the components of the demos other than m (m^2; b = 1, a = ratio). ``held_out``:
+    :func:`held_out_components`, if already computed."""
+    d = positions.shape[2]
     residuals = positions - prior_mean(base, grid)[None]
     local = ratio * prior_marginal_covariances(stretched(base, lengthscale_factor), grid)
     g = coupling_matrix(coupling, d)
-    for held in range(m):
-        offset, factors = demo_components(np.delete(residuals, held, axis=0))
+    held_out = held_out_components(base, grid, positions) if held_out is None else held_out
+    for held, (offset, factors) in enumerate(held_out):
         yield residuals[held] - offset, local + np.einsum("rna,rnb->nab", factors, factors) * g
 
 
 def pointwise_amplitude(
-    base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, ratio: float, lengthscale_factor: float, coupling: float
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    ratio: float,
+    lengthscale_factor: float,
+    coupling: float,
+    *,
+    held_out: list | None = None,
 ) -> float:
     """The amplitude s of the prior s (ratio K_MP,c + F F^T o G) that maximises the demo-level leave-one-out
     GAUSSIAN likelihood of the demos' values one time at a time, closed form (dimensionless):
@@ -753,7 +802,7 @@ def pointwise_amplitude(
     (Jensen), so this s is larger than the scale of the demos' spread (:func:`student_amplitude`)."""
     m, n, d = positions.shape
     total = 0.0
-    for e, blocks in _held_out_terms(base, grid, positions, ratio, lengthscale_factor, coupling):
+    for e, blocks in _held_out_terms(base, grid, positions, ratio, lengthscale_factor, coupling, held_out):
         total += float(np.sum(e * np.linalg.solve(blocks, e[:, :, None])[:, :, 0]))
     return max(total / (m * n * d), SCALE_BOUNDS[0] ** 2)  # demos without spread still give a valid term
 
@@ -774,6 +823,8 @@ def student_amplitude(
     lengthscale_factor: float,
     coupling: float,
     tolerance: float = 1e-10,
+    *,
+    held_out: list | None = None,
 ) -> float:
     """The amplitude s of the prior s (ratio K_MP,c + F F^T o G) that maximises the demo-level leave-one-out
     STUDENT-t likelihood of the demos' values, one time and one output at a time (dimensionless):
@@ -792,7 +843,7 @@ def student_amplitude(
     squared = np.concatenate(
         [
             (e * e / np.diagonal(blocks, axis1=1, axis2=2)).reshape(-1)
-            for e, blocks in _held_out_terms(base, grid, positions, ratio, lengthscale_factor, coupling)
+            for e, blocks in _held_out_terms(base, grid, positions, ratio, lengthscale_factor, coupling, held_out)
         ]
     )
     return _student_scale(squared, m - 2.0, tolerance)
@@ -810,16 +861,25 @@ def _student_scale(squared: np.ndarray, dof: float, tolerance: float = 1e-10) ->
 
 
 def shape_amplitudes(
-    base: MPGPRPrior, grid: np.ndarray, positions: np.ndarray, ratios, lengthscale_factors, couplings, amplitude: str
+    base: MPGPRPrior,
+    grid: np.ndarray,
+    positions: np.ndarray,
+    ratios,
+    lengthscale_factors,
+    couplings,
+    amplitude: str,
+    held_out: list | None = None,
 ) -> np.ndarray:
     """The amplitude ``amplitude`` (AMPLITUDES) fits to every shape, (len(lengthscale_factors), len(ratios),
     len(couplings)), dimensionless. The Student-t one reads only the diagonal of each D x D block, where the
-    coupling G has ones, so it is computed once per (c, a / b) from one set of held-out components per demo."""
+    coupling G has ones, so it is computed once per (c, a / b) from one set of held-out components per demo.
+    ``held_out``: :func:`held_out_components`, if already computed."""
     shapes = (len(lengthscale_factors), len(ratios), len(couplings))
+    held_out = held_out_components(base, grid, positions) if held_out is None else held_out
     if amplitude != "student":
         return np.array(
             [
-                AMPLITUDES[amplitude](base, grid, positions, r, c, lam)
+                AMPLITUDES[amplitude](base, grid, positions, r, c, lam, held_out=held_out)
                 for c in lengthscale_factors
                 for r in ratios
                 for lam in couplings
@@ -829,12 +889,9 @@ def shape_amplitudes(
     if m < 3:
         raise InputError(f"the Student-t amplitude needs at least 3 demos, got {m}", field="positions", value=m)
     residuals = positions - prior_mean(base, grid)[None]
-    held_out = []  # per demo: its squared residual about the other demos' mean, and their components' variance
-    for held in range(m):
-        offset, factors = demo_components(np.delete(residuals, held, axis=0))
-        held_out.append(((residuals[held] - offset) ** 2, np.sum(factors**2, axis=0)))
-    e2 = np.stack([e for e, _ in held_out])  # (M, N, D)
-    components = np.stack([f for _, f in held_out])
+    # Per demo: its squared residual about the other demos' mean, and their components' variance.
+    e2 = np.stack([(residuals[held] - offset) ** 2 for held, (offset, _) in enumerate(held_out)])  # (M, N, D)
+    components = np.stack([np.sum(factors**2, axis=0) for _, factors in held_out])
     out = np.zeros(shapes[:2])
     for i, c in enumerate(lengthscale_factors):
         local = np.diagonal(prior_marginal_covariances(stretched(base, c), grid), axis1=1, axis2=2)  # (N, D)
@@ -900,9 +957,10 @@ def fit_pc_term(
         figures = {"criterion": "likelihood", "amplitude": None, "log_likelihood": log_likelihood}
         return term, {**figures, "adaptation_rmse": None, "scale_prior": "fixed", "scale_prior_dof": None}
     shapes = (SHAPE_RATIOS, SHAPE_LENGTHSCALE_FACTORS, SHAPE_COUPLINGS)
-    folds = inner_folds(base, grid, positions, reach)
+    held_out = held_out_components(base, grid, positions)  # every leave-one-out below reads these
+    folds = inner_folds(base, grid, positions, reach, held_out=held_out)
     if criterion == "adaptation_mixture":
-        amplitudes = shape_amplitudes(base, grid, positions, *shapes, amplitude)
+        amplitudes = shape_amplitudes(base, grid, positions, *shapes, amplitude, held_out)
         errors = adaptation_errors(
             base, grid, positions, *shapes, reach, amplitudes=amplitudes, local_mixture=local_mixture, folds=folds
         )
@@ -914,7 +972,7 @@ def fit_pc_term(
     if criterion == "adaptation_mixture":
         scale = float(amplitudes[i, j, k])
     else:
-        scale = AMPLITUDES[amplitude](base, grid, positions, ratio, c, lam)
+        scale = AMPLITUDES[amplitude](base, grid, positions, ratio, c, lam, held_out=held_out)
     term = with_local_mixture(demo_pc_term(base, grid, positions, ratio * scale, scale, reach, c, lam), local_mixture)
     dof = None
     if scale_prior != "fixed" and len(term.local_mixture) > 1:

@@ -454,10 +454,12 @@ def five_demos(learned):
     return align_demos(synthetic_demos(n_demos=5, n=40, seed=7), n_points=30)
 
 
-def dense_inner_errors(base, grid, positions, counts, weights):
+def dense_inner_errors(base, grid, positions, counts, weights, compared=None):
     """Per held-out demo and via-point count: the squared error of the dense plan of the prior with the other
     demos' components and ``weights`` (checked_pc_term's arguments after the factors), through via-points read
-    off the held-out demo, m^2; yields (held, count index, error, prior, (t_v, y_v, s_v))."""
+    off the held-out demo, m^2, averaged over the grid indices ``compared`` (default all); yields (held, count
+    index, error, prior, (t_v, y_v, s_v))."""
+    compared = np.arange(grid.size) if compared is None else compared
     residuals = positions - prior_mean(base, grid)[None]
     for held in range(positions.shape[0]):
         offset, comps = demo_components(np.delete(residuals, held, axis=0))
@@ -466,8 +468,9 @@ def dense_inner_errors(base, grid, positions, counts, weights):
             t_v = np.arange(1, n + 1) / (n + 1) * grid[-1]
             y_v = np.column_stack([np.interp(t_v, grid, positions[held, :, e]) for e in range(positions.shape[2])])
             s_v = np.repeat(1e-6 * np.eye(positions.shape[2])[None], n, axis=0)
-            mean, _ = condition_dense(shaped, grid, t_v, y_v, s_v)
-            yield held, v, np.mean(np.sum((mean - positions[held]) ** 2, axis=1)), shaped, (t_v, y_v, s_v)
+            mean, _ = condition_dense(shaped, grid[compared], t_v, y_v, s_v)
+            error = np.mean(np.sum((mean - positions[held][compared]) ** 2, axis=1))
+            yield held, v, error, shaped, (t_v, y_v, s_v)
 
 
 def test_adaptation_errors_match_a_dense_solve_per_shape(learned, five_demos):
@@ -489,6 +492,39 @@ def test_adaptation_errors_match_a_dense_solve_per_shape(learned, five_demos):
                     assert per_fold[held, v, i, j, k] == pytest.approx(error, rel=1e-8)
                     total += error
                 assert errors[i, j, k] == pytest.approx(total / (5 * len(counts)), rel=1e-8)
+
+
+def test_a_long_grid_compares_at_the_adaptation_points_and_keeps_the_whole_grids_choice(monkeypatch):
+    """A grid longer than ADAPTATION_POINTS: every entry is the dense plan's squared error averaged at
+    adaptation_points (evenly spaced, both ends), within 2 % of its average over the whole grid, and the shape
+    of least error is the one the whole grid gives."""
+    from robocell.lfd import mpgpr_pc
+    from robocell.lfd.align import align_demos
+
+    n_points = 3 * mpgpr_pc.ADAPTATION_POINTS + 1
+    aligned = align_demos(synthetic_demos(n_demos=5, n=n_points, seed=11), n_points=n_points)
+    grid, positions = aligned.times, aligned.positions
+    base = learn_skill(synthetic_demos(n_demos=4, n=40, seed=5), n_components=2, n_points=30)[0].prior
+    base = replace(base, duration=aligned.duration)
+    compared = mpgpr_pc.adaptation_points(grid)
+    assert compared.size == mpgpr_pc.ADAPTATION_POINTS and compared[0] == 0 and compared[-1] == grid.size - 1
+    step = grid[1] - grid[0]  # evenly spaced to within one grid step
+    assert np.all(np.abs(np.diff(grid[compared]) - grid[-1] / (compared.size - 1)) <= step + 1e-12)
+    assert np.array_equal(mpgpr_pc.adaptation_points(grid[:100]), np.arange(100))  # a default grid: whole
+    ratios, factors, couplings, counts, reach = (0.01, 0.3, 3.0), (1.0, 4.0), (0.0, 1.0), (1, 3), 1.0
+    shapes = (ratios, factors, couplings, reach, counts)
+    errors = adaptation_errors(base, grid, positions, *shapes, per_fold=True)
+    for i, c in enumerate(factors):
+        for j, ratio in enumerate(ratios[:2]):
+            for held, v, error, _, _ in dense_inner_errors(
+                base, grid, positions, counts, (ratio, 1.0, reach, c, 1.0), compared
+            ):
+                assert errors[held, v, i, j, 1] == pytest.approx(error, rel=1e-8)
+    averaged = errors.mean(axis=(0, 1))
+    monkeypatch.setattr(mpgpr_pc, "ADAPTATION_POINTS", grid.size)
+    whole = adaptation_errors(base, grid, positions, *shapes)
+    assert np.allclose(averaged, whole, rtol=0.02)
+    assert np.argmin(averaged) == np.argmin(whole)
 
 
 def test_pointwise_amplitude_maximises_the_per_time_likelihood(learned, five_demos):
