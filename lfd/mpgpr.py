@@ -353,9 +353,11 @@ def likelihood_method(prior: MPGPRPrior, n_times: int, method: str = "auto") -> 
     return method
 
 
-def _likelihood(prior: MPGPRPrior, data: _Training, with_gradient: bool, method: str = "dense"):
+def _likelihood(
+    prior: MPGPRPrior, data: _Training, with_gradient: bool, method: str = "dense", workspace: dict | None = None
+):
     """:func:`log_marginal_likelihood` on precomputed training data: the Kalman filter of lfd.statespace
-    (``method`` "filter") or one dense factor."""
+    (``method`` "filter", its buffers kept in ``workspace`` between calls) or one dense factor."""
     n, d, m = data.times.size, prior.n_outputs, data.n_demos
     if method == "filter":
         return statespace.log_likelihood(
@@ -367,6 +369,7 @@ def _likelihood(prior: MPGPRPrior, data: _Training, with_gradient: bool, method:
             data.times,
             data.residuals,
             with_gradient,
+            workspace,
         )
     kernels = [kernel_and_derivative(name, data.lag, ell) for name, ell in zip(prior.kernels, prior.lengthscales)]
     scalars = data.outer * np.array([value for value, _ in kernels])
@@ -475,13 +478,14 @@ def fit_hyperparameters(
     n_values = positions.size
     data = _Training.of(prior, times, positions)  # what every evaluation shares
     how = likelihood_method(prior, times.size, method)
+    workspace = {}  # the filter's buffers, allocated once for the whole search
 
     def objective(x):
         if check is not None:
             check()
         candidate = replace(prior, lengthscales=np.exp(x[:k]), noise=np.exp(x[k:]))
         try:
-            value, grad = _likelihood(candidate, data, True, how)
+            value, grad = _likelihood(candidate, data, True, how, workspace)
         except ModelError:
             return 1e10, np.zeros_like(x)
         return -value / n_values, -grad / n_values  # per-value scaling keeps L-BFGS-B's tolerances meaningful

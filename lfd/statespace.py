@@ -62,6 +62,24 @@ def supports(kernels) -> bool:
     return len({STATE_ORDER.get(name) for name in kernels} - {None}) == 1 and all(n in STATE_ORDER for n in kernels)
 
 
+def _buffer(workspace: dict | None, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """An uninitialised array of ``shape``: the one kept in ``workspace`` under ``name`` when it has that shape
+    (else a new one, kept there); always a new one without a workspace."""
+    if workspace is None:
+        return np.empty(shape)
+    kept = workspace.get(name)
+    if kept is None or kept.shape != shape:
+        kept = workspace[name] = np.empty(shape)
+    return kept
+
+
+def _diagonal_blocks(blocks: int, p: int) -> np.ndarray:
+    """Flat indices of the B diagonal p x p blocks of a (B p, B p) C-ordered matrix, shape (B p p,), in the
+    order of a (B, p, p) array of blocks."""
+    b, r, c = np.ogrid[:blocks, :p, :p]
+    return (((b * p + r) * (blocks * p)) + b * p + c).reshape(-1)
+
+
 def _apply_blocks(blocks: np.ndarray, x: np.ndarray) -> np.ndarray:
     """blockdiag(blocks) @ x for blocks (B, p, p) and x (..., B p, n), batched over the leading axes of x."""
     b, p, _ = blocks.shape
@@ -83,6 +101,7 @@ def log_likelihood(
     times: np.ndarray,
     residuals: np.ndarray,
     with_gradient: bool = False,
+    workspace: dict | None = None,
 ):
     """Log marginal likelihood of M residual sequences under the MP-GPR prior plus white noise, O(N).
 
@@ -98,6 +117,9 @@ def log_likelihood(
     responsibilities : (N, K), h_k(t_i). times : (N,) s, strictly increasing.
     residuals : (M, N, D) m, demos minus the prior mean.
     with_gradient : also return the gradient in (log l_1..log l_K, log noise_1..log noise_D).
+    workspace : a dict the caller keeps across calls of one size (the evaluations of one search), in which the
+        filter's buffers are kept: the stored states (about 70 MB at N = 1000, M = 50, D = 6, K = 4) are
+        then allocated and first touched once.
 
     Returns
     -------
@@ -118,7 +140,6 @@ def log_likelihood(
     steps = np.diff(times)
     uniform = steps.size == 0 or np.ptp(steps) <= 1e-9 * steps.mean()
     step_of = np.zeros(max(n - 1, 0), dtype=int) if uniform else np.arange(n - 1)
-    diagonal = np.arange(blocks)
     own = np.arange(k_count).repeat(d)  # the component of each block
     transitions = []
     for step in steps[:1] if uniform else steps:
@@ -129,44 +150,52 @@ def log_likelihood(
     y = residuals.transpose(1, 2, 0)  # (N, D, M)
     identity = np.eye(d)
 
-    value = -0.5 * m * n * d * LOG_2PI
+    q_index = _diagonal_blocks(blocks, p)  # Q is added there: one gather and scatter
     mean = np.zeros((size, m))
     cov = np.zeros((size, size))
-    cov.reshape(blocks, p, blocks, p)[diagonal, :, diagonal, :] = stationary[own]
-    if with_gradient:  # what the backward sweep reads: updated states, gains, weighted innovations, S_y^-1
-        kept_mean, kept_cov = np.empty((n, size, m)), np.empty((n, size, size))
-        kept_gain, kept_weighted, kept_inverse = np.empty((n, d, size)), np.empty((n, d, m)), np.empty((n, d, d))
+    cov.reshape(-1)[q_index] = stationary[own].reshape(-1)
+    # Right-hand sides of each step's solve: [H P^- | innovations | I], the identity written once.
+    rhs = np.zeros((d, size + m + d))
+    rhs[:, size + m :] = identity
+    log_diagonals = np.empty((n, d))  # of each innovation covariance's factor
+    quadratic = 0.0  # sum of the innovations' v^T S_y^-1 v
+    if with_gradient:  # what the backward sweep reads: updated states, and per step [G | w | S_y^-1]
+        kept_mean, kept_cov = _buffer(workspace, "mean", (n, size, m)), _buffer(workspace, "cov", (n, size, size))
+        kept_solved = _buffer(workspace, "solved", (n, d, size + m + d))
     for i in range(n):
         if i:
             a, q = transitions[step_of[i - 1]][:2]
             mean = _apply_blocks(a, mean)
             cov = _sandwich(a, cov)
-            cov.reshape(blocks, p, blocks, p)[diagonal, :, diagonal, :] += q
+            cov.reshape(-1)[q_index] += q.reshape(-1)
         obs = observations[i]
-        projected = obs @ cov  # H P^-, (D, S)
+        projected = np.matmul(obs, cov, out=rhs[:, :size])  # H P^-, (D, S)
         innovation_cov = projected @ obs.T
         innovation_cov.flat[:: d + 1] += noise
-        factor, info = dpotrf(innovation_cov, lower=1, clean=1)
+        factor, info = dpotrf(innovation_cov, lower=1, clean=1, overwrite_a=1)
         if info != 0:
             raise ModelError("innovation covariance is not positive definite", field="noise", value=None)
-        innovation = y[i] - obs @ mean  # (D, M)
-        solved, info = dpotrs(factor, np.hstack([projected, innovation, identity]), lower=1)
-        gain, weighted, inverse = solved[:, :size], solved[:, size : size + m], solved[:, size + m :]
-        value -= m * np.sum(np.log(np.diag(factor))) + 0.5 * np.sum(innovation * weighted)
-        mean = mean + gain.T @ innovation
-        cov = cov - projected.T @ gain
-        cov = 0.5 * (cov + cov.T)
+        innovation = np.subtract(y[i], obs @ mean, out=rhs[:, size : size + m])  # (D, M)
+        solved, info = dpotrs(factor, rhs, lower=1)
+        gain, weighted = solved[:, :size], solved[:, size : size + m]
+        log_diagonals[i] = factor.flat[:: d + 1]
+        quadratic += np.vdot(innovation, weighted)
+        mean += gain.T @ innovation
+        cov -= projected.T @ gain
+        cov += cov.T
+        cov *= 0.5
         if with_gradient:
-            kept_mean[i], kept_cov[i], kept_gain[i], kept_weighted[i], kept_inverse[i] = (
-                mean,
-                cov,
-                gain,
-                weighted,
-                inverse,
-            )
+            kept_mean[i], kept_cov[i], kept_solved[i] = mean, cov, solved
+    value = -0.5 * m * n * d * LOG_2PI - m * np.sum(np.log(log_diagonals)) - 0.5 * quadratic
     if not with_gradient:
         return value
-    kept = (kept_mean, kept_cov, kept_gain, kept_weighted, kept_inverse)
+    kept = (
+        kept_mean,
+        kept_cov,
+        kept_solved[:, :, :size],
+        kept_solved[:, :, size : size + m],
+        kept_solved[:, :, size + m :],
+    )
     stationary_derivatives = np.array([matern_state_space(p, ell)[3] for ell in lengthscales])
     return value, _gradient(observations, transitions, step_of, stationary_derivatives, noise, kept)
 
@@ -184,41 +213,55 @@ def _gradient(observations, transitions, step_of, stationary_derivatives, noise,
     m = kept_mean.shape[2]
     k_count, p = stationary_derivatives.shape[:2]
     blocks = k_count * d
-    diagonal = np.arange(blocks)
+    q_index = _diagonal_blocks(blocks, p)
     mean_bar, cov_bar = np.zeros((size, m)), np.zeros((size, size))  # adjoints of the next predicted state
     noise_bar = np.zeros((d, d))
     grad_ell = np.zeros(k_count)
-    a_bar_sum, q_bar_sum = np.zeros((k_count, p, p)), np.zeros((k_count, p, p))
+    # Adjoints of A (from the covariance, then from the mean) and of Q per block, summed over the steps that
+    # share one transition (all of them on a uniform grid) before they meet dA and dQ.
+    a_bar_cov, a_bar_mean, q_bar = np.zeros((blocks, p, p)), np.zeros((blocks, p, p)), np.zeros(blocks * p * p)
+    part_cov, part_mean = np.empty((blocks, p, p)), np.empty((blocks, p, p))
     uniform = len(transitions) == 1
+
+    def collect(da, dq):
+        a_bar = (2.0 * a_bar_cov + a_bar_mean).reshape(k_count, d, p, p).sum(axis=1)
+        q_sum = q_bar.reshape(k_count, d, p, p).sum(axis=1)
+        a_bar_cov[:], a_bar_mean[:], q_bar[:] = 0.0, 0.0, 0.0
+        return np.einsum("kij,kij->k", a_bar, da) + np.einsum("kij,kij->k", q_sum, dq)
+
     for i in range(n - 1, -1, -1):
         if i < n - 1:
             a, _, da, dq = transitions[step_of[i]]
             a_cov = _apply_blocks(a, kept_cov[i])  # A P, (S, S)
-            a_bar = 2.0 * np.matmul(cov_bar.reshape(blocks, p, size), a_cov.reshape(size, blocks, p).transpose(1, 0, 2))
-            a_bar += np.matmul(mean_bar.reshape(blocks, p, m), kept_mean[i].reshape(blocks, p, m).transpose(0, 2, 1))
-            q_bar = cov_bar.reshape(blocks, p, blocks, p)[diagonal, :, diagonal, :]
-            a_bar_sum += a_bar.reshape(k_count, d, p, p).sum(axis=1)
-            q_bar_sum += q_bar.reshape(k_count, d, p, p).sum(axis=1)
+            np.matmul(cov_bar.reshape(blocks, p, size), a_cov.reshape(size, blocks, p).transpose(1, 0, 2), out=part_cov)
+            a_bar_cov += part_cov
+            np.matmul(
+                mean_bar.reshape(blocks, p, m), kept_mean[i].reshape(blocks, p, m).transpose(0, 2, 1), out=part_mean
+            )
+            a_bar_mean += part_mean
+            q_bar += cov_bar.reshape(-1)[q_index]
             if not uniform:
-                grad_ell += np.einsum("kij,kij->k", a_bar_sum, da) + np.einsum("kij,kij->k", q_bar_sum, dq)
-                a_bar_sum[:], q_bar_sum[:] = 0.0, 0.0
+                grad_ell += collect(da, dq)
             a_t = a.transpose(0, 2, 1)
             mean_plus, cov_plus = _apply_blocks(a_t, mean_bar), _sandwich(a_t, cov_bar)
         else:
-            mean_plus, cov_plus = mean_bar, cov_bar
+            mean_plus, cov_plus = mean_bar.copy(), cov_bar.copy()
         obs, gain, weighted = observations[i], kept_gain[i], kept_weighted[i]
         gain_mean = gain @ mean_plus  # (D, M)
         gain_cov = gain @ cov_plus  # (D, S)
         s_bar = 0.5 * weighted @ weighted.T - 0.5 * m * kept_inverse[i] - gain_mean @ weighted.T + gain_cov @ gain.T
         s_bar = 0.5 * (s_bar + s_bar.T)
         noise_bar += s_bar
-        mean_bar = mean_plus + obs.T @ (weighted - gain_mean)
         z = 0.5 * s_bar @ obs - gain_cov + 0.5 * weighted @ mean_plus.T
+        mean_plus += obs.T @ (weighted - gain_mean)
+        mean_bar = mean_plus
         spread = obs.T @ z
-        cov_bar = cov_plus + spread + spread.T
+        cov_plus += spread
+        cov_plus += spread.T
+        cov_bar = cov_plus
     if uniform and n > 1:
         _, _, da, dq = transitions[0]
-        grad_ell += np.einsum("kij,kij->k", a_bar_sum, da) + np.einsum("kij,kij->k", q_bar_sum, dq)
-    p0_bar = cov_bar.reshape(blocks, p, blocks, p)[diagonal, :, diagonal, :].reshape(k_count, d, p, p).sum(axis=1)
+        grad_ell += collect(da, dq)
+    p0_bar = cov_bar.reshape(-1)[q_index].reshape(k_count, d, p, p).sum(axis=1)
     grad_ell += np.einsum("kij,kij->k", p0_bar, stationary_derivatives)
     return np.concatenate([grad_ell, np.diag(noise_bar) * noise])

@@ -1,5 +1,7 @@
 """The state-space likelihood against the dense one: Matern kernels as SDEs, values, gradients, optima."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -67,6 +69,26 @@ def test_gradient_stays_exact_for_long_lengthscales_and_tiny_noise(lengthscale, 
     dense_value, dense_grad = log_marginal_likelihood(prior, times, samples, with_gradient=True)
     assert value == pytest.approx(dense_value, rel=1e-9)
     np.testing.assert_allclose(grad, dense_grad, rtol=1e-6, atol=1e-6 * np.abs(dense_grad).max())
+
+
+def test_a_kept_workspace_gives_the_very_same_values_and_follows_a_change_of_size():
+    """The buffers a search keeps between evaluations (lfd.mpgpr.fit_hyperparameters) change nothing: other
+    hyperparameters, then a longer grid (new buffers), then the first again, each bit for bit as without."""
+    prior = random_prior(9, kernels="matern52")
+    rng = np.random.default_rng(10)
+    workspace = {}
+    for n, factor in ((30, 1.0), (30, 1.8), (50, 0.6), (30, 1.0)):
+        times = np.linspace(0, 5, n)
+        samples = sample_prior(prior, times, 3, np.random.default_rng(n)) + 0.02 * rng.standard_normal((3, n, 2))
+        residuals = samples - prior_mean(prior, times)[None]
+        h = gmr_responsibilities(prior.gmm, times)
+        terms = (prior.kernels, prior.lengthscales * factor, prior.noise, prior.conditional, h, times, residuals)
+        fresh = statespace.log_likelihood(*terms, with_gradient=True)
+        kept = statespace.log_likelihood(*terms, with_gradient=True, workspace=workspace)
+        assert kept[0] == fresh[0] and np.array_equal(kept[1], fresh[1])
+        assert workspace["cov"].shape[0] == n
+        dense = log_marginal_likelihood(replace(prior, lengthscales=prior.lengthscales * factor), times, samples)
+        assert kept[0] == pytest.approx(dense, rel=1e-10)
 
 
 def test_fit_through_the_filter_finds_the_dense_optimum():
