@@ -253,6 +253,12 @@ def prior_kernel(prior: MPGPRPrior, times_a: np.ndarray, times_b: np.ndarray | N
     t_b = t_a if times_b is None else np.asarray(times_b, float).reshape(-1)
     h_a = gmr_responsibilities(prior.gmm, t_a)
     h_b = h_a if times_b is None else gmr_responsibilities(prior.gmm, t_b)
+    return kernel_between(prior, h_a, t_a, h_b, t_b)
+
+
+def kernel_between(prior: MPGPRPrior, h_a: np.ndarray, t_a: np.ndarray, h_b: np.ndarray, t_b: np.ndarray) -> np.ndarray:
+    """:func:`prior_kernel` between t_a (Na,) and t_b (Nb,) from their responsibilities h_a (Na, K) and h_b
+    (Nb, K), for callers that have them: (Na * D, Nb * D), m^2."""
     return _blocks(_component_scalars(prior, h_a, t_a, h_b, t_b), prior.conditional)
 
 

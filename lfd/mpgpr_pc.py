@@ -46,12 +46,13 @@ from scipy.optimize import minimize
 
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError, RobocellError
-from robocell.lfd.gmm import gmr_responsibilities
+from robocell.lfd.gmm import gmr_mean, gmr_responsibilities
 from robocell.lfd.mpgpr import (
     MPGPRPosterior,
     MPGPRPrior,
     checked_model_via_points,
     kept_per_grid,
+    kernel_between,
     prior_kernel,
     prior_marginal_covariances,
     prior_mean,
@@ -264,6 +265,8 @@ class PCPrior:
     local: MPGPRPrior = field(init=False, repr=False)
     #: Prior mean and marginal covariances at query grids already planned on (see pc_query_terms).
     _query_terms: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    #: The responsibilities and components at those grids (see times_terms), for the via-points' rows.
+    _grid_terms: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "local", stretched(self.base, self.pc.lengthscale_factor))
@@ -393,7 +396,12 @@ def taper(reach: float, times_a: np.ndarray, times_b: np.ndarray) -> np.ndarray:
 def pc_kernel(pc: PCTerm, times_a: np.ndarray, times_b: np.ndarray) -> np.ndarray:
     """The component term rho(|t - t'|) F(t) F(t')^T o G (unweighted), shape (Na D, Nb D), time-major, m^2."""
     t_a, t_b = np.asarray(times_a, float).reshape(-1), np.asarray(times_b, float).reshape(-1)
-    f_a, f_b = factors_at(pc, t_a), factors_at(pc, t_b)
+    return pc_kernel_between(pc, t_a, factors_at(pc, t_a), t_b, factors_at(pc, t_b))
+
+
+def pc_kernel_between(pc: PCTerm, t_a: np.ndarray, f_a: np.ndarray, t_b: np.ndarray, f_b: np.ndarray) -> np.ndarray:
+    """:func:`pc_kernel` between t_a (Na,) and t_b (Nb,) from the components at them, f_a (r, Na, D) and f_b
+    (r, Nb, D) (:func:`factors_at`), for callers that have them: (Na D, Nb D), m^2."""
     d = f_a.shape[2]
     blocks = np.tensordot(f_a, f_b, axes=([0], [0]))  # (Na, D, Nb, D)
     blocks = blocks * taper(pc.reach, t_a, t_b)[:, None, :, None] * coupling_matrix(pc.coupling, d)[None, :, None]
@@ -1052,13 +1060,21 @@ def gaussian_log_evidences(kernels: np.ndarray, residual: np.ndarray) -> tuple[n
     return out, chol
 
 
-def _via_terms(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray):
+def times_terms(prior: PCPrior, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """What both kernel terms read of times (n,): the GMM's responsibilities (n, K) and the components
+    (r, n, D) there (:func:`factors_at`)."""
+    return gmr_responsibilities(prior.base.gmm, times), factors_at(prior.pc, times)
+
+
+def _via_terms(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray, at=None):
     """The via-points' local covariance a K_MP,c, the rest b K_F + S_v (both (n D, n D)) and their residual
-    y_v - mu(t_v) (n D,)."""
+    y_v - mu(t_v) (n D,); ``at``: :func:`times_terms` at t_v, if already computed."""
     pc = prior.pc
-    local = pc.local_scale * prior_kernel(prior.local, t_v)
-    rest = pc.pc_scale * pc_kernel(pc, t_v, t_v) + block_diagonal(s_v)
-    return local, rest, (y_v - pc_mean(prior, t_v)).reshape(-1)
+    h_v, f_v = times_terms(prior, t_v) if at is None else at
+    local = pc.local_scale * kernel_between(prior.local, h_v, t_v, h_v, t_v)
+    rest = pc.pc_scale * pc_kernel_between(pc, t_v, f_v, t_v, f_v) + block_diagonal(s_v)
+    mean_v = gmr_mean(prior.base.gmm, t_v, h_v) + interpolate(pc.grid, pc.offset, t_v)  # pc_mean at t_v
+    return local, rest, (y_v - mean_v).reshape(-1)
 
 
 def via_log_evidences(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray, scales=None) -> np.ndarray:
@@ -1151,11 +1167,14 @@ def condition_dense(prior: PCPrior, t_q: np.ndarray, t_v: np.ndarray, y_v: np.nd
     if t_v.size == 0:
         return mean_q.copy(), cov_q.copy()
     pc = prior.pc
-    local, rest, residual = _via_terms(prior, t_v, y_v, s_v)
+    h_v, f_v = at_v = times_terms(prior, t_v)
+    local, rest, residual = _via_terms(prior, t_v, y_v, s_v, at_v)
     scale, chol = _mode(pc.local_mixture, local, rest, residual, member_log_prior(pc))  # one factor per member
     if chol is None:
         raise singular_via_covariance(t_v)
-    k_vq = scale * pc.local_scale * prior_kernel(prior.local, t_v, t_q) + pc.pc_scale * pc_kernel(pc, t_v, t_q)
+    h_q, f_q = kept_per_grid(prior._grid_terms, t_q, lambda: times_terms(prior, t_q))
+    k_vq = scale * pc.local_scale * kernel_between(prior.local, h_v, t_v, h_q, t_q)
+    k_vq += pc.pc_scale * pc_kernel_between(pc, t_v, f_v, t_q, f_q)
     v = solve_triangular(chol, k_vq, lower=True)
     mean = mean_q + (v.T @ solve_triangular(chol, residual, lower=True)).reshape(-1, d)
     vv = v.reshape(v.shape[0], t_q.size, d)

@@ -682,6 +682,15 @@ def test_plans_on_one_grid_reuse_the_prior_terms_and_stay_independent(learned):
     through = plan(learned, "mpgpr_pc", query, t_v, y_v, s_v)
     expected = condition_dense(PCPrior(learned.prior, learned.pc), query, t_v, y_v, s_v)
     assert np.allclose(through.mean, expected[0], atol=1e-12) and np.allclose(through.covariance, expected[1])
+    # Other via-points on the same grid (its kept responsibilities and components): the dense plan of the kernel
+    # assembled pair by pair.
+    kept = plan(learned, "mpgpr_pc", query, t_v[1:], y_v[1:] + 0.01, s_v[1:])
+    scale = chosen_local_scale(PCPrior(learned.prior, learned.pc), t_v[1:], y_v[1:] + 0.01, s_v[1:])
+    shaped = PCPrior(learned.prior, replace(learned.pc, local_scale=scale * learned.pc.local_scale))
+    k_vv = reference_kernel(shaped, t_v[1:], t_v[1:]) + block_diag(*s_v[1:])
+    k_qv = reference_kernel(shaped, query, t_v[1:])
+    gain = np.linalg.solve(k_vv, ((y_v[1:] + 0.01) - pc_mean(shaped, t_v[1:])).reshape(-1))
+    assert np.allclose(kept.mean, pc_mean(shaped, query) + (k_qv @ gain).reshape(-1, 2), atol=1e-10)
 
 
 @pytest.mark.parametrize("mixture", [[], [0.5, 1.0], [1.0, float("nan")], "wide", [1.0, None]])
