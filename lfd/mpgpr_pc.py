@@ -521,7 +521,8 @@ def evenly_spaced(n_points: int, at_most: int) -> np.ndarray:
 def adaptation_points(grid: np.ndarray) -> np.ndarray:
     """The grid indices (at most ADAPTATION_POINTS, evenly spaced) at which the inner leave-one-out compares a
     posterior mean with the held-out demo: its error is a time average of a smooth curve, and 200 points
-    estimate it as well as 1,000 at a fifth of the cost (the via-points are still read off the whole grid)."""
+    estimate it to within 1 % of 1,000 in about a quarter of the time (the via-points are still read off the
+    whole grid)."""
     return evenly_spaced(grid.size, ADAPTATION_POINTS)
 
 
