@@ -11,11 +11,11 @@ import time
 
 from robocell.commands.exits import EXIT_UNAVAILABLE
 from robocell.commands.output import write_json
-from robocell.commands.session import command_session
+from robocell.commands.session import add_session_arguments, command_session
 
 
 def register(sub) -> None:
-    from robocell.services.zenoh_session import SERVICE_NAMES, add_zenoh_arguments
+    from robocell.services.zenoh_session import SERVICE_NAMES
 
     health = sub.add_parser("health", help="exit 0 when the cell's services are alive and answer")
     health.add_argument(
@@ -27,7 +27,7 @@ def register(sub) -> None:
     )
     health.add_argument("--timeout", type=float, default=3.0, metavar="S", help="seconds per check (default 3)")
     health.add_argument("--json", default=None, metavar="OUT", help="write the checks as JSON here ('-': stdout)")
-    add_zenoh_arguments(health)
+    add_session_arguments(health)
     health.set_defaults(func=cmd_health)
 
 

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from robocell.commands.exits import EXIT_UNAVAILABLE
 from robocell.commands.output import write_json
-from robocell.commands.session import command_session, progress
+from robocell.commands.session import add_session_arguments, command_session, progress
 
 
 def register(sub) -> None:
     from robocell.services.bags import DEFAULT_PAUSE_S, DEFAULT_STILL_M
-    from robocell.services.zenoh_session import add_zenoh_arguments
 
     imp = sub.add_parser("import", help="send demonstrations (CSV directory, MCAP file or ROS bag) to the skill store")
     imp.add_argument("path", help="directory of t,x,y,z CSV files, an .mcap file, or a ROS bag (rosbag2 or ROS 1)")
@@ -52,7 +51,7 @@ def register(sub) -> None:
         help="--no-ack: seconds to wait for the store to list every sent demonstration (default 30)",
     )
     imp.add_argument("--json", default=None, metavar="OUT", help="write the outcome as JSON here ('-': stdout)")
-    add_zenoh_arguments(imp)
+    add_session_arguments(imp)
     imp.set_defaults(func=cmd_import)
 
 

@@ -5,12 +5,10 @@ from __future__ import annotations
 import sys
 import time
 
-from robocell.commands.session import command_session
+from robocell.commands.session import add_session_arguments, command_session
 
 
 def register(sub) -> None:
-    from robocell.services.zenoh_session import add_zenoh_arguments
-
     rec = sub.add_parser("record", help="record matching Zenoh traffic to MCAP until stopped")
     rec.add_argument("--out", required=True, help="output .mcap file")
     rec.add_argument("--key", default=None, help="key expression (default robocell/<cell>/**)")
@@ -21,7 +19,7 @@ def register(sub) -> None:
         "all the recorder identity may read under --secure",
     )
     rec.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    add_zenoh_arguments(rec)
+    add_session_arguments(rec)
     rec.set_defaults(func=cmd_record)
 
 

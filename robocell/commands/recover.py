@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 from robocell.commands.output import prepare_output, write_json
-from robocell.commands.session import command_session
+from robocell.commands.session import add_session_arguments, command_session
 
 
 def register(sub) -> None:
     from robocell.schemas import METHOD_NAMES as methods
     from robocell.schemas import RecoveryRequest
-    from robocell.services.zenoh_session import add_zenoh_arguments
 
     recover = sub.add_parser("recover", help="ask the recovery service for a path through via-points")
     recover.add_argument("skill", help="skill whose model plans the path")
@@ -29,7 +28,7 @@ def register(sub) -> None:
     recover.add_argument(
         "--json", default=None, metavar="OUT.json", help="write the RecoveryPath as JSON here ('-': stdout)"
     )
-    add_zenoh_arguments(recover)
+    add_session_arguments(recover)
     recover.set_defaults(func=cmd_recover)
 
 

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 from robocell.commands.output import write_json
-from robocell.commands.session import command_session
+from robocell.commands.session import add_session_arguments, command_session
 
 
 def register(sub) -> None:
-    from robocell.services.zenoh_session import add_zenoh_arguments
-
     skills = sub.add_parser("skills", help="list the store's skills with their demonstrations and model versions")
     skills.add_argument("--json", default=None, metavar="OUT", help="write the index as JSON here ('-': stdout)")
-    add_zenoh_arguments(skills)
+    add_session_arguments(skills)
     skills.set_defaults(func=cmd_skills)
 
 

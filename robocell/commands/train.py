@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import sys
 
-from robocell.commands.session import command_session
+from robocell.commands.session import add_session_arguments, command_session
 
 
 def register(sub) -> None:
     from robocell.schemas import TrainRequest
     from robocell.services.client import TRAIN_TIMEOUT_S
-    from robocell.services.zenoh_session import add_zenoh_arguments
 
     train = sub.add_parser("train", help="train a new model version of a skill from its stored demonstrations")
     train.add_argument("skill", help="skill to train")
@@ -51,7 +50,7 @@ def register(sub) -> None:
         default=TRAIN_TIMEOUT_S,
         help=f"seconds to wait for the learner (default {TRAIN_TIMEOUT_S:g})",
     )
-    add_zenoh_arguments(train)
+    add_session_arguments(train)
     train.set_defaults(func=cmd_train)
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 
 import numpy as np
 import pytest
@@ -104,8 +105,14 @@ def test_exit_codes_tell_usage_bad_input_not_found_and_unavailable(cell, tmp_pat
         main(["skills", "--no-such-option"])
     assert usage.value.code == EXIT_USAGE
     nobody = loopback_endpoint(free_tcp_port())
-    assert main(["skills", "--connect", nobody]) == EXIT_UNAVAILABLE
-    capsys.readouterr()
+    started = time.monotonic()
+    assert main(["skills", "--connect", nobody, "--wait", "0.5"]) == EXIT_UNAVAILABLE
+    assert time.monotonic() - started < 5.0  # --wait, not the default 10 s
+    assert "within 0.5 s" in capsys.readouterr().err
+    for command in (["skills"], ["health"], ["recover", "listed", "--via", "1,0,0,0"]):
+        for bad in ("0", "-1", "nan"):
+            assert main([*command, "--connect", nobody, "--wait", bad]) == EXIT_USAGE
+            assert f"--wait must be a positive number of seconds, got {float(bad)}" in capsys.readouterr().err
 
 
 def test_progress_stays_off_logs(cell, tmp_path, capsys):

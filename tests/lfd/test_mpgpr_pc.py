@@ -527,6 +527,18 @@ def test_a_long_grid_compares_at_the_adaptation_points_and_keeps_the_whole_grids
     assert np.argmin(averaged) == np.argmin(whole)
 
 
+@settings(max_examples=200, deadline=None)
+@given(n_points=st.integers(2, 5000), at_most=st.integers(2, 400))
+def test_evenly_spaced_indices_keep_both_ends_and_at_most_the_count(n_points, at_most):
+    from robocell.lfd.mpgpr_pc import evenly_spaced
+
+    index = evenly_spaced(n_points, at_most)
+    assert index[0] == 0 and index[-1] == n_points - 1 and np.all(np.diff(index) > 0)
+    assert index.size == min(n_points, at_most)  # no two rounded to the same index
+    ideal = (n_points - 1) / (index.size - 1)
+    assert np.all(np.abs(np.diff(index) - ideal) <= 1.0)
+
+
 def test_pointwise_amplitude_maximises_the_per_time_likelihood(learned, five_demos):
     grid, positions = five_demos.times, five_demos.positions
     base, ratio, c, lam = learned.prior, 0.3, 2.0, 0.5
