@@ -26,6 +26,15 @@ def cell(tmp_path_factory):
         yield pair
 
 
+def only_zenoh_timeouts(replies: list) -> bool:
+    """Whether the replies to one get are Zenoh's own timeout and nothing else: no sample and no service error.
+    Under load Zenoh once delivered its timeout twice for one get (a clean-clone run on two workers), so the
+    count is not asserted."""
+    return bool(replies) and all(
+        r.ok is None and r.err.payload.to_bytes() == ZENOH_TIMEOUT_REPLY.encode() for r in replies
+    )
+
+
 class Flood:
     """``n`` gets fired at once from one session as one requester; counts the replies by outcome."""
 
@@ -95,7 +104,7 @@ def test_a_message_above_the_transport_cap_never_reaches_a_service(cell):
     huge = b'{"skill": "pick", "pad": "' + b"x" * (limits.MAX_MESSAGE_BYTES + 1024) + b'"}'
     replies = list(client.session.get(client.keys.recovery, payload=huge, encoding=JSON, timeout=2))
     # Dropped by the router: only Zenoh's own timeout comes back (below the cap the service answers too_large).
-    assert [(r.ok, r.err.payload.to_bytes()) for r in replies] == [(None, ZENOH_TIMEOUT_REPLY.encode())]
+    assert only_zenoh_timeouts(replies)
     assert client.recover(REQUEST).model_version == 1
 
 
@@ -134,7 +143,7 @@ def test_a_training_whose_requester_gave_up_is_cancelled_and_the_learner_serves_
     gone = request_attachment(client.requester, time.time() + 0.5)
     with caplog.at_level(logging.INFO, logger="robocell.services"):
         replies = list(client.session.get(client.keys.train, payload=slow.to_payload(), attachment=gone, timeout=0.5))
-        assert [r.ok is None and r.err.payload.to_bytes() for r in replies] == [ZENOH_TIMEOUT_REPLY.encode()]
+        assert only_zenoh_timeouts(replies)  # the learner never answered the requester who gave up
         # The learner gives the search up at its next likelihood evaluation and takes the next request:
         # a quick training (a seed of its own: not the stored one's settings) becomes the next version,
         # and the cancelled one never becomes any.
