@@ -380,9 +380,10 @@ def factors_at(pc: PCTerm, times: np.ndarray) -> np.ndarray:
     return interpolate(pc.grid, pc.factors.transpose(1, 0, 2), times).transpose(1, 0, 2)
 
 
-def pc_mean(prior: PCPrior, times: np.ndarray) -> np.ndarray:
-    """Prior mean m(t) + offset(t) at ``times`` (n,), shape (n, D), metres."""
-    return prior_mean(prior.base, times) + interpolate(prior.pc.grid, prior.pc.offset, times)
+def pc_mean(prior: PCPrior, times: np.ndarray, responsibilities: np.ndarray | None = None) -> np.ndarray:
+    """Prior mean m(t) + offset(t) at ``times`` (n,), shape (n, D), metres; pass the GMM's responsibilities
+    (n, K) at the times when they are at hand."""
+    return gmr_mean(prior.base.gmm, times, responsibilities) + interpolate(prior.pc.grid, prior.pc.offset, times)
 
 
 def taper(reach: float, times_a: np.ndarray, times_b: np.ndarray) -> np.ndarray:
@@ -1074,8 +1075,7 @@ def _via_terms(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray
     h_v, f_v = times_terms(prior, t_v) if at is None else at
     local = pc.local_scale * kernel_between(prior.local, h_v, t_v, h_v, t_v)
     rest = pc.pc_scale * pc_kernel_between(pc, t_v, f_v, t_v, f_v) + block_diagonal(s_v)
-    mean_v = gmr_mean(prior.base.gmm, t_v, h_v) + interpolate(pc.grid, pc.offset, t_v)  # pc_mean at t_v
-    return local, rest, (y_v - mean_v).reshape(-1)
+    return local, rest, (y_v - pc_mean(prior, t_v, h_v)).reshape(-1)
 
 
 def via_log_evidences(prior: PCPrior, t_v: np.ndarray, y_v: np.ndarray, s_v: np.ndarray, scales=None) -> np.ndarray:
