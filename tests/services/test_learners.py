@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from robocell.schemas import TrainReply, TrainRequest
-from robocell.services.client import TRAIN_TIMEOUT_S
+from robocell.services.client import TRAIN_TIMEOUT_S, RobocellClient
 from robocell.services.learner import LearnerService
 from tests.helpers import client_session, running_stack, synthetic_demonstration
 
@@ -48,13 +48,16 @@ def test_every_training_call_is_its_own_request(two_learners):
 
 
 def test_a_training_identical_to_the_latest_version_is_answered_with_it(two_learners):
-    _stack, client = two_learners
+    stack, client = two_learners
     first = client.train(TrainRequest(**QUICK, seed=7))
     # Another call (its own request id) with the same settings on the same demonstrations: both
-    # learners answer with the stored version, and nothing is trained or stored.
-    again = client.query(
-        client.keys.train, TrainReply, TrainRequest(**QUICK, seed=7, request_id="same-again"), timeout=TRAIN_TIMEOUT_S
-    )
+    # learners answer with the stored version, and nothing is trained or stored. It comes from
+    # another requester: this client's pacing (one waiting training each, a few a second) may still
+    # hold it at the learner that answered ``first`` second, which would refuse it as busy.
+    with client_session(stack.endpoint) as session:
+        same_again = TrainRequest(**QUICK, seed=7, request_id="same-again")
+        other_requester = RobocellClient(session, stack.cell)
+        again = other_requester.query(client.keys.train, TrainReply, same_again, timeout=TRAIN_TIMEOUT_S)
     assert not first.already_trained and len(again) == 2
     assert {(r.version, r.already_trained, r.train_time_s, tuple(r.demo_ids)) for r in again} == {
         (first.version, True, 0.0, tuple(first.demo_ids))
