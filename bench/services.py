@@ -8,7 +8,10 @@ each query and reply crosses the router (two loopback hops each way), and the ro
 in the benchmark process's CPU. Beside the recovery figures stands the raw Zenoh round trip of an empty
 query to an echo queryable in another process: what the transport alone costs, back to back and with
 each client idle 1 ms before each query (on this machine a core left idle wakes slower and cold, which
-back-to-back queries never show and every recovery answer pays). Each phase also reports
+back-to-back queries never show and every recovery answer pays). One client's RobocellClient requests
+are also timed with a long gap between them (half a second by default): what a cell waits for a recovery
+path when an anomaly comes after a while of nominal work, with every process on the path idle before it
+(no target is set for it). Each phase also reports
 the CPU ms every process used per answer (``cpu_ms_per_answer``): on two cores, N answers a second leave
 2000 / N CPU ms for each, summed over the clients, the router and the service.
 """
@@ -27,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robocell.lfd.errors import RobocellError
+from robocell.lfd.errors import InputError, RobocellError
 from robocell.services.zenoh_session import DEFAULT_CELL
 
 #: The latency targets printed beside the figures (met or not), never asserted: one client's round trip
@@ -139,7 +142,8 @@ def _client_worker(endpoint: str, phases: list[Phase], ready, starts, out, cell:
         payloads = prepare(session, cell)
         phases = [dataclasses.replace(phase, payloads=payloads) for phase in phases]
     for phase, start in zip(phases, starts):
-        _run_phase(session, keys, dataclasses.replace(phase, n_requests=20, seconds=None))  # warm up routes, caches
+        # Warm up routes and caches, back to back (a phase of long pauses would otherwise wait through 20 of them).
+        _run_phase(session, keys, dataclasses.replace(phase, n_requests=20, seconds=None, pause_s=0.0))
         ready.put(True)
         start.wait()
         cpu = time.process_time()
@@ -291,6 +295,8 @@ def latency(
     progress: Callable[[str], None] = _stderr,
     reply_encoding: str = "packed",
     positions_only: bool = False,
+    idle_requests: int = 20,
+    idle_gap_s: float = 0.5,
 ) -> dict:
     """Empty-query and RecoveryRequest round trips, ``n_requests`` per client, for each of ``client_counts``
     concurrent client processes, in one run. Returns the figures by client count: ``empty_query`` (back to
@@ -298,8 +304,21 @@ def latency(
     are between one client's recovery requests), ``recovery`` (a plain Zenoh get with the request attachment,
     the path parsed and validated, the reply in ``reply_encoding``), ``recovery_json`` (the same with the default
     JSON reply) and ``robocell_client`` (RobocellClient.recover: one replica asked, the reply's responder
-    checked, in ``reply_encoding``).
+    checked, in ``reply_encoding``). With one client (when 1 is among ``client_counts``) also
+    ``robocell_client_idle``: ``idle_requests`` RobocellClient requests ``idle_gap_s`` apart, as a cell asks
+    when an anomaly comes after a while of nominal work, and ``empty_query_idle``, as many empty queries as
+    far apart (0 requests: neither is run).
     With ``positions_only`` the skill is learned without its orientation model (paths of positions only)."""
+    if not idle_requests >= 0:
+        raise InputError(
+            f"--idle-requests must be 0 or more, got {idle_requests}", field="--idle-requests", value=idle_requests
+        )
+    if not 0 <= idle_gap_s < float("inf"):  # also NaN
+        raise InputError(
+            f"--idle-gap must be a finite number of seconds >= 0, got {idle_gap_s}",
+            field="--idle-gap",
+            value=idle_gap_s,
+        )
     with tempfile.TemporaryDirectory(prefix="robocell-bench-") as tmp:
         stack, session, client = prepared_stack(Path(tmp), progress, orientation=not positions_only)
         context = multiprocessing.get_context("spawn")
@@ -326,6 +345,9 @@ def latency(
                 "recovery": {},
                 "recovery_json": {},
                 "robocell_client": {},
+                "empty_query_idle": {},
+                "robocell_client_idle": {},
+                "idle_gap_s": idle_gap_s,
             }
             phases = [
                 Phase("echo", (None,), n_requests=n_requests),
@@ -334,8 +356,13 @@ def latency(
                 Phase("recovery", (json_payload,), n_requests=n_requests),
                 Phase("client", (payload,), n_requests=n_requests),
             ]
+            idle = [
+                Phase("echo", (None,), n_requests=idle_requests, pause_s=idle_gap_s),
+                Phase("client", (payload,), n_requests=idle_requests, pause_s=idle_gap_s),
+            ]
             for n in client_counts:
-                clients = ClientProcesses(stack.endpoint, n, phases)
+                with_idle = n == 1 and idle_requests > 0
+                clients = ClientProcesses(stack.endpoint, n, [*phases, *idle] if with_idle else phases)
                 progress(f"{n} client(s): empty query x {n_requests} each ...")
                 figures["empty_query"][str(n)] = cpu_measured(clients, stack, echo.pid)
                 progress(f"{n} client(s): empty query x {n_requests} each, {IDLE_GAP_S * 1e3:g} ms apart ...")
@@ -346,6 +373,11 @@ def latency(
                 figures["recovery_json"][str(n)] = cpu_measured(clients, stack, echo.pid)
                 progress(f"{n} client(s): RecoveryRequest x {n_requests} each, RobocellClient, {reply_encoding} ...")
                 figures["robocell_client"][str(n)] = cpu_measured(clients, stack, echo.pid)
+                if with_idle:  # no CPU per answer: over these seconds the processes' own background work swamps it
+                    progress(f"1 client: empty query x {idle_requests}, {idle_gap_s:g} s apart ...")
+                    figures["empty_query_idle"]["1"] = clients.next_phase()
+                    progress(f"1 client: RecoveryRequest x {idle_requests}, RobocellClient, {idle_gap_s:g} s apart ...")
+                    figures["robocell_client_idle"]["1"] = clients.next_phase()
         finally:
             stop.set()
             echo.join(10)

@@ -26,6 +26,13 @@ def register_bench(sub) -> None:
     p.add_argument(
         "--positions-only", action="store_true", help="learn the skill without its orientations (positions only)"
     )
+    p.add_argument(
+        "--idle-requests",
+        type=int,
+        default=20,
+        help="one client's RobocellClient requests after an idle gap each, as after nominal work (default 20; 0: none)",
+    )
+    p.add_argument("--idle-gap", type=float, default=0.5, help="seconds between those requests (default 0.5)")
     p.set_defaults(func=run_latency)
     steps = sub.add_parser(
         "steps",
@@ -59,6 +66,8 @@ def run_latency(args) -> int:
         args.method,
         reply_encoding=args.reply_encoding,
         positions_only=args.positions_only,
+        idle_requests=args.idle_requests,
+        idle_gap_s=args.idle_gap,
     )
     print_latency(figures)
     write_json(args.json, figures)
@@ -116,7 +125,7 @@ def print_latency(figures: dict) -> None:
         f"{figures['cpu_count']} cores"
     )
     header = (
-        f"{'clients':>7} | {'what':<24} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
+        f"{'clients':>7} | {'what':<28} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
         f"{'plan p50 ms':>11}"
     )
     print(header)
@@ -129,13 +138,18 @@ def print_latency(figures: dict) -> None:
         ("plain get, json", "recovery_json"),
         (f"RobocellClient, {encoding}", "robocell_client"),
     )
+    if figures.get("robocell_client_idle"):
+        gap = f"{figures['idle_gap_s']:g} s apart"
+        kinds += ((f"empty query, {gap}", "empty_query_idle"), (f"RobocellClient, {gap}", "robocell_client_idle"))
     for n in figures["recovery"]:
         for what, kind in kinds:
+            if n not in figures[kind]:
+                continue
             row = figures[kind][n]
             plan = f"{row['server_plan_p50_ms']:>11.3f}" if "server_plan_p50_ms" in row else f"{'':>11}"
             codes = ", ".join(f"{code} {count}" for code, count in row.get("error_codes", {}).items())
             print(
-                f"{n:>7} | {what:<24} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | {row['qps']:>7.0f} | "
+                f"{n:>7} | {what:<28} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | {row['qps']:>7.0f} | "
                 f"{row['errors']:>6} | {plan}" + (f"  ({codes})" if codes else "")
             )
     print(
@@ -146,10 +160,10 @@ def print_latency(figures: dict) -> None:
     print("CPU ms per answer, by process (router: the benchmark process, which runs the embedded router):")
     for n in figures["recovery"]:
         for what, kind in kinds:
-            cpu = figures[kind][n].get("cpu_ms_per_answer")
+            cpu = figures[kind].get(n, {}).get("cpu_ms_per_answer")
             if cpu:
                 parts = ", ".join(f"{name} {ms:.3f}" for name, ms in cpu.items() if name != "total")
-                print(f"  {n} client(s), {what:<24}: total {cpu['total']:.3f} ({parts})")
+                print(f"  {n} client(s), {what:<28}: total {cpu['total']:.3f} ({parts})")
     steps = figures["budget_ms"]
     print(
         f"budget of one answer ({steps['reply_bytes']:.0f}-byte JSON reply, {steps['reply_bytes_packed']:.0f} bytes "

@@ -203,8 +203,26 @@ def test_zenoh_config_file_option(tmp_path, router):
 def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
     """Smoke test of the benchmarks on tiny runs (the figures themselves are never asserted)."""
     out = tmp_path / "latency.json"
-    assert main(["bench", "latency", "--requests", "20", "--clients", "1", "2", "--json", str(out)]) == 0
+    command = [
+        "bench",
+        "latency",
+        "--requests",
+        "20",
+        "--clients",
+        "1",
+        "2",
+        "--idle-requests",
+        "3",
+        "--idle-gap",
+        "0.05",
+    ]
+    assert main([*command, "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
+    # The requests after an idle gap: one client only.
+    assert set(figures["robocell_client_idle"]) == set(figures["empty_query_idle"]) == {"1"}
+    idle, empty = figures["robocell_client_idle"]["1"], figures["empty_query_idle"]["1"]
+    assert idle["requests"] == empty["requests"] == 3 and idle["errors"] == empty["errors"] == 0
+    assert idle["server_plan_p50_ms"] > 0 and figures["idle_gap_s"] == 0.05
     for n in ("1", "2"):
         assert figures["recovery"][n]["requests"] == 20 * int(n) and figures["recovery"][n]["errors"] == 0
         assert figures["empty_query"][n]["errors"] == 0 and figures["recovery"][n]["server_plan_p50_ms"] > 0
@@ -214,7 +232,8 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
     assert figures["budget_ms"]["plan_after_idle"] > 0 and figures["budget_ms"]["idle_before_plan_ms"] == 1.0
     cpu = figures["recovery"]["2"]["cpu_ms_per_answer"]
     assert {"recovery", "router", "clients"} <= set(cpu) and cpu["total"] == pytest.approx(sum(cpu.values()) / 2)
-    assert "RecoveryRequest" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "RecoveryRequest" in printed and "RobocellClient, 0.05 s apart" in printed
     out = tmp_path / "steps.json"
     assert main(["bench", "steps", "--requests", "10", "--json", str(out)]) == 0
     steps = json.loads(out.read_text())
@@ -225,3 +244,10 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
     figures = json.loads(out.read_text())
     assert figures["errors"] == 0 and figures["requests"] > 0
     assert set(figures["rss_mb"]["after"]) == {"skill_store", "learner", "recovery"}
+
+
+@pytest.mark.parametrize(("option", "value"), [("--idle-gap", "-1"), ("--idle-gap", "nan"), ("--idle-requests", "-2")])
+def test_bench_latency_refuses_a_bad_idle_option_by_name_before_starting(option, value, capsys):
+    assert main(["bench", "latency", option, value]) == 2
+    error = capsys.readouterr().err
+    assert option in error and value in error
