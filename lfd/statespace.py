@@ -245,7 +245,7 @@ def _gradient(observations, transitions, step_of, stationary_derivatives, noise,
             a_t = a.transpose(0, 2, 1)
             mean_plus, cov_plus = _apply_blocks(a_t, mean_bar), _sandwich(a_t, cov_bar)
         else:
-            mean_plus, cov_plus = mean_bar.copy(), cov_bar.copy()
+            mean_plus, cov_plus = mean_bar, cov_bar  # the zeros of the last step, updated in place below
         obs, gain, weighted = observations[i], kept_gain[i], kept_weighted[i]
         gain_mean = gain @ mean_plus  # (D, M)
         gain_cov = gain @ cov_plus  # (D, S)
