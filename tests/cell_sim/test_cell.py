@@ -209,19 +209,17 @@ def test_learned_path_collides_with_default_obstacle_and_the_arm_stops(stopped):
     assert max(c["point"][2] for c in execution.contacts) <= cell.scenario.obstacle.height + 1e-3
 
 
+def _recover(stopped, planner, method, via, **options):
+    """recover() from the stopped nominal run, as the cell's story does, with ``via`` making the via-points."""
+    cell, nominal = stopped
+    path = nominal.path
+    return recover(cell, planner, method, path.times, path.mean, nominal.execution, via, DURATION, **options)
+
+
 @pytest.mark.parametrize("source", ["geometry", "corrective"])
 def test_recovered_path_avoids_the_obstacle_and_places_the_object(stopped, planner, source):
     cell, nominal = stopped
-    result = recover(
-        cell,
-        planner,
-        "mpgpr",
-        nominal.path.times,
-        nominal.path.mean,
-        nominal.execution,
-        via_factory(source, cell, nominal, np.random.default_rng(1)),
-        DURATION,
-    )
+    result = _recover(stopped, planner, "mpgpr", via_factory(source, cell, nominal, np.random.default_rng(1)))
     assert result.status == "recovered", result.reason
     assert not result.execution.collided
     assert result.placed and result.oriented, result.yaw_error_rad
@@ -235,16 +233,7 @@ def test_recovered_path_avoids_the_obstacle_and_places_the_object(stopped, plann
 
 def test_gmr_without_via_points_collides_again(stopped, planner):
     cell, nominal = stopped
-    result = recover(
-        cell,
-        planner,
-        "gmr",
-        nominal.path.times,
-        nominal.path.mean,
-        nominal.execution,
-        via_factory("geometry", cell, nominal, np.random.default_rng(1)),
-        DURATION,
-    )
+    result = _recover(stopped, planner, "gmr", via_factory("geometry", cell, nominal, np.random.default_rng(1)))
     assert result.status == "anomaly"
     assert result.execution.collided
     assert not result.placed
@@ -264,17 +253,8 @@ def _fixed_via(times, positions):
 
 
 def test_unreachable_via_point_keeps_the_arm_stopped(stopped, planner):
-    cell, nominal = stopped
-    result = recover(
-        cell,
-        planner,
-        "mpgpr",
-        nominal.path.times,
-        nominal.path.mean,
-        nominal.execution,
-        _fixed_via([5.0], [[0.62, 0.0, 0.50]]),
-        DURATION,
-    )
+    cell = stopped[0]
+    result = _recover(stopped, planner, "mpgpr", _fixed_via([5.0], [[0.62, 0.0, 0.50]]))
     assert result.status == "fault"
     assert result.fault.code == "unreachable_via_point"
     assert "t=5.00" in result.reason and "reach" in result.reason
@@ -283,18 +263,9 @@ def test_unreachable_via_point_keeps_the_arm_stopped(stopped, planner):
 
 
 def test_path_leaving_the_workspace_is_refused(stopped, planner):
-    cell, nominal = stopped
+    cell = stopped[0]
     # Reachable by IK, but under the workspace floor: the planned path would scrape the table.
-    result = recover(
-        cell,
-        planner,
-        "mpgpr",
-        nominal.path.times,
-        nominal.path.mean,
-        nominal.execution,
-        _fixed_via([6.0], [[0.40, 0.10, WORKSPACE_Z[0] - 0.02]]),
-        DURATION,
-    )
+    result = _recover(stopped, planner, "mpgpr", _fixed_via([6.0], [[0.40, 0.10, WORKSPACE_Z[0] - 0.02]]))
     assert result.status == "fault"
     assert result.fault.code == "outside_workspace"
     assert "workspace" in result.reason and f"below z {WORKSPACE_Z[0]} m" in result.reason
@@ -326,17 +297,7 @@ def test_path_beyond_the_joint_speed_limits_is_refused(stopped, planner):
     back = np.interp(t_back, nominal.path.times, nominal.path.mean[:, 2])
     jump = [np.interp(t_back + 0.3, nominal.path.times, nominal.path.mean[:, d]) for d in range(3)]
     jump[2] = back + 0.25
-    result = recover(
-        cell,
-        planner,
-        "mpgpr",
-        nominal.path.times,
-        nominal.path.mean,
-        nominal.execution,
-        _fixed_via([t_back + 0.3], [jump]),
-        DURATION,
-        pose="position",
-    )
+    result = _recover(stopped, planner, "mpgpr", _fixed_via([t_back + 0.3], [jump]), pose="position")
     assert result.status == "fault"
     assert result.fault.code in ("joint_velocity_limit", "unreachable")
     _assert_safe_stop(cell)
@@ -395,16 +356,7 @@ def test_recovery_service_that_does_not_answer_leaves_the_arm_stopped(stopped, s
     cell, nominal = stopped
     client, pending = silent_recovery_service
     planner = link_planner(ZenohLink(client), timeout=0.5)
-    result = recover(
-        cell,
-        planner,
-        "mpgpr",
-        nominal.path.times,
-        nominal.path.mean,
-        nominal.execution,
-        via_factory("geometry", cell, nominal, np.random.default_rng(1)),
-        DURATION,
-    )
+    result = _recover(stopped, planner, "mpgpr", via_factory("geometry", cell, nominal, np.random.default_rng(1)))
     assert pending, "the request must have reached the (silent) recovery service"
     assert result.status == "fault"
     assert result.fault.code == "recovery_timeout"
