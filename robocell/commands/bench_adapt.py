@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from robocell.commands.options import comma_numbers
 from robocell.commands.output import write_json
 from robocell.data import RAIL_P01_DIR
 
@@ -65,26 +66,12 @@ def register_bench(sub) -> None:
     p.set_defaults(func=run)
 
 
-def parse_counts(text: str) -> tuple[int, ...]:
-    from robocell.lfd.errors import InputError
-
-    try:
-        counts = tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        counts = ()
-    if not counts or any(n < 1 for n in counts):
-        raise InputError(
-            f"--via must be positive integers separated by commas, got {text!r}", field="--via", value=text
-        )
-    return counts
-
-
 def run(args) -> int:
     from threadpoolctl import threadpool_limits
 
     from robocell.bench.adapt import adapt_benchmark, plot_folds, plot_task
 
-    counts = parse_counts(args.via)
+    counts = comma_numbers(args.via, "--via", "positive integers", int, lambda n: n >= 1)
     with threadpool_limits(limits=1):
         result = adapt_benchmark(
             args.data,

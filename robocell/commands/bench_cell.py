@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import sys
 
+from robocell.commands.options import comma_names
 from robocell.commands.output import write_json
 
 
@@ -70,14 +71,7 @@ def run(args) -> int:
     from robocell.lfd.errors import InputError
     from robocell.lfd.skill import METHODS as BENCH_METHODS  # the harness's; it needs pybullet (checked after)
 
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    unknown = [m for m in methods if m not in BENCH_METHODS]
-    if unknown or not methods:
-        raise InputError(
-            f"--methods must name some of {', '.join(BENCH_METHODS)}; got {args.methods!r}",
-            field="--methods",
-            value=args.methods,
-        )
+    methods = comma_names(args.methods, "--methods", BENCH_METHODS, once=False)
     if args.seeds < 1:
         raise InputError(f"--seeds must be at least 1, got {args.seeds}", field="--seeds", value=args.seeds)
     kinds = _kinds(args)
@@ -117,33 +111,17 @@ def run(args) -> int:
 
 def _kinds(args) -> tuple[str, ...]:
     from robocell.cell_sim.scenario import SCENARIO_KINDS
-    from robocell.lfd.errors import InputError
 
     if args.kinds is None:
         sensed = args.via == "perception" or args.detect == "precontact"
         return SCENARIO_KINDS if sensed else ("blocking",)
-    kinds = tuple(k.strip() for k in args.kinds.split(",") if k.strip())
-    if not kinds or any(k not in SCENARIO_KINDS for k in kinds):
-        raise InputError(
-            f"--kinds must name some of {', '.join(SCENARIO_KINDS)}; got {args.kinds!r}",
-            field="--kinds",
-            value=args.kinds,
-        )
-    return kinds
+    return comma_names(args.kinds, "--kinds", SCENARIO_KINDS, once=False)
 
 
 def _poses(args) -> tuple[str, ...]:
     from robocell.cell_sim import POSE_MODES
-    from robocell.lfd.errors import InputError
 
-    poses = tuple(p.strip() for p in args.pose.split(",") if p.strip())
-    if not poses or any(p not in POSE_MODES for p in poses) or len(set(poses)) != len(poses):
-        raise InputError(
-            f"--pose must name some of {', '.join(POSE_MODES)} once each; got {args.pose!r}",
-            field="--pose",
-            value=args.pose,
-        )
-    return poses
+    return comma_names(args.pose, "--pose", POSE_MODES)
 
 
 def format_table(result: dict) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from robocell.commands.options import comma_names, comma_numbers
 from robocell.commands.output import write_json
 from robocell.data import RAIL_P01_DIR
 
@@ -35,33 +36,13 @@ def register_bench(sub) -> None:
 
 
 def parse_fractions(text: str) -> tuple[float, ...]:
-    from robocell.lfd.errors import InputError
-
-    try:
-        values = tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        values = ()
-    if not values or any(not v > 0 for v in values):
-        raise InputError(
-            f"--fractions must be positive numbers or inf separated by commas, got {text!r}",
-            field="--fractions",
-            value=text,
-        )
-    return values
+    return comma_numbers(text, "--fractions", "positive numbers or inf", float, lambda v: v > 0)
 
 
 def parse_variants(text: str) -> dict[str, dict]:
     from robocell.bench.reach import VARIANTS
-    from robocell.lfd.errors import InputError
 
-    names = [v.strip() for v in text.split(",") if v.strip()]
-    if not names or any(n not in VARIANTS for n in names) or len(set(names)) != len(names):
-        raise InputError(
-            f"--variants must name some of {', '.join(VARIANTS)} once each, got {text!r}",
-            field="--variants",
-            value=text,
-        )
-    return {name: VARIANTS[name] for name in names}
+    return {name: VARIANTS[name] for name in comma_names(text, "--variants", VARIANTS)}
 
 
 def run(args) -> int:

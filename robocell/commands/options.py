@@ -1,0 +1,37 @@
+"""Reading the commands' comma-separated options (``--methods mpgpr,promp``, ``--via 1,3,5``): one place, so
+every list option is read and refused the same way (an InputError naming the option and its text)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+from robocell.lfd.errors import InputError
+
+
+def comma_names(text: str, option: str, allowed: Iterable[str], once: bool = True) -> tuple[str, ...]:
+    """The names in ``text`` (comma-separated, blanks ignored), each one of ``allowed``; with ``once`` each at
+    most once. Raises InputError (field ``option``) for an empty list or any other name."""
+    allowed = tuple(allowed)
+    names = tuple(name.strip() for name in text.split(",") if name.strip())
+    repeated = once and len(set(names)) != len(names)
+    if not names or repeated or any(name not in allowed for name in names):
+        each = " once each" if once else ""
+        raise InputError(
+            f"{option} must name some of {', '.join(allowed)}{each}; got {text!r}", field=option, value=text
+        )
+    return names
+
+
+def comma_numbers(
+    text: str, option: str, what: str, convert: Callable[[str], float] = float, valid=lambda value: True
+) -> tuple:
+    """The numbers in ``text`` (comma-separated, blanks ignored), each read by ``convert`` and passing
+    ``valid``. Raises InputError (field ``option``, saying they must be ``what``) for an empty list, a word
+    ``convert`` refuses or a number ``valid`` refuses."""
+    try:
+        values = tuple(convert(value) for value in text.split(",") if value.strip())
+    except ValueError:
+        values = ()
+    if not values or not all(valid(value) for value in values):
+        raise InputError(f"{option} must be {what} separated by commas, got {text!r}", field=option, value=text)
+    return values
