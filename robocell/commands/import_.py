@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from robocell.commands.exits import EXIT_UNAVAILABLE
+from robocell.commands.options import name_option
 from robocell.commands.output import write_json
 from robocell.commands.session import add_session_arguments, command_session, progress
 
@@ -59,6 +60,7 @@ def cmd_import(args) -> int:
     from robocell.services.client import RobocellClient
     from robocell.services.importer import demonstrations_from_path, orientation_note
 
+    name_option(args.skill, "--skill")  # else the first Demonstration built fails pydantic's check on it
     demos = demonstrations_from_path(
         args.path, args.skill, with_corrective=args.with_corrective, **bag_options_of(args)
     )

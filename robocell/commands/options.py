@@ -1,11 +1,26 @@
-"""Reading the commands' comma-separated options (``--methods mpgpr,promp``, ``--via 1,3,5``): one place, so
-every list option is read and refused the same way (an InputError naming the option and its text)."""
+"""Reading the commands' comma-separated options (``--methods mpgpr,promp``, ``--via 1,3,5``) and name options
+(``--skill``): one place, so every such option is read and refused the same way (an InputError naming the
+option and its text)."""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Iterable
 
 from robocell.lfd.errors import InputError
+from robocell.schemas.limits import NAME_PATTERN
+
+
+def name_option(text: str, option: str) -> str:
+    """``text`` when it is a name as the messages take it (schemas.limits.NAME_PATTERN: skills, demo ids,
+    robots); else an InputError (field ``option``), before any message is built from it."""
+    if re.fullmatch(NAME_PATTERN, text) is None:
+        raise InputError(
+            f"{option} must be 1-64 letters, digits, '_', '.' or '-', starting with a letter or digit; got {text!r}",
+            field=option,
+            value=text,
+        )
+    return text
 
 
 def comma_names(text: str, option: str, allowed: Iterable[str], once: bool = True) -> tuple[str, ...]:

@@ -1,0 +1,24 @@
+"""Bad input to the commands is refused before any cell is asked: an error naming the option or file and the
+value, with the exit code of its kind (usage 2, not found 66, bad input 65), never a traceback."""
+
+from __future__ import annotations
+
+import pytest
+
+from robocell.cli import main
+from robocell.commands.exits import EXIT_USAGE
+from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint
+
+
+@pytest.fixture()
+def nobody():
+    """Session options for a router nobody runs: a refusal that came too late would fail fast, not hang."""
+    return ["--connect", loopback_endpoint(free_tcp_port()), "--wait", "0.5"]
+
+
+def test_import_refuses_a_skill_that_is_no_name(tmp_path, nobody, capsys):
+    (tmp_path / "d.csv").write_text("t,x,y,z\n0,0,0,0\n1,0.1,0.2,0.3\n")
+    for skill in ("bad skill/**", "", "-lead", "a" * 65, "ok\n"):
+        assert main(["import", str(tmp_path), f"--skill={skill}", *nobody]) == EXIT_USAGE
+        err = capsys.readouterr().err
+        assert err.startswith("robocell: error: --skill must be") and repr(skill) in err
