@@ -210,10 +210,16 @@ def read_demo_payload(path: str | Path) -> bytes:
     except InputError:
         raise
     except Exception as exc:  # the mcap reader's own errors: truncation, bad magic, CRC mismatch; OSError
-        raise InputError(
-            f"{path.name} is not a readable MCAP file: {type(exc).__name__}: {exc}", field="file", value=str(path)
-        ) from None
+        raise unreadable_mcap(path, exc, path.name) from None  # a store file: no server path in replies
     raise InputError(f"{path.name} has no {DEMO_TOPIC} message", field="file", value=str(path))
+
+
+def unreadable_mcap(path: Path, exc: Exception, shown: str | Path) -> InputError:
+    """The InputError for an MCAP file the reader failed on: the message names it as ``shown`` and gives
+    the reader's error; the value is the whole path."""
+    return InputError(
+        f"{shown} is not a readable MCAP file: {type(exc).__name__}: {exc}", field="file", value=str(path)
+    )
 
 
 #: Message class of each kind of key (the first chunk after robocell/<cell>/), for typed bag channels.
@@ -244,7 +250,18 @@ def message_class_of(chunks: list[str], encoding: str = "") -> type[Message] | N
 
 
 def iter_bag(path: str | Path) -> Iterator[tuple[str, str | None, bytes, int]]:
-    """(topic, schema name or None, data, log_time_ns) of every message of an MCAP file, in log order."""
-    with Path(path).open("rb") as stream:
-        for schema, channel, message in make_reader(stream).iter_messages():
-            yield channel.topic, (schema.name if schema else None), message.data, message.log_time
+    """(topic, schema name or None, data, log_time_ns) of every message of an MCAP file, in log order.
+
+    Raises
+    ------
+    InputError
+        When the file is not a readable MCAP file (bad magic, truncated, corrupt records); the messages
+        before the damage may have been yielded already.
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as stream:
+            for schema, channel, message in make_reader(stream).iter_messages():
+                yield channel.topic, (schema.name if schema else None), message.data, message.log_time
+    except Exception as exc:  # the mcap reader's own errors (a consumer's errors are not raised in here)
+        raise unreadable_mcap(path, exc, path) from None

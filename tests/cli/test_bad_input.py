@@ -3,10 +3,13 @@ value, with the exit code of its kind (usage 2, not found 66, bad input 65), nev
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from robocell.cli import main
-from robocell.commands.exits import EXIT_USAGE
+from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_USAGE
+from robocell.schemas import Demonstration
+from robocell.services.mcap_files import write_demo_mcap
 from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint
 
 
@@ -22,3 +25,19 @@ def test_import_refuses_a_skill_that_is_no_name(tmp_path, nobody, capsys):
         assert main(["import", str(tmp_path), f"--skill={skill}", *nobody]) == EXIT_USAGE
         err = capsys.readouterr().err
         assert err.startswith("robocell: error: --skill must be") and repr(skill) in err
+
+
+def test_import_of_a_corrupt_or_truncated_mcap_names_the_file(tmp_path, nobody, capsys):
+    t = np.linspace(0.0, 1.0, 50)
+    demo = Demonstration(skill="s", demo_id="d", times=t, positions=np.column_stack([t, t, t]), source="test")
+    whole = tmp_path / "whole.mcap"
+    with whole.open("wb") as stream:
+        write_demo_mcap(stream, demo)
+    data = whole.read_bytes()
+    garbage, half, empty = tmp_path / "garbage.mcap", tmp_path / "half.mcap", tmp_path / "empty.mcap"
+    garbage.write_bytes(b"garbage\n")
+    half.write_bytes(data[: len(data) // 2])
+    empty.write_bytes(b"")
+    for path in (garbage, half, empty):
+        assert main(["import", str(path), "--skill", "x", *nobody]) == EXIT_BAD_INPUT
+        assert f"robocell: error: {path} is not a readable MCAP file" in capsys.readouterr().err

@@ -154,6 +154,20 @@ def test_bag_errors_name_the_field_and_value(tmp_path):
     assert info.value.field == "path"
 
 
+@pytest.mark.parametrize("kind", ("mcap", "sqlite3"))
+@pytest.mark.parametrize("damage", ("metadata", "storage"))
+def test_a_damaged_rosbag2_folder_is_refused_naming_the_bag(tmp_path, kind, damage):
+    rows, _ = two_reaches_with_a_pause(kind)
+    bag = write_bag(tmp_path / "demos", rows, kind)
+    (storage,) = (p for p in bag.iterdir() if p.name != "metadata.yaml")
+    target = bag / "metadata.yaml" if damage == "metadata" else storage
+    data = target.read_bytes()
+    target.write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError) as info:
+        demonstrations_from_path(bag, "pick", topic="/tool_pose")
+    assert (info.value.field, info.value.value) == ("path", str(bag)) and str(info.value).startswith("demos: ")
+
+
 def test_marker_intervals_pair_starts_with_the_next_stop():
     markers = [(0.5, "stop"), (5.0, "stop"), (1.0, "start"), (1.5, "start"), (2.0, "stop"), (3.0, None), (4.0, "start")]
     assert marker_intervals(markers) == [(1.0, 2.0), (4.0, 5.0)]
