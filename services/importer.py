@@ -8,6 +8,7 @@ from pathlib import Path
 from robocell.lfd.demos import load_demo_csv, load_demo_dir
 from robocell.lfd.errors import InputError
 from robocell.schemas import Demonstration
+from robocell.schemas.errors import NotFoundError
 from robocell.services.convert import demonstration_of
 from robocell.services.mcap_files import CORRECTIVE_DEMO_TOPIC, iter_bag, schema_name_of
 
@@ -34,11 +35,13 @@ def demonstrations_from_path(
     demonstration (role "corrective": it steered one recovery and is no example of the task) only
     ``with_corrective``. A ROS bag (rosbag2 directory, ``.mcap`` or ``.db3``,
     ROS 1 ``.bag``): the motion on ``topic``, split as services.bags.demonstrations_from_bag does with
-    ``bag_options``.
+    ``bag_options``. A path that does not exist raises NotFoundError; one of another kind, InputError.
     """
     path = Path(path)
     from robocell.services.bags import demonstrations_from_bag, is_ros_bag
 
+    if not path.exists():
+        raise NotFoundError(f"{path} does not exist", field="path", value=str(path))
     if is_ros_bag(path):
         if topic is None:
             raise InputError(f"{path} is a ROS bag: give the --topic to read", field="topic", value=None)
@@ -62,7 +65,7 @@ def demonstrations_from_path(
             raise InputError(f"{path} holds no {DEMO_SCHEMA} message", field="path", value=str(path))
         return list(found.values())
     raise InputError(
-        f"{path} is neither a CSV file or a directory of them, an .mcap file nor a ROS bag",
+        f"{path} is neither a CSV file, a directory of CSV files, an .mcap file nor a ROS bag",
         field="path",
         value=str(path),
     )

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from robocell.cli import main
-from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_USAGE
+from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_NOT_FOUND, EXIT_USAGE
 from robocell.schemas import Demonstration
 from robocell.services.mcap_files import write_demo_mcap
 from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint
@@ -41,3 +41,13 @@ def test_import_of_a_corrupt_or_truncated_mcap_names_the_file(tmp_path, nobody, 
     for path in (garbage, half, empty):
         assert main(["import", str(path), "--skill", "x", *nobody]) == EXIT_BAD_INPUT
         assert f"robocell: error: {path} is not a readable MCAP file" in capsys.readouterr().err
+
+
+def test_import_of_a_missing_path_says_it_does_not_exist(tmp_path, nobody, capsys):
+    missing = tmp_path / "nope" / "demos"
+    assert main(["import", str(missing), "--skill", "x", *nobody]) == EXIT_NOT_FOUND
+    assert capsys.readouterr().err == f"robocell: error: {missing} does not exist\n"
+    other = tmp_path / "notes.txt"
+    other.write_text("not a demonstration")
+    assert main(["import", str(other), "--skill", "x", *nobody]) == EXIT_BAD_INPUT
+    assert "is neither a CSV file, a directory of CSV files, an .mcap file nor a ROS bag" in capsys.readouterr().err

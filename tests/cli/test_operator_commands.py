@@ -97,7 +97,7 @@ def test_health_is_zero_with_every_service_and_unavailable_without(cell, capsys)
 def test_exit_codes_tell_usage_bad_input_not_found_and_unavailable(cell, tmp_path, capsys):
     _, _, connect = cell
     assert main(["recover", "no-such-skill", "--via", "1,0,0,0", *connect]) == EXIT_NOT_FOUND
-    assert main(["import", str(tmp_path / "absent"), "--skill", "x", *connect]) == EXIT_BAD_INPUT
+    assert main(["import", str(tmp_path / "absent"), "--skill", "x", *connect]) == EXIT_NOT_FOUND
     assert main(["recover", "listed", "--via", "1,0,zero", *connect]) == EXIT_BAD_INPUT
     assert main(["bench", "cell", "--seeds", "0"]) == EXIT_USAGE
     assert main(["bench", "cell", "--pose", "sideways"]) == EXIT_USAGE
