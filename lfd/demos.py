@@ -137,7 +137,8 @@ def demos_from_arrays(times_list, positions_list, names=None) -> list[Demo]:
 
 
 def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS) -> Demo:
-    """Load one demonstration from a CSV file with a header ``t,x,y,z[,qx,qy,qz,qw,...]``.
+    """Load one demonstration from a CSV file with a header ``t,x,y,z[,qx,qy,qz,qw,...]``, one value per
+    header column on every row.
 
     Parameters
     ----------
@@ -164,10 +165,16 @@ def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS)
         for line_no, row in enumerate(reader, start=2):
             if not row:
                 continue
+            if len(row) != len(header):  # a short row is not "not numeric"; a long one would lose values silently
+                raise DemonstrationError(
+                    f"{path}:{line_no}: the row has {len(row)} values where the header has {len(header)} columns",
+                    field="row",
+                    value=line_no,
+                )
             try:
                 rows.append([float(row[i]) for i in index])
-            except (ValueError, IndexError):
-                blank = [wanted[k] for k, i in enumerate(index) if i >= len(row) or not row[i].strip()]
+            except ValueError:
+                blank = [wanted[k] for k, i in enumerate(index) if not row[i].strip()]
                 if blank and set(blank) <= set(ORIENTATION_COLUMNS):
                     raise DemonstrationError(
                         f"{path}:{line_no}: orientations on some samples only: {blank} empty",

@@ -71,6 +71,16 @@ def test_missing_column_and_empty_directory(tmp_path):
         load_demo_csv(path)
 
 
+@pytest.mark.parametrize("row, count", [("0,0.1,0.2", 3), ("1,0.1,0.2,0.3,9,9", 6)])
+def test_a_row_shorter_or_longer_than_the_header_is_refused(tmp_path, row, count):
+    path = tmp_path / "d.csv"
+    path.write_text(f"t,x,y,z\n0,1,2,3\n{row}\n2,2,3,4\n")
+    expected = f":3: the row has {count} values where the header has 4 columns"
+    with pytest.raises(DemonstrationError, match=expected) as info:
+        load_demo_csv(path)
+    assert (info.value.field, info.value.value) == ("row", 3)
+
+
 def test_time_grid_rejects_bad_arguments():
     np.testing.assert_allclose(time_grid(2.0, 5), [0, 0.5, 1, 1.5, 2])
     for duration, n in ((0.0, 5), (np.nan, 5), (1.0, 1), (1.0, 2.5)):
