@@ -163,7 +163,8 @@ class Scenario:
         if "name" in data:
             kwargs["name"] = str(data["name"])
         if "objects" in data:
-            kwargs["objects"] = tuple(_as_tuple(f"objects[{i}]", xy) for i, xy in enumerate(data["objects"]))
+            objects = _as_list("objects", data["objects"])
+            kwargs["objects"] = tuple(_as_tuple(f"objects[{i}]", xy) for i, xy in enumerate(objects))
         if "object_yaws" in data:
             kwargs["object_yaws"] = _as_tuple("object_yaws", data["object_yaws"])
         if "container" in data:
@@ -182,21 +183,14 @@ class Scenario:
             one = _obstacle_from_dict(data["obstacle"], "obstacle")
             kwargs["obstacles"] = () if one is None else (one,)
         if "obstacles" in data:
-            if not isinstance(data["obstacles"], list):
-                raise InputError(
-                    f"obstacles must be a list, got {describe(data['obstacles'])}",
-                    field="obstacles",
-                    value=data["obstacles"],
-                )
             kwargs["obstacles"] = tuple(
-                _obstacle_from_dict(o, f"obstacles[{i}]", allow_null=False) for i, o in enumerate(data["obstacles"])
+                _obstacle_from_dict(o, f"obstacles[{i}]", allow_null=False)
+                for i, o in enumerate(_as_list("obstacles", data["obstacles"]))
             )
         if "cameras" in data:
-            if not isinstance(data["cameras"], list):
-                raise InputError(
-                    f"cameras must be a list, got {describe(data['cameras'])}", field="cameras", value=data["cameras"]
-                )
-            kwargs["cameras"] = tuple(_camera_from_dict(c, i) for i, c in enumerate(data["cameras"]))
+            kwargs["cameras"] = tuple(
+                _camera_from_dict(c, i) for i, c in enumerate(_as_list("cameras", data["cameras"]))
+            )
         if "sensor" in data:
             kwargs["sensor"] = _sensor_from_dict(data["sensor"])
         return cls(**kwargs)
@@ -475,6 +469,14 @@ def convex_overlap(a: np.ndarray, b: np.ndarray) -> bool:
             if pa.max() <= pb.min() + 1e-12 or pb.max() <= pa.min() + 1e-12:
                 return False
     return True
+
+
+def _as_list(name: str, value) -> list:
+    """``value`` when it is a JSON list; else an InputError naming ``name`` (a string would be walked
+    character by character, and a character refused as the list's first element)."""
+    if not isinstance(value, list):
+        raise InputError(f"{name} must be a list, got {describe(value)}", field=name, value=value)
+    return value
 
 
 def _as_tuple(name: str, value) -> tuple[float, ...]:

@@ -84,6 +84,9 @@ def test_scenario_round_trips_through_json(tmp_path):
         ({"obstacle": {"position": [0.4, 0.0], "size": [0.3, -0.1, 0.2]}}, "obstacle.size"),
         ({"obstacle": {"position": [0.4, 0.0], "colour": "red"}}, "obstacle.colour"),
         ({"objects": []}, "objects"),
+        ({"objects": "oops"}, "objects"),
+        ({"obstacles": "oops"}, "obstacles"),
+        ({"cameras": "oops"}, "cameras"),
         ({"pick_index": 9}, "pick_index"),
         ({"pick_index": "first"}, "pick_index"),
         ({"pick_index": 1.5}, "pick_index"),
@@ -98,6 +101,14 @@ def test_bad_scenario_names_the_field(data, field):
     with pytest.raises(InputError) as info:
         Scenario.from_dict(data)
     assert info.value.field == field
+
+
+def test_a_string_for_a_list_of_objects_is_refused_whole(tmp_path):
+    path = tmp_path / "oops.json"
+    path.write_text(json.dumps({"objects": "oops"}))
+    with pytest.raises(InputError, match="^objects must be a list, got 'oops'$") as info:
+        load_scenario(path)
+    assert (info.value.field, info.value.value) == ("objects", "oops")
 
 
 def test_a_scenario_file_without_yaws_still_loads(tmp_path):

@@ -3,6 +3,8 @@ value, with the exit code of its kind (usage 2, not found 66, bad input 65), nev
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -51,3 +53,10 @@ def test_import_of_a_missing_path_says_it_does_not_exist(tmp_path, nobody, capsy
     other.write_text("not a demonstration")
     assert main(["import", str(other), "--skill", "x", *nobody]) == EXIT_BAD_INPUT
     assert "is neither a CSV file, a directory of CSV files, an .mcap file nor a ROS bag" in capsys.readouterr().err
+
+
+def test_demo_refuses_a_scenario_list_given_as_a_string(tmp_path, capsys):
+    scenario = tmp_path / "scenario.json"
+    scenario.write_text(json.dumps({"objects": "oops"}))
+    assert main(["demo", "--scenario", str(scenario), "--out", str(tmp_path / "out")]) == EXIT_BAD_INPUT
+    assert capsys.readouterr().err == "robocell: error: objects must be a list, got 'oops'\n"
