@@ -2,13 +2,15 @@
 
 ``start_stack`` opens the router in this process and starts each service as a subprocess
 (``robocell serve SERVICE --connect ...``), or in this process with ``processes=False``; it returns
-once every service has declared its liveliness token.
+once every service has declared its liveliness token. With ``connect`` the services join a router that is
+already running (rmw_zenohd, another cell's) instead of an embedded one.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -30,6 +32,7 @@ from robocell.services.zenoh_session import (
     load_zenoh_config,
     loopback_endpoint,
     open_router,
+    open_session,
     zenoh_config,
 )
 
@@ -37,6 +40,8 @@ from robocell.services.zenoh_session import (
 SECURE_IDENTITY = {service: identity for identity, service in SERVICE_OF_IDENTITY.items()}
 STOP_TIMEOUT_S = 10.0
 START_TIMEOUT_S = 60.0
+#: How long launch_stack(connect=...) waits for the router it joins to accept a session (s).
+JOIN_TIMEOUT_S = 10.0
 
 
 def instance_names(service: str, replicas: int = 1) -> list[str]:
@@ -60,6 +65,7 @@ class Stack:
     cell: str
     port: int
     endpoint: str
+    #: The embedded router's session, or with ``connect`` a client session of the router joined.
     router: zenoh.Session
     secure_configs: dict[str, Path] | None = None
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
@@ -154,6 +160,21 @@ class Stack:
             self.router.close()
 
 
+def _listening(listen: Sequence[str], open_router_session):
+    """``open_router_session()``, with a router that cannot listen (its port taken, most often by another
+    router) told as ServiceUnavailableError naming the endpoints and the ways out."""
+    try:
+        return open_router_session()
+    except zenoh.ZError as exc:
+        reason = re.sub(r" at /\S+", "", str(exc))  # Zenoh's source locations say nothing to the user
+        raise ServiceUnavailableError(
+            f"cannot start the router on {', '.join(listen)}: {reason} If another router (robocell up, rmw_zenohd) "
+            "holds the port, give another --port, or --connect ENDPOINT to join that router",
+            field="listen",
+            value=list(listen),
+        ) from None
+
+
 def listen_hosts(listen: Sequence[str]) -> list[str]:
     """The host names and addresses of listen endpoints, wildcards left out (the router's
     certificate must name what clients dial)."""
@@ -204,6 +225,7 @@ def launch_stack(
     services=SERVICE_NAMES,
     service_options: dict[str, list[str]] | None = None,
     recovery_replicas: int = 1,
+    connect: str | None = None,
 ) -> Stack:
     """Start the embedded cell and return it; the caller must call ``stop()`` (prefer start_stack).
 
@@ -224,6 +246,14 @@ def launch_stack(
     service_options : extra `robocell serve` options per service (subprocesses only).
     recovery_replicas : recovery service processes; each request goes to one live replica and to
         another when it fails, so clients get an answer while one lives (services.replicas).
+    connect : the endpoint of a router already running (e.g. rmw_zenohd's ``tcp/127.0.0.1:7447``): no router
+        is opened, the services connect there (the open bus only: ``secure`` brings its own router's access
+        control). ``port`` and ``listen`` are then not used.
+
+    Raises
+    ------
+    ServiceUnavailableError when the router cannot listen on its endpoints (another process holds the
+    port) or the router at ``connect`` does not accept a session; InputError for ``connect`` with ``secure``.
     """
     from robocell.services.security import dial_endpoint
 
@@ -231,7 +261,16 @@ def launch_stack(
     data_dir.mkdir(parents=True, exist_ok=True)
     port = port or free_tcp_port()
     secure_paths = None
-    if secure:
+    if connect is not None:
+        if secure:
+            raise InputError(
+                "connect joins an open router; secure starts its own router with access control",
+                field="connect",
+                value=connect,
+            )
+        listen = [connect]
+        router = open_session(zenoh_config(connect=[connect]), timeout=JOIN_TIMEOUT_S)
+    elif secure:
         from robocell.services.security import layout_cells, make_dev_credentials, missing_secrets, open_secure_router
 
         listen = list(listen) or [f"tls/127.0.0.1:{port}"]
@@ -245,10 +284,11 @@ def launch_stack(
                 f"robocell: {secrets_dir} still holds {flat} of the old flat layout, unused: remove them",
                 file=sys.stderr,
             )
-        router, secure_paths = open_secure_router(secrets_dir, listen, cell=cell, shares=shares)
+        opened = _listening(listen, lambda: open_secure_router(secrets_dir, listen, cell=cell, shares=shares))
+        router, secure_paths = opened
     else:
         listen = list(listen) or [loopback_endpoint(port)]
-        router = open_router(listen)
+        router = _listening(listen, lambda: open_router(listen))
     endpoint = dial_endpoint(listen[0])
     port = int(endpoint.rsplit(":", 1)[1])
     stack = Stack(

@@ -71,11 +71,28 @@ def zenoh_config(
         )
     if mode is not None:
         config.insert_json5("mode", json.dumps(mode))
-    if connect:
-        config.insert_json5("connect/endpoints", json.dumps(connect))
-    if listen:
-        config.insert_json5("listen/endpoints", json.dumps(listen))
+    for name, endpoints in (("connect", connect), ("listen", listen)):
+        if endpoints:
+            _insert_endpoints(config, name, endpoints)
     return config
+
+
+def _insert_endpoints(config: zenoh.Config, name: str, endpoints: list[str]) -> None:
+    """``config``'s ``name``/endpoints set to ``endpoints``; one Zenoh does not read is refused by name
+    (InputError, field ``name``) instead of Zenoh's parse error of the whole list."""
+    try:
+        config.insert_json5(f"{name}/endpoints", json.dumps(endpoints))
+    except zenoh.ZError as exc:
+        for endpoint in endpoints:
+            try:
+                zenoh.Config().insert_json5(f"{name}/endpoints", json.dumps([endpoint]))
+            except zenoh.ZError:
+                raise InputError(
+                    f"--{name} {endpoint!r} is not a Zenoh endpoint: PROTOCOL/ADDRESS:PORT, e.g. tcp/127.0.0.1:7447",
+                    field=name,
+                    value=endpoint,
+                ) from None
+        raise InputError(f"--{name} {endpoints!r}: {exc}", field=name, value=endpoints) from None
 
 
 def resolve_password(reference: str) -> str:

@@ -12,7 +12,13 @@ from robocell.commands.session import DEFAULT_DATA_DIR
 def register(sub) -> None:
     from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT
 
-    up = sub.add_parser("up", help="embedded Zenoh router + the three services as processes (Ctrl-C stops all)")
+    up = sub.add_parser(
+        "up",
+        help="embedded Zenoh router + the three services as processes (Ctrl-C stops all)",
+        description="Start the cell: a Zenoh router on 127.0.0.1:PORT (or --listen endpoints), the skill store, the "
+        "learner and the recovery service as processes, restarted when one exits, until Ctrl-C. With --connect "
+        "the services join a router that is already running (rmw_zenohd for ROS 2 nodes) instead.",
+    )
     up.add_argument("--data-dir", default=DEFAULT_DATA_DIR, help=f"store data and logs (default ./{DEFAULT_DATA_DIR})")
     up.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"router port on 127.0.0.1 (default {DEFAULT_PORT})")
     up.add_argument("--cell", default=DEFAULT_CELL, help=f"cell id in every key expression (default {DEFAULT_CELL})")
@@ -24,6 +30,13 @@ def register(sub) -> None:
         metavar="ENDPOINT",
         help="router endpoint, e.g. tls/0.0.0.0:7447 or tcp/192.168.1.5:7447 (repeatable; default "
         "127.0.0.1:PORT); the services dial the first one",
+    )
+    up.add_argument(
+        "--connect",
+        default=None,
+        metavar="ENDPOINT",
+        help="join the router already running at ENDPOINT (e.g. rmw_zenohd's tcp/127.0.0.1:7447) instead of "
+        "starting one; not with --secure",
     )
     up.add_argument(
         "--secrets-dir",
@@ -71,15 +84,17 @@ def cmd_up(args) -> int:
     if shares and not args.secure:
         print("robocell: --share-skill needs --secure (the open bus shares everything)", file=sys.stderr)
         return EXIT_USAGE
+    if args.connect is not None and (args.secure or args.listen):
+        print("robocell: --connect joins a running router: not with --secure or --listen", file=sys.stderr)
+        return EXIT_USAGE
     if not args.secure and any(not e.startswith("tcp/127.") for e in args.listen):
         print("robocell: warning: an open bus (no --secure) reachable from other hosts", file=sys.stderr)
     service_options = {"learner": ["--retrain-interval", str(args.retrain_interval)]} if args.retrain_interval else {}
-    where = ", ".join(args.listen) or f"port {args.port}"
-    print(
-        f"robocell: starting router on {where} and {', '.join(SERVICE_NAMES)}...",
-        file=sys.stderr,
-        flush=True,
-    )
+    if args.connect is not None:
+        starting = f"joining the router at {args.connect} with {', '.join(SERVICE_NAMES)}"
+    else:
+        starting = f"starting router on {', '.join(args.listen) or f'port {args.port}'} and {', '.join(SERVICE_NAMES)}"
+    print(f"robocell: {starting}...", file=sys.stderr, flush=True)
     stack = launch_stack(
         args.data_dir,
         cell=args.cell,
@@ -90,6 +105,7 @@ def cmd_up(args) -> int:
         shares=shares,
         service_options=service_options,
         recovery_replicas=args.recovery_replicas,
+        connect=args.connect,
     )
     try:
         print(

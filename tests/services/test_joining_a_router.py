@@ -1,0 +1,76 @@
+"""`robocell up --connect`: the services join a router that is already running (as rmw_zenohd is for ROS 2
+nodes) instead of starting one; a router port already taken and malformed endpoints are told by name."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from robocell.cli import main
+from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_USAGE
+from robocell.lfd.errors import InputError
+from robocell.schemas.errors import ServiceUnavailableError
+from robocell.services.client import RobocellClient
+from robocell.services.launcher import launch_stack, start_stack
+from robocell.services.zenoh_session import SERVICE_NAMES, free_tcp_port, loopback_endpoint, open_router, zenoh_config
+from tests.helpers import client_session, synthetic_demonstration
+
+
+@pytest.fixture()
+def running_router():
+    """A router of someone else's (the cell's rmw_zenohd), on a free loopback port: yields its endpoint."""
+    endpoint = loopback_endpoint(free_tcp_port())
+    router = open_router(endpoint)
+    try:
+        yield endpoint
+    finally:
+        router.close()
+
+
+def test_the_services_join_a_running_router_and_leave_it_running(tmp_path, running_router):
+    with start_stack(tmp_path, connect=running_router, processes=False) as stack:
+        assert stack.endpoint == running_router
+        with client_session(running_router) as session:
+            client = RobocellClient(session, stack.cell)
+            assert client.alive_services(timeout=2.0) == set(SERVICE_NAMES)
+            demo = synthetic_demonstration(0)
+            assert client.put_demo(demo).demo_id == demo.demo_id  # acknowledged through the joined router
+            assert [d.demo_id for d in client.list_demos(demo.skill)] == [demo.demo_id]
+    with client_session(running_router) as session:  # the router outlives the services that joined it
+        assert RobocellClient(session).alive_services(timeout=0.5) == set()
+
+
+def test_joining_is_for_the_open_bus_only(tmp_path, running_router):
+    with pytest.raises(InputError) as err:
+        launch_stack(tmp_path, connect=running_router, secure=True)
+    assert err.value.field == "connect" and err.value.value == running_router
+    assert main(["up", "--connect", running_router, "--secure", "--data-dir", str(tmp_path)]) == EXIT_USAGE
+
+
+def test_a_router_port_already_taken_is_told_with_the_ways_out(tmp_path):
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        with pytest.raises(ServiceUnavailableError) as err:
+            launch_stack(tmp_path, port=port, processes=False)
+    assert err.value.field == "listen" and err.value.value == [loopback_endpoint(port)]
+    assert f"cannot start the router on tcp/127.0.0.1:{port}" in str(err.value)
+    assert "--port" in str(err.value) and "--connect" in str(err.value)
+
+
+@pytest.mark.parametrize("option", ["connect", "listen"])
+@pytest.mark.parametrize("endpoint", ["garbage", "tcp127.0.0.1:7447", ""])
+def test_an_endpoint_zenoh_cannot_read_is_refused_by_name(option, endpoint):
+    good = loopback_endpoint(7447)
+    with pytest.raises(InputError) as err:
+        zenoh_config(**{option: [good, endpoint]})
+    assert err.value.field == option and err.value.value == endpoint
+    assert f"--{option} {endpoint!r} is not a Zenoh endpoint" in str(err.value)
+
+
+def test_a_command_given_a_malformed_endpoint_says_so_without_a_traceback(capsys):
+    assert main(["skills", "--connect", "garbage"]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.startswith("robocell: error: --connect 'garbage' is not a Zenoh endpoint") and "Traceback" not in err
