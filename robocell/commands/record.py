@@ -5,7 +5,9 @@ from __future__ import annotations
 import sys
 import time
 
+from robocell.commands.output import prepare_output
 from robocell.commands.session import add_session_arguments, command_session
+from robocell.lfd.errors import InputError
 
 
 def register(sub) -> None:
@@ -31,7 +33,11 @@ def cmd_record(args) -> int:
     keys = Keys(args.cell)
     key = args.key or (keys.tap() if args.taps else keys.everything)
     with command_session(args) as session, stop_on_signals() as stop:
-        recorder = Recorder(session, args.out, key, keys)
+        try:
+            recorder = Recorder(session, prepare_output(args.out), key, keys)  # its folder made, as --json's
+        except OSError as exc:
+            told = f"--out {args.out!r}: cannot write it: {exc.strerror}"
+            raise InputError(told, field="--out", value=args.out) from None
         print(f"recording {key} to {args.out} (Ctrl-C to stop)", file=sys.stderr, flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
         while not stop.wait(0.1):

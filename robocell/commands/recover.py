@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import re
+
 from robocell.commands.output import prepare_output, write_json
 from robocell.commands.session import add_session_arguments, command_session
+from robocell.lfd.errors import InputError, RobocellError
 
 
 def register(sub) -> None:
@@ -32,10 +35,22 @@ def register(sub) -> None:
     recover.set_defaults(func=cmd_recover)
 
 
+def told_with_via_option(error, via_texts: list[str]):
+    """``error`` (local, or a service's ServiceError) with the ``--via`` text it is about put first when its
+    field names one via-point (``via_points[i]...``: the i-th --via), else ``error`` itself."""
+    from robocell.schemas.errors import ServiceError
+
+    found = re.match(r"via_points\[(\d+)\]", error.field or "")
+    if found is None or int(found.group(1)) >= len(via_texts):
+        return error
+    message = f"--via {via_texts[int(found.group(1))]!r}: {error.message}"
+    if isinstance(error, ServiceError):
+        return ServiceError(error.reply.model_copy(update={"message": message}))
+    return type(error)(message, field=error.field, value=error.value)
+
+
 def parse_via(text: str) -> dict:
     """``T,X,Y,Z[,...]`` -> a ViaPoint mapping (time in s, position in m)."""
-    from robocell.lfd.errors import InputError
-
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
@@ -49,18 +64,27 @@ def cmd_recover(args) -> int:
     from robocell.schemas import RecoveryRequest
     from robocell.services.client import RobocellClient
 
-    request = RecoveryRequest.from_data(
-        {
-            "skill": args.skill,
-            "via_points": [parse_via(v) for v in args.via],
-            "n_points": args.n_points,
-            "method": args.method,
-            "model_version": args.version,
-            "learned_path": args.learned_path,
-        }
-    )
-    with command_session(args) as session:
-        path = RobocellClient(session, args.cell).recover(request)
+    if not args.via and not args.learned_path:
+        raise InputError(
+            "give the via-points as --via T,X,Y,Z (repeatable), or --learned-path for the learned path itself",
+            field="--via",
+            value=[],
+        )
+    try:
+        request = RecoveryRequest.from_data(
+            {
+                "skill": args.skill,
+                "via_points": [parse_via(v) for v in args.via],
+                "n_points": args.n_points,
+                "method": args.method,
+                "model_version": args.version,
+                "learned_path": args.learned_path,
+            }
+        )
+        with command_session(args) as session:
+            path = RobocellClient(session, args.cell).recover(request)
+    except RobocellError as exc:
+        raise told_with_via_option(exc, args.via) from None
     mean = path.mean_array()
     print(
         f"{path.skill} v{path.model_version} {path.method}: {len(path.times)} points over "

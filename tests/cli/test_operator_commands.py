@@ -36,6 +36,13 @@ def write_csv_demos(folder, count: int, n: int = 12):
 
 
 @pytest.mark.slow
+def imported_and_trained(folder, skill: str, connect: list[str]) -> None:
+    """Three CSV demonstrations written to ``folder``, imported as ``skill`` and trained (no fit), by the CLI."""
+    write_csv_demos(folder, 3)
+    assert main(["import", str(folder), "--skill", skill, *connect]) == 0
+    assert main(["train", skill, "--no-fit", *connect]) == 0
+
+
 def test_import_without_ack_delivers_a_thousand_demonstrations(cell, tmp_path, capsys):
     _, client, connect = cell
     folder = write_csv_demos(tmp_path / "many", 1000)
@@ -62,9 +69,7 @@ def test_import_takes_a_single_csv_file(cell, capsys):
 
 def test_skills_lists_demo_counts_and_versions(cell, tmp_path, capsys):
     _, client, connect = cell
-    write_csv_demos(tmp_path / "few", 3)
-    assert main(["import", str(tmp_path / "few"), "--skill", "listed", *connect]) == 0
-    assert main(["train", "listed", "--no-fit", *connect]) == 0
+    imported_and_trained(tmp_path / "few", "listed", connect)
     capsys.readouterr()
     assert main(["skills", "--json", "-", *connect]) == 0
     out = capsys.readouterr()
@@ -113,6 +118,32 @@ def test_exit_codes_tell_usage_bad_input_not_found_and_unavailable(cell, tmp_pat
         for bad in ("0", "-1", "nan"):
             assert main([*command, "--connect", nobody, "--wait", bad]) == EXIT_USAGE
             assert f"--wait must be a positive number of seconds, got {float(bad)}" in capsys.readouterr().err
+
+
+def test_recover_names_the_via_option_a_refusal_is_about(cell, tmp_path, capsys):
+    _, _, connect = cell
+    imported_and_trained(tmp_path / "demos", "told", connect)
+    capsys.readouterr()
+    # refused by the recovery service: the skill is 3-D
+    assert main(["recover", "told", "--via", "0.5,0.1", *connect]) == EXIT_BAD_INPUT
+    told = "robocell: error: --via '0.5,0.1': via-points have 1 coordinates, skill 'told' has 3"
+    assert told in capsys.readouterr().err
+    # refused before asking: two via-points at one time
+    assert main(["recover", "told", "--via", "0.5,0.1,0,0.3", "--via", "0.5,0.2,0,0.3", *connect]) == EXIT_BAD_INPUT
+    told = "--via '0.5,0.2,0,0.3': RecoveryRequest: via_points[1] and via_points[0] are both at t = 0.5"
+    assert told in capsys.readouterr().err
+    assert main(["recover", "told", *connect]) == EXIT_USAGE
+    assert "give the via-points as --via T,X,Y,Z (repeatable), or --learned-path" in capsys.readouterr().err
+    assert main(["recover", "told", "--learned-path", *connect]) == 0
+
+
+def test_record_makes_the_folder_of_its_file_and_refuses_one_it_cannot_write(cell, tmp_path, capsys):
+    _, _, connect = cell
+    out = tmp_path / "new" / "folder" / "run.mcap"
+    assert main(["record", "--out", str(out), "--duration", "0.2", *connect]) == 0
+    assert out.stat().st_size > 0
+    assert main(["record", "--out", str(tmp_path), "--duration", "0.2", *connect]) == EXIT_USAGE  # a folder
+    assert f"--out {str(tmp_path)!r}: cannot write it" in capsys.readouterr().err
 
 
 def test_progress_stays_off_logs(cell, tmp_path, capsys):
