@@ -16,6 +16,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml
+	@echo "installing robocell and its extras into $(VENV) (about two minutes on a fresh machine) ..."
 	$(BIN)/python -m pip install --quiet -e ".[sim,test,kinematics,ros2,foxglove,peers]"
 	@touch $(STAMP)
 

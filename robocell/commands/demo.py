@@ -32,7 +32,12 @@ def add_scenario_arguments(parser) -> None:
     parser.add_argument(
         "--scenario", default=None, metavar="FILE", help="scenario JSON (default cell_sim/scenarios/default.json)"
     )
-    parser.add_argument("--obstacle-xy", default=None, metavar="X,Y", help="obstacle centre on the table, m")
+    parser.add_argument(
+        "--obstacle-xy",
+        default=None,
+        metavar="X,Y",
+        help="obstacle centre on the table, m (a negative first number needs '=': --obstacle-xy=-0.1,0.3)",
+    )
     parser.add_argument("--obstacle-size", default=None, metavar="L,W,H", help="obstacle size, m")
     parser.add_argument("--obstacle-yaw", type=float, default=None, metavar="RAD", help="obstacle yaw, rad")
     parser.add_argument("--no-obstacle", action="store_true", help="run without the obstacle")
