@@ -433,7 +433,9 @@ def input_error_from_validation(model_name: str, exc: ValidationError) -> InputE
         return SchemaVersionError(f"{model_name}: {message}", field=field, value=first.get("input"))
     value = first.get("input")
     shown = "" if isinstance(value, (dict, list)) else f" (got {describe(value)})"
-    extra = f"; {len(exc.errors())} problems in all" if exc.error_count() > 1 else ""
+    # Fields, not errors: a union reports one error per member it tried, all for the one field.
+    fields = {error_field(error["loc"]) for error in exc.errors(include_url=False)}
+    extra = f"; problems in {len(fields)} fields in all" if len(fields) > 1 else ""
     return InputError(
         f"{model_name}: {field}: {first['msg']}{shown}{extra}",
         field=field,

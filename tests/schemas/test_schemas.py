@@ -101,6 +101,15 @@ def test_bad_demonstrations_name_the_field(changes, error, field):
     assert field.split("[")[0] in str(caught.value)
 
 
+def test_an_error_counts_the_fields_in_error_not_the_members_a_union_tried():
+    with pytest.raises(InputError) as one:
+        TrainRequest.from_data({"skill": "x", "kernels": "bogus"})  # str or list[str]: two members refuse it
+    assert one.value.field == "kernels" and "in all" not in str(one.value)
+    with pytest.raises(InputError) as three:
+        TrainRequest.from_data({"skill": "x y", "kernels": "bogus", "n_components": 0})
+    assert three.value.field == "skill" and str(three.value).endswith("; problems in 3 fields in all")
+
+
 @pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity", "1e999"])
 def test_non_finite_numbers_are_rejected_with_their_position(token):
     text = json.dumps(demo_payload()).replace("0.5", token)
