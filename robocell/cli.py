@@ -12,7 +12,7 @@ import importlib
 import sys
 
 from robocell import __version__
-from robocell.commands.exits import exit_code_of
+from robocell.commands.exits import EXIT_IO, exit_code_of
 from robocell.commands.output import stdout_carries_json
 from robocell.lfd.errors import RobocellError
 
@@ -41,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     except RobocellError as exc:
         print(f"robocell: error: {exc}", file=sys.stderr)
         return exit_code_of(exc)
+    except OSError as exc:  # a path the user gave that cannot be read or written: the OS says why, with the path
+        print(f"robocell: error: {exc}", file=sys.stderr)
+        return EXIT_IO
     except KeyboardInterrupt:
         return 130
 

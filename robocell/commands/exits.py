@@ -10,6 +10,7 @@ EXIT_BAD_INPUT = 65  # EX_DATAERR: the input failed a check, here or at a servic
 EXIT_NOT_FOUND = 66  # EX_NOINPUT: an unknown skill, demonstration, model version or file
 EXIT_UNAVAILABLE = 69  # EX_UNAVAILABLE: no service answered in time, or it was busy
 EXIT_INTERNAL = 70  # EX_SOFTWARE: a service failed on its own (internal_error)
+EXIT_IO = 74  # EX_IOERR: a file could not be read or written (the operating system's reason, with its path)
 #: Error codes of services' ErrorReplies that are not bad input.
 _CODE_EXITS = {
     "not_found": EXIT_NOT_FOUND,
