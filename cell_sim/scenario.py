@@ -481,6 +481,8 @@ def _as_list(name: str, value) -> list:
 
 def _as_tuple(name: str, value) -> tuple[float, ...]:
     try:
+        if isinstance(value, (str, bytes)):  # iterable, but its characters are no coordinates
+            raise TypeError
         return tuple(float(v) for v in value)
     except (TypeError, ValueError):
         raise InputError(f"{name} must be a list of numbers, got {describe(value)}", field=name, value=value) from None

@@ -10,7 +10,7 @@ import orjson
 
 from robocell.lfd.checks import all_finite
 from robocell.lfd.demos import Demo
-from robocell.lfd.errors import ModelError
+from robocell.lfd.errors import InputError, ModelError
 from robocell.lfd.orientation import continuous
 from robocell.lfd.skill import Plan, Skill
 from robocell.schemas import Demonstration, JointTrajectory, Message, RecoveryPath, SkillModel, TrainRequest
@@ -29,17 +29,22 @@ def demo_of(message: Demonstration) -> Demo:
 def demonstration_of(
     demo: Demo, skill: str, demo_id: str | None = None, source: str = "unknown", metadata: dict | None = None
 ) -> Demonstration:
-    """A Demonstration message of an lfd Demo; the demo id defaults to the demo's name (file stem)."""
-    demo_id = demo_id or Path(demo.name).stem or "demo"
-    return Demonstration(
-        skill=skill,
-        demo_id=demo_id,
-        times=demo.times,
-        positions=demo.positions,
-        orientations=demo.orientations,
-        source=source,
-        metadata=metadata or {},
-    )
+    """A Demonstration message of an lfd Demo; the demo id defaults to the demo's name (file stem).
+
+    Raises InputError naming the field (a demo id from a file name that is no name says to rename the file)."""
+    named = demo_id or Path(demo.name).stem or "demo"
+    fields = dict(skill=skill, demo_id=named, times=demo.times, positions=demo.positions)
+    fields.update(orientations=demo.orientations, source=source, metadata=metadata or {})
+    try:
+        return Demonstration.from_data(fields)
+    except InputError as exc:
+        if demo_id is not None or exc.field != "demo_id":
+            raise
+        raise type(exc)(
+            f"{exc.message}; the demo id is taken from the file's name: rename the file",
+            field="demo_id",
+            value=named,
+        ) from None
 
 
 def _numbers(stats: dict) -> dict[str, float]:

@@ -6,11 +6,14 @@ from __future__ import annotations
 def cmd_bridge(args) -> int:
     import logging
 
+    from robocell.commands.options import name_option
     from robocell.commands.session import default_endpoint
     from robocell.services.ros2_bridge import Ros2Bridge
     from robocell.services.runtime import run_until_signalled
     from robocell.services.zenoh_session import config_from_args
 
+    if args.skill is not None:
+        name_option(args.skill, "--skill")  # refused now, not at the first demonstration that needs it
     logging.basicConfig(level=logging.INFO, format="%(asctime)s ros2_bridge %(levelname)s %(message)s")
     config = config_from_args(args, default_connect=default_endpoint())
     return run_until_signalled(

@@ -92,6 +92,7 @@ def test_scenario_round_trips_through_json(tmp_path):
         ({"pick_index": 1.5}, "pick_index"),
         ({"obstacle": {"position": [0.4, 0.0], "yaw": "north"}}, "obstacle.yaw"),
         ({"container": [0.3]}, "container"),
+        ({"container": "12"}, "container"),  # a string is not walked as digits
         ({"object_yaws": [0.1, 0.2]}, "object_yaws"),
         ({"slot_yaw": "turned"}, "slot_yaw"),
         ({"wheels": 4}, "wheels"),

@@ -29,6 +29,12 @@ def test_import_refuses_a_skill_that_is_no_name(tmp_path, nobody, capsys):
         assert err.startswith("robocell: error: --skill must be") and repr(skill) in err
 
 
+def test_the_ros2_bridge_refuses_a_skill_that_is_no_name(nobody, capsys):
+    pytest.importorskip("zenoh_ros2_sdk")
+    assert main(["ros2", "bridge", "--skill", "bad skill", *nobody[:2]]) == EXIT_USAGE  # it takes no --wait
+    assert capsys.readouterr().err.startswith("robocell: error: --skill must be")
+
+
 def test_import_of_a_corrupt_or_truncated_mcap_names_the_file(tmp_path, nobody, capsys):
     t = np.linspace(0.0, 1.0, 50)
     demo = Demonstration(skill="s", demo_id="d", times=t, positions=np.column_stack([t, t, t]), source="test")
@@ -53,6 +59,15 @@ def test_import_of_a_missing_path_says_it_does_not_exist(tmp_path, nobody, capsy
     other.write_text("not a demonstration")
     assert main(["import", str(other), "--skill", "x", *nobody]) == EXIT_BAD_INPUT
     assert "is neither a CSV file, a directory of CSV files, an .mcap file nor a ROS bag" in capsys.readouterr().err
+
+
+def test_import_of_a_file_whose_name_is_no_demo_id_says_to_rename_it(tmp_path, nobody, capsys):
+    folder = tmp_path / "demos"
+    folder.mkdir()
+    (folder / "my demo.csv").write_text("t,x,y,z\n0,0,0,0\n1,0.1,0,0\n")
+    assert main(["import", str(folder), "--skill", "x", *nobody]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "demo_id" in err and "'my demo'" in err and "rename the file" in err and "Traceback" not in err
 
 
 def test_demo_refuses_a_scenario_list_given_as_a_string(tmp_path, capsys):
