@@ -9,9 +9,12 @@ obstacles beside the true ones) and ``foxglove.FrameTransforms`` of the arm's
 URDF links on /tf while it moves. A ``live`` view (services.foxglove_view.LiveView) serves every channel
 over Foxglove's WebSocket protocol as it is written.
 
-Log times are wall-clock nanoseconds (channel metadata ``clock: wall``): an event at the time it is
-logged, the samples of a demonstration or an execution at the wall time their phase was logged plus
-their skill time, so that playback runs at the cell's pace."""
+Log times are the cell's clock in Unix nanoseconds (channel metadata ``clock: cell``): they start at the wall
+clock when the log opens and never go back; an event is stamped when it is logged, the samples of a
+demonstration or an execution at the time their phase was logged plus their skill time, and what comes after
+them after them, so that playback runs at the cell's pace. The log therefore runs ahead of the wall clock by
+the phases' durations (a 22 s demo spans about 90 s): it is for playing a run back, not for lining it up with
+another recording by time."""
 
 from __future__ import annotations
 
@@ -39,8 +42,9 @@ TOPIC_SCENE = SCENE_TOPIC
 TOPIC_TF = "/tf"
 #: What every channel's metadata says about its log times.
 CLOCK_METADATA = {
-    "clock": "wall",
-    "log_time": "unix ns when logged; demonstration and execution samples: their phase's log time + skill time",
+    "clock": "cell",
+    "log_time": "unix ns from the wall clock when the log opened, never going back: demonstration and execution "
+    "samples at their phase's log time + skill time, what follows them after them (ahead of the wall clock)",
 }
 TOPIC_PERCEPTION = "/cell/perception/obstacles"
 PERCEPTION_SCHEMA = {

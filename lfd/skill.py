@@ -1,7 +1,8 @@
 """A learned skill and recovery planning: the one entry point services and the cell use.
 
 ``learn_skill`` aligns demonstrations, fits the GMM, the MP-GPR hyperparameters and the ProMP baseline;
-``plan`` returns a trajectory distribution through via-points with any of the four methods.
+``plan`` returns a trajectory distribution through via-points with any of the methods of PLANNERS (mpgpr,
+mpgpr_pc, promp, kmp, and gmr, which ignores via-points).
 
 Orientations (when the demonstrations carry them) are learned apart from the positions, by the same
 methods on their tangent vectors at one reference orientation (lfd.orientation): the positions' model is
@@ -216,7 +217,7 @@ def learn_skill(
 
     Parameters
     ----------
-    demos : at least two demos (times in s, positions in m) of equal dimension.
+    demos : at least two demos (times in s, positions in m, or joint angles in rad) of equal dimension.
     n_components : K of the GMM.
     kernels : one kernel name for every component, or K names.
     duration : the aligned time range [0, duration] in seconds; default the reference demo's duration.
@@ -341,9 +342,9 @@ class Plan:
     Attributes
     ----------
     times : ndarray, shape (N,), seconds.
-    mean : ndarray, shape (N, D), metres.
-    covariance : ndarray, shape (N, D, D), m^2: the method's predictive covariance of the trajectory
-        (for MP-GPR and ProMP without the via-points' observation noise).
+    mean : ndarray, shape (N, D), in the demonstrations' units (metres; radians for a joint-space skill).
+    covariance : ndarray, shape (N, D, D), those units squared (m^2): the method's predictive covariance of the
+        trajectory (for MP-GPR and ProMP without the via-points' observation noise).
     method : one of METHODS.
     orientations : ndarray, shape (N, 4), or None: mean orientations, unit quaternions (x, y, z, w),
         continuous in sign; None when the skill has no orientation model.
@@ -431,9 +432,13 @@ def plan(
 
     Parameters
     ----------
-    method : a name of PLANNERS.
-    via_times : (n,) seconds inside the skill's time range; may be empty (the prior is returned).
-    via_positions : (n, D) metres.
+    method : a name of PLANNERS (``gmr`` is the learned mean and ignores the via-points).
+    query_times : (N,) seconds, flattened; times outside the skill's time range are extrapolated by the model,
+        not refused.
+    via_times : (n,) seconds inside the skill's time range, or outside it by at most
+        lfd.viapoints.TIME_RANGE_TOLERANCE of the duration; may be empty (the prior is returned). The path
+        passes a via-point only where ``query_times`` reach it.
+    via_positions : (n, D) in the demonstrations' units (metres for positions, radians for joint angles).
     via_covariances : None (1e-6 m^2 I each), a scalar, (n,), (n, D) or (n, D, D) m^2.
     orientation_times : (k,) seconds of the via-orientations (a skill with an orientation model only).
     via_orientations : (k, 4) unit quaternions (x, y, z, w).

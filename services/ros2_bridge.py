@@ -236,12 +236,14 @@ class Ros2Bridge(Service):
         ]
         return t[PATH](header=self._header(start_s), poses=poses)
 
-    def joint_trajectory_message(self, path: RecoveryPath | None, start_s: float):
-        """trajectory_msgs/JointTrajectory of a path's joint trajectory (no points when it has none)."""
+    def joint_trajectory_message(self, path: RecoveryPath | None):
+        """trajectory_msgs/JointTrajectory of a path's joint trajectory (no points when it has none), its header
+        stamped zero: a trajectory controller starts a zero-stamped trajectory when it receives it, where a
+        stamp of the request's time would start it part-way through (or refuse it once that time has passed)."""
         t = self.types
         trajectory = None if path is None else path.joint_trajectory
         if trajectory is None:
-            return t[JOINT_TRAJECTORY](header=self._header(start_s), joint_names=[], points=[])
+            return t[JOINT_TRAJECTORY](header=self._header(0.0), joint_names=[], points=[])
         points = []
         for ti, q, dq in zip(trajectory.times, trajectory.positions, trajectory.velocities):
             sec = int(np.floor(ti))
@@ -256,9 +258,7 @@ class Ros2Bridge(Service):
                     ),
                 )
             )
-        return t[JOINT_TRAJECTORY](
-            header=self._header(start_s), joint_names=list(trajectory.joint_names), points=points
-        )
+        return t[JOINT_TRAJECTORY](header=self._header(0.0), joint_names=list(trajectory.joint_names), points=points)
 
     def anomaly_message(self, event: AnomalyEvent):
         return self.types[ANOMALY](
@@ -286,7 +286,7 @@ class Ros2Bridge(Service):
                 model_version=-1,
                 method="",
                 compute_time_ms=0.0,
-                joint_trajectory=self.joint_trajectory_message(None, start_s),
+                joint_trajectory=self.joint_trajectory_message(None),
             )
         return ros2_types.message_class(f"{PLAN_RECOVERY}_Response")(
             ok=True,
@@ -299,7 +299,7 @@ class Ros2Bridge(Service):
             model_version=path.model_version,
             method=path.method,
             compute_time_ms=float(path.compute_time_ms),
-            joint_trajectory=self.joint_trajectory_message(path, start_s),
+            joint_trajectory=self.joint_trajectory_message(path),
         )
 
     def recovery_request(self, request) -> RecoveryRequest:
@@ -318,7 +318,7 @@ class Ros2Bridge(Service):
             data["initial_joints"] = [float(q) for q in request.initial_joints]
         if request.n_points:
             data["n_points"] = int(request.n_points)
-        if request.model_version >= 0:
+        if request.model_version >= 1:  # 0 (a default-filled request) and -1 ask for the latest
             data["model_version"] = int(request.model_version)
         return RecoveryRequest.from_data(data)
 
@@ -343,7 +343,16 @@ class Ros2Bridge(Service):
                         field="payload",
                         value=len(payload),
                     ) from None
-                path = self.client.recover(self.recovery_request(request))
+                planned = self.client.recover(self.recovery_request(request))
+                dim = planned.mean_array().shape[1]
+                if dim != 3:  # a nav_msgs/Path of joint angles would be read as metres
+                    raise InputError(
+                        f"skill {planned.skill!r} plans {dim}-D paths (joint angles?): this bridge answers 3-D "
+                        "Cartesian paths only; ask robocell's recovery/plan key for it",
+                        field="skill",
+                        value=planned.skill,
+                    )
+                path = planned
             except RobocellError as exc:
                 error = ErrorReply.from_exception(exc)
             except Exception as exc:  # a bug, not bad input: answered, logged, the bridge keeps serving

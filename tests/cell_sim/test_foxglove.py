@@ -63,7 +63,7 @@ def decoded(path) -> dict[str, list]:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         topics = [runlog.TOPIC_SCENE, runlog.TOPIC_TF]
         for _schema, channel, message, proto in reader.iter_decoded_messages(topics=topics):
-            assert channel.metadata["clock"] == "wall"
+            assert channel.metadata["clock"] == "cell"
             by_topic.setdefault(channel.topic, []).append((message.log_time, proto))
     return by_topic
 

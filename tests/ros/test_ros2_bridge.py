@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from robocell.ros2 import ROBOCELL_MSGS_DIR
-from robocell.schemas import AnomalyEvent, RecoveryRequest, TrainRequest
+from robocell.schemas import AnomalyEvent, Demonstration, RecoveryRequest, TrainRequest
 from robocell.services import ros2_types
 from robocell.services.ros2_bridge import (
     ANOMALY,
@@ -142,6 +142,9 @@ def test_peer_calls_the_recovery_service_and_its_subscriber_receives_the_path(ce
         assert not bad.ok and "n_points" in bad.message
         again = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": [], "learned_path": True, "n_points": 25})
         assert again.ok and len(again.path.poses) == 25 and len(again.joint_trajectory.points) == 0
+        # a default-filled request (model_version 0, as rclpy fills an int32) asks for the latest version
+        latest = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": via, "n_points": 25, "model_version": 0})
+        assert latest.ok and latest.model_version == expected.model_version, latest.message
     finally:
         subscriber.close()
         caller.close()
@@ -260,9 +263,29 @@ def test_joint_trajectory_for_a_named_robot_reaches_the_caller_and_a_subscriber(
         np.testing.assert_allclose([p.velocities for p in trajectory.points], expected.velocities, atol=1e-9)
         stamps = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in trajectory.points]
         np.testing.assert_allclose(stamps, expected.times, atol=1e-8)
+        # stamped zero: a trajectory controller starts it on receipt, not part-way through
+        assert (trajectory.header.stamp.sec, trajectory.header.stamp.nanosec) == (0, 0)
         assert got.wait(10.0) and len(received[0].points) == len(expected.times)
         unknown = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": via, "n_points": 25, "robot": "r2d2"})
         assert not unknown.ok and "r2d2" in unknown.message
     finally:
         subscriber.close()
+        caller.close()
+
+
+def test_a_skill_that_is_not_3d_is_refused_not_answered_as_a_cartesian_path(cell):
+    _stack, client, _bridge, sdk, port = cell
+    for i in range(4):  # six joint angles, rad, as a JointState import gives
+        demo = synthetic_demonstration(i, "joints6", n=30)
+        positions = np.hstack([demo.positions, 0.5 * np.asarray(demo.positions)])
+        client.put_demo(Demonstration(skill="joints6", demo_id=demo.demo_id, times=demo.times, positions=positions))
+    client.train(TrainRequest(skill="joints6", n_components=2, fit_hyperparameters=False, n_points=40))
+    caller = sdk.ROS2ServiceClient("/robocell/plan_recovery", PLAN_RECOVERY, router_port=port, timeout=20.0)
+    try:
+        answer = caller.call(**{**DEFAULTS, "skill": "joints6", "via_points": [], "learned_path": True, "n_points": 20})
+        assert not answer.ok and answer.error_code == "invalid_input" and "6-D" in answer.message
+        assert len(answer.path.poses) == 0
+        fine = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": [], "learned_path": True, "n_points": 20})
+        assert fine.ok  # and the bridge goes on serving
+    finally:
         caller.close()
