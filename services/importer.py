@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from robocell.lfd.demos import load_demo_csv, load_demo_dir
 from robocell.lfd.errors import InputError
 from robocell.schemas import Demonstration
@@ -69,6 +71,23 @@ def demonstrations_from_path(
         field="path",
         value=str(path),
     )
+
+
+#: A demonstration shorter than this fraction of the median duration of its import is pointed out.
+SHORT_FRACTION = 1.0 / 3.0
+
+
+def short_demonstrations(
+    demos: list[Demonstration], fraction: float = SHORT_FRACTION
+) -> tuple[float, list[tuple[str, float, int]]]:
+    """The median duration of ``demos`` (s; NaN for none) and the (demo id, duration s, samples) of each
+    demonstration lasting less than ``fraction`` of it (none among fewer than three demonstrations): in a bag
+    split at pauses, most often the motion back between two demonstrations, which would be learned as one."""
+    durations = [float(d.times[-1] - d.times[0]) for d in demos]
+    median = float(np.median(durations)) if durations else float("nan")
+    if len(demos) < 3:
+        return median, []
+    return median, [(d.demo_id, t, len(d.times)) for d, t in zip(demos, durations) if t < fraction * median]
 
 
 def orientation_note(demos: list[Demonstration], path: str | Path) -> str:

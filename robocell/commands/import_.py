@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from robocell.commands.exits import EXIT_UNAVAILABLE
 from robocell.commands.options import name_option
 from robocell.commands.output import write_json
@@ -58,12 +60,21 @@ def register(sub) -> None:
 
 def cmd_import(args) -> int:
     from robocell.services.client import RobocellClient
-    from robocell.services.importer import demonstrations_from_path, orientation_note
+    from robocell.services.importer import demonstrations_from_path, orientation_note, short_demonstrations
 
     name_option(args.skill, "--skill")  # else the first Demonstration built fails pydantic's check on it
     demos = demonstrations_from_path(
         args.path, args.skill, with_corrective=args.with_corrective, **bag_options_of(args)
     )
+    median, short = short_demonstrations(demos)
+    if short:
+        listed = ", ".join(f"{demo_id} ({duration:.2g} s, {n} samples)" for demo_id, duration, n in short[:10])
+        print(
+            f"robocell: note: {len(short)} of {len(demos)} demonstrations last under a third of the median "
+            f"{median:.3g} s: {listed}. In a bag split at pauses these are most often the motion between two "
+            "demonstrations: split at markers (--marker-topic), or remove them from the store before training",
+            file=sys.stderr,
+        )
     duplicates = 0
     with command_session(args) as session:
         client = RobocellClient(session, args.cell)
@@ -96,6 +107,7 @@ def cmd_import(args) -> int:
             "missing": missing,
             "duplicates": duplicates,
             "acknowledged": not args.no_ack,
+            "short": [{"demo_id": demo_id, "duration_s": duration, "samples": n} for demo_id, duration, n in short],
         },
     )
     return EXIT_UNAVAILABLE if missing else 0

@@ -148,6 +148,18 @@ def test_record_makes_the_folder_of_its_file_and_refuses_one_it_cannot_write(cel
     assert f"--out {str(tmp_path)!r}: cannot write it" in capsys.readouterr().err
 
 
+def test_import_points_out_a_demonstration_much_shorter_than_the_others(cell, tmp_path, capsys):
+    _, _, connect = cell
+    folder = write_csv_demos(tmp_path / "split", 3)
+    np.savetxt(
+        folder / "reset.csv", [[0.0, 0.4, 0.0, 0.3], [0.2, 0.0, 0.0, 0.3]], delimiter=",", header="t,x,y,z", comments=""
+    )
+    assert main(["import", str(folder), "--skill", "split", "--json", "-", *connect]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["short"] == [{"demo_id": "reset", "duration_s": 0.2, "samples": 2}]
+    assert "note: 1 of 4 demonstrations last under a third of the median 1 s: reset (0.2 s, 2 samples)" in out.err
+
+
 def test_progress_stays_off_logs(cell, tmp_path, capsys):
     _, _, connect = cell
     write_csv_demos(tmp_path / "logged", 3)

@@ -221,3 +221,17 @@ def test_missing_rosbags_says_which_extra_to_install(tmp_path, monkeypatch):
     with pytest.raises(InputError, match=r"robocell\[ros2\]") as info:
         demonstrations_from_path(bag, "pick", topic="/tool_pose")
     assert (info.value.field, info.value.value) == ("extra", "ros2")
+
+
+def test_short_demonstrations_are_those_under_a_third_of_the_median():
+    from robocell.schemas import Demonstration
+    from robocell.services.importer import short_demonstrations
+
+    def demo(name: str, duration: float, n: int = 5) -> Demonstration:
+        times = np.linspace(0.0, duration, n)
+        return Demonstration(skill="s", demo_id=name, times=times, positions=np.zeros((n, 3)) + times[:, None])
+
+    median, short = short_demonstrations([demo("a", 9.0), demo("back", 0.6, 2), demo("b", 10.0), demo("c", 8.0)])
+    assert median == pytest.approx(8.5) and short == [("back", pytest.approx(0.6), 2)]
+    assert short_demonstrations([demo("a", 9.0), demo("back", 0.6, 2)])[1] == []  # two: no median to judge by
+    assert short_demonstrations([demo(str(i), 1.0 + i) for i in range(4)])[1] == []
