@@ -8,6 +8,7 @@ from robocell.commands.exits import EXIT_UNAVAILABLE
 from robocell.commands.options import name_option
 from robocell.commands.output import write_json
 from robocell.commands.session import add_session_arguments, command_session, progress
+from robocell.lfd.errors import InputError
 
 
 def register(sub) -> None:
@@ -117,6 +118,9 @@ def bag_options_of(args) -> dict:
     """The ROS bag options of `robocell import` as keyword arguments of importer.demonstrations_from_path."""
     if args.topic is None:
         return {}
+    for option, value in (("--pause", args.pause), ("--still", args.still)):
+        if not 0 < value < float("inf"):  # also NaN
+            raise InputError(f"{option} must be a positive number, got {value}", field=option, value=value)
     return {
         "topic": args.topic,
         "frames": tuple(args.frames) if args.frames else None,

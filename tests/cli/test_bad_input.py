@@ -75,3 +75,9 @@ def test_demo_refuses_a_scenario_list_given_as_a_string(tmp_path, capsys):
     scenario.write_text(json.dumps({"objects": "oops"}))
     assert main(["demo", "--scenario", str(scenario), "--out", str(tmp_path / "out")]) == EXIT_BAD_INPUT
     assert capsys.readouterr().err == "robocell: error: objects must be a list, got 'oops'\n"
+
+
+@pytest.mark.parametrize("option, value", [("--still", "-1"), ("--still", "0"), ("--pause", "nan"), ("--pause", "-2")])
+def test_a_bag_split_option_that_is_not_positive_is_refused(tmp_path, nobody, option, value, capsys):
+    assert main(["import", str(tmp_path), "--skill", "x", "--topic", "/p", option, value, *nobody]) == EXIT_USAGE
+    assert f"{option} must be a positive number, got {float(value)}" in capsys.readouterr().err
