@@ -46,11 +46,17 @@ REFRESH_RETRY_S = 1.0
 
 
 def query_times_of(request: RecoveryRequest, skill: Skill) -> np.ndarray:
-    """(N,) seconds: the request's query times, or ``n_points`` evenly spaced over the model's time range
-    (read-only: the same few grids serve every request)."""
+    """(N,) seconds: the request's query times, or ``n_points`` evenly spaced over the model's time range,
+    widened to reach a via-point the time check accepted just outside it (within TIME_RANGE_TOLERANCE of the
+    duration), so that the path passes every via-point it was given (read-only: the same few grids serve
+    every request)."""
     if request.query_times is not None:
         return np.asarray(request.query_times, dtype=float)
-    return _even_grid(*skill.time_range, request.n_points)
+    start, end = skill.time_range
+    times = [via.t for via in request.via_points]
+    if times:
+        start, end = min(start, min(times)), max(end, max(times))
+    return _even_grid(start, end, request.n_points)
 
 
 @functools.lru_cache(maxsize=32)

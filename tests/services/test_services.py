@@ -128,6 +128,29 @@ def test_recovery_with_query_times_covariances_and_pinned_version(trained):
     assert np.all(np.linalg.eigvalsh(path.covariance_array()) > -1e-12)
 
 
+def _miss_at_the_end(client, t: float, target, last: int) -> float:
+    """How far the path through one via-point (t, target) passes from it, at its first or last point (``last``
+    0 or -1), which the grid must put at t."""
+    request = RecoveryRequest(skill=RAIL_SKILL, via_points=[ViaPoint(t=t, position=target)], n_points=50)
+    path = client.recover(request)
+    assert path.times_array()[last] == t and path.times_array().size == 50
+    return float(np.linalg.norm(path.mean_array()[last] - target))
+
+
+def test_a_via_point_just_outside_the_time_range_is_on_the_path(trained):
+    _stack, client, _reply = trained
+    start, end = client.get_model(RAIL_SKILL).time_range
+    learned = client.recover(RecoveryRequest(skill=RAIL_SKILL, learned_path=True, n_points=50))
+    assert learned.times[0] == start and learned.times[-1] == end  # without via-points: the model's range
+    late, early = end + 0.8 * TIME_RANGE_TOLERANCE * end, start - 0.5 * TIME_RANGE_TOLERANCE * end
+    for t, edge, last in ((late, end, -1), (early, start, 0)):
+        target = learned.mean_array()[last] + 0.02
+        # as well passed as at the range's own end (where the demos' little spread leaves a few mm of the
+        # 2 cm with the via-point's 1 mm standard deviation), not missed past the grid's end
+        missed = _miss_at_the_end(client, t, target, last)
+        assert missed < _miss_at_the_end(client, edge, target, last) + 2e-3 and missed < 6e-3
+
+
 BAD_RECOVERY = [
     (b'{"skill": "reaching", "via_points": [', "malformed_json", "payload"),
     (b'{"schema_version": 3, "skill": "reaching"}', "schema_version", "schema_version"),
