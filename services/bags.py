@@ -95,12 +95,13 @@ class Track:
     orientations: np.ndarray | None
     names: tuple[str, ...]
     space: str  # "cartesian" (m) or "joint" (rad or m)
+    frame: str | None = None  # the poses' header.frame_id (PoseStamped), when they name one
 
     def part(self, first: int, last: int) -> Track:
         """Samples ``first..last`` inclusive."""
         sl = slice(first, last + 1)
         quats = None if self.orientations is None else self.orientations[sl]
-        return Track(self.times[sl], self.values[sl], quats, self.names, self.space)
+        return Track(self.times[sl], self.values[sl], quats, self.names, self.space, self.frame)
 
 
 def _stamp_s(header, receive_ns: int) -> float:
@@ -163,6 +164,7 @@ def read_track(
     except Exception as exc:
         raise InputError(f"{path} is not a readable ROS bag: {exc}", field="path", value=str(path)) from None
     rows: list[tuple[float, list[float], list[float] | None]] = []
+    pose_frames: set[str] = set()
     joint_order = list(joints) if joints is not None else None
     try:
         with reader:
@@ -187,6 +189,7 @@ def read_track(
                 msg = reader.deserialize(raw, connection.msgtype)
                 if msgtype == POSE_STAMPED:
                     rows.extend(_pose_rows(msg, receive_ns))
+                    pose_frames.add(_frame(msg.header.frame_id))
                 elif msgtype == TF_MESSAGE:
                     rows.extend(_tf_rows(msg, receive_ns, _frame(frames[0]), _frame(frames[1])))
                 else:
@@ -215,6 +218,13 @@ def read_track(
         raise
     except Exception as exc:  # the reader's own errors: a corrupt file, unknown definitions
         raise InputError(f"{path.name}: {type(exc).__name__}: {exc}", field="path", value=str(path)) from None
+    if len(pose_frames) > 1:  # positions in two frames are no one motion
+        raise InputError(
+            f"the poses on {topic} in {path.name} are in frames {sorted(pose_frames)}: a demonstration's poses "
+            "must share one frame_id",
+            field="topic",
+            value=topic,
+        )
     if len(rows) < MIN_SAMPLES:
         what = f"frames {frames[0]} -> {frames[1]}" if msgtype == TF_MESSAGE else "samples"
         raise InputError(f"{topic} in {path.name} has {len(rows)} {what}", field="topic", value=topic)
@@ -226,7 +236,8 @@ def read_track(
         track = Track(times, values, None, tuple(joint_order), "joint")
     else:
         quats = np.array([r[2] for r in rows], dtype=float)
-        track = Track(times, values, quats, ("x", "y", "z"), "cartesian")
+        frame = next(iter(pose_frames), None) or None  # an empty frame_id names none
+        track = Track(times, values, quats, ("x", "y", "z"), "cartesian", frame)
     return track, markers, msgtype
 
 
@@ -322,6 +333,12 @@ def demonstrations_from_bag(
     """
     path = Path(path)
     track, markers, msgtype = read_track(path, topic, frames=frames, joints=joints)
+    if frames is not None and msgtype != TF_MESSAGE:
+        raise InputError(
+            f"--frames PARENT CHILD chooses a transform of a TFMessage topic; {topic} is {msgtype}",
+            field="frames",
+            value=list(frames),
+        )
     if marker_topic is not None:
         on_topic = [(stamp, word) for stamp, word, marker in markers if marker == marker_topic]
         if not on_topic:
@@ -344,6 +361,8 @@ def demonstrations_from_bag(
         metadata = {"bag": path.name, "topic": topic, "type": msgtype, "split": rule, "space": track.space}
         if frames is not None and msgtype == TF_MESSAGE:
             metadata["frames"] = f"{frames[0]} -> {frames[1]}"
+        if track.frame is not None:
+            metadata["frame"] = track.frame
         if track.space == "joint":
             metadata["joints"] = ",".join(track.names)
         demos.append(

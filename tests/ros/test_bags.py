@@ -58,8 +58,24 @@ def test_pose_bag_splits_at_the_pause_into_demonstrations(tmp_path, kind):
     np.testing.assert_allclose(demos[1].positions_array()[1:], second, atol=1e-12)
     for demo in demos:
         assert demo.times[0] == 0.0 and demo.metadata["type"] == POSE_STAMPED
+        assert demo.metadata["frame"] == "base_link"  # the poses' header.frame_id
         assert np.allclose(np.diff(demo.times), 0.1, atol=1e-6)
     np.testing.assert_allclose(demos[0].orientations[5], quaternion(0.5), atol=1e-9)
+
+
+def test_poses_in_two_frames_and_frames_for_a_pose_topic_are_refused(tmp_path):
+    rows, _ = two_reaches_with_a_pause("mcap")
+    store = store_for("mcap")
+    topic, kind, t, _msg = rows[5]
+    rows[5] = (topic, kind, t, pose_stamped(store, t, (0.1, 0.0, 0.2), frame="camera_link"))
+    bag = write_bag(tmp_path / "mixed", rows, "mcap")
+    with pytest.raises(InputError) as mixed:
+        demonstrations_from_path(bag, "pick", topic="/tool_pose")
+    assert mixed.value.field == "topic" and "['base_link', 'camera_link']" in str(mixed.value)
+    one_frame = write_bag(tmp_path / "one", two_reaches_with_a_pause("mcap")[0], "mcap")
+    with pytest.raises(InputError) as frames:
+        demonstrations_from_path(one_frame, "pick", topic="/tool_pose", frames=("world", "tool"))
+    assert frames.value.field == "frames" and "TFMessage" in str(frames.value)
 
 
 def test_bare_rosbag2_mcap_file_and_whole_topic(tmp_path):
