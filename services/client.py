@@ -201,11 +201,18 @@ class RobocellClient:
         SERVICE_NAMES; any responder for another name); ServiceUnavailableError when there is none."""
         timeout = self.timeout if timeout is None else timeout
         expected = service if service in SERVICE_NAMES else None
+        started = time.monotonic()
         results = self.query(selector, reply_type, payload, timeout, service=expected, first=True)
         if not results:
-            raise ServiceUnavailableError(
-                f"no {service} answered {selector} within {timeout} s", field="service", value=service
-            )
+            elapsed = time.monotonic() - started
+            if elapsed < 0.5 * timeout:  # the router ended the query at once: nothing serves the key
+                told = (
+                    f"no {service} serves {selector} (the query ended after {elapsed:.2g} s with no answer: "
+                    "is it running, for this cell?)"
+                )
+            else:
+                told = f"no {service} answered {selector} within {timeout} s"
+            raise ServiceUnavailableError(told, field="service", value=service)
         return results[0]
 
     # -- skill store ------------------------------------------------------------------------------

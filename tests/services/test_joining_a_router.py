@@ -74,3 +74,16 @@ def test_a_command_given_a_malformed_endpoint_says_so_without_a_traceback(capsys
     assert main(["skills", "--connect", "garbage"]) == EXIT_BAD_INPUT
     err = capsys.readouterr().err
     assert err.startswith("robocell: error: --connect 'garbage' is not a Zenoh endpoint") and "Traceback" not in err
+
+
+def test_a_router_with_no_service_behind_it_is_told_at_once_not_as_a_timeout(running_router):
+    import time
+
+    with client_session(running_router) as session:
+        client = RobocellClient(session, timeout=10.0)
+        started = time.monotonic()
+        with pytest.raises(ServiceUnavailableError) as err:
+            client.skills()
+        assert time.monotonic() - started < 5.0  # the router ends a query nothing serves
+    assert str(err.value).startswith("no skill_store serves robocell/cell1/skills (the query ended after")
+    assert err.value.field == "service" and err.value.value == "skill_store"
