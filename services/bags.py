@@ -353,7 +353,15 @@ def demonstrations_from_bag(
     else:
         parts, rule = [(0, len(track.times) - 1)], "whole topic"
     if not parts:
-        raise InputError(f"{topic} in {path.name} holds no demonstration ({rule})", field="topic", value=topic)
+        told = f"{topic} in {path.name} holds no demonstration ({rule})"
+        if marker_topic is not None:  # most often two clocks: stamps of another clock than the bag's receive times
+            marks = [stamp for stamp, _word in on_topic]
+            told += (
+                f": the samples are stamped {track.times[0]:.3f}..{track.times[-1]:.3f} s (header stamps), the "
+                f"markers {min(marks):.3f}..{max(marks):.3f} s (the bag's receive times); no start-stop interval "
+                f"holds {MIN_SAMPLES} samples"
+            )
+        raise InputError(told, field="topic", value=topic)
     stem = path.stem if path.is_file() else path.name
     demos = []
     for n, (first, last) in enumerate(parts, start=1):

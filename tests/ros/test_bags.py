@@ -148,6 +148,25 @@ def test_marker_topic_splits_start_to_stop(tmp_path, word):
     assert info.value.field == "marker_topic"
 
 
+def test_markers_on_another_clock_than_the_stamps_are_told_with_both_ranges(tmp_path):
+    store = store_for("mcap")
+    sim = 12.0  # poses stamped by a simulated clock from 12 s, markers received on the bag's wall clock
+    rows = [
+        ("/tool_pose", POSE_STAMPED, T0 + 0.1 * i, pose_stamped(store, sim + 0.1 * i, p))
+        for i, p in enumerate(reach(30, 0.0))
+    ]
+    rows += [
+        ("/demo_marker", STRING, T0 + 0.5, marker(store, "start")),
+        ("/demo_marker", STRING, T0 + 2.5, marker(store, "stop")),
+    ]
+    bag = write_bag(tmp_path / "clocks", sorted(rows, key=lambda r: r[2]), "mcap")
+    with pytest.raises(InputError) as info:
+        demonstrations_from_path(bag, "pick", topic="/tool_pose", marker_topic="/demo_marker")
+    told = str(info.value)
+    assert "the samples are stamped 12.000..14.900 s (header stamps)" in told
+    assert f"the markers {T0 + 0.5:.3f}..{T0 + 2.5:.3f} s (the bag's receive times)" in told
+
+
 def test_bag_errors_name_the_field_and_value(tmp_path):
     store = store_for("mcap")
     rows = [
