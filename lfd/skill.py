@@ -479,6 +479,13 @@ def checked_via_orientations(skill: Skill, times, orientations, covariances=None
             field="via_orientations",
             value=int(times.size),
         )
+    count = len(quaternions) if quaternions.ndim > 1 else 1
+    if times.size == 0 or (quaternions.ndim > 1 and count != times.size):  # which list is short, not a shape
+        raise ViaPointError(
+            f"{count} via-orientations but {times.size} orientation_times: give one time per via-orientation",
+            field="orientation_times",
+            value=int(times.size),
+        )
     try:
         quaternions = checked_quaternions("via_orientations.orientation", quaternions, n=times.size)
         t_o, _, s_o = checked_via_points(

@@ -281,7 +281,7 @@ def test_the_orientation_model_round_trips_through_its_dict(turning_skill):
         ([[0.0, 0.0, 0.0, 3.0]], None, "via_orientations.orientation[0]"),
         ([[np.nan, 0.0, 0.0, 1.0]], None, "via_orientations.orientation[0]"),
         ([[1.0, 0.0, 0.0, 0.0]], [[[1e-6, 1e-3, 0], [0, 1e-6, 0], [0, 0, 1e-6]]], "via_orientations[0].covariance"),
-        ([[1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]], None, "via_orientations.orientation"),
+        ([[1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]], None, "orientation_times"),  # two, one time
     ],
 )
 def test_bad_via_orientations_name_the_field(turning_skill, orientations, covariances, field):
@@ -289,6 +289,14 @@ def test_bad_via_orientations_name_the_field(turning_skill, orientations, covari
         plan(turning_skill, "mpgpr", [0.5], orientation_times=[0.5], via_orientations=orientations,
              orientation_covariances=covariances)  # fmt: skip
     assert caught.value.field == field
+
+
+def test_via_orientations_without_their_times_say_so(turning_skill):
+    with pytest.raises(ViaPointError) as caught:
+        plan(turning_skill, "mpgpr", [0.5], via_orientations=[[0, 0, 0, 1.0]])
+    assert caught.value.field == "orientation_times" and "1 via-orientations but 0 orientation_times" in str(
+        caught.value
+    )
 
 
 def test_via_orientations_need_an_orientation_model(turning_skill):
