@@ -99,10 +99,10 @@ def checked_array(
             )
     if not all_finite(array):
         bad = np.argwhere(~np.isfinite(array))[0]
-        raise InputError(
+        raise InputError(  # the value is the first offending number, as the message says
             f"{field} must be finite, got {array[tuple(bad)]} at index {tuple(int(i) for i in bad)}",
             field=field,
-            value=describe(value),
+            value=float(array[tuple(bad)]),
         )
     return array
 

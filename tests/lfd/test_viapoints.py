@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robocell.lfd.errors import ViaPointError
+from robocell.lfd.errors import InputError, ViaPointError
 from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal, checked_via_points
 
 
@@ -103,3 +103,14 @@ def test_covariance_checks_decide_as_the_eigenvalues_do(dim, rank, shift, scale,
         with pytest.raises(ViaPointError, match="positive semi-definite") as caught:
             checked_via_points([0.1, 0.2], np.zeros((2, dim)), blocks, n_dims=dim)
         assert caught.value.field == "via_points[1].covariance"
+
+
+def test_a_non_finite_via_point_names_the_number_and_where_it_is():
+    import math
+
+    from robocell.lfd.checks import checked_array
+
+    with pytest.raises(InputError) as caught:
+        checked_array("via_positions", [[0.1, 0.0, 0.2], [0.3, math.inf, 0.2]], (None, 3))
+    assert caught.value.field == "via_positions" and caught.value.value == math.inf
+    assert "got inf at index (1, 1)" in str(caught.value)
