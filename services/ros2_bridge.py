@@ -16,13 +16,15 @@ What the node offers (names under the bridge's namespace, TOPICS):
 - ``/robocell/anomalies`` (robocell_msgs/msg/Anomaly): the cell's anomaly events;
 - ``/robocell/demo_pose`` (geometry_msgs/msg/PoseStamped) with ``/robocell/demo_marker``
   (std_msgs/msg/String ``start [skill]`` / ``stop``): the poses between a start and a stop become one
-  demonstration, sent to the skill store.
+  demonstration, sent to the skill store; ``/robocell/demo_status`` (std_msgs/msg/String) says what became
+  of each (``recording <skill>``, ``stored <demo id> of <skill> (<n> poses)``, or ``refused: <why>``).
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import re
 import struct
 import threading
 import time
@@ -34,6 +36,7 @@ import zenoh
 
 from robocell.lfd.errors import InputError, RobocellError
 from robocell.schemas import AnomalyEvent, Demonstration, ErrorReply, RecoveryPath, RecoveryRequest
+from robocell.schemas.limits import NAME_PATTERN
 from robocell.services import ros2_types
 from robocell.services.bags import STRING, marker_word
 from robocell.services.client import QUERY_TIMEOUT_S, RobocellClient
@@ -56,6 +59,7 @@ TOPICS = {
     "demo_pose": ("robocell/demo_pose", POSE_STAMPED),
     "demo_marker": ("robocell/demo_marker", STRING),
     "plan_recovery": ("robocell/plan_recovery", PLAN_RECOVERY),
+    "demo_status": ("robocell/demo_status", STRING),
 }
 #: rmw_zenoh's compact QoS of a default endpoint (reliable, volatile, keep last 10).
 DEFAULT_QOS = "::,10:,:,:,,"
@@ -154,6 +158,7 @@ class Ros2Bridge(Service):
             "demo_pose": "MS",
             "demo_marker": "MS",
             "plan_recovery": "SS",
+            "demo_status": "MP",
         }
         self.endpoints = {
             role: Endpoint(kinds[role], self.qualified(name), typename, entity_id)
@@ -172,7 +177,7 @@ class Ros2Bridge(Service):
     # -- declaration ------------------------------------------------------------------------------
     def declare(self) -> None:
         self._workers = ThreadPoolExecutor(max_workers=1, thread_name_prefix=self.name)
-        for role in ("recovery_path", "recovery_joint_trajectory", "anomalies"):
+        for role in ("recovery_path", "recovery_joint_trajectory", "anomalies", "demo_status"):
             publisher = self.session.declare_publisher(self.endpoints[role].key(self.domain))
             self._publishers[role] = publisher
             self._declared.append(publisher)
@@ -379,15 +384,23 @@ class Ros2Bridge(Service):
             if self._recording is not None:
                 self._recording[1].append((stamp, [p.x, p.y, p.z], [q.x, q.y, q.z, q.w]))
 
+    def _demo_status(self, text: str) -> None:
+        """What became of a demonstration on the demo topics, for the ROS side (``demo_status``) and the log."""
+        log.info("demo status: %s", text)
+        self.publish("demo_status", self.types[STRING](data=text))
+
     def _on_marker(self, sample: zenoh.Sample) -> None:
         text = str(ros2_types.deserialize(sample.payload.to_bytes(), STRING).data).strip()
         word = marker_word(text.split()[0] if text else "")
         with self._lock:
             if word == "start":
                 skill = text.split()[1] if len(text.split()) > 1 else self.skill
-                if skill is None:
-                    raise InputError("a demonstration marker 'start' needs a skill: 'start <skill>'", field="skill")
+                if skill is None or re.fullmatch(NAME_PATTERN, skill) is None:
+                    told = "needs a skill: 'start <skill>'" if skill is None else f"names no valid skill: {skill!r}"
+                    self._demo_status(f"refused: the marker {text!r} {told}; nothing is recorded")
+                    return
                 self._recording = (skill, [])
+                self._demo_status(f"recording {skill}")
                 return
             if word != "stop" or self._recording is None:
                 return
@@ -411,6 +424,6 @@ class Ros2Bridge(Service):
             )
             self.client.put_demo(demo)
             self.stored.append(demo.demo_id)
-            log.info("stored demonstration %s of %s (%d poses)", demo.demo_id, skill, len(samples))
+            self._demo_status(f"stored {demo.demo_id} of {skill} ({len(samples)} poses)")
         except RobocellError as exc:
-            log.warning("demonstration of %s not stored: %s (field %s)", skill, exc.message, exc.field)
+            self._demo_status(f"refused: the demonstration of {skill} is not stored: {exc.message} (field {exc.field})")

@@ -180,6 +180,10 @@ def test_peer_publisher_feeds_a_demonstration_between_markers(cell):
     _stack, client, bridge, sdk, port = cell
     poses = sdk.ROS2Publisher("/robocell/demo_pose", POSE_STAMPED, router_port=port)
     markers = sdk.ROS2Publisher("/robocell/demo_marker", "std_msgs/msg/String", router_port=port)
+    statuses: list[str] = []
+    status = sdk.ROS2Subscriber(
+        "/robocell/demo_status", "std_msgs/msg/String", lambda m: statuses.append(str(m.data)), router_port=port
+    )
     cls = sdk.get_message_class
     try:
         time.sleep(0.8)  # the bridge's subscribers and the peer's publishers meet
@@ -207,9 +211,15 @@ def test_peer_publisher_feeds_a_demonstration_between_markers(cell):
         np.testing.assert_allclose(demo.positions_array(), path, atol=1e-12)
         np.testing.assert_allclose(demo.times, 0.1 * np.arange(20), atol=1e-6)
         assert demo.source == "ros2:/robocell/demo_pose"
+        # the ROS side hears what became of it, and of a start that names no valid skill
+        wait_for(lambda: f"stored {demo_id} of {SKILL} (20 poses)" in statuses, what="the stored status")
+        assert f"recording {SKILL}" in statuses
+        markers.publish(data="start bad/skill")
+        wait_for(lambda: any(s.startswith("refused: the marker 'start bad/skill'") for s in statuses), what="refusal")
     finally:
         poses.close()
         markers.close()
+        status.close()
 
 
 def test_a_malformed_request_is_answered_and_the_service_keeps_serving(cell):
