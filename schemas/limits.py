@@ -8,6 +8,8 @@ numbers here only.
 
 from __future__ import annotations
 
+import re
+
 #: Message schema version carried by every message and stored record.
 SCHEMA_VERSION = 2
 #: Versions still read (records and messages written by earlier builds); what they lack takes its default.
@@ -96,6 +98,11 @@ MAX_TRAIN_WORK = 30_000
 
 #: Skill names, demo ids, robot names and service names: safe as a Zenoh key chunk and a file name.
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"
+
+
+def is_name(text: str) -> bool:
+    """Whether ``text`` is a name by NAME_PATTERN (what the messages' Name fields accept)."""
+    return re.fullmatch(NAME_PATTERN, text) is not None
 
 
 def limits_table() -> list[tuple[str, object, str]]:

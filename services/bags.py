@@ -185,6 +185,12 @@ def read_track(
                     field="frames",
                     value=None,
                 )
+            if msgtype != TF_MESSAGE and frames is not None:  # before any message is read
+                raise InputError(
+                    f"--frames PARENT CHILD chooses a transform of a TFMessage topic; {topic} is {msgtype}",
+                    field="frames",
+                    value=list(frames),
+                )
             for connection, receive_ns, raw in reader.messages(connections=connections):
                 msg = reader.deserialize(raw, connection.msgtype)
                 if msgtype == POSE_STAMPED:
@@ -333,12 +339,6 @@ def demonstrations_from_bag(
     """
     path = Path(path)
     track, markers, msgtype = read_track(path, topic, frames=frames, joints=joints)
-    if frames is not None and msgtype != TF_MESSAGE:
-        raise InputError(
-            f"--frames PARENT CHILD chooses a transform of a TFMessage topic; {topic} is {msgtype}",
-            field="frames",
-            value=list(frames),
-        )
     if marker_topic is not None:
         on_topic = [(stamp, word) for stamp, word, marker in markers if marker == marker_topic]
         if not on_topic:
@@ -367,7 +367,7 @@ def demonstrations_from_bag(
     for n, (first, last) in enumerate(parts, start=1):
         part = track.part(first, last)
         metadata = {"bag": path.name, "topic": topic, "type": msgtype, "split": rule, "space": track.space}
-        if frames is not None and msgtype == TF_MESSAGE:
+        if frames is not None:  # a TFMessage's edge (read_track refuses frames for other types)
             metadata["frames"] = f"{frames[0]} -> {frames[1]}"
         if track.frame is not None:
             metadata["frame"] = track.frame

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 import struct
 import threading
 import time
@@ -36,7 +35,7 @@ import zenoh
 
 from robocell.lfd.errors import InputError, RobocellError
 from robocell.schemas import AnomalyEvent, Demonstration, ErrorReply, RecoveryPath, RecoveryRequest
-from robocell.schemas.limits import NAME_PATTERN
+from robocell.schemas.limits import is_name
 from robocell.services import ros2_types
 from robocell.services.bags import STRING, marker_word
 from robocell.services.client import QUERY_TIMEOUT_S, RobocellClient
@@ -395,7 +394,7 @@ class Ros2Bridge(Service):
         with self._lock:
             if word == "start":
                 skill = text.split()[1] if len(text.split()) > 1 else self.skill
-                if skill is None or re.fullmatch(NAME_PATTERN, skill) is None:
+                if skill is None or not is_name(skill):
                     told = "needs a skill: 'start <skill>'" if skill is None else f"names no valid skill: {skill!r}"
                     self._demo_status(f"refused: the marker {text!r} {told}; nothing is recorded")
                     return

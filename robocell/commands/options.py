@@ -4,17 +4,16 @@ option and its text)."""
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable, Iterable
 
 from robocell.lfd.errors import InputError
-from robocell.schemas.limits import NAME_PATTERN
+from robocell.schemas.limits import is_name
 
 
 def name_option(text: str, option: str) -> str:
     """``text`` when it is a name as the messages take it (schemas.limits.NAME_PATTERN: skills, demo ids,
     robots); else an InputError (field ``option``), before any message is built from it."""
-    if re.fullmatch(NAME_PATTERN, text) is None:
+    if not is_name(text):
         raise InputError(
             f"{option} must be 1-64 letters, digits, '_', '.' or '-', starting with a letter or digit; got {text!r}",
             field=option,
