@@ -13,7 +13,7 @@ Log times are the cell's clock in Unix nanoseconds (channel metadata ``clock: ce
 clock when the log opens and never go back; an event is stamped when it is logged, the samples of a
 demonstration or an execution at the time their phase was logged plus their skill time, and what comes after
 them after them, so that playback runs at the cell's pace. The log therefore runs ahead of the wall clock by
-the phases' durations (a 22 s demo spans about 90 s): it is for playing a run back, not for lining it up with
+the phases' durations (a 16-21 s demo spans 85-88 s): it is for playing a run back, not for lining it up with
 another recording by time."""
 
 from __future__ import annotations
