@@ -80,10 +80,19 @@ def matern_bessel(nu: float, lag: np.ndarray, lengthscale: float) -> tuple[np.nd
     x = np.sqrt(2.0 * nu) * r / ell
     safe = np.where(x > 0, x, 1.0)
     log_c = (1.0 - nu) * np.log(2.0) - gammaln(nu)
-    log_xk = np.log(safe) * nu + np.log(kve(nu, safe)) - safe
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        log_xk = np.log(safe) * nu + np.log(kve(nu, safe)) - safe
+        log_dk = np.log(safe) * (nu + 1.0) + np.log(kve(nu - 1.0, safe)) - safe
     value = np.where(x > 0, np.exp(log_c + log_xk), 1.0)
-    log_dk = np.log(safe) * (nu + 1.0) + np.log(kve(nu - 1.0, safe)) - safe
     derivative = np.where(x > 0, np.exp(log_c + log_dk) / ell, 0.0)
+    # K_nu overflows where x is tiny (below 1e-31 for nu = 10, 3e-5 for nu = 60): there the series about 0,
+    # k = 1 - x^2 / (4 (nu - 1)) + O(x^4) and dk/dl = x^2 / (2 (nu - 1) l), is exact to rounding (nu > 1; a
+    # smaller order does not overflow at any representable x > 0).
+    lost = ~np.isfinite(value) | ~np.isfinite(derivative)
+    if np.any(lost):
+        x2 = x[lost] ** 2
+        value[lost] = 1.0 - x2 / (4.0 * (nu - 1.0)) if nu > 1 else 1.0
+        derivative[lost] = x2 / (2.0 * (nu - 1.0) * ell) if nu > 1 else 0.0
     return value, derivative
 
 

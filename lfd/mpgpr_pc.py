@@ -920,6 +920,20 @@ DEFAULT_AMPLITUDE = "student"
 CRITERIA = ("adaptation", "adaptation_mixture", "likelihood")
 
 
+def best_shape(errors: np.ndarray, kernels: tuple[str, ...]) -> tuple[int, ...]:
+    """The index of the least finite entry of the inner leave-one-out ``errors`` (any shape, m^2): a shape
+    whose error is not finite (a failed fold) is never chosen, where argmin alone would pick a NaN. Raises
+    ModelError naming ``kernels`` when no entry is finite."""
+    finite = np.isfinite(errors)
+    if not finite.any():
+        raise ModelError(
+            "no prior shape gave a finite leave-one-out adaptation error; the demos or the kernels are degenerate",
+            field="kernels",
+            value=list(kernels),
+        )
+    return tuple(int(v) for v in np.unravel_index(int(np.argmin(np.where(finite, errors, np.inf))), errors.shape))
+
+
 def fit_pc_term(
     base: MPGPRPrior,
     grid: np.ndarray,
@@ -976,7 +990,7 @@ def fit_pc_term(
         )
     else:
         errors = adaptation_errors(base, grid, positions, *shapes, reach, folds=folds)
-    i, j, k = np.unravel_index(int(np.argmin(errors)), errors.shape)
+    i, j, k = best_shape(errors, base.kernels)
     c, ratio, lam = SHAPE_LENGTHSCALE_FACTORS[i], SHAPE_RATIOS[j], SHAPE_COUPLINGS[k]
     keep = _fit_points(grid)
     if criterion == "adaptation_mixture":

@@ -223,7 +223,8 @@ def learn_skill(
     duration : the aligned time range [0, duration] in seconds; default the reference demo's duration.
     n_points : length of the alignment grid.
     optimise_hyperparameters : maximise the likelihood over lengthscales and noise (else keep the defaults).
-    seed : seeds the k-means++ fallback of the GMM initialisation.
+    seed : seeds the generator lfd.gmm.fit_gmm gets; its time-bin initialisation, the one used here, draws
+        nothing, so a skill does not depend on it (the k-means++ initialisation of fit_gmm does).
     aligned : already aligned demos (skips the DTW step).
     learn_orientation : fit the orientation model when the demos carry orientations.
     pc_reach_fraction : the "mpgpr_pc" planner's reach as a fraction of the duration (lfd.mpgpr_pc; inf: the
@@ -434,7 +435,8 @@ def plan(
     ----------
     method : a name of PLANNERS (``gmr`` is the learned mean and ignores the via-points).
     query_times : (N,) seconds, flattened; times outside the skill's time range are extrapolated by the model,
-        not refused.
+        not refused (the GMR mean and kernels extend; mpgpr_pc's mean residual and components are held at
+        their values at the range's ends).
     via_times : (n,) seconds inside the skill's time range, or outside it by at most
         lfd.viapoints.TIME_RANGE_TOLERANCE of the duration; may be empty (the prior is returned). The path
         passes a via-point only where ``query_times`` reach it.

@@ -110,7 +110,7 @@ def via_covariance_blocks(covariances, n: int, n_dims: int, default_variance: fl
         cov = np.broadcast_to(cov * eye, (n, n_dims, n_dims))
     elif cov.shape == (n,):
         cov = cov[:, None, None] * eye
-    elif cov.shape == (n, n_dims) and n_dims > 1:
+    elif cov.shape == (n, n_dims):
         cov = cov[:, :, None] * eye
     if cov.shape != (n, n_dims, n_dims):
         raise ViaPointError(

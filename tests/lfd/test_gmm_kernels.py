@@ -159,6 +159,19 @@ def test_matern_tends_to_squared_exponential_for_large_nu():
     assert np.all(np.isfinite(matern_bessel(60.0, np.linspace(0, 5, 5001), 0.5)[0]))
 
 
+@pytest.mark.parametrize("nu", [2.0, 10.0, 20.0, 40.0, 60.0])
+def test_bessel_matern_is_finite_and_follows_its_series_at_tiny_lags(nu):
+    # K_nu overflows below x = 5e-31 for nu = 10 and 3e-5 for nu = 60; the kernel must still be its series
+    # 1 - x^2 / (4 (nu - 1)) there, and agree with it where K_nu is still finite.
+    ell = 0.5
+    r = np.concatenate(([0.0, 5e-324], np.logspace(-300, -4, 60))) * ell
+    value, derivative = matern_bessel(nu, r, ell)
+    x = np.sqrt(2.0 * nu) * r / ell
+    assert np.all(np.isfinite(value)) and np.all(np.isfinite(derivative))
+    np.testing.assert_allclose(value, 1.0 - x**2 / (4.0 * (nu - 1.0)), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(derivative, x**2 / (2.0 * (nu - 1.0) * ell), rtol=1e-4, atol=1e-15)
+
+
 @pytest.mark.parametrize("name", ["se", "matern12", "matern32", "matern52", "matern:2", "matern:0.8"])
 def test_lengthscale_derivative_against_finite_differences(name):
     r = np.linspace(0.01, 2, 17)

@@ -476,3 +476,17 @@ def test_mpgpr_plan_without_via_points_is_gmr_mean(pressing_skill):
     again = plan(skill, "mpgpr", grid)
     np.testing.assert_allclose(again.mean, expected, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(again.covariance, prior_marginal_covariances(skill.prior, grid), rtol=0, atol=0)
+
+
+def test_a_via_point_an_ulp_from_a_grid_time_plans_finite_with_a_high_order_bessel_kernel():
+    # matern:20's K_nu overflows at lags below 1e-15 lengthscales: the plan must stay finite and pass the point.
+    skill, _ = learn_skill(
+        load_demo_dir(RAIL_P01_DIR / "reaching", limit=5), kernels="matern:20", learn_orientation=False
+    )
+    grid = skill.grid()
+    t = float(np.nextafter(grid[37], grid[38]))
+    y = plan(skill, "gmr", [t]).mean + [0.0, 0.0, 0.05]
+    for method in ("mpgpr", "mpgpr_pc"):
+        result = plan(skill, method, np.append(grid, t), [t], y)
+        assert np.all(np.isfinite(result.mean)) and np.all(np.isfinite(result.covariance)), method
+        assert np.linalg.norm(result.mean[-1] - y[0]) < 2e-3, method

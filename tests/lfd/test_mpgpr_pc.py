@@ -28,6 +28,7 @@ from robocell.lfd.mpgpr_pc import (
     PCPrior,
     PCTerm,
     adaptation_errors,
+    best_shape,
     checked_pc_term,
     chosen_local_scale,
     condition_dense,
@@ -148,9 +149,9 @@ def test_posterior_matches_a_dense_joint_solve(learned, prior):
     query = np.linspace(0.0, learned.duration, 17)
     mean, cov = condition_dense(prior, query, t_v, y_v, s_v)
     dense_mean, dense_cov = dense_joint_solve(prior, query, t_v, y_v, s_v)
-    assert np.allclose(mean.reshape(-1), dense_mean, atol=1e-9)
+    assert np.allclose(mean.reshape(-1), dense_mean, atol=1e-9, rtol=0)
     for i in range(query.size):
-        assert np.allclose(cov[i], dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], atol=1e-12)
+        assert np.allclose(cov[i], dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], atol=1e-12, rtol=0)
 
 
 def scaled_local(prior: PCPrior, scale: float) -> PCPrior:
@@ -191,9 +192,9 @@ def test_mixture_evidence_is_scipys_density_and_the_posterior_that_of_its_mode(l
     query = np.linspace(0.0, learned.duration, 13)
     mean, cov = condition_dense(mixed, query, t_v, y_v, s_v)
     dense_mean, dense_cov = dense_joint_solve(scaled_local(prior, mode), query, t_v, y_v, s_v)
-    assert np.allclose(mean.reshape(-1), dense_mean, atol=1e-9)
+    assert np.allclose(mean.reshape(-1), dense_mean, atol=1e-9, rtol=0)
     for i in range(query.size):
-        assert np.allclose(cov[i], dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], atol=1e-12)
+        assert np.allclose(cov[i], dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], atol=1e-12, rtol=0)
 
 
 def test_mixture_posterior_follows_the_mode_one_via_point_at_a_time(learned, prior):
@@ -215,19 +216,21 @@ def test_mixture_posterior_follows_the_mode_one_via_point_at_a_time(learned, pri
         scales.append(posterior.local_scale)
         assert posterior.local_scale == chosen_local_scale(mixed, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
         mean, cov = condition_dense(mixed, query, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1])
-        assert np.allclose(posterior.mean, mean, atol=1e-9)
-        assert np.allclose(posterior.covariance, cov, atol=1e-12)
+        assert np.allclose(posterior.mean, mean, atol=1e-9, rtol=0)
+        assert np.allclose(posterior.covariance, cov, atol=1e-12, rtol=0)
         elsewhere = np.array([0.13, 0.55, 0.9]) * learned.duration
         dense_mean, dense_cov = dense_joint_solve(
             scaled_local(prior, posterior.local_scale), elsewhere, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1]
         )
         at, at_cov = posterior.predict(elsewhere)
-        assert np.allclose(at.reshape(-1), dense_mean, atol=1e-9)
-        assert np.allclose(at_cov, [dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] for i in range(3)], atol=1e-12)
+        assert np.allclose(at.reshape(-1), dense_mean, atol=1e-9, rtol=0)
+        assert np.allclose(
+            at_cov, [dense_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] for i in range(3)], atol=1e-12, rtol=0
+        )
         _, joint = dense_joint_solve(
             scaled_local(prior, posterior.local_scale), query, t_v[: j + 1], y_v[: j + 1], s_v[: j + 1]
         )
-        assert np.allclose(posterior.full_covariance, joint, atol=1e-12)
+        assert np.allclose(posterior.full_covariance, joint, atol=1e-12, rtol=0)
     assert len(set(scales)) > 1  # the mode moved on the way
     batch = MixturePosterior(mixed, query).add_via_points(t_v, y_v, s_v)
     assert np.allclose(batch.mean, posterior.mean) and batch.local_scale == posterior.local_scale
@@ -245,7 +248,7 @@ def test_mixture_posterior_follows_the_mode_one_via_point_at_a_time(learned, pri
     assert near.local_scale == scale and np.allclose(near.mean, mean) and np.allclose(near.covariance, cov)
     near.add_via_point(t_v[3], y_v[3])
     mean, cov = condition_dense(mixed, query, t_v[[0, 1, 3]], y_v[[0, 1, 3]], s_v[:3])
-    assert np.allclose(near.mean, mean, atol=1e-9) and np.allclose(near.covariance, cov, atol=1e-12)
+    assert np.allclose(near.mean, mean, atol=1e-9, rtol=0) and np.allclose(near.covariance, cov, atol=1e-12, rtol=0)
 
 
 def test_mixture_refuses_a_singular_via_point_and_keeps_serving(learned, prior):
@@ -268,7 +271,7 @@ def test_mixture_refuses_a_singular_via_point_and_keeps_serving(learned, prior):
     s_v = np.stack([np.zeros((2, 2)), 1e-6 * np.eye(2)])
     posterior.add_via_point(t_v[1], y_v[1], s_v[1])
     dense_mean, dense_cov = condition_dense(mixed, query, t_v, y_v, s_v)
-    assert np.allclose(posterior.mean, dense_mean, atol=1e-9) and np.allclose(
+    assert np.allclose(posterior.mean, dense_mean, atol=1e-9, rtol=0) and np.allclose(
         posterior.covariance, dense_cov, atol=1e-12
     )
 
@@ -360,11 +363,13 @@ def test_incremental_update_equals_the_batch_solve(learned, prior):
     # Anywhere else and as one joint covariance: the same dense solve.
     elsewhere = np.array([0.11, 0.6, 1.7]) * learned.duration / 2
     mean, cov = condition_dense(prior, elsewhere, t_v, y_v, s_v)
-    assert np.allclose(posterior.predict(elsewhere)[0], mean, atol=1e-10)
-    assert np.allclose(posterior.predict(elsewhere)[1], cov, atol=1e-12)
+    assert np.allclose(posterior.predict(elsewhere)[0], mean, atol=1e-10, rtol=0)
+    assert np.allclose(posterior.predict(elsewhere)[1], cov, atol=1e-12, rtol=0)
     k_qv = reference_kernel(prior, query, t_v)
     gain = np.linalg.solve(reference_kernel(prior, t_v, t_v) + np.kron(np.eye(4), s_v[0]), k_qv.T).T
-    assert np.allclose(posterior.full_covariance, reference_kernel(prior, query, query) - gain @ k_qv.T, atol=1e-12)
+    assert np.allclose(
+        posterior.full_covariance, reference_kernel(prior, query, query) - gain @ k_qv.T, atol=1e-12, rtol=0
+    )
     before = posterior.mean.copy()
     with pytest.raises(ViaPointError) as err:
         posterior.add_via_points([0.5 * learned.duration, t_v[1]], y_v[:2])
@@ -677,7 +682,9 @@ def test_incremental_update_on_an_unevenly_spaced_component_grid(learned, prior)
     query = np.linspace(0.0, learned.duration, 19)
     posterior = PCPosterior(uneven, query).add_via_points(t_v, y_v, s_v)
     mean, cov = condition_dense(uneven, query, t_v, y_v, s_v)
-    assert np.allclose(posterior.mean, mean, atol=1e-10) and np.allclose(posterior.covariance, cov, atol=1e-12)
+    assert np.allclose(posterior.mean, mean, atol=1e-10, rtol=0) and np.allclose(
+        posterior.covariance, cov, atol=1e-12, rtol=0
+    )
 
 
 def test_plans_on_one_grid_reuse_the_prior_terms_and_stay_independent(learned):
@@ -693,7 +700,7 @@ def test_plans_on_one_grid_reuse_the_prior_terms_and_stay_independent(learned):
     assert np.array_equal(again.mean, fresh[0]) and np.array_equal(again.covariance, fresh[1])
     through = plan(learned, "mpgpr_pc", query, t_v, y_v, s_v)
     expected = condition_dense(PCPrior(learned.prior, learned.pc), query, t_v, y_v, s_v)
-    assert np.allclose(through.mean, expected[0], atol=1e-12) and np.allclose(through.covariance, expected[1])
+    assert np.allclose(through.mean, expected[0], atol=1e-12, rtol=0) and np.allclose(through.covariance, expected[1])
     # Other via-points on the same grid (its kept responsibilities and components): the dense plan of the kernel
     # assembled pair by pair.
     kept = plan(learned, "mpgpr_pc", query, t_v[1:], y_v[1:] + 0.01, s_v[1:])
@@ -702,7 +709,7 @@ def test_plans_on_one_grid_reuse_the_prior_terms_and_stay_independent(learned):
     k_vv = reference_kernel(shaped, t_v[1:], t_v[1:]) + block_diag(*s_v[1:])
     k_qv = reference_kernel(shaped, query, t_v[1:])
     gain = np.linalg.solve(k_vv, ((y_v[1:] + 0.01) - pc_mean(shaped, t_v[1:])).reshape(-1))
-    assert np.allclose(kept.mean, pc_mean(shaped, query) + (k_qv @ gain).reshape(-1, 2), atol=1e-10)
+    assert np.allclose(kept.mean, pc_mean(shaped, query) + (k_qv @ gain).reshape(-1, 2), atol=1e-10, rtol=0)
 
 
 @pytest.mark.parametrize("mixture", [[], [0.5, 1.0], [1.0, float("nan")], "wide", [1.0, None]])
@@ -734,8 +741,8 @@ def test_mixture_posterior_equals_the_dense_solve_on_generated_via_points(learne
         posterior.add_via_point(t_v[j], y_v[j])
     mean, cov = condition_dense(mixed, query, t_v, y_v, s_v)
     assert posterior.local_scale == chosen_local_scale(mixed, t_v, y_v, s_v)
-    assert np.allclose(posterior.mean, mean, atol=1e-8)
-    assert np.allclose(posterior.covariance, cov, atol=1e-11)
+    assert np.allclose(posterior.mean, mean, atol=1e-8, rtol=0)
+    assert np.allclose(posterior.covariance, cov, atol=1e-11, rtol=0)
 
 
 def test_inner_evidences_are_each_held_out_priors_via_point_evidence(learned, five_demos):
@@ -823,7 +830,15 @@ def test_a_learned_scale_prior_is_stored_used_and_round_trips(five_demos):
     query = np.linspace(0.0, skill.duration, 9)
     mean, cov = condition_dense(prior, query, t_v, y_v, s_v)
     incremental = MixturePosterior(prior, query).add_via_points(t_v, y_v, s_v)
-    assert incremental.local_scale == 1000.0 and np.allclose(incremental.mean, mean, atol=1e-9)
+    assert incremental.local_scale == 1000.0 and np.allclose(incremental.mean, mean, atol=1e-9, rtol=0)
     with pytest.raises(InputError) as err:
         checked_pc_term(pc.grid, pc.offset, pc.factors, 1.0, 1.0, 1.0, local_mixture=(1.0, 10.0), local_prior=(1.0,))
     assert err.value.field == "pc.local_prior"
+
+
+def test_the_shape_chosen_is_the_least_finite_error_and_none_finite_is_refused():
+    errors = np.array([[[np.nan, 0.3], [0.2, np.inf]], [[0.5, 0.1], [np.nan, 0.4]]])
+    assert best_shape(errors, ("matern52",)) == (1, 0, 1)
+    with pytest.raises(ModelError) as caught:
+        best_shape(np.full((2, 3), np.nan), ("matern:20",))
+    assert caught.value.field == "kernels" and caught.value.value == ["matern:20"]

@@ -17,6 +17,10 @@ def test_defaults_and_covariance_forms():
         np.testing.assert_allclose(s, np.stack([1e-4 * np.eye(3)] * 2))
     t, y, s = checked_via_points([], [], None, n_dims=3)
     assert t.shape == (0,) and y.shape == (0, 3) and s.shape == (0, 3, 3)
+    # One dimension: every form the error message lists, (n, D) = (n, 1) too.
+    for form in (1e-4, [1e-4, 1e-4], [[1e-4], [1e-4]], [[[1e-4]], [[1e-4]]]):
+        _, _, s = checked_via_points([0.1, 0.2], np.zeros((2, 1)), form, n_dims=1)
+        np.testing.assert_allclose(s, np.full((2, 1, 1), 1e-4))
 
 
 @pytest.mark.parametrize(
