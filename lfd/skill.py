@@ -19,7 +19,7 @@ from functools import cached_property
 import numpy as np
 
 from robocell.lfd.align import AlignedDemos, align_demos, time_grid
-from robocell.lfd.checks import checked_query_times
+from robocell.lfd.checks import all_finite, checked_query_times
 from robocell.lfd.demos import Demo
 from robocell.lfd.errors import InputError, ModelError, ViaPointError
 from robocell.lfd.gmm import GMM, fit_gmm, gmr
@@ -452,6 +452,13 @@ def plan(
     t_v, y_v, s_v = checked_model_via_points(skill.prior, via_times, via_positions, via_covariances, require=False)
     t_o, r_o, s_o = checked_via_orientations(skill, orientation_times, via_orientations, orientation_covariances)
     mean, cov = planner(skill, query, t_v, y_v, s_v)
+    if not (all_finite(mean) and all_finite(cov)):  # a numerical failure is an error, never a NaN path
+        raise ModelError(
+            f"{method} gave a path that is not finite for the via-points at these times: their positions are too "
+            "far out for floating point, or their covariances too small",
+            field="via_points",
+            value=t_v.tolist(),
+        )
     if skill.orientation is None:
         return Plan(query, mean, cov, method)
     orientations, orientation_covariance = skill.orientation.plan(method, query, t_o, r_o, s_o)

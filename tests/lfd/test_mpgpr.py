@@ -490,3 +490,13 @@ def test_a_via_point_an_ulp_from_a_grid_time_plans_finite_with_a_high_order_bess
         result = plan(skill, method, np.append(grid, t), [t], y)
         assert np.all(np.isfinite(result.mean)) and np.all(np.isfinite(result.covariance)), method
         assert np.linalg.norm(result.mean[-1] - y[0]) < 2e-3, method
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered", "ignore:invalid value encountered")
+@pytest.mark.parametrize("method", sorted(set(METHODS) - {"gmr"}))
+def test_a_plan_that_overflows_is_refused_not_returned_as_nan(method, pressing_skill):
+    skill, _ = pressing_skill
+    grid = skill.grid()
+    with pytest.raises(ModelError) as caught:
+        plan(skill, method, grid, grid[[30, 31]], [[1e308, 0, 0], [-1e308, 0, 0]])
+    assert caught.value.field is not None
