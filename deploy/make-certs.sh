@@ -28,11 +28,12 @@ bad() { echo "make-certs.sh: bad $1 '$2' ($3)" >&2; exit 2; }
 while getopts "c:n:" option; do
     case "$option" in
         c) case "$OPTARG" in
-               "" | *[!A-Za-z0-9._-]* | ca | router) bad "cell id" "$OPTARG" "letters, digits, . _ -; not ca or router" ;;
+               "" | [!A-Za-z0-9]* | *[!A-Za-z0-9._-]* | ca | router)
+                   bad "cell id" "$OPTARG" "letters, digits, . _ -, starting with a letter or digit; not ca or router" ;;
            esac
            CELLS="$CELLS $OPTARG" ;;
         n) case "$OPTARG" in
-               "" | *[!A-Za-z0-9.:-]*) bad "host name or address" "$OPTARG" "letters, digits, . : -" ;;
+               "" | -* | *[!A-Za-z0-9.:-]*) bad "host name or address" "$OPTARG" "letters, digits, . : -; not starting with -" ;;
            esac
            NAMES="$NAMES $OPTARG" ;;
         *) echo "usage: make-certs.sh [-c CELL]... [-n HOST_OR_IP]... [DIR]" >&2; exit 2 ;;
@@ -128,4 +129,4 @@ cp "$WORK/credentials.txt" "$DIR/router/credentials.txt"
 
 find "$DIR" -type d -exec chmod 700 {} +
 find "$DIR" -type f -exec chmod 600 {} +
-echo "make-certs.sh: CA, router (names: $SAN) and identities of $CELLS ($ROLES) in $DIR"
+echo "make-certs.sh: CA, router (names: $SAN) and identities of ${CELLS# } ($ROLES) in $DIR"

@@ -36,6 +36,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if isinstance(getattr(args, "cell", None), str):  # every key expression holds it: one chunk, no wildcard
+            from robocell.commands.options import name_option
+
+            name_option(args.cell, "--cell")
         with stdout_carries_json(args):
             return int(args.func(args) or 0)
     except RobocellError as exc:

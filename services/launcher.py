@@ -88,6 +88,7 @@ class Stack:
         else:
             zenoh_args = ["--connect", self.endpoint]
         args = [sys.executable, "-m", "robocell.cli", "serve", name, *zenoh_args, "--cell", self.cell]
+        args += ["--parent-pid", str(os.getpid())]  # the services stop when this process dies
         if name == "skill_store":
             args += ["--data-dir", str(self.data_dir / "store")]
         return args + self.service_options.get(name, [])
@@ -166,9 +167,9 @@ def _listening(listen: Sequence[str], open_router_session):
     try:
         return open_router_session()
     except zenoh.ZError as exc:
-        reason = re.sub(r" at /\S+", "", str(exc))  # Zenoh's source locations say nothing to the user
+        reason = re.sub(r" at /\S+", "", str(exc)).strip().rstrip(".")  # Zenoh's source locations say nothing
         raise ServiceUnavailableError(
-            f"cannot start the router on {', '.join(listen)}: {reason} If another router (robocell up, rmw_zenohd) "
+            f"cannot start the router on {', '.join(listen)}: {reason}. If another router (robocell up, rmw_zenohd) "
             "holds the port, give another --port, or --connect ENDPOINT to join that router",
             field="listen",
             value=list(listen),

@@ -6,6 +6,7 @@ import contextlib
 import functools
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -357,8 +358,12 @@ def stop_on_signals() -> Iterator[threading.Event]:
             signal.signal(sig, handler)
 
 
-def run_until_signalled(service_factory: Callable[[zenoh.Session], Service], config: zenoh.Config) -> int:
-    """Open a session, start the service, serve until SIGINT or SIGTERM, then shut down cleanly."""
+def run_until_signalled(
+    service_factory: Callable[[zenoh.Session], Service], config: zenoh.Config, parent_pid: int | None = None
+) -> int:
+    """Open a session, start the service, serve until SIGINT or SIGTERM, then shut down cleanly; with
+    ``parent_pid``, also once that process is no longer this one's parent (it died, even by SIGKILL, which
+    sends its children nothing: a launcher's services must not outlive it and serve beside its successor's)."""
     from threadpoolctl import threadpool_limits
 
     # Requests are small matrices served concurrently: BLAS threads would only contend for the cores.
@@ -369,7 +374,11 @@ def run_until_signalled(service_factory: Callable[[zenoh.Session], Service], con
             service = service_factory(session).start()
             print(f"robocell: {service.name} serving {service.keys.root} (Ctrl-C to stop)", file=sys.stderr, flush=True)
             while not stop.wait(0.5):
-                pass
+                if parent_pid is not None and os.getppid() != parent_pid:
+                    print(
+                        f"robocell: {service.name}: its launcher (pid {parent_pid}) exited", file=sys.stderr, flush=True
+                    )
+                    break
             service.close()
             print(f"robocell: {service.name} stopped", file=sys.stderr, flush=True)
             return 0

@@ -35,7 +35,7 @@ from pathlib import Path
 import zenoh
 
 from robocell.lfd.errors import InputError, RobocellError, describe
-from robocell.schemas.limits import MAX_MESSAGE_BYTES
+from robocell.schemas.limits import MAX_MESSAGE_BYTES, is_name
 from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, Keys, load_zenoh_config
 
 #: The roles of a cell; each cell has one identity per role (:func:`identity_name`).
@@ -285,8 +285,13 @@ def checked_cell(cell: str) -> str:
     """Raise InputError unless ``cell`` is one plain key-expression chunk (and not a directory name
     the secrets layout uses for itself)."""
     checked_chunk(cell, "cell")
-    if cell in (ROUTER_DIR, CA_DIR) or ":" in cell:
-        raise InputError(f"cell id must not be {ROUTER_DIR!r}, {CA_DIR!r} or hold ':', got {cell!r}", "cell", cell)
+    if cell in (ROUTER_DIR, CA_DIR) or ":" in cell or not is_name(cell):
+        raise InputError(
+            f"cell id must be a name (1-64 letters, digits, '_', '.' or '-', starting with a letter or digit) other "
+            f"than {ROUTER_DIR!r} and {CA_DIR!r}, got {cell!r}",
+            field="cell",
+            value=cell,
+        )
     return cell
 
 
@@ -400,7 +405,9 @@ def read_password(secrets_dir: str | Path, cell: str, role: str) -> str:
     try:
         return path.read_text().strip()
     except OSError as exc:
-        raise InputError(f"cannot read the password {str(path)!r}: {exc.strerror}", "secrets_dir", str(path)) from exc
+        raise InputError(
+            f"cannot read the password {str(path)!r}: {exc.strerror}", field="secrets_dir", value=str(path)
+        ) from exc
 
 
 def write_client_configs(
@@ -470,7 +477,9 @@ def secure_configs(
         listen = [f"tls/127.0.0.1:{listen}"]
     listen = list(listen)
     if not listen or any(not str(e).startswith("tls/") for e in listen):
-        raise InputError(f"the secure router listens on tls/ endpoints only, got {listen}", "listen", listen)
+        raise InputError(
+            f"the secure router listens on tls/ endpoints only, got {listen}", field="listen", value=listen
+        )
     shares = tuple(shares)
     cells = layout_cells(cell, shares)
     root = Path(secrets_dir).resolve()

@@ -30,7 +30,7 @@ from robocell.schemas import Demonstration, ModelIndex, SkillModel
 from robocell.schemas.errors import NotFoundError
 from robocell.schemas.limits import MAX_VERSION
 from robocell.services.runtime import Replies, Service, query_payload
-from robocell.services.storage import SkillRepository
+from robocell.services.storage import SkillRepository, locked_data_dir
 from robocell.services.zenoh_session import DEFAULT_CELL, check_key_matches, is_wild
 
 
@@ -60,7 +60,16 @@ class SkillStoreService(Service):
 
     def __init__(self, session: zenoh.Session, data_dir: str | Path, cell: str = DEFAULT_CELL):
         super().__init__(session, cell)
-        self.repository = SkillRepository(data_dir)
+        self._lock_file = locked_data_dir(Path(data_dir))  # before the rebuild, which may move files
+        try:
+            self.repository = SkillRepository(data_dir)
+        except BaseException:
+            self._lock_file.close()
+            raise
+
+    def close(self) -> None:
+        super().close()
+        self._lock_file.close()
 
     def declare(self) -> None:
         self.queryable(self.keys.all_demos, self._on_demo_query, heavy=is_full_listing)

@@ -29,7 +29,13 @@ from typing import TypeVar
 from robocell.lfd.errors import InputError
 from robocell.schemas import Demonstration, DemoSummary, SkillIndex, SkillModel, SkillSummary, StoreAck
 from robocell.schemas.base import Encoded
-from robocell.schemas.errors import ConflictError, CorruptRecordError, LimitExceededError, NotFoundError
+from robocell.schemas.errors import (
+    ConflictError,
+    CorruptRecordError,
+    LimitExceededError,
+    NotFoundError,
+    ServiceUnavailableError,
+)
 from robocell.schemas.limits import MAX_DEMOS_PER_SKILL, SCHEMA_VERSION
 from robocell.services.mcap_files import read_demo_mcap, read_demo_payload, write_demo_mcap
 
@@ -132,6 +138,36 @@ class RebuildReport:
 
 def _request_id_of(model: SkillModel) -> str | None:
     return None if model.train_request is None else model.train_request.request_id
+
+
+#: The file under a data directory that one skill store at a time holds an exclusive lock on.
+LOCK_NAME = ".lock"
+
+
+def locked_data_dir(root: Path):
+    """An open file holding the exclusive lock on the data directory ``root`` (made when missing), released
+    when the file is closed or the process dies: two stores writing one directory would each index only the
+    files it saw at its start, and answer differently.
+
+    Raises
+    ------
+    ServiceUnavailableError naming ``data_dir`` when another process holds the lock.
+    """
+    import fcntl
+
+    root.mkdir(parents=True, exist_ok=True)
+    handle = (root / LOCK_NAME).open("a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        raise ServiceUnavailableError(
+            f"another skill store serves {str(root)!r} (it holds {LOCK_NAME} there); stop it, or give this one "
+            "another --data-dir",
+            field="data_dir",
+            value=str(root),
+        ) from None
+    return handle
 
 
 class SkillRepository:

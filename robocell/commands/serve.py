@@ -20,6 +20,13 @@ def register(sub) -> None:
         metavar="S",
         help="learner: retrain skills with new demonstrations every S seconds",
     )
+    serve.add_argument(
+        "--parent-pid",
+        type=int,
+        default=None,
+        metavar="PID",
+        help="stop when process PID is no longer this one's parent (robocell up passes its own)",
+    )
     add_zenoh_arguments(serve)
     serve.set_defaults(func=cmd_serve)
 
@@ -39,4 +46,5 @@ def cmd_serve(args) -> int:
             args.service, session, args.cell, data_dir, retrain_interval=args.retrain_interval
         ),
         config,
+        parent_pid=args.parent_pid,
     )

@@ -74,6 +74,33 @@ def register(sub) -> None:
     up.set_defaults(func=cmd_up)
 
 
+def checked_up_options(args) -> None:
+    """Refuse, naming the option, what launch_stack would only refuse once the router is starting."""
+    from robocell.lfd.errors import InputError
+    from robocell.services.security import CA_DIR, ROUTER_DIR
+
+    if not 0 < args.port < 65536:
+        raise InputError(f"--port must be in 1..65535, got {args.port}", field="--port", value=args.port)
+    if args.recovery_replicas < 1:
+        raise InputError(
+            f"--recovery-replicas must be at least 1, got {args.recovery_replicas}",
+            field="--recovery-replicas",
+            value=args.recovery_replicas,
+        )
+    if args.secure and any(not endpoint.startswith("tls/") for endpoint in args.listen):
+        raise InputError(
+            f"--listen: the secure router listens on tls/ endpoints only, got {args.listen}",
+            field="--listen",
+            value=args.listen,
+        )
+    if args.secure and args.cell in (ROUTER_DIR, CA_DIR):
+        raise InputError(
+            f"--cell: the secrets layout keeps {ROUTER_DIR!r} and {CA_DIR!r} for itself, got {args.cell!r}",
+            field="--cell",
+            value=args.cell,
+        )
+
+
 def cmd_up(args) -> int:
     from robocell.services.launcher import launch_stack
     from robocell.services.runtime import stop_on_signals
@@ -89,6 +116,7 @@ def cmd_up(args) -> int:
         return EXIT_USAGE
     if not args.secure and any(not e.startswith("tcp/127.") for e in args.listen):
         print("robocell: warning: an open bus (no --secure) reachable from other hosts", file=sys.stderr)
+    checked_up_options(args)
     service_options = {"learner": ["--retrain-interval", str(args.retrain_interval)]} if args.retrain_interval else {}
     if args.connect is not None:
         starting = f"joining the router at {args.connect} with {', '.join(SERVICE_NAMES)}"

@@ -81,3 +81,29 @@ def test_demo_refuses_a_scenario_list_given_as_a_string(tmp_path, capsys):
 def test_a_bag_split_option_that_is_not_positive_is_refused(tmp_path, nobody, option, value, capsys):
     assert main(["import", str(tmp_path), "--skill", "x", "--topic", "/p", option, value, *nobody]) == EXIT_USAGE
     assert f"{option} must be a positive number, got {float(value)}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cell", ["bad/cell", "**", "*", "", "-x", "a b"])
+@pytest.mark.parametrize("command", [["skills"], ["health"], ["serve", "recovery"], ["up"]])
+def test_a_cell_that_is_no_name_is_refused_by_every_command(cell, command, tmp_path, nobody, capsys):
+    # A cell id is one chunk of every key expression: '**' would serve (or ask) every cell's keys.
+    options = nobody[:2] if command[0] != "up" else ["--data-dir", str(tmp_path)]
+    assert main([*command, f"--cell={cell}", *options]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert err.startswith("robocell: error: --cell must be") and repr(cell) in err
+
+
+@pytest.mark.parametrize(
+    ("options", "fragment"),
+    [
+        (["--listen", "tcp/127.0.0.1:1"], "the secure router listens on tls/ endpoints only"),
+        (["--cell", "router"], "--cell: the secrets layout keeps 'router' and 'ca' for itself"),
+        (["--cell", "ca"], "--cell: the secrets layout keeps"),
+        (["--port", "99999"], "--port must be in 1..65535, got 99999"),
+        (["--recovery-replicas", "0"], "--recovery-replicas must be at least 1, got 0"),
+    ],
+)
+def test_up_names_a_refused_option_before_starting_anything(options, fragment, tmp_path, capsys):
+    assert main(["up", "--secure", "--data-dir", str(tmp_path), *options]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert fragment in err and "starting router" not in err and not (tmp_path / "secrets").exists()

@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 
 from robocell.bench.answer_steps import SERVICE_STEPS
 from robocell.cli import main
-from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_NOT_FOUND
+from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_NOT_FOUND, EXIT_UNAVAILABLE
 from robocell.data import RAIL_P01_DIR
 from robocell.schemas import AnomalyEvent, RecoveryPath
 from robocell.services.client import RobocellClient
@@ -156,6 +156,49 @@ def test_up_import_record_train_recover_and_ctrl_c(tmp_path, capsys):
             if process is not None and process.poll() is None:
                 process.kill()
                 process.wait()
+
+
+def test_the_services_of_up_stop_when_up_is_killed(tmp_path):
+    # SIGKILL sends the children nothing: they notice their parent is gone and stop instead of serving on
+    # (beside the next `up`'s services, on the same data directory).
+    port = free_tcp_port()
+    up = subprocess.Popen(
+        [*ROBOCELL, "up", "--port", str(port), "--data-dir", str(tmp_path)], stderr=subprocess.DEVNULL
+    )
+    try:
+        with client_session(loopback_endpoint(port)) as session:
+            wait_alive(RobocellClient(session), {"skill_store", "learner", "recovery"})
+            children = psutil.Process(up.pid).children()
+            assert len(children) == 3
+            up.kill()
+            up.wait()
+        _gone, alive = psutil.wait_procs(children, timeout=15)
+        assert alive == [], f"still running after up was killed: {[p.cmdline()[3:5] for p in alive]}"
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+
+
+def test_a_second_skill_store_on_the_same_data_directory_is_refused(tmp_path, router):
+    _router, endpoint = router
+    store = [*ROBOCELL, "serve", "skill_store", "--connect", endpoint, "--data-dir", str(tmp_path / "store")]
+    with subprocess.Popen(store, stderr=subprocess.PIPE, text=True) as first:
+        try:
+            with client_session(endpoint) as session:
+                wait_alive(RobocellClient(session), {"skill_store"})
+            second = subprocess.run(store, capture_output=True, text=True, timeout=60)
+            assert second.returncode == EXIT_UNAVAILABLE
+            assert "another skill store serves" in second.stderr and "--data-dir" in second.stderr
+        finally:
+            assert stop_process(first, signal.SIGTERM) == 0
+    # Released with the first store: a store starts there again.
+    with subprocess.Popen(store, stderr=subprocess.PIPE, text=True) as again:
+        try:
+            with client_session(endpoint) as session:
+                wait_alive(RobocellClient(session), {"skill_store"})
+        finally:
+            assert stop_process(again, signal.SIGTERM) == 0
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
