@@ -599,7 +599,11 @@ class ErrorReply(Message):
 
     @classmethod
     def from_exception(cls, exc: BaseException) -> ErrorReply:
-        """ErrorReply of any exception; RobocellErrors keep their code, field and value."""
+        """ErrorReply of any exception; RobocellErrors keep their code, field and value (another service's
+        ErrorReply passed on is passed on as it came: its value is already described)."""
+        forwarded = getattr(exc, "reply", None)
+        if isinstance(forwarded, ErrorReply):
+            return forwarded
         if isinstance(exc, RobocellError):
             value = None if exc.value is None else describe(exc.value, limit=200)
             return cls(

@@ -47,6 +47,8 @@ TRAIN_TIMEOUT_S = 300.0
 #: First and longest wait before asking again after a ``busy`` answer.
 BUSY_BACKOFF_S = 0.005
 MAX_BUSY_BACKOFF_S = 0.2
+#: Wait before asking again a key whose query the router ended at once (nothing serves it yet).
+NO_SERVICE_RETRY_S = 0.1
 #: The text of the error reply Zenoh itself gives a query that no queryable answered in time.
 ZENOH_TIMEOUT_REPLY = "Timeout"
 
@@ -198,22 +200,35 @@ class RobocellClient:
         service: str = "service",
     ) -> M:
         """The first good reply (:meth:`query` with ``first``) from ``service`` (a name of
-        SERVICE_NAMES; any responder for another name); ServiceUnavailableError when there is none."""
+        SERVICE_NAMES; any responder for another name); ServiceUnavailableError when there is none.
+
+        A query the router ends at once with no answer (nothing serves the key: every replica is down,
+        or a service is restarting) is asked again, after NO_SERVICE_RETRY_S, until ``timeout``: a service
+        back within the time is answered as if it had never gone."""
         timeout = self.timeout if timeout is None else timeout
         expected = service if service in SERVICE_NAMES else None
         started = time.monotonic()
-        results = self.query(selector, reply_type, payload, timeout, service=expected, first=True)
-        if not results:
-            elapsed = time.monotonic() - started
-            if elapsed < 0.5 * timeout:  # the router ended the query at once: nothing serves the key
-                told = (
-                    f"no {service} serves {selector} (the query ended after {elapsed:.2g} s with no answer: "
-                    "is it running, for this cell?)"
-                )
-            else:
-                told = f"no {service} answered {selector} within {timeout} s"
-            raise ServiceUnavailableError(told, field="service", value=service)
-        return results[0]
+        deadline = started + timeout
+        left = timeout  # the first query has the whole timeout (a Zenoh timeout error names it)
+        while True:
+            asked = time.monotonic()
+            results = self.query(selector, reply_type, payload, left, service=expected, first=True)
+            if results:
+                return results[0]
+            now = time.monotonic()
+            ended_at_once = now - asked < 0.5 * (deadline - asked)
+            if not ended_at_once or now + NO_SERVICE_RETRY_S >= deadline:
+                break
+            time.sleep(NO_SERVICE_RETRY_S)
+            left = deadline - time.monotonic()
+        if ended_at_once:
+            told = (
+                f"no {service} serves {selector} (every query for {timeout:g} s ended at once with no answer: is "
+                "it running, for this cell? On a secure cell, may this identity ask this key?)"
+            )
+        else:
+            told = f"no {service} answered {selector} within {timeout:g} s"
+        raise ServiceUnavailableError(told, field="service", value=service)
 
     # -- skill store ------------------------------------------------------------------------------
     def put_demo(self, demo: Demonstration, ack: bool = True) -> StoreAck | None:

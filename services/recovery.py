@@ -29,7 +29,7 @@ from robocell.lfd.errors import InputError, ViaPointError
 from robocell.lfd.skill import Plan, Skill, plan
 from robocell.lfd.viapoints import TIME_RANGE_TOLERANCE
 from robocell.schemas import JointTrajectory, RecoveryPath, RecoveryRequest, SkillModel
-from robocell.schemas.errors import ServiceUnavailableError
+from robocell.schemas.errors import NotFoundError, ServiceError, ServiceUnavailableError
 from robocell.services.client import RobocellClient
 from robocell.services.convert import recovery_path_of, recovery_path_payload, skill_of
 from robocell.services.runtime import Replies, Service, log_safe, query_payload
@@ -227,7 +227,12 @@ class RecoveryService(Service):
             if (skill, version) in self._pinned:
                 self._pinned.move_to_end((skill, version))
                 return self._pinned[(skill, version)]
-        model = self.client.get_model(skill, version)
+        try:
+            model = self.client.get_model(skill, version)
+        except ServiceError as exc:
+            if exc.code == NotFoundError.code and exc.field == "version":  # the store's word for the request's field
+                raise NotFoundError(exc.message, field="model_version", value=version) from None
+            raise
         if version is None or latest is None or version > latest[0].version:
             return self._remember(model)
         entry = (model, skill_of(model))
@@ -249,7 +254,7 @@ class RecoveryService(Service):
             model = RobocellClient(self.session, cell, timeout=SHARED_MODEL_TIMEOUT_S).get_model(skill, version)
         except ServiceUnavailableError as exc:
             raise ServiceUnavailableError(
-                f"no answer from cell {cell!r}'s store for skill {skill!r} within {SHARED_MODEL_TIMEOUT_S} s: "
+                f"no answer from the store of cell {cell!r} for skill {skill!r} within {SHARED_MODEL_TIMEOUT_S} s: "
                 f"that cell does not share the skill with cell {self.keys.cell!r}, or its store is down",
                 field="skill_cell",
                 value=cell,

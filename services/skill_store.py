@@ -148,6 +148,13 @@ class SkillStoreService(Service):
                 if self.repository.model_versions(skill) and wanted.intersects(zenoh.KeyExpr(self.keys.model(skill)))
             ]
         skill = self.keys.parse_model(key)
+        unknown = sorted(name for name, _ in query.parameters if name not in MODEL_PARAMETERS)
+        if unknown:  # a misspelt ?verison=2 must not be answered with the latest version
+            raise InputError(
+                f"a model query takes the parameters {' or '.join(MODEL_PARAMETERS)}, got {', '.join(unknown)}",
+                field="parameters",
+                value=str(query.parameters),
+            )
         if query.parameters.get("versions") is not None:
             versions = self.repository.model_versions(skill)
             if not versions:
@@ -160,6 +167,10 @@ class SkillStoreService(Service):
     def _on_skills_query(self, query: zenoh.Query) -> Replies:
         read_only(query, self.keys.demo_ingest("<skill>", "<demo_id>"))
         return [(self.keys.skills, self.repository.skill_index())]
+
+
+#: The selector parameters of a model query: ``version=N`` (that version) or ``versions`` (the list of them).
+MODEL_PARAMETERS = ("version", "versions")
 
 
 def is_full_listing(query: zenoh.Query) -> bool:

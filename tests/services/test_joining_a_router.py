@@ -76,14 +76,36 @@ def test_a_command_given_a_malformed_endpoint_says_so_without_a_traceback(capsys
     assert err.startswith("robocell: error: --connect 'garbage' is not a Zenoh endpoint") and "Traceback" not in err
 
 
-def test_a_router_with_no_service_behind_it_is_told_at_once_not_as_a_timeout(running_router):
+def test_a_router_with_no_service_behind_it_is_told_as_nothing_serving_not_as_a_timeout(running_router):
     import time
 
     with client_session(running_router) as session:
-        client = RobocellClient(session, timeout=10.0)
+        client = RobocellClient(session, timeout=1.0)
         started = time.monotonic()
         with pytest.raises(ServiceUnavailableError) as err:
             client.skills()
-        assert time.monotonic() - started < 5.0  # the router ends a query nothing serves
-    assert str(err.value).startswith("no skill_store serves robocell/cell1/skills (the query ended after")
+        assert 0.8 < time.monotonic() - started < 5.0  # asked again until the timeout, never past it
+    assert str(err.value).startswith("no skill_store serves robocell/cell1/skills (every query for 1 s ended at once")
     assert err.value.field == "service" and err.value.value == "skill_store"
+
+
+def test_a_service_that_comes_up_within_the_timeout_answers_the_request_already_sent(running_router, tmp_path):
+    # Every replica down, then one back (a supervisor restarts it in seconds): the caller waiting gets its answer.
+    import threading
+    import time
+
+    from robocell.services.launcher import make_service
+
+    with client_session(running_router) as session, client_session(running_router) as service_session:
+        client = RobocellClient(session, timeout=10.0)
+        outcome = {}
+        asking = threading.Thread(target=lambda: outcome.setdefault("index", client.skills()))
+        started = time.monotonic()
+        asking.start()
+        time.sleep(1.0)
+        store = make_service("skill_store", service_session, "cell1", tmp_path / "store").start()
+        try:
+            asking.join(timeout=15.0)
+        finally:
+            store.close()
+        assert outcome["index"].skills == [] and 1.0 < time.monotonic() - started < 10.0

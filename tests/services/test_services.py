@@ -155,7 +155,7 @@ BAD_RECOVERY = [
     (b'{"skill": "reaching", "via_points": [', "malformed_json", "payload"),
     (b'{"schema_version": 3, "skill": "reaching"}', "schema_version", "schema_version"),
     (b'{"skill": "no-such-skill", "learned_path": true}', "not_found", "skill"),
-    (b'{"skill": "reaching", "model_version": 42, "learned_path": true}', "not_found", "version"),
+    (b'{"skill": "reaching", "model_version": 42, "learned_path": true}', "not_found", "model_version"),
     (b'{"skill": "reaching"}', "invalid_via_point", "via_points"),
     (
         b'{"skill": "reaching", "via_points": [{"t": 1.0, "position": [0.5, NaN, 0.3]}]}',
@@ -195,6 +195,8 @@ def test_bad_recovery_requests_get_an_error_reply_and_the_service_keeps_serving(
     error = ErrorReply.from_payload(replies[0][1])
     assert (error.code, error.field) == (code, field), error
     assert error.message
+    if field in ("skill", "model_version"):  # passed on from the store: its value as the request gave it
+        assert error.value in ("'no-such-skill'", "42"), error
     request, _ = via_request(client)
     assert client.recover(request).model_version >= 1
 
@@ -247,6 +249,9 @@ def test_bad_store_and_learner_input(trained, rail_demos):
     assert ErrorReply.from_payload(replies[0][1]).field == "n_components"
     replies = raw_query(client.session, client.keys.model(RAIL_SKILL) + "?version=abc", None)
     assert ErrorReply.from_payload(replies[0][1]).field == "version"
+    for misspelt in ("?verison=1", "?bogus", "?version=1;full"):  # never answered with the latest version
+        error = ErrorReply.from_payload(raw_query(client.session, client.keys.model(RAIL_SKILL) + misspelt, None)[0][1])
+        assert (error.code, error.field) == ("invalid_input", "parameters"), error
     assert client.model_versions(RAIL_SKILL)[0] == 1
 
 
