@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from robocell.cell_sim import require_pybullet
-from robocell.cell_sim.scenario import Obstacle, Scenario
+from robocell.cell_sim.scenario import OBJECT_HALF, TABLE_CENTRE, TABLE_SIZE, Obstacle, Scenario
 
 pb = require_pybullet()  # a clear error naming the sim extra when it is missing
 
@@ -38,13 +38,11 @@ ARM_VELOCITY = (1.6, 1.6, 1.6, 1.6, 1.6, 3.2)  # rad/s, from the URDF
 # rad/s^2: the URDF gives none; a moderate figure the position controller follows without lagging.
 ARM_ACCELERATION = (4.0, 4.0, 4.0, 4.0, 4.0, 8.0)
 HOME_JOINTS = (-0.66, -1.0, 0.9, 1.5708, 1.25, -0.95)  # tool down above the picking area
-OBJECT_HALF = 0.02  # objects are 4 cm cubes
 OBJECT_MASS = 0.05
 GRASP_HANG = 0.025  # object centre below the tool when held
 GRASP_TOOL_Z = OBJECT_HALF + GRASP_HANG  # tool height when grasping an object on the table
 CONTAINER_INNER = 0.16  # inner side of the square container
 CONTAINER_WALL = (0.01, 0.08)  # thickness, height
-TABLE_SIZE, TABLE_CENTRE = (0.6, 0.8, 0.05), (0.25, 0.0, -0.025)  # m; the table top is z = 0
 PEDESTAL_SIZE = (0.16, 0.16, PEDESTAL_HEIGHT)
 IK_POSITION_TOL = 2e-3  # a target counts as reached by IK within this distance
 IK_AXIS_WEIGHT = 0.3  # weight of the tool-down axis error against the position error (per metre)

@@ -37,6 +37,14 @@ DEFAULT_SCENARIO_FILE = SCENARIO_DIR / "default.json"
 GENERATED_LENGTH = (0.25, 0.40)
 GENERATED_WIDTH = (0.12, 0.20)
 GENERATED_HEIGHT = (0.20, 0.29)
+TABLE_SIZE, TABLE_CENTRE = (0.6, 0.8, 0.05), (0.25, 0.0, -0.025)  # m; the table top is z = 0
+#: The table top's x and y ranges, m: objects, the container and the obstacles stand inside them.
+TABLE_X = (TABLE_CENTRE[0] - TABLE_SIZE[0] / 2, TABLE_CENTRE[0] + TABLE_SIZE[0] / 2)
+TABLE_Y = (TABLE_CENTRE[1] - TABLE_SIZE[1] / 2, TABLE_CENTRE[1] + TABLE_SIZE[1] / 2)
+#: Half side of the pickable cubes, m (cell.py builds them).
+OBJECT_HALF = 0.02
+#: The largest obstacle side the cell takes, m: larger is a size in another unit (millimetres) or no cell.
+MAX_OBSTACLE_SIDE = 1.0
 PEDESTAL_HALF = 0.08  # half side of the robot's square pedestal, m (cell.py builds it 0.16 m wide)
 CONTAINER_HALF = 0.09  # half outer side of the container, m
 #: Kinds of generated scenario: the default blocking box and the harder layouts of the benchmark.
@@ -58,9 +66,10 @@ class Obstacle:
     def __post_init__(self):
         _check_vector("obstacle.position", self.position, 2)
         _check_vector("obstacle.size", self.size, 3)
-        if min(self.size) <= 0.0:
+        if min(self.size) <= 0.0 or max(self.size) > MAX_OBSTACLE_SIDE:
             raise InputError(
-                f"obstacle.size must be positive, got {describe(self.size)}",
+                f"obstacle.size must be positive and at most {MAX_OBSTACLE_SIDE:g} m a side (metres), got "
+                f"{describe(self.size)}",
                 field="obstacle.size",
                 value=list(self.size),
             )
@@ -109,11 +118,13 @@ class Scenario:
             raise InputError("scenario.objects must hold at least one object", field="objects", value=[])
         for i, xy in enumerate(self.objects):
             _check_vector(f"objects[{i}]", xy, 2)
+            _check_on_table(f"objects[{i}]", xy, OBJECT_HALF)
         if self.object_yaws is None:
             yaws = tuple(DEFAULT_OBJECT_YAWS[i % len(DEFAULT_OBJECT_YAWS)] for i in range(len(self.objects)))
             object.__setattr__(self, "object_yaws", yaws)
         _check_vector("object_yaws", self.object_yaws, len(self.objects))
         _check_vector("container", self.container, 2)
+        _check_on_table("container", self.container, CONTAINER_HALF)
         _check_finite("slot_yaw", self.slot_yaw)
         if not 0 <= self.pick_index < len(self.objects):
             raise InputError(
@@ -126,7 +137,7 @@ class Scenario:
         names = [c.name for c in self.cameras]
         if len(set(names)) != len(names):
             raise InputError(f"camera names must be unique, got {names}", field="cameras", value=names)
-        _check_obstacles(self.obstacles, self.container)
+        _check_obstacles(self.obstacles, self.container, self.objects)
 
     @property
     def obstacle(self) -> Obstacle | None:
@@ -424,15 +435,36 @@ def _sensor_from_dict(data) -> SensorNoise:
     )
 
 
-def _check_obstacles(obstacles: tuple[Obstacle, ...], container) -> None:
-    """Refuse obstacles that overlap the robot's pedestal, the container or one another."""
+def _check_on_table(name: str, xy, half: float) -> None:
+    """Refuse a square of half side ``half`` (m) at ``xy`` that does not stand on the table top."""
+    x, y = float(xy[0]), float(xy[1])
+    if not (TABLE_X[0] + half <= x <= TABLE_X[1] - half and TABLE_Y[0] + half <= y <= TABLE_Y[1] - half):
+        raise InputError(
+            f"{name} at {[x, y]} is off the table (x {TABLE_X[0]:g}..{TABLE_X[1]:g} m, "
+            f"y {TABLE_Y[0]:g}..{TABLE_Y[1]:g} m with the robot at the origin; positions are in metres)",
+            field=name,
+            value=[x, y],
+        )
+
+
+def _check_obstacles(obstacles: tuple[Obstacle, ...], container, objects=()) -> None:
+    """Refuse obstacles that stand off the table or overlap the robot's pedestal, the container, the
+    objects or one another."""
     pedestal = _square((0.0, 0.0), PEDESTAL_HALF)
     box = _square(container, CONTAINER_HALF)
     for i, obstacle in enumerate(obstacles):
         name = f"obstacles[{i}]"
         if not isinstance(obstacle, Obstacle):
             raise InputError(f"{name} must be an Obstacle, got {describe(obstacle)}", field=name, value=obstacle)
+        _check_on_table(f"{name}.position", obstacle.position, 0.0)
         corners = obstacle.footprint()
+        for j, xy in enumerate(objects):
+            if convex_overlap(corners, _square(xy, OBJECT_HALF)):
+                raise InputError(
+                    f"{name} at {list(obstacle.position)} stands on objects[{j}] at {list(xy)}",
+                    field=f"{name}.position",
+                    value=list(obstacle.position),
+                )
         if convex_overlap(corners, pedestal):
             raise InputError(
                 f"{name} at {list(obstacle.position)} overlaps the robot's pedestal (a {2 * PEDESTAL_HALF} m square "

@@ -92,7 +92,8 @@ def scene_figure(run_mcap: str | Path, out: str | Path) -> Path:
     ax.set(xlim=(-0.1, 0.6), ylim=(-0.4, 0.4), zlim=(-0.05, 0.5), xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
     ax.set_box_aspect((0.7, 0.8, 0.55))
     ax.view_init(elev=VIEW[0], azim=VIEW[1])
-    ax.legend(loc="upper left", fontsize=7)
+    if ax.get_legend_handles_labels()[0]:  # a run with no path or via-point has nothing to name
+        ax.legend(loc="upper left", fontsize=7)
     ax.set_title(f"scene of {Path(run_mcap).name} (as in Foxglove's 3D panel)")
     fig.tight_layout()
     out = Path(out)

@@ -318,6 +318,7 @@ class Story:
                 "max_tracking_error_m": _round(self.obstacle_free.execution.max_tracking_error)
                 if self.obstacle_free.execution
                 else None,
+                "fault": None if self.obstacle_free.fault is None else self.obstacle_free.fault.to_dict(),
             },
             "nominal": {
                 "collided": bool(nominal is not None and nominal.collided),

@@ -160,8 +160,9 @@ def joint_path(arm: Arm, positions, orientations=None, seed=None) -> np.ndarray:
         if position_error >= POSITION_TOLERANCE_M or angle_error >= ANGLE_TOLERANCE_RAD:
             pose = position.tolist() + ([] if orientations is None else quaternions[i].tolist())
             raise UnreachableError(
-                f"{arm.name} cannot reach pose {i} of the path (position {np.round(position, 4).tolist()} m): "
-                f"{1e3 * position_error:.1f} mm and {np.degrees(angle_error):.2f} deg away within the joint limits",
+                f"{arm.name} cannot reach pose {i} of the path (position {np.round(position, 4).tolist()} m in "
+                f"its base frame): {1e3 * position_error:.1f} mm and {np.degrees(angle_error):.2f} deg away within "
+                "the joint limits",
                 field=f"path[{i}]",
                 value=pose,
             )

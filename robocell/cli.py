@@ -13,7 +13,7 @@ import sys
 
 from robocell import __version__
 from robocell.commands.exits import EXIT_IO, exit_code_of
-from robocell.commands.output import stdout_carries_json
+from robocell.commands.output import checked_output, stdout_carries_json
 from robocell.lfd.errors import RobocellError
 
 # Modules under robocell.commands, each registering its subcommands (`robocell --help` lists them).
@@ -40,6 +40,8 @@ def main(argv: list[str] | None = None) -> int:
             from robocell.commands.options import name_option
 
             name_option(args.cell, "--cell")
+        checked_output(getattr(args, "json", None), "--json")
+        checked_output(getattr(args, "plot", None), "--plot", figure=True)
         with stdout_carries_json(args):
             return int(args.func(args) or 0)
     except RobocellError as exc:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -34,6 +33,7 @@ from robocell.services.zenoh_session import (
     open_router,
     open_session,
     zenoh_config,
+    zenoh_reason,
 )
 
 #: Identity (services.security) of each service in the secure layout.
@@ -167,7 +167,7 @@ def _listening(listen: Sequence[str], open_router_session):
     try:
         return open_router_session()
     except zenoh.ZError as exc:
-        reason = re.sub(r" at /\S+", "", str(exc)).strip().rstrip(".")  # Zenoh's source locations say nothing
+        reason = zenoh_reason(exc)
         raise ServiceUnavailableError(
             f"cannot start the router on {', '.join(listen)}: {reason}. If another router (robocell up, rmw_zenohd) "
             "holds the port, give another --port, or --connect ENDPOINT to join that router",

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import time
 from collections.abc import Iterable
@@ -117,6 +118,11 @@ def resolve_password(reference: str) -> str:
     return password
 
 
+def zenoh_reason(error: Exception) -> str:
+    """A Zenoh error's text without the source locations it carries (they say nothing to the user)."""
+    return re.sub(r"\s*at /\S+", "", str(error)).strip().rstrip(".")
+
+
 def load_zenoh_config(path: str | Path) -> zenoh.Config:
     """Load a Zenoh config file and resolve its password reference.
 
@@ -150,7 +156,10 @@ def open_session(config: zenoh.Config, timeout: float = 30.0) -> zenoh.Session:
         except zenoh.ZError as exc:
             if time.monotonic() >= deadline:
                 raise ServiceUnavailableError(
-                    f"could not open a Zenoh session within {timeout} s: {exc}", field="connect", value=str(exc)
+                    f"could not open a Zenoh session within {timeout} s: {zenoh_reason(exc)} (is the router "
+                    "running there? on a secure cell: this identity's certificate, user and password)",
+                    field="connect",
+                    value=zenoh_reason(exc),
                 ) from None
             time.sleep(0.1)
 

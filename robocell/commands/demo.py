@@ -322,15 +322,17 @@ def print_report(report: dict) -> None:
         f"detection {report['detect']}, link {report['link']}"
     )
     demos = report["demonstrations"]
+    unplaced = [d["name"] for d in demos if not d["placed"]]
     print(
-        f"demonstrations: {len(demos)}, durations "
-        f"{', '.join(format(d['duration_s'], '.2f') for d in demos)} s, all placed: {all(d['placed'] for d in demos)}"
+        f"demonstrations: {len(demos)}, durations {', '.join(format(d['duration_s'], '.2f') for d in demos)} s, "
+        f"all placed: {not unplaced}" + (f" (not placed: {', '.join(unplaced)})" if unplaced else "")
     )
     free = report["obstacle_free"]
     if free:
         print(
             f"without obstacle: placed {free['placed']}, contact {free['collided']}, "
             f"max tracking error {1000 * (free['max_tracking_error_m'] or 0):.1f} mm"
+            + (f"; {_fault_text(free['fault'])}" if free.get("fault") else "")
         )
     perception = report.get("perception")
     if perception:
@@ -347,6 +349,8 @@ def print_report(report: dict) -> None:
         print(
             f"with obstacle, learned path: not in the way; collided {nominal['collided']}, placed {nominal['placed']}"
         )
+    elif nominal["stop_time_s"] is None:  # refused or failed before it ran: say why
+        print(f"with obstacle, learned path: {nominal['status'] or 'not run'}; {_fault_text(nominal['fault'])}")
     else:
         print(
             f"with obstacle, learned path: collided {nominal['collided']} "
@@ -376,6 +380,11 @@ def print_report(report: dict) -> None:
         )
     print(f"MCAP log: {outputs['mcap']} ({outputs['mcap_messages']} messages); figure: {outputs['figure']}")
     print(f"wall time: {report['wall_time_s']:.1f} s")
+
+
+def _fault_text(fault: dict | None) -> str:
+    """A refused or failed run's reason, as the report's ``fault`` gives it."""
+    return "no reason recorded" if fault is None else f"{fault['code']}: {fault['message']}"
 
 
 def _fresh_dir(path: Path) -> Path:

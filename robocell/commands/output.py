@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -46,6 +47,41 @@ def stdout_carries_json(args):
             yield
     finally:
         _json_stream = None
+
+
+def checked_output(path: str | Path | None, option: str, figure: bool = False) -> None:
+    """Refuse, naming ``option``, an output file that cannot be written, before the work that fills it (a
+    benchmark or a demo of minutes must not fail at its end): its folder is made, and a file not there yet is
+    created and removed again. With ``figure`` its extension must be one matplotlib writes. None and ``-``
+    (standard output) pass."""
+    from robocell.lfd.errors import InputError
+
+    if path is None or str(path) == STDOUT:
+        return
+    path = Path(path)
+    if figure:
+        from matplotlib.backend_bases import FigureCanvasBase
+
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if path.suffix.lstrip(".").lower() not in formats:
+            raise InputError(
+                f"{option} {str(path)!r}: a figure is written as one of {', '.join('.' + f for f in sorted(formats))}",
+                field=option,
+                value=str(path),
+            )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.is_dir():
+            raise IsADirectoryError(21, "is a folder, give a file", str(path))
+        if not path.exists():
+            path.open("x").close()
+            path.unlink()
+        elif not os.access(path, os.W_OK):
+            raise PermissionError(13, "not writable", str(path))
+    except OSError as exc:
+        raise InputError(
+            f"{option} {str(path)!r} cannot be written: {exc.strerror}", field=option, value=str(path)
+        ) from None
 
 
 def prepare_output(path: str | Path) -> Path:

@@ -96,6 +96,13 @@ def test_scenario_round_trips_through_json(tmp_path):
         ({"object_yaws": [0.1, 0.2]}, "object_yaws"),
         ({"slot_yaw": "turned"}, "slot_yaw"),
         ({"wheels": 4}, "wheels"),
+        # Millimetres, or off the table: refused at load, naming what is wrong, not at the grasp.
+        ({"obstacle": {"position": [0.4, 0.0], "size": [350, 170, 270]}}, "obstacle.size"),
+        ({"obstacle": {"position": [430, 53]}}, "obstacles[0].position"),
+        ({"obstacle": {"position": [-0.5, 0.0]}}, "obstacles[0].position"),
+        ({"obstacle": {"position": [0.40, -0.22], "size": [0.1, 0.1, 0.1]}}, "obstacles[0].position"),
+        ({"objects": [[400, -220]]}, "objects[0]"),
+        ({"container": [3.0, 0.28]}, "container"),
     ],
 )
 def test_bad_scenario_names_the_field(data, field):

@@ -107,3 +107,20 @@ def test_up_names_a_refused_option_before_starting_anything(options, fragment, t
     assert main(["up", "--secure", "--data-dir", str(tmp_path), *options]) == EXIT_USAGE
     err = capsys.readouterr().err
     assert fragment in err and "starting router" not in err and not (tmp_path / "secrets").exists()
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_the_work(tmp_path, nobody, capsys):
+    # A figure format matplotlib does not write, a file where a folder must go, a folder given as the file:
+    # each refused by option at once (the demo would otherwise run for a minute, then fail to write).
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    cases = [
+        (["recover", "reaching", "--via", "2,0.6,0,0.2", "--plot", str(tmp_path / "path.txt"), *nobody], "--plot"),
+        (["demo", "--json", str(blocker / "report.json")], "--json"),
+        (["skills", "--json", str(tmp_path), *nobody], "--json"),
+    ]
+    for argv, option in cases:
+        assert main(argv) == EXIT_USAGE, argv
+        err = capsys.readouterr().err
+        assert err.startswith(f"robocell: error: {option} ") and "Traceback" not in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]  # nothing left behind
