@@ -193,7 +193,8 @@ def store_kill_during_stream(
     cleanly and started again, and everything is read back from what it rebuilt from disk.
 
     Returns the figures of :class:`Acknowledged` plus ``killed_after`` (acks before the kill),
-    ``failed_requests`` (requests that got no ack: the kill was noticed), ``duplicate_acks`` (re-sent
+    ``failed_requests`` (requests that got no ack within the client's timeout: RobocellClient asks again
+    while nothing serves the key, so a store back within it leaves none), ``duplicate_acks`` (re-sent
     demos the store already had: written before the kill, acked after), ``temp_files_at_kill`` (writes
     the kill cut short, found on disk before the restart), ``quarantined`` (files the
     rebuild set aside), ``temp_files_left`` (half-written files still in the store's folders) and

@@ -498,8 +498,8 @@ def story_figure(story: Story, path: str | Path) -> Path:
 
     nominal = story.nominal
     recovery = story.recovery
-    obstacle = story.scenario.obstacle
-    window = obstacle_window(nominal.path.times, nominal.path.mean, obstacle) if nominal and obstacle else None
+    obstacles = story.scenario.obstacles  # every one: the time panels show where the path passes over any
+    window = obstacle_window(nominal.path.times, nominal.path.mean, obstacles) if nominal and obstacles else None
     executed = []
     if nominal is not None and nominal.execution is not None:
         executed.append(
@@ -519,7 +519,7 @@ def story_figure(story: Story, path: str | Path) -> Path:
         nominal_times=nominal.path.times,
         nominal_mean=nominal.path.mean,
         obstacle_window=window,
-        obstacle_height=obstacle.height if obstacle else None,
+        obstacle_height=max(o.height for o in obstacles) if obstacles else None,
         via_times=recovery.via.times if recovery and recovery.via else None,
         via_positions=recovery.via.positions if recovery and recovery.via else None,
         recovered_times=path_recovered.times if path_recovered else None,

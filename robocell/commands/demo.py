@@ -338,7 +338,8 @@ def print_report(report: dict) -> None:
     if perception:
         ms = perception["frame_ms"]
         print(
-            f"cameras {', '.join(perception['cameras'])}: {len(perception['estimates'])} obstacle(s) estimated, "
+            f"cameras {', '.join(perception['cameras'])}: {len(perception['estimates'])} obstacle(s) estimated "
+            f"({len(report['scenario']['obstacles'])} in the scenario), "
             f"{perception['looks']} looks, median {sorted(ms)[len(ms) // 2] if ms else 0:.0f} ms per frame"
         )
         for estimate, error in zip(perception["estimates"], (perception["estimate_errors"] or {}).get("matched", [])):

@@ -24,8 +24,8 @@ def register(sub) -> None:
         "--kernel",
         action="append",
         default=None,
-        help="kernel name (se, matern12/32/52, matern:<nu>); once, or once per component "
-        f"(default {defaults['kernels']})",
+        help="kernel name (se, matern12/32/52, matern:<nu>); once for every component, or repeated once per "
+        f"component (--kernel se --kernel matern52 ...; default {defaults['kernels']})",
     )
     train.add_argument("--duration", type=float, default=None, help="aligned duration in s (default: reference demo)")
     train.add_argument(

@@ -36,7 +36,9 @@ def test_kill_9_store_during_acknowledged_stream_loses_nothing(tmp_path):
     nothing_lost(figures)
     assert figures["acknowledged"] == N_DEMOS
     assert figures["killed_after"] >= 300
-    assert figures["failed_requests"] > 0, "the kill went unnoticed: no request failed"
+    # Killed mid-stream, with acks on either side of the restart. (The client asks again while nothing serves
+    # the key, so requests fail only when the restart outlasts its timeout: under load it may.)
+    assert figures["killed_after"] < N_DEMOS and figures["seconds_to_serve_again"] > 0
     assert figures["unexpected"] == 0 and figures["temp_files_left"] == 0
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from robocell.cli import build_parser, main
-from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_IO, EXIT_NOT_FOUND, EXIT_UNAVAILABLE, EXIT_USAGE
+from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_NOT_FOUND, EXIT_UNAVAILABLE, EXIT_USAGE
 from robocell.data import RAIL_P01_DIR
 from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, open_router
 from tests.helpers import running_stack
@@ -106,8 +106,8 @@ def test_exit_codes_tell_usage_bad_input_not_found_and_unavailable(cell, tmp_pat
     assert main(["recover", "listed", "--via", "1,0,zero", *connect]) == EXIT_BAD_INPUT
     assert main(["bench", "cell", "--seeds", "0"]) == EXIT_USAGE
     assert main(["bench", "cell", "--pose", "sideways"]) == EXIT_USAGE
-    assert main(["skills", "--json", str(tmp_path), *connect]) == EXIT_IO  # a folder where the file should go
-    assert f"Is a directory: {str(tmp_path)!r}" in capsys.readouterr().err
+    assert main(["skills", "--json", str(tmp_path), *connect]) == EXIT_USAGE  # a folder where the file should go
+    assert f"--json {str(tmp_path)!r} cannot be written: is a folder" in capsys.readouterr().err
     with pytest.raises(SystemExit) as usage:
         main(["skills", "--no-such-option"])
     assert usage.value.code == EXIT_USAGE
