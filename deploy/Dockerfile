@@ -27,7 +27,7 @@ COPY --from=builder /wheels /tmp/wheels
 RUN pip install --no-index --find-links /tmp/wheels "robocell[sim,kinematics]" \
  && rm -rf /tmp/wheels \
  && useradd --system --uid 10001 --home-dir /var/lib/robocell --shell /usr/sbin/nologin robocell \
- && mkdir -p /var/lib/robocell/store /var/lib/robocell/out /etc/robocell/certs \
+ && mkdir -p /var/lib/robocell/store /var/lib/robocell/out \
  && chown -R robocell:robocell /var/lib/robocell
 # Named volumes mounted here start with this ownership, so the unprivileged user can write them.
 VOLUME ["/var/lib/robocell/store"]

@@ -560,6 +560,12 @@ def setup_deploy(deploy_dir: str | Path = DEPLOY_DIR, names: Sequence[str] = ())
     # Compose reads .env next to the compose file: the containers run as the owner of the secrets.
     made["env"] = root / ".env"
     made["env"].write_text(f"ROBOCELL_UID={os.getuid()}\nROBOCELL_GID={os.getgid()}\n")
+    if os.getuid() == 0:  # the images' own user is unprivileged; the owner of the secrets is what they run as
+        print(
+            "setup-deploy: run as root, so the containers will run as root (ROBOCELL_UID=0 in .env); run it as "
+            "the user who should own the secrets and the data",
+            file=sys.stderr,
+        )
     return made
 
 

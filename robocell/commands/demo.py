@@ -43,9 +43,22 @@ def add_scenario_arguments(parser) -> None:
     parser.add_argument("--no-obstacle", action="store_true", help="run without the obstacle")
 
 
+#: The obstacle overrides, by flag: the namespace attribute each one sets.
+OBSTACLE_FLAGS = {"--obstacle-xy": "obstacle_xy", "--obstacle-size": "obstacle_size", "--obstacle-yaw": "obstacle_yaw"}
+
+
 def scenario_from_args(args):
     from robocell.cell_sim.scenario import DEFAULT_SCENARIO_FILE, load_scenario, with_overrides
 
+    given = [flag for flag, value in OBSTACLE_FLAGS.items() if getattr(args, value) is not None]
+    if args.no_obstacle and given:
+        from robocell.lfd.errors import InputError
+
+        raise InputError(
+            f"--no-obstacle runs without the obstacle that {', '.join(given)} would change: give one or the other",
+            field="--no-obstacle",
+            value=given,
+        )
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO_FILE)
     return with_overrides(
         scenario,

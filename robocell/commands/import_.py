@@ -95,7 +95,7 @@ def cmd_import(args) -> int:
         )
     else:
         print(
-            f"imported {len(sent)} demonstrations of {args.skill}{note}"
+            f"imported {len(sent)} demonstration{'' if len(sent) == 1 else 's'} of {args.skill}{note}"
             + (" (plain puts, all listed by the store)" if args.no_ack else "")
             + f"; {orientation_note(demos, args.path)}"
         )

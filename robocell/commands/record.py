@@ -30,6 +30,12 @@ def cmd_record(args) -> int:
     from robocell.services.runtime import stop_on_signals
     from robocell.services.zenoh_session import Keys
 
+    if args.duration is not None and not args.duration > 0:  # also NaN
+        raise InputError(
+            f"--duration must be a positive number of seconds, got {args.duration}",
+            field="--duration",
+            value=args.duration,
+        )
     keys = Keys(args.cell)
     key = args.key or (keys.tap() if args.taps else keys.everything)
     with command_session(args) as session, stop_on_signals() as stop:

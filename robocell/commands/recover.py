@@ -15,7 +15,14 @@ def register(sub) -> None:
 
     recover = sub.add_parser("recover", help="ask the recovery service for a path through via-points")
     recover.add_argument("skill", help="skill whose model plans the path")
-    recover.add_argument("--via", action="append", default=[], metavar="T,X,Y,Z", help="a via-point (repeatable)")
+    recover.add_argument(
+        "--via",
+        action="append",
+        default=[],
+        metavar="T,X,Y,Z",
+        help="a via-point: its time (s) first, then its coordinates (m), e.g. 2.0,0.6,0.05,0.25 (repeatable; a "
+        "negative first number needs '=': --via=-0.1,...)",
+    )
     recover.add_argument(
         "--learned-path", action="store_true", help="ask for the learned path itself, without via-points"
     )
@@ -27,6 +34,12 @@ def register(sub) -> None:
         "--n-points", type=int, default=defaults["n_points"], help=f"query grid length (default {defaults['n_points']})"
     )
     recover.add_argument("--version", type=int, default=None, help="model version (default latest)")
+    recover.add_argument(
+        "--skill-cell",
+        default=None,
+        metavar="CELL",
+        help="plan with the skill another cell shares with this one (default this cell's own)",
+    )
     recover.add_argument("--plot", default=None, metavar="OUT.png", help="plot the path and its band here")
     recover.add_argument(
         "--json", default=None, metavar="OUT.json", help="write the RecoveryPath as JSON here ('-': stdout)"
@@ -79,10 +92,15 @@ def cmd_recover(args) -> int:
                 "method": args.method,
                 "model_version": args.version,
                 "learned_path": args.learned_path,
+                "skill_cell": args.skill_cell,
             }
         )
         with command_session(args) as session:
-            path = RobocellClient(session, args.cell).recover(request)
+            client = RobocellClient(session, args.cell)
+            path = client.recover(request)
+            learned = None
+            if args.plot and request.via_points:  # the learned path beside it: how far the via-points pulled
+                learned = client.recover(request.model_copy(update={"via_points": [], "learned_path": True}))
     except RobocellError as exc:
         raise told_with_via_option(exc, args.via) from None
     mean = path.mean_array()
@@ -93,26 +111,27 @@ def cmd_recover(args) -> int:
     print(f"start {mean[0].round(4).tolist()}  end {mean[-1].round(4).tolist()}")
     write_json(args.json, path.model_dump_json(indent=1))
     if args.plot:
-        plot_recovery(path, request, args.plot)
+        plot_recovery(path, request, args.plot, learned)
         print(f"wrote {args.plot}")
     return 0
 
 
-def plot_recovery(path, request, out: str) -> None:
-    """One panel per coordinate: mean with a one-standard-deviation band, via-points as dots."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def plot_recovery(path, request, out: str, learned=None) -> None:
+    """One panel per coordinate: mean with its 2-standard-deviation band (the band every figure of the
+    project draws), via-points as dots, and the ``learned`` path (a RecoveryPath without via-points) dashed."""
     import numpy as np
+    from matplotlib.figure import Figure  # no pyplot: no global backend state to set or race with
 
     times, mean = path.times_array(), path.mean_array()
     std = np.sqrt(np.maximum(np.diagonal(path.covariance_array(), axis1=1, axis2=2), 0.0))
     dims = mean.shape[1]
-    fig, axes = plt.subplots(dims, 1, figsize=(7, 2.2 * dims), sharex=True, squeeze=False)
+    fig = Figure(figsize=(7, 2.2 * dims))
+    axes = fig.subplots(dims, 1, sharex=True, squeeze=False)
     for d, ax in enumerate(axes[:, 0]):
-        ax.fill_between(times, mean[:, d] - std[:, d], mean[:, d] + std[:, d], alpha=0.3, label="±1 std")
+        ax.fill_between(times, mean[:, d] - 2 * std[:, d], mean[:, d] + 2 * std[:, d], alpha=0.3, label="±2 sd")
         ax.plot(times, mean[:, d], label=f"{path.method} mean")
+        if learned is not None:
+            ax.plot(learned.times_array(), learned.mean_array()[:, d], "k--", lw=1, label="learned path")
         for via in request.via_points:
             ax.plot(via.t, via.position[d], "ko", ms=4)
         ax.set_ylabel("xyz"[d] + " (m)" if dims <= 3 else f"y{d} (m)")
@@ -121,4 +140,3 @@ def plot_recovery(path, request, out: str) -> None:
     fig.suptitle(f"{path.skill} v{path.model_version}: recovery path")
     fig.tight_layout()
     fig.savefig(prepare_output(out), dpi=110)
-    plt.close(fig)

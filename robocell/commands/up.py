@@ -118,10 +118,13 @@ def cmd_up(args) -> int:
         print("robocell: warning: an open bus (no --secure) reachable from other hosts", file=sys.stderr)
     checked_up_options(args)
     service_options = {"learner": ["--retrain-interval", str(args.retrain_interval)]} if args.retrain_interval else {}
+    services = ", ".join(SERVICE_NAMES) + (
+        f" ({args.recovery_replicas} recovery replicas)" if args.recovery_replicas > 1 else ""
+    )
     if args.connect is not None:
-        starting = f"joining the router at {args.connect} with {', '.join(SERVICE_NAMES)}"
+        starting = f"joining the router at {args.connect} with {services}"
     else:
-        starting = f"starting router on {', '.join(args.listen) or f'port {args.port}'} and {', '.join(SERVICE_NAMES)}"
+        starting = f"starting router on {', '.join(args.listen) or f'port {args.port}'} and {services}"
     print(f"robocell: {starting}...", file=sys.stderr, flush=True)
     stack = launch_stack(
         args.data_dir,

@@ -124,3 +124,14 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_work(tmp_path, n
         err = capsys.readouterr().err
         assert err.startswith(f"robocell: error: {option} ") and "Traceback" not in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]  # nothing left behind
+
+
+def test_demo_refuses_no_obstacle_beside_an_obstacle_override(capsys):
+    assert main(["demo", "--no-obstacle", "--obstacle-xy", "0.4,0.05"]) == EXIT_USAGE
+    assert "--no-obstacle runs without the obstacle that --obstacle-xy would change" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("duration", ["-1", "0", "nan"])
+def test_record_refuses_a_duration_that_is_not_positive(duration, tmp_path, nobody, capsys):
+    assert main(["record", "--out", str(tmp_path / "r.mcap"), f"--duration={duration}", *nobody]) == EXIT_USAGE
+    assert "--duration must be a positive number of seconds" in capsys.readouterr().err

@@ -62,7 +62,7 @@ def test_import_takes_a_single_csv_file(cell, capsys):
     _, client, connect = cell
     csv_file = RAIL_P01_DIR / "pushing" / "p01_d01.csv"
     assert main(["import", str(csv_file), "--skill", "single", *connect]) == 0
-    assert "imported 1 demonstrations of single" in capsys.readouterr().out
+    assert "imported 1 demonstration of single" in capsys.readouterr().out
     (summary,) = client.list_demos("single")
     assert summary.demo_id == "p01_d01"
 
@@ -183,3 +183,16 @@ def test_every_option_and_argument_of_every_command_has_help_text():
         if not action.help and not isinstance(action, (argparse._HelpAction, argparse._SubParsersAction))
     ]
     assert missing == []
+
+
+def test_recover_plots_its_band_and_the_learned_path_beside_it(cell, tmp_path, capsys):
+    _, _, connect = cell
+    imported_and_trained(tmp_path / "demos", "plotted", connect)
+    plot = tmp_path / "path.png"
+    assert main(["recover", "plotted", "--via", "0.5,0.1,0.05,0.3", "--plot", str(plot), *connect]) == 0
+    import matplotlib.image
+
+    image = matplotlib.image.imread(plot)
+    assert image.shape[0] > 400 and plot.stat().st_size > 20_000
+    assert main(["recover", "plotted", "--via", "0.5,0.1,0.05,0.3", "--skill-cell", "cell1", *connect]) == 0
+    assert "plotted v1 mpgpr" in capsys.readouterr().out
