@@ -135,3 +135,35 @@ def test_demo_refuses_no_obstacle_beside_an_obstacle_override(capsys):
 def test_record_refuses_a_duration_that_is_not_positive(duration, tmp_path, nobody, capsys):
     assert main(["record", "--out", str(tmp_path / "r.mcap"), f"--duration={duration}", *nobody]) == EXIT_USAGE
     assert "--duration must be a positive number of seconds" in capsys.readouterr().err
+
+
+def test_the_demo_report_says_why_a_run_did_not_go(capsys):
+    # The obstacle-free run and the learned path refused before they ran (as when the learned path cannot
+    # be reached): the console says why, not "stopped at t = None s by None".
+    from robocell.commands.demo import print_report
+
+    fault = {"code": "recovery_error", "message": "unreachable: cannot reach pose 1", "time": None, "position": None}
+    report = {
+        "method": "mpgpr",
+        "via_source": "corrective",
+        "via_source_note": "a corrective demonstration",
+        "detect": "contact",
+        "link": "in-process",
+        "scenario": {"obstacles": [{"position": [0.43, 0.05]}]},
+        "demonstrations": [{"name": f"demo{i}", "duration_s": 9.0, "placed": i != 2} for i in range(3)],
+        "obstacle_free": {"collided": False, "placed": False, "max_tracking_error_m": None, "fault": fault},
+        "nominal": {"status": None, "stop_time_s": None, "collided": False, "fault": fault},
+        "recovered": {"status": None},
+        "perception": None,
+        "steps_s": {"train": 1.0},
+        "outputs": {"mcap": "run.mcap", "mcap_messages": 10, "figure": None, "stack": None},
+        "wall_time_s": 2.0,
+    }
+    print_report(report)
+    out = capsys.readouterr().out
+    assert "all placed: False (not placed: demo2)" in out
+    assert (
+        "without obstacle: placed False, contact False, max tracking error 0.0 mm; recovery_error: unreachable" in out
+    )
+    assert "with obstacle, learned path: not run; recovery_error: unreachable: cannot reach pose 1" in out
+    assert "None s" not in out
