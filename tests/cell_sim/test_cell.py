@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -143,6 +143,40 @@ def test_generated_obstacles_block_the_route_and_leave_the_cell_free(seed):
     assert obstacle.contains_xy(route).any()
     assert not obstacle.contains_xy(np.array(DEFAULT_OBJECTS), margin=0.05).any()
     assert not obstacle.contains_xy(np.array([scenario.container]), margin=0.1).any()
+
+
+# Mostly on the table (x -0.05..0.55, y -0.4..0.4), sometimes just off it, sometimes in millimetres.
+x_coordinate = st.one_of(st.floats(0.1, 0.5), st.floats(0.1, 0.5), st.floats(-1.0, 1.0), st.floats(-1000.0, 1000.0))
+y_coordinate = st.one_of(st.floats(-0.35, 0.35), st.floats(-0.35, 0.35), st.floats(-1.0, 1.0), st.floats(-400.0, 400.0))
+point = st.tuples(x_coordinate, y_coordinate)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(point, min_size=1, max_size=3),
+    point,
+    st.lists(
+        st.fixed_dictionaries(
+            {
+                "position": point,
+                "size": st.tuples(*[st.one_of(st.floats(0.01, 0.5), st.floats(1.0, 400.0))] * 3),
+            }
+        ),
+        max_size=2,
+    ),
+)
+def test_a_generated_layout_loads_on_the_table_or_is_refused_by_field(objects, container, obstacles):
+    data = {"objects": objects, "container": container, "obstacles": obstacles}
+    try:
+        scenario = Scenario.from_dict(data)
+    except InputError as exc:
+        assert exc.field and exc.field.split("[")[0].split(".")[0] in ("objects", "container", "obstacles", "obstacle")
+        event("refused")
+        return
+    event("loaded")
+    inside = [*scenario.objects, scenario.container, *(o.position for o in scenario.obstacles)]
+    assert all(-0.05 <= x <= 0.55 and -0.4 <= y <= 0.4 for x, y in inside)
+    assert all(max(o.size) <= 1.0 for o in scenario.obstacles)
 
 
 # -- kinematics -----------------------------------------------------------------------------------------
