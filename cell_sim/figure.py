@@ -73,7 +73,7 @@ def plot_recovery(
                 p[:, d],
                 lw=1.2,
                 label=label_exec,
-                color="tab:red" if "collid" in label_exec or "nominal" in label_exec else "black",
+                color=_executed_colour(label_exec),
             )
         if via_times is not None:
             axis.plot(via_times, via_positions[:, d], "o", ms=5, mfc="none", mec="tab:purple", label="via-points")
@@ -93,6 +93,11 @@ def plot_recovery(
     return path
 
 
+def _executed_colour(label: str) -> str:
+    """The nominal execution red, the recovery's black: the same in every panel."""
+    return "tab:red" if "collid" in label or "nominal" in label else "black"
+
+
 def _top_view(axis, footprints, nominal_mean, recovered_mean, executed) -> None:
     """The obstacles' footprints (true solid, estimated dashed) and the paths seen from above."""
     for label, corners, height in footprints:
@@ -110,7 +115,7 @@ def _top_view(axis, footprints, nominal_mean, recovered_mean, executed) -> None:
     if recovered_mean is not None:
         axis.plot(recovered_mean[:, 0], recovered_mean[:, 1], color="tab:green", lw=1.5, label="recovered mean")
     for label, _t, p in executed:
-        axis.plot(p[:, 0], p[:, 1], lw=1, color="black", alpha=0.6, label=label)
+        axis.plot(p[:, 0], p[:, 1], lw=1, color=_executed_colour(label), alpha=0.8, label=label)
     axis.plot(0, 0, "ks", ms=8, label="robot base")
     axis.set_aspect("equal")
     axis.set_xlabel("x [m]")
