@@ -309,7 +309,9 @@ class Message(BaseModel):
         defines it."""
         raise NotImplementedError(f"{cls.__name__} has no array fields")
 
-    schema_version: int = limits.SCHEMA_VERSION
+    #: A JSON integer, not a string or a boolean that pydantic would read as one: a peer that writes "2" or
+    #: true has another format in mind.
+    schema_version: Annotated[int, Field(strict=True)] = limits.SCHEMA_VERSION
 
     def __init__(self, /, **data: Any) -> None:
         # Numpy input becomes lists here, in the Python constructor only: a "before" model validator (or a

@@ -100,3 +100,14 @@ def test_a_version_1_store_directory_is_read_and_its_model_plans(tmp_path):
     assert len(path.times) == request.n_points and path.orientations is None
     via = request.via_points[0]
     assert np.interp(via.t, path.times, path.mean_array()[:, 0]) == pytest.approx(via.position[0], abs=5e-3)
+
+
+@pytest.mark.parametrize("version", ['"2"', "true", "2.0", "null"])
+def test_a_schema_version_that_is_no_json_integer_is_refused_by_name(version):
+    # pydantic's lax mode would read "2" and true as versions: a peer writing them has another format in mind.
+    from robocell.schemas.errors import SchemaVersionError
+
+    payload = f'{{"schema_version": {version}, "skill": "a", "learned_path": true}}'.encode()
+    with pytest.raises(SchemaVersionError) as caught:
+        RecoveryRequest.from_payload(payload)
+    assert caught.value.field == "schema_version"
