@@ -41,8 +41,9 @@ TABLE_SIZE, TABLE_CENTRE = (0.6, 0.8, 0.05), (0.25, 0.0, -0.025)  # m; the table
 #: The table top's x and y ranges, m: objects, the container and the obstacles stand inside them.
 TABLE_X = (TABLE_CENTRE[0] - TABLE_SIZE[0] / 2, TABLE_CENTRE[0] + TABLE_SIZE[0] / 2)
 TABLE_Y = (TABLE_CENTRE[1] - TABLE_SIZE[1] / 2, TABLE_CENTRE[1] + TABLE_SIZE[1] / 2)
-#: Half side of the pickable cubes, m (cell.py builds them).
+#: Half side of the pickable cubes, m (cell.py builds them), and how far a turned one reaches from its centre.
 OBJECT_HALF = 0.02
+OBJECT_REACH = OBJECT_HALF * math.sqrt(2.0)
 #: The largest obstacle side the cell takes, m: larger is a size in another unit (millimetres) or no cell.
 MAX_OBSTACLE_SIDE = 1.0
 PEDESTAL_HALF = 0.08  # half side of the robot's square pedestal, m (cell.py builds it 0.16 m wide)
@@ -118,7 +119,7 @@ class Scenario:
             raise InputError("scenario.objects must hold at least one object", field="objects", value=[])
         for i, xy in enumerate(self.objects):
             _check_vector(f"objects[{i}]", xy, 2)
-            _check_on_table(f"objects[{i}]", xy, OBJECT_HALF)
+            _check_on_table(f"objects[{i}]", xy, OBJECT_REACH)
         if self.object_yaws is None:
             yaws = tuple(DEFAULT_OBJECT_YAWS[i % len(DEFAULT_OBJECT_YAWS)] for i in range(len(self.objects)))
             object.__setattr__(self, "object_yaws", yaws)
@@ -459,7 +460,7 @@ def _check_obstacles(obstacles: tuple[Obstacle, ...], container, objects=()) -> 
         _check_on_table(f"{name}.position", obstacle.position, 0.0)
         corners = obstacle.footprint()
         for j, xy in enumerate(objects):
-            if convex_overlap(corners, _square(xy, OBJECT_HALF)):
+            if convex_overlap(corners, _square(xy, OBJECT_REACH)):  # whatever the cube's yaw
                 raise InputError(
                     f"{name} at {list(obstacle.position)} stands on objects[{j}] at {list(xy)}",
                     field=f"{name}.position",

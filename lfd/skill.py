@@ -452,17 +452,31 @@ def plan(
     t_v, y_v, s_v = checked_model_via_points(skill.prior, via_times, via_positions, via_covariances, require=False)
     t_o, r_o, s_o = checked_via_orientations(skill, orientation_times, via_orientations, orientation_covariances)
     mean, cov = planner(skill, query, t_v, y_v, s_v)
-    if not (all_finite(mean) and all_finite(cov)):  # a numerical failure is an error, never a NaN path
-        raise ModelError(
-            f"{method} gave a path that is not finite for the via-points at these times: their positions are too "
-            "far out for floating point, or their covariances too small",
-            field="via_points",
-            value=t_v.tolist(),
-        )
+    _check_finite_plan(method, "via_points", t_v, mean, cov)
     if skill.orientation is None:
         return Plan(query, mean, cov, method)
     orientations, orientation_covariance = skill.orientation.plan(method, query, t_o, r_o, s_o)
+    _check_finite_plan(method, "via_orientations", t_o, orientations, orientation_covariance)
     return Plan(query, mean, cov, method, orientations, orientation_covariance)
+
+
+def _check_finite_plan(method: str, field: str, times: np.ndarray, *arrays: np.ndarray) -> None:
+    """A numerical failure is an error, never a NaN path: ModelError naming ``field`` (the via-points at
+    ``times`` (n,) s, or the skill itself when there are none) unless every entry of ``arrays`` is finite."""
+    if all(all_finite(array) for array in arrays):
+        return
+    if times.size == 0:
+        raise ModelError(
+            f"{method} gave a path that is not finite with no via-points: the model is degenerate",
+            field="skill",
+            value=method,
+        )
+    raise ModelError(
+        f"{method} gave a path that is not finite for the {field} at these times: they are too far out for "
+        "floating point, or their covariances too small",
+        field=field,
+        value=times.tolist(),
+    )
 
 
 #: Via-orientations farther than this from the skill's reference orientation (rad) are refused: the tangent

@@ -49,6 +49,9 @@ BUSY_BACKOFF_S = 0.005
 MAX_BUSY_BACKOFF_S = 0.2
 #: Wait before asking again a key whose query the router ended at once (nothing serves it yet).
 NO_SERVICE_RETRY_S = 0.1
+#: How long a client asks again a key nothing serves, within its timeout: about what a supervisor needs to
+#: restart a service (`robocell up`: 1.5-4 s measured), not a training's 300 s timeout.
+UNSERVED_WAIT_S = 5.0
 #: The text of the error reply Zenoh itself gives a query that no queryable answered in time.
 ZENOH_TIMEOUT_REPLY = "Timeout"
 
@@ -101,10 +104,19 @@ def error_of(reply_error: zenoh.ReplyError, selector: str = "", timeout: float |
 class RobocellClient:
     """Calls to one cell's services through an open Zenoh session (the caller owns the session)."""
 
-    def __init__(self, session: zenoh.Session, cell: str = DEFAULT_CELL, timeout: float = QUERY_TIMEOUT_S):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        cell: str = DEFAULT_CELL,
+        timeout: float = QUERY_TIMEOUT_S,
+        unserved_wait: float = UNSERVED_WAIT_S,
+    ):
         self.session = session
         self.keys = Keys(cell)
         self.timeout = timeout
+        #: How long (s, within each call's timeout) a key nothing serves is asked again (:meth:`query_one`);
+        #: 0 for a service's own client, which must answer its requester rather than wait for another service.
+        self.unserved_wait = unserved_wait
         #: Who asks, in every request's attachment: the services queue requests per requester.
         self.requester = str(session.info.zid())
         self._replicas: LiveReplicas | None = None
@@ -203,12 +215,13 @@ class RobocellClient:
         SERVICE_NAMES; any responder for another name); ServiceUnavailableError when there is none.
 
         A query the router ends at once with no answer (nothing serves the key: every replica is down,
-        or a service is restarting) is asked again, after NO_SERVICE_RETRY_S, until ``timeout``: a service
-        back within the time is answered as if it had never gone."""
+        or a service is restarting) is asked again, every NO_SERVICE_RETRY_S, for ``unserved_wait`` s
+        within ``timeout``: a service back by then is answered as if it had never gone."""
         timeout = self.timeout if timeout is None else timeout
         expected = service if service in SERVICE_NAMES else None
         started = time.monotonic()
         deadline = started + timeout
+        give_up = started + min(timeout, self.unserved_wait)  # asking again a key nothing serves, until then
         left = timeout  # the first query has the whole timeout (a Zenoh timeout error names it)
         while True:
             asked = time.monotonic()
@@ -217,13 +230,16 @@ class RobocellClient:
                 return results[0]
             now = time.monotonic()
             ended_at_once = now - asked < 0.5 * (deadline - asked)
-            if not ended_at_once or now + NO_SERVICE_RETRY_S >= deadline:
+            if not ended_at_once or now + NO_SERVICE_RETRY_S >= give_up:
                 break
             time.sleep(NO_SERVICE_RETRY_S)
             left = deadline - time.monotonic()
+            if left <= 0:  # slept past the deadline
+                break
         if ended_at_once:
+            waited = time.monotonic() - started
             told = (
-                f"no {service} serves {selector} (every query for {timeout:g} s ended at once with no answer: is "
+                f"no {service} serves {selector} (the queries of {waited:.2g} s ended at once with no answer: is "
                 "it running, for this cell? On a secure cell, may this identity ask this key?)"
             )
         else:

@@ -43,7 +43,7 @@ class LearnerService(Service):
 
     def __init__(self, session: zenoh.Session, cell: str = DEFAULT_CELL, retrain_interval: float | None = None):
         super().__init__(session, cell)
-        self.client = RobocellClient(session, cell)
+        self.client = RobocellClient(session, cell, unserved_wait=0.0)  # tell the requester, do not wait
         self.retrain_interval = retrain_interval
         self._train_lock = threading.Lock()  # one training at a time, whichever path asked
         self._stop = threading.Event()

@@ -147,7 +147,7 @@ class RecoveryService(Service):
 
     def __init__(self, session: zenoh.Session, cell: str = DEFAULT_CELL):
         super().__init__(session, cell)
-        self.client = RobocellClient(session, cell)
+        self.client = RobocellClient(session, cell, unserved_wait=0.0)  # tell the requester, do not wait
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[SkillModel, Skill]] = {}
         self._pinned: OrderedDict[tuple[str, int], tuple[SkillModel, Skill]] = OrderedDict()
@@ -251,7 +251,9 @@ class RecoveryService(Service):
         reported as such.
         """
         try:
-            model = RobocellClient(self.session, cell, timeout=SHARED_MODEL_TIMEOUT_S).get_model(skill, version)
+            model = RobocellClient(self.session, cell, SHARED_MODEL_TIMEOUT_S, unserved_wait=0.0).get_model(
+                skill, version
+            )
         except ServiceUnavailableError as exc:
             raise ServiceUnavailableError(
                 f"no answer from the store of cell {cell!r} for skill {skill!r} within {SHARED_MODEL_TIMEOUT_S} s: "

@@ -140,6 +140,14 @@ class SkillStoreService(Service):
     def _on_model_query(self, query: zenoh.Query) -> Replies:
         key = str(query.key_expr)
         read_only(query, self.keys.model_ingest("<skill>"))
+        # Zenoh's own parameters start with "_" (_anyke: replies on any key).
+        unknown = sorted(name for name, _ in query.parameters if name not in MODEL_PARAMETERS and name[:1] != "_")
+        if unknown:  # a misspelt ?verison=2 must not be answered with the latest version
+            raise InputError(
+                f"a model query takes the parameters {' or '.join(MODEL_PARAMETERS)}, got {', '.join(unknown)}",
+                field="parameters",
+                value=str(query.parameters),
+            )
         if is_wild(key):
             wanted = zenoh.KeyExpr(key)
             return [
@@ -148,13 +156,6 @@ class SkillStoreService(Service):
                 if self.repository.model_versions(skill) and wanted.intersects(zenoh.KeyExpr(self.keys.model(skill)))
             ]
         skill = self.keys.parse_model(key)
-        unknown = sorted(name for name, _ in query.parameters if name not in MODEL_PARAMETERS)
-        if unknown:  # a misspelt ?verison=2 must not be answered with the latest version
-            raise InputError(
-                f"a model query takes the parameters {' or '.join(MODEL_PARAMETERS)}, got {', '.join(unknown)}",
-                field="parameters",
-                value=str(query.parameters),
-            )
         if query.parameters.get("versions") is not None:
             versions = self.repository.model_versions(skill)
             if not versions:

@@ -142,6 +142,9 @@ def _request_id_of(model: SkillModel) -> str | None:
 
 #: The file under a data directory that one skill store at a time holds an exclusive lock on.
 LOCK_NAME = ".lock"
+#: How long a store waits for that lock (s) before refusing to start: the time a store whose launcher died
+#: takes to notice and close.
+LOCK_WAIT_S = 3.0
 
 
 def locked_data_dir(root: Path):
@@ -151,15 +154,27 @@ def locked_data_dir(root: Path):
 
     Raises
     ------
-    ServiceUnavailableError naming ``data_dir`` when another process holds the lock.
+    ServiceUnavailableError naming ``data_dir`` when another process still holds the lock after LOCK_WAIT_S,
+    or the directory cannot be made or written.
     """
     import fcntl
 
-    root.mkdir(parents=True, exist_ok=True)
-    handle = (root / LOCK_NAME).open("a+")
     try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
+        root.mkdir(parents=True, exist_ok=True)
+        handle = (root / LOCK_NAME).open("a+")
+    except OSError as exc:
+        raise ServiceUnavailableError(
+            f"cannot use {str(root)!r} as the store's data directory: {exc.strerror}", field="data_dir", value=str(root)
+        ) from None
+    deadline = time.monotonic() + LOCK_WAIT_S  # a store that outlived its launcher may still be closing
+    while True:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return handle
+        except BlockingIOError:
+            if time.monotonic() < deadline:
+                time.sleep(0.1)
+                continue
         handle.close()
         raise ServiceUnavailableError(
             f"another skill store serves {str(root)!r} (it holds {LOCK_NAME} there); stop it, or give this one "
@@ -167,7 +182,6 @@ def locked_data_dir(root: Path):
             field="data_dir",
             value=str(root),
         ) from None
-    return handle
 
 
 class SkillRepository:

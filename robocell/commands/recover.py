@@ -95,14 +95,18 @@ def cmd_recover(args) -> int:
                 "skill_cell": args.skill_cell,
             }
         )
-        with command_session(args) as session:
-            client = RobocellClient(session, args.cell)
-            path = client.recover(request)
-            learned = None
-            if args.plot and request.via_points:  # the learned path beside it: how far the via-points pulled
-                learned = client.recover(request.model_copy(update={"via_points": [], "learned_path": True}))
     except RobocellError as exc:
         raise told_with_via_option(exc, args.via) from None
+    learned = None
+    with command_session(args) as session:
+        client = RobocellClient(session, args.cell)
+        try:
+            path = client.recover(request)
+        except RobocellError as exc:
+            raise told_with_via_option(exc, args.via) from None
+        if args.plot and request.via_points:  # the same model's learned path beside it: how far via-points pulled
+            pinned = {"via_points": [], "learned_path": True, "model_version": path.model_version}
+            learned = client.recover(request.model_copy(update=pinned))
     mean = path.mean_array()
     print(
         f"{path.skill} v{path.model_version} {path.method}: {len(path.times)} points over "

@@ -85,7 +85,7 @@ def test_a_router_with_no_service_behind_it_is_told_as_nothing_serving_not_as_a_
         with pytest.raises(ServiceUnavailableError) as err:
             client.skills()
         assert 0.8 < time.monotonic() - started < 5.0  # asked again until the timeout, never past it
-    assert str(err.value).startswith("no skill_store serves robocell/cell1/skills (every query for 1 s ended at once")
+    assert str(err.value).startswith("no skill_store serves robocell/cell1/skills (the queries of ")
     assert err.value.field == "service" and err.value.value == "skill_store"
 
 
@@ -109,3 +109,26 @@ def test_a_service_that_comes_up_within_the_timeout_answers_the_request_already_
         finally:
             store.close()
         assert outcome["index"].skills == [] and 1.0 < time.monotonic() - started < 10.0
+
+
+def test_a_recovery_whose_store_is_down_answers_at_once_not_at_the_callers_timeout(running_router, tmp_path):
+    # The service's own client to the store does not wait for it: the requester hears why at once (before,
+    # it waited out its timeout while the recovery service asked the store again and again).
+    import time
+
+    from robocell.schemas import RecoveryRequest
+    from robocell.schemas.errors import ServiceError
+    from robocell.services.launcher import make_service
+
+    with client_session(running_router) as session, client_session(running_router) as service_session:
+        recovery = make_service("recovery", service_session, "cell1").start()
+        try:
+            client = RobocellClient(session, timeout=4.0)
+            client.wait_for_services(("recovery",), timeout=10.0)
+            started = time.monotonic()
+            with pytest.raises(ServiceError) as err:
+                client.recover(RecoveryRequest(skill="pick", learned_path=True))
+            assert time.monotonic() - started < 2.0
+            assert err.value.code == "unavailable" and "no skill_store serves" in err.value.message
+        finally:
+            recovery.close()

@@ -18,6 +18,7 @@ from robocell.schemas import (
     ErrorReply,
     RecoveryPath,
     RecoveryRequest,
+    SkillModel,
     StoreAck,
     TrainReply,
     TrainRequest,
@@ -252,6 +253,9 @@ def test_bad_store_and_learner_input(trained, rail_demos):
     for misspelt in ("?verison=1", "?bogus", "?version=1;full"):  # never answered with the latest version
         error = ErrorReply.from_payload(raw_query(client.session, client.keys.model(RAIL_SKILL) + misspelt, None)[0][1])
         assert (error.code, error.field) == ("invalid_input", "parameters"), error
+    # Zenoh's own parameters (starting with "_", as _anyke) are not the caller's: the model is answered.
+    ok, payload = raw_query(client.session, client.keys.model(RAIL_SKILL) + "?_anyke", None)[0]
+    assert ok and SkillModel.from_payload(payload).skill == RAIL_SKILL
     assert client.model_versions(RAIL_SKILL)[0] == 1
 
 
