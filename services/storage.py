@@ -172,16 +172,16 @@ def locked_data_dir(root: Path):
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
             return handle
         except BlockingIOError:
-            if time.monotonic() < deadline:
-                time.sleep(0.1)
-                continue
-        handle.close()
-        raise ServiceUnavailableError(
-            f"another skill store serves {str(root)!r} (it holds {LOCK_NAME} there); stop it, or give this one "
-            "another --data-dir",
-            field="data_dir",
-            value=str(root),
-        ) from None
+            if time.monotonic() >= deadline:
+                break
+            time.sleep(0.1)
+    handle.close()
+    raise ServiceUnavailableError(
+        f"another skill store serves {str(root)!r} (it holds {LOCK_NAME} there); stop it, or give this one "
+        "another --data-dir",
+        field="data_dir",
+        value=str(root),
+    )
 
 
 class SkillRepository:

@@ -70,7 +70,7 @@ def checked_output(path: str | Path | None, option: str, figure: bool = False) -
                 value=str(path),
             )
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        prepare_output(path)
         if path.is_dir():
             raise IsADirectoryError(21, "is a folder, give a file", str(path))
         if not path.exists():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import subprocess
@@ -180,25 +181,27 @@ def test_the_services_of_up_stop_when_up_is_killed(tmp_path):
             up.wait()
 
 
+@contextlib.contextmanager
+def serving(command: list[str], endpoint: str, names: set[str]):
+    """``robocell serve ...`` as a process, yielded once ``names`` are alive; stopped by SIGTERM, cleanly."""
+    with subprocess.Popen(command, stderr=subprocess.PIPE, text=True) as process:
+        try:
+            with client_session(endpoint) as session:
+                wait_alive(RobocellClient(session), names)
+            yield process
+        finally:
+            assert stop_process(process, signal.SIGTERM) == 0
+
+
 def test_a_second_skill_store_on_the_same_data_directory_is_refused(tmp_path, router):
     _router, endpoint = router
     store = [*ROBOCELL, "serve", "skill_store", "--connect", endpoint, "--data-dir", str(tmp_path / "store")]
-    with subprocess.Popen(store, stderr=subprocess.PIPE, text=True) as first:
-        try:
-            with client_session(endpoint) as session:
-                wait_alive(RobocellClient(session), {"skill_store"})
-            second = subprocess.run(store, capture_output=True, text=True, timeout=60)
-            assert second.returncode == EXIT_UNAVAILABLE
-            assert "another skill store serves" in second.stderr and "--data-dir" in second.stderr
-        finally:
-            assert stop_process(first, signal.SIGTERM) == 0
-    # Released with the first store: a store starts there again.
-    with subprocess.Popen(store, stderr=subprocess.PIPE, text=True) as again:
-        try:
-            with client_session(endpoint) as session:
-                wait_alive(RobocellClient(session), {"skill_store"})
-        finally:
-            assert stop_process(again, signal.SIGTERM) == 0
+    with serving(store, endpoint, {"skill_store"}):
+        second = subprocess.run(store, capture_output=True, text=True, timeout=60)
+        assert second.returncode == EXIT_UNAVAILABLE
+        assert "another skill store serves" in second.stderr and "--data-dir" in second.stderr
+    with serving(store, endpoint, {"skill_store"}):  # released with the first store: one starts there again
+        pass
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
