@@ -31,6 +31,8 @@ while getopts "c:n:" option; do
                "" | [!A-Za-z0-9]* | *[!A-Za-z0-9._-]* | ca | router)
                    bad "cell id" "$OPTARG" "letters, digits, . _ -, starting with a letter or digit; not ca or router" ;;
            esac
+           # An identity's certificate is named <cell>.<role>: X.509 caps a common name at 64 characters.
+           [ ${#OPTARG} -le 55 ] || bad "cell id" "$OPTARG" "at most 55 characters"
            CELLS="$CELLS $OPTARG" ;;
         n) case "$OPTARG" in
                "" | -* | *[!A-Za-z0-9.:-]*) bad "host name or address" "$OPTARG" "letters, digits, . : -; not starting with -" ;;

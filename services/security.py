@@ -40,6 +40,9 @@ from robocell.services.zenoh_session import DEFAULT_CELL, DEFAULT_PORT, Keys, lo
 
 #: The roles of a cell; each cell has one identity per role (:func:`identity_name`).
 IDENTITIES = ("store", "learner", "recovery", "cell", "recorder")
+#: An identity's certificate names it <cell>.<role> in its common name, which X.509 caps at 64 characters
+#: (deploy/make-certs.sh refuses a longer cell id too).
+MAX_SECURE_CELL_CHARS = 64 - 1 - max(len(role) for role in IDENTITIES)
 #: The service each service role runs (the name of its liveliness token and tap); the cell and the
 #: recorder run none.
 SERVICE_OF_IDENTITY = {"store": "skill_store", "learner": "learner", "recovery": "recovery"}

@@ -14,7 +14,9 @@ Models:
   put of a SkillModel on ``skills/<skill>/model``                 -> stored (the learner's announcement);
   get with a SkillModel payload on ``ingest/models/<skill>``      -> StoreAck once durable (acknowledged);
   get of ``skills/<skill>/model``                                 -> the latest SkillModel, ``?version=N``
-                                                                     that version, ``?versions`` a ModelIndex.
+                                                                     that version, ``?versions`` a ModelIndex;
+  get of ``skills/*/model``                                       -> each skill's latest SkillModel (no version
+                                                                     selector: versions are per skill).
 A get with a payload on a read key, or without one on an ingest key, gets an ErrorReply (field ``payload``).
 All keys are under ``robocell/<cell>/`` (services.zenoh_session.Keys).
 """
@@ -149,6 +151,15 @@ class SkillStoreService(Service):
                 value=str(query.parameters),
             )
         if is_wild(key):
+            asked = [name for name in MODEL_PARAMETERS if query.parameters.get(name) is not None]
+            if asked:  # a version number is one skill's: the latest of every skill must not stand in for it
+                raise InputError(
+                    f"a wildcard model query answers each skill's latest model and takes no {asked[0]}; ask one "
+                    f"skill's {self.keys.model('<skill>')}?version=N or ?versions, or {self.keys.skills} for "
+                    "every skill's versions",
+                    field="parameters",
+                    value=str(query.parameters),
+                )
             wanted = zenoh.KeyExpr(key)
             return [
                 (self.keys.model(skill), self.repository.model(skill))

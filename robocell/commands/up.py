@@ -77,7 +77,7 @@ def register(sub) -> None:
 def checked_up_options(args) -> None:
     """Refuse, naming the option, what launch_stack would only refuse once the router is starting."""
     from robocell.lfd.errors import InputError
-    from robocell.services.security import CA_DIR, ROUTER_DIR
+    from robocell.services.security import CA_DIR, MAX_SECURE_CELL_CHARS, ROUTER_DIR
 
     if not 0 < args.port < 65536:
         raise InputError(f"--port must be in 1..65535, got {args.port}", field="--port", value=args.port)
@@ -96,6 +96,13 @@ def checked_up_options(args) -> None:
     if args.secure and args.cell in (ROUTER_DIR, CA_DIR):
         raise InputError(
             f"--cell: the secrets layout keeps {ROUTER_DIR!r} and {CA_DIR!r} for itself, got {args.cell!r}",
+            field="--cell",
+            value=args.cell,
+        )
+    if args.secure and len(args.cell) > MAX_SECURE_CELL_CHARS:
+        raise InputError(
+            f"--cell: a secure cell id has at most {MAX_SECURE_CELL_CHARS} characters (its identities' certificate "
+            f"names are <cell>.<role>, at most 64), got {len(args.cell)}",
             field="--cell",
             value=args.cell,
         )

@@ -99,6 +99,7 @@ def test_a_cell_that_is_no_name_is_refused_by_every_command(cell, command, tmp_p
         (["--listen", "tcp/127.0.0.1:1"], "the secure router listens on tls/ endpoints only"),
         (["--cell", "router"], "--cell: the secrets layout keeps 'router' and 'ca' for itself"),
         (["--cell", "ca"], "--cell: the secrets layout keeps"),
+        (["--cell", "c" * 56], "--cell: a secure cell id has at most 55 characters"),
         (["--port", "99999"], "--port must be in 1..65535, got 99999"),
         (["--recovery-replicas", "0"], "--recovery-replicas must be at least 1, got 0"),
     ],

@@ -242,7 +242,21 @@ def test_make_certs_reuses_the_ca_and_names_the_router_hosts(tmp_path, deployed)
     assert users == sorted(
         f"{cell}.{role}" for cell in (security.DEFAULT_CELL, "cell2") for role in security.IDENTITIES
     )
-    for bad in (["-n", "host,DNS:forged"], ["-n", "-x"], ["-c", "cell 2"], ["-c", "router"], ["-c", ".."], ["-c", "."]):
+    # A cell id up to security.MAX_SECURE_CELL_CHARS long makes certificates (<cell>.<role>: at most 64 characters).
+    longest = "c" * security.MAX_SECURE_CELL_CHARS
+    made = subprocess.run(["sh", script, "-c", longest, tmp_path / "long"], capture_output=True, text=True, check=False)
+    assert made.returncode == 0, made.stderr
+    assert (tmp_path / "long" / longest / "recorder" / "recorder.pem").exists()
+    too_long = ["-c", longest + "c"]
+    for bad in (
+        ["-n", "host,DNS:forged"],
+        ["-n", "-x"],
+        ["-c", "cell 2"],
+        ["-c", "router"],
+        ["-c", ".."],
+        ["-c", "."],
+        too_long,
+    ):
         refused = subprocess.run(["sh", script, *bad, tmp_path / "bad"], capture_output=True, text=True, check=False)
         assert refused.returncode == 2 and "bad" in refused.stderr and not (tmp_path / "bad").exists()
     other_ca = [*verify[:2], str(deployed / "certs" / "ca" / "ca.pem"), str(handed_out)]

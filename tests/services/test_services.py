@@ -253,6 +253,13 @@ def test_bad_store_and_learner_input(trained, rail_demos):
     for misspelt in ("?verison=1", "?bogus", "?version=1;full"):  # never answered with the latest version
         error = ErrorReply.from_payload(raw_query(client.session, client.keys.model(RAIL_SKILL) + misspelt, None)[0][1])
         assert (error.code, error.field) == ("invalid_input", "parameters"), error
+    # A wildcard model query answers each skill's latest model: a version selector there is refused, not ignored.
+    for selector in ("?version=1", "?versions"):
+        error = ErrorReply.from_payload(raw_query(client.session, client.keys.model("*") + selector, None)[0][1])
+        assert (error.code, error.field) == ("invalid_input", "parameters"), error
+        assert f"takes no {selector[1:].split('=')[0]};" in error.message, error
+    ok, payload = raw_query(client.session, client.keys.model("*"), None)[0]
+    assert ok and SkillModel.from_payload(payload).skill == RAIL_SKILL
     # Zenoh's own parameters (starting with "_", as _anyke) are not the caller's: the model is answered.
     ok, payload = raw_query(client.session, client.keys.model(RAIL_SKILL) + "?_anyke", None)[0]
     assert ok and SkillModel.from_payload(payload).skill == RAIL_SKILL
