@@ -163,10 +163,13 @@ class PCTerm:
         if missing:
             raise InputError(f"PC term record lacks field {missing[0]!r}", field=f"pc.{missing[0]}", value=None)
         reach = np.inf if data["reach"] is None else float(data["reach"])
+        grid, offset, factors = (np.asarray(data[k], float) for k in ("grid", "offset", "factors"))
+        if factors.size == 0 and offset.ndim == 2:  # rank 0 (demos that never differ) is written as []
+            factors = factors.reshape(0, *offset.shape)
         return checked_pc_term(
-            np.asarray(data["grid"], float),
-            np.asarray(data["offset"], float),
-            np.asarray(data["factors"], float),
+            grid,
+            offset,
+            factors,
             float(data["local_scale"]),
             float(data["pc_scale"]),
             reach,

@@ -16,7 +16,7 @@ from robocell.lfd.skill import learn_skill
 from robocell.schemas import Demonstration, SkillModel, TrainReply, TrainRequest
 from robocell.schemas.errors import LimitExceededError
 from robocell.schemas.limits import MAX_TRAIN_GRID_X_DIM, MAX_TRAIN_WORK
-from robocell.services.convert import demo_of, learn_options, skill_model_of
+from robocell.services.convert import demo_of, learn_options, skill_model_of, skill_of
 
 
 def check_training_budget(request: TrainRequest, demos: Sequence[Demonstration]) -> None:
@@ -53,7 +53,8 @@ def train_model(
     Returns the SkillModel (``demo_ids`` in the order of ``demos``) and its TrainReply, whose
     ``train_time_s`` is the time spent learning. A numerical failure on the demonstrations (overflow, a
     failed factorisation or warping) and a learned model that does not validate (parameters that
-    overflowed on extreme demonstrations) raise ModelError, not an internal error.
+    overflowed on extreme demonstrations, or that does not read back as lfd.skill.Skill) raise ModelError, not an
+    internal error.
     """
     check_training_budget(request, demos)
     started = time.perf_counter()
@@ -70,6 +71,7 @@ def train_model(
         ) from exc
     try:
         model = skill_model_of(skill, stats, name=request.skill, version=version, demo_ids=demo_ids, request=request)
+        skill_of(model)  # read back as the recovery service will: a model no service could plan with is not stored
     except InputError as exc:
         raise ModelError(
             f"the model learned for {request.skill!r} is invalid: {exc.message}", field=exc.field, value=exc.value

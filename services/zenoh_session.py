@@ -169,11 +169,13 @@ def open_router(listen_endpoint: str | Iterable[str], connect: Iterable[str] = (
     or a list of endpoints), linked to the routers at ``connect`` (a fleet's routers form one network).
 
     This is the embedded router of tests, `robocell up` and the cell demo (the secure one is
-    services.security.open_secure_router).
+    services.security.open_secure_router). Its gossip is on, as rmw_zenohd's: ROS 2 nodes are peers that
+    learn of each other only from their router's gossip and then meet directly (robocell's own sessions are
+    clients, which always go through the router).
     """
     listen = [listen_endpoint] if isinstance(listen_endpoint, str) else list(listen_endpoint)
     config = zenoh_config(connect=connect, listen=listen, mode="router")
-    config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "true")
     return zenoh.open(config)
 
 

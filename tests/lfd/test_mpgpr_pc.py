@@ -440,6 +440,33 @@ def test_skill_round_trip_and_skills_without_components(learned):
     assert np.allclose(plan(stored_before, "mpgpr", query, t_v, y_v).mean, plan(learned, "mpgpr", query, t_v, y_v).mean)
 
 
+def test_demos_that_keep_one_orientation_round_trip_and_plan_with_every_method():
+    # A tool held pointing down throughout (the usual taught grasp) leaves no orientation residual: the orientation
+    # model's component term has rank 0, which a stored skill must read back as such (it was refused as shape (0,)).
+    from robocell.lfd.demos import Demo
+    from robocell.lfd.skill import METHODS
+
+    s = np.linspace(0.0, 1.0, 60)
+    down = np.tile([1.0, 0.0, 0.0, 0.0], (s.size, 1))
+    demos = [
+        Demo(
+            3.0 * s,
+            np.c_[0.3 + 0.2 * s + 0.01 * k, 0.1 * np.sin(np.pi * s) * (1 + 0.2 * k), 0.2 + 0.01 * k * s],
+            orientations=down,
+        )
+        for k in range(5)
+    ]
+    skill, _ = learn_skill(demos, n_components=2, optimise_hyperparameters=False)
+    assert skill.orientation.tangent.pc.rank == 0
+    again = Skill.from_dict(skill.to_dict())
+    assert again.orientation.tangent.pc.factors.shape == (0, *skill.orientation.tangent.pc.offset.shape)
+    query = np.linspace(0.0, skill.duration, 21)
+    for method in METHODS:
+        planned = plan(again, method, query, [1.5], [[0.42, 0.1, 0.36]])
+        assert np.allclose(np.abs(planned.orientations @ down[0]), 1.0, atol=1e-9), method
+        assert np.allclose(planned.mean, plan(skill, method, query, [1.5], [[0.42, 0.1, 0.36]]).mean), method
+
+
 def test_objective_gradient_matches_finite_differences(learned):
     from robocell.lfd.align import align_demos
 

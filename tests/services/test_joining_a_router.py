@@ -4,6 +4,7 @@ nodes) instead of starting one; a router port already taken and malformed endpoi
 from __future__ import annotations
 
 import socket
+import time
 
 import pytest
 
@@ -132,3 +133,32 @@ def test_a_recovery_whose_store_is_down_answers_at_once_not_at_the_callers_timeo
             assert err.value.code == "unavailable" and "no skill_store serves" in err.value.message
         finally:
             recovery.close()
+
+
+def rmw_zenoh_like_session(endpoint: str):
+    """A session as rmw_zenoh_cpp's default one: a peer that dials the local router, listens on a port of its
+    own and finds other peers by the router's gossip only (no multicast)."""
+    import zenoh
+
+    config = zenoh_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer")
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "true")
+    return zenoh.open(config)
+
+
+def test_ros_nodes_that_use_robocells_router_reach_each_other(running_router):
+    # ROS 2 nodes on robocell's router instead of rmw_zenohd (docs/ros2.md): with the router's gossip off they
+    # never met, so a talker's samples and a service's replies reached no other node.
+    received, deadline = [], time.monotonic() + 10.0
+    with rmw_zenoh_like_session(running_router) as talker, rmw_zenoh_like_session(running_router) as listener:
+        listener.declare_subscriber("0/chatter/**", lambda sample: received.append(sample.payload.to_string()))
+        listener.declare_queryable("0/add_two_ints/**", lambda query: query.reply(query.key_expr, "3"))
+        while not list(talker.info.peers_zid()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        publisher = talker.declare_publisher("0/chatter/x")
+        while not received and time.monotonic() < deadline:
+            publisher.put("hello")
+            time.sleep(0.05)
+        replies = [r.ok.payload.to_string() for r in talker.get("0/add_two_ints/x", timeout=5.0) if r.ok is not None]
+    assert received and set(received) == {"hello"}
+    assert replies == ["3"]
