@@ -133,7 +133,7 @@ def read_track(
     *,
     frames: tuple[str, str] | None = None,
     joints: Iterable[str] | None = None,
-) -> tuple[Track, list[tuple[float, str]], str]:
+) -> tuple[Track, list[tuple[float, str | None, str | None, str]], str]:
     """The motion of ``topic`` in the bag at ``path``, sorted by time.
 
     Parameters
@@ -145,8 +145,9 @@ def read_track(
 
     Returns
     -------
-    (track, receive_times, msgtype): receive_times are the bag's (s since the epoch, topic) of every
-    message of any topic, for marker lookup; msgtype the topic's ROS 2 type name.
+    (track, markers, msgtype): markers are (the bag's receive time, s since the epoch; word and skill of
+    :func:`parse_marker`; topic) of every String or Bool message of any topic; msgtype the topic's ROS 2
+    type name.
 
     Raises
     ------
@@ -210,11 +211,17 @@ def read_track(
                             value=missing,
                         )
                     position = np.asarray(msg.position, dtype=float)
+                    if position.size != len(msg.name):  # velocities or efforts only
+                        raise InputError(
+                            f"a JointState on {topic} has {position.size} positions for its {len(msg.name)} joints",
+                            field="position",
+                            value=int(position.size),
+                        )
                     rows.append((_stamp_s(msg.header, receive_ns), position[[index[n] for n in joint_order]], None))
             marker_connections = [c for c in reader.connections if ros2_type(c.msgtype) in MARKER_TYPES]
             markers = (
                 [
-                    (receive_ns * 1e-9, _marker_word(reader.deserialize(raw, c.msgtype), ros2_type(c.msgtype)), c.topic)
+                    (receive_ns * 1e-9, *_marker(reader.deserialize(raw, c.msgtype), ros2_type(c.msgtype)), c.topic)
                     for c, receive_ns, raw in reader.messages(connections=marker_connections)
                 ]
                 if marker_connections
@@ -238,26 +245,53 @@ def read_track(
     rows = [row for k, row in enumerate(rows) if k == 0 or row[0] > rows[k - 1][0]]  # one sample per stamp
     times = np.array([r[0] for r in rows])
     values = np.array([r[1] for r in rows], dtype=float)
+    _check_finite(values, "positions", topic, path, times)
     if msgtype == JOINT_STATE:
         track = Track(times, values, None, tuple(joint_order), "joint")
     else:
         quats = np.array([r[2] for r in rows], dtype=float)
+        _check_finite(quats, "orientations", topic, path, times)
+        if not quats.any():  # all (0, 0, 0, 0): a position-only topic (ROS 1's default Quaternion)
+            quats = None
         frame = next(iter(pose_frames), None) or None  # an empty frame_id names none
         track = Track(times, values, quats, ("x", "y", "z"), "cartesian", frame)
     return track, markers, msgtype
 
 
+def _check_finite(values: np.ndarray, field: str, topic: str, path: Path, times: np.ndarray) -> None:
+    """Refuse a sample (a row of ``values``) with a NaN or an infinity before the track is split (a NaN
+    would hide the pauses), naming the sample and its time."""
+    bad = np.flatnonzero(~np.isfinite(values).all(axis=1))
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(
+            f"{topic} in {path.name}: sample {i} (t = {times[i]:.3f} s) is not finite, {values[i].tolist()} "
+            f"({bad.size} such samples)",
+            field=f"{field}[{i}]",
+            value=values[i].tolist(),
+        )
+
+
 def marker_word(text: str) -> str | None:
-    """``"start"``, ``"stop"`` or None (another text) of a marker's text, case and spaces ignored."""
-    word = text.strip().lower()
-    return "start" if word in START_WORDS else "stop" if word in STOP_WORDS else None
+    """``"start"``, ``"stop"`` or None (another text) of a marker's first word, case and spaces ignored."""
+    return parse_marker(text)[0]
 
 
-def _marker_word(msg, msgtype: str) -> str | None:
-    """``"start"``, ``"stop"`` or None of a String or Bool marker message."""
+def parse_marker(text: str) -> tuple[str | None, str | None]:
+    """(word, skill) of a marker's text ``"start [<skill>]"`` or ``"stop"``: the word ``"start"``, ``"stop"`` or
+    None (another first word, case ignored), and the second word as it is (None when there is none), the
+    skill the ROS 2 bridge's ``start <skill>`` names."""
+    words = text.split()
+    word = words[0].lower() if words else ""
+    word = "start" if word in START_WORDS else "stop" if word in STOP_WORDS else None
+    return word, words[1] if len(words) > 1 else None
+
+
+def _marker(msg, msgtype: str) -> tuple[str | None, str | None]:
+    """(word, skill) of a String (:func:`parse_marker`) or Bool (true = start, false = stop) marker message."""
     if msgtype == BOOL:
-        return "start" if msg.data else "stop"
-    return marker_word(str(msg.data))
+        return ("start" if msg.data else "stop"), None
+    return parse_marker(str(msg.data))
 
 
 def marker_intervals(markers: Iterable[tuple[float, str | None]]) -> list[tuple[float, float]]:
@@ -340,7 +374,8 @@ def demonstrations_from_bag(
     path = Path(path)
     track, markers, msgtype = read_track(path, topic, frames=frames, joints=joints)
     if marker_topic is not None:
-        on_topic = [(stamp, word) for stamp, word, marker in markers if marker == marker_topic]
+        # A marker naming another skill (the bridge's "start <skill>") is another skill's demonstration.
+        on_topic = [(t, word) for t, word, named, where in markers if where == marker_topic and named in (None, skill)]
         if not on_topic:
             raise InputError(
                 f"{path.name} has no start/stop message on {marker_topic!r}", field="marker_topic", value=marker_topic
@@ -373,15 +408,19 @@ def demonstrations_from_bag(
             metadata["frame"] = track.frame
         if track.space == "joint":
             metadata["joints"] = ",".join(track.names)
-        demos.append(
-            Demonstration(
-                skill=skill,
-                demo_id=f"{stem}-{n}",
-                times=(part.times - part.times[0]).tolist(),
-                positions=part.values.tolist(),
-                orientations=None if part.orientations is None else part.orientations.tolist(),
-                source=f"rosbag:{path.name}{topic}",
-                metadata=metadata,
-            )
-        )
+        fields = {
+            "skill": skill,
+            "demo_id": f"{stem}-{n}",
+            "times": (part.times - part.times[0]).tolist(),
+            "positions": part.values.tolist(),
+            "orientations": None if part.orientations is None else part.orientations.tolist(),
+            "source": f"rosbag:{path.name}{topic}",
+            "metadata": metadata,
+        }
+        try:
+            demos.append(Demonstration.from_data(fields))
+        except InputError as exc:  # a NaN joint, a zero quaternion among unit ones: say which demonstration
+            raise InputError(
+                f"{fields['demo_id']} ({topic} in {path.name}): {exc.message}", field=exc.field, value=exc.value
+            ) from None
     return demos

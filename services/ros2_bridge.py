@@ -37,7 +37,7 @@ from robocell.lfd.errors import InputError, RobocellError
 from robocell.schemas import AnomalyEvent, Demonstration, ErrorReply, RecoveryPath, RecoveryRequest
 from robocell.schemas.limits import is_name
 from robocell.services import ros2_types
-from robocell.services.bags import STRING, marker_word
+from robocell.services.bags import STRING, parse_marker
 from robocell.services.client import QUERY_TIMEOUT_S, RobocellClient
 from robocell.services.runtime import Service
 from robocell.services.zenoh_session import DEFAULT_CELL
@@ -68,8 +68,14 @@ GID_BYTES = 16
 
 
 def mangle(name: str) -> str:
-    """A name in a liveliness token: every ``/`` becomes ``%`` (``%`` alone when empty)."""
-    return name.replace("/", "%") or "%"
+    """A name in a liveliness token: every ``/`` becomes ``%`` (``%`` alone when empty or ``/``)."""
+    return name.rstrip("/").replace("/", "%") or "%"
+
+
+def mangled_namespace(namespace: str) -> str:
+    """A namespace given without its slashes (``cellA``, or empty for the root) as a liveliness token chunk:
+    the absolute name mangled, ``%cellA`` (``%`` for the root), as an rmw_zenoh node in /cellA declares it."""
+    return mangle(f"/{namespace}")
 
 
 def attachment(sequence: int, stamp_ns: int, gid: bytes) -> bytes:
@@ -109,7 +115,7 @@ class Endpoint:
 
     def token(self, domain: int, session_id: str, node_id: int, namespace: str, node: str) -> str:
         return (
-            f"{ADMIN_SPACE}/{domain}/{session_id}/{node_id}/{self.entity_id}/{self.kind}/%/{mangle(namespace)}/"
+            f"{ADMIN_SPACE}/{domain}/{session_id}/{node_id}/{self.entity_id}/{self.kind}/%/{mangled_namespace(namespace)}/"
             f"{node}/{mangle(self.name)}/{ros2_types.dds_type_name(self.typename)}/"
             f"{ros2_types.type_hash(self.typename)}/{DEFAULT_QOS}"
         )
@@ -193,7 +199,8 @@ class Ros2Bridge(Service):
         session_id, node_id = str(self.session.info.zid()), 0
         liveliness = self.session.liveliness()
         node_token = (
-            f"{ADMIN_SPACE}/{self.domain}/{session_id}/{node_id}/{node_id}/NN/%/{mangle(self.namespace)}/{self.node}"
+            f"{ADMIN_SPACE}/{self.domain}/{session_id}/{node_id}/{node_id}/NN/%/{mangled_namespace(self.namespace)}/"
+            f"{self.node}"
         )
         self._tokens = [liveliness.declare_token(node_token)]
         for endpoint in self.endpoints.values():
@@ -381,7 +388,8 @@ class Ros2Bridge(Service):
         p, q = message.pose.position, message.pose.orientation
         with self._lock:
             if self._recording is not None:
-                self._recording[1].append((stamp, [p.x, p.y, p.z], [q.x, q.y, q.z, q.w]))
+                frame = str(message.header.frame_id).lstrip("/")
+                self._recording[1].append((stamp, [p.x, p.y, p.z], [q.x, q.y, q.z, q.w], frame))
 
     def _demo_status(self, text: str) -> None:
         """What became of a demonstration on the demo topics, for the ROS side (``demo_status``) and the log."""
@@ -390,10 +398,13 @@ class Ros2Bridge(Service):
 
     def _on_marker(self, sample: zenoh.Sample) -> None:
         text = str(ros2_types.deserialize(sample.payload.to_bytes(), STRING).data).strip()
-        word = marker_word(text.split()[0] if text else "")
+        word, named = parse_marker(text)
         with self._lock:
             if word == "start":
-                skill = text.split()[1] if len(text.split()) > 1 else self.skill
+                if self._recording is not None:  # as in a bag: a second start while one is open is ignored
+                    self._demo_status(f"ignored: the marker {text!r} while recording {self._recording[0]}")
+                    return
+                skill = named or self.skill
                 if skill is None or not is_name(skill):
                     told = "needs a skill: 'start <skill>'" if skill is None else f"names no valid skill: {skill!r}"
                     self._demo_status(f"refused: the marker {text!r} {told}; nothing is recorded")
@@ -410,6 +421,13 @@ class Ros2Bridge(Service):
         samples = sorted(samples, key=lambda s: s[0])
         samples = [s for i, s in enumerate(samples) if i == 0 or s[0] > samples[i - 1][0]]
         try:
+            frames = sorted({s[3] for s in samples})
+            if len(frames) > 1:  # positions in two frames are no one motion (as a bag's are refused)
+                raise InputError(
+                    f"its poses are in frames {frames}: a demonstration's poses must share one frame_id",
+                    field="header.frame_id",
+                    value=frames,
+                )
             times = [s[0] - samples[0][0] for s in samples] if samples else []
             demo = Demonstration.from_data(
                 {
@@ -419,6 +437,7 @@ class Ros2Bridge(Service):
                     "positions": [s[1] for s in samples],
                     "orientations": [s[2] for s in samples],
                     "source": f"ros2:{self.endpoints['demo_pose'].name}",
+                    "metadata": {"frame": frames[0]} if frames and frames[0] else {},
                 }
             )
             self.client.put_demo(demo)

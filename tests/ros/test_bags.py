@@ -148,6 +148,69 @@ def test_marker_topic_splits_start_to_stop(tmp_path, word):
     assert info.value.field == "marker_topic"
 
 
+def test_the_bridges_start_skill_markers_split_by_skill(tmp_path):
+    # A bag recorded from the ROS 2 bridge's own topics: its markers are "start <skill>" and "stop". Each
+    # import takes the intervals of its own skill (and those naming none); they were all refused as no marker.
+    store = store_for("mcap")
+    path = reach(60, 0.0)
+    rows = [
+        ("/tool_pose", POSE_STAMPED, T0 + 0.1 * i, pose_stamped(store, T0 + 0.1 * i, p)) for i, p in enumerate(path)
+    ]
+    for start, stop, text in ((0.95, 2.05, "start pick"), (3.0, 4.45, "Start place"), (4.8, 5.5, "begin")):
+        rows.append(("/demo_marker", STRING, T0 + start, marker(store, text)))
+        rows.append(("/demo_marker", STRING, T0 + stop, marker(store, "stop")))
+    bag = write_bag(tmp_path / "bridge", sorted(rows, key=lambda r: r[2]), "mcap")
+    picks = demonstrations_from_path(bag, "pick", topic="/tool_pose", marker_topic="/demo_marker")
+    places = demonstrations_from_path(bag, "place", topic="/tool_pose", marker_topic="/demo_marker")
+    assert [len(d.times) for d in picks] == [11, 8] and [len(d.times) for d in places] == [15, 8]
+    np.testing.assert_allclose(picks[0].positions_array(), path[10:21], atol=1e-12)
+    np.testing.assert_allclose(places[0].positions_array(), path[30:45], atol=1e-12)
+
+
+def test_bad_values_in_a_bag_are_refused_naming_the_demonstration_and_field(tmp_path):
+    store = store_for("mcap")
+    path = reach(12, 0.0)
+
+    def poses(quaternions):
+        rows = [
+            ("/tool_pose", POSE_STAMPED, T0 + 0.1 * i, pose_stamped(store, T0 + 0.1 * i, p, q))
+            for i, (p, q) in enumerate(zip(path, quaternions, strict=True))
+        ]
+        return write_bag(tmp_path / f"poses{len(list(tmp_path.iterdir()))}", rows, "mcap")
+
+    # All-zero quaternions (ROS 1's default Quaternion) are a position-only topic ...
+    (demo,) = demonstrations_from_path(poses([(0.0, 0.0, 0.0, 0.0)] * 12), "pick", topic="/tool_pose", pause_s=None)
+    assert demo.orientations is None
+    np.testing.assert_allclose(demo.positions_array(), path, atol=1e-12)
+    # ... one among unit ones is refused by the demonstration's check, naming it (it was a traceback).
+    with pytest.raises(
+        InputError, match=r"poses\d-1 \(/tool_pose in poses\d\): Demonstration: orientations\[4\]"
+    ) as info:
+        demonstrations_from_path(
+            poses([(0.0, 0.0, 0.0, 1.0)] * 4 + [(0.0, 0.0, 0.0, 0.0)] + [(0.0, 0.0, 0.0, 1.0)] * 7),
+            "pick",
+            topic="/tool_pose",
+            pause_s=None,
+        )
+    assert info.value.field.startswith("orientations")
+    joints = reach(12, 0.0)
+    joints[3, 1] = np.nan
+    nan_rows = [
+        ("/joint_states", JOINT_STATE, T0 + 0.05 * i, joint_state(store, T0 + 0.05 * i, ["j1", "j2", "j3"], q))
+        for i, q in enumerate(joints)
+    ]
+    with pytest.raises(InputError, match=r"/joint_states in nan: sample 3 \(t = .*\) is not finite") as info:
+        demonstrations_from_path(write_bag(tmp_path / "nan", nan_rows, "mcap"), "pick", topic="/joint_states")
+    assert info.value.field == "positions[3]"
+    empty = [
+        ("/joint_states", JOINT_STATE, T0 + 0.05 * i, joint_state(store, T0 + 0.05 * i, ["j1", "j2"], []))
+        for i in range(12)
+    ]
+    with pytest.raises(InputError, match="has 0 positions for its 2 joints") as info:
+        demonstrations_from_path(write_bag(tmp_path / "empty", empty, "mcap"), "pick", topic="/joint_states")
+    assert (info.value.field, info.value.value) == ("position", 0)
+
+
 def test_markers_on_another_clock_than_the_stamps_are_told_with_both_ranges(tmp_path):
     store = store_for("mcap")
     sim = 12.0  # poses stamped by a simulated clock from 12 s, markers received on the bag's wall clock

@@ -107,6 +107,32 @@ def test_peer_lists_the_bridge_topics_and_service(cell):
     assert services["/robocell/plan_recovery"] == [PLAN_RECOVERY]
 
 
+def test_a_bridge_in_a_namespace_declares_it_as_an_rmw_zenoh_node_there_does(cell):
+    # --namespace cellA: the node's and endpoints' tokens carry the namespace as rmw_zenoh mangles /cellA
+    # (%cellA); they said cellA, so ROS tools filtering by namespace missed the bridge.
+    stack, _client, _bridge, sdk, port = cell
+    session = open_session(zenoh_config(connect=[stack.endpoint]))
+    bridge = Ros2Bridge(session, stack.cell, namespace="cellA", node="robocell_a", domain=7).start()
+    peer = sdk.ROS2Publisher(
+        "/cellA/chatter", "std_msgs/msg/String", node_name="peer_a", namespace="/cellA", domain_id=7, router_port=port
+    )
+    try:
+
+        def tokens():  # @ros2_lv/<domain>/<zid>/<nid>/<id>/<kind>/<enclave>/<namespace>/<node>/...
+            keys = [
+                str(r.ok.key_expr).split("/") for r in session.liveliness().get("@ros2_lv/7/**", timeout=2.0) if r.ok
+            ]
+            return keys if {"robocell_a", "peer_a"} <= {k[8] for k in keys if k[5] == "NN"} else None
+
+        keys = wait_for(tokens, what="the tokens of both nodes")
+        assert {k[8]: k[7] for k in keys if k[5] == "NN"} == {"robocell_a": "%cellA", "peer_a": "%cellA"}, keys
+        assert {k[7] for k in keys} == {"%cellA"}, keys
+    finally:
+        peer.close()
+        bridge.close()
+        session.close()
+
+
 def test_peer_calls_the_recovery_service_and_its_subscriber_receives_the_path(cell):
     _stack, client, _bridge, sdk, port = cell
     received = []
@@ -190,9 +216,9 @@ def test_peer_publisher_feeds_a_demonstration_between_markers(cell):
         before = len(bridge.stored)
         path = synthetic_demonstration(9, SKILL, n=20).positions_array()
 
-        def publish_pose(i, p):
+        def publish_pose(i, p, frame="world"):
             stamp = cls("builtin_interfaces/msg/Time")(sec=1_700_000_000 + i // 10, nanosec=(i % 10) * 100_000_000)
-            header = cls("std_msgs/msg/Header")(stamp=stamp, frame_id="world")
+            header = cls("std_msgs/msg/Header")(stamp=stamp, frame_id=frame)
             pose = cls("geometry_msgs/msg/Pose")(
                 position=cls("geometry_msgs/msg/Point")(*p), orientation=cls("geometry_msgs/msg/Quaternion")(0, 0, 0, 1)
             )
@@ -210,12 +236,33 @@ def test_peer_publisher_feeds_a_demonstration_between_markers(cell):
         demo = client.get_demo(SKILL, demo_id)
         np.testing.assert_allclose(demo.positions_array(), path, atol=1e-12)
         np.testing.assert_allclose(demo.times, 0.1 * np.arange(20), atol=1e-6)
-        assert demo.source == "ros2:/robocell/demo_pose"
+        assert demo.source == "ros2:/robocell/demo_pose" and demo.metadata == {"frame": "world"}
         # the ROS side hears what became of it, and of a start that names no valid skill
         wait_for(lambda: f"stored {demo_id} of {SKILL} (20 poses)" in statuses, what="the stored status")
         assert f"recording {SKILL}" in statuses
         markers.publish(data="start bad/skill")
         wait_for(lambda: any(s.startswith("refused: the marker 'start bad/skill'") for s in statuses), what="refusal")
+        # A second start while recording is ignored (as in a bag), not a restart that drops the poses so far.
+        markers.publish(data=f"start {SKILL}")
+        time.sleep(0.2)
+        for i, p in enumerate(path):
+            publish_pose(100 + i, p)
+            if i == 9:
+                time.sleep(0.1)
+                markers.publish(data=f"start {SKILL}")
+                time.sleep(0.1)
+        time.sleep(0.3)
+        markers.publish(data="stop")
+        wait_for(lambda: any(s.endswith(f"of {SKILL} (20 poses)") and demo_id not in s for s in statuses), what="20")
+        assert f"ignored: the marker 'start {SKILL}' while recording {SKILL}" in statuses
+        # Poses in two frames are no one motion: refused, naming them, as a bag's are.
+        markers.publish(data=f"start {SKILL}")
+        time.sleep(0.2)
+        for i, p in enumerate(path):
+            publish_pose(200 + i, p, frame="world" if i < 10 else "base_link")
+        time.sleep(0.3)
+        markers.publish(data="stop")
+        wait_for(lambda: any("frames ['base_link', 'world']" in s for s in statuses), what="the two frames refused")
     finally:
         poses.close()
         markers.close()

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from robocell.lfd.errors import InputError
 from robocell.services import ros2_types
-from robocell.services.ros2_bridge import attachment, mangle, parse_attachment
+from robocell.services.ros2_bridge import attachment, mangle, mangled_namespace, parse_attachment
 
 #: Published in ros2/rmw_zenoh docs/design.md (the chatter topic and the add_two_ints service keys).
 STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
@@ -45,6 +45,9 @@ def test_dds_names_and_unknown_types():
         ros2_types.type_hash("nope_msgs/msg/Nothing")
     assert (info.value.field, info.value.value) == ("type", "nope_msgs/msg/Nothing")
     assert mangle("/robocell/plan_recovery") == "%robocell%plan_recovery" and mangle("") == "%"
+    # rmw_zenoh's design document: the root namespace is "%", a namespace keeps its leading slash, "%cellA".
+    assert mangle("/") == "%" and mangled_namespace("") == "%"
+    assert mangled_namespace("cellA") == "%cellA" and mangled_namespace("cell/a") == "%cell%a"
 
 
 @settings(max_examples=40, deadline=None)
