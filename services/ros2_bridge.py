@@ -171,7 +171,8 @@ class Ros2Bridge(Service):
         }
         self._tokens: list = []
         self._publishers: dict[str, zenoh.Publisher] = {}
-        self._recording: tuple[str, list] | None = None  # (skill, [(stamp s, position, quaternion)])
+        self._recording: tuple[str, list] | None = None  # (skill, [(stamp s, position, quaternion, frame)])
+        self._spaces: dict[tuple[str, int], str] = {}  # (skill, model version) -> its demonstrations' space
         self._lock = threading.Lock()
         self._workers: ThreadPoolExecutor | None = None
         self.stored: list[str] = []  # demo ids the store acknowledged, oldest first
@@ -356,10 +357,12 @@ class Ros2Bridge(Service):
                     ) from None
                 planned = self.client.recover(self.recovery_request(request))
                 dim = planned.mean_array().shape[1]
-                if dim != 3:  # a nav_msgs/Path of joint angles would be read as metres
+                space = self._space(planned.skill, planned.model_version)
+                if dim != 3 or space == "joint":  # a nav_msgs/Path of joint angles would be read as metres
+                    what = f"{dim}-D paths (joint angles?)" if space != "joint" else "paths of joint positions"
                     raise InputError(
-                        f"skill {planned.skill!r} plans {dim}-D paths (joint angles?): this bridge answers 3-D "
-                        "Cartesian paths only; ask robocell's recovery/plan key for it",
+                        f"skill {planned.skill!r} plans {what}: this bridge answers 3-D Cartesian paths only; "
+                        "ask robocell's recovery/plan key for it",
                         field="skill",
                         value=planned.skill,
                     )
@@ -390,6 +393,19 @@ class Ros2Bridge(Service):
             if self._recording is not None:
                 frame = str(message.header.frame_id).lstrip("/")
                 self._recording[1].append((stamp, [p.x, p.y, p.z], [q.x, q.y, q.z, q.w], frame))
+
+    def _space(self, skill: str, version: int) -> str | None:
+        """``"joint"`` when the demonstrations of model ``version`` of ``skill`` are joint positions (a bag's
+        JointState, metadata ``space``), else their space or None; asked of the store once per version."""
+        key = (skill, version)
+        if key not in self._spaces:
+            try:
+                model = self.client.get_model(skill, version)
+                self._spaces[key] = self.client.get_demo(skill, model.demo_ids[0]).metadata.get("space")
+            except RobocellError as exc:  # a store that is away, or an identity that may not read demos
+                log.warning("plan_recovery: the space of %s version %d is unknown: %s", skill, version, exc.message)
+                return None
+        return self._spaces[key]
 
     def _demo_status(self, text: str) -> None:
         """What became of a demonstration on the demo topics, for the ROS side (``demo_status``) and the log."""

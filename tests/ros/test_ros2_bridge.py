@@ -342,6 +342,14 @@ def test_a_skill_that_is_not_3d_is_refused_not_answered_as_a_cartesian_path(cell
         answer = caller.call(**{**DEFAULTS, "skill": "joints6", "via_points": [], "learned_path": True, "n_points": 20})
         assert not answer.ok and answer.error_code == "invalid_input" and "6-D" in answer.message
         assert len(answer.path.poses) == 0
+        # Three joints are 3-D too: the demonstrations' space (a JointState import's metadata) tells them apart.
+        for i in range(4):
+            demo = synthetic_demonstration(i, "joints3", n=30)
+            metadata = {"space": "joint", "joints": "j1,j2,j3"}
+            client.put_demo(demo.model_copy(update={"skill": "joints3", "metadata": metadata}))
+        client.train(TrainRequest(skill="joints3", n_components=2, fit_hyperparameters=False, n_points=40))
+        answer = caller.call(**{**DEFAULTS, "skill": "joints3", "via_points": [], "learned_path": True, "n_points": 20})
+        assert not answer.ok and answer.error_code == "invalid_input" and "joint positions" in answer.message
         fine = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": [], "learned_path": True, "n_points": 20})
         assert fine.ok  # and the bridge goes on serving
     finally:
