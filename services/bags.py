@@ -40,6 +40,8 @@ BOOL = "std_msgs/msg/Bool"
 MOTION_TYPES = (POSE_STAMPED, TF_MESSAGE, JOINT_STATE)
 MARKER_TYPES = (STRING, BOOL)
 #: Marker texts (case-insensitive) that open and close a demonstration.
+#: How many of a TFMessage topic's edges an error lists at most.
+MAX_EDGES_TOLD = 20
 START_WORDS = frozenset({"start", "begin"})
 STOP_WORDS = frozenset({"stop", "end"})
 
@@ -166,6 +168,7 @@ def read_track(
         raise InputError(f"{path} is not a readable ROS bag: {exc}", field="path", value=str(path)) from None
     rows: list[tuple[float, list[float], list[float] | None]] = []
     pose_frames: set[str] = set()
+    tf_edges: set[tuple[str, str]] = set()  # the (parent, child) edges a TFMessage topic holds, to tell
     joint_order = list(joints) if joints is not None else None
     try:
         with reader:
@@ -199,6 +202,8 @@ def read_track(
                     pose_frames.add(_frame(msg.header.frame_id))
                 elif msgtype == TF_MESSAGE:
                     rows.extend(_tf_rows(msg, receive_ns, _frame(frames[0]), _frame(frames[1])))
+                    if len(tf_edges) < MAX_EDGES_TOLD:
+                        tf_edges.update((_frame(t.header.frame_id), _frame(t.child_frame_id)) for t in msg.transforms)
                 else:
                     if joint_order is None:
                         joint_order = list(msg.name)
@@ -240,7 +245,10 @@ def read_track(
         )
     if len(rows) < MIN_SAMPLES:
         what = f"frames {frames[0]} -> {frames[1]}" if msgtype == TF_MESSAGE else "samples"
-        raise InputError(f"{topic} in {path.name} has {len(rows)} {what}", field="topic", value=topic)
+        told = f"{topic} in {path.name} has {len(rows)} {what}"
+        if msgtype == TF_MESSAGE:  # --frames names one published edge, not a chain: say which edges there are
+            told += f"; its edges: {', '.join(f'{a} -> {b}' for a, b in sorted(tf_edges)) or 'none'}"
+        raise InputError(told, field="topic", value=topic)
     rows.sort(key=lambda row: row[0])
     rows = [row for k, row in enumerate(rows) if k == 0 or row[0] > rows[k - 1][0]]  # one sample per stamp
     times = np.array([r[0] for r in rows])

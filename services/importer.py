@@ -49,6 +49,14 @@ def demonstrations_from_path(
             raise InputError(f"{path} is a ROS bag: give the --topic to read", field="topic", value=None)
         return demonstrations_from_bag(path, skill, topic, **bag_options)
     if path.is_dir():
+        bag_files = sorted(p.name for p in path.iterdir() if p.suffix in (".mcap", ".db3", ".bag") and p.is_file())
+        if bag_files and not any(path.glob("*.csv")):  # a rosbag2 folder that lost its metadata.yaml
+            raise InputError(
+                f"{path} holds no CSV demonstrations and no metadata.yaml, but {', '.join(bag_files)}: import the "
+                f"bag file itself ({path / bag_files[0]})",
+                field="path",
+                value=str(path),
+            )
         demos = load_demo_dir(path)
         return [demonstration_of(demo, skill, source=f"csv:{Path(demo.name).name or path.name}") for demo in demos]
     if path.suffix == ".csv" and path.is_file():

@@ -347,14 +347,7 @@ class Ros2Bridge(Service):
             path = error = None
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
-                try:
-                    request = ros2_types.deserialize(payload, f"{PLAN_RECOVERY}_Request")
-                except Exception as exc:
-                    raise InputError(
-                        f"the payload ({len(payload)} bytes) is not a CDR PlanRecovery request: {exc}",
-                        field="payload",
-                        value=len(payload),
-                    ) from None
+                request = ros2_types.deserialize(payload, f"{PLAN_RECOVERY}_Request")
                 planned = self.client.recover(self.recovery_request(request))
                 dim = planned.mean_array().shape[1]
                 space = self._space(planned.skill, planned.model_version)

@@ -91,7 +91,16 @@ def serialize(message, typename: str) -> bytes:
 
 
 def deserialize(data: bytes, typename: str):
-    return typestore().deserialize_cdr(data, _store_name(typename))
+    """The message of type ``typename`` in CDR ``data``; InputError (field ``payload``) when it is not one."""
+    name = _store_name(typename)
+    try:
+        return typestore().deserialize_cdr(data, name)
+    except Exception as exc:  # the decoder's own errors on short or garbled bytes
+        raise InputError(
+            f"the payload ({len(data)} bytes) is not a CDR {typename}: {type(exc).__name__}: {exc}",
+            field="payload",
+            value=len(data),
+        ) from None
 
 
 def dds_type_name(typename: str) -> str:

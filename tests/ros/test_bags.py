@@ -78,6 +78,17 @@ def test_poses_in_two_frames_and_frames_for_a_pose_topic_are_refused(tmp_path):
     assert frames.value.field == "frames" and "TFMessage" in str(frames.value)
 
 
+def test_a_rosbag2_folder_without_its_metadata_names_the_bag_file_to_import(tmp_path):
+    rows, _ = two_reaches_with_a_pause("mcap")
+    bag = write_bag(tmp_path / "demos", rows, "mcap")
+    (bag / "metadata.yaml").unlink()
+    (storage,) = bag.iterdir()
+    with pytest.raises(InputError, match=f"no metadata.yaml, but {storage.name}: import the bag file itself") as info:
+        demonstrations_from_path(bag, "pick", topic="/tool_pose")
+    assert (info.value.field, info.value.value) == ("path", str(bag))
+    assert len(demonstrations_from_path(storage, "pick", topic="/tool_pose")) == 2
+
+
 def test_bare_rosbag2_mcap_file_and_whole_topic(tmp_path):
     rows, (first, _) = two_reaches_with_a_pause("mcap")
     bag = write_bag(tmp_path / "demos", rows[:20], "mcap")
@@ -103,7 +114,9 @@ def test_tf_bag_follows_the_chosen_edge(tmp_path, kind):
     with pytest.raises(InputError, match="frames") as info:
         demonstrations_from_path(bag, "pick", topic="/tf")
     assert info.value.field == "frames"
-    with pytest.raises(InputError, match="0 frames tool -> base_link"):
+    with pytest.raises(
+        InputError, match="0 frames tool -> base_link; its edges: base_link -> tool, world -> base_link$"
+    ):
         demonstrations_from_path(bag, "pick", topic="/tf", frames=("tool", "base_link"))
 
 

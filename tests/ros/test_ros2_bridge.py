@@ -269,6 +269,23 @@ def test_peer_publisher_feeds_a_demonstration_between_markers(cell):
         status.close()
 
 
+def test_garbled_samples_on_the_demo_topics_are_dropped_with_a_warning(cell, caplog):
+    # Short or garbled CDR is bad input, not a bug: one warning naming the payload, no traceback, and the
+    # bridge goes on recording.
+    stack, _client, bridge, _sdk, _port = cell
+    session = open_session(zenoh_config(connect=[stack.endpoint]))
+    try:
+        with caplog.at_level("WARNING", logger="robocell"):
+            for role in ("demo_pose", "demo_marker"):
+                session.put(bridge.endpoints[role].key(0), b"\x00\x01garbage")
+            wait_for(lambda: sum("not a CDR" in r.getMessage() for r in caplog.records) >= 2, what="two warnings")
+        dropped = [r for r in caplog.records if "not a CDR" in r.getMessage()]
+        assert {r.levelname for r in dropped} == {"WARNING"} and all(r.exc_info is None for r in dropped)
+        assert not [r for r in caplog.records if "internal error" in r.getMessage()]
+    finally:
+        session.close()
+
+
 def test_a_malformed_request_is_answered_and_the_service_keeps_serving(cell):
     stack, _client, bridge, _sdk, _port = cell
     from robocell.services.ros2_bridge import attachment, parse_attachment
