@@ -605,8 +605,9 @@ class MPGPRPosterior:
 
     @property
     def mean(self) -> np.ndarray:
-        """Posterior mean at the query times, shape (N, D), metres."""
-        return self._mean.reshape(-1, self._d)
+        """Posterior mean at the query times, shape (N, D), metres (a copy, as every property here: a mean read
+        before an addition stays as it was, and writing into it leaves the posterior alone)."""
+        return self._mean.reshape(-1, self._d).copy()
 
     @property
     def full_covariance(self) -> np.ndarray:

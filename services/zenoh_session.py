@@ -205,10 +205,11 @@ def add_zenoh_arguments(parser) -> None:
 def config_from_args(args, default_connect: str | None = None) -> zenoh.Config:
     """The zenoh.Config the parsed --zenoh-config/--connect/--listen options describe.
 
-    With none of them given, ``default_connect`` (e.g. the `robocell up` router) is used when set.
+    Without --zenoh-config or --connect, ``default_connect`` (e.g. the `robocell up` router) is used when set
+    (--listen adds an endpoint; it never stands for a router to dial).
     """
     connect = list(args.connect)
-    if not (args.zenoh_config or connect or args.listen) and default_connect:
+    if not (args.zenoh_config or connect) and default_connect:
         connect = [default_connect]
     return zenoh_config(args.zenoh_config, connect=connect, listen=args.listen)
 

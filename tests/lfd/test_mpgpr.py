@@ -180,6 +180,21 @@ def test_incremental_update_equals_dense_refit():
     np.testing.assert_allclose(cov, dense_cov, atol=1e-11)
 
 
+def test_a_posteriors_mean_and_covariance_are_copies():
+    # Read before an addition, they stay as they were; written into, they leave the posterior alone.
+    prior = random_prior(12)
+    posterior = MPGPRPosterior(prior, np.linspace(0, 5, 30))
+    mean, cov = posterior.mean, posterior.covariance
+    posterior.add_via_point(2.5, np.ones(2), 1e-4 * np.eye(2))
+    assert not np.allclose(mean, posterior.mean)
+    np.testing.assert_array_equal(mean, MPGPRPosterior(prior, posterior.query_times).mean)
+    expected = posterior.mean.copy()
+    posterior.mean[:] = 0.0
+    posterior.covariance[:] = 0.0
+    np.testing.assert_array_equal(posterior.mean, expected)
+    assert np.all(np.diagonal(posterior.covariance, axis1=1, axis2=2) > 0) and cov.shape == (30, 2, 2)
+
+
 def test_many_tight_via_points_incrementally_equal_the_dense_solve():
     """40 via-points of 1e-8 m^2 in 3-D (an ill-conditioned factor grown past several buffer sizes), a refused
     one in between: the kept mean and per-time covariance equal one dense solve on the accepted via-points. The

@@ -71,6 +71,23 @@ def test_an_endpoint_zenoh_cannot_read_is_refused_by_name(option, endpoint):
     assert f"--{option} {endpoint!r} is not a Zenoh endpoint" in str(err.value)
 
 
+def test_listen_adds_an_endpoint_and_keeps_the_default_router():
+    # `robocell health --listen X` used to drop the default router and report the cell unhealthy.
+    import argparse
+    import json
+
+    from robocell.services.zenoh_session import config_from_args
+
+    args = argparse.Namespace(zenoh_config=None, connect=[], listen=[loopback_endpoint(17999)])
+    config = config_from_args(args, default_connect=loopback_endpoint(7447))
+    assert json.loads(config.get_json("connect/endpoints")) == [loopback_endpoint(7447)]
+    assert json.loads(config.get_json("listen/endpoints")) == [loopback_endpoint(17999)]
+    args.connect = [loopback_endpoint(7000)]
+    assert json.loads(config_from_args(args, loopback_endpoint(7447)).get_json("connect/endpoints")) == [
+        loopback_endpoint(7000)
+    ]
+
+
 def test_a_command_given_a_malformed_endpoint_says_so_without_a_traceback(capsys):
     assert main(["skills", "--connect", "garbage"]) == EXIT_BAD_INPUT
     err = capsys.readouterr().err
