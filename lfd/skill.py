@@ -55,6 +55,8 @@ from robocell.lfd.orientation import (
 from robocell.lfd.promp import ProMPModel, condition_promp, fit_promp, predict_promp
 from robocell.lfd.viapoints import checked_via_points
 
+#: The version of :meth:`Skill.to_dict`'s record; :meth:`Skill.from_dict` reads it and every older one (what a
+#: record lacks takes its default) and refuses a newer one, which it would misread.
 SKILL_FORMAT = 1
 
 
@@ -129,6 +131,15 @@ class Skill:
 
     @classmethod
     def from_dict(cls, data: dict) -> Skill:
+        if not isinstance(data, dict):
+            raise InputError(f"a skill record is a mapping, got {type(data).__name__}", field="parameters", value=None)
+        version = data.get("format", SKILL_FORMAT)
+        if not (isinstance(version, int) and not isinstance(version, bool) and 1 <= version <= SKILL_FORMAT):
+            raise InputError(
+                f"skill record format {version!r}: this build reads formats 1..{SKILL_FORMAT}",
+                field="format",
+                value=version,
+            )
         missing = [
             k for k in ("duration", "n_points", "gmm", "kernels", "lengthscales", "noise", "promp") if k not in data
         ]

@@ -17,7 +17,8 @@ class NotFoundError(InputError):
 
 
 class ConflictError(InputError):
-    """An attempt to overwrite a stored demonstration or model version with different content."""
+    """A write that conflicts with what is stored: other content under a stored demo id or model version, or
+    a demonstration of another dimension than its skill's."""
 
     code = "conflict"
 

@@ -180,6 +180,13 @@ class TrainRequest(Message):
                 field="kernels",
                 value=len(self.kernels),
             )
+        if self.demo_ids is not None and len(set(self.demo_ids)) != len(self.demo_ids):
+            twice = next(d for i, d in enumerate(self.demo_ids) if d in self.demo_ids[:i])
+            raise InputError(
+                f"demo_ids names {twice!r} more than once: each demonstration is one example of the skill",
+                field="demo_ids",
+                value=twice,
+            )
         return self
 
 

@@ -10,7 +10,7 @@ import orjson
 
 from robocell.lfd.checks import all_finite
 from robocell.lfd.demos import Demo
-from robocell.lfd.errors import InputError, ModelError
+from robocell.lfd.errors import InputError, ModelError, RobocellError
 from robocell.lfd.orientation import continuous
 from robocell.lfd.skill import Plan, Skill
 from robocell.schemas import Demonstration, JointTrajectory, Message, RecoveryPath, SkillModel, TrainRequest
@@ -97,8 +97,19 @@ def learn_options(request: TrainRequest) -> dict:
 
 
 def skill_of(model: SkillModel) -> Skill:
-    """The lfd Skill a SkillModel embeds."""
-    return Skill.from_dict(model.parameters)
+    """The lfd Skill a SkillModel embeds; InputError (field ``parameters`` or the part that fails) when its
+    parameters do not describe one."""
+    try:
+        return Skill.from_dict(model.parameters)
+    except RobocellError:
+        raise
+    except (TypeError, KeyError, ValueError, AttributeError, IndexError) as exc:  # a part of the wrong kind
+        raise InputError(
+            f"model {model.skill} version {model.version}: its parameters describe no skill "
+            f"({type(exc).__name__}: {exc})",
+            field="parameters",
+            value=model.version,
+        ) from None
 
 
 def _recovery_path_fields(plan: Plan, arrays=frozen_array, check: bool = True, **meta) -> dict:

@@ -31,6 +31,7 @@ from robocell.lfd.errors import InputError
 from robocell.schemas import Demonstration, ModelIndex, SkillModel
 from robocell.schemas.errors import NotFoundError
 from robocell.schemas.limits import MAX_VERSION
+from robocell.services.convert import skill_of
 from robocell.services.runtime import Replies, Service, query_payload
 from robocell.services.storage import SkillRepository, locked_data_dir
 from robocell.services.zenoh_session import DEFAULT_CELL, check_key_matches, is_wild
@@ -125,6 +126,7 @@ class SkillStoreService(Service):
     def _model_of(skill: str, payload: bytes) -> SkillModel:
         model = SkillModel.from_payload(payload)
         check_key_matches(skill, None, model.skill, None, "model")
+        skill_of(model)  # its parameters build the skill, or no recovery service could ever plan with it
         return model
 
     def _on_model_put(self, sample: zenoh.Sample) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import logging
 import os
+import re
 import threading
 import time
 import uuid
@@ -104,6 +105,18 @@ def quarantine_name(quarantine_dir: Path, relative: Path) -> Path:
     while target.exists() or target.with_name(target.name + ".reason.txt").exists():
         target, n = quarantine_dir / f"{base}.{n}", n + 1
     return target
+
+
+def quarantined_model_versions(quarantine_dir: Path) -> list[tuple[str, int]]:
+    """(skill, version) of every model file in ``quarantine_dir`` (named by :func:`quarantine_name`): versions
+    that stay taken after the store restarts."""
+    found = []
+    for path in quarantine_dir.glob(f"*{QUARANTINE_SEPARATOR}models{QUARANTINE_SEPARATOR}*"):
+        parts = path.name.split(QUARANTINE_SEPARATOR)
+        match = re.fullmatch(r"v(\d+)\.json(\.\d+)?", parts[-1]) if len(parts) == 4 else None
+        if match:
+            found.append((parts[2], int(match.group(1))))
+    return found
 
 
 def demo_bytes(demo: Demonstration) -> bytes:
@@ -196,6 +209,9 @@ class SkillRepository:
         self._demos: dict[str, dict[str, DemoSummary]] = {}
         self._models: dict[str, dict[int, Path]] = {}
         self._latest: dict[str, SkillModel] = {}
+        #: The highest model version each skill has had, quarantined ones included: a version number is
+        #: never given to two models.
+        self._highest: dict[str, int] = {}
         #: (skill, TrainRequest.request_id) -> the version trained for that request.
         self._trained: dict[tuple[str, str], int] = {}
         self.report = self.rebuild()
@@ -209,6 +225,7 @@ class SkillRepository:
             self._demos.clear()
             self._models.clear()
             self._latest.clear()
+            self._highest.clear()
             self._trained.clear()
             for directory in (self.demo_dir, self.model_dir):
                 directory.mkdir(parents=True, exist_ok=True)
@@ -218,6 +235,8 @@ class SkillRepository:
                 self._index_demo_file(path, report)
             for path in sorted(self.model_dir.glob("*/*.json")):
                 self._index_model_file(path, report)
+            for skill, version in quarantined_model_versions(self.quarantine_dir):
+                self._highest[skill] = max(self._highest.get(skill, 0), version)
         report.demos = sum(len(d) for d in self._demos.values())
         report.models = sum(len(m) for m in self._models.values())
         report.seconds = time.perf_counter() - started
@@ -318,6 +337,14 @@ class SkillRepository:
             known = self._demos.get(demo.skill, {})
             if demo.demo_id in known:
                 return self._duplicate_demo(demo)
+            other = next(iter(known.values()), None)
+            if other is not None and other.dim != demo.dim:  # no training could use both: refused, not stored
+                raise ConflictError(
+                    f"skill {demo.skill!r} holds {other.dim}-D demonstrations ({other.demo_id}, ...); "
+                    f"{demo.demo_id} is {demo.dim}-D: store it under another skill",
+                    field="positions",
+                    value=demo.dim,
+                )
             if len(known) >= MAX_DEMOS_PER_SKILL:
                 raise LimitExceededError(
                     f"skill {demo.skill!r} already holds {len(known)} demonstrations (limit {MAX_DEMOS_PER_SKILL})",
@@ -412,11 +439,13 @@ class SkillRepository:
         latest = self._latest.get(model.skill)
         if latest is None or model.version > latest.version:
             self._latest[model.skill] = model
+        self._highest[model.skill] = max(self._highest.get(model.skill, 0), model.version)
 
     def next_model_version(self, skill: str) -> int:
-        """The version the next model of ``skill`` must carry: one more than the newest stored (1 at first)."""
+        """The version the next model of ``skill`` must carry: one more than the newest it has had (1 at first;
+        a version quarantined since stays taken)."""
         with self._lock:
-            return max(self._models.get(skill, {0: None})) + 1
+            return self._highest.get(skill, 0) + 1
 
     def add_model(self, model: SkillModel) -> StoreAck:
         """Store a model version durably; identical re-sends are duplicates, different ones conflicts.
@@ -457,7 +486,18 @@ class SkillRepository:
         with self._lock:
             self._require_skill(skill, self._models, "trained model")
             if version is None:
-                return self._latest[skill]
+                if skill in self._latest:
+                    return self._latest[skill]
+                if not self._models[skill]:  # every version quarantined
+                    raise NotFoundError(
+                        f"skill {skill!r} has no readable model left: the store quarantined every version",
+                        field="skill",
+                        value=skill,
+                    )
+                version = max(self._models[skill])  # the latest was quarantined: the newest left, read below
+                newest = True
+            else:
+                newest = False
             path = self._models[skill].get(version)
             if path is None:
                 raise NotFoundError(
@@ -466,16 +506,22 @@ class SkillRepository:
                     value=version,
                 )
         try:
-            return SkillModel.from_payload(path.read_bytes())
+            model = SkillModel.from_payload(path.read_bytes())
         except (InputError, OSError) as exc:
             with self._lock:
                 if self._models.get(skill, {}).pop(version, None) is not None:
                     self._quarantine(path, f"failed its check when read: {getattr(exc, 'message', exc)}")
+                if getattr(self._latest.get(skill), "version", None) == version:  # latest is the newest readable
+                    del self._latest[skill]
             raise CorruptRecordError(
                 f"model {skill} version {version} is damaged on disk; the store quarantined it",
                 field="version",
                 value=version,
             ) from None
+        if newest:
+            with self._lock:
+                self._latest.setdefault(skill, model)
+        return model
 
     def model_versions(self, skill: str) -> list[int]:
         with self._lock:

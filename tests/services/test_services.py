@@ -258,8 +258,20 @@ def test_bad_store_and_learner_input(trained, rail_demos):
         error = ErrorReply.from_payload(raw_query(client.session, client.keys.model("*") + selector, None)[0][1])
         assert (error.code, error.field) == ("invalid_input", "parameters"), error
         assert f"takes no {selector[1:].split('=')[0]};" in error.message, error
-    ok, payload = raw_query(client.session, client.keys.model("*"), None)[0]
-    assert ok and SkillModel.from_payload(payload).skill == RAIL_SKILL
+    answered = raw_query(client.session, client.keys.model("*"), None)
+    assert all(ok for ok, _ in answered) and RAIL_SKILL in {SkillModel.from_payload(p).skill for _, p in answered}
+    # A model whose parameters build no skill is refused at the store, never stored for recovery to fail on.
+    model = client.get_model(RAIL_SKILL)
+    nxt = client.model_versions(RAIL_SKILL)[-1] + 1
+    no_gmm = {k: v for k, v in model.parameters.items() if k != "gmm"}
+    for parameters, field in ((no_gmm, "gmm"), ({**model.parameters, "gmm": "x"}, "parameters")):
+        broken = model.model_copy(update={"version": nxt, "parameters": parameters}).to_payload()
+        error = ErrorReply.from_payload(raw_query(client.session, client.keys.model_ingest(RAIL_SKILL), broken)[0][1])
+        assert (error.code, error.field) == ("invalid_input", field), error
+    assert client.model_versions(RAIL_SKILL)[-1] == nxt - 1
+    replies = raw_query(client.session, client.keys.train, b'{"skill": "reaching", "demo_ids": ["a", "b", "a"]}')
+    error = ErrorReply.from_payload(replies[0][1])
+    assert (error.field, error.value) == ("demo_ids", "'a'"), error
     # Zenoh's own parameters (starting with "_", as _anyke) are not the caller's: the model is answered.
     ok, payload = raw_query(client.session, client.keys.model(RAIL_SKILL) + "?_anyke", None)[0]
     assert ok and SkillModel.from_payload(payload).skill == RAIL_SKILL

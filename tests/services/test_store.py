@@ -9,7 +9,7 @@ from mcap.reader import make_reader
 
 from robocell.schemas import Demonstration, SkillModel
 from robocell.schemas.base import Encoded
-from robocell.schemas.errors import ConflictError, NotFoundError
+from robocell.schemas.errors import ConflictError, CorruptRecordError, NotFoundError
 from robocell.services.mcap_files import DEMO_TOPIC, SAMPLE_TOPIC, read_demo_mcap
 from robocell.services.storage import SkillRepository, demo_bytes, model_file_name
 from tests.helpers import synthetic_demonstration
@@ -91,6 +91,44 @@ def test_nothing_is_overwritten(tmp_path):
     with pytest.raises(ConflictError):
         repo.add_model(model_record(1, lengthscale=0.3))
     assert repo.model("pick", 1) == model_record(1)
+
+
+def test_a_demonstration_of_another_dimension_than_its_skills_is_refused(tmp_path):
+    # One 1-D demonstration among 3-D ones locked the skill's training until 50 newer demos pushed it out.
+    repo = SkillRepository(tmp_path)
+    repo.add_demo(synthetic_demonstration(1))
+    flat = Demonstration(skill="pick", demo_id="flat", times=[0.0, 1.0, 2.0], positions=[[0.0], [1.0], [2.0]])
+    with pytest.raises(ConflictError) as caught:
+        repo.add_demo(flat)
+    assert (caught.value.field, caught.value.value) == ("positions", 1) and "3-D" in caught.value.message
+    assert [s.demo_id for s in repo.demo_summaries("pick")] == [synthetic_demonstration(1).demo_id]
+    assert repo.add_demo(flat.model_copy(update={"skill": "other"})).demo_id == "flat"  # a skill of its own
+
+
+def test_a_quarantined_latest_model_gives_way_and_its_version_stays_taken(tmp_path):
+    # A damaged latest file: latest and ?versions agree on the newest readable version, the next training
+    # gets a new number (it reused 2, and latest kept answering the old 2), also after a restart.
+    repo = SkillRepository(tmp_path)
+    repo.add_model(model_record(1))
+    repo.add_model(model_record(2))
+    (repo.model_dir / "pick" / model_file_name(2)).write_text("{damaged")
+    with pytest.raises(CorruptRecordError) as caught:
+        repo.model("pick", 2)
+    assert caught.value.code == "corrupt_record"
+    assert repo.model_versions("pick") == [1] and repo.model("pick").version == 1
+    assert repo.next_model_version("pick") == 3
+    for store in (repo, SkillRepository(tmp_path)):  # the quarantined file keeps its number across restarts
+        assert store.next_model_version("pick") == 3 and store.model("pick").version == 1
+    repo.add_model(model_record(3, lengthscale=0.2))
+    assert repo.model("pick") == model_record(3, lengthscale=0.2)
+    with pytest.raises(ConflictError):
+        repo.add_model(model_record(2, lengthscale=0.3))
+    (repo.model_dir / "pick" / model_file_name(1)).write_text("{damaged")
+    (repo.model_dir / "pick" / model_file_name(3)).write_text("{damaged")
+    fresh = SkillRepository(tmp_path)
+    assert fresh.model_versions("pick") == [] and fresh.next_model_version("pick") == 4
+    with pytest.raises(NotFoundError):
+        fresh.model("pick")
 
 
 def test_unknown_items(tmp_path):
