@@ -440,6 +440,15 @@ def test_skill_round_trip_and_skills_without_components(learned):
     assert np.allclose(plan(stored_before, "mpgpr", query, t_v, y_v).mean, plan(learned, "mpgpr", query, t_v, y_v).mean)
 
 
+def test_a_skill_record_of_a_newer_format_is_refused(learned):
+    record = learned.to_dict()
+    for version in (2, 0, True, "1"):
+        with pytest.raises(InputError) as err:
+            Skill.from_dict({**record, "format": version})
+        assert (err.value.field, err.value.value) == ("format", version)
+    assert Skill.from_dict({k: v for k, v in record.items() if k != "format"}).n_points == learned.n_points
+
+
 def test_demos_that_keep_one_orientation_round_trip_and_plan_with_every_method():
     # A tool held pointing down throughout (the usual taught grasp) leaves no orientation residual: the orientation
     # model's component term has rank 0, which a stored skill must read back as such (it was refused as shape (0,)).
