@@ -52,6 +52,9 @@ NO_SERVICE_RETRY_S = 0.1
 #: How long a client asks again a key nothing serves, within its timeout: about what a supervisor needs to
 #: restart a service (`robocell up`: 1.5-4 s measured), not a training's 300 s timeout.
 UNSERVED_WAIT_S = 5.0
+#: The part of a recover's timeout its tries of one replica at a time may use in all (the first gets half of
+#: it); the shared key, which every replica serves, keeps the rest.
+REPLICA_TRIES_SHARE = 0.5
 #: The text of the error reply Zenoh itself gives a query that no queryable answered in time.
 ZENOH_TIMEOUT_REPLY = "Timeout"
 
@@ -309,21 +312,25 @@ class RobocellClient:
 
     def recover(self, request: RecoveryRequest | bytes, timeout: float | None = None) -> RecoveryPath:
         """A path from one live recovery replica (services.replicas): the next in turn gets the request
-        with half of the time left, the next one when it gave no path (it died: the router ends a
-        query whose queryable went away; it did not answer in time; it answered ``busy``), and when
-        none gave one, or one answered with an error, every replica at once on the shared key
-        (:meth:`query_one`, which ranks errors) with the rest of ``timeout``. Every try carries the
-        same request, request id included: planning changes nothing, so asking twice is harmless.
+        with half of the time left for such tries (REPLICA_TRIES_SHARE of ``timeout`` in all), the next one
+        when it gave no path (it died: the router ends a query whose queryable went away; it did not answer
+        in time; it answered ``busy``), and when none gave one, or one answered with an error, every replica
+        at once on the shared key (:meth:`query_one`, which ranks errors) with the rest of ``timeout``: at
+        least half of it, so that replicas that never answer (dead or fake) cost tries but never the call.
+        Every try carries the same request, request id included: planning changes nothing, so asking twice
+        is harmless.
 
         Only replies naming the recovery service count, as for :meth:`query`; a replica that answers
         as something else is not asked again while its token lives.
         """
         timeout = self.timeout if timeout is None else timeout
-        deadline = time.monotonic() + timeout
+        started = time.monotonic()
+        deadline = started + timeout
+        tries_end = started + REPLICA_TRIES_SHARE * timeout  # the rest is the shared key's, however many try
         data = request.to_payload() if isinstance(request, Message) else request
         tried = False
         for replica in self.recovery_replicas().order():
-            left = deadline - time.monotonic()
+            left = tries_end - time.monotonic()
             if left <= 0:
                 break
             tried = True

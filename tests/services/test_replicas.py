@@ -89,7 +89,7 @@ def test_a_stopped_replica_costs_a_failover_and_a_killed_one_ends_its_query_at_o
         stack.kill_service("recovery", signal.SIGKILL)
     for thread in threads:
         thread.join(timeout)
-    # Its query ended when the replica died, long before the try's own timeout (half of 30 s).
+    # Its query ended when the replica died, long before the try's own timeout (a quarter of 30 s).
     assert sorted(results) == ["a", "b"] and time.monotonic() - started < timeout / 2
     assert client.failovers == before + 1
     assert all(path.request_id == name for name, path in results.items())
@@ -100,6 +100,31 @@ def test_a_stopped_replica_costs_a_failover_and_a_killed_one_ends_its_query_at_o
     for _ in range(4):
         client.recover(REQUEST)
     assert client.failovers == before
+
+
+def test_replicas_that_never_answer_cost_tries_not_the_call(replicated):
+    # A peer declares twenty replica tokens and queryables that hold every query unanswered. Each try halved
+    # the time left, so the tries of the fakes used it all and the shared key got 1 ms: the call failed.
+    stack, client = replicated
+    keys = Keys(stack.cell)
+    held = []
+    with zenoh.open(stack.client_config()) as impostor:
+        liveliness = impostor.liveliness()
+        fakes = [f"fake{i:02d}" for i in range(20)]
+        tokens = [liveliness.declare_token(keys.replica_alive("recovery", fake)) for fake in fakes]
+        queryables = [impostor.declare_queryable(keys.recovery_replica(fake), held.append) for fake in fakes]
+        queryables.append(impostor.declare_queryable(keys.recovery, held.append))  # the shared key too
+        try:
+            assert wait_until(lambda: len(client.recovery_replicas().alive()) >= 21)
+            for i in range(3):
+                started = time.monotonic()
+                path = client.recover(REQUEST.model_copy(update={"request_id": f"fakes-{i}"}), timeout=4.0)
+                assert path.request_id == f"fakes-{i}" and time.monotonic() - started < 4.0
+        finally:
+            for entity in (*tokens, *queryables):
+                entity.undeclare()
+            for query in held:
+                query.drop()
 
 
 def test_live_replicas_follow_tokens_and_rotate(router):
