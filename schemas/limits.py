@@ -79,6 +79,14 @@ QUERY_BURST = 200
 # thousands of queries outstanding is refused thousands of times); a client retrying `busy` (at most 200 a
 # second, services.client.BUSY_BACKOFF_S) gains them.
 REFUSED_REQUEST_COST = 4.0
+#: Put samples the store holds waiting or being written (one worker, never Zenoh's threads); beyond: dropped.
+# A put is unacknowledged: what must be stored goes through the acknowledged ingest keys. A dropped sample is
+# logged (services.runtime.DropLog).
+SAMPLE_LANE_PENDING = 256
+#: Put samples per second the store starts writing, all publishers together; beyond: dropped.
+SAMPLE_RATE_PER_S = 500.0
+#: Put samples the store starts writing at once after being idle.
+SAMPLE_BURST = 256
 #: Heavy requests (full demonstration listings) per second one requester may start.
 HEAVY_RATE_PER_S = 2.0
 #: Heavy requests one requester may start at once after being idle.

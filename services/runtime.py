@@ -6,10 +6,12 @@ import contextlib
 import functools
 import json
 import logging
+import math
 import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 
 import zenoh
@@ -29,8 +31,11 @@ from robocell.schemas.limits import (
     QUERY_LANE_WORKERS,
     QUERY_RATE_PER_S,
     REFUSED_REQUEST_COST,
+    SAMPLE_BURST,
+    SAMPLE_LANE_PENDING,
+    SAMPLE_RATE_PER_S,
 )
-from robocell.services.admission import FairQueue, Lane, expired, request_meta
+from robocell.services.admission import ANONYMOUS, FairQueue, Lane, expired, request_meta
 from robocell.services.zenoh_session import DEFAULT_CELL, Keys, open_session
 
 #: The queues of a queryable (bounds: schemas.limits): ordinary requests, and heavy ones apart.
@@ -43,6 +48,10 @@ QUERY_LANE = Lane(
     REFUSED_REQUEST_COST,
 )
 HEAVY_LANE = Lane(1, HEAVY_LANE_PENDING, HEAVY_LANE_PER_REQUESTER, HEAVY_RATE_PER_S, HEAVY_BURST)
+#: The queue of a subscriber whose samples cost (a durable write each): one worker, every publisher alike.
+SAMPLE_LANE = Lane(1, SAMPLE_LANE_PENDING, SAMPLE_LANE_PENDING, SAMPLE_RATE_PER_S, SAMPLE_BURST)
+#: A subscriber that drops samples says so at most this often, with how many it dropped since.
+DROPPED_WARNING_EVERY_S = 1.0
 
 #: The attachment field naming the service that sent a reply.
 RESPONDER_FIELD = "service"
@@ -244,6 +253,24 @@ def guarded(handler: SampleHandler, what: str) -> SampleHandler:
     return callback
 
 
+class DropLog:
+    """Counts dropped samples and warns ``what`` with the count at most every DROPPED_WARNING_EVERY_S."""
+
+    def __init__(self, what: str):
+        self.what, self.total, self._since, self._last = what, 0, 0, -math.inf
+        self._lock = threading.Lock()
+
+    def add(self) -> None:
+        with self._lock:
+            self.total += 1
+            self._since += 1
+            now = time.monotonic()
+            if now - self._last < DROPPED_WARNING_EVERY_S:
+                return
+            count, self._since, self._last = self._since, 0, now
+        log.warning("%s: %d", self.what, count)
+
+
 class Service:
     """Base of the three services: declares queryables and subscribers, then the liveliness token.
 
@@ -309,8 +336,22 @@ class Service:
         self._queues.append(queue)
         return queue
 
-    def subscriber(self, key: str, handler: SampleHandler) -> None:
-        self._declared.append(self.session.declare_subscriber(key, guarded(handler, self.name)))
+    def subscriber(self, key: str, handler: SampleHandler, lane: Lane | None = None) -> None:
+        """Handle the samples of ``key``: on Zenoh's thread (light handlers), or with ``lane`` on a queue of
+        that lane, so that a flood of costly samples never holds up the queries Zenoh's threads admit; a
+        sample the queue has no room for is dropped, and the drops are logged once a second."""
+        guarded_handler = guarded(handler, self.name)
+        if lane is None:
+            self._declared.append(self.session.declare_subscriber(key, guarded_handler))
+            return
+        queue = self._queue(key + " (samples)", lane)
+        dropped = DropLog(f"{self.name}: dropped put samples on {key} (its queue is full)")
+
+        def callback(sample: zenoh.Sample) -> None:
+            if not queue.submit(ANONYMOUS, lambda: guarded_handler(sample)):
+                dropped.add()
+
+        self._declared.append(self.session.declare_subscriber(key, callback))
 
     def token(self, key: str) -> None:
         """Declare the liveliness token ``key`` with the service's own one, once everything is declared."""

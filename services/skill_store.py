@@ -32,7 +32,7 @@ from robocell.schemas import Demonstration, ModelIndex, SkillModel
 from robocell.schemas.errors import NotFoundError
 from robocell.schemas.limits import MAX_VERSION
 from robocell.services.convert import skill_of
-from robocell.services.runtime import Replies, Service, query_payload
+from robocell.services.runtime import SAMPLE_LANE, Replies, Service, query_payload
 from robocell.services.storage import SkillRepository, locked_data_dir
 from robocell.services.zenoh_session import DEFAULT_CELL, check_key_matches, is_wild
 
@@ -76,10 +76,10 @@ class SkillStoreService(Service):
 
     def declare(self) -> None:
         self.queryable(self.keys.all_demos, self._on_demo_query, heavy=is_full_listing)
-        self.subscriber(self.keys.all_demos, self._on_demo_put)
+        self.subscriber(self.keys.all_demos, self._on_demo_put, SAMPLE_LANE)  # a durable write each
         self.queryable(self.keys.demo_ingest(), self._on_demo_ingest)
         self.queryable(self.keys.model(), self._on_model_query)
-        self.subscriber(self.keys.model(), self._on_model_put)
+        self.subscriber(self.keys.model(), self._on_model_put, SAMPLE_LANE)
         self.queryable(self.keys.model_ingest(), self._on_model_ingest)
         self.queryable(self.keys.skills, self._on_skills_query)
 

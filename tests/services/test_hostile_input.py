@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 
 import numpy as np
 import pytest
@@ -109,3 +110,28 @@ def test_storing_and_training_on_generated_demonstrations_never_fails_internally
         else:
             assert ErrorReply.from_payload(data).code != "internal_error", data
     assert cell.recover(RecoveryRequest(skill="pick", n_points=5, learned_path=True)).model_version == 1
+
+
+def test_a_flood_of_demonstration_puts_leaves_the_store_answering(cell, caplog):
+    # 6,000 plain puts in a burst: each is a durable write, and they ran on Zenoh's thread, where the queries
+    # are admitted too, so the store answered nothing for seconds (a peer's 12,000 puts: 25 s). Now they queue
+    # on a bounded lane of their own; what finds no room is dropped and logged.
+    from robocell.services.client import RobocellClient
+
+    client = RobocellClient(cell.session, cell.keys.cell, timeout=5.0)
+    payload = json.loads(demo_payload("x", skill="flood"))
+    with caplog.at_level(logging.WARNING, logger="robocell"):
+        for i in range(6000):
+            key = client.keys.demo("flood", f"f{i:05d}")
+            client.session.put(key, json.dumps({**payload, "demo_id": f"f{i:05d}"}).encode())
+        assert client.skills().skills  # answered within its 5 s while the puts are written
+        stored = {s.demo_id for s in client.list_demos("flood")}
+        for _ in range(100):  # the queued puts drain
+            time.sleep(0.05)
+            now = {s.demo_id for s in client.list_demos("flood")}
+            if now == stored:
+                break
+            stored = now
+    assert 0 < len(stored) < 6000
+    assert any("dropped put samples" in r.getMessage() for r in caplog.records)
+    assert client.put_demo(synthetic_demonstration(0, "flood")).demo_id  # the acknowledged path still serves
