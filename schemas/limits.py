@@ -83,6 +83,8 @@ REFUSED_REQUEST_COST = 4.0
 # A put is unacknowledged: what must be stored goes through the acknowledged ingest keys. A dropped sample is
 # logged (services.runtime.DropLog).
 SAMPLE_LANE_PENDING = 256
+#: Bytes of put samples the store holds waiting or being written; beyond: dropped.
+SAMPLE_LANE_BYTES = 64 * 1024 * 1024
 #: Put samples per second the store starts writing, all publishers together; beyond: dropped.
 SAMPLE_RATE_PER_S = 500.0
 #: Put samples the store starts writing at once after being idle.

@@ -32,6 +32,7 @@ from robocell.schemas.limits import (
     QUERY_RATE_PER_S,
     REFUSED_REQUEST_COST,
     SAMPLE_BURST,
+    SAMPLE_LANE_BYTES,
     SAMPLE_LANE_PENDING,
     SAMPLE_RATE_PER_S,
 )
@@ -346,9 +347,28 @@ class Service:
             return
         queue = self._queue(key + " (samples)", lane)
         dropped = DropLog(f"{self.name}: dropped put samples on {key} (its queue is full)")
+        held = [0]  # bytes of the samples queued or being handled
+        held_lock = threading.Lock()
 
         def callback(sample: zenoh.Sample) -> None:
-            if not queue.submit(ANONYMOUS, lambda: guarded_handler(sample)):
+            size = len(sample.payload)
+            with held_lock:
+                room = held[0] + size <= SAMPLE_LANE_BYTES
+                held[0] += size if room else 0
+            if not room:
+                dropped.add()
+                return
+
+            def job() -> None:
+                try:
+                    guarded_handler(sample)
+                finally:
+                    with held_lock:
+                        held[0] -= size
+
+            if not queue.submit(ANONYMOUS, job):
+                with held_lock:
+                    held[0] -= size
                 dropped.add()
 
         self._declared.append(self.session.declare_subscriber(key, callback))

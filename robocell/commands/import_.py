@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import sys
+import time
 
 from robocell.commands.exits import EXIT_UNAVAILABLE
 from robocell.commands.options import name_option
 from robocell.commands.output import write_json
 from robocell.commands.session import add_session_arguments, command_session, progress
 from robocell.lfd.errors import InputError
+
+#: Plain puts (--no-ack) sent before the store's listing must show them: half the store's put queue.
+NO_ACK_BATCH = 128
 
 
 def register(sub) -> None:
@@ -79,13 +83,21 @@ def cmd_import(args) -> int:
     duplicates = 0
     with command_session(args) as session:
         client = RobocellClient(session, args.cell)
+        stored, batch, confirm_by = set(), [], time.monotonic() + args.confirm_timeout
         for i, demo in enumerate(demos, start=1):
             ack = client.put_demo(demo, ack=not args.no_ack)
             duplicates += bool(ack and ack.duplicate)
+            batch.append(demo.demo_id)
+            # Acknowledged writes are confirmed one by one; plain puts by the store's listing, a batch at a
+            # time, so that they never outrun the store's bounded put queue (SAMPLE_LANE_PENDING).
+            if ack is not None:
+                stored.add(demo.demo_id)
+            elif len(batch) == NO_ACK_BATCH or i == len(demos):
+                stored |= client.confirm_demos(args.skill, batch, max(confirm_by - time.monotonic(), 0.0))
+            if len(batch) == NO_ACK_BATCH or i == len(demos):
+                batch = []
             progress(i, len(demos), f"importing into {args.skill}")
         sent = [demo.demo_id for demo in demos]
-        # Acknowledged writes are confirmed one by one; plain puts only by the store's listing afterwards.
-        stored = set(sent) if not args.no_ack else client.confirm_demos(args.skill, sent, args.confirm_timeout)
     missing = sorted(set(sent) - stored)
     note = f" ({duplicates} already stored)" if duplicates else ""
     if missing:
