@@ -43,6 +43,10 @@ ANONYMOUS = "anonymous"
 MAX_REQUESTER_CHARS = 64
 
 
+#: How fast a requester's past use of the workers is forgotten (s; exp(-age / this)): a requester's turn
+#: comes by what it used over the last few seconds.
+USAGE_DECAY_S = 2.0
+
 #: A queued job: runs on a worker, may return what to do once its slot is free again.
 Job = Callable[[], Callable[[], None] | None]
 
@@ -139,15 +143,19 @@ class TokenBucket:
 
 
 class FairQueue:
-    """A bounded queue of jobs, per requester, taken round-robin by ``lane.workers`` threads.
+    """A bounded queue of jobs, per requester, taken by ``lane.workers`` threads.
 
-    One job of a requester runs at a time, so a flood never holds every worker. A requester using its
-    rate up (its bucket less than half full: "heavy") starts a job only while no light requester's job
-    runs: the services' Python code shares one interpreter lock, so a flood's job running beside an
-    honest request slows it down as much as waiting would. An honest request (light) thus waits for at
-    most the one job of a flood already running when it came, and then runs alone.
+    One job of a requester runs at a time, so a flood never holds every worker. A free worker takes the
+    light requester (:meth:`_light`) that used the workers least lately (its jobs' run time, decaying with
+    USAGE_DECAY_S; first in turn among equals): a flood spread over many names costs each name its share,
+    while a requester that asks now and then runs next, not after every name of the flood (round-robin
+    made it wait for each of them). A requester using its rate up (its bucket less than half full:
+    "heavy") starts a job only while no light requester's job runs: the services' Python code shares one
+    interpreter lock, so a flood's job running beside an honest request slows it down as much as waiting
+    would. An honest request (light) thus waits for about the one job of a flood already running when it
+    came (and the first jobs of names new since, at most NEW_REQUESTERS_PER_S a second), then runs alone.
 
-    ``clock`` (monotonic seconds) drives the token buckets.
+    ``clock`` (monotonic seconds) drives the token buckets and the usage.
     """
 
     def __init__(self, name: str, lane: Lane, clock: Callable[[], float] = time.monotonic):
@@ -157,9 +165,10 @@ class FairQueue:
         self._buckets: OrderedDict[str, TokenBucket] = OrderedDict()  # least recently seen first
         self._newcomers = TokenBucket(NEW_REQUESTERS_PER_S, int(NEW_REQUESTERS_PER_S), clock())
         self._cond = threading.Condition()
-        self._waiting: OrderedDict[str, deque[Job]] = OrderedDict()
+        self._waiting: OrderedDict[str, deque[tuple[Job, Callable[[], None] | None]]] = OrderedDict()
         self._count: dict[str, int] = {}
         self._running: set[str] = set()  # requesters with a job on a worker
+        self._usage: dict[str, tuple[float, float]] = {}  # requester -> (run seconds, decayed to this time)
         self._pending = 0
         self._closed = False
         self._threads = [
@@ -168,25 +177,66 @@ class FairQueue:
         for thread in self._threads:
             thread.start()
 
-    def submit(self, requester: str, job: Job) -> bool:
+    def submit(self, requester: str, job: Job, refused: Callable[[], None] | None = None) -> bool:
         """Queue ``job`` for ``requester``; False (nothing queued) when there is no room or the
         requester has used up its rate. What the job returns (a callable or None) runs once the
-        job's slot is free again (the query's final answer: services.runtime)."""
+        job's slot is free again (the query's final answer: services.runtime).
+
+        When the queue is full, a requester that used the workers less lately than another with a job
+        waiting takes the place of that one's newest waiting job, which is not run: ``refused`` of that
+        job is called instead (the query's ``busy`` answer). So a flood that keeps the queue full refuses
+        its own requests, not those of a requester that asks now and then."""
+        displaced = None
         with self._cond:
-            if self._closed or self._pending >= self.lane.max_pending:
+            if self._closed:
                 return False
             now = self._clock()
-            requester = self._told_apart(requester, now)
+            full = self._pending >= self.lane.max_pending
+            requester = self._told_apart(requester, now)  # new names: NEW_REQUESTERS_PER_S, then anonymous
             if self._count.get(requester, 0) >= self.lane.max_per_requester:
                 self._buckets[requester].refuse(now)
                 return False
+            if full:
+                victim = self._most_used_waiting(requester, now)
+                if victim is None or self._buckets[requester].level(now) < 1:
+                    return False
+                displaced = self._displace(victim)
             if not self._buckets[requester].take(now):
                 return False
-            self._waiting.setdefault(requester, deque()).append(job)
+            self._waiting.setdefault(requester, deque()).append((job, refused))
             self._count[requester] = self._count.get(requester, 0) + 1
             self._pending += 1
             self._cond.notify()
+        if displaced is not None:
+            try:
+                displaced()
+            except Exception:
+                log.exception("%s: a displaced job's refusal failed", self.name)
         return True
+
+    def _most_used_waiting(self, requester: str, now: float) -> str | None:
+        """The requester with a job waiting that used the workers more lately than ``requester``, most of
+        all (lock held); None when there is none."""
+        best, most = None, self._used(requester, now)
+        for name in self._waiting:
+            used = self._used(name, now)
+            if name != requester and used > most:
+                best, most = name, used
+        return best
+
+    def _displace(self, victim: str) -> Callable[[], None] | None:
+        """Take ``victim``'s newest waiting job off the queue (lock held); its ``refused`` callback."""
+        jobs = self._waiting[victim]
+        _job, refused = jobs.pop()
+        if not jobs:
+            del self._waiting[victim]
+        left = self._count[victim] - 1
+        if left:
+            self._count[victim] = left
+        else:
+            del self._count[victim]
+        self._pending -= 1
+        return refused
 
     def _told_apart(self, requester: str, now: float) -> str:
         """The requester whose share and bucket a request of ``requester`` uses (lock held): its own
@@ -228,10 +278,27 @@ class FairQueue:
         runs, so that an honest request runs beside no flood's job started after it."""
         now = self._clock()
         free = [requester for requester in self._waiting if requester not in self._running]
-        light = next((requester for requester in free if self._light(requester, now)), None)
-        if light is not None or not free:
-            return light
+        light = [requester for requester in free if self._light(requester, now)]
+        if light or not free:
+            return min(light, key=lambda requester: self._used(requester, now)) if light else None
         return None if any(self._light(requester, now) for requester in self._running) else free[0]
+
+    def _used(self, requester: str, now: float) -> float:
+        """Seconds of work ``requester``'s jobs ran lately, each decayed by exp(-age / USAGE_DECAY_S)."""
+        seconds, at = self._usage.get(requester, (0.0, now))
+        return seconds * math.exp((at - now) / USAGE_DECAY_S)
+
+    def _add_usage(self, requester: str, seconds: float, now: float) -> None:
+        """Count a finished job's run time (lock held); a requester that decayed to nothing is forgotten."""
+        used = self._used(requester, now) + seconds
+        if used < 1e-9 and requester not in self._count:
+            self._usage.pop(requester, None)
+        else:
+            self._usage[requester] = (used, now)
+        if len(self._usage) > MAX_TRACKED_REQUESTERS:  # bounded as the buckets: the least used go
+            for name in sorted(self._usage, key=lambda r: self._used(r, now))[: len(self._usage) // 4]:
+                if name not in self._count:
+                    del self._usage[name]
 
     def _take(self) -> tuple[str, Job] | None:
         with self._cond:
@@ -240,7 +307,7 @@ class FairQueue:
             if requester is None:
                 return None
             jobs = self._waiting[requester]
-            job = jobs.popleft()
+            job, _refused = jobs.popleft()
             if jobs:
                 self._waiting.move_to_end(requester)  # the next requester goes first next time
             else:
@@ -252,12 +319,15 @@ class FairQueue:
         while (item := self._take()) is not None:
             requester, job = item
             then = None
+            started = self._clock()
             try:
                 then = job()
             except Exception:  # jobs answer their own errors; this is a bug
                 log.exception("%s: job failed", self.name)
             finally:
                 with self._cond:
+                    now = self._clock()
+                    self._add_usage(requester, now - started, now)
                     self._running.discard(requester)
                     if self._waiting:
                         self._cond.notify_all()  # its next job, or a heavy requester's, may run now

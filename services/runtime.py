@@ -325,7 +325,11 @@ class Service:
                     answer(query, handler, attachment, tap, drop=False)
                 return query.drop  # the final answer once the slot is free (the requester may ask again)
 
-            if not target.submit(requester, job):
+            def refused() -> None:  # displaced from a full queue by a requester that used it less
+                _reply_err(query, busy[target])
+                query.drop()
+
+            if not target.submit(requester, job, refused):
                 _reply_err(query, busy[target])  # not tapped: a flood of refusals must stay cheap
                 query.drop()
 

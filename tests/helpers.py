@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -105,3 +106,13 @@ def reference_gmr_mean(gmm, times) -> np.ndarray:
         ]
         out.append(sum(w * m for w, m in zip(weights / weights.sum(), means)))
     return np.array(out)
+
+
+def wait_until(condition, timeout: float = 10.0, interval: float = 0.02) -> bool:
+    """Whether ``condition()`` became true within ``timeout`` s, asking every ``interval`` s."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(interval)
+    return True

@@ -23,6 +23,7 @@ from robocell.services.admission import (
 from robocell.services.client import BUSY_BACKOFF_S
 from robocell.services.learner import TRAIN_LANE
 from robocell.services.runtime import HEAVY_LANE, QUERY_LANE
+from tests.helpers import wait_until
 
 
 class Clock:
@@ -179,6 +180,83 @@ def test_a_requester_never_holds_every_worker():
         release.set()
         queue.close()
     assert most["flood"] == 1 and queue.pending() == 0
+
+
+def test_a_flood_spread_over_many_names_does_not_queue_ahead_of_a_requester_that_asks_now_and_then():
+    """Fifty names with four 50 ms jobs each (time on a clock the jobs advance), one worker: a request of a
+    requester that has not asked lately runs next, not after one job of every name (round-robin put it
+    behind all fifty)."""
+    clock = Clock()
+    queue = queue_of(Lane(workers=1, max_pending=1000, max_per_requester=4, rate_per_s=1e3, burst=100), clock)
+    order, lock = [], threading.Lock()
+    paused, resume, start, honest_ran = threading.Event(), threading.Event(), threading.Event(), threading.Event()
+
+    def flood_job(name):
+        def run():
+            start.wait(10)
+            with lock:
+                order.append(name)
+                clock.now += 0.05
+                count = len(order)
+            if count == 60:  # part-way through the flood, the honest request comes
+                paused.set()
+                resume.wait(10)
+
+        return run
+
+    def honest_job():
+        with lock:
+            order.append("honest")
+        honest_ran.set()
+
+    try:
+        for i in range(50):
+            clock.now += 0.1  # names come in below NEW_REQUESTERS_PER_S, each told apart
+            for _ in range(4):
+                assert queue.submit(f"flood{i:02d}", flood_job(f"flood{i:02d}"))
+        start.set()
+        assert paused.wait(10)
+        assert queue.submit("honest", honest_job)
+        resume.set()
+        assert honest_ran.wait(10)
+    finally:
+        start.set()
+        resume.set()
+        queue.close()
+    assert order.index("honest") == 60, order[55:70]  # right after the job that ran when it came
+
+
+def test_on_a_full_queue_a_requester_that_used_it_less_takes_the_place_of_a_floods_newest_job():
+    clock = Clock()
+    queue = queue_of(Lane(workers=1, max_pending=4, max_per_requester=4, rate_per_s=1e3, burst=100), clock)
+    release, ran, refused = threading.Event(), [], []
+
+    def flood_job(name):
+        def run():
+            clock.now += 0.5  # the flood has used the worker lately
+            ran.append(name)
+            release.wait(10)
+
+        return run
+
+    try:
+        assert queue.submit("flood", flood_job("f0"), lambda: refused.append("f0"))
+        assert wait_until(lambda: ran == ["f0"])
+        release.set()
+        assert wait_until(lambda: queue.pending() == 0)
+        release.clear()
+        for name in ("f1", "f2", "f3", "f4"):  # one runs (and holds the worker), three wait: full
+            assert queue.submit("flood", flood_job(name), lambda name=name: refused.append(name))
+        assert wait_until(lambda: len(ran) == 2) and queue.pending() == 4
+        assert not queue.submit("flood", flood_job("f5"))  # nobody waiting used the queue more than it
+        assert queue.submit("honest", lambda: ran.append("honest"), lambda: refused.append("honest"))
+        assert refused == ["f4"] and queue.pending() == 4  # the flood's newest waiting job gave way
+        release.set()
+        assert wait_until(lambda: "honest" in ran)
+    finally:
+        release.set()
+        queue.close()
+    assert ran[:3] == ["f0", "f1", "honest"] and "f4" not in ran and refused == ["f4"]
 
 
 def test_a_heavy_requester_waits_while_a_light_one_runs():

@@ -15,19 +15,9 @@ import zenoh
 from robocell.schemas import RecoveryRequest, ViaPoint
 from robocell.services.replicas import LiveReplicas
 from robocell.services.zenoh_session import Keys
-from tests.helpers import trained_stack
+from tests.helpers import trained_stack, wait_until
 
 REQUEST = RecoveryRequest(skill="pick", via_points=[ViaPoint(t=1.0, position=[0.3, 0.05, 0.2])], n_points=20)
-SEEN_S = 10.0
-
-
-def wait_until(condition, timeout: float = SEEN_S) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 @pytest.fixture(scope="module")
