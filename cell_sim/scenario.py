@@ -291,11 +291,6 @@ def generate_scenario(seed: int, kind: str = "blocking") -> Scenario:
     )
 
 
-def mixed_scenario(seed: int) -> Scenario:
-    """The benchmark's mix: the kind cycles with the seed through SCENARIO_KINDS."""
-    return generate_scenario(seed, SCENARIO_KINDS[seed % len(SCENARIO_KINDS)])
-
-
 def _draw_obstacles(kind: str, rng: np.random.Generator) -> tuple[Obstacle, ...]:
     def box(size, fraction, offset, turn):
         xy, radial_yaw = route_point(fraction, offset)

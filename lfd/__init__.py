@@ -1,1 +1,4 @@
-"""lfd: learning from demonstration, pure functions over numpy arrays (file I/O only in lfd.demos and lfd.plots)."""
+"""lfd: learning from demonstration, pure functions over numpy arrays.
+
+File I/O only in lfd.demos (demonstrations), lfd.kinematics (a URDF) and lfd.plots (figures).
+"""

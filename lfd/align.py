@@ -133,6 +133,17 @@ def align_demos(
     (M, n_points, 4) warped along the positions' DTW paths (in the tangent space at their mean orientation).
     """
     demos = checked_demos(demos)
+    if isinstance(step_pattern, str) and not isinstance(getattr(dtw, step_pattern, None), dtw.StepPattern):
+        raise InputError(
+            f"step_pattern must name one of dtw-python's step patterns (e.g. {DEFAULT_STEP_PATTERN!r}), "
+            f"got {step_pattern!r}",
+            field="step_pattern",
+            value=step_pattern,
+        )
+    if isinstance(dtw_samples, bool) or not isinstance(dtw_samples, int) or dtw_samples < 2:
+        raise InputError(
+            f"dtw_samples must be an integer >= 2, got {dtw_samples!r}", field="dtw_samples", value=dtw_samples
+        )
     ref = median_duration_index(demos) if reference is None else int(reference)
     if not 0 <= ref < len(demos):
         raise InputError(

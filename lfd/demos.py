@@ -2,7 +2,8 @@
 
 A demonstration is a time series of end-effector positions: ``times`` (N,) in seconds, strictly increasing,
 ``positions`` (N, D) in metres and optionally ``orientations`` (N, 4), unit quaternions (x, y, z, w) made
-continuous in sign. This module is the only place ``lfd`` reads files.
+continuous in sign. This module reads the demonstration files (lfd.kinematics reads a robot's URDF, and
+lfd.plots writes figures).
 """
 
 from __future__ import annotations
@@ -105,6 +106,14 @@ def checked_demo(times, positions, name: str = "", orientations=None) -> Demo:
 def checked_demos(demos: list[Demo], minimum: int = 2) -> list[Demo]:
     """Check a set of demonstrations: at least ``minimum`` of them, all with the same dimension D."""
     demos = list(demos)
+    strays = [i for i, d in enumerate(demos) if not isinstance(d, Demo)]
+    if strays:  # an array, a dict: lfd.demos.checked_demo (or demos_from_arrays) makes a Demo of it
+        raise DemonstrationError(
+            f"demos[{strays[0]}] is a {type(demos[strays[0]]).__name__}, not a Demo: make one with "
+            "lfd.demos.checked_demo(times, positions) or demos_from_arrays",
+            field=f"demos[{strays[0]}]",
+            value=type(demos[strays[0]]).__name__,
+        )
     if len(demos) < minimum:
         raise DemonstrationError(
             f"need at least {minimum} demonstrations, got {len(demos)}", field="demos", value=len(demos)
@@ -193,6 +202,8 @@ def load_demo_csv(path: str | Path, columns: tuple[str, ...] = POSITION_COLUMNS)
 def load_demo_dir(directory: str | Path, limit: int | None = None) -> list[Demo]:
     """Load the ``*.csv`` demonstrations of a directory in name order, the first ``limit`` of them."""
     directory = Path(directory)
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+        raise DemonstrationError(f"limit must be a positive integer or None, got {limit!r}", field="limit", value=limit)
     files = sorted(directory.glob("*.csv"))
     if not files:
         raise DemonstrationError(f"no *.csv demonstrations in {directory}", field="directory", value=str(directory))

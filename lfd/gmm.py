@@ -8,10 +8,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
+from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import DegenerateGMMError, InputError
 
+#: log(2 pi), of every Gaussian log density in lfd.
 LOG_2PI = np.log(2.0 * np.pi)
 
 
@@ -88,13 +89,6 @@ def checked_gmm(weights, means, covariances) -> GMM:
                 value=np.linalg.eigvalsh(cov).tolist(),
             ) from None
     return GMM(weights, means, covariances)
-
-
-def gaussian_log_density(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """log N(x | mean, cov) for rows of ``x`` (N, E), shape (N,)."""
-    chol = np.linalg.cholesky(cov)
-    z = solve_triangular(chol, (x - mean).T, lower=True, check_finite=False)
-    return -0.5 * (np.einsum("en,en->n", z, z) + x.shape[1] * LOG_2PI) - np.sum(np.log(np.diag(chol)))
 
 
 def component_log_densities(gmm: GMM, data: np.ndarray) -> np.ndarray:
@@ -295,8 +289,9 @@ def conditional_covariances(gmm: GMM) -> np.ndarray:
 
 
 def gmr(gmm: GMM, times: np.ndarray) -> GMRResult:
-    """Condition the joint GMM on time: GMR mean and covariance at ``times`` (N,), vectorised over N."""
-    t = np.asarray(times, dtype=float).reshape(-1)
+    """Condition the joint GMM on time: GMR mean and covariance at ``times`` (N,), vectorised over N (finite
+    seconds, else InputError)."""
+    t = checked_query_times(times)
     h = gmr_responsibilities(gmm, t)
     comp_means = component_means(gmm, t)
     cond = conditional_covariances(gmm)

@@ -39,7 +39,9 @@ def rmse(demos: np.ndarray, reproduction: np.ndarray) -> float:
 
     Returns
     -------
-    float, metres.
+    float, metres times sqrt(N): a sum over the grid, not a per-point distance (it grows with the grid as
+    sqrt(N); the paper's Table 1 is in these units; ``robocell bench adapt``'s error is the per-point
+    root mean square, in cm).
     """
     demos = checked_array("demos", demos, (None, None, None))
     n_points, n_dims = demos.shape[1:]

@@ -29,11 +29,10 @@ from scipy.optimize import minimize
 from robocell.lfd import statespace
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError, RobocellError, ViaPointError, describe
-from robocell.lfd.gmm import GMM, conditional_covariances, gmr_mean, gmr_responsibilities
+from robocell.lfd.gmm import GMM, LOG_2PI, conditional_covariances, gmr_mean, gmr_responsibilities
 from robocell.lfd.kernels import KERNEL_NAMES, closed_form, kernel, kernel_and_derivative, parse_kernel
 from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, TIME_RANGE_TOLERANCE, checked_via_points
 
-LOG_2PI = np.log(2.0 * np.pi)
 #: Kernels whose closed form broadcasts over an array of lengthscales.
 CLOSED_FORMS = frozenset(KERNEL_NAMES)
 
@@ -872,7 +871,7 @@ def condition_batch(prior: MPGPRPrior, query_times, via_times, via_positions, vi
     Only the per-time blocks are formed (never the N D x N D covariance), so a one-shot request costs
     O(n^3 D^3 + N n^2 D^2). The reference against which the incremental update is tested and timed ("refit")."""
     t_v, y_v, s_v = checked_model_via_points(prior, via_times, via_positions, via_covariances)
-    return condition_checked(prior, np.asarray(query_times, float).reshape(-1), t_v, y_v, s_v)
+    return condition_checked(prior, checked_query_times(query_times), t_v, y_v, s_v)
 
 
 #: Query grids whose prior terms one prior keeps (a recovery service plans on a few grids, over and over).

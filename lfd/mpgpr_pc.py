@@ -46,7 +46,7 @@ from scipy.optimize import minimize
 
 from robocell.lfd.checks import checked_query_times
 from robocell.lfd.errors import InputError, ModelError, RobocellError
-from robocell.lfd.gmm import gmr_mean, gmr_responsibilities
+from robocell.lfd.gmm import LOG_2PI, gmr_mean, gmr_responsibilities
 from robocell.lfd.mpgpr import (
     MPGPRPosterior,
     MPGPRPrior,
@@ -59,7 +59,6 @@ from robocell.lfd.mpgpr import (
 )
 from robocell.lfd.viapoints import DEFAULT_VIA_VARIANCE, block_diagonal
 
-LOG_2PI = np.log(2.0 * np.pi)
 #: ``reach`` (seconds) of the fit and of a PCTerm built without one: global (rho = 1).
 DEFAULT_REACH = float("inf")
 #: The reach learn_skill gives a skill, as a fraction of its duration (the weights are fitted at that reach).
@@ -818,14 +817,6 @@ def pointwise_amplitude(
     for e, blocks in _held_out_terms(base, grid, positions, ratio, lengthscale_factor, coupling, held_out):
         total += float(np.sum(e * np.linalg.solve(blocks, e[:, :, None])[:, :, 0]))
     return max(total / (m * n * d), SCALE_BOUNDS[0] ** 2)  # demos without spread still give a valid term
-
-
-def student_log_likelihood(squared: np.ndarray, scale: float, dof: float) -> float:
-    """sum_j log t_nu(e_j | 0, scale v_j) + const over standardised squares ``squared`` = e_j^2 / v_j (any
-    shape), nats: the Student-t density with nu = ``dof`` degrees of freedom and variance-scale s v_j, less
-    the terms that do not depend on s (sum_j log v_j / 2 and the normaliser)."""
-    q = np.asarray(squared, float)
-    return float(-0.5 * q.size * np.log(scale) - 0.5 * (dof + 1.0) * np.sum(np.log1p(q / (dof * scale))))
 
 
 def student_amplitude(

@@ -33,10 +33,13 @@ from robocell.lfd.mpgpr import (
     query_terms,
 )
 from robocell.lfd.mpgpr_pc import (
+    AMPLITUDES,
+    CRITERIA,
     DEFAULT_AMPLITUDE,
     DEFAULT_REACH_FRACTION,
     DEFAULT_SCALE_PRIOR,
     LOCAL_SCALE_MIXTURE,
+    SCALE_PRIORS,
     PCPrior,
     PCTerm,
     condition_dense,
@@ -286,6 +289,24 @@ def _no_check() -> None:
     pass
 
 
+def check_pc_options(reach_fraction, criterion, amplitude, scale_prior) -> None:
+    """Refuse, by the name the caller gave it, an "mpgpr_pc" option that the fit would refuse (or misread)
+    only after the GMM and hyperparameter fits, and in its own terms (a reach in seconds)."""
+    if isinstance(reach_fraction, bool) or not isinstance(reach_fraction, (int, float)) or not reach_fraction > 0:
+        raise InputError(
+            f"pc_reach_fraction must be a positive fraction of the duration (or inf), got {reach_fraction!r}",
+            field="pc_reach_fraction",
+            value=reach_fraction,
+        )
+    for name, value, allowed in (
+        ("pc_criterion", criterion, CRITERIA),
+        ("pc_amplitude", amplitude, tuple(AMPLITUDES)),
+        ("pc_scale_prior", scale_prior, SCALE_PRIORS),
+    ):
+        if value not in allowed:
+            raise InputError(f"{name} must be one of {', '.join(allowed)}; got {value!r}", field=name, value=value)
+
+
 def fit_aligned(
     aligned: AlignedDemos,
     n_components: int,
@@ -303,6 +324,7 @@ def fit_aligned(
     """The Skill (GMM, MP-GPR prior and hyperparameters, ProMP) of aligned demos, and fit statistics.
     ``check`` runs between the steps and at every likelihood evaluation (see :func:`learn_skill`)."""
     check = check or _no_check
+    check_pc_options(pc_reach_fraction, pc_criterion, pc_amplitude, pc_scale_prior)
     started = time.perf_counter()
     data = aligned.stacked()
     check()

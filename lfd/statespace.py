@@ -18,10 +18,10 @@ from scipy.linalg import expm_frechet
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 from robocell.lfd.errors import ModelError
+from robocell.lfd.gmm import LOG_2PI
 
 #: Kernel names with an exact state-space form, by state order p.
 STATE_ORDER = {"matern12": 1, "matern32": 2, "matern52": 3}
-LOG_2PI = np.log(2.0 * np.pi)
 
 
 def matern_state_space(order: int, lengthscale: float) -> tuple[np.ndarray, ...]:

@@ -357,11 +357,6 @@ def client_config(cell: str, role: str, identity_dir: str, connect: Sequence[str
     )
 
 
-def endpoint_host(host: str) -> str:
-    """``host`` as an endpoint writes it (an IPv6 address in brackets)."""
-    return f"[{host}]" if ":" in host and not host.startswith("[") else host
-
-
 def dial_endpoint(listen: str) -> str:
     """Where a process on the router's host dials a listen endpoint: a wildcard address becomes the
     loopback one (``tls/0.0.0.0:P`` -> ``tls/127.0.0.1:P``, ``[::]`` -> ``[::1]``)."""

@@ -19,9 +19,13 @@ def register_bench(sub) -> None:
         help="folder of task folders of CSV demos (t,x,y,z,...); default: vendored RAIL participant 1",
     )
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
-    p.add_argument("--plots", type=Path, default=Path("out/table1"), help="folder for one PNG per task")
-    p.add_argument("--max-demos", type=int, default=5, help="use the first min(N, available) demos per task")
-    p.add_argument("--points", type=int, default=100, help="aligned samples per demo (N of eq. 9)")
+    p.add_argument(
+        "--plots", type=Path, default=Path("out/table1"), help="folder for one PNG per task (default out/table1)"
+    )
+    p.add_argument(
+        "--max-demos", type=int, default=5, help="use the first min(N, available) demos per task (default 5)"
+    )
+    p.add_argument("--points", type=int, default=100, help="aligned samples per demo (N of eq. 9; default 100)")
     p.set_defaults(func=run_table1)
     v = sub.add_parser("viapoints", help="ms per added via-point: MP-GPR incremental, refit, faithful KMP")
     v.add_argument("--data", type=Path, default=RAIL_P01_DIR / "reaching", help="folder of CSV demos of one task")

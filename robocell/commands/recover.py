@@ -121,8 +121,9 @@ def cmd_recover(args) -> int:
 
 
 def plot_recovery(path, request, out: str, learned=None) -> None:
-    """One panel per coordinate: mean with its 2-standard-deviation band (the band every figure of the
-    project draws), via-points as dots, and the ``learned`` path (a RecoveryPath without via-points) dashed."""
+    """One panel per coordinate: mean with its 2-standard-deviation band (as the cell's figures and ``bench
+    adapt``'s; ``bench table1``'s draw 1 sd, as the paper's), via-points as dots, and the ``learned`` path (a
+    RecoveryPath without via-points) dashed."""
     import numpy as np
     from matplotlib.figure import Figure  # no pyplot: no global backend state to set or race with
 

@@ -119,3 +119,47 @@ def test_reference_index_is_checked():
     demos = [checked_demo([0, 1, 2], [[0], [1], [2]]), checked_demo([0, 1, 2], [[0], [1], [3]])]
     with pytest.raises(InputError, match="reference"):
         align_demos(demos, reference=5)
+
+
+@pytest.mark.parametrize(
+    ("options", "field"),
+    [
+        ({"step_pattern": "foo"}, "step_pattern"),
+        ({"dtw_samples": 0}, "dtw_samples"),
+        ({"dtw_samples": 1}, "dtw_samples"),
+    ],
+)
+def test_alignment_options_are_checked_by_name(options, field):
+    # dtw's own ValueError, an IndexError, and (dtw_samples=1) every demo silently made constant, before.
+    demos = [checked_demo([0, 1, 2], [[0], [1], [2]]), checked_demo([0, 1, 2], [[0], [1], [3]])]
+    with pytest.raises(InputError) as err:
+        align_demos(demos, **options)
+    assert (err.value.field, err.value.value) == (field, next(iter(options.values())))
+
+
+def test_what_is_not_a_demo_and_a_bad_limit_are_refused_by_name():
+    with pytest.raises(DemonstrationError) as err:
+        checked_demos([np.zeros((5, 3)), np.zeros((5, 3))])
+    assert (err.value.field, err.value.value) == ("demos[0]", "ndarray")
+    for limit in (0, -1, 1.5, True):
+        with pytest.raises(DemonstrationError) as err:
+            load_demo_dir(RAIL_P01_DIR / "reaching", limit=limit)
+        assert err.value.field == "limit"
+    assert len(load_demo_dir(RAIL_P01_DIR / "reaching", limit=2)) == 2
+
+
+def test_gmr_and_a_dense_plan_refuse_query_times_that_are_not_finite():
+    from robocell.lfd.gmm import gmr
+    from robocell.lfd.mpgpr import condition_batch
+    from robocell.lfd.skill import learn_skill
+
+    skill, _ = learn_skill(
+        load_demo_dir(RAIL_P01_DIR / "reaching", limit=3), n_components=2, optimise_hyperparameters=False
+    )
+    for call in (
+        lambda: gmr(skill.prior.gmm, [0.5, np.nan]),
+        lambda: condition_batch(skill.prior, [np.inf], [1.0], [[0.6, 0.0, 0.2]]),
+    ):
+        with pytest.raises(InputError) as err:
+            call()
+        assert err.value.field == "query_times"

@@ -440,6 +440,24 @@ def test_skill_round_trip_and_skills_without_components(learned):
     assert np.allclose(plan(stored_before, "mpgpr", query, t_v, y_v).mean, plan(learned, "mpgpr", query, t_v, y_v).mean)
 
 
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("pc_reach_fraction", -1.0),
+        ("pc_reach_fraction", 0.0),
+        ("pc_criterion", "x"),
+        ("pc_amplitude", "y"),
+        ("pc_scale_prior", "z"),
+    ],
+)
+def test_mpgpr_pc_options_are_refused_by_the_name_the_caller_gave(option, value):
+    # A negative reach fraction was refused as field "reach" with the reach in seconds, after the fits.
+    demos = synthetic_demos(3, 40, seed=1)
+    with pytest.raises(InputError) as err:
+        learn_skill(demos, n_components=2, optimise_hyperparameters=False, **{option: value})
+    assert (err.value.field, err.value.value) == (option, value)
+
+
 def test_a_skill_record_of_a_newer_format_is_refused(learned):
     record = learned.to_dict()
     for version in (2, 0, True, "1"):
