@@ -97,6 +97,8 @@ HEAVY_BURST = 4
 TRAIN_RATE_PER_S = 0.5
 #: Trainings one requester may start at once after being idle.
 TRAIN_BURST = 4
+#: Bytes of a request's attachment (requester and deadline) a service reads; a longer one counts as `anonymous`.
+MAX_ATTACHMENT_BYTES = 1024
 #: Requesters per second a queue starts to tell apart; beyond, a new name shares the `anonymous` one.
 NEW_REQUESTERS_PER_S = 20.0
 #: Requesters a queue tells apart at once (the longest idle are forgotten first).

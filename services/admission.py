@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import pydantic_core
 import zenoh
 
-from robocell.schemas.limits import MAX_TRACKED_REQUESTERS, NEW_REQUESTERS_PER_S
+from robocell.schemas.limits import MAX_ATTACHMENT_BYTES, MAX_TRACKED_REQUESTERS, NEW_REQUESTERS_PER_S
 
 log = logging.getLogger("robocell.services")
 
@@ -70,6 +70,8 @@ def request_meta(query: zenoh.Query) -> tuple[str, float | None]:
     attachment = query.attachment
     if attachment is None:
         return _source_of(query), None
+    if len(attachment) > MAX_ATTACHMENT_BYTES:  # parsed on Zenoh's thread: 8 MB of JSON held up every query
+        return ANONYMOUS, None
     try:
         meta = pydantic_core.from_json(attachment.to_bytes())  # a tenth of json.loads' time here
         requester = meta.get(REQUESTER_FIELD)

@@ -256,8 +256,8 @@ class RecoveryService(Service):
             )
         except ServiceUnavailableError as exc:
             raise ServiceUnavailableError(
-                f"no answer from the store of cell {cell!r} for skill {skill!r} within {SHARED_MODEL_TIMEOUT_S} s: "
-                f"that cell does not share the skill with cell {self.keys.cell!r}, or its store is down",
+                f"the store of cell {cell!r} gave no model of skill {skill!r} ({exc.message}): that cell does not "
+                f"share the skill with cell {self.keys.cell!r}, or its store is down",
                 field="skill_cell",
                 value=cell,
             ) from exc

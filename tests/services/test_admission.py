@@ -19,6 +19,7 @@ from robocell.services.admission import (
     Lane,
     TokenBucket,
     request_attachment,
+    request_meta,
 )
 from robocell.services.client import BUSY_BACKOFF_S
 from robocell.services.learner import TRAIN_LANE
@@ -321,3 +322,17 @@ def test_a_flood_refused_on_and_on_loses_tokens_however_fast_it_is_answered():
 def test_request_attachment_is_the_json_of_requester_and_deadline(requester, deadline):
     attachment = request_attachment(requester, deadline)
     assert attachment == json.dumps({REQUESTER_FIELD: requester, DEADLINE_FIELD: deadline}).encode()
+
+
+def test_an_attachment_longer_than_the_limit_is_not_parsed_and_counts_as_anonymous():
+    # The attachment is read on Zenoh's thread before admission: an 8 MB one held up every honest query.
+    import types
+
+    import zenoh
+
+    def query_with(attachment: bytes):
+        return types.SimpleNamespace(attachment=zenoh.ZBytes(attachment), source_info=None)
+
+    assert request_meta(query_with(request_attachment("cell", 12.5))) == ("cell", 12.5)
+    padded = json.dumps({"requester": "cell", "deadline_unix": 12.5, "pad": "x" * limits.MAX_ATTACHMENT_BYTES})
+    assert request_meta(query_with(padded.encode())) == (ANONYMOUS, None)

@@ -79,6 +79,7 @@ def test_a_cell_the_skill_is_not_shared_with_is_denied(fleet):
         fleet[STRANGER].recover(shared_request("pick"))
     error = denied.value
     assert (error.code, error.field, error.value) == (ServiceUnavailableError.code, "skill_cell", repr(OWNER)), error
+    assert "does not share the skill" in error.message and "within 2" not in error.message  # it came at once
     # The stranger's recovery service does reach the owner's store for the skill shared with it
     # (not trained yet: the store answers not_found), so the denial above is the access control's.
     with pytest.raises(ServiceError) as not_found:
