@@ -4,7 +4,8 @@ Models come from the skill store on first use and are cached. A put on
 ``robocell/<cell>/skills/<skill>/model`` (the learner announces each new version there) only says
 "ask the store": a thread of its own asks the store for the skill's newest version and, when it is
 newer than the cached one, fetches and builds it and then swaps it in, while requests go on being
-answered with the cached version. So requests follow new versions without a restart, use only
+answered with the cached version; every MODEL_CHECK_EVERY_S it asks so about every cached skill unannounced
+(an announcement is a plain put, which can be lost). So requests follow new versions without a restart, use only
 models the store acknowledged, and never wait for a version to be fetched and built (tens of
 milliseconds) unless it is the first they ask for.
 
@@ -43,6 +44,9 @@ PINNED_CACHE_SIZE = 16
 SHARED_MODEL_TIMEOUT_S = 2.0
 #: How long the refresher waits before asking the store again after a failed refresh (s).
 REFRESH_RETRY_S = 1.0
+#: How often the refresher asks the store about every cached skill unannounced (s): an announcement is a
+#: plain put, lost when the learner dies between the store's acknowledgement and its put.
+MODEL_CHECK_EVERY_S = 30.0
 
 
 def query_times_of(request: RecoveryRequest, skill: Skill) -> np.ndarray:
@@ -193,16 +197,20 @@ class RecoveryService(Service):
         once fetched and built, off the request path; a failed refresh is tried again."""
         while True:
             with self._lock:
-                while not self._stale and not self._closing:
-                    self._refresh_wanted.wait()
+                if not self._stale and not self._closing and not self._refresh_wanted.wait(MODEL_CHECK_EVERY_S):
+                    self._stale.update(self._latest)  # nothing announced for a while: ask about every skill
                 if self._closing:
                     return
+                if not self._stale:
+                    continue
                 skill = self._stale.pop()
                 cached = self._latest[skill][0].version
             try:
                 newest = max(self.client.model_versions(skill))
                 if newest > cached:
                     self._remember(self.client.get_model(skill, newest))
+            except InputError as exc:  # a stored model no service can build: asked again at the next check only
+                log.warning("cannot use the newest model of %s (%s); keeping version %d", skill, log_safe(exc), cached)
             except Exception as exc:  # the store away or slow: keep serving the cached version, ask again
                 log.warning("could not refresh %s from the store (%s); retrying", skill, log_safe(exc))
                 with self._lock:

@@ -385,6 +385,20 @@ def test_recovery_keeps_answering_with_its_version_while_an_announced_one_cannot
         assert wait_until(lambda: client.recover(request).model_version == 2)
 
 
+def test_recovery_finds_a_new_version_whose_announcement_was_lost(tmp_path, monkeypatch):
+    # The learner stores a version, then dies before its announcement put: the recovery service asks the
+    # store about its cached skills every MODEL_CHECK_EVERY_S, so it takes the version up all the same.
+    from robocell.services import recovery
+
+    monkeypatch.setattr(recovery, "MODEL_CHECK_EVERY_S", 0.3)
+    with trained_stack(tmp_path) as (stack, client):
+        request = RecoveryRequest(skill="pick", learned_path=True)
+        assert client.recover(request).model_version == 1
+        unannounced = client.get_model("pick").model_copy(update={"version": 2, "train_request": None})
+        assert client.put_model(unannounced).version == 2  # acknowledged by the store; nothing put on skills/..
+        assert wait_until(lambda: client.recover(request).model_version == 2, timeout=5.0)
+
+
 def test_recovery_follows_new_versions_and_learner_retrains_on_new_demos(tmp_path):
     with running_stack(tmp_path, processes=False) as (_stack, client):
         for i in range(3):
