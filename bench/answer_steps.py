@@ -77,7 +77,7 @@ def _timed_queue(spans: dict[str, list[float]]) -> Iterator[None]:
 
     submit = FairQueue.submit
 
-    def timed_submit(self, requester, job):
+    def timed_submit(self, requester, job, refused=None):
         started = time.perf_counter()
 
         def timed_job():
@@ -93,7 +93,7 @@ def _timed_queue(spans: dict[str, list[float]]) -> Iterator[None]:
 
             return timed_final
 
-        accepted = submit(self, requester, timed_job)
+        accepted = submit(self, requester, timed_job, refused)
         spans["queue submit"].append(time.perf_counter() - started)
         return accepted
 
