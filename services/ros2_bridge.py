@@ -395,9 +395,9 @@ class Ros2Bridge(Service):
             try:
                 model = self.client.get_model(skill, version)
                 self._spaces[key] = self.client.get_demo(skill, model.demo_ids[0]).metadata.get("space")
-            except RobocellError as exc:  # a store that is away, or an identity that may not read demos
+            except RobocellError as exc:  # a store that is away, or an identity that may not read demos: told once
                 log.warning("plan_recovery: the space of %s version %d is unknown: %s", skill, version, exc.message)
-                return None
+                self._spaces[key] = None
         return self._spaces[key]
 
     def _demo_status(self, text: str) -> None:
