@@ -47,6 +47,12 @@ def register(sub) -> None:
         help="a cell run log: also import its corrective demonstration (role corrective; left out by default)",
     )
     imp.add_argument(
+        "--id-prefix",
+        default="",
+        metavar="P",
+        help="put P before every demo id (bags of one name recorded on two days: --id-prefix day2-)",
+    )
+    imp.add_argument(
         "--no-ack",
         action="store_true",
         help="plain puts instead of one acknowledged write each; the store's listing confirms them at the end",
@@ -71,6 +77,10 @@ def cmd_import(args) -> int:
     demos = demonstrations_from_path(
         args.path, args.skill, with_corrective=args.with_corrective, **bag_options_of(args)
     )
+    if args.id_prefix:
+        for demo in demos:  # every new id checked as a name before anything is sent
+            name_option(args.id_prefix + demo.demo_id, "--id-prefix")
+        demos = [demo.model_copy(update={"demo_id": args.id_prefix + demo.demo_id}) for demo in demos]
     median, short = short_demonstrations(demos)
     if short:
         listed = ", ".join(f"{demo_id} ({duration:.2g} s, {n} samples)" for demo_id, duration, n in short[:10])

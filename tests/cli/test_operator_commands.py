@@ -67,6 +67,18 @@ def test_import_takes_a_single_csv_file(cell, capsys):
     assert summary.demo_id == "p01_d01"
 
 
+def test_an_id_prefix_keeps_two_recordings_of_one_name_apart(cell, capsys):
+    _, client, connect = cell
+    csv_file = RAIL_P01_DIR / "pushing" / "p01_d01.csv"
+    assert main(["import", str(csv_file), "--skill", "prefixed", *connect]) == 0
+    assert main(["import", str(csv_file), "--skill", "prefixed", "--id-prefix", "day2-", *connect]) == 0
+    assert {s.demo_id for s in client.list_demos("prefixed")} == {"p01_d01", "day2-p01_d01"}
+    capsys.readouterr()
+    assert main(["import", str(csv_file), "--skill", "prefixed", "--id-prefix", "bad/", *connect]) == 2
+    assert "--id-prefix must be" in capsys.readouterr().err
+    assert len(client.list_demos("prefixed")) == 2
+
+
 def test_skills_lists_demo_counts_and_versions(cell, tmp_path, capsys):
     _, client, connect = cell
     imported_and_trained(tmp_path / "few", "listed", connect)
