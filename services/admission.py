@@ -329,7 +329,6 @@ class FairQueue:
             finally:
                 with self._cond:
                     now = self._clock()
-                    self._add_usage(requester, now - started, now)
                     self._running.discard(requester)
                     if self._waiting:
                         self._cond.notify_all()  # its next job, or a heavy requester's, may run now
@@ -339,6 +338,7 @@ class FairQueue:
                         self._count[requester] = left
                     else:
                         del self._count[requester]
+                    self._add_usage(requester, now - started, now)  # after the count: an idle one may be forgotten
             if then is not None:  # after the slot is free: a requester told "done" may ask again at once
                 try:
                     then()

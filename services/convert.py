@@ -10,7 +10,7 @@ import orjson
 
 from robocell.lfd.checks import all_finite
 from robocell.lfd.demos import Demo
-from robocell.lfd.errors import InputError, ModelError, RobocellError
+from robocell.lfd.errors import InputError, ModelError, RobocellError, describe
 from robocell.lfd.orientation import continuous
 from robocell.lfd.skill import Plan, Skill
 from robocell.schemas import Demonstration, JointTrajectory, Message, RecoveryPath, SkillModel, TrainRequest
@@ -108,7 +108,7 @@ def skill_of(model: SkillModel) -> Skill:
             f"model {model.skill} version {model.version}: its parameters describe no skill "
             f"({type(exc).__name__}: {exc})",
             field="parameters",
-            value=model.version,
+            value=describe(model.parameters),
         ) from None
 
 

@@ -195,10 +195,14 @@ class RecoveryService(Service):
     def _refresh_announced(self) -> None:
         """The refresher: for each announced skill, the store's newest version replaces the cached one
         once fetched and built, off the request path; a failed refresh is tried again."""
+        next_check = time.monotonic() + MODEL_CHECK_EVERY_S
         while True:
             with self._lock:
-                if not self._stale and not self._closing and not self._refresh_wanted.wait(MODEL_CHECK_EVERY_S):
-                    self._stale.update(self._latest)  # nothing announced for a while: ask about every skill
+                if not self._stale and not self._closing:
+                    self._refresh_wanted.wait(max(next_check - time.monotonic(), 0.0))
+                if time.monotonic() >= next_check:  # announced or not, every cached skill is asked about
+                    self._stale.update(self._latest)
+                    next_check = time.monotonic() + MODEL_CHECK_EVERY_S
                 if self._closing:
                     return
                 if not self._stale:

@@ -50,6 +50,9 @@ POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 ANOMALY = "robocell_msgs/msg/Anomaly"
 PLAN_RECOVERY = "robocell_msgs/srv/PlanRecovery"
 JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+#: How long a skill version whose space the store would not tell is planned as Cartesian before it is asked
+#: again (s): a store that was away, or an identity that may not read demonstrations (each ask costs queries).
+SPACE_RETRY_S = 60.0
 #: Topic and service names (relative to the namespace) and their types.
 TOPICS = {
     "recovery_path": ("robocell/recovery_path", PATH),
@@ -172,7 +175,8 @@ class Ros2Bridge(Service):
         self._tokens: list = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._recording: tuple[str, list] | None = None  # (skill, [(stamp s, position, quaternion, frame)])
-        self._spaces: dict[tuple[str, int], str] = {}  # (skill, model version) -> its demonstrations' space
+        # (skill, model version) -> (its demonstrations' space, or None when the store would not tell; when)
+        self._spaces: dict[tuple[str, int], tuple[str | None, float]] = {}
         self._lock = threading.Lock()
         self._workers: ThreadPoolExecutor | None = None
         self.stored: list[str] = []  # demo ids the store acknowledged, oldest first
@@ -389,16 +393,20 @@ class Ros2Bridge(Service):
 
     def _space(self, skill: str, version: int) -> str | None:
         """``"joint"`` when the demonstrations of model ``version`` of ``skill`` are joint positions (a bag's
-        JointState, metadata ``space``), else their space or None; asked of the store once per version."""
+        JointState, metadata ``space``), else their space ("" when they do not say), or None when the store
+        would not tell; asked of the store once per version (again after SPACE_RETRY_S when it would not)."""
         key = (skill, version)
-        if key not in self._spaces:
+        known = self._spaces.get(key)
+        if known is None or (known[0] is None and time.monotonic() - known[1] > SPACE_RETRY_S):
             try:
                 model = self.client.get_model(skill, version)
-                self._spaces[key] = self.client.get_demo(skill, model.demo_ids[0]).metadata.get("space")
-            except RobocellError as exc:  # a store that is away, or an identity that may not read demos: told once
+                space = self.client.get_demo(skill, model.demo_ids[0]).metadata.get("space", "")  # "": not said
+                known = (space, time.monotonic())
+            except RobocellError as exc:  # a store away, an identity that may not read demos: asked again later
                 log.warning("plan_recovery: the space of %s version %d is unknown: %s", skill, version, exc.message)
-                self._spaces[key] = None
-        return self._spaces[key]
+                known = (None, time.monotonic())
+            self._spaces[key] = known
+        return known[0]
 
     def _demo_status(self, text: str) -> None:
         """What became of a demonstration on the demo topics, for the ROS side (``demo_status``) and the log."""

@@ -337,10 +337,12 @@ class SkillRepository:
             known = self._demos.get(demo.skill, {})
             if demo.demo_id in known:
                 return self._duplicate_demo(demo)
-            other = next(iter(known.values()), None)
-            if other is not None and other.dim != demo.dim:  # no training could use both: refused, not stored
+            dims = {summary.dim for summary in known.values()}
+            # No training could use both: refused, not stored. (A store older than this check may hold several
+            # dimensions for one skill: a demo of any of them is still taken.)
+            if dims and demo.dim not in dims:
                 raise ConflictError(
-                    f"skill {demo.skill!r} holds {other.dim}-D demonstrations ({other.demo_id}, ...); "
+                    f"skill {demo.skill!r} holds {'/'.join(map(str, sorted(dims)))}-D demonstrations; "
                     f"{demo.demo_id} is {demo.dim}-D: store it under another skill",
                     field="positions",
                     value=demo.dim,

@@ -205,13 +205,15 @@ def add_zenoh_arguments(parser) -> None:
 def config_from_args(args, default_connect: str | None = None) -> zenoh.Config:
     """The zenoh.Config the parsed --zenoh-config/--connect/--listen options describe.
 
-    Without --zenoh-config or --connect, ``default_connect`` (e.g. the `robocell up` router) is used when set
-    (--listen adds an endpoint; it never stands for a router to dial).
+    Without --zenoh-config or --connect, ``default_connect`` (e.g. the `robocell up` router) is used when set.
+    With --listen the session is a peer, which both dials those routers and listens (a client would not
+    listen; and --listen never stands for a router to dial).
     """
     connect = list(args.connect)
     if not (args.zenoh_config or connect) and default_connect:
         connect = [default_connect]
-    return zenoh_config(args.zenoh_config, connect=connect, listen=args.listen)
+    mode = "peer" if args.listen and not args.zenoh_config else None
+    return zenoh_config(args.zenoh_config, connect=connect, listen=args.listen, mode=mode)
 
 
 def check_key_matches(key_skill: str, key_id: str | None, skill: str, item_id: str | None, what: str) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import sys
-import time
 
 from robocell.commands.exits import EXIT_UNAVAILABLE
 from robocell.commands.options import name_option
@@ -62,7 +61,8 @@ def register(sub) -> None:
         type=float,
         default=30.0,
         metavar="S",
-        help="--no-ack: seconds to wait for the store to list every sent demonstration (default 30)",
+        help=f"--no-ack: seconds to wait for the store to list each batch of {NO_ACK_BATCH} sent demonstrations "
+        "(default 30)",
     )
     imp.add_argument("--json", default=None, metavar="OUT", help="write the outcome as JSON here ('-': stdout)")
     add_session_arguments(imp)
@@ -93,7 +93,7 @@ def cmd_import(args) -> int:
     duplicates = 0
     with command_session(args) as session:
         client = RobocellClient(session, args.cell)
-        stored, batch, confirm_by = set(), [], time.monotonic() + args.confirm_timeout
+        stored, batch = set(), []
         for i, demo in enumerate(demos, start=1):
             ack = client.put_demo(demo, ack=not args.no_ack)
             duplicates += bool(ack and ack.duplicate)
@@ -103,7 +103,7 @@ def cmd_import(args) -> int:
             if ack is not None:
                 stored.add(demo.demo_id)
             elif len(batch) == NO_ACK_BATCH or i == len(demos):
-                stored |= client.confirm_demos(args.skill, batch, max(confirm_by - time.monotonic(), 0.0))
+                stored |= client.confirm_demos(args.skill, batch, args.confirm_timeout)
             if len(batch) == NO_ACK_BATCH or i == len(demos):
                 batch = []
             progress(i, len(demos), f"importing into {args.skill}")
@@ -112,8 +112,9 @@ def cmd_import(args) -> int:
     note = f" ({duplicates} already stored)" if duplicates else ""
     if missing:
         print(
-            f"sent {len(sent)} demonstrations of {args.skill}; the store lists {len(stored)} of them after "
-            f"{args.confirm_timeout:g} s; missing: {', '.join(missing[:10])}{' ...' if len(missing) > 10 else ''}"
+            f"sent {len(sent)} demonstrations of {args.skill}; the store lists {len(stored)} of them, each batch "
+            f"of {NO_ACK_BATCH} given {args.confirm_timeout:g} s; missing: {', '.join(missing[:10])}"
+            f"{' ...' if len(missing) > 10 else ''}"
         )
     else:
         print(

@@ -71,21 +71,30 @@ def test_an_endpoint_zenoh_cannot_read_is_refused_by_name(option, endpoint):
     assert f"--{option} {endpoint!r} is not a Zenoh endpoint" in str(err.value)
 
 
-def test_listen_adds_an_endpoint_and_keeps_the_default_router():
-    # `robocell health --listen X` used to drop the default router and report the cell unhealthy.
+def test_listen_opens_an_endpoint_and_keeps_the_default_router(running_router):
+    # --listen without --connect dropped the default router (`robocell health --listen X` reported a healthy
+    # cell unhealthy); and a client session with both would not listen at all. The session is a peer that
+    # dials the router and accepts sessions on the listen endpoint.
     import argparse
-    import json
+
+    import zenoh
 
     from robocell.services.zenoh_session import config_from_args
 
-    args = argparse.Namespace(zenoh_config=None, connect=[], listen=[loopback_endpoint(17999)])
-    config = config_from_args(args, default_connect=loopback_endpoint(7447))
-    assert json.loads(config.get_json("connect/endpoints")) == [loopback_endpoint(7447)]
-    assert json.loads(config.get_json("listen/endpoints")) == [loopback_endpoint(17999)]
-    args.connect = [loopback_endpoint(7000)]
-    assert json.loads(config_from_args(args, loopback_endpoint(7447)).get_json("connect/endpoints")) == [
-        loopback_endpoint(7000)
-    ]
+    listen = loopback_endpoint(free_tcp_port())
+    args = argparse.Namespace(zenoh_config=None, connect=[], listen=[listen])
+    with zenoh.open(config_from_args(args, default_connect=running_router)) as session:
+        session.declare_queryable("probe/listening", lambda query: query.reply(query.key_expr, "here"))
+        answered = {}
+        for name, endpoint in (("through the router", running_router), ("on the listen endpoint", listen)):
+            with zenoh.open(zenoh_config(connect=[endpoint], mode="client")) as other:
+                for _ in range(50):  # the queryable's declaration reaches the other session
+                    replies = [r.ok.payload.to_string() for r in other.get("probe/listening", timeout=1.0) if r.ok]
+                    if replies:
+                        break
+                    time.sleep(0.05)
+                answered[name] = replies
+    assert answered == {"through the router": ["here"], "on the listen endpoint": ["here"]}
 
 
 def test_a_command_given_a_malformed_endpoint_says_so_without_a_traceback(capsys):

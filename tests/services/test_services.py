@@ -461,3 +461,34 @@ def test_a_service_that_does_not_answer_in_time_is_unavailable(router):
                 query.drop()
             for queryable in queryables:
                 queryable.undeclare()
+
+
+def test_the_periodic_model_check_is_not_put_off_by_announcements_of_another_skill(monkeypatch):
+    # The check waited for 30 s without an announcement: a skill announced more often kept every other
+    # cached skill from ever being asked about again. (The refresher alone, its store a stand-in that counts.)
+    import threading
+    import types
+
+    from robocell.services import recovery
+    from robocell.services.zenoh_session import Keys
+
+    monkeypatch.setattr(recovery, "MODEL_CHECK_EVERY_S", 0.3)
+    service = recovery.RecoveryService.__new__(recovery.RecoveryService)
+    service.keys, service._lock, service._closing, service._stale = Keys("c"), threading.Lock(), False, set()
+    service._refresh_wanted = threading.Condition(service._lock)
+    service._latest = {"A": (types.SimpleNamespace(version=1), None), "B": (types.SimpleNamespace(version=1), None)}
+    asked = []
+    service.client = types.SimpleNamespace(model_versions=lambda skill: asked.append(skill) or [1])
+    refresher = threading.Thread(target=service._refresh_announced, daemon=True)
+    refresher.start()
+    announcement = types.SimpleNamespace(kind=zenoh.SampleKind.PUT, key_expr=service.keys.model("A"))
+    try:
+        for _ in range(15):  # A announced every 0.1 s for 1.5 s: five check periods
+            service._on_model_put(announcement)
+            time.sleep(0.1)
+    finally:
+        with service._lock:
+            service._closing = True
+            service._refresh_wanted.notify_all()
+        refresher.join(2.0)
+    assert asked.count("B") >= 3, asked

@@ -103,6 +103,12 @@ def test_a_demonstration_of_another_dimension_than_its_skills_is_refused(tmp_pat
     assert (caught.value.field, caught.value.value) == ("positions", 1) and "3-D" in caught.value.message
     assert [s.demo_id for s in repo.demo_summaries("pick")] == [synthetic_demonstration(1).demo_id]
     assert repo.add_demo(flat.model_copy(update={"skill": "other"})).demo_id == "flat"  # a skill of its own
+    # A store written before the check may hold a stray dimension (here sorting first): the skill's own
+    # dimension is still taken after a restart.
+    stray = repo.demo_path("pick", "a-stray")
+    stray.write_bytes(demo_bytes(flat.model_copy(update={"demo_id": "a-stray"})))
+    restarted = SkillRepository(tmp_path)
+    assert restarted.add_demo(synthetic_demonstration(2)).demo_id == synthetic_demonstration(2).demo_id
 
 
 def test_a_quarantined_latest_model_gives_way_and_its_version_stays_taken(tmp_path):
