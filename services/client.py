@@ -52,6 +52,10 @@ NO_SERVICE_RETRY_S = 0.1
 #: How long a client asks again a key nothing serves, within its timeout: about what a supervisor needs to
 #: restart a service (`robocell up`: 1.5-4 s measured), not a training's 300 s timeout.
 UNSERVED_WAIT_S = 5.0
+#: How long a client leaves out of its turns a recovery replica that did not answer a try in time (s).
+SLOW_REPLICA_PASSED_OVER_S = 10.0
+#: How long a client asks liveliness whether a service is alive when a listing came back empty (s).
+ALIVE_CHECK_S = 1.0
 #: The part of a recover's timeout its tries of one replica at a time may use in all (the first gets half of
 #: it); the shared key, which every replica serves, keeps the rest.
 REPLICA_TRIES_SHARE = 0.5
@@ -217,14 +221,16 @@ class RobocellClient:
         """The first good reply (:meth:`query` with ``first``) from ``service`` (a name of
         SERVICE_NAMES; any responder for another name); ServiceUnavailableError when there is none.
 
-        A query the router ends at once with no answer (nothing serves the key: every replica is down,
-        or a service is restarting) is asked again, every NO_SERVICE_RETRY_S, for ``unserved_wait`` s
-        within ``timeout``: a service back by then is answered as if it had never gone."""
+        A query the router ends early with no answer (nothing serves the key: every replica is down, or a
+        service is restarting, also one that died while it worked on the query, as a learner mid-training)
+        is asked again, every NO_SERVICE_RETRY_S, for ``unserved_wait`` s from the first such end, within
+        ``timeout``: a service back by then is answered as if it had never gone (every message here is
+        idempotent: a training's request_id stores one version however often it is asked)."""
         timeout = self.timeout if timeout is None else timeout
         expected = service if service in SERVICE_NAMES else None
         started = time.monotonic()
         deadline = started + timeout
-        give_up = started + min(timeout, self.unserved_wait)  # asking again a key nothing serves, until then
+        give_up = None  # asking again a key nothing serves until then, set when a query first ends early
         left = timeout  # the first query has the whole timeout (a Zenoh timeout error names it)
         while True:
             asked = time.monotonic()
@@ -233,6 +239,8 @@ class RobocellClient:
                 return results[0]
             now = time.monotonic()
             ended_at_once = now - asked < 0.5 * (deadline - asked)
+            if ended_at_once and give_up is None:
+                give_up = min(now + self.unserved_wait, deadline)
             if not ended_at_once or now + NO_SERVICE_RETRY_S >= give_up:
                 break
             time.sleep(NO_SERVICE_RETRY_S)
@@ -258,9 +266,22 @@ class RobocellClient:
         return self.query_one(self.keys.demo_ingest(demo.skill, demo.demo_id), StoreAck, demo, service="skill_store")
 
     def list_demos(self, skill: str) -> list[DemoSummary]:
-        """Summaries of a skill's demonstrations, oldest first ([] when the skill has none)."""
+        """Summaries of a skill's demonstrations, oldest first ([] when the skill has none; a store that is
+        not alive is ServiceUnavailableError, not an empty skill)."""
         summaries = self.query(self.keys.demos(skill), DemoSummary, service="skill_store")
+        if not summaries:
+            self._require_alive("skill_store", self.keys.demos(skill))
         return sorted(summaries, key=lambda s: (s.stored_unix, s.demo_id))
+
+    def _require_alive(self, service: str, selector: str) -> None:
+        """Raise ServiceUnavailableError when ``service``'s liveliness token is not declared: a listing that
+        no store answered (a store restarting) must not read as a listing of nothing."""
+        if service not in self.alive_services(timeout=ALIVE_CHECK_S):
+            raise ServiceUnavailableError(
+                f"no {service} answered {selector}, and none is alive (restarting? is it running, for this cell?)",
+                field="service",
+                value=service,
+            )
 
     def confirm_demos(self, skill: str, demo_ids, timeout: float | None = None) -> set[str]:
         """The ids of ``demo_ids`` that the store lists, waiting up to ``timeout`` s for all of them.
@@ -280,8 +301,12 @@ class RobocellClient:
             time.sleep(0.05)
 
     def demos(self, skill: str) -> list[Demonstration]:
-        """Every demonstration of a skill, whole, in one query (the store's ``?full`` listing)."""
-        return self.query(self.keys.demos(skill) + "?full", Demonstration, service="skill_store")
+        """Every demonstration of a skill, whole, in one query (the store's ``?full`` listing); as
+        :meth:`list_demos`, a store that is not alive is ServiceUnavailableError."""
+        demos = self.query(self.keys.demos(skill) + "?full", Demonstration, service="skill_store")
+        if not demos:
+            self._require_alive("skill_store", self.keys.demos(skill))
+        return demos
 
     def get_demo(self, skill: str, demo_id: str) -> Demonstration:
         return self.query_one(self.keys.demo(skill, demo_id), Demonstration, service="skill_store")
@@ -334,12 +359,15 @@ class RobocellClient:
             if left <= 0:
                 break
             tried = True
+            asked = time.monotonic()
             results, errors = self._collect(
                 self.keys.recovery_replica(replica), RecoveryPath, data, left / 2, "recovery", True
             )
             if results:
                 return results[0]
             self.failovers += 1
+            if time.monotonic() - asked >= 0.9 * left / 2:  # no answer in time: hung, or stopped, not dead
+                self.recovery_replicas().pass_over(replica, SLOW_REPLICA_PASSED_OVER_S)
             if any(isinstance(e, UntrustedReplyError) or getattr(e, "code", None) == "bad_reply" for e in errors):
                 self.recovery_replicas().shun(replica)
             elif any(isinstance(e, ServiceError) and e.code != BusyError.code for e in errors):

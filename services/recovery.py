@@ -46,7 +46,7 @@ SHARED_MODEL_TIMEOUT_S = 2.0
 REFRESH_RETRY_S = 1.0
 #: How often the refresher asks the store about every cached skill unannounced (s): an announcement is a
 #: plain put, lost when the learner dies between the store's acknowledgement and its put.
-MODEL_CHECK_EVERY_S = 30.0
+MODEL_CHECK_EVERY_S = 10.0
 
 
 def query_times_of(request: RecoveryRequest, skill: Skill) -> np.ndarray:

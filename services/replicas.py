@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import random
 import threading
+import time
 
 import zenoh
 
@@ -28,6 +29,7 @@ class LiveReplicas:
         self._prefix = keys.replica_alive(service, "")
         self._live: list[str] = []
         self._shunned: set[str] = set()
+        self._slow_until: dict[str, float] = {}  # replica -> monotonic time until which it is passed over
         self._lock = threading.Lock()
         self._turn = rng.randrange(1 << 30)
         self._subscriber = session.liveliness().declare_subscriber(
@@ -45,6 +47,7 @@ class LiveReplicas:
             elif replica in self._live:
                 self._live.remove(replica)
                 self._shunned.discard(replica)
+                self._slow_until.pop(replica, None)
 
     def alive(self) -> list[str]:
         """The replicas whose token is declared, in the order they appeared."""
@@ -52,15 +55,27 @@ class LiveReplicas:
             return list(self._live)
 
     def order(self) -> list[str]:
-        """The live replicas not shunned, each once, the first being the next one's turn."""
+        """The live replicas neither shunned nor passed over as slow, each once, the first being the next
+        one's turn."""
+        now = time.monotonic()
         with self._lock:
-            live = [replica for replica in self._live if replica not in self._shunned]
+            live = [
+                replica
+                for replica in self._live
+                if replica not in self._shunned and self._slow_until.get(replica, 0.0) <= now
+            ]
             self._turn += 1
             turn = self._turn
         if not live:
             return []
         start = turn % len(live)
         return live[start:] + live[:start]
+
+    def pass_over(self, replica: str, seconds: float) -> None:
+        """Leave ``replica`` out of :meth:`order` for ``seconds``: it did not answer a try in time (hung, or
+        stopped while its session lives on); the shared key still reaches it."""
+        with self._lock:
+            self._slow_until[replica] = time.monotonic() + seconds
 
     def shun(self, replica: str) -> None:
         """Ask ``replica`` no more while its token lives: it answered as something else than the service."""

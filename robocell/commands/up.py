@@ -2,11 +2,24 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
 from robocell.commands.exits import EXIT_USAGE
 from robocell.commands.session import DEFAULT_DATA_DIR
+
+
+class _OneEndpoint(argparse.Action):
+    """``up --connect`` joins one router: a second one is refused, not silently kept instead of the first."""
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        if getattr(namespace, self.dest) is not None:
+            parser.error(
+                f"{option_string} joins one router; got a second ({value!r}): give several routers to the clients "
+                "(--connect is repeatable there), or link the routers themselves"
+            )
+        setattr(namespace, self.dest, value)
 
 
 def register(sub) -> None:
@@ -34,6 +47,7 @@ def register(sub) -> None:
     up.add_argument(
         "--connect",
         default=None,
+        action=_OneEndpoint,
         metavar="ENDPOINT",
         help="join the router already running at ENDPOINT (e.g. rmw_zenohd's tcp/127.0.0.1:7447) instead of "
         "starting one; not with --secure",

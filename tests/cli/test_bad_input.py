@@ -110,6 +110,14 @@ def test_up_names_a_refused_option_before_starting_anything(options, fragment, t
     assert fragment in err and "starting router" not in err and not (tmp_path / "secrets").exists()
 
 
+def test_up_joins_one_router_and_says_so_when_given_two(tmp_path, capsys):
+    # The second --connect silently replaced the first.
+    with pytest.raises(SystemExit) as exited:
+        main(["up", "--connect", "tcp/127.0.0.1:1", "--connect", "tcp/127.0.0.1:2", "--data-dir", str(tmp_path)])
+    assert exited.value.code == EXIT_USAGE
+    assert "--connect joins one router; got a second ('tcp/127.0.0.1:2')" in capsys.readouterr().err
+
+
 def test_an_output_that_cannot_be_written_is_refused_before_the_work(tmp_path, nobody, capsys):
     # A figure format matplotlib does not write, a file where a folder must go, a folder given as the file:
     # each refused by option at once (the demo would otherwise run for a minute, then fail to write).

@@ -188,3 +188,38 @@ def test_ros_nodes_that_use_robocells_router_reach_each_other(running_router):
         replies = [r.ok.payload.to_string() for r in talker.get("0/add_two_ints/x", timeout=5.0) if r.ok is not None]
     assert received and set(received) == {"hello"}
     assert replies == ["3"]
+
+
+def test_a_service_that_dies_while_working_on_a_query_is_asked_again_once_back(running_router):
+    # A learner killed 6.5 s into a training came back 2 s later, but the client had stopped asking again
+    # 5 s after it first asked: the CLI reported a training that a retry would have done. The wait for a key
+    # nothing serves now starts when the query ended.
+    import threading
+
+    import zenoh
+
+    from robocell.schemas import StoreAck
+
+    key = "robocell/cell1/probe/work"
+    ack = StoreAck(kind="demo", skill="pick", demo_id="d1").to_payload()
+    held = []
+    dying = zenoh.open(zenoh_config(connect=[running_router]))
+    dying.declare_queryable(key, held.append)  # takes the query and never answers: it dies first
+    threading.Timer(1.5, dying.close).start()
+
+    def come_back():
+        back = zenoh.open(zenoh_config(connect=[running_router]))
+        back.declare_queryable(key, lambda query: query.reply(query.key_expr, ack))
+        held.append(back)
+
+    threading.Timer(2.0, come_back).start()
+    try:
+        with client_session(running_router) as session:
+            client = RobocellClient(session, timeout=10.0, unserved_wait=1.0)
+            time.sleep(0.3)  # the dying queryable's declaration reaches the client's router
+            assert client.query_one(key, StoreAck, b"{}", service="probe").demo_id == "d1"
+    finally:
+        time.sleep(0.1)
+        for item in held:
+            if isinstance(item, zenoh.Session):
+                item.close()

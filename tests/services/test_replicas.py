@@ -117,6 +117,27 @@ def test_replicas_that_never_answer_cost_tries_not_the_call(replicated):
                 query.drop()
 
 
+def test_a_replica_that_does_not_answer_in_time_is_passed_over_for_a_while(replicated):
+    # A hung replica whose session lives on kept its turn: every client paid a try's timeout on it once per
+    # round (a quarter of a 10 s timeout). Now a try that times out leaves it out of the turns for 10 s.
+    stack, client = replicated
+    keys = Keys(stack.cell)
+    held = []
+    with zenoh.open(stack.client_config()) as impostor:
+        token = impostor.liveliness().declare_token(keys.replica_alive("recovery", "hung"))
+        queryable = impostor.declare_queryable(keys.recovery_replica("hung"), held.append)
+        try:
+            assert wait_until(lambda: "hung" in client.recovery_replicas().alive())
+            for i in range(12):  # at least one round over the three
+                assert client.recover(REQUEST.model_copy(update={"request_id": f"hung-{i}"}), timeout=2.0)
+        finally:
+            queryable.undeclare()
+            token.undeclare()
+            for query in held:
+                query.drop()
+    assert len(held) == 1, len(held)  # asked once, then passed over
+
+
 def test_live_replicas_follow_tokens_and_rotate(router):
     session_router, _endpoint = router
     keys = Keys("turns")

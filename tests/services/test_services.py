@@ -492,3 +492,18 @@ def test_the_periodic_model_check_is_not_put_off_by_announcements_of_another_ski
             service._refresh_wanted.notify_all()
         refresher.join(2.0)
     assert asked.count("B") >= 3, asked
+
+
+def test_a_listing_no_store_answered_is_unavailable_not_an_empty_skill(tmp_path):
+    # A store restarting answered no listing, which read as "no demonstrations": `robocell train` said
+    # "unknown skill" (not_found, exit 66) during a store restart. An empty listing now asks liveliness.
+    with trained_stack(tmp_path) as (stack, client):
+        assert client.list_demos("never-taught") == [] and client.demos("never-taught") == []
+        stack.in_process["skill_store"][1].close()
+        for listing in (client.list_demos, client.demos):
+            with pytest.raises(ServiceUnavailableError) as err:
+                listing("pick")
+            assert err.value.field == "service" and "none is alive" in err.value.message
+        with pytest.raises(ServiceError) as trained:
+            client.train(TrainRequest(skill="pick", n_components=2, fit_hyperparameters=False), timeout=5.0)
+        assert trained.value.code == ServiceUnavailableError.code, trained.value
