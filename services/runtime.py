@@ -258,12 +258,11 @@ class DropLog:
     """Counts dropped samples and warns ``what`` with the count at most every DROPPED_WARNING_EVERY_S."""
 
     def __init__(self, what: str):
-        self.what, self.total, self._since, self._last = what, 0, 0, -math.inf
+        self.what, self._since, self._last = what, 0, -math.inf
         self._lock = threading.Lock()
 
     def add(self) -> None:
         with self._lock:
-            self.total += 1
             self._since += 1
             now = time.monotonic()
             if now - self._last < DROPPED_WARNING_EVERY_S:
@@ -325,13 +324,12 @@ class Service:
                     answer(query, handler, attachment, tap, drop=False)
                 return query.drop  # the final answer once the slot is free (the requester may ask again)
 
-            def refused() -> None:  # displaced from a full queue by a requester that used it less
+            def refused() -> None:  # not tapped: a flood of refusals must stay cheap
                 _reply_err(query, busy[target])
                 query.drop()
 
-            if not target.submit(requester, job, refused):
-                _reply_err(query, busy[target])  # not tapped: a flood of refusals must stay cheap
-                query.drop()
+            if not target.submit(requester, job, refused):  # refused now, or later when displaced
+                refused()
 
         for served in (key, *also):
             self._declared.append(self.session.declare_queryable(served, callback))

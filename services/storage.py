@@ -207,6 +207,9 @@ class SkillRepository:
         self.quarantine_dir = self.root / "quarantine"
         self._lock = threading.RLock()
         self._demos: dict[str, dict[str, DemoSummary]] = {}
+        #: The dimensions each skill's demonstrations have (one, but for stores older than the check; a
+        #: dimension whose demos were quarantined since stays, which only lets more in).
+        self._dims: dict[str, set[int]] = {}
         self._models: dict[str, dict[int, Path]] = {}
         self._latest: dict[str, SkillModel] = {}
         #: The highest model version each skill has had, quarantined ones included: a version number is
@@ -223,6 +226,7 @@ class SkillRepository:
         report = RebuildReport()
         with self._lock:
             self._demos.clear()
+            self._dims.clear()
             self._models.clear()
             self._latest.clear()
             self._highest.clear()
@@ -295,7 +299,11 @@ class SkillRepository:
         except InputError as exc:
             self._quarantine(path, exc.message, report)
             return
-        self._demos.setdefault(demo.skill, {})[demo.demo_id] = summarize(demo, path.stat().st_mtime)
+        self._remember_demo(demo, path.stat().st_mtime)
+
+    def _remember_demo(self, demo: Demonstration, stored_unix: float) -> None:
+        self._demos.setdefault(demo.skill, {})[demo.demo_id] = summarize(demo, stored_unix)
+        self._dims.setdefault(demo.skill, set()).add(demo.dim)
 
     def _index_model_file(self, path: Path, report: RebuildReport) -> None:
         try:
@@ -337,7 +345,7 @@ class SkillRepository:
             known = self._demos.get(demo.skill, {})
             if demo.demo_id in known:
                 return self._duplicate_demo(demo)
-            dims = {summary.dim for summary in known.values()}
+            dims = self._dims.get(demo.skill, set())
             # No training could use both: refused, not stored. (A store older than this check may hold several
             # dimensions for one skill: a demo of any of them is still taken.)
             if dims and demo.dim not in dims:
@@ -356,7 +364,7 @@ class SkillRepository:
             path = self.demo_path(demo.skill, demo.demo_id)
             if not write_durably(path, demo_bytes(demo)):
                 return self._duplicate_demo(demo)
-            self._demos.setdefault(demo.skill, {})[demo.demo_id] = summarize(demo, time.time())
+            self._remember_demo(demo, time.time())
         return StoreAck(kind="demo", skill=demo.skill, demo_id=demo.demo_id)
 
     def _duplicate_demo(self, demo: Demonstration) -> StoreAck:
