@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from robocell.lfd.errors import InputError, RobocellError
+from robocell.lfd.errors import InputError, RobocellError, ViaPointError
 from robocell.schemas import AnomalyEvent, Demonstration, ErrorReply, RecoveryPath, RecoveryRequest
 from robocell.schemas.limits import is_name
 from robocell.services import ros2_types
@@ -126,6 +126,40 @@ class Endpoint:
     def next_attachment(self) -> bytes:
         self.sequence += 1
         return attachment(self.sequence, time.time_ns(), self.gid)
+
+
+def _optional_matrix(values, field: str) -> list[list[float]] | None:
+    """A robocell_msgs 3 x 3 matrix field (float64[]: empty, or 9 values row-major) as rows, or None."""
+    if len(values) == 0:
+        return None
+    if len(values) != 9:
+        raise ViaPointError(
+            f"{field} needs 9 values (3 x 3, row-major) or none, got {len(values)}", field=field, value=len(values)
+        )
+    return np.asarray(values, dtype=float).reshape(3, 3).tolist()
+
+
+def via_point_data(via, field: str) -> dict:
+    """robocell's ViaPoint data of a robocell_msgs/ViaPoint ``via``, whose place in the request is ``field``
+    (``via_points[i]``): its position, and its covariance, orientation and orientation covariance when given
+    (the sequences that stand for optional fields: empty, or 9 values, or one quaternion)."""
+    data = {"t": via.t, "position": [via.position.x, via.position.y, via.position.z]}
+    covariance = _optional_matrix(via.covariance, f"{field}.covariance")
+    if covariance is not None:
+        data["covariance"] = covariance
+    if len(via.orientation) > 1:
+        raise ViaPointError(
+            f"{field}.orientation holds one quaternion or none, got {len(via.orientation)}",
+            field=f"{field}.orientation",
+            value=len(via.orientation),
+        )
+    if len(via.orientation):
+        q = via.orientation[0]
+        data["orientation"] = [q.x, q.y, q.z, q.w]
+    orientation_covariance = _optional_matrix(via.orientation_covariance, f"{field}.orientation_covariance")
+    if orientation_covariance is not None:
+        data["orientation_covariance"] = orientation_covariance
+    return data
 
 
 class Ros2Bridge(Service):
@@ -322,9 +356,7 @@ class Ros2Bridge(Service):
         """robocell's RecoveryRequest of a PlanRecovery request (validated: InputError names the field)."""
         data = {
             "skill": request.skill,
-            "via_points": [
-                {"t": v.t, "position": [v.position.x, v.position.y, v.position.z]} for v in request.via_points
-            ],
+            "via_points": [via_point_data(v, f"via_points[{i}]") for i, v in enumerate(request.via_points)],
             "method": request.method or "mpgpr",
             "learned_path": bool(request.learned_path),
         }
@@ -332,6 +364,8 @@ class Ros2Bridge(Service):
             data["robot"] = request.robot
         if len(request.initial_joints):
             data["initial_joints"] = [float(q) for q in request.initial_joints]
+        if len(request.robot_base):
+            data["robot_base"] = [float(x) for x in request.robot_base]
         if request.n_points:
             data["n_points"] = int(request.n_points)
         if request.model_version >= 1:  # 0 (a default-filled request) and -1 ask for the latest

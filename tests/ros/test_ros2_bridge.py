@@ -33,7 +33,14 @@ SKILL = "pick"
 #: The standard types the peer needs as .msg files (their dependencies follow).
 STANDARD_TYPES = (PATH, POSE_STAMPED, JOINT_TRAJECTORY, "std_msgs/msg/String", "service_msgs/msg/ServiceEventInfo")
 #: The PlanRecovery fields a call leaves at their defaults.
-DEFAULTS = {"learned_path": False, "method": "", "model_version": -1, "robot": "", "initial_joints": np.zeros(0)}
+DEFAULTS = {
+    "learned_path": False,
+    "method": "",
+    "model_version": -1,
+    "robot": "",
+    "initial_joints": np.zeros(0),
+    "robot_base": np.zeros(0),
+}
 SEPARATOR = "=" * 80 + "\n"
 
 
@@ -91,9 +98,37 @@ def cell(tmp_path_factory):
             peer.close()
 
 
-def via_point(sdk, t: float, xyz):
+def via_point(sdk, t: float, xyz, covariance=(), orientation=(), orientation_covariance=()):
+    """A robocell_msgs/ViaPoint as the peer builds it; ``orientation`` a list of (x, y, z, w)."""
     point = sdk.get_message_class("geometry_msgs/msg/Point")(*xyz)
-    return sdk.get_message_class("robocell_msgs/msg/ViaPoint")(t=t, position=point)
+    quaternion = sdk.get_message_class("geometry_msgs/msg/Quaternion")
+    return sdk.get_message_class("robocell_msgs/msg/ViaPoint")(
+        t=t,
+        position=point,
+        covariance=np.asarray(covariance, dtype=np.float64).ravel(),
+        orientation=[quaternion(*q) for q in orientation],
+        orientation_covariance=np.asarray(orientation_covariance, dtype=np.float64).ravel(),
+    )
+
+
+def kinova_trajectory(client, **fields):
+    """The recovery service's own joint trajectory for the robot tests' request (SKILL, one via-point)."""
+    request = RecoveryRequest(
+        skill=SKILL,
+        via_points=[{"t": 0.8, "position": [0.2, 0.12, 0.22]}],
+        n_points=25,
+        robot="kinova_gen3_lite",
+        **fields,
+    )
+    return client.recover(request).joint_trajectory
+
+
+def turning_demonstration(index: int, skill: str) -> Demonstration:
+    """synthetic_demonstration's reach with the tool turning about z by up to 0.6 rad as it goes."""
+    demo = synthetic_demonstration(index, skill, n=30)
+    angle = 0.6 * np.asarray(demo.times) / demo.times[-1] + 0.02 * index
+    orientations = np.stack([np.zeros_like(angle), np.zeros_like(angle), np.sin(angle / 2), np.cos(angle / 2)], 1)
+    return demo.model_copy(update={"orientations": orientations.tolist()})
 
 
 def test_peer_lists_the_bridge_topics_and_service(cell):
@@ -323,14 +358,7 @@ def test_joint_trajectory_for_a_named_robot_reaches_the_caller_and_a_subscriber(
             **{**DEFAULTS, "skill": SKILL, "via_points": via, "n_points": 25, "robot": "kinova_gen3_lite"}
         )
         assert response.ok, response.message
-        expected = client.recover(
-            RecoveryRequest(
-                skill=SKILL,
-                via_points=[{"t": 0.8, "position": [0.2, 0.12, 0.22]}],
-                n_points=25,
-                robot="kinova_gen3_lite",
-            )
-        ).joint_trajectory
+        expected = kinova_trajectory(client)
         trajectory = response.joint_trajectory
         assert list(trajectory.joint_names) == expected.joint_names
         np.testing.assert_allclose([p.positions for p in trajectory.points], expected.positions, atol=1e-9)
@@ -369,5 +397,82 @@ def test_a_skill_that_is_not_3d_is_refused_not_answered_as_a_cartesian_path(cell
         assert not answer.ok and answer.error_code == "invalid_input" and "joint positions" in answer.message
         fine = caller.call(**{**DEFAULTS, "skill": SKILL, "via_points": [], "learned_path": True, "n_points": 20})
         assert fine.ok  # and the bridge goes on serving
+    finally:
+        caller.close()
+
+
+def test_via_points_with_covariance_and_orientation_reach_the_recovery_service(cell):
+    # A ROS caller gives what robocell's RecoveryRequest takes: a via-point's covariance and orientation.
+    # The bridge used to send positions only, so the path ignored the rest.
+    _stack, client, _bridge, sdk, port = cell
+    for i in range(4):
+        client.put_demo(turning_demonstration(i, "turn"))
+    client.train(TrainRequest(skill="turn", n_components=2, fit_hyperparameters=False, n_points=40))
+    turned = [0.0, 0.0, np.sin(0.45), np.cos(0.45)]  # 0.9 rad about z, beyond what the demos show
+    covariance = np.diag([1e-4, 4e-4, 1e-4])
+    caller = sdk.ROS2ServiceClient("/robocell/plan_recovery", PLAN_RECOVERY, router_port=port, timeout=30.0)
+    try:
+        via = [
+            via_point(sdk, 0.6, (0.15, 0.12, 0.22), covariance),
+            via_point(sdk, 1.2, (0.25, 0.05, 0.23), covariance, [turned], 1e-4 * np.eye(3)),
+        ]
+        response = caller.call(**{**DEFAULTS, "skill": "turn", "via_points": via, "n_points": 25})
+        assert response.ok, response.message
+        expected = client.recover(
+            RecoveryRequest(
+                skill="turn",
+                via_points=[
+                    {"t": 0.6, "position": [0.15, 0.12, 0.22], "covariance": covariance.tolist()},
+                    {
+                        "t": 1.2,
+                        "position": [0.25, 0.05, 0.23],
+                        "covariance": covariance.tolist(),
+                        "orientation": turned,
+                        "orientation_covariance": (1e-4 * np.eye(3)).tolist(),
+                    },
+                ],
+                n_points=25,
+            )
+        )
+        poses = response.path.poses
+        np.testing.assert_allclose(
+            [[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in poses], expected.mean_array(), atol=1e-9
+        )
+        np.testing.assert_allclose(response.covariance.reshape(25, 3, 3), expected.covariance_array(), atol=1e-12)
+        q = np.array(
+            [[p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w] for p in poses]
+        )
+        np.testing.assert_allclose(q, expected.orientations_array(), atol=1e-9)
+        near = int(np.argmin(np.abs(np.asarray(response.times) - 1.2)))
+        assert abs(2 * np.arctan2(q[near, 2], q[near, 3]) - 0.9) < 0.1  # the path turns as the via-point asks
+        # malformed optional fields are refused by name, and the bridge goes on serving
+        eight = [via_point(sdk, 0.6, (0.1, 0.1, 0.2), [1e-4] * 8)]
+        bad = caller.call(**{**DEFAULTS, "skill": "turn", "n_points": 25, "via_points": eight})
+        assert not bad.ok and bad.error_code == "invalid_via_point" and "via_points[0].covariance" in bad.message
+        doubled = [via[0], via_point(sdk, 1.2, (0.2, 0.1, 0.2), covariance, [turned, turned])]
+        two = caller.call(**{**DEFAULTS, "skill": "turn", "n_points": 25, "via_points": doubled})
+        assert not two.ok and "via_points[1].orientation" in two.message
+        assert caller.call(**{**DEFAULTS, "skill": "turn", "n_points": 25, "via_points": via}).ok
+    finally:
+        caller.close()
+
+
+def test_the_robot_base_reaches_the_joint_trajectory(cell):
+    # PlanRecovery's robot_base is RecoveryRequest's: inverse kinematics in the base's frame. It had none.
+    _stack, client, _bridge, sdk, port = cell
+    caller = sdk.ROS2ServiceClient("/robocell/plan_recovery", PLAN_RECOVERY, router_port=port, timeout=30.0)
+    try:
+        via = [via_point(sdk, 0.8, (0.2, 0.12, 0.22))]
+        ask = {**DEFAULTS, "skill": SKILL, "via_points": via, "n_points": 25, "robot": "kinova_gen3_lite"}
+        base = [0.03, -0.02, 0.01]
+        moved = caller.call(**{**ask, "robot_base": np.asarray(base)})
+        assert moved.ok, moved.message
+        expected = kinova_trajectory(client, robot_base=base)
+        positions = [p.positions for p in moved.joint_trajectory.points]
+        np.testing.assert_allclose(positions, expected.positions, atol=1e-9)
+        at_origin = caller.call(**ask)
+        assert at_origin.ok and not np.allclose([p.positions for p in at_origin.joint_trajectory.points], positions)
+        wrong = caller.call(**{**ask, "robot_base": np.ones(2)})
+        assert not wrong.ok and wrong.error_code == "invalid_input" and "robot_base" in wrong.message
     finally:
         caller.close()
