@@ -147,7 +147,10 @@ def test_recover_names_the_via_option_a_refusal_is_about(cell, tmp_path, capsys)
     told = "--via '0.5,0.2,0,0.3': RecoveryRequest: via_points[1] and via_points[0] are both at t = 0.5"
     assert told in capsys.readouterr().err
     assert main(["recover", "told", *connect]) == EXIT_USAGE
-    assert "give the via-points as --via T,X,Y,Z (repeatable), or --learned-path" in capsys.readouterr().err
+    assert (
+        "give the via-points as --via T,X,Y,Z or --orientation T,QX,QY,QZ,QW (repeatable), or --learned-path"
+        in capsys.readouterr().err
+    )
     assert main(["recover", "told", "--learned-path", *connect]) == 0
 
 
