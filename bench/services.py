@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from robocell.lfd.errors import InputError, RobocellError
+from robocell.services.cpu_latency import checked_cpu_latency, cpu_latency_held
 from robocell.services.zenoh_session import DEFAULT_CELL
 
 #: The latency targets printed beside the figures (met or not), never asserted: one client's round trip
@@ -297,6 +298,7 @@ def latency(
     positions_only: bool = False,
     idle_requests: int = 20,
     idle_gap_s: float = 0.5,
+    cpu_latency_us: int | None = None,
 ) -> dict:
     """Empty-query and RecoveryRequest round trips, ``n_requests`` per client, for each of ``client_counts``
     concurrent client processes, in one run. Returns the figures by client count: ``empty_query`` (back to
@@ -308,7 +310,12 @@ def latency(
     ``robocell_client_idle``: ``idle_requests`` RobocellClient requests ``idle_gap_s`` apart, as a cell asks
     when an anomaly comes after a while of nominal work, and ``empty_query_idle``, as many empty queries as
     far apart (0 requests: neither is run).
-    With ``positions_only`` the skill is learned without its orientation model (paths of positions only)."""
+    With ``positions_only`` the skill is learned without its orientation model (paths of positions only).
+    With ``cpu_latency_us`` every phase runs a second time, for each client count right after the first,
+    while this process holds the CPUs' wake-up latency at that many microseconds (services.cpu_latency, as
+    ``robocell up --cpu-latency-us`` does): those figures, by the same keys, under ``cpu_latency`` (with
+    ``us``, ``held`` and their ``targets``)."""
+    checked_cpu_latency(cpu_latency_us)
     if not idle_requests >= 0:
         raise InputError(
             f"--idle-requests must be 0 or more, got {idle_requests}", field="--idle-requests", value=idle_requests
@@ -360,32 +367,64 @@ def latency(
                 Phase("echo", (None,), n_requests=idle_requests, pause_s=idle_gap_s),
                 Phase("client", (payload,), n_requests=idle_requests, pause_s=idle_gap_s),
             ]
+            held = None
+            if cpu_latency_us is not None:
+                figures["cpu_latency"] = {"us": cpu_latency_us, **{kind: {} for kind in MEASURED_KINDS}}
             for n in client_counts:
                 with_idle = n == 1 and idle_requests > 0
-                clients = ClientProcesses(stack.endpoint, n, [*phases, *idle] if with_idle else phases)
-                progress(f"{n} client(s): empty query x {n_requests} each ...")
-                figures["empty_query"][str(n)] = cpu_measured(clients, stack, echo.pid)
-                progress(f"{n} client(s): empty query x {n_requests} each, {IDLE_GAP_S * 1e3:g} ms apart ...")
-                figures["empty_query_paced"][str(n)] = cpu_measured(clients, stack, echo.pid)
-                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, {reply_encoding} ...")
-                figures["recovery"][str(n)] = cpu_measured(clients, stack, echo.pid)
-                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, json ...")
-                figures["recovery_json"][str(n)] = cpu_measured(clients, stack, echo.pid)
-                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, RobocellClient, {reply_encoding} ...")
-                figures["robocell_client"][str(n)] = cpu_measured(clients, stack, echo.pid)
-                if with_idle:  # no CPU per answer: over these seconds the processes' own background work swamps it
-                    progress(f"1 client: empty query x {idle_requests}, {idle_gap_s:g} s apart ...")
-                    figures["empty_query_idle"]["1"] = clients.next_phase()
-                    progress(f"1 client: RecoveryRequest x {idle_requests}, RobocellClient, {idle_gap_s:g} s apart ...")
-                    figures["robocell_client_idle"]["1"] = clients.next_phase()
+                passes = 2 if cpu_latency_us is not None else 1
+                clients = ClientProcesses(stack.endpoint, n, passes * ([*phases, *idle] if with_idle else phases))
+                shape = (n_requests, reply_encoding, idle_requests, idle_gap_s)
+                _measure_pass(clients, stack, echo.pid, n, figures, with_idle, progress, shape)
+                if cpu_latency_us is not None:
+                    with cpu_latency_held(cpu_latency_us) as held:
+                        progress(f"{n} client(s), the CPUs' wake-up latency held at {cpu_latency_us} us:")
+                        _measure_pass(clients, stack, echo.pid, n, figures["cpu_latency"], with_idle, progress, shape)
+            if cpu_latency_us is not None:
+                figures["cpu_latency"]["held"] = bool(held)
         finally:
             stop.set()
             echo.join(10)
             session.close()
             stack.stop()
     figures["targets"] = targets_met(figures)
+    if cpu_latency_us is not None:
+        figures["cpu_latency"]["targets"] = targets_met(figures["cpu_latency"])
     figures["budget_ms"] = steps
     return figures
+
+
+#: The kinds of round trip `latency` measures, each by client count.
+MEASURED_KINDS = (
+    "empty_query",
+    "empty_query_paced",
+    "recovery",
+    "recovery_json",
+    "robocell_client",
+    "empty_query_idle",
+    "robocell_client_idle",
+)
+
+
+def _measure_pass(clients, stack, echo_pid: int, n: int, out: dict, with_idle: bool, progress, shape) -> None:
+    """The clients' next phases (latency's, in its order) into ``out[kind][str(n)]``; ``shape`` is (requests per
+    client, reply encoding, idle requests, idle gap s), for the progress lines."""
+    n_requests, reply_encoding, idle_requests, idle_gap_s = shape
+    progress(f"{n} client(s): empty query x {n_requests} each ...")
+    out["empty_query"][str(n)] = cpu_measured(clients, stack, echo_pid)
+    progress(f"{n} client(s): empty query x {n_requests} each, {IDLE_GAP_S * 1e3:g} ms apart ...")
+    out["empty_query_paced"][str(n)] = cpu_measured(clients, stack, echo_pid)
+    progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, {reply_encoding} ...")
+    out["recovery"][str(n)] = cpu_measured(clients, stack, echo_pid)
+    progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, json ...")
+    out["recovery_json"][str(n)] = cpu_measured(clients, stack, echo_pid)
+    progress(f"{n} client(s): RecoveryRequest x {n_requests} each, RobocellClient, {reply_encoding} ...")
+    out["robocell_client"][str(n)] = cpu_measured(clients, stack, echo_pid)
+    if with_idle:  # no CPU per answer: over these seconds the processes' own background work swamps it
+        progress(f"1 client: empty query x {idle_requests}, {idle_gap_s:g} s apart ...")
+        out["empty_query_idle"]["1"] = clients.next_phase()
+        progress(f"1 client: RecoveryRequest x {idle_requests}, RobocellClient, {idle_gap_s:g} s apart ...")
+        out["robocell_client_idle"]["1"] = clients.next_phase()
 
 
 def _cpu_s(pids: dict[str, int]) -> dict[str, float]:

@@ -33,6 +33,14 @@ def register_bench(sub) -> None:
         help="one client's RobocellClient requests after an idle gap each, as after nominal work (default 20; 0: none)",
     )
     p.add_argument("--idle-gap", type=float, default=0.5, help="seconds between those requests (default 0.5)")
+    p.add_argument(
+        "--cpu-latency-us",
+        type=int,
+        default=None,
+        metavar="US",
+        help="run every phase again, right after, with the CPUs' wake-up latency held at US microseconds (as "
+        "robocell up --cpu-latency-us), and print both side by side",
+    )
     p.set_defaults(func=run_latency)
     steps = sub.add_parser(
         "steps",
@@ -68,6 +76,7 @@ def run_latency(args) -> int:
         positions_only=args.positions_only,
         idle_requests=args.idle_requests,
         idle_gap_s=args.idle_gap,
+        cpu_latency_us=args.cpu_latency_us,
     )
     print_latency(figures)
     write_json(args.json, figures)
@@ -141,17 +150,30 @@ def print_latency(figures: dict) -> None:
     if figures.get("robocell_client_idle"):
         gap = f"{figures['idle_gap_s']:g} s apart"
         kinds += ((f"empty query, {gap}", "empty_query_idle"), (f"RobocellClient, {gap}", "robocell_client_idle"))
+    held = figures.get("cpu_latency")
+    sets = [("", figures)] + ([(f", {held['us']} us", held)] if held else [])
     for n in figures["recovery"]:
-        for what, kind in kinds:
-            if n not in figures[kind]:
-                continue
-            row = figures[kind][n]
-            plan = f"{row['server_plan_p50_ms']:>11.3f}" if "server_plan_p50_ms" in row else f"{'':>11}"
-            codes = ", ".join(f"{code} {count}" for code, count in row.get("error_codes", {}).items())
-            print(
-                f"{n:>7} | {what:<28} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | {row['qps']:>7.0f} | "
-                f"{row['errors']:>6} | {plan}" + (f"  ({codes})" if codes else "")
-            )
+        for suffix, measured in sets:
+            for what, kind in kinds:
+                if n not in measured[kind]:
+                    continue
+                row = measured[kind][n]
+                plan = f"{row['server_plan_p50_ms']:>11.3f}" if "server_plan_p50_ms" in row else f"{'':>11}"
+                codes = ", ".join(f"{code} {count}" for code, count in row.get("error_codes", {}).items())
+                print(
+                    f"{n:>7} | {what + suffix:<28} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | "
+                    f"{row['qps']:>7.0f} | {row['errors']:>6} | {plan}" + (f"  ({codes})" if codes else "")
+                )
+    if held:
+        state = "held" if held["held"] else "NOT held (no write access to /dev/cpu_dma_latency): the same conditions"
+        print(f"rows ending in '{held['us']} us': the CPUs' wake-up latency limit {state}")
+        for n in figures["recovery"]:
+            if n in held["recovery"]:
+                base, with_held = figures["recovery"][n], held["recovery"][n]
+                print(
+                    f"  {n} client(s), plain get: p50 {with_held['p50_ms'] / base['p50_ms']:.2f}x, "
+                    f"answers per second {with_held['qps'] / base['qps']:.2f}x with the limit held"
+                )
     print(
         "plan p50 ms: time inside lfd.skill.plan on the service (RecoveryPath.compute_time_ms); the rest of a "
         "round trip is validation, encoding and Zenoh; the empty query is the same run's transport alone, back to "
@@ -159,11 +181,12 @@ def print_latency(figures: dict) -> None:
     )
     print("CPU ms per answer, by process (router: the benchmark process, which runs the embedded router):")
     for n in figures["recovery"]:
-        for what, kind in kinds:
-            cpu = figures[kind].get(n, {}).get("cpu_ms_per_answer")
-            if cpu:
-                parts = ", ".join(f"{name} {ms:.3f}" for name, ms in cpu.items() if name != "total")
-                print(f"  {n} client(s), {what:<28}: total {cpu['total']:.3f} ({parts})")
+        for suffix, measured in sets:
+            for what, kind in kinds:
+                cpu = measured[kind].get(n, {}).get("cpu_ms_per_answer")
+                if cpu:
+                    parts = ", ".join(f"{name} {ms:.3f}" for name, ms in cpu.items() if name != "total")
+                    print(f"  {n} client(s), {what + suffix:<28}: total {cpu['total']:.3f} ({parts})")
     steps = figures["budget_ms"]
     print(
         f"budget of one answer ({steps['reply_bytes']:.0f}-byte JSON reply, {steps['reply_bytes_packed']:.0f} bytes "
@@ -191,9 +214,12 @@ def print_latency(figures: dict) -> None:
         "p99_ms_1_client": ("p99 from one client", "ms", "<="),
         "qps_4_clients": ("answers per second from four clients, no errors", "/s", ">="),
     }
-    for kind, rows in figures["targets"].items():
-        what = dict((k, w) for w, k in kinds)[kind]
-        for name, row in rows.items():
-            label, unit, sign = labels[name]
-            verdict = "met" if row["met"] else "NOT met"
-            print(f"target ({what}): {label} {sign} {row['target']:g} {unit}: {row['measured']:.3g} {unit}, {verdict}")
+    for suffix, measured in sets:
+        for kind, rows in measured["targets"].items():
+            what = dict((k, w) for w, k in kinds)[kind] + suffix
+            for name, row in rows.items():
+                label, unit, sign = labels[name]
+                verdict = "met" if row["met"] else "NOT met"
+                print(
+                    f"target ({what}): {label} {sign} {row['target']:g} {unit}: {row['measured']:.3g} {unit}, {verdict}"
+                )

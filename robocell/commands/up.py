@@ -85,14 +85,25 @@ def register(sub) -> None:
         help="run N recovery service processes: each request goes to one live replica, another when it "
         "fails, so requests are answered while any of them lives (default 1)",
     )
+    up.add_argument(
+        "--cpu-latency-us",
+        type=int,
+        default=None,
+        metavar="US",
+        help="while up, keep every CPU out of idle states slower than US microseconds to wake from (Linux PM QoS, "
+        "/dev/cpu_dma_latency; 0: idle CPUs poll): about half the answer time on a machine whose idle CPUs halt, "
+        "for their power (docs/deployment.md, 'Low latency')",
+    )
     up.set_defaults(func=cmd_up)
 
 
 def checked_up_options(args) -> None:
     """Refuse, naming the option, what launch_stack would only refuse once the router is starting."""
     from robocell.lfd.errors import InputError
+    from robocell.services.cpu_latency import checked_cpu_latency
     from robocell.services.security import CA_DIR, MAX_SECURE_CELL_CHARS, ROUTER_DIR
 
+    checked_cpu_latency(args.cpu_latency_us)
     if not 0 < args.port < 65536:
         raise InputError(f"--port must be in 1..65535, got {args.port}", field="--port", value=args.port)
     if args.recovery_replicas < 1:
@@ -123,6 +134,7 @@ def checked_up_options(args) -> None:
 
 
 def cmd_up(args) -> int:
+    from robocell.services.cpu_latency import cpu_latency_held
     from robocell.services.launcher import launch_stack
     from robocell.services.runtime import stop_on_signals
     from robocell.services.security import Share
@@ -173,7 +185,12 @@ def cmd_up(args) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-        with stop_on_signals() as stop:
+        with stop_on_signals() as stop, cpu_latency_held(args.cpu_latency_us) as held:
+            if args.cpu_latency_us is not None:
+                said = "held" if held else "NOT held (no write access to /dev/cpu_dma_latency)"
+                print(
+                    f"robocell: CPU wake-up latency limit {args.cpu_latency_us} us {said}", file=sys.stderr, flush=True
+                )
             while not stop.wait(0.5):
                 for name, process in list(stack.processes.items()):
                     if process.poll() is not None:  # a crashed service is restarted, a cell runs for months

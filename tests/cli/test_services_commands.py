@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -261,9 +262,18 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
         "3",
         "--idle-gap",
         "0.05",
+        "--cpu-latency-us",
+        "100",
     ]
     assert main([*command, "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
+    # every phase again with the CPU wake-up latency limit (held where the device is writable), side by side
+    held = figures["cpu_latency"]
+    assert held["us"] == 100 and held["held"] == os.access("/dev/cpu_dma_latency", os.W_OK)
+    for kind in ("empty_query", "empty_query_paced", "recovery", "recovery_json", "robocell_client"):
+        assert set(held[kind]) == set(figures[kind]) == {"1", "2"}
+    assert held["recovery"]["2"]["requests"] == 40 and held["robocell_client_idle"]["1"]["requests"] == 3
+    assert set(held["targets"]) == set(figures["targets"])
     # The requests after an idle gap: one client only.
     assert set(figures["robocell_client_idle"]) == set(figures["empty_query_idle"]) == {"1"}
     idle, empty = figures["robocell_client_idle"]["1"], figures["empty_query_idle"]["1"]
@@ -280,6 +290,7 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
     assert {"recovery", "router", "clients"} <= set(cpu) and cpu["total"] == pytest.approx(sum(cpu.values()) / 2)
     printed = capsys.readouterr().out
     assert "RecoveryRequest" in printed and "RobocellClient, 0.05 s apart" in printed
+    assert "plain get, packed, 100 us" in printed and "rows ending in '100 us'" in printed
     out = tmp_path / "steps.json"
     assert main(["bench", "steps", "--requests", "10", "--json", str(out)]) == 0
     steps = json.loads(out.read_text())
