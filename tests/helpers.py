@@ -7,7 +7,9 @@ for the Zenoh ones).
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -40,6 +42,18 @@ def rail_demonstrations(skill: str = RAIL_SKILL, limit: int = 5, orientations: b
     unless ``orientations`` (an orientation model doubles the training time of the tests that train on them)."""
     demos = demonstrations_from_path(RAIL_P01_DIR / skill, skill)[:limit]
     return demos if orientations else [d.model_copy(update={"orientations": None}) for d in demos]
+
+
+@contextlib.contextmanager
+def cpu_latency_exclusive():
+    """Hold the tests' lock on the kernel's CPU wake-up latency request: a test that reads the system-wide limit
+    and one that holds a limit (in another test worker) must not overlap."""
+    with open(Path(tempfile.gettempdir()) / "robocell-tests-cpu-latency.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 @contextlib.contextmanager

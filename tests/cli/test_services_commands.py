@@ -23,7 +23,7 @@ from robocell.schemas import AnomalyEvent, RecoveryPath
 from robocell.services.client import RobocellClient
 from robocell.services.importer import demonstrations_from_path
 from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, zenoh_config
-from tests.helpers import client_session, synthetic_demonstration
+from tests.helpers import client_session, cpu_latency_exclusive, synthetic_demonstration
 
 ROBOCELL = [sys.executable, "-m", "robocell.cli"]
 
@@ -265,7 +265,8 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
         "--cpu-latency-us",
         "100",
     ]
-    assert main([*command, "--json", str(out)]) == 0
+    with cpu_latency_exclusive():  # it holds the system-wide limit: not while another test reads it
+        assert main([*command, "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
     # every phase again with the CPU wake-up latency limit (held where the device is writable), side by side
     held = figures["cpu_latency"]

@@ -23,11 +23,19 @@ from robocell.services.cpu_latency import (
     current_cpu_latency_us,
 )
 from robocell.services.zenoh_session import free_tcp_port
+from tests.helpers import cpu_latency_exclusive
 
 writable = pytest.mark.skipif(
     not os.access(PM_QOS_DEVICE, os.W_OK), reason=f"{PM_QOS_DEVICE} is not writable by this user"
 )
 ROBOCELL = [sys.executable, "-m", "robocell.cli"]
+
+
+@pytest.fixture(autouse=True)
+def exclusive():
+    """No other test worker holds or reads the system-wide limit meanwhile."""
+    with cpu_latency_exclusive():
+        yield
 
 
 def wait_for_limit(value: int, timeout: float = 10.0) -> None:
