@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from robocell.lfd.errors import InputError, RobocellError
-from robocell.services.cpu_latency import checked_cpu_latency, cpu_latency_held
+from robocell.services.cpu_latency import checked_cpu_latency, cpu_latency_held, current_cpu_latency_us
 from robocell.services.zenoh_session import DEFAULT_CELL
 
 #: The latency targets printed beside the figures (met or not), never asserted: one client's round trip
@@ -314,7 +314,8 @@ def latency(
     With ``cpu_latency_us`` every phase runs a second time, for each client count right after the first,
     while this process holds the CPUs' wake-up latency at that many microseconds (services.cpu_latency, as
     ``robocell up --cpu-latency-us`` does): those figures, by the same keys, under ``cpu_latency`` (with
-    ``us``, ``held`` and their ``targets``)."""
+    ``us``, ``held``, their ``targets`` and ``limit_before_us``, the system's limit before: one another process
+    held, when below the kernel's default)."""
     checked_cpu_latency(cpu_latency_us)
     if not idle_requests >= 0:
         raise InputError(
@@ -368,8 +369,9 @@ def latency(
                 Phase("client", (payload,), n_requests=idle_requests, pause_s=idle_gap_s),
             ]
             held = None
-            if cpu_latency_us is not None:
-                figures["cpu_latency"] = {"us": cpu_latency_us, **{kind: {} for kind in MEASURED_KINDS}}
+            if cpu_latency_us is not None:  # another holder's lower limit would hold for the rows without too
+                figures["cpu_latency"] = {"us": cpu_latency_us, "limit_before_us": current_cpu_latency_us()}
+                figures["cpu_latency"] |= {kind: {} for kind in MEASURED_KINDS}
             for n in client_counts:
                 with_idle = n == 1 and idle_requests > 0
                 passes = 2 if cpu_latency_us is not None else 1

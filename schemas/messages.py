@@ -372,6 +372,13 @@ class RecoveryRequest(Message):
             )
         if self.query_times is not None:
             check_increasing(self.query_times, "query_times")
+        for name in ("robot_base", "initial_joints"):  # used only for the joint trajectory of a robot
+            if self.robot is None and getattr(self, name) is not None:
+                raise InputError(
+                    f"{name} is for the joint trajectory of a robot, but no robot is named: give robot too",
+                    field=name,
+                    value=getattr(self, name),
+                )
         seen: dict[float, int] = {}
         first = next((v for v in self.via_points if v.position is not None), None)
         for i, via in enumerate(self.via_points):

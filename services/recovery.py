@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import re
 import threading
 import time
 from collections import OrderedDict
@@ -87,17 +88,20 @@ def planned(request: RecoveryRequest, model: SkillModel, skill: Skill) -> tuple[
             value=via_positions.shape[1],
         )
     orientation_times, orientations, orientation_covariances = request.orientation_arrays()
-    result = plan(
-        skill,
-        request.method,
-        query_times_of(request, skill),
-        via_times,
-        via_positions,
-        via_covariances,
-        orientation_times=orientation_times,
-        via_orientations=orientations,
-        orientation_covariances=orientation_covariances,
-    )
+    try:
+        result = plan(
+            skill,
+            request.method,
+            query_times_of(request, skill),
+            via_times,
+            via_positions,
+            via_covariances,
+            orientation_times=orientation_times,
+            via_orientations=orientations,
+            orientation_covariances=orientation_covariances,
+        )
+    except ViaPointError as exc:
+        raise in_request_terms(exc, request) from None
     trajectory = None if request.robot is None else joint_trajectory_of(request, result)
     return result, dict(
         skill=model.skill,
@@ -107,6 +111,34 @@ def planned(request: RecoveryRequest, model: SkillModel, skill: Skill) -> tuple[
         via_time_tolerance_s=TIME_RANGE_TOLERANCE * skill.duration,
         joint_trajectory=trajectory,
     )
+
+
+#: A field of lfd's that names a via-point by its place among those with a position (``via_points[j]``) or
+#: with an orientation (``via_orientations[j]``), and what follows (``.t``, ``.covariance``).
+_LFD_VIA_FIELD = re.compile(r"(via_points|via_orientations)(?:\[(\d+)\])?(.*)")
+#: What an orientation's field names in the request's via-point.
+_ORIENTATION_PART = {"": ".orientation", ".t": ".t", ".covariance": ".orientation_covariance"}
+
+
+def in_request_terms(error: ViaPointError, request: RecoveryRequest) -> ViaPointError:
+    """lfd's via-point ``error`` about ``request``, its field naming the request's own via-point
+    (``via_points[i].t``, ``via_points[i].orientation``, ...): lfd counts only the via-points with a position, or
+    only those with an orientation, so its j-th is not the request's j-th when some carry one and not the other.
+    Unchanged when it names no single via-point of the request."""
+    field = re.sub(r"^via_orientations\.orientation\[(\d+)\]$", r"via_orientations[\1]", error.field or "")
+    found = _LFD_VIA_FIELD.fullmatch(field)
+    if found is None:
+        return error
+    kind, index, rest = found.groups()
+    attribute = "position" if kind == "via_points" else "orientation"
+    carrying = [i for i, via in enumerate(request.via_points) if getattr(via, attribute) is not None]
+    j = int(index) if index is not None else 0 if kind == "via_orientations" else None
+    if j is None or j >= len(carrying):
+        return error
+    i = carrying[j]
+    part = rest if kind == "via_points" else _ORIENTATION_PART.get(rest, ".orientation" + rest)
+    message = error.message if (kind, i) == ("via_points", j) else f"via_points[{i}]: {error.message}"
+    return type(error)(message, field=f"via_points[{i}]{part}", value=error.value)
 
 
 def joint_trajectory_of(request: RecoveryRequest, result: Plan) -> JointTrajectory:

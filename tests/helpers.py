@@ -48,7 +48,7 @@ def rail_demonstrations(skill: str = RAIL_SKILL, limit: int = 5, orientations: b
 def cpu_latency_exclusive():
     """Hold the tests' lock on the kernel's CPU wake-up latency request: a test that reads the system-wide limit
     and one that holds a limit (in another test worker) must not overlap."""
-    with open(Path(tempfile.gettempdir()) / "robocell-tests-cpu-latency.lock", "w") as lock:
+    with open(Path(tempfile.gettempdir()) / "robocell-tests-cpu-latency.lock", "a") as lock:  # "a": not truncated
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             yield

@@ -133,12 +133,6 @@ def print_latency(figures: dict) -> None:
         f"{figures['reply_encoding']} replies; services and clients in separate processes on "
         f"{figures['cpu_count']} cores"
     )
-    header = (
-        f"{'clients':>7} | {'what':<28} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
-        f"{'plan p50 ms':>11}"
-    )
-    print(header)
-    print("-" * len(header))
     encoding = figures["reply_encoding"]
     kinds = (
         ("empty query", "empty_query"),
@@ -152,6 +146,13 @@ def print_latency(figures: dict) -> None:
         kinds += ((f"empty query, {gap}", "empty_query_idle"), (f"RobocellClient, {gap}", "robocell_client_idle"))
     held = figures.get("cpu_latency")
     sets = [("", figures)] + ([(f", {held['us']} us", held)] if held else [])
+    width = max(len(what + suffix) for what, _kind in kinds for suffix, _measured in sets)
+    header = (
+        f"{'clients':>7} | {'what':<{width}} | {'p50 ms':>7} | {'p99 ms':>7} | {'qps':>7} | {'errors':>6} | "
+        f"{'plan p50 ms':>11}"
+    )
+    print(header)
+    print("-" * len(header))
     for n in figures["recovery"]:
         for suffix, measured in sets:
             for what, kind in kinds:
@@ -161,15 +162,18 @@ def print_latency(figures: dict) -> None:
                 plan = f"{row['server_plan_p50_ms']:>11.3f}" if "server_plan_p50_ms" in row else f"{'':>11}"
                 codes = ", ".join(f"{code} {count}" for code, count in row.get("error_codes", {}).items())
                 print(
-                    f"{n:>7} | {what + suffix:<28} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | "
+                    f"{n:>7} | {what + suffix:<{width}} | {row['p50_ms']:>7.3f} | {row['p99_ms']:>7.3f} | "
                     f"{row['qps']:>7.0f} | {row['errors']:>6} | {plan}" + (f"  ({codes})" if codes else "")
                 )
     if held:
-        state = "held" if held["held"] else "NOT held (no write access to /dev/cpu_dma_latency): the same conditions"
+        state = "held" if held["held"] else "NOT held (the warning above says why): the same conditions"
         print(f"rows ending in '{held['us']} us': the CPUs' wake-up latency limit {state}")
+        before = held.get("limit_before_us")
+        if before is not None and before <= held["us"]:
+            print(f"  another process held a limit of {before} us throughout: the rows without it ran under it too")
         for n in figures["recovery"]:
-            if n in held["recovery"]:
-                base, with_held = figures["recovery"][n], held["recovery"][n]
+            base, with_held = figures["recovery"][n], held["recovery"].get(n)
+            if with_held and base["p50_ms"] > 0 and base["qps"] > 0:
                 print(
                     f"  {n} client(s), plain get: p50 {with_held['p50_ms'] / base['p50_ms']:.2f}x, "
                     f"answers per second {with_held['qps'] / base['qps']:.2f}x with the limit held"
@@ -186,7 +190,7 @@ def print_latency(figures: dict) -> None:
                 cpu = measured[kind].get(n, {}).get("cpu_ms_per_answer")
                 if cpu:
                     parts = ", ".join(f"{name} {ms:.3f}" for name, ms in cpu.items() if name != "total")
-                    print(f"  {n} client(s), {what + suffix:<28}: total {cpu['total']:.3f} ({parts})")
+                    print(f"  {n} client(s), {what + suffix:<{width}}: total {cpu['total']:.3f} ({parts})")
     steps = figures["budget_ms"]
     print(
         f"budget of one answer ({steps['reply_bytes']:.0f}-byte JSON reply, {steps['reply_bytes_packed']:.0f} bytes "

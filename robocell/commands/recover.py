@@ -75,17 +75,18 @@ def register(sub) -> None:
     recover.set_defaults(func=cmd_recover)
 
 
-def told_with_via_option(error, via_texts: list[str]):
-    """``error`` (local, or a service's ServiceError) with the option text it is about put first when its
-    field names one via-point (``via_points[i]...``: the option that gave the i-th via-point, e.g. ``--via
-    2,0.6,0,0.2``), else ``error`` itself."""
+def told_with_via_option(error, sources: list[dict[str, str]]):
+    """``error`` (local, or a service's ServiceError) with the option it is about put first when its field names
+    one via-point (``via_points[i]...``): of ``sources[i]`` (:func:`via_points_of`), the ``--orientation`` when the
+    field is about the orientation and one gave it, else the ``--via``; else ``error`` itself."""
     from robocell.schemas.errors import ServiceError
 
-    found = re.match(r"via_points\[(\d+)\]", error.field or "")
-    if found is None or int(found.group(1)) >= len(via_texts):
+    found = re.match(r"via_points\[(\d+)\](\.orientation)?", error.field or "")
+    if found is None or int(found.group(1)) >= len(sources):
         return error
-    option = via_texts[int(found.group(1))]
-    message = f"{option if option.startswith('--') else f'--via {option!r}'}: {error.message}"
+    given = sources[int(found.group(1))]
+    option = given.get("orientation") if found.group(2) else None
+    message = f"{option or given.get('position') or given['orientation']}: {error.message}"
     if isinstance(error, ServiceError):
         return ServiceError(error.reply.model_copy(update={"message": message}))
     return type(error)(message, field=error.field, value=error.value)
@@ -109,12 +110,13 @@ def parse_via(text: str) -> dict:
     return {"t": values[0], "position": values[1:]}
 
 
-def via_points_of(via_texts: list[str], orientation_texts: list[str]) -> tuple[list[dict], list[str]]:
-    """The request's via-points of ``--via T,X,Y,Z`` and ``--orientation T,QX,QY,QZ,QW`` options, and the option
-    text each came from (for errors): an orientation at the time of a --via joins it, the others follow as
-    orientation-only via-points, in the order given."""
+def via_points_of(via_texts: list[str], orientation_texts: list[str]) -> tuple[list[dict], list[dict[str, str]]]:
+    """The request's via-points of ``--via T,X,Y,Z`` and ``--orientation T,QX,QY,QZ,QW`` options, and the options
+    each came from (``{"position": "--via '...'", "orientation": "--orientation '...'"}``, for errors): an
+    orientation at the time of a --via joins it, the others follow as orientation-only via-points, in the order
+    given."""
     points = [parse_via(text) for text in via_texts]
-    sources = list(via_texts)
+    sources = [{"position": f"--via {text!r}"} for text in via_texts]
     at = {point["t"]: i for i, point in enumerate(points)}
     for text in orientation_texts:
         values = numbers_of(text, "--orientation", "T,QX,QY,QZ,QW")
@@ -127,10 +129,11 @@ def via_points_of(via_texts: list[str], orientation_texts: list[str]) -> tuple[l
         t, quaternion = values[0], values[1:]
         if t in at and "orientation" not in points[at[t]]:
             points[at[t]]["orientation"] = quaternion
+            sources[at[t]]["orientation"] = f"--orientation {text!r}"
         else:  # a time of its own (or twice the same time: the request's duplicate check names it)
             at.setdefault(t, len(points))
             points.append({"t": t, "orientation": quaternion})
-            sources.append(f"--orientation {text!r}")
+            sources.append({"orientation": f"--orientation {text!r}"})
     return points, sources
 
 

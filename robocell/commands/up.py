@@ -187,7 +187,7 @@ def cmd_up(args) -> int:
             )
         with stop_on_signals() as stop, cpu_latency_held(args.cpu_latency_us) as held:
             if args.cpu_latency_us is not None:
-                said = "held" if held else "NOT held (no write access to /dev/cpu_dma_latency)"
+                said = "held" if held else "NOT held (the warning above says why)"
                 print(
                     f"robocell: CPU wake-up latency limit {args.cpu_latency_us} us {said}", file=sys.stderr, flush=True
                 )

@@ -114,6 +114,11 @@ def test_recover_takes_via_orientations_and_a_robot_as_a_recovery_request_does(c
         (["--orientation", "0.7,0,0,0,2"], "--orientation '0.7,0,0,0,2': "),
         (["--robot-base", "0.1,0.2"], "robot_base"),
         (["--robot", "r2d2"], "unknown robot model 'r2d2'"),
+        # an orientation joined to the --via at its time: a refusal of it names the --orientation
+        (["--orientation", "1.0,0,0,0,2"], "--orientation '1.0,0,0,0,2': "),
+        # refused by the service, which counts via-orientations apart: named by the request's via-point
+        (["--orientation", "99,0,0,0,1"], "--orientation '99,0,0,0,1': via_points[1]: "),
+        (["--robot-base", "0,0,0"], "robot_base is for the joint trajectory of a robot, but no robot is named"),
     ],
 )
 def test_bad_poses_and_robots_are_refused_by_option(cell, capsys, extra, fragment):

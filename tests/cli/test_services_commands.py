@@ -21,6 +21,7 @@ from robocell.commands.exits import EXIT_BAD_INPUT, EXIT_NOT_FOUND, EXIT_UNAVAIL
 from robocell.data import RAIL_P01_DIR
 from robocell.schemas import AnomalyEvent, RecoveryPath
 from robocell.services.client import RobocellClient
+from robocell.services.cpu_latency import cpu_latency_held
 from robocell.services.importer import demonstrations_from_path
 from robocell.services.zenoh_session import free_tcp_port, loopback_endpoint, zenoh_config
 from tests.helpers import client_session, cpu_latency_exclusive, synthetic_demonstration
@@ -265,7 +266,9 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
         "--cpu-latency-us",
         "100",
     ]
-    with cpu_latency_exclusive():  # it holds the system-wide limit: not while another test reads it
+    # it holds the system-wide limit: not while another test reads it; and a lower limit held throughout (where
+    # the device is writable) holds for the rows without the benchmark's own, which it must say
+    with cpu_latency_exclusive(), cpu_latency_held(50) as lower:
         assert main([*command, "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
     # every phase again with the CPU wake-up latency limit (held where the device is writable), side by side
@@ -292,6 +295,8 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "RecoveryRequest" in printed and "RobocellClient, 0.05 s apart" in printed
     assert "plain get, packed, 100 us" in printed and "rows ending in '100 us'" in printed
+    assert ("another process held a limit of 50 us throughout" in printed) == lower
+    assert held["limit_before_us"] == (50 if lower else held["limit_before_us"])
     out = tmp_path / "steps.json"
     assert main(["bench", "steps", "--requests", "10", "--json", str(out)]) == 0
     steps = json.loads(out.read_text())

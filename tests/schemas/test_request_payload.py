@@ -53,6 +53,7 @@ def test_a_request_reads_back_the_same_without_its_null_fields(via, version, req
         via_points=via,
         model_version=version,
         request_id=request_id,
+        robot=None if base is None else "kinova_gen3_lite",
         robot_base=base,
         reply_encoding=encoding,
     )
