@@ -97,7 +97,7 @@ def test_a_via_orientation_for_a_positions_only_skill_is_refused(pose_stack):
     )
     with pytest.raises(ServiceError) as caught:
         client.recover(request)
-    assert caught.value.field == "via_orientations"
+    assert caught.value.field == "via_points[0].orientation"  # the request's via-point, not lfd's count
     assert (
         client.recover(RecoveryRequest(skill=SKILL, model_version=version, n_points=10, learned_path=True)).orientations
         is None
