@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <package format="3">
   <name>robocell_msgs</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>Messages and services of robocell's ROS 2 bridge: recovery requests, anomalies.</description>
   <maintainer email="robocell@example.invalid">robocell</maintainer>
   <license>BSD-3-Clause</license>
