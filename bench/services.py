@@ -348,13 +348,7 @@ def latency(
                 "reply_encoding": reply_encoding,
                 "positions_only": positions_only,
                 "cpu_count": os.cpu_count(),
-                "empty_query": {},
-                "empty_query_paced": {},
-                "recovery": {},
-                "recovery_json": {},
-                "robocell_client": {},
-                "empty_query_idle": {},
-                "robocell_client_idle": {},
+                **{kind: {} for kind in MEASURED_KINDS},
                 "idle_gap_s": idle_gap_s,
             }
             phases = [
@@ -368,20 +362,41 @@ def latency(
                 Phase("echo", (None,), n_requests=idle_requests, pause_s=idle_gap_s),
                 Phase("client", (payload,), n_requests=idle_requests, pause_s=idle_gap_s),
             ]
+
+            def measure_pass(clients: ClientProcesses, n: int, out: dict, with_idle: bool) -> None:
+                """The clients' next phases, in the order above, into ``out[kind][str(n)]``."""
+                progress(f"{n} client(s): empty query x {n_requests} each ...")
+                out["empty_query"][str(n)] = cpu_measured(clients, stack, echo.pid)
+                progress(f"{n} client(s): empty query x {n_requests} each, {IDLE_GAP_S * 1e3:g} ms apart ...")
+                out["empty_query_paced"][str(n)] = cpu_measured(clients, stack, echo.pid)
+                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, {reply_encoding} ...")
+                out["recovery"][str(n)] = cpu_measured(clients, stack, echo.pid)
+                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, json ...")
+                out["recovery_json"][str(n)] = cpu_measured(clients, stack, echo.pid)
+                progress(f"{n} client(s): RecoveryRequest x {n_requests} each, RobocellClient, {reply_encoding} ...")
+                out["robocell_client"][str(n)] = cpu_measured(clients, stack, echo.pid)
+                if with_idle:  # no CPU per answer: over these seconds the processes' own background work swamps it
+                    progress(f"1 client: empty query x {idle_requests}, {idle_gap_s:g} s apart ...")
+                    out["empty_query_idle"]["1"] = clients.next_phase()
+                    progress(f"1 client: RecoveryRequest x {idle_requests}, RobocellClient, {idle_gap_s:g} s apart ...")
+                    out["robocell_client_idle"]["1"] = clients.next_phase()
+
             held = None
             if cpu_latency_us is not None:  # another holder's lower limit would hold for the rows without too
-                figures["cpu_latency"] = {"us": cpu_latency_us, "limit_before_us": current_cpu_latency_us()}
-                figures["cpu_latency"] |= {kind: {} for kind in MEASURED_KINDS}
+                figures["cpu_latency"] = {
+                    "us": cpu_latency_us,
+                    "limit_before_us": current_cpu_latency_us(),
+                    **{kind: {} for kind in MEASURED_KINDS},
+                }
             for n in client_counts:
                 with_idle = n == 1 and idle_requests > 0
                 passes = 2 if cpu_latency_us is not None else 1
                 clients = ClientProcesses(stack.endpoint, n, passes * ([*phases, *idle] if with_idle else phases))
-                shape = (n_requests, reply_encoding, idle_requests, idle_gap_s)
-                _measure_pass(clients, stack, echo.pid, n, figures, with_idle, progress, shape)
+                measure_pass(clients, n, figures, with_idle)
                 if cpu_latency_us is not None:
                     with cpu_latency_held(cpu_latency_us) as held:
                         progress(f"{n} client(s), the CPUs' wake-up latency held at {cpu_latency_us} us:")
-                        _measure_pass(clients, stack, echo.pid, n, figures["cpu_latency"], with_idle, progress, shape)
+                        measure_pass(clients, n, figures["cpu_latency"], with_idle)
             if cpu_latency_us is not None:
                 figures["cpu_latency"]["held"] = bool(held)
         finally:
@@ -406,27 +421,6 @@ MEASURED_KINDS = (
     "empty_query_idle",
     "robocell_client_idle",
 )
-
-
-def _measure_pass(clients, stack, echo_pid: int, n: int, out: dict, with_idle: bool, progress, shape) -> None:
-    """The clients' next phases (latency's, in its order) into ``out[kind][str(n)]``; ``shape`` is (requests per
-    client, reply encoding, idle requests, idle gap s), for the progress lines."""
-    n_requests, reply_encoding, idle_requests, idle_gap_s = shape
-    progress(f"{n} client(s): empty query x {n_requests} each ...")
-    out["empty_query"][str(n)] = cpu_measured(clients, stack, echo_pid)
-    progress(f"{n} client(s): empty query x {n_requests} each, {IDLE_GAP_S * 1e3:g} ms apart ...")
-    out["empty_query_paced"][str(n)] = cpu_measured(clients, stack, echo_pid)
-    progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, {reply_encoding} ...")
-    out["recovery"][str(n)] = cpu_measured(clients, stack, echo_pid)
-    progress(f"{n} client(s): RecoveryRequest x {n_requests} each, plain Zenoh get, json ...")
-    out["recovery_json"][str(n)] = cpu_measured(clients, stack, echo_pid)
-    progress(f"{n} client(s): RecoveryRequest x {n_requests} each, RobocellClient, {reply_encoding} ...")
-    out["robocell_client"][str(n)] = cpu_measured(clients, stack, echo_pid)
-    if with_idle:  # no CPU per answer: over these seconds the processes' own background work swamps it
-        progress(f"1 client: empty query x {idle_requests}, {idle_gap_s:g} s apart ...")
-        out["empty_query_idle"]["1"] = clients.next_phase()
-        progress(f"1 client: RecoveryRequest x {idle_requests}, RobocellClient, {idle_gap_s:g} s apart ...")
-        out["robocell_client_idle"]["1"] = clients.next_phase()
 
 
 def _cpu_s(pids: dict[str, int]) -> dict[str, float]:

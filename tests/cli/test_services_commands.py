@@ -296,7 +296,8 @@ def test_bench_latency_and_load_print_and_write_their_figures(tmp_path, capsys):
     assert "RecoveryRequest" in printed and "RobocellClient, 0.05 s apart" in printed
     assert "plain get, packed, 100 us" in printed and "rows ending in '100 us'" in printed
     assert ("another process held a limit of 50 us throughout" in printed) == lower
-    assert held["limit_before_us"] == (50 if lower else held["limit_before_us"])
+    if lower:
+        assert held["limit_before_us"] == 50
     out = tmp_path / "steps.json"
     assert main(["bench", "steps", "--requests", "10", "--json", str(out)]) == 0
     steps = json.loads(out.read_text())
